@@ -1,0 +1,9 @@
+"""`sieve embed` (not built yet: the owner of this subcommand replaces this module)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    sub.add_parser("embed", help="(not built yet)")
