@@ -1,9 +1,41 @@
-"""`sieve bench` (not built yet: the owner of this subcommand replaces this module)."""
+"""`sieve bench metaworld`: the downstream selection benchmark on Meta-World."""
 
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
+
+from sieve.bench.config import BUILTIN_CONFIGS, load_bench_config
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    sub.add_parser("bench", help="(not built yet)")
+    parser = sub.add_parser(
+        "bench",
+        help="downstream benchmarks (train policies on each selection, measure success)",
+        description="Run a downstream selection benchmark; results, composition and plots "
+        "are written to --out, and every stage is cached there so reruns are cheap.",
+    )
+    bench_sub = parser.add_subparsers(dest="suite", metavar="SUITE", required=True)
+    mw = bench_sub.add_parser("metaworld", help="Meta-World behaviour-cloning benchmark")
+    mw.add_argument(
+        "--config",
+        default="quick",
+        help=f"a TOML config path or a built-in name ({', '.join(BUILTIN_CONFIGS)}); default quick",
+    )
+    mw.add_argument("--out", required=True, type=Path, help="output directory (cached stages)")
+    mw.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from sieve.bench.runner import run_benchmark
+
+    config = load_bench_config(args.config)
+
+    def say(msg: str) -> None:
+        print(msg, file=sys.stderr, flush=True)
+
+    result = run_benchmark(config, args.out, progress=say)
+    print(result.table_markdown)
+    print(f"\nwall time {result.wall_seconds:.0f} s; tables and plots in {args.out}")
+    return 0

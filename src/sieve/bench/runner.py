@@ -1,0 +1,328 @@
+"""Run the Meta-World selection benchmark end to end, with every stage cached.
+
+Stages (each writes under the output directory and is skipped when its result exists):
+
+1. ``pool/``        the demonstration pool (LeRobot v3.0) and its hidden quality labels;
+2. ``selections/``  one ``sieve select`` run per (method, budget, selection seed);
+3. ``policies/``    one behaviour-cloning policy per selection and training seed;
+4. ``evals/``       held-out success per policy and task;
+5. ``results.md``, ``results.json``, ``composition.md`` and plots.
+
+Only this module reads the hidden quality labels, and only to report what each method kept.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import time
+from collections import Counter, defaultdict
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sieve.bench.config import BenchConfig
+from sieve.bench.policy import BCPolicy, DemoArrays, train_bc_policy
+from sieve.bench.tables import SummaryRow, format_markdown, summarise
+from sieve.errors import SieveError
+
+__all__ = ["BenchResult", "run_benchmark"]
+
+logger = logging.getLogger(__name__)
+
+Progress = Callable[[str], None]
+
+STATE_KEY = "observation.state"
+ACTION_KEY = "action"
+
+
+@dataclass
+class BenchResult:
+    out_dir: Path
+    summary: list[SummaryRow]
+    composition: dict[str, dict[str, float]]
+    table_markdown: str
+    wall_seconds: float
+
+
+def _digest(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:12]
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True))
+    os.replace(tmp, path)
+
+
+# --------------------------------------------------------------------------- pool
+
+
+def _build_pool(config: BenchConfig, out_dir: Path, say: Progress) -> Path:
+    from sieve.sim.generate import generate_metaworld_dataset
+    from sieve.sim.quality import QualityMix
+
+    pool_cfg = asdict(config.pool)
+    root = out_dir / "pool" / f"metaworld-{_digest(pool_cfg)}"
+    if (root / "meta" / "info.json").is_file():
+        say(f"pool: reusing {root}")
+        return root
+    say(f"pool: generating {config.pool.num_episodes} demonstrations over {len(config.pool.tasks)} tasks")
+    root.parent.mkdir(parents=True, exist_ok=True)
+    mix = QualityMix(fractions=dict(config.pool.mix), noise_sigma=config.pool.noise_sigma)
+    generate_metaworld_dataset(
+        root,
+        tasks=list(config.pool.tasks),
+        episodes_per_task=dict(config.pool.episodes_per_task),
+        mix=mix,
+        seed=config.pool.seed,
+        image_size=config.pool.image_size,
+        max_steps=config.pool.max_steps,
+    )
+    return root
+
+
+@dataclass
+class _PoolData:
+    episode_indices: np.ndarray
+    task_names: list[str]
+    task_of_episode: dict[int, int]
+    states: dict[int, np.ndarray]
+    actions: dict[int, np.ndarray]
+    labels: dict[int, str]
+
+
+def _load_pool(root: Path, tasks: tuple[str, ...]) -> _PoolData:
+    from sieve.lerobot.reader import open_dataset
+    from sieve.sim.generate import load_labels
+
+    reader = open_dataset(root)
+    labels_table = load_labels(root)
+    labels = {
+        int(e): str(q)
+        for e, q in zip(
+            labels_table.column("episode_index").to_pylist(),
+            labels_table.column("quality").to_pylist(),
+            strict=True,
+        )
+    }
+    task_text = {}
+    if "task" in labels_table.column_names:
+        task_text = dict(
+            zip(
+                labels_table.column("episode_index").to_pylist(),
+                labels_table.column("task").to_pylist(),
+                strict=True,
+            )
+        )
+    states, actions, task_of = {}, {}, {}
+    for ep, data in reader.iter_episodes(columns=[STATE_KEY, ACTION_KEY]):
+        states[ep] = np.asarray(data[STATE_KEY], np.float32)
+        actions[ep] = np.asarray(data[ACTION_KEY], np.float32)
+        name = task_text.get(ep)
+        task_of[ep] = tasks.index(name) if name in tasks else _match_task(reader.episode_task(ep), tasks)
+    return _PoolData(reader.episode_indices, list(tasks), task_of, states, actions, labels)
+
+
+def _match_task(text: str, tasks: tuple[str, ...]) -> int:
+    for i, name in enumerate(tasks):
+        if name in text or name.replace("-v3", "").replace("-", " ") in text:
+            return i
+    raise SieveError(f"cannot tell which benchmark task episode text {text!r} belongs to")
+
+
+def _demos(pool: _PoolData, episodes: list[int]) -> DemoArrays:
+    return DemoArrays(
+        states=np.concatenate([pool.states[e] for e in episodes]),
+        task_ids=np.concatenate(
+            [np.full(len(pool.states[e]), pool.task_of_episode[e]) for e in episodes]
+        ),
+        actions=np.concatenate([pool.actions[e] for e in episodes]),
+        num_tasks=len(pool.task_names),
+    )
+
+
+# --------------------------------------------------------------------------- selection
+
+
+def _select(
+    config: BenchConfig, pool_root: Path, method: str, budget: float, seed: int, out_dir: Path
+) -> list[int]:
+    if method == "full":
+        from sieve.lerobot.reader import open_dataset
+
+        return [int(e) for e in open_dataset(pool_root).episode_indices]
+    run_dir = out_dir / "selections" / f"{method}-b{budget:g}-s{seed}"
+    sel_file = run_dir / "selection.json"
+    if not sel_file.is_file():
+        from sieve.cli import main as sieve_main
+
+        args = [
+            "select", str(pool_root), "--method", method, "--budget", f"{budget:g}",
+            "--seed", str(seed), "--out", str(run_dir), "--encoder", config.selection.encoder,
+            *config.selection.extra_args.get(method, ()),
+        ]
+        code = sieve_main(args)
+        if code != 0 or not sel_file.is_file():
+            raise SieveError(f"sieve {' '.join(args)} failed with exit code {code}")
+    return [int(e) for e in json.loads(sel_file.read_text())["selected_episodes"]]
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+def _evaluate(policy: BCPolicy, config: BenchConfig) -> dict[str, float]:
+    from sieve.sim.metaworld_env import make_env
+
+    results = {}
+    ev = config.evaluation
+    for task_id, task in enumerate(config.pool.tasks):
+        wins = 0
+        for i in range(ev.rollouts_per_task):
+            env = make_env(task, seed=ev.seed + i)
+            obs, _ = env.reset()
+            success = False
+            for _ in range(ev.max_steps):
+                obs, _, terminated, truncated, info = env.step(policy.act(obs, task_id))
+                if info.get("success", 0) > 0.5:
+                    success = True
+                    break
+                if terminated or truncated:
+                    break
+            env.close()
+            wins += int(success)
+        results[task] = wins / ev.rollouts_per_task
+    return results
+
+
+# --------------------------------------------------------------------------- driver
+
+
+def run_benchmark(
+    config: BenchConfig, out_dir: Path, *, progress: Progress | None = None
+) -> BenchResult:
+    """Run (or resume) the whole benchmark and write its tables and plots into ``out_dir``."""
+    import torch
+
+    torch.set_num_threads(1)
+    say: Progress = progress or (lambda msg: logger.info(msg))
+    t0 = time.perf_counter()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _write_json(out_dir / "config.json", config.to_dict())
+    pool_root = _build_pool(config, out_dir, say)
+    pool = _load_pool(pool_root, config.pool.tasks)
+    train_key = _digest(asdict(config.training))
+    eval_key = _digest([asdict(config.evaluation), list(config.pool.tasks)])
+    for sub in ("policies", "evals"):
+        (out_dir / sub).mkdir(exist_ok=True)
+
+    rows: list[dict[str, Any]] = []
+    composition: dict[str, Counter[str]] = defaultdict(Counter)
+    kept_counts: dict[str, list[int]] = defaultdict(list)
+    plan = [
+        (m, b) for m in config.selection.methods for b in ([1.0] if m == "full" else config.selection.budgets)
+    ]
+    total = len(plan) * len(config.repeats.selection_seeds) * len(config.repeats.training_seeds)
+    done = 0
+    for method, budget in plan:
+        label = f"{method}@{budget:g}"
+        for sel_seed in config.repeats.selection_seeds:
+            episodes = _select(config, pool_root, method, budget, sel_seed, out_dir)
+            composition[label].update(pool.labels.get(e, "unknown") for e in episodes)
+            kept_counts[label].append(len(episodes))
+            demos = _demos(pool, episodes)
+            for train_seed in config.repeats.training_seeds:
+                done += 1
+                tag = f"{method}-b{budget:g}-s{sel_seed}-t{train_seed}-{train_key}"
+                eval_file = out_dir / "evals" / f"{tag}-{eval_key}.json"
+                if eval_file.is_file():
+                    success = json.loads(eval_file.read_text())
+                else:
+                    policy_file = out_dir / "policies" / f"{tag}.pt"
+                    if policy_file.is_file():
+                        policy = BCPolicy.load(policy_file)
+                    else:
+                        policy = train_bc_policy(
+                            demos,
+                            steps=config.training.steps_for(budget),
+                            batch_size=config.training.batch_size,
+                            lr=config.training.lr,
+                            hidden=config.training.hidden,
+                            weight_decay=config.training.weight_decay,
+                            seed=train_seed,
+                        )
+                        policy.save(policy_file)
+                    success = _evaluate(policy, config)
+                    _write_json(eval_file, success)
+                say(
+                    f"[{done}/{total}] {label} sel-seed {sel_seed} train-seed {train_seed}:"
+                    f" {len(episodes)} episodes, mean success {np.mean(list(success.values())):.2f}"
+                )
+                for task, value in success.items():
+                    rows.append(
+                        dict(method=method, budget=budget, task=task, success=value,
+                             selection_seed=sel_seed, training_seed=train_seed)
+                    )
+    summary = summarise(rows)
+    table = format_markdown(summary, config.pool.tasks)
+    comp_frac = {
+        label: {q: c / sum(counter.values()) for q, c in sorted(counter.items())}
+        for label, counter in composition.items()
+    }
+    wall = time.perf_counter() - t0
+    _write_results(out_dir, config, summary, table, rows, comp_frac, composition, wall)
+    from sieve.bench.plots import plot_results
+
+    plot_results(out_dir, summary, config.pool.tasks)
+    return BenchResult(out_dir, summary, comp_frac, table, wall)
+
+
+def _write_results(
+    out_dir: Path,
+    config: BenchConfig,
+    summary: list[SummaryRow],
+    table: str,
+    rows: list[dict[str, Any]],
+    comp_frac: dict[str, dict[str, float]],
+    composition: dict[str, Counter[str]],
+    wall: float,
+) -> None:
+    _write_json(
+        out_dir / "results.json",
+        {
+            "config": config.name,
+            "summary": [asdict(r) for r in summary],
+            "rows": rows,
+            "composition": comp_frac,
+            "wall_seconds": wall,
+        },
+    )
+    labels = sorted({q for c in composition.values() for q in c})
+    comp_lines = [
+        "| subset | episodes (mean over selection seeds) | " + " | ".join(labels) + " |",
+        "|---|---|" + "---|" * len(labels),
+    ]
+    n_sel = len(config.repeats.selection_seeds)
+    for label, counter in composition.items():
+        n_ep = sum(counter.values()) / n_sel
+        comp_lines.append(
+            f"| {label} | {n_ep:.1f} | "
+            + " | ".join(f"{comp_frac[label].get(q, 0.0):.2f}" for q in labels)
+            + " |"
+        )
+    (out_dir / "composition.md").write_text(
+        "Fraction of each hidden quality label in the selected subsets\n\n"
+        + "\n".join(comp_lines) + "\n"
+    )
+    (out_dir / "results.md").write_text(
+        f"# Meta-World selection benchmark: {config.name}\n\n"
+        "Success rate on held-out layouts, mean ± 95% interval over repetitions"
+        f" (selection seeds {list(config.repeats.selection_seeds)} x training seeds"
+        f" {list(config.repeats.training_seeds)}).\n\n"
+        + table + f"\n\nWall time: {wall:.0f} s\n\n" + "\n".join(comp_lines) + "\n"
+    )
