@@ -1,0 +1,453 @@
+"""Run a segment encoder over a dataset: one feature vector per segment.
+
+:func:`embed_segments` is what the selection pipeline calls; :func:`run_embedding` does the
+same and also reports what was reused, computed and skipped (the CLI prints it).
+
+Two kinds of encoder are driven differently:
+
+* a plain :class:`~sieve.encoders.base.SegmentEncoder` (e.g. ``proprio``) is called episode
+  by episode through ``encode_episode``;
+* a :class:`ClipEncoder` (``vjepa2``, ``image``) splits the work into decoding
+  (``load_clips``: frames of every segment as a uint8 array, CPU-bound) and encoding
+  (``encode_clips``: the model, batched across episodes). The local engine decodes the next
+  group of episodes in a background thread while the current one is encoded; the Ray
+  engine (:mod:`sieve.encoders.ray_engine`) runs the two stages on separate workers.
+
+With a :class:`~sieve.encoders.store.EmbeddingStore`, finished episodes are written to
+parquet shards as they complete, so an interrupted run resumes where it stopped and a rerun
+reuses everything.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+import numpy as np
+import pyarrow as pa
+
+from sieve.encoders.base import SegmentEncoder, SegmentSpan
+from sieve.errors import ConfigError, DatasetError, EncoderError, EpisodeDataError, VideoError
+
+if TYPE_CHECKING:
+    from sieve.encoders.store import EmbeddingStore
+    from sieve.features import SegmentFeatures
+    from sieve.lerobot.reader import LeRobotReader
+
+__all__ = [
+    "ClipEncoder",
+    "EmbedResult",
+    "ProgressFactory",
+    "embed_segments",
+    "run_embedding",
+    "spans_by_episode",
+]
+
+logger = logging.getLogger(__name__)
+
+# A tqdm-like factory: ``progress(desc=..., total=..., unit=...)`` returns an object with
+# ``update(n)`` and ``close()``. ``tqdm.tqdm`` itself fits.
+ProgressFactory = Callable[..., Any]
+
+SEGMENT_COLUMNS = ("episode_index", "segment_index", "start_frame", "end_frame")
+
+
+@runtime_checkable
+class ClipEncoder(Protocol):
+    """An encoder whose work splits into frame decoding and batched model inference."""
+
+    name: str
+    dim: int
+    batch_size: int
+
+    def load_clips(
+        self, reader: LeRobotReader, episode_index: int, spans: Sequence[SegmentSpan]
+    ) -> np.ndarray:
+        """Decode and preprocess the frames of each span: uint8 ``(n_spans, ...)``."""
+        ...
+
+    def encode_clips(self, clips: np.ndarray) -> np.ndarray:
+        """Encode a batch of clips from ``load_clips`` (any episodes): ``(n, dim)`` float32."""
+        ...
+
+
+@dataclass
+class EmbedResult:
+    """What :func:`run_embedding` did."""
+
+    features: SegmentFeatures
+    skipped: dict[int, str] = field(default_factory=dict)  # episode -> reason
+    reused_episodes: int = 0  # found complete in the store
+    computed_episodes: int = 0  # embedded in this run
+    computed_segments: int = 0
+    seconds: float = 0.0  # wall time of the encoding loop (fit excluded)
+
+    @property
+    def clips_per_second(self) -> float:
+        return self.computed_segments / self.seconds if self.seconds > 0 else 0.0
+
+
+def spans_by_episode(segments: pa.Table) -> dict[int, list[SegmentSpan]]:
+    """Group a segments table into ``{episode: [(start, end), ...]}`` in segment order.
+
+    Checks that the columns exist, that segment indices run 0..L-1 within each episode and
+    that every span is non-empty.
+    """
+    missing = [c for c in SEGMENT_COLUMNS if c not in segments.column_names]
+    if missing:
+        raise ConfigError(
+            f"segments table lacks column(s) {missing}; expected {list(SEGMENT_COLUMNS)}"
+            " (see sieve.segmentation.segment_dataset)"
+        )
+    cols = {c: np.asarray(segments.column(c).to_numpy(), dtype=np.int64) for c in SEGMENT_COLUMNS}
+    order = np.lexsort((cols["segment_index"], cols["episode_index"]))
+    out: dict[int, list[SegmentSpan]] = {}
+    for i in order:
+        ep = int(cols["episode_index"][i])
+        seg = int(cols["segment_index"][i])
+        start, end = int(cols["start_frame"][i]), int(cols["end_frame"][i])
+        spans = out.setdefault(ep, [])
+        if seg != len(spans):
+            raise ConfigError(
+                f"episode {ep}: segment indices must run 0..L-1 without gaps or repeats,"
+                f" found segment_index {seg} where {len(spans)} was expected"
+            )
+        if not 0 <= start < end:
+            raise ConfigError(
+                f"episode {ep} segment {seg}: empty or negative span [{start}, {end});"
+                " end_frame is exclusive and must exceed start_frame"
+            )
+        spans.append((start, end))
+    return out
+
+
+def embed_segments(
+    reader: LeRobotReader,
+    segments: pa.Table,
+    encoder: SegmentEncoder,
+    *,
+    progress: ProgressFactory | None = None,
+    store: EmbeddingStore | None = None,
+    skip_bad: bool = False,
+) -> SegmentFeatures:
+    """Encode every segment of ``segments`` with ``encoder``: fit it, then encode.
+
+    Returns :class:`~sieve.features.SegmentFeatures` in (episode, segment) order. With
+    ``skip_bad``, episodes whose data cannot be read are left out (and logged) instead of
+    stopping the run; use :func:`run_embedding` to get the list.
+    """
+    return run_embedding(
+        reader, segments, encoder, progress=progress, store=store, skip_bad=skip_bad
+    ).features
+
+
+def run_embedding(
+    reader: LeRobotReader,
+    segments: pa.Table,
+    encoder: SegmentEncoder,
+    *,
+    progress: ProgressFactory | None = None,
+    store: EmbeddingStore | None = None,
+    skip_bad: bool = False,
+    engine: Any = None,
+    shard_episodes: int = 64,
+) -> EmbedResult:
+    """Like :func:`embed_segments`, returning an :class:`EmbedResult`.
+
+    ``engine``: ``None`` or ``"local"`` for the in-process loop, or an object with a
+    ``run(reader, spans, todo, encoder, sink, progress=..., skip_bad=...)`` method such as
+    :class:`sieve.encoders.ray_engine.RayEngine`. ``shard_episodes``: how many finished
+    episodes make one store shard (the unit of work an interruption can lose).
+    """
+    if shard_episodes < 1:
+        raise ConfigError(f"shard_episodes must be >= 1, got {shard_episodes!r}")
+    spans = spans_by_episode(segments)
+    known = set(np.asarray(reader.episode_indices).tolist())
+    unknown = sorted(set(spans) - known)
+    if unknown:
+        raise EpisodeDataError(
+            f"segments table names episode(s) {unknown[:10]} that the dataset at"
+            f" {reader.root} does not have; re-run segmentation on this dataset"
+        )
+
+    encoder.fit(reader, spans)
+    done: set[int] = store.done_episodes() if store is not None else set()
+    todo = [ep for ep in spans if ep not in done]
+    reused = len(spans) - len(todo)
+    if reused:
+        logger.info("reusing %d of %d episodes from the embedding store", reused, len(spans))
+
+    sink = _Sink(store, shard_episodes)
+    t0 = time.perf_counter()
+    try:
+        if todo:
+            if engine is None or engine == "local":
+                _run_local(reader, spans, todo, encoder, sink, progress=progress, skip_bad=skip_bad)
+            else:
+                engine.run(reader, spans, todo, encoder, sink, progress=progress, skip_bad=skip_bad)
+    finally:
+        # Whatever finished is kept, also when the run is interrupted.
+        sink.flush()
+    seconds = time.perf_counter() - t0
+
+    if store is not None:
+        features = store.to_features(spans)
+        skipped = store.skipped()
+    else:
+        features = _assemble(spans, sink.memory, sink.memory_skipped)
+        skipped = dict(sink.memory_skipped)
+    if skipped:
+        logger.warning(
+            "%d episode(s) skipped because their data could not be read: %s",
+            len(skipped),
+            ", ".join(str(e) for e in sorted(skipped)[:20]),
+        )
+    return EmbedResult(
+        features=features,
+        skipped=skipped,
+        reused_episodes=reused,
+        computed_episodes=sink.episodes_added,
+        computed_segments=sink.segments_added,
+        seconds=seconds,
+    )
+
+
+class _Sink:
+    """Collects finished episodes; flushes them to the store every ``shard_episodes``."""
+
+    def __init__(self, store: EmbeddingStore | None, shard_episodes: int) -> None:
+        self.store = store
+        self.shard_episodes = shard_episodes
+        self.pending: dict[int, np.ndarray] = {}
+        self.pending_skipped: dict[int, str] = {}
+        self.memory: dict[int, np.ndarray] = {}
+        self.memory_skipped: dict[int, str] = {}
+        self.episodes_added = 0
+        self.segments_added = 0
+
+    def add(self, episode: int, values: np.ndarray) -> None:
+        self.pending[episode] = values
+        self.episodes_added += 1
+        self.segments_added += len(values)
+        self._maybe_flush()
+
+    def skip(self, episode: int, reason: str) -> None:
+        self.pending_skipped[episode] = reason
+        self._maybe_flush()
+
+    def _maybe_flush(self) -> None:
+        if len(self.pending) + len(self.pending_skipped) >= self.shard_episodes:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self.pending and not self.pending_skipped:
+            return
+        if self.store is not None:
+            self.store.write_shard(self.pending, self.pending_skipped)
+        else:
+            self.memory.update(self.pending)
+            self.memory_skipped.update(self.pending_skipped)
+        self.pending = {}
+        self.pending_skipped = {}
+
+
+def check_output(values: Any, episode: int, n_spans: int, encoder: SegmentEncoder) -> np.ndarray:
+    """The encoder contract: ``(n_spans, dim)`` float32, finite."""
+    arr = np.asarray(values, dtype=np.float32)
+    if arr.shape != (n_spans, encoder.dim):
+        raise EncoderError(
+            f"encoder {encoder.name!r} returned shape {arr.shape} for episode {episode};"
+            f" expected ({n_spans}, {encoder.dim})"
+        )
+    if not np.isfinite(arr).all():
+        raise EncoderError(
+            f"encoder {encoder.name!r} produced NaN/inf features for episode {episode}"
+        )
+    return arr
+
+
+def bad_episode_error(exc: BaseException, episode: int) -> DatasetError | None:
+    """Map a data-reading failure to a :class:`DatasetError` naming the episode.
+
+    Returns ``None`` for exceptions that are not about unreadable data (bugs, interrupts),
+    which must propagate unchanged.
+    """
+    if isinstance(exc, DatasetError):
+        if f"episode {episode}" in str(exc):
+            return exc
+        wrapped = type(exc)(f"episode {episode}: {exc}")
+        wrapped.__cause__ = exc
+        return wrapped
+    try:
+        import av
+
+        av_errors: tuple[type[BaseException], ...] = (av.FFmpegError,)
+    except (ImportError, AttributeError):  # pragma: no cover - av is a core dependency
+        av_errors = ()
+    if isinstance(exc, (*av_errors, EOFError)):
+        wrapped = VideoError(
+            f"episode {episode}: video could not be decoded ({type(exc).__name__}: {exc});"
+            " the mp4 may be corrupt or truncated. Re-encode or remove the episode, or pass"
+            " --skip-bad to record it and go on"
+        )
+        wrapped.__cause__ = exc
+        return wrapped
+    return None
+
+
+def _run_local(
+    reader: LeRobotReader,
+    spans: dict[int, list[SegmentSpan]],
+    todo: list[int],
+    encoder: SegmentEncoder,
+    sink: _Sink,
+    *,
+    progress: ProgressFactory | None,
+    skip_bad: bool,
+) -> None:
+    total = sum(len(spans[ep]) for ep in todo)
+    if isinstance(encoder, ClipEncoder):
+        _run_local_clips(reader, spans, todo, encoder, sink, progress, skip_bad, total)
+        return
+    bar = _bar(progress, "encode", total)
+    try:
+        for ep in todo:
+            try:
+                values = encoder.encode_episode(reader, ep, spans[ep])
+            except Exception as exc:
+                err = bad_episode_error(exc, ep)
+                if err is None:
+                    raise
+                if not skip_bad:
+                    raise err from exc
+                logger.warning("skipping episode %d: %s", ep, err)
+                sink.skip(ep, str(err))
+                bar.update(len(spans[ep]))
+                continue
+            sink.add(ep, check_output(values, ep, len(spans[ep]), encoder))
+            bar.update(len(spans[ep]))
+    finally:
+        bar.close()
+
+
+def episode_groups(
+    todo: Sequence[int], spans: dict[int, list[SegmentSpan]], batch_size: int
+) -> Iterator[list[int]]:
+    """Consecutive groups of episodes holding at least ``batch_size`` segments (last: fewer)."""
+    group: list[int] = []
+    n = 0
+    for ep in todo:
+        group.append(ep)
+        n += len(spans[ep])
+        if n >= batch_size:
+            yield group
+            group, n = [], 0
+    if group:
+        yield group
+
+
+def _run_local_clips(
+    reader: LeRobotReader,
+    spans: dict[int, list[SegmentSpan]],
+    todo: list[int],
+    encoder: ClipEncoder,
+    sink: _Sink,
+    progress: ProgressFactory | None,
+    skip_bad: bool,
+    total: int,
+) -> None:
+    decode_bar = _bar(progress, "decode", total)
+    encode_bar = _bar(progress, "encode", total)
+
+    def decode(group: list[int]) -> tuple[dict[int, np.ndarray], dict[int, DatasetError]]:
+        clips: dict[int, np.ndarray] = {}
+        bad: dict[int, DatasetError] = {}
+        for ep in group:
+            try:
+                clips[ep] = encoder.load_clips(reader, ep, spans[ep])
+            except Exception as exc:
+                err = bad_episode_error(exc, ep)
+                if err is None:
+                    raise
+                bad[ep] = err
+            decode_bar.update(len(spans[ep]))
+        return clips, bad
+
+    groups = list(episode_groups(todo, spans, encoder.batch_size))
+    try:
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="sieve-decode") as pool:
+            future = pool.submit(decode, groups[0])
+            for i in range(len(groups)):
+                clips, bad = future.result()
+                if i + 1 < len(groups):
+                    future = pool.submit(decode, groups[i + 1])
+                for ep in groups[i]:
+                    if ep in bad:
+                        if not skip_bad:
+                            raise bad[ep]
+                        logger.warning("skipping episode %d: %s", ep, bad[ep])
+                        sink.skip(ep, str(bad[ep]))
+                        encode_bar.update(len(spans[ep]))
+                for ep, values in encode_clip_batches(encoder, clips).items():
+                    sink.add(ep, check_output(values, ep, len(spans[ep]), encoder))
+                    encode_bar.update(len(spans[ep]))
+    finally:
+        decode_bar.close()
+        encode_bar.close()
+
+
+def encode_clip_batches(encoder: ClipEncoder, clips: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+    """Encode the clips of several episodes in batches of ``encoder.batch_size``."""
+    if not clips:
+        return {}
+    episodes = list(clips)
+    counts = [len(clips[ep]) for ep in episodes]
+    stacked = np.concatenate([clips[ep] for ep in episodes], axis=0)
+    parts = [
+        np.asarray(encoder.encode_clips(stacked[i : i + encoder.batch_size]), dtype=np.float32)
+        for i in range(0, len(stacked), encoder.batch_size)
+    ]
+    values = np.concatenate(parts, axis=0)
+    out: dict[int, np.ndarray] = {}
+    offset = 0
+    for ep, n in zip(episodes, counts, strict=True):
+        out[ep] = values[offset : offset + n]
+        offset += n
+    return out
+
+
+def _assemble(
+    spans: dict[int, list[SegmentSpan]],
+    values: dict[int, np.ndarray],
+    skipped: dict[int, str],
+) -> SegmentFeatures:
+    from sieve.features import SegmentFeatures
+
+    episodes = [ep for ep in sorted(spans) if ep not in skipped]
+    missing = [ep for ep in episodes if ep not in values]
+    if missing:  # pragma: no cover - internal invariant
+        raise EncoderError(f"internal error: episodes {missing[:10]} were never encoded")
+    if not episodes:
+        raise EncoderError("no episode could be embedded (all were skipped as unreadable)")
+    ep_idx = np.concatenate([np.full(len(spans[ep]), ep, dtype=np.int64) for ep in episodes])
+    seg_idx = np.concatenate([np.arange(len(spans[ep]), dtype=np.int64) for ep in episodes])
+    mat = np.concatenate([values[ep] for ep in episodes], axis=0).astype(np.float32, copy=False)
+    return SegmentFeatures(episode_index=ep_idx, segment_index=seg_idx, values=mat)
+
+
+class _NullBar:
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _bar(progress: ProgressFactory | None, desc: str, total: int) -> Any:
+    if progress is None:
+        return _NullBar()
+    return progress(desc=desc, total=total, unit="clip")
