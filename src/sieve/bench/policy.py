@@ -131,6 +131,6 @@ def train_bc_policy(
         loss.backward()
         opt.step()
         if step % 1000 == 0:
-            logger.debug("bc step %d loss %.4f", step, float(loss))
+            logger.debug("bc step %d loss %.4f", step, float(loss.detach()))
     net.eval()
     return policy
