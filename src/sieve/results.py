@@ -1,0 +1,208 @@
+"""Write a selection to disk: ``selection.json``, ``episodes.parquet``, ``segments.parquet``.
+
+Every selection method (SIEVE, its ablations, the baselines) writes its output through
+:func:`write_selection`, so the files look the same whoever produced them.
+
+Files in the output directory:
+
+- ``selection.json``: ``selected_episodes`` (sorted ints), ``method``, ``budget`` (as given),
+  ``budget_episodes``, ``seed``, ``k``, ``k_curve`` ([{k, J, R, score}]), ``config``,
+  ``version``, ``dataset`` (``{"path", "fingerprint"}`` or null), ``num_episodes``,
+  ``pattern_distribution`` (``{"before": [...], "after": [...]}`` or null), plus any extra
+  JSON-able keys the method put in :attr:`MethodResult.info`. The same inputs and seed
+  give a byte-identical file: keys are sorted and no wall-clock time is stored in it.
+- ``timings.json``: wall-clock seconds per stage (these vary from run to run, so they live
+  apart from ``selection.json``; ``selection.json`` names the file under ``timings_file``).
+- ``episodes.parquet``: one row per pool episode (the method's ``episodes`` table).
+- ``segments.parquet``: one row per segment, when the method produced one.
+- ``<name>.parquet`` for each of the method's ``extra_tables``.
+
+Atomicity: every file is first written into a hidden temporary directory inside the
+output directory and then moved into place with :func:`os.replace`. An old
+``selection.json`` is removed before anything else is moved and the new one is moved
+last, so a ``selection.json`` on disk always belongs to a complete set of files; an
+interrupted run leaves no ``selection.json`` (and no temporary directory behind, unless
+the process is killed outright).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import shutil
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from sieve._version import __version__
+from sieve.errors import ConfigError
+
+if TYPE_CHECKING:
+    from sieve.methods.base import MethodResult
+
+__all__ = [
+    "EPISODES_FILE",
+    "SEGMENTS_FILE",
+    "SELECTION_FILE",
+    "TIMINGS_FILE",
+    "read_selection",
+    "to_jsonable",
+    "write_selection",
+]
+
+log = logging.getLogger(__name__)
+
+SELECTION_FILE = "selection.json"
+TIMINGS_FILE = "timings.json"
+EPISODES_FILE = "episodes.parquet"
+SEGMENTS_FILE = "segments.parquet"
+_TMP_PREFIX = ".sieve-tmp-"
+
+
+def to_jsonable(obj: Any) -> Any:
+    """Convert numpy scalars/arrays, tuples, dataclass-like objects and paths to JSON types.
+
+    Non-finite floats become ``None`` (JSON has no NaN/inf).
+    """
+    if obj is None or isinstance(obj, (bool, str)):
+        return obj
+    if isinstance(obj, (np.bool_,)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        value = float(obj)
+        return value if math.isfinite(value) else None
+    if isinstance(obj, np.ndarray):
+        return [to_jsonable(v) for v in obj.tolist()]
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, Mapping):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if hasattr(obj, "__dataclass_fields__"):
+        return {f: to_jsonable(getattr(obj, f)) for f in obj.__dataclass_fields__}
+    raise TypeError(f"cannot store {type(obj).__name__} in selection.json: {obj!r}")
+
+
+def _dumps(obj: Any) -> str:
+    return json.dumps(to_jsonable(obj), sort_keys=True, indent=2, allow_nan=False) + "\n"
+
+
+def _check_episodes_table(table: pa.Table, selected: np.ndarray) -> None:
+    names = set(table.column_names)
+    for column in ("episode_index", "selected"):
+        if column not in names:
+            raise ConfigError(
+                f"the method's episodes table has no {column!r} column "
+                f"(columns: {table.column_names}); every method must provide it"
+            )
+    eps = np.asarray(table.column("episode_index").to_numpy(), dtype=np.int64)
+    if eps.size and np.any(np.diff(eps) <= 0):
+        raise ConfigError("the method's episodes table must be sorted by unique episode_index")
+    flags = np.asarray(table.column("selected").to_numpy(zero_copy_only=False), dtype=bool)
+    if not np.array_equal(np.sort(eps[flags]), np.sort(selected)):
+        raise ConfigError(
+            "the method's episodes table 'selected' column disagrees with its selected episodes"
+        )
+
+
+def write_selection(
+    out_dir: str | os.PathLike[str],
+    result: MethodResult,
+    *,
+    method: str,
+    budget: float | int,
+    seed: int,
+    config: Mapping[str, Any],
+    dataset: Mapping[str, Any] | str | os.PathLike[str] | None = None,
+    timings: Mapping[str, float] | None = None,
+    budget_episodes: int | None = None,
+) -> Path:
+    """Write ``result`` into ``out_dir`` atomically and return the ``selection.json`` path.
+
+    ``budget`` is the budget as the user gave it (fraction or count); ``budget_episodes``
+    the resolved number of episodes (default: the number selected). ``dataset`` is a dict
+    (``path``, ``fingerprint``, ...), a path, or ``None`` when the input was not a dataset.
+    ``config`` must be JSON-able (it is stored verbatim, sorted). ``timings`` (stage ->
+    seconds) go to ``timings.json``.
+    """
+    out = Path(out_dir)
+    selected = np.unique(np.asarray(result.selected, dtype=np.int64))
+    if selected.size != np.asarray(result.selected).size:
+        raise ConfigError("the method selected some episodes more than once")
+    _check_episodes_table(result.episodes, selected)
+    num_episodes = result.episodes.num_rows
+    if isinstance(dataset, (str, os.PathLike)):
+        dataset = {"path": str(dataset)}
+
+    info = dict(result.info)
+    doc: dict[str, Any] = {
+        "k": None,
+        "k_curve": [],
+        "pattern_distribution": None,
+    }
+    doc.update(to_jsonable(info))
+    doc.update(
+        {
+            "selected_episodes": selected,
+            "method": method,
+            "budget": budget,
+            "budget_episodes": int(selected.size if budget_episodes is None else budget_episodes),
+            "seed": int(seed),
+            "config": config,
+            "version": __version__,
+            "dataset": dataset,
+            "num_episodes": int(num_episodes),
+            "timings_file": TIMINGS_FILE,
+        }
+    )
+    selection_text = _dumps(doc)
+    timings_text = _dumps({k: float(v) for k, v in (timings or {}).items()})
+
+    tables: dict[str, pa.Table] = {EPISODES_FILE: result.episodes}
+    if result.segments is not None:
+        tables[SEGMENTS_FILE] = result.segments
+    for name, table in result.extra_tables.items():
+        file = f"{name}.parquet"
+        if file in tables or "/" in name or name.startswith("."):
+            raise ConfigError(f"extra table name {name!r} is reserved or not a plain file name")
+        tables[file] = table
+
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=_TMP_PREFIX, dir=out))
+    try:
+        for file, table in tables.items():
+            pq.write_table(table, tmp / file, compression="zstd")
+        (tmp / TIMINGS_FILE).write_text(timings_text, encoding="utf-8")
+        (tmp / SELECTION_FILE).write_text(selection_text, encoding="utf-8")
+        # An old selection.json must not outlive the files it described.
+        final = out / SELECTION_FILE
+        if final.exists():
+            final.unlink()
+        for file in [*tables, TIMINGS_FILE]:
+            os.replace(tmp / file, out / file)
+        os.replace(tmp / SELECTION_FILE, final)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    log.info("wrote %s (%d of %d episodes selected)", final, selected.size, num_episodes)
+    return final
+
+
+def read_selection(out_dir: str | os.PathLike[str]) -> dict[str, Any]:
+    """Load ``selection.json`` from ``out_dir`` (or the file path itself)."""
+    path = Path(out_dir)
+    if path.is_dir():
+        path = path / SELECTION_FILE
+    if not path.is_file():
+        raise ConfigError(f"no selection found at {path}: run `sieve select ... --out DIR` first")
+    data: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
+    return data
