@@ -1,0 +1,373 @@
+"""A weight-free segment encoder from proprioception (SPEC section 2, "other encoders").
+
+For each segment ``[start, end)`` and each configured column (by default
+``observation.state`` and ``action``, whichever the dataset has) the raw feature vector holds
+
+* the values at the segment's first, middle (``(start + end - 1) // 2``) and last frame,
+* the per-dimension mean and standard deviation over the segment's frames,
+
+followed by the segment's duration (seconds, and the log of its frame count), the net
+displacement of the end effector (xyz, its norm, and the path length travelled) when a
+position is known, and the end-effector signal at start/end and its mean when a gripper
+spec is given.
+
+``fit`` streams the dataset once and computes, per dimension, the mean and standard
+deviation of the raw features over all segments (Chan's parallel update, float64); a
+dimension that is constant over the dataset gets standard deviation 1 so it encodes as 0.
+``encode_episode`` returns the standardised features as float32. Nothing is learned besides
+those statistics and no weights are downloaded, so this encoder is the default where no
+video model is available.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import re
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from sieve.encoders.base import SegmentSpan, register_encoder
+from sieve.errors import ConfigError, EncoderError, EpisodeDataError
+from sieve.gripper import GripperSpec, extract_signal, feature_dim_names, parse_gripper_spec
+
+if TYPE_CHECKING:
+    from sieve.lerobot.reader import LeRobotReader
+
+__all__ = ["DEFAULT_COLUMNS", "ProprioEncoder"]
+
+logger = logging.getLogger(__name__)
+
+DEFAULT_COLUMNS = ("observation.state", "action")
+_VERSION = 1
+_STAT_NAMES = ("start", "middle", "end", "mean", "std")
+# Raw features of up to this many bytes are kept from ``fit`` so that ``encode_episode``
+# does not read the episode again.
+_CACHE_MAX_BYTES = 256 * 2**20
+_XYZ_RE = re.compile(r"^(?P<prefix>.*?)[\s_.\-/]?(?P<axis>[xyz])$")
+
+
+class ProprioEncoder:
+    """Segment features from state/action at start/middle/end plus segment statistics.
+
+    Parameters
+    ----------
+    columns:
+        Numeric columns to describe; default: ``observation.state`` and ``action`` where
+        present.
+    gripper:
+        Optional end-effector spec (``--gripper`` syntax) whose start/end/mean value per
+        segment is appended.
+    position:
+        End-effector xyz as a spec such as ``observation.state[0:3]`` (exactly 3 dims);
+        ``"auto"`` (default) looks for three consecutive dimension names ending in x, y, z
+        in the first configured column (e.g. ``hand_x, hand_y, hand_z``); ``None`` disables.
+    """
+
+    name = "proprio"
+
+    def __init__(
+        self,
+        *,
+        columns: Sequence[str] | None = None,
+        gripper: str | None = None,
+        position: str | None = "auto",
+    ) -> None:
+        if columns is not None:
+            if isinstance(columns, str):
+                columns = [c.strip() for c in columns.split(",") if c.strip()]
+            columns = list(columns)
+            if not columns or not all(isinstance(c, str) and c for c in columns):
+                raise ConfigError(
+                    f"columns must be a non-empty list of column names, got {columns!r}"
+                )
+        self.columns = columns
+        self.gripper = None if gripper is None else str(parse_gripper_spec(gripper))
+        if position is not None and position != "auto":
+            position = str(parse_gripper_spec(position))
+        self.position = position
+        self.dim = 0  # set by fit
+        self._cache: dict[int, tuple[tuple[SegmentSpan, ...], np.ndarray]] = {}
+
+    # -- contract ---------------------------------------------------------------------------
+    @property
+    def settings(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "name": self.name,
+            "version": _VERSION,
+            "columns": getattr(self, "columns_", self.columns),
+            "gripper": self.gripper,
+            "position": getattr(self, "position_", self.position),
+        }
+        if hasattr(self, "mean_"):
+            digest = hashlib.sha256(self.mean_.tobytes() + self.scale_.tobytes()).hexdigest()
+            out["dim"] = self.dim
+            out["stats_sha256"] = digest[:16]
+        return out
+
+    def fit(
+        self, reader: LeRobotReader, spans: Mapping[int, Sequence[SegmentSpan]]
+    ) -> ProprioEncoder:
+        """Resolve the columns on ``reader`` and compute the standardisation statistics."""
+        self._resolve(reader)
+        count = 0
+        mean: np.ndarray | None = None
+        m2: np.ndarray | None = None
+        self._cache = {}
+        cached_bytes = 0
+        episodes = [int(e) for e in spans if len(spans[e])]
+        for ep, data in reader.iter_episodes(columns=self._read_columns, episodes=episodes):
+            ep_spans = tuple((int(s), int(e)) for s, e in spans[int(ep)])
+            raw = self._raw_features(data, int(ep), ep_spans, reader.fps)
+            if cached_bytes + raw.nbytes <= _CACHE_MAX_BYTES:
+                self._cache[int(ep)] = (ep_spans, raw)
+                cached_bytes += raw.nbytes
+            n_b = raw.shape[0]
+            mean_b = raw.mean(axis=0)
+            m2_b = ((raw - mean_b) ** 2).sum(axis=0)
+            if mean is None or m2 is None:
+                count, mean, m2 = n_b, mean_b, m2_b
+                continue
+            total = count + n_b
+            delta = mean_b - mean
+            mean = mean + delta * (n_b / total)
+            m2 = m2 + m2_b + delta**2 * (count * n_b / total)
+            count = total
+        if mean is None or m2 is None or count == 0:
+            raise EncoderError(f"proprio encoder: no segments to fit on in {reader.root}")
+        std = np.sqrt(m2 / count)
+        # Constant (to rounding) over the dataset: leave centred at 0 instead of dividing
+        # rounding noise up to unit variance.
+        constant = std <= 1e-9 * np.maximum(1.0, np.abs(mean))
+        self.mean_ = mean
+        self.scale_ = np.where(constant, 1.0, std)
+        self.constant_dims_ = np.flatnonzero(constant)
+        self.n_segments_ = count
+        logger.info(
+            "proprio encoder fitted on %d segments: %d dims (%d constant)",
+            count,
+            self.dim,
+            int(constant.sum()),
+        )
+        return self
+
+    def encode_episode(
+        self, reader: LeRobotReader, episode_index: int, spans: Sequence[SegmentSpan]
+    ) -> np.ndarray:
+        """Standardised features of ``spans`` of one episode: ``(len(spans), dim)`` float32."""
+        if not hasattr(self, "mean_"):
+            raise EncoderError(
+                "proprio encoder is not fitted: call fit(reader, spans) before encode_episode"
+            )
+        ep = int(episode_index)
+        key = tuple((int(s), int(e)) for s, e in spans)
+        if not key:
+            return np.zeros((0, self.dim), np.float32)
+        cached = self._cache.pop(ep, None)
+        if cached is not None and cached[0] == key:
+            raw = cached[1]
+        else:
+            data = reader.read_episode(ep, columns=self._read_columns)
+            raw = self._raw_features(data, ep, key, reader.fps)
+        out = ((raw - self.mean_) / self.scale_).astype(np.float32)
+        if not np.isfinite(out).all():  # pragma: no cover - inputs are checked finite
+            raise EncoderError(f"proprio encoder produced non-finite features for episode {ep}")
+        return out
+
+    @property
+    def feature_names_(self) -> list[str]:
+        """One name per output dimension (after ``fit``), e.g. ``action[3]@end``."""
+        if not hasattr(self, "_names"):
+            raise EncoderError("proprio encoder is not fitted: feature names are set by fit")
+        return list(self._names)
+
+    # -- internals --------------------------------------------------------------------------
+    def _resolve(self, reader: LeRobotReader) -> None:
+        numeric = list(reader.numeric_columns)
+        described = ", ".join(f"{c} {list(reader.features[c].shape)}" for c in numeric)
+        if self.columns is None:
+            columns = [c for c in DEFAULT_COLUMNS if c in numeric]
+            if not columns:
+                raise ConfigError(
+                    f"proprio encoder: {reader.root} has neither observation.state nor action; "
+                    f"numeric columns: {described or '(none)'}. Choose some with columns=[...]"
+                )
+        else:
+            missing = [c for c in self.columns if c not in numeric]
+            if missing:
+                raise ConfigError(
+                    f"proprio encoder: column(s) {', '.join(missing)} not in {reader.root}; "
+                    f"numeric columns: {described or '(none)'}"
+                )
+            columns = list(self.columns)
+        widths = {c: _width(reader.features[c].shape) for c in columns}
+        names: list[str] = []
+        for c in columns:
+            for stat in _STAT_NAMES:
+                names.extend(f"{c}[{i}]@{stat}" for i in range(widths[c]))
+        names += ["duration_s", "log_frames"]
+
+        position: GripperSpec | None = None
+        if self.position == "auto":
+            position = _detect_position(reader, columns[0])
+        elif self.position is not None:
+            position = parse_gripper_spec(self.position)
+            if position.column not in numeric:
+                raise ConfigError(
+                    f"proprio encoder: position column {position.column!r} not in {reader.root};"
+                    f" numeric columns: {described}"
+                )
+        if position is not None:
+            idx = position.resolve(_width(reader.features[position.column].shape))
+            if len(idx) != 3:
+                raise ConfigError(
+                    f"proprio encoder: position {position} must select exactly 3 dimensions "
+                    f"(x, y, z), it selects {len(idx)}"
+                )
+            names += ["ee_dx", "ee_dy", "ee_dz", "ee_displacement", "ee_path_length"]
+        gripper = None if self.gripper is None else parse_gripper_spec(self.gripper)
+        if gripper is not None:
+            if gripper.column not in numeric:
+                raise ConfigError(
+                    f"proprio encoder: gripper column {gripper.column!r} not in {reader.root};"
+                    f" numeric columns: {described}"
+                )
+            gripper.resolve(_width(reader.features[gripper.column].shape))
+            names += ["gripper@start", "gripper@end", "gripper@mean"]
+
+        self.columns_ = columns
+        self.position_ = None if position is None else str(position)
+        self._position = position
+        self._gripper = gripper
+        self._names = names
+        self._read_columns = list(
+            dict.fromkeys(
+                columns
+                + ([position.column] if position else [])
+                + ([gripper.column] if gripper else [])
+            )
+        )
+        self.dim = len(names)
+
+    def _raw_features(
+        self,
+        data: Mapping[str, np.ndarray],
+        ep: int,
+        spans: Sequence[SegmentSpan],
+        fps: float,
+    ) -> np.ndarray:
+        starts = np.fromiter((s for s, _ in spans), np.int64, len(spans))
+        ends = np.fromiter((e for _, e in spans), np.int64, len(spans))
+        length = _episode_length(data, self._read_columns, ep)
+        bad = (starts < 0) | (ends <= starts) | (ends > length)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise EpisodeDataError(
+                f"episode {ep}: segment {i} spans frames [{starts[i]}, {ends[i]}) but the "
+                f"episode has {length} frames; re-run `sieve segment` on this dataset"
+            )
+        lengths = ends - starts
+        middles = (starts + ends - 1) // 2
+        last = ends - 1
+        blocks: list[np.ndarray] = []
+        for c in self.columns_:
+            x = _finite_matrix(data[c], c, ep)
+            mean, std = _span_mean_std(x, starts, ends)
+            blocks += [x[starts], x[middles], x[last], mean, std]
+        duration = lengths / float(fps) if fps and fps > 0 else lengths.astype(np.float64)
+        blocks += [duration[:, None], np.log(lengths.astype(np.float64))[:, None]]
+        if self._position is not None:
+            pm = _finite_matrix(data[self._position.column], self._position.column, ep)
+            xyz = pm[:, self._position.resolve(pm.shape[1], episode_index=ep)]
+            disp = xyz[last] - xyz[starts]
+            steps = np.zeros(len(xyz))
+            steps[1:] = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
+            cum = np.concatenate(([0.0], np.cumsum(steps)))
+            # Path within the segment: steps between consecutive frames start..end-1.
+            path = cum[ends] - cum[starts + 1]
+            blocks += [disp, np.linalg.norm(disp, axis=1)[:, None], path[:, None]]
+        if self._gripper is not None:
+            g = extract_signal(data, self._gripper, episode_index=ep)
+            gcum = np.concatenate(([0.0], np.cumsum(g - g.mean())))
+            gmean = (gcum[ends] - gcum[starts]) / lengths + g.mean()
+            blocks += [g[starts][:, None], g[last][:, None], gmean[:, None]]
+        return np.concatenate(blocks, axis=1)
+
+
+def _width(shape: Sequence[int]) -> int:
+    return int(np.prod(tuple(shape))) if len(tuple(shape)) else 1
+
+
+def _episode_length(data: Mapping[str, np.ndarray], columns: Sequence[str], ep: int) -> int:
+    lengths = {c: int(np.asarray(data[c]).shape[0]) for c in columns if c in data}
+    missing = [c for c in columns if c not in data]
+    if missing:
+        raise EpisodeDataError(f"episode {ep}: column(s) {', '.join(missing)} were not read")
+    if len(set(lengths.values())) > 1:
+        raise EpisodeDataError(f"episode {ep}: columns have different lengths {lengths}")
+    length = next(iter(lengths.values()))
+    if length == 0:
+        raise EpisodeDataError(f"episode {ep} has no frames; remove it before encoding")
+    return length
+
+
+def _finite_matrix(values: np.ndarray, column: str, ep: int) -> np.ndarray:
+    arr = np.asarray(values)
+    if arr.dtype.kind not in "biuf":
+        raise EpisodeDataError(f"episode {ep}: column {column!r} is not numeric ({arr.dtype})")
+    x = arr.reshape(arr.shape[0], -1).astype(np.float64, copy=False)
+    finite = np.isfinite(x).all(axis=1)
+    if not finite.all():
+        frame = int(np.flatnonzero(~finite)[0])
+        raise EpisodeDataError(
+            f"episode {ep}: column {column!r} holds NaN/inf at frame {frame} "
+            f"({int((~finite).sum())} bad frame(s)); clean the data or drop the column"
+        )
+    return x
+
+
+def _span_mean_std(
+    x: np.ndarray, starts: np.ndarray, ends: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-span mean and (population) std of the rows of ``x``, by prefix sums."""
+    centre = x.mean(axis=0)
+    xc = x - centre  # centring keeps the prefix-sum variance accurate
+    zeros = np.zeros((1, x.shape[1]))
+    s1 = np.concatenate((zeros, np.cumsum(xc, axis=0)))
+    s2 = np.concatenate((zeros, np.cumsum(xc * xc, axis=0)))
+    n = (ends - starts)[:, None].astype(np.float64)
+    m = (s1[ends] - s1[starts]) / n
+    var = (s2[ends] - s2[starts]) / n - m * m
+    return m + centre, np.sqrt(np.clip(var, 0.0, None))
+
+
+def _detect_position(reader: LeRobotReader, column: str) -> GripperSpec | None:
+    """Three consecutive dimensions named ``<prefix>x, <prefix>y, <prefix>z`` in ``column``."""
+    info = reader.features[column]
+    names = feature_dim_names(info.names, _width(info.shape))
+    if not names:
+        return None
+    parsed = [_XYZ_RE.match(n.strip().lower()) for n in names]
+    for i in range(len(names) - 2):
+        a, b, c = parsed[i : i + 3]
+        if (
+            a is not None
+            and b is not None
+            and c is not None
+            and (a["axis"], b["axis"], c["axis"]) == ("x", "y", "z")
+            and a["prefix"] == b["prefix"] == c["prefix"]
+        ):
+            logger.info(
+                "proprio encoder: end-effector position %s[%d:%d] (%s)",
+                column,
+                i,
+                i + 3,
+                ", ".join(names[i : i + 3]),
+            )
+            return GripperSpec(column, (i, i + 1, i + 2))
+    return None
+
+
+register_encoder("proprio", ProprioEncoder)
