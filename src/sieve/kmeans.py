@@ -1,0 +1,168 @@
+"""K-means backends for primitive discovery.
+
+* ``"sklearn"`` (default, the paper's): :class:`sklearn.cluster.MiniBatchKMeans`
+  with k-means++ initialisation.
+* ``"faiss"`` (fast option, ``pip install 'sieve-vla[fast]'``): faiss' Lloyd k-means,
+  seeded with :func:`sklearn.cluster.kmeans_plusplus` on a sample of about 32 points
+  per cluster. Plain faiss (random initialisation) clusters noticeably worse; the
+  k-means++ seeding matches sklearn's quality at a fraction of the time (see
+  ``benchmarks/bench_primitives.py``).
+
+Both honour thread limits set with :mod:`threadpoolctl` (faiss: the smallest OpenMP
+limit in force is passed to ``faiss.omp_set_num_threads`` for the call).
+"""
+
+from __future__ import annotations
+
+import logging
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sieve._deps import require
+from sieve.errors import ConfigError
+
+__all__ = ["KMEANS_BACKENDS", "KMeansFit", "assign_labels", "fit_kmeans"]
+
+logger = logging.getLogger(__name__)
+
+KMEANS_BACKENDS = ("sklearn", "faiss")
+
+#: faiss trains on at most this many points per centroid (faiss' own default).
+FAISS_MAX_POINTS_PER_CENTROID = 256
+#: k-means++ seeding for faiss runs on this many points per centroid.
+FAISS_SEED_POINTS_PER_CENTROID = 32
+FAISS_NITER = 25
+
+
+@dataclass(frozen=True)
+class KMeansFit:
+    """A fitted clustering of ``n`` points."""
+
+    labels: np.ndarray  # (n,) int64 nearest centre of every point
+    centers: np.ndarray  # (k, d) float32
+    inertia: float  # sum of squared distances of every point to its centre
+    backend: str
+
+    @property
+    def n_distinct(self) -> int:
+        """How many clusters received at least one point."""
+        return int(np.unique(self.labels).shape[0])
+
+
+def _check(x: np.ndarray, k: int, backend: str, batch_size: int) -> np.ndarray:
+    if backend not in KMEANS_BACKENDS:
+        raise ConfigError(f"kmeans must be one of {KMEANS_BACKENDS}, got {backend!r}")
+    if not isinstance(k, int | np.integer) or k < 1:
+        raise ConfigError(f"k must be a positive integer, got {k!r}")
+    if batch_size < 1:
+        raise ConfigError(f"batch_size must be >= 1, got {batch_size}")
+    x = np.asarray(x)
+    if x.ndim != 2 or x.shape[0] == 0 or x.shape[1] == 0:
+        raise ConfigError(f"k-means needs a non-empty (n, d) array, got shape {x.shape}")
+    if k > x.shape[0]:
+        raise ConfigError(
+            f"k={k} is larger than the number of points ({x.shape[0]}): choose k <= {x.shape[0]}"
+        )
+    return np.ascontiguousarray(x, dtype=np.float32)
+
+
+def _openmp_limit() -> int | None:
+    """The smallest OpenMP thread limit threadpoolctl sees, or None when it sees none."""
+    from threadpoolctl import threadpool_info
+
+    limits = [int(i["num_threads"]) for i in threadpool_info() if i.get("user_api") == "openmp"]
+    return min(limits) if limits else None
+
+
+@contextmanager
+def _faiss_threads(faiss: Any) -> Iterator[None]:
+    limit = _openmp_limit()
+    before = int(faiss.omp_get_max_threads())
+    if limit is not None and limit < before:
+        faiss.omp_set_num_threads(limit)
+    try:
+        yield
+    finally:
+        faiss.omp_set_num_threads(before)
+
+
+def _fit_sklearn(x: np.ndarray, k: int, *, seed: int, batch_size: int) -> KMeansFit:
+    from sklearn.cluster import MiniBatchKMeans
+    from sklearn.exceptions import ConvergenceWarning
+
+    model = MiniBatchKMeans(n_clusters=k, batch_size=batch_size, random_state=seed, n_init="auto")
+    with warnings.catch_warnings():
+        # sklearn warns about fewer distinct clusters than k; the caller reports that
+        # itself (DegenerateClusteringWarning), once, with the context it has.
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        warnings.simplefilter("ignore", RuntimeWarning)
+        model.fit(x)
+    labels = np.asarray(model.labels_, dtype=np.int64)
+    return KMeansFit(
+        labels=labels,
+        centers=np.asarray(model.cluster_centers_, dtype=np.float32),
+        inertia=float(model.inertia_),
+        backend="sklearn",
+    )
+
+
+def _fit_faiss(x: np.ndarray, k: int, *, seed: int) -> KMeansFit:
+    faiss = require("faiss", extra="fast", purpose="--kmeans faiss")
+    from sklearn.cluster import kmeans_plusplus
+
+    rng = np.random.default_rng(seed)
+    n, d = x.shape
+    n_seed = min(n, max(k, FAISS_SEED_POINTS_PER_CENTROID * k))
+    seed_idx = np.sort(rng.choice(n, size=n_seed, replace=False)) if n_seed < n else None
+    seed_points = x if seed_idx is None else x[seed_idx]
+    init, _ = kmeans_plusplus(seed_points, k, random_state=int(rng.integers(2**31 - 1)))
+    with _faiss_threads(faiss):
+        km = faiss.Kmeans(
+            d,
+            k,
+            niter=FAISS_NITER,
+            seed=int(rng.integers(2**31 - 1)),
+            max_points_per_centroid=FAISS_MAX_POINTS_PER_CENTROID,
+            min_points_per_centroid=1,  # small samples are fine; silences faiss warnings
+            verbose=False,
+        )
+        km.train(x, init_centroids=np.ascontiguousarray(init, dtype=np.float32))
+        dist, idx = km.index.search(x, 1)
+    return KMeansFit(
+        labels=idx[:, 0].astype(np.int64),
+        centers=np.asarray(km.centroids, dtype=np.float32),
+        inertia=float(dist[:, 0].astype(np.float64).sum()),
+        backend="faiss",
+    )
+
+
+def fit_kmeans(
+    x: np.ndarray, k: int, *, backend: str = "sklearn", seed: int = 0, batch_size: int = 4096
+) -> KMeansFit:
+    """Cluster the rows of ``x`` into ``k`` clusters; same inputs and seed, same labels.
+
+    ``batch_size`` is MiniBatchKMeans' mini-batch (ignored by faiss).
+    """
+    x = _check(x, k, backend, batch_size)
+    k = int(k)
+    logger.debug("k-means (%s): %d points x %d dims, k=%d", backend, *x.shape, k)
+    if backend == "sklearn":
+        return _fit_sklearn(x, k, seed=seed, batch_size=batch_size)
+    return _fit_faiss(x, k, seed=seed)
+
+
+def assign_labels(x: np.ndarray, centers: np.ndarray, *, chunk: int = 65536) -> np.ndarray:
+    """Nearest centre (squared Euclidean) of every row of ``x``, in chunks, (n,) int64."""
+    x = np.asarray(x, dtype=np.float32)
+    c = np.asarray(centers, dtype=np.float32)
+    c_sq = np.einsum("kd,kd->k", c, c)
+    out = np.empty(x.shape[0], dtype=np.int64)
+    for start in range(0, x.shape[0], chunk):
+        block = x[start : start + chunk]
+        out[start : start + chunk] = np.argmin(c_sq[None, :] - 2.0 * (block @ c.T), axis=1)
+    return out
