@@ -21,6 +21,7 @@ reuses everything.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -31,10 +32,10 @@ import numpy as np
 import pyarrow as pa
 
 from sieve.encoders.base import SegmentEncoder, SegmentSpan
+from sieve.encoders.store import EmbeddingStore
 from sieve.errors import ConfigError, DatasetError, EncoderError, EpisodeDataError, VideoError
 
 if TYPE_CHECKING:
-    from sieve.encoders.store import EmbeddingStore
     from sieve.features import SegmentFeatures
     from sieve.lerobot.reader import LeRobotReader
 
@@ -80,6 +81,7 @@ class EmbedResult:
     """What :func:`run_embedding` did."""
 
     features: SegmentFeatures
+    store: EmbeddingStore | None = None
     skipped: dict[int, str] = field(default_factory=dict)  # episode -> reason
     reused_episodes: int = 0  # found complete in the store
     computed_episodes: int = 0  # embedded in this run
@@ -131,14 +133,16 @@ def embed_segments(
     encoder: SegmentEncoder,
     *,
     progress: ProgressFactory | None = None,
-    store: EmbeddingStore | None = None,
+    store: EmbeddingStore | str | os.PathLike[str] | None = None,
     skip_bad: bool = False,
 ) -> SegmentFeatures:
     """Encode every segment of ``segments`` with ``encoder``: fit it, then encode.
 
-    Returns :class:`~sieve.features.SegmentFeatures` in (episode, segment) order. With
-    ``skip_bad``, episodes whose data cannot be read are left out (and logged) instead of
-    stopping the run; use :func:`run_embedding` to get the list.
+    Returns :class:`~sieve.features.SegmentFeatures` in (episode, segment) order.
+    ``store``: an :class:`~sieve.encoders.store.EmbeddingStore`, or a run directory in which
+    to open (or reuse) the store for this dataset/encoder/segmentation. With ``skip_bad``,
+    episodes whose data cannot be read are left out (and logged) instead of stopping the
+    run; use :func:`run_embedding` to get the list.
     """
     return run_embedding(
         reader, segments, encoder, progress=progress, store=store, skip_bad=skip_bad
@@ -151,17 +155,19 @@ def run_embedding(
     encoder: SegmentEncoder,
     *,
     progress: ProgressFactory | None = None,
-    store: EmbeddingStore | None = None,
+    store: EmbeddingStore | str | os.PathLike[str] | None = None,
     skip_bad: bool = False,
     engine: Any = None,
     shard_episodes: int = 64,
+    force: bool = False,
 ) -> EmbedResult:
     """Like :func:`embed_segments`, returning an :class:`EmbedResult`.
 
     ``engine``: ``None`` or ``"local"`` for the in-process loop, or an object with a
     ``run(reader, spans, todo, encoder, sink, progress=..., skip_bad=...)`` method such as
     :class:`sieve.encoders.ray_engine.RayEngine`. ``shard_episodes``: how many finished
-    episodes make one store shard (the unit of work an interruption can lose).
+    episodes make one store shard (the unit of work an interruption can lose). ``force``:
+    with ``store`` given as a run directory, discard what it holds and recompute.
     """
     if shard_episodes < 1:
         raise ConfigError(f"shard_episodes must be >= 1, got {shard_episodes!r}")
@@ -175,6 +181,16 @@ def run_embedding(
         )
 
     encoder.fit(reader, spans)
+    if store is not None and not isinstance(store, EmbeddingStore):
+        # Opened after fit: the key includes settings that fit resolves (camera, precision).
+        store = EmbeddingStore.open(
+            store,
+            dataset_fingerprint=reader.fingerprint(),
+            encoder_name=encoder.name,
+            encoder_settings=encoder.settings,
+            spans=spans,
+            force=force,
+        )
     done: set[int] = store.done_episodes() if store is not None else set()
     todo = [ep for ep in spans if ep not in done]
     reused = len(spans) - len(todo)
@@ -208,6 +224,7 @@ def run_embedding(
         )
     return EmbedResult(
         features=features,
+        store=store,
         skipped=skipped,
         reused_episodes=reused,
         computed_episodes=sink.episodes_added,
@@ -400,7 +417,9 @@ def _run_local_clips(
         encode_bar.close()
 
 
-def encode_clip_batches(encoder: ClipEncoder, clips: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+def encode_clip_batches(
+    encoder: ClipEncoder, clips: dict[int, np.ndarray]
+) -> dict[int, np.ndarray]:
     """Encode the clips of several episodes in batches of ``encoder.batch_size``."""
     if not clips:
         return {}

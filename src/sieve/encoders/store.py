@@ -1,0 +1,261 @@
+"""An embedding store in the run directory: parquet shards, resumable, reusable.
+
+Layout under ``RUN_DIR/embeddings/<key>/``::
+
+    key.json                  what the key hashes: dataset fingerprint, encoder name and
+                              settings, segmentation hash (for people and for checks)
+    shard-000000-<id>.parquet one batch of finished episodes
+
+A shard has one row per segment: ``episode_index`` int64, ``segment_index`` int64,
+``feature`` list<float32>, ``error`` string (null). An episode that was skipped as
+unreadable is one row with ``segment_index = -1``, a null feature and the reason in
+``error``. Shards are written to a temporary name and renamed, so a shard is either whole
+or absent, and every episode lives in exactly one shard: an interrupted run loses at most
+the episodes of the shard being written and never stores one twice.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import shutil
+import uuid
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from sieve.encoders.base import SegmentSpan
+from sieve.errors import EncoderError, FeaturesError
+
+if TYPE_CHECKING:
+    from sieve.features import SegmentFeatures
+
+__all__ = ["EmbeddingStore", "segmentation_hash", "store_key"]
+
+logger = logging.getLogger(__name__)
+
+STORE_DIRNAME = "embeddings"
+KEY_FILENAME = "key.json"
+SHARD_PREFIX = "shard-"
+SHARD_SUFFIX = ".parquet"
+TMP_SUFFIX = ".tmp"
+
+_SCHEMA = pa.schema(
+    [
+        ("episode_index", pa.int64()),
+        ("segment_index", pa.int64()),
+        ("feature", pa.list_(pa.float32())),
+        ("error", pa.string()),
+    ]
+)
+
+
+def segmentation_hash(spans: Mapping[int, Sequence[SegmentSpan]]) -> str:
+    """A stable hash of ``{episode: [(start, end), ...]}`` (changes when segments change)."""
+    h = hashlib.sha256()
+    for ep in sorted(spans):
+        arr = np.asarray(spans[ep], dtype=np.int64).reshape(-1, 2)
+        h.update(np.int64(ep).tobytes())
+        h.update(np.int64(len(arr)).tobytes())
+        h.update(arr.tobytes())
+    return h.hexdigest()[:16]
+
+
+def store_key(
+    *,
+    dataset_fingerprint: str,
+    encoder_name: str,
+    encoder_settings: Mapping[str, Any],
+    segmentation: str,
+) -> tuple[str, dict[str, Any]]:
+    """The directory name of a store and the JSON record it hashes."""
+    record = {
+        "dataset_fingerprint": dataset_fingerprint,
+        "encoder": encoder_name,
+        "settings": dict(encoder_settings),
+        "segmentation": segmentation,
+    }
+    try:
+        blob = json.dumps(record, sort_keys=True, default=str)
+    except (TypeError, ValueError) as exc:  # pragma: no cover - default=str catches most
+        raise EncoderError(f"encoder {encoder_name!r} settings are not JSON-able: {exc}") from exc
+    return f"{encoder_name}-{hashlib.sha256(blob.encode()).hexdigest()[:16]}", record
+
+
+class EmbeddingStore:
+    """Finished episodes of one (dataset, encoder, settings, segmentation) combination.
+
+    Use :meth:`open` to get the store for a run directory. ``done_episodes`` says what is
+    already there, ``write_shard`` adds a batch atomically, ``iter_chunks`` streams the
+    features for reductions that do not hold everything in memory.
+    """
+
+    def __init__(self, path: Path, record: Mapping[str, Any]) -> None:
+        self.path = Path(path)
+        self.record = dict(record)
+        self._done: set[int] | None = None
+
+    @classmethod
+    def open(
+        cls,
+        run_dir: str | os.PathLike[str],
+        *,
+        dataset_fingerprint: str,
+        encoder_name: str,
+        encoder_settings: Mapping[str, Any],
+        spans: Mapping[int, Sequence[SegmentSpan]],
+        force: bool = False,
+    ) -> EmbeddingStore:
+        """The store for these inputs under ``run_dir/embeddings``; ``force`` empties it."""
+        key, record = store_key(
+            dataset_fingerprint=dataset_fingerprint,
+            encoder_name=encoder_name,
+            encoder_settings=encoder_settings,
+            segmentation=segmentation_hash(spans),
+        )
+        path = Path(run_dir) / STORE_DIRNAME / key
+        if force and path.exists():
+            logger.info("--force: removing the embedding store %s", path)
+            shutil.rmtree(path)
+        path.mkdir(parents=True, exist_ok=True)
+        key_file = path / KEY_FILENAME
+        if key_file.exists():
+            stored = json.loads(key_file.read_text())
+            if stored != json.loads(json.dumps(record, default=str)):
+                raise EncoderError(
+                    f"embedding store {path} was written for different inputs"
+                    f" ({stored} vs {record}); pass --force to recompute"
+                )
+        else:
+            _atomic_write_text(key_file, json.dumps(record, indent=2, sort_keys=True, default=str))
+        for leftover in path.glob(f"*{TMP_SUFFIX}"):
+            leftover.unlink()  # a shard whose write was interrupted
+        return cls(path, record)
+
+    # -- what is there ---------------------------------------------------------------
+    def shard_paths(self) -> list[Path]:
+        return sorted(self.path.glob(f"{SHARD_PREFIX}*{SHARD_SUFFIX}"))
+
+    def done_episodes(self) -> set[int]:
+        """Episodes already embedded or recorded as skipped."""
+        if self._done is None:
+            done: set[int] = set()
+            for p in self.shard_paths():
+                eps = pq.read_table(p, columns=["episode_index"]).column(0).to_numpy()
+                done.update(np.unique(eps).tolist())
+            self._done = done
+        return set(self._done)
+
+    def skipped(self) -> dict[int, str]:
+        """``{episode: reason}`` for episodes recorded as unreadable."""
+        out: dict[int, str] = {}
+        for p in self.shard_paths():
+            t = pq.read_table(p, columns=["episode_index", "segment_index", "error"])
+            mask = np.asarray(t.column("segment_index").to_numpy()) < 0
+            if mask.any():
+                eps = t.column("episode_index").to_numpy()[mask]
+                errs = np.asarray(t.column("error").to_pylist(), dtype=object)[mask]
+                out.update({int(e): str(r) for e, r in zip(eps, errs, strict=True)})
+        return out
+
+    # -- writing ---------------------------------------------------------------------
+    def write_shard(self, values: Mapping[int, np.ndarray], skipped: Mapping[int, str]) -> Path:
+        """Write finished episodes (``{episode: (n_segments, dim)}``) and skipped ones."""
+        done = self.done_episodes()
+        again = sorted((set(values) | set(skipped)) & done)
+        if again:
+            raise EncoderError(
+                f"internal error: episodes {again[:10]} are already in the store {self.path}"
+            )
+        ep_parts, seg_parts, feats, errors = [], [], [], []
+        for ep in sorted(values):
+            v = np.asarray(values[ep], dtype=np.float32)
+            ep_parts.append(np.full(len(v), ep, dtype=np.int64))
+            seg_parts.append(np.arange(len(v), dtype=np.int64))
+            feats.extend(list(v))
+            errors.extend([None] * len(v))
+        for ep in sorted(skipped):
+            ep_parts.append(np.array([ep], dtype=np.int64))
+            seg_parts.append(np.array([-1], dtype=np.int64))
+            feats.append(None)
+            errors.append(skipped[ep])
+        table = pa.table(
+            {
+                "episode_index": np.concatenate(ep_parts),
+                "segment_index": np.concatenate(seg_parts),
+                "feature": pa.array(feats, type=pa.list_(pa.float32())),
+                "error": pa.array(errors, type=pa.string()),
+            },
+            schema=_SCHEMA,
+        )
+        seq = len(self.shard_paths())
+        final = self.path / f"{SHARD_PREFIX}{seq:06d}-{uuid.uuid4().hex[:8]}{SHARD_SUFFIX}"
+        tmp = final.with_name(final.name + TMP_SUFFIX)
+        pq.write_table(table, tmp)
+        os.replace(tmp, final)
+        self._done = done | set(values) | set(skipped)
+        logger.debug("wrote %s (%d episodes, %d skipped)", final.name, len(values), len(skipped))
+        return final
+
+    # -- reading ---------------------------------------------------------------------
+    def iter_chunks(
+        self, *, episodes: set[int] | None = None
+    ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Yield ``(episode_index, segment_index, values)`` one shard at a time.
+
+        Skipped-episode rows are left out; ``episodes`` restricts to those episodes. Each
+        chunk is one shard, so memory stays bounded by the shard size (e.g. for
+        ``reduce_dimensions(incremental=True)``).
+        """
+        for p in self.shard_paths():
+            t = pq.read_table(p)
+            seg = np.asarray(t.column("segment_index").to_numpy(), dtype=np.int64)
+            ep = np.asarray(t.column("episode_index").to_numpy(), dtype=np.int64)
+            keep = seg >= 0
+            if episodes is not None:
+                keep &= np.isin(ep, np.fromiter(episodes, dtype=np.int64))
+            if not keep.any():
+                continue
+            idx = np.flatnonzero(keep)
+            feat = t.column("feature").take(pa.array(idx)).combine_chunks()
+            dim = len(feat[0]) if len(feat) else 0
+            flat = np.asarray(feat.flatten().to_numpy(zero_copy_only=False), dtype=np.float32)
+            if dim == 0 or flat.size != len(idx) * dim:
+                raise FeaturesError(f"store shard {p} holds ragged feature rows; pass --force")
+            yield ep[idx], seg[idx], flat.reshape(len(idx), dim)
+
+    def to_features(self, spans: Mapping[int, Sequence[SegmentSpan]]) -> SegmentFeatures:
+        """All stored features for the episodes of ``spans``, in (episode, segment) order."""
+        from sieve.features import SegmentFeatures
+
+        chunks = list(self.iter_chunks(episodes=set(spans)))
+        if not chunks:
+            raise EncoderError(
+                f"no episode could be embedded (store {self.path} holds only skipped episodes)"
+            )
+        ep = np.concatenate([c[0] for c in chunks])
+        seg = np.concatenate([c[1] for c in chunks])
+        values = np.concatenate([c[2] for c in chunks], axis=0)
+        order = np.lexsort((seg, ep))
+        ep, seg, values = ep[order], seg[order], values[order]
+        skipped = self.skipped()
+        expected = sum(len(spans[e]) for e in spans if e not in skipped)
+        if len(ep) != expected:
+            missing = sorted(set(spans) - set(np.unique(ep).tolist()) - set(skipped))
+            raise EncoderError(
+                f"embedding store {self.path} holds {len(ep)} segments, expected {expected}"
+                f" (missing episodes {missing[:10]}); rerun to finish or pass --force"
+            )
+        return SegmentFeatures(episode_index=ep, segment_index=seg, values=values)
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + TMP_SUFFIX)
+    tmp.write_text(text)
+    os.replace(tmp, path)
