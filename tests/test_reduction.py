@@ -1,0 +1,122 @@
+"""PCA: centred, not whitened, exact against numpy's SVD; incremental close to exact."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+
+import sieve.reduction as reduction
+from sieve.errors import ConfigError, FeaturesError
+from sieve.reduction import reduce_dimensions
+
+
+def _features(n: int, d: int, seed: int = 0) -> np.ndarray:
+    """Anisotropic data with a clear spectrum gap and an offset (so centring matters)."""
+    rng = np.random.default_rng(seed)
+    scales = np.geomspace(20.0, 0.5, d)
+    basis, _ = np.linalg.qr(rng.normal(size=(d, d)))
+    x = (rng.normal(size=(n, d)) * scales) @ basis.T + 7.0
+    return x.astype(np.float32)
+
+
+def _reference(x: np.ndarray, c: int) -> tuple[np.ndarray, np.ndarray]:
+    xc = x.astype(np.float64) - x.astype(np.float64).mean(axis=0)
+    _, s, vt = np.linalg.svd(xc, full_matrices=False)
+    return xc @ vt[:c].T, (s**2 / (s**2).sum())[:c]
+
+
+def _match_signs(z: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    signs = np.sign(np.sum(z * ref, axis=0))
+    return z * signs
+
+
+@pytest.mark.parametrize("method", ["covariance", "svd"])
+def test_exact_pca_matches_numpy_svd(method, monkeypatch):
+    x = _features(500, 24)
+    if method == "svd":
+        monkeypatch.setattr(reduction, "COVARIANCE_MAX_FEATURES", 8)
+    res = reduce_dimensions(x, n_components=10, batch_size=64)  # several chunks
+    assert res.method == method
+    assert res.z.dtype == np.float32
+    assert res.z.shape == (500, 10)
+    ref_z, ref_ratio = _reference(x, 10)
+    np.testing.assert_allclose(_match_signs(res.z, ref_z), ref_z, atol=2e-3, rtol=1e-4)
+    np.testing.assert_allclose(res.explained_variance_ratio, ref_ratio, rtol=1e-6)
+    # centred: every component has mean 0; not whitened: variances are the eigenvalues
+    np.testing.assert_allclose(res.z.mean(axis=0), 0.0, atol=1e-3)
+    var = res.z.astype(np.float64).var(axis=0)
+    np.testing.assert_allclose(var, ref_z.var(axis=0), rtol=1e-4)
+    assert var[0] > 10 * var[-1]  # whitening would make them all equal
+
+
+def test_full_rank_rotation_keeps_distances():
+    x = _features(300, 16)
+    res = reduce_dimensions(x, n_components=256)
+    assert res.z.shape == (300, 16)
+    assert res.explained_variance_ratio.sum() == pytest.approx(1.0)
+    d_x = np.linalg.norm(x[:50, None, :].astype(np.float64) - x[None, :50, :], axis=-1)
+    d_z = np.linalg.norm(res.z[:50, None, :].astype(np.float64) - res.z[None, :50, :], axis=-1)
+    np.testing.assert_allclose(d_z, d_x, rtol=1e-4, atol=1e-3)
+
+
+def test_fewer_samples_than_components_is_logged(caplog):
+    x = _features(5, 40)
+    with caplog.at_level(logging.INFO, logger="sieve.reduction"):
+        res = reduce_dimensions(x, n_components=256)
+    assert res.z.shape == (5, 5)
+    assert "PCA keeps 5 components, fewer than the 256 asked for" in caplog.text
+
+
+def test_incremental_is_close_to_exact():
+    x = _features(3000, 32, seed=1)
+    exact = reduce_dimensions(x, n_components=8)
+    inc = reduce_dimensions(x, n_components=8, incremental=True, batch_size=500)
+    assert inc.method == "incremental"
+    np.testing.assert_allclose(
+        inc.explained_variance_ratio, exact.explained_variance_ratio, rtol=1e-2
+    )
+    z_inc = _match_signs(inc.z, exact.z)
+    rel = np.linalg.norm(z_inc - exact.z, axis=0) / np.linalg.norm(exact.z, axis=0)
+    assert rel[:4].max() < 1e-2  # leading axes (wide eigen-gaps) agree closely
+    assert rel.max() < 0.2
+
+
+def test_incremental_folds_a_short_last_batch():
+    x = _features(1030, 12)  # last batch of 30 rows < 10 components
+    res = reduce_dimensions(x, n_components=10, incremental=True, batch_size=250)
+    assert res.z.shape == (1030, 10)
+    assert np.all(np.isfinite(res.z))
+
+
+def test_memory_mapped_input(tmp_path):
+    x = _features(400, 20)
+    path = tmp_path / "feats.npy"
+    np.save(path, x)
+    mm = np.load(path, mmap_mode="r")
+    a = reduce_dimensions(mm, n_components=6, batch_size=100)
+    b = reduce_dimensions(x, n_components=6)
+    np.testing.assert_array_equal(a.z, b.z)
+
+
+def test_deterministic():
+    x = _features(200, 10)
+    a = reduce_dimensions(x, n_components=4)
+    b = reduce_dimensions(x, n_components=4)
+    np.testing.assert_array_equal(a.z, b.z)
+
+
+def test_bad_input():
+    x = _features(20, 4)
+    x[13, 2] = np.nan
+    with pytest.raises(FeaturesError, match="row 13 contains NaN or inf"):
+        reduce_dimensions(x)
+    with pytest.raises(FeaturesError, match="2-D"):
+        reduce_dimensions(np.zeros(5, np.float32))
+    with pytest.raises(FeaturesError, match="empty"):
+        reduce_dimensions(np.zeros((0, 4), np.float32))
+    with pytest.raises(ConfigError, match="n_components must be a positive integer, got 0"):
+        reduce_dimensions(_features(20, 4), n_components=0)
+    with pytest.raises(ConfigError, match="batch_size must be >= 1"):
+        reduce_dimensions(_features(20, 4), batch_size=0)
