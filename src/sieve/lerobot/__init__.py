@@ -1,1 +1,22 @@
-"""Reading and writing LeRobot datasets (v2.0, v2.1, v3.0) with pyarrow and PyAV."""
+"""Reading and writing LeRobot datasets (v2.0, v2.1, v3.0) with pyarrow and PyAV.
+
+- :func:`open_dataset` / :class:`LeRobotReader`: read any of the three versions, episode by
+  episode, and decode video frames at episode-relative indices.
+- :class:`LeRobotV3Writer`: write a v3.0 dataset (atomically).
+- :func:`export_subset`: a new v3.0 dataset holding only selected episodes, copying video
+  packets instead of re-encoding where possible.
+"""
+
+from __future__ import annotations
+
+from sieve.lerobot.reader import EpisodeInfo, FeatureInfo, LeRobotReader, VideoRef, open_dataset
+from sieve.lerobot.writer import LeRobotV3Writer
+
+__all__ = [
+    "EpisodeInfo",
+    "FeatureInfo",
+    "LeRobotReader",
+    "LeRobotV3Writer",
+    "VideoRef",
+    "open_dataset",
+]

@@ -204,7 +204,6 @@ def decode_at_timestamps(
         stream = container.streams.video[0]
         return np.zeros((0, stream.height, stream.width, 3), dtype=np.uint8)
     stream = container.streams.video[0]
-    stream.thread_type = "AUTO"
     tol = 0.5 / fps
     order = np.argsort(timestamps, kind="stable")
     pos = 0
