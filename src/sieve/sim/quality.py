@@ -223,15 +223,17 @@ def parse_mix(text: str) -> dict[str, float]:
 
 
 def assign_labels(mix: QualityMix, n: int, rng: np.random.Generator) -> list[str]:
-    """Exact-count labels for ``n`` episodes in random order; a near-duplicate never comes
-    first, so every near-duplicate has an earlier episode to copy."""
+    """Exact-count labels for ``n`` episodes in random order, arranged so that a clean
+    episode (if the mix has any) comes before the first near-duplicate, which copies it."""
     labels = [k for k, c in mix.counts(n).items() for _ in range(c)]
     order = rng.permutation(len(labels))
     out = [labels[i] for i in order]
-    if out and out[0] == "near-duplicate":
-        j = next((i for i, x in enumerate(out) if x != "near-duplicate"), None)
-        if j is not None:
-            out[0], out[j] = out[j], out[0]
+    if "near-duplicate" in out:
+        # near-duplicates copy a clean episode where the mix has one (else any other label)
+        want = "clean" if "clean" in out else next(x for x in out if x != "near-duplicate")
+        first_dup, first_src = out.index("near-duplicate"), out.index(want)
+        if first_src > first_dup:
+            out.insert(first_dup, out.pop(first_src))
     return out
 
 
