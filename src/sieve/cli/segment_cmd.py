@@ -1,9 +1,158 @@
-"""`sieve segment` (not built yet: the owner of this subcommand replaces this module)."""
+"""`sieve segment DATASET --out DIR`: cut every episode at grasp/release flips.
+
+Writes ``DIR/segments.parquet`` (episode_index, segment_index, start_frame, end_frame
+exclusive, gripper_state) atomically and prints a short summary: the gripper signal and
+threshold used, and how many segments the episodes got.
+"""
 
 from __future__ import annotations
 
 import argparse
+import itertools
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sieve.errors import ConfigError
+
+__all__ = ["register", "run"]
+
+SEGMENTS_FILE = "segments.parquet"
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    sub.add_parser("segment", help="(not built yet)")
+    p = sub.add_parser(
+        "segment",
+        help="split episodes at gripper open/close flips; write segments.parquet",
+        description=(
+            "Split every episode of a LeRobot dataset at end-effector (gripper) state flips. "
+            "A flip is a boundary only if the new state holds for --min-hold frames."
+        ),
+    )
+    p.add_argument(
+        "dataset",
+        nargs="?",
+        type=Path,
+        default=None,
+        help="LeRobot dataset directory (v2.0/v2.1/v3.0); default: the embedded demo dataset",
+    )
+    p.add_argument("--out", required=True, type=Path, help="output directory")
+    p.add_argument(
+        "--gripper",
+        default=None,
+        metavar="SPEC",
+        help="end-effector signal, e.g. 'action[-1]', 'observation.state[7]', "
+        "'observation.state[7:13,29:35]' (dims averaged); default: detected from feature names",
+    )
+    p.add_argument(
+        "--gripper-threshold",
+        type=float,
+        default=None,
+        metavar="X",
+        help="values above X are closed; default: midpoint of the signal's range over the dataset",
+    )
+    p.add_argument(
+        "--gripper-invert",
+        action="store_true",
+        help="values below the threshold are closed (signals where larger means open)",
+    )
+    p.add_argument(
+        "--min-hold",
+        type=int,
+        default=5,
+        metavar="N",
+        help="a flip counts only if the new state holds for N consecutive frames (default 5)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def _dataset_path(arg: Path | None) -> Path:
+    if arg is not None:
+        return arg
+    try:
+        from sieve.datasets import default_dataset_path
+    except ImportError as exc:
+        raise ConfigError(
+            "no DATASET given and the embedded demo dataset is not available; "
+            "pass a LeRobot dataset directory"
+        ) from exc
+    return Path(default_dataset_path())
+
+
+def _histogram(counts: np.ndarray, width: int = 40) -> list[str]:
+    values, freq = np.unique(counts, return_counts=True)
+    if len(values) > 12:
+        edges = np.unique(np.linspace(counts.min(), counts.max() + 1, 11).astype(np.int64))
+        freq, _ = np.histogram(counts, bins=edges)
+        labels = [
+            f"{lo}" if hi - lo == 1 else f"{lo}-{hi - 1}"
+            for lo, hi in itertools.pairwise(edges)
+        ]
+    else:
+        labels = [str(v) for v in values]
+    top = max(int(freq.max()), 1)
+    pad = max(len(s) for s in labels)
+    return [
+        f"  {label:>{pad}} | {int(f):>6} {'#' * max(1 if f else 0, round(width * f / top))}"
+        for label, f in zip(labels, freq, strict=True)
+    ]
+
+
+def run(args: argparse.Namespace) -> int:
+    from sieve.lerobot.reader import open_dataset
+    from sieve.segmentation import (
+        SegmentationConfig,
+        segment_dataset,
+        segmentation_info,
+        write_segments,
+    )
+
+    config = SegmentationConfig(
+        gripper=args.gripper,
+        threshold=args.gripper_threshold,
+        invert=args.gripper_invert,
+        min_hold=args.min_hold,
+    )
+    reader = open_dataset(_dataset_path(args.dataset))
+    progress: Any = None
+    if not args.no_progress:
+        from functools import partial
+
+        from tqdm import tqdm
+
+        progress = partial(tqdm, file=sys.stderr, leave=False, dynamic_ncols=True)
+    table = segment_dataset(reader, config, progress=progress)
+    out = write_segments(table, Path(args.out) / SEGMENTS_FILE)
+
+    info = segmentation_info(table)
+    ep = table.column("episode_index").to_numpy()
+    _, counts = np.unique(ep, return_counts=True)
+    closed_side = "below" if config.invert else "above"
+    if info.get("threshold_source") == "midpoint":
+        lo, hi = info["signal_range"]
+        how = f"midpoint of the signal range [{lo:.6g}, {hi:.6g}]"
+    else:
+        how = "given"
+    lines = [
+        f"dataset:   {reader.root} ({reader.version}, {reader.num_episodes} episodes, "
+        f"{reader.num_frames} frames, {reader.fps:g} fps)",
+        f"gripper:   {info['reason']}",
+        f"threshold: {info['threshold']:.6g} ({how}); closed = {closed_side} it",
+        f"min hold:  {config.min_hold} frames",
+        f"segments:  {table.num_rows} over {len(counts)} episodes "
+        f"({table.num_rows / max(len(counts), 1):.2f} per episode, "
+        f"min {int(counts.min())}, max {int(counts.max())})",
+        "segments per episode | episodes:",
+        *_histogram(counts),
+    ]
+    if int(counts.max()) == 1:
+        lines.append(
+            "warning:   no episode was split; check --gripper / --gripper-threshold "
+            "(`sieve inspect` lists the columns)"
+        )
+    lines.append(f"wrote {out}")
+    print("\n".join(lines))
+    return 0

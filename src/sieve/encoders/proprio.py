@@ -171,7 +171,7 @@ class ProprioEncoder:
         else:
             data = reader.read_episode(ep, columns=self._read_columns)
             raw = self._raw_features(data, ep, key, reader.fps)
-        out = ((raw - self.mean_) / self.scale_).astype(np.float32)
+        out: np.ndarray = ((raw - self.mean_) / self.scale_).astype(np.float32)
         if not np.isfinite(out).all():  # pragma: no cover - inputs are checked finite
             raise EncoderError(f"proprio encoder produced non-finite features for episode {ep}")
         return out
@@ -331,16 +331,22 @@ def _finite_matrix(values: np.ndarray, column: str, ep: int) -> np.ndarray:
 def _span_mean_std(
     x: np.ndarray, starts: np.ndarray, ends: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Per-span mean and (population) std of the rows of ``x``, by prefix sums."""
-    centre = x.mean(axis=0)
-    xc = x - centre  # centring keeps the prefix-sum variance accurate
-    zeros = np.zeros((1, x.shape[1]))
-    s1 = np.concatenate((zeros, np.cumsum(xc, axis=0)))
-    s2 = np.concatenate((zeros, np.cumsum(xc * xc, axis=0)))
-    n = (ends - starts)[:, None].astype(np.float64)
-    m = (s1[ends] - s1[starts]) / n
-    var = (s2[ends] - s2[starts]) / n - m * m
-    return m + centre, np.sqrt(np.clip(var, 0.0, None))
+    """Per-span mean and (population) std of the rows of ``x``, two-pass and vectorised.
+
+    The spans' rows are gathered once and reduced with ``reduceat``; a dimension that is
+    constant within a span gets a std of exactly 0 (not rounding noise, which the dataset
+    standardisation would otherwise blow up to unit scale).
+    """
+    lengths = ends - starts
+    offsets = np.concatenate(([0], np.cumsum(lengths)[:-1]))
+    rows = np.repeat(starts - offsets, lengths) + np.arange(int(lengths.sum()))
+    g = x[rows]
+    n = lengths[:, None].astype(np.float64)
+    mean = np.add.reduceat(g, offsets, axis=0) / n
+    dev = g - np.repeat(mean, lengths, axis=0)
+    std = np.sqrt(np.add.reduceat(dev * dev, offsets, axis=0) / n)
+    flat = np.minimum.reduceat(g, offsets, axis=0) == np.maximum.reduceat(g, offsets, axis=0)
+    return mean, np.where(flat, 0.0, std)
 
 
 def _detect_position(reader: LeRobotReader, column: str) -> GripperSpec | None:
