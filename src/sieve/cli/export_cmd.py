@@ -1,9 +1,101 @@
-"""`sieve export` (not built yet: the owner of this subcommand replaces this module)."""
+"""`sieve export [DATASET] --selection SEL [--out NEWROOT]`: keep only the selected episodes.
+
+With ``--out``, writes a new LeRobot v3.0 dataset holding only the episodes in SEL
+(``selection.json`` from ``sieve select``, a JSON list, or a text file of indices),
+renumbered from 0, with ``meta/sieve_export.json`` mapping new to original episode
+indices. Video packets are copied without re-encoding where possible. Always prints the
+``--dataset.episodes=[...]`` flag for training on the selection in place.
+"""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
+
+from sieve.cli.inspect_cmd import dataset_path
+
+__all__ = ["register", "run"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    sub.add_parser("export", help="(not built yet)")
+    p = sub.add_parser(
+        "export",
+        help="write the selected episodes as a new LeRobot v3.0 dataset",
+        description=(
+            "Write the episodes listed in --selection as a new LeRobot v3.0 dataset (renumbered"
+            " from 0; meta/sieve_export.json maps new to original indices). Video is copied"
+            " packet by packet, re-encoded only for episodes that do not start on a keyframe."
+            " Without --out, only prints the lerobot --dataset.episodes flag."
+        ),
+    )
+    p.add_argument(
+        "dataset",
+        nargs="?",
+        type=Path,
+        default=None,
+        help="source LeRobot dataset (v2.0/v2.1/v3.0); default: the embedded demo dataset",
+    )
+    p.add_argument(
+        "--selection",
+        required=True,
+        type=Path,
+        help="selection.json (uses selected_episodes), a JSON list, or a text file of indices",
+    )
+    p.add_argument("--out", type=Path, default=None, help="directory of the new dataset")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    p.add_argument(
+        "--reencode", action="store_true", help="decode and re-encode all video instead of copying"
+    )
+    p.add_argument(
+        "--vcodec", default=None, help="encoder for re-encoded video (default libx264; e.g. libsvtav1)"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from sieve.lerobot.export import export_subset, load_selection, training_episodes_arg
+    from sieve.lerobot.reader import open_dataset
+
+    episodes = sorted(set(load_selection(args.selection)))
+    source = dataset_path(args.dataset)
+    with open_dataset(source) as reader:
+        if args.out is not None:
+            progress = None
+            if not args.no_progress:
+                from tqdm import tqdm
+
+                def progress(it):  # type: ignore[no-untyped-def]
+                    return tqdm(it, total=len(episodes), desc="export", unit="ep")
+
+            result = export_subset(
+                reader,
+                episodes,
+                args.out,
+                overwrite=args.overwrite,
+                reencode=args.reencode,
+                vcodec=args.vcodec,
+                progress=progress,
+            )
+            print(
+                f"wrote {result.num_episodes} episodes ({result.num_frames} frames) to {result.root}"
+                f" as LeRobot v3.0; videos: {result.videos_copied} copied,"
+                f" {len(result.videos_reencoded)} re-encoded"
+            )
+            for item in result.videos_reencoded:
+                print(f"  re-encoded episode {item['episode']} {item['camera']}: {item['reason']}")
+            if result.dropped_features:
+                print(f"  dropped non-numeric features: {', '.join(result.dropped_features)}")
+            print("new -> original episode index: meta/sieve_export.json")
+        else:
+            # validate the indices against the dataset even when only printing
+            missing = sorted(set(episodes) - set(reader.episode_indices.tolist()))
+            if missing:
+                from sieve.errors import EpisodeDataError
+
+                raise EpisodeDataError(
+                    f"selected episode(s) {missing[:10]} do not exist in {reader.root}"
+                    f" ({reader.num_episodes} episodes)"
+                )
+    print(f"to train on the selection in place: {training_episodes_arg(episodes)}")
+    return 0

@@ -1,9 +1,99 @@
-"""`sieve inspect` (not built yet: the owner of this subcommand replaces this module)."""
+"""`sieve inspect [DATASET] [--json]`: what a LeRobot dataset holds.
+
+Prints the format version, fps, robot type, episode and frame counts, episode lengths,
+tasks, cameras and every feature with its dtype and shape. ``--json`` prints the same as
+one JSON object (``LeRobotReader.summary()``).
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from sieve.errors import ConfigError
+
+__all__ = ["format_summary", "register", "run"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    sub.add_parser("inspect", help="(not built yet)")
+    p = sub.add_parser(
+        "inspect",
+        help="summarise a LeRobot dataset (version, fps, episodes, tasks, cameras, features)",
+        description="Summarise a LeRobot dataset (v2.0, v2.1 or v3.0) without loading its data.",
+    )
+    p.add_argument(
+        "dataset",
+        nargs="?",
+        type=Path,
+        default=None,
+        help="LeRobot dataset directory (the one holding meta/); default: the embedded demo dataset",
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.set_defaults(func=run)
+
+
+def dataset_path(arg: Path | None) -> Path:
+    """The DATASET argument, or the embedded demo dataset when it is omitted."""
+    if arg is not None:
+        return arg
+    try:
+        from sieve.datasets import default_dataset_path
+    except ImportError as exc:
+        raise ConfigError(
+            "no DATASET given and the embedded demo dataset is not available; "
+            "pass a LeRobot dataset directory"
+        ) from exc
+    return Path(default_dataset_path())
+
+
+def _shape(shape: list[int]) -> str:
+    return "(" + ", ".join(str(d) for d in shape) + ("," if len(shape) == 1 else "") + ")"
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """The human-readable table `sieve inspect` prints."""
+    lengths = summary["episode_length"]
+    lines = [
+        f"dataset      {summary['root']}",
+        f"version      {summary['version']}",
+        f"fps          {summary['fps']:g}",
+        f"robot_type   {summary['robot_type'] or '-'}",
+        f"episodes     {summary['episodes']}",
+        f"frames       {summary['frames']}"
+        f"  (episode length min {lengths['min']} / mean {lengths['mean']:.1f} / max {lengths['max']})",
+        f"cameras      {', '.join(summary['cameras']) or '-'}",
+        f"tasks        {len(summary['tasks'])}",
+    ]
+    for i, task in enumerate(summary["tasks"][:20]):
+        lines.append(f"  [{i}] {task}")
+    if len(summary["tasks"]) > 20:
+        lines.append(f"  ... {len(summary['tasks']) - 20} more")
+    feats = summary["features"]
+    width = max(len(k) for k in feats) if feats else 10
+    lines.append("features")
+    lines.append(f"  {'name'.ljust(width)}  {'dtype':8}  {'shape':14}  names")
+    for name, f in feats.items():
+        names = f.get("names")
+        if isinstance(names, dict):
+            names = next(iter(names.values()), None)
+        if isinstance(names, list):
+            text = ", ".join(str(n) for n in names[:8]) + (", ..." if len(names) > 8 else "")
+        else:
+            text = "-"
+        lines.append(f"  {name.ljust(width)}  {f['dtype']:8}  {_shape(f['shape']):14}  {text}")
+    lines.append(f"fingerprint  {summary['fingerprint']}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from sieve.lerobot.reader import open_dataset
+
+    with open_dataset(dataset_path(args.dataset)) as reader:
+        summary = reader.summary()
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(format_summary(summary))
+    return 0

@@ -9,14 +9,18 @@
 
 from __future__ import annotations
 
+from sieve.lerobot.export import ExportResult, export_subset, load_selection
 from sieve.lerobot.reader import EpisodeInfo, FeatureInfo, LeRobotReader, VideoRef, open_dataset
 from sieve.lerobot.writer import LeRobotV3Writer
 
 __all__ = [
     "EpisodeInfo",
+    "ExportResult",
     "FeatureInfo",
     "LeRobotReader",
     "LeRobotV3Writer",
     "VideoRef",
+    "export_subset",
+    "load_selection",
     "open_dataset",
 ]

@@ -581,5 +581,5 @@ def open_dataset(root: str | os.PathLike[str]) -> LeRobotReader:
     if not episodes:
         raise DatasetFormatError(f"{root} lists no episodes")
     reader = LeRobotReader(root, version=version, info=info, episodes=episodes, tasks=tasks, features=features)
-    logger.info("opened %r", reader)
+    logger.debug("opened %r", reader)
     return reader

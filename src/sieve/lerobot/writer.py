@@ -292,12 +292,14 @@ class LeRobotV3Writer:
         *,
         task: str,
         videos: Mapping[str, np.ndarray | PacketRun] | None = None,
+        frame_samples: Mapping[str, np.ndarray] | None = None,
     ) -> int:
         """Append one episode; return its index.
 
         ``data`` holds every non-video feature as ``(T,)`` or ``(T, *shape)``; ``videos``
         holds every camera as uint8 ``(T, H, W, 3)`` frames (encoded here) or as a
-        :class:`~sieve.lerobot.video.PacketRun` (copied without re-encoding).
+        :class:`~sieve.lerobot.video.PacketRun` (copied without re-encoding). For copied
+        cameras, ``frame_samples`` may give a few decoded frames for the video stats.
         """
         tmp = self.tmp_root
         ep = len(self._episodes)
@@ -348,6 +350,9 @@ class LeRobotV3Writer:
             row[layout.video_column(key, "to_timestamp")] = t1
             if isinstance(clip, np.ndarray):
                 stats[key] = video_stats(clip)
+            elif frame_samples is not None and key in frame_samples:
+                stats[key] = video_stats(np.asarray(frame_samples[key]))
+                stats[key]["count"] = np.array([length], dtype=np.int64)
         row["meta/episodes/chunk_index"] = 0
         row["meta/episodes/file_index"] = 0
         self._episodes.append(_Episode(row=row, stats=stats))
@@ -565,7 +570,7 @@ class LeRobotV3Writer:
                 cols[name] = pa.array(values, type=pa.float64())
             else:
                 cols[name] = pa.array(values, type=pa.int64())
-        stat_keys = sorted(self._episodes[0].stats)
+        stat_keys = sorted(set.intersection(*(set(e.stats) for e in self._episodes)))
         for feat in stat_keys:
             for stat in self._episodes[0].stats[feat]:
                 values = [np.asarray(e.stats[feat][stat]).tolist() for e in self._episodes]

@@ -1,0 +1,241 @@
+"""Export selected episodes of a LeRobot dataset (any version) as a new v3.0 dataset.
+
+What happens, exactly:
+
+- Episodes are written in ascending order of their original index and renumbered
+  0..n-1; ``meta/sieve_export.json`` records ``original_episode_index[new] = old`` (and the
+  source path, version and fingerprint).
+- Parquet rows are copied value for value. ``episode_index`` becomes the new index,
+  ``index`` is renumbered to run 0..N-1 over the new dataset, ``frame_index`` and
+  ``timestamp`` restart at 0 per episode (``frame_index / fps``), ``task_index`` points into
+  the new ``meta/tasks.parquet`` (only the tasks of the kept episodes).
+- Video is not re-encoded where the format allows: an episode's compressed packets are
+  demuxed from the source mp4 (v2.x: its own file; v3.0: the time range
+  ``[from_timestamp, to_timestamp)`` of the shared file) and muxed into the new shared
+  mp4 with shifted timestamps. This needs the episode to start on a keyframe (true for
+  files lerobot and SIEVE write) and its packet count to equal its length. Otherwise
+  that one episode is decoded and re-encoded (logged as a warning and listed in
+  ``sieve_export.json``), and it goes into a file of its own, since one mp4 cannot mix
+  codec settings. Episodes whose copied packets come from files with different codec
+  parameters likewise start a new mp4.
+- Numeric per-frame features are kept; non-numeric ones (``image`` columns, strings)
+  cannot be copied by this exporter and are dropped with a warning (listed in
+  ``sieve_export.json``).
+- Everything is written to a temporary directory next to ``out`` and renamed at the end:
+  an error or interrupt leaves no partial dataset.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sieve._version import __version__
+from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError
+from sieve.lerobot import layout
+from sieve.lerobot.reader import LeRobotReader, open_dataset
+from sieve.lerobot.video import PacketRun, read_packet_run
+from sieve.lerobot.writer import LeRobotV3Writer
+
+__all__ = ["ExportResult", "export_subset", "load_selection", "training_episodes_arg"]
+
+logger = logging.getLogger(__name__)
+
+_WRITABLE = {"float16", "float32", "float64", "int8", "int16", "int32", "int64", "uint8", "bool"}
+
+
+@dataclass
+class ExportResult:
+    """What :func:`export_subset` wrote."""
+
+    root: Path
+    original_episode_index: list[int]
+    num_frames: int
+    videos_copied: int = 0
+    videos_reencoded: list[dict[str, Any]] = field(default_factory=list)
+    dropped_features: list[str] = field(default_factory=list)
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self.original_episode_index)
+
+
+def load_selection(path: str | os.PathLike[str]) -> list[int]:
+    """Episode indices from a ``selection.json`` (``selected_episodes``), a JSON list, or
+    a text file of integers separated by whitespace or commas (``#`` starts a comment)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"selection file {path} does not exist")
+    text = path.read_text()
+    values: Any
+    try:
+        values = json.loads(text)
+    except json.JSONDecodeError:
+        tokens = []
+        for line in text.splitlines():
+            line = line.split("#", 1)[0]
+            tokens += [t for t in line.replace(",", " ").replace("[", " ").replace("]", " ").split() if t]
+        values = tokens
+    if isinstance(values, dict):
+        if "selected_episodes" not in values:
+            raise ConfigError(
+                f"{path} is a JSON object without 'selected_episodes' (keys: {sorted(values)});"
+                " pass the selection.json written by `sieve select` or a list of episode indices"
+            )
+        values = values["selected_episodes"]
+    if not isinstance(values, list):
+        raise ConfigError(f"{path}: expected a list of episode indices, got {type(values).__name__}")
+    out = []
+    for v in values:
+        try:
+            if isinstance(v, bool) or float(v) != int(float(v)):
+                raise ValueError
+            out.append(int(float(v)))
+        except (TypeError, ValueError):
+            raise ConfigError(f"{path}: {v!r} is not an episode index (an integer)") from None
+    return out
+
+
+def training_episodes_arg(episodes: Iterable[int]) -> str:
+    """The lerobot training flag that trains on these episodes of the original dataset."""
+    return "--dataset.episodes=[" + ",".join(str(int(e)) for e in episodes) + "]"
+
+
+def _sample_indices(length: int, n: int = 8) -> np.ndarray:
+    return np.unique(np.linspace(0, length - 1, num=min(n, length)).round().astype(np.int64))
+
+
+def export_subset(
+    dataset: LeRobotReader | str | os.PathLike[str],
+    episodes: Sequence[int],
+    out: str | os.PathLike[str],
+    *,
+    overwrite: bool = False,
+    reencode: bool = False,
+    vcodec: str | None = None,
+    progress: Callable[[Iterable[int]], Iterable[int]] | None = None,
+) -> ExportResult:
+    """Write the ``episodes`` of ``dataset`` as a new LeRobot v3.0 dataset at ``out``.
+
+    ``reencode=True`` decodes and re-encodes every video (with ``vcodec``) instead of
+    copying packets. See the module docstring for exactly what is written.
+    """
+    reader = dataset if isinstance(dataset, LeRobotReader) else open_dataset(dataset)
+    out = Path(out)
+    if not episodes:
+        raise ConfigError("the selection is empty: nothing to export")
+    wanted = sorted(set(int(e) for e in episodes))
+    if len(wanted) != len(episodes):
+        logger.warning("the selection lists %d episodes more than once", len(episodes) - len(wanted))
+    unknown = [e for e in wanted if e not in set(reader.episode_indices.tolist())]
+    if unknown:
+        lo, hi = int(reader.episode_indices[0]), int(reader.episode_indices[-1])
+        raise EpisodeDataError(
+            f"selected episode(s) {unknown[:10]} do not exist in {reader.root}"
+            f" ({reader.num_episodes} episodes, indices {lo}..{hi}); was the selection made"
+            " on another dataset?"
+        )
+    empty = [e for e in wanted if reader.episode_length(e) == 0]
+    if empty:
+        raise EpisodeDataError(f"selected episode(s) {empty[:10]} are empty (0 frames); drop them")
+    if out.resolve() == reader.root.resolve():
+        raise ConfigError(f"--out {out} is the source dataset itself; choose a new directory")
+    if out.exists() and not overwrite:
+        raise DatasetFormatError(f"{out} already exists; choose another --out or pass --overwrite")
+
+    keep: dict[str, dict[str, Any]] = {}
+    dropped = []
+    for name, feat in reader.features.items():
+        if feat.is_video:
+            keep[name] = {"dtype": "video", "shape": list(feat.shape), "names": feat.names}
+        elif name in layout.INDEX_COLUMNS:
+            continue
+        elif feat.dtype in _WRITABLE:
+            keep[name] = {"dtype": feat.dtype, "shape": list(feat.shape), "names": feat.names}
+        else:
+            dropped.append(name)
+    if dropped:
+        logger.warning("dropping non-numeric features %s (not supported by the exporter)", dropped)
+    data_columns = [k for k, v in keep.items() if v["dtype"] != "video"]
+    fps = reader.fps
+    if fps != int(fps):
+        raise DatasetFormatError(f"{reader.root}: fps {fps} is not an integer; LeRobot v3.0 needs one")
+
+    result = ExportResult(root=out, original_episode_index=wanted, num_frames=0, dropped_features=dropped)
+    iterator: Iterable[int] = progress(wanted) if progress is not None else wanted
+    with LeRobotV3Writer(
+        out,
+        fps=int(fps),
+        features=keep,
+        robot_type=reader.robot_type,
+        vcodec=vcodec,
+        overwrite=overwrite,
+    ) as writer:
+        for ep in iterator:
+            data = reader.read_episode(ep, data_columns)
+            length = reader.episode_length(ep)
+            videos: dict[str, np.ndarray | PacketRun] = {}
+            samples: dict[str, np.ndarray] = {}
+            for cam in reader.cameras:
+                clip, reason = (None, "re-encoding was asked for") if reencode else _copyable(reader, ep, cam)
+                if clip is None:
+                    logger.warning("episode %d, camera %s: re-encoding (%s)", ep, cam, reason)
+                    videos[cam] = reader.read_frames(ep, cam, np.arange(length))
+                    result.videos_reencoded.append({"episode": ep, "camera": cam, "reason": reason})
+                else:
+                    videos[cam] = clip
+                    samples[cam] = reader.read_frames(ep, cam, _sample_indices(length))
+                    result.videos_copied += 1
+            writer.add_episode(data, task=reader.episode_task(ep), videos=videos, frame_samples=samples)
+            result.num_frames += length
+        writer.add_meta_file(
+            layout.SIEVE_EXPORT_PATH,
+            {
+                "sieve_version": __version__,
+                "source": str(reader.root),
+                "source_version": reader.version,
+                "source_fingerprint": reader.fingerprint(),
+                "num_episodes": len(wanted),
+                "original_episode_index": wanted,
+                "videos_copied": result.videos_copied,
+                "videos_reencoded": result.videos_reencoded,
+                "dropped_features": dropped,
+            },
+        )
+    logger.info(
+        "exported %d episodes (%d frames) to %s; %d videos copied, %d re-encoded",
+        len(wanted),
+        result.num_frames,
+        out,
+        result.videos_copied,
+        len(result.videos_reencoded),
+    )
+    return result
+
+
+def _copyable(reader: LeRobotReader, ep: int, cam: str) -> tuple[PacketRun | None, str]:
+    """The episode's packets if they can be copied as they are, else (None, why not)."""
+    ref = reader.episode(ep).videos[cam]
+    path = reader.root / ref.path
+    container = reader._videos.get(path)
+    to_ts = ref.to_timestamp if ref.to_timestamp is not None else float("inf")
+    run = read_packet_run(container, ref.from_timestamp, to_ts, fps=reader.fps)
+    length = reader.episode_length(ep)
+    if run.num_frames != length:
+        return None, f"{run.num_frames} packets in the source time range, {length} frames expected"
+    if not run.starts_on_keyframe:
+        return None, f"the episode does not start on a keyframe in {ref.path}"
+    tb = run.stream.time_base
+    pts = np.sort(np.array([int(p.pts) for p in run.packets], dtype=np.int64))
+    times = (pts - run.first_pts) * float(tb)
+    expected = np.arange(length) / reader.fps
+    if np.abs(times - expected).max(initial=0.0) > 0.5 / reader.fps:
+        return None, "the source frame times are not evenly spaced at the dataset fps"
+    return run, ""
