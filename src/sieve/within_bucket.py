@@ -1,0 +1,250 @@
+"""Which episodes a bucket keeps: medoid-distance ranking (SPEC section 6).
+
+An episode's vector is the concatenation of its segments' reduced features,
+``x_i = [z_i^1; ...; z_i^L]`` (all episodes of a bucket have the same L). With unit
+vectors ``u_i = x_i / |x_i|`` the aggregate cosine similarity of episode i to the rest of
+its bucket is ``S_i = u_i . (sum_j u_j) - 1``: one pass over the bucket (the sum is
+accumulated in float64), instead of the pairwise O(n^2) matrix. The medoid maximises S
+(ties, to 10 decimals: the smaller episode index); every episode's distance is ``d_i = 1 - u_i . u_med``
+(clipped at 0) and its rank orders the bucket by (d, episode index). A bucket with budget
+b keeps its ranks 0..b-1.
+
+Ablations (``method``): ``"random"`` ranks a bucket in a seeded random order;
+``"most-dissimilar"`` ranks by the lowest S first (ties: smaller episode index). Both still
+report the distance to the medoid. An all-zero episode vector has no direction: its u is
+0, so S = -1 and d = 1.
+
+:func:`rank_within_buckets_pairwise` is the O(n^2) reference used by tests and benchmarks.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from sieve.errors import ConfigError
+
+__all__ = [
+    "WITHIN_METHODS",
+    "WithinBucketResult",
+    "rank_within_buckets",
+    "rank_within_buckets_pairwise",
+]
+
+log = logging.getLogger(__name__)
+
+WITHIN_METHODS = ("medoid", "random", "most-dissimilar")
+#: Work on at most this many float64 values of episode vectors at once (~256 MB).
+_BLOCK_VALUES = 32 * 1024 * 1024
+#: Similarities (scaled to [-1, 1]) and distances equal to this many decimals are ties,
+#: broken by the smaller episode index: float rounding (~1e-16 per term) must not decide.
+_TIE_DECIMALS = 10
+
+
+@dataclass(eq=False)
+class WithinBucketResult:
+    """Per-episode ranking (arrays aligned with the episode positions 0..N-1)."""
+
+    rank: np.ndarray  # (N,) int64 rank within the bucket, 0 = kept first
+    distance: np.ndarray  # (N,) float64 1 - cos(x_i, x_medoid)
+    similarity: np.ndarray  # (N,) float64 S_i = sum_{j != i} cos(x_i, x_j)
+    medoid: np.ndarray  # (P,) int64 episode position of each bucket's medoid
+
+
+def _check(
+    z: np.ndarray, offsets: np.ndarray, bucket_of_episode: np.ndarray, method: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    if method not in WITHIN_METHODS:
+        raise ConfigError(f"within-bucket method must be one of {WITHIN_METHODS}, got {method!r}")
+    z = np.asarray(z)
+    offsets = np.asarray(offsets, dtype=np.int64)
+    bucket = np.asarray(bucket_of_episode, dtype=np.int64)
+    n = bucket.size
+    if z.ndim != 2 or offsets.shape != (n + 1,) or offsets[-1] != z.shape[0]:
+        raise ConfigError(
+            f"z {z.shape}, offsets {offsets.shape} and {n} episodes do not fit together"
+        )
+    lengths = np.diff(offsets)
+    num_p = int(bucket.max()) + 1 if n else 0
+    first = np.full(num_p, -1, dtype=np.int64)
+    first[bucket[::-1]] = lengths[::-1]
+    if np.any(lengths != first[bucket]):
+        raise ConfigError("episodes of one bucket must have the same number of segments")
+    return z, offsets, bucket, lengths
+
+
+def _row_norm2(z: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Squared norm of every episode's concatenated vector, float64."""
+    n_seg = z.shape[0]
+    out = np.empty(n_seg, dtype=np.float64)
+    step = max(1, _BLOCK_VALUES // max(1, z.shape[1]))
+    for a in range(0, n_seg, step):
+        block = z[a : a + step]
+        out[a : a + step] = np.einsum("ij,ij->i", block, block, dtype=np.float64)
+    return np.add.reduceat(out, offsets[:-1])
+
+
+def _rank(primary: np.ndarray, bucket: np.ndarray) -> np.ndarray:
+    """Rank within bucket by (primary asc, position asc)."""
+    n = bucket.size
+    pos = np.arange(n, dtype=np.int64)
+    order = np.lexsort((pos, primary, bucket))
+    sorted_b = bucket[order]
+    run_start = np.r_[0, np.flatnonzero(sorted_b[1:] != sorted_b[:-1]) + 1]
+    run_len = np.diff(np.r_[run_start, n])
+    rank = np.empty(n, dtype=np.int64)
+    rank[order] = pos - np.repeat(run_start, run_len)
+    return rank
+
+
+def _tie_key_s(similarity: np.ndarray, bucket_size: np.ndarray) -> np.ndarray:
+    """S scaled to [-1, 1] and rounded, so that float noise cannot break a true tie."""
+    return np.round(similarity / np.maximum(bucket_size - 1, 1), _TIE_DECIMALS)
+
+
+def _rank_by(
+    method: str, distance: np.ndarray, similarity: np.ndarray, bucket: np.ndarray, seed: int
+) -> np.ndarray:
+    if method == "medoid":
+        return _rank(np.round(distance, _TIE_DECIMALS), bucket)
+    if method == "most-dissimilar":
+        sizes = np.bincount(bucket)[bucket]
+        return _rank(_tie_key_s(similarity, sizes), bucket)
+    return _rank(np.random.default_rng(seed).random(bucket.size), bucket)
+
+
+def rank_within_buckets(
+    z: np.ndarray,
+    offsets: np.ndarray,
+    bucket_of_episode: np.ndarray,
+    *,
+    method: str = "medoid",
+    seed: int = 0,
+) -> WithinBucketResult:
+    """Rank the episodes of every bucket (see the module docstring).
+
+    ``z``: (n_segments, d) segment features grouped by episode (rows
+    ``offsets[i]:offsets[i+1]`` are episode i's segments in order); ``bucket_of_episode``:
+    (N,). Episode positions 0..N-1 are in increasing episode-index order, so "smaller
+    episode index" means smaller position.
+    """
+    z, offsets, bucket, lengths = _check(z, offsets, bucket_of_episode, method)
+    n = bucket.size
+    d = z.shape[1]
+    num_p = int(bucket.max()) + 1
+    norm2 = _row_norm2(z, offsets)
+    zero = norm2 == 0.0
+    if zero.any():
+        log.warning("%d episode(s) have an all-zero feature vector (distance 1)", int(zero.sum()))
+    inv = np.zeros(n, dtype=np.float64)
+    inv[~zero] = 1.0 / np.sqrt(norm2[~zero])
+    similarity = np.empty(n, dtype=np.float64)
+    distance = np.empty(n, dtype=np.float64)
+    medoid = np.full(num_p, -1, dtype=np.int64)
+
+    pos = np.arange(n, dtype=np.int64)
+    order = np.lexsort((pos, bucket, lengths))  # by pattern length, bucket, episode
+    sizes = np.bincount(bucket, minlength=num_p)
+
+    def unit(rows: np.ndarray, length: int) -> np.ndarray:
+        idx = offsets[rows][:, None] + np.arange(length)[None, :]
+        x = z[idx.reshape(-1)].reshape(rows.size, length * d)
+        return np.multiply(x, inv[rows][:, None])  # float64
+
+    a = 0
+    while a < n:
+        length = int(lengths[order[a]])
+        cap = max(1, _BLOCK_VALUES // (length * d))
+        # A block: whole buckets of one length, up to `cap` episodes (or one big bucket).
+        b = a
+        while b < n and lengths[order[b]] == length:
+            size = int(sizes[bucket[order[b]]])
+            if b > a and b - a + size > cap:
+                break
+            b += size
+        rows = order[a:b]
+        rb = bucket[rows]
+        starts = np.r_[0, np.flatnonzero(rb[1:] != rb[:-1]) + 1]
+        blk_buckets = rb[starts]
+        local = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, rows.size]))
+        chunks = [(c, min(c + cap, rows.size)) for c in range(0, rows.size, cap)]
+        cache = unit(rows, length) if len(chunks) == 1 else None
+
+        def get(c0: int, c1: int, rows: np.ndarray = rows, cache: np.ndarray | None = cache,
+                length: int = length) -> np.ndarray:
+            return cache[c0:c1] if cache is not None else unit(rows[c0:c1], length)
+
+        sums = np.zeros((starts.size, length * d), dtype=np.float64)
+        for c0, c1 in chunks:
+            u = get(c0, c1)
+            lc = local[c0:c1]
+            lo = int(lc[0])
+            # per-bucket sums as a sparse 0/1 matrix product (rows added in order)
+            member = sp.csr_matrix(
+                (np.ones(lc.size), (lc - lo, np.arange(lc.size))),
+                shape=(int(lc[-1]) - lo + 1, lc.size),
+            )
+            sums[lo : int(lc[-1]) + 1] += member @ u
+        for c0, c1 in chunks:
+            u = get(c0, c1)
+            similarity[rows[c0:c1]] = np.einsum("ij,ij->i", u, sums[local[c0:c1]]) - 1.0
+        s_blk = _tie_key_s(similarity[rows], sizes[rb])
+        best = np.maximum.reduceat(s_blk, starts)
+        is_best = s_blk == best[local]
+        # rows are sorted by position within a bucket: the first maximum is the medoid
+        first = np.minimum.reduceat(np.where(is_best, np.arange(rows.size), rows.size), starts)
+        med_rows = rows[first]
+        medoid[blk_buckets] = med_rows
+        med_u = unit(med_rows, length)
+        for c0, c1 in chunks:
+            u = get(c0, c1)
+            dots = np.einsum("ij,ij->i", u, med_u[local[c0:c1]])
+            distance[rows[c0:c1]] = np.maximum(1.0 - dots, 0.0)
+        distance[med_rows] = np.where(zero[med_rows], 1.0, 0.0)
+        a = b
+
+    rank = _rank_by(method, distance, similarity, bucket, seed)
+    return WithinBucketResult(rank=rank, distance=distance, similarity=similarity, medoid=medoid)
+
+
+def rank_within_buckets_pairwise(
+    z: np.ndarray,
+    offsets: np.ndarray,
+    bucket_of_episode: np.ndarray,
+    *,
+    method: str = "medoid",
+    seed: int = 0,
+    block: int = 2048,
+) -> WithinBucketResult:
+    """Reference: S_i from the full pairwise cosine matrix of each bucket (O(n^2))."""
+    z, offsets, bucket, lengths = _check(z, offsets, bucket_of_episode, method)
+    n = bucket.size
+    num_p = int(bucket.max()) + 1
+    similarity = np.empty(n, dtype=np.float64)
+    distance = np.empty(n, dtype=np.float64)
+    medoid = np.full(num_p, -1, dtype=np.int64)
+    for b in range(num_p):
+        rows = np.flatnonzero(bucket == b)
+        if rows.size == 0:
+            continue
+        x = np.stack(
+            [z[offsets[r] : offsets[r + 1]].astype(np.float64).reshape(-1) for r in rows]
+        )
+        norms = np.linalg.norm(x, axis=1)
+        u = np.divide(x, norms[:, None], out=np.zeros_like(x), where=norms[:, None] > 0)
+        s = np.empty(rows.size)
+        for c in range(0, rows.size, block):
+            cos = u[c : c + block] @ u.T
+            s[c : c + block] = cos.sum(axis=1) - np.einsum("ij,ij->i", u[c : c + block],
+                                                             u[c : c + block])
+        # subtracting |u_i|^2 (1, or 0 for a zero vector) removes the j == i term
+        similarity[rows] = s - np.where(norms > 0, 0.0, 1.0)
+        m = int(np.argmax(_tie_key_s(similarity[rows], np.full(rows.size, rows.size))))
+        medoid[b] = rows[m]
+        distance[rows] = np.maximum(1.0 - u @ u[m], 0.0)
+        distance[rows[m]] = 0.0 if norms[m] > 0 else 1.0
+    rank = _rank_by(method, distance, similarity, bucket, seed)
+    return WithinBucketResult(rank=rank, distance=distance, similarity=similarity, medoid=medoid)
