@@ -35,8 +35,9 @@ written twice, in Meta-World's conventions:
 compute what it expects from the same spec it wrote.
 
 Frames: camera frame ``t`` of episode ``ep`` is ``expected_frame(ep, t, image_size)``:
-a flat brightness that differs by 6 grey levels between neighbouring frames plus a
-horizontal ramp, so decoded frames can be matched to their index within codec error.
+a flat brightness that differs by 6 grey levels between neighbouring frames (red, green),
+a blue level that steps every 26 frames, plus a horizontal ramp, so decoded frames can be
+matched to their index (unique up to 416 frames) within codec error.
 
 Numeric columns are float32; the state is a seeded random walk, so two episodes never
 coincide. Everything is written through real files: v3.0 with
@@ -94,6 +95,7 @@ def expected_frame(ep: int, t: int, image_size: tuple[int, int] = (32, 32)) -> n
     ramp = np.linspace(0, 30, w)[None, :, None]
     img = np.broadcast_to(level + ramp, (h, w, 3)).copy()
     img[..., 1] += 10  # channels differ a little
+    img[..., 2] = 40 + 12 * ((t // 26) % 16) + ramp[..., 0]  # tells apart t and t + 26k
     return np.clip(img, 0, 255).astype(np.uint8)
 
 

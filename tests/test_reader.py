@@ -1,0 +1,227 @@
+"""The LeRobot reader on real v2.0 / v2.1 / v3.0 datasets written to tmp_path."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from factories import DEFAULT_CAMERA, closed_mask, expected_frame, make_dataset
+
+from sieve.errors import DatasetFormatError, EpisodeDataError, VideoError
+from sieve.lerobot import layout
+from sieve.lerobot.reader import open_dataset
+from sieve.lerobot.video import VideoFileEncoder
+
+VERSIONS = ["v2.0", "v2.1", "v3.0"]
+LENGTHS = [30, 36, 42, 20]
+
+
+@pytest.fixture(scope="module")
+def datasets(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    base = tmp_path_factory.mktemp("reader")
+    out = {}
+    for v in VERSIONS:
+        # v3.0 with 2 episodes per file: episodes 2-3 live in the second parquet/mp4
+        out[v] = make_dataset(
+            base / v, version=v, n_episodes=4, lengths=LENGTHS, seed=3, episodes_per_file=2
+        )
+    return out
+
+
+def _nearest_frame(img: np.ndarray, ep: int, length: int) -> int:
+    errs = [np.abs(img.astype(int) - expected_frame(ep, t)).mean() for t in range(length)]
+    return int(np.argmin(errs))
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_metadata(datasets: dict[str, Path], version: str) -> None:
+    r = open_dataset(datasets[version])
+    assert r.version == version
+    assert r.fps == 10.0
+    assert r.robot_type == "test_arm"
+    assert r.num_episodes == 4
+    assert r.num_frames == sum(LENGTHS)
+    assert r.episode_indices.tolist() == [0, 1, 2, 3]
+    assert [r.episode_length(e) for e in range(4)] == LENGTHS
+    assert r.tasks == ["pick up the cube", "open the drawer"]
+    assert [r.episode_task(e) for e in range(4)] == ["pick up the cube", "open the drawer"] * 2
+    assert r.cameras == [DEFAULT_CAMERA]
+    assert r.numeric_columns == ["observation.state", "action"]
+    assert r.features["observation.state"].shape == (8,)
+    assert r.features[DEFAULT_CAMERA].shape == (32, 32, 3)
+    s = r.summary()
+    json.dumps(s)  # JSON-able
+    assert s["episodes"] == 4 and s["frames"] == sum(LENGTHS) and s["version"] == version
+    assert s["features"]["action"] == {"dtype": "float32", "shape": [4], "names": r.features["action"].names}
+
+
+def test_same_data_in_every_version(datasets: dict[str, Path]) -> None:
+    readers = {v: open_dataset(p) for v, p in datasets.items()}
+    for ep in range(4):
+        ref = readers["v3.0"].read_episode(ep)
+        for v in ("v2.0", "v2.1"):
+            got = readers[v].read_episode(ep)
+            assert got.keys() == ref.keys()
+            for k in ref:
+                np.testing.assert_array_equal(got[k], ref[k])
+        assert ref["observation.state"].shape == (LENGTHS[ep], 8)
+        assert ref["action"].dtype == np.float32
+        closed = closed_mask(None, ep, LENGTHS[ep])
+        np.testing.assert_array_equal(ref["action"][:, -1], np.where(closed, 1.0, -1.0))
+        np.testing.assert_array_equal(ref["observation.state"][:, -1], np.where(closed, 0.0, 1.0))
+    # fingerprints are stable and tell datasets apart
+    assert readers["v3.0"].fingerprint() == open_dataset(datasets["v3.0"]).fingerprint()
+    assert readers["v3.0"].fingerprint() != readers["v2.1"].fingerprint()
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_index_columns_and_iteration(datasets: dict[str, Path], version: str) -> None:
+    r = open_dataset(datasets[version])
+    start = 0
+    seen = []
+    for ep, cols in r.iter_episodes(columns=["frame_index", "index", "episode_index", "timestamp"]):
+        n = LENGTHS[ep]
+        np.testing.assert_array_equal(cols["frame_index"], np.arange(n))
+        np.testing.assert_array_equal(cols["index"], np.arange(start, start + n))
+        np.testing.assert_array_equal(cols["episode_index"], np.full(n, ep))
+        np.testing.assert_allclose(cols["timestamp"], np.arange(n) / 10.0, atol=1e-6)
+        start += n
+        seen.append(ep)
+    assert seen == [0, 1, 2, 3]
+    assert [ep for ep, _ in r.iter_episodes(episodes=[3, 1])] == [3, 1]
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_read_frames_at_episode_relative_indices(datasets: dict[str, Path], version: str) -> None:
+    r = open_dataset(datasets[version])
+    for ep in (0, 2, 3):  # ep 2 starts its file, ep 3 sits after it inside the shared v3 mp4
+        n = LENGTHS[ep]
+        idx = [n - 1, 0, 7, 7, n // 2]
+        frames = r.read_frames(ep, DEFAULT_CAMERA, idx)
+        assert frames.shape == (5, 32, 32, 3) and frames.dtype == np.uint8
+        assert [_nearest_frame(f, ep, n) for f in frames] == idx
+        assert np.abs(frames[1].astype(int) - expected_frame(ep, 0)).max() <= 8
+        assert r.video_frame_count(ep, DEFAULT_CAMERA) == n
+    all_frames = r.read_frames(1, DEFAULT_CAMERA, np.arange(LENGTHS[1]))
+    assert [_nearest_frame(f, 1, LENGTHS[1]) for f in all_frames] == list(range(LENGTHS[1]))
+    r.close()
+
+
+def test_v3_reads_only_the_episode_row_groups(datasets: dict[str, Path]) -> None:
+    root = datasets["v3.0"]
+    pf = pq.ParquetFile(root / "data/chunk-000/file-001.parquet")
+    assert pf.metadata.num_row_groups == 2  # one row group per episode
+    r = open_dataset(root)
+    info = r.episode(3)
+    assert info.data_path == "data/chunk-000/file-001.parquet"
+    assert (info.row_start, info.row_stop) == (LENGTHS[2], LENGTHS[2] + LENGTHS[3])
+    assert info.videos[DEFAULT_CAMERA].from_timestamp == pytest.approx(LENGTHS[2] / 10.0)
+
+
+# --- bad input -----------------------------------------------------------------------------
+
+
+def test_missing_info_json(tmp_path: Path) -> None:
+    with pytest.raises(DatasetFormatError, match=r"meta/info.json is missing: .* not a LeRobot dataset root"):
+        open_dataset(tmp_path)
+
+
+def test_unknown_version(tmp_path: Path) -> None:
+    root = make_dataset(tmp_path / "ds", version="v2.1", n_episodes=1, with_video=False)
+    info = json.loads((root / layout.INFO_PATH).read_text())
+    info["codebase_version"] = "v1.6"
+    (root / layout.INFO_PATH).write_text(json.dumps(info))
+    with pytest.raises(DatasetFormatError, match=r"codebase_version 'v1.6' is not supported; SIEVE reads v2.0, v2.1, v3.0"):
+        open_dataset(root)
+
+
+def test_corrupt_info_json(tmp_path: Path) -> None:
+    root = make_dataset(tmp_path / "ds", version="v3.0", n_episodes=1, with_video=False)
+    (root / layout.INFO_PATH).write_text("{not json")
+    with pytest.raises(DatasetFormatError, match=r"info.json is not valid JSON"):
+        open_dataset(root)
+
+
+def test_unknown_episode_and_camera_and_index(datasets: dict[str, Path]) -> None:
+    r = open_dataset(datasets["v3.0"])
+    with pytest.raises(EpisodeDataError, match=r"episode 99 does not exist .* 4 episodes, indices 0..3"):
+        r.read_episode(99)
+    with pytest.raises(EpisodeDataError, match=r"camera 'wrist' does not exist .* cameras are \['observation.images.main'\]"):
+        r.read_frames(0, "wrist", [0])
+    with pytest.raises(EpisodeDataError, match=r"episode 0: frame indices \[30\] are outside 0..29"):
+        r.read_frames(0, DEFAULT_CAMERA, [0, 30])
+
+
+@pytest.mark.parametrize("version", ["v2.1", "v3.0"])
+def test_missing_column_lists_the_existing_ones(datasets: dict[str, Path], version: str) -> None:
+    r = open_dataset(datasets[version])
+    with pytest.raises(
+        EpisodeDataError,
+        match=r"episode 1: column\(s\) \['gripper'\] do not exist .* numeric columns are \['observation.state', 'action', 'timestamp'",
+    ):
+        r.read_episode(1, ["action", "gripper"])
+
+
+def test_empty_episode(tmp_path: Path) -> None:
+    root = make_dataset(tmp_path / "ds", version="v2.1", n_episodes=3, with_video=False)
+    rows = [json.loads(line) for line in (root / layout.EPISODES_JSONL).read_text().splitlines()]
+    rows[1]["length"] = 0
+    (root / layout.EPISODES_JSONL).write_text("".join(json.dumps(r) + "\n" for r in rows))
+    r = open_dataset(root)
+    r.read_episode(0)
+    with pytest.raises(EpisodeDataError, match=r"episode 1 is empty \(length 0"):
+        r.read_episode(1)
+
+
+def test_v3_parquet_rows_disagree_with_metadata(tmp_path: Path) -> None:
+    root = make_dataset(tmp_path / "ds", version="v3.0", n_episodes=2, lengths=[10, 12], with_video=False)
+    path = root / layout.episodes_path_v3(0, 0)
+    t = pq.read_table(path)
+    lengths = t.column("length").to_pylist()
+    lengths[1] = 15
+    t = t.set_column(t.column_names.index("length"), "length", pa.array(lengths, pa.int64()))
+    pq.write_table(t, path)
+    with pytest.raises(EpisodeDataError, match=r"episode 1 .*parquet holds 12 rows, the episode metadata says 15"):
+        open_dataset(root).read_episode(1)
+
+
+def test_video_frame_count_disagrees_v2(tmp_path: Path) -> None:
+    root = make_dataset(tmp_path / "ds", version="v2.1", n_episodes=3, lengths=[20, 20, 20])
+    vpath = root / layout.video_path_v2(2, DEFAULT_CAMERA, 1000)
+    enc = VideoFileEncoder(vpath, fps=10, width=32, height=32)
+    enc.add_frames(np.stack([expected_frame(2, t) for t in range(12)]))
+    enc.close()
+    r = open_dataset(root)
+    r.read_frames(1, DEFAULT_CAMERA, [3])
+    with pytest.raises(VideoError, match=r"episode 2, camera 'observation.images.main': the video .*episode_000002.mp4 has 12 frames for this episode but the parquet has 20 rows"):
+        r.read_frames(2, DEFAULT_CAMERA, [3])
+
+
+def test_video_frame_count_disagrees_v3(tmp_path: Path) -> None:
+    root = make_dataset(tmp_path / "ds", version="v3.0", n_episodes=2, lengths=[20, 20])
+    vpath = root / layout.video_path_v3(DEFAULT_CAMERA, 0, 0)
+    enc = VideoFileEncoder(vpath, fps=10, width=32, height=32)  # second episode cut short
+    enc.add_frames(np.stack([expected_frame(0, t) for t in range(20)]))
+    enc.add_frames(np.stack([expected_frame(1, t) for t in range(14)]))
+    enc.close()
+    r = open_dataset(root)
+    np.testing.assert_array_equal(r.read_frames(0, DEFAULT_CAMERA, [0]).shape, (1, 32, 32, 3))
+    with pytest.raises(VideoError, match=r"episode 1, camera .*file-000.mp4 has 14 frames for this episode but the parquet has 20 rows"):
+        r.read_frames(1, DEFAULT_CAMERA, [0])
+
+
+@pytest.mark.parametrize("version", ["v2.0", "v3.0"])
+def test_corrupt_and_missing_mp4(tmp_path: Path, version: str) -> None:
+    root = make_dataset(tmp_path / "ds", version=version, n_episodes=1, lengths=[10])
+    r = open_dataset(root)
+    vpath = r.video_path(0, DEFAULT_CAMERA)
+    vpath.write_bytes(b"\x00\x00\x00\x18ftypisom" + b"garbage" * 50)
+    with pytest.raises(VideoError, match=r"video file .*\.mp4 cannot be opened .*corrupt"):
+        r.read_frames(0, DEFAULT_CAMERA, [0])
+    vpath.unlink()
+    with pytest.raises(VideoError, match=r"video file .*\.mp4 is missing"):
+        open_dataset(root).read_frames(0, DEFAULT_CAMERA, [0])
