@@ -1,9 +1,327 @@
-"""`sieve embed` (not built yet: the owner of this subcommand replaces this module)."""
+"""`sieve embed DATASET --out DIR`: one feature vector per segment, cached and resumable.
+
+Writes into ``DIR``:
+
+- ``features.parquet``  episode_index, segment_index, feature (list<float>): the format
+  ``sieve select --features`` reads;
+- ``segments.parquet``  the segmentation the features belong to (computed here with the
+  ``--gripper``/``--min-hold`` options, or read from ``--segments``);
+- ``embeddings/<encoder>-<key>/``  the embedding store: a rerun reuses it, an interrupted
+  run resumes from it, ``--force`` recomputes;
+- ``skipped.json``  episodes left out with ``--skip-bad`` and why;
+- ``embed.json``  what was run: encoder, settings, dataset fingerprint, counts, timings.
+"""
 
 from __future__ import annotations
 
 import argparse
+import inspect
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from sieve.errors import ConfigError
+
+__all__ = ["register", "run"]
+
+FEATURES_FILE = "features.parquet"
+SEGMENTS_FILE = "segments.parquet"
+SKIPPED_FILE = "skipped.json"
+SUMMARY_FILE = "embed.json"
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    sub.add_parser("embed", help="(not built yet)")
+    p = sub.add_parser(
+        "embed",
+        help="encode every segment (proprio, vjepa2, image); write features.parquet",
+        description=(
+            "Segment a LeRobot dataset and encode every segment with a segment encoder. "
+            "Results are cached in DIR/embeddings: rerunning reuses them and an interrupted "
+            "run resumes where it stopped."
+        ),
+    )
+    p.add_argument(
+        "dataset",
+        nargs="?",
+        type=Path,
+        default=None,
+        help="LeRobot dataset directory (v2.0/v2.1/v3.0); default: the embedded demo dataset",
+    )
+    p.add_argument("--out", required=True, type=Path, help="output (run) directory")
+    p.add_argument(
+        "--encoder",
+        default="proprio",
+        metavar="NAME",
+        help="segment encoder: proprio (default, no weights), vjepa2, image",
+    )
+    p.add_argument(
+        "--encoder-path",
+        default=None,
+        metavar="P",
+        help="checkpoint directory or hub id already in the local Hugging Face cache "
+        "(vjepa2 default: facebook/vjepa2-vitl-fpc64-256; required for image)",
+    )
+    p.add_argument(
+        "--allow-download",
+        action="store_true",
+        help="let a video encoder download its checkpoint if it is not cached",
+    )
+    p.add_argument(
+        "--camera", default=None, metavar="C", help="camera key (default: the first one)"
+    )
+    p.add_argument(
+        "--device", default="auto", choices=["auto", "cpu", "cuda"], help="(default auto)"
+    )
+    p.add_argument(
+        "--precision",
+        default="auto",
+        choices=["auto", "fp32", "bf16"],
+        help="video model precision (auto: bf16 on CUDA, fp32 on CPU)",
+    )
+    p.add_argument(
+        "--batch-size", type=int, default=None, metavar="N", help="clips per model forward"
+    )
+    p.add_argument("--engine", default="local", choices=["local", "ray"], help="(default local)")
+    p.add_argument(
+        "--ray-address",
+        default=None,
+        metavar="A",
+        help="existing Ray cluster (e.g. auto, ray://head:10001); default: start a local Ray",
+    )
+    p.add_argument(
+        "--ray-cpus", type=int, default=2, metavar="N", help="CPUs of a local Ray (default 2)"
+    )
+    p.add_argument(
+        "--ray-actors", type=int, default=1, metavar="N", help="encoder replicas (default 1)"
+    )
+    p.add_argument(
+        "--ray-gpus-per-actor",
+        type=float,
+        default=0.0,
+        metavar="X",
+        help="GPUs each encoder replica reserves (e.g. 1 on a GPU cluster; default 0)",
+    )
+    p.add_argument(
+        "--shard-episodes",
+        type=int,
+        default=64,
+        metavar="N",
+        help="episodes per store shard: the most an interruption can lose (default 64)",
+    )
+    p.add_argument("--force", action="store_true", help="recompute, ignoring the store")
+    p.add_argument(
+        "--skip-bad",
+        action="store_true",
+        help="record episodes with unreadable video/data in skipped.json and go on",
+    )
+    p.add_argument(
+        "--segments",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="use this segments.parquet (from `sieve segment`) instead of segmenting",
+    )
+    p.add_argument(
+        "--gripper",
+        default=None,
+        metavar="SPEC",
+        help="end-effector signal, e.g. 'action[-1]'; default: detected from feature names",
+    )
+    p.add_argument(
+        "--gripper-threshold", type=float, default=None, metavar="X", help="closed above X"
+    )
+    p.add_argument("--gripper-invert", action="store_true", help="closed below the threshold")
+    p.add_argument(
+        "--min-hold",
+        type=int,
+        default=5,
+        metavar="N",
+        help="a flip counts only if the new state holds N frames (default 5)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def _dataset_path(arg: Path | None) -> Path:
+    if arg is not None:
+        return arg
+    try:
+        from sieve.datasets import default_dataset_path
+    except ImportError as exc:
+        raise ConfigError(
+            "no DATASET given and the embedded demo dataset is not available; "
+            "pass a LeRobot dataset directory"
+        ) from exc
+    return Path(default_dataset_path())
+
+
+def encoder_options(args: argparse.Namespace) -> dict[str, Any]:
+    """Options for ``make_encoder(args.encoder, ...)`` from the command line.
+
+    Options the chosen encoder does not take are an error when given explicitly
+    (``--camera`` for proprio) and dropped when they are only defaults.
+    """
+    from sieve.encoders.base import _REGISTRY, available_encoders
+
+    if args.encoder not in available_encoders():
+        raise ConfigError(
+            f"unknown encoder {args.encoder!r}; available: {', '.join(available_encoders())}"
+        )
+    explicit = {
+        "model_path": args.encoder_path,
+        "camera": args.camera,
+        "batch_size": args.batch_size,
+        "allow_download": args.allow_download or None,
+    }
+    defaults = {"device": args.device, "precision": args.precision}
+    if args.encoder == "proprio" and args.gripper is not None:
+        explicit["gripper"] = args.gripper
+    accepted = set(inspect.signature(_REGISTRY[args.encoder]).parameters)
+    opts: dict[str, Any] = {}
+    flags = {
+        "model_path": "--encoder-path",
+        "camera": "--camera",
+        "batch_size": "--batch-size",
+        "allow_download": "--allow-download",
+    }
+    for key, value in explicit.items():
+        if value is None:
+            continue
+        if key not in accepted:
+            if key == "gripper":
+                continue
+            raise ConfigError(f"--encoder {args.encoder} does not take {flags[key]}")
+        opts[key] = value
+    for key, value in defaults.items():
+        if key in accepted:
+            opts[key] = value
+    return opts
+
+
+def _progress(args: argparse.Namespace) -> Any:
+    if args.no_progress:
+        return None
+    from tqdm import tqdm
+
+    positions = {"decode": 0, "encode": 1}
+
+    def factory(*, desc: str, total: int, unit: str = "it") -> Any:
+        return tqdm(
+            desc=f"{desc:>6}",
+            total=total,
+            unit=unit,
+            position=positions.get(desc, 0),
+            leave=True,
+            dynamic_ncols=True,
+            file=sys.stderr,
+            smoothing=0.1,
+        )
+
+    return factory
+
+
+def _atomic_json(path: Path, data: Any) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=str) + "\n")
+    os.replace(tmp, path)
+
+
+def run(args: argparse.Namespace) -> int:
+    from sieve.encoders import make_encoder
+    from sieve.encoders.embed import run_embedding
+    from sieve.lerobot.reader import open_dataset
+    from sieve.segmentation import (
+        SegmentationConfig,
+        read_segments,
+        segment_dataset,
+        write_segments,
+    )
+
+    if args.batch_size is not None and args.batch_size < 1:
+        raise ConfigError(f"--batch-size must be >= 1, got {args.batch_size}")
+    if args.ray_address and args.engine != "ray":
+        raise ConfigError("--ray-address needs --engine ray")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    reader = open_dataset(_dataset_path(args.dataset))
+    progress = _progress(args)
+
+    t0 = time.perf_counter()
+    if args.segments is not None:
+        segments = read_segments(args.segments, reader=reader)
+    else:
+        config = SegmentationConfig(
+            gripper=args.gripper,
+            threshold=args.gripper_threshold,
+            invert=args.gripper_invert,
+            min_hold=args.min_hold,
+        )
+        segments = segment_dataset(reader, config, progress=progress)
+    write_segments(segments, out / SEGMENTS_FILE)
+    t_segment = time.perf_counter() - t0
+
+    encoder = make_encoder(args.encoder, **encoder_options(args))
+    engine: Any = "local"
+    if args.engine == "ray":
+        from sieve.encoders.ray_engine import RayEngine
+
+        engine = RayEngine(
+            address=args.ray_address,
+            num_cpus=args.ray_cpus,
+            num_actors=args.ray_actors,
+            actor_num_gpus=args.ray_gpus_per_actor,
+        )
+    result = run_embedding(
+        reader,
+        segments,
+        encoder,
+        progress=progress,
+        store=out,
+        skip_bad=args.skip_bad,
+        engine=engine,
+        shard_episodes=args.shard_episodes,
+        force=args.force,
+    )
+    features_path = result.features.to_parquet(out / FEATURES_FILE)
+    skipped = [
+        {"episode_index": ep, "reason": reason} for ep, reason in sorted(result.skipped.items())
+    ]
+    _atomic_json(out / SKIPPED_FILE, {"skipped": skipped})
+    n_seg, dim = result.features.values.shape
+    summary = {
+        "dataset": str(reader.root),
+        "dataset_fingerprint": reader.fingerprint(),
+        "encoder": encoder.name,
+        "settings": encoder.settings,
+        "dim": dim,
+        "engine": args.engine,
+        "segments": n_seg,
+        "episodes": len(set(result.features.episode_index.tolist())),
+        "computed_episodes": result.computed_episodes,
+        "computed_segments": result.computed_segments,
+        "reused_episodes": result.reused_episodes,
+        "skipped_episodes": len(skipped),
+        "store": str(result.store.path) if result.store is not None else None,
+        "timings": {
+            "segment_s": round(t_segment, 3),
+            "embed_s": round(result.seconds, 3),
+            "total_s": round(time.perf_counter() - t_start, 3),
+        },
+        "clips_per_s": round(result.clips_per_second, 2),
+    }
+    _atomic_json(out / SUMMARY_FILE, summary)
+    line = (
+        f"embedded {n_seg} segments of {summary['episodes']} episodes with {encoder.name}"
+        f" (dim {dim}): computed {result.computed_segments} in {result.seconds:.1f} s"
+        f" ({result.clips_per_second:.1f} clips/s), reused {result.reused_episodes} episodes"
+        f" from the store"
+    )
+    if skipped:
+        line += f", skipped {len(skipped)} unreadable (see {out / SKIPPED_FILE})"
+    print(line)
+    print(f"wrote {features_path}")
+    return 0

@@ -198,7 +198,8 @@ def hub_fetch_hint(model_id: str) -> str:
     return (
         f"fetch it once with `hf download {model_id}` (older huggingface_hub:"
         f" `huggingface-cli download {model_id}`), pass --encoder-path DIR pointing at a"
-        " saved checkpoint, or allow downloading explicitly (allow_download=True)"
+        " saved checkpoint, or allow downloading explicitly with --allow-download"
+        " (allow_download=True in Python)"
     )
 
 

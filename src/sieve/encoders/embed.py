@@ -341,7 +341,7 @@ def _run_local(
                     raise
                 if not skip_bad:
                     raise err from exc
-                logger.warning("skipping episode %d: %s", ep, err)
+                logger.warning("skipping: %s", err)
                 sink.skip(ep, str(err))
                 bar.update(len(spans[ep]))
                 continue
@@ -406,7 +406,7 @@ def _run_local_clips(
                     if ep in bad:
                         if not skip_bad:
                             raise bad[ep]
-                        logger.warning("skipping episode %d: %s", ep, bad[ep])
+                        logger.warning("skipping: %s", bad[ep])
                         sink.skip(ep, str(bad[ep]))
                         encode_bar.update(len(spans[ep]))
                 for ep, values in encode_clip_batches(encoder, clips).items():

@@ -160,7 +160,7 @@ class RayEngine:
                         reason = str(batch["error"][i])
                         if not skip_bad:
                             raise _error_from_worker(reason)
-                        logger.warning("skipping episode %d: %s", ep, reason)
+                        logger.warning("skipping: %s", reason)
                         sink.skip(ep, reason)
                         if bar is not None:
                             bar.update(len(spans[ep]))
