@@ -181,7 +181,7 @@ def segment_signal(binary: np.ndarray, min_hold: int) -> list[tuple[int, int, in
     if isinstance(min_hold, bool) or not isinstance(min_hold, int | np.integer) or min_hold < 1:
         raise ConfigError(f"min_hold must be an integer >= 1, got {min_hold!r}")
     starts, ends, states = _segment_arrays(binary, int(min_hold))
-    return [(int(s), int(e), int(g)) for s, e, g in zip(starts, ends, states, strict=True)]
+    return list(zip(starts.tolist(), ends.tolist(), states.tolist(), strict=True))
 
 
 def _check_column(reader: LeRobotReader, spec: GripperSpec) -> None:
