@@ -1,9 +1,95 @@
-"""`sieve report` (not built yet: the owner of this subcommand replaces this module)."""
+"""`sieve report DIR`: write DIR/report.html for a `sieve select --out DIR` run."""
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
+from pathlib import Path
+
+__all__ = ["register"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    sub.add_parser("report", help="(not built yet)")
+    p = sub.add_parser(
+        "report",
+        help="write an HTML report (figures, primitive gallery, episode table) of a selection run",
+        description=(
+            "Write RUN_DIR/report.html: one self-contained page (no network) with the run "
+            "summary, the K-search curve, the composition-pattern distribution before and "
+            "after selection, primitive/transition coverage, a gallery of frames per "
+            "primitive and a searchable per-episode table."
+        ),
+    )
+    p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="the --out DIR of `sieve select`")
+    p.add_argument(
+        "--dataset",
+        type=Path,
+        default=None,
+        help="LeRobot dataset for the gallery frames (default: the one named in selection.json)",
+    )
+    p.add_argument(
+        "--out", type=Path, default=None, help="HTML file to write (default RUN_DIR/report.html)"
+    )
+    p.add_argument("--camera", default=None, help="camera key for the gallery (default: the first)")
+    p.add_argument(
+        "--examples", type=int, default=3, help="member segments shown per primitive (default 3)"
+    )
+    p.add_argument(
+        "--thumb-width",
+        type=int,
+        default=160,
+        help="width of each gallery frame in px (default 160)",
+    )
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="open the written report in headless Chromium and fail on console errors",
+    )
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from sieve.report import ReportConfig, write_report
+
+    config = ReportConfig(
+        camera=args.camera, examples_per_primitive=args.examples, thumb_width=args.thumb_width
+    )
+    bar: tqdm | None = None
+
+    def progress(done: int, total: int) -> None:
+        nonlocal bar
+        if bar is None:
+            bar = tqdm(total=total, desc="gallery frames", unit="episode", leave=False)
+        bar.update(done - bar.n)
+
+    try:
+        path = write_report(
+            args.run_dir, dataset=args.dataset, out=args.out, config=config, progress=progress
+        )
+    finally:
+        if bar is not None:
+            bar.close()
+    size = path.stat().st_size / 1e6
+    print(f"wrote {path} ({size:.1f} MB)")
+    if args.check:
+        return _check(path)
+    return 0
+
+
+def _check(path: Path) -> int:
+    from sieve.report.browser import ChromiumPage
+
+    with ChromiumPage(width=1400, height=1000) as page:
+        seconds = page.navigate(path.resolve().as_uri())
+        result = page.evaluate("window.sieveReport.ready", timeout=120)
+        errors = page.errors()
+    print(f"opened in headless Chromium: load event after {seconds:.2f} s")
+    print(json.dumps(result, indent=2))
+    if errors:
+        for msg in errors:
+            print(f"console error: {msg.text}", file=sys.stderr)
+        return 1
+    return 0

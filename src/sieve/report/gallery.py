@@ -1,0 +1,240 @@
+"""The primitive gallery: for each primitive, a few member segments' start/middle/end frames.
+
+Frames come from the dataset's camera through :func:`sieve.lerobot.reader.open_dataset`
+and are embedded as small JPEG data URIs, encoded with PyAV's MJPEG encoder (a core
+dependency, so no imaging library is needed). Anything that keeps the gallery from being
+drawn (no dataset, no camera, unreadable video) becomes a notice in the report rather
+than a failed report.
+"""
+
+from __future__ import annotations
+
+import base64
+import logging
+from dataclasses import dataclass, field
+from fractions import Fraction
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sieve.errors import ConfigError, SieveError
+from sieve.report.data import RunData
+
+__all__ = ["Gallery", "GalleryExample", "GalleryPrimitive", "build_gallery", "encode_jpeg"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class GalleryExample:
+    episode: int
+    segment: int
+    start: int
+    end: int
+    """Exclusive, as in segments.parquet."""
+    kept: bool
+    frames: list[tuple[int, str]] = field(default_factory=list)
+    """(frame index, data URI) for the start, middle and last frame."""
+
+
+@dataclass
+class GalleryPrimitive:
+    primitive: int
+    segments: int
+    episodes: int
+    mean_length: float
+    examples: list[GalleryExample] = field(default_factory=list)
+
+
+@dataclass
+class Gallery:
+    primitives: list[GalleryPrimitive]
+    notice: str = ""
+    """Why the gallery is empty or partial ("" when complete)."""
+    camera: str | None = None
+    dataset: str | None = None
+
+
+def encode_jpeg(image: np.ndarray, *, width: int, quality: int = 4) -> str:
+    """An (H, W, 3) uint8 image scaled to ``width`` px as a ``data:image/jpeg`` URI.
+
+    ``quality`` is the MJPEG quantiser scale (2 = best ... 31 = worst).
+    """
+    av = __import__("av")
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"expected an (H, W, 3) uint8 image, got {image.shape} {image.dtype}")
+    h, w = image.shape[:2]
+    out_w = max(2, min(width, w) // 2 * 2)
+    out_h = max(2, round(h * out_w / w) // 2 * 2)
+    frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")
+    frame = frame.reformat(width=out_w, height=out_h, format="yuvj420p", interpolation="AREA")
+    codec = av.CodecContext.create("mjpeg", "w")
+    codec.width, codec.height = out_w, out_h
+    codec.pix_fmt = "yuvj420p"
+    codec.time_base = Fraction(1, 25)
+    codec.options = {"qmin": str(quality), "qmax": str(quality)}
+    data = b"".join(bytes(p) for p in [*codec.encode(frame), *codec.encode(None)])
+    return "data:image/jpeg;base64," + base64.b64encode(data).decode("ascii")
+
+
+def _pick_examples(run: RunData, per_primitive: int, seed: int) -> list[GalleryPrimitive]:
+    """Up to ``per_primitive`` segments per primitive, from distinct episodes, seeded."""
+    assert run.segments is not None
+    seg = run.segments
+    eps = seg.column("episode_index").to_numpy().astype(np.int64)
+    idx = seg.column("segment_index").to_numpy().astype(np.int64)
+    start = seg.column("start_frame").to_numpy().astype(np.int64)
+    end = seg.column("end_frame").to_numpy().astype(np.int64)
+    prim = seg.column("primitive").to_numpy().astype(np.int64)
+    kept_eps = set(run.episode_index[run.selected].tolist())
+    rng = np.random.default_rng(seed)
+    out = []
+    k = run.k or 0
+    for c in sorted(set(prim.tolist()) | set(range(k))):
+        rows = np.flatnonzero(prim == c)
+        entry = GalleryPrimitive(
+            primitive=c,
+            segments=len(rows),
+            episodes=len(np.unique(eps[rows])),
+            mean_length=float(np.mean(end[rows] - start[rows])) if len(rows) else 0.0,
+        )
+        # one segment per episode (its first of this primitive), then a seeded sample
+        _, first = np.unique(eps[rows], return_index=True)
+        candidates = rows[np.sort(first)]
+        if len(candidates) > per_primitive:
+            candidates = np.sort(rng.choice(candidates, size=per_primitive, replace=False))
+        for r in candidates.tolist():
+            entry.examples.append(
+                GalleryExample(
+                    episode=int(eps[r]),
+                    segment=int(idx[r]),
+                    start=int(start[r]),
+                    end=int(end[r]),
+                    kept=int(eps[r]) in kept_eps,
+                )
+            )
+        out.append(entry)
+    return out
+
+
+def _open_reader(path: Path) -> Any:
+    from sieve.lerobot.reader import open_dataset
+
+    return open_dataset(path)
+
+
+def build_gallery(
+    run: RunData,
+    dataset: str | Path | None,
+    *,
+    camera: str | None = None,
+    per_primitive: int = 3,
+    thumb_width: int = 160,
+    progress: Any = None,
+) -> Gallery:
+    """Read the frames for the gallery; problems become ``Gallery.notice``.
+
+    ``dataset`` overrides the path recorded in selection.json. ``camera`` defaults to the
+    dataset's first camera; naming one the dataset lacks is a :class:`ConfigError`.
+    """
+    if run.segments is None or run.segments.num_rows == 0:
+        return Gallery(
+            [],
+            notice=(
+                f"This run has no segments.parquet with primitive ids (the method {run.method!r} "
+                "does not discover primitives), so there is no gallery."
+            ),
+        )
+    seed = run.seed if isinstance(run.seed, int) else 0
+    primitives = _pick_examples(run, per_primitive, seed)
+    path = Path(dataset) if dataset is not None else run.dataset_path()
+    if path is None:
+        return Gallery(
+            primitives,
+            notice=(
+                "No dataset is known for this run (selection.json names none): pass the dataset "
+                "with `sieve report DIR --dataset PATH` to see frames of each primitive."
+            ),
+        )
+    if not path.exists():
+        return Gallery(
+            primitives,
+            dataset=str(path),
+            notice=(
+                f"The dataset {path} does not exist here: pass its location with "
+                "`sieve report DIR --dataset PATH` to see frames of each primitive."
+            ),
+        )
+    try:
+        reader = _open_reader(path)
+    except ImportError as exc:
+        return Gallery(
+            primitives,
+            dataset=str(path),
+            notice=(f"The dataset reader could not be loaded ({exc}), so no frames are shown."),
+        )
+    except SieveError as exc:
+        return Gallery(
+            primitives, dataset=str(path), notice=f"The dataset {path} cannot be read: {exc}"
+        )
+    cameras = list(getattr(reader, "cameras", []) or [])
+    if camera is not None and camera not in cameras:
+        raise ConfigError(
+            f"camera {camera!r} is not in the dataset {path}; its cameras are: "
+            f"{', '.join(cameras) or '(none)'}"
+        )
+    if not cameras:
+        return Gallery(
+            primitives,
+            dataset=str(path),
+            notice=(
+                f"The dataset {path} has no camera (video) features, so there are no frames "
+                "to show."
+            ),
+        )
+    cam = camera or cameras[0]
+    notices: list[str] = []
+    fingerprint = run.dataset_fingerprint()
+    if fingerprint is not None:
+        try:
+            actual = reader.fingerprint()
+        except (AttributeError, SieveError):
+            actual = None
+        if actual is not None and actual != fingerprint:
+            notices.append(
+                f"The dataset at {path} is not the one this run selected from (fingerprint "
+                f"{actual} ≠ {fingerprint}); the frames below may not match the segments."
+            )
+
+    by_episode: dict[int, list[GalleryExample]] = {}
+    for entry in primitives:
+        for ex in entry.examples:
+            by_episode.setdefault(ex.episode, []).append(ex)
+    failed: list[str] = []
+    for n_done, (ep, examples) in enumerate(sorted(by_episode.items()), start=1):
+        wanted: list[int] = []
+        for ex in examples:
+            last = max(ex.start, ex.end - 1)
+            wanted += [ex.start, (ex.start + last) // 2, last]
+        order = sorted(set(wanted))
+        try:
+            frames = reader.read_frames(ep, cam, order)
+        except (SieveError, OSError, ValueError) as exc:
+            failed.append(f"episode {ep}: {exc}")
+            log.warning("gallery: cannot read frames of episode %d: %s", ep, exc)
+            continue
+        pos = {f: i for i, f in enumerate(order)}
+        for ex in examples:
+            last = max(ex.start, ex.end - 1)
+            for f in (ex.start, (ex.start + last) // 2, last):
+                ex.frames.append((f, encode_jpeg(np.asarray(frames[pos[f]]), width=thumb_width)))
+        if progress is not None:
+            progress(n_done, len(by_episode))
+    if failed:
+        notices.append(
+            f"Frames of {len(failed)} episode(s) could not be read and are left out: "
+            + "; ".join(failed[:3])
+            + (" ..." if len(failed) > 3 else "")
+        )
+    return Gallery(primitives, notice=" ".join(notices), camera=cam, dataset=str(path))

@@ -1,0 +1,350 @@
+"""Assemble the report page: one HTML file with its CSS, JS, plotly.js, figures and data inline."""
+
+from __future__ import annotations
+
+import html
+import json
+from dataclasses import dataclass
+from importlib import resources
+from typing import Any
+
+from sieve._version import __version__
+from sieve.report.data import END, Coverage, RunData, pattern_label
+from sieve.report.gallery import Gallery
+
+__all__ = ["PageParts", "render_page"]
+
+
+def _e(value: Any) -> str:
+    return html.escape(str(value), quote=True)
+
+
+def _asset(name: str) -> str:
+    return resources.files("sieve.report").joinpath("assets", name).read_text(encoding="utf-8")
+
+
+@dataclass
+class PageParts:
+    """Everything the page is built from (figure values are JSON strings or None)."""
+
+    run: RunData
+    coverage: Coverage | None
+    figures: dict[str, str | None]
+    notices: dict[str, str]
+    gallery: Gallery
+    table_blob: str
+    plotly_js: str
+
+
+def _card(value: Any, label: str) -> str:
+    return (
+        f'<div class="card"><div class="v">{_e(value)}</div><div class="k">{_e(label)}</div></div>'
+    )
+
+
+def _fmt_seconds(s: float) -> str:
+    if s >= 120:
+        return f"{s / 60:.1f} min"
+    if s >= 1:
+        return f"{s:.2f} s"
+    return f"{s * 1000:.0f} ms"
+
+
+def _summary(run: RunData, cov: Coverage | None) -> str:
+    n, kept = run.num_episodes, run.num_selected
+    sel = run.selection
+    share = f"{100.0 * kept / n:.1f}% of {n:,}" if n else "of 0"
+    cards = [
+        _card(f"{n:,}", "episodes before"),
+        _card(f"{kept:,}", f"episodes kept ({share})"),
+        _card(run.method, "method"),
+        _card(run.k if run.k is not None else "—", "K (primitives)"),
+    ]
+    if cov is not None:
+        after_pats = len(cov.patterns_after)
+        cards.append(
+            _card(f"{after_pats:,} / {len(cov.patterns_before):,}", "patterns kept / before")
+        )
+        prim_kept = sum(
+            1 for b, a in zip(cov.primitive_before, cov.primitive_after, strict=True) if b and a
+        )
+        prim_any = sum(1 for b in cov.primitive_before if b)
+        cards.append(_card(f"{prim_kept} / {prim_any}", "primitives still exposed"))
+        tr_kept = sum(1 for a in cov.transition_after if a)
+        cards.append(_card(f"{tr_kept:,} / {len(cov.transitions):,}", "transitions still exposed"))
+    ds = sel.get("dataset")
+    ds_path = run.dataset_path()
+    rows = [
+        ("dataset", str(ds_path) if ds_path else "(not recorded)"),
+        ("dataset fingerprint", run.dataset_fingerprint() or "—"),
+        (
+            "budget",
+            f"{sel.get('budget', '—')} → {sel.get('budget_episodes', kept):,} episodes"
+            if isinstance(sel.get("budget_episodes", kept), int)
+            else str(sel.get("budget")),
+        ),
+        ("method", run.method),
+        ("K", run.k if run.k is not None else "—"),
+        ("seed", run.seed if run.seed is not None else "—"),
+        ("SIEVE version of the run", sel.get("version", "—")),
+        ("report written by", f"sieve {__version__}"),
+        ("run directory", str(run.run_dir)),
+    ]
+    if run.segments is not None:
+        rows.insert(3, ("segments", f"{run.segments.num_rows:,}"))
+    if isinstance(ds, dict):
+        for key, value in ds.items():
+            if key not in ("path", "root", "fingerprint") and isinstance(value, str | int | float):
+                rows.append((f"dataset {key}", value))
+    kv = "".join(f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in rows)
+    if run.timings:
+        total = sum(run.timings.values()) if "total" not in run.timings else run.timings["total"]
+        trows = "".join(
+            f"<tr><th>{_e(stage)}</th><td>{_e(_fmt_seconds(sec))}</td></tr>"
+            for stage, sec in run.timings.items()
+            if stage != "total"
+        )
+        trows += f"<tr><th><b>total</b></th><td><b>{_e(_fmt_seconds(total))}</b></td></tr>"
+        timings = f'<div><h3>Timings</h3><table class="kv">{trows}</table></div>'
+    else:
+        timings = '<div><h3>Timings</h3><p class="lead">The run recorded no timings.</p></div>'
+    config = sel.get("config")
+    config_html = ""
+    if config:
+        config_html = (
+            "<details><summary>Configuration of the run</summary><pre>"
+            + _e(json.dumps(config, indent=2, sort_keys=True, default=str))
+            + "</pre></details>"
+        )
+    return (
+        '<section id="summary"><h2>Run summary</h2>'
+        f'<div class="cards">{"".join(cards)}</div>'
+        f'<div class="cols"><div><h3>Run</h3><table class="kv">{kv}</table></div>{timings}</div>'
+        f"{config_html}</section>"
+    )
+
+
+def _figure_or_notice(fig_id: str, parts: PageParts, notice_key: str) -> str:
+    if parts.figures.get(fig_id):
+        return f'<div class="figure" id="{fig_id}" data-figure="{fig_id}-spec"></div>'
+    return f'<p class="notice">{_e(parts.notices.get(notice_key, "not available"))}</p>'
+
+
+def _k_search(parts: PageParts) -> str:
+    run = parts.run
+    lead = (
+        "SIEVE clusters a 10% sample of the segments for each candidate K and scores the "
+        "clustering by (1 − J) · log R: episodes should differ in which primitives they use "
+        "(low J) while each primitive is shared by many episodes (high R). The dashed line "
+        f"marks the chosen K = {_e(run.k)}."
+    )
+    return (
+        f'<section id="k-search"><h2>K search</h2><p class="lead">{lead}</p>'
+        f"{_figure_or_notice('fig-kcurve', parts, 'k_curve')}</section>"
+    )
+
+
+def _patterns(parts: PageParts) -> str:
+    cov = parts.coverage
+    lead = (
+        "A composition pattern is the ordered list of primitives of an episode. Selection "
+        "flattens the distribution: frequent patterns give up share to rare ones."
+    )
+    if cov is not None and cov.patterns_before:
+        top = cov.patterns_before[:50]
+        n = max(parts.run.num_episodes, 1)
+        kept = max(parts.run.num_selected, 1)
+        before = 100.0 * sum(c for _, c in top) / n
+        after = 100.0 * sum(cov.patterns_after.get(p, 0) for p, _ in top) / kept
+        lead += (
+            f" The {len(top)} patterns shown hold {before:.1f}% of the episodes before "
+            f"selection and {after:.1f}% of the kept ones."
+        )
+    return (
+        f'<section id="patterns"><h2>Composition patterns (top 50)</h2><p class="lead">{lead}</p>'
+        f"{_figure_or_notice('fig-patterns', parts, 'patterns')}</section>"
+    )
+
+
+def _coverage(parts: PageParts) -> str:
+    cov = parts.coverage
+    if cov is None:
+        return (
+            '<section id="coverage"><h2>Primitive and transition coverage</h2>'
+            f'<p class="notice">{_e(parts.notices.get("coverage", ""))}</p></section>'
+        )
+    lost_p = [
+        c
+        for c, b, a in zip(cov.primitives, cov.primitive_before, cov.primitive_after, strict=True)
+        if b and not a
+    ]
+    lost_t = [t for t, a in zip(cov.transitions, cov.transition_after, strict=True) if not a]
+
+    def tr(t: tuple[int, int]) -> str:
+        return f"p{t[0]}→{'END' if t[1] == END else f'p{t[1]}'}"
+
+    def chips(items: list[str], limit: int = 40) -> str:
+        if not items:
+            return "none"
+        more = f" and {len(items) - limit:,} more" if len(items) > limit else ""
+        return "".join(f'<span class="chip">{_e(x)}</span>' for x in items[:limit]) + more
+
+    return (
+        '<section id="coverage"><h2>Primitive and transition coverage</h2>'
+        '<p class="lead">For each primitive (and each transition between consecutive '
+        "primitives; a one-segment episode ends in END) the number of episodes that expose "
+        "it, before and after selection. The buttons switch between counts and shares.</p>"
+        f"{_figure_or_notice('fig-primitives', parts, 'coverage')}"
+        '<div class="chips"><b>Primitives no kept episode exposes:</b> '
+        f"{chips([f'p{c}' for c in lost_p])}</div>"
+        f"{_figure_or_notice('fig-transitions', parts, 'coverage')}"
+        '<div class="chips"><b>Transitions no kept episode exposes:</b> '
+        f"{chips([tr(t) for t in lost_t])}</div>"
+        "</section>"
+    )
+
+
+def _gallery(parts: PageParts) -> str:
+    g = parts.gallery
+    head = '<section id="gallery"><h2>Primitive gallery</h2>'
+    lead = (
+        '<p class="lead">A few member segments of each primitive (from different episodes, '
+        "picked with the run's seed): their first, middle and last frame"
+        + (f" from camera <code>{_e(g.camera)}</code>" if g.camera else "")
+        + ".</p>"
+    )
+    notice = f'<p class="notice">{_e(g.notice)}</p>' if g.notice else ""
+    cov = parts.coverage
+    exposure = {}
+    if cov is not None:
+        exposure = {
+            c: (b, a)
+            for c, b, a in zip(
+                cov.primitives, cov.primitive_before, cov.primitive_after, strict=True
+            )
+        }
+    cards = []
+    for prim in g.primitives:
+        b, a = exposure.get(prim.primitive, (prim.episodes, 0))
+        stats = (
+            f"{prim.segments:,} segments in {prim.episodes:,} episodes · mean length "
+            f"{prim.mean_length:.1f} frames · exposed by {b:,} → {a:,} episodes"
+        )
+        examples = []
+        for ex in prim.examples:
+            if not ex.frames:
+                continue
+            status = (
+                '<span class="kept">kept</span>'
+                if ex.kept
+                else '<span class="dropped">dropped</span>'
+            )
+            figs = "".join(
+                f'<figure><img src="{uri}" alt="primitive {prim.primitive}, episode {ex.episode},'
+                f' frame {f}" decoding="async"><figcaption>{label} · f{f}</figcaption></figure>'
+                for (f, uri), label in zip(ex.frames, ("start", "middle", "end"), strict=False)
+            )
+            examples.append(
+                f'<div class="example"><div class="label">episode {ex.episode} · segment '
+                f"{ex.segment} · frames {ex.start}–{ex.end - 1} · {status}</div>"
+                f'<div class="frames">{figs}</div></div>'
+            )
+        if not examples and g.notice:
+            continue
+        body = "".join(examples) or '<div class="label">no frames could be read</div>'
+        cards.append(
+            f'<div class="prim" id="primitive-{prim.primitive}">'
+            f"<h3>Primitive p{prim.primitive}</h3>"
+            f'<div class="stats">{_e(stats)}</div>{body}</div>'
+        )
+    grid = f'<div class="prims">{"".join(cards)}</div>' if cards else ""
+    return head + lead + notice + grid + "</section>"
+
+
+def _episodes(parts: PageParts) -> str:
+    return (
+        '<section id="episodes"><h2>Episodes</h2>'
+        '<p class="lead">Every episode with its pattern, bucket (the episodes sharing its '
+        "pattern), the bucket's budget, its rank and distance to the bucket's medoid, and "
+        "whether it was kept. Click a column to sort.</p>"
+        '<div class="controls">'
+        '<input type="search" id="episode-search" '
+        'placeholder="filter: 3-1  ep:12  bucket:4  budget>0  kept:no" '
+        'aria-label="filter episodes" autocomplete="off" spellcheck="false">'
+        '<select id="episode-kept" aria-label="kept or dropped"><option value="all">all</option>'
+        '<option value="kept">kept</option><option value="dropped">dropped</option></select>'
+        '<select id="episode-page-size" aria-label="rows per page"><option>25</option>'
+        "<option selected>50</option><option>100</option><option>500</option></select>"
+        '<button id="episode-first" type="button">«</button>'
+        '<button id="episode-prev" type="button">‹</button>'
+        '<span id="episode-page"></span>'
+        '<button id="episode-next" type="button">›</button>'
+        '<button id="episode-last" type="button">»</button>'
+        '<span class="count" id="episode-count">loading the episode table …</span>'
+        '<button id="episode-csv" type="button" title="download the filtered rows">CSV</button>'
+        '<span class="error" id="episode-query-error"></span></div>'
+        '<p class="help">Terms must all hold. <code>3-1</code>: the pattern has primitives '
+        "3, 1 in a row (a bare number also matches that episode index); "
+        "<code>pattern=3-1-4</code>: exactly that pattern; <code>ep:</code>, "
+        "<code>bucket:</code>, <code>size</code>, <code>budget</code>, <code>rank</code>, "
+        "<code>distance</code>, <code>score</code> with <code>: = != &lt; &gt; &lt;= &gt;=</code>; "
+        "<code>kept:yes</code> / <code>kept:no</code>.</p>"
+        '<div class="tablewrap"><table class="episodes">'
+        "<thead></thead><tbody></tbody></table></div>"
+        "</section>"
+    )
+
+
+def render_page(parts: PageParts) -> str:
+    """The complete HTML document."""
+    run = parts.run
+    ds_path = run.dataset_path()
+    title = f"SIEVE report: {ds_path.name if ds_path else run.run_dir.name}"
+    sub = (
+        f"{run.method} · kept {run.num_selected:,} of {run.num_episodes:,} episodes"
+        + (f" · K = {run.k}" if run.k is not None else "")
+        + (f" · seed {run.seed}" if run.seed is not None else "")
+    )
+    nav = "".join(
+        f'<a href="#{anchor}">{label}</a>'
+        for anchor, label in (
+            ("summary", "Summary"),
+            ("k-search", "K search"),
+            ("patterns", "Patterns"),
+            ("coverage", "Coverage"),
+            ("gallery", "Gallery"),
+            ("episodes", "Episodes"),
+        )
+    )
+    specs = "".join(
+        f'<script type="application/json" id="{fig_id}-spec">{spec}</script>'
+        for fig_id, spec in parts.figures.items()
+        if spec
+    )
+    body = "".join(
+        (
+            _summary(run, parts.coverage),
+            _k_search(parts),
+            _patterns(parts),
+            _coverage(parts),
+            _gallery(parts),
+            _episodes(parts),
+        )
+    )
+    return (
+        "<!DOCTYPE html>\n"
+        '<html lang="en"><head><meta charset="utf-8">'
+        '<meta name="viewport" content="width=device-width, initial-scale=1">'
+        '<meta name="generator" content="sieve ' + _e(__version__) + '">'
+        f"<title>{_e(title)}</title><style>{_asset('report.css')}</style></head><body>"
+        f'<header><h1>{_e(title)}</h1><p class="sub">{_e(sub)}</p><nav>{nav}</nav></header>'
+        f"<main>{body}</main>"
+        f"<footer>Written by sieve {_e(__version__)} from {_e(run.run_dir)}. "
+        f"Pattern labels such as {_e(pattern_label((3, 1, 4)))} list an episode's primitives "
+        "in order.</footer>"
+        f"{specs}"
+        f'<script type="application/octet-stream" id="episode-data">{parts.table_blob}</script>'
+        f"<script>{_asset('report.js')}</script>"
+        f'<script type="text/plain" id="plotly-js">{parts.plotly_js}</script>'
+        "</body></html>\n"
+    )
