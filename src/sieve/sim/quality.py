@@ -11,9 +11,9 @@ observations), so the hidden label is known exactly:
 ``noisy``          i.i.d. Gaussian noise (``noise_sigma``) on the xyz action every step
 ``slow``           xyz actions scaled by a factor in ``slow_scale`` (the closed-loop
                    expert still gets there, in more steps)
-``hesitant``       random pauses (no motion) and back-and-forth moves (reversing the
-                   last motion) of ``pause_steps`` steps, started with ``pause_rate``
-                   per step
+``hesitant``       pauses (no motion) and back-and-forth moves (reversing the last
+                   motion) of ``pause_steps`` steps: the first within steps 5-29, then
+                   each further one started with ``pause_rate`` per step
 ``near-duplicate`` the layout of an earlier episode of the same task, replayed with a
                    tiny noise (``duplicate_sigma``)
 ``failed``         the attempt breaks off during the carry: ``abort`` ends the
@@ -302,6 +302,8 @@ class Hesitant(Corruption):
 
     def reset(self, rng: np.random.Generator) -> None:
         super().reset(rng)
+        # the first hesitation is scheduled early, so every hesitant episode hesitates
+        self._first = int(rng.integers(5, 30))
         self._left = 0
         self._mode = "pause"
         self._last = np.zeros(4)
@@ -310,7 +312,8 @@ class Hesitant(Corruption):
         self.backtracks = 0
 
     def __call__(self, t: int, obs: np.ndarray, action: np.ndarray) -> np.ndarray | None:
-        if self._left == 0 and t >= 3 and self.rng.random() < self.rate:
+        start = t == self._first or (t > self._first and self.rng.random() < self.rate)
+        if self._left == 0 and start:
             self._left = int(self.rng.integers(self.steps[0], self.steps[1] + 1))
             self._mode = "back" if self.rng.random() < self.backtrack_prob else "pause"
             self._held = self._last.copy()
