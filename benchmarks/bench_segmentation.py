@@ -123,7 +123,8 @@ def table23(episodes: int, length: int) -> None:
         root = Path(tmp) / "ds"
         t0 = time.perf_counter()
         make(root, episodes, length)
-        print(f"\n(wrote {episodes} episodes x {length} frames in {time.perf_counter() - t0:.1f} s)")
+        took = time.perf_counter() - t0
+        print(f"\n(wrote {episodes} episodes x {length} frames in {took:.1f} s)")
         reader = open_dataset(root)
 
         def read_only() -> int:

@@ -61,9 +61,12 @@ def test_matches_a_loop_reference_standardised_over_the_dataset(
     assert got.dtype == np.float32
     assert np.isfinite(got).all()
     np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-4)
-    # constant dims (the gripper action at start/end is ±1 alternating, not constant; the
-    # within-segment std of the gripper columns is 0 everywhere) encode as exactly 0
-    assert constant.any()
+    # the gripper columns never change inside a segment, so their std dims are 0 over the
+    # whole dataset: such constant dims encode as exactly 0 (not standardised noise)
+    gripper_std = [
+        enc.feature_names_.index(n) for n in ("observation.state[7]@std", "action[3]@std")
+    ]
+    assert np.flatnonzero(constant).tolist() == gripper_std
     np.testing.assert_array_equal(got[:, constant], 0.0)
     # non-constant dims are standardised
     np.testing.assert_allclose(got[:, ~constant].mean(0), 0.0, atol=1e-5)
@@ -150,7 +153,7 @@ def test_position_auto_detected_from_xyz_names(tmp_path: Path) -> None:
     reader = open_dataset(tmp_path / "ds")
     spans = {ep: [(0, 10), (10, 20)] for ep in range(3)}
     enc = ProprioEncoder().fit(reader, spans)
-    assert enc.settings["position"] == "observation.state[0,1,2]"
+    assert enc.settings["position"] == "observation.state[0:3]"
     assert "ee_path_length" in enc.feature_names_
     assert ProprioEncoder(position=None).fit(reader, spans).dim == enc.dim - 5
 

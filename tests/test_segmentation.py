@@ -234,7 +234,7 @@ def _expected(mask: np.ndarray, min_hold: int = 5) -> list[tuple[int, int, int]]
     return reference_segments(mask, min_hold)
 
 
-@pytest.mark.parametrize("version", ["v3.0", "v2.1"])
+@pytest.mark.parametrize("version", ["v3.0", "v2.1", "v2.0"])
 def test_segment_dataset_default_gripper_and_threshold(tmp_path: Path, version: str) -> None:
     lengths = [30, 36, 42]
     root = make_dataset(

@@ -31,7 +31,13 @@ import numpy as np
 
 from sieve.encoders.base import SegmentSpan, register_encoder
 from sieve.errors import ConfigError, EncoderError, EpisodeDataError
-from sieve.gripper import GripperSpec, extract_signal, feature_dim_names, parse_gripper_spec
+from sieve.gripper import (
+    GripperSpec,
+    IndexRange,
+    extract_signal,
+    feature_dim_names,
+    parse_gripper_spec,
+)
 
 if TYPE_CHECKING:
     from sieve.lerobot.reader import LeRobotReader
@@ -372,7 +378,7 @@ def _detect_position(reader: LeRobotReader, column: str) -> GripperSpec | None:
                 i + 3,
                 ", ".join(names[i : i + 3]),
             )
-            return GripperSpec(column, (i, i + 1, i + 2))
+            return GripperSpec(column, (IndexRange(i, i + 3),))
     return None
 
 
