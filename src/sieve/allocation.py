@@ -59,6 +59,9 @@ log = logging.getLogger(__name__)
 WEIGHTS = ("paper", "mean")
 BACKENDS = ("auto", "numba", "python")
 _SCALE = float(2**40)
+#: ``backend="auto"`` uses the pure-Python loop up to this budget (numba's start-up costs
+#: about a second; the Python loop allocates ~100K episodes per second).
+_AUTO_PYTHON_MAX_BUDGET = 20_000
 
 
 @dataclass(eq=False)
@@ -233,7 +236,8 @@ def allocate(
 ) -> np.ndarray:
     """Lazy greedy allocation: ``(P,)`` int64 episodes per bucket, summing to ``budget``.
 
-    Identical to :func:`allocate_naive`. ``backend``: ``"auto"`` (numba when installed),
+    Identical to :func:`allocate_naive`. ``backend``: ``"auto"`` (numba when installed and
+    the budget is above 20,000 episodes),
     ``"numba"`` (error if missing), ``"python"``.
     """
     if backend not in BACKENDS:
@@ -251,7 +255,10 @@ def allocate(
         budget,
         table,
     )
-    use_numba = backend == "numba" or (backend == "auto" and numba_available())
+    # "auto": small budgets run faster in Python than numba takes to load its kernel.
+    use_numba = backend == "numba" or (
+        backend == "auto" and budget > _AUTO_PYTHON_MAX_BUDGET and numba_available()
+    )
     if use_numba:
         if not numba_available():
             from sieve._deps import require

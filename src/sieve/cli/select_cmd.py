@@ -1,9 +1,442 @@
-"""`sieve select` (not built yet: the owner of this subcommand replaces this module)."""
+"""`sieve select`: choose the episodes to keep and write the selection.
+
+::
+
+    sieve select DATASET --budget 0.5 --out DIR [--encoder proprio] [--seed 0] [--method sieve]
+    sieve select --features SEGMENTS.parquet --budget 0.5 --out DIR
+
+DIR gets ``selection.json``, ``timings.json``, ``episodes.parquet`` and ``segments.parquet``
+(see :mod:`sieve.results`), written atomically; ``--report`` adds ``report.html``.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from sieve.errors import ConfigError
+
+__all__ = ["register", "run"]
+
+
+def _k_range(text: str) -> tuple[int, int]:
+    try:
+        lo, hi = (int(v) for v in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--k-range must be MIN:MAX with integers, e.g. 2:40; got {text!r}"
+        ) from None
+    return lo, hi
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    sub.add_parser("select", help="(not built yet)")
+    p = sub.add_parser(
+        "select",
+        help="select the episodes to keep (SIEVE or a baseline); write selection.json",
+        description=(
+            "Select a budget of episodes from a LeRobot dataset (segment, encode, PCA, "
+            "primitives, exposure allocation, medoids) or from precomputed segment features "
+            "(--features). Writes selection.json, episodes.parquet and segments.parquet to --out."
+        ),
+    )
+    p.add_argument(
+        "dataset",
+        nargs="?",
+        type=Path,
+        default=None,
+        help="LeRobot dataset directory; default: the embedded demo dataset (unless --features)",
+    )
+    p.add_argument(
+        "--features",
+        type=Path,
+        default=None,
+        metavar="PARQUET",
+        help="segment features: one row per segment with episode_index, segment_index, "
+        "feature (list of float); skips segmentation and encoding",
+    )
+    p.add_argument(
+        "--budget",
+        required=True,
+        help="episodes to keep: a fraction in (0, 1] (e.g. 0.5) or a count (e.g. 200)",
+    )
+    p.add_argument("--out", required=True, type=Path, help="output directory")
+    p.add_argument(
+        "--method",
+        default="sieve",
+        metavar="NAME",
+        help="sieve (default), sieve-no-transitions, sieve-no-primitives, sieve-within-random, "
+        "sieve-within-most-dissimilar, or a baseline: random, deminf, scizor",
+    )
+    p.add_argument(
+        "--method-opt",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an option of a baseline method (VALUE parsed as JSON when it can be); repeatable",
+    )
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+
+    g = p.add_argument_group("primitives (K search and clustering)")
+    g.add_argument("--k", type=int, default=None, help="fix the number of primitives K (no search)")
+    g.add_argument(
+        "--k-range",
+        type=_k_range,
+        default=None,
+        metavar="MIN:MAX",
+        help="K search range (default 2 : sampled segments // 20)",
+    )
+    g.add_argument(
+        "--k-candidates", type=int, default=20, metavar="N", help="K values searched (default 20)"
+    )
+    g.add_argument(
+        "--k-sample",
+        type=float,
+        default=0.1,
+        metavar="F",
+        help="fraction of episodes sampled for the K search (default 0.1)",
+    )
+    g.add_argument(
+        "--kmeans",
+        choices=["sklearn", "faiss"],
+        default="sklearn",
+        help="sklearn MiniBatchKMeans (default, the paper's) or faiss (fast)",
+    )
+    g.add_argument(
+        "--n-components", type=int, default=256, metavar="D", help="PCA dimensions (default 256)"
+    )
+
+    a = p.add_argument_group("allocation and within-bucket choice (ablations)")
+    a.add_argument(
+        "--weights",
+        choices=["paper", "mean"],
+        default="paper",
+        help="exposure weights: q/|P| (paper, default) or q/mean(q)",
+    )
+    a.add_argument("--no-transitions", action="store_true", help="drop the transition term")
+    a.add_argument("--no-primitives", action="store_true", help="drop the primitive term")
+    a.add_argument(
+        "--within",
+        choices=["medoid", "random", "most-dissimilar"],
+        default="medoid",
+        help="which episodes a bucket keeps (default medoid: closest to the bucket's medoid)",
+    )
+
+    e = p.add_argument_group("dataset input: segmentation and encoding")
+    e.add_argument(
+        "--encoder", default="proprio", metavar="NAME", help="proprio (default), vjepa2, image"
+    )
+    e.add_argument("--encoder-path", default=None, metavar="P", help="encoder checkpoint / hub id")
+    e.add_argument("--allow-download", action="store_true", help="let the encoder download")
+    e.add_argument("--camera", default=None, metavar="C", help="camera key (video encoders)")
+    e.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
+    e.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16"])
+    e.add_argument(
+        "--encoder-batch-size", type=int, default=None, metavar="N", help="clips per forward"
+    )
+    e.add_argument(
+        "--segments",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="use this segments.parquet (from `sieve segment`) instead of segmenting",
+    )
+    e.add_argument("--gripper", default=None, metavar="SPEC", help="e.g. 'action[-1]'")
+    e.add_argument("--gripper-threshold", type=float, default=None, metavar="X")
+    e.add_argument("--gripper-invert", action="store_true")
+    e.add_argument("--min-hold", type=int, default=5, metavar="N", help="(default 5)")
+
+    p.add_argument("--report", action="store_true", help="also write DIR/report.html")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars / stage lines")
+    p.set_defaults(func=run)
+
+
+def _default_dataset() -> Path:
+    try:
+        from sieve.datasets import default_dataset_path
+    except ImportError as exc:
+        raise ConfigError(
+            "no DATASET given and the embedded demo dataset is not available; pass a LeRobot "
+            "dataset directory or --features"
+        ) from exc
+    return Path(default_dataset_path())
+
+
+def _progress(args: argparse.Namespace) -> Any:
+    if args.no_progress:
+        return None
+    from tqdm import tqdm
+
+    def factory(*, desc: str, total: int, unit: str = "it") -> Any:
+        return tqdm(desc=desc, total=total, unit=unit, leave=False, file=sys.stderr,
+                    dynamic_ncols=True)
+
+    return factory
+
+
+def _stage_printer(args: argparse.Namespace) -> Any:
+    if args.no_progress:
+        return None
+    t0 = time.perf_counter()
+
+    def on_stage(name: str) -> None:
+        print(f"[{time.perf_counter() - t0:7.1f}s] {name}", file=sys.stderr, flush=True)
+
+    return on_stage
+
+
+def _select_config(args: argparse.Namespace) -> Any:
+    from sieve.primitives import PrimitiveConfig
+    from sieve.selection import SelectConfig
+
+    prim: dict[str, Any] = {
+        "k": args.k,
+        "k_candidates": args.k_candidates,
+        "k_sample": args.k_sample,
+        "kmeans": args.kmeans,
+    }
+    if args.k_range is not None:
+        if args.k is not None:
+            raise ConfigError("--k fixes K; it cannot be combined with --k-range")
+        prim["k_min"], prim["k_max"] = args.k_range
+    return SelectConfig(
+        primitives=PrimitiveConfig(**prim),
+        weights=args.weights,
+        transitions=not args.no_transitions,
+        primitive_terms=not args.no_primitives,
+        within=args.within,
+        seed=args.seed,
+        n_components=args.n_components,
+        encoder=args.encoder,
+    )
+
+
+def _encoder_options(args: argparse.Namespace) -> dict[str, Any]:
+    from sieve.cli.embed_cmd import encoder_options
+
+    ns = argparse.Namespace(**vars(args))
+    ns.batch_size = args.encoder_batch_size
+    return encoder_options(ns)
+
+
+def _method_options(items: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--method-opt must be KEY=VALUE, got {item!r}")
+        try:
+            out[key.replace("-", "_")] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key.replace("-", "_")] = value
+    return out
+
+
+def _print_summary(rows: list[tuple[str, str]], timings: dict[str, float]) -> None:
+    width = max(len(k) for k, _ in rows)
+    for key, value in rows:
+        print(f"  {key:<{width}}  {value}")
+    stages = [(k, v) for k, v in timings.items() if "." not in k]
+    if stages:
+        print("  " + "  ".join(f"{k} {v:.1f}s" for k, v in stages))
+
+
+def run(args: argparse.Namespace) -> int:
+    from sieve.methods.sieve_method import VARIANTS
+    from sieve.segmentation import SegmentationConfig
+    from sieve.selection import parse_budget
+
+    budget = parse_budget(args.budget)
+    if args.features is not None and args.segments is not None and args.dataset is None:
+        raise ConfigError("--segments needs a DATASET (frame spans refer to it)")
+    segmentation = SegmentationConfig(
+        gripper=args.gripper,
+        threshold=args.gripper_threshold,
+        invert=args.gripper_invert,
+        min_hold=args.min_hold,
+    )
+    progress = _progress(args)
+    on_stage = _stage_printer(args)
+    started = time.perf_counter()
+
+    if args.method in VARIANTS:
+        config = _select_config(args)
+        fixed = VARIANTS[args.method]
+        from dataclasses import replace
+
+        config = replace(config, **fixed)
+        if config.method_name != args.method and fixed:
+            raise ConfigError(
+                f"--method {args.method} conflicts with the ablation flags given "
+                f"(they describe {config.method_name})"
+            )
+        if args.method_opt:
+            raise ConfigError("--method-opt is for baseline methods; SIEVE has its own flags")
+        out, dataset_path, rows, timings = _run_sieve(args, budget, config, segmentation,
+                                                      progress, on_stage)
+    else:
+        out, dataset_path, rows, timings = _run_baseline(args, budget, segmentation, progress,
+                                                         on_stage)
+
+    if args.report:
+        try:
+            from sieve.report import write_report
+        except ImportError as exc:
+            raise ConfigError(
+                f"--report needs the report module, which could not be imported ({exc}); "
+                "pip install 'sieve-vla[report]'"
+            ) from exc
+        if on_stage is not None:
+            on_stage("report")
+        report = write_report(out, dataset=dataset_path)
+        rows.append(("report", str(report)))
+    rows.append(("total time", f"{time.perf_counter() - started:.1f} s"))
+    print(f"sieve select: wrote {out / 'selection.json'}")
+    _print_summary(rows, timings)
+    return 0
+
+
+def _run_sieve(
+    args: argparse.Namespace,
+    budget: float | int,
+    config: Any,
+    segmentation: Any,
+    progress: Any,
+    on_stage: Any,
+) -> tuple[Path, Path | None, list[tuple[str, str]], dict[str, float]]:
+    from dataclasses import replace
+
+    from sieve.selection import dataset_info, select_from_dataset, select_from_features
+
+    dataset_path: Path | None = None
+    if args.features is not None:
+        segments = None
+        dataset = None
+        if args.dataset is not None:
+            from sieve.lerobot.reader import open_dataset
+
+            dataset_path = args.dataset
+            reader = open_dataset(args.dataset)
+            dataset = dataset_info(reader)
+            if args.segments is not None:
+                from sieve.segmentation import read_segments
+
+                segments = read_segments(args.segments, reader=reader)
+        run_ = select_from_features(
+            args.features,
+            budget,
+            config=config,
+            segments=segments,
+            dataset=dataset,
+            on_stage=on_stage,
+            progress=progress,
+        )
+    else:
+        dataset_path = args.dataset or _default_dataset()
+        config = replace(config, encoder_options=_encoder_options(args))
+        segments = None
+        if args.segments is not None:
+            from sieve.lerobot.reader import open_dataset
+            from sieve.segmentation import read_segments
+
+            segments = read_segments(args.segments, reader=open_dataset(dataset_path))
+        run_ = select_from_dataset(
+            dataset_path,
+            budget,
+            config=config,
+            segmentation=segmentation,
+            segments=segments,
+            on_stage=on_stage,
+            progress=progress,
+        )
+    if on_stage is not None:
+        on_stage("write")
+    run_.write(args.out)
+    s = run_.summary()
+    rows = [
+        ("method", run_.method),
+        ("episodes", f"{s['episodes_before']} -> {s['episodes_after']}"
+                     f" (budget {run_.budget})"),
+        ("K (primitives)", f"{s['k']}" + ("" if config.primitives.k is not None
+                                          else f" (searched {len(run_.k_curve)} values)")),
+        ("buckets (patterns)", f"{s['patterns']}, {s['patterns_kept']} kept"),
+        ("segments", str(run_.extra.get("num_segments"))),
+    ]
+    return Path(args.out), dataset_path, rows, run_.timings
+
+
+def _run_baseline(
+    args: argparse.Namespace,
+    budget: float | int,
+    segmentation: Any,
+    progress: Any,
+    on_stage: Any,
+) -> tuple[Path, Path | None, list[tuple[str, str]], dict[str, float]]:
+    import numpy as np
+
+    from sieve.features import SegmentFeatures
+    from sieve.methods.base import SelectionInput, make_method
+    from sieve.results import write_selection
+    from sieve.selection import dataset_info, resolve_budget
+
+    options = _method_options(args.method_opt)
+    method = make_method(args.method, **options)
+    timings: dict[str, float] = {}
+    reader = segments = features = dataset = None
+    dataset_path: Path | None = None
+    if args.features is not None:
+        t0 = time.perf_counter()
+        if on_stage is not None:
+            on_stage("load_features")
+        features = SegmentFeatures.from_parquet(args.features)
+        timings["load_features"] = time.perf_counter() - t0
+    if args.dataset is not None or args.features is None:
+        from sieve.lerobot.reader import open_dataset
+        from sieve.segmentation import read_segments, segment_dataset
+
+        dataset_path = args.dataset or _default_dataset()
+        reader = open_dataset(dataset_path)
+        dataset = dataset_info(reader)
+        t0 = time.perf_counter()
+        if on_stage is not None:
+            on_stage("segmentation")
+        if args.segments is not None:
+            segments = read_segments(args.segments, reader=reader)
+        else:
+            segments = segment_dataset(reader, segmentation, progress=progress)
+        timings["segmentation"] = time.perf_counter() - t0
+        pool = np.asarray(reader.episode_indices, dtype=np.int64)
+    else:
+        assert features is not None
+        pool = features.episodes
+    n = int(pool.size)
+    budget_n = resolve_budget(budget, n)
+    if on_stage is not None:
+        on_stage(args.method)
+    t0 = time.perf_counter()
+    result = method.select(
+        SelectionInput(episode_indices=pool, reader=reader, segments=segments, features=features),
+        budget_n,
+        seed=args.seed,
+    )
+    timings[args.method] = time.perf_counter() - t0
+    config = {"method_options": options, **dict(result.info.get("method_config") or {})}
+    write_selection(
+        args.out,
+        result,
+        method=args.method,
+        budget=budget,
+        seed=args.seed,
+        config=config,
+        dataset=dataset,
+        timings=timings,
+        budget_episodes=budget_n,
+    )
+    rows = [
+        ("method", args.method),
+        ("episodes", f"{n} -> {len(result.selected)} (budget {budget})"),
+    ]
+    return Path(args.out), dataset_path, rows, timings

@@ -1,0 +1,97 @@
+"""SIEVE and its ablations as selection methods (``sieve select --method NAME``).
+
+Registered names:
+
+- ``sieve`` - the method as the paper states it (SPEC sections 2-6);
+- ``sieve-no-transitions`` / ``sieve-no-primitives`` - the exposure-term ablations;
+- ``sieve-within-random`` / ``sieve-within-most-dissimilar`` - the within-bucket ablations.
+
+Every name accepts the same keyword options, the flat fields of
+:class:`~sieve.selection.SelectConfig` and :class:`~sieve.primitives.PrimitiveConfig`
+(``k``, ``k_min``, ``k_max``, ``k_candidates``, ``k_sample``, ``kmeans``, ``weights``,
+``within``, ``n_components``, ``encoder``, ...), or a whole ``config=SelectConfig(...)``.
+The seed comes from ``select(..., seed=)``.
+
+Input: segment features (``SelectionInput.features``). Without them, a dataset reader and
+its segments table are encoded first with ``config.encoder``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from sieve.errors import ConfigError
+from sieve.features import SegmentFeatures
+from sieve.methods.base import MethodResult, SelectionInput, register_method
+from sieve.selection import SelectConfig, embed_dataset, select_from_features
+
+__all__ = ["SieveMethod"]
+
+#: Registered name -> the SelectConfig fields it fixes.
+VARIANTS: dict[str, dict[str, Any]] = {
+    "sieve": {},
+    "sieve-no-transitions": {"transitions": False},
+    "sieve-no-primitives": {"primitive_terms": False},
+    "sieve-within-random": {"within": "random"},
+    "sieve-within-most-dissimilar": {"within": "most-dissimilar"},
+}
+
+
+class SieveMethod:
+    """SIEVE as a :class:`~sieve.methods.base.SelectionMethod`."""
+
+    def __init__(self, name: str = "sieve", *, config: SelectConfig | None = None) -> None:
+        self.name = name
+        self.config = config or SelectConfig()
+
+    def select(self, data: SelectionInput, budget: int, *, seed: int) -> MethodResult:
+        if isinstance(budget, bool) or not isinstance(budget, int | np.integer):
+            raise ConfigError(
+                f"{self.name}: budget must be an episode count (int), got {budget!r}; convert "
+                "a fraction with sieve.selection.resolve_budget(budget, num_episodes)"
+            )
+        config = replace(self.config, seed=int(seed))
+        features = data.features
+        segments = data.segments
+        if features is None:
+            if data.reader is None or segments is None:
+                raise ConfigError(
+                    f"{self.name} needs segment features, or a dataset reader and its "
+                    "segments table to compute them"
+                )
+            segments, features = embed_dataset(data.reader, config, None, segments=segments)
+        if not isinstance(features, SegmentFeatures):
+            raise ConfigError(
+                f"{self.name}: SelectionInput.features must be a sieve.features.SegmentFeatures,"
+                f" got {type(features).__name__}"
+            )
+        features.check_episodes(np.asarray(data.episode_indices, dtype=np.int64))
+        run = select_from_features(
+            features, int(budget), config=config, segments=segments, method=self.name
+        )
+        return run.to_method_result()
+
+
+def _factory(name: str) -> Any:
+    fixed = VARIANTS[name]
+
+    def make(config: SelectConfig | None = None, **options: Any) -> SieveMethod:
+        if config is not None and options:
+            raise ConfigError(f"{name}: pass either config=SelectConfig(...) or options, not both")
+        for key, value in fixed.items():
+            if key in options and options[key] != value:
+                raise ConfigError(f"{name} fixes {key}={value!r}; got {key}={options[key]!r}")
+        if config is None:
+            config = SelectConfig.from_options(**{**options, **fixed})
+        else:
+            config = replace(config, **fixed)
+        return SieveMethod(name, config=config)
+
+    return make
+
+
+for _name in VARIANTS:
+    register_method(_name, _factory(_name))

@@ -1,0 +1,632 @@
+"""The SIEVE pipeline after segmentation: PCA, primitives, patterns, allocation, medoids.
+
+Three entry points with the same reach and the same result (:class:`SelectionRun`):
+
+- :func:`select_from_dataset` - a LeRobot dataset on disk: segment it, encode every
+  segment (``config.encoder``), then select;
+- :func:`select_from_features` - precomputed segment features (a parquet file or a
+  :class:`~sieve.features.SegmentFeatures`);
+- :func:`select_from_arrays` - plain arrays: one feature row per segment plus its episode
+  and segment index.
+
+>>> from sieve.selection import SelectConfig, select_from_features
+>>> run = select_from_features("segments.parquet", 0.5, config=SelectConfig(seed=0))
+>>> run.selected[:5], run.k
+>>> run.write("out/")            # selection.json, episodes.parquet, segments.parquet
+
+Budgets are a fraction of the pool in (0, 1] or an integer episode count
+(:func:`resolve_budget`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import time
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pyarrow as pa
+
+from sieve.allocation import BACKENDS, WEIGHTS, allocate, exposure
+from sieve.errors import ConfigError
+from sieve.features import SegmentFeatures
+from sieve.patterns import Patterns, build_patterns
+from sieve.primitives import PrimitiveConfig
+from sieve.within_bucket import WITHIN_METHODS, rank_within_buckets
+
+if TYPE_CHECKING:
+    from sieve.methods.base import MethodResult
+    from sieve.segmentation import SegmentationConfig
+
+__all__ = [
+    "SelectConfig",
+    "SelectionRun",
+    "parse_budget",
+    "resolve_budget",
+    "select_from_arrays",
+    "select_from_dataset",
+    "select_from_features",
+]
+
+log = logging.getLogger(__name__)
+
+#: ``on_stage(name)`` is called as each stage starts (the CLI prints it).
+StageCallback = Callable[[str], None]
+#: tqdm-like factory ``progress(desc=..., total=..., unit=...)`` for long loops.
+ProgressFactory = Callable[..., Any]
+
+
+# ---- budget --------------------------------------------------------------------------------
+
+
+def parse_budget(text: str) -> float | int:
+    """``"0.5"`` -> 0.5 (fraction), ``"120"`` -> 120 (count); anything else: ConfigError."""
+    s = str(text).strip()
+    try:
+        if s.isdigit():
+            return int(s)
+        return float(s)
+    except ValueError:
+        raise ConfigError(
+            f"budget must be a fraction in (0, 1] or a positive episode count, got {text!r}"
+        ) from None
+
+
+def resolve_budget(budget: float | int, n: int) -> int:
+    """The number of episodes a budget keeps out of a pool of ``n``.
+
+    A float is a fraction in (0, 1], rounded half up and at least 1 episode; an int is a
+    count in [1, n].
+    """
+    if n <= 0:
+        raise ConfigError("the pool has no episodes: nothing to select from")
+    if isinstance(budget, bool) or not isinstance(budget, int | float | np.integer | np.floating):
+        raise ConfigError(
+            f"budget must be a fraction in (0, 1] or a positive episode count, got {budget!r}"
+        )
+    if isinstance(budget, int | np.integer):
+        count = int(budget)
+        if count < 1:
+            raise ConfigError(f"budget must be at least 1 episode, got {count}")
+        if count > n:
+            raise ConfigError(
+                f"budget of {count} episodes is larger than the dataset ({n} episodes); "
+                f"use at most {n} or a fraction such as 0.5"
+            )
+        return count
+    frac = float(budget)
+    if not math.isfinite(frac) or not 0.0 < frac <= 1.0:
+        hint = " (for a count, pass an integer)" if frac > 1 and frac.is_integer() else ""
+        raise ConfigError(f"budget fraction must be in (0, 1], got {budget!r}{hint}")
+    return max(1, min(n, math.floor(frac * n + 0.5)))
+
+
+# ---- config --------------------------------------------------------------------------------
+
+
+@dataclass
+class SelectConfig:
+    """Everything that shapes a SIEVE selection (``sieve select`` flags in brackets)."""
+
+    primitives: PrimitiveConfig = field(default_factory=PrimitiveConfig)
+    """K search and clustering (--k, --k-range, --k-candidates, --k-sample, --kmeans)."""
+    weights: str = "paper"
+    """Exposure weights: "paper" (q / |P|) or "mean" (q / mean q per term type) (--weights)."""
+    transitions: bool = True
+    """Keep the transition term of the objective (False: --no-transitions ablation)."""
+    primitive_terms: bool = True
+    """Keep the primitive term of the objective (False: --no-primitives ablation)."""
+    within: str = "medoid"
+    """Within-bucket choice: "medoid", "random" or "most-dissimilar" (--within)."""
+    seed: int = 0
+    """Seed of every random step (episode sample, k-means, random ablation) (--seed)."""
+    n_components: int = 256
+    """PCA dimensions (fewer when the data has fewer samples or features)."""
+    incremental_pca: bool | None = None
+    """None: exact PCA where it fits in memory; True: IncrementalPCA; False: always exact."""
+    encoder: str = "proprio"
+    """Segment encoder for dataset input (--encoder)."""
+    encoder_options: dict[str, Any] = field(default_factory=dict)
+    """Keyword options of the encoder (JSON-able)."""
+    allocation_backend: str = "auto"
+    """Lazy greedy implementation: "auto", "numba" or "python" (identical results)."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.primitives, PrimitiveConfig):
+            raise ConfigError(
+                f"primitives must be a PrimitiveConfig, got {type(self.primitives).__name__}"
+            )
+        if self.weights not in WEIGHTS:
+            raise ConfigError(f"weights must be one of {WEIGHTS}, got {self.weights!r}")
+        for name in ("transitions", "primitive_terms"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        if not (self.transitions or self.primitive_terms):
+            raise ConfigError(
+                "transitions=False and primitive_terms=False together leave the exposure "
+                "objective empty; use at most one of --no-transitions / --no-primitives"
+            )
+        if self.within not in WITHIN_METHODS:
+            raise ConfigError(f"within must be one of {WITHIN_METHODS}, got {self.within!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer):
+            raise ConfigError(f"seed must be an integer, got {self.seed!r}")
+        if self.seed < 0:
+            raise ConfigError(f"seed must be >= 0, got {self.seed}")
+        if (
+            isinstance(self.n_components, bool)
+            or not isinstance(self.n_components, int | np.integer)
+            or self.n_components < 1
+        ):
+            raise ConfigError(f"n_components must be a positive integer, got {self.n_components!r}")
+        if self.incremental_pca not in (None, True, False):
+            raise ConfigError(
+                f"incremental_pca must be None, True or False, got {self.incremental_pca!r}"
+            )
+        if not isinstance(self.encoder, str) or not self.encoder:
+            raise ConfigError(f"encoder must be an encoder name, got {self.encoder!r}")
+        if not isinstance(self.encoder_options, Mapping):
+            raise ConfigError(
+                f"encoder_options must be a dict, got {type(self.encoder_options).__name__}"
+            )
+        self.encoder_options = dict(self.encoder_options)
+        if self.allocation_backend not in BACKENDS:
+            raise ConfigError(
+                f"allocation_backend must be one of {BACKENDS}, got {self.allocation_backend!r}"
+            )
+
+    @classmethod
+    def from_options(cls, **options: Any) -> SelectConfig:
+        """Build from flat keyword options: PrimitiveConfig fields (k, k_min, k_max, ...)
+        and SelectConfig fields side by side."""
+        prim_keys = {f.name for f in fields(PrimitiveConfig)}
+        own_keys = {f.name for f in fields(cls)} - {"primitives"}
+        unknown = sorted(set(options) - prim_keys - own_keys)
+        if unknown:
+            raise ConfigError(
+                f"unknown SIEVE option(s) {unknown}; known: {sorted(prim_keys | own_keys)}"
+            )
+        prim = PrimitiveConfig(**{k: v for k, v in options.items() if k in prim_keys})
+        return cls(primitives=prim, **{k: v for k, v in options.items() if k in own_keys})
+
+    @property
+    def method_name(self) -> str:
+        """The registered method name this config corresponds to (``sieve``, ablations)."""
+        name = "sieve"
+        if not self.transitions:
+            name += "-no-transitions"
+        if not self.primitive_terms:
+            name += "-no-primitives"
+        if self.within != "medoid":
+            name += f"-within-{self.within}"
+        return name
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able form (stored in selection.json)."""
+        out = asdict(self)
+        out["primitives"] = asdict(self.primitives)
+        if out["primitives"].get("k_list") is not None:
+            out["primitives"]["k_list"] = list(out["primitives"]["k_list"])
+        return out
+
+
+# ---- result --------------------------------------------------------------------------------
+
+
+@dataclass(eq=False)
+class SelectionRun:
+    """The outcome of one SIEVE selection, with everything needed to inspect it."""
+
+    selected: np.ndarray  # sorted int64 episode indices kept
+    episodes: pa.Table  # one row per episode (see ARCHITECTURE "Output files")
+    segments: pa.Table  # one row per segment with its primitive id
+    k: int
+    k_curve: list[dict[str, float]]
+    patterns: Patterns
+    allocation: np.ndarray  # (P,) episodes kept per bucket
+    config: SelectConfig
+    budget: float | int  # as given
+    budget_episodes: int
+    method: str = "sieve"
+    dataset: dict[str, Any] | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def num_episodes(self) -> int:
+        return int(self.episodes.num_rows)
+
+    @property
+    def pattern_distribution(self) -> dict[str, list[dict[str, Any]]]:
+        return {
+            "before": self.patterns.distribution(),
+            "after": self.patterns.distribution(self.allocation),
+        }
+
+    def info(self) -> dict[str, Any]:
+        """JSON-able extras for selection.json."""
+        return {
+            "k": int(self.k),
+            "k_curve": self.k_curve,
+            "pattern_distribution": self.pattern_distribution,
+            "num_patterns": self.patterns.num_patterns,
+            "num_transitions": int(self.patterns.transitions.shape[0]),
+            **self.extra,
+        }
+
+    def to_method_result(self) -> MethodResult:
+        from sieve.methods.base import MethodResult
+
+        return MethodResult(
+            selected=self.selected, episodes=self.episodes, info=self.info(), segments=self.segments
+        )
+
+    def write(self, out_dir: str | os.PathLike[str]) -> Path:
+        """Write selection.json, timings.json, episodes.parquet, segments.parquet atomically."""
+        from sieve.results import write_selection
+
+        return write_selection(
+            out_dir,
+            self.to_method_result(),
+            method=self.method,
+            budget=self.budget,
+            seed=self.config.seed,
+            config=self.config.to_dict(),
+            dataset=self.dataset,
+            timings=self.timings,
+            budget_episodes=self.budget_episodes,
+        )
+
+    def summary(self) -> dict[str, Any]:
+        """Numbers for a one-screen summary."""
+        return {
+            "episodes_before": self.num_episodes,
+            "episodes_after": int(self.selected.size),
+            "k": int(self.k),
+            "patterns": self.patterns.num_patterns,
+            "patterns_kept": int((self.allocation > 0).sum()),
+            "seconds": float(sum(self.timings.values())),
+        }
+
+
+# ---- pipeline ------------------------------------------------------------------------------
+
+
+class _Clock:
+    def __init__(self, on_stage: StageCallback | None) -> None:
+        self.timings: dict[str, float] = {}
+        self.on_stage = on_stage
+
+    @contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        if self.on_stage is not None:
+            self.on_stage(name)
+        log.debug("stage %s", name)
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
+
+
+def _config_of(config: SelectConfig | None) -> SelectConfig:
+    if config is None:
+        return SelectConfig()
+    if not isinstance(config, SelectConfig):
+        raise ConfigError(f"config must be a SelectConfig, got {type(config).__name__}")
+    return config
+
+
+def _kfit_progress(progress: ProgressFactory | None) -> tuple[Any, Any]:
+    if progress is None:
+        return None, None
+    bar: dict[str, Any] = {}
+
+    def update(done: int, total: int) -> None:
+        if "bar" not in bar:
+            bar["bar"] = progress(desc="k-means", total=total, unit="fit")
+            bar["done"] = 0
+        bar["bar"].update(done - bar["done"])
+        bar["done"] = done
+
+    def close() -> None:
+        if "bar" in bar:
+            bar["bar"].close()
+
+    return update, close
+
+
+def _run(
+    features: SegmentFeatures,
+    budget: float | int,
+    config: SelectConfig,
+    *,
+    method: str,
+    segments: pa.Table | None,
+    dataset: dict[str, Any] | None,
+    clock: _Clock,
+    progress: ProgressFactory | None,
+) -> SelectionRun:
+    from sieve.primitives import discover_primitives
+    from sieve.reduction import reduce_dimensions
+
+    n_eps = features.num_episodes
+    budget_n = resolve_budget(budget, n_eps)
+    k_fixed = config.primitives.k
+    if k_fixed is not None and k_fixed > features.num_segments:
+        raise ConfigError(
+            f"k={k_fixed} is larger than the number of segments ({features.num_segments}); "
+            f"choose k <= {features.num_segments}"
+        )
+    with clock.stage("pca"):
+        red = reduce_dimensions(
+            features.values,
+            n_components=config.n_components,
+            seed=config.seed,
+            incremental=config.incremental_pca,
+        )
+        z = red.z
+    update, close = _kfit_progress(progress)
+    with clock.stage("primitives"):
+        try:
+            prim = discover_primitives(
+                z, features.episode_index, config.primitives, seed=config.seed, progress=update
+            )
+        finally:
+            if close is not None:
+                close()
+    for name, seconds in prim.timings.items():
+        clock.timings[f"primitives.{name}"] = float(seconds)
+    offsets = features.offsets
+    episodes = features.episodes
+    with clock.stage("patterns"):
+        pats = build_patterns(prim.labels, offsets, episodes, num_primitives=prim.k)
+    with clock.stage("allocation"):
+        alloc = allocate(
+            pats,
+            budget_n,
+            weights=config.weights,
+            primitives=config.primitive_terms,
+            transitions=config.transitions,
+            backend=config.allocation_backend,
+        )
+    with clock.stage("within_bucket"):
+        within = rank_within_buckets(
+            z, offsets, pats.bucket_of_episode, method=config.within, seed=config.seed
+        )
+    with clock.stage("tables"):
+        bucket = pats.bucket_of_episode
+        bucket_budget = alloc[bucket]
+        keep = within.rank < bucket_budget
+        selected = episodes[keep]
+        pattern_col = pa.ListArray.from_arrays(
+            pa.array(offsets.astype(np.int32), type=pa.int32()),
+            pa.array(prim.labels.astype(np.int64), type=pa.int64()),
+        )
+        ep_table = pa.table(
+            {
+                "episode_index": pa.array(episodes, type=pa.int64()),
+                "pattern": pattern_col,
+                "num_segments": pa.array(features.lengths.astype(np.int64), type=pa.int64()),
+                "bucket": pa.array(bucket, type=pa.int64()),
+                "bucket_size": pa.array(pats.bucket_sizes[bucket], type=pa.int64()),
+                "bucket_budget": pa.array(bucket_budget.astype(np.int64), type=pa.int64()),
+                "rank": pa.array(within.rank, type=pa.int64()),
+                "distance": pa.array(within.distance, type=pa.float64()),
+                "similarity": pa.array(within.similarity, type=pa.float64()),
+                "selected": pa.array(keep, type=pa.bool_()),
+            }
+        )
+        seg_table = _segments_table(features, prim.labels, segments)
+    weights = {
+        "weights": config.weights,
+        "primitives": config.primitive_terms,
+        "transitions": config.transitions,
+    }
+    extra = {
+        "exposure": {
+            "selected": exposure(pats, alloc, **weights),
+            "all": exposure(pats, pats.bucket_sizes, **weights),
+        },
+        "pca": {
+            "method": red.method,
+            "n_components": int(z.shape[1]),
+            "explained_variance": float(np.sum(red.explained_variance_ratio)),
+        },
+        "k_sample_episodes": int(prim.sample_episodes.size),
+        "num_segments": features.num_segments,
+        "feature_dim": features.dim,
+    }
+    log.info(
+        "selected %d of %d episodes (K=%d, %d patterns, %d kept)",
+        selected.size,
+        n_eps,
+        prim.k,
+        pats.num_patterns,
+        int((alloc > 0).sum()),
+    )
+    return SelectionRun(
+        selected=selected,
+        episodes=ep_table,
+        segments=seg_table,
+        k=int(prim.k),
+        k_curve=[{k: float(v) if k != "k" else int(v) for k, v in e.items()} for e in prim.k_curve],
+        patterns=pats,
+        allocation=alloc,
+        config=config,
+        budget=budget,
+        budget_episodes=budget_n,
+        method=method,
+        dataset=dataset,
+        timings=clock.timings,
+        extra=extra,
+    )
+
+
+def _segments_table(
+    features: SegmentFeatures, labels: np.ndarray, segments: pa.Table | None
+) -> pa.Table:
+    n = features.num_segments
+    cols: dict[str, pa.Array] = {
+        "episode_index": pa.array(features.episode_index, type=pa.int64()),
+        "segment_index": pa.array(features.segment_index, type=pa.int64()),
+    }
+    if segments is not None:
+        ep = np.asarray(segments.column("episode_index").to_numpy(), dtype=np.int64)
+        seg = np.asarray(segments.column("segment_index").to_numpy(), dtype=np.int64)
+        order = np.lexsort((seg, ep))
+        if not (
+            np.array_equal(ep[order], features.episode_index)
+            and np.array_equal(seg[order], features.segment_index)
+        ):
+            raise ConfigError(
+                "the segments table and the segment features describe different segments; "
+                "re-run the encoder on this segmentation"
+            )
+        for name in ("start_frame", "end_frame"):
+            cols[name] = pa.array(
+                np.asarray(segments.column(name).to_numpy(), dtype=np.int64)[order],
+                type=pa.int64(),
+            )
+        if "gripper_state" in segments.column_names:
+            cols["gripper_state"] = pa.array(
+                np.asarray(segments.column("gripper_state").to_numpy())[order], type=pa.int8()
+            )
+    else:  # features without frame spans (e.g. --features): spans unknown
+        cols["start_frame"] = pa.nulls(n, type=pa.int64())
+        cols["end_frame"] = pa.nulls(n, type=pa.int64())
+    cols["primitive"] = pa.array(np.asarray(labels, dtype=np.int64), type=pa.int64())
+    return pa.table(cols)
+
+
+# ---- entry points --------------------------------------------------------------------------
+
+
+def select_from_features(
+    features: SegmentFeatures | str | os.PathLike[str],
+    budget: float | int,
+    *,
+    config: SelectConfig | None = None,
+    segments: pa.Table | None = None,
+    method: str | None = None,
+    dataset: dict[str, Any] | None = None,
+    on_stage: StageCallback | None = None,
+    progress: ProgressFactory | None = None,
+) -> SelectionRun:
+    """Select from segment features (a :class:`SegmentFeatures` or a features parquet path).
+
+    ``segments`` (optional): the segments table the features were computed on; its frame
+    spans then appear in ``segments.parquet``.
+    """
+    config = _config_of(config)
+    clock = _Clock(on_stage)
+    if not isinstance(features, SegmentFeatures):
+        with clock.stage("load_features"):
+            features = SegmentFeatures.from_parquet(features)
+    return _run(
+        features,
+        budget,
+        config,
+        method=method or config.method_name,
+        segments=segments,
+        dataset=dataset,
+        clock=clock,
+        progress=progress,
+    )
+
+
+def select_from_arrays(
+    values: np.ndarray,
+    episode_index: np.ndarray,
+    segment_index: np.ndarray,
+    budget: float | int,
+    *,
+    config: SelectConfig | None = None,
+    on_stage: StageCallback | None = None,
+    progress: ProgressFactory | None = None,
+) -> SelectionRun:
+    """Select from a ``(n_segments, d)`` feature array and per-row episode/segment indices."""
+    features = SegmentFeatures.from_arrays(values, episode_index, segment_index)
+    return select_from_features(
+        features, budget, config=config, on_stage=on_stage, progress=progress
+    )
+
+
+def dataset_info(reader: Any) -> dict[str, Any]:
+    """The ``dataset`` entry of selection.json for a reader."""
+    info: dict[str, Any] = {"path": str(Path(reader.root).resolve())}
+    for key in ("fingerprint", "version"):
+        value = getattr(reader, key, None)
+        info[key] = value() if callable(value) else value
+    return info
+
+
+def embed_dataset(
+    reader: Any,
+    config: SelectConfig,
+    segmentation: SegmentationConfig | None,
+    *,
+    segments: pa.Table | None = None,
+    clock: _Clock | None = None,
+    progress: ProgressFactory | None = None,
+) -> tuple[pa.Table, SegmentFeatures]:
+    """Segment (unless ``segments`` is given) and encode a dataset: (segments, features)."""
+    from sieve.encoders.base import make_encoder
+    from sieve.encoders.embed import embed_segments
+    from sieve.segmentation import segment_dataset
+
+    clock = clock or _Clock(None)
+    if segments is None:
+        with clock.stage("segmentation"):
+            segments = segment_dataset(reader, segmentation, progress=progress)
+    with clock.stage("encoding"):
+        encoder = make_encoder(config.encoder, **config.encoder_options)
+        features = embed_segments(reader, segments, encoder, progress=progress)
+    features.check_episodes(np.asarray(reader.episode_indices))
+    return segments, features
+
+
+def select_from_dataset(
+    root: str | os.PathLike[str],
+    budget: float | int,
+    *,
+    config: SelectConfig | None = None,
+    segmentation: SegmentationConfig | None = None,
+    segments: pa.Table | None = None,
+    on_stage: StageCallback | None = None,
+    progress: ProgressFactory | None = None,
+) -> SelectionRun:
+    """Select from a LeRobot dataset directory: segment, encode, then select.
+
+    ``segmentation`` defaults to ``SegmentationConfig()`` (gripper auto-detected,
+    ``min_hold=5``); a precomputed ``segments`` table (``sieve segment``) skips that step.
+    """
+    from sieve.lerobot.reader import open_dataset
+
+    config = _config_of(config)
+    clock = _Clock(on_stage)
+    with clock.stage("open_dataset"):
+        reader = open_dataset(root)
+    segments, features = embed_dataset(
+        reader, config, segmentation, segments=segments, clock=clock, progress=progress
+    )
+    return _run(
+        features,
+        budget,
+        config,
+        method=config.method_name,
+        segments=segments,
+        dataset=dataset_info(reader),
+        clock=clock,
+        progress=progress,
+    )
+
+
+def with_seed(config: SelectConfig, seed: int) -> SelectConfig:
+    """A copy of ``config`` with another seed."""
+    return replace(config, seed=int(seed))
