@@ -183,19 +183,17 @@ def _evaluate(policy: BCPolicy, config: BenchConfig) -> dict[str, float]:
     ev = config.evaluation
     for task_id, task in enumerate(config.pool.tasks):
         wins = 0
-        for i in range(ev.rollouts_per_task):
-            env = make_env(task, seed=ev.seed + i)
-            obs, _ = env.reset()
-            success = False
-            for _ in range(ev.max_steps):
-                obs, _, terminated, truncated, info = env.step(policy.act(obs, task_id))
-                if info.get("success", 0) > 0.5:
-                    success = True
-                    break
-                if terminated or truncated:
-                    break
-            env.close()
-            wins += int(success)
+        # One env per task; each held-out layout is a reset with its own seed.
+        with make_env(task, seed=ev.seed, max_path_length=ev.max_steps + 1) as env:
+            for i in range(ev.rollouts_per_task):
+                obs, _ = env.reset(seed=ev.seed + i)
+                for _ in range(ev.max_steps):
+                    obs, _, terminated, truncated, info = env.step(policy.act(obs, task_id))
+                    if info.get("success", 0) > 0.5:
+                        wins += 1
+                        break
+                    if terminated or truncated:
+                        break
         results[task] = wins / ev.rollouts_per_task
     return results
 
