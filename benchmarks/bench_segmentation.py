@@ -29,7 +29,12 @@ from sieve.encoders.embed import spans_by_episode
 from sieve.encoders.proprio import ProprioEncoder
 from sieve.lerobot.reader import open_dataset
 from sieve.lerobot.writer import LeRobotV3Writer
-from sieve.segmentation import SegmentationConfig, segment_dataset, segment_signal
+from sieve.segmentation import (
+    SegmentationConfig,
+    segment_dataset,
+    segment_signal,
+    segment_signal_arrays,
+)
 
 
 def loop_segments(b: np.ndarray, min_hold: int) -> list[tuple[int, int, int]]:
@@ -67,15 +72,19 @@ def timed(fn, *args, repeat: int = 3):  # type: ignore[no-untyped-def]
 
 def table1() -> None:
     print("\n## segment_signal vs frame loop (min_hold 5, runs of 1-40 frames)")
-    print(f"| {'frames':>10} | {'vectorised s':>12} | {'loop s':>8} | {'ratio':>6} | same |")
-    print("|---|---|---|---|---|")
+    print("| frames | segments | arrays s | list s | loop s | loop/arrays | loop/list | same |")
+    print("|---|---|---|---|---|---|---|---|")
     rng = np.random.default_rng(0)
     for frames in (100_000, 1_000_000, 4_000_000):
         lengths = rng.integers(1, 40, size=frames // 10)
         b = np.repeat((np.arange(len(lengths)) % 2).astype(bool), lengths)[:frames]
+        ta, _ = timed(segment_signal_arrays, b, 5)
         tv, segs = timed(segment_signal, b, 5)
         tl, ref = timed(loop_segments, b.tolist(), 5, repeat=1)
-        print(f"| {frames:>10,} | {tv:>12.4f} | {tl:>8.2f} | {tl / tv:>5.0f}x | {segs == ref} |")
+        print(
+            f"| {frames:,} | {len(segs):,} | {ta:.4f} | {tv:.4f} | {tl:.2f} | {tl / ta:.0f}x"
+            f" | {tl / tv:.0f}x | {segs == ref} |"
+        )
 
 
 def make(root: Path, episodes: int, length: int) -> None:
@@ -146,16 +155,22 @@ def table23(episodes: int, length: int) -> None:
             enc = ProprioEncoder(position=None).fit(reader, spans)
             return np.concatenate([enc.encode_episode(reader, ep, sp) for ep, sp in spans.items()])
 
+        def read_both() -> int:
+            cols = ["observation.state", "action"]
+            return sum(len(d["action"]) for _, d in reader.iter_episodes(columns=cols))
+
+        trd, _ = timed(read_both)
         te, got = timed(ours)
-        tl, ref = timed(loop_proprio, reader, spans, repeat=1)
+        tl, ref = timed(loop_proprio, reader, spans)
         err = float(np.abs(got - ref).max())
         print("\n## ProprioEncoder fit+encode vs per-segment loop (state 39-d, action 4-d)")
-        print("| segments | dim | encoder s | loop s | ratio | max abs diff |")
-        print("|---|---|---|---|---|---|")
+        print("| segments | dim | read-only s | encoder s | loop s | loop/encoder | max abs diff |")
+        print("|---|---|---|---|---|---|---|")
         print(
-            f"| {table.num_rows} | {got.shape[1]} | {te:.3f} | {tl:.3f} | {tl / te:.1f}x"
-            f" | {err:.1e} |"
+            f"| {table.num_rows} | {got.shape[1]} | {trd:.3f} | {te:.3f} | {tl:.3f}"
+            f" | {tl / te:.2f}x | {err:.1e} |"
         )
+        print("(both read every episode once; the encoder keeps fit's raw features for encode)")
 
 
 def main() -> None:

@@ -24,6 +24,7 @@ from sieve.segmentation import (
     read_segments,
     segment_dataset,
     segment_signal,
+    segment_signal_arrays,
     segmentation_info,
     validate_segments,
     write_segments,
@@ -145,6 +146,9 @@ def test_segments_cover_every_frame_and_match_the_frame_by_frame_rule(
         assert np.all(b[s : s + min_hold] == bool(state))
         assert b[s - 1] != b[s]
     assert segs == reference_segments(b, min_hold)
+    starts, ends, states = segment_signal_arrays(b, min_hold)
+    assert (starts.dtype, ends.dtype, states.dtype) == (np.int64, np.int64, np.int8)
+    assert list(zip(starts.tolist(), ends.tolist(), states.tolist(), strict=True)) == segs
 
 
 @settings(max_examples=100, deadline=None)

@@ -51,6 +51,7 @@ __all__ = [
     "read_segments",
     "segment_dataset",
     "segment_signal",
+    "segment_signal_arrays",
     "segmentation_info",
     "validate_segments",
     "write_segments",
@@ -175,13 +176,23 @@ def segment_signal(binary: np.ndarray, min_hold: int) -> list[tuple[int, int, in
     * **Boundary frame.** A boundary sits at the first frame of the run that holds, so the
       jitter frames just before an accepted flip belong to the earlier segment.
 
-    Vectorised: the cost is a few numpy passes over the frames, independent of the number
-    of flips.
+    Vectorised: a few numpy passes over the frames, plus one Python tuple per segment
+    (:func:`segment_signal_arrays` returns arrays and skips that).
+    """
+    starts, ends, states = segment_signal_arrays(binary, min_hold)
+    return list(zip(starts.tolist(), ends.tolist(), states.tolist(), strict=True))
+
+
+def segment_signal_arrays(
+    binary: np.ndarray, min_hold: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`segment_signal` as arrays ``(starts, ends_exclusive, states)`` (int64, int64, int8).
+
+    The same rule without building Python tuples: several times faster on long signals.
     """
     if isinstance(min_hold, bool) or not isinstance(min_hold, int | np.integer) or min_hold < 1:
         raise ConfigError(f"min_hold must be an integer >= 1, got {min_hold!r}")
-    starts, ends, states = _segment_arrays(binary, int(min_hold))
-    return list(zip(starts.tolist(), ends.tolist(), states.tolist(), strict=True))
+    return _segment_arrays(binary, int(min_hold))
 
 
 def _check_column(reader: LeRobotReader, spec: GripperSpec) -> None:
