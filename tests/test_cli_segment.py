@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
@@ -96,3 +97,19 @@ def test_segment_no_gripper_found(tmp_path: Path, capsys: pytest.CaptureFixture[
 def test_segment_missing_dataset(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["segment", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 1
     assert "sieve segment: error:" in capsys.readouterr().err
+
+
+def test_segment_defaults_to_the_embedded_dataset(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from sieve.datasets import default_dataset_path
+    from sieve.lerobot.reader import open_dataset
+
+    assert main(["segment", "--out", str(tmp_path), "--no-progress"]) == 0
+    table = pq.read_table(tmp_path / "segments.parquet")
+    reader = open_dataset(default_dataset_path())
+    assert sorted(set(table.column("episode_index").to_pylist())) == list(reader.episode_indices)
+    # Meta-World demonstrations grasp and release at least once: every episode is split
+    ep = table.column("episode_index").to_numpy()
+    assert min(np.bincount(ep)[reader.episode_indices]) >= 2
+    assert "using action[3]" in capsys.readouterr().out
