@@ -1,0 +1,112 @@
+"""`sieve select` driven in-process on a features parquet written in tmp_path."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from sieve.cli import main
+from sieve.features import SegmentFeatures
+
+
+@pytest.fixture
+def features_file(tmp_path):
+    rng = np.random.default_rng(0)
+    centres = rng.normal(size=(4, 16)) * 4
+    templates = [(0, 1), (2,), (1, 2, 3), (3, 0)]
+    labels, episode, segment = [], [], []
+    for ep in range(160):
+        pattern = templates[ep % 4]
+        labels += pattern
+        episode += [ep] * len(pattern)
+        segment += list(range(len(pattern)))
+    values = centres[labels] + rng.normal(size=(len(labels), 16)) * 0.05
+    path = tmp_path / "segments.parquet"
+    SegmentFeatures.from_arrays(values, episode, segment).to_parquet(path)
+    return path
+
+
+def test_select_from_features(tmp_path, features_file, capsys):
+    out = tmp_path / "run"
+    code = main(["select", "--features", str(features_file), "--budget", "0.25", "--out",
+                 str(out), "--k", "4", "--seed", "1", "--no-progress"])
+    assert code == 0
+    doc = json.loads((out / "selection.json").read_text())
+    assert len(doc["selected_episodes"]) == 40 and doc["k"] == 4 and doc["seed"] == 1
+    assert doc["method"] == "sieve"
+    eps = pq.read_table(out / "episodes.parquet")
+    assert eps.num_rows == 160 and sum(eps.column("selected").to_pylist()) == 40
+    segs = pq.read_table(out / "segments.parquet")
+    assert segs.num_rows == 160 // 4 * 8 and segs.column("start_frame").null_count == segs.num_rows
+    printed = capsys.readouterr().out
+    assert "160 -> 40" in printed and "buckets (patterns)  4, 4 kept" in printed
+
+
+def test_search_options_and_ablation_flags(tmp_path, features_file):
+    out = tmp_path / "run"
+    code = main(["select", "--features", str(features_file), "--budget", "30", "--out",
+                 str(out), "--k-range", "2:6", "--k-candidates", "3", "--k-sample", "0.5",
+                 "--no-transitions", "--within", "random", "--weights", "mean",
+                 "--no-progress"])
+    assert code == 0
+    doc = json.loads((out / "selection.json").read_text())
+    assert [e["k"] for e in doc["k_curve"]] == [2, 4, 6]
+    assert doc["method"] == "sieve-no-transitions-within-random"
+    assert doc["config"]["weights"] == "mean" and doc["config"]["transitions"] is False
+    assert doc["budget"] == 30 and len(doc["selected_episodes"]) == 30
+
+
+def test_baseline_method_through_the_same_writer(tmp_path, features_file):
+    out = tmp_path / "run"
+    assert main(["select", "--features", str(features_file), "--budget", "10", "--out",
+                 str(out), "--method", "random", "--no-progress"]) == 0
+    doc = json.loads((out / "selection.json").read_text())
+    assert doc["method"] == "random" and len(doc["selected_episodes"]) == 10
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--budget", "1.5"], "budget fraction must be in (0, 1], got 1.5"),
+        (["--budget", "161"], "budget of 161 episodes is larger than the dataset (160 episodes)"),
+        (["--budget", "0.5", "--k", "100000"], "k=100000 is larger than the number of segments"),
+        (["--budget", "0.5", "--k", "3", "--k-range", "2:5"], "cannot be combined with --k-range"),
+        (["--budget", "0.5", "--no-transitions", "--no-primitives"], "objective empty"),
+        (["--budget", "0.5", "--method", "nonsense"], "unknown method 'nonsense'"),
+    ],
+)
+def test_bad_arguments_fail_cleanly(tmp_path, features_file, capsys, extra, message):
+    out = tmp_path / "run"
+    code = main(["select", "--features", str(features_file), "--out", str(out),
+                 "--no-progress", *extra])
+    assert code == 1
+    assert message in capsys.readouterr().err
+    assert not (out / "selection.json").exists()
+
+
+def test_bad_features_file(tmp_path, capsys):
+    import pyarrow as pa
+
+    pq.write_table(pa.table({"episode_index": [0, 0], "segment_index": [0, 0],
+                             "feature": [[1.0], [2.0]]}), tmp_path / "dup.parquet")
+    code = main(["select", "--features", str(tmp_path / "dup.parquet"), "--budget", "1",
+                 "--out", str(tmp_path / "o"), "--no-progress"])
+    assert code == 1
+    assert "episode 0 segment 0 appears more than once" in capsys.readouterr().err
+
+
+def test_select_dataset_end_to_end(tmp_path, capsys):
+    from factories import make_dataset
+
+    root = make_dataset(tmp_path / "ds", n_episodes=10, with_video=False, seed=2)
+    out = tmp_path / "run"
+    code = main(["select", str(root), "--budget", "0.5", "--out", str(out), "--k", "3",
+                 "--no-progress"])
+    assert code == 0, capsys.readouterr().err
+    doc = json.loads((out / "selection.json").read_text())
+    assert len(doc["selected_episodes"]) == 5 and doc["dataset"]["path"] == str(root.resolve())
+    segs = pq.read_table(out / "segments.parquet")
+    assert segs.column("start_frame").null_count == 0

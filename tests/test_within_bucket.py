@@ -1,0 +1,115 @@
+"""Within-bucket ranking: the linear medoid equals the pairwise one; ties and ablations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import sieve.within_bucket as wb
+from sieve.errors import ConfigError
+from sieve.within_bucket import rank_within_buckets, rank_within_buckets_pairwise
+
+
+def random_pool(rng, n_eps, n_buckets, dim=6):
+    bucket = np.unique(rng.integers(0, n_buckets, size=n_eps), return_inverse=True)[1]
+    lengths = rng.integers(1, 4, size=bucket.max() + 1)[bucket]
+    offsets = np.r_[0, np.cumsum(lengths)]
+    z = rng.normal(size=(offsets[-1], dim)).astype(np.float32)
+    return z, offsets, bucket
+
+
+@pytest.mark.parametrize("method", ["medoid", "random", "most-dissimilar"])
+def test_linear_equals_pairwise(method):
+    rng = np.random.default_rng(0)
+    for trial in range(25):
+        z, offsets, bucket = random_pool(rng, int(rng.integers(1, 120)), int(rng.integers(1, 8)))
+        fast = rank_within_buckets(z, offsets, bucket, method=method, seed=trial)
+        ref = rank_within_buckets_pairwise(z, offsets, bucket, method=method, seed=trial)
+        np.testing.assert_array_equal(fast.medoid, ref.medoid)
+        np.testing.assert_array_equal(fast.rank, ref.rank)
+        np.testing.assert_allclose(fast.similarity, ref.similarity, atol=1e-9)
+        np.testing.assert_allclose(fast.distance, ref.distance, atol=1e-12)
+
+
+def test_medoid_maximises_aggregate_cosine_and_ranks_by_distance():
+    # bucket of 4 one-segment episodes in 2-D: three near (1, 0), one far out
+    z = np.array([[-1.0, 0.0], [1.0, 0.1], [1.0, 0.0], [1.0, -0.1]], dtype=np.float32)
+    res = rank_within_buckets(z, np.arange(5), np.zeros(4, dtype=np.int64))
+    assert res.medoid.tolist() == [2]
+    assert res.rank.tolist() == [3, 1, 0, 2]  # episodes 1 and 3 tie on distance -> 1 first
+    r = 1 / np.sqrt(1.01)
+    assert res.distance[0] == pytest.approx(2.0)
+    assert res.distance[1] == pytest.approx(1 - r)
+    assert res.similarity[2] == pytest.approx(2 * r - 1)
+    assert res.similarity[1] == pytest.approx(-r + r + 0.99 / 1.01)
+    assert res.similarity[0] == pytest.approx(-1 - 2 * r)
+
+
+def test_ties_go_to_the_smaller_episode_index():
+    # two-episode buckets are always a tie on S; duplicates tie on distance too
+    v = np.array([[1.0, 2.0], [2.0, -1.0], [1.0, 2.0], [1.0, 2.0], [0.5, 0.5]], np.float32)
+    bucket = np.array([0, 0, 1, 1, 1])
+    res = rank_within_buckets(v, np.arange(6), bucket)
+    assert res.medoid.tolist() == [0, 2]
+    assert res.rank.tolist() == [0, 1, 0, 1, 2]
+    ref = rank_within_buckets_pairwise(v, np.arange(6), bucket)
+    assert ref.medoid.tolist() == [0, 2]
+
+
+def test_multi_segment_vectors_are_concatenated():
+    # episode vectors: [z1; z2]; episode 1 differs only in its second segment
+    z = np.array([[1, 0], [0, 1], [1, 0], [1, 0], [1, 0], [0, 1]], dtype=np.float32)
+    res = rank_within_buckets(z, np.array([0, 2, 4, 6]), np.zeros(3, dtype=np.int64))
+    assert res.medoid.tolist() == [0]
+    assert res.distance[2] == pytest.approx(0.0)
+    assert res.distance[1] == pytest.approx(0.5)
+
+
+def test_zero_vector_is_least_similar(caplog):
+    z = np.array([[0, 0], [1, 0], [1, 0.2]], dtype=np.float32)
+    res = rank_within_buckets(z, np.arange(4), np.zeros(3, dtype=np.int64))
+    assert res.similarity[0] == -1.0
+    assert res.distance[0] == 1.0
+    assert res.rank[0] == 2
+    assert "all-zero feature vector" in caplog.text
+
+
+def test_chunked_processing_matches(monkeypatch):
+    rng = np.random.default_rng(3)
+    z, offsets, bucket = random_pool(rng, 300, 4)
+    whole = rank_within_buckets(z, offsets, bucket)
+    monkeypatch.setattr(wb, "_BLOCK_VALUES", 50)  # a few episodes per chunk
+    chunked = rank_within_buckets(z, offsets, bucket)
+    np.testing.assert_array_equal(whole.rank, chunked.rank)
+    np.testing.assert_array_equal(whole.medoid, chunked.medoid)
+    np.testing.assert_allclose(whole.distance, chunked.distance, atol=1e-12)
+
+
+def test_random_ablation_is_seeded_per_bucket_permutation():
+    rng = np.random.default_rng(4)
+    z, offsets, bucket = random_pool(rng, 200, 3)
+    a = rank_within_buckets(z, offsets, bucket, method="random", seed=1)
+    b = rank_within_buckets(z, offsets, bucket, method="random", seed=1)
+    c = rank_within_buckets(z, offsets, bucket, method="random", seed=2)
+    np.testing.assert_array_equal(a.rank, b.rank)
+    assert not np.array_equal(a.rank, c.rank)
+    for k in np.unique(bucket):
+        assert sorted(a.rank[bucket == k].tolist()) == list(range(int((bucket == k).sum())))
+
+
+def test_most_dissimilar_orders_by_lowest_similarity():
+    rng = np.random.default_rng(5)
+    z, offsets, bucket = random_pool(rng, 100, 2)
+    res = rank_within_buckets(z, offsets, bucket, method="most-dissimilar")
+    for k in np.unique(bucket):
+        rows = np.flatnonzero(bucket == k)
+        assert res.rank[rows[np.argmin(res.similarity[rows])]] == 0
+        assert res.rank[res.medoid[k]] == rows.size - 1 or rows.size == 1
+
+
+def test_bad_inputs():
+    z = np.zeros((3, 2), np.float32)
+    with pytest.raises(ConfigError, match="within-bucket method must be one of"):
+        rank_within_buckets(z, np.arange(4), np.zeros(3, np.int64), method="farthest")
+    with pytest.raises(ConfigError, match="same number of segments"):
+        rank_within_buckets(z, np.array([0, 1, 3]), np.zeros(2, np.int64))
