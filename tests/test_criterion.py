@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
@@ -9,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import sieve.criterion as criterion
 from sieve.criterion import (
-    MAX_SUBSET_SET_SIZE,
     cluster_reach,
     cluster_reach_pairwise,
     cluster_sets,
@@ -100,21 +101,37 @@ def test_partial_overlaps_by_hand():
     assert cluster_reach(cs, 6) == 1.0  # median(0,0,0,2,2,3) = 1
 
 
-def test_large_sets_use_exact_sparse_fallback():
+def test_large_overlapping_sets_switch_to_sparse(monkeypatch, caplog):
+    # Sets of 10-24 of 30 clusters share a great many subsets: "auto" must notice that
+    # the enumeration outgrows the sparse products and switch, with the same exact J.
     rng = np.random.default_rng(3)
-    k = 40
     sets = [
-        frozenset(rng.choice(k, size=int(rng.integers(1, 25)), replace=False).tolist())
-        for _ in range(30)
+        frozenset(rng.choice(30, size=int(rng.integers(10, 25)), replace=False).tolist())
+        for _ in range(25)
     ]
-    sets.append(frozenset(range(MAX_SUBSET_SET_SIZE + 5)))  # too big for subset enumeration
+    sets += sets[:3]  # duplicates too
     labels, episodes = _labels_from_sets(sets, rng)
     cs = cluster_sets(labels, episodes)
-    assert jaccard_concentration(cs) == pytest.approx(
+    want = jaccard_concentration_pairwise(sets)
+    monkeypatch.setattr(criterion, "AUTO_MIN_SUBSET_ROWS", 1000)
+    with caplog.at_level(logging.INFO, logger="sieve.criterion"):
+        assert jaccard_concentration(cs) == pytest.approx(want, abs=1e-12)
+    assert "computing J with sparse products" in caplog.text
+    assert jaccard_concentration(cs, method="sparse") == pytest.approx(want, abs=1e-12)
+
+
+def test_large_sets_with_few_shared_subsets_stay_exact():
+    # Big sets that overlap little: the shared-subset enumeration stays small.
+    rng = np.random.default_rng(4)
+    sets = [
+        frozenset(rng.choice(400, size=int(rng.integers(1, 20)), replace=False).tolist())
+        for _ in range(60)
+    ]
+    labels, episodes = _labels_from_sets(sets, rng)
+    cs = cluster_sets(labels, episodes)
+    assert jaccard_concentration(cs, method="subsets") == pytest.approx(
         jaccard_concentration_pairwise(sets), abs=1e-12
     )
-    with pytest.raises(ConfigError, match="method='subsets' handles sets of at most"):
-        jaccard_concentration(cs, method="subsets")
 
 
 def test_single_episode_has_j_zero():

@@ -9,25 +9,27 @@ SET C_i of cluster ids its segments fall into (SPEC section 3). Then
 * ``score = (1 - J) * log(R)`` (natural log; ``-inf`` when R == 0).
 
 Computing J pairwise costs O(n²) Jaccard evaluations (minutes at 50K episodes). The
-fast path here is exact and avoids pairs altogether:
+fast path here is exact and never forms pairs of episodes:
 
-1. group identical sets (U unique sets, each with a count);
-2. for every subset T of every unique set, count M(T, s) = how many episodes of size s
-   have a set containing T (sets are small, so 2^|C| subsets each);
-3. summing M(T, s) over the u-subsets T of C_i gives
-   ``G_i(u, s) = sum_{j: |C_j| = s} binom(|C_i ∩ C_j|, u)``; a binomial (Möbius)
-   inversion, ``N_i(t, s) = sum_{u >= t} (-1)^(u-t) binom(u, t) G_i(u, s)``, turns that
-   into the exact number of episodes of size s sharing t clusters with C_i;
-4. ``sum_j Jaccard(C_i, C_j) = sum_{t,s} N_i(t, s) * t / (|C_i| + s - t)``.
+1. group identical sets (U unique sets, each with a count of episodes);
+2. find every subset T of a unique set that at least one OTHER unique set also contains
+   (level by level: a subset of a shared subset is shared, so shared u-subsets are
+   shared (u-1)-subsets extended by one member) and count M(T, s) = the episodes of
+   size s whose set contains T;
+3. summing M(T, s) over the shared u-subsets T of C_i (less C_i's own episodes) gives
+   ``G_i(u, s) = sum_{j: C_j != C_i, |C_j| = s} binom(|C_i ∩ C_j|, u)``; a binomial
+   (Möbius) inversion, ``N_i(t, s) = sum_{u >= t} (-1)^(u-t) binom(u, t) G_i(u, s)``,
+   turns that into the exact number of episodes of size s sharing t clusters with C_i;
+4. ``sum_{j != i} Jaccard(C_i, C_j) = (count_i - 1) + sum_{t,s} N_i(t, s) t / (|C_i| + s - t)``.
 
-All counts in steps 2-3 are integers, so only step 4 rounds. Where a set is too large
-for subset enumeration, an exact sparse-matrix product over the unique sets is used
-instead (memory and time O(U²) in the worst case, but exact for any input).
+All counts in steps 2-3 are integers, so only step 4 rounds. Where large, heavily
+overlapping sets would make the subset enumeration explode, ``method="auto"`` switches to
+an exact sparse-matrix product over the unique sets (work proportional to the pairs of
+unique sets that share a cluster).
 """
 
 from __future__ import annotations
 
-import itertools
 import logging
 import math
 from dataclasses import dataclass
@@ -39,7 +41,7 @@ import scipy.sparse as sp
 from sieve.errors import ConfigError
 
 __all__ = [
-    "MAX_SUBSET_SET_SIZE",
+    "AUTO_MIN_SUBSET_ROWS",
     "ClusterSets",
     "cluster_reach",
     "cluster_reach_pairwise",
@@ -51,9 +53,9 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-#: Largest set size handled by subset enumeration (2^12 = 4096 subsets per unique set);
-#: any larger set switches :func:`jaccard_concentration` to the sparse-product method.
-MAX_SUBSET_SET_SIZE = 12
+#: ``method="auto"`` lets the subset enumeration handle at least this many subset entries
+#: (or 4x the sparse method's pair count, whichever is larger) before switching to sparse.
+AUTO_MIN_SUBSET_ROWS = 50_000_000
 
 
 @dataclass(frozen=True)
@@ -203,127 +205,168 @@ def _group_rows(rows: np.ndarray) -> tuple[np.ndarray, int]:
 
 @dataclass(frozen=True)
 class _UniqueSets:
-    size: int  # set size a (all sets in this group have a members)
-    rows: np.ndarray  # (U_a, a) sorted members
-    counts: np.ndarray  # (U_a,) episodes having exactly this set
+    """The distinct sets (CSR, members sorted) and how many episodes have each."""
+
+    indptr: np.ndarray  # (U + 1,)
+    members: np.ndarray  # (indptr[-1],)
+    counts: np.ndarray  # (U,) int64
+    episode_set: np.ndarray  # (n,) which unique set each episode has
+
+    @property
+    def sizes(self) -> np.ndarray:
+        return np.diff(self.indptr)
 
 
-def _unique_sets(sets: ClusterSets) -> list[_UniqueSets]:
+def _unique_sets(sets: ClusterSets) -> _UniqueSets:
     sizes = sets.sizes
-    groups: list[_UniqueSets] = []
-    for a in np.unique(sizes):
-        a = int(a)
+    n = sizes.shape[0]
+    episode_set = np.empty(n, dtype=np.int64)
+    rows_by_size: list[np.ndarray] = []
+    counts_by_size: list[np.ndarray] = []
+    offset = 0
+    for a in np.unique(sizes).tolist():
         idx = np.flatnonzero(sizes == a)
-        starts = sets.indptr[idx]
-        rows = sets.members[starts[:, None] + np.arange(a)[None, :]]
+        rows = sets.members[sets.indptr[idx][:, None] + np.arange(a)[None, :]]
         inv, n_groups = _group_rows(rows)
-        counts = np.bincount(inv, minlength=n_groups)
         first = np.full(n_groups, -1, dtype=np.int64)
         first[inv[::-1]] = np.arange(inv.shape[0] - 1, -1, -1)  # first occurrence
-        groups.append(_UniqueSets(size=a, rows=rows[first], counts=counts))
-    return groups
-
-
-def _per_set_sums_subsets(groups: list[_UniqueSets]) -> list[np.ndarray]:
-    """sum_j Jaccard(C_i, C_j) (j over ALL episodes, i included) per unique set."""
-    size_values = sorted(g.size for g in groups)
-    size_pos = {s: p for p, s in enumerate(size_values)}
-    n_sizes = len(size_values)
-    max_size = size_values[-1]
-    size_lookup = np.array([size_pos[g.size] for g in groups], dtype=np.int64)
-    # g_by_group[gi][:, u, sp] = G_i(u, size_values[sp]) for the unique sets of group gi.
-    g_by_group = [np.zeros((g.rows.shape[0], g.size + 1, n_sizes), dtype=np.int64) for g in groups]
-    for u in range(max_size + 1):
-        # Every u-subset of every unique set: its members, owner (group, row), size, count.
-        sub_rows: list[np.ndarray] = []
-        sub_group: list[np.ndarray] = []
-        sub_weight: list[np.ndarray] = []
-        for gi, g in enumerate(groups):
-            if g.size < u:
-                continue
-            n_rows = g.rows.shape[0]
-            for combo in itertools.combinations(range(g.size), u):
-                sub_rows.append(g.rows[:, list(combo)])
-                sub_group.append(np.full(n_rows, gi, dtype=np.int64))
-                sub_weight.append(g.counts)
-        rows = np.concatenate(sub_rows, axis=0)
-        group_of = np.concatenate(sub_group)
-        weight = np.concatenate(sub_weight).astype(np.int64)
-        t_id, n_t = _group_rows(rows)
-        # M[T, sp]: episodes of size size_values[sp] whose set contains subset T.
-        size_of = size_lookup[group_of]
-        flat = np.bincount(
-            t_id * n_sizes + size_of, weights=weight, minlength=n_t * n_sizes
-        )  # integer-valued float64: exact below 2**53
-        m = np.rint(flat).astype(np.int64).reshape(n_t, n_sizes)
-        contrib = m[t_id]  # (n_subsets, n_sizes): added to G_owner(u, .)
-        # Subsets were listed group by group, combination by combination, each over all
-        # of the group's rows in order: sum the combinations of each group.
-        pos = 0
-        for gi, g in enumerate(groups):
-            if g.size < u:
-                continue
-            n_rows = g.rows.shape[0]
-            n_combos = comb(g.size, u)
-            block = contrib[pos : pos + n_combos * n_rows].reshape(n_combos, n_rows, n_sizes)
-            g_by_group[gi][:, u, :] = block.sum(axis=0)
-            pos += n_combos * n_rows
-    sums: list[np.ndarray] = []
-    for gi, g in enumerate(groups):
-        a = g.size
-        big_g = g_by_group[gi]  # (U_a, a+1, n_sizes)
-        # Möbius inversion: N(t, s) = sum_{u>=t} (-1)^(u-t) C(u,t) G(u, s).
-        inv = np.zeros((a + 1, a + 1), dtype=np.int64)
-        for t in range(a + 1):
-            for u in range(t, a + 1):
-                inv[t, u] = (-1) ** (u - t) * comb(u, t)
-        big_n = np.einsum("tu,ius->its", inv, big_g)  # exact integers
-        t_vals = np.arange(a + 1, dtype=np.float64)[:, None]
-        s_vals = np.asarray(size_values, dtype=np.float64)[None, :]
-        frac = t_vals / (a + s_vals - t_vals)  # union >= 1 since sizes >= 1
-        sums.append(np.einsum("its,ts->i", big_n.astype(np.float64), frac))
-    return sums
-
-
-def _per_set_sums_sparse(groups: list[_UniqueSets], *, block: int = 4096) -> list[np.ndarray]:
-    """Same sums as :func:`_per_set_sums_subsets`, by sparse intersection products."""
-    all_rows = [g.rows for g in groups]
-    sizes = np.concatenate([np.full(g.rows.shape[0], g.size, dtype=np.int64) for g in groups])
-    counts = np.concatenate([g.counts for g in groups]).astype(np.float64)
-    indptr = np.zeros(sizes.shape[0] + 1, dtype=np.int64)
-    np.cumsum(sizes, out=indptr[1:])
-    members = np.concatenate([r.ravel() for r in all_rows])
-    n_unique = sizes.shape[0]
-    n_cols = int(members.max()) + 1
-    x = sp.csr_matrix(
-        (np.ones(members.shape[0], dtype=np.float64), members, indptr), shape=(n_unique, n_cols)
+        rows_by_size.append(rows[first].ravel())
+        counts_by_size.append(np.bincount(inv, minlength=n_groups))
+        episode_set[idx] = offset + inv
+        offset += n_groups
+    counts = np.concatenate(counts_by_size).astype(np.int64)
+    u_sizes = np.concatenate(
+        [
+            np.full(c.shape[0], a, dtype=np.int64)
+            for a, c in zip(np.unique(sizes).tolist(), counts_by_size, strict=True)
+        ]
     )
-    xt = x.T.tocsc()
+    indptr = np.zeros(u_sizes.shape[0] + 1, dtype=np.int64)
+    np.cumsum(u_sizes, out=indptr[1:])
+    return _UniqueSets(
+        indptr=indptr,
+        members=np.concatenate(rows_by_size).astype(np.int64),
+        counts=counts,
+        episode_set=episode_set,
+    )
+
+
+class _TooManySubsets(Exception):
+    """Internal: the shared-subset enumeration exceeded its budget."""
+
+
+def _pair_cost(us: _UniqueSets) -> int:
+    """Work of the sparse method: unique-set pairs summed over shared clusters."""
+    reach = np.bincount(us.members).astype(np.int64)
+    return int(np.sum(reach * reach))
+
+
+def _other_sums_subsets(us: _UniqueSets, *, max_rows: int | None = None) -> np.ndarray:
+    """Per unique set i: sum of Jaccard(C_i, C_j) over all episodes j with a DIFFERENT set.
+
+    Enumerates only the subsets shared by at least two distinct sets (a subset of a shared
+    subset is shared, so they are found level by level by extending shared prefixes); a
+    subset only one set contains adds nothing to the other-set counts.
+    """
+    sizes = us.sizes
+    n_unique = sizes.shape[0]
+    size_values, size_idx = np.unique(sizes, return_inverse=True)
+    n_sizes = size_values.shape[0]
+    weights = us.counts.astype(np.float64)
+    n_members = int(us.members.max()) + 1
+    # Level-1 occurrences: every member of every unique set. An occurrence is a pair
+    # (owner set, subset T); T is identified by the id of its (u-1)-prefix at the level
+    # before and its last member, so grouping is a sort of one int64 key per occurrence.
+    # ``owner`` stays sorted throughout (filters and repeats keep the order).
+    owner = np.repeat(np.arange(n_unique, dtype=np.int64), sizes)
+    pos = np.arange(owner.shape[0], dtype=np.int64) - us.indptr[owner]
+    key = us.members.copy()
+    levels: list[np.ndarray] = []  # G_other(u, .) per level u = 1, 2, ...
+    rows_seen = 0
+    while owner.shape[0]:
+        _, t_id, holders = np.unique(key, return_inverse=True, return_counts=True)
+        n_t = holders.shape[0]
+        keep = holders[t_id] >= 2  # subsets held by >= 2 distinct unique sets
+        if not keep.any():
+            break
+        owner, pos, t_id = owner[keep], pos[keep], t_id[keep]
+        # M(T, s): episodes of size s whose set contains T (float64 holds these exactly)
+        m = np.bincount(
+            t_id * n_sizes + size_idx[owner], weights=weights[owner], minlength=n_t * n_sizes
+        ).reshape(n_t, n_sizes)
+        # G(u, s) of each owner = sum of M(T, s) over its shared u-subsets T
+        row_ptr = np.zeros(n_unique + 1, dtype=np.int64)
+        np.cumsum(np.bincount(owner, minlength=n_unique), out=row_ptr[1:])
+        incidence = sp.csr_matrix(
+            (np.ones(t_id.shape[0], dtype=np.float64), t_id, row_ptr), shape=(n_unique, n_t)
+        )
+        g = np.asarray(incidence @ m)
+        # remove set i's own episodes from each of its shared subsets' counts
+        g[np.arange(n_unique), size_idx] -= weights * np.diff(row_ptr)
+        levels.append(np.rint(g).astype(np.int64))
+        # extend every shared subset by each later member of its set
+        n_ext = sizes[owner] - 1 - pos
+        total = int(n_ext.sum())
+        rows_seen += total
+        if max_rows is not None and rows_seen > max_rows:
+            raise _TooManySubsets
+        if total == 0:
+            break
+        rep = np.repeat(np.arange(owner.shape[0], dtype=np.int64), n_ext)
+        step = np.arange(total, dtype=np.int64) - np.repeat(np.cumsum(n_ext) - n_ext, n_ext)
+        prefix = t_id[rep]
+        owner = owner[rep]
+        pos = pos[rep] + 1 + step
+        key = prefix * n_members + us.members[us.indptr[owner] + pos]
+    sums = us.counts.astype(np.float64) - 1.0  # identical sets: Jaccard 1 each
+    if not levels:
+        return sums
+    n_levels = len(levels)
+    big_g = np.stack(levels, axis=1)  # (U, L, S): G_other(u, s), u = 1..L
+    # Möbius inversion (u, t >= 1): N(t, s) = sum_{u >= t} (-1)^(u-t) binom(u, t) G(u, s)
+    inv = np.zeros((n_levels, n_levels), dtype=np.int64)
+    for t in range(1, n_levels + 1):
+        for u in range(t, n_levels + 1):
+            inv[t - 1, u - 1] = (-1) ** (u - t) * comb(u, t)
+    big_n = np.einsum("tu,ius->its", inv, big_g)  # exact integer counts
+    t_vals = np.arange(1, n_levels + 1, dtype=np.float64)[None, :, None]
+    a_vals = sizes.astype(np.float64)[:, None, None]
+    s_vals = size_values.astype(np.float64)[None, None, :]
+    feasible = (t_vals <= a_vals) & (t_vals <= s_vals)
+    denom = np.where(feasible, a_vals + s_vals - t_vals, 1.0)
+    frac = np.where(feasible, t_vals / denom, 0.0)
+    return sums + np.einsum("its,its->i", big_n.astype(np.float64), frac)
+
+
+def _other_sums_sparse(us: _UniqueSets, *, block: int = 2048) -> np.ndarray:
+    """Same sums as :func:`_other_sums_subsets`, from sparse intersection products."""
+    sizes = us.sizes
+    n_unique = sizes.shape[0]
+    counts = us.counts.astype(np.float64)
+    x = sp.csr_matrix(
+        (np.ones(us.members.shape[0], dtype=np.float64), us.members, us.indptr),
+        shape=(n_unique, int(us.members.max()) + 1),
+    )
+    xt = x.T.tocsr()
     out = np.empty(n_unique, dtype=np.float64)
     for start in range(0, n_unique, block):
         stop = min(start + block, n_unique)
         inter = (x[start:stop] @ xt).tocoo()  # only pairs that share a cluster
-        rows = inter.row
-        cols = inter.col
         t = inter.data
-        union = sizes[start + rows] + sizes[cols] - t
-        vals = (t / union) * counts[cols]
-        out[start:stop] = np.bincount(rows, weights=vals, minlength=stop - start)
-    result: list[np.ndarray] = []
-    pos = 0
-    for g in groups:
-        result.append(out[pos : pos + g.rows.shape[0]])
-        pos += g.rows.shape[0]
-    return result
+        union = sizes[start + inter.row] + sizes[inter.col] - t
+        vals = (t / union) * counts[inter.col]
+        out[start:stop] = np.bincount(inter.row, weights=vals, minlength=stop - start)
+    return out - 1.0  # the episode itself (Jaccard 1 with its own set)
 
 
 def jaccard_concentration(sets: ClusterSets, *, method: str = "auto") -> float:
     """J: median over episodes of the mean Jaccard similarity to every OTHER episode.
 
-    ``method``: ``"subsets"`` (subset counting with binomial inversion, needs every set
-    to have at most :data:`MAX_SUBSET_SET_SIZE` members), ``"sparse"`` (sparse
-    products over unique sets), or ``"auto"`` (subsets where possible). Both are exact;
-    J of a single episode is defined as 0 (there is no other episode).
+    ``method``: ``"subsets"`` (shared-subset counting with binomial inversion),
+    ``"sparse"`` (sparse products over unique sets, O(pairs sharing a cluster)), or
+    ``"auto"``: subsets, switching to sparse when the subset enumeration would cost more
+    than the sparse products (very large, heavily overlapping sets). All are exact. J of a
+    single episode is defined as 0 (there is no other episode).
     """
     if method not in ("auto", "subsets", "sparse"):
         raise ConfigError(f"method must be 'auto', 'subsets' or 'sparse', got {method!r}")
@@ -332,20 +375,17 @@ def jaccard_concentration(sets: ClusterSets, *, method: str = "auto") -> float:
         return 0.0
     if int(sets.sizes.min()) < 1:
         raise ConfigError("every episode must cover at least one cluster (empty set found)")
-    groups = _unique_sets(sets)
-    max_size = max(g.size for g in groups)
-    if method == "auto":
-        method = "subsets" if max_size <= MAX_SUBSET_SET_SIZE else "sparse"
-        if method == "sparse":
-            logger.info("an episode covers %d clusters: using the sparse J method", max_size)
-    if method == "subsets" and max_size > MAX_SUBSET_SET_SIZE:
-        raise ConfigError(
-            f"method='subsets' handles sets of at most {MAX_SUBSET_SET_SIZE} clusters, an"
-            f" episode covers {max_size}: use method='sparse' or 'auto'"
-        )
-    sums = _per_set_sums_subsets(groups) if method == "subsets" else _per_set_sums_sparse(groups)
-    # Remove the episode itself (Jaccard 1) and average over the n - 1 others.
-    per_set = np.concatenate(sums)
-    counts = np.concatenate([g.counts for g in groups])
-    per_episode = np.repeat((per_set - 1.0) / (n - 1), counts)
+    us = _unique_sets(sets)
+    if method == "subsets":
+        other = _other_sums_subsets(us)
+    elif method == "sparse":
+        other = _other_sums_sparse(us)
+    else:
+        budget = max(4 * _pair_cost(us), AUTO_MIN_SUBSET_ROWS)
+        try:
+            other = _other_sums_subsets(us, max_rows=budget)
+        except _TooManySubsets:
+            logger.info("large overlapping cluster sets: computing J with sparse products")
+            other = _other_sums_sparse(us)
+    per_episode = other[us.episode_set] / (n - 1)
     return float(np.median(per_episode))
