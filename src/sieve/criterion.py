@@ -335,8 +335,8 @@ def _other_sums_subsets(us: _UniqueSets, *, max_rows: int | None = None) -> np.n
     feasible = (t_vals <= a_vals) & (t_vals <= s_vals)
     denom = np.where(feasible, a_vals + s_vals - t_vals, 1.0)
     frac = np.where(feasible, t_vals / denom, 0.0)
-    total: np.ndarray = sums + np.einsum("its,its->i", big_n.astype(np.float64), frac)
-    return total
+    result: np.ndarray = sums + np.einsum("its,its->i", big_n.astype(np.float64), frac)
+    return result
 
 
 def _other_sums_sparse(us: _UniqueSets, *, block: int = 2048) -> np.ndarray:
