@@ -255,58 +255,90 @@ def test_cli_report_writes_the_file_and_reports_errors(tmp_path: Path, capsys) -
 
 
 @pytest.mark.browser
-def test_report_in_headless_chromium(tmp_path: Path) -> None:
-    from sieve.lerobot.reader import open_dataset
+def test_report_of_a_real_run_on_the_embedded_dataset_in_headless_chromium(
+    tmp_path: Path,
+) -> None:
+    from sieve.datasets import default_dataset_path
     from sieve.report.browser import ChromiumPage
-    from sieve.report.synthetic import write_synthetic_run
 
-    root = make_dataset(tmp_path / "ds", n_episodes=10, image_size=(48, 64))
-    reader = open_dataset(root)
-    lengths = [reader.episode_length(int(e)) for e in reader.episode_indices]
-    run_dir = write_synthetic_run(
-        tmp_path / "run", episode_lengths=lengths, num_primitives=4, budget=0.5, dataset=root
-    )
-    path = write_report(run_dir)
+    run_dir = tmp_path / "run"
+    # the whole pipeline on the embedded Meta-World dataset, report written by --report
+    code = main(
+        ["select", str(default_dataset_path()), "--budget", "0.3", "--out", str(run_dir),
+         "--k-range", "2:8", "--k-candidates", "7", "--k-sample", "0.5", "--report"]
+    )  # fmt: skip
+    assert code == 0
+    path = run_dir / "report.html"
+    assert path.is_file()
     run = load_run(run_dir)
-    common = max(set(run.patterns), key=run.patterns.count)
+    assert run.patterns is not None
+    assert run.k is not None
+    common = max(sorted(set(run.patterns)), key=run.patterns.count)
     expected_matches = run.patterns.count(common)
+    assert expected_matches < run.num_episodes
     label = "-".join(map(str, common))
+    page_text = path.read_text()
+    _no_network_references(page_text)
+    n_images = page_text.count('src="data:image/jpeg;base64,')
+    assert n_images == 3 * 3 * run.k  # 3 examples x (start, middle, end) per primitive
 
     with ChromiumPage(width=1400, height=1000) as page:
         page.navigate(path.resolve().as_uri())
-        check = page.evaluate("window.sieveReport.ready", timeout=90)
-        assert check["figures"] == 4
+        check = page.evaluate("window.sieveReport.ready", timeout=120)
+        assert check["figures"] == 4  # K curve, patterns, primitives, transitions
         assert check["figuresDrawn"] == 4
-        assert check["galleryImages"] > 0
-        assert check["galleryImagesLoaded"] == check["galleryImages"]
+        assert check["galleryImages"] == n_images
+        assert check["galleryImagesLoaded"] == n_images  # every JPEG decoded
         assert check["tableReady"]
-        assert check["tableMatches"] == 10
+        assert check["tableMatches"] == run.num_episodes
         # typing a query filters the rows
         page.type_text("#episode-search", f"pattern={label}")
         matches = page.evaluate(
             "new Promise(r => setTimeout(() => r(Number(document.getElementById('episodes')"
             ".getAttribute('data-matches'))), 400))"
         )
-        assert matches == expected_matches < 10
-        # sorting by distance puts the smallest first
+        assert matches == expected_matches
+        rows = page.evaluate("document.querySelectorAll('table.episodes tbody tr').length")
+        assert rows == min(expected_matches, 50)
+        # sorting by distance puts the smallest of the filtered rows first
         page.click('th[data-col="distance"]')
         first = page.evaluate(
             "Number(document.querySelector('table.episodes tbody td.distance').textContent)"
         )
-        kept = [
-            d
-            for d, p in zip(run.episodes.column("distance").to_pylist(), run.patterns, strict=True)
-            if p == common
-        ]
-        assert first == pytest.approx(min(kept), abs=1e-4)
+        dists = run.episodes.column("distance").to_pylist()
+        in_bucket = [d for d, p in zip(dists, run.patterns, strict=True) if p == common]
+        assert first == pytest.approx(min(in_bucket), abs=1e-4)
+        page.evaluate("document.getElementById('episode-search').value = ''")
+        page.type_text("#episode-search", "kept:yes")
+        kept = page.evaluate(
+            "new Promise(r => setTimeout(() => r(Number(document.getElementById('episodes')"
+            ".getAttribute('data-matches'))), 400))"
+        )
+        assert kept == run.num_selected
+        page.evaluate("window.scrollTo(0, 0)")
         shot = page.screenshot(tmp_path / "report.png")
         errors = page.errors()
         outside = [u for u in page.requests if not u.startswith(("file:", "data:", "blob:"))]
     assert errors == []
     assert outside == []
-    assert shot.stat().st_size > 10_000
+    assert shot.stat().st_size > 50_000
     artifacts = os.environ.get("SIEVE_TEST_ARTIFACTS")
     if artifacts:
         Path(artifacts).mkdir(parents=True, exist_ok=True)
         shutil.copy(shot, Path(artifacts) / "report.png")
         shutil.copy(path, Path(artifacts) / "report.html")
+
+
+def test_synthetic_run_is_a_consistent_run_directory(tmp_path: Path) -> None:
+    from sieve.report.synthetic import write_synthetic_run
+
+    run = load_run(write_synthetic_run(tmp_path / "run", num_episodes=500, budget=0.2, seed=3))
+    assert run.num_episodes == 500
+    assert run.num_selected == 100
+    ranks = np.asarray(run.episodes.column("rank"))
+    budgets = np.asarray(run.episodes.column("bucket_budget"))
+    np.testing.assert_array_equal(run.selected, ranks < budgets)
+    assert max(run.k_curve, key=lambda p: p["score"])["k"] == run.k
+    seg = run.segments
+    assert seg is not None
+    assert sorted(set(seg.column("primitive").to_pylist())) <= list(range(run.k))

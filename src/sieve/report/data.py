@@ -50,11 +50,13 @@ END = -1
 _KNOWN_COLUMNS = (
     "episode_index",
     "pattern",
+    "num_segments",
     "bucket",
     "bucket_size",
     "bucket_budget",
     "rank",
     "distance",
+    "similarity",
     "score",
     "selected",
 )

@@ -132,8 +132,10 @@ def _figure_or_notice(fig_id: str, parts: PageParts, notice_key: str) -> str:
 
 def _k_search(parts: PageParts) -> str:
     run = parts.run
+    sampled = run.selection.get("k_sample_episodes")
+    sample = f"the segments of {sampled} sampled episodes" if sampled else "a sample of segments"
     lead = (
-        "SIEVE clusters a 10% sample of the segments for each candidate K and scores the "
+        f"SIEVE clusters {_e(sample)} for each candidate K and scores the "
         "clustering by (1 − J) · log R: episodes should differ in which primitives they use "
         "(low J) while each primitive is shared by many episodes (high R). The dashed line "
         f"marks the chosen K = {_e(run.k)}."

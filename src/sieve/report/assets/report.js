@@ -6,7 +6,7 @@
   report.timings = {};
 
   var LABELS = {
-    episode_index: "episode", pattern: "pattern", bucket: "bucket", bucket_size: "bucket size",
+    episode_index: "episode", pattern: "pattern", num_segments: "segments", bucket: "bucket", bucket_size: "bucket size",
     bucket_budget: "bucket budget", rank: "rank", distance: "distance", score: "score",
     selected: "kept"
   };
@@ -19,6 +19,12 @@
   };
 
   function fmtInt(v) { return v == null ? "" : Number(v).toLocaleString("en-US"); }
+  function fmtFloat(v) {
+    var a = Math.abs(v);
+    if (a < 1e-9) { return "0"; }
+    if (a >= 1e5 || a < 1e-3) { return v.toExponential(2); }
+    return String(Number(v.toPrecision(4)));
+  }
 
   // plotly.js sits in the page as an inert <script type="text/plain"> and is started only
   // after the table is on screen: the browser then compiles it off the main thread.
@@ -245,7 +251,7 @@
     if (col === "pattern") { return this.patterns[v]; }
     if (col === "selected") { return v ? "✓ kept" : "✗ dropped"; }
     if (col === "distance") { return Number(v).toFixed(4); }
-    if (typeof v === "number" && !Number.isInteger(v)) { return Number(v).toPrecision(4); }
+    if (typeof v === "number" && !Number.isInteger(v)) { return fmtFloat(v); }
     if (typeof v === "number") { return fmtInt(v); }
     return String(v);
   };
@@ -255,9 +261,10 @@
     if ("bucket_budget" in d && "rank" in d && d.bucket_budget[i] != null) {
       var b = d.bucket_budget[i], size = "bucket_size" in d ? d.bucket_size[i] : null;
       var of = size != null ? " of " + fmtInt(size) : "";
-      if (kept) { return "its bucket keeps " + fmtInt(b) + of + "; this one ranks " + fmtInt(d.rank[i]); }
+      var pos = d.rank[i] != null ? "#" + fmtInt(d.rank[i] + 1) : "unranked";
+      if (kept) { return "its bucket keeps its first " + fmtInt(b) + of + "; this is " + pos; }
       if (b === 0) { return "its bucket" + (size != null ? " (" + fmtInt(size) + " episodes)" : "") + " got no budget"; }
-      return "its bucket keeps " + fmtInt(b) + of + "; this one ranks " + fmtInt(d.rank[i]) + ", behind them";
+      return "its bucket keeps its first " + fmtInt(b) + of + "; this is " + pos;
     }
     if ("score" in d && d.score[i] != null) { return kept ? "score above the cut" : "score below the cut"; }
     return kept ? "kept" : "dropped";
