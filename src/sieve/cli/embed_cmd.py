@@ -249,6 +249,7 @@ def run(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     reader = open_dataset(_dataset_path(args.dataset))
     progress = _progress(args)
+    encoder = make_encoder(args.encoder, **encoder_options(args))  # bad options fail first
 
     t0 = time.perf_counter()
     if args.segments is not None:
@@ -264,7 +265,6 @@ def run(args: argparse.Namespace) -> int:
     write_segments(segments, out / SEGMENTS_FILE)
     t_segment = time.perf_counter() - t0
 
-    encoder = make_encoder(args.encoder, **encoder_options(args))
     engine: Any = "local"
     if args.engine == "ray":
         from sieve.encoders.ray_engine import RayEngine

@@ -1,0 +1,125 @@
+"""The embedding store: reuse, resume after an interruption, --force, chunked reading."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from encoder_helpers import CountingEncoder
+from factories import make_dataset
+from sieve.encoders import make_encoder
+from sieve.encoders.embed import run_embedding, spans_by_episode
+from sieve.encoders.store import EmbeddingStore, segmentation_hash
+from sieve.errors import EncoderError
+from sieve.lerobot.reader import open_dataset
+from sieve.segmentation import SegmentationConfig, segment_dataset
+
+
+@pytest.fixture(scope="module")
+def reader(tmp_path_factory: pytest.TempPathFactory):
+    root = make_dataset(tmp_path_factory.mktemp("ds") / "ds", n_episodes=7, with_video=False)
+    return open_dataset(root)
+
+
+@pytest.fixture(scope="module")
+def segments(reader):
+    return segment_dataset(reader)
+
+
+def _shard_episodes(store: EmbeddingStore) -> list[set[int]]:
+    return [
+        set(pq.read_table(p, columns=["episode_index"]).column(0).to_numpy().tolist())
+        for p in store.shard_paths()
+    ]
+
+
+def test_rerun_reuses_and_force_recomputes(tmp_path: Path, reader, segments) -> None:
+    first = CountingEncoder(make_encoder("proprio"))
+    a = run_embedding(reader, segments, first, store=tmp_path, shard_episodes=3)
+    assert first.calls == list(range(7))
+    assert [len(s) for s in _shard_episodes(a.store)] == [3, 3, 1]
+
+    again = CountingEncoder(make_encoder("proprio"))
+    b = run_embedding(reader, segments, again, store=tmp_path)
+    assert again.calls == []
+    assert b.reused_episodes == 7
+    assert b.computed_episodes == 0
+    np.testing.assert_array_equal(a.features.values, b.features.values)
+
+    forced = CountingEncoder(make_encoder("proprio"))
+    c = run_embedding(reader, segments, forced, store=tmp_path, force=True)
+    assert forced.calls == list(range(7))
+    assert len(c.store.shard_paths()) == 1  # the old shards are gone
+    np.testing.assert_array_equal(a.features.values, c.features.values)
+
+
+def test_interrupted_run_resumes_without_loss_or_repeats(tmp_path: Path, reader, segments) -> None:
+    reference = run_embedding(reader, segments, make_encoder("proprio")).features
+
+    crashing = CountingEncoder(make_encoder("proprio"), fail_after=4)
+    with pytest.raises(RuntimeError, match="simulated crash before episode 4"):
+        run_embedding(reader, segments, crashing, store=tmp_path, shard_episodes=3)
+    assert crashing.calls == [0, 1, 2, 3]
+    store = EmbeddingStore.open(
+        tmp_path,
+        dataset_fingerprint=reader.fingerprint(),
+        encoder_name="proprio",
+        encoder_settings=crashing.settings,
+        spans=spans_by_episode(segments),
+    )
+    assert store.done_episodes() == {0, 1, 2, 3}  # finished episodes were kept
+
+    resumed = CountingEncoder(make_encoder("proprio"))
+    res = run_embedding(reader, segments, resumed, store=tmp_path, shard_episodes=3)
+    assert resumed.calls == [4, 5, 6]  # nothing embedded twice
+    assert res.reused_episodes == 4
+    assert res.computed_episodes == 3
+    shards = _shard_episodes(res.store)
+    assert sum(len(s) for s in shards) == 7
+    assert set().union(*shards) == set(range(7))
+    np.testing.assert_array_equal(res.features.episode_index, reference.episode_index)
+    np.testing.assert_array_equal(res.features.segment_index, reference.segment_index)
+    np.testing.assert_array_equal(res.features.values, reference.values)
+
+
+def test_key_depends_on_settings_and_segmentation(tmp_path: Path, reader, segments) -> None:
+    a = run_embedding(reader, segments, make_encoder("proprio"), store=tmp_path)
+    b = run_embedding(reader, segments, make_encoder("proprio", columns=["action"]), store=tmp_path)
+    other = segment_dataset(reader, SegmentationConfig(min_hold=50))
+    c = run_embedding(reader, other, make_encoder("proprio"), store=tmp_path)
+    assert len({a.store.path, b.store.path, c.store.path}) == 3
+    assert segmentation_hash(spans_by_episode(segments)) != segmentation_hash(
+        spans_by_episode(other)
+    )
+    assert (a.store.path / "key.json").is_file()
+
+
+def test_half_written_shard_is_ignored(tmp_path: Path, reader, segments) -> None:
+    res = run_embedding(reader, segments, make_encoder("proprio"), store=tmp_path)
+    stray = res.store.path / "shard-000009-deadbeef.parquet.tmp"
+    stray.write_bytes(b"PAR1 truncated")
+    again = CountingEncoder(make_encoder("proprio"))
+    out = run_embedding(reader, segments, again, store=tmp_path)
+    assert again.calls == []
+    assert not stray.exists()
+    np.testing.assert_array_equal(out.features.values, res.features.values)
+
+
+def test_iter_chunks_streams_every_row(tmp_path: Path, reader, segments) -> None:
+    res = run_embedding(reader, segments, make_encoder("proprio"), store=tmp_path, shard_episodes=2)
+    chunks = list(res.store.iter_chunks())
+    assert len(chunks) == 4
+    ep = np.concatenate([c[0] for c in chunks])
+    values = np.concatenate([c[2] for c in chunks])
+    assert len(ep) == segments.num_rows
+    order = np.lexsort((np.concatenate([c[1] for c in chunks]), ep))
+    np.testing.assert_array_equal(values[order], res.features.values)
+
+
+def test_writing_an_episode_twice_is_refused(tmp_path: Path, reader, segments) -> None:
+    res = run_embedding(reader, segments, make_encoder("proprio"), store=tmp_path)
+    with pytest.raises(EncoderError, match=r"episodes \[0\] are already in the store"):
+        res.store.write_shard({0: np.zeros((1, 3), np.float32)}, {})
