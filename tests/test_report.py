@@ -207,6 +207,7 @@ def test_report_without_dataset_or_curve_degrades_with_reasons(tmp_path: Path) -
     _no_network_references(page)
     assert "recorded no K-search curve" in page
     assert "No dataset is known for this run" in page
+    assert "<b>1.75 s</b>" in page  # total of the stages in timings.json
     assert page.count('data-figure="') == 3  # patterns, primitives, transitions
     assert not list(run_dir.glob(".report.html.*"))  # no temporary file left
 

@@ -98,11 +98,14 @@ def _summary(run: RunData, cov: Coverage | None) -> str:
                 rows.append((f"dataset {key}", value))
     kv = "".join(f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in rows)
     if run.timings:
-        total = sum(run.timings.values()) if "total" not in run.timings else run.timings["total"]
+        # "stage.part" entries are parts of "stage": shown indented, left out of the total
+        top = {k: v for k, v in run.timings.items() if "." not in k and k != "total"}
+        total = run.timings.get("total", sum(top.values()))
+        order = sorted((k for k in run.timings if k != "total"), key=lambda k: k.split("."))
         trows = "".join(
-            f"<tr><th>{_e(stage)}</th><td>{_e(_fmt_seconds(sec))}</td></tr>"
-            for stage, sec in run.timings.items()
-            if stage != "total"
+            f"<tr><th>{'&nbsp;&nbsp;· ' + _e(k.split('.', 1)[1]) if '.' in k else _e(k)}</th>"
+            f"<td>{_e(_fmt_seconds(run.timings[k]))}</td></tr>"
+            for k in order
         )
         trows += f"<tr><th><b>total</b></th><td><b>{_e(_fmt_seconds(total))}</b></td></tr>"
         timings = f'<div><h3>Timings</h3><table class="kv">{trows}</table></div>'
