@@ -281,3 +281,35 @@ def test_pair_sampler_labels_match_gaps() -> None:
         assert np.all((g > lo) | (c == 0))
         assert np.all(g <= hi)
     assert set(np.unique(cls)) == set(range(len(TIME_BINS)))
+
+
+def test_cli_select_with_baseline(quality, tmp_path) -> None:
+    """`sieve select DATASET --method scizor --method-opt ...` writes the shared files."""
+    from sieve.cli import main
+
+    reader, _, _ = quality
+    out = tmp_path / "sel"
+    argv = [
+        "select",
+        str(reader.root),
+        "--budget",
+        "0.25",
+        "--out",
+        str(out),
+        "--method",
+        "scizor",
+        "--method-opt",
+        "steps=50",
+        "--method-opt",
+        "hidden=[16]",
+        "--gripper",
+        "action[-1]",
+    ]
+    assert main(argv) == 0
+    doc = json.loads((out / "selection.json").read_text())
+    assert doc["method"] == "scizor"
+    assert len(doc["selected_episodes"]) == 10
+    assert doc["config"]["steps"] == 50
+    table = pq.read_table(out / "episodes.parquet")
+    assert table.column("selected").to_pylist().count(True) == 10
+    assert (out / "frame_mask.parquet").is_file()

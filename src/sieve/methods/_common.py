@@ -82,7 +82,7 @@ def read_columns(
             numeric = ", ".join(getattr(reader, "numeric_columns", []) or sorted(available))
             raise ConfigError(
                 f"{method}: the dataset has no column {col!r}; numeric columns: {numeric}. "
-                f"Pass the right name with --method-option (e.g. state_key=..., action_key=...)"
+                f"Pass the right name with --method-opt (e.g. state_key=..., action_key=...)"
             )
     eps = pool_indices(data, method=method)
     parts: dict[str, list[np.ndarray]] = {c: [] for c in columns}

@@ -8,7 +8,7 @@ this implementation keeps:
    ``configs/quality/vae_robomimic_state.py``: latent sizes 12 and 6, beta 0.05, MLP
    trunks of 512-512 ReLU, Adam at 1e-4, batch 256, 50k steps). Kept: the model, the loss,
    beta, the latent sizes (capped at the input's dimension), batch 256.
-   Adapted for CPU: hidden 256-256, 3,000 steps at lr 1e-3 (configurable). Inputs are
+   Adapted for CPU: hidden 128-128, 3,000 steps at lr 1e-3 (configurable). Inputs are
    z-scored per dimension (the original z-scores everything but the gripper).
    With a ``camera`` option the observation VAE also sees a 16x16 downsampled frame
    (weight 1/200 on its reconstruction, latent 16, as in their image config); their
@@ -77,7 +77,7 @@ class DemInfConfig:
     """Latent size of the action VAE (original: 6)."""
     beta: float = 0.05
     """KL weight of both VAEs (original state config: 0.05)."""
-    hidden: tuple[int, ...] = (256, 256)
+    hidden: tuple[int, ...] = (128, 128)
     """Hidden layer sizes of encoder and decoder (original: 512, 512)."""
     vae_steps: int = 3000
     """Training steps per VAE (original: 50,000 on GPU)."""

@@ -116,7 +116,7 @@ class ScizorConfig:
     # --- (b) suboptimality
     suboptimal: bool = True
     """Run the suboptimal-frame filter."""
-    hidden: tuple[int, ...] = (256, 256)
+    hidden: tuple[int, ...] = (128, 128)
     """Hidden sizes of the progress classifier."""
     steps: int = 2000
     """Classifier training steps (original: 10,000 on GPU)."""
