@@ -64,6 +64,11 @@ def _layout(fig: go.Figure, *, height: int, **extra: Any) -> None:
 def k_curve_figure(run: RunData) -> tuple[go.Figure | None, str]:
     """score, J and R against K with the chosen K marked; None if the run has no curve."""
     curve = sorted((p for p in run.k_curve if p.get("k") is not None), key=lambda p: float(p["k"]))
+    if not curve and run.selection.get("k") is not None:
+        return None, (
+            f"K = {run.k} was not searched in this run (selection.json has no k_curve), so "
+            "there is no curve to plot."
+        )
     if not curve:
         return None, (
             f"The method {run.method!r} recorded no K-search curve (selection.json has no "

@@ -143,6 +143,8 @@ def _k_search(parts: PageParts) -> str:
         "(low J) while each primitive is shared by many episodes (high R). The dashed line "
         f"marks the chosen K = {_e(run.k)}."
     )
+    if len(run.k_curve) == 1:
+        lead += " Only one K was evaluated (K was fixed, or the range held one value)."
     return (
         f'<section id="k-search"><h2>K search</h2><p class="lead">{lead}</p>'
         f"{_figure_or_notice('fig-kcurve', parts, 'k_curve')}</section>"
