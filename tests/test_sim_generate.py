@@ -158,7 +158,7 @@ def test_generated_dataset_reads_back_with_hidden_labels(tmp_path) -> None:
     generate_metaworld_dataset(
         root,
         tasks=[TASK, "assembly-v3"],
-        episodes_per_task={TASK: 4, "assembly-v3": 2},
+        episodes_per_task={TASK: 3, "assembly-v3": 1},
         mix=mix,
         seed=0,
         image_size=32,
@@ -167,8 +167,8 @@ def test_generated_dataset_reads_back_with_hidden_labels(tmp_path) -> None:
     )
     reader = open_dataset(root)
     assert reader.version == "v3.0"
-    assert reader.num_episodes == 6
-    assert len(seen) == 6
+    assert reader.num_episodes == 4
+    assert len(seen) == 4
     assert reader.fps == 80
     assert reader.features["observation.state"].shape == (39,)
     assert reader.features["observation.state"].names == STATE_NAMES
@@ -176,9 +176,9 @@ def test_generated_dataset_reads_back_with_hidden_labels(tmp_path) -> None:
     assert reader.cameras == [CAMERA_KEY]
 
     labels = load_labels(root).to_pylist()
-    assert [r["episode_index"] for r in labels] == list(range(6))
-    assert [r["task"] for r in labels] == [TASK] * 4 + ["assembly-v3"] * 2
-    assert {r["quality"] for r in labels[:4]} == {"clean", "noisy", "near-duplicate"}
+    assert [r["episode_index"] for r in labels] == list(range(4))
+    assert [r["task"] for r in labels] == [TASK] * 3 + ["assembly-v3"]
+    assert {r["quality"] for r in labels[:3]} == {"clean", "noisy", "near-duplicate"}
     for rec in labels:
         ep = rec["episode_index"]
         data = reader.read_episode(ep)
@@ -187,8 +187,8 @@ def test_generated_dataset_reads_back_with_hidden_labels(tmp_path) -> None:
         assert reader.episode_task(ep) == rec["task_text"]
         frames = reader.read_frames(ep, CAMERA_KEY, [0, rec["length"] - 1])
         assert frames.shape == (2, 32, 32, 3)
+        assert rec["success"]  # solvable layouts: clean, noisy and copies all succeed
         if rec["quality"] == "clean":
-            assert rec["success"]
             assert _flips(data["action"]) == 2
         if rec["quality"] == "near-duplicate":
             src = labels[rec["source_episode"]]
@@ -221,7 +221,14 @@ def test_same_seed_same_data_and_other_seed_differs(tmp_path) -> None:
     def make(name: str, seed: int) -> tuple[list[np.ndarray], list[dict]]:
         root = tmp_path / name
         generate_metaworld_dataset(
-            root, tasks=[TASK], episodes_per_task=2, mix=mix, seed=seed, image_size=16, max_steps=40
+            root,
+            tasks=[TASK],
+            episodes_per_task=2,
+            mix=mix,
+            seed=seed,
+            image_size=16,
+            max_steps=40,
+            solvable_layouts=False,
         )
         reader = open_dataset(root)
         arrays = [
@@ -256,6 +263,7 @@ def test_cli_generate_writes_dataset(tmp_path, capsys) -> None:
             "16",
             "--max-steps",
             "30",
+            "--any-layout",
         ]
     )
     assert code == 0

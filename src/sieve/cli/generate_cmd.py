@@ -84,6 +84,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "--max-steps", type=int, default=400, help="episode length cap in steps (80 steps/s)"
     )
     m.add_argument("--crf", type=int, default=23, help="H.264 quality (lower = larger files)")
+    m.add_argument(
+        "--any-layout",
+        action="store_true",
+        help="keep layouts the clean expert cannot solve (default: redraw up to 8 times, so "
+        "only the corruptions make episodes fail)",
+    )
     m.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     m.add_argument("--list-tasks", action="store_true", help="list the available tasks and exit")
     m.set_defaults(func=run)
@@ -129,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
             camera=args.camera,
             max_steps=args.max_steps,
             crf=args.crf,
+            solvable_layouts=not args.any_layout,
             overwrite=args.overwrite,
             progress=progress,
         )

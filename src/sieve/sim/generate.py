@@ -73,6 +73,7 @@ ROBOT_TYPE = "sawyer"
 #: Meta-World steps at 1 / dt = 80 Hz (frame_skip 5 x 2.5 ms); one frame per step.
 FPS = 80
 _LABEL_STREAM = 0x51A7  # separates the label-order stream from the per-episode streams
+_LAYOUT_TRIES = 8  # candidate layouts per episode when solvable_layouts is on
 
 
 @dataclass(frozen=True)
@@ -101,8 +102,38 @@ def _episode_seq(seed: int, task: str, i: int) -> np.random.SeedSequence:
     return np.random.SeedSequence([int(seed), _task_key(task), int(i)])
 
 
-def _layout_seed(seed: int, task: str, i: int) -> int:
-    return int(_episode_seq(seed, task, i).generate_state(1, np.uint32)[0] >> 1)
+def _layout_seed(seed: int, task: str, i: int, attempt: int = 0) -> int:
+    seq = _episode_seq(seed, task, i)
+    if attempt:
+        seq = np.random.SeedSequence([int(seed), _task_key(task), int(i), int(attempt)])
+    return int(seq.generate_state(1, np.uint32)[0] >> 1)
+
+
+def _solvable_layout(
+    env: Any, expert: Any, seed: int, task: str, i: int, max_steps: int, mix: QualityMix
+) -> tuple[int, EpisodePlan]:
+    """The first of episode i's candidate layouts that the clean expert solves in time."""
+    for attempt in range(_LAYOUT_TRIES):
+        layout = _layout_seed(seed, task, i, attempt)
+        plan = _plan(
+            rollout(
+                env,
+                expert,
+                max_steps=max_steps,
+                layout_seed=layout,
+                release_steps=mix.release_steps,
+            )
+        )
+        if plan.success_step is not None:
+            return layout, plan
+    logger.warning(
+        "%s episode %d: the expert solved none of %d layouts within %d steps; keeping the last",
+        task,
+        i,
+        _LAYOUT_TRIES,
+        max_steps,
+    )
+    return layout, plan
 
 
 def _plan(ro: Rollout) -> EpisodePlan:
@@ -141,12 +172,16 @@ def generate_metaworld_dataset(
     camera: str = DEFAULT_CAMERA,
     max_steps: int = 400,
     crf: int = 23,
+    solvable_layouts: bool = True,
     overwrite: bool = False,
     progress: Callable[[dict[str, Any]], None] | None = None,
 ) -> Path:
     """Roll out the experts with ``mix`` and write a LeRobot v3.0 dataset at ``out_root``.
 
     ``episodes_per_task`` is one count for every task or ``{task: count}`` (imbalance).
+    With ``solvable_layouts`` (default) every episode gets a layout the clean expert solves
+    within ``max_steps`` (up to 8 candidates, tried without rendering), so a failure is
+    caused by the episode's corruption, never by an unlucky layout.
     ``progress``, if given, is called after every episode with a dict (``episode_index``,
     ``task``, ``quality``, ``length``, ``success``). Returns ``out_root``; the hidden
     labels are at :func:`labels_path` (``out_root / "meta/sieve_labels.parquet"``).
@@ -190,6 +225,7 @@ def generate_metaworld_dataset(
                 image_size=image_size,
                 camera=camera,
                 max_steps=max_steps,
+                solvable_layouts=solvable_layouts,
                 progress=progress,
             )
         writer.add_meta_file(LABELS_PATH, _labels_bytes(records, mix=mix, seed=seed))
@@ -211,6 +247,7 @@ def _generate_task(
     image_size: int,
     camera: str,
     max_steps: int,
+    solvable_layouts: bool,
     progress: Callable[[dict[str, Any]], None] | None,
 ) -> None:
     label_rng = np.random.default_rng(
@@ -229,27 +266,32 @@ def _generate_task(
     ) as env:
         if round(1.0 / float(env.raw.dt)) != FPS:
             logger.warning("%s runs at %.3g Hz, recorded as %d fps", task, 1 / env.raw.dt, FPS)
+        layouts: list[int] = []
         for i, label in enumerate(labels):
             seq = _episode_seq(seed, task, i)
             rng = np.random.default_rng(seq)
-            layout = _layout_seed(seed, task, i)
             source = -1
             if label == "near-duplicate":
                 earlier = [j for j in range(i) if labels[j] != "near-duplicate"]
                 clean = [j for j in earlier if labels[j] == "clean"]
                 j = int(rng.choice(clean or earlier))
-                layout = _layout_seed(seed, task, j)
+                layout, plan = layouts[j], None
                 source = first_of_task + j
-            plan = None
-            if mix.needs_plan(label):
-                clean_run = rollout(
-                    env,
-                    expert,
-                    max_steps=max_steps,
-                    layout_seed=layout,
-                    release_steps=mix.release_steps,
+            elif solvable_layouts:
+                layout, plan = _solvable_layout(env, expert, seed, task, i, max_steps, mix)
+            else:
+                layout, plan = _layout_seed(seed, task, i), None
+            layouts.append(layout)
+            if plan is None and mix.needs_plan(label):
+                plan = _plan(
+                    rollout(
+                        env,
+                        expert,
+                        max_steps=max_steps,
+                        layout_seed=layout,
+                        release_steps=mix.release_steps,
+                    )
                 )
-                plan = _plan(clean_run)
             corruption = mix.make_corruption(label, rng, plan)
             ro = rollout(
                 env,
