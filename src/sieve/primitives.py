@@ -247,6 +247,7 @@ def discover_primitives(
             config.kmeans,
         )
         t0 = time.perf_counter()
+        t_criterion = 0.0
         for done, k in enumerate(ks, start=1):
             fit = fit_kmeans(
                 z_sample,
@@ -257,12 +258,15 @@ def discover_primitives(
             )
             if fit.n_distinct < k:
                 logger.info("K=%d: only %d distinct clusters on the sample", k, fit.n_distinct)
+            t1 = time.perf_counter()
             entry = _curve_entry(fit.labels, ep_sample, k)
+            t_criterion += time.perf_counter() - t1
             logger.debug("K=%d J=%.4f R=%.1f score=%.4f", k, entry["J"], entry["R"], entry["score"])
             curve.append(entry)
             if progress is not None:
                 progress(done, total_fits)
         timings["k_search"] = time.perf_counter() - t0
+        timings["k_search_criterion"] = t_criterion
         best = max(curve, key=lambda e: (e["score"], -e["k"]))  # ties -> smaller K
         k_star = int(best["k"])
         logger.info("K* = %d (score %.4f)", k_star, best["score"])
