@@ -31,40 +31,96 @@ def features_file(tmp_path):
 
 def test_select_from_features(tmp_path, features_file, capsys):
     out = tmp_path / "run"
-    code = main(["select", "--features", str(features_file), "--budget", "0.25", "--out",
-                 str(out), "--k", "4", "--seed", "1", "--no-progress"])
+    code = main(
+        [
+            "select",
+            "--features",
+            str(features_file),
+            "--budget",
+            "0.25",
+            "--out",
+            str(out),
+            "--k",
+            "4",
+            "--seed",
+            "1",
+            "--no-progress",
+        ]
+    )
     assert code == 0
     doc = json.loads((out / "selection.json").read_text())
-    assert len(doc["selected_episodes"]) == 40 and doc["k"] == 4 and doc["seed"] == 1
+    assert len(doc["selected_episodes"]) == 40
+    assert doc["k"] == 4
+    assert doc["seed"] == 1
     assert doc["method"] == "sieve"
     eps = pq.read_table(out / "episodes.parquet")
-    assert eps.num_rows == 160 and sum(eps.column("selected").to_pylist()) == 40
+    assert eps.num_rows == 160
+    assert sum(eps.column("selected").to_pylist()) == 40
     segs = pq.read_table(out / "segments.parquet")
-    assert segs.num_rows == 160 // 4 * 8 and segs.column("start_frame").null_count == segs.num_rows
+    assert segs.num_rows == 160 // 4 * 8
+    assert segs.column("start_frame").null_count == segs.num_rows
     printed = capsys.readouterr().out
-    assert "160 -> 40" in printed and "buckets (patterns)  4, 4 kept" in printed
+    assert "160 -> 40" in printed
+    assert "buckets (patterns)  4, 4 kept" in printed
 
 
 def test_search_options_and_ablation_flags(tmp_path, features_file):
     out = tmp_path / "run"
-    code = main(["select", "--features", str(features_file), "--budget", "30", "--out",
-                 str(out), "--k-range", "2:6", "--k-candidates", "3", "--k-sample", "0.5",
-                 "--no-transitions", "--within", "random", "--weights", "mean",
-                 "--no-progress"])
+    code = main(
+        [
+            "select",
+            "--features",
+            str(features_file),
+            "--budget",
+            "30",
+            "--out",
+            str(out),
+            "--k-range",
+            "2:6",
+            "--k-candidates",
+            "3",
+            "--k-sample",
+            "0.5",
+            "--no-transitions",
+            "--within",
+            "random",
+            "--weights",
+            "mean",
+            "--no-progress",
+        ]
+    )
     assert code == 0
     doc = json.loads((out / "selection.json").read_text())
     assert [e["k"] for e in doc["k_curve"]] == [2, 4, 6]
     assert doc["method"] == "sieve-no-transitions-within-random"
-    assert doc["config"]["weights"] == "mean" and doc["config"]["transitions"] is False
-    assert doc["budget"] == 30 and len(doc["selected_episodes"]) == 30
+    assert doc["config"]["weights"] == "mean"
+    assert doc["config"]["transitions"] is False
+    assert doc["budget"] == 30
+    assert len(doc["selected_episodes"]) == 30
 
 
 def test_baseline_method_through_the_same_writer(tmp_path, features_file):
     out = tmp_path / "run"
-    assert main(["select", "--features", str(features_file), "--budget", "10", "--out",
-                 str(out), "--method", "random", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "select",
+                "--features",
+                str(features_file),
+                "--budget",
+                "10",
+                "--out",
+                str(out),
+                "--method",
+                "random",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     doc = json.loads((out / "selection.json").read_text())
-    assert doc["method"] == "random" and len(doc["selected_episodes"]) == 10
+    assert doc["method"] == "random"
+    assert len(doc["selected_episodes"]) == 10
 
 
 @pytest.mark.parametrize(
@@ -80,8 +136,9 @@ def test_baseline_method_through_the_same_writer(tmp_path, features_file):
 )
 def test_bad_arguments_fail_cleanly(tmp_path, features_file, capsys, extra, message):
     out = tmp_path / "run"
-    code = main(["select", "--features", str(features_file), "--out", str(out),
-                 "--no-progress", *extra])
+    code = main(
+        ["select", "--features", str(features_file), "--out", str(out), "--no-progress", *extra]
+    )
     assert code == 1
     assert message in capsys.readouterr().err
     assert not (out / "selection.json").exists()
@@ -90,10 +147,22 @@ def test_bad_arguments_fail_cleanly(tmp_path, features_file, capsys, extra, mess
 def test_bad_features_file(tmp_path, capsys):
     import pyarrow as pa
 
-    pq.write_table(pa.table({"episode_index": [0, 0], "segment_index": [0, 0],
-                             "feature": [[1.0], [2.0]]}), tmp_path / "dup.parquet")
-    code = main(["select", "--features", str(tmp_path / "dup.parquet"), "--budget", "1",
-                 "--out", str(tmp_path / "o"), "--no-progress"])
+    pq.write_table(
+        pa.table({"episode_index": [0, 0], "segment_index": [0, 0], "feature": [[1.0], [2.0]]}),
+        tmp_path / "dup.parquet",
+    )
+    code = main(
+        [
+            "select",
+            "--features",
+            str(tmp_path / "dup.parquet"),
+            "--budget",
+            "1",
+            "--out",
+            str(tmp_path / "o"),
+            "--no-progress",
+        ]
+    )
     assert code == 1
     assert "episode 0 segment 0 appears more than once" in capsys.readouterr().err
 
@@ -103,10 +172,12 @@ def test_select_dataset_end_to_end(tmp_path, capsys):
 
     root = make_dataset(tmp_path / "ds", n_episodes=10, with_video=False, seed=2)
     out = tmp_path / "run"
-    code = main(["select", str(root), "--budget", "0.5", "--out", str(out), "--k", "3",
-                 "--no-progress"])
+    code = main(
+        ["select", str(root), "--budget", "0.5", "--out", str(out), "--k", "3", "--no-progress"]
+    )
     assert code == 0, capsys.readouterr().err
     doc = json.loads((out / "selection.json").read_text())
-    assert len(doc["selected_episodes"]) == 5 and doc["dataset"]["path"] == str(root.resolve())
+    assert len(doc["selected_episodes"]) == 5
+    assert doc["dataset"]["path"] == str(root.resolve())
     segs = pq.read_table(out / "segments.parquet")
     assert segs.column("start_frame").null_count == 0

@@ -19,7 +19,13 @@ def test_patterns_buckets_and_counts():
     assert p.bucket_of_episode.tolist() == [2, 3, 2, 0, 1]
     assert p.bucket_sizes.tolist() == [1, 1, 2, 1]
     assert p.pattern_of(0) == (1, 0, 0)  # repeats kept
-    assert [tuple(t) for t in p.transitions.tolist()] == [(0, 0), (0, 1), (1, 0), (1, END), (2, END)]
+    assert [tuple(t) for t in p.transitions.tolist()] == [
+        (0, 0),
+        (0, 1),
+        (1, 0),
+        (1, END),
+        (2, END),
+    ]
     # (1, 0, 0) has primitive 0 twice, transitions 1->0 and 0->0 once each
     assert p.m_c.toarray().tolist() == [[1, 1, 0, 0], [0, 1, 0, 0], [2, 1, 0, 0], [0, 0, 1, 0]]
     assert p.m_e.toarray().tolist() == [
@@ -37,10 +43,12 @@ def test_patterns_buckets_and_counts():
 def test_bucket_ids_do_not_depend_on_episode_order():
     rng = np.random.default_rng(0)
     pats = [tuple(rng.integers(0, 3, size=rng.integers(1, 4))) for _ in range(50)]
+
     def build(order):
         labels = np.concatenate([pats[i] for i in order])
         offsets = np.r_[0, np.cumsum([len(pats[i]) for i in order])]
         return build_patterns(labels, offsets, np.arange(len(order)))
+
     a = build(list(range(50)))
     b = build(list(rng.permutation(50)))
     assert a.patterns == b.patterns == sorted(set(pats))

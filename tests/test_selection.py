@@ -48,7 +48,8 @@ def test_resolve_and_parse_budget():
     assert resolve_budget(1.0, 7) == 7
     assert resolve_budget(3, 10) == 3
     assert resolve_budget(np.int64(10), 10) == 10
-    assert parse_budget("0.5") == 0.5 and parse_budget("120") == 120
+    assert parse_budget("0.5") == 0.5
+    assert parse_budget("120") == 120
     for bad, match in [
         (0.0, r"budget fraction must be in \(0, 1\], got 0.0"),
         (1.5, r"budget fraction must be in \(0, 1\], got 1.5"),
@@ -71,12 +72,15 @@ def test_select_from_arrays_recovers_primitives_and_fills_the_tables():
     values, episode, segment, labels = clustered()
     run = select_from_arrays(values, episode, segment, 0.3, config=fixed_k())
     n = 240
-    assert run.budget_episodes == 72 and run.selected.size == 72
+    assert run.budget_episodes == 72
+    assert run.selected.size == 72
     assert np.all(np.diff(run.selected) > 0)
     # primitives recover the true segment labels up to relabelling: a bijection
     got = run.segments.column("primitive").to_numpy()
     pairs = set(zip(labels.tolist(), got.tolist(), strict=True))
-    assert len(pairs) == 5 and len({a for a, _ in pairs}) == 5 and len({b for _, b in pairs}) == 5
+    assert len(pairs) == 5
+    assert len({a for a, _ in pairs}) == 5
+    assert len({b for _, b in pairs}) == 5
     ep = run.episodes.to_pydict()
     assert ep["episode_index"] == sorted(set(episode.tolist()))
     assert len(ep["episode_index"]) == n
@@ -86,8 +90,13 @@ def test_select_from_arrays_recovers_primitives_and_fills_the_tables():
         assert ep["bucket_budget"][i] <= ep["bucket_size"][i]
     assert sum(ep["selected"]) == 72
     seg = run.segments.to_pydict()
-    first = [p for e, s, p in zip(seg["episode_index"], seg["segment_index"], seg["primitive"],
-                                  strict=True) if e == ep["episode_index"][0]]
+    first = [
+        p
+        for e, s, p in zip(
+            seg["episode_index"], seg["segment_index"], seg["primitive"], strict=True
+        )
+        if e == ep["episode_index"][0]
+    ]
     assert ep["pattern"][0] == first
     # 6 templates -> 6 buckets; each bucket's medoid (distance 0) is kept
     assert run.patterns.num_patterns == 6
@@ -97,7 +106,8 @@ def test_select_from_arrays_recovers_primitives_and_fills_the_tables():
     dist = run.pattern_distribution
     assert sum(d["count"] for d in dist["before"]) == n
     assert sum(d["count"] for d in dist["after"]) == 72
-    assert run.k == 5 and run.k_curve[0]["k"] == 5
+    assert run.k == 5
+    assert run.k_curve[0]["k"] == 5
     assert set(run.timings) >= {"pca", "primitives", "patterns", "allocation", "within_bucket"}
 
 
@@ -130,16 +140,27 @@ def test_same_inputs_and_seed_give_identical_files(tmp_path):
         assert _digest(tmp_path / "a" / name) == _digest(tmp_path / "b" / name), name
     doc = json.loads((tmp_path / "a" / "selection.json").read_text())
     assert doc["selected_episodes"] == a.selected.tolist()
-    assert doc["method"] == "sieve" and doc["seed"] == 3 and doc["budget"] == 0.4
-    assert doc["budget_episodes"] == 96 and doc["num_episodes"] == 240
+    assert doc["method"] == "sieve"
+    assert doc["seed"] == 3
+    assert doc["budget"] == 0.4
+    assert doc["budget_episodes"] == 96
+    assert doc["num_episodes"] == 240
     assert doc["config"]["primitives"]["k_list"] == [3, 5, 7]
     assert [e["k"] for e in doc["k_curve"]] == [3, 5, 7]
     assert set(doc["pattern_distribution"]) == {"before", "after"}
     timings = json.loads((tmp_path / "a" / "timings.json").read_text())
     assert "allocation" in timings
     table = pq.read_table(tmp_path / "a" / "episodes.parquet")
-    for col in ("episode_index", "pattern", "bucket", "bucket_size", "bucket_budget", "rank",
-                "distance", "selected"):
+    for col in (
+        "episode_index",
+        "pattern",
+        "bucket",
+        "bucket_size",
+        "bucket_budget",
+        "rank",
+        "distance",
+        "selected",
+    ):
         assert col in table.column_names
 
 
@@ -191,7 +212,9 @@ def test_config_validation(kwargs, match):
 
 def test_from_options_and_unknown_option():
     cfg = SelectConfig.from_options(k=4, kmeans="sklearn", within="random", seed=2)
-    assert cfg.primitives.k == 4 and cfg.within == "random" and cfg.seed == 2
+    assert cfg.primitives.k == 4
+    assert cfg.within == "random"
+    assert cfg.seed == 2
     with pytest.raises(ConfigError, match=r"unknown SIEVE option\(s\) \['colour'\]"):
         SelectConfig.from_options(colour="red")
 
@@ -204,7 +227,8 @@ def test_registered_methods_select_through_the_shared_interface():
     res = make_method("sieve", k=5).select(data, 60, seed=0)
     direct = select_from_features(features, 60, config=fixed_k())
     np.testing.assert_array_equal(res.selected, direct.selected)
-    assert res.info["k"] == 5 and res.segments is not None
+    assert res.info["k"] == 5
+    assert res.segments is not None
     res_nt = make_method("sieve-no-transitions", k=5).select(data, 60, seed=0)
     assert res_nt.selected.size == 60
     with pytest.raises(ConfigError, match=r"fixes transitions=False"):
@@ -225,7 +249,8 @@ def test_select_from_a_lerobot_dataset(tmp_path):
     seg = run.segments.to_pydict()
     assert set(seg) >= {"episode_index", "segment_index", "start_frame", "end_frame", "primitive"}
     assert all(s < e for s, e in zip(seg["start_frame"], seg["end_frame"], strict=True))
-    assert run.dataset is not None and run.dataset["fingerprint"]
+    assert run.dataset is not None
+    assert run.dataset["fingerprint"]
     run.write(tmp_path / "out")
     doc = json.loads((tmp_path / "out" / "selection.json").read_text())
     assert doc["dataset"]["path"] == str(root.resolve())

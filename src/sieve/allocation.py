@@ -123,7 +123,9 @@ def _log_table(terms: ExposureTerms) -> np.ndarray:
     # The largest count a term can reach: every episode of every bucket kept.
     totals = np.asarray(terms.m.T @ terms.sizes).reshape(-1)
     # (+ the largest single step, so gains of exhausted buckets can be evaluated too)
-    top = (int(totals.max()) if totals.size else 0) + (int(terms.m.data.max()) if terms.m.nnz else 0)
+    top = (int(totals.max()) if totals.size else 0) + (
+        int(terms.m.data.max()) if terms.m.nnz else 0
+    )
     n = np.arange(top, dtype=np.float64)
     steps = np.rint(_SCALE * np.log1p(1.0 / (n + 1.0))).astype(np.int64)
     steps = np.minimum.accumulate(steps)  # enforce concavity exactly
@@ -220,9 +222,7 @@ def _terms_of(
 ) -> ExposureTerms:
     if isinstance(patterns, ExposureTerms):
         return patterns
-    return exposure_terms(
-        patterns, weights=weights, primitives=primitives, transitions=transitions
-    )
+    return exposure_terms(patterns, weights=weights, primitives=primitives, transitions=transitions)
 
 
 def allocate(

@@ -96,14 +96,15 @@ class SegmentFeatures:
         values = values.astype(np.float32, copy=False)
 
         # Sort by (episode, segment) unless already sorted (the common case: no copy).
-        key_sorted = bool(
-            np.all((ep[1:] > ep[:-1]) | ((ep[1:] == ep[:-1]) & (seg[1:] > seg[:-1])))
-        )
+        key_sorted = bool(np.all((ep[1:] > ep[:-1]) | ((ep[1:] == ep[:-1]) & (seg[1:] > seg[:-1]))))
         if not key_sorted:
             order = np.lexsort((seg, ep))
             ep, seg, values = ep[order], seg[order], values[order]
 
-        finite = np.isfinite(values).all(axis=1)
+        finite = np.empty(n, dtype=bool)
+        step = max(1, (1 << 24) // values.shape[1])  # bounded temporary memory
+        for a in range(0, n, step):
+            finite[a : a + step] = np.isfinite(values[a : a + step]).all(axis=1)
         if not finite.all():
             row = int(np.argmin(finite))
             count = int((~finite).sum())
@@ -281,7 +282,8 @@ class SegmentFeatures:
     @property
     def offsets(self) -> np.ndarray:
         """``(num_episodes + 1,)`` row offsets: episode k owns rows offsets[k]:offsets[k+1]."""
-        return np.r_[self._starts, self.num_segments].astype(np.int64)
+        out: np.ndarray = np.r_[self._starts, self.num_segments].astype(np.int64)
+        return out
 
     @property
     def lengths(self) -> np.ndarray:

@@ -137,9 +137,7 @@ def build_patterns(
     plen = np.fromiter((len(p) for p in patterns), dtype=np.int64, count=num_p)
     flat = np.fromiter((c for p in patterns for c in p), dtype=np.int64, count=int(plen.sum()))
     row_of = np.repeat(np.arange(num_p, dtype=np.int64), plen)
-    m_c = sp.csr_matrix(
-        (np.ones(flat.size, dtype=np.int64), (row_of, flat)), shape=(num_p, k)
-    )
+    m_c = sp.csr_matrix((np.ones(flat.size, dtype=np.int64), (row_of, flat)), shape=(num_p, k))
     m_c.sum_duplicates()
     m_c.sort_indices()
     # Transitions: pairs (a, b) with b = k standing in for END so that END sorts last.

@@ -423,7 +423,7 @@ def _run(
             }
         )
         seg_table = _segments_table(features, prim.labels, segments)
-    weights = {
+    weights: dict[str, Any] = {
         "weights": config.weights,
         "primitives": config.primitive_terms,
         "transitions": config.transitions,

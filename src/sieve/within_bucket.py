@@ -5,7 +5,8 @@ An episode's vector is the concatenation of its segments' reduced features,
 vectors ``u_i = x_i / |x_i|`` the aggregate cosine similarity of episode i to the rest of
 its bucket is ``S_i = u_i . (sum_j u_j) - 1``: one pass over the bucket (the sum is
 accumulated in float64), instead of the pairwise O(n^2) matrix. The medoid maximises S
-(ties, to 10 decimals: the smaller episode index); every episode's distance is ``d_i = 1 - u_i . u_med``
+(ties, to 10 decimals: the smaller episode index); every episode's distance is
+``d_i = 1 - u_i . u_med``
 (clipped at 0) and its rank orders the bucket by (d, episode index). A bucket with budget
 b keeps its ranks 0..b-1.
 
@@ -102,7 +103,8 @@ def _rank(primary: np.ndarray, bucket: np.ndarray) -> np.ndarray:
 
 def _tie_key_s(similarity: np.ndarray, bucket_size: np.ndarray) -> np.ndarray:
     """S scaled to [-1, 1] and rounded, so that float noise cannot break a true tie."""
-    return np.round(similarity / np.maximum(bucket_size - 1, 1), _TIE_DECIMALS)
+    out: np.ndarray = np.round(similarity / np.maximum(bucket_size - 1, 1), _TIE_DECIMALS)
+    return out
 
 
 def _rank_by(
@@ -152,7 +154,8 @@ def rank_within_buckets(
     def unit(rows: np.ndarray, length: int) -> np.ndarray:
         idx = offsets[rows][:, None] + np.arange(length)[None, :]
         x = z[idx.reshape(-1)].reshape(rows.size, length * d)
-        return np.multiply(x, inv[rows][:, None])  # float64
+        out: np.ndarray = np.multiply(x, inv[rows][:, None])  # float64
+        return out
 
     a = 0
     while a < n:
@@ -173,8 +176,13 @@ def rank_within_buckets(
         chunks = [(c, min(c + cap, rows.size)) for c in range(0, rows.size, cap)]
         cache = unit(rows, length) if len(chunks) == 1 else None
 
-        def get(c0: int, c1: int, rows: np.ndarray = rows, cache: np.ndarray | None = cache,
-                length: int = length) -> np.ndarray:
+        def get(
+            c0: int,
+            c1: int,
+            rows: np.ndarray = rows,
+            cache: np.ndarray | None = cache,
+            length: int = length,
+        ) -> np.ndarray:
             return cache[c0:c1] if cache is not None else unit(rows[c0:c1], length)
 
         sums = np.zeros((starts.size, length * d), dtype=np.float64)
@@ -220,7 +228,7 @@ def rank_within_buckets_pairwise(
     block: int = 2048,
 ) -> WithinBucketResult:
     """Reference: S_i from the full pairwise cosine matrix of each bucket (O(n^2))."""
-    z, offsets, bucket, lengths = _check(z, offsets, bucket_of_episode, method)
+    z, offsets, bucket, _lengths = _check(z, offsets, bucket_of_episode, method)
     n = bucket.size
     num_p = int(bucket.max()) + 1
     similarity = np.empty(n, dtype=np.float64)
@@ -230,16 +238,15 @@ def rank_within_buckets_pairwise(
         rows = np.flatnonzero(bucket == b)
         if rows.size == 0:
             continue
-        x = np.stack(
-            [z[offsets[r] : offsets[r + 1]].astype(np.float64).reshape(-1) for r in rows]
-        )
+        x = np.stack([z[offsets[r] : offsets[r + 1]].astype(np.float64).reshape(-1) for r in rows])
         norms = np.linalg.norm(x, axis=1)
         u = np.divide(x, norms[:, None], out=np.zeros_like(x), where=norms[:, None] > 0)
         s = np.empty(rows.size)
         for c in range(0, rows.size, block):
             cos = u[c : c + block] @ u.T
-            s[c : c + block] = cos.sum(axis=1) - np.einsum("ij,ij->i", u[c : c + block],
-                                                             u[c : c + block])
+            s[c : c + block] = cos.sum(axis=1) - np.einsum(
+                "ij,ij->i", u[c : c + block], u[c : c + block]
+            )
         # subtracting |u_i|^2 (1, or 0 for a zero vector) removes the j == i term
         similarity[rows] = s - np.where(norms > 0, 0.0, 1.0)
         m = int(np.argmax(_tie_key_s(similarity[rows], np.full(rows.size, rows.size))))

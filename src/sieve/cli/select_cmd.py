@@ -171,8 +171,9 @@ def _progress(args: argparse.Namespace) -> Any:
     from tqdm import tqdm
 
     def factory(*, desc: str, total: int, unit: str = "it") -> Any:
-        return tqdm(desc=desc, total=total, unit=unit, leave=False, file=sys.stderr,
-                    dynamic_ncols=True)
+        return tqdm(
+            desc=desc, total=total, unit=unit, leave=False, file=sys.stderr, dynamic_ncols=True
+        )
 
     return factory
 
@@ -275,11 +276,13 @@ def run(args: argparse.Namespace) -> int:
             )
         if args.method_opt:
             raise ConfigError("--method-opt is for baseline methods; SIEVE has its own flags")
-        out, dataset_path, rows, timings = _run_sieve(args, budget, config, segmentation,
-                                                      progress, on_stage)
+        out, dataset_path, rows, timings = _run_sieve(
+            args, budget, config, segmentation, progress, on_stage
+        )
     else:
-        out, dataset_path, rows, timings = _run_baseline(args, budget, segmentation, progress,
-                                                         on_stage)
+        out, dataset_path, rows, timings = _run_baseline(
+            args, budget, segmentation, progress, on_stage
+        )
 
     if args.report:
         try:
@@ -358,10 +361,14 @@ def _run_sieve(
     s = run_.summary()
     rows = [
         ("method", run_.method),
-        ("episodes", f"{s['episodes_before']} -> {s['episodes_after']}"
-                     f" (budget {run_.budget})"),
-        ("K (primitives)", f"{s['k']}" + ("" if config.primitives.k is not None
-                                          else f" (searched {len(run_.k_curve)} values)")),
+        ("episodes", f"{s['episodes_before']} -> {s['episodes_after']} (budget {run_.budget})"),
+        (
+            "K (primitives)",
+            f"{s['k']}"
+            + (
+                "" if config.primitives.k is not None else f" (searched {len(run_.k_curve)} values)"
+            ),
+        ),
         ("buckets (patterns)", f"{s['patterns']}, {s['patterns_kept']} kept"),
         ("segments", str(run_.extra.get("num_segments"))),
     ]

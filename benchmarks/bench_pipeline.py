@@ -1,0 +1,535 @@
+"""Speed and memory of the post-encoding SIEVE pipeline on synthetic clustered features.
+
+Two cases (each run in a fresh subprocess, so peak RSS belongs to that case alone):
+
+``scale``    the whole library pipeline (``sieve.selection.select_from_arrays``: PCA, K search
+             over 20 candidates, final clustering, patterns, allocation, medoid ranking) on
+             N episodes x 3 segments x 256 dims, once per k-means backend. Reports wall time
+             per stage and peak RSS against the feature matrix's size.
+             Targets: < 10 min and < 3x the feature matrix at 1,000,000 episodes.
+``compare``  the same pipeline side by side with a straightforward reference in one run:
+             J and R computed pairwise (blocked dense products over all sampled episode
+             pairs), the naive greedy (every bucket's gain every step) and the pairwise
+             medoid (full cosine matrix per bucket). Both use the same PCA and the same
+             k-means calls with the same seeds; the script checks they select the same
+             episodes and reports the speed-up. Target: >= 20x at 100,000 episodes.
+
+Usage::
+
+    python benchmarks/bench_pipeline.py              # scale 1M (sklearn, faiss) + compare 100K
+    python benchmarks/bench_pipeline.py --case compare --episodes 20000
+    python benchmarks/bench_pipeline.py --case scale --episodes 100000 --kmeans faiss
+    python benchmarks/bench_pipeline.py --quick              # small sizes, a smoke run
+
+Threads: numeric libraries are limited to ``--threads`` (default 1; on the shared 2-core
+machine two threads ran slower). The K search range is ``--k-range`` (default 2:200; the
+SPEC default K_max = sampled segments // 20 would be 15,000 at 1M episodes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+# ---- synthetic data ---------------------------------------------------------------------------
+
+
+def make_features(
+    n_episodes: int,
+    *,
+    dim: int = 256,
+    n_primitives: int = 60,
+    n_templates: int = 300,
+    seed: int = 0,
+):
+    """(values float32 (3N, dim), episode, segment, true labels): 3 segments per episode.
+
+    Primitive centres ~ N(0, 1) per dimension, noise 0.35 per dimension; every episode
+    follows one of ``n_templates`` primitive triples, drawn with Zipf-like frequencies.
+    """
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    centres = rng.standard_normal((n_primitives, dim)).astype(np.float32)
+    templates = rng.integers(0, n_primitives, size=(n_templates, 3))
+    freq = 1.0 / np.arange(1, n_templates + 1) ** 0.8
+    choice = rng.choice(n_templates, size=n_episodes, p=freq / freq.sum())
+    labels = templates[choice].reshape(-1)
+    values = np.empty((labels.size, dim), dtype=np.float32)
+    step = 1 << 18
+    for a in range(0, labels.size, step):
+        block = rng.standard_normal((min(step, labels.size - a), dim), dtype=np.float32)
+        block *= np.float32(0.35)
+        block += centres[labels[a : a + step]]
+        values[a : a + step] = block
+    episode = np.repeat(np.arange(n_episodes, dtype=np.int64), 3)
+    segment = np.tile(np.arange(3, dtype=np.int64), n_episodes)
+    return values, episode, segment, labels
+
+
+# ---- reference implementations -----------------------------------------------------------
+
+
+def pairwise_j_and_r(labels, episodes, k):
+    """J and R straight from their definitions, over all pairs of sampled episodes."""
+    import numpy as np
+
+    uniq, inv = np.unique(episodes, return_inverse=True)
+    n = uniq.size
+    member = np.zeros((n, k), dtype=np.float64)
+    member[inv, labels] = 1.0
+    size = member.sum(axis=1)
+    per_episode = np.empty(n, dtype=np.float64)
+    block = max(1, (1 << 24) // max(n, 1))
+    for a in range(0, n, block):
+        inter = member[a : a + block] @ member.T
+        union = size[a : a + block, None] + size[None, :] - inter
+        jac = inter / union
+        per_episode[a : a + block] = (jac.sum(axis=1, dtype=np.float64) - 1.0) / (n - 1)
+    j = float(np.median(per_episode))
+    r = float(np.median(member.sum(axis=0)))
+    return j, r
+
+
+# ---- workers (run in a subprocess) --------------------------------------------------------------
+
+
+def _limit_threads(threads: int):
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(threads)
+
+
+def _peak_rss_bytes() -> int:
+    import resource
+
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
+
+
+def worker_scale(args: argparse.Namespace) -> dict:
+
+    from sieve.primitives import PrimitiveConfig
+    from sieve.selection import SelectConfig, select_from_arrays
+
+    _limit_threads(args.threads)
+    _warm_up()
+    rss_start = _peak_rss_bytes()
+    t0 = time.perf_counter()
+    values, episode, segment, _ = make_features(args.episodes, seed=args.seed)
+    t_gen = time.perf_counter() - t0
+    base_rss = _peak_rss_bytes()
+    k_min, k_max = args.k_range
+    cfg = SelectConfig(
+        primitives=PrimitiveConfig(k_min=k_min, k_max=k_max, k_candidates=20, kmeans=args.kmeans),
+        seed=args.seed,
+    )
+    t0 = time.perf_counter()
+    run = select_from_arrays(values, episode, segment, args.budget, config=cfg)
+    wall = time.perf_counter() - t0
+    return {
+        "case": "scale",
+        "kmeans": args.kmeans,
+        "episodes": args.episodes,
+        "segments": int(values.shape[0]),
+        "dim": int(values.shape[1]),
+        "feature_bytes": int(values.nbytes),
+        "generate_s": t_gen,
+        "wall_s": wall,
+        "timings": run.timings,
+        "k": run.k,
+        "patterns": run.patterns.num_patterns,
+        "selected": int(run.selected.size),
+        "rss_start": rss_start,
+        "rss_after_generate": base_rss,
+        "peak_rss": _peak_rss_bytes(),
+        "threads": args.threads,
+        "numba": _numba(),
+        "k_range": list(args.k_range),
+    }
+
+
+def _warm_up() -> None:
+    """Import everything and load the compiled kernels once, on a tiny input."""
+    from sieve.allocation import allocate
+    from sieve.primitives import PrimitiveConfig
+    from sieve.selection import SelectConfig, select_from_arrays
+
+    values, episode, segment, _ = make_features(300, dim=16, n_primitives=4, n_templates=5)
+    run = select_from_arrays(
+        values, episode, segment, 0.5, config=SelectConfig(primitives=PrimitiveConfig(k=4))
+    )
+    allocate(run.patterns, 10, backend="numba" if _numba() else "python")
+
+
+def _numba() -> bool:
+    from sieve.allocation import numba_available
+
+    return numba_available()
+
+
+def worker_compare(args: argparse.Namespace) -> dict:
+    import numpy as np
+
+    from sieve.allocation import allocate, allocate_naive
+    from sieve.criterion import cluster_reach, cluster_sets, criterion_score, jaccard_concentration
+    from sieve.features import SegmentFeatures
+    from sieve.kmeans import fit_kmeans
+    from sieve.patterns import build_patterns
+    from sieve.primitives import PrimitiveConfig, _stage_seed, candidate_ks, sample_episodes
+    from sieve.reduction import reduce_dimensions
+    from sieve.selection import SelectConfig, resolve_budget, select_from_arrays
+    from sieve.within_bucket import rank_within_buckets, rank_within_buckets_pairwise
+
+    _limit_threads(args.threads)
+    _warm_up()
+    values, episode, segment, _ = make_features(args.episodes, seed=args.seed)
+    k_min, k_max = args.k_range
+    prim_cfg = PrimitiveConfig(k_min=k_min, k_max=k_max, k_candidates=20, kmeans=args.kmeans)
+    cfg = SelectConfig(primitives=prim_cfg, seed=args.seed)
+
+    # Fast: the library pipeline, end to end.
+    t0 = time.perf_counter()
+    fast = select_from_arrays(values, episode, segment, args.budget, config=cfg)
+    fast_wall = time.perf_counter() - t0
+    fast_stage = {
+        "pca": fast.timings["pca"],
+        "k-means (search + final)": fast.timings["primitives"],
+        "patterns": fast.timings["patterns"],
+        "allocation": fast.timings["allocation"],
+        "within-bucket": fast.timings["within_bucket"],
+        "tables": fast.timings.get("tables", 0.0),
+    }
+
+    # Reference: same PCA and k-means calls, straightforward J/R, naive greedy, pairwise medoid.
+    ref: dict[str, float] = {}
+    t_all = time.perf_counter()
+    t0 = time.perf_counter()
+    feats = SegmentFeatures.from_arrays(values, episode, segment)
+    z = reduce_dimensions(feats.values, n_components=cfg.n_components, seed=args.seed).z
+    ref["pca"] = time.perf_counter() - t0
+    ep_ids, counts = np.unique(feats.episode_index, return_counts=True)
+    sample = sample_episodes(
+        ep_ids, counts, fraction=prim_cfg.k_sample, min_segments=k_max, seed=args.seed
+    )
+    in_sample = np.isin(feats.episode_index, sample)
+    z_s, ep_s = z[in_sample], feats.episode_index[in_sample]
+    ks = candidate_ks(prim_cfg, int(z_s.shape[0]))
+    t_km = 0.0
+    t_jr_ref = 0.0
+    t_jr_fast = 0.0
+    curve = []
+    max_dj = 0.0
+    for k in ks:
+        t0 = time.perf_counter()
+        fit = fit_kmeans(
+            z_s,
+            k,
+            backend=prim_cfg.kmeans,
+            seed=_stage_seed(args.seed, 2, k),
+            batch_size=prim_cfg.batch_size,
+        )
+        t_km += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        j, r = pairwise_j_and_r(fit.labels, ep_s, k)
+        t_jr_ref += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        sets = cluster_sets(fit.labels, ep_s)
+        j_fast, r_fast = jaccard_concentration(sets), cluster_reach(sets, k)
+        t_jr_fast += time.perf_counter() - t0
+        max_dj = max(max_dj, abs(j - j_fast))
+        assert r == r_fast, (k, r, r_fast)
+        curve.append((k, criterion_score(j, r)))
+    k_star = max(curve, key=lambda e: (e[1], -e[0]))[0]
+    t0 = time.perf_counter()
+    final = fit_kmeans(
+        z,
+        k_star,
+        backend=prim_cfg.kmeans,
+        seed=_stage_seed(args.seed, 3, k_star),
+        batch_size=prim_cfg.batch_size,
+    )
+    t_km += time.perf_counter() - t0
+    ref["k-means (search + final)"] = t_km + t_jr_ref
+    ref["  of which J, R"] = t_jr_ref
+    t0 = time.perf_counter()
+    pats = build_patterns(final.labels, feats.offsets, feats.episodes, num_primitives=k_star)
+    ref["patterns"] = time.perf_counter() - t0
+    budget_n = resolve_budget(args.budget, feats.num_episodes)
+    t0 = time.perf_counter()
+    alloc_ref = allocate_naive(pats, budget_n)
+    ref["allocation"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    within_ref = rank_within_buckets_pairwise(z, feats.offsets, pats.bucket_of_episode)
+    ref["within-bucket"] = time.perf_counter() - t0
+    keep_ref = within_ref.rank < alloc_ref[pats.bucket_of_episode]
+    ref_wall = time.perf_counter() - t_all
+    selected_ref = feats.episodes[keep_ref]
+
+    # The fast J/R and allocation timed on the same inputs, for per-stage ratios.
+    t0 = time.perf_counter()
+    alloc_fast = allocate(pats, budget_n)
+    t_alloc_fast = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    within_fast = rank_within_buckets(z, feats.offsets, pats.bucket_of_episode)
+    t_within_fast = time.perf_counter() - t0
+    fast_stage["  of which J, R"] = t_jr_fast
+    return {
+        "case": "compare",
+        "kmeans": args.kmeans,
+        "episodes": args.episodes,
+        "sample_episodes": int(sample.size),
+        "k_star": int(k_star),
+        "k_fast": int(fast.k),
+        "patterns": pats.num_patterns,
+        "fast_wall": fast_wall,
+        "ref_wall": ref_wall,
+        "fast": fast_stage,
+        "ref": ref,
+        "same_selection": bool(np.array_equal(selected_ref, fast.selected)),
+        "same_allocation": bool(np.array_equal(alloc_ref, alloc_fast)),
+        "same_medoids": bool(np.array_equal(within_ref.medoid, within_fast.medoid)),
+        "max_abs_dJ": max_dj,
+        "alloc_fast_same_inputs": t_alloc_fast,
+        "within_fast_same_inputs": t_within_fast,
+        "threads": args.threads,
+        "peak_rss": _peak_rss_bytes(),
+    }
+
+
+# ---- driver ----------------------------------------------------------------------------
+
+
+def _run_worker(case: str, args: argparse.Namespace, **over) -> dict:
+    env = dict(os.environ)
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        env[var] = str(args.threads)
+    cmd = [
+        sys.executable,
+        str(Path(__file__).resolve()),
+        "--worker",
+        case,
+        "--threads",
+        str(args.threads),
+        "--seed",
+        str(args.seed),
+        "--budget",
+        str(args.budget),
+        "--k-range",
+        f"{args.k_range[0]}:{args.k_range[1]}",
+        "--episodes",
+        str(over.get("episodes", args.episodes)),
+        "--kmeans",
+        over.get("kmeans", "sklearn"),
+    ]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        sys.stderr.write(proc.stderr)
+        raise SystemExit(f"worker {case} failed ({proc.returncode})")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _gb(x: float) -> str:
+    return f"{x / 1e9:.2f} GB"
+
+
+def format_scale(rows: list[dict]) -> list[str]:
+    out = ["", "## Whole post-encoding pipeline (library, select_from_arrays)", ""]
+    if not rows:
+        return out
+    r0 = rows[0]
+    out.append(
+        f"{r0['episodes']:,} episodes x 3 segments x {r0['dim']} dims = {r0['segments']:,} "
+        f"segments; feature matrix {_gb(r0['feature_bytes'])} float32; K search 20 candidates "
+        f"in [{r0['k_range'][0]}, {r0['k_range'][1]}] on a 10% episode sample; budget 0.5; "
+        f"threads={r0['threads']}; numba={'yes' if r0['numba'] else 'no'}"
+    )
+    out.append("")
+    stages = [
+        "pca",
+        "primitives",
+        "primitives.k_search",
+        "primitives.final_fit",
+        "patterns",
+        "allocation",
+        "within_bucket",
+        "tables",
+    ]
+    head = f"| {'stage':<22} | " + " | ".join(f"{r['kmeans']:>10}" for r in rows) + " |"
+    out += [head, "|" + "-" * 24 + "|" + "|".join("-" * 12 for _ in rows) + "|"]
+    for s in stages:
+        out.append(
+            f"| {s:<22} | "
+            + " | ".join(f"{r['timings'].get(s, float('nan')):>9.1f}s" for r in rows)
+            + " |"
+        )
+    out.append(
+        f"| {'TOTAL wall':<22} | " + " | ".join(f"{r['wall_s']:>9.1f}s" for r in rows) + " |"
+    )
+    out.append(
+        f"| {'K* / patterns':<22} | "
+        + " | ".join(f"{str(r['k']) + ' / ' + str(r['patterns']):>10}" for r in rows)
+        + " |"
+    )
+    out.append(
+        f"| {'peak RSS':<22} | " + " | ".join(f"{_gb(r['peak_rss']):>10}" for r in rows) + " |"
+    )
+    out.append(
+        f"| {'peak RSS / features':<22} | "
+        + " | ".join(f"{r['peak_rss'] / r['feature_bytes']:>9.2f}x" for r in rows)
+        + " |"
+    )
+    out.append(
+        f"| {'RSS before features':<22} | "
+        + " | ".join(f"{_gb(r['rss_start']):>10}" for r in rows)
+        + " |"
+    )
+    out.append(
+        f"| {'(peak - that) / feat.':<22} | "
+        + " | ".join(
+            f"{(r['peak_rss'] - r['rss_start']) / r['feature_bytes']:>9.2f}x" for r in rows
+        )
+        + " |"
+    )
+    out.append("")
+    for r in rows:
+        ok_t = r["wall_s"] < 600
+        ok_m = r["peak_rss"] < 3 * r["feature_bytes"]
+        out.append(
+            f"{r['kmeans']}: time target (< 600 s) {'MET' if ok_t else 'NOT MET'}; "
+            f"memory target (< 3x features) {'MET' if ok_m else 'NOT MET'} "
+            "(peak RSS of the whole process, the feature matrix included)"
+        )
+    return out
+
+
+def format_compare(rows: list[dict]) -> list[str]:
+    out = ["", "## Side by side with the straightforward reference", ""]
+    for r in rows:
+        out.append(
+            f"{r['episodes']:,} episodes (K-search sample {r['sample_episodes']:,} episodes), "
+            f"kmeans={r['kmeans']}, K*={r['k_star']} (library {r['k_fast']}), "
+            f"{r['patterns']} patterns, threads={r['threads']}"
+        )
+        out.append("")
+        out.append(f"| {'stage':<26} | {'reference':>10} | {'SIEVE':>10} | {'speed-up':>9} |")
+        out.append("|" + "-" * 28 + "|" + "-" * 12 + "|" + "-" * 12 + "|" + "-" * 11 + "|")
+        fast = dict(r["fast"])
+        fast["allocation"] = r["alloc_fast_same_inputs"]
+        fast["within-bucket"] = r["within_fast_same_inputs"]
+        for stage in [
+            "pca",
+            "k-means (search + final)",
+            "  of which J, R",
+            "patterns",
+            "allocation",
+            "within-bucket",
+        ]:
+            a, b = r["ref"].get(stage, 0.0), fast.get(stage, 0.0)
+            ratio = f"{a / b:>8.1f}x" if b > 0 else "       - "
+            out.append(f"| {stage:<26} | {a:>9.2f}s | {b:>9.2f}s | {ratio} |")
+        out.append(
+            f"| {'TOTAL wall':<26} | {r['ref_wall']:>9.2f}s | {r['fast_wall']:>9.2f}s | "
+            f"{r['ref_wall'] / r['fast_wall']:>8.1f}x |"
+        )
+        differing = r["ref"]["  of which J, R"] + r["ref"]["allocation"] + r["ref"]["within-bucket"]
+        fast_diff = fast["  of which J, R"] + fast["allocation"] + fast["within-bucket"]
+        out.append(
+            f"| {'stages that differ (J,R + alloc + medoid)':<26} | {differing:>9.2f}s | "
+            f"{fast_diff:>9.2f}s | {differing / fast_diff:>8.1f}x |"
+        )
+        out.append("")
+        out.append(
+            f"same selection: {r['same_selection']}; same allocation: {r['same_allocation']}; "
+            f"same medoids: {r['same_medoids']}; max |J_fast - J_pairwise| = {r['max_abs_dJ']:.1e}"
+        )
+        out.append(
+            f"whole-pipeline target (>= 20x): "
+            f"{'MET' if r['ref_wall'] / r['fast_wall'] >= 20 else 'NOT MET'}"
+        )
+        out.append("")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--case", choices=["all", "scale", "compare"], default="all")
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help="episodes (default: 1,000,000 for scale, 100,000 for compare)",
+    )
+    p.add_argument(
+        "--kmeans",
+        nargs="+",
+        default=["sklearn", "faiss"],
+        choices=["sklearn", "faiss"],
+        help="backends to run (default both)",
+    )
+    p.add_argument(
+        "--compare-kmeans",
+        nargs="+",
+        default=["faiss"],
+        choices=["sklearn", "faiss"],
+        help="backends for the side-by-side case (default faiss)",
+    )
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--budget", type=float, default=0.5)
+    p.add_argument(
+        "--k-range", type=lambda s: tuple(int(v) for v in s.split(":")), default=(2, 200)
+    )
+    p.add_argument("--quick", action="store_true", help="small sizes (20K / 10K episodes)")
+    p.add_argument("--out", type=Path, default=None, help="also write the table here")
+    p.add_argument("--worker", choices=["scale", "compare"], help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+
+    if args.worker:
+        args.kmeans = args.kmeans[0]
+        fn = worker_scale if args.worker == "scale" else worker_compare
+        print(json.dumps(fn(args)))
+        return 0
+
+    lines = [
+        "# bench_pipeline.py: post-encoding SIEVE pipeline on synthetic clustered features",
+        f"# command: python benchmarks/bench_pipeline.py {' '.join(argv or sys.argv[1:])}",
+        f"# machine: {os.cpu_count()} cores, shared with other jobs (timings are noisy)",
+    ]
+    if args.case in ("all", "scale"):
+        n = args.episodes or (20_000 if args.quick else 1_000_000)
+        rows = []
+        for backend in args.kmeans:
+            print(f"scale: {n:,} episodes, {backend} ...", file=sys.stderr, flush=True)
+            rows.append(_run_worker("scale", args, episodes=n, kmeans=backend))
+        lines += format_scale(rows)
+    if args.case in ("all", "compare"):
+        n = (
+            args.episodes
+            if args.case == "compare" and args.episodes
+            else (10_000 if args.quick else 100_000)
+        )
+        rows = []
+        for backend in args.compare_kmeans:
+            print(f"compare: {n:,} episodes, {backend} ...", file=sys.stderr, flush=True)
+            rows.append(_run_worker("compare", args, episodes=n, kmeans=backend))
+        lines += format_compare(rows)
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.out.with_name(args.out.name + ".tmp")
+        tmp.write_text(text)
+        os.replace(tmp, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
