@@ -313,3 +313,12 @@ def test_cli_select_with_baseline(quality, tmp_path) -> None:
     table = pq.read_table(out / "episodes.parquet")
     assert table.column("selected").to_pylist().count(True) == 10
     assert (out / "frame_mask.parquet").is_file()
+
+
+def test_downsample_block_means() -> None:
+    from sieve.methods._frames import downsample
+
+    img = np.arange(4 * 6 * 3, dtype=np.uint8).reshape(1, 4, 6, 3)
+    out = downsample(img, 2).reshape(2, 2, 3)
+    expect = img[0].astype(np.float64).reshape(2, 2, 2, 3, 3).mean(axis=(1, 3)) / 255.0
+    np.testing.assert_allclose(out, expect, rtol=1e-6)
