@@ -91,6 +91,7 @@ class VideoFileEncoder:
 
     Every episode starts on a keyframe (forced), so its packets can later be copied into
     another file without decoding. Frame ``k`` of the file has pts ``k / fps`` seconds.
+    ``options`` are extra encoder options (they override the defaults).
     """
 
     def __init__(
@@ -104,6 +105,7 @@ class VideoFileEncoder:
         crf: int = 18,
         gop: int | None = None,
         pix_fmt: str = "yuv420p",
+        options: dict[str, str] | None = None,
     ) -> None:
         self.path = path
         self.fps = int(fps)
@@ -117,9 +119,11 @@ class VideoFileEncoder:
         self._stream.height = self.height
         self._stream.pix_fmt = pix_fmt
         self._stream.codec_context.time_base = Fraction(1, self.fps)
-        self._stream.options = _encoder_options(
+        opts = _encoder_options(
             self.codec, crf=crf, gop=gop if gop is not None else max(2, 2 * self.fps)
         )
+        opts.update(options or {})
+        self._stream.options = opts
         self.frames_written = 0
         self._closed = False
 
@@ -209,14 +213,23 @@ def decode_at_timestamps(
     pos = 0
     time_base = stream.time_base
     last_time = -np.inf
+    allow_reseek = True
     try:
         while pos < len(order):
             target = timestamps[order[pos]]
             container.seek(max(0, int(target / time_base)), stream=stream, backward=True)
+            reached = last_time
             last_time = -np.inf
             reseek = False
+            first = True
             for frame in container.decode(stream):
                 t = _frame_time(frame)
+                if first:
+                    first = False
+                    # Landed on a keyframe no later than where we were: seeking does not
+                    # help in this file (long GOPs), so just decode forward from here on.
+                    if t <= reached:
+                        allow_reseek = False
                 last_time = t
                 image: np.ndarray | None = None
                 while pos < len(order) and t >= timestamps[order[pos]] - tol:
@@ -232,7 +245,7 @@ def decode_at_timestamps(
                     pos += 1
                 if pos >= len(order):
                     break
-                if timestamps[order[pos]] - t > 2.0:
+                if allow_reseek and timestamps[order[pos]] - t > 2.0:
                     reseek = True
                     break
             if pos < len(order) and not reseek:
