@@ -69,12 +69,24 @@ def spans_table(spans: dict[int, list[SegmentSpan]]) -> pa.Table:
     )
 
 
-def corrupt_episode_video(root: Path, episode: int) -> Path:
-    """Truncate the (v2.x, one file per episode) mp4 of ``episode`` to a third."""
+def corrupt_episode_video(root: Path, episode: int) -> bytes:
+    """Truncate the (v2.x, one file per episode) mp4 of ``episode`` to a third.
+
+    Returns the original bytes (to repair it with :func:`restore_episode_video`).
+    """
+    path = _episode_video(root, episode)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 3])
+    return data
+
+
+def restore_episode_video(root: Path, episode: int, data: bytes) -> None:
+    _episode_video(root, episode).write_bytes(data)
+
+
+def _episode_video(root: Path, episode: int) -> Path:
     paths = sorted(root.glob(f"videos/**/episode_{episode:06d}.mp4"))
     assert len(paths) == 1, paths
-    data = paths[0].read_bytes()
-    paths[0].write_bytes(data[: len(data) // 3])
     return paths[0]
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from encoder_helpers import corrupt_episode_video, save_tiny_vjepa2
+from encoder_helpers import corrupt_episode_video, restore_episode_video, save_tiny_vjepa2
 from factories import make_dataset
 from sieve.cli import main
 from sieve.features import SegmentFeatures
@@ -64,7 +64,7 @@ def test_embed_vjepa2_writes_features_store_and_reuses(tmp_path: Path, ckpt: Pat
 
 def test_embed_skip_bad_records_episode(tmp_path: Path, ckpt: Path, capsys) -> None:
     root = make_dataset(tmp_path / "ds", version="v2.1", n_episodes=3)
-    corrupt_episode_video(root, 1)
+    original = corrupt_episode_video(root, 1)
     base = [
         "embed",
         str(root),
@@ -87,6 +87,16 @@ def test_embed_skip_bad_records_episode(tmp_path: Path, ckpt: Path, capsys) -> N
     assert "episode 1" in skipped[0]["reason"]
     feats = SegmentFeatures.from_parquet(tmp_path / "b" / "features.parquet")
     assert sorted(set(feats.episode_index.tolist())) == [0, 2]
+
+    # Skipped episodes are not cached: once the video is repaired, a rerun embeds just it.
+    restore_episode_video(root, 1, original)
+    assert main([*base, "--out", str(tmp_path / "b"), "--skip-bad"]) == 0
+    line = capsys.readouterr().out
+    assert "computed 3 in" in line
+    assert "reused 2 episodes" in line
+    assert json.loads((tmp_path / "b" / "skipped.json").read_text()) == {"skipped": []}
+    feats = SegmentFeatures.from_parquet(tmp_path / "b" / "features.parquet")
+    assert sorted(set(feats.episode_index.tolist())) == [0, 1, 2]
 
 
 def test_embed_proprio_default_and_option_errors(tmp_path: Path, capsys) -> None:

@@ -122,4 +122,4 @@ def test_iter_chunks_streams_every_row(tmp_path: Path, reader, segments) -> None
 def test_writing_an_episode_twice_is_refused(tmp_path: Path, reader, segments) -> None:
     res = run_embedding(reader, segments, make_encoder("proprio"), store=tmp_path)
     with pytest.raises(EncoderError, match=r"episodes \[0\] are already in the store"):
-        res.store.write_shard({0: np.zeros((1, 3), np.float32)}, {})
+        res.store.write_shard({0: np.zeros((1, 3), np.float32)})

@@ -55,10 +55,11 @@ def test_vjepa2_on_ray_matches_local_with_skip_bad(tmp_path: Path, ray_local) ->
     np.testing.assert_array_equal(dist.features.segment_index, local.features.segment_index)
     np.testing.assert_allclose(dist.features.values, local.features.values, rtol=1e-5, atol=1e-6)
     assert dist.computed_episodes == 4
-    # The store the Ray run wrote is reused by a local rerun.
+    # The store the Ray run wrote is reused by a local rerun (the bad episode is tried again).
     again = run_embedding(reader, segments, enc(), store=tmp_path / "run", skip_bad=True)
     assert again.computed_episodes == 0
-    assert again.reused_episodes == 5
+    assert again.reused_episodes == 4
+    assert sorted(again.skipped) == [3]
 
 
 def test_proprio_on_ray_matches_local(tmp_path: Path, ray_local) -> None:

@@ -120,18 +120,19 @@ def resize_crop(frames: np.ndarray, *, shortest_edge: int, crop: int) -> np.ndar
         )
     top, left = (nh - crop) // 2, (nw - crop) // 2
     x = x[:, :, top : top + crop, left : left + crop]
-    out = x.round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 1).numpy()
+    out: np.ndarray = x.round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 1).numpy()
     return out.reshape(*lead, crop, crop, 3)
 
 
 def normalise(x: torch.Tensor, mean: Sequence[float], std: Sequence[float]) -> torch.Tensor:
     """uint8 ``(..., H, W, 3)`` -> float ``(..., 3, H, W)`` scaled to [0,1] and normalised."""
-    torch = require_torch("video preprocessing")
+    th = require_torch("video preprocessing")
     x = x.movedim(-1, -3).float().div_(255.0)
     shape = [1] * (x.ndim - 3) + [3, 1, 1]
-    m = torch.tensor(mean, dtype=x.dtype, device=x.device).reshape(shape)
-    s = torch.tensor(std, dtype=x.dtype, device=x.device).reshape(shape)
-    return (x - m) / s
+    m = th.tensor(mean, dtype=x.dtype, device=x.device).reshape(shape)
+    s = th.tensor(std, dtype=x.dtype, device=x.device).reshape(shape)
+    out: torch.Tensor = (x - m) / s
+    return out
 
 
 def resolve_device(device: str) -> str:

@@ -180,7 +180,7 @@ def run_embedding(
             f" {reader.root} does not have; re-run segmentation on this dataset"
         )
 
-    encoder.fit(reader, spans)
+    encoder.fit(reader, spans)  # type: ignore[arg-type]  # list spans are Sequences
     if store is not None and not isinstance(store, EmbeddingStore):
         # Opened after fit: the key includes settings that fit resolves (camera, precision).
         store = EmbeddingStore.open(
@@ -210,12 +210,11 @@ def run_embedding(
         sink.flush()
     seconds = time.perf_counter() - t0
 
+    skipped = dict(sink.skipped)
     if store is not None:
-        features = store.to_features(spans)
-        skipped = store.skipped()
+        features = store.to_features(spans, skipped=skipped)
     else:
-        features = _assemble(spans, sink.memory, sink.memory_skipped)
-        skipped = dict(sink.memory_skipped)
+        features = _assemble(spans, sink.memory, skipped)
     if skipped:
         logger.warning(
             "%d episode(s) skipped because their data could not be read: %s",
@@ -234,15 +233,17 @@ def run_embedding(
 
 
 class _Sink:
-    """Collects finished episodes; flushes them to the store every ``shard_episodes``."""
+    """Collects finished episodes; flushes them to the store every ``shard_episodes``.
+
+    Skipped (unreadable) episodes are only remembered for this run's report.
+    """
 
     def __init__(self, store: EmbeddingStore | None, shard_episodes: int) -> None:
         self.store = store
         self.shard_episodes = shard_episodes
         self.pending: dict[int, np.ndarray] = {}
-        self.pending_skipped: dict[int, str] = {}
         self.memory: dict[int, np.ndarray] = {}
-        self.memory_skipped: dict[int, str] = {}
+        self.skipped: dict[int, str] = {}
         self.episodes_added = 0
         self.segments_added = 0
 
@@ -250,29 +251,25 @@ class _Sink:
         self.pending[episode] = values
         self.episodes_added += 1
         self.segments_added += len(values)
-        self._maybe_flush()
-
-    def skip(self, episode: int, reason: str) -> None:
-        self.pending_skipped[episode] = reason
-        self._maybe_flush()
-
-    def _maybe_flush(self) -> None:
-        if len(self.pending) + len(self.pending_skipped) >= self.shard_episodes:
+        if len(self.pending) >= self.shard_episodes:
             self.flush()
 
+    def skip(self, episode: int, reason: str) -> None:
+        self.skipped[episode] = reason
+
     def flush(self) -> None:
-        if not self.pending and not self.pending_skipped:
+        if not self.pending:
             return
         if self.store is not None:
-            self.store.write_shard(self.pending, self.pending_skipped)
+            self.store.write_shard(self.pending)
         else:
             self.memory.update(self.pending)
-            self.memory_skipped.update(self.pending_skipped)
         self.pending = {}
-        self.pending_skipped = {}
 
 
-def check_output(values: Any, episode: int, n_spans: int, encoder: SegmentEncoder) -> np.ndarray:
+def check_output(
+    values: Any, episode: int, n_spans: int, encoder: SegmentEncoder | ClipEncoder
+) -> np.ndarray:
     """The encoder contract: ``(n_spans, dim)`` float32, finite."""
     arr = np.asarray(values, dtype=np.float32)
     if arr.shape != (n_spans, encoder.dim):

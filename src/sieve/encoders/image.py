@@ -164,13 +164,15 @@ class ImageEncoder:
     def encode_clips(self, clips: np.ndarray) -> np.ndarray:
         torch = _clips.require_torch("the image encoder")
         model = self._setup()
+        size = int(self.size_ or 0)
         n, t = clips.shape[:2]
         x = torch.from_numpy(np.ascontiguousarray(clips)).to(self.device_)
-        x = _clips.normalise(x, *self.mean_std_).reshape(n * t, 3, self.size_, self.size_)
+        x = _clips.normalise(x, *self.mean_std_).reshape(n * t, 3, size, size)
         with torch.inference_mode():
             vecs = frame_vectors(model(x.to(self.dtype_))).float().reshape(n, t, -1)
         out = vecs.reshape(n, -1) if self.pooling == "concat" else vecs.mean(dim=1)
-        return out.cpu().numpy()
+        result: np.ndarray = out.cpu().numpy()
+        return result
 
     def encode_episode(
         self, reader: LeRobotReader, episode_index: int, spans: Sequence[SegmentSpan]

@@ -19,6 +19,7 @@ from __future__ import annotations
 import copy
 import logging
 from collections.abc import Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -121,7 +122,7 @@ class RayEngine:
         from ray.data import ActorPoolStrategy, DataContext
 
         DataContext.get_current().enable_progress_bars = False
-        root = str(reader.root)
+        root = str(Path(reader.root).resolve())  # workers may run in another directory
         two_stage = isinstance(encoder, ClipEncoder)
         light = _without_model(encoder) if two_stage else encoder
         decode_ref = ray.put(light)

@@ -7,11 +7,11 @@ Layout under ``RUN_DIR/embeddings/<key>/``::
     shard-000000-<id>.parquet one batch of finished episodes
 
 A shard has one row per segment: ``episode_index`` int64, ``segment_index`` int64,
-``feature`` list<float32>, ``error`` string (null). An episode that was skipped as
-unreadable is one row with ``segment_index = -1``, a null feature and the reason in
-``error``. Shards are written to a temporary name and renamed, so a shard is either whole
-or absent, and every episode lives in exactly one shard: an interrupted run loses at most
-the episodes of the shard being written and never stores one twice.
+``feature`` list<float32>, and holds whole episodes. Shards are written to a temporary name
+and renamed, so a shard is either whole or absent, and every episode lives in exactly one
+shard: an interrupted run loses at most the episodes not yet flushed and never stores one
+twice. Episodes skipped as unreadable (``--skip-bad``) are not stored: a rerun tries them
+again (they fail fast), so a repaired video is picked up without ``--force``.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import logging
 import os
 import shutil
 import uuid
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -51,7 +51,6 @@ _SCHEMA = pa.schema(
         ("episode_index", pa.int64()),
         ("segment_index", pa.int64()),
         ("feature", pa.list_(pa.float32())),
-        ("error", pa.string()),
     ]
 )
 
@@ -143,7 +142,7 @@ class EmbeddingStore:
         return sorted(self.path.glob(f"{SHARD_PREFIX}*{SHARD_SUFFIX}"))
 
     def done_episodes(self) -> set[int]:
-        """Episodes already embedded or recorded as skipped."""
+        """Episodes already embedded."""
         if self._done is None:
             done: set[int] = set()
             for p in self.shard_paths():
@@ -152,45 +151,33 @@ class EmbeddingStore:
             self._done = done
         return set(self._done)
 
-    def skipped(self) -> dict[int, str]:
-        """``{episode: reason}`` for episodes recorded as unreadable."""
-        out: dict[int, str] = {}
-        for p in self.shard_paths():
-            t = pq.read_table(p, columns=["episode_index", "segment_index", "error"])
-            mask = np.asarray(t.column("segment_index").to_numpy()) < 0
-            if mask.any():
-                eps = t.column("episode_index").to_numpy()[mask]
-                errs = np.asarray(t.column("error").to_pylist(), dtype=object)[mask]
-                out.update({int(e): str(r) for e, r in zip(eps, errs, strict=True)})
-        return out
-
     # -- writing ---------------------------------------------------------------------
-    def write_shard(self, values: Mapping[int, np.ndarray], skipped: Mapping[int, str]) -> Path:
-        """Write finished episodes (``{episode: (n_segments, dim)}``) and skipped ones."""
+    def write_shard(self, values: Mapping[int, np.ndarray]) -> Path | None:
+        """Write finished episodes ``{episode: (n_segments, dim)}`` as one shard."""
+        if not values:
+            return None
         done = self.done_episodes()
-        again = sorted((set(values) | set(skipped)) & done)
+        again = sorted(set(values) & done)
         if again:
             raise EncoderError(
                 f"internal error: episodes {again[:10]} are already in the store {self.path}"
             )
-        ep_parts, seg_parts, feats, errors = [], [], [], []
-        for ep in sorted(values):
-            v = np.asarray(values[ep], dtype=np.float32)
-            ep_parts.append(np.full(len(v), ep, dtype=np.int64))
-            seg_parts.append(np.arange(len(v), dtype=np.int64))
-            feats.extend(list(v))
-            errors.extend([None] * len(v))
-        for ep in sorted(skipped):
-            ep_parts.append(np.array([ep], dtype=np.int64))
-            seg_parts.append(np.array([-1], dtype=np.int64))
-            feats.append(None)
-            errors.append(skipped[ep])
+        eps = sorted(values)
+        arrays = [np.asarray(values[ep], dtype=np.float32) for ep in eps]
+        dims = {a.shape[1] for a in arrays}
+        if len(dims) != 1:
+            raise EncoderError(f"internal error: episodes of one shard have dims {sorted(dims)}")
+        mat = np.concatenate(arrays, axis=0)
+        feature = pa.FixedSizeListArray.from_arrays(pa.array(mat.reshape(-1)), dims.pop())
         table = pa.table(
             {
-                "episode_index": np.concatenate(ep_parts),
-                "segment_index": np.concatenate(seg_parts),
-                "feature": pa.array(feats, type=pa.list_(pa.float32())),
-                "error": pa.array(errors, type=pa.string()),
+                "episode_index": np.concatenate(
+                    [np.full(len(a), ep, dtype=np.int64) for ep, a in zip(eps, arrays, strict=True)]
+                ),
+                "segment_index": np.concatenate(
+                    [np.arange(len(a), dtype=np.int64) for a in arrays]
+                ),
+                "feature": feature.cast(pa.list_(pa.float32())),
             },
             schema=_SCHEMA,
         )
@@ -199,8 +186,8 @@ class EmbeddingStore:
         tmp = final.with_name(final.name + TMP_SUFFIX)
         pq.write_table(table, tmp)
         os.replace(tmp, final)
-        self._done = done | set(values) | set(skipped)
-        logger.debug("wrote %s (%d episodes, %d skipped)", final.name, len(values), len(skipped))
+        self._done = done | set(values)
+        logger.debug("wrote %s (%d episodes)", final.name, len(values))
         return final
 
     # -- reading ---------------------------------------------------------------------
@@ -209,45 +196,44 @@ class EmbeddingStore:
     ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Yield ``(episode_index, segment_index, values)`` one shard at a time.
 
-        Skipped-episode rows are left out; ``episodes`` restricts to those episodes. Each
-        chunk is one shard, so memory stays bounded by the shard size (e.g. for
-        ``reduce_dimensions(incremental=True)``).
+        ``episodes`` restricts to those episodes. Each chunk is one shard, so memory stays
+        bounded by the shard size (e.g. to feed ``IncrementalPCA.partial_fit`` or to fill a
+        memory-mapped array for ``reduce_dimensions(incremental=True)``).
         """
+        wanted = None if episodes is None else np.fromiter(episodes, dtype=np.int64)
         for p in self.shard_paths():
             t = pq.read_table(p)
-            seg = np.asarray(t.column("segment_index").to_numpy(), dtype=np.int64)
             ep = np.asarray(t.column("episode_index").to_numpy(), dtype=np.int64)
-            keep = seg >= 0
-            if episodes is not None:
-                keep &= np.isin(ep, np.fromiter(episodes, dtype=np.int64))
-            if not keep.any():
+            seg = np.asarray(t.column("segment_index").to_numpy(), dtype=np.int64)
+            idx = np.arange(len(ep)) if wanted is None else np.flatnonzero(np.isin(ep, wanted))
+            if not len(idx):
                 continue
-            idx = np.flatnonzero(keep)
             feat = t.column("feature").take(pa.array(idx)).combine_chunks()
-            dim = len(feat[0]) if len(feat) else 0
+            dim = len(feat[0])
             flat = np.asarray(feat.flatten().to_numpy(zero_copy_only=False), dtype=np.float32)
             if dim == 0 or flat.size != len(idx) * dim:
                 raise FeaturesError(f"store shard {p} holds ragged feature rows; pass --force")
             yield ep[idx], seg[idx], flat.reshape(len(idx), dim)
 
-    def to_features(self, spans: Mapping[int, Sequence[SegmentSpan]]) -> SegmentFeatures:
-        """All stored features for the episodes of ``spans``, in (episode, segment) order."""
+    def to_features(
+        self, spans: Mapping[int, Sequence[SegmentSpan]], *, skipped: Iterable[int] = ()
+    ) -> SegmentFeatures:
+        """The stored features of every episode of ``spans`` except ``skipped``, sorted."""
         from sieve.features import SegmentFeatures
 
-        chunks = list(self.iter_chunks(episodes=set(spans)))
+        left_out = set(skipped)
+        wanted = set(spans) - left_out
+        chunks = list(self.iter_chunks(episodes=wanted))
         if not chunks:
-            raise EncoderError(
-                f"no episode could be embedded (store {self.path} holds only skipped episodes)"
-            )
+            raise EncoderError("no episode could be embedded (all were skipped as unreadable)")
         ep = np.concatenate([c[0] for c in chunks])
         seg = np.concatenate([c[1] for c in chunks])
         values = np.concatenate([c[2] for c in chunks], axis=0)
         order = np.lexsort((seg, ep))
         ep, seg, values = ep[order], seg[order], values[order]
-        skipped = self.skipped()
-        expected = sum(len(spans[e]) for e in spans if e not in skipped)
+        expected = sum(len(spans[e]) for e in wanted)
         if len(ep) != expected:
-            missing = sorted(set(spans) - set(np.unique(ep).tolist()) - set(skipped))
+            missing = sorted(wanted - set(np.unique(ep).tolist()))
             raise EncoderError(
                 f"embedding store {self.path} holds {len(ep)} segments, expected {expected}"
                 f" (missing episodes {missing[:10]}); rerun to finish or pass --force"

@@ -183,7 +183,8 @@ class VJEPA2Encoder:
                 tubelet=int(cfg.tubelet_size),
                 grid=int(cfg.crop_size) // int(cfg.patch_size),
             )
-        return feats.float().cpu().numpy()
+        result: np.ndarray = feats.float().cpu().numpy()
+        return result
 
     def encode_episode(
         self, reader: LeRobotReader, episode_index: int, spans: Sequence[SegmentSpan]
