@@ -288,12 +288,59 @@ def bench_search(n_eps: int, k_max: int | None, backends: list[str], n_true: int
     )
 
 
+# ---------------------------------------------------------------------------------
+# 4. PCA
+
+
+def bench_pca(n: int, d: int) -> None:
+    from sklearn.decomposition import PCA
+
+    from sieve.reduction import reduce_dimensions
+
+    rng = np.random.default_rng(3)
+    basis, _ = np.linalg.qr(rng.normal(size=(d, d)))
+    scales = np.geomspace(10.0, 0.1, d).astype(np.float32)
+    x = np.empty((n, d), dtype=np.float32)
+    for start in range(0, n, 262_144):
+        stop = min(start + 262_144, n)
+        x[start:stop] = (
+            rng.standard_normal((stop - start, d), dtype=np.float32) * scales
+        ) @ basis.T
+    x += 3.0
+    rows: list[list[object]] = []
+    ref_z = None
+    for name in ("sklearn PCA (full SVD, reference)", "covariance (default)", "incremental"):
+        gc.collect()
+        t0 = time.perf_counter()
+        c0 = time.process_time()
+        if name.startswith("sklearn"):
+            z = PCA(n_components=min(256, d), svd_solver="full").fit_transform(x).astype(np.float32)
+        else:
+            z = reduce_dimensions(x, incremental=name == "incremental").z
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        if ref_z is None:
+            ref_z = z
+            err = 0.0
+        else:
+            signs = np.sign(np.einsum("nc,nc->c", z[:100_000], ref_z[:100_000]))
+            err = float(np.abs(z[:, :32] * signs[:32] - ref_z[:, :32]).max())
+        rows.append([f"{n:,} x {d}", name, f"{wall:.1f}", f"{cpu:.1f}", f"{err:.1e}"])
+        print(f"  pca {name}: {wall:.1f}s", file=sys.stderr)
+        del z
+    _table(
+        "PCA to 256 (one thread)",
+        ["segments", "method", "wall s", "CPU s", "max abs diff, first 32 comps vs reference"],
+        rows,
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="small sizes (smoke run)")
-    parser.add_argument("--only", choices=["j", "kmeans", "search"], default=None)
+    parser.add_argument("--only", choices=["j", "kmeans", "search", "pca"], default=None)
     parser.add_argument("--kmeans-segments", type=int, default=1_660_000)
     parser.add_argument("--search-episodes", type=int, default=500_000)
+    parser.add_argument("--pca-segments", type=int, default=1_000_000)
     args = parser.parse_args()
     faiss.omp_set_num_threads(1)
     print(f"# bench_primitives (one thread, shared 2-core machine; load {os.getloadavg()})")
@@ -309,6 +356,8 @@ def main() -> None:
                 n_true=300,
                 backends=["sklearn", "faiss", "faiss (plain, random init)"],
             )
+        if args.only in (None, "pca"):
+            bench_pca(20_000 if args.quick else args.pca_segments, 512)
         if args.only in (None, "search"):
             n_eps = 20_000 if args.quick else args.search_episodes
             bench_search(n_eps, k_max=400, backends=["faiss", "sklearn"], n_true=30)

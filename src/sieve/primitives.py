@@ -37,6 +37,8 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
+_CHECK_CHUNK = 65536
+
 
 class DegenerateClusteringWarning(UserWarning):
     """The clustering found fewer distinct clusters than K (a valid but degenerate result)."""
@@ -203,9 +205,11 @@ def discover_primitives(
         )
     if not np.issubdtype(episodes.dtype, np.integer):
         raise FeaturesError(f"episode_of_segment must be integers, got dtype {episodes.dtype}")
-    if not np.all(np.isfinite(z)):
-        row = int(np.argwhere(~np.isfinite(z))[0][0])
-        raise FeaturesError(f"z row {row} contains NaN or inf")
+    for start in range(0, z.shape[0], _CHECK_CHUNK):  # chunked: no (n, d) temporary
+        bad = ~np.isfinite(z[start : start + _CHECK_CHUNK])
+        if bad.any():
+            row = start + int(np.argwhere(bad)[0][0])
+            raise FeaturesError(f"z row {row} contains NaN or inf")
     z = np.ascontiguousarray(z, dtype=np.float32)
     episodes = episodes.astype(np.int64, copy=False)
     n_seg = z.shape[0]
