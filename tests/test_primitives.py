@@ -169,3 +169,17 @@ def test_bad_input():
         discover_primitives(x, episodes.astype(float), PrimitiveConfig(k=2), seed=0)
     with pytest.raises(ConfigError, match="k=50 is larger than the number of points"):
         fit_kmeans(x[:10], 50)
+
+
+def test_progress_and_timings():
+    x, episodes, _ = _clustered(300, 3, seed=6)
+    calls: list[tuple[int, int]] = []
+    res = discover_primitives(
+        x,
+        episodes,
+        PrimitiveConfig(k_list=(2, 3, 4), k_sample=0.5),
+        seed=0,
+        progress=lambda done, total: calls.append((done, total)),
+    )
+    assert calls == [(1, 4), (2, 4), (3, 4), (4, 4)]
+    assert {"sample", "k_search", "k_search_criterion", "final_fit"} <= set(res.timings)
