@@ -53,6 +53,35 @@ def test_clip_encoder_batches_across_episodes_like_one_by_one(reader, ckpt: Path
     assert big.reused_episodes == 0
 
 
+def test_decode_workers_and_progress_bars(reader, ckpt: Path) -> None:
+    segments = segment_dataset(reader)
+    bars: dict[str, list[int]] = {}
+
+    class Bar:
+        def __init__(self, *, desc: str, total: int, unit: str) -> None:
+            assert unit == "clip"
+            self.desc = desc
+            bars[desc] = [total, 0, 0]
+
+        def update(self, n: int = 1) -> None:
+            bars[self.desc][1] += n
+
+        def close(self) -> None:
+            bars[self.desc][2] += 1
+
+    one = embed_segments(reader, segments, make_encoder("vjepa2", model_path=ckpt, batch_size=2))
+    many = run_embedding(
+        reader,
+        segments,
+        make_encoder("vjepa2", model_path=ckpt, batch_size=2),
+        progress=Bar,
+        decode_workers=3,
+    )
+    np.testing.assert_allclose(many.features.values, one.values, rtol=1e-5, atol=1e-6)
+    n = segments.num_rows
+    assert bars == {"decode": [n, n, 1], "encode": [n, n, 1]}
+
+
 def test_episode_groups_reach_batch_size() -> None:
     spans = {0: [(0, 1)] * 3, 1: [(0, 1)], 2: [(0, 1)] * 2, 3: [(0, 1)]}
     assert list(episode_groups([0, 1, 2, 3], spans, 4)) == [[0, 1], [2, 3]]

@@ -8,7 +8,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from encoder_helpers import CountingEncoder
+from encoder_helpers import CountingEncoder, save_tiny_vjepa2
 from factories import make_dataset
 from sieve.encoders import make_encoder
 from sieve.encoders.embed import run_embedding, spans_by_episode
@@ -83,6 +83,42 @@ def test_interrupted_run_resumes_without_loss_or_repeats(tmp_path: Path, reader,
     np.testing.assert_array_equal(res.features.episode_index, reference.episode_index)
     np.testing.assert_array_equal(res.features.segment_index, reference.segment_index)
     np.testing.assert_array_equal(res.features.values, reference.values)
+
+
+def test_interrupted_clip_encoder_resumes(tmp_path: Path) -> None:
+    reader = open_dataset(make_dataset(tmp_path / "ds", n_episodes=6))
+    segments = segment_dataset(reader)
+    ckpt = save_tiny_vjepa2(tmp_path / "tiny")
+    reference = run_embedding(reader, segments, make_encoder("vjepa2", model_path=ckpt)).features
+
+    def instrument(enc, fail_on_call=None):
+        decoded: list[int] = []
+        load, encode = enc.load_clips, enc.encode_clips
+        calls = [0]
+
+        def load_clips(rd, ep, spans):
+            decoded.append(ep)
+            return load(rd, ep, spans)
+
+        def encode_clips(clips):
+            calls[0] += 1
+            if calls[0] == fail_on_call:
+                raise KeyboardInterrupt  # e.g. Ctrl-C in the middle of a run
+            return encode(clips)
+
+        enc.load_clips, enc.encode_clips = load_clips, encode_clips
+        return decoded
+
+    crashing = make_encoder("vjepa2", model_path=ckpt, batch_size=3)  # one episode per batch
+    instrument(crashing, fail_on_call=4)
+    with pytest.raises(KeyboardInterrupt):
+        run_embedding(reader, segments, crashing, store=tmp_path / "run", shard_episodes=1)
+    resumed = make_encoder("vjepa2", model_path=ckpt, batch_size=3)
+    decoded = instrument(resumed)
+    res = run_embedding(reader, segments, resumed, store=tmp_path / "run", shard_episodes=1)
+    assert res.reused_episodes == 3
+    assert sorted(decoded) == [3, 4, 5]  # only the unfinished episodes are read again
+    np.testing.assert_allclose(res.features.values, reference.values, rtol=1e-5, atol=1e-6)
 
 
 def test_key_depends_on_settings_and_segmentation(tmp_path: Path, reader, segments) -> None:

@@ -84,6 +84,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument(
         "--batch-size", type=int, default=None, metavar="N", help="clips per model forward"
     )
+    p.add_argument(
+        "--decode-workers",
+        type=int,
+        default=1,
+        metavar="N",
+        help="local engine: threads decoding video for the model (default 1; 4-8 on a GPU box)",
+    )
     p.add_argument("--engine", default="local", choices=["local", "ray"], help="(default local)")
     p.add_argument(
         "--ray-address",
@@ -285,6 +292,7 @@ def run(args: argparse.Namespace) -> int:
         engine=engine,
         shard_episodes=args.shard_episodes,
         force=args.force,
+        decode_workers=args.decode_workers,
     )
     features_path = result.features.to_parquet(out / FEATURES_FILE)
     skipped = [

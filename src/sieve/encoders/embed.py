@@ -20,11 +20,14 @@ reuses everything.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import os
+import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
@@ -160,6 +163,7 @@ def run_embedding(
     engine: Any = None,
     shard_episodes: int = 64,
     force: bool = False,
+    decode_workers: int = 1,
 ) -> EmbedResult:
     """Like :func:`embed_segments`, returning an :class:`EmbedResult`.
 
@@ -168,9 +172,13 @@ def run_embedding(
     :class:`sieve.encoders.ray_engine.RayEngine`. ``shard_episodes``: how many finished
     episodes make one store shard (the unit of work an interruption can lose). ``force``:
     with ``store`` given as a run directory, discard what it holds and recompute.
+    ``decode_workers``: threads decoding video for a clip encoder in the local engine (each
+    with its own open files); more than one pays off when a GPU waits for frames.
     """
     if shard_episodes < 1:
         raise ConfigError(f"shard_episodes must be >= 1, got {shard_episodes!r}")
+    if decode_workers < 1:
+        raise ConfigError(f"decode_workers must be >= 1, got {decode_workers!r}")
     spans = spans_by_episode(segments)
     known = set(np.asarray(reader.episode_indices).tolist())
     unknown = sorted(set(spans) - known)
@@ -202,7 +210,16 @@ def run_embedding(
     try:
         if todo:
             if engine is None or engine == "local":
-                _run_local(reader, spans, todo, encoder, sink, progress=progress, skip_bad=skip_bad)
+                _run_local(
+                    reader,
+                    spans,
+                    todo,
+                    encoder,
+                    sink,
+                    progress=progress,
+                    skip_bad=skip_bad,
+                    decode_workers=decode_workers,
+                )
             else:
                 engine.run(reader, spans, todo, encoder, sink, progress=progress, skip_bad=skip_bad)
     finally:
@@ -322,10 +339,13 @@ def _run_local(
     *,
     progress: ProgressFactory | None,
     skip_bad: bool,
+    decode_workers: int = 1,
 ) -> None:
     total = sum(len(spans[ep]) for ep in todo)
     if isinstance(encoder, ClipEncoder):
-        _run_local_clips(reader, spans, todo, encoder, sink, progress, skip_bad, total)
+        _run_local_clips(
+            reader, spans, todo, encoder, sink, progress, skip_bad, total, decode_workers
+        )
         return
     bar = _bar(progress, "encode", total)
     try:
@@ -373,16 +393,30 @@ def _run_local_clips(
     progress: ProgressFactory | None,
     skip_bad: bool,
     total: int,
+    decode_workers: int,
 ) -> None:
     decode_bar = _bar(progress, "decode", total)
     encode_bar = _bar(progress, "encode", total)
+    # Video containers are not shared between threads: each decode thread opens its own
+    # reader on the same dataset (one thread reuses the caller's).
+    local = threading.local()
+
+    def thread_reader() -> LeRobotReader:
+        if decode_workers == 1:
+            return reader
+        if not hasattr(local, "reader"):
+            from sieve.lerobot.reader import open_dataset
+
+            local.reader = open_dataset(reader.root)
+        return local.reader  # type: ignore[no-any-return]
 
     def decode(group: list[int]) -> tuple[dict[int, np.ndarray], dict[int, DatasetError]]:
+        rd = thread_reader()
         clips: dict[int, np.ndarray] = {}
         bad: dict[int, DatasetError] = {}
         for ep in group:
             try:
-                clips[ep] = encoder.load_clips(reader, ep, spans[ep])
+                clips[ep] = encoder.load_clips(rd, ep, spans[ep])
             except Exception as exc:
                 err = bad_episode_error(exc, ep)
                 if err is None:
@@ -391,25 +425,33 @@ def _run_local_clips(
             decode_bar.update(len(spans[ep]))
         return clips, bad
 
-    groups = list(episode_groups(todo, spans, encoder.batch_size))
+    groups = iter(episode_groups(todo, spans, encoder.batch_size))
+    ahead: deque[tuple[list[int], Future[Any]]] = deque()
+    pool = ThreadPoolExecutor(max_workers=decode_workers, thread_name_prefix="sieve-decode")
     try:
-        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="sieve-decode") as pool:
-            future = pool.submit(decode, groups[0])
-            for i in range(len(groups)):
-                clips, bad = future.result()
-                if i + 1 < len(groups):
-                    future = pool.submit(decode, groups[i + 1])
-                for ep in groups[i]:
-                    if ep in bad:
-                        if not skip_bad:
-                            raise bad[ep]
-                        logger.warning("skipping: %s", bad[ep])
-                        sink.skip(ep, str(bad[ep]))
-                        encode_bar.update(len(spans[ep]))
-                for ep, values in encode_clip_batches(encoder, clips).items():
-                    sink.add(ep, check_output(values, ep, len(spans[ep]), encoder))
+        # Keep every decode thread busy, plus one group ready for the encoder.
+        for group in itertools.islice(groups, decode_workers + 1):
+            ahead.append((group, pool.submit(decode, group)))
+        while ahead:
+            group, future = ahead.popleft()
+            clips, bad = future.result()
+            nxt = next(groups, None)
+            if nxt is not None:
+                ahead.append((nxt, pool.submit(decode, nxt)))
+            for ep in group:
+                if ep in bad:
+                    if not skip_bad:
+                        raise bad[ep]
+                    logger.warning("skipping: %s", bad[ep])
+                    sink.skip(ep, str(bad[ep]))
                     encode_bar.update(len(spans[ep]))
+            for ep, values in encode_clip_batches(encoder, clips).items():
+                sink.add(ep, check_output(values, ep, len(spans[ep]), encoder))
+                encode_bar.update(len(spans[ep]))
     finally:
+        for _, future in ahead:
+            future.cancel()
+        pool.shutdown(wait=True)
         decode_bar.close()
         encode_bar.close()
 
