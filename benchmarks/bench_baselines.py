@@ -136,9 +136,9 @@ def time_methods(name: str, root: Path, labels: np.ndarray | None) -> list[list[
     rows = []
     for m in METHODS:
         method = make_method(m)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         res = method.select(data, budget, seed=0)
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
         stages = getattr(method, "timings_", {})
         by_label = ""
         if labels is not None and "score" in res.episodes.column_names:
@@ -148,7 +148,16 @@ def time_methods(name: str, root: Path, labels: np.ndarray | None) -> list[list[
             )
         stage_txt = ", ".join(f"{k} {v:.1f}" for k, v in stages.items())
         rows.append(
-            [name, reader.num_episodes, reader.num_frames, m, f"{wall:.2f}", stage_txt, by_label]
+            [
+                name,
+                reader.num_episodes,
+                reader.num_frames,
+                m,
+                f"{wall:.2f}",
+                f"{cpu:.2f}",
+                stage_txt,
+                by_label,
+            ]
         )
         print(f"  {name} {m}: {wall:.2f} s", flush=True)
     return rows
@@ -200,6 +209,7 @@ def main() -> None:
                 "frames",
                 "method",
                 "wall s",
+                "CPU s",
                 "stages (s)",
                 "mean score by label",
             ],
