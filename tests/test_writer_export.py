@@ -169,6 +169,28 @@ def test_export_round_trip(tmp_path: Path, version: str) -> None:
     assert _no_temp_dirs(tmp_path)
 
 
+def test_export_copies_av1_packets(tmp_path: Path) -> None:
+    """lerobot's own codec (AV1, decoded by libdav1d): packets are copied, pixels identical."""
+    feats = {
+        "observation.state": {"dtype": "float32", "shape": [2], "names": None},
+        "cam": {"dtype": "video", "shape": [64, 64, 3], "names": None},
+    }
+    frames = [np.repeat(np.repeat(_frames(e, 12), 2, axis=1), 2, axis=2) for e in range(3)]
+    with LeRobotV3Writer(tmp_path / "src", fps=10, features=feats, vcodec="libsvtav1") as w:
+        for e in range(3):
+            w.add_episode({"observation.state": np.full((12, 2), e, np.float32)}, task="t", videos={"cam": frames[e]})
+    src = open_dataset(tmp_path / "src")
+    assert src.info["features"]["cam"]["info"]["video.codec"] == "av1"
+    res = export_subset(src, [2, 1], tmp_path / "out")
+    assert res.videos_copied == 2 and not res.videos_reencoded
+    out = open_dataset(tmp_path / "out")
+    assert out.info["features"]["cam"]["info"]["video.codec"] == "av1"
+    for new, orig in enumerate([1, 2]):
+        np.testing.assert_array_equal(
+            out.read_frames(new, "cam", np.arange(12)), src.read_frames(orig, "cam", np.arange(12))
+        )
+
+
 def test_export_reencodes_episode_not_starting_on_keyframe(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     root = make_dataset(tmp_path / "src", version="v3.0", n_episodes=3, lengths=[20, 20, 20])
     # rewrite the shared mp4 as one stream with a single keyframe: episodes 1, 2 start mid-GOP

@@ -176,10 +176,10 @@ def probe_video_info(path: Path) -> dict[str, object]:
             "video.width": int(stream.width),
             "video.codec": stream.codec_context.codec.canonical_name,
             "video.pix_fmt": pix_fmt,
-            "video.is_depth_map": False,
             "video.fps": int(round(float(stream.base_rate or stream.average_rate or 0))),
             "video.channels": 3,
             "has_audio": False,
+            "is_depth_map": False,
         }
     finally:
         container.close()
@@ -321,7 +321,9 @@ class PacketCopyWriter:
         self.fps = int(fps)
         path.parent.mkdir(parents=True, exist_ok=True)
         self._container = av.open(str(path), "w")
-        self._stream = self._container.add_stream_from_template(template)
+        # opaque=True copies the codec parameters as they are, without opening an encoder
+        # (the template's codec may be a decoder only, e.g. libdav1d for AV1).
+        self._stream = self._container.add_stream_from_template(template, opaque=True)
         self._signature = _codec_signature(template)
         self.codec = template.codec_context.name
         self.frames_written = 0
