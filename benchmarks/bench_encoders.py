@@ -149,6 +149,7 @@ def main() -> int:
     p.add_argument("--gpu-batches", default="32,64,128")
     p.add_argument("--peak-tflops", type=float, default=989.0, help="bf16 dense (H100 SXM: 989)")
     p.add_argument("--no-ray", action="store_true")
+    p.add_argument("--decode-workers", type=int, default=1, help="local engine decode threads")
     p.add_argument("--reference-episodes", type=int, default=200)
     p.add_argument("--cache", type=Path, default=Path("/tmp/sieve-bench"))
     args = p.parse_args()
@@ -176,10 +177,13 @@ def main() -> int:
     rows = ["| what | work | rate | vs reference |", "|---|---|---|---|"]
 
     enc = build_vjepa2(args.model_size, args.device, args.batch_size)
-    local, t_local = timed(lambda: run_embedding(reader, segments, enc))
+    local, t_local = timed(
+        lambda: run_embedding(reader, segments, enc, decode_workers=args.decode_workers)
+    )
     local_rate = n_seg / t_local
     rows.append(
-        f"| vjepa2-{args.model_size} local engine (batch {args.batch_size}, decode thread)"
+        f"| vjepa2-{args.model_size} local engine (batch {args.batch_size},"
+        f" {args.decode_workers} decode thread(s))"
         f" | {n_seg} clips in {t_local:.1f} s | {local_rate:,.1f} clips/s | |"
     )
     ref_eps = sorted(spans)[: args.reference_episodes]

@@ -84,10 +84,15 @@ class RayEngine:
             return ray, False
         if self.address:
             logger.info("connecting to Ray at %s", self.address)
-            ray.init(address=self.address, log_to_driver=False)
+            ray.init(address=self.address, log_to_driver=False, logging_level=logging.WARNING)
         else:
             logger.info("starting a local Ray with %d CPUs", self.num_cpus)
-            ray.init(num_cpus=self.num_cpus, include_dashboard=False, log_to_driver=False)
+            ray.init(
+                num_cpus=self.num_cpus,
+                include_dashboard=False,
+                log_to_driver=False,
+                logging_level=logging.WARNING,
+            )
         return ray, True
 
     def run(
@@ -121,7 +126,9 @@ class RayEngine:
     ) -> None:
         from ray.data import ActorPoolStrategy, DataContext
 
-        DataContext.get_current().enable_progress_bars = False
+        ctx = DataContext.get_current()
+        ctx.enable_progress_bars = False  # SIEVE's own bar (the CLI's) counts clips
+        logging.getLogger("ray.data").setLevel(max(logging.WARNING, logger.getEffectiveLevel()))
         root = str(Path(reader.root).resolve())  # workers may run in another directory
         two_stage = isinstance(encoder, ClipEncoder)
         light = _without_model(encoder) if two_stage else encoder
