@@ -28,13 +28,13 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import av  # noqa: E402
-import numpy as np  # noqa: E402
-import pyarrow.compute as pc  # noqa: E402
-import pyarrow.parquet as pq  # noqa: E402
+import av
+import numpy as np
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
 
-from sieve.lerobot.reader import LeRobotReader, open_dataset  # noqa: E402
-from sieve.lerobot.writer import LeRobotV3Writer  # noqa: E402
+from sieve.lerobot.reader import LeRobotReader, open_dataset
+from sieve.lerobot.writer import LeRobotV3Writer
 
 
 def generate(root: Path, n_episodes: int, *, seed: int = 0, size: int = 64) -> Path:
@@ -59,8 +59,11 @@ def generate(root: Path, n_episodes: int, *, seed: int = 0, size: int = 64) -> P
                 img = np.stack([base, base // 2, 255 - base], axis=-1)
                 img[(xx - cx[t]) ** 2 + (yy - size // 2) ** 2 < 40] = (250, 40, 40)
                 frames[t] = img
-            w.add_episode({"observation.state": state, "action": action}, task=f"task {ep % 5}",
-                          videos={"observation.images.main": frames})
+            w.add_episode(
+                {"observation.state": state, "action": action},
+                task=f"task {ep % 5}",
+                videos={"observation.images.main": frames},
+            )
     return root
 
 
@@ -95,7 +98,7 @@ def _naive_decode(reader: LeRobotReader, ep: int, cam: str, idx: np.ndarray) -> 
     got = 0
     with av.open(str(reader.root / ref.path)) as c:
         for frame in c.decode(c.streams.video[0]):
-            k = int(round(float(frame.pts * frame.time_base) * reader.fps))
+            k = round(float(frame.pts * frame.time_base) * reader.fps)
             if k in want:
                 frame.to_ndarray(format="rgb24")
                 got += 1
@@ -127,7 +130,9 @@ def bench_video(reader: LeRobotReader, sample: np.ndarray, *, every: bool) -> tu
 def run(name: str, root: Path, *, n_sample: int, seed: int) -> list[tuple[str, str, float, float]]:
     reader = open_dataset(root)
     rng = np.random.default_rng(seed)
-    sample = np.sort(rng.choice(reader.episode_indices, size=min(n_sample, reader.num_episodes), replace=False))
+    sample = np.sort(
+        rng.choice(reader.episode_indices, size=min(n_sample, reader.num_episodes), replace=False)
+    )
     rows = []
     ours, naive = bench_parquet(reader, sample)
     rows.append((name, "parquet state+action, all episodes", ours, naive))
@@ -141,7 +146,9 @@ def run(name: str, root: Path, *, n_sample: int, seed: int) -> list[tuple[str, s
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--episodes", type=int, default=1000, help="size of the generated dataset")
     ap.add_argument("--dataset", type=Path, default=None, help="also measure this dataset")
     ap.add_argument("--sample", type=int, default=40, help="episodes for the video / naive runs")
@@ -168,7 +175,10 @@ def main() -> None:
         if args.episodes > 0:
             t0 = time.perf_counter()
             gen = generate(Path(tmp) / "gen", args.episodes, seed=args.seed)
-            print(f"generated {args.episodes} episodes in {time.perf_counter() - t0:.1f} s (writer, libx264)")
+            print(
+                f"generated {args.episodes} episodes in {time.perf_counter() - t0:.1f} s"
+                " (writer, libx264)"
+            )
             targets.append(("generated", gen))
         for name, root in targets:
             rows += run(name, root, n_sample=args.sample, seed=args.seed)

@@ -193,7 +193,11 @@ def make_dataset(
 
     if version == "v3.0":
         with LeRobotV3Writer(
-            root, fps=fps, features=feats, robot_type="test_arm", episodes_per_file=episodes_per_file
+            root,
+            fps=fps,
+            features=feats,
+            robot_type="test_arm",
+            episodes_per_file=episodes_per_file,
         ) as writer:
             for data, task, frames in episodes:
                 writer.add_episode(data, task=task, videos=frames)
@@ -237,7 +241,9 @@ def _write_v2(
         )
         table = pa.table(
             {
-                name: arrow_column(values, all_feats[name]["dtype"], tuple(all_feats[name]["shape"]))
+                name: arrow_column(
+                    values, all_feats[name]["dtype"], tuple(all_feats[name]["shape"])
+                )
                 for name, values in cols.items()
             }
         )

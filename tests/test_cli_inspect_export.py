@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from factories import DEFAULT_CAMERA, make_dataset
 
+from factories import DEFAULT_CAMERA, make_dataset
 from sieve.cli import main
 from sieve.lerobot import layout
 from sieve.lerobot.reader import open_dataset
@@ -31,11 +31,19 @@ def test_inspect_table(tmp_path: Path, capsys: pytest.CaptureFixture[str], versi
 
 
 def test_inspect_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    root = make_dataset(tmp_path / "ds", version="v3.0", n_episodes=2, lengths=[5, 7], with_video=False)
+    root = make_dataset(
+        tmp_path / "ds", version="v3.0", n_episodes=2, lengths=[5, 7], with_video=False
+    )
     assert main(["inspect", str(root), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["version"] == "v3.0" and summary["episodes"] == 2 and summary["frames"] == 12
-    assert summary["cameras"] == [] and summary["numeric_columns"] == ["observation.state", "action"]
+    assert summary["version"] == "v3.0"
+    assert summary["episodes"] == 2
+    assert summary["frames"] == 12
+    assert summary["cameras"] == []
+    assert summary["numeric_columns"] == [
+        "observation.state",
+        "action",
+    ]
     assert summary["features"]["action"]["shape"] == [4]
     assert summary["fingerprint"] == open_dataset(root).fingerprint()
 
@@ -43,7 +51,8 @@ def test_inspect_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
 def test_inspect_bad_dataset(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["inspect", str(tmp_path)]) == 1
     err = capsys.readouterr().err
-    assert "sieve inspect: error:" in err and "meta/info.json is missing" in err
+    assert "sieve inspect: error:" in err
+    assert "meta/info.json is missing" in err
 
 
 def test_export_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -51,12 +60,19 @@ def test_export_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     sel = tmp_path / "selection.json"
     sel.write_text(json.dumps({"selected_episodes": [1, 4], "method": "sieve", "budget": 0.4}))
     out_dir = tmp_path / "subset"
-    assert main(["export", str(root), "--selection", str(sel), "--out", str(out_dir), "--no-progress"]) == 0
+    assert (
+        main(["export", str(root), "--selection", str(sel), "--out", str(out_dir), "--no-progress"])
+        == 0
+    )
     text = capsys.readouterr().out
-    assert f"wrote 2 episodes (21 frames) to {out_dir} as LeRobot v3.0; videos: 2 copied, 0 re-encoded" in text
+    assert (
+        f"wrote 2 episodes (21 frames) to {out_dir} as LeRobot v3.0; videos: 2 copied, 0 re-encoded"
+        in text
+    )
     assert "to train on the selection in place: --dataset.episodes=[1,4]" in text
     r = open_dataset(out_dir)
-    assert r.version == "v3.0" and [r.episode_length(e) for e in range(2)] == [9, 12]
+    assert r.version == "v3.0"
+    assert [r.episode_length(e) for e in range(2)] == [9, 12]
     meta = json.loads((out_dir / layout.SIEVE_EXPORT_PATH).read_text())
     assert meta["original_episode_index"] == [1, 4]
     src = open_dataset(root)
@@ -70,17 +86,33 @@ def test_export_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     # with --overwrite and a text selection
     sel_txt = tmp_path / "keep.txt"
     sel_txt.write_text("0 2 3\n")
-    argv = ["export", str(root), "--selection", str(sel_txt), "--out", str(out_dir), "--overwrite", "--no-progress"]
+    argv = [
+        "export",
+        str(root),
+        "--selection",
+        str(sel_txt),
+        "--out",
+        str(out_dir),
+        "--overwrite",
+        "--no-progress",
+    ]
     assert main(argv) == 0
     assert open_dataset(out_dir).num_episodes == 3
 
 
-def test_export_print_only_and_bad_selection(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    root = make_dataset(tmp_path / "ds", version="v3.0", n_episodes=3, lengths=[5, 5, 5], with_video=False)
+def test_export_print_only_and_bad_selection(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = make_dataset(
+        tmp_path / "ds", version="v3.0", n_episodes=3, lengths=[5, 5, 5], with_video=False
+    )
     sel = tmp_path / "sel.json"
     sel.write_text("[2, 0]")
     assert main(["export", str(root), "--selection", str(sel)]) == 0
-    assert capsys.readouterr().out.strip() == "to train on the selection in place: --dataset.episodes=[0,2]"
+    assert (
+        capsys.readouterr().out.strip()
+        == "to train on the selection in place: --dataset.episodes=[0,2]"
+    )
     sel.write_text("[0, 8]")
     assert main(["export", str(root), "--selection", str(sel), "--out", str(tmp_path / "o")]) == 1
     assert "selected episode(s) [8] do not exist" in capsys.readouterr().err

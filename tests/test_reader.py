@@ -9,8 +9,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from factories import DEFAULT_CAMERA, closed_mask, expected_frame, make_dataset
 
+from factories import DEFAULT_CAMERA, closed_mask, expected_frame, make_dataset
 from sieve.errors import DatasetFormatError, EpisodeDataError, VideoError
 from sieve.lerobot import layout
 from sieve.lerobot.reader import open_dataset
@@ -55,8 +55,14 @@ def test_metadata(datasets: dict[str, Path], version: str) -> None:
     assert r.features[DEFAULT_CAMERA].shape == (32, 32, 3)
     s = r.summary()
     json.dumps(s)  # JSON-able
-    assert s["episodes"] == 4 and s["frames"] == sum(LENGTHS) and s["version"] == version
-    assert s["features"]["action"] == {"dtype": "float32", "shape": [4], "names": r.features["action"].names}
+    assert s["episodes"] == 4
+    assert s["frames"] == sum(LENGTHS)
+    assert s["version"] == version
+    assert s["features"]["action"] == {
+        "dtype": "float32",
+        "shape": [4],
+        "names": r.features["action"].names,
+    }
 
 
 def test_same_data_in_every_version(datasets: dict[str, Path]) -> None:
@@ -102,7 +108,8 @@ def test_read_frames_at_episode_relative_indices(datasets: dict[str, Path], vers
         n = LENGTHS[ep]
         idx = [n - 1, 0, 7, 7, n // 2]
         frames = r.read_frames(ep, DEFAULT_CAMERA, idx)
-        assert frames.shape == (5, 32, 32, 3) and frames.dtype == np.uint8
+        assert frames.shape == (5, 32, 32, 3)
+        assert frames.dtype == np.uint8
         assert [_nearest_frame(f, ep, n) for f in frames] == idx
         assert np.abs(frames[1].astype(int) - expected_frame(ep, 0)).max() <= 8
         assert r.video_frame_count(ep, DEFAULT_CAMERA) == n
@@ -126,7 +133,9 @@ def test_v3_reads_only_the_episode_row_groups(datasets: dict[str, Path]) -> None
 
 
 def test_missing_info_json(tmp_path: Path) -> None:
-    with pytest.raises(DatasetFormatError, match=r"meta/info.json is missing: .* not a LeRobot dataset root"):
+    with pytest.raises(
+        DatasetFormatError, match=r"meta/info.json is missing: .* not a LeRobot dataset root"
+    ):
         open_dataset(tmp_path)
 
 
@@ -135,7 +144,10 @@ def test_unknown_version(tmp_path: Path) -> None:
     info = json.loads((root / layout.INFO_PATH).read_text())
     info["codebase_version"] = "v1.6"
     (root / layout.INFO_PATH).write_text(json.dumps(info))
-    with pytest.raises(DatasetFormatError, match=r"codebase_version 'v1.6' is not supported; SIEVE reads v2.0, v2.1, v3.0"):
+    with pytest.raises(
+        DatasetFormatError,
+        match=r"codebase_version 'v1.6' is not supported; SIEVE reads v2.0, v2.1, v3.0",
+    ):
         open_dataset(root)
 
 
@@ -148,11 +160,18 @@ def test_corrupt_info_json(tmp_path: Path) -> None:
 
 def test_unknown_episode_and_camera_and_index(datasets: dict[str, Path]) -> None:
     r = open_dataset(datasets["v3.0"])
-    with pytest.raises(EpisodeDataError, match=r"episode 99 does not exist .* 4 episodes, indices 0..3"):
+    with pytest.raises(
+        EpisodeDataError, match=r"episode 99 does not exist .* 4 episodes, indices 0..3"
+    ):
         r.read_episode(99)
-    with pytest.raises(EpisodeDataError, match=r"camera 'wrist' does not exist .* cameras are \['observation.images.main'\]"):
+    with pytest.raises(
+        EpisodeDataError,
+        match=r"camera 'wrist' does not exist .* cameras are \['observation.images.main'\]",
+    ):
         r.read_frames(0, "wrist", [0])
-    with pytest.raises(EpisodeDataError, match=r"episode 0: frame indices \[30\] are outside 0..29"):
+    with pytest.raises(
+        EpisodeDataError, match=r"episode 0: frame indices \[30\] are outside 0..29"
+    ):
         r.read_frames(0, DEFAULT_CAMERA, [0, 30])
 
 
@@ -161,7 +180,8 @@ def test_missing_column_lists_the_existing_ones(datasets: dict[str, Path], versi
     r = open_dataset(datasets[version])
     with pytest.raises(
         EpisodeDataError,
-        match=r"episode 1: column\(s\) \['gripper'\] do not exist .* numeric columns are \['observation.state', 'action', 'timestamp'",
+        match=r"episode 1: column\(s\) \['gripper'\] do not exist .* numeric columns are"
+        r" \['observation.state', 'action', 'timestamp'",
     ):
         r.read_episode(1, ["action", "gripper"])
 
@@ -178,14 +198,18 @@ def test_empty_episode(tmp_path: Path) -> None:
 
 
 def test_v3_parquet_rows_disagree_with_metadata(tmp_path: Path) -> None:
-    root = make_dataset(tmp_path / "ds", version="v3.0", n_episodes=2, lengths=[10, 12], with_video=False)
+    root = make_dataset(
+        tmp_path / "ds", version="v3.0", n_episodes=2, lengths=[10, 12], with_video=False
+    )
     path = root / layout.episodes_path_v3(0, 0)
     t = pq.read_table(path)
     lengths = t.column("length").to_pylist()
     lengths[1] = 15
     t = t.set_column(t.column_names.index("length"), "length", pa.array(lengths, pa.int64()))
     pq.write_table(t, path)
-    with pytest.raises(EpisodeDataError, match=r"episode 1 .*parquet holds 12 rows, the episode metadata says 15"):
+    with pytest.raises(
+        EpisodeDataError, match=r"episode 1 .*parquet holds 12 rows, the episode metadata says 15"
+    ):
         open_dataset(root).read_episode(1)
 
 
@@ -197,7 +221,11 @@ def test_video_frame_count_disagrees_v2(tmp_path: Path) -> None:
     enc.close()
     r = open_dataset(root)
     r.read_frames(1, DEFAULT_CAMERA, [3])
-    with pytest.raises(VideoError, match=r"episode 2, camera 'observation.images.main': the video .*episode_000002.mp4 has 12 frames for this episode but the parquet has 20 rows"):
+    with pytest.raises(
+        VideoError,
+        match=r"episode 2, camera 'observation.images.main': the video .*episode_000002.mp4"
+        r" has 12 frames for this episode but the parquet has 20 rows",
+    ):
         r.read_frames(2, DEFAULT_CAMERA, [3])
 
 
@@ -210,7 +238,11 @@ def test_video_frame_count_disagrees_v3(tmp_path: Path) -> None:
     enc.close()
     r = open_dataset(root)
     np.testing.assert_array_equal(r.read_frames(0, DEFAULT_CAMERA, [0]).shape, (1, 32, 32, 3))
-    with pytest.raises(VideoError, match=r"episode 1, camera .*file-000.mp4 has 14 frames for this episode but the parquet has 20 rows"):
+    with pytest.raises(
+        VideoError,
+        match=r"episode 1, camera .*file-000.mp4 has 14 frames for this episode but the"
+        r" parquet has 20 rows",
+    ):
         r.read_frames(1, DEFAULT_CAMERA, [0])
 
 

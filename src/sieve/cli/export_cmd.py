@@ -47,7 +47,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "--reencode", action="store_true", help="decode and re-encode all video instead of copying"
     )
     p.add_argument(
-        "--vcodec", default=None, help="encoder for re-encoded video (default libx264; e.g. libsvtav1)"
+        "--vcodec",
+        default=None,
+        help="encoder for re-encoded video (default libx264; e.g. libsvtav1)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -78,7 +80,8 @@ def run(args: argparse.Namespace) -> int:
                 progress=progress,
             )
             print(
-                f"wrote {result.num_episodes} episodes ({result.num_frames} frames) to {result.root}"
+                f"wrote {result.num_episodes} episodes ({result.num_frames} frames)"
+                f" to {result.root}"
                 f" as LeRobot v3.0; videos: {result.videos_copied} copied,"
                 f" {len(result.videos_reencoded)} re-encoded"
             )

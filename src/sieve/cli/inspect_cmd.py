@@ -28,7 +28,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         nargs="?",
         type=Path,
         default=None,
-        help="LeRobot dataset directory (the one holding meta/); default: the embedded demo dataset",
+        help="LeRobot dataset directory (the one holding meta/); default: the embedded demo"
+        " dataset",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=run)
@@ -62,7 +63,8 @@ def format_summary(summary: dict[str, Any]) -> str:
         f"robot_type   {summary['robot_type'] or '-'}",
         f"episodes     {summary['episodes']}",
         f"frames       {summary['frames']}"
-        f"  (episode length min {lengths['min']} / mean {lengths['mean']:.1f} / max {lengths['max']})",
+        f"  (episode length min {lengths['min']} / mean {lengths['mean']:.1f}"
+        f" / max {lengths['max']})",
         f"cameras      {', '.join(summary['cameras']) or '-'}",
         f"tasks        {len(summary['tasks'])}",
     ]

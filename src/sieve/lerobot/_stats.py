@@ -71,7 +71,9 @@ def aggregate_stats(per_episode: Sequence[dict[str, dict[str, np.ndarray]]]) -> 
         }
         for q in QUANTILES:
             if q in eps[0]:
-                agg[q] = (w * np.stack([np.asarray(e[q], dtype=np.float64) for e in eps])).sum(axis=0)
+                agg[q] = (w * np.stack([np.asarray(e[q], dtype=np.float64) for e in eps])).sum(
+                    axis=0
+                )
         out[feat] = agg
     return out
 

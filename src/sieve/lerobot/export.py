@@ -41,7 +41,7 @@ from sieve._version import __version__
 from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError
 from sieve.lerobot import layout
 from sieve.lerobot.reader import LeRobotReader, open_dataset
-from sieve.lerobot.video import PacketRun, read_packet_run
+from sieve.lerobot.video import PacketRun, read_packet_run, time_base_of
 from sieve.lerobot.writer import LeRobotV3Writer
 
 __all__ = ["ExportResult", "export_subset", "load_selection", "training_episodes_arg"]
@@ -81,7 +81,9 @@ def load_selection(path: str | os.PathLike[str]) -> list[int]:
         tokens = []
         for line in text.splitlines():
             line = line.split("#", 1)[0]
-            tokens += [t for t in line.replace(",", " ").replace("[", " ").replace("]", " ").split() if t]
+            tokens += [
+                t for t in line.replace(",", " ").replace("[", " ").replace("]", " ").split() if t
+            ]
         values = tokens
     if isinstance(values, dict):
         if "selected_episodes" not in values:
@@ -91,7 +93,9 @@ def load_selection(path: str | os.PathLike[str]) -> list[int]:
             )
         values = values["selected_episodes"]
     if not isinstance(values, list):
-        raise ConfigError(f"{path}: expected a list of episode indices, got {type(values).__name__}")
+        raise ConfigError(
+            f"{path}: expected a list of episode indices, got {type(values).__name__}"
+        )
     out = []
     for v in values:
         try:
@@ -133,7 +137,9 @@ def export_subset(
         raise ConfigError("the selection is empty: nothing to export")
     wanted = sorted(set(int(e) for e in episodes))
     if len(wanted) != len(episodes):
-        logger.warning("the selection lists %d episodes more than once", len(episodes) - len(wanted))
+        logger.warning(
+            "the selection lists %d episodes more than once", len(episodes) - len(wanted)
+        )
     unknown = [e for e in wanted if e not in set(reader.episode_indices.tolist())]
     if unknown:
         lo, hi = int(reader.episode_indices[0]), int(reader.episode_indices[-1])
@@ -166,9 +172,13 @@ def export_subset(
     data_columns = [k for k, v in keep.items() if v["dtype"] != "video"]
     fps = reader.fps
     if fps != int(fps):
-        raise DatasetFormatError(f"{reader.root}: fps {fps} is not an integer; LeRobot v3.0 needs one")
+        raise DatasetFormatError(
+            f"{reader.root}: fps {fps} is not an integer; LeRobot v3.0 needs one"
+        )
 
-    result = ExportResult(root=out, original_episode_index=wanted, num_frames=0, dropped_features=dropped)
+    result = ExportResult(
+        root=out, original_episode_index=wanted, num_frames=0, dropped_features=dropped
+    )
     iterator: Iterable[int] = progress(wanted) if progress is not None else wanted
     with LeRobotV3Writer(
         out,
@@ -184,7 +194,9 @@ def export_subset(
             videos: dict[str, np.ndarray | PacketRun] = {}
             samples: dict[str, np.ndarray] = {}
             for cam in reader.cameras:
-                clip, reason = (None, "re-encoding was asked for") if reencode else _copyable(reader, ep, cam)
+                clip, reason = (
+                    (None, "re-encoding was asked for") if reencode else _copyable(reader, ep, cam)
+                )
                 if clip is None:
                     logger.warning("episode %d, camera %s: re-encoding (%s)", ep, cam, reason)
                     videos[cam] = reader.read_frames(ep, cam, np.arange(length))
@@ -193,7 +205,9 @@ def export_subset(
                     videos[cam] = clip
                     samples[cam] = reader.read_frames(ep, cam, _sample_indices(length))
                     result.videos_copied += 1
-            writer.add_episode(data, task=reader.episode_task(ep), videos=videos, frame_samples=samples)
+            writer.add_episode(
+                data, task=reader.episode_task(ep), videos=videos, frame_samples=samples
+            )
             result.num_frames += length
         writer.add_meta_file(
             layout.SIEVE_EXPORT_PATH,
@@ -232,8 +246,8 @@ def _copyable(reader: LeRobotReader, ep: int, cam: str) -> tuple[PacketRun | Non
         return None, f"{run.num_frames} packets in the source time range, {length} frames expected"
     if not run.starts_on_keyframe:
         return None, f"the episode does not start on a keyframe in {ref.path}"
-    tb = run.stream.time_base
-    pts = np.sort(np.array([int(p.pts) for p in run.packets], dtype=np.int64))
+    tb = time_base_of(run.stream)
+    pts = np.sort(np.array([int(p.pts or 0) for p in run.packets], dtype=np.int64))
     times = (pts - run.first_pts) * float(tb)
     expected = np.arange(length) / reader.fps
     if np.abs(times - expected).max(initial=0.0) > 0.5 / reader.fps:

@@ -122,13 +122,13 @@ def _column_to_numpy(column: pa.ChunkedArray | pa.Array, name: str, what: str) -
         n = len(column)
         inner = _column_to_numpy(column.flatten(), name, what)
         if n == 0:
-            return inner.reshape((0,) + inner.shape[1:])
+            return inner.reshape((0, *inner.shape[1:]))
         if len(inner) % n:
             raise EpisodeDataError(f"{what}: column {name!r} has rows of different lengths")
-        return inner.reshape((n, len(inner) // n) + inner.shape[1:])
+        return inner.reshape((n, len(inner) // n, *inner.shape[1:]))
     if not (pa.types.is_integer(typ) or pa.types.is_floating(typ) or pa.types.is_boolean(typ)):
         raise EpisodeDataError(f"{what}: column {name!r} has type {typ}, not a numeric column")
-    return column.to_numpy(zero_copy_only=False)
+    return np.asarray(column.to_numpy(zero_copy_only=False))
 
 
 class LeRobotReader:
@@ -177,9 +177,11 @@ class LeRobotReader:
         try:
             return self._episodes[int(ep)]
         except (KeyError, ValueError, TypeError):
-            lo, hi = (int(self.episode_indices[0]), int(self.episode_indices[-1])) if len(
-                self.episode_indices
-            ) else (0, -1)
+            lo, hi = (
+                (int(self.episode_indices[0]), int(self.episode_indices[-1]))
+                if len(self.episode_indices)
+                else (0, -1)
+            )
             raise EpisodeDataError(
                 f"episode {ep!r} does not exist in {self.root}: it has {self.num_episodes}"
                 f" episodes, indices {lo}..{hi}"
@@ -223,7 +225,9 @@ class LeRobotReader:
             "version": self.version,
             "fps": self.fps,
             "features": {k: [f.dtype, list(f.shape)] for k, f in sorted(self.features.items())},
-            "episodes": [[e.index, e.length, list(e.tasks)] for _, e in sorted(self._episodes.items())],
+            "episodes": [
+                [e.index, e.length, list(e.tasks)] for _, e in sorted(self._episodes.items())
+            ],
             "tasks": self.tasks,
         }
         blob = json.dumps(payload, sort_keys=True, separators=(",", ":")).encode()
@@ -240,14 +244,19 @@ class LeRobotReader:
             try:
                 pf = pq.ParquetFile(path)
             except (pa.ArrowInvalid, OSError) as exc:
-                raise DatasetFormatError(f"data file {path} is not a readable parquet file ({exc})") from exc
+                raise DatasetFormatError(
+                    f"data file {path} is not a readable parquet file ({exc})"
+                ) from exc
             rows = [pf.metadata.row_group(i).num_rows for i in range(pf.metadata.num_row_groups)]
             self._pf, self._pf_path = pf, path
             self._pf_offsets = np.concatenate([[0], np.cumsum(rows)]).astype(np.int64)
-        assert self._pf is not None and self._pf_offsets is not None
+        assert self._pf is not None
+        assert self._pf_offsets is not None
         return self._pf, self._pf_offsets
 
-    def _resolve_columns(self, ep: int, columns: Sequence[str] | None, schema: pa.Schema) -> list[str]:
+    def _resolve_columns(
+        self, ep: int, columns: Sequence[str] | None, schema: pa.Schema
+    ) -> list[str]:
         if columns is None:
             return list(self.numeric_columns)
         if isinstance(columns, str):
@@ -255,7 +264,9 @@ class LeRobotReader:
         present = set(schema.names)
         missing = [c for c in columns if c not in present]
         if missing:
-            available = [c for c in schema.names if c in self.features and self.features[c].is_numeric]
+            available = [
+                c for c in schema.names if c in self.features and self.features[c].is_numeric
+            ]
             raise EpisodeDataError(
                 f"episode {ep}: column(s) {missing} do not exist in {self.root}; the numeric"
                 f" columns are {available}"
@@ -276,13 +287,21 @@ class LeRobotReader:
             )
         pf, offsets = self._parquet(info.data_path)
         cols = self._resolve_columns(info.index, columns, pf.schema_arrow)
-        read_cols = list(dict.fromkeys([*cols, "episode_index"])) if "episode_index" in pf.schema_arrow.names else cols
+        read_cols = (
+            list(dict.fromkeys([*cols, "episode_index"]))
+            if "episode_index" in pf.schema_arrow.names
+            else cols
+        )
         stop = min(info.row_stop, int(offsets[-1]))
         first = int(np.searchsorted(offsets, info.row_start, side="right") - 1)
         last = int(np.searchsorted(offsets, stop, side="left"))
         groups = list(range(max(first, 0), max(last, first + 1)))
         groups = [g for g in groups if g < pf.metadata.num_row_groups]
-        table = pf.read_row_groups(groups, columns=read_cols) if groups else pf.schema_arrow.empty_table()
+        table = (
+            pf.read_row_groups(groups, columns=read_cols)
+            if groups
+            else pf.schema_arrow.empty_table()
+        )
         base = int(offsets[groups[0]]) if groups else 0
         table = table.slice(info.row_start - base, info.row_stop - info.row_start)
         if "episode_index" in table.column_names:
@@ -311,7 +330,9 @@ class LeRobotReader:
             info.data_path,
         )
         table = pq.read_table(
-            self.root / info.data_path, columns=columns, filters=[("episode_index", "=", info.index)]
+            self.root / info.data_path,
+            columns=columns,
+            filters=[("episode_index", "=", info.index)],
         )
         return table
 
@@ -353,7 +374,9 @@ class LeRobotReader:
             run = read_packet_run(container, ref.from_timestamp, to_ts, fps=self.fps)
         except Exception as exc:
             self._videos.discard(path)
-            raise VideoError(f"episode {ep}: cannot demux {path} ({exc}); the mp4 is corrupt") from exc
+            raise VideoError(
+                f"episode {ep}: cannot demux {path} ({exc}); the mp4 is corrupt"
+            ) from exc
         return run.num_frames
 
     def _check_video(self, ep: int, camera: str) -> None:
@@ -370,7 +393,9 @@ class LeRobotReader:
             )
         self._checked_video.add(key)
 
-    def read_frames(self, ep: int, camera: str, frame_indices: Sequence[int] | np.ndarray) -> np.ndarray:
+    def read_frames(
+        self, ep: int, camera: str, frame_indices: Sequence[int] | np.ndarray
+    ) -> np.ndarray:
         """Decoded frames ``uint8 (n, H, W, 3)`` at episode-relative ``frame_indices``."""
         ref = self._camera(ep, camera)
         length = self.episode_length(ep)
@@ -388,7 +413,10 @@ class LeRobotReader:
         timestamps = ref.from_timestamp + idx / self.fps
         try:
             return decode_at_timestamps(
-                container, timestamps, fps=self.fps, what=f"episode {ep}, camera {camera!r} ({path})"
+                container,
+                timestamps,
+                fps=self.fps,
+                what=f"episode {ep}, camera {camera!r} ({path})",
             )
         except VideoError:
             self._videos.discard(path)
@@ -413,7 +441,8 @@ class LeRobotReader:
 
     def __repr__(self) -> str:
         return (
-            f"LeRobotReader({str(self.root)!r}, version={self.version}, episodes={self.num_episodes},"
+            f"LeRobotReader({str(self.root)!r}, version={self.version},"
+            f" episodes={self.num_episodes},"
             f" frames={self.num_frames}, cameras={self.cameras})"
         )
 
@@ -430,11 +459,15 @@ def _features(info: dict[str, Any], info_path: Path) -> dict[str, FeatureInfo]:
         if not isinstance(spec, dict) or "dtype" not in spec:
             raise DatasetFormatError(f"{info_path}: feature {name!r} has no dtype")
         shape = tuple(int(d) for d in spec.get("shape") or (1,))
-        out[name] = FeatureInfo(name=name, dtype=str(spec["dtype"]), shape=shape, names=spec.get("names"))
+        out[name] = FeatureInfo(
+            name=name, dtype=str(spec["dtype"]), shape=shape, names=spec.get("names")
+        )
     return out
 
 
-def _load_v2(root: Path, info: dict[str, Any], cameras: list[str]) -> tuple[dict[int, EpisodeInfo], list[str]]:
+def _load_v2(
+    root: Path, info: dict[str, Any], cameras: list[str]
+) -> tuple[dict[int, EpisodeInfo], list[str]]:
     chunks_size = int(info.get("chunks_size") or layout.DEFAULT_CHUNK_SIZE)
     data_tpl = info.get("data_path") or layout.DATA_PATH_V2
     video_tpl = info.get("video_path") or layout.VIDEO_PATH_V2
@@ -479,7 +512,11 @@ def _load_tasks_v3(root: Path) -> list[str]:
     if name is None:
         meta = table.schema.pandas_metadata or {}
         idx = [c for c in meta.get("index_columns", []) if isinstance(c, str)]
-        name = idx[0] if idx else ("__index_level_0__" if "__index_level_0__" in table.column_names else None)
+        name = (
+            idx[0]
+            if idx
+            else ("__index_level_0__" if "__index_level_0__" in table.column_names else None)
+        )
     if name is None or "task_index" not in table.column_names:
         raise DatasetFormatError(
             f"{path} has columns {table.column_names}; expected task_index and the task text"
@@ -489,7 +526,9 @@ def _load_tasks_v3(root: Path) -> list[str]:
     return [str(texts[i]) for i in order]
 
 
-def _load_v3(root: Path, info: dict[str, Any], cameras: list[str]) -> tuple[dict[int, EpisodeInfo], list[str]]:
+def _load_v3(
+    root: Path, info: dict[str, Any], cameras: list[str]
+) -> tuple[dict[int, EpisodeInfo], list[str]]:
     tasks = _load_tasks_v3(root)
     ep_dir = root / layout.EPISODES_DIR_V3
     files = sorted(ep_dir.glob("chunk-*/file-*.parquet"))
@@ -498,11 +537,20 @@ def _load_v3(root: Path, info: dict[str, Any], cameras: list[str]) -> tuple[dict
             f"no episode metadata under {ep_dir}; a LeRobot v3.0 dataset lists its episodes in"
             f" {layout.EPISODES_PATH_V3}"
         )
-    needed = ["episode_index", "length", "tasks", "data/chunk_index", "data/file_index",
-              "dataset_from_index", "dataset_to_index"]
+    needed = [
+        "episode_index",
+        "length",
+        "tasks",
+        "data/chunk_index",
+        "data/file_index",
+        "dataset_from_index",
+        "dataset_to_index",
+    ]
     for cam in cameras:
-        needed += [layout.video_column(cam, f) for f in
-                   ("chunk_index", "file_index", "from_timestamp", "to_timestamp")]
+        needed += [
+            layout.video_column(cam, f)
+            for f in ("chunk_index", "file_index", "from_timestamp", "to_timestamp")
+        ]
     tables = []
     for path in files:
         names = pq.read_schema(path).names
@@ -573,13 +621,17 @@ def open_dataset(root: str | os.PathLike[str]) -> LeRobotReader:
             " lerobot's conversion scripts)"
         )
     if not info.get("fps") or float(info["fps"]) <= 0:
-        raise DatasetFormatError(f"{info_path}: fps is missing or not positive ({info.get('fps')!r})")
+        raise DatasetFormatError(
+            f"{info_path}: fps is missing or not positive ({info.get('fps')!r})"
+        )
     features = _features(info, info_path)
     cameras = [k for k, f in features.items() if f.is_video]
     loader = _load_v3 if version == layout.CODEBASE_V3 else _load_v2
     episodes, tasks = loader(root, info, cameras)
     if not episodes:
         raise DatasetFormatError(f"{root} lists no episodes")
-    reader = LeRobotReader(root, version=version, info=info, episodes=episodes, tasks=tasks, features=features)
+    reader = LeRobotReader(
+        root, version=version, info=info, episodes=episodes, tasks=tasks, features=features
+    )
     logger.debug("opened %r", reader)
     return reader

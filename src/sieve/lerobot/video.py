@@ -13,6 +13,7 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
+from typing import Any, cast
 
 import av
 import av.error
@@ -31,6 +32,7 @@ __all__ = [
     "pick_codec",
     "probe_video_info",
     "read_packet_run",
+    "time_base_of",
 ]
 
 logger = logging.getLogger(__name__)
@@ -114,7 +116,7 @@ class VideoFileEncoder:
         self.codec = pick_codec(vcodec)
         path.parent.mkdir(parents=True, exist_ok=True)
         self._container = av.open(str(path), "w")
-        self._stream = self._container.add_stream(self.codec, rate=self.fps)
+        self._stream: Any = cast(Any, self._container.add_stream(self.codec, rate=self.fps))
         self._stream.width = self.width
         self._stream.height = self.height
         self._stream.pix_fmt = pix_fmt
@@ -176,7 +178,7 @@ def probe_video_info(path: Path) -> dict[str, object]:
             "video.width": int(stream.width),
             "video.codec": stream.codec_context.codec.canonical_name,
             "video.pix_fmt": pix_fmt,
-            "video.fps": int(round(float(stream.base_rate or stream.average_rate or 0))),
+            "video.fps": round(float(stream.base_rate or stream.average_rate or 0)),
             "video.channels": 3,
             "has_audio": False,
             "is_depth_map": False,
@@ -185,8 +187,16 @@ def probe_video_info(path: Path) -> dict[str, object]:
         container.close()
 
 
+def time_base_of(stream: Any) -> Fraction:
+    """The stream's time base (PyAV types it as optional; mp4 streams always have one)."""
+    tb = stream.time_base
+    if tb is None:
+        raise VideoError(f"video stream {stream!r} has no time base")
+    return Fraction(tb)
+
+
 def _frame_time(frame: av.VideoFrame) -> float:
-    return float(frame.pts * frame.time_base)
+    return float((frame.pts or 0) * (frame.time_base or 0))
 
 
 def decode_at_timestamps(
@@ -211,7 +221,7 @@ def decode_at_timestamps(
     tol = 0.5 / fps
     order = np.argsort(timestamps, kind="stable")
     pos = 0
-    time_base = stream.time_base
+    time_base = time_base_of(stream)
     last_time = -np.inf
     allow_reseek = True
     try:
@@ -268,7 +278,7 @@ class PacketRun:
     """
 
     stream: av.video.stream.VideoStream
-    packets: list[av.Packet] = field(default_factory=list)
+    packets: list[Any] = field(default_factory=list)
     starts_on_keyframe: bool = False
     first_pts: int = 0
 
@@ -283,7 +293,7 @@ def read_packet_run(
     """Demux (without decoding) the packets whose pts lie in ``[from_ts, to_ts)``."""
     stream = container.streams.video[0]
     tol = 0.5 / fps
-    time_base = stream.time_base
+    time_base = time_base_of(stream)
     run = PacketRun(stream=stream)
     container.seek(max(0, int(from_ts / time_base)), stream=stream, backward=True)
     for packet in container.demux(stream):
@@ -304,7 +314,7 @@ def read_packet_run(
             run.first_pts = int(packet.pts)
         run.packets.append(packet)
     if run.packets:
-        run.first_pts = min(int(p.pts) for p in run.packets)
+        run.first_pts = min(int(p.pts or 0) for p in run.packets)
     return run
 
 
@@ -339,11 +349,11 @@ class PacketCopyWriter:
     def add_run(self, run: PacketRun) -> tuple[float, float]:
         """Append an episode's packets; return its (from, to) seconds in this file."""
         start = self.frames_written
-        src_tb = run.stream.time_base
-        offset = int(round(Fraction(start, self.fps) / src_tb))
+        src_tb = time_base_of(run.stream)
+        offset = round(Fraction(start, self.fps) / src_tb)
         for packet in run.packets:
             shift = offset - run.first_pts
-            packet.pts = int(packet.pts) + shift
+            packet.pts = int(packet.pts or 0) + shift
             if packet.dts is not None:
                 packet.dts = int(packet.dts) + shift
             packet.stream = self._stream

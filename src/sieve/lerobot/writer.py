@@ -218,7 +218,9 @@ class LeRobotV3Writer:
         overwrite: bool = False,
     ) -> None:
         if int(fps) != fps or fps <= 0:
-            raise ConfigError(f"fps must be a positive integer (lerobot stores an int), got {fps!r}")
+            raise ConfigError(
+                f"fps must be a positive integer (lerobot stores an int), got {fps!r}"
+            )
         if episodes_per_file is not None and episodes_per_file < 1:
             raise ConfigError(f"episodes_per_file must be >= 1 or None, got {episodes_per_file!r}")
         if chunks_size < 1:
@@ -316,7 +318,7 @@ class LeRobotV3Writer:
             columns[name] = arrow_column(values, spec["dtype"], tuple(spec["shape"]))
             stats[name] = numeric_stats(values.reshape(length, -1).astype(np.float64))
         frame_index = np.arange(length, dtype=np.int64)
-        index_values = {
+        index_values: dict[str, np.ndarray] = {
             "timestamp": (frame_index / self.fps).astype(np.float32),
             "frame_index": frame_index,
             "episode_index": np.full(length, ep, dtype=np.int64),
@@ -388,7 +390,8 @@ class LeRobotV3Writer:
             got = np.asarray(data[k]).shape[1:]
             if got != shape and not (shape == (1,) and got == ()):
                 raise EpisodeDataError(
-                    f"episode {ep}: column {k!r} has per-frame shape {got}, the feature says {shape}"
+                    f"episode {ep}: column {k!r} has per-frame shape {got},"
+                    f" the feature says {shape}"
                 )
         missing_v = [k for k in self.cameras if k not in videos]
         extra_v = [k for k in videos if k not in self.cameras]
@@ -417,7 +420,10 @@ class LeRobotV3Writer:
         state = self._data
         full = state.writer is not None and (
             state.bytes_in_file >= self.data_file_size_mb * 1e6
-            or (self.episodes_per_file is not None and state.episodes_in_file >= self.episodes_per_file)
+            or (
+                self.episodes_per_file is not None
+                and state.episodes_in_file >= self.episodes_per_file
+            )
         )
         if state.writer is None or full:
             if state.writer is not None:
@@ -447,7 +453,8 @@ class LeRobotV3Writer:
         if sink is not None:
             size_mb = sink.path.stat().st_size / 1e6 if sink.path.exists() else 0.0
             if size_mb >= self.video_file_size_mb or (
-                self.episodes_per_file is not None and cam.episodes_in_file >= self.episodes_per_file
+                self.episodes_per_file is not None
+                and cam.episodes_in_file >= self.episodes_per_file
             ):
                 need_new = True
             elif isinstance(clip, PacketRun):
@@ -594,8 +601,8 @@ class LeRobotV3Writer:
             "total_frames": self._total_frames,
             "total_tasks": len(tasks),
             "chunks_size": self.chunks_size,
-            "data_files_size_in_mb": max(1, int(round(self.data_file_size_mb))),
-            "video_files_size_in_mb": max(1, int(round(self.video_file_size_mb))),
+            "data_files_size_in_mb": max(1, round(self.data_file_size_mb)),
+            "video_files_size_in_mb": max(1, round(self.video_file_size_mb)),
             "fps": self.fps,
             "splits": {"train": f"0:{len(self._episodes)}"},
             "data_path": layout.DATA_PATH_V3,
