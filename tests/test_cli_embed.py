@@ -8,7 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from encoder_helpers import corrupt_episode_video, restore_episode_video, save_tiny_vjepa2
+from encoder_helpers import (
+    corrupt_episode_video,
+    restore_episode_video,
+    save_tiny_vit,
+    save_tiny_vjepa2,
+)
 from factories import make_dataset
 from sieve.cli import main
 from sieve.features import SegmentFeatures
@@ -126,3 +131,27 @@ def test_embed_proprio_default_and_option_errors(tmp_path: Path, capsys) -> None
         == 1
     )
     assert "has no video streams; use --encoder proprio" in capsys.readouterr().err
+
+
+def test_embed_image_encoder(tmp_path: Path, capsys) -> None:
+    vit = save_tiny_vit(tmp_path / "vit")
+    root = make_dataset(tmp_path / "ds", n_episodes=2)
+    args = [
+        "embed",
+        str(root),
+        "--out",
+        str(tmp_path / "run"),
+        "--encoder",
+        "image",
+        "--encoder-path",
+        str(vit),
+        "--camera",
+        "main",
+        "--no-progress",
+    ]
+    assert main(args) == 0
+    assert "with image (dim 48)" in capsys.readouterr().out
+    feats = SegmentFeatures.from_parquet(tmp_path / "run" / "features.parquet")
+    assert feats.values.shape == (6, 48)
+    assert main([*args[:-5], "--no-progress"]) == 1
+    assert "--encoder-path: a transformers image backbone" in capsys.readouterr().err

@@ -203,3 +203,40 @@ def test_bad_options_rejected() -> None:
         make_encoder("vjepa2", num_frames=7)
     with pytest.raises(ConfigError, match="device must be one of"):
         make_encoder("vjepa2", device="tpu")
+
+
+def test_loads_from_local_hf_cache_by_model_id(ckpt: Path, reader, tmp_path, monkeypatch) -> None:
+    import shutil
+
+    from huggingface_hub import constants
+
+    # The layout huggingface_hub writes: models--org--name/{refs/main, snapshots/<rev>/}.
+    repo = tmp_path / "hub" / "models--someone--tiny-vjepa2"
+    shutil.copytree(ckpt, repo / "snapshots" / "0123abcd")
+    (repo / "refs").mkdir()
+    (repo / "refs" / "main").write_text("0123abcd")
+    monkeypatch.setattr(constants, "HF_HUB_CACHE", str(tmp_path / "hub"))
+    by_id = make_encoder("vjepa2", model_id="someone/tiny-vjepa2", device="cpu")
+    by_path = _encoder(ckpt)
+    a = by_id.fit(reader, SPANS).encode_episode(reader, 0, SPANS[0])
+    b = by_path.fit(reader, SPANS).encode_episode(reader, 0, SPANS[0])
+    np.testing.assert_allclose(a, b, atol=1e-6)
+    assert by_id.settings["model"] == "someone/tiny-vjepa2"
+    # --encoder-path also accepts a hub id that is in the cache.
+    assert make_encoder("vjepa2", model_path="someone/tiny-vjepa2").settings["crop"] == 32
+
+
+def test_checkpoint_preprocessor_config_overrides_defaults(ckpt: Path, reader, tmp_path) -> None:
+    import json
+    import shutil
+
+    custom = tmp_path / "custom"
+    shutil.copytree(ckpt, custom)
+    (custom / "video_preprocessor_config.json").write_text(
+        json.dumps({"size": {"shortest_edge": 48}, "image_mean": [0.5] * 3, "image_std": [0.5] * 3})
+    )
+    enc = _encoder(custom).fit(reader, SPANS)
+    assert enc.settings["shortest_edge"] == 48
+    a = enc.encode_episode(reader, 0, SPANS[0])
+    b = _encoder(ckpt).fit(reader, SPANS).encode_episode(reader, 0, SPANS[0])
+    assert np.abs(a - b).max() > 1e-3

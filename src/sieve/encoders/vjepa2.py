@@ -100,6 +100,7 @@ class VJEPA2Encoder:
         self.allow_download = allow_download
         self._model = model
         self._checkpoint: Path | None = None
+        self._pre: dict[str, Any] = {}  # the checkpoint's preprocessor JSON, if any
         self._config: Any = model.config if model is not None else None
         self.camera_: str | None = None
         self.dim = 3 * int(self._config.hidden_size) if self._config is not None else 0
@@ -117,6 +118,7 @@ class VJEPA2Encoder:
                 raise EncoderError(
                     f"{self._checkpoint} does not hold a V-JEPA 2 config: {exc}"
                 ) from exc
+            self._pre = _clips.read_preprocessor_config(self._checkpoint)
             self.dim = 3 * int(self._config.hidden_size)
         return self._config
 
@@ -126,8 +128,8 @@ class VJEPA2Encoder:
 
     @property
     def shortest_edge(self) -> int:
-        pre = _clips.read_preprocessor_config(self._checkpoint)
-        size = pre.get("size") or {}
+        self._ensure_config()
+        size = self._pre.get("size") or {}
         if isinstance(size, dict) and "shortest_edge" in size:
             return int(size["shortest_edge"])
         return int(self.crop * 256 / 224)
@@ -172,7 +174,7 @@ class VJEPA2Encoder:
         torch = _clips.require_torch("the V-JEPA 2 encoder")
         model = self._ensure_model()
         cfg = self._config
-        mean, std = _clips.mean_std(_clips.read_preprocessor_config(self._checkpoint))
+        mean, std = _clips.mean_std(self._pre)
         x = torch.from_numpy(np.ascontiguousarray(clips)).to(self.device_, non_blocking=True)
         x = _clips.normalise(x, mean, std).to(self.dtype_)  # (B, T, C, H, W)
         with torch.inference_mode():
@@ -200,6 +202,14 @@ class VJEPA2Encoder:
         if self._model is None:
             transformers = _require_transformers()
             self._ensure_config()
+            if self._checkpoint is not None and not self._checkpoint.is_dir():
+                # A worker on another machine: find the checkpoint in its own cache / path.
+                self._checkpoint = _clips.resolve_checkpoint(
+                    self.model_path,
+                    self.model_id,
+                    allow_download=self.allow_download,
+                    what="V-JEPA 2",
+                )
             try:
                 with _clips.quiet_transformers(transformers):
                     self._model = transformers.VJEPA2Model.from_pretrained(
