@@ -115,26 +115,37 @@ def decode_rates(reader: Any, spans: dict[int, list[tuple[int, int]]], cam: str)
     ]
 
 
-def gpu_model_rates(enc: Any, batches: list[int], peak_tflops: float) -> list[str]:
+def model_rates(
+    enc: Any, batches: list[int], peak_tflops: float, vitl: bool, reps: int
+) -> list[str]:
+    """Model-only clips/s on synthetic uint8 clips (host-to-device copy included)."""
     import torch
+
+    def sync() -> None:
+        if enc.device_ == "cuda":
+            torch.cuda.synchronize()
 
     rows = []
     crop = enc.crop
     for b in batches:
         clips = np.random.default_rng(0).integers(0, 256, (b, 8, crop, crop, 3), dtype=np.uint8)
         enc.encode_clips(clips)  # warm-up (allocations, kernels)
-        torch.cuda.synchronize()
-        reps = 5
+        sync()
         t = time.perf_counter()
         for _ in range(reps):
             enc.encode_clips(clips)
-        torch.cuda.synchronize()
+        sync()
         rate = reps * b / (time.perf_counter() - t)
-        frac = rate * FLOP_PER_CLIP_VITL / (peak_tflops * 1e12)
         bridge = BRIDGE_SEGMENTS / rate / 60
+        frac = (
+            f"{100 * rate * FLOP_PER_CLIP_VITL / (peak_tflops * 1e12):.1f}% of"
+            f" {peak_tflops:g} TFLOP/s bf16"
+            if vitl
+            else "n/a (tiny model)"
+        )
         rows.append(
-            f"| model only, batch {b} | {rate:,.1f} clips/s | {100 * frac:.1f}% of"
-            f" {peak_tflops:g} TFLOP/s | Bridge 160K: {bridge:.1f} min |"
+            f"| model only ({enc.device_}, {enc.precision_}), batch {b} | {reps * b} clips"
+            f" | {rate:,.1f} clips/s | {frac}; Bridge 160K: {bridge:.1f} min |"
         )
     return rows
 
@@ -148,6 +159,8 @@ def main() -> int:
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--gpu-batches", default="32,64,128")
     p.add_argument("--peak-tflops", type=float, default=989.0, help="bf16 dense (H100 SXM: 989)")
+    p.add_argument("--model-rates", action="store_true", help="model-only rates also on CPU")
+    p.add_argument("--reps", type=int, default=5, help="repetitions per model-only batch")
     p.add_argument("--no-ray", action="store_true")
     p.add_argument("--decode-workers", type=int, default=1, help="local engine decode threads")
     p.add_argument("--reference-episodes", type=int, default=200)
@@ -186,7 +199,7 @@ def main() -> int:
         f" {args.decode_workers} decode thread(s))"
         f" | {n_seg} clips in {t_local:.1f} s | {local_rate:,.1f} clips/s | |"
     )
-    ref_eps = sorted(spans)[: args.reference_episodes]
+    ref_eps = sorted(spans)[: max(1, args.reference_episodes)]
     ref_spans = {ep: spans[ep] for ep in ref_eps}
     ref_n = sum(len(v) for v in ref_spans.values())
     ref, t_ref = timed(lambda: reference_clip_loop(reader, ref_spans, enc))
@@ -239,9 +252,11 @@ def main() -> int:
             )
 
     rows.extend(decode_rates(reader, spans, reader.cameras[0]))
-    if args.device == "cuda":
+    if args.device == "cuda" or args.model_rates:
         batches = [int(b) for b in args.gpu_batches.split(",")]
-        rows.extend(gpu_model_rates(enc, batches, args.peak_tflops))
+        vitl = args.model_size == "vitl"
+        rows.extend(model_rates(enc, batches, args.peak_tflops, vitl, args.reps))
+    if args.device == "cuda":
         bridge = BRIDGE_SEGMENTS / local_rate / 60
         rows.append(f"| end-to-end local pipeline projection | Bridge 160K: {bridge:.1f} min | | |")
     print("\n".join(rows))
