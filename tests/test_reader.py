@@ -257,3 +257,29 @@ def test_corrupt_and_missing_mp4(tmp_path: Path, version: str) -> None:
     vpath.unlink()
     with pytest.raises(VideoError, match=r"video file .*\.mp4 is missing"):
         open_dataset(root).read_frames(0, DEFAULT_CAMERA, [0])
+
+
+LEROBOT_FIXTURE = Path(__file__).parent / "data" / "lerobot061_v30"
+
+
+def test_reads_a_dataset_written_by_lerobot_itself() -> None:
+    """tests/data/lerobot061_v30 was written by lerobot 0.6.1 (see make_lerobot061_v30.py)."""
+    r = open_dataset(LEROBOT_FIXTURE)
+    assert (r.version, r.fps, r.num_episodes, r.num_frames) == ("v3.0", 10.0, 4, 90)
+    assert r.tasks == ["reach", "push"]
+    assert [r.episode_task(e) for e in range(4)] == ["reach", "push", "reach", "push"]
+    assert r.info["features"][DEFAULT_CAMERA]["info"]["video.codec"] == "av1"
+    rng = np.random.default_rng(0)
+    for ep in range(4):
+        n = 15 + 5 * ep
+        want = [(rng.normal(size=6), rng.normal(size=4)) for _ in range(n)]
+        cols = r.read_episode(ep)
+        np.testing.assert_array_equal(
+            cols["observation.state"], np.stack([s for s, _ in want]).astype(np.float32)
+        )
+        np.testing.assert_array_equal(
+            cols["action"], np.stack([a for _, a in want]).astype(np.float32)
+        )
+        frames = r.read_frames(ep, DEFAULT_CAMERA, np.arange(n))
+        grey = np.array([(40 + 6 * t + 23 * ep) % 200 for t in range(n)])
+        assert np.abs(frames.mean(axis=(1, 2, 3)) - grey).max() < 2.0
