@@ -222,6 +222,7 @@ def run_benchmark(
     rows: list[dict[str, Any]] = []
     composition: dict[str, Counter[str]] = defaultdict(Counter)
     kept_counts: dict[str, list[int]] = defaultdict(list)
+    per_task: dict[str, Counter[str]] = defaultdict(Counter)
     plan = [
         (m, b) for m in config.selection.methods for b in ([1.0] if m == "full" else config.selection.budgets)
     ]
@@ -232,6 +233,7 @@ def run_benchmark(
         for sel_seed in config.repeats.selection_seeds:
             episodes = _select(config, pool_root, method, budget, sel_seed, out_dir)
             composition[label].update(pool.labels.get(e, "unknown") for e in episodes)
+            per_task[label].update(pool.task_names[pool.task_of_episode[e]] for e in episodes)
             kept_counts[label].append(len(episodes))
             demos = _demos(pool, episodes)
             for train_seed in config.repeats.training_seeds:
@@ -273,7 +275,7 @@ def run_benchmark(
         for label, counter in composition.items()
     }
     wall = time.perf_counter() - t0
-    _write_results(out_dir, config, summary, table, rows, comp_frac, composition, wall)
+    _write_results(out_dir, config, summary, table, rows, comp_frac, composition, per_task, wall)
     from sieve.bench.plots import plot_results
 
     plot_results(out_dir, summary, config.pool.tasks)
@@ -288,6 +290,7 @@ def _write_results(
     rows: list[dict[str, Any]],
     comp_frac: dict[str, dict[str, float]],
     composition: dict[str, Counter[str]],
+    per_task: dict[str, Counter[str]],
     wall: float,
 ) -> None:
     _write_json(
@@ -297,6 +300,7 @@ def _write_results(
             "summary": [asdict(r) for r in summary],
             "rows": rows,
             "composition": comp_frac,
+            "episodes_per_task": {k: dict(v) for k, v in per_task.items()},
             "wall_seconds": wall,
         },
     )
@@ -313,9 +317,19 @@ def _write_results(
             + " | ".join(f"{comp_frac[label].get(q, 0.0):.2f}" for q in labels)
             + " |"
         )
+    tasks = list(config.pool.tasks)
+    comp_lines += [
+        "",
+        "| subset | " + " | ".join(f"{t} episodes" for t in tasks) + " |",
+        "|---|" + "---|" * len(tasks),
+    ]
+    for label, counter in per_task.items():
+        comp_lines.append(
+            f"| {label} | " + " | ".join(f"{counter.get(t, 0) / n_sel:.1f}" for t in tasks) + " |"
+        )
     (out_dir / "composition.md").write_text(
-        "Fraction of each hidden quality label in the selected subsets\n\n"
-        + "\n".join(comp_lines) + "\n"
+        "Hidden quality labels (fractions) and tasks (mean episode counts over selection"
+        " seeds) of the selected subsets\n\n" + "\n".join(comp_lines) + "\n"
     )
     (out_dir / "results.md").write_text(
         f"# Meta-World selection benchmark: {config.name}\n\n"
