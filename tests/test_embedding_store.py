@@ -120,6 +120,13 @@ def test_interrupted_clip_encoder_resumes(tmp_path: Path) -> None:
     assert sorted(decoded) == [3, 4, 5]  # only the unfinished episodes are read again
     np.testing.assert_allclose(res.features.values, reference.values, rtol=1e-5, atol=1e-6)
 
+    # A rerun with everything in the store never loads the model weights.
+    reuse = make_encoder("vjepa2", model_path=ckpt, batch_size=3)
+    again = run_embedding(reader, segments, reuse, store=tmp_path / "run")
+    assert again.reused_episodes == 6
+    assert reuse._model is None
+    np.testing.assert_array_equal(again.features.values, res.features.values)
+
 
 def test_key_depends_on_settings_and_segmentation(tmp_path: Path, reader, segments) -> None:
     a = run_embedding(reader, segments, make_encoder("proprio"), store=tmp_path)

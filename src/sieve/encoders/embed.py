@@ -167,7 +167,8 @@ def run_embedding(
 ) -> EmbedResult:
     """Like :func:`embed_segments`, returning an :class:`EmbedResult`.
 
-    ``engine``: ``None`` or ``"local"`` for the in-process loop, or an object with a
+    ``engine``: ``None`` or ``"local"`` for the in-process loop, ``"ray"`` for a default
+    :class:`~sieve.encoders.ray_engine.RayEngine`, or an object with a
     ``run(reader, spans, todo, encoder, sink, progress=..., skip_bad=...)`` method such as
     :class:`sieve.encoders.ray_engine.RayEngine`. ``shard_episodes``: how many finished
     episodes make one store shard (the unit of work an interruption can lose). ``force``:
@@ -177,6 +178,12 @@ def run_embedding(
     """
     if shard_episodes < 1:
         raise ConfigError(f"shard_episodes must be >= 1, got {shard_episodes!r}")
+    if engine == "ray":
+        from sieve.encoders.ray_engine import RayEngine
+
+        engine = RayEngine()
+    elif isinstance(engine, str) and engine != "local":
+        raise ConfigError(f"engine must be 'local', 'ray' or an engine object, got {engine!r}")
     if decode_workers < 1:
         raise ConfigError(f"decode_workers must be >= 1, got {decode_workers!r}")
     spans = spans_by_episode(segments)

@@ -156,8 +156,12 @@ class VJEPA2Encoder:
 
     # -- the encoder protocol --------------------------------------------------------------
     def fit(self, reader: LeRobotReader, spans: dict[int, Sequence[SegmentSpan]]) -> VJEPA2Encoder:
+        # Resolve camera, checkpoint/config and device now (errors surface before any work);
+        # the weights load on the first batch, so a run that only reuses the store, or a
+        # Ray driver whose actors hold the model, never loads them.
         self.camera_ = _clips.resolve_camera(reader, self.camera)
-        self._ensure_model()
+        self._ensure_config()
+        self._resolve_device()
         return self
 
     def load_clips(
@@ -194,11 +198,14 @@ class VJEPA2Encoder:
         return self.encode_clips(self.load_clips(reader, episode_index, spans))
 
     # -- model -----------------------------------------------------------------------------
-    def _ensure_model(self) -> Any:
+    def _resolve_device(self) -> None:
         if getattr(self, "device_", None) is None:
             self.device_ = _clips.resolve_device(self.device)
             self.precision_ = _clips.resolve_precision(self.precision, self.device_)
             self.dtype_ = _clips.torch_dtype(self.precision_)
+
+    def _ensure_model(self) -> Any:
+        self._resolve_device()
         if self._model is None:
             transformers = _require_transformers()
             self._ensure_config()
