@@ -290,7 +290,7 @@ class SelectionRun:
             "k": int(self.k),
             "patterns": self.patterns.num_patterns,
             "patterns_kept": int((self.allocation > 0).sum()),
-            "seconds": float(sum(self.timings.values())),
+            "seconds": float(sum(v for k, v in self.timings.items() if "." not in k)),
         }
 
 

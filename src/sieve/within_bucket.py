@@ -151,10 +151,25 @@ def rank_within_buckets(
     order = np.lexsort((pos, bucket, lengths))  # by pattern length, bucket, episode
     sizes = np.bincount(bucket, minlength=num_p)
 
-    def unit(rows: np.ndarray, length: int) -> np.ndarray:
-        idx = offsets[rows][:, None] + np.arange(length)[None, :]
-        x = z[idx.reshape(-1)].reshape(rows.size, length * d)
-        out: np.ndarray = np.multiply(x, inv[rows][:, None])  # float64
+    # Reused buffers: fresh multi-hundred-MB arrays per block cost as much in page faults
+    # as the arithmetic itself.
+    buf32 = np.empty(0, dtype=np.float32)
+    buf64 = np.empty(0, dtype=np.float64)
+
+    def unit(rows: np.ndarray, length: int, *, scratch: bool = True) -> np.ndarray:
+        nonlocal buf32, buf64
+        size = rows.size * length * d
+        if not scratch:
+            x = z[(offsets[rows][:, None] + np.arange(length)[None, :]).reshape(-1)]
+            return np.multiply(x.reshape(rows.size, length * d), inv[rows][:, None])
+        if buf32.size < size:
+            buf32 = np.empty(size, dtype=np.float32)
+            buf64 = np.empty(size, dtype=np.float64)
+        idx = (offsets[rows][:, None] + np.arange(length)[None, :]).reshape(-1)
+        x = buf32[:size].reshape(rows.size * length, d)
+        np.take(z, idx, axis=0, out=x)
+        out = buf64[:size].reshape(rows.size, length * d)
+        np.multiply(x.reshape(rows.size, length * d), inv[rows][:, None], out=out)
         return out
 
     a = 0
@@ -206,7 +221,7 @@ def rank_within_buckets(
         first = np.minimum.reduceat(np.where(is_best, np.arange(rows.size), rows.size), starts)
         med_rows = rows[first]
         medoid[blk_buckets] = med_rows
-        med_u = unit(med_rows, length)
+        med_u = unit(med_rows, length, scratch=False)
         for c0, c1 in chunks:
             u = get(c0, c1)
             dots = np.einsum("ij,ij->i", u, med_u[local[c0:c1]])
