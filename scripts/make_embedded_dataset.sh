@@ -14,5 +14,5 @@ export OMP_NUM_THREADS=1
   --episodes-per-task 12 \
   --mix clean=0.44,noisy=0.08,slow=0.08,hesitant=0.08,near-duplicate=0.08,failed=0.08,gripper-flip=0.08,wrong-order=0.08 \
   --noise-sigma 0.3 --seed 0 --image-size 64 --camera corner --max-steps 400 --crf 23 \
-  --overwrite
+  --overwrite "${@:3}"
 du -sh "$OUT"

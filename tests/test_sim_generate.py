@@ -218,7 +218,7 @@ def test_generated_dataset_reads_back_with_hidden_labels(tmp_path) -> None:
 def test_same_seed_same_data_and_other_seed_differs(tmp_path) -> None:
     mix = QualityMix(fractions={"clean": 0.5, "hesitant": 0.5})
 
-    def make(name: str, seed: int) -> tuple[list[np.ndarray], list[dict]]:
+    def make(name: str, seed: int, workers: int = 1) -> tuple[list[np.ndarray], list[dict]]:
         root = tmp_path / name
         generate_metaworld_dataset(
             root,
@@ -229,6 +229,7 @@ def test_same_seed_same_data_and_other_seed_differs(tmp_path) -> None:
             image_size=16,
             max_steps=40,
             solvable_layouts=False,
+            workers=workers,
         )
         reader = open_dataset(root)
         arrays = [
@@ -238,7 +239,7 @@ def test_same_seed_same_data_and_other_seed_differs(tmp_path) -> None:
         return arrays, load_labels(root).to_pylist()
 
     a, la = make("a", 5)
-    b, lb = make("b", 5)
+    b, lb = make("b", 5, workers=2)  # two processes: the same episodes
     c, _ = make("c", 6)  # another seed: other layouts
     assert la == lb
     assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))

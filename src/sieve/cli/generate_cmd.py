@@ -90,6 +90,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="keep layouts the clean expert cannot solve (default: redraw up to 8 times, so "
         "only the corruptions make episodes fail)",
     )
+    m.add_argument(
+        "--workers", type=int, default=1, help="roll out in N processes (same output for any N)"
+    )
     m.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     m.add_argument("--list-tasks", action="store_true", help="list the available tasks and exit")
     m.set_defaults(func=run)
@@ -136,6 +139,7 @@ def run(args: argparse.Namespace) -> int:
             max_steps=args.max_steps,
             crf=args.crf,
             solvable_layouts=not args.any_layout,
+            workers=args.workers,
             overwrite=args.overwrite,
             progress=progress,
         )

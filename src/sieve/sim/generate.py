@@ -28,8 +28,11 @@ from __future__ import annotations
 
 import json
 import logging
+import multiprocessing
 import zlib
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Generator, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import closing
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -173,6 +176,7 @@ def generate_metaworld_dataset(
     max_steps: int = 400,
     crf: int = 23,
     solvable_layouts: bool = True,
+    workers: int = 1,
     overwrite: bool = False,
     progress: Callable[[dict[str, Any]], None] | None = None,
 ) -> Path:
@@ -181,7 +185,9 @@ def generate_metaworld_dataset(
     ``episodes_per_task`` is one count for every task or ``{task: count}`` (imbalance).
     With ``solvable_layouts`` (default) every episode gets a layout the clean expert solves
     within ``max_steps`` (up to 8 candidates, tried without rendering), so a failure is
-    caused by the episode's corruption, never by an unlucky layout.
+    caused by the episode's corruption, never by an unlucky layout. ``workers`` > 1 rolls
+    episodes out in that many processes (identical output: every episode is a pure
+    function of its seed).
     ``progress``, if given, is called after every episode with a dict (``episode_index``,
     ``task``, ``quality``, ``length``, ``success``). Returns ``out_root``; the hidden
     labels are at :func:`labels_path` (``out_root / "meta/sieve_labels.parquet"``).
@@ -196,6 +202,8 @@ def generate_metaworld_dataset(
         raise ConfigError(f"tasks must not repeat, got {tasks}")
     if max_steps < 1:
         raise ConfigError(f"max_steps must be >= 1, got {max_steps}")
+    if workers < 1:
+        raise ConfigError(f"workers must be >= 1, got {workers}")
     if not (0 <= crf <= 51):
         raise ConfigError(f"crf must be in [0, 51], got {crf}")
     counts = _resolve_counts(tasks, episodes_per_task)
@@ -210,24 +218,69 @@ def generate_metaworld_dataset(
             "names": ["height", "width", "channels"],
         },
     }
-    records: list[EpisodeRecord] = []
-    with LeRobotV3Writer(
-        out_root, fps=FPS, features=features, robot_type=ROBOT_TYPE, crf=crf, overwrite=overwrite
-    ) as writer:
-        for task in tasks:
-            _generate_task(
-                writer,
-                records,
+    jobs: list[_Job] = []
+    first_of_task: dict[str, int] = {}
+    for task in tasks:
+        label_rng = np.random.default_rng(
+            np.random.SeedSequence([int(seed), _task_key(task), _LABEL_STREAM])
+        )
+        labels = tuple(assign_labels(mix, counts[task], label_rng))
+        first_of_task[task] = len(jobs)
+        jobs.extend(
+            _Job(
                 task,
-                counts[task],
-                mix=mix,
-                seed=seed,
-                image_size=image_size,
-                camera=camera,
-                max_steps=max_steps,
-                solvable_layouts=solvable_layouts,
-                progress=progress,
+                i,
+                labels,
+                int(seed),
+                mix,
+                int(image_size),
+                camera,
+                int(max_steps),
+                bool(solvable_layouts),
             )
+            for i in range(counts[task])
+        )
+    results = _serial_results(jobs) if workers == 1 else _parallel_results(jobs, workers)
+    records: list[EpisodeRecord] = []
+    with (
+        closing(results),
+        LeRobotV3Writer(
+            out_root,
+            fps=FPS,
+            features=features,
+            robot_type=ROBOT_TYPE,
+            crf=crf,
+            overwrite=overwrite,
+        ) as writer,
+    ):
+        for job, res in zip(jobs, results, strict=True):
+            ro = res.rollout
+            frames = ro.frames if ro.frames is not None else np.zeros((0, 1, 1, 3), np.uint8)
+            ep = writer.add_episode(
+                {STATE_KEY: ro.states, ACTION_KEY: ro.actions},
+                task=task_text(job.task),
+                videos={CAMERA_KEY: frames},
+            )
+            rec = _record(job, res, ep, first_of_task[job.task])
+            records.append(rec)
+            logger.debug(
+                "episode %d: %s %s, %d steps, success=%s",
+                ep,
+                job.task,
+                rec.quality,
+                rec.length,
+                rec.success,
+            )
+            if progress is not None:
+                progress(
+                    {
+                        "episode_index": rec.episode_index,
+                        "task": rec.task,
+                        "quality": rec.quality,
+                        "length": rec.length,
+                        "success": rec.success,
+                    }
+                )
         writer.add_meta_file(LABELS_PATH, _labels_bytes(records, mix=mix, seed=seed))
     n_ok = sum(r.success for r in records)
     logger.info(
@@ -236,110 +289,138 @@ def generate_metaworld_dataset(
     return out_root
 
 
-def _generate_task(
-    writer: Any,
-    records: list[EpisodeRecord],
-    task: str,
-    n: int,
-    *,
-    mix: QualityMix,
-    seed: int,
-    image_size: int,
-    camera: str,
-    max_steps: int,
-    solvable_layouts: bool,
-    progress: Callable[[dict[str, Any]], None] | None,
-) -> None:
-    label_rng = np.random.default_rng(
-        np.random.SeedSequence([int(seed), _task_key(task), _LABEL_STREAM])
-    )
-    labels = assign_labels(mix, n, label_rng)
-    expert = expert_policy(task)
-    first_of_task = len(records)
-    with make_env(
-        task,
-        seed=seed,
-        render=True,
-        image_size=image_size,
-        camera=camera,
-        max_path_length=max(max_steps, 500),
-    ) as env:
-        if round(1.0 / float(env.raw.dt)) != FPS:
-            logger.warning("%s runs at %.3g Hz, recorded as %d fps", task, 1 / env.raw.dt, FPS)
-        layouts: list[int] = []
-        for i, label in enumerate(labels):
-            seq = _episode_seq(seed, task, i)
-            rng = np.random.default_rng(seq)
-            source = -1
-            if label == "near-duplicate":
-                earlier = [j for j in range(i) if labels[j] != "near-duplicate"]
-                clean = [j for j in earlier if labels[j] == "clean"]
-                j = int(rng.choice(clean or earlier))
-                layout, plan = layouts[j], None
-                source = first_of_task + j
-            elif solvable_layouts:
-                layout, plan = _solvable_layout(env, expert, seed, task, i, max_steps, mix)
-            else:
-                layout, plan = _layout_seed(seed, task, i), None
-            layouts.append(layout)
-            if plan is None and mix.needs_plan(label):
-                plan = _plan(
-                    rollout(
-                        env,
-                        expert,
-                        max_steps=max_steps,
-                        layout_seed=layout,
-                        release_steps=mix.release_steps,
-                    )
-                )
-            corruption = mix.make_corruption(label, rng, plan)
-            ro = rollout(
+@dataclass(frozen=True)
+class _Job:
+    """Everything one episode depends on (picklable, for worker processes)."""
+
+    task: str
+    i: int
+    labels: tuple[str, ...]
+    seed: int
+    mix: QualityMix
+    image_size: int
+    camera: str
+    max_steps: int
+    solvable_layouts: bool
+
+
+@dataclass
+class _Result:
+    rollout: Rollout
+    label: str
+    layout: int
+    source: int  # index within the task of the copied episode, or -1
+    corruption: str
+
+
+def _layout_for(env: Any, expert: Any, job: _Job, i: int) -> tuple[int, EpisodePlan | None]:
+    if job.solvable_layouts:
+        return _solvable_layout(env, expert, job.seed, job.task, i, job.max_steps, job.mix)
+    return _layout_seed(job.seed, job.task, i), None
+
+
+def _run_episode(env: Any, expert: Any, job: _Job) -> _Result:
+    """Episode ``job.i`` of ``job.task``: a pure function of the job."""
+    label, mix = job.labels[job.i], job.mix
+    rng = np.random.default_rng(_episode_seq(job.seed, job.task, job.i))
+    source = -1
+    if label == "near-duplicate":
+        earlier = [j for j in range(job.i) if job.labels[j] != "near-duplicate"]
+        clean = [j for j in earlier if job.labels[j] == "clean"]
+        source = int(rng.choice(clean or earlier))
+        layout, _ = _layout_for(env, expert, job, source)
+        plan = None
+    else:
+        layout, plan = _layout_for(env, expert, job, job.i)
+    if plan is None and mix.needs_plan(label):
+        plan = _plan(
+            rollout(
                 env,
                 expert,
-                max_steps=max_steps,
-                corruption=corruption,
-                rng=rng,
-                render=True,
+                max_steps=job.max_steps,
                 layout_seed=layout,
                 release_steps=mix.release_steps,
             )
-            frames = ro.frames if ro.frames is not None else np.zeros((0,))
-            ep = writer.add_episode(
-                {STATE_KEY: ro.states, ACTION_KEY: ro.actions},
-                task=task_text(task),
-                videos={CAMERA_KEY: frames},
-            )
-            records.append(
-                EpisodeRecord(
-                    episode_index=int(ep),
-                    task=task,
-                    task_text=task_text(task),
-                    quality=label,
-                    success=bool(ro.success),
-                    success_step=-1 if ro.success_step is None else int(ro.success_step),
-                    length=ro.length,
-                    ended_by=ro.ended_by,
-                    layout_seed=int(layout),
-                    source_episode=source,
-                    corruption=json.dumps(
-                        corruption.params() if corruption is not None else {}, sort_keys=True
-                    ),
-                    episode_seed=json.dumps([int(seed), _task_key(task), i]),
-                )
-            )
-            logger.debug(
-                "episode %d: %s %s, %d steps, success=%s", ep, task, label, ro.length, ro.success
-            )
-            if progress is not None:
-                progress(
-                    {
-                        "episode_index": int(ep),
-                        "task": task,
-                        "quality": label,
-                        "length": ro.length,
-                        "success": bool(ro.success),
-                    }
-                )
+        )
+    corruption = mix.make_corruption(label, rng, plan)
+    ro = rollout(
+        env,
+        expert,
+        max_steps=job.max_steps,
+        corruption=corruption,
+        rng=rng,
+        render=True,
+        layout_seed=layout,
+        release_steps=mix.release_steps,
+    )
+    params = corruption.params() if corruption is not None else {}
+    return _Result(ro, label, int(layout), source, json.dumps(params, sort_keys=True))
+
+
+def _open_env(job: _Job) -> Any:
+    return make_env(
+        job.task,
+        seed=job.seed,
+        render=True,
+        image_size=job.image_size,
+        camera=job.camera,
+        max_path_length=max(job.max_steps, 500),
+    )
+
+
+# One env per task and settings in each worker process, reused across its jobs.
+_WORKER_ENVS: dict[tuple[str, int, str, int], tuple[Any, Any]] = {}
+
+
+def _worker_run(job: _Job) -> _Result:
+    key = (job.task, job.image_size, job.camera, job.max_steps)
+    if key not in _WORKER_ENVS:
+        _WORKER_ENVS[key] = (_open_env(job), expert_policy(job.task))
+    env, expert = _WORKER_ENVS[key]
+    return _run_episode(env, expert, job)
+
+
+def _serial_results(jobs: list[_Job]) -> Generator[_Result, None, None]:
+    env: Any = None
+    current = None
+    try:
+        for job in jobs:
+            if job.task != current:
+                if env is not None:
+                    env.close()
+                env, expert, current = _open_env(job), expert_policy(job.task), job.task
+            yield _run_episode(env, expert, job)
+    finally:
+        if env is not None:
+            env.close()
+
+
+def _parallel_results(jobs: list[_Job], workers: int) -> Generator[_Result, None, None]:
+    # spawn, not fork: a forked child must not inherit an OpenGL context or threads
+    ctx = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    try:
+        yield from pool.map(_worker_run, jobs)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _record(job: _Job, res: _Result, ep: int, first_of_task: int) -> EpisodeRecord:
+    ro = res.rollout
+    return EpisodeRecord(
+        episode_index=int(ep),
+        task=job.task,
+        task_text=task_text(job.task),
+        quality=res.label,
+        success=bool(ro.success),
+        success_step=-1 if ro.success_step is None else int(ro.success_step),
+        length=ro.length,
+        ended_by=ro.ended_by,
+        layout_seed=res.layout,
+        source_episode=-1 if res.source < 0 else first_of_task + res.source,
+        corruption=res.corruption,
+        episode_seed=json.dumps([int(job.seed), _task_key(job.task), job.i]),
+    )
 
 
 def _labels_bytes(records: list[EpisodeRecord], *, mix: QualityMix, seed: int) -> bytes:
