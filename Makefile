@@ -21,7 +21,7 @@ $(BIN)/.test-installed: pyproject.toml
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q "$(TORCH)"
 	$(BIN)/pip install -q -e ".[dev]"
-	bash scripts/ensure_chromium.sh
+	bash scripts/ensure_system_deps.sh
 	touch $(BIN)/.core-installed $@
 
 demo: $(BIN)/.core-installed

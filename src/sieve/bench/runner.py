@@ -83,6 +83,7 @@ def _build_pool(config: BenchConfig, out_dir: Path, say: Progress) -> Path:
         seed=config.pool.seed,
         image_size=config.pool.image_size,
         max_steps=config.pool.max_steps,
+        workers=min(2, os.cpu_count() or 1),
     )
     return root
 
