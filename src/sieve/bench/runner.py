@@ -158,7 +158,11 @@ def _select(
         from sieve.lerobot.reader import open_dataset
 
         return [int(e) for e in open_dataset(pool_root).episode_indices]
-    run_dir = out_dir / "selections" / f"{method}-b{budget:g}-s{seed}"
+    from sieve._version import __version__
+
+    extra = list(config.selection.extra_args.get(method, ()))
+    key = _digest([config.selection.encoder, extra, __version__])
+    run_dir = out_dir / "selections" / f"{method}-b{budget:g}-s{seed}-{key}"
     sel_file = run_dir / "selection.json"
     if not sel_file.is_file():
         from sieve.cli import main as sieve_main
@@ -166,7 +170,7 @@ def _select(
         args = [
             "select", str(pool_root), "--method", method, "--budget", f"{budget:g}",
             "--seed", str(seed), "--out", str(run_dir), "--encoder", config.selection.encoder,
-            *config.selection.extra_args.get(method, ()),
+            *extra,
         ]
         code = sieve_main(args)
         if code != 0 or not sel_file.is_file():
@@ -239,10 +243,15 @@ def run_benchmark(
             demos = _demos(pool, episodes)
             for train_seed in config.repeats.training_seeds:
                 done += 1
-                tag = f"{method}-b{budget:g}-s{sel_seed}-t{train_seed}-{train_key}"
+                # Keyed by what the policy learns from: the episodes and the recipe.
+                tag = (
+                    f"{method}-b{budget:g}-s{sel_seed}-t{train_seed}-"
+                    f"{_digest([episodes, str(pool_root), train_key])}"
+                )
                 eval_file = out_dir / "evals" / f"{tag}-{eval_key}.json"
                 if eval_file.is_file():
-                    success = json.loads(eval_file.read_text())
+                    cached = json.loads(eval_file.read_text())
+                    success = {task: cached[task] for task in config.pool.tasks}
                 else:
                     policy_file = out_dir / "policies" / f"{tag}.pt"
                     if policy_file.is_file():

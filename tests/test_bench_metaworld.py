@@ -1,0 +1,44 @@
+"""Smoke test: the shipped `quick` benchmark config runs end to end in the simulator.
+
+It checks that every stage produces its files and that the tables hold every method
+and task; the success values of so small a run are noise and are not asserted.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from sieve.bench.config import load_bench_config
+from sieve.cli import main
+
+
+@pytest.mark.slow
+def test_quick_benchmark_produces_tables_and_plots(tmp_path, capsys):
+    out = tmp_path / "bench"
+    assert main(["bench", "metaworld", "--config", "quick", "--out", str(out)]) == 0
+    config = load_bench_config("quick")
+    printed = capsys.readouterr().out
+    for method in config.selection.methods:
+        assert f"| {method} |" in printed
+    results = json.loads((out / "results.json").read_text())
+    averages = {(r["method"], r["budget"]) for r in results["summary"] if r["task"] == "average"}
+    assert averages == {("full", 1.0), ("random", 0.5), ("sieve", 0.5)}
+    tasks = {r["task"] for r in results["rows"]}
+    assert tasks == set(config.pool.tasks)
+    assert all(0.0 <= r["success"] <= 1.0 for r in results["rows"])
+    # Composition is read from the hidden labels: every subset's fractions sum to 1 and
+    # the budgeted subsets hold half the pool.
+    for label, fractions in results["composition"].items():
+        assert sum(fractions.values()) == pytest.approx(1.0)
+    per_task = results["episodes_per_task"]
+    assert sum(per_task["random@0.5"].values()) == config.pool.num_episodes // 2
+    assert sum(per_task["full@1"].values()) == config.pool.num_episodes
+    for name in ("results.md", "composition.md", "success_by_method.png", "success_by_task.png"):
+        assert (out / name).stat().st_size > 0
+    # Every stage is cached: a rerun trains and evaluates nothing new.
+    policies = sorted(p.name for p in (out / "policies").iterdir())
+    assert main(["bench", "metaworld", "--config", "quick", "--out", str(out)]) == 0
+    assert sorted(p.name for p in (out / "policies").iterdir()) == policies
+    assert json.loads((out / "results.json").read_text())["rows"] == results["rows"]
