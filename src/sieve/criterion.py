@@ -251,6 +251,9 @@ def _unique_sets(sets: ClusterSets) -> _UniqueSets:
     )
 
 
+_CHUNK_SETS = 65536
+
+
 class _TooManySubsets(Exception):
     """Internal: the shared-subset enumeration exceeded its budget."""
 
@@ -322,21 +325,23 @@ def _other_sums_subsets(us: _UniqueSets, *, max_rows: int | None = None) -> np.n
     if not levels:
         return sums
     n_levels = len(levels)
-    big_g = np.stack(levels, axis=1)  # (U, L, S): G_other(u, s), u = 1..L
     # Möbius inversion (u, t >= 1): N(t, s) = sum_{u >= t} (-1)^(u-t) binom(u, t) G(u, s)
     inv = np.zeros((n_levels, n_levels), dtype=np.int64)
     for t in range(1, n_levels + 1):
         for u in range(t, n_levels + 1):
             inv[t - 1, u - 1] = (-1) ** (u - t) * comb(u, t)
-    big_n = np.einsum("tu,ius->its", inv, big_g)  # exact integer counts
     t_vals = np.arange(1, n_levels + 1, dtype=np.float64)[None, :, None]
-    a_vals = sizes.astype(np.float64)[:, None, None]
     s_vals = size_values.astype(np.float64)[None, None, :]
-    feasible = (t_vals <= a_vals) & (t_vals <= s_vals)
-    denom = np.where(feasible, a_vals + s_vals - t_vals, 1.0)
-    frac = np.where(feasible, t_vals / denom, 0.0)
-    result: np.ndarray = sums + np.einsum("its,its->i", big_n.astype(np.float64), frac)
-    return result
+    for start in range(0, n_unique, _CHUNK_SETS):  # bounded temporaries
+        stop = min(start + _CHUNK_SETS, n_unique)
+        big_g = np.stack([lv[start:stop] for lv in levels], axis=1)  # (B, L, S)
+        big_n = np.einsum("tu,ius->its", inv, big_g)  # exact integer counts N(t, s)
+        a_vals = sizes[start:stop].astype(np.float64)[:, None, None]
+        feasible = (t_vals <= a_vals) & (t_vals <= s_vals)
+        denom = np.where(feasible, a_vals + s_vals - t_vals, 1.0)
+        frac = np.where(feasible, t_vals / denom, 0.0)
+        sums[start:stop] += np.einsum("its,its->i", big_n.astype(np.float64), frac)
+    return sums
 
 
 def _other_sums_sparse(us: _UniqueSets, *, block: int = 2048) -> np.ndarray:
