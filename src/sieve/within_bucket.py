@@ -40,6 +40,9 @@ log = logging.getLogger(__name__)
 WITHIN_METHODS = ("medoid", "random", "most-dissimilar")
 #: Work on at most this many float64 values of episode vectors at once (~256 MB).
 _BLOCK_VALUES = 32 * 1024 * 1024
+#: Up to this many buckets in a block, dot products run as one BLAS call per bucket
+#: (no gathered copy of the per-bucket vectors).
+_MATVEC_MAX_GROUPS = 256
 #: Similarities (scaled to [-1, 1]) and distances equal to this many decimals are ties,
 #: broken by the smaller episode index: float rounding (~1e-16 per term) must not decide.
 _TIE_DECIMALS = 10
@@ -116,6 +119,18 @@ def _rank_by(
         sizes = np.bincount(bucket)[bucket]
         return _rank(_tie_key_s(similarity, sizes), bucket)
     return _rank(np.random.default_rng(seed).random(bucket.size), bucket)
+
+
+def _row_dots(u: np.ndarray, vectors: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """``u[i] . vectors[local[i]]`` for rows grouped by ``local`` (sorted)."""
+    cut = np.r_[0, np.flatnonzero(local[1:] != local[:-1]) + 1, local.size]
+    if cut.size - 1 > _MATVEC_MAX_GROUPS:  # many small buckets: one vectorised pass
+        out: np.ndarray = np.einsum("ij,ij->i", u, vectors[local])
+        return out
+    out = np.empty(local.size, dtype=np.float64)
+    for a, b in zip(cut[:-1].tolist(), cut[1:].tolist(), strict=True):
+        out[a:b] = u[a:b] @ vectors[local[a]]  # one BLAS matrix-vector product per bucket
+    return out
 
 
 def rank_within_buckets(
@@ -213,7 +228,7 @@ def rank_within_buckets(
             sums[lo : int(lc[-1]) + 1] += member @ u
         for c0, c1 in chunks:
             u = get(c0, c1)
-            similarity[rows[c0:c1]] = np.einsum("ij,ij->i", u, sums[local[c0:c1]]) - 1.0
+            similarity[rows[c0:c1]] = _row_dots(u, sums, local[c0:c1]) - 1.0
         s_blk = _tie_key_s(similarity[rows], sizes[rb])
         best = np.maximum.reduceat(s_blk, starts)
         is_best = s_blk == best[local]
@@ -224,7 +239,7 @@ def rank_within_buckets(
         med_u = unit(med_rows, length, scratch=False)
         for c0, c1 in chunks:
             u = get(c0, c1)
-            dots = np.einsum("ij,ij->i", u, med_u[local[c0:c1]])
+            dots = _row_dots(u, med_u, local[c0:c1])
             distance[rows[c0:c1]] = np.maximum(1.0 - dots, 0.0)
         distance[med_rows] = np.where(zero[med_rows], 1.0, 0.0)
         a = b
