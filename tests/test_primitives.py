@@ -52,7 +52,9 @@ def test_fixed_true_k_recovers_the_clusters(backend):
 @pytest.mark.parametrize("backend", ["sklearn", "faiss"])
 def test_k_search_curve(backend):
     x, episodes, _ = _clustered(3000, 6, seed=1)
-    cfg = PrimitiveConfig(k_min=2, k_max=40, k_candidates=20, k_sample=0.2, kmeans=backend)
+    cfg = PrimitiveConfig(
+        k_min=2, k_max=40, k_candidates=20, k_sample=0.2, k_sample_min=0, kmeans=backend
+    )
     res = discover_primitives(x, episodes, cfg, seed=3)
     ks = [e["k"] for e in res.k_curve]
     assert len(ks) == 20
@@ -76,14 +78,16 @@ def test_ties_go_to_the_smaller_k(monkeypatch):
         return {"k": int(k), "J": 0.5, "R": 4.0, "score": 0.5 * np.log(4.0)}
 
     monkeypatch.setattr(primitives, "_curve_entry", flat_score)
-    res = discover_primitives(x, episodes, PrimitiveConfig(k_list=(9, 3, 5), k_sample=0.5), seed=0)
+    res = discover_primitives(
+        x, episodes, PrimitiveConfig(k_list=(9, 3, 5), k_sample=0.5, k_sample_min=0), seed=0
+    )
     assert [e["k"] for e in res.k_curve] == [3, 5, 9]
     assert res.k == 3
 
 
 def test_default_k_max_is_sampled_segments_over_20():
     x, episodes, _ = _clustered(2000, 5, seed=4)
-    cfg = PrimitiveConfig(k_candidates=5)
+    cfg = PrimitiveConfig(k_candidates=5, k_sample_min=0)
     res = discover_primitives(x, episodes, cfg, seed=1)
     n_sample_segments = int(np.isin(episodes, res.sample_episodes).sum())
     assert res.sample_episodes.shape[0] == 200
@@ -112,6 +116,26 @@ def test_sample_grows_to_fit_the_largest_k():
     assert np.all(np.diff(s) > 0)
     with pytest.raises(ConfigError, match="K=201 is larger than the number of segments"):
         sample_episodes(ids, per, fraction=0.1, min_segments=201, seed=0)
+
+
+def test_small_datasets_sample_at_least_k_sample_min_episodes():
+    ids = np.arange(100)
+    per = np.full(100, 2)
+    # 10% of 100 is 10 episodes; the floor raises it to 40, and to all of them at 1000
+    assert (
+        sample_episodes(ids, per, fraction=0.1, min_segments=5, seed=0, min_episodes=40).shape[0]
+        == 40
+    )
+    assert (
+        sample_episodes(ids, per, fraction=0.1, min_segments=5, seed=0, min_episodes=1000).shape[0]
+        == 100
+    )
+    # the default config applies the floor: a 300-episode dataset is searched on all episodes
+    x, episodes, _ = _clustered(300, 4, seed=5)
+    res = discover_primitives(x, episodes, PrimitiveConfig(k_list=(2, 4)), seed=0)
+    assert res.sample_episodes.shape[0] == np.unique(episodes).shape[0]
+    with pytest.raises(ConfigError, match="k_sample_min must be >= 0, got -1"):
+        PrimitiveConfig(k_sample_min=-1)
 
 
 def test_candidates():

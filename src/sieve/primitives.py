@@ -54,6 +54,11 @@ class PrimitiveConfig:
     k_candidates: int = 20  # how many K values, spread uniformly over [k_min, k_max]
     k_list: tuple[int, ...] | None = None  # explicit candidate K values (overrides the range)
     k_sample: float = 0.1  # fraction of episodes sampled for the K search
+    # ... but at least this many episodes (all of them when there are fewer). The paper
+    # samples 10% of datasets with >= 50K episodes; on a small dataset 10% is a handful of
+    # episodes and leaves no K range to search (k_max = sampled segments // 20). At the
+    # paper's scale the floor changes nothing. 0 disables it.
+    k_sample_min: int = 1000
     kmeans: str = "sklearn"  # "sklearn" (MiniBatchKMeans, the paper's) or "faiss" (fast)
     batch_size: int = 4096  # MiniBatchKMeans mini-batch size
 
@@ -94,6 +99,9 @@ class PrimitiveConfig:
             raise ConfigError(f"k_sample must be a number in (0, 1], got {self.k_sample!r}")
         if not (0.0 < float(self.k_sample) <= 1.0):
             raise ConfigError(f"k_sample must be in (0, 1], got {self.k_sample!r}")
+        _int("k_sample_min", self.k_sample_min)
+        if self.k_sample_min < 0:
+            raise ConfigError(f"k_sample_min must be >= 0, got {self.k_sample_min}")
         if self.kmeans not in KMEANS_BACKENDS:
             raise ConfigError(f"kmeans must be one of {KMEANS_BACKENDS}, got {self.kmeans!r}")
         _int("batch_size", self.batch_size)
@@ -144,13 +152,15 @@ def sample_episodes(
     fraction: float,
     min_segments: int,
     seed: int,
+    min_episodes: int = 0,
 ) -> np.ndarray:
-    """Seeded sample of ``ceil(fraction * n)`` episodes (at least 2 where there are 2),
-    grown in the same random order until it holds ``min_segments`` segments. Sorted ids."""
+    """Seeded sample of ``ceil(fraction * n)`` episodes (at least ``min_episodes`` and at
+    least 2, capped at n), grown in the same random order until it holds
+    ``min_segments`` segments. Sorted ids."""
     n = episode_ids.shape[0]
     rng = np.random.default_rng(_stage_seed(seed, 1))
     order = rng.permutation(n)
-    want = min(n, max(math.ceil(fraction * n - 1e-9), 2))
+    want = min(n, max(math.ceil(fraction * n - 1e-9), 2, min_episodes))
     cum = np.cumsum(segments_per_episode[order])
     if cum[-1] < min_segments:
         raise ConfigError(
@@ -227,7 +237,12 @@ def discover_primitives(
         )
     t0 = time.perf_counter()
     sample = sample_episodes(
-        ep_ids, seg_counts, fraction=config.k_sample, min_segments=largest, seed=seed
+        ep_ids,
+        seg_counts,
+        fraction=config.k_sample,
+        min_segments=largest,
+        seed=seed,
+        min_episodes=config.k_sample_min,
     )
     in_sample = np.isin(episodes, sample)
     z_sample = z[in_sample]
