@@ -36,8 +36,14 @@ def plot_results(out_dir: Path, summary: Sequence[SummaryRow], tasks: Sequence[s
     for i, r in enumerate(avg):
         vals = [by_key[(r.method, r.budget, t)] for t in tasks]
         xs = [j + i * width for j in range(len(tasks))]
-        ax.bar(xs, [v.mean for v in vals], width, yerr=[v.ci95 for v in vals],
-               capsize=2, label=names[i])
+        ax.bar(
+            xs,
+            [v.mean for v in vals],
+            width,
+            yerr=[v.ci95 for v in vals],
+            capsize=2,
+            label=names[i],
+        )
     ax.set_xticks([j + 0.4 - width / 2 for j in range(len(tasks))], list(tasks), rotation=15)
     ax.set_ylim(0, 1)
     ax.set_ylabel("held-out success")

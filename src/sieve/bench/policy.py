@@ -78,7 +78,9 @@ class BCPolicy:
         net.load_state_dict(blob["state_dict"])
         net.eval()
         return cls(
-            net, state_mean=blob["state_mean"], state_std=blob["state_std"],
+            net,
+            state_mean=blob["state_mean"],
+            state_std=blob["state_std"],
             num_tasks=blob["num_tasks"],
         )
 

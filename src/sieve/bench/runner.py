@@ -72,7 +72,9 @@ def _build_pool(config: BenchConfig, out_dir: Path, say: Progress) -> Path:
     if (root / "meta" / "info.json").is_file():
         say(f"pool: reusing {root}")
         return root
-    say(f"pool: generating {config.pool.num_episodes} demonstrations over {len(config.pool.tasks)} tasks")
+    say(
+        f"pool: generating {config.pool.num_episodes} demonstrations over {len(config.pool.tasks)} tasks"
+    )
     root.parent.mkdir(parents=True, exist_ok=True)
     mix = QualityMix(fractions=dict(config.pool.mix), noise_sigma=config.pool.noise_sigma)
     generate_metaworld_dataset(
@@ -126,7 +128,9 @@ def _load_pool(root: Path, tasks: tuple[str, ...]) -> _PoolData:
         states[ep] = np.asarray(data[STATE_KEY], np.float32)
         actions[ep] = np.asarray(data[ACTION_KEY], np.float32)
         name = task_text.get(ep)
-        task_of[ep] = tasks.index(name) if name in tasks else _match_task(reader.episode_task(ep), tasks)
+        task_of[ep] = (
+            tasks.index(name) if name in tasks else _match_task(reader.episode_task(ep), tasks)
+        )
     return _PoolData(reader.episode_indices, list(tasks), task_of, states, actions, labels)
 
 
@@ -168,8 +172,18 @@ def _select(
         from sieve.cli import main as sieve_main
 
         args = [
-            "select", str(pool_root), "--method", method, "--budget", f"{budget:g}",
-            "--seed", str(seed), "--out", str(run_dir), "--encoder", config.selection.encoder,
+            "select",
+            str(pool_root),
+            "--method",
+            method,
+            "--budget",
+            f"{budget:g}",
+            "--seed",
+            str(seed),
+            "--out",
+            str(run_dir),
+            "--encoder",
+            config.selection.encoder,
             *extra,
         ]
         code = sieve_main(args)
@@ -229,13 +243,22 @@ def run_benchmark(
     kept_counts: dict[str, list[int]] = defaultdict(list)
     per_task: dict[str, Counter[str]] = defaultdict(Counter)
     plan = [
-        (m, b) for m in config.selection.methods for b in ([1.0] if m == "full" else config.selection.budgets)
+        (m, b)
+        for m in config.selection.methods
+        for b in ([1.0] if m == "full" else config.selection.budgets)
     ]
-    total = len(plan) * len(config.repeats.selection_seeds) * len(config.repeats.training_seeds)
+    n_sel, n_train = len(config.repeats.selection_seeds), len(config.repeats.training_seeds)
+    total = sum((1 if m == "full" else n_sel) * n_train for m, _ in plan)
     done = 0
     for method, budget in plan:
         label = f"{method}@{budget:g}"
-        for sel_seed in config.repeats.selection_seeds:
+        # "full" has nothing to draw: its repetitions are the training seeds alone.
+        sel_seeds = (
+            config.repeats.selection_seeds[:1]
+            if method == "full"
+            else config.repeats.selection_seeds
+        )
+        for sel_seed in sel_seeds:
             episodes = _select(config, pool_root, method, budget, sel_seed, out_dir)
             composition[label].update(pool.labels.get(e, "unknown") for e in episodes)
             per_task[label].update(pool.task_names[pool.task_of_episode[e]] for e in episodes)
@@ -275,8 +298,14 @@ def run_benchmark(
                 )
                 for task, value in success.items():
                     rows.append(
-                        dict(method=method, budget=budget, task=task, success=value,
-                             selection_seed=sel_seed, training_seed=train_seed)
+                        dict(
+                            method=method,
+                            budget=budget,
+                            task=task,
+                            success=value,
+                            selection_seed=sel_seed,
+                            training_seed=train_seed,
+                        )
                     )
     summary = summarise(rows)
     table = format_markdown(summary, config.pool.tasks)
@@ -319,9 +348,12 @@ def _write_results(
         "| subset | episodes (mean over selection seeds) | " + " | ".join(labels) + " |",
         "|---|---|" + "---|" * len(labels),
     ]
-    n_sel = len(config.repeats.selection_seeds)
+
+    def n_sel(label: str) -> int:
+        return 1 if label.startswith("full@") else len(config.repeats.selection_seeds)
+
     for label, counter in composition.items():
-        n_ep = sum(counter.values()) / n_sel
+        n_ep = sum(counter.values()) / n_sel(label)
         comp_lines.append(
             f"| {label} | {n_ep:.1f} | "
             + " | ".join(f"{comp_frac[label].get(q, 0.0):.2f}" for q in labels)
@@ -335,7 +367,9 @@ def _write_results(
     ]
     for label, counter in per_task.items():
         comp_lines.append(
-            f"| {label} | " + " | ".join(f"{counter.get(t, 0) / n_sel:.1f}" for t in tasks) + " |"
+            f"| {label} | "
+            + " | ".join(f"{counter.get(t, 0) / n_sel(label):.1f}" for t in tasks)
+            + " |"
         )
     (out_dir / "composition.md").write_text(
         "Hidden quality labels (fractions) and tasks (mean episode counts over selection"
@@ -346,5 +380,8 @@ def _write_results(
         "Success rate on held-out layouts, mean ± 95% interval over repetitions"
         f" (selection seeds {list(config.repeats.selection_seeds)} x training seeds"
         f" {list(config.repeats.training_seeds)}).\n\n"
-        + table + f"\n\nWall time: {wall:.0f} s\n\n" + "\n".join(comp_lines) + "\n"
+        + table
+        + f"\n\nWall time: {wall:.0f} s\n\n"
+        + "\n".join(comp_lines)
+        + "\n"
     )
