@@ -42,7 +42,7 @@ def test_exact_pca_matches_numpy_svd(method, monkeypatch):
     assert res.z.dtype == np.float32
     assert res.z.shape == (500, 10)
     ref_z, ref_ratio = _reference(x, 10)
-    np.testing.assert_allclose(_match_signs(res.z, ref_z), ref_z, atol=2e-3, rtol=1e-4)
+    np.testing.assert_allclose(_match_signs(res.z, ref_z), ref_z, atol=1e-4, rtol=1e-5)
     np.testing.assert_allclose(res.explained_variance_ratio, ref_ratio, rtol=1e-6)
     # centred: every component has mean 0; not whitened: variances are the eigenvalues
     np.testing.assert_allclose(res.z.mean(axis=0), 0.0, atol=1e-3)
