@@ -5,7 +5,7 @@
 * ``"faiss"`` (fast option, ``pip install 'sieve-vla[fast]'``): faiss' Lloyd k-means,
   seeded with :func:`sklearn.cluster.kmeans_plusplus` on a sample of about 32 points
   per cluster. Plain faiss (random initialisation) clusters noticeably worse; the
-  k-means++ seeding matches sklearn's quality at a fraction of the time (see
+  k-means++ seeding matches sklearn's inertia at 3-7x less time on large inputs (see
   ``benchmarks/bench_primitives.py``).
 
 Both honour thread limits set with :mod:`threadpoolctl` (faiss: the smallest OpenMP
