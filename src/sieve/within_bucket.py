@@ -176,7 +176,8 @@ def rank_within_buckets(
         size = rows.size * length * d
         if not scratch:
             x = z[(offsets[rows][:, None] + np.arange(length)[None, :]).reshape(-1)]
-            return np.multiply(x.reshape(rows.size, length * d), inv[rows][:, None])
+            fresh: np.ndarray = np.multiply(x.reshape(rows.size, length * d), inv[rows][:, None])
+            return fresh
         if buf32.size < size:
             buf32 = np.empty(size, dtype=np.float32)
             buf64 = np.empty(size, dtype=np.float64)
