@@ -173,7 +173,18 @@ def test_select_dataset_end_to_end(tmp_path, capsys):
     root = make_dataset(tmp_path / "ds", n_episodes=10, with_video=False, seed=2)
     out = tmp_path / "run"
     code = main(
-        ["select", str(root), "--budget", "0.5", "--out", str(out), "--k", "3", "--no-progress"]
+        [
+            "select",
+            str(root),
+            "--budget",
+            "0.5",
+            "--out",
+            str(out),
+            "--k",
+            "3",
+            "--report",
+            "--no-progress",
+        ]
     )
     assert code == 0, capsys.readouterr().err
     doc = json.loads((out / "selection.json").read_text())
@@ -181,3 +192,4 @@ def test_select_dataset_end_to_end(tmp_path, capsys):
     assert doc["dataset"]["path"] == str(root.resolve())
     segs = pq.read_table(out / "segments.parquet")
     assert segs.column("start_frame").null_count == 0
+    assert "<html" in (out / "report.html").read_text().lower()
