@@ -304,6 +304,70 @@ def worker_compare(args: argparse.Namespace) -> dict:
     }
 
 
+def worker_alloc(args: argparse.Namespace) -> dict:
+    """The greedy allocation alone: naive vs lazy (Python heapq) vs lazy (numba)."""
+    import numpy as np
+
+    from sieve.allocation import allocate, allocate_naive, numba_available
+    from sieve.patterns import build_patterns
+
+    _limit_threads(args.threads)
+    rng = np.random.default_rng(args.seed)
+    n_patterns = args.patterns
+    budget = args.alloc_budget
+    pats: set[tuple[int, ...]] = set()
+    while len(pats) < n_patterns:
+        pats.add(tuple(int(v) for v in rng.integers(0, 40, size=rng.integers(1, 6))))
+    patterns = sorted(pats)
+    # bucket sizes: Zipf-like, scaled so that the pool holds twice the budget
+    w = 1.0 / np.arange(1, n_patterns + 1) ** 0.7
+    sizes = np.maximum(1, np.round(w / w.sum() * 2 * budget)).astype(np.int64)
+    labels = np.concatenate([np.tile(p, s) for p, s in zip(patterns, sizes, strict=True)])
+    lengths = np.repeat([len(p) for p in patterns], sizes)
+    offsets = np.r_[0, np.cumsum(lengths)]
+    built = build_patterns(labels, offsets, np.arange(lengths.size))
+    out: dict = {
+        "case": "alloc",
+        "patterns": built.num_patterns,
+        "budget": budget,
+        "episodes": int(lengths.size),
+        "threads": args.threads,
+    }
+    if numba_available():
+        allocate(built, 10, backend="numba")  # load the compiled kernel
+    runs = [
+        ("lazy, numba", lambda: allocate(built, budget, backend="numba")),
+        ("lazy, Python heapq", lambda: allocate(built, budget, backend="python")),
+        ("naive (all gains every step)", lambda: allocate_naive(built, budget)),
+    ]
+    results = {}
+    for name, fn in runs:
+        t0 = time.perf_counter()
+        results[name] = fn()
+        out[name] = time.perf_counter() - t0
+    first = next(iter(results.values()))
+    out["identical"] = all(np.array_equal(first, r) for r in results.values())
+    return out
+
+
+def format_alloc(rows: list[dict]) -> list[str]:
+    out = ["", "## Greedy allocation alone", ""]
+    for r in rows:
+        out.append(
+            f"budget {r['budget']:,} over {r['patterns']:,} patterns "
+            f"({r['episodes']:,} episodes), threads={r['threads']}"
+        )
+        out.append("")
+        out.append(f"| {'implementation':<30} | {'seconds':>8} | {'vs naive':>9} |")
+        out.append("|" + "-" * 32 + "|" + "-" * 10 + "|" + "-" * 11 + "|")
+        naive = r["naive (all gains every step)"]
+        for name in ("naive (all gains every step)", "lazy, Python heapq", "lazy, numba"):
+            out.append(f"| {name:<30} | {r[name]:>8.2f} | {naive / r[name]:>8.1f}x |")
+        out.append("")
+        out.append(f"identical allocations: {r['identical']}")
+    return out
+
+
 # ---- driver ----------------------------------------------------------------------------
 
 
@@ -325,9 +389,13 @@ def _run_worker(case: str, args: argparse.Namespace, **over) -> dict:
         "--k-range",
         f"{args.k_range[0]}:{args.k_range[1]}",
         "--episodes",
-        str(over.get("episodes", args.episodes)),
+        str(over.get("episodes", args.episodes or 0)),
         "--kmeans",
         over.get("kmeans", "sklearn"),
+        "--patterns",
+        str(args.patterns),
+        "--alloc-budget",
+        str(args.alloc_budget),
     ]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
@@ -460,7 +528,9 @@ def format_compare(rows: list[dict]) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--case", choices=["all", "scale", "compare"], default="all")
+    p.add_argument("--case", choices=["all", "scale", "compare", "alloc"], default="all")
+    p.add_argument("--patterns", type=int, default=1000, help="alloc case: unique patterns")
+    p.add_argument("--alloc-budget", type=int, default=1_000_000, help="alloc case: budget")
     p.add_argument(
         "--episodes",
         type=int,
@@ -489,12 +559,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--quick", action="store_true", help="small sizes (20K / 10K episodes)")
     p.add_argument("--out", type=Path, default=None, help="also write the table here")
-    p.add_argument("--worker", choices=["scale", "compare"], help=argparse.SUPPRESS)
+    p.add_argument("--worker", choices=["scale", "compare", "alloc"], help=argparse.SUPPRESS)
     args = p.parse_args(argv)
 
     if args.worker:
         args.kmeans = args.kmeans[0]
-        fn = worker_scale if args.worker == "scale" else worker_compare
+        fn = {"scale": worker_scale, "compare": worker_compare, "alloc": worker_alloc}[args.worker]
         print(json.dumps(fn(args)))
         return 0
 
@@ -521,6 +591,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"compare: {n:,} episodes, {backend} ...", file=sys.stderr, flush=True)
             rows.append(_run_worker("compare", args, episodes=n, kmeans=backend))
         lines += format_compare(rows)
+    if args.case in ("all", "alloc"):
+        print(f"alloc: budget {args.alloc_budget:,} ...", file=sys.stderr, flush=True)
+        lines += format_alloc([_run_worker("alloc", args)])
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out is not None:
