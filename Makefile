@@ -33,6 +33,7 @@ test: $(BIN)/.test-installed
 lint: $(BIN)/.test-installed
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
+	$(BIN)/mypy
 
 clean-venv:
 	rm -rf $(VENV)

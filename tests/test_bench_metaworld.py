@@ -30,7 +30,7 @@ def test_quick_benchmark_produces_tables_and_plots(tmp_path, capsys):
     assert all(0.0 <= r["success"] <= 1.0 for r in results["rows"])
     # Composition is read from the hidden labels: every subset's fractions sum to 1 and
     # the budgeted subsets hold half the pool.
-    for label, fractions in results["composition"].items():
+    for fractions in results["composition"].values():
         assert sum(fractions.values()) == pytest.approx(1.0)
     per_task = results["episodes_per_task"]
     assert sum(per_task["random@0.5"].values()) == config.pool.num_episodes // 2

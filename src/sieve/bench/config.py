@@ -42,7 +42,7 @@ class PoolConfig:
     episodes_per_task: dict[str, int]
     """Demonstrations generated per task (imbalance allowed)."""
     mix: dict[str, float]
-    """Fraction of each quality label (clean, noisy, slow, hesitant, near-duplicate, failed, ...)."""
+    """Fraction of each quality label (clean, noisy, slow, hesitant, near-duplicate, ...)."""
     seed: int = 0
     """Seed of the pool (layouts and corruptions)."""
     max_steps: int = 300

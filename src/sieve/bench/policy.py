@@ -50,8 +50,8 @@ class BCPolicy:
         torch = require("torch", extra="bench", purpose="the Meta-World benchmark")
         x = self._inputs(state[None, :], np.array([task_id]))
         with torch.no_grad():
-            out = self.net(torch.from_numpy(x))[0].numpy()
-        return np.clip(out, -1.0, 1.0)
+            out: np.ndarray = self.net(torch.from_numpy(x))[0].numpy()
+        return np.asarray(np.clip(out, -1.0, 1.0), dtype=np.float32)
 
     def save(self, path: Path) -> None:
         torch = require("torch", extra="bench", purpose="the Meta-World benchmark")

@@ -73,7 +73,8 @@ def _build_pool(config: BenchConfig, out_dir: Path, say: Progress) -> Path:
         say(f"pool: reusing {root}")
         return root
     say(
-        f"pool: generating {config.pool.num_episodes} demonstrations over {len(config.pool.tasks)} tasks"
+        f"pool: generating {config.pool.num_episodes} demonstrations"
+        f" over {len(config.pool.tasks)} tasks"
     )
     root.parent.mkdir(parents=True, exist_ok=True)
     mix = QualityMix(fractions=dict(config.pool.mix), noise_sigma=config.pool.noise_sigma)

@@ -69,7 +69,9 @@ def format_markdown(summary: Sequence[SummaryRow], tasks: Sequence[str]) -> str:
     ]
     order = sorted(cells, key=lambda key: (-cells[key]["average"].mean, key))
     for key in order:
-        row = cells[key]
-        vals = [f"{row[c].mean:.2f} ± {row[c].ci95:.2f}" if c in row else "-" for c in cols]
+        by_task = cells[key]
+        vals = [
+            f"{by_task[c].mean:.2f} ± {by_task[c].ci95:.2f}" if c in by_task else "-" for c in cols
+        ]
         lines.append(f"| {key[0]} | {key[1]:g} | " + " | ".join(vals) + " |")
     return "\n".join(lines)

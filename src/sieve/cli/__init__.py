@@ -35,7 +35,8 @@ SUBCOMMANDS = (
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="sieve",
-        description="SIEVE: select the most useful episodes of a LeRobot robot-demonstration dataset.",
+        description="SIEVE: select the most useful episodes of a LeRobot robot-demonstration"
+        " dataset.",
     )
     parser.add_argument("--version", action="version", version=f"sieve {__version__}")
     parser.add_argument(

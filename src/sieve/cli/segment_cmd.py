@@ -88,8 +88,7 @@ def _histogram(counts: np.ndarray, width: int = 40) -> list[str]:
         edges = np.unique(np.linspace(counts.min(), counts.max() + 1, 11).astype(np.int64))
         freq, _ = np.histogram(counts, bins=edges)
         labels = [
-            f"{lo}" if hi - lo == 1 else f"{lo}-{hi - 1}"
-            for lo, hi in itertools.pairwise(edges)
+            f"{lo}" if hi - lo == 1 else f"{lo}-{hi - 1}" for lo, hi in itertools.pairwise(edges)
         ]
     else:
         labels = [str(v) for v in values]
