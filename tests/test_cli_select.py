@@ -193,3 +193,14 @@ def test_select_dataset_end_to_end(tmp_path, capsys):
     segs = pq.read_table(out / "segments.parquet")
     assert segs.column("start_frame").null_count == 0
     assert "<html" in (out / "report.html").read_text().lower()
+
+
+def test_report_of_a_features_only_run_explains_the_missing_gallery(tmp_path, features_file):
+    # A `--features` run knows no frame spans: the report still renders, and the gallery
+    # says why it has no frames instead of failing on the null spans.
+    out = tmp_path / "run"
+    args = ["select", "--features", str(features_file), "--budget", "0.5", "--out", str(out)]
+    assert main([*args, "--k", "4", "--report"]) == 0
+    html = (out / "report.html").read_text()
+    assert "no frame spans" in html
+    assert "data:image/jpeg" not in html

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow.compute as pc
 
 from sieve.errors import ConfigError, SieveError
 from sieve.report.data import RunData
@@ -84,8 +85,11 @@ def _pick_examples(run: RunData, per_primitive: int, seed: int) -> list[GalleryP
     seg = run.segments
     eps = seg.column("episode_index").to_numpy().astype(np.int64)
     idx = seg.column("segment_index").to_numpy().astype(np.int64)
-    start = seg.column("start_frame").to_numpy().astype(np.int64)
-    end = seg.column("end_frame").to_numpy().astype(np.int64)
+    # Runs from `--features` alone know no frame spans (null): such segments are counted
+    # but never shown.
+    start = pc.fill_null(seg.column("start_frame"), -1).to_numpy().astype(np.int64)
+    end = pc.fill_null(seg.column("end_frame"), -1).to_numpy().astype(np.int64)
+    has_span = (start >= 0) & (end > start)
     prim = seg.column("primitive").to_numpy().astype(np.int64)
     kept_eps = set(run.episode_index[run.selected].tolist())
     rng = np.random.default_rng(seed)
@@ -97,11 +101,15 @@ def _pick_examples(run: RunData, per_primitive: int, seed: int) -> list[GalleryP
             primitive=c,
             segments=len(rows),
             episodes=len(np.unique(eps[rows])),
-            mean_length=float(np.mean(end[rows] - start[rows])) if len(rows) else 0.0,
+            mean_length=(
+                float(np.mean(end[shown] - start[shown]))
+                if len(shown := rows[has_span[rows]])
+                else 0.0
+            ),
         )
         # one segment per episode (its first of this primitive), then a seeded sample
-        _, first = np.unique(eps[rows], return_index=True)
-        candidates = rows[np.sort(first)]
+        _, first = np.unique(eps[shown], return_index=True)
+        candidates = shown[np.sort(first)]
         if len(candidates) > per_primitive:
             candidates = np.sort(rng.choice(candidates, size=per_primitive, replace=False))
         for r in candidates.tolist():
@@ -148,6 +156,14 @@ def build_gallery(
         )
     seed = run.seed if isinstance(run.seed, int) else 0
     primitives = _pick_examples(run, per_primitive, seed)
+    if not any(p.examples for p in primitives):
+        return Gallery(
+            primitives,
+            notice=(
+                "The segments of this run have no frame spans (it was selected from "
+                "`--features` without `--segments`), so there are no frames to show."
+            ),
+        )
     path = Path(dataset) if dataset is not None else run.dataset_path()
     if path is None:
         return Gallery(
