@@ -204,3 +204,17 @@ def test_report_of_a_features_only_run_explains_the_missing_gallery(tmp_path, fe
     html = (out / "report.html").read_text()
     assert "no frame spans" in html
     assert "data:image/jpeg" not in html
+
+
+def test_k_sample_min_flag_controls_the_search_sample(tmp_path, features_file):
+    # 160 episodes: the default floor samples all of them; --k-sample-min 0 keeps 10% (16)
+    sizes = {}
+    for floor in ("1000", "0"):
+        out = tmp_path / f"run{floor}"
+        args = ["select", "--features", str(features_file), "--budget", "0.5", "--out", str(out)]
+        assert main([*args, "--k-range", "2:6", "--k-sample-min", floor]) == 0
+        sizes[floor] = json.loads((out / "selection.json").read_text())
+    assert sizes["1000"]["config"]["primitives"]["k_sample_min"] == 1000
+    # R counts sampled episodes reaching a cluster, so it is bounded by the sample size
+    assert max(e["R"] for e in sizes["0"]["k_curve"]) <= 16
+    assert max(e["R"] for e in sizes["1000"]["k_curve"]) > 16

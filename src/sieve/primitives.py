@@ -38,6 +38,7 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 _CHECK_CHUNK = 65536
+_LARGE_DEFAULT_K_MAX = 2000  # above this the default K range gets a warning
 
 
 class DegenerateClusteringWarning(UserWarning):
@@ -141,6 +142,13 @@ def candidate_ks(config: PrimitiveConfig, n_sample_segments: int) -> list[int]:
             config.k_min,
         )
         k_max = config.k_min
+    elif config.k_max is None and k_max > _LARGE_DEFAULT_K_MAX:
+        logger.warning(
+            "the default k_max (%d sampled segments // 20 = %d) makes the K search slow"
+            " (its cost grows with K x segments); pass --k-range MIN:MAX (e.g. 2:400) to bound it",
+            n_sample_segments,
+            k_max,
+        )
     grid = np.round(np.linspace(config.k_min, k_max, config.k_candidates)).astype(np.int64)
     return sorted({int(v) for v in grid})
 

@@ -100,6 +100,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="fraction of episodes sampled for the K search (default 0.1)",
     )
     g.add_argument(
+        "--k-sample-min",
+        type=int,
+        default=1000,
+        metavar="N",
+        help="sample at least N episodes for the K search (all of them on smaller datasets;"
+        " default 1000, 0 = the fraction alone)",
+    )
+    g.add_argument(
         "--kmeans",
         choices=["sklearn", "faiss"],
         default="sklearn",
@@ -197,6 +205,7 @@ def _select_config(args: argparse.Namespace) -> Any:
         "k": args.k,
         "k_candidates": args.k_candidates,
         "k_sample": args.k_sample,
+        "k_sample_min": args.k_sample_min,
         "kmeans": args.kmeans,
     }
     if args.k_range is not None:
