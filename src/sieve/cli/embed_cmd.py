@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from sieve.cli._common import add_segmentation_args, dataset_path, segmentation_config
 from sieve.errors import ConfigError
 
 __all__ = ["register", "run"]
@@ -131,38 +132,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         metavar="PATH",
         help="use this segments.parquet (from `sieve segment`) instead of segmenting",
     )
-    p.add_argument(
-        "--gripper",
-        default=None,
-        metavar="SPEC",
-        help="end-effector signal, e.g. 'action[-1]'; default: detected from feature names",
-    )
-    p.add_argument(
-        "--gripper-threshold", type=float, default=None, metavar="X", help="closed above X"
-    )
-    p.add_argument("--gripper-invert", action="store_true", help="closed below the threshold")
-    p.add_argument(
-        "--min-hold",
-        type=int,
-        default=5,
-        metavar="N",
-        help="a flip counts only if the new state holds N frames (default 5)",
-    )
+    add_segmentation_args(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
-
-
-def _dataset_path(arg: Path | None) -> Path:
-    if arg is not None:
-        return arg
-    try:
-        from sieve.datasets import default_dataset_path
-    except ImportError as exc:
-        raise ConfigError(
-            "no DATASET given and the embedded demo dataset is not available; "
-            "pass a LeRobot dataset directory"
-        ) from exc
-    return Path(default_dataset_path())
 
 
 def encoder_options(args: argparse.Namespace) -> dict[str, Any]:
@@ -241,7 +213,6 @@ def run(args: argparse.Namespace) -> int:
     from sieve.encoders.embed import run_embedding
     from sieve.lerobot.reader import open_dataset
     from sieve.segmentation import (
-        SegmentationConfig,
         read_segments,
         segment_dataset,
         write_segments,
@@ -254,7 +225,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    reader = open_dataset(_dataset_path(args.dataset))
+    reader = open_dataset(dataset_path(args.dataset))
     progress = _progress(args)
     encoder = make_encoder(args.encoder, **encoder_options(args))  # bad options fail first
 
@@ -262,12 +233,7 @@ def run(args: argparse.Namespace) -> int:
     if args.segments is not None:
         segments = read_segments(args.segments, reader=reader)
     else:
-        config = SegmentationConfig(
-            gripper=args.gripper,
-            threshold=args.gripper_threshold,
-            invert=args.gripper_invert,
-            min_hold=args.min_hold,
-        )
+        config = segmentation_config(args)
         segments = segment_dataset(reader, config, progress=progress)
     write_segments(segments, out / SEGMENTS_FILE)
     t_segment = time.perf_counter() - t0

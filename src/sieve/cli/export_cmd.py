@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from sieve.cli.inspect_cmd import dataset_path
+from sieve.cli._common import dataset_path
 
 __all__ = ["register", "run"]
 

@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from sieve.errors import ConfigError
+from sieve.cli._common import dataset_path
 
 __all__ = ["format_summary", "register", "run"]
 
@@ -33,20 +33,6 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=run)
-
-
-def dataset_path(arg: Path | None) -> Path:
-    """The DATASET argument, or the embedded demo dataset when it is omitted."""
-    if arg is not None:
-        return arg
-    try:
-        from sieve.datasets import default_dataset_path
-    except ImportError as exc:
-        raise ConfigError(
-            "no DATASET given and the embedded demo dataset is not available; "
-            "pass a LeRobot dataset directory"
-        ) from exc
-    return Path(default_dataset_path())
 
 
 def _shape(shape: list[int]) -> str:

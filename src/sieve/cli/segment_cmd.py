@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from sieve.errors import ConfigError
+from sieve.cli._common import add_segmentation_args, dataset_path, segmentation_config
 
 __all__ = ["register", "run"]
 
@@ -39,47 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="LeRobot dataset directory (v2.0/v2.1/v3.0); default: the embedded demo dataset",
     )
     p.add_argument("--out", required=True, type=Path, help="output directory")
-    p.add_argument(
-        "--gripper",
-        default=None,
-        metavar="SPEC",
-        help="end-effector signal, e.g. 'action[-1]', 'observation.state[7]', "
-        "'observation.state[7:13,29:35]' (dims averaged); default: detected from feature names",
-    )
-    p.add_argument(
-        "--gripper-threshold",
-        type=float,
-        default=None,
-        metavar="X",
-        help="values above X are closed; default: midpoint of the signal's range over the dataset",
-    )
-    p.add_argument(
-        "--gripper-invert",
-        action="store_true",
-        help="values below the threshold are closed (signals where larger means open)",
-    )
-    p.add_argument(
-        "--min-hold",
-        type=int,
-        default=5,
-        metavar="N",
-        help="a flip counts only if the new state holds for N consecutive frames (default 5)",
-    )
+    add_segmentation_args(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
-
-
-def _dataset_path(arg: Path | None) -> Path:
-    if arg is not None:
-        return arg
-    try:
-        from sieve.datasets import default_dataset_path
-    except ImportError as exc:
-        raise ConfigError(
-            "no DATASET given and the embedded demo dataset is not available; "
-            "pass a LeRobot dataset directory"
-        ) from exc
-    return Path(default_dataset_path())
 
 
 def _histogram(counts: np.ndarray, width: int = 40) -> list[str]:
@@ -103,19 +65,13 @@ def _histogram(counts: np.ndarray, width: int = 40) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     from sieve.lerobot.reader import open_dataset
     from sieve.segmentation import (
-        SegmentationConfig,
         segment_dataset,
         segmentation_info,
         write_segments,
     )
 
-    config = SegmentationConfig(
-        gripper=args.gripper,
-        threshold=args.gripper_threshold,
-        invert=args.gripper_invert,
-        min_hold=args.min_hold,
-    )
-    reader = open_dataset(_dataset_path(args.dataset))
+    config = segmentation_config(args)
+    reader = open_dataset(dataset_path(args.dataset))
     progress: Any = None
     if not args.no_progress:
         from functools import partial

@@ -18,6 +18,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from sieve.cli._common import add_segmentation_args, segmentation_config
+from sieve.cli._common import dataset_path as resolve_dataset
 from sieve.errors import ConfigError
 
 __all__ = ["register", "run"]
@@ -152,25 +154,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         metavar="PATH",
         help="use this segments.parquet (from `sieve segment`) instead of segmenting",
     )
-    e.add_argument("--gripper", default=None, metavar="SPEC", help="e.g. 'action[-1]'")
-    e.add_argument("--gripper-threshold", type=float, default=None, metavar="X")
-    e.add_argument("--gripper-invert", action="store_true")
-    e.add_argument("--min-hold", type=int, default=5, metavar="N", help="(default 5)")
+    add_segmentation_args(e)
 
     p.add_argument("--report", action="store_true", help="also write DIR/report.html")
     p.add_argument("--no-progress", action="store_true", help="no progress bars / stage lines")
     p.set_defaults(func=run)
-
-
-def _default_dataset() -> Path:
-    try:
-        from sieve.datasets import default_dataset_path
-    except ImportError as exc:
-        raise ConfigError(
-            "no DATASET given and the embedded demo dataset is not available; pass a LeRobot "
-            "dataset directory or --features"
-        ) from exc
-    return Path(default_dataset_path())
 
 
 def _progress(args: argparse.Namespace) -> Any:
@@ -256,18 +244,12 @@ def _print_summary(rows: list[tuple[str, str]], timings: dict[str, float]) -> No
 
 def run(args: argparse.Namespace) -> int:
     from sieve.methods.sieve_method import VARIANTS
-    from sieve.segmentation import SegmentationConfig
     from sieve.selection import parse_budget
 
     budget = parse_budget(args.budget)
     if args.features is not None and args.segments is not None and args.dataset is None:
         raise ConfigError("--segments needs a DATASET (frame spans refer to it)")
-    segmentation = SegmentationConfig(
-        gripper=args.gripper,
-        threshold=args.gripper_threshold,
-        invert=args.gripper_invert,
-        min_hold=args.min_hold,
-    )
+    segmentation = segmentation_config(args)
     progress = _progress(args)
     on_stage = _stage_printer(args)
     started = time.perf_counter()
@@ -347,7 +329,7 @@ def _run_sieve(
             progress=progress,
         )
     else:
-        dataset_path = args.dataset or _default_dataset()
+        dataset_path = resolve_dataset(args.dataset)
         config = replace(config, encoder_options=_encoder_options(args))
         segments = None
         if args.segments is not None:
@@ -413,7 +395,7 @@ def _run_baseline(
         from sieve.lerobot.reader import open_dataset
         from sieve.segmentation import read_segments, segment_dataset
 
-        dataset_path = args.dataset or _default_dataset()
+        dataset_path = resolve_dataset(args.dataset)
         reader = open_dataset(dataset_path)
         dataset = dataset_info(reader)
         t0 = time.perf_counter()

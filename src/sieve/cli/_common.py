@@ -1,0 +1,70 @@
+"""Arguments and helpers shared by several subcommands."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from sieve.errors import ConfigError
+
+if TYPE_CHECKING:
+    from sieve.segmentation import SegmentationConfig
+
+__all__ = ["add_segmentation_args", "dataset_path", "segmentation_config"]
+
+
+def dataset_path(arg: Path | None) -> Path:
+    """The DATASET argument, or the embedded demo dataset when it is omitted."""
+    if arg is not None:
+        return arg
+    try:
+        from sieve.datasets import default_dataset_path
+    except ImportError as exc:
+        raise ConfigError(
+            "no DATASET given and the embedded demo dataset is not available; "
+            "pass a LeRobot dataset directory"
+        ) from exc
+    return Path(default_dataset_path())
+
+
+def add_segmentation_args(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--gripper``, ``--gripper-threshold``, ``--gripper-invert`` and ``--min-hold``."""
+    parser.add_argument(
+        "--gripper",
+        default=None,
+        metavar="SPEC",
+        help="end-effector signal, e.g. 'action[-1]', 'observation.state[7]', "
+        "'observation.state[7:13,29:35]' (dims averaged); default: detected from feature names",
+    )
+    parser.add_argument(
+        "--gripper-threshold",
+        type=float,
+        default=None,
+        metavar="X",
+        help="values above X are closed; default: midpoint of the signal's range over the dataset",
+    )
+    parser.add_argument(
+        "--gripper-invert",
+        action="store_true",
+        help="values below the threshold are closed (signals where larger means open)",
+    )
+    parser.add_argument(
+        "--min-hold",
+        type=int,
+        default=5,
+        metavar="N",
+        help="a flip counts only if the new state holds for N consecutive frames (default 5)",
+    )
+
+
+def segmentation_config(args: argparse.Namespace) -> SegmentationConfig:
+    """The :class:`SegmentationConfig` that :func:`add_segmentation_args` describes."""
+    from sieve.segmentation import SegmentationConfig
+
+    return SegmentationConfig(
+        gripper=args.gripper,
+        threshold=args.gripper_threshold,
+        invert=args.gripper_invert,
+        min_hold=args.min_hold,
+    )
