@@ -251,6 +251,7 @@ def run_benchmark(
     n_sel, n_train = len(config.repeats.selection_seeds), len(config.repeats.training_seeds)
     total = sum((1 if m == "full" else n_sel) * n_train for m, _ in plan)
     done = 0
+    reused = 0  # evaluations read from the cache instead of trained and run
     for method, budget in plan:
         label = f"{method}@{budget:g}"
         # "full" has nothing to draw: its repetitions are the training seeds alone.
@@ -274,6 +275,7 @@ def run_benchmark(
                 )
                 eval_file = out_dir / "evals" / f"{tag}-{eval_key}.json"
                 if eval_file.is_file():
+                    reused += 1
                     cached = json.loads(eval_file.read_text())
                     success = {task: cached[task] for task in config.pool.tasks}
                 else:
@@ -315,7 +317,13 @@ def run_benchmark(
         for label, counter in composition.items()
     }
     wall = time.perf_counter() - t0
-    _write_results(out_dir, config, summary, table, rows, comp_frac, composition, per_task, wall)
+    timing = (
+        f"{wall:.0f} s ({total - reused} of {total} policies trained and evaluated,"
+        f" {reused} reused from the cache)"
+    )
+    _write_results(
+        out_dir, config, summary, table, rows, comp_frac, composition, per_task, wall, timing
+    )
     from sieve.bench.plots import plot_results
 
     plot_results(out_dir, summary, config.pool.tasks)
@@ -332,6 +340,7 @@ def _write_results(
     composition: dict[str, Counter[str]],
     per_task: dict[str, Counter[str]],
     wall: float,
+    timing: str,
 ) -> None:
     _write_json(
         out_dir / "results.json",
@@ -342,6 +351,7 @@ def _write_results(
             "composition": comp_frac,
             "episodes_per_task": {k: dict(v) for k, v in per_task.items()},
             "wall_seconds": wall,
+            "wall_time": timing,
         },
     )
     labels = sorted({q for c in composition.values() for q in c})
@@ -382,7 +392,7 @@ def _write_results(
         f" (selection seeds {list(config.repeats.selection_seeds)} x training seeds"
         f" {list(config.repeats.training_seeds)}).\n\n"
         + table
-        + f"\n\nWall time: {wall:.0f} s\n\n"
+        + f"\n\nWall time of this run: {timing}\n\n"
         + "\n".join(comp_lines)
         + "\n"
     )
