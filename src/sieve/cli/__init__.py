@@ -62,8 +62,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    from tqdm.contrib.logging import logging_redirect_tqdm
+
     try:
-        return int(args.func(args) or 0)
+        # Log lines go through tqdm so they do not break a progress bar in the middle.
+        with logging_redirect_tqdm():
+            return int(args.func(args) or 0)
     except SieveError as exc:
         print(f"sieve {args.command}: error: {exc}", file=sys.stderr)
         return 1
