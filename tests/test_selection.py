@@ -255,3 +255,33 @@ def test_select_from_a_lerobot_dataset(tmp_path):
     doc = json.loads((tmp_path / "out" / "selection.json").read_text())
     assert doc["dataset"]["path"] == str(root.resolve())
     assert doc["config"]["encoder"] == "proprio"
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("1.5", r"budget fraction must be in \(0, 1\], got 1.5"),
+        ("0", "budget must be at least 1 episode"),
+        ("-0.2", r"budget fraction must be in \(0, 1\]"),
+        ("half", "budget must be a fraction in"),
+    ],
+)
+def test_parse_budget_rejects_bad_values_before_any_work(text, match):
+    from sieve.selection import parse_budget
+
+    with pytest.raises(ConfigError, match=match):
+        parse_budget(text)
+
+
+def test_budget_larger_than_the_dataset_fails_before_segmenting(monkeypatch):
+    import sieve.selection as selection
+    from sieve.datasets import default_dataset_path
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("segmentation/encoding ran before the budget was checked")
+
+    monkeypatch.setattr(selection, "embed_dataset", must_not_run)
+    with pytest.raises(
+        ConfigError, match=r"budget of 500 episodes is larger than the dataset \(60"
+    ):
+        selection.select_from_dataset(default_dataset_path(), 500)

@@ -69,13 +69,14 @@ def parse_budget(text: str) -> float | int:
     """``"0.5"`` -> 0.5 (fraction), ``"120"`` -> 120 (count); anything else: ConfigError."""
     s = str(text).strip()
     try:
-        if s.isdigit():
-            return int(s)
-        return float(s)
+        value: float | int = int(s) if s.isdigit() else float(s)
     except ValueError:
         raise ConfigError(
             f"budget must be a fraction in (0, 1] or a positive episode count, got {text!r}"
         ) from None
+    # Everything that does not depend on the dataset's size is checked here, up front.
+    resolve_budget(value, value if isinstance(value, int) and value > 0 else 1)
+    return value
 
 
 def resolve_budget(budget: float | int, n: int) -> int:
@@ -612,6 +613,8 @@ def select_from_dataset(
     clock = _Clock(on_stage)
     with clock.stage("open_dataset"):
         reader = open_dataset(root)
+    # Check the budget against the dataset now, before hours of segmentation and encoding.
+    resolve_budget(budget, reader.num_episodes)
     segments, features = embed_dataset(
         reader, config, segmentation, segments=segments, clock=clock, progress=progress
     )
