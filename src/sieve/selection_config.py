@@ -1,0 +1,175 @@
+"""What shapes a SIEVE selection: the budget and :class:`SelectConfig`.
+
+Budgets are a fraction of the pool in (0, 1] or an integer episode count
+(:func:`parse_budget` for text, :func:`resolve_budget` against a pool size).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+from sieve.allocation import BACKENDS, WEIGHTS
+from sieve.errors import ConfigError
+from sieve.primitives import PrimitiveConfig
+from sieve.within_bucket import WITHIN_METHODS
+
+__all__ = ["SelectConfig", "parse_budget", "resolve_budget"]
+
+
+# ---- budget --------------------------------------------------------------------------------
+
+
+def parse_budget(text: str) -> float | int:
+    """``"0.5"`` -> 0.5 (fraction), ``"120"`` -> 120 (count); anything else: ConfigError."""
+    s = str(text).strip()
+    try:
+        value: float | int = int(s) if s.isdigit() else float(s)
+    except ValueError:
+        raise ConfigError(
+            f"budget must be a fraction in (0, 1] or a positive episode count, got {text!r}"
+        ) from None
+    # Everything that does not depend on the dataset's size is checked here, up front.
+    resolve_budget(value, value if isinstance(value, int) and value > 0 else 1)
+    return value
+
+
+def resolve_budget(budget: float | int, n: int) -> int:
+    """The number of episodes a budget keeps out of a pool of ``n``.
+
+    A float is a fraction in (0, 1], rounded half up and at least 1 episode; an int is a
+    count in [1, n].
+    """
+    if n <= 0:
+        raise ConfigError("the pool has no episodes: nothing to select from")
+    if isinstance(budget, bool) or not isinstance(budget, int | float | np.integer | np.floating):
+        raise ConfigError(
+            f"budget must be a fraction in (0, 1] or a positive episode count, got {budget!r}"
+        )
+    if isinstance(budget, int | np.integer):
+        count = int(budget)
+        if count < 1:
+            raise ConfigError(f"budget must be at least 1 episode, got {count}")
+        if count > n:
+            raise ConfigError(
+                f"budget of {count} episodes is larger than the dataset ({n} episodes); "
+                f"use at most {n} or a fraction such as 0.5"
+            )
+        return count
+    frac = float(budget)
+    if not math.isfinite(frac) or not 0.0 < frac <= 1.0:
+        hint = " (for a count, pass an integer)" if frac > 1 and frac.is_integer() else ""
+        raise ConfigError(f"budget fraction must be in (0, 1], got {budget!r}{hint}")
+    return max(1, min(n, math.floor(frac * n + 0.5)))
+
+
+# ---- config --------------------------------------------------------------------------------
+
+
+@dataclass
+class SelectConfig:
+    """Everything that shapes a SIEVE selection (``sieve select`` flags in brackets)."""
+
+    primitives: PrimitiveConfig = field(default_factory=PrimitiveConfig)
+    """K search and clustering (--k, --k-range, --k-candidates, --k-sample, --kmeans)."""
+    weights: str = "paper"
+    """Exposure weights: "paper" (q / |P|) or "mean" (q / mean q per term type) (--weights)."""
+    transitions: bool = True
+    """Keep the transition term of the objective (False: --no-transitions ablation)."""
+    primitive_terms: bool = True
+    """Keep the primitive term of the objective (False: --no-primitives ablation)."""
+    within: str = "medoid"
+    """Within-bucket choice: "medoid", "random" or "most-dissimilar" (--within)."""
+    seed: int = 0
+    """Seed of every random step (episode sample, k-means, random ablation) (--seed)."""
+    n_components: int = 256
+    """PCA dimensions (fewer when the data has fewer samples or features)."""
+    incremental_pca: bool | None = None
+    """None: exact PCA where it fits in memory; True: IncrementalPCA; False: always exact."""
+    encoder: str = "proprio"
+    """Segment encoder for dataset input (--encoder)."""
+    encoder_options: dict[str, Any] = field(default_factory=dict)
+    """Keyword options of the encoder (JSON-able)."""
+    allocation_backend: str = "auto"
+    """Lazy greedy implementation: "auto", "numba" or "python" (identical results)."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.primitives, PrimitiveConfig):
+            raise ConfigError(
+                f"primitives must be a PrimitiveConfig, got {type(self.primitives).__name__}"
+            )
+        if self.weights not in WEIGHTS:
+            raise ConfigError(f"weights must be one of {WEIGHTS}, got {self.weights!r}")
+        for name in ("transitions", "primitive_terms"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        if not (self.transitions or self.primitive_terms):
+            raise ConfigError(
+                "transitions=False and primitive_terms=False together leave the exposure "
+                "objective empty; use at most one of --no-transitions / --no-primitives"
+            )
+        if self.within not in WITHIN_METHODS:
+            raise ConfigError(f"within must be one of {WITHIN_METHODS}, got {self.within!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer):
+            raise ConfigError(f"seed must be an integer, got {self.seed!r}")
+        if self.seed < 0:
+            raise ConfigError(f"seed must be >= 0, got {self.seed}")
+        if (
+            isinstance(self.n_components, bool)
+            or not isinstance(self.n_components, int | np.integer)
+            or self.n_components < 1
+        ):
+            raise ConfigError(f"n_components must be a positive integer, got {self.n_components!r}")
+        if self.incremental_pca not in (None, True, False):
+            raise ConfigError(
+                f"incremental_pca must be None, True or False, got {self.incremental_pca!r}"
+            )
+        if not isinstance(self.encoder, str) or not self.encoder:
+            raise ConfigError(f"encoder must be an encoder name, got {self.encoder!r}")
+        if not isinstance(self.encoder_options, Mapping):
+            raise ConfigError(
+                f"encoder_options must be a dict, got {type(self.encoder_options).__name__}"
+            )
+        self.encoder_options = dict(self.encoder_options)
+        if self.allocation_backend not in BACKENDS:
+            raise ConfigError(
+                f"allocation_backend must be one of {BACKENDS}, got {self.allocation_backend!r}"
+            )
+
+    @classmethod
+    def from_options(cls, **options: Any) -> SelectConfig:
+        """Build from flat keyword options: PrimitiveConfig fields (k, k_min, k_max, ...)
+        and SelectConfig fields side by side."""
+        prim_keys = {f.name for f in fields(PrimitiveConfig)}
+        own_keys = {f.name for f in fields(cls)} - {"primitives"}
+        unknown = sorted(set(options) - prim_keys - own_keys)
+        if unknown:
+            raise ConfigError(
+                f"unknown SIEVE option(s) {unknown}; known: {sorted(prim_keys | own_keys)}"
+            )
+        prim = PrimitiveConfig(**{k: v for k, v in options.items() if k in prim_keys})
+        return cls(primitives=prim, **{k: v for k, v in options.items() if k in own_keys})
+
+    @property
+    def method_name(self) -> str:
+        """The registered method name this config corresponds to (``sieve``, ablations)."""
+        name = "sieve"
+        if not self.transitions:
+            name += "-no-transitions"
+        if not self.primitive_terms:
+            name += "-no-primitives"
+        if self.within != "medoid":
+            name += f"-within-{self.within}"
+        return name
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able form (stored in selection.json)."""
+        out = asdict(self)
+        out["primitives"] = asdict(self.primitives)
+        if out["primitives"].get("k_list") is not None:
+            out["primitives"]["k_list"] = list(out["primitives"]["k_list"])
+        return out
