@@ -104,8 +104,12 @@ class _PoolData:
 def _load_pool(root: Path, tasks: tuple[str, ...]) -> _PoolData:
     from sieve.lerobot.reader import open_dataset
     from sieve.sim.generate import load_labels
+    from sieve.sim.metaworld_env import task_text
 
     reader = open_dataset(root)
+    # The policy's task input comes from the dataset's own task text; the hidden labels
+    # are read only to report what each subset holds.
+    task_of_text = {task_text(t): i for i, t in enumerate(tasks)}
     labels_table = load_labels(root)
     labels = {
         int(e): str(q)
@@ -115,31 +119,18 @@ def _load_pool(root: Path, tasks: tuple[str, ...]) -> _PoolData:
             strict=True,
         )
     }
-    task_text = {}
-    if "task" in labels_table.column_names:
-        task_text = dict(
-            zip(
-                labels_table.column("episode_index").to_pylist(),
-                labels_table.column("task").to_pylist(),
-                strict=True,
-            )
-        )
     states, actions, task_of = {}, {}, {}
     for ep, data in reader.iter_episodes(columns=[STATE_KEY, ACTION_KEY]):
         states[ep] = np.asarray(data[STATE_KEY], np.float32)
         actions[ep] = np.asarray(data[ACTION_KEY], np.float32)
-        name = task_text.get(ep)
-        task_of[ep] = (
-            tasks.index(name) if name in tasks else _match_task(reader.episode_task(ep), tasks)
-        )
+        text = reader.episode_task(ep)
+        if text not in task_of_text:
+            raise SieveError(
+                f"episode {ep} of the pool has task {text!r}, which is none of the"
+                f" benchmark's tasks {list(tasks)}: regenerate the pool (delete {root})"
+            )
+        task_of[ep] = task_of_text[text]
     return _PoolData(reader.episode_indices, list(tasks), task_of, states, actions, labels)
-
-
-def _match_task(text: str, tasks: tuple[str, ...]) -> int:
-    for i, name in enumerate(tasks):
-        if name in text or name.replace("-v3", "").replace("-", " ") in text:
-            return i
-    raise SieveError(f"cannot tell which benchmark task episode text {text!r} belongs to")
 
 
 def _demos(pool: _PoolData, episodes: list[int]) -> DemoArrays:
