@@ -218,3 +218,26 @@ def test_k_sample_min_flag_controls_the_search_sample(tmp_path, features_file):
     # R counts sampled episodes reaching a cluster, so it is bounded by the sample size
     assert max(e["R"] for e in sizes["0"]["k_curve"]) <= 16
     assert max(e["R"] for e in sizes["1000"]["k_curve"]) > 16
+
+
+def test_dataset_selection_caches_segment_features_and_reuses_them(tmp_path, caplog):
+    from factories import make_dataset
+
+    root = make_dataset(tmp_path / "ds", n_episodes=12, with_video=False, seed=3)
+    out = tmp_path / "run"
+    args = ["select", str(root), "--budget", "0.5", "--out", str(out), "--no-progress"]
+    assert main([*args, "--k", "3"]) == 0
+    first = (out / "selection.json").read_bytes()
+    stores = list((out / "embeddings").iterdir())
+    assert len(stores) == 1 and any(stores[0].glob("*.parquet"))
+    caplog.clear()
+    with caplog.at_level("INFO", logger="sieve"):
+        assert main([*args, "--k", "3"]) == 0
+    assert "reusing 12 of 12 episodes from the embedding store" in caplog.text
+    assert (out / "selection.json").read_bytes() == first
+    # --no-cache: same selection, nothing kept
+    other = tmp_path / "nocache"
+    base = ["select", str(root), "--budget", "0.5", "--no-progress", "--k", "3"]
+    assert main([*base, "--out", str(other), "--no-cache"]) == 0
+    assert not (other / "embeddings").exists()
+    assert (other / "selection.json").read_bytes() == first

@@ -420,8 +420,14 @@ def embed_dataset(
     segments: pa.Table | None = None,
     clock: _Clock | None = None,
     progress: ProgressFactory | None = None,
+    embedding_cache: str | os.PathLike[str] | None = None,
 ) -> tuple[pa.Table, SegmentFeatures]:
-    """Segment (unless ``segments`` is given) and encode a dataset: (segments, features)."""
+    """Segment (unless ``segments`` is given) and encode a dataset: (segments, features).
+
+    With ``embedding_cache`` (a run directory) the segment features are kept in
+    ``embedding_cache/embeddings/`` as they are computed: a rerun reuses them and an
+    interrupted run resumes (the store of :mod:`sieve.encoders.store`, as ``sieve embed``).
+    """
     from sieve.encoders.base import make_encoder
     from sieve.encoders.embed import embed_segments
     from sieve.segmentation import segment_dataset
@@ -432,7 +438,9 @@ def embed_dataset(
             segments = segment_dataset(reader, segmentation, progress=progress)
     with clock.stage("encoding"):
         encoder = make_encoder(config.encoder, **config.encoder_options)
-        features = embed_segments(reader, segments, encoder, progress=progress)
+        features = embed_segments(
+            reader, segments, encoder, progress=progress, store=embedding_cache
+        )
     features.check_episodes(np.asarray(reader.episode_indices))
     return segments, features
 
@@ -446,11 +454,14 @@ def select_from_dataset(
     segments: pa.Table | None = None,
     on_stage: StageCallback | None = None,
     progress: ProgressFactory | None = None,
+    embedding_cache: str | os.PathLike[str] | None = None,
 ) -> SelectionRun:
     """Select from a LeRobot dataset directory: segment, encode, then select.
 
     ``segmentation`` defaults to ``SegmentationConfig()`` (gripper auto-detected,
     ``min_hold=5``); a precomputed ``segments`` table (``sieve segment``) skips that step.
+    ``embedding_cache``: a directory whose ``embeddings/`` store keeps the segment features
+    (reused by a rerun, resumed after an interruption; ``sieve select`` uses ``--out``).
     """
     from sieve.lerobot.reader import open_dataset
 
@@ -461,7 +472,13 @@ def select_from_dataset(
     # Check the budget against the dataset now, before hours of segmentation and encoding.
     resolve_budget(budget, reader.num_episodes)
     segments, features = embed_dataset(
-        reader, config, segmentation, segments=segments, clock=clock, progress=progress
+        reader,
+        config,
+        segmentation,
+        segments=segments,
+        clock=clock,
+        progress=progress,
+        embedding_cache=embedding_cache,
     )
     return _run(
         features,

@@ -157,6 +157,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     add_segmentation_args(e)
 
     p.add_argument("--report", action="store_true", help="also write DIR/report.html")
+    p.add_argument(
+        "--no-cache",
+        action="store_true",
+        help="do not keep segment features in DIR/embeddings/ (by default a rerun reuses"
+        " them and an interrupted run resumes the encoding)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars / stage lines")
     p.set_defaults(func=run)
 
@@ -345,6 +351,7 @@ def _run_sieve(
             segments=segments,
             on_stage=on_stage,
             progress=progress,
+            embedding_cache=None if args.no_cache else args.out,
         )
     if on_stage is not None:
         on_stage("write")
