@@ -28,11 +28,15 @@ from typing import Any
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+import sys
+
 import numpy as np
 import torch
 from scipy.special import digamma
 from threadpoolctl import threadpool_limits
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from factories import pick_place_episode
 from sieve.errors import DatasetFormatError
 from sieve.lerobot.reader import open_dataset
 from sieve.lerobot.writer import LeRobotV3Writer
@@ -44,50 +48,13 @@ METHODS = ("random", "deminf", "scizor")
 
 
 # ---------------------------------------------------------------- generated dataset
-def _episode(rng: np.random.Generator, kind: str) -> tuple[np.ndarray, np.ndarray]:
-    """Point-mass pick-and-place by a closed-loop expert (same task as the tests)."""
-    obj = np.r_[rng.uniform(-0.3, 0.3, 2), 0.0]
-    goal = np.r_[rng.uniform(-0.3, 0.3, 2), 0.2]
-    ee = np.r_[rng.uniform(-0.3, 0.3, 2), 0.3]
-    vmax = 0.005 if kind == "slow" else 0.012
-    sigma = 0.012 if kind == "noisy" else 0.0
-    up1, up2 = np.array([0.0, 0.0, 0.1]), np.array([0.0, 0.0, 0.15])
-    waypoints = [
-        (obj + up1, 0.0),
-        (obj.copy(), 0.0),
-        (obj.copy(), 1.0),
-        (obj + up2, 1.0),
-        (goal, 1.0),
-    ]
-    states, actions = [], []
-    w, hold, grip = 0, 0, 0.0
-    for _ in range(400):
-        target, g = waypoints[w]
-        a = np.r_[np.clip(0.5 * (target - ee), -vmax, vmax), 2 * g - 1]
-        a[:3] += rng.normal(0.0, sigma, 3)
-        states.append(np.r_[ee, grip, obj, goal])
-        actions.append(a)
-        ee = ee + a[:3]
-        grip = float(a[3] > 0)
-        if grip and w >= 2:
-            obj = ee.copy()
-        if np.linalg.norm(target - ee) < 0.02:
-            if w and g != waypoints[w - 1][1] and hold < 3:
-                hold += 1
-            else:
-                hold, w = 0, w + 1
-                if w == len(waypoints):
-                    break
-    return np.asarray(states, np.float32), np.asarray(actions, np.float32)
-
-
 def write_generated(root: Path, n: int, seed: int = 0) -> np.ndarray:
     """60% clean, 20% noisy, 10% slow, 10% exact duplicates of clean ones; returns labels."""
     rng = np.random.default_rng(seed)
     n_dup = n // 10
     kinds = ["clean"] * (n - n // 5 - n // 10 - n_dup) + ["noisy"] * (n // 5)
     kinds += ["slow"] * (n // 10)
-    episodes = [_episode(rng, k) for k in kinds]
+    episodes = [pick_place_episode(rng, k) for k in kinds]
     for i in range(n_dup):
         episodes.append(episodes[i])
         kinds.append("dup")

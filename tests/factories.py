@@ -63,7 +63,14 @@ from sieve.lerobot._stats import aggregate_stats, numeric_stats, stats_to_json, 
 from sieve.lerobot.video import VideoFileEncoder, probe_video_info
 from sieve.lerobot.writer import LeRobotV3Writer, arrow_column
 
-__all__ = ["DEFAULT_CAMERA", "closed_mask", "expected_frame", "make_dataset", "make_episode"]
+__all__ = [
+    "DEFAULT_CAMERA",
+    "closed_mask",
+    "expected_frame",
+    "make_dataset",
+    "make_episode",
+    "pick_place_episode",
+]
 
 DEFAULT_CAMERA = "observation.images.main"
 GripperSpec = Sequence[Sequence[int]] | Callable[[int, int], np.ndarray] | None
@@ -293,3 +300,45 @@ def _write_v2(
     if version == "v2.1":
         _write_jsonl(root / layout.EPISODES_STATS_JSONL, ep_stats_rows)
     (root / layout.STATS_PATH).write_text(json.dumps(stats_to_json(aggregate_stats(all_stats))))
+
+
+def pick_place_episode(rng: np.random.Generator, kind: str) -> tuple[np.ndarray, np.ndarray]:
+    """A point-mass pick-and-place by a closed-loop scripted expert, with a known quality.
+
+    ``kind``: "clean", "noisy" (Gaussian action noise, recorded as executed) or "slow"
+    (lower speed limit). Returns (states, actions): state = [ee xyz, gripper, object xyz,
+    goal xyz] (10), action = [dxyz, gripper effort] (4). Used where a baseline must be
+    checked on episodes whose quality is known (tests and benchmarks/bench_baselines.py).
+    """
+    obj = np.r_[rng.uniform(-0.3, 0.3, 2), 0.0]
+    goal = np.r_[rng.uniform(-0.3, 0.3, 2), 0.2]
+    ee = np.r_[rng.uniform(-0.3, 0.3, 2), 0.3]
+    vmax = 0.005 if kind == "slow" else 0.012
+    sigma = 0.012 if kind == "noisy" else 0.0
+    waypoints = [
+        (obj + np.array([0.0, 0.0, 0.1]), 0.0),
+        (obj.copy(), 0.0),
+        (obj.copy(), 1.0),
+        (obj + np.array([0.0, 0.0, 0.15]), 1.0),
+        (goal, 1.0),
+    ]
+    states, actions = [], []
+    w, hold, grip = 0, 0, 0.0
+    for _ in range(400):
+        target, g = waypoints[w]
+        a = np.r_[np.clip(0.5 * (target - ee), -vmax, vmax), 2 * g - 1]
+        a[:3] += rng.normal(0.0, sigma, 3)
+        states.append(np.r_[ee, grip, obj, goal])
+        actions.append(a)
+        ee = ee + a[:3]
+        grip = float(a[3] > 0)
+        if grip and w >= 2:
+            obj = ee.copy()
+        if np.linalg.norm(target - ee) < 0.02:
+            if w and g != waypoints[w - 1][1] and hold < 3:
+                hold += 1
+            else:
+                hold, w = 0, w + 1
+                if w == len(waypoints):
+                    break
+    return np.asarray(states, np.float32), np.asarray(actions, np.float32)

@@ -15,6 +15,7 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
+from factories import pick_place_episode
 from sieve.errors import ConfigError, EpisodeDataError
 from sieve.lerobot.reader import open_dataset
 from sieve.lerobot.writer import LeRobotV3Writer
@@ -30,42 +31,6 @@ FAST_DEMINF = {"hidden": (64, 64), "vae_steps": 400, "ksg_repeats": 2}
 FAST_SCIZOR = {"hidden": (64, 64), "steps": 400}
 
 
-def _episode(rng: np.random.Generator, kind: str) -> tuple[np.ndarray, np.ndarray]:
-    """state = [ee xyz, gripper, object xyz, goal xyz]; action = [dxyz, gripper effort]."""
-    obj = np.r_[rng.uniform(-0.3, 0.3, 2), 0.0]
-    goal = np.r_[rng.uniform(-0.3, 0.3, 2), 0.2]
-    ee = np.r_[rng.uniform(-0.3, 0.3, 2), 0.3]
-    vmax = 0.005 if kind == "slow" else 0.012
-    sigma = 0.012 if kind == "noisy" else 0.0
-    waypoints = [
-        (obj + np.array([0.0, 0.0, 0.1]), 0.0),
-        (obj.copy(), 0.0),
-        (obj.copy(), 1.0),
-        (obj + np.array([0.0, 0.0, 0.15]), 1.0),
-        (goal, 1.0),
-    ]
-    states, actions = [], []
-    w, hold, grip = 0, 0, 0.0
-    for _ in range(400):
-        target, g = waypoints[w]
-        a = np.r_[np.clip(0.5 * (target - ee), -vmax, vmax), 2 * g - 1]
-        a[:3] += rng.normal(0.0, sigma, 3)
-        states.append(np.r_[ee, grip, obj, goal])
-        actions.append(a)
-        ee = ee + a[:3]
-        grip = float(a[3] > 0)
-        if grip and w >= 2:
-            obj = ee.copy()
-        if np.linalg.norm(target - ee) < 0.02:
-            if w and g != waypoints[w - 1][1] and hold < 3:
-                hold += 1
-            else:
-                hold, w = 0, w + 1
-                if w == len(waypoints):
-                    break
-    return np.asarray(states, np.float32), np.asarray(actions, np.float32)
-
-
 @pytest.fixture(scope="module")
 def quality(
     tmp_path_factory: pytest.TempPathFactory,
@@ -73,7 +38,7 @@ def quality(
     """(reader, kind per episode, (original, copy) pairs)."""
     rng = np.random.default_rng(7)
     kinds = ["clean"] * 24 + ["noisy"] * 8 + ["slow"] * 4
-    episodes = [_episode(rng, k) for k in kinds]
+    episodes = [pick_place_episode(rng, k) for k in kinds]
     for i in range(4):
         episodes.append(episodes[i])
         kinds.append("dup")

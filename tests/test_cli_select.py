@@ -229,7 +229,8 @@ def test_dataset_selection_caches_segment_features_and_reuses_them(tmp_path, cap
     assert main([*args, "--k", "3"]) == 0
     first = (out / "selection.json").read_bytes()
     stores = list((out / "embeddings").iterdir())
-    assert len(stores) == 1 and any(stores[0].glob("*.parquet"))
+    assert len(stores) == 1
+    assert any(stores[0].glob("*.parquet"))
     caplog.clear()
     with caplog.at_level("INFO", logger="sieve"):
         assert main([*args, "--k", "3"]) == 0
