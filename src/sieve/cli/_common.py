@@ -11,7 +11,19 @@ from sieve.errors import ConfigError
 if TYPE_CHECKING:
     from sieve.segmentation import SegmentationConfig
 
-__all__ = ["add_segmentation_args", "dataset_path", "segmentation_config"]
+__all__ = ["add_dataset_arg", "add_segmentation_args", "dataset_path", "segmentation_config"]
+
+
+def add_dataset_arg(parser: argparse.ArgumentParser, *, note: str = "") -> None:
+    """The optional DATASET positional; :func:`dataset_path` resolves its default."""
+    parser.add_argument(
+        "dataset",
+        nargs="?",
+        type=Path,
+        default=None,
+        help="LeRobot dataset directory (v2.0/v2.1/v3.0, the one holding meta/); default: the"
+        f" embedded demo dataset{note}",
+    )
 
 
 def dataset_path(arg: Path | None) -> Path:

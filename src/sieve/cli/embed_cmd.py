@@ -23,7 +23,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from sieve.cli._common import add_segmentation_args, dataset_path, segmentation_config
+from sieve.cli._common import (
+    add_dataset_arg,
+    add_segmentation_args,
+    dataset_path,
+    segmentation_config,
+)
 from sieve.errors import ConfigError
 
 __all__ = ["register", "run"]
@@ -44,13 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
             "run resumes where it stopped."
         ),
     )
-    p.add_argument(
-        "dataset",
-        nargs="?",
-        type=Path,
-        default=None,
-        help="LeRobot dataset directory (v2.0/v2.1/v3.0); default: the embedded demo dataset",
-    )
+    add_dataset_arg(p)
     p.add_argument("--out", required=True, type=Path, help="output (run) directory")
     p.add_argument(
         "--encoder",

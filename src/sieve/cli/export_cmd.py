@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from sieve.cli._common import dataset_path
+from sieve.cli._common import add_dataset_arg, dataset_path
 
 __all__ = ["register", "run"]
 
@@ -28,13 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
             " Without --out, only prints the lerobot --dataset.episodes flag."
         ),
     )
-    p.add_argument(
-        "dataset",
-        nargs="?",
-        type=Path,
-        default=None,
-        help="source LeRobot dataset (v2.0/v2.1/v3.0); default: the embedded demo dataset",
-    )
+    add_dataset_arg(p)
     p.add_argument(
         "--selection",
         required=True,

@@ -9,10 +9,9 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 from typing import Any
 
-from sieve.cli._common import dataset_path
+from sieve.cli._common import add_dataset_arg, dataset_path
 
 __all__ = ["format_summary", "register", "run"]
 
@@ -23,14 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="summarise a LeRobot dataset (version, fps, episodes, tasks, cameras, features)",
         description="Summarise a LeRobot dataset (v2.0, v2.1 or v3.0) without loading its data.",
     )
-    p.add_argument(
-        "dataset",
-        nargs="?",
-        type=Path,
-        default=None,
-        help="LeRobot dataset directory (the one holding meta/); default: the embedded demo"
-        " dataset",
-    )
+    add_dataset_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=run)
 

@@ -15,7 +15,12 @@ from typing import Any
 
 import numpy as np
 
-from sieve.cli._common import add_segmentation_args, dataset_path, segmentation_config
+from sieve.cli._common import (
+    add_dataset_arg,
+    add_segmentation_args,
+    dataset_path,
+    segmentation_config,
+)
 
 __all__ = ["register", "run"]
 
@@ -31,13 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
             "A flip is a boundary only if the new state holds for --min-hold frames."
         ),
     )
-    p.add_argument(
-        "dataset",
-        nargs="?",
-        type=Path,
-        default=None,
-        help="LeRobot dataset directory (v2.0/v2.1/v3.0); default: the embedded demo dataset",
-    )
+    add_dataset_arg(p)
     p.add_argument("--out", required=True, type=Path, help="output directory")
     add_segmentation_args(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from sieve.cli._common import add_segmentation_args, segmentation_config
+from sieve.cli._common import add_dataset_arg, add_segmentation_args, segmentation_config
 from sieve.cli._common import dataset_path as resolve_dataset
 from sieve.errors import ConfigError
 
@@ -45,13 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
             "(--features). Writes selection.json, episodes.parquet and segments.parquet to --out."
         ),
     )
-    p.add_argument(
-        "dataset",
-        nargs="?",
-        type=Path,
-        default=None,
-        help="LeRobot dataset directory; default: the embedded demo dataset (unless --features)",
-    )
+    add_dataset_arg(p, note=" (unless --features)")
     p.add_argument(
         "--features",
         type=Path,
