@@ -150,10 +150,6 @@ def _demos(pool: _PoolData, episodes: list[int]) -> DemoArrays:
 def _select(
     config: BenchConfig, pool_root: Path, method: str, budget: float, seed: int, out_dir: Path
 ) -> list[int]:
-    if method == "full":
-        from sieve.lerobot.reader import open_dataset
-
-        return [int(e) for e in open_dataset(pool_root).episode_indices]
     from sieve._version import __version__
 
     extra = list(config.selection.extra_args.get(method, ()))
@@ -232,7 +228,6 @@ def run_benchmark(
 
     rows: list[dict[str, Any]] = []
     composition: dict[str, Counter[str]] = defaultdict(Counter)
-    kept_counts: dict[str, list[int]] = defaultdict(list)
     per_task: dict[str, Counter[str]] = defaultdict(Counter)
     plan = [
         (m, b)
@@ -252,10 +247,12 @@ def run_benchmark(
             else config.repeats.selection_seeds
         )
         for sel_seed in sel_seeds:
-            episodes = _select(config, pool_root, method, budget, sel_seed, out_dir)
+            if method == "full":
+                episodes = [int(e) for e in pool.episode_indices]
+            else:
+                episodes = _select(config, pool_root, method, budget, sel_seed, out_dir)
             composition[label].update(pool.labels.get(e, "unknown") for e in episodes)
             per_task[label].update(pool.task_names[pool.task_of_episode[e]] for e in episodes)
-            kept_counts[label].append(len(episodes))
             demos = _demos(pool, episodes)
             for train_seed in config.repeats.training_seeds:
                 done += 1
