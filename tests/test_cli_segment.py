@@ -24,7 +24,8 @@ def test_segment_writes_parquet_and_summary(
     assert table.num_rows == 12
     assert table.column("end_frame").to_pylist()[-1] == 48
     assert segmentation_info(table)["gripper"] == "action[3]"
-    assert sorted(p.name for p in out.iterdir()) == ["segments.parquet"]  # no temp left
+    # no temp left; the marker says SIEVE wrote the directory
+    assert sorted(p.name for p in out.iterdir()) == [".sieve-output.json", "segments.parquet"]
     text = capsys.readouterr().out
     assert "using action[3] (feature names contain 'gripper'" in text
     assert "threshold: 0 (midpoint of the signal range [-1, 1]); closed = above it" in text

@@ -72,6 +72,7 @@ def test_writer_layout_matches_lerobot_v3(tmp_path: Path) -> None:
     assert vinfo["video.height"] == 32
     assert vinfo["video.fps"] == 15
     assert sorted(p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file()) == [
+        ".sieve-output.json",  # marks the directory as SIEVE's own (see sieve.outputs)
         "data/chunk-000/file-000.parquet",
         "data/chunk-000/file-001.parquet",
         "meta/episodes/chunk-000/file-000.parquet",
@@ -285,7 +286,7 @@ def test_export_bad_input_and_atomicity(tmp_path: Path) -> None:
         export_subset(src, [1, 7, 9], tmp_path / "out")
     with pytest.raises(ConfigError, match=r"the selection is empty"):
         export_subset(src, [], tmp_path / "out")
-    with pytest.raises(ConfigError, match=r"is the source dataset itself"):
+    with pytest.raises(ConfigError, match=r"is the input dataset itself"):
         export_subset(src, [0], root)
     (tmp_path / "taken").mkdir()
     with pytest.raises(

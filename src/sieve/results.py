@@ -32,7 +32,6 @@ import logging
 import math
 import os
 import shutil
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -43,6 +42,7 @@ import pyarrow.parquet as pq
 
 from sieve._version import __version__
 from sieve.errors import ConfigError
+from sieve.outputs import make_temp_dir
 
 if TYPE_CHECKING:
     from sieve.methods.base import MethodResult
@@ -63,7 +63,6 @@ SELECTION_FILE = "selection.json"
 TIMINGS_FILE = "timings.json"
 EPISODES_FILE = "episodes.parquet"
 SEGMENTS_FILE = "segments.parquet"
-_TMP_PREFIX = ".sieve-tmp-"
 
 
 def to_jsonable(obj: Any) -> Any:
@@ -178,7 +177,7 @@ def write_selection(
         tables[file] = table
 
     out.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=_TMP_PREFIX, dir=out))
+    tmp = make_temp_dir(out, "sieve")
     try:
         for file, table in tables.items():
             pq.write_table(table, tmp / file, compression="zstd")

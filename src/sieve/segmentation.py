@@ -32,6 +32,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from sieve.outputs import temp_prefix
 from sieve.errors import ConfigError, EpisodeDataError
 from sieve.gripper import (
     GripperSpec,
@@ -391,7 +392,7 @@ def write_segments(table: pa.Table, path: str | os.PathLike[str]) -> Path:
     path = Path(path)
     table = validate_segments(table, source="segments table to write")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(path.name), dir=path.parent)
     os.close(fd)
     try:
         pq.write_table(table, tmp)

@@ -202,7 +202,9 @@ def _progress(args: argparse.Namespace) -> Any:
 
 
 def _atomic_json(path: Path, data: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    from sieve.outputs import temp_prefix
+
+    tmp = path.with_name(temp_prefix(path.name).rstrip("-"))
     tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=str) + "\n")
     os.replace(tmp, path)
 
@@ -221,12 +223,20 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--batch-size must be >= 1, got {args.batch_size}")
     if args.ray_address and args.engine != "ray":
         raise ConfigError("--ray-address needs --engine ray")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    from sieve.outputs import check_run_output, prepare_run_dir
+
+    source = dataset_path(args.dataset)
+    check_run_output(
+        args.out,
+        inputs=[source],
+        input_files=[args.segments],
+        writes=[FEATURES_FILE, SEGMENTS_FILE, SKIPPED_FILE, SUMMARY_FILE],
+    )
     t_start = time.perf_counter()
-    reader = open_dataset(dataset_path(args.dataset))
+    reader = open_dataset(source)
     progress = _progress(args)
     encoder = make_encoder(args.encoder, **encoder_options(args))  # bad options fail first
+    out = prepare_run_dir(args.out, "embed")
 
     t0 = time.perf_counter()
     if args.segments is not None:

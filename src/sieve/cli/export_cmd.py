@@ -36,7 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="selection.json (uses selected_episodes), a JSON list, or a text file of indices",
     )
     p.add_argument("--out", type=Path, default=None, help="directory of the new dataset")
-    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists and SIEVE wrote it")
     p.add_argument(
         "--reencode", action="store_true", help="decode and re-encode all video instead of copying"
     )
@@ -45,17 +45,35 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         default=None,
         help="encoder for re-encoded video (default libx264; e.g. libsvtav1)",
     )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="export even if the selection.json was made on another dataset (fingerprint differs)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from sieve.lerobot.export import export_subset, load_selection, training_episodes_arg
+    from sieve.lerobot.export import (
+        check_selection_dataset,
+        export_subset,
+        read_selection_file,
+        training_episodes_arg,
+    )
     from sieve.lerobot.reader import open_dataset
 
-    episodes = sorted(set(load_selection(args.selection)))
+    from sieve.outputs import check_dataset_output
+
     source = dataset_path(args.dataset)
+    if args.out is not None:
+        check_dataset_output(
+            args.out, inputs=[source], input_files=[args.selection], overwrite=args.overwrite
+        )
+    selection = read_selection_file(args.selection)
+    episodes = sorted(set(selection.episodes))
     with open_dataset(source) as reader:
+        check_selection_dataset(selection, reader, force=args.force)
         if args.out is not None:
             progress = None
             if not args.no_progress:

@@ -110,6 +110,9 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.out is None:
         raise ConfigError("--out DIR is required (the dataset directory to create)")
+    from sieve.outputs import check_dataset_output
+
+    check_dataset_output(args.out, overwrite=args.overwrite)
     tasks = list(args.tasks) if args.tasks else list(TASKS)
     counts = _parse_counts(args.episodes_per_task, tasks)
     mix = QualityMix(fractions=parse_mix(args.mix), noise_sigma=args.noise_sigma)

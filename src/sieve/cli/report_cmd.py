@@ -54,6 +54,26 @@ def run(args: argparse.Namespace) -> int:
 
     from sieve.report import ReportConfig, write_report
 
+    from sieve.outputs import check_file_output
+    from sieve.results import EPISODES_FILE, SEGMENTS_FILE, SELECTION_FILE, read_selection
+
+    if not Path(args.run_dir).is_dir():
+        from sieve.errors import ConfigError
+
+        raise ConfigError(
+            f"run directory {args.run_dir} does not exist; pass the --out DIR of `sieve select`"
+        )
+    dataset = args.dataset
+    if dataset is None:
+        recorded = read_selection(args.run_dir).get("dataset")
+        if isinstance(recorded, dict) and recorded.get("path"):
+            dataset = Path(recorded["path"])
+    run_dir = Path(args.run_dir)
+    check_file_output(
+        args.out if args.out is not None else run_dir / "report.html",
+        inputs=[dataset],
+        input_files=[run_dir / SELECTION_FILE, run_dir / EPISODES_FILE, run_dir / SEGMENTS_FILE],
+    )
     config = ReportConfig(
         camera=args.camera, examples_per_primitive=args.examples, thumb_width=args.thumb_width
     )

@@ -69,8 +69,12 @@ def run(args: argparse.Namespace) -> int:
         write_segments,
     )
 
+    from sieve.outputs import check_run_output, prepare_run_dir
+
     config = segmentation_config(args)
-    reader = open_dataset(dataset_path(args.dataset))
+    source = dataset_path(args.dataset)
+    check_run_output(args.out, inputs=[source], writes=[SEGMENTS_FILE])
+    reader = open_dataset(source)
     progress: Any = None
     if not args.no_progress:
         from functools import partial
@@ -79,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
 
         progress = partial(tqdm, file=sys.stderr, leave=False, dynamic_ncols=True)
     table = segment_dataset(reader, config, progress=progress)
-    out = write_segments(table, Path(args.out) / SEGMENTS_FILE)
+    out = write_segments(table, prepare_run_dir(args.out, "segment") / SEGMENTS_FILE)
 
     info = segmentation_info(table)
     ep = table.column("episode_index").to_numpy()

@@ -246,9 +246,27 @@ def run(args: argparse.Namespace) -> int:
     from sieve.methods.sieve_method import VARIANTS
     from sieve.selection import parse_budget
 
+    from sieve.outputs import check_run_output, prepare_run_dir
+    from sieve.results import EPISODES_FILE, SEGMENTS_FILE, SELECTION_FILE, TIMINGS_FILE
+
     budget = parse_budget(args.budget)
     if args.features is not None and args.segments is not None and args.dataset is None:
         raise ConfigError("--segments needs a DATASET (frame spans refer to it)")
+    source = args.dataset if args.features is not None else resolve_dataset(args.dataset)
+    check_run_output(
+        args.out,
+        inputs=[source],
+        input_files=[args.features, args.segments],
+        writes=[
+            SELECTION_FILE,
+            EPISODES_FILE,
+            SEGMENTS_FILE,
+            TIMINGS_FILE,
+            "report.html",
+            "embeddings",
+        ],
+    )
+    prepare_run_dir(args.out, "select")
     segmentation = segmentation_config(args)
     progress = _progress(args)
     on_stage = _stage_printer(args)

@@ -30,6 +30,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,8 +44,17 @@ from sieve.lerobot import layout
 from sieve.lerobot.reader import LeRobotReader, open_dataset
 from sieve.lerobot.video import PacketRun, read_packet_run, time_base_of
 from sieve.lerobot.writer import LeRobotV3Writer
+from sieve.outputs import check_dataset_output
 
-__all__ = ["ExportResult", "export_subset", "load_selection", "training_episodes_arg"]
+__all__ = [
+    "ExportResult",
+    "SelectionFile",
+    "check_selection_dataset",
+    "export_subset",
+    "load_selection",
+    "read_selection_file",
+    "training_episodes_arg",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -67,44 +77,119 @@ class ExportResult:
         return len(self.original_episode_index)
 
 
-def load_selection(path: str | os.PathLike[str]) -> list[int]:
-    """Episode indices from a ``selection.json`` (``selected_episodes``), a JSON list, or
-    a text file of integers separated by whitespace or commas (``#`` starts a comment)."""
+@dataclass(frozen=True)
+class SelectionFile:
+    """What a ``--selection`` file holds: the episodes, and the dataset it was made on."""
+
+    path: Path
+    episodes: list[int]
+    #: ``dataset.fingerprint`` of a ``selection.json`` (None for plain lists)
+    dataset_fingerprint: str | None = None
+    dataset_path: str | None = None
+
+
+_INTEGER = re.compile(r"^[+]?\d+$")
+
+
+def read_selection_file(path: str | os.PathLike[str]) -> SelectionFile:
+    """Parse a selection strictly.
+
+    Accepted: a ``selection.json`` from ``sieve select`` (its ``selected_episodes``), a JSON
+    list of integers, or a text file of non-negative integers separated by whitespace,
+    commas or newlines (``#`` starts a comment). Anything else (a truncated JSON document,
+    a binary file, a token that is not an integer, no episodes at all) is a
+    :class:`ConfigError` naming the file and the problem.
+    """
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise ConfigError(f"selection file {path} does not exist")
-    text = path.read_text()
-    values: Any
+    if not path.is_file():
+        raise ConfigError(f"selection {path} is not a file; pass selection.json or a list file")
+    raw = path.read_bytes()
     try:
-        values = json.loads(text)
-    except json.JSONDecodeError:
-        tokens = []
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        text = None
+    if text is None or "\x00" in text:
+        raise ConfigError(
+            f"{path} is not a text file; pass the selection.json written by `sieve select`,"
+            " a JSON list of episode indices, or one index per line"
+        )
+    stripped = text.lstrip()
+    fingerprint = dataset_path = None
+    values: Any
+    if stripped[:1] in ("[", "{"):
+        try:
+            values = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ConfigError(
+                f"{path} starts like JSON but is not valid JSON ({exc.msg} at line {exc.lineno},"
+                f" column {exc.colno}); is the file truncated? Write it again"
+            ) from None
+        if isinstance(values, dict):
+            if "selected_episodes" not in values:
+                raise ConfigError(
+                    f"{path} is a JSON object without 'selected_episodes' (keys:"
+                    f" {sorted(values)}); pass the selection.json written by `sieve select` or"
+                    " a list of episode indices"
+                )
+            dataset = values.get("dataset")
+            if isinstance(dataset, dict):
+                fingerprint = dataset.get("fingerprint")
+                dataset_path = dataset.get("path")
+            values = values["selected_episodes"]
+        if not isinstance(values, list):
+            raise ConfigError(
+                f"{path}: expected a list of episode indices, got {type(values).__name__}"
+            )
+    else:
+        values = []
         for line in text.splitlines():
             line = line.split("#", 1)[0]
-            tokens += [
-                t for t in line.replace(",", " ").replace("[", " ").replace("]", " ").split() if t
-            ]
-        values = tokens
-    if isinstance(values, dict):
-        if "selected_episodes" not in values:
-            raise ConfigError(
-                f"{path} is a JSON object without 'selected_episodes' (keys: {sorted(values)});"
-                " pass the selection.json written by `sieve select` or a list of episode indices"
-            )
-        values = values["selected_episodes"]
-    if not isinstance(values, list):
-        raise ConfigError(
-            f"{path}: expected a list of episode indices, got {type(values).__name__}"
-        )
-    out = []
+            values += [t for t in line.replace(",", " ").split() if t]
+    episodes = []
     for v in values:
-        try:
-            if isinstance(v, bool) or float(v) != int(float(v)):
-                raise ValueError
-            out.append(int(float(v)))
-        except (TypeError, ValueError):
-            raise ConfigError(f"{path}: {v!r} is not an episode index (an integer)") from None
-    return out
+        ok = (isinstance(v, int) and not isinstance(v, bool) and v >= 0) or (
+            isinstance(v, str) and _INTEGER.match(v) is not None
+        )
+        if not ok:
+            raise ConfigError(
+                f"{path}: {v!r} is not an episode index (a non-negative integer)"
+            )
+        episodes.append(int(v))
+    if not episodes:
+        raise ConfigError(f"{path} lists no episodes; nothing to export")
+    return SelectionFile(
+        path=path,
+        episodes=episodes,
+        dataset_fingerprint=str(fingerprint) if fingerprint else None,
+        dataset_path=str(dataset_path) if dataset_path else None,
+    )
+
+
+def load_selection(path: str | os.PathLike[str]) -> list[int]:
+    """The episode indices of a selection file (see :func:`read_selection_file`)."""
+    return read_selection_file(path).episodes
+
+
+def check_selection_dataset(
+    selection: SelectionFile, reader: LeRobotReader, *, force: bool = False
+) -> None:
+    """Refuse a selection made on another dataset (its recorded fingerprint differs)."""
+    if selection.dataset_fingerprint is None:
+        return
+    actual = reader.fingerprint()
+    if selection.dataset_fingerprint == actual:
+        return
+    where = f" ({selection.dataset_path})" if selection.dataset_path else ""
+    message = (
+        f"{selection.path} was made on another dataset{where}: its fingerprint"
+        f" {selection.dataset_fingerprint} differs from {reader.root}'s {actual}"
+    )
+    if force:
+        logger.warning("%s; exporting anyway (--force)", message)
+        return
+    raise ConfigError(f"{message}; pass the dataset it was made on, or --force to export anyway")
 
 
 def training_episodes_arg(episodes: Iterable[int]) -> str:
@@ -151,10 +236,7 @@ def export_subset(
     empty = [e for e in wanted if reader.episode_length(e) == 0]
     if empty:
         raise EpisodeDataError(f"selected episode(s) {empty[:10]} are empty (0 frames); drop them")
-    if out.resolve() == reader.root.resolve():
-        raise ConfigError(f"--out {out} is the source dataset itself; choose a new directory")
-    if out.exists() and not overwrite:
-        raise DatasetFormatError(f"{out} already exists; choose another --out or pass --overwrite")
+    check_dataset_output(out, inputs=[reader.root], overwrite=overwrite)
 
     keep: dict[str, dict[str, Any]] = {}
     dropped = []
@@ -213,7 +295,7 @@ def export_subset(
             layout.SIEVE_EXPORT_PATH,
             {
                 "sieve_version": __version__,
-                "source": str(reader.root),
+                "source": os.path.realpath(reader.root),
                 "source_version": reader.version,
                 "source_fingerprint": reader.fingerprint(),
                 "num_episodes": len(wanted),

@@ -265,6 +265,16 @@ def load_metadata(root: str | os.PathLike[str]) -> DatasetMetadata:
     """Read and check ``root/meta``: version, features, episodes and tasks."""
     root = Path(root).expanduser()
     info_path = root / layout.INFO_PATH
+    if not root.exists():
+        raise DatasetFormatError(
+            f"dataset {root} does not exist; check the path (it is the directory that holds"
+            " meta/, data/ and videos/)"
+        )
+    if not root.is_dir():
+        raise DatasetFormatError(
+            f"dataset {root} is a file, not a directory; pass the LeRobot dataset root (the"
+            " directory that holds meta/)"
+        )
     if not info_path.is_file():
         hint = ""
         if root.is_dir() and (root / "info.json").is_file():

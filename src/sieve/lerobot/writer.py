@@ -23,7 +23,6 @@ import json
 import logging
 import os
 import shutil
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +33,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from sieve.outputs import MARKER, make_temp_dir, marker_content
 from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError
 from sieve.lerobot import layout
 from sieve.lerobot._stats import (
@@ -275,7 +275,7 @@ class LeRobotV3Writer:
                 f"{self.root} already exists; choose another path or pass overwrite=True"
             )
         self.root.parent.mkdir(parents=True, exist_ok=True)
-        self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.root.name}.tmp-", dir=self.root.parent))
+        self._tmp = make_temp_dir(self.root.parent, self.root.name)
 
     @property
     def tmp_root(self) -> Path:
@@ -518,6 +518,7 @@ class LeRobotV3Writer:
                 path = tmp / relpath
                 path.parent.mkdir(parents=True, exist_ok=True)
                 path.write_bytes(content)
+            (tmp / MARKER).write_text(marker_content("write"), encoding="utf-8")
             self._move_into_place(tmp)
         except BaseException:
             self.abort()
@@ -554,7 +555,7 @@ class LeRobotV3Writer:
         if self.root.exists():
             if not self.overwrite:
                 raise DatasetFormatError(f"{self.root} appeared while writing; not replacing it")
-            trash = Path(tempfile.mkdtemp(prefix=f".{self.root.name}.old-", dir=self.root.parent))
+            trash = make_temp_dir(self.root.parent, self.root.name, kind="old")
             os.replace(self.root, trash / "old")
             os.replace(tmp, self.root)
             shutil.rmtree(trash, ignore_errors=True)

@@ -22,6 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from sieve.outputs import temp_prefix
 from sieve.errors import ConfigError
 from sieve.report.data import ReportError, RunData, coverage, episode_table_blob, load_run
 
@@ -119,7 +120,7 @@ def write_report(
     )
     target = Path(out) if out is not None else run.run_dir / REPORT_FILE
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(target.name), dir=target.parent)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(page)
