@@ -290,7 +290,7 @@ def test_export_bad_input_and_atomicity(tmp_path: Path) -> None:
         export_subset(src, [0], root)
     (tmp_path / "taken").mkdir()
     with pytest.raises(
-        DatasetFormatError, match=r"taken already exists; choose another --out or pass --overwrite"
+        ConfigError, match=r"taken already exists; choose another path or pass --overwrite"
     ):
         export_subset(src, [0], tmp_path / "taken")
     # a corrupt video in the middle of the selection: nothing is left behind

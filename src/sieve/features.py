@@ -17,9 +17,11 @@ segment indices that are not 0..L-1 within an episode.
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -247,13 +249,28 @@ class SegmentFeatures:
             }
         )
 
-    def to_parquet(self, path: str | os.PathLike[str]) -> Path:
-        """Write the features parquet atomically (temp file, then rename)."""
+    def to_parquet(
+        self, path: str | os.PathLike[str], *, provenance: dict[str, Any] | None = None
+    ) -> Path:
+        """Write the features parquet atomically (temp file, then rename).
+
+        ``provenance`` (JSON-able: the dataset fingerprint, the encoder) is stored in the
+        schema metadata, so ``sieve select --features F DATASET`` can check F against
+        DATASET.
+        """
+        from sieve.inputs import FEATURES_METADATA_KEY
+        from sieve.outputs import temp_prefix
+
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
-        tmp = p.with_name(f".{p.name}.tmp-{os.getpid()}")
+        tmp = p.with_name(temp_prefix(p.name).rstrip("-"))
+        table = self.to_table()
+        if provenance:
+            table = table.replace_schema_metadata(
+                {FEATURES_METADATA_KEY: json.dumps(provenance, sort_keys=True, default=str)}
+            )
         try:
-            pq.write_table(self.to_table(), tmp, compression="zstd")
+            pq.write_table(table, tmp, compression="zstd")
             os.replace(tmp, p)
         finally:
             if tmp.exists():
@@ -314,6 +331,15 @@ class SegmentFeatures:
             raise FeaturesError(
                 f"features for episode(s) {extra[:10].tolist()} that are not in the dataset"
             )
+
+    def subset(self, episodes: np.ndarray | list[int]) -> SegmentFeatures:
+        """The features of ``episodes`` only (those without features are ignored)."""
+        keep = np.isin(self.episode_index, np.asarray(episodes, dtype=np.int64))
+        return SegmentFeatures(
+            episode_index=self.episode_index[keep],
+            segment_index=self.segment_index[keep],
+            values=self.values[keep],
+        )
 
     def __repr__(self) -> str:
         return (

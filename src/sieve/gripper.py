@@ -215,8 +215,9 @@ def extract_signal(
         bad = chosen[frame][~np.isfinite(chosen[frame])][0]
         raise EpisodeDataError(
             f"gripper signal {spec}{where} is {bad} at frame {frame} "
-            f"({int((~finite).sum())} non-finite frame(s)); clean the data or pick another "
-            "column with --gripper"
+            f"({int((~finite).sum())} non-finite frame(s)); clean the data, pick another "
+            "column with --gripper, or leave the episode out with --exclude-episodes"
+            + (f" {episode_index}" if episode_index is not None else "")
         )
     return signal
 

@@ -171,8 +171,7 @@ def check_run_output(
         for name in writes:
             if _real(real / name) == src:
                 raise ConfigError(
-                    f"{flag} {out} would overwrite the input file {given}; choose another"
-                    f" {flag}"
+                    f"{flag} {out} would overwrite the input file {given}; choose another {flag}"
                 )
     return Path(out)
 
@@ -220,9 +219,7 @@ def check_dataset_output(
     """
     real = _real(out)
     if real.exists() and not real.is_dir():
-        raise ConfigError(
-            f"{flag} {out} is an existing file; {flag} names a new dataset directory"
-        )
+        raise ConfigError(f"{flag} {out} is an existing file; {flag} names a new dataset directory")
     _check_against_inputs(real, flag, inputs)
     for given in input_files:
         if given is not None and _within(_real(given), real):

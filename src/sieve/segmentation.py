@@ -32,7 +32,6 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from sieve.outputs import temp_prefix
 from sieve.errors import ConfigError, EpisodeDataError
 from sieve.gripper import (
     GripperSpec,
@@ -41,6 +40,7 @@ from sieve.gripper import (
     midpoint_threshold,
     parse_gripper_spec,
 )
+from sieve.outputs import temp_prefix
 
 if TYPE_CHECKING:
     from sieve.lerobot.reader import LeRobotReader
@@ -414,4 +414,8 @@ def read_segments(path: str | os.PathLike[str], *, reader: LeRobotReader | None 
         table = pq.read_table(path)
     except (OSError, pa.ArrowInvalid) as exc:
         raise EpisodeDataError(f"cannot read segments file {path}: {exc}") from exc
+    if reader is not None and getattr(reader, "restricted_from", None) is not None:
+        # --episodes / --exclude-episodes: the file may cover the whole dataset
+        keep = np.isin(table.column("episode_index").to_numpy(), reader.episode_indices)
+        table = table.filter(pa.array(keep))
     return validate_segments(table, reader=reader, source=str(path))

@@ -40,6 +40,7 @@ from sieve.selection_config import SelectConfig, parse_budget, resolve_budget
 from sieve.within_bucket import rank_within_buckets
 
 if TYPE_CHECKING:
+    from sieve.lerobot.reader import LeRobotReader
     from sieve.methods.base import MethodResult
     from sieve.segmentation import SegmentationConfig
 
@@ -409,6 +410,10 @@ def dataset_info(reader: Any) -> dict[str, Any]:
     for key in ("fingerprint", "version"):
         value = getattr(reader, key, None)
         info[key] = value() if callable(value) else value
+    if getattr(reader, "restricted_from", None) is not None:
+        # --episodes / --exclude-episodes: the pool is part of the dataset
+        info["episodes_total"] = int(reader.restricted_from)
+        info["episodes_used"] = int(reader.num_episodes)
     return info
 
 
@@ -446,7 +451,7 @@ def embed_dataset(
 
 
 def select_from_dataset(
-    root: str | os.PathLike[str],
+    root: str | os.PathLike[str] | LeRobotReader,
     budget: float | int,
     *,
     config: SelectConfig | None = None,
@@ -456,19 +461,19 @@ def select_from_dataset(
     progress: ProgressFactory | None = None,
     embedding_cache: str | os.PathLike[str] | None = None,
 ) -> SelectionRun:
-    """Select from a LeRobot dataset directory: segment, encode, then select.
+    """Select from a LeRobot dataset (a directory or an open reader): segment, encode, select.
 
     ``segmentation`` defaults to ``SegmentationConfig()`` (gripper auto-detected,
     ``min_hold=5``); a precomputed ``segments`` table (``sieve segment``) skips that step.
     ``embedding_cache``: a directory whose ``embeddings/`` store keeps the segment features
     (reused by a rerun, resumed after an interruption; ``sieve select`` uses ``--out``).
     """
-    from sieve.lerobot.reader import open_dataset
+    from sieve.lerobot.reader import LeRobotReader, open_dataset
 
     config = _config_of(config)
     clock = _Clock(on_stage)
     with clock.stage("open_dataset"):
-        reader = open_dataset(root)
+        reader = root if isinstance(root, LeRobotReader) else open_dataset(root)
     # Check the budget against the dataset now, before hours of segmentation and encoding.
     resolve_budget(budget, reader.num_episodes)
     segments, features = embed_dataset(

@@ -9,9 +9,17 @@ from typing import TYPE_CHECKING
 from sieve.errors import ConfigError
 
 if TYPE_CHECKING:
+    from sieve.lerobot.reader import LeRobotReader
     from sieve.segmentation import SegmentationConfig
 
-__all__ = ["add_dataset_arg", "add_segmentation_args", "dataset_path", "segmentation_config"]
+__all__ = [
+    "add_dataset_arg",
+    "add_episode_args",
+    "add_segmentation_args",
+    "dataset_path",
+    "open_restricted",
+    "segmentation_config",
+]
 
 
 def add_dataset_arg(parser: argparse.ArgumentParser, *, note: str = "") -> None:
@@ -79,4 +87,33 @@ def segmentation_config(args: argparse.Namespace) -> SegmentationConfig:
         threshold=args.gripper_threshold,
         invert=args.gripper_invert,
         min_hold=args.min_hold,
+    )
+
+
+def add_episode_args(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--episodes`` and ``--exclude-episodes``: run on part of a dataset."""
+    parser.add_argument(
+        "--episodes",
+        default=None,
+        metavar="LIST",
+        help="work on these episodes only: e.g. 0-99,250 or @file (one index per line)",
+    )
+    parser.add_argument(
+        "--exclude-episodes",
+        default=None,
+        metavar="LIST",
+        help="leave these episodes out (e.g. an empty or corrupt one): 17,40-42 or @file",
+    )
+
+
+def open_restricted(path: Path, args: argparse.Namespace) -> LeRobotReader:
+    """Open the dataset and apply ``--episodes`` / ``--exclude-episodes``."""
+    from sieve.inputs import restrict_reader
+    from sieve.lerobot.reader import open_dataset
+
+    reader = open_dataset(path)
+    return restrict_reader(
+        reader,
+        episodes=getattr(args, "episodes", None),
+        exclude=getattr(args, "exclude_episodes", None),
     )

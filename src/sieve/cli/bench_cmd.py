@@ -29,11 +29,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 def _run(args: argparse.Namespace) -> int:
     from sieve.bench.runner import run_benchmark
-
     from sieve.outputs import check_run_output, prepare_run_dir
 
     config = load_bench_config(args.config)
-    check_run_output(args.out, input_files=[args.config], writes=["results.json", "results.md", "composition.md", "config.json"])
+    check_run_output(
+        args.out,
+        input_files=[args.config],
+        writes=["results.json", "results.md", "composition.md", "config.json"],
+    )
     prepare_run_dir(args.out, "bench")
 
     def say(msg: str) -> None:

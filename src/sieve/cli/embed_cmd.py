@@ -25,8 +25,10 @@ from typing import Any
 
 from sieve.cli._common import (
     add_dataset_arg,
+    add_episode_args,
     add_segmentation_args,
     dataset_path,
+    open_restricted,
     segmentation_config,
 )
 from sieve.errors import ConfigError
@@ -132,6 +134,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="use this segments.parquet (from `sieve segment`) instead of segmenting",
     )
     add_segmentation_args(p)
+    add_episode_args(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
@@ -212,7 +215,6 @@ def _atomic_json(path: Path, data: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from sieve.encoders import make_encoder
     from sieve.encoders.embed import run_embedding
-    from sieve.lerobot.reader import open_dataset
     from sieve.segmentation import (
         read_segments,
         segment_dataset,
@@ -233,7 +235,7 @@ def run(args: argparse.Namespace) -> int:
         writes=[FEATURES_FILE, SEGMENTS_FILE, SKIPPED_FILE, SUMMARY_FILE],
     )
     t_start = time.perf_counter()
-    reader = open_dataset(source)
+    reader = open_restricted(source, args)
     progress = _progress(args)
     encoder = make_encoder(args.encoder, **encoder_options(args))  # bad options fail first
     out = prepare_run_dir(args.out, "embed")
@@ -269,7 +271,15 @@ def run(args: argparse.Namespace) -> int:
         force=args.force,
         decode_workers=args.decode_workers,
     )
-    features_path = result.features.to_parquet(out / FEATURES_FILE)
+    features_path = result.features.to_parquet(
+        out / FEATURES_FILE,
+        provenance={
+            "dataset": os.path.realpath(reader.root),
+            "dataset_fingerprint": reader.fingerprint(),
+            "encoder": encoder.name,
+            "settings": encoder.settings,
+        },
+    )
     skipped = [
         {"episode_index": ep, "reason": reason} for ep, reason in sorted(result.skipped.items())
     ]

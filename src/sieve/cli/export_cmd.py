@@ -36,7 +36,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="selection.json (uses selected_episodes), a JSON list, or a text file of indices",
     )
     p.add_argument("--out", type=Path, default=None, help="directory of the new dataset")
-    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists and SIEVE wrote it")
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace --out if it exists and SIEVE wrote it"
+    )
     p.add_argument(
         "--reencode", action="store_true", help="decode and re-encode all video instead of copying"
     )
@@ -62,7 +64,6 @@ def run(args: argparse.Namespace) -> int:
         training_episodes_arg,
     )
     from sieve.lerobot.reader import open_dataset
-
     from sieve.outputs import check_dataset_output
 
     source = dataset_path(args.dataset)

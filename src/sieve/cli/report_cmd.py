@@ -52,9 +52,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from sieve.report import ReportConfig, write_report
-
     from sieve.outputs import check_file_output
+    from sieve.report import ReportConfig, write_report
     from sieve.results import EPISODES_FILE, SEGMENTS_FILE, SELECTION_FILE, read_selection
 
     if not Path(args.run_dir).is_dir():

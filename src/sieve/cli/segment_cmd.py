@@ -17,8 +17,10 @@ import numpy as np
 
 from sieve.cli._common import (
     add_dataset_arg,
+    add_episode_args,
     add_segmentation_args,
     dataset_path,
+    open_restricted,
     segmentation_config,
 )
 
@@ -39,6 +41,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     add_dataset_arg(p)
     p.add_argument("--out", required=True, type=Path, help="output directory")
     add_segmentation_args(p)
+    add_episode_args(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -62,19 +65,17 @@ def _histogram(counts: np.ndarray, width: int = 40) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sieve.lerobot.reader import open_dataset
+    from sieve.outputs import check_run_output, prepare_run_dir
     from sieve.segmentation import (
         segment_dataset,
         segmentation_info,
         write_segments,
     )
 
-    from sieve.outputs import check_run_output, prepare_run_dir
-
     config = segmentation_config(args)
     source = dataset_path(args.dataset)
     check_run_output(args.out, inputs=[source], writes=[SEGMENTS_FILE])
-    reader = open_dataset(source)
+    reader = open_restricted(source, args)
     progress: Any = None
     if not args.no_progress:
         from functools import partial

@@ -18,7 +18,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-from sieve.cli._common import add_dataset_arg, add_segmentation_args, segmentation_config
+from sieve.cli._common import (
+    add_dataset_arg,
+    add_episode_args,
+    add_segmentation_args,
+    open_restricted,
+    segmentation_config,
+)
 from sieve.cli._common import dataset_path as resolve_dataset
 from sieve.errors import ConfigError
 
@@ -149,6 +155,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="use this segments.parquet (from `sieve segment`) instead of segmenting",
     )
     add_segmentation_args(e)
+    add_episode_args(e)
+    e.add_argument(
+        "--force",
+        action="store_true",
+        help="use --features even if they record another dataset's fingerprint than DATASET's",
+    )
 
     p.add_argument("--report", action="store_true", help="also write DIR/report.html")
     p.add_argument(
@@ -233,6 +245,30 @@ def _method_options(items: list[str]) -> dict[str, Any]:
     return out
 
 
+def _load_features(args: argparse.Namespace, reader: Any, on_stage: Any) -> Any:
+    """``--features``, checked against DATASET when one is given (or cut to --episodes)."""
+    from sieve.features import SegmentFeatures
+    from sieve.inputs import check_features_match_dataset, parse_episode_spec
+
+    if on_stage is not None:
+        on_stage("load_features")
+    features = SegmentFeatures.from_parquet(args.features)
+    if reader is not None:
+        return check_features_match_dataset(
+            features, reader, source=args.features, force=args.force
+        )
+    if args.episodes is not None or args.exclude_episodes is not None:
+        keep = set(features.episodes.tolist())
+        if args.episodes is not None:
+            keep &= set(parse_episode_spec(args.episodes))
+        if args.exclude_episodes is not None:
+            keep -= set(parse_episode_spec(args.exclude_episodes, flag="--exclude-episodes"))
+        if not keep:
+            raise ConfigError("--episodes / --exclude-episodes leave no episode of the features")
+        features = features.subset(sorted(keep))
+    return features
+
+
 def _print_summary(rows: list[tuple[str, str]], timings: dict[str, float]) -> None:
     width = max(len(k) for k, _ in rows)
     for key, value in rows:
@@ -244,10 +280,9 @@ def _print_summary(rows: list[tuple[str, str]], timings: dict[str, float]) -> No
 
 def run(args: argparse.Namespace) -> int:
     from sieve.methods.sieve_method import VARIANTS
-    from sieve.selection import parse_budget
-
     from sieve.outputs import check_run_output, prepare_run_dir
     from sieve.results import EPISODES_FILE, SEGMENTS_FILE, SELECTION_FILE, TIMINGS_FILE
+    from sieve.selection import parse_budget
 
     budget = parse_budget(args.budget)
     if args.features is not None and args.segments is not None and args.dataset is None:
@@ -327,18 +362,17 @@ def _run_sieve(
     if args.features is not None:
         segments = None
         dataset = None
+        reader = None
         if args.dataset is not None:
-            from sieve.lerobot.reader import open_dataset
-
             dataset_path = args.dataset
-            reader = open_dataset(args.dataset)
+            reader = open_restricted(args.dataset, args)
             dataset = dataset_info(reader)
             if args.segments is not None:
                 from sieve.segmentation import read_segments
 
                 segments = read_segments(args.segments, reader=reader)
         run_ = select_from_features(
-            args.features,
+            _load_features(args, reader, on_stage),
             budget,
             config=config,
             segments=segments,
@@ -349,14 +383,14 @@ def _run_sieve(
     else:
         dataset_path = resolve_dataset(args.dataset)
         config = replace(config, encoder_options=_encoder_options(args))
+        reader = open_restricted(dataset_path, args)
         segments = None
         if args.segments is not None:
-            from sieve.lerobot.reader import open_dataset
             from sieve.segmentation import read_segments
 
-            segments = read_segments(args.segments, reader=open_dataset(dataset_path))
+            segments = read_segments(args.segments, reader=reader)
         run_ = select_from_dataset(
-            dataset_path,
+            reader,
             budget,
             config=config,
             segmentation=segmentation,
@@ -394,7 +428,6 @@ def _run_baseline(
 ) -> tuple[Path, Path | None, list[tuple[str, str]], dict[str, float]]:
     import numpy as np
 
-    from sieve.features import SegmentFeatures
     from sieve.methods.base import SelectionInput, make_method
     from sieve.results import write_selection
     from sieve.selection import dataset_info, resolve_budget
@@ -404,19 +437,17 @@ def _run_baseline(
     timings: dict[str, float] = {}
     reader = segments = features = dataset = None
     dataset_path: Path | None = None
+    if args.dataset is not None or args.features is None:
+        dataset_path = resolve_dataset(args.dataset)
+        reader = open_restricted(dataset_path, args)
+        dataset = dataset_info(reader)
     if args.features is not None:
         t0 = time.perf_counter()
-        if on_stage is not None:
-            on_stage("load_features")
-        features = SegmentFeatures.from_parquet(args.features)
+        features = _load_features(args, reader, on_stage)
         timings["load_features"] = time.perf_counter() - t0
-    if args.dataset is not None or args.features is None:
-        from sieve.lerobot.reader import open_dataset
+    if reader is not None:
         from sieve.segmentation import read_segments, segment_dataset
 
-        dataset_path = resolve_dataset(args.dataset)
-        reader = open_dataset(dataset_path)
-        dataset = dataset_info(reader)
         t0 = time.perf_counter()
         if on_stage is not None:
             on_stage("segmentation")

@@ -329,7 +329,8 @@ def _finite_matrix(values: np.ndarray, column: str, ep: int) -> np.ndarray:
         frame = int(np.flatnonzero(~finite)[0])
         raise EpisodeDataError(
             f"episode {ep}: column {column!r} holds NaN/inf at frame {frame} "
-            f"({int((~finite).sum())} bad frame(s)); clean the data or drop the column"
+            f"({int((~finite).sum())} bad frame(s)); clean the data or leave the episode out"
+            f" with --exclude-episodes {ep}"
         )
     return x
 

@@ -153,9 +153,7 @@ def read_selection_file(path: str | os.PathLike[str]) -> SelectionFile:
             isinstance(v, str) and _INTEGER.match(v) is not None
         )
         if not ok:
-            raise ConfigError(
-                f"{path}: {v!r} is not an episode index (a non-negative integer)"
-            )
+            raise ConfigError(f"{path}: {v!r} is not an episode index (a non-negative integer)")
         episodes.append(int(v))
     if not episodes:
         raise ConfigError(f"{path} lists no episodes; nothing to export")

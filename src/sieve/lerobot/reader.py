@@ -83,6 +83,9 @@ class LeRobotReader:
         self._pf_offsets: np.ndarray | None = None
         self._videos = VideoReaderCache()
         self._checked_video: set[tuple[int, str]] = set()
+        # Set on a view made by restrict(): the fingerprint stays the whole dataset's.
+        self._full_fingerprint: str | None = None
+        self.restricted_from: int | None = None
 
     # --- metadata -------------------------------------------------------------------
     @property
@@ -140,8 +143,34 @@ class LeRobotReader:
             "fingerprint": self.fingerprint(),
         }
 
+    def restrict(self, episodes: Iterable[int]) -> LeRobotReader:
+        """A view of this dataset with only ``episodes`` (for ``--episodes`` and friends).
+
+        Its :meth:`fingerprint` stays the whole dataset's, so a selection made on the view
+        still matches the dataset on export; :attr:`restricted_from` holds the number of
+        episodes of the whole dataset.
+        """
+        wanted = sorted({int(e) for e in episodes})
+        for ep in wanted:
+            self.episode(ep)  # raises, naming the episode, when it does not exist
+        if not wanted:
+            raise EpisodeDataError(f"the episode restriction leaves no episode of {self.root}")
+        view = LeRobotReader(
+            self.root,
+            version=self.version,
+            info=self.info,
+            episodes={ep: self._episodes[ep] for ep in wanted},
+            tasks=self.tasks,
+            features=self.features,
+        )
+        view._full_fingerprint = self.fingerprint()
+        view.restricted_from = self.restricted_from or self.num_episodes
+        return view
+
     def fingerprint(self) -> str:
         """A stable hash of the metadata (version, fps, features, episodes, tasks)."""
+        if self._full_fingerprint is not None:
+            return self._full_fingerprint
         payload = {
             "version": self.version,
             "fps": self.fps,
@@ -203,8 +232,8 @@ class LeRobotReader:
         what = f"episode {info.index} ({info.data_path})"
         if info.length == 0:
             raise EpisodeDataError(
-                f"episode {info.index} is empty (length 0 in the episode metadata); drop it from"
-                " the dataset or pass the other episodes explicitly"
+                f"episode {info.index} is empty (length 0 in the episode metadata); leave it out"
+                f" with --exclude-episodes {info.index}"
             )
         pf, offsets = self._parquet(info.data_path)
         cols = self._resolve_columns(info.index, columns, pf.schema_arrow)

@@ -33,7 +33,6 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from sieve.outputs import MARKER, make_temp_dir, marker_content
 from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError
 from sieve.lerobot import layout
 from sieve.lerobot._stats import (
@@ -43,6 +42,7 @@ from sieve.lerobot._stats import (
     video_stats,
 )
 from sieve.lerobot.video import PacketCopyWriter, PacketRun, VideoFileEncoder, probe_video_info
+from sieve.outputs import MARKER, make_temp_dir, marker_content
 
 __all__ = ["LeRobotV3Writer", "arrow_column", "tasks_table"]
 

@@ -103,8 +103,8 @@ def read_columns(
                 )
             if not np.all(np.isfinite(arr)):
                 raise EpisodeDataError(
-                    f"episode {ep}: column {col!r} contains NaN or inf; fix or drop the episode "
-                    "(e.g. export the dataset without it) before selecting"
+                    f"episode {ep}: column {col!r} contains NaN or inf; fix the data or leave"
+                    f" the episode out with --exclude-episodes {ep}"
                 )
             parts[col].append(arr)
         if length is None or length < min_length:

@@ -22,8 +22,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from sieve.outputs import temp_prefix
 from sieve.errors import ConfigError
+from sieve.outputs import temp_prefix
 from sieve.report.data import ReportError, RunData, coverage, episode_table_blob, load_run
 
 __all__ = ["REPORT_FILE", "ReportConfig", "ReportError", "RunData", "load_run", "write_report"]

@@ -1,0 +1,205 @@
+"""Checks that a command's inputs belong together, and episode restrictions.
+
+- :func:`parse_episode_spec` reads ``--episodes`` / ``--exclude-episodes`` values
+  (``3,5,10-20`` or ``@file`` with one index per line);
+- :func:`restrict_reader` applies them to a dataset (a view; the source is not touched);
+- :func:`check_features_match_dataset` refuses a ``--features`` table that was not
+  computed on the ``DATASET`` given beside it: a different recorded fingerprint, episodes
+  the dataset does not have, or dataset episodes the features lack without a record of
+  why (``skipped.json`` of ``sieve embed --skip-bad``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import re
+from collections.abc import Iterable
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from sieve.errors import ConfigError, FeaturesError
+
+if TYPE_CHECKING:
+    from sieve.features import SegmentFeatures
+    from sieve.lerobot.reader import LeRobotReader
+
+__all__ = [
+    "FEATURES_METADATA_KEY",
+    "check_features_match_dataset",
+    "features_provenance",
+    "parse_episode_spec",
+    "restrict_reader",
+]
+
+logger = logging.getLogger(__name__)
+
+#: Key of the JSON provenance (dataset fingerprint, encoder) in a features parquet's
+#: schema metadata, written by ``sieve embed``.
+FEATURES_METADATA_KEY = b"sieve.provenance"
+
+_RANGE = re.compile(r"^(\d+)(?:-(\d+))?$")
+
+
+def parse_episode_spec(text: str, *, flag: str = "--episodes") -> list[int]:
+    """Episode indices from ``"3,5,10-20"`` (ranges inclusive) or ``"@path"`` (one per line)."""
+    source = text
+    if text.startswith("@"):
+        path = Path(text[1:])
+        if not path.is_file():
+            raise ConfigError(f"{flag} {text}: file {path} does not exist")
+        try:
+            source = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            raise ConfigError(f"{flag} {text}: {path} is not a text file") from None
+    out: list[int] = []
+    for line in source.splitlines() or [""]:
+        line = line.split("#", 1)[0]
+        for token in line.replace(",", " ").split():
+            m = _RANGE.match(token)
+            if not m:
+                raise ConfigError(
+                    f"{flag}: {token!r} is not an episode index or range (e.g. 3,5,10-20)"
+                )
+            lo = int(m[1])
+            hi = int(m[2]) if m[2] is not None else lo
+            if hi < lo:
+                raise ConfigError(f"{flag}: range {token!r} ends before it starts")
+            out.extend(range(lo, hi + 1))
+    if not out:
+        raise ConfigError(f"{flag} {text!r} names no episode")
+    return out
+
+
+def restrict_reader(
+    reader: LeRobotReader,
+    *,
+    episodes: str | None = None,
+    exclude: str | None = None,
+) -> LeRobotReader:
+    """The dataset with only ``--episodes`` and without ``--exclude-episodes`` (a view)."""
+    if episodes is None and exclude is None:
+        return reader
+    keep = set(reader.episode_indices.tolist())
+    if episodes is not None:
+        wanted = set(parse_episode_spec(episodes))
+        unknown = sorted(wanted - keep)
+        if unknown:
+            raise ConfigError(
+                f"--episodes names episode(s) {unknown[:10]} that {reader.root} does not have"
+                f" ({reader.num_episodes} episodes)"
+            )
+        keep = wanted
+    if exclude is not None:
+        dropped = set(parse_episode_spec(exclude, flag="--exclude-episodes"))
+        unknown = sorted(dropped - set(reader.episode_indices.tolist()))
+        if unknown:
+            logger.warning("--exclude-episodes: %s are not in %s", unknown[:10], reader.root)
+        keep -= dropped
+    if not keep:
+        raise ConfigError("--episodes / --exclude-episodes leave no episode to work on")
+    view = reader.restrict(keep)
+    logger.info("working on %d of %d episodes", view.num_episodes, reader.num_episodes)
+    return view
+
+
+def features_provenance(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """What is recorded about how a features parquet was made.
+
+    Looks at the parquet's schema metadata (``sieve embed`` writes the dataset
+    fingerprint there) and, beside the file, ``embed.json`` and ``skipped.json``. Returns
+    ``{"fingerprint": str | None, "skipped": set[int]}``.
+    """
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    fingerprint: str | None = None
+    try:
+        meta = pq.read_schema(path).metadata or {}
+    except Exception:  # an unreadable file is reported by the reader itself
+        meta = {}
+    if FEATURES_METADATA_KEY in meta:
+        try:
+            fingerprint = json.loads(meta[FEATURES_METADATA_KEY]).get("dataset_fingerprint")
+        except (ValueError, AttributeError):
+            fingerprint = None
+    summary = path.parent / "embed.json"
+    if fingerprint is None and summary.is_file():
+        try:
+            fingerprint = json.loads(summary.read_text()).get("dataset_fingerprint")
+        except (ValueError, AttributeError, UnicodeDecodeError):
+            fingerprint = None
+    skipped: set[int] = set()
+    skipped_file = path.parent / "skipped.json"
+    if skipped_file.is_file():
+        try:
+            rows = json.loads(skipped_file.read_text()).get("skipped", [])
+            skipped = {int(r["episode_index"]) for r in rows}
+        except (ValueError, AttributeError, TypeError, KeyError, UnicodeDecodeError):
+            skipped = set()
+    return {"fingerprint": fingerprint, "skipped": skipped}
+
+
+def check_features_match_dataset(
+    features: SegmentFeatures,
+    reader: LeRobotReader,
+    *,
+    source: str | os.PathLike[str] | None = None,
+    force: bool = False,
+) -> SegmentFeatures:
+    """Refuse features that were not computed on ``reader``'s dataset.
+
+    Returns the features restricted to ``reader``'s episodes (which differ from all of
+    the features only when the dataset view is restricted with ``--episodes``).
+    """
+    where = f"features {source}" if source is not None else "the features"
+    info = features_provenance(source) if source is not None else {"fingerprint": None}
+    recorded, actual = info.get("fingerprint"), reader.fingerprint()
+    if recorded and recorded != actual:
+        message = (
+            f"{where} were computed on another dataset (fingerprint {recorded}, {reader.root}"
+            f" has {actual})"
+        )
+        if not force:
+            raise FeaturesError(
+                f"{message}; pass the dataset they were made on, or --force to use them anyway"
+            )
+        logger.warning("%s; using them anyway (--force)", message)
+    feature_eps = np.unique(features.episode_index)
+    dataset_eps = np.asarray(reader.episode_indices, dtype=np.int64)
+    if reader.restricted_from is None:
+        unknown = np.setdiff1d(feature_eps, dataset_eps)
+        if unknown.size:
+            raise FeaturesError(
+                f"{where} hold episode(s) {unknown[:10].tolist()} that {reader.root} does not"
+                f" have ({reader.num_episodes} episodes); they were computed on another dataset"
+            )
+    missing = np.setdiff1d(dataset_eps, feature_eps)
+    if missing.size:
+        skipped = info.get("skipped") or set()
+        unexplained = [int(e) for e in missing if int(e) not in skipped]
+        if unexplained:
+            raise FeaturesError(
+                f"{where} lack {len(unexplained)} episode(s) of {reader.root}"
+                f" ({_short(unexplained)}); embed them again, or restrict the run with"
+                f" --exclude-episodes {','.join(str(e) for e in unexplained[:5])}"
+                + ("..." if len(unexplained) > 5 else "")
+            )
+        logger.warning(
+            "%d episode(s) are not in %s (skipped by sieve embed as unreadable): %s",
+            missing.size,
+            where,
+            _short(missing.tolist()),
+        )
+    if np.setdiff1d(feature_eps, dataset_eps).size:
+        return features.subset(dataset_eps)
+    return features
+
+
+def _short(values: Iterable[int]) -> str:
+    items = [int(v) for v in values]
+    text = ", ".join(str(v) for v in items[:10])
+    return text + (f", ... ({len(items)} in all)" if len(items) > 10 else "")
