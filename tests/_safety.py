@@ -1,0 +1,40 @@
+"""Helpers of the safety tests: tree digests and one-line error checks."""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from pathlib import Path
+
+# SIEVE's temporaries (see sieve.outputs): what a finished or rerun command must not leave.
+TEMP_NAME = re.compile(r"^\..+\.(tmp|old)-\d+|^\.sieve-tmp-|\.tmp$")
+
+
+def tree_digest(root: Path) -> dict[str, str]:
+    """Every file and directory under ``root``: relative path -> content hash and mode."""
+    out: dict[str, str] = {}
+    for path in sorted(root.rglob("*")):
+        rel = path.relative_to(root).as_posix()
+        mode = oct(path.stat().st_mode & 0o7777)
+        if path.is_file():
+            out[rel] = hashlib.sha256(path.read_bytes()).hexdigest()[:16] + " " + mode
+        else:
+            out[rel] = "dir " + mode
+    return out
+
+
+def leftovers(*dirs: Path) -> list[str]:
+    """SIEVE temporaries found anywhere under ``dirs``."""
+    found = []
+    for d in dirs:
+        if not d.exists():
+            continue
+        for path in d.rglob("*"):
+            if TEMP_NAME.search(path.name):
+                found.append(str(path))
+    return found
+
+
+def error_lines(stderr: str, command: str) -> list[str]:
+    """Lines of ``stderr`` that are the CLI's error message for ``command``."""
+    return [line for line in stderr.splitlines() if line.startswith(f"sieve {command}: error:")]

@@ -1,0 +1,273 @@
+"""No writing command may damage its input: --out at the source, its parent, a child of
+it, inside its meta/, or an existing file is refused before any work, and the source stays
+byte-identical. ``--overwrite`` only replaces what SIEVE itself wrote."""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+from pathlib import Path
+
+import pytest
+from _safety import error_lines, leftovers, tree_digest
+from factories import make_dataset
+
+from sieve.cli import main
+from sieve.lerobot.reader import open_dataset
+from sieve.outputs import MARKER
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A v3.0 dataset inside a parent folder with an unrelated file, plus inputs made once."""
+    base = tmp_path_factory.mktemp("guards")
+    parent = base / "data"
+    src = make_dataset(parent / "ds", version="v3.0", n_episodes=6, lengths=[20] * 6, seed=3)
+    (parent / "notes.txt").write_text("the user's own file\n")
+    sel = base / "keep.txt"
+    sel.write_text("0 2 4\n")
+    run = base / "run"
+    assert (
+        main(
+            ["select", str(src), "--budget", "0.5", "--k", "2", "--out", str(run), "--no-progress"]
+        )
+        == 0
+    )
+    return {"base": base, "parent": parent, "src": src, "sel": sel, "run": run}
+
+
+def _commands(w: dict[str, Path], out: Path) -> dict[str, list[str]]:
+    src = str(w["src"])
+    return {
+        "segment": ["segment", src, "--out", str(out), "--no-progress"],
+        "embed": ["embed", src, "--out", str(out), "--no-progress"],
+        "select": [
+            "select",
+            src,
+            "--budget",
+            "0.5",
+            "--k",
+            "2",
+            "--out",
+            str(out),
+            "--no-progress",
+        ],
+        "export": ["export", src, "--selection", str(w["sel"]), "--out", str(out), "--no-progress"],
+        "export --overwrite": [
+            "export",
+            src,
+            "--selection",
+            str(w["sel"]),
+            "--out",
+            str(out),
+            "--overwrite",
+            "--no-progress",
+        ],
+    }
+
+
+PLACES = {
+    "the source": lambda w: w["src"],
+    "its parent": lambda w: w["parent"],
+    "a new child": lambda w: w["src"] / "subset",
+    "its meta/": lambda w: w["src"] / "meta",
+    "an existing file": lambda w: w["parent"] / "notes.txt",
+}
+
+
+@pytest.mark.parametrize("place", list(PLACES))
+@pytest.mark.parametrize("command", ["segment", "embed", "select", "export", "export --overwrite"])
+def test_writing_command_refuses_output_at_the_source(
+    world: dict[str, Path], command: str, place: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    before = tree_digest(world["parent"])
+    out = PLACES[place](world)
+    argv = _commands(world, out)[command]
+    capsys.readouterr()
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    lines = error_lines(err, argv[0])
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    expected = {
+        "the source": "is the input dataset itself",
+        "its parent": "contains the input dataset",
+        "a new child": "is inside the input dataset",
+        "its meta/": "is inside the input dataset",
+        "an existing file": "is an existing file",
+    }[place]
+    assert expected in lines[0]
+    assert tree_digest(world["parent"]) == before  # nothing written, nothing removed
+    assert not (world["src"] / "subset").exists()
+
+
+def test_report_refuses_to_write_into_the_dataset(
+    world: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    before = tree_digest(world["parent"])
+    for out, message in [
+        (world["src"] / "report.html", "is inside the input dataset"),
+        (world["src"], "is a directory"),
+        (world["run"] / "selection.json", "is one of the command's inputs"),
+    ]:
+        argv = ["report", str(world["run"]), "--out", str(out)]
+        assert main(argv) == 1
+        lines = error_lines(capsys.readouterr().err, "report")
+        assert len(lines) == 1 and message in lines[0], lines
+    assert tree_digest(world["parent"]) == before
+
+
+def test_select_never_overwrites_its_own_inputs(
+    world: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    emb = tmp_path / "emb"
+    assert main(["embed", str(world["src"]), "--out", str(emb), "--no-progress"]) == 0
+    before = tree_digest(emb)
+    argv = [
+        "select", str(world["src"]), "--features", str(emb / "features.parquet"),
+        "--segments", str(emb / "segments.parquet"), "--budget", "0.5", "--k", "2",
+        "--out", str(emb), "--no-progress",
+    ]  # fmt: skip
+    capsys.readouterr()
+    assert main(argv) == 1
+    assert "would overwrite the input file" in capsys.readouterr().err
+    assert tree_digest(emb) == before
+
+
+def test_output_that_is_another_dataset_is_refused(
+    world: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    other = make_dataset(tmp_path / "other", version="v2.1", n_episodes=2, with_video=False)
+    (other / MARKER).unlink(missing_ok=True)  # a dataset SIEVE did not write
+    before = tree_digest(other)
+    argv = ["segment", str(world["src"]), "--out", str(other), "--no-progress"]
+    assert main(argv) == 1
+    assert "is a LeRobot dataset" in capsys.readouterr().err
+    assert tree_digest(other) == before
+
+
+def test_overwrite_replaces_only_sieve_output(
+    world: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    foreign = tmp_path / "photos"
+    foreign.mkdir()
+    (foreign / "holiday.jpg").write_bytes(b"\xff\xd8 not really a jpeg")
+    before = tree_digest(foreign)
+    argv = _commands(world, foreign)["export --overwrite"]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert "was not written by SIEVE" in err and "--overwrite only replaces" in err
+    assert tree_digest(foreign) == before
+
+    # the selection file lives in the folder --overwrite would replace: refused
+    runsel = tmp_path / "sel"
+    runsel.mkdir()
+    (runsel / MARKER).write_text("{}")
+    (runsel / "keep.json").write_text("[1, 3]")
+    argv = ["export", str(world["src"]), "--selection", str(runsel / "keep.json"),
+            "--out", str(runsel), "--overwrite"]  # fmt: skip
+    assert main(argv) == 1
+    assert "contains the input file" in capsys.readouterr().err
+    assert (runsel / "keep.json").read_text() == "[1, 3]"
+
+    # SIEVE's own export is replaced, and the new one has normal permissions
+    out = tmp_path / "subset"
+    assert main(_commands(world, out)["export"]) == 0
+    assert (out / MARKER).is_file()
+    assert main(_commands(world, out)["export --overwrite"]) == 0
+    assert open_dataset(out).num_episodes == 3
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE(out.stat().st_mode) == 0o777 & ~umask
+    assert leftovers(tmp_path) == []
+
+
+def test_next_run_removes_what_a_killed_run_left(
+    world: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "subset"
+    # what a killed export leaves beside its output (a dead pid), and a killed select inside
+    dead = 2**22 + 12345  # above the default pid_max: no such process
+    partial = tmp_path / f".subset.tmp-{dead}-abcd1234"
+    (partial / "data").mkdir(parents=True)
+    (partial / "data" / "file-000.parquet").write_bytes(b"half a file")
+    legacy = tmp_path / ".subset.tmp-q1w2e3r4"  # the name older versions used
+    legacy.mkdir()
+    unrelated = tmp_path / ".subsetting-notes.tmp-x"  # not a SIEVE name: kept
+    unrelated.write_text("mine")
+    assert main(_commands(world, out)["export"]) == 0
+    assert not partial.exists() and not legacy.exists()
+    assert unrelated.exists()
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / MARKER).write_text("{}")
+    stale = run / f".sieve.tmp-{dead}-zz"
+    stale.mkdir()
+    (run / ".sieve-tmp-abcdefgh").mkdir()
+    (run / f".selection.json.tmp-{dead}").write_text("{")
+    argv = [
+        "select",
+        str(world["src"]),
+        "--budget",
+        "2",
+        "--k",
+        "2",
+        "--out",
+        str(run),
+        "--no-progress",
+    ]
+    assert main(argv) == 0
+    assert leftovers(run) == []
+    assert json.loads((run / "selection.json").read_text())["budget_episodes"] == 2
+
+
+def test_a_missing_dataset_path_says_it_does_not_exist(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["inspect", str(tmp_path / "nope")]) == 1
+    err = capsys.readouterr().err
+    assert f"dataset {tmp_path / 'nope'} does not exist" in err
+
+
+def test_read_only_output_is_a_one_line_error(
+    world: dict[str, Path],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    # A read-only file system, simulated (tests run as root, where permissions do not bite):
+    # creating anything under `locked` fails the way it does on a read-only mount.
+    import errno
+    import tempfile
+
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    real_mkdir, real_mkdtemp = Path.mkdir, tempfile.mkdtemp
+
+    def mkdir(self: Path, *args: object, **kwargs: object) -> None:
+        if locked in self.parents:
+            raise OSError(errno.EROFS, "Read-only file system", str(self))
+        real_mkdir(self, *args, **kwargs)  # type: ignore[arg-type]
+
+    def mkdtemp(*args: object, dir: str | None = None, **kwargs: object) -> str:
+        if dir is not None and (Path(dir) == locked or locked in Path(dir).parents):
+            raise OSError(errno.EROFS, "Read-only file system", str(dir))
+        return real_mkdtemp(*args, dir=dir, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(Path, "mkdir", mkdir)
+    monkeypatch.setattr(tempfile, "mkdtemp", mkdtemp)
+    before = tree_digest(world["parent"])
+    for argv in (
+        ["segment", str(world["src"]), "--out", str(locked / "seg"), "--no-progress"],
+        ["select", str(world["src"]), "--budget", "2", "--k", "2", "--out", str(locked / "s")],
+        _commands(world, locked / "subset")["export"],
+    ):
+        assert main(argv) == 1
+        err = capsys.readouterr().err
+        lines = error_lines(err, argv[0])
+        assert len(lines) == 1, err
+        assert "Read-only file system" in lines[0] and "writable" in lines[0]
+        assert "Traceback" not in err
+    assert tree_digest(world["parent"]) == before
