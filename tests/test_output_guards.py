@@ -10,9 +10,9 @@ import stat
 from pathlib import Path
 
 import pytest
+
 from _safety import error_lines, leftovers, tree_digest
 from factories import make_dataset
-
 from sieve.cli import main
 from sieve.lerobot.reader import open_dataset
 from sieve.outputs import MARKER
@@ -114,7 +114,8 @@ def test_report_refuses_to_write_into_the_dataset(
         argv = ["report", str(world["run"]), "--out", str(out)]
         assert main(argv) == 1
         lines = error_lines(capsys.readouterr().err, "report")
-        assert len(lines) == 1 and message in lines[0], lines
+        assert len(lines) == 1, lines
+        assert message in lines[0]
     assert tree_digest(world["parent"]) == before
 
 
@@ -157,7 +158,8 @@ def test_overwrite_replaces_only_sieve_output(
     argv = _commands(world, foreign)["export --overwrite"]
     assert main(argv) == 1
     err = capsys.readouterr().err
-    assert "was not written by SIEVE" in err and "--overwrite only replaces" in err
+    assert "was not written by SIEVE" in err
+    assert "--overwrite only replaces" in err
     assert tree_digest(foreign) == before
 
     # the selection file lives in the folder --overwrite would replace: refused
@@ -197,7 +199,8 @@ def test_next_run_removes_what_a_killed_run_left(
     unrelated = tmp_path / ".subsetting-notes.tmp-x"  # not a SIEVE name: kept
     unrelated.write_text("mine")
     assert main(_commands(world, out)["export"]) == 0
-    assert not partial.exists() and not legacy.exists()
+    assert not partial.exists()
+    assert not legacy.exists()
     assert unrelated.exists()
 
     run = tmp_path / "run"
@@ -268,6 +271,7 @@ def test_read_only_output_is_a_one_line_error(
         err = capsys.readouterr().err
         lines = error_lines(err, argv[0])
         assert len(lines) == 1, err
-        assert "Read-only file system" in lines[0] and "writable" in lines[0]
+        assert "Read-only file system" in lines[0]
+        assert "writable" in lines[0]
         assert "Traceback" not in err
     assert tree_digest(world["parent"]) == before
