@@ -6,8 +6,11 @@ episode with where its rows and videos are; :mod:`sieve.lerobot.reader` reads th
 
 from __future__ import annotations
 
+import contextlib
 import json
+import math
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -77,9 +80,39 @@ class EpisodeInfo:
     videos: dict[str, VideoRef] = field(default_factory=dict)
 
 
+# What a corrupt metadata file raises while it is parsed: turned into a DatasetFormatError
+# that names the file, never a traceback.
+_PARSE_ERRORS = (
+    pa.ArrowException,
+    ValueError,  # includes json.JSONDecodeError and UnicodeDecodeError
+    TypeError,
+    KeyError,
+    IndexError,
+    OverflowError,
+    AttributeError,
+)
+
+
+@contextlib.contextmanager
+def reading(path: Path, what: str = "the dataset metadata is corrupt") -> Iterator[None]:
+    """Turn a parse failure inside the block into a DatasetFormatError naming ``path``."""
+    try:
+        yield
+    except DatasetFormatError:
+        raise
+    except _PARSE_ERRORS as exc:
+        detail = " ".join(str(exc).split())[:200]
+        raise DatasetFormatError(
+            f"{path} cannot be read ({type(exc).__name__}: {detail}); {what}: re-download or"
+            " re-convert the dataset"
+        ) from exc
+
+
 def _load_json(path: Path, what: str) -> Any:
     try:
-        return json.loads(path.read_text())
+        return json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise DatasetFormatError(f"{path} is not a text file ({exc.reason}); {what}") from exc
     except json.JSONDecodeError as exc:
         raise DatasetFormatError(f"{path} is not valid JSON ({exc}); {what}") from exc
 
@@ -91,13 +124,18 @@ def _load_jsonl(path: Path) -> list[dict[str, Any]]:
             f" {layout.EPISODES_JSONL} and {layout.TASKS_JSONL}"
         )
     rows = []
-    for n, line in enumerate(path.read_text().splitlines(), start=1):
+    with reading(path):
+        text = path.read_text(encoding="utf-8")
+    for n, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
             continue
         try:
-            rows.append(json.loads(line))
+            row = json.loads(line)
         except json.JSONDecodeError as exc:
             raise DatasetFormatError(f"{path}, line {n}: not valid JSON ({exc})") from exc
+        if not isinstance(row, dict):
+            raise DatasetFormatError(f"{path}, line {n}: expected a JSON object, got {row!r:.60}")
+        rows.append(row)
     return rows
 
 
@@ -121,7 +159,19 @@ def _features(info: dict[str, Any], info_path: Path) -> dict[str, FeatureInfo]:
     for name, spec in raw.items():
         if not isinstance(spec, dict) or "dtype" not in spec:
             raise DatasetFormatError(f"{info_path}: feature {name!r} has no dtype")
-        shape = tuple(int(d) for d in spec.get("shape") or (1,))
+        shape_spec = spec.get("shape") or (1,)
+        if not isinstance(shape_spec, (list, tuple)) or not all(
+            isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in shape_spec
+        ):
+            raise DatasetFormatError(
+                f"{info_path}: feature {name!r} has shape {shape_spec!r}; expected a list of"
+                " non-negative integers"
+            )
+        if not isinstance(spec["dtype"], str):
+            raise DatasetFormatError(
+                f"{info_path}: feature {name!r} has dtype {spec['dtype']!r}; expected a string"
+            )
+        shape = tuple(shape_spec)
         out[name] = FeatureInfo(
             name=name, dtype=str(spec["dtype"]), shape=shape, names=spec.get("names")
         )
@@ -135,17 +185,33 @@ def _load_v2(
     data_tpl = info.get("data_path") or layout.DATA_PATH_V2
     video_tpl = info.get("video_path") or layout.VIDEO_PATH_V2
     task_rows = _load_jsonl(root / layout.TASKS_JSONL)
-    tasks_by_index = {int(r["task_index"]): str(r["task"]) for r in task_rows}
+    with reading(root / layout.TASKS_JSONL, "each line needs task_index and task"):
+        tasks_by_index = {int(r["task_index"]): str(r["task"]) for r in task_rows}
     tasks = [tasks_by_index[i] for i in sorted(tasks_by_index)]
     episodes: dict[int, EpisodeInfo] = {}
     for row in _load_jsonl(root / layout.EPISODES_JSONL):
         try:
             ep = int(row["episode_index"])
             length = int(row["length"])
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
             raise DatasetFormatError(
-                f"{root / layout.EPISODES_JSONL}: entry {row!r} lacks episode_index/length"
+                f"{root / layout.EPISODES_JSONL}: entry {row!r:.120} lacks episode_index/length"
             ) from exc
+        if length < 0 or ep < 0:
+            raise DatasetFormatError(
+                f"{root / layout.EPISODES_JSONL}: episode {ep} has length {length}; the episode"
+                " metadata is corrupt"
+            )
+        if ep in episodes:
+            raise DatasetFormatError(
+                f"{root / layout.EPISODES_JSONL}: episode {ep} is listed twice"
+            )
+        tasks_list = row.get("tasks") or ()
+        if not isinstance(tasks_list, (list, tuple)):
+            raise DatasetFormatError(
+                f"{root / layout.EPISODES_JSONL}: episode {ep} has tasks {tasks_list!r:.60};"
+                " expected a list of strings"
+            )
         videos = {
             cam: VideoRef(
                 path=layout.video_path_v2(ep, cam, chunks_size, video_tpl),
@@ -157,7 +223,7 @@ def _load_v2(
         episodes[ep] = EpisodeInfo(
             index=ep,
             length=length,
-            tasks=tuple(str(t) for t in row.get("tasks") or ()),
+            tasks=tuple(str(t) for t in tasks_list),
             data_path=layout.data_path_v2(ep, chunks_size, data_tpl),
             row_start=0,
             row_stop=length,
@@ -170,7 +236,8 @@ def _load_tasks_v3(root: Path) -> list[str]:
     path = root / layout.TASKS_PARQUET
     if not path.is_file():
         raise DatasetFormatError(f"{path} is missing; a LeRobot v3.0 dataset lists its tasks there")
-    table = pq.read_table(path)
+    with reading(path):
+        table = pq.read_table(path)
     name = "task" if "task" in table.column_names else None
     if name is None:
         meta = table.schema.pandas_metadata or {}
@@ -184,9 +251,10 @@ def _load_tasks_v3(root: Path) -> list[str]:
         raise DatasetFormatError(
             f"{path} has columns {table.column_names}; expected task_index and the task text"
         )
-    order = np.argsort(table.column("task_index").to_numpy())
-    texts = table.column(name).to_pylist()
-    return [str(texts[i]) for i in order]
+    with reading(path):
+        order = np.argsort(table.column("task_index").to_numpy())
+        texts = table.column(name).to_pylist()
+        return [str(texts[i]) for i in order]
 
 
 def _load_v3(
@@ -216,12 +284,26 @@ def _load_v3(
         ]
     tables = []
     for path in files:
-        names = pq.read_schema(path).names
+        with reading(path):
+            names = pq.read_schema(path).names
         missing = [c for c in needed if c not in names]
         if missing:
             raise DatasetFormatError(f"{path} lacks the episode columns {missing}")
-        tables.append(pq.read_table(path, columns=needed))
-    table = pa.concat_tables(tables)
+        with reading(path):
+            tables.append(pq.read_table(path, columns=needed))
+    with reading(ep_dir, "the episode files disagree on their columns"):
+        table = pa.concat_tables(tables)
+    with reading(ep_dir):
+        return _episodes_v3(ep_dir, table, needed, info, cameras), tasks
+
+
+def _episodes_v3(
+    ep_dir: Path,
+    table: pa.Table,
+    needed: list[str],
+    info: dict[str, Any],
+    cameras: list[str],
+) -> dict[int, EpisodeInfo]:
     cols = {c: table.column(c).to_pylist() for c in needed}
     data_tpl = info.get("data_path") or layout.DATA_PATH_V3
     video_tpl = info.get("video_path") or layout.VIDEO_PATH_V3
@@ -234,6 +316,16 @@ def _load_v3(
     episodes: dict[int, EpisodeInfo] = {}
     for i in range(table.num_rows):
         ep = int(cols["episode_index"][i])
+        length = int(cols["length"][i])
+        span = int(cols["dataset_to_index"][i]) - int(cols["dataset_from_index"][i])
+        if ep < 0 or length < 0 or span != length:
+            raise DatasetFormatError(
+                f"{ep_dir}: episode {ep} has length {length} but rows"
+                f" {cols['dataset_from_index'][i]}..{cols['dataset_to_index'][i]}; the episode"
+                " metadata is corrupt"
+            )
+        if ep in episodes:
+            raise DatasetFormatError(f"{ep_dir}: episode {ep} is listed twice")
         key = (int(cols["data/chunk_index"][i]), int(cols["data/file_index"][i]))
         start = int(cols["dataset_from_index"][i]) - file_start[key]
         stop = int(cols["dataset_to_index"][i]) - file_start[key]
@@ -251,14 +343,14 @@ def _load_v3(
             )
         episodes[ep] = EpisodeInfo(
             index=ep,
-            length=int(cols["length"][i]),
+            length=length,
             tasks=tuple(str(t) for t in cols["tasks"][i] or ()),
             data_path=layout.data_path_v3(key[0], key[1], data_tpl),
             row_start=start,
             row_stop=stop,
             videos=videos,
         )
-    return episodes, tasks
+    return episodes
 
 
 def load_metadata(root: str | os.PathLike[str]) -> DatasetMetadata:
@@ -293,14 +385,19 @@ def load_metadata(root: str | os.PathLike[str]) -> DatasetMetadata:
             f" SIEVE reads {', '.join(layout.SUPPORTED_VERSIONS)} (convert older datasets with"
             " lerobot's conversion scripts)"
         )
-    if not info.get("fps") or float(info["fps"]) <= 0:
-        raise DatasetFormatError(
-            f"{info_path}: fps is missing or not positive ({info.get('fps')!r})"
-        )
-    features = _features(info, info_path)
-    cameras = [k for k, f in features.items() if f.is_video]
-    loader = _load_v3 if version == layout.CODEBASE_V3 else _load_v2
-    episodes, tasks = loader(root, info, cameras)
+    fps = info.get("fps")
+    if (
+        isinstance(fps, bool)
+        or not isinstance(fps, (int, float))
+        or not math.isfinite(fps)
+        or fps <= 0
+    ):
+        raise DatasetFormatError(f"{info_path}: fps is missing or not a positive number ({fps!r})")
+    with reading(info_path):
+        features = _features(info, info_path)
+        cameras = [k for k, f in features.items() if f.is_video]
+        loader = _load_v3 if version == layout.CODEBASE_V3 else _load_v2
+        episodes, tasks = loader(root, info, cameras)
     if not episodes:
         raise DatasetFormatError(f"{root} lists no episodes")
     return DatasetMetadata(

@@ -227,8 +227,27 @@ class LeRobotReader:
         """The asked columns (default: :attr:`numeric_columns`) of episode ``ep``.
 
         Each value is ``(T,)`` for scalar columns or ``(T, d)`` for vector columns.
+        A data file that cannot be decoded (corrupt pages, wrong column types) raises
+        :class:`DatasetFormatError` naming the episode and the file.
         """
         info = self.episode(ep)
+        try:
+            return self._read_episode(info, columns)
+        except (DatasetFormatError, EpisodeDataError):
+            raise
+        except (pa.ArrowException, OSError, ValueError, TypeError, IndexError) as exc:
+            if isinstance(exc, OSError) and exc.errno is not None:
+                raise  # a real I/O problem (permissions, disk), not a corrupt file
+            detail = " ".join(str(exc).split())[:200]
+            raise DatasetFormatError(
+                f"episode {info.index}: data file {self.root / info.data_path} cannot be read"
+                f" ({type(exc).__name__}: {detail}); the file is corrupt: re-download it, or"
+                f" leave the episode out with --exclude-episodes {info.index}"
+            ) from exc
+
+    def _read_episode(
+        self, info: EpisodeInfo, columns: Sequence[str] | None
+    ) -> dict[str, np.ndarray]:
         what = f"episode {info.index} ({info.data_path})"
         if info.length == 0:
             raise EpisodeDataError(
