@@ -4,6 +4,9 @@ Same algorithm, tie rule and gain arithmetic as ``sieve.allocation._lazy_python`
 heap over buckets keyed by (stored gain desc, episodes left desc, bucket id asc); a popped
 bucket whose gain was computed before the last accepted step is re-evaluated and sifted
 down; one whose gain is current is the greedy choice.
+
+Generic over the weights' dtype: with int64 weights (the usual case) gains are exact
+integers, with float64 weights they are float sums in column order, as in Python.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ __all__ = ["lazy_greedy"]
 
 
 @numba.njit(cache=True, nogil=True)
-def _before(ga: float, ra: int, a: int, gb: float, rb: int, b: int) -> bool:
+def _before(ga, ra, a, gb, rb, b):  # type: ignore[no-untyped-def]
     if ga != gb:
         return ga > gb
     if ra != rb:
@@ -45,12 +48,12 @@ def _sift_down(heap, size, pos, hg, hr):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, nogil=True)
-def _gain(b, indptr, indices, data, w, counts, table):  # type: ignore[no-untyped-def]
-    acc = 0.0
+def _gain(b, indptr, indices, data, w, counts, table, zero):  # type: ignore[no-untyped-def]
+    acc = zero
     for j in range(indptr[b], indptr[b + 1]):
         t = indices[j]
         c = counts[t]
-        acc += w[t] * float(table[c + data[j]] - table[c])
+        acc += w[t] * (table[c + data[j]] - table[c])
     return acc
 
 
@@ -60,14 +63,15 @@ def lazy_greedy(indptr, indices, data, w, sizes, budget, table):  # type: ignore
     counts = np.zeros(w.shape[0], dtype=np.int64)
     rem = sizes.copy()
     alloc = np.zeros(num_p, dtype=np.int64)
-    hg = np.zeros(num_p, dtype=np.float64)  # stored gain per bucket
+    hg = np.zeros(num_p, dtype=w.dtype)  # stored gain per bucket (int64 or float64)
+    zero = np.zeros(1, dtype=w.dtype)[0]
     hr = np.zeros(num_p, dtype=np.int64)  # stored episodes-left per bucket
     fresh = np.zeros(num_p, dtype=np.int64)  # step at which the stored gain was computed
     heap = np.empty(num_p, dtype=np.int64)
     size = 0
     for b in range(num_p):
         if rem[b] > 0:
-            hg[b] = _gain(b, indptr, indices, data, w, counts, table)
+            hg[b] = _gain(b, indptr, indices, data, w, counts, table, zero)
             hr[b] = rem[b]
             heap[size] = b
             size += 1
@@ -78,7 +82,7 @@ def lazy_greedy(indptr, indices, data, w, sizes, budget, table):  # type: ignore
         b = heap[0]
         if fresh[b] != step:
             fresh[b] = step
-            hg[b] = _gain(b, indptr, indices, data, w, counts, table)
+            hg[b] = _gain(b, indptr, indices, data, w, counts, table, zero)
             _sift_down(heap, size, 0, hg, hr)
             continue
         alloc[b] += 1

@@ -1,4 +1,4 @@
-"""Structural exposure allocation: how many episodes each pattern bucket keeps (SPEC 5).
+"""Structural exposure allocation: how many episodes each pattern bucket keeps.
 
 The objective, for an allocation ``b`` (episodes kept per bucket)::
 
@@ -11,14 +11,30 @@ episode at a time to the bucket with the largest marginal gain, never beyond its
 until the budget is spent. Ties: the bucket with more episodes left, then the smaller
 bucket (pattern) id. One rule, used by every implementation here.
 
-Exactness. ``log(1 + n)`` is evaluated from one table of fixed-point values (units of
-2^-40), built so that its first differences never increase. Every marginal gain is
-``sum_t w_t * (T[n_t + m_lt] - T[n_t])`` summed in the same term order, so (a) the naive
-and the lazy greedy compute bit-identical gains, and (b) a bucket's computed gain never
-grows as counts grow (the integer differences of a concave table do not increase, and
-rounding is monotone). (b) is exactly what the lazy (priority-queue) greedy needs to pick,
-at every step, the same bucket as the naive greedy. The table deviates from ``log1p`` by
-about 1e-12; :func:`exposure` reports F with the true logarithm.
+Exactness. Gains are compared in integers, so that two buckets whose gains are equal are
+decided by the tie rule and never by float rounding:
+
+- ``log(1 + n)`` comes from one table of fixed-point values (units of ``2^-s``, ``s`` <= 40),
+  built from the rounded logarithms of the primes: the entry for ``k`` is the sum of the
+  entries of ``k``'s prime factors. Every identity between logarithms of integers
+  (``log 4 = 2 log 2``, ``log 6 - log 3 = log 2``) therefore holds exactly in the table, and
+  so does every equality of true gains, which is such an identity. Its first differences
+  are then made non-increasing (a running minimum; a no-op for counts below ~10^5).
+- the weights are replaced by integers proportional to them: ``q_t`` for paper weights
+  (``|P|`` is common to all terms), ``q_t * K_kind / Q_kind`` brought to a common
+  denominator for mean weights (K: terms of that kind, Q: their summed ``q``). The gain of
+  bucket l, up to one positive factor shared by all buckets, is the integer
+  ``sum_t W_t * (T[n_t + m_lt] - T[n_t])``.
+- the scale ``2^s`` is the largest (up to ``2^40``) for which no gain can leave int64. Where
+  even ``2^24`` would not fit (mean weights on very large vocabularies), the gains fall back to
+  float64 ``sum_t w_t * (T[n_t + m_lt] - T[n_t])`` summed in column order, and exact ties
+  may then be decided by rounding (logged at INFO).
+
+Either way the naive and the lazy greedy compute identical gains, and a bucket's gain never
+grows as counts grow (the differences of a concave table do not increase), which is what
+the lazy (priority-queue) greedy needs to pick, at every step, the same bucket as the
+naive greedy. The table deviates from ``log1p`` by about 1e-11; :func:`exposure` reports F
+with the true logarithm.
 
 Implementations:
 
@@ -32,7 +48,9 @@ from __future__ import annotations
 
 import heapq
 import logging
+import math
 from dataclasses import dataclass
+from fractions import Fraction
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -58,7 +76,13 @@ log = logging.getLogger(__name__)
 
 WEIGHTS = ("paper", "mean")
 BACKENDS = ("auto", "numba", "python")
-_SCALE = float(2**40)
+#: Fixed-point resolution of the log table: units of 2^-_SCALE_BITS (at most).
+_SCALE_BITS = 40
+_SCALE = float(2**_SCALE_BITS)
+#: Below this resolution the integer gains are given up for float64 ones (see the docstring).
+_MIN_EXACT_SCALE_BITS = 24
+#: Integer gains are kept below 2^_GAIN_BITS (int64 holds 2^63; the rest is rounding slack).
+_GAIN_BITS = 61
 #: ``backend="auto"`` uses the pure-Python loop up to this budget (numba's start-up costs
 #: about a second; the Python loop allocates ~100K episodes per second).
 _AUTO_PYTHON_MAX_BUDGET = 20_000
@@ -72,6 +96,9 @@ class ExposureTerms:
     w: np.ndarray  # (T,) float64
     sizes: np.ndarray  # (P,) int64 bucket sizes
     kinds: np.ndarray  # (T,) "c" or "e" per column, for inspection
+    #: (T,) int64 weights proportional to ``w`` (one positive factor for every term), for
+    #: exact gain comparisons; None where they do not fit int64.
+    w_int: np.ndarray | None = None
 
 
 def exposure_terms(
@@ -91,6 +118,8 @@ def exposure_terms(
         )
     blocks: list[sp.csr_matrix] = []
     ws: list[np.ndarray] = []
+    qs: list[np.ndarray] = []
+    factors: list[Fraction] = []  # w_t = q_t * factor of the term's kind
     kinds: list[np.ndarray] = []
     num_p = patterns.num_patterns
     for use, m, q, kind in (
@@ -102,11 +131,14 @@ def exposure_terms(
         present = q > 0
         if weights == "paper":
             w = q.astype(np.float64) / float(num_p)
+            factors.append(Fraction(1, num_p))
         else:
             w = q.astype(np.float64) / float(q[present].mean())
+            factors.append(Fraction(int(present.sum()), int(q[present].sum())))
         cols = np.flatnonzero(present)  # a term in no pattern never changes F
         blocks.append(m[:, cols])
         ws.append(w[cols])
+        qs.append(q[cols].astype(np.int64))
         kinds.append(np.full(cols.size, kind))
     m_all = sp.hstack(blocks, format="csr").astype(np.int64)
     m_all.sort_indices()
@@ -115,21 +147,97 @@ def exposure_terms(
         w=np.concatenate(ws),
         sizes=patterns.bucket_sizes.astype(np.int64),
         kinds=np.concatenate(kinds),
+        w_int=_integer_weights(qs, factors),
     )
 
 
-def _log_table(terms: ExposureTerms) -> np.ndarray:
-    """Fixed-point ``log(1 + n)`` for n = 0..max count, with non-increasing differences."""
-    # The largest count a term can reach: every episode of every bucket kept.
+def _integer_weights(qs: list[np.ndarray], factors: list[Fraction]) -> np.ndarray | None:
+    """Integers proportional to ``q * factor`` over every block, reduced; None if too large.
+
+    With a common denominator L of the factors, ``q_t * factor * L`` is an integer for every
+    term; dividing by the gcd of all of them keeps the numbers small (paper weights: q_t).
+    """
+    common = math.lcm(*(f.denominator for f in factors))
+    mults = [f.numerator * (common // f.denominator) for f in factors]
+    gcds = [int(np.gcd.reduce(q)) if q.size else 1 for q in qs]
+    shared = math.gcd(*(m * g for m, g in zip(mults, gcds, strict=True)))
+    out: list[np.ndarray] = []
+    for q, mult, g in zip(qs, mults, gcds, strict=True):
+        factor = mult * g // shared
+        top = int(q.max()) // g if q.size else 0
+        if factor * top >= 2**_GAIN_BITS:
+            return None
+        out.append((q // g) * np.int64(factor))
+    return np.concatenate(out).astype(np.int64)
+
+
+def _max_count(terms: ExposureTerms) -> int:
+    """The largest count the table must cover (every episode kept, plus one more step)."""
     totals = np.asarray(terms.m.T @ terms.sizes).reshape(-1)
     # (+ the largest single step, so gains of exhausted buckets can be evaluated too)
-    top = (int(totals.max()) if totals.size else 0) + (
+    return (int(totals.max()) if totals.size else 0) + (
         int(terms.m.data.max()) if terms.m.nnz else 0
     )
-    n = np.arange(top, dtype=np.float64)
-    steps = np.rint(_SCALE * np.log1p(1.0 / (n + 1.0))).astype(np.int64)
-    steps = np.minimum.accumulate(steps)  # enforce concavity exactly
+
+
+def _prime_logs(n_max: int, scale: float) -> np.ndarray:
+    """``L[k]`` = sum of ``rint(scale * log p)`` over the prime factors p of k (with
+    multiplicity), for k = 0..n_max; ``L[0] = L[1] = 0``. Additive: ``L[a*b] = L[a] + L[b]``."""
+    spf = np.zeros(n_max + 1, dtype=np.int64)  # smallest prime factor, 0 for primes
+    for p in range(2, math.isqrt(n_max) + 1):
+        if spf[p] == 0:
+            multiples = spf[p * p :: p]  # a view: assigning through it fills spf
+            multiples[multiples == 0] = p
+    k = np.arange(n_max + 1, dtype=np.int64)
+    prime = (spf == 0) & (k >= 2)
+    spf[prime] = k[prime]
+    log_p = np.zeros(n_max + 1, dtype=np.int64)
+    log_p[prime] = np.rint(scale * np.log(k[prime].astype(np.float64))).astype(np.int64)
+    out = np.zeros(n_max + 1, dtype=np.int64)
+    live = np.flatnonzero(k >= 2)
+    rest = k[live]
+    while live.size:  # peel one prime factor per pass (at most log2(n_max) passes)
+        factor = spf[rest]
+        out[live] += log_p[factor]
+        rest //= factor
+        more = rest >= 2
+        live, rest = live[more], rest[more]
+    return out
+
+
+def _log_table(terms: ExposureTerms, scale: float = _SCALE) -> np.ndarray:
+    """Fixed-point ``log(1 + n)`` for n = 0..max count, with non-increasing differences.
+
+    Built from prime factors (:func:`_prime_logs`), so that identities between logarithms
+    of integers hold exactly; the running minimum of the differences then makes it concave
+    (it changes nothing while the concavity of log outweighs the rounding, n below ~10^5).
+    """
+    top = _max_count(terms)
+    logs = _prime_logs(top + 1, scale)[1:]  # log(1 + n), n = 0..top
+    steps = np.minimum.accumulate(np.diff(logs))  # enforce concavity exactly
     return np.concatenate([[0], np.cumsum(steps)]).astype(np.int64)
+
+
+def _gain_inputs(terms: ExposureTerms) -> tuple[np.ndarray, np.ndarray]:
+    """The weights and the log table every greedy here computes gains with.
+
+    Integer weights with the finest scale (up to 2^40) for which no gain leaves int64:
+    a bucket's largest gain is the one at zero counts (the table is concave), at most
+    ``scale * sum_t W_t log(1 + m_lt)`` plus rounding. Float weights where that scale would
+    be coarser than 2^-24.
+    """
+    if terms.w_int is not None:
+        m = terms.m
+        rows = np.repeat(np.arange(m.shape[0]), np.diff(m.indptr))
+        per_term = terms.w_int[m.indices].astype(np.float64) * np.log1p(m.data.astype(np.float64))
+        bound = float(np.bincount(rows, weights=per_term).max()) if m.nnz else 0.0
+        bits = _SCALE_BITS
+        if bound > 0:
+            bits = min(bits, math.floor(_GAIN_BITS - 1 - math.log2(bound)))
+        if bits >= _MIN_EXACT_SCALE_BITS:
+            return terms.w_int, _log_table(terms, float(2**bits))
+    log.info("exposure weights too large for exact integer gains: comparing float64 gains")
+    return np.ascontiguousarray(terms.w, dtype=np.float64), _log_table(terms)
 
 
 def _check_budget(budget: object, sizes: np.ndarray) -> int:
@@ -171,12 +279,12 @@ def _lazy_python(
     num_p = len(rem)
     alloc = [0] * num_p
 
-    def gain(bucket: int) -> float:
-        acc = 0.0
+    def gain(bucket: int) -> float:  # an int with integer weights: exact
+        acc = 0
         for j in range(ip[bucket], ip[bucket + 1]):
             t = ix[j]
             c = counts[t]
-            acc += ww[t] * float(tab[c + dt[j]] - tab[c])
+            acc += ww[t] * (tab[c + dt[j]] - tab[c])
         return acc
 
     # Heap keys (-gain, -episodes left, bucket): the smallest key is the greedy choice.
@@ -244,13 +352,13 @@ def allocate(
         raise ConfigError(f"backend must be one of {BACKENDS}, got {backend!r}")
     terms = _terms_of(patterns, weights, primitives, transitions)
     budget = _check_budget(budget, terms.sizes)
-    table = _log_table(terms)
+    w, table = _gain_inputs(terms)
     m = terms.m
     args = (
         m.indptr.astype(np.int64),
         m.indices.astype(np.int64),
         m.data.astype(np.int64),
-        np.ascontiguousarray(terms.w, dtype=np.float64),
+        w,
         terms.sizes.astype(np.int64),
         budget,
         table,
@@ -282,11 +390,11 @@ def allocate_naive(
     """Reference greedy: every step evaluates every bucket's marginal gain.
 
     Vectorised over buckets, with each bucket's gain summed term by term in the same order
-    as :func:`allocate`, so the two agree bit for bit.
+    as :func:`allocate` (from the same integer weights and table), so the two agree exactly.
     """
     terms = _terms_of(patterns, weights, primitives, transitions)
     budget = _check_budget(budget, terms.sizes)
-    table = _log_table(terms)
+    w, table = _gain_inputs(terms)
     m = terms.m
     num_p = m.shape[0]
     row_len = np.diff(m.indptr)
@@ -297,17 +405,17 @@ def allocate_naive(
     src = np.where(valid, m.indptr[:-1, None] + col, 0)
     idx = np.where(valid, m.indices[src], 0).astype(np.int64)
     inc = np.where(valid, m.data[src], 0).astype(np.int64)
-    wt = np.where(valid, terms.w[idx], 0.0)
-    counts = np.zeros(terms.w.size, dtype=np.int64)
+    wt = np.where(valid, w[idx], 0).astype(w.dtype)
+    counts = np.zeros(w.size, dtype=np.int64)
     rem = terms.sizes.astype(np.int64).copy()
     alloc = np.zeros(num_p, dtype=np.int64)
     for _ in range(budget):
-        gains = np.zeros(num_p, dtype=np.float64)
+        gains = np.zeros(num_p, dtype=w.dtype)
         for j in range(width):
             c = counts[idx[:, j]]
-            gains += wt[:, j] * (table[c + inc[:, j]] - table[c]).astype(np.float64)
-        gains[rem == 0] = -np.inf
-        cand = np.flatnonzero(gains == gains.max())
+            gains += wt[:, j] * (table[c + inc[:, j]] - table[c])
+        left = rem > 0
+        cand = np.flatnonzero(left & (gains == gains[left].max()))
         if cand.size > 1:
             cand = cand[rem[cand] == rem[cand].max()]
         b = int(cand[0])
