@@ -16,6 +16,7 @@ else the mean of ``last_hidden_state`` over tokens (or over space for conv featu
 from __future__ import annotations
 
 import hashlib
+import inspect
 import logging
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -228,6 +229,21 @@ class ImageEncoder:
             raise EncoderError(
                 f"could not load an image model from {self._checkpoint}: {exc}"
             ) from exc
+        model_type = str(getattr(hf.config, "model_type", "") or "")
+        if (
+            model_type.startswith("vjepa")
+            or "pixel_values" not in inspect.signature(hf.forward).parameters
+        ):
+            hint = (
+                "; it is a V-JEPA 2 video model: use --encoder vjepa2"
+                if model_type.startswith("vjepa")
+                else ""
+            )
+            raise EncoderError(
+                f"{self._checkpoint} holds a {type(hf).__name__}, which does not take single"
+                f" images (pixel_values){hint}. --encoder image needs an image backbone such"
+                " as a ViT, DINOv2 or SigLIP vision checkpoint"
+            )
         logger.info("loaded image model %s from %s", type(hf).__name__, self._checkpoint)
         self._hf_config = hf.config
         return _PixelValues(hf)

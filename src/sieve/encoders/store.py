@@ -16,6 +16,7 @@ again (they fail fast), so a repaired video is picked up without ``--force``.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -146,7 +147,8 @@ class EmbeddingStore:
         if self._done is None:
             done: set[int] = set()
             for p in self.shard_paths():
-                eps = pq.read_table(p, columns=["episode_index"]).column(0).to_numpy()
+                with _shard(p):
+                    eps = pq.read_table(p, columns=["episode_index"]).column(0).to_numpy()
                 done.update(np.unique(eps).tolist())
             self._done = done
         return set(self._done)
@@ -202,7 +204,8 @@ class EmbeddingStore:
         """
         wanted = None if episodes is None else np.fromiter(episodes, dtype=np.int64)
         for p in self.shard_paths():
-            t = pq.read_table(p)
+            with _shard(p):
+                t = pq.read_table(p)
             ep = np.asarray(t.column("episode_index").to_numpy(), dtype=np.int64)
             seg = np.asarray(t.column("segment_index").to_numpy(), dtype=np.int64)
             idx = np.arange(len(ep)) if wanted is None else np.flatnonzero(np.isin(ep, wanted))
@@ -239,6 +242,27 @@ class EmbeddingStore:
                 f" (missing episodes {missing[:10]}); rerun to finish or pass --force"
             )
         return SegmentFeatures(episode_index=ep, segment_index=seg, values=values)
+
+
+@contextlib.contextmanager
+def _shard(path: Path) -> Iterator[None]:
+    """Reading one store shard: an unreadable one is an error that names the way out."""
+    try:
+        yield
+    except (pa.ArrowException, OSError) as exc:
+        if isinstance(exc, OSError) and exc.errno is not None:
+            raise  # permissions, a vanished disk: not the shard's fault
+        size = path.stat().st_size if path.exists() else 0
+        what = (
+            "is empty (0 bytes)"
+            if size == 0
+            else f"is corrupt ({' '.join(str(exc).split())[:120]})"
+        )
+        raise FeaturesError(
+            f"embedding store shard {path} {what}; the store was damaged outside SIEVE (a"
+            " copy or a full disk). Delete that shard to recompute only its episodes, or"
+            " recompute everything (sieve embed --force; sieve select --no-cache)"
+        ) from exc
 
 
 def _atomic_write_text(path: Path, text: str) -> None:

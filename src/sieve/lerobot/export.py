@@ -260,6 +260,7 @@ def export_subset(
         root=out, original_episode_index=wanted, num_frames=0, dropped_features=dropped
     )
     iterator: Iterable[int] = progress(wanted) if progress is not None else wanted
+    codecs: dict[str, tuple[str, int]] = {}  # camera -> (codec of the copied packets, episode)
     with LeRobotV3Writer(
         out,
         fps=int(fps),
@@ -277,6 +278,8 @@ def export_subset(
                 clip, reason = (
                     (None, "re-encoding was asked for") if reencode else _copyable(reader, ep, cam)
                 )
+                if clip is not None:
+                    _check_one_codec(codecs, reader, ep, cam, clip)
                 if clip is None:
                     logger.warning("episode %d, camera %s: re-encoding (%s)", ep, cam, reason)
                     videos[cam] = reader.read_frames(ep, cam, np.arange(length))
@@ -312,6 +315,22 @@ def export_subset(
         len(result.videos_reencoded),
     )
     return result
+
+
+def _check_one_codec(
+    codecs: dict[str, tuple[str, int]], reader: LeRobotReader, ep: int, cam: str, run: PacketRun
+) -> None:
+    """One camera of a LeRobot v3.0 dataset has one codec: refuse to copy a mix."""
+    codec = run.stream.codec_context.codec
+    name = str(getattr(codec, "canonical_name", None) or codec.name)  # "av1", not "libdav1d"
+    first = codecs.setdefault(cam, (name, ep))
+    if first[0] != name:
+        raise ConfigError(
+            f"camera {cam!r} of {reader.root} mixes video codecs: episode {first[1]} is"
+            f" {first[0]}, episode {ep} is {name} ({reader.video_path(ep, cam)}); a LeRobot"
+            " v3.0 camera has one codec, so the packets cannot be copied as they are. Pass"
+            " --reencode (optionally --vcodec) to re-encode the selection with one codec"
+        )
 
 
 def _copyable(reader: LeRobotReader, ep: int, cam: str) -> tuple[PacketRun | None, str]:
