@@ -26,11 +26,11 @@ import numpy as np
 
 from sieve._deps import require
 from sieve.encoders.base import SegmentEncoder, SegmentSpan
-from sieve.encoders.embed import ClipEncoder, bad_episode_error, check_output
+from sieve.encoders.engine import ClipEncoder, bad_episode_error, check_output
 from sieve.errors import ConfigError, DatasetError
 
 if TYPE_CHECKING:
-    from sieve.encoders.embed import ProgressFactory, _Sink
+    from sieve.encoders.engine import ProgressFactory, Sink
     from sieve.lerobot.reader import LeRobotReader
 
 __all__ = ["RayEngine"]
@@ -101,7 +101,7 @@ class RayEngine:
         spans: dict[int, list[SegmentSpan]],
         todo: list[int],
         encoder: SegmentEncoder,
-        sink: _Sink,
+        sink: Sink,
         *,
         progress: ProgressFactory | None = None,
         skip_bad: bool = False,
@@ -120,7 +120,7 @@ class RayEngine:
         spans: dict[int, list[SegmentSpan]],
         todo: list[int],
         encoder: SegmentEncoder,
-        sink: _Sink,
+        sink: Sink,
         progress: ProgressFactory | None,
         skip_bad: bool,
     ) -> None:
