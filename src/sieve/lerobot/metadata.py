@@ -318,7 +318,8 @@ def _episodes_v3(
         ep = int(cols["episode_index"][i])
         length = int(cols["length"][i])
         span = int(cols["dataset_to_index"][i]) - int(cols["dataset_from_index"][i])
-        if ep < 0 or length < 0 or span != length:
+        # (a span that differs from the length is reported when the episode is read)
+        if ep < 0 or length < 0 or span < 0:
             raise DatasetFormatError(
                 f"{ep_dir}: episode {ep} has length {length} but rows"
                 f" {cols['dataset_from_index'][i]}..{cols['dataset_to_index'][i]}; the episode"
