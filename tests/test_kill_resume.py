@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from _safety import leftovers, tree_digest
 from factories import make_dataset
-
 from sieve.features import SegmentFeatures
 
 SEED = 91
@@ -58,15 +58,9 @@ def _result(command: str, out: Path) -> object:
 
 def _complete_or_absent(command: str, out: Path, reference: object) -> str | None:
     """After a kill: a final output on disk must be a whole one."""
-    if command == "select" and (out / "selection.json").exists():
-        if _result(command, out) != reference:
-            return "a selection.json that does not match a complete run"
-    if command == "embed" and (out / "features.parquet").exists():
-        if _result(command, out) != reference:
-            return "a features.parquet that does not match a complete run"
-    if command == "export" and out.exists():
-        if _result(command, out) != reference:
-            return "an exported dataset that does not match a complete run"
+    final = {"select": out / "selection.json", "embed": out / "features.parquet", "export": out}
+    if final[command].exists() and _result(command, out) != reference:
+        return f"a {final[command].name} that does not match a complete run"
     return None
 
 
