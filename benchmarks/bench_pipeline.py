@@ -23,7 +23,7 @@ Usage::
 
 Threads: numeric libraries are limited to ``--threads`` (default 1; on the shared 2-core
 machine two threads ran slower). The K search range is ``--k-range`` (default 2:200; the
-SPEC default K_max = sampled segments // 20 would be 15,000 at 1M episodes).
+default K_max = sampled segments // 20 would be 15,000 at 1M episodes).
 """
 
 from __future__ import annotations

@@ -361,7 +361,7 @@ def main() -> None:
         if args.only in (None, "search"):
             n_eps = 20_000 if args.quick else args.search_episodes
             bench_search(n_eps, k_max=400, backends=["faiss", "sklearn"], n_true=30)
-            # the SPEC default k_max (sampled segments // 20), at a smaller scale
+            # the default k_max (sampled segments // 20), at a smaller scale
             bench_search(
                 5_000 if args.quick else 50_000,
                 k_max=None,

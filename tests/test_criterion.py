@@ -1,4 +1,4 @@
-"""The fast J and R equal their pairwise definitions (SPEC section 3)."""
+"""The fast J and R equal their pairwise definitions (docs/method.md, section 3)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Segmentation: the SPEC section 1 rule on arrays, and segment_dataset on written datasets."""
+"""Segmentation: the rule of docs/method.md section 1 on arrays, and segment_dataset on datasets."""
 
 from __future__ import annotations
 

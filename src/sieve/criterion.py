@@ -1,7 +1,7 @@
 """The paper's K-selection criterion: Jaccard concentration J, cluster reach R, score.
 
 For a clustering of the segments of a sample of episodes, every episode i becomes the
-SET C_i of cluster ids its segments fall into (SPEC section 3). Then
+SET C_i of cluster ids its segments fall into (docs/method.md, section 3). Then
 
 * ``J`` = median over episodes i of ``1/(n-1) * sum_{j != i} |C_i ∩ C_j| / |C_i ∪ C_j|``,
 * ``R`` = median over clusters k = 0..K-1 of the number of episodes whose set contains k

@@ -1,6 +1,7 @@
 """Which column carries the end-effector signal, and how to turn it into one value per frame.
 
-SIEVE segments every episode at grasp/release flips of the end effector (SPEC section 1).
+SIEVE segments every episode at grasp/release flips of the end effector
+(docs/method.md, section 1).
 The signal is named with a *gripper spec*, the value of ``--gripper``::
 
     action[-1]                      last dimension of the action (a parallel gripper command)

@@ -1,4 +1,4 @@
-"""Composition patterns, transitions and pattern buckets (SPEC section 4).
+"""Composition patterns, transitions and pattern buckets (docs/method.md, section 4).
 
 Each episode's pattern is the ordered list of the primitive ids of its segments
 (consecutive repeats kept). Adjacent pairs are its transitions; a single-segment episode

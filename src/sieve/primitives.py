@@ -1,6 +1,6 @@
 """Primitive discovery: choose K with the paper's criterion, then cluster every segment.
 
-SPEC section 3. On a seeded sample of the episodes (``k_sample``, default 10%, grown
+docs/method.md, section 3. On a seeded sample of the episodes (``k_sample``, default 10%, grown
 until it holds enough segments for the largest candidate K), every candidate K is fitted
 with k-means; each sampled episode becomes the set of clusters its segments cover, and
 ``score(K) = (1 - J) * log(R)`` (see :mod:`sieve.criterion`). ``K* = argmax score``

@@ -1,4 +1,4 @@
-"""PCA of the segment features to (at most) 256 dimensions (SPEC section 2).
+"""PCA of the segment features to (at most) 256 dimensions (docs/method.md, section 2).
 
 The projection is centred and NOT whitened: ``z = (x - mean) @ V[:, :c]`` with V the
 principal axes, so distances in z are distances in the original feature space restricted

@@ -1,4 +1,4 @@
-"""Split every episode at grasp/release flips of the end effector (SPEC section 1).
+"""Split every episode at grasp/release flips of the end effector (docs/method.md, section 1).
 
 The end-effector signal (see :mod:`sieve.gripper`) is binarised per frame into open (0) or
 closed (1). A change of state at frame ``t`` is a segment boundary only if the new state
@@ -157,13 +157,13 @@ def _segment_arrays(binary: np.ndarray, min_hold: int) -> tuple[np.ndarray, np.n
 def segment_signal(binary: np.ndarray, min_hold: int) -> list[tuple[int, int, int]]:
     """Segments ``(start, end_exclusive, state)`` of one binarised episode (1 = closed).
 
-    Rule (SPEC section 1): a change of state at frame ``t`` is a boundary only if the new
+    Rule (docs/method.md, section 1): a change of state at frame ``t`` is a boundary only if the new
     state holds for ``min_hold`` consecutive frames from ``t`` on. Runs shorter than
     ``min_hold`` are jitter: they stay inside the segment around them and never create a
     boundary, and a stable run of the same state after jitter continues the same segment.
     The segments are contiguous, start at 0, end at ``len(binary)`` and alternate state.
 
-    Decisions the SPEC leaves open:
+    Decisions the paper leaves open:
 
     * **Initial state.** The first segment takes the state of the episode's first run that
       holds for ``min_hold`` frames, not the raw value of frame 0: a few jittery frames at

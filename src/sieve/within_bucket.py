@@ -1,4 +1,4 @@
-"""Which episodes a bucket keeps: medoid-distance ranking (SPEC section 6).
+"""Which episodes a bucket keeps: medoid-distance ranking (docs/method.md, section 6).
 
 An episode's vector is the concatenation of its segments' reduced features,
 ``x_i = [z_i^1; ...; z_i^L]`` (all episodes of a bucket have the same L). With unit

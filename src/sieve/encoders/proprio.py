@@ -1,4 +1,4 @@
-"""A weight-free segment encoder from proprioception (SPEC section 2, "other encoders").
+"""A weight-free segment encoder from proprioception (docs/method.md, section 2).
 
 For each segment ``[start, end)`` and each configured column (by default
 ``observation.state`` and ``action``, whichever the dataset has) the raw feature vector holds

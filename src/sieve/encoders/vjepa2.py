@@ -1,6 +1,6 @@
 """``--encoder vjepa2``: V-JEPA 2 clip features through Hugging Face transformers.
 
-Per segment (SPEC section 2): 8 frames at ``round(linspace(start, end - 1, 8))`` (the
+Per segment (docs/method.md, section 2): 8 frames at ``round(linspace(start, end - 1, 8))`` (the
 segment's first and last frames included; ``end`` is exclusive), resized so the shortest
 edge is ``crop * 256 / 224`` (292 for the 256 px checkpoints), centre-cropped to the model's
 ``crop_size``, normalised with ImageNet mean/std (or the checkpoint's preprocessor values),

@@ -2,7 +2,7 @@
 
 Registered names:
 
-- ``sieve`` - the method as the paper states it (SPEC sections 2-6);
+- ``sieve`` - the method as the paper states it (docs/method.md, sections 2-6);
 - ``sieve-no-transitions`` / ``sieve-no-primitives`` - the exposure-term ablations;
 - ``sieve-within-random`` / ``sieve-within-most-dissimilar`` - the within-bucket ablations.
 
