@@ -19,6 +19,7 @@ from sieve.features import SegmentFeatures
 from sieve.lerobot import layout
 from sieve.lerobot.reader import open_dataset
 from sieve.lerobot.video import VideoFileEncoder
+from sieve.segmentation import read_segments
 
 
 def _error(capsys: pytest.CaptureFixture[str], command: str) -> str:
@@ -277,3 +278,35 @@ def test_an_unexpected_error_is_one_line_with_its_own_exit_code(
     line = _error(capsys, "segment")
     assert "unexpected ZeroDivisionError: a bug" in line
     assert "--debug" in line
+
+
+def test_skip_bad_leaves_out_unusable_episodes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = make_dataset(
+        tmp_path / "ds", version="v2.1", n_episodes=6, lengths=[20] * 6, with_video=False
+    )
+    path = root / "data" / "chunk-000" / "episode_000002.parquet"
+    table = pq.read_table(path)
+    action = table.column("action").combine_chunks()
+    flat = np.asarray(action.flatten().to_numpy(), dtype=np.float32).copy()
+    flat[7] = np.inf
+    fixed = pa.FixedSizeListArray.from_arrays(pa.array(flat), len(flat) // len(action))
+    pq.write_table(table.set_column(table.column_names.index("action"), "action", fixed), path)
+    (root / "data" / "chunk-000" / "episode_000004.parquet").write_bytes(b"PAR1 broken")
+
+    for command, extra in (("segment", []), ("select", ["--budget", "2", "--k", "2"])):
+        out = tmp_path / command
+        argv = [command, str(root), "--out", str(out), "--no-progress", *extra]
+        assert main(argv) == 1
+        capsys.readouterr()
+        assert main([*argv, "--skip-bad"]) == 0
+        skipped = json.loads((out / "skipped.json").read_text())["skipped"]
+        assert [row["episode_index"] for row in skipped] == [2, 4]
+        assert "'action' holds NaN/inf (first at frame 1)" in skipped[0]["reason"]
+        assert "cannot be read" in skipped[1]["reason"] or "not a readable" in skipped[1]["reason"]
+    segments = read_segments(tmp_path / "segment" / "segments.parquet")
+    assert sorted(set(segments.column("episode_index").to_pylist())) == [0, 1, 3, 5]
+    doc = json.loads((tmp_path / "select" / "selection.json").read_text())
+    assert set(doc["selected_episodes"]) <= {0, 1, 3, 5}
+    assert doc["dataset"]["episodes_used"] == 4

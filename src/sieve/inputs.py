@@ -33,6 +33,7 @@ __all__ = [
     "features_provenance",
     "parse_episode_spec",
     "restrict_reader",
+    "scan_bad_episodes",
 ]
 
 logger = logging.getLogger(__name__)
@@ -104,6 +105,46 @@ def restrict_reader(
     view = reader.restrict(keep)
     logger.info("working on %d of %d episodes", view.num_episodes, reader.num_episodes)
     return view
+
+
+def scan_bad_episodes(reader: LeRobotReader, *, progress: Any = None) -> dict[int, str]:
+    """Episodes that cannot be used, and why: empty, unreadable, or NaN/inf in a column.
+
+    One pass over the numeric columns (``--skip-bad`` of ``segment`` and ``select``);
+    the caller restricts the run to the other episodes.
+    """
+    from sieve.errors import DatasetError
+
+    bad: dict[int, str] = {}
+    bar = (
+        progress(desc="check episodes", total=reader.num_episodes, unit="ep")
+        if progress is not None
+        else None
+    )
+    try:
+        for ep in reader.episode_indices.tolist():
+            if bar is not None:
+                bar.update(1)
+            if reader.episode_length(ep) == 0:
+                bad[ep] = "empty (0 frames)"
+                continue
+            try:
+                data = reader.read_episode(ep)
+            except DatasetError as exc:
+                bad[ep] = " ".join(str(exc).split())
+                continue
+            for column, values in data.items():
+                arr = np.asarray(values)
+                if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+                    frame = int(np.flatnonzero(~np.isfinite(arr.reshape(len(arr), -1)).all(1))[0])
+                    bad[ep] = f"column {column!r} holds NaN/inf (first at frame {frame})"
+                    break
+    finally:
+        if bar is not None:
+            bar.close()
+    for ep, reason in bad.items():
+        logger.warning("skipping episode %d: %s", ep, reason)
+    return bad
 
 
 def features_provenance(path: str | os.PathLike[str]) -> dict[str, Any]:

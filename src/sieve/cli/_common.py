@@ -19,6 +19,7 @@ __all__ = [
     "dataset_path",
     "open_restricted",
     "segmentation_config",
+    "write_skipped",
 ]
 
 
@@ -90,8 +91,17 @@ def segmentation_config(args: argparse.Namespace) -> SegmentationConfig:
     )
 
 
-def add_episode_args(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
-    """``--episodes`` and ``--exclude-episodes``: run on part of a dataset."""
+def add_episode_args(
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup, *, skip_bad: bool = True
+) -> None:
+    """``--episodes``, ``--exclude-episodes`` (and ``--skip-bad``): run on part of a dataset."""
+    if skip_bad:
+        parser.add_argument(
+            "--skip-bad",
+            action="store_true",
+            help="check every episode first and leave out those that are empty, unreadable or"
+            " hold NaN/inf (listed in DIR/skipped.json)",
+        )
     parser.add_argument(
         "--episodes",
         default=None,
@@ -106,14 +116,48 @@ def add_episode_args(parser: argparse.ArgumentParser | argparse._ArgumentGroup) 
     )
 
 
-def open_restricted(path: Path, args: argparse.Namespace) -> LeRobotReader:
-    """Open the dataset and apply ``--episodes`` / ``--exclude-episodes``."""
-    from sieve.inputs import restrict_reader
+def open_restricted(
+    path: Path, args: argparse.Namespace, *, progress: object = None
+) -> LeRobotReader:
+    """Open the dataset and apply ``--episodes`` / ``--exclude-episodes`` / ``--skip-bad``.
+
+    Episodes left out by ``--skip-bad`` are in ``reader.skipped_bad`` ({episode: reason}).
+    """
+    from sieve.inputs import restrict_reader, scan_bad_episodes
     from sieve.lerobot.reader import open_dataset
 
-    reader = open_dataset(path)
-    return restrict_reader(
-        reader,
+    reader = restrict_reader(
+        open_dataset(path),
         episodes=getattr(args, "episodes", None),
         exclude=getattr(args, "exclude_episodes", None),
     )
+    skipped: dict[int, str] = {}
+    if getattr(args, "skip_bad", False):
+        skipped = scan_bad_episodes(reader, progress=progress)
+        if skipped:
+            keep = sorted(set(reader.episode_indices.tolist()) - set(skipped))
+            if not keep:
+                raise ConfigError(f"--skip-bad: every episode of {path} is unusable")
+            reader = reader.restrict(keep)
+    reader.skipped_bad = skipped
+    return reader
+
+
+SKIPPED_FILE = "skipped.json"
+
+
+def write_skipped(out: Path, reader: LeRobotReader) -> Path | None:
+    """``OUT/skipped.json``: the episodes ``--skip-bad`` left out, and why."""
+    if not getattr(reader, "skipped_bad", None):
+        return None
+    import json
+    import os
+
+    from sieve.outputs import temp_prefix
+
+    rows = [{"episode_index": ep, "reason": why} for ep, why in sorted(reader.skipped_bad.items())]
+    path = Path(out) / SKIPPED_FILE
+    tmp = path.with_name(temp_prefix(path.name).rstrip("-"))
+    tmp.write_text(json.dumps({"skipped": rows}, indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+    return path

@@ -134,7 +134,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="use this segments.parquet (from `sieve segment`) instead of segmenting",
     )
     add_segmentation_args(p)
-    add_episode_args(p)
+    add_episode_args(p, skip_bad=False)  # embed has its own --skip-bad
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 

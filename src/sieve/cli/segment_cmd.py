@@ -22,6 +22,7 @@ from sieve.cli._common import (
     dataset_path,
     open_restricted,
     segmentation_config,
+    write_skipped,
 )
 
 __all__ = ["register", "run"]
@@ -75,7 +76,6 @@ def run(args: argparse.Namespace) -> int:
     config = segmentation_config(args)
     source = dataset_path(args.dataset)
     check_run_output(args.out, inputs=[source], writes=[SEGMENTS_FILE])
-    reader = open_restricted(source, args)
     progress: Any = None
     if not args.no_progress:
         from functools import partial
@@ -83,8 +83,10 @@ def run(args: argparse.Namespace) -> int:
         from tqdm import tqdm
 
         progress = partial(tqdm, file=sys.stderr, leave=False, dynamic_ncols=True)
+    reader = open_restricted(source, args, progress=progress)
     table = segment_dataset(reader, config, progress=progress)
     out = write_segments(table, prepare_run_dir(args.out, "segment") / SEGMENTS_FILE)
+    skipped_file = write_skipped(Path(args.out), reader)
 
     info = segmentation_info(table)
     ep = table.column("episode_index").to_numpy()
@@ -111,6 +113,10 @@ def run(args: argparse.Namespace) -> int:
         lines.append(
             "warning:   no episode was split; check --gripper / --gripper-threshold "
             "(`sieve inspect` lists the columns)"
+        )
+    if skipped_file is not None:
+        lines.append(
+            f"skipped:   {len(reader.skipped_bad)} unusable episode(s), listed in {skipped_file}"
         )
     lines.append(f"wrote {out}")
     print("\n".join(lines))

@@ -24,6 +24,7 @@ from sieve.cli._common import (
     add_segmentation_args,
     open_restricted,
     segmentation_config,
+    write_skipped,
 )
 from sieve.cli._common import dataset_path as resolve_dataset
 from sieve.errors import ConfigError
@@ -365,7 +366,7 @@ def _run_sieve(
         reader = None
         if args.dataset is not None:
             dataset_path = args.dataset
-            reader = open_restricted(args.dataset, args)
+            reader = open_restricted(args.dataset, args, progress=progress)
             dataset = dataset_info(reader)
             if args.segments is not None:
                 from sieve.segmentation import read_segments
@@ -383,7 +384,7 @@ def _run_sieve(
     else:
         dataset_path = resolve_dataset(args.dataset)
         config = replace(config, encoder_options=_encoder_options(args))
-        reader = open_restricted(dataset_path, args)
+        reader = open_restricted(dataset_path, args, progress=progress)
         segments = None
         if args.segments is not None:
             from sieve.segmentation import read_segments
@@ -402,6 +403,8 @@ def _run_sieve(
     if on_stage is not None:
         on_stage("write")
     run_.write(args.out)
+    if reader is not None:
+        write_skipped(Path(args.out), reader)
     s = run_.summary()
     rows = [
         ("method", run_.method),
@@ -439,7 +442,7 @@ def _run_baseline(
     dataset_path: Path | None = None
     if args.dataset is not None or args.features is None:
         dataset_path = resolve_dataset(args.dataset)
-        reader = open_restricted(dataset_path, args)
+        reader = open_restricted(dataset_path, args, progress=progress)
         dataset = dataset_info(reader)
     if args.features is not None:
         t0 = time.perf_counter()
@@ -483,6 +486,8 @@ def _run_baseline(
         timings=timings,
         budget_episodes=budget_n,
     )
+    if reader is not None:
+        write_skipped(Path(args.out), reader)
     rows = [
         ("method", args.method),
         ("episodes", f"{n} -> {len(result.selected)} (budget {budget})"),

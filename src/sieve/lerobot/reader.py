@@ -86,6 +86,8 @@ class LeRobotReader:
         # Set on a view made by restrict(): the fingerprint stays the whole dataset's.
         self._full_fingerprint: str | None = None
         self.restricted_from: int | None = None
+        #: episodes left out by ``--skip-bad`` and why (set by the command line)
+        self.skipped_bad: dict[int, str] = {}
 
     # --- metadata -------------------------------------------------------------------
     @property
