@@ -15,6 +15,12 @@ Example::
     }) as w:
         w.add_episode({"observation.state": s, "action": a}, task="pick up the puck",
                       videos={"observation.images.main": frames})
+
+The pieces live beside this module: :mod:`sieve.lerobot._writer_columns` (features, episode
+checks, arrow columns, the tasks table), :mod:`sieve.lerobot._writer_files` (the data and
+video files being filled and when they roll over) and :mod:`sieve.lerobot._writer_meta`
+(``meta/info.json``, ``meta/stats.json``, the episodes and tasks tables). This module
+orchestrates them and keeps every name importable from here.
 """
 
 from __future__ import annotations
@@ -24,157 +30,39 @@ import logging
 import os
 import shutil
 from collections.abc import Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.parquet as pq
 
 from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError
 from sieve.lerobot import layout
-from sieve.lerobot._stats import (
-    aggregate_stats,
-    numeric_stats,
-    stats_to_json,
-    video_stats,
+from sieve.lerobot._stats import video_stats
+from sieve.lerobot._writer_columns import (
+    NUMERIC_DTYPES,
+    arrow_column,
+    check_episode,
+    episode_table,
+    normalise_features,
+    tasks_table,
 )
-from sieve.lerobot.video import PacketCopyWriter, PacketRun, VideoFileEncoder, probe_video_info
+from sieve.lerobot._writer_files import CameraFiles, DataFiles, next_file
+from sieve.lerobot._writer_meta import EpisodeRecord, write_meta
+from sieve.lerobot.video import PacketRun
 from sieve.outputs import MARKER, make_temp_dir, marker_content
 
 __all__ = ["LeRobotV3Writer", "arrow_column", "tasks_table"]
 
 logger = logging.getLogger(__name__)
 
-_NUMERIC_DTYPES = {
-    "float32": pa.float32(),
-    "float64": pa.float64(),
-    "float16": pa.float16(),
-    "int64": pa.int64(),
-    "int32": pa.int32(),
-    "int16": pa.int16(),
-    "int8": pa.int8(),
-    "uint8": pa.uint8(),
-    "bool": pa.bool_(),
-}
-
-
-def arrow_column(values: np.ndarray, dtype: str, shape: tuple[int, ...]) -> pa.Array:
-    """A per-frame column as lerobot stores it: scalars for shape (1,), fixed-size lists else."""
-    value_type = _NUMERIC_DTYPES[dtype]
-    arr = np.asarray(values).astype(np.dtype(dtype), copy=False)
-    if tuple(shape) == (1,):
-        return pa.array(arr.reshape(-1), type=value_type)
-    flat = pa.array(np.ascontiguousarray(arr).reshape(-1), type=value_type)
-    if len(shape) == 1:
-        return pa.FixedSizeListArray.from_arrays(flat, int(shape[0]))
-    # 2-D+ features: nested fixed-size lists, innermost dimension last.
-    out: pa.Array = flat
-    for dim in reversed(shape[1:]):
-        out = pa.FixedSizeListArray.from_arrays(out, int(dim))
-    return pa.FixedSizeListArray.from_arrays(out, int(shape[0]))
-
-
-def tasks_table(tasks: list[str]) -> pa.Table:
-    """``meta/tasks.parquet`` as lerobot (pandas) writes it: the task string is the index."""
-    table = pa.table(
-        {
-            "task_index": pa.array(range(len(tasks)), type=pa.int64()),
-            "task": pa.array(tasks, type=pa.string()),
-        }
-    )
-    pandas_meta = {
-        "index_columns": ["task"],
-        "column_indexes": [
-            {
-                "name": None,
-                "field_name": None,
-                "pandas_type": "unicode",
-                "numpy_type": "object",
-                "metadata": {"encoding": "UTF-8"},
-            }
-        ],
-        "columns": [
-            {
-                "name": "task_index",
-                "field_name": "task_index",
-                "pandas_type": "int64",
-                "numpy_type": "int64",
-                "metadata": None,
-            },
-            {
-                "name": "task",
-                "field_name": "task",
-                "pandas_type": "unicode",
-                "numpy_type": "object",
-                "metadata": None,
-            },
-        ],
-        "creator": {"library": "pyarrow", "version": pa.__version__},
-        "pandas_version": "2.2.3",
-    }
-    return table.replace_schema_metadata({b"pandas": json.dumps(pandas_meta).encode()})
-
-
-def _normalise_features(features: Mapping[str, Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
-    out: dict[str, dict[str, Any]] = {}
-    for name, spec in features.items():
-        if "dtype" not in spec or "shape" not in spec:
-            raise ConfigError(f"feature {name!r} needs 'dtype' and 'shape', got {dict(spec)!r}")
-        dtype = str(spec["dtype"])
-        shape = [int(d) for d in spec["shape"]]
-        if dtype not in _NUMERIC_DTYPES and dtype != "video":
-            raise ConfigError(
-                f"feature {name!r} has dtype {dtype!r}; the writer supports"
-                f" {sorted(_NUMERIC_DTYPES)} and 'video'"
-            )
-        if dtype == "video" and (len(shape) != 3 or shape[2] != 3):
-            raise ConfigError(f"video feature {name!r} needs shape [H, W, 3], got {shape}")
-        entry: dict[str, Any] = {"dtype": dtype, "shape": shape, "names": spec.get("names")}
-        if dtype == "video" and entry["names"] is None:
-            entry["names"] = ["height", "width", "channels"]
-        out[name] = entry
-    for name, spec in layout.DEFAULT_FEATURES.items():
-        out.setdefault(name, dict(spec))
-    return out
-
-
-@dataclass
-class _CameraState:
-    """The mp4 currently being filled for one camera."""
-
-    key: str
-    sink: VideoFileEncoder | PacketCopyWriter | None = None
-    chunk_index: int = 0
-    file_index: int = -1
-    episodes_in_file: int = 0
-    codec: str | None = None
-    first_path: Path | None = None
-
-
-@dataclass
-class _DataState:
-    writer: pq.ParquetWriter | None = None
-    chunk_index: int = 0
-    file_index: int = -1
-    bytes_in_file: int = 0
-    episodes_in_file: int = 0
-    schema: pa.Schema | None = None
-
-
-@dataclass
-class _Episode:
-    row: dict[str, Any] = field(default_factory=dict)
-    stats: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
-
-
-def _next_file(chunk: int, file: int, chunks_size: int) -> tuple[int, int]:
-    file += 1
-    if file >= chunks_size:
-        return chunk + 1, 0
-    return chunk, file
+# The helpers' names from before they moved out of this module.
+_NUMERIC_DTYPES = NUMERIC_DTYPES
+_normalise_features = normalise_features
+_CameraState = CameraFiles
+_DataState = DataFiles
+_Episode = EpisodeRecord
+_next_file = next_file
 
 
 class LeRobotV3Writer:
@@ -227,7 +115,7 @@ class LeRobotV3Writer:
             raise ConfigError(f"chunks_size must be >= 1, got {chunks_size!r}")
         self.root = Path(root)
         self.fps = int(fps)
-        self.features = _normalise_features(features)
+        self.features = normalise_features(features)
         self.robot_type = robot_type
         self.vcodec = vcodec
         self.crf = int(crf)
@@ -244,10 +132,10 @@ class LeRobotV3Writer:
         ]
         self._tmp: Path | None = None
         self._tasks: dict[str, int] = {}
-        self._episodes: list[_Episode] = []
+        self._episodes: list[EpisodeRecord] = []
         self._total_frames = 0
-        self._data = _DataState()
-        self._cams = {key: _CameraState(key) for key in self.cameras}
+        self._data = DataFiles()
+        self._cams = {key: CameraFiles(key) for key in self.cameras}
         self._extra_files: dict[str, bytes] = {}
         self._finished = False
 
@@ -306,32 +194,34 @@ class LeRobotV3Writer:
         tmp = self.tmp_root
         ep = len(self._episodes)
         videos = dict(videos or {})
-        length = self._check_episode(ep, data, videos)
+        length = check_episode(
+            ep,
+            data,
+            videos,
+            features=self.features,
+            data_columns=self.data_columns,
+            cameras=self.cameras,
+        )
         task_index = self._tasks.setdefault(str(task), len(self._tasks))
 
         # ---- parquet rows
-        columns: dict[str, pa.Array] = {}
-        stats: dict[str, dict[str, np.ndarray]] = {}
-        for name in self.data_columns:
-            spec = self.features[name]
-            values = np.asarray(data[name])
-            columns[name] = arrow_column(values, spec["dtype"], tuple(spec["shape"]))
-            stats[name] = numeric_stats(values.reshape(length, -1).astype(np.float64))
-        frame_index = np.arange(length, dtype=np.int64)
-        index_values: dict[str, np.ndarray] = {
-            "timestamp": (frame_index / self.fps).astype(np.float32),
-            "frame_index": frame_index,
-            "episode_index": np.full(length, ep, dtype=np.int64),
-            "index": frame_index + self._total_frames,
-            "task_index": np.full(length, task_index, dtype=np.int64),
-        }
-        for name, values in index_values.items():
-            spec = self.features[name]
-            columns[name] = arrow_column(values, spec["dtype"], tuple(spec["shape"]))
-            stats[name] = numeric_stats(values.reshape(length, 1).astype(np.float64))
-        order = [k for k in self.features if k in columns]
-        table = pa.table({k: columns[k] for k in order})
-        chunk, file = self._write_rows(table)
+        table, stats = episode_table(
+            data,
+            length,
+            features=self.features,
+            data_columns=self.data_columns,
+            episode_index=ep,
+            task_index=task_index,
+            first_index=self._total_frames,
+            fps=self.fps,
+        )
+        chunk, file = self._data.write(
+            tmp,
+            table,
+            file_size_mb=self.data_file_size_mb,
+            episodes_per_file=self.episodes_per_file,
+            chunks_size=self.chunks_size,
+        )
 
         row: dict[str, Any] = {
             "episode_index": ep,
@@ -345,7 +235,17 @@ class LeRobotV3Writer:
         # ---- videos
         for key in self.cameras:
             clip = videos[key]
-            cam_chunk, cam_file, t0, t1 = self._write_video(key, clip, length)
+            cam_chunk, cam_file, t0, t1 = self._cams[key].write(
+                tmp,
+                clip,
+                fps=self.fps,
+                shape=self.features[key]["shape"],
+                vcodec=self.vcodec,
+                crf=self.crf,
+                file_size_mb=self.video_file_size_mb,
+                episodes_per_file=self.episodes_per_file,
+                chunks_size=self.chunks_size,
+            )
             row[layout.video_column(key, "chunk_index")] = cam_chunk
             row[layout.video_column(key, "file_index")] = cam_file
             row[layout.video_column(key, "from_timestamp")] = t0
@@ -357,139 +257,10 @@ class LeRobotV3Writer:
                 stats[key]["count"] = np.array([length], dtype=np.int64)
         row["meta/episodes/chunk_index"] = 0
         row["meta/episodes/file_index"] = 0
-        self._episodes.append(_Episode(row=row, stats=stats))
+        self._episodes.append(EpisodeRecord(row=row, stats=stats))
         self._total_frames += length
         logger.debug("wrote episode %d (%d frames) to %s", ep, length, tmp)
         return ep
-
-    def _check_episode(
-        self, ep: int, data: Mapping[str, np.ndarray], videos: Mapping[str, Any]
-    ) -> int:
-        missing = [k for k in self.data_columns if k not in data]
-        if missing:
-            raise EpisodeDataError(
-                f"episode {ep}: missing column(s) {missing}; the features declare"
-                f" {self.data_columns}"
-            )
-        unknown = [k for k in data if k not in self.features or k in layout.INDEX_COLUMNS]
-        if unknown:
-            raise EpisodeDataError(
-                f"episode {ep}: column(s) {unknown} are not declared features (or are written"
-                f" by the writer itself); declared: {self.data_columns}"
-            )
-        lengths = {k: len(np.asarray(data[k])) for k in self.data_columns}
-        if not lengths:
-            raise EpisodeDataError("the dataset declares no data columns (e.g. observation.state)")
-        length = next(iter(lengths.values()))
-        if len(set(lengths.values())) != 1:
-            raise EpisodeDataError(f"episode {ep}: columns have different lengths {lengths}")
-        if length == 0:
-            raise EpisodeDataError(f"episode {ep} is empty (0 frames); drop it before writing")
-        for k in self.data_columns:
-            shape = tuple(self.features[k]["shape"])
-            got = np.asarray(data[k]).shape[1:]
-            if got != shape and not (shape == (1,) and got == ()):
-                raise EpisodeDataError(
-                    f"episode {ep}: column {k!r} has per-frame shape {got},"
-                    f" the feature says {shape}"
-                )
-        missing_v = [k for k in self.cameras if k not in videos]
-        extra_v = [k for k in videos if k not in self.cameras]
-        if missing_v or extra_v:
-            raise EpisodeDataError(
-                f"episode {ep}: videos for cameras {sorted(videos)} given, the features declare"
-                f" {self.cameras}"
-            )
-        for k in self.cameras:
-            clip = videos[k]
-            n = clip.num_frames if isinstance(clip, PacketRun) else len(clip)
-            if n != length:
-                raise EpisodeDataError(
-                    f"episode {ep}: camera {k!r} has {n} frames, the data columns have {length}"
-                )
-            if isinstance(clip, np.ndarray):
-                h, w, _ = self.features[k]["shape"]
-                if clip.shape[1:] != (h, w, 3) or clip.dtype != np.uint8:
-                    raise EpisodeDataError(
-                        f"episode {ep}: camera {k!r} frames are {clip.dtype} {clip.shape[1:]},"
-                        f" the feature says uint8 {(h, w, 3)}"
-                    )
-        return length
-
-    def _write_rows(self, table: pa.Table) -> tuple[int, int]:
-        state = self._data
-        full = state.writer is not None and (
-            state.bytes_in_file >= self.data_file_size_mb * 1e6
-            or (
-                self.episodes_per_file is not None
-                and state.episodes_in_file >= self.episodes_per_file
-            )
-        )
-        if state.writer is None or full:
-            if state.writer is not None:
-                state.writer.close()
-            state.chunk_index, state.file_index = (
-                (0, 0)
-                if state.file_index < 0
-                else _next_file(state.chunk_index, state.file_index, self.chunks_size)
-            )
-            path = self.tmp_root / layout.data_path_v3(state.chunk_index, state.file_index)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            state.schema = table.schema
-            state.writer = pq.ParquetWriter(str(path), table.schema, compression="snappy")
-            state.bytes_in_file = 0
-            state.episodes_in_file = 0
-        state.writer.write_table(table)  # one row group per episode
-        state.bytes_in_file += table.nbytes
-        state.episodes_in_file += 1
-        return state.chunk_index, state.file_index
-
-    def _write_video(
-        self, key: str, clip: np.ndarray | PacketRun, length: int
-    ) -> tuple[int, int, float, float]:
-        cam = self._cams[key]
-        sink = cam.sink
-        need_new = sink is None
-        if sink is not None:
-            size_mb = sink.path.stat().st_size / 1e6 if sink.path.exists() else 0.0
-            if size_mb >= self.video_file_size_mb or (
-                self.episodes_per_file is not None
-                and cam.episodes_in_file >= self.episodes_per_file
-            ):
-                need_new = True
-            elif isinstance(clip, PacketRun):
-                need_new = not (isinstance(sink, PacketCopyWriter) and sink.accepts(clip))
-            else:
-                need_new = not isinstance(sink, VideoFileEncoder)
-        if need_new:
-            if sink is not None:
-                sink.close()
-            cam.chunk_index, cam.file_index = (
-                (0, 0)
-                if cam.file_index < 0
-                else _next_file(cam.chunk_index, cam.file_index, self.chunks_size)
-            )
-            path = self.tmp_root / layout.video_path_v3(key, cam.chunk_index, cam.file_index)
-            if cam.first_path is None:
-                cam.first_path = path
-            if isinstance(clip, PacketRun):
-                sink = PacketCopyWriter(path, clip.stream, fps=self.fps)
-            else:
-                h, w, _ = self.features[key]["shape"]
-                sink = VideoFileEncoder(
-                    path, fps=self.fps, width=w, height=h, vcodec=self.vcodec, crf=self.crf
-                )
-            cam.sink = sink
-            cam.episodes_in_file = 0
-        assert sink is not None
-        if isinstance(clip, PacketRun):
-            assert isinstance(sink, PacketCopyWriter)
-            t0, t1 = sink.add_run(clip)
-        else:
-            assert isinstance(sink, VideoFileEncoder)
-            t0, t1 = sink.add_frames(clip)
-        cam.episodes_in_file += 1
-        return cam.chunk_index, cam.file_index, t0, t1
 
     def add_meta_file(self, relpath: str, content: bytes | str | dict[str, Any]) -> None:
         """Write an extra file (e.g. ``meta/sieve_export.json``) into the dataset."""
@@ -563,51 +334,16 @@ class LeRobotV3Writer:
             os.replace(tmp, self.root)
 
     def _write_meta(self, tmp: Path) -> None:
-        tasks = sorted(self._tasks, key=self._tasks.__getitem__)
-        (tmp / "meta").mkdir(parents=True, exist_ok=True)
-        pq.write_table(tasks_table(tasks), tmp / layout.TASKS_PARQUET)
-
-        # episodes table: bookkeeping columns, then per-episode stats (flattened)
-        rows = [e.row for e in self._episodes]
-        cols: dict[str, pa.Array] = {}
-        for name in rows[0]:
-            values = [r[name] for r in rows]
-            if name == "tasks":
-                cols[name] = pa.array(values, type=pa.list_(pa.string()))
-            elif name.endswith("timestamp"):
-                cols[name] = pa.array(values, type=pa.float64())
-            else:
-                cols[name] = pa.array(values, type=pa.int64())
-        stat_keys = sorted(set.intersection(*(set(e.stats) for e in self._episodes)))
-        for feat in stat_keys:
-            for stat in self._episodes[0].stats[feat]:
-                values = [np.asarray(e.stats[feat][stat]).tolist() for e in self._episodes]
-                cols[f"stats/{feat}/{stat}"] = pa.array(values)
-        ep_path = tmp / layout.episodes_path_v3(0, 0)
-        ep_path.parent.mkdir(parents=True, exist_ok=True)
-        pq.write_table(pa.table(cols), ep_path)
-
-        stats = aggregate_stats([e.stats for e in self._episodes])
-        (tmp / layout.STATS_PATH).write_text(json.dumps(stats_to_json(stats), indent=2))
-
-        features = {k: dict(v) for k, v in self.features.items()}
-        for key in self.cameras:
-            first = self._cams[key].first_path
-            if first is not None:
-                features[key]["info"] = probe_video_info(first)
-        info = {
-            "codebase_version": layout.CODEBASE_V3,
-            "robot_type": self.robot_type,
-            "total_episodes": len(self._episodes),
-            "total_frames": self._total_frames,
-            "total_tasks": len(tasks),
-            "chunks_size": self.chunks_size,
-            "data_files_size_in_mb": max(1, round(self.data_file_size_mb)),
-            "video_files_size_in_mb": max(1, round(self.video_file_size_mb)),
-            "fps": self.fps,
-            "splits": {"train": f"0:{len(self._episodes)}"},
-            "data_path": layout.DATA_PATH_V3,
-            "video_path": layout.VIDEO_PATH_V3 if self.cameras else None,
-            "features": features,
-        }
-        (tmp / layout.INFO_PATH).write_text(json.dumps(info, indent=4))
+        write_meta(
+            tmp,
+            tasks=sorted(self._tasks, key=self._tasks.__getitem__),
+            episodes=self._episodes,
+            features=self.features,
+            first_videos={key: self._cams[key].first_path for key in self.cameras},
+            robot_type=self.robot_type,
+            total_frames=self._total_frames,
+            chunks_size=self.chunks_size,
+            data_file_size_mb=self.data_file_size_mb,
+            video_file_size_mb=self.video_file_size_mb,
+            fps=self.fps,
+        )
