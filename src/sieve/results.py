@@ -53,6 +53,7 @@ __all__ = [
     "SELECTION_FILE",
     "TIMINGS_FILE",
     "read_selection",
+    "task_counts",
     "to_jsonable",
     "write_selection",
 ]
@@ -125,6 +126,7 @@ def write_selection(
     dataset: Mapping[str, Any] | str | os.PathLike[str] | None = None,
     timings: Mapping[str, float] | None = None,
     budget_episodes: int | None = None,
+    tasks: Mapping[int, str] | None = None,
 ) -> Path:
     """Write ``result`` into ``out_dir`` atomically and return the ``selection.json`` path.
 
@@ -132,7 +134,10 @@ def write_selection(
     the resolved number of episodes (default: the number selected). ``dataset`` is a dict
     (``path``, ``fingerprint``, ...), a path, or ``None`` when the input was not a dataset.
     ``config`` must be JSON-able (it is stored verbatim, sorted). ``timings`` (stage ->
-    seconds) go to ``timings.json``.
+    seconds) go to ``timings.json``. ``tasks`` (episode -> task text, from the dataset) adds
+    a ``task`` column to ``episodes.parquet`` and ``tasks`` (episodes per task before and
+    after, see :func:`task_counts`) to ``selection.json``; a task that keeps less than a
+    quarter of its proportional share is logged as a warning.
     """
     out = Path(out_dir)
     selected = np.unique(np.asarray(result.selected, dtype=np.int64))
@@ -140,6 +145,24 @@ def write_selection(
         raise ConfigError("the method selected some episodes more than once")
     _check_episodes_table(result.episodes, selected)
     num_episodes = result.episodes.num_rows
+    episodes_table = result.episodes
+    task_summary = None
+    if tasks is not None:
+        pool = np.asarray(episodes_table.column("episode_index").to_numpy(), dtype=np.int64)
+        names = [tasks.get(int(e), "") for e in pool]
+        if "task" not in episodes_table.column_names:
+            episodes_table = episodes_table.append_column("task", pa.array(names, pa.string()))
+        task_summary = task_counts(names, np.isin(pool, selected))
+        for row in task_summary:
+            if row["starved"]:
+                log.warning(
+                    "task %r keeps %d of its %d episodes, less than a quarter of its"
+                    " proportional share (%.1f): the selection starves it",
+                    row["task"],
+                    row["selected"],
+                    row["episodes"],
+                    row["proportional"],
+                )
     if isinstance(dataset, (str, os.PathLike)):
         dataset = {"path": str(dataset)}
 
@@ -164,10 +187,12 @@ def write_selection(
             "timings_file": TIMINGS_FILE,
         }
     )
+    if task_summary is not None:
+        doc["tasks"] = task_summary
     selection_text = _dumps(doc)
     timings_text = _dumps({k: float(v) for k, v in (timings or {}).items()})
 
-    tables: dict[str, pa.Table] = {EPISODES_FILE: result.episodes}
+    tables: dict[str, pa.Table] = {EPISODES_FILE: episodes_table}
     if result.segments is not None:
         tables[SEGMENTS_FILE] = result.segments
     for name, table in result.extra_tables.items():
@@ -194,6 +219,33 @@ def write_selection(
         shutil.rmtree(tmp, ignore_errors=True)
     log.info("wrote %s (%d of %d episodes selected)", final, selected.size, num_episodes)
     return final
+
+
+def task_counts(tasks: list[str], selected: np.ndarray) -> list[dict[str, Any]]:
+    """Episodes per task before and after a selection.
+
+    ``tasks[i]`` is the task of pool episode i, ``selected[i]`` whether it was kept. Each
+    row: ``task``, ``episodes``, ``selected``, ``proportional`` (the task's share of the
+    kept episodes if every task kept the same fraction) and ``starved`` (kept less than a
+    quarter of that), sorted by task.
+    """
+    keep = np.asarray(selected, dtype=bool)
+    total, kept = len(tasks), int(keep.sum())
+    rows = []
+    for task in sorted(set(tasks)):
+        member = np.array([t == task for t in tasks], dtype=bool)
+        n, k = int(member.sum()), int((member & keep).sum())
+        proportional = n * kept / total if total else 0.0
+        rows.append(
+            {
+                "task": task,
+                "episodes": n,
+                "selected": k,
+                "proportional": round(proportional, 3),
+                "starved": bool(k < proportional / 4),
+            }
+        )
+    return rows
 
 
 def read_selection(out_dir: str | os.PathLike[str]) -> dict[str, Any]:

@@ -23,7 +23,7 @@ from __future__ import annotations
 import logging
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -83,6 +83,7 @@ class SelectionRun:
     dataset: dict[str, Any] | None = None
     timings: dict[str, float] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
+    tasks: dict[int, str] | None = None  # episode -> task text, when the dataset is known
 
     @property
     def num_episodes(self) -> int:
@@ -127,6 +128,7 @@ class SelectionRun:
             dataset=self.dataset,
             timings=self.timings,
             budget_episodes=self.budget_episodes,
+            tasks=self.tasks,
         )
 
     def summary(self) -> dict[str, Any]:
@@ -198,12 +200,18 @@ def _run(
     dataset: dict[str, Any] | None,
     clock: _Clock,
     progress: ProgressFactory | None,
+    tasks: Mapping[int, str] | None = None,
 ) -> SelectionRun:
     from sieve.primitives import discover_primitives
     from sieve.reduction import reduce_dimensions
 
     n_eps = features.num_episodes
     budget_n = resolve_budget(budget, n_eps)
+    if config.task_scope and tasks is None:
+        raise ConfigError(
+            "task_scope (--task-scope, sieve-plus) needs the dataset's task annotation: give"
+            " the DATASET (with --features, pass it too)"
+        )
     k_fixed = config.primitives.k
     if k_fixed is not None and k_fixed > features.num_segments:
         raise ConfigError(
@@ -233,23 +241,55 @@ def _run(
     episodes = features.episodes
     with clock.stage("patterns"):
         pats = build_patterns(prim.labels, offsets, episodes, num_primitives=prim.k)
+    alloc_options: dict[str, Any] = {
+        "weights": config.weights,
+        "primitives": config.primitive_terms,
+        "transitions": config.transitions,
+        "backend": config.allocation_backend,
+    }
+    scopes_info = None
     with clock.stage("allocation"):
-        alloc = allocate(
-            pats,
-            budget_n,
-            weights=config.weights,
-            primitives=config.primitive_terms,
-            transitions=config.transitions,
-            backend=config.allocation_backend,
-        )
+        if config.task_scope or config.min_support > 0:
+            from sieve.plus import scoped_allocation
+
+            names = [tasks.get(int(e), "") for e in episodes] if tasks is not None else None
+            scope = (
+                np.unique(np.asarray(names, dtype=object), return_inverse=True)[1].astype(np.int64)
+                if config.task_scope and names is not None
+                else np.zeros(n_eps, dtype=np.int64)
+            )
+            bucket, bucket_size, bucket_budget, scopes_info = scoped_allocation(
+                prim.labels,
+                offsets,
+                episodes,
+                scope,
+                budget_n,
+                num_primitives=prim.k,
+                min_support=config.min_support,
+                **alloc_options,
+            )
+            if names is not None and config.task_scope:
+                for row in scopes_info:
+                    row["task"] = names[int(np.flatnonzero(scope == row["scope"])[0])]
+        else:
+            alloc = allocate(pats, budget_n, **alloc_options)
+            bucket = pats.bucket_of_episode
+            bucket_size = pats.bucket_sizes[bucket]
+            bucket_budget = alloc[bucket]
     with clock.stage("within_bucket"):
-        within = rank_within_buckets(
-            z, offsets, pats.bucket_of_episode, method=config.within, seed=config.seed
-        )
+        within = rank_within_buckets(z, offsets, bucket, method=config.within, seed=config.seed)
+        rank = within.rank
+        duplicate = None
+        if config.dedup > 0:
+            from sieve.plus import dedup_ranks
+
+            rank, duplicate = dedup_ranks(
+                z, offsets, bucket, rank, within.distance, bucket_budget, ratio=config.dedup
+            )
     with clock.stage("tables"):
-        bucket = pats.bucket_of_episode
-        bucket_budget = alloc[bucket]
-        keep = within.rank < bucket_budget
+        keep = rank < bucket_budget
+        # episodes kept per pattern (whatever the buckets were scoped by)
+        alloc = np.bincount(pats.bucket_of_episode[keep], minlength=pats.num_patterns)
         selected = episodes[keep]
         pattern_col = pa.ListArray.from_arrays(
             pa.array(offsets.astype(np.int32), type=pa.int32()),
@@ -261,14 +301,18 @@ def _run(
                 "pattern": pattern_col,
                 "num_segments": pa.array(features.lengths.astype(np.int64), type=pa.int64()),
                 "bucket": pa.array(bucket, type=pa.int64()),
-                "bucket_size": pa.array(pats.bucket_sizes[bucket], type=pa.int64()),
+                "bucket_size": pa.array(bucket_size, type=pa.int64()),
                 "bucket_budget": pa.array(bucket_budget.astype(np.int64), type=pa.int64()),
-                "rank": pa.array(within.rank, type=pa.int64()),
+                "rank": pa.array(rank, type=pa.int64()),
                 "distance": pa.array(within.distance, type=pa.float64()),
                 "similarity": pa.array(within.similarity, type=pa.float64()),
                 "selected": pa.array(keep, type=pa.bool_()),
             }
         )
+        if duplicate is not None:
+            ep_table = ep_table.append_column(
+                "near_duplicate", pa.array(duplicate, type=pa.bool_())
+            )
         seg_table = _segments_table(features, prim.labels, segments)
     weights: dict[str, Any] = {
         "weights": config.weights,
@@ -289,6 +333,8 @@ def _run(
         "num_segments": features.num_segments,
         "feature_dim": features.dim,
     }
+    if scopes_info is not None:
+        extra["scopes"] = scopes_info
     log.info(
         "selected %d of %d episodes (K=%d, %d patterns, %d kept)",
         selected.size,
@@ -312,6 +358,7 @@ def _run(
         dataset=dataset,
         timings=clock.timings,
         extra=extra,
+        tasks=dict(tasks) if tasks is not None else None,
     )
 
 
@@ -364,11 +411,13 @@ def select_from_features(
     dataset: dict[str, Any] | None = None,
     on_stage: StageCallback | None = None,
     progress: ProgressFactory | None = None,
+    tasks: Mapping[int, str] | None = None,
 ) -> SelectionRun:
     """Select from segment features (a :class:`SegmentFeatures` or a features parquet path).
 
     ``segments`` (optional): the segments table the features were computed on; its frame
-    spans then appear in ``segments.parquet``.
+    spans then appear in ``segments.parquet``. ``tasks`` (optional, episode -> task text,
+    see :func:`episode_tasks`): reported per task, and needed by ``task_scope``.
     """
     config = _config_of(config)
     clock = _Clock(on_stage)
@@ -384,6 +433,7 @@ def select_from_features(
         dataset=dataset,
         clock=clock,
         progress=progress,
+        tasks=tasks,
     )
 
 
@@ -402,6 +452,11 @@ def select_from_arrays(
     return select_from_features(
         features, budget, config=config, on_stage=on_stage, progress=progress
     )
+
+
+def episode_tasks(reader: Any) -> dict[int, str]:
+    """Episode -> task text of a dataset reader (its first task when it lists several)."""
+    return {int(e): str(reader.episode_task(int(e))) for e in reader.episode_indices}
 
 
 def dataset_info(reader: Any) -> dict[str, Any]:
@@ -494,6 +549,7 @@ def select_from_dataset(
         dataset=dataset_info(reader),
         clock=clock,
         progress=progress,
+        tasks=episode_tasks(reader),
     )
 
 

@@ -69,6 +69,9 @@ def resolve_budget(budget: float | int, n: int) -> int:
 
 # ---- config --------------------------------------------------------------------------------
 
+#: (task_scope, min_support, dedup) of ``--method sieve-plus`` (docs/sieve_plus.md).
+PLUS_DEFAULTS: tuple[bool, float, float] = (True, 0.05, 0.25)
+
 
 @dataclass
 class SelectConfig:
@@ -96,6 +99,13 @@ class SelectConfig:
     """Keyword options of the encoder (JSON-able)."""
     allocation_backend: str = "auto"
     """Lazy greedy implementation: "auto", "numba" or "python" (identical results)."""
+    task_scope: bool = False
+    """SIEVE+ (beyond the paper): patterns and the budget per task (--task-scope)."""
+    min_support: float = 0.0
+    """SIEVE+: buckets under max(2, this x the task's episodes) are filled last (--min-support)."""
+    dedup: float = 0.0
+    """SIEVE+: defer near-duplicates closer than this x the bucket's median medoid distance
+    (--dedup); 0 keeps the paper's medoid order."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.primitives, PrimitiveConfig):
@@ -135,6 +145,12 @@ class SelectConfig:
                 f"encoder_options must be a dict, got {type(self.encoder_options).__name__}"
             )
         self.encoder_options = dict(self.encoder_options)
+        if not isinstance(self.task_scope, bool):
+            raise ConfigError(f"task_scope must be True or False, got {self.task_scope!r}")
+        for name in ("min_support", "dedup"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value < 1:
+                raise ConfigError(f"{name} must be a number in [0, 1), got {value!r}")
         if self.allocation_backend not in BACKENDS:
             raise ConfigError(
                 f"allocation_backend must be one of {BACKENDS}, got {self.allocation_backend!r}"
@@ -158,6 +174,16 @@ class SelectConfig:
     def method_name(self) -> str:
         """The registered method name this config corresponds to (``sieve``, ablations)."""
         name = "sieve"
+        plus = (self.task_scope, self.min_support, self.dedup)
+        if plus == PLUS_DEFAULTS:
+            name = "sieve-plus"
+        else:
+            if self.task_scope:
+                name += "-task-scope"
+            if self.min_support:
+                name += "-min-support"
+            if self.dedup:
+                name += "-dedup"
         if not self.transitions:
             name += "-no-transitions"
         if not self.primitive_terms:

@@ -71,8 +71,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "--method",
         default="sieve",
         metavar="NAME",
-        help="sieve (default), sieve-no-transitions, sieve-no-primitives, sieve-within-random, "
-        "sieve-within-most-dissimilar, or a baseline: random, deminf, scizor",
+        help="sieve (default, the paper), sieve-no-transitions, sieve-no-primitives,"
+        " sieve-within-random, sieve-within-most-dissimilar; sieve-plus (beyond the paper:"
+        " --task-scope --min-support 0.05 --dedup 0.25) and its parts sieve-task-scope,"
+        " sieve-min-support, sieve-dedup; or a baseline: random, deminf, scizor",
     )
     p.add_argument(
         "--method-opt",
@@ -134,6 +136,29 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         choices=["medoid", "random", "most-dissimilar"],
         default="medoid",
         help="which episodes a bucket keeps (default medoid: closest to the bucket's medoid)",
+    )
+    plus = p.add_argument_group(
+        "beyond the paper (SIEVE+, docs/sieve_plus.md; --method sieve-plus sets all three)"
+    )
+    plus.add_argument(
+        "--task-scope",
+        action="store_true",
+        help="build patterns and split the budget per task (the dataset's task annotation)",
+    )
+    plus.add_argument(
+        "--min-support",
+        type=float,
+        default=0.0,
+        metavar="F",
+        help="fill buckets with fewer than max(2, F x the task's episodes) last (default 0: off)",
+    )
+    plus.add_argument(
+        "--dedup",
+        type=float,
+        default=0.0,
+        metavar="R",
+        help="inside a bucket, defer episodes closer than R x the median medoid distance to one"
+        " already kept (near-duplicates; default 0: off)",
     )
 
     e = p.add_argument_group("dataset input: segmentation and encoding")
@@ -219,6 +244,9 @@ def _select_config(args: argparse.Namespace) -> Any:
         transitions=not args.no_transitions,
         primitive_terms=not args.no_primitives,
         within=args.within,
+        task_scope=args.task_scope,
+        min_support=args.min_support,
+        dedup=args.dedup,
         seed=args.seed,
         n_components=args.n_components,
         encoder=args.encoder,
@@ -357,7 +385,12 @@ def _run_sieve(
 ) -> tuple[Path, Path | None, list[tuple[str, str]], dict[str, float]]:
     from dataclasses import replace
 
-    from sieve.selection import dataset_info, select_from_dataset, select_from_features
+    from sieve.selection import (
+        dataset_info,
+        episode_tasks,
+        select_from_dataset,
+        select_from_features,
+    )
 
     dataset_path: Path | None = None
     if args.features is not None:
@@ -380,6 +413,7 @@ def _run_sieve(
             dataset=dataset,
             on_stage=on_stage,
             progress=progress,
+            tasks=episode_tasks(reader) if reader is not None else None,
         )
     else:
         dataset_path = resolve_dataset(args.dataset)
@@ -433,7 +467,7 @@ def _run_baseline(
 
     from sieve.methods.base import SelectionInput, make_method
     from sieve.results import write_selection
-    from sieve.selection import dataset_info, resolve_budget
+    from sieve.selection import dataset_info, episode_tasks, resolve_budget
 
     options = _method_options(args.method_opt)
     method = make_method(args.method, **options)
@@ -485,6 +519,7 @@ def _run_baseline(
         dataset=dataset,
         timings=timings,
         budget_episodes=budget_n,
+        tasks=episode_tasks(reader) if reader is not None else None,
     )
     if reader is not None:
         write_skipped(Path(args.out), reader)

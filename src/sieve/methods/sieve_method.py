@@ -26,7 +26,7 @@ import numpy as np
 from sieve.errors import ConfigError
 from sieve.features import SegmentFeatures
 from sieve.methods.base import MethodResult, SelectionInput, register_method
-from sieve.selection import SelectConfig, embed_dataset, select_from_features
+from sieve.selection import SelectConfig, embed_dataset, episode_tasks, select_from_features
 
 __all__ = ["SieveMethod"]
 
@@ -37,6 +37,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "sieve-no-primitives": {"primitive_terms": False},
     "sieve-within-random": {"within": "random"},
     "sieve-within-most-dissimilar": {"within": "most-dissimilar"},
+    # beyond the paper (docs/sieve_plus.md): the recommended combination and each part alone
+    "sieve-plus": {"task_scope": True, "min_support": 0.05, "dedup": 0.25},
+    "sieve-task-scope": {"task_scope": True},
+    "sieve-min-support": {"min_support": 0.05},
+    "sieve-dedup": {"dedup": 0.25},
 }
 
 
@@ -69,8 +74,9 @@ class SieveMethod:
                 f" got {type(features).__name__}"
             )
         features.check_episodes(np.asarray(data.episode_indices, dtype=np.int64))
+        tasks = episode_tasks(data.reader) if data.reader is not None else None
         run = select_from_features(
-            features, int(budget), config=config, segments=segments, method=self.name
+            features, int(budget), config=config, segments=segments, method=self.name, tasks=tasks
         )
         return run.to_method_result()
 

@@ -1,0 +1,207 @@
+"""SIEVE+: options beyond the paper that keep structure-aware selection from failing on
+real pools (``--method sieve-plus``; each option also works alone as an ablation).
+
+The paper's method (``--method sieve``) treats the pool as one population of composition
+patterns. Measured on Meta-World pools (docs/sieve_plus.md), that lets four things go
+wrong; each option below answers one:
+
+``task_scope`` (task starvation, length bias across tasks)
+    Patterns are built and the exposure objective is maximised *per task* (the dataset's
+    task annotation), with the budget split over tasks in proportion to their episode
+    counts (largest remainder). One task's long patterns then cannot take the slots of
+    another task whose primitives they happen to share.
+``min_support`` (rare broken demonstrations filled first)
+    A bucket whose pattern is rare in its scope -- fewer than ``max(2, min_support * n)``
+    of the scope's ``n`` episodes -- is usually the product of a degraded demonstration
+    (a spurious flip, a hesitation). The greedy fills the common buckets first and gives
+    rare ones only what is left when the common ones are exhausted.
+``dedup`` (nearest-to-medoid keeps near-duplicates)
+    Inside a bucket, episodes are taken in medoid order but an episode whose cosine
+    distance to one already taken is below ``dedup`` times the bucket's median distance to
+    its medoid counts as a near-duplicate and goes to the end of the order.
+
+All three are deterministic and need no labels. See :func:`scoped_allocation` and
+:func:`dedup_ranks`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from sieve.allocation import allocate
+from sieve.patterns import Patterns, build_patterns
+
+__all__ = ["dedup_ranks", "guarded_allocate", "scoped_allocation", "split_budget"]
+
+log = logging.getLogger(__name__)
+
+
+def split_budget(counts: Sequence[int], budget: int) -> np.ndarray:
+    """Split ``budget`` over groups in proportion to ``counts`` (largest remainder).
+
+    Ties of the remainder go to the larger group, then the earlier one. No group gets more
+    than its count.
+    """
+    counts_arr = np.asarray(counts, dtype=np.int64)
+    total = int(counts_arr.sum())
+    if budget > total:
+        raise ValueError(f"budget {budget} exceeds the {total} episodes of the groups")
+    exact = counts_arr * (budget / total) if total else np.zeros(len(counts_arr))
+    share = np.minimum(np.floor(exact).astype(np.int64), counts_arr)
+    left = budget - int(share.sum())
+    order = sorted(
+        range(len(counts_arr)), key=lambda i: (-(exact[i] - share[i]), -counts_arr[i], i)
+    )
+    while left > 0:
+        for i in order:
+            if left == 0:
+                break
+            if share[i] < counts_arr[i]:
+                share[i] += 1
+                left -= 1
+    return share
+
+
+def guarded_allocate(
+    patterns: Patterns, budget: int, *, min_support: float, scope_size: int, **options: Any
+) -> np.ndarray:
+    """:func:`~sieve.allocation.allocate`, filling rare buckets only after the common ones."""
+    sizes = patterns.bucket_sizes
+    if min_support <= 0:
+        return allocate(patterns, budget, **options)
+    floor = max(2, math.ceil(min_support * scope_size))
+    rare = sizes < floor
+    common_total = int(sizes[~rare].sum())
+    if not rare.any() or common_total == 0:
+        return allocate(patterns, budget, **options)
+    first = min(budget, common_total)
+    alloc = allocate(replace(patterns, bucket_sizes=np.where(rare, 0, sizes)), first, **options)
+    if budget > first:
+        alloc = alloc + allocate(
+            replace(patterns, bucket_sizes=np.where(rare, sizes, 0)), budget - first, **options
+        )
+    log.debug(
+        "%d of %d buckets are rare (< %d episodes): filled after the others",
+        int(rare.sum()),
+        rare.size,
+        floor,
+    )
+    return alloc
+
+
+def scoped_allocation(
+    labels: np.ndarray,
+    offsets: np.ndarray,
+    episodes: np.ndarray,
+    scope: np.ndarray,
+    budget: int,
+    *,
+    num_primitives: int,
+    min_support: float = 0.0,
+    **options: Any,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+    """Allocate ``budget`` per scope (task): patterns, split and greedy inside each scope.
+
+    ``labels``: primitive id per segment; ``offsets``: (N+1,) segment offsets of the
+    episodes; ``scope``: (N,) int scope id per episode. Returns ``(bucket, bucket_size,
+    bucket_budget, scopes)`` per episode position: a bucket is a (scope, pattern) pair,
+    numbered scope by scope; ``scopes`` lists each scope's episodes, budget and buckets.
+    """
+    n = episodes.size
+    bucket = np.empty(n, dtype=np.int64)
+    bucket_size = np.empty(n, dtype=np.int64)
+    bucket_budget = np.empty(n, dtype=np.int64)
+    scope_ids, scope_counts = np.unique(scope, return_counts=True)
+    shares = split_budget(scope_counts.tolist(), budget)
+    next_id = 0
+    summary = []
+    lengths = np.diff(offsets)
+    for sid, count, share in zip(scope_ids.tolist(), scope_counts, shares, strict=True):
+        pos = np.flatnonzero(scope == sid)
+        seg = np.concatenate([np.arange(offsets[p], offsets[p + 1]) for p in pos])
+        sub_offsets = np.concatenate([[0], np.cumsum(lengths[pos])]).astype(offsets.dtype)
+        pats = build_patterns(
+            labels[seg], sub_offsets, episodes[pos], num_primitives=num_primitives
+        )
+        alloc = (
+            guarded_allocate(
+                pats, int(share), min_support=min_support, scope_size=int(count), **options
+            )
+            if share > 0
+            else np.zeros(pats.num_patterns, dtype=np.int64)
+        )
+        local = pats.bucket_of_episode
+        bucket[pos] = local + next_id
+        bucket_size[pos] = pats.bucket_sizes[local]
+        bucket_budget[pos] = alloc[local]
+        summary.append(
+            {
+                "scope": int(sid),
+                "episodes": int(count),
+                "budget": int(share),
+                "buckets": int(pats.num_patterns),
+                "buckets_kept": int((alloc > 0).sum()),
+            }
+        )
+        next_id += pats.num_patterns
+    return bucket, bucket_size, bucket_budget, summary
+
+
+def dedup_ranks(
+    z: np.ndarray,
+    offsets: np.ndarray,
+    bucket: np.ndarray,
+    rank: np.ndarray,
+    distance: np.ndarray,
+    bucket_budget: np.ndarray,
+    *,
+    ratio: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Re-rank each bucket so that near-duplicates of kept episodes come last.
+
+    Walks a bucket in its medoid ``rank`` order; an episode whose cosine distance to an
+    episode already taken is below ``ratio`` x the bucket's median ``distance`` (to the
+    medoid) is deferred. Only the first ``bucket_budget`` places matter, so the walk stops
+    once they are filled; the rest keep their medoid order after them. Returns the new
+    ranks and a flag per episode: deferred as a near-duplicate.
+    """
+    new_rank = rank.copy()
+    duplicate = np.zeros(bucket.size, dtype=bool)
+    if ratio <= 0:
+        return new_rank, duplicate
+    order = np.lexsort((rank, bucket))
+    starts = np.r_[0, np.flatnonzero(np.diff(bucket[order])) + 1, order.size]
+    for a, b in itertools.pairwise(starts):
+        members = order[a:b]  # in rank order
+        quota = int(bucket_budget[members[0]])
+        if quota <= 1 or members.size <= 1:
+            continue
+        threshold = ratio * float(np.median(distance[members]))
+        if threshold <= 0:
+            continue
+        length = int(offsets[members[0] + 1] - offsets[members[0]])
+        idx = offsets[members][:, None] + np.arange(length)[None, :]
+        x = z[idx.reshape(-1)].reshape(members.size, -1).astype(np.float64)
+        norms = np.linalg.norm(x, axis=1)
+        u = np.divide(x, norms[:, None], out=np.zeros_like(x), where=norms[:, None] > 0)
+        taken: list[int] = []
+        deferred: list[int] = []
+        for i in range(members.size):
+            if len(taken) >= quota:
+                deferred.extend(range(i, members.size))
+                break
+            if taken and float(np.max(u[taken] @ u[i])) > 1.0 - threshold:
+                deferred.append(i)
+                duplicate[members[i]] = True
+            else:
+                taken.append(i)
+        ordered = taken + deferred
+        new_rank[members[ordered]] = np.arange(members.size)
+    return new_rank, duplicate
