@@ -15,6 +15,13 @@ from sieve.cli import main
 
 
 @pytest.mark.slow
+def _labels(out):
+    from sieve.sim.generate import load_labels
+
+    (pool,) = (out / "pool").iterdir()
+    return load_labels(pool).column("quality").to_pylist()
+
+
 def test_quick_benchmark_produces_tables_and_plots(tmp_path, capsys):
     out = tmp_path / "bench"
     assert main(["bench", "metaworld", "--config", "quick", "--out", str(out)]) == 0
@@ -24,7 +31,24 @@ def test_quick_benchmark_produces_tables_and_plots(tmp_path, capsys):
         assert f"| {method} |" in printed
     results = json.loads((out / "results.json").read_text())
     averages = {(r["method"], r["budget"]) for r in results["summary"] if r["task"] == "average"}
-    assert averages == {("full", 1.0), ("random", 0.5), ("sieve", 0.5)}
+    assert averages == {
+        ("full", 1.0),
+        ("random", 0.5),
+        ("sieve", 0.5),
+        ("sieve-plus", 0.5),
+        ("oracle", 0.5),
+    }
+    # the oracle reference keeps the clean episodes first (hidden labels)
+    clean = sum(1 for q in _labels(out) if q == "clean")
+    assert results["composition"]["oracle@0.5"]["clean"] == pytest.approx(
+        min(1.0, clean / (config.pool.num_episodes // 2))
+    )
+    # paired differences: every subset method against random and full, same seeds
+    paired = {(e["method"], e["budget"]): e for e in results["paired"]}
+    assert paired[("sieve", 0.5)]["random"]["n"] == 1
+    assert paired[("sieve-plus", 0.5)]["full"]["n"] == 1
+    assert "minus random (paired)" in (out / "results.md").read_text()
+    assert results["noise_floor"]["subsets"] >= 4
     tasks = {r["task"] for r in results["rows"]}
     assert tasks == set(config.pool.tasks)
     assert all(0.0 <= r["success"] <= 1.0 for r in results["rows"])

@@ -73,7 +73,8 @@ class PoolConfig:
 @dataclass(frozen=True)
 class SelectionSpec:
     methods: tuple[str, ...]
-    """`sieve select --method` names, plus "full" (train on every episode)."""
+    """`sieve select --method` names, plus "full" (train on every episode) and "oracle" (a
+    reference no method can be: clean episodes first by the hidden labels, same budget)."""
     budgets: tuple[float, ...]
     """Fractions of the pool in (0, 1]."""
     encoder: str = "proprio"
@@ -122,10 +123,14 @@ class EvalConfig:
     max_steps: int = 300
     seed: int = 10_000
     """Held-out layout seeds start here (disjoint from pool seeds)."""
+    workers: int = 2
+    """Processes that train and evaluate policies side by side (results do not depend on it)."""
 
     def __post_init__(self) -> None:
         if self.rollouts_per_task < 1 or self.max_steps < 1:
             raise ConfigError("evaluation.rollouts_per_task and max_steps must be >= 1")
+        if self.workers < 1:
+            raise ConfigError("evaluation.workers must be >= 1")
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,14 @@ import numpy as np
 
 from sieve.bench.config import BenchConfig
 from sieve.bench.policy import BCPolicy, DemoArrays, train_bc_policy
-from sieve.bench.tables import SummaryRow, format_markdown, summarise
+from sieve.bench.tables import (
+    SummaryRow,
+    format_markdown,
+    format_paired,
+    noise_floor,
+    paired_differences,
+    summarise,
+)
 from sieve.errors import SieveError
 
 __all__ = ["BenchResult", "run_benchmark"]
@@ -208,10 +215,73 @@ def _evaluate(policy: BCPolicy, config: BenchConfig) -> dict[str, float]:
 # --------------------------------------------------------------------------- driver
 
 
+def _oracle(pool: _PoolData, budget: float, seed: int) -> list[int]:
+    """Reference row: the hidden labels' clean episodes first (seeded order), then the rest.
+
+    No selection method can see the labels; this row says what a perfect quality filter
+    of the same size would give, nothing more (it is not an upper bound: it ignores
+    coverage).
+    """
+    from sieve.selection import resolve_budget
+
+    rng = np.random.default_rng(seed)
+    eps = np.asarray(pool.episode_indices, dtype=np.int64)
+    clean = np.array([pool.labels.get(int(e)) == "clean" for e in eps])
+    order = np.concatenate([rng.permutation(eps[clean]), rng.permutation(eps[~clean])])
+    n = resolve_budget(budget, len(eps))
+    return sorted(int(e) for e in order[:n])
+
+
+@dataclass
+class _Job:
+    method: str
+    budget: float
+    selection_seed: int
+    training_seed: int
+    episodes: list[int]
+    eval_file: Path
+    policy_file: Path
+
+
+def _train_and_evaluate(job: _Job, demos: DemoArrays, config: BenchConfig) -> dict[str, float]:
+    """One policy: train (or load) it and roll it out; the result is cached in eval_file."""
+    import torch
+
+    torch.set_num_threads(1)
+    if job.policy_file.is_file():
+        policy = BCPolicy.load(job.policy_file)
+    else:
+        policy = train_bc_policy(
+            demos,
+            steps=config.training.steps_for(job.budget),
+            batch_size=config.training.batch_size,
+            lr=config.training.lr,
+            hidden=config.training.hidden,
+            weight_decay=config.training.weight_decay,
+            seed=job.training_seed,
+        )
+        policy.save(job.policy_file)
+    success = _evaluate(policy, config)
+    _write_json(job.eval_file, success)
+    return success
+
+
+def _worker(args: tuple[_Job, DemoArrays, BenchConfig]) -> dict[str, float]:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    return _train_and_evaluate(*args)
+
+
 def run_benchmark(
     config: BenchConfig, out_dir: Path, *, progress: Progress | None = None
 ) -> BenchResult:
-    """Run (or resume) the whole benchmark and write its tables and plots into ``out_dir``."""
+    """Run (or resume) the whole benchmark and write its tables and plots into ``out_dir``.
+
+    Every method trains with the same training seeds and is evaluated on the same held-out
+    layouts, so methods are compared *paired*: the tables give, besides each method's
+    success, the mean difference to ``random`` (same selection and training seed) and to
+    ``full`` (same training seed) with 95% intervals. Policies are trained and evaluated in
+    ``evaluation.workers`` processes; results do not depend on their number.
+    """
     import torch
 
     torch.set_num_threads(1)
@@ -222,11 +292,12 @@ def run_benchmark(
     pool_root = _build_pool(config, out_dir, say)
     pool = _load_pool(pool_root, config.pool.tasks)
     train_key = _digest(asdict(config.training))
-    eval_key = _digest([asdict(config.evaluation), list(config.pool.tasks)])
+    # the number of worker processes does not change a result: not part of the cache key
+    evaluation = {k: v for k, v in asdict(config.evaluation).items() if k != "workers"}
+    eval_key = _digest([evaluation, list(config.pool.tasks)])
     for sub in ("policies", "evals"):
         (out_dir / sub).mkdir(exist_ok=True)
 
-    rows: list[dict[str, Any]] = []
     composition: dict[str, Counter[str]] = defaultdict(Counter)
     per_task: dict[str, Counter[str]] = defaultdict(Counter)
     plan = [
@@ -234,10 +305,8 @@ def run_benchmark(
         for m in config.selection.methods
         for b in ([1.0] if m == "full" else config.selection.budgets)
     ]
-    n_sel, n_train = len(config.repeats.selection_seeds), len(config.repeats.training_seeds)
-    total = sum((1 if m == "full" else n_sel) * n_train for m, _ in plan)
-    done = 0
-    reused = 0  # evaluations read from the cache instead of trained and run
+    jobs: list[_Job] = []
+    demos_of: dict[int, DemoArrays] = {}
     for method, budget in plan:
         label = f"{method}@{budget:g}"
         # "full" has nothing to draw: its repetitions are the training seeds alone.
@@ -249,57 +318,89 @@ def run_benchmark(
         for sel_seed in sel_seeds:
             if method == "full":
                 episodes = [int(e) for e in pool.episode_indices]
+            elif method == "oracle":
+                episodes = _oracle(pool, budget, sel_seed)
             else:
+                say(f"select: {label} seed {sel_seed}")
                 episodes = _select(config, pool_root, method, budget, sel_seed, out_dir)
             composition[label].update(pool.labels.get(e, "unknown") for e in episodes)
             per_task[label].update(pool.task_names[pool.task_of_episode[e]] for e in episodes)
-            demos = _demos(pool, episodes)
             for train_seed in config.repeats.training_seeds:
-                done += 1
                 # Keyed by what the policy learns from: the episodes and the recipe.
                 tag = (
                     f"{method}-b{budget:g}-s{sel_seed}-t{train_seed}-"
                     f"{_digest([episodes, str(pool_root), train_key])}"
                 )
-                eval_file = out_dir / "evals" / f"{tag}-{eval_key}.json"
-                if eval_file.is_file():
-                    reused += 1
-                    cached = json.loads(eval_file.read_text())
-                    success = {task: cached[task] for task in config.pool.tasks}
-                else:
-                    policy_file = out_dir / "policies" / f"{tag}.pt"
-                    if policy_file.is_file():
-                        policy = BCPolicy.load(policy_file)
-                    else:
-                        policy = train_bc_policy(
-                            demos,
-                            steps=config.training.steps_for(budget),
-                            batch_size=config.training.batch_size,
-                            lr=config.training.lr,
-                            hidden=config.training.hidden,
-                            weight_decay=config.training.weight_decay,
-                            seed=train_seed,
-                        )
-                        policy.save(policy_file)
-                    success = _evaluate(policy, config)
-                    _write_json(eval_file, success)
-                say(
-                    f"[{done}/{total}] {label} sel-seed {sel_seed} train-seed {train_seed}:"
-                    f" {len(episodes)} episodes, mean success {np.mean(list(success.values())):.2f}"
+                job = _Job(
+                    method,
+                    budget,
+                    sel_seed,
+                    train_seed,
+                    episodes,
+                    out_dir / "evals" / f"{tag}-{eval_key}.json",
+                    out_dir / "policies" / f"{tag}.pt",
                 )
-                for task, value in success.items():
-                    rows.append(
-                        dict(
-                            method=method,
-                            budget=budget,
-                            task=task,
-                            success=value,
-                            selection_seed=sel_seed,
-                            training_seed=train_seed,
-                        )
-                    )
+                jobs.append(job)
+
+    results: dict[int, dict[str, float]] = {}
+    todo = []
+    for i, job in enumerate(jobs):
+        if job.eval_file.is_file():
+            cached = json.loads(job.eval_file.read_text())
+            results[i] = {task: cached[task] for task in config.pool.tasks}
+        else:
+            todo.append(i)
+    reused = len(results)
+    say(f"policies: {len(todo)} to train and evaluate, {reused} cached")
+
+    def report(i: int, done: int) -> None:
+        job = jobs[i]
+        say(
+            f"[{done}/{len(todo)}] {job.method}@{job.budget:g} sel-seed {job.selection_seed}"
+            f" train-seed {job.training_seed}: {len(job.episodes)} episodes, mean success"
+            f" {np.mean(list(results[i].values())):.2f}"
+        )
+
+    def demos(i: int) -> DemoArrays:
+        key = id(jobs[i].episodes)
+        if key not in demos_of:
+            demos_of.clear()  # one subset's arrays at a time
+            demos_of[key] = _demos(pool, jobs[i].episodes)
+        return demos_of[key]
+
+    workers = min(config.evaluation.workers, max(1, len(todo)))
+    if workers <= 1:
+        for done, i in enumerate(todo, start=1):
+            results[i] = _train_and_evaluate(jobs[i], demos(i), config)
+            report(i, done)
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as executor:
+            futures = {executor.submit(_worker, (jobs[i], demos(i), config)): i for i in todo}
+            for done, future in enumerate(as_completed(futures), start=1):
+                i = futures[future]
+                results[i] = future.result()
+                report(i, done)
+
+    rows: list[dict[str, Any]] = []
+    for i, job in enumerate(jobs):
+        for task, value in results[i].items():
+            rows.append(
+                dict(
+                    method=job.method,
+                    budget=job.budget,
+                    task=task,
+                    success=value,
+                    selection_seed=job.selection_seed,
+                    training_seed=job.training_seed,
+                )
+            )
+    total = len(jobs)
     summary = summarise(rows)
     table = format_markdown(summary, config.pool.tasks)
+    paired = paired_differences(rows)
     comp_frac = {
         label: {q: c / sum(counter.values()) for q, c in sorted(counter.items())}
         for label, counter in composition.items()
@@ -307,15 +408,25 @@ def run_benchmark(
     wall = time.perf_counter() - t0
     timing = (
         f"{wall:.0f} s ({total - reused} of {total} policies trained and evaluated,"
-        f" {reused} reused from the cache)"
+        f" {reused} reused from the cache; {workers} worker process(es))"
     )
     _write_results(
-        out_dir, config, summary, table, rows, comp_frac, composition, per_task, wall, timing
+        out_dir,
+        config,
+        summary,
+        table,
+        rows,
+        comp_frac,
+        composition,
+        per_task,
+        wall,
+        timing,
+        paired,
     )
     from sieve.bench.plots import plot_results
 
     plot_results(out_dir, summary, config.pool.tasks)
-    return BenchResult(out_dir, summary, comp_frac, table, wall)
+    return BenchResult(out_dir, summary, comp_frac, table + "\n\n" + format_paired(paired), wall)
 
 
 def _write_results(
@@ -329,7 +440,9 @@ def _write_results(
     per_task: dict[str, Counter[str]],
     wall: float,
     timing: str,
+    paired: list[dict[str, Any]],
 ) -> None:
+    floor = noise_floor(rows)
     _write_json(
         out_dir / "results.json",
         {
@@ -338,6 +451,8 @@ def _write_results(
             "rows": rows,
             "composition": comp_frac,
             "episodes_per_task": {k: dict(v) for k, v in per_task.items()},
+            "paired": paired,
+            "noise_floor": floor,
             "wall_seconds": wall,
             "wall_time": timing,
         },
@@ -380,7 +495,13 @@ def _write_results(
         f" (selection seeds {list(config.repeats.selection_seeds)} x training seeds"
         f" {list(config.repeats.training_seeds)}).\n\n"
         + table
-        + f"\n\nWall time of this run: {timing}\n\n"
-        + "\n".join(comp_lines)
-        + "\n"
+        + "\n\nPaired differences (same selection and training seeds; `full`: same training"
+        " seed), mean ± 95% interval; `oracle` reads the hidden labels and is a reference,"
+        " not a method.\n\n"
+        + format_paired(paired)
+        + f"\n\nNoise floor: the same subset trained with two training seeds differs by"
+        f" {floor['mean_abs_seed_difference']:.3f} in average success on average (largest"
+        f" {floor['max_abs_seed_difference']:.3f}, over {floor['subsets']} subsets); a rerun"
+        " with the same seeds reproduces every number exactly (training and roll-outs are"
+        " seeded).\n" + f"\n\nWall time of this run: {timing}\n\n" + "\n".join(comp_lines) + "\n"
     )

@@ -11,7 +11,15 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-__all__ = ["SummaryRow", "format_markdown", "mean_ci", "summarise"]
+__all__ = [
+    "SummaryRow",
+    "format_markdown",
+    "format_paired",
+    "mean_ci",
+    "noise_floor",
+    "paired_differences",
+    "summarise",
+]
 
 
 def mean_ci(values: Sequence[float], *, level: float = 0.95) -> tuple[float, float]:
@@ -75,3 +83,87 @@ def format_markdown(summary: Sequence[SummaryRow], tasks: Sequence[str]) -> str:
         ]
         lines.append(f"| {key[0]} | {key[1]:g} | " + " | ".join(vals) + " |")
     return "\n".join(lines)
+
+
+def _rep_averages(
+    rows: Iterable[dict[str, Any]],
+) -> dict[tuple[str, float], dict[tuple[int, int], float]]:
+    """(method, budget) -> (selection seed, training seed) -> success averaged over tasks."""
+    per_rep: dict[tuple[str, float, int, int], list[float]] = defaultdict(list)
+    for r in rows:
+        key = (r["method"], float(r["budget"]), int(r["selection_seed"]), int(r["training_seed"]))
+        per_rep[key].append(float(r["success"]))
+    out: dict[tuple[str, float], dict[tuple[int, int], float]] = defaultdict(dict)
+    for (m, b, s, t), vals in per_rep.items():
+        out[(m, b)][(s, t)] = float(np.mean(vals))
+    return out
+
+
+def paired_differences(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each (method, budget) against ``random`` at the same budget and against ``full``.
+
+    Against random, repetitions are paired by (selection seed, training seed); against
+    full (one subset), by training seed. Each entry: method, budget, and for ``random`` and
+    ``full`` the mean difference, its 95% half-width and the number of pairs (None where
+    the reference is missing).
+    """
+    reps = _rep_averages(list(rows))
+    full = next((v for (m, _), v in reps.items() if m == "full"), None)
+    out = []
+    for (method, budget), values in sorted(reps.items()):
+        if method == "full":
+            continue
+        entry: dict[str, Any] = {"method": method, "budget": budget}
+        ref = reps.get(("random", budget))
+        if ref is not None and method != "random":
+            diffs = [values[k] - ref[k] for k in sorted(values) if k in ref]
+            mean, ci = mean_ci(diffs) if diffs else (float("nan"), float("nan"))
+            entry["random"] = {"mean": mean, "ci95": ci, "n": len(diffs)}
+        else:
+            entry["random"] = None
+        if full is not None:
+            by_seed = {t: v for (_, t), v in full.items()}
+            diffs = [v - by_seed[t] for (_, t), v in sorted(values.items()) if t in by_seed]
+            mean, ci = mean_ci(diffs) if diffs else (float("nan"), float("nan"))
+            entry["full"] = {"mean": mean, "ci95": ci, "n": len(diffs)}
+        else:
+            entry["full"] = None
+        out.append(entry)
+    return out
+
+
+def format_paired(paired: Sequence[dict[str, Any]]) -> str:
+    """Markdown: one row per (method, budget), the paired differences to random and full."""
+
+    def cell(d: dict[str, Any] | None) -> str:
+        if d is None:
+            return "-"
+        lo, hi = d["mean"] - d["ci95"], d["mean"] + d["ci95"]
+        mark = " **>0**" if lo > 0 else (" **<0**" if hi < 0 else "")
+        return f"{d['mean']:+.3f} ± {d['ci95']:.3f} (n={d['n']}){mark}"
+
+    lines = [
+        "| method | budget | minus random (paired) | minus full (paired by training seed) |",
+        "|---|---|---|---|",
+    ]
+    for e in sorted(paired, key=lambda e: (e["budget"], e["method"])):
+        name = f"{e['method']} (reference)" if e["method"] == "oracle" else e["method"]
+        lines.append(f"| {name} | {e['budget']:g} | {cell(e['random'])} | {cell(e['full'])} |")
+    return "\n".join(lines)
+
+
+def noise_floor(rows: Iterable[dict[str, Any]]) -> dict[str, Any]:
+    """How much the same subset's average success moves between training seeds."""
+    reps = _rep_averages(list(rows))
+    gaps = []
+    for values in reps.values():
+        by_subset: dict[int, list[float]] = defaultdict(list)
+        for (s, _), v in values.items():
+            by_subset[s].append(v)
+        for vals in by_subset.values():
+            gaps += [abs(a - b) for i, a in enumerate(vals) for b in vals[i + 1 :]]
+    return {
+        "mean_abs_seed_difference": float(np.mean(gaps)) if gaps else 0.0,
+        "max_abs_seed_difference": float(np.max(gaps)) if gaps else 0.0,
+        "subsets": int(sum(len({s for s, _ in v}) for v in reps.values())),
+    }
