@@ -32,7 +32,7 @@ __all__ = [
     "load_bench_config",
 ]
 
-BUILTIN_CONFIGS = ("quick", "standard")
+BUILTIN_CONFIGS = ("quick", "standard", "polluted", "imbalanced", "mixed")
 
 
 @dataclass(frozen=True)
