@@ -39,7 +39,7 @@ def test_embed_vjepa2_writes_features_store_and_reuses(tmp_path: Path, ckpt: Pat
         str(ckpt),
         "--device",
         "cpu",
-        "--batch-size",
+        "--encoder-batch-size",
         "4",
         "--no-progress",
     ]

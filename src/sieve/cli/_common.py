@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import inspect
+import logging
+from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from sieve.errors import ConfigError
 
@@ -14,9 +17,12 @@ if TYPE_CHECKING:
 
 __all__ = [
     "add_dataset_arg",
+    "add_encoder_args",
     "add_episode_args",
     "add_segmentation_args",
+    "check_encoder_args",
     "dataset_path",
+    "encoder_options",
     "open_restricted",
     "segmentation_config",
     "write_skipped",
@@ -89,6 +95,151 @@ def segmentation_config(args: argparse.Namespace) -> SegmentationConfig:
         invert=args.gripper_invert,
         min_hold=args.min_hold,
     )
+
+
+#: The command-line flag of each ``make_encoder`` option (for the error messages).
+ENCODER_FLAGS = {
+    "model_path": "--encoder-path",
+    "camera": "--camera",
+    "batch_size": "--encoder-batch-size",
+    "allow_download": "--allow-download",
+}
+
+
+class _DeprecatedAlias(argparse.Action):
+    """An old name of a flag, kept for one release: it sets the same value as the new name
+    and :func:`check_encoder_args` logs a deprecation warning (``--help`` does not list it).
+    """
+
+    def __init__(
+        self, option_strings: Sequence[str], dest: str, *, new_flag: str, **kwargs: Any
+    ) -> None:
+        super().__init__(option_strings, dest, **kwargs)
+        self.new_flag = new_flag
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Any,
+        option_string: str | None = None,
+    ) -> None:
+        setattr(namespace, self.dest, values)
+        used = [*getattr(namespace, "_deprecated_flags", []), (option_string, self.new_flag)]
+        namespace._deprecated_flags = used
+
+
+def add_encoder_args(
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup,
+    *,
+    batch_size_alias: bool = False,
+) -> None:
+    """The segment-encoder flags shared by ``sieve embed`` and ``sieve select``.
+
+    ``--encoder``, ``--encoder-path``, ``--allow-download``, ``--camera``, ``--device``,
+    ``--precision`` and ``--encoder-batch-size``; :func:`encoder_options` turns them into
+    ``make_encoder`` options. ``batch_size_alias`` also accepts ``--batch-size``, the name
+    ``sieve embed`` used in 0.1 (deprecated: it warns, and goes in the next release).
+    """
+    parser.add_argument(
+        "--encoder",
+        default="proprio",
+        metavar="NAME",
+        help="segment encoder: proprio (default, no weights), vjepa2, image",
+    )
+    parser.add_argument(
+        "--encoder-path",
+        default=None,
+        metavar="P",
+        help="checkpoint directory or hub id already in the local Hugging Face cache "
+        "(vjepa2 default: facebook/vjepa2-vitl-fpc64-256; required for image)",
+    )
+    parser.add_argument(
+        "--allow-download",
+        action="store_true",
+        help="let a video encoder download its checkpoint if it is not cached",
+    )
+    parser.add_argument(
+        "--camera",
+        default=None,
+        metavar="C",
+        help="camera key for a video encoder (default: the first one)",
+    )
+    parser.add_argument(
+        "--device", default="auto", choices=["auto", "cpu", "cuda"], help="(default auto)"
+    )
+    parser.add_argument(
+        "--precision",
+        default="auto",
+        choices=["auto", "fp32", "bf16"],
+        help="video model precision (auto: bf16 on CUDA, fp32 on CPU)",
+    )
+    parser.add_argument(
+        "--encoder-batch-size",
+        type=int,
+        default=None,
+        metavar="N",
+        help="clips per model forward (video encoders)"
+        + ("; --batch-size, its old name, is deprecated" if batch_size_alias else ""),
+    )
+    if batch_size_alias:
+        parser.add_argument(
+            "--batch-size",
+            dest="encoder_batch_size",
+            type=int,
+            default=None,
+            action=_DeprecatedAlias,
+            new_flag="--encoder-batch-size",
+            help=argparse.SUPPRESS,
+        )
+
+
+def check_encoder_args(args: argparse.Namespace) -> None:
+    """Warn about deprecated flag names (once) and check ``--encoder-batch-size``."""
+    log = logging.getLogger("sieve")
+    for old, new in getattr(args, "_deprecated_flags", []):
+        log.warning("%s is deprecated and goes in the next release; use %s", old, new)
+    args._deprecated_flags = []
+    if args.encoder_batch_size is not None and args.encoder_batch_size < 1:
+        raise ConfigError(f"--encoder-batch-size must be >= 1, got {args.encoder_batch_size}")
+
+
+def encoder_options(args: argparse.Namespace) -> dict[str, Any]:
+    """Options for ``make_encoder(args.encoder, ...)`` from :func:`add_encoder_args`' flags.
+
+    Options the chosen encoder does not take are an error when given explicitly
+    (``--camera`` for proprio) and dropped when they are only defaults.
+    """
+    from sieve.encoders.base import _REGISTRY, available_encoders
+
+    check_encoder_args(args)
+    if args.encoder not in available_encoders():
+        raise ConfigError(
+            f"unknown encoder {args.encoder!r}; available: {', '.join(available_encoders())}"
+        )
+    explicit = {
+        "model_path": args.encoder_path,
+        "camera": args.camera,
+        "batch_size": args.encoder_batch_size,
+        "allow_download": args.allow_download or None,
+    }
+    defaults = {"device": args.device, "precision": args.precision}
+    if args.encoder == "proprio" and args.gripper is not None:
+        explicit["gripper"] = args.gripper
+    accepted = set(inspect.signature(_REGISTRY[args.encoder]).parameters)
+    opts: dict[str, Any] = {}
+    for key, value in explicit.items():
+        if value is None:
+            continue
+        if key not in accepted:
+            if key == "gripper":
+                continue
+            raise ConfigError(f"--encoder {args.encoder} does not take {ENCODER_FLAGS[key]}")
+        opts[key] = value
+    for key, value in defaults.items():
+        if key in accepted:
+            opts[key] = value
+    return opts
 
 
 def add_episode_args(

@@ -15,7 +15,6 @@ Writes into ``DIR``:
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import os
 import sys
@@ -25,9 +24,12 @@ from typing import Any
 
 from sieve.cli._common import (
     add_dataset_arg,
+    add_encoder_args,
     add_episode_args,
     add_segmentation_args,
+    check_encoder_args,
     dataset_path,
+    encoder_options,
     open_restricted,
     segmentation_config,
 )
@@ -53,39 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     add_dataset_arg(p)
     p.add_argument("--out", required=True, type=Path, help="output (run) directory")
-    p.add_argument(
-        "--encoder",
-        default="proprio",
-        metavar="NAME",
-        help="segment encoder: proprio (default, no weights), vjepa2, image",
-    )
-    p.add_argument(
-        "--encoder-path",
-        default=None,
-        metavar="P",
-        help="checkpoint directory or hub id already in the local Hugging Face cache "
-        "(vjepa2 default: facebook/vjepa2-vitl-fpc64-256; required for image)",
-    )
-    p.add_argument(
-        "--allow-download",
-        action="store_true",
-        help="let a video encoder download its checkpoint if it is not cached",
-    )
-    p.add_argument(
-        "--camera", default=None, metavar="C", help="camera key (default: the first one)"
-    )
-    p.add_argument(
-        "--device", default="auto", choices=["auto", "cpu", "cuda"], help="(default auto)"
-    )
-    p.add_argument(
-        "--precision",
-        default="auto",
-        choices=["auto", "fp32", "bf16"],
-        help="video model precision (auto: bf16 on CUDA, fp32 on CPU)",
-    )
-    p.add_argument(
-        "--batch-size", type=int, default=None, metavar="N", help="clips per model forward"
-    )
+    add_encoder_args(p, batch_size_alias=True)
     p.add_argument(
         "--decode-workers",
         type=int,
@@ -139,49 +109,6 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.set_defaults(func=run)
 
 
-def encoder_options(args: argparse.Namespace) -> dict[str, Any]:
-    """Options for ``make_encoder(args.encoder, ...)`` from the command line.
-
-    Options the chosen encoder does not take are an error when given explicitly
-    (``--camera`` for proprio) and dropped when they are only defaults.
-    """
-    from sieve.encoders.base import _REGISTRY, available_encoders
-
-    if args.encoder not in available_encoders():
-        raise ConfigError(
-            f"unknown encoder {args.encoder!r}; available: {', '.join(available_encoders())}"
-        )
-    explicit = {
-        "model_path": args.encoder_path,
-        "camera": args.camera,
-        "batch_size": args.batch_size,
-        "allow_download": args.allow_download or None,
-    }
-    defaults = {"device": args.device, "precision": args.precision}
-    if args.encoder == "proprio" and args.gripper is not None:
-        explicit["gripper"] = args.gripper
-    accepted = set(inspect.signature(_REGISTRY[args.encoder]).parameters)
-    opts: dict[str, Any] = {}
-    flags = {
-        "model_path": "--encoder-path",
-        "camera": "--camera",
-        "batch_size": "--batch-size",
-        "allow_download": "--allow-download",
-    }
-    for key, value in explicit.items():
-        if value is None:
-            continue
-        if key not in accepted:
-            if key == "gripper":
-                continue
-            raise ConfigError(f"--encoder {args.encoder} does not take {flags[key]}")
-        opts[key] = value
-    for key, value in defaults.items():
-        if key in accepted:
-            opts[key] = value
-    return opts
-
-
 def _progress(args: argparse.Namespace) -> Any:
     if args.no_progress:
         return None
@@ -221,8 +148,7 @@ def run(args: argparse.Namespace) -> int:
         write_segments,
     )
 
-    if args.batch_size is not None and args.batch_size < 1:
-        raise ConfigError(f"--batch-size must be >= 1, got {args.batch_size}")
+    check_encoder_args(args)
     if args.ray_address and args.engine != "ray":
         raise ConfigError("--ray-address needs --engine ray")
     from sieve.outputs import check_run_output, prepare_run_dir

@@ -20,8 +20,10 @@ from typing import Any
 
 from sieve.cli._common import (
     add_dataset_arg,
+    add_encoder_args,
     add_episode_args,
     add_segmentation_args,
+    encoder_options,
     open_restricted,
     segmentation_config,
     write_skipped,
@@ -162,17 +164,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
 
     e = p.add_argument_group("dataset input: segmentation and encoding")
-    e.add_argument(
-        "--encoder", default="proprio", metavar="NAME", help="proprio (default), vjepa2, image"
-    )
-    e.add_argument("--encoder-path", default=None, metavar="P", help="encoder checkpoint / hub id")
-    e.add_argument("--allow-download", action="store_true", help="let the encoder download")
-    e.add_argument("--camera", default=None, metavar="C", help="camera key (video encoders)")
-    e.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
-    e.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16"])
-    e.add_argument(
-        "--encoder-batch-size", type=int, default=None, metavar="N", help="clips per forward"
-    )
+    add_encoder_args(e)
     e.add_argument(
         "--segments",
         type=Path,
@@ -254,11 +246,7 @@ def _select_config(args: argparse.Namespace) -> Any:
 
 
 def _encoder_options(args: argparse.Namespace) -> dict[str, Any]:
-    from sieve.cli.embed_cmd import encoder_options
-
-    ns = argparse.Namespace(**vars(args))
-    ns.batch_size = args.encoder_batch_size
-    return encoder_options(ns)
+    return encoder_options(args)
 
 
 def _method_options(items: list[str]) -> dict[str, Any]:
