@@ -1,0 +1,104 @@
+"""SIEVE+ (beyond the paper): budget split by task, the rare-pattern guard, near-duplicate
+deferral, and the end-to-end claim that a task is no longer starved."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from factories import make_dataset
+
+from sieve.cli import main
+from sieve.patterns import build_patterns
+from sieve.plus import dedup_ranks, guarded_allocate, split_budget
+from sieve.selection import SelectConfig
+
+
+def test_split_budget_is_proportional_with_largest_remainders() -> None:
+    assert split_budget([70, 20, 10], 50).tolist() == [35, 10, 5]
+    # 10 * 7/12 = 5.83, 1 * 7/12 = 0.58, 1 * 7/12 = 0.58: floors 5, 0, 0; two leftovers
+    # go to the largest remainders (ties: the larger group, then the earlier one)
+    assert split_budget([10, 1, 1], 7).tolist() == [6, 1, 0]
+    assert split_budget([3, 3], 6).tolist() == [3, 3]
+    assert split_budget([5, 0, 5], 3).sum() == 3
+    with pytest.raises(ValueError, match="exceeds"):
+        split_budget([1, 1], 3)
+
+
+def _patterns(sequences: list[list[int]], k: int) -> object:
+    labels = np.concatenate([np.asarray(s, dtype=np.int64) for s in sequences])
+    offsets = np.concatenate([[0], np.cumsum([len(s) for s in sequences])]).astype(np.int64)
+    return build_patterns(
+        labels, offsets, np.arange(len(sequences), dtype=np.int64), num_primitives=k
+    )
+
+
+def test_rare_patterns_are_filled_after_the_common_ones() -> None:
+    # 8 episodes of the common pattern (0, 1); one episode each of two rare ones that
+    # bring new primitives, which the paper's greedy takes first
+    seqs = [[0, 1]] * 8 + [[0, 2, 1], [3, 1]]
+    pats = _patterns(seqs, 4)
+    from sieve.allocation import allocate
+
+    plain = allocate(pats, 3)
+    rare_buckets = [b for b, p in enumerate(pats.patterns) if pats.bucket_sizes[b] == 1]
+    assert all(plain[b] == 1 for b in rare_buckets)  # the paper fills the rare ones first
+    guarded = guarded_allocate(pats, 3, min_support=0.05, scope_size=10)
+    assert all(guarded[b] == 0 for b in rare_buckets)
+    assert guarded.sum() == 3
+    # when the common buckets run out, the rare ones get what is left
+    full = guarded_allocate(pats, 10, min_support=0.05, scope_size=10)
+    assert full.tolist() == pats.bucket_sizes.tolist()
+
+
+def test_near_duplicates_are_deferred() -> None:
+    rng = np.random.default_rng(0)
+    base = rng.normal(size=(4, 6))
+    z = np.concatenate([base, base[[0]] + 1e-4 * rng.normal(size=(1, 6))]).astype(np.float32)
+    offsets = np.arange(6, dtype=np.int64)  # one segment per episode
+    bucket = np.zeros(5, dtype=np.int64)
+    # medoid order puts the duplicate (episode 4) right after its original (episode 0)
+    rank = np.array([0, 2, 3, 4, 1], dtype=np.int64)
+    distance = np.array([0.0, 0.5, 0.6, 0.7, 0.0001])
+    budget = np.full(5, 3, dtype=np.int64)
+    new, dup = dedup_ranks(z, offsets, bucket, rank, distance, budget, ratio=0.25)
+    assert dup.tolist() == [False, False, False, False, True]
+    assert new[[0, 1, 2]].tolist() == [0, 1, 2]  # the three distinct episodes are kept
+    assert new[4] >= 3
+    same, _ = dedup_ranks(z, offsets, bucket, rank, distance, budget, ratio=0.0)
+    assert same.tolist() == rank.tolist()
+
+
+def test_sieve_plus_method_name_and_validation() -> None:
+    assert SelectConfig(task_scope=True, min_support=0.05, dedup=0.25).method_name == "sieve-plus"
+    assert SelectConfig(task_scope=True).method_name == "sieve-task-scope"
+    assert SelectConfig(dedup=0.1, transitions=False).method_name == "sieve-dedup-no-transitions"
+    with pytest.raises(Exception, match="min_support must be a number in"):
+        SelectConfig(min_support=1.5)
+
+
+def test_sieve_plus_does_not_starve_a_task(tmp_path: Path) -> None:
+    # task A: 30 one-segment episodes (gripper never moves); task B: 10 three-segment ones.
+    lengths = [30] * 40
+    toggles = [[] for _ in range(30)] + [[10, 20] for _ in range(10)]
+    root = make_dataset(
+        tmp_path / "ds",
+        version="v3.0",
+        n_episodes=40,
+        lengths=lengths,
+        gripper=toggles,
+        with_video=False,
+        tasks=["task A"] * 30 + ["task B"] * 10,
+    )
+    kept = {}
+    for method in ("sieve", "sieve-plus"):
+        out = tmp_path / method
+        argv = ["select", str(root), "--budget", "0.5", "--k", "3", "--method", method,
+                "--out", str(out), "--no-progress"]  # fmt: skip
+        assert main(argv) == 0
+        doc = json.loads((out / "selection.json").read_text())
+        kept[method] = {row["task"]: row["selected"] for row in doc["tasks"]}
+    assert kept["sieve-plus"] == {"task A": 15, "task B": 5}  # proportional to 30 : 10
+    assert sum(kept["sieve"].values()) == 20
