@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from factories import make_dataset
 
+from factories import make_dataset
 from sieve.cli import main
 from sieve.patterns import build_patterns
 from sieve.plus import dedup_ranks, guarded_allocate, split_budget
@@ -96,9 +96,17 @@ def test_sieve_plus_does_not_starve_a_task(tmp_path: Path) -> None:
     for method in ("sieve", "sieve-plus"):
         out = tmp_path / method
         argv = ["select", str(root), "--budget", "0.5", "--k", "3", "--method", method,
-                "--out", str(out), "--no-progress"]  # fmt: skip
+                "--out", str(out), "--no-progress", "--report"]  # fmt: skip
         assert main(argv) == 0
         doc = json.loads((out / "selection.json").read_text())
         kept[method] = {row["task"]: row["selected"] for row in doc["tasks"]}
     assert kept["sieve-plus"] == {"task A": 15, "task B": 5}  # proportional to 30 : 10
     assert sum(kept["sieve"].values()) == 20
+    # users see it: the task is a column of episodes.parquet, and the report has the table
+    import pyarrow.parquet as pq
+
+    tasks = pq.read_table(tmp_path / "sieve-plus" / "episodes.parquet").column("task")
+    assert sorted(set(tasks.to_pylist())) == ["task A", "task B"]
+    html = (tmp_path / "sieve-plus" / "report.html").read_text()
+    assert "Episodes per task" in html
+    assert "<th>task B</th><td>10</td><td>5</td>" in html

@@ -123,7 +123,28 @@ def _summary(run: RunData, cov: Coverage | None) -> str:
         '<section id="summary"><h2>Run summary</h2>'
         f'<div class="cards">{"".join(cards)}</div>'
         f'<div class="cols"><div><h3>Run</h3><table class="kv">{kv}</table></div>{timings}</div>'
-        f"{config_html}</section>"
+        f"{_tasks_table(sel.get('tasks'))}{config_html}</section>"
+    )
+
+
+def _tasks_table(tasks: Any) -> str:
+    """Episodes per task before and after the selection; starved tasks stand out."""
+    if not tasks:
+        return ""
+    rows = []
+    for t in tasks:
+        starved = bool(t.get("starved"))
+        flag = ' <b class="warn">starved: under a quarter of its share</b>' if starved else ""
+        rows.append(
+            f"<tr><th>{_e(str(t.get('task', '')))}</th><td>{int(t.get('episodes', 0))}</td>"
+            f"<td>{int(t.get('selected', 0))}</td><td>{float(t.get('proportional', 0)):.1f}</td>"
+            f"<td>{flag}</td></tr>"
+        )
+    return (
+        '<div id="tasks"><h3>Episodes per task</h3><table class="kv"><tr><th>task</th>'
+        "<th>episodes</th><th>kept</th><th>proportional share</th><th></th></tr>"
+        + "".join(rows)
+        + "</table></div>"
     )
 
 
