@@ -115,3 +115,22 @@ def test_check_episodes():
         f.check_episodes([0, 1, 2])
     with pytest.raises(FeaturesError, match=r"features for episode\(s\) \[2\] that are not"):
         f.check_episodes([0])
+
+
+def test_wide_features_switch_to_64_bit_offsets(tmp_path, monkeypatch):
+    # past 2^31 values a list<float> column's int32 offsets would wrap negative; the
+    # threshold is lowered here so that the switch can be tested on a small table
+    import sieve.features as features_module
+
+    monkeypatch.setattr(features_module, "_INT32_OFFSETS_MAX", 50)
+    rng = np.random.default_rng(0)
+    f = SegmentFeatures.from_arrays(
+        rng.normal(size=(12, 8)).astype(np.float32),
+        np.repeat(np.arange(4), 3),
+        np.tile(np.arange(3), 4),
+    )
+    table = f.to_table()
+    assert pa.types.is_large_list(table.schema.field("feature").type)
+    back = SegmentFeatures.from_parquet(f.to_parquet(tmp_path / "wide.parquet"))
+    np.testing.assert_array_equal(back.values, f.values)
+    np.testing.assert_array_equal(back.episode_index, f.episode_index)

@@ -51,6 +51,10 @@ def _as_index(values: object, name: str) -> np.ndarray:
     return out
 
 
+#: The most values a list<float> column can hold (int32 offsets); beyond it, large_list.
+_INT32_OFFSETS_MAX = 2**31 - 1
+
+
 @dataclass(eq=False)
 class SegmentFeatures:
     """Validated segment features, sorted by (episode_index, segment_index).
@@ -237,10 +241,16 @@ class SegmentFeatures:
     # ---- output ---------------------------------------------------------------------------
 
     def to_table(self) -> pa.Table:
+        """The table form; ``feature`` is list<float> or, past 2^31 values (e.g. 233K
+        episodes x 3 segments x 3072 dims), large_list<float> with 64-bit offsets."""
         n, d = self.values.shape
         flat = pa.array(np.ascontiguousarray(self.values).reshape(-1), type=pa.float32())
-        offsets = pa.array(np.arange(0, n * d + 1, d, dtype=np.int32), type=pa.int32())
-        feature = pa.ListArray.from_arrays(offsets, flat)
+        if n * d > _INT32_OFFSETS_MAX:
+            offsets64 = pa.array(np.arange(0, n * d + 1, d, dtype=np.int64), type=pa.int64())
+            feature: pa.Array = pa.LargeListArray.from_arrays(offsets64, flat)
+        else:
+            offsets = pa.array(np.arange(0, n * d + 1, d, dtype=np.int32), type=pa.int32())
+            feature = pa.ListArray.from_arrays(offsets, flat)
         return pa.table(
             {
                 "episode_index": pa.array(self.episode_index, type=pa.int64()),
