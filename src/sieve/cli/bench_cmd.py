@@ -24,6 +24,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help=f"a TOML config path or a built-in name ({', '.join(BUILTIN_CONFIGS)}); default quick",
     )
     mw.add_argument("--out", required=True, type=Path, help="output directory (cached stages)")
+    mw.add_argument(
+        "--schedule",
+        choices=["proportional", "fixed"],
+        default=None,
+        help="override the config's training schedule: proportional (steps x budget, the"
+        " paper's protocol) or fixed (every subset trains the same steps)",
+    )
     mw.set_defaults(func=_run)
 
 
@@ -32,6 +39,14 @@ def _run(args: argparse.Namespace) -> int:
     from sieve.outputs import check_run_output, prepare_run_dir
 
     config = load_bench_config(args.config)
+    if args.schedule is not None and args.schedule != config.training.schedule:
+        from dataclasses import replace
+
+        config = replace(
+            config,
+            name=f"{config.name} ({args.schedule} steps)",
+            training=replace(config.training, schedule=args.schedule),
+        )
     check_run_output(
         args.out,
         input_files=[args.config],
