@@ -270,6 +270,10 @@ def detect_gripper(reader: LeRobotReader) -> GripperDetection:
     key contains "gripper". Several matching dimensions in one feature are averaged (and a
     warning says so: for a two-armed robot pass one arm with ``--gripper``).
     """
+    hook = getattr(reader, "gripper_detection", None)
+    known = hook() if callable(hook) else None
+    if isinstance(known, GripperDetection):
+        return known  # a dataset format's own convention (RLDS / Open X-Embodiment)
     columns = list(reader.numeric_columns)
     ordered = sorted(columns, key=lambda c: (not c.startswith("action"), columns.index(c)))
     for column in ordered:

@@ -465,6 +465,10 @@ def dataset_info(reader: Any) -> dict[str, Any]:
     for key in ("fingerprint", "version"):
         value = getattr(reader, key, None)
         info[key] = value() if callable(value) else value
+    if getattr(reader, "source_id", None):
+        info["repo_id"] = str(reader.source_id)
+    if getattr(reader, "split", None):
+        info["split"] = str(reader.split)
     if getattr(reader, "restricted_from", None) is not None:
         # --episodes / --exclude-episodes: the pool is part of the dataset
         info["episodes_total"] = int(reader.restricted_from)

@@ -16,6 +16,7 @@ if TYPE_CHECKING:
     from sieve.segmentation import SegmentationConfig
 
 __all__ = [
+    "add_allow_download_arg",
     "add_dataset_arg",
     "add_encoder_args",
     "add_episode_args",
@@ -30,21 +31,64 @@ __all__ = [
 
 
 def add_dataset_arg(parser: argparse.ArgumentParser, *, note: str = "") -> None:
-    """The optional DATASET positional; :func:`dataset_path` resolves its default."""
+    """The optional DATASET positional and ``--allow-download``; see :func:`dataset_path`."""
     parser.add_argument(
         "dataset",
         nargs="?",
-        type=Path,
         default=None,
-        help="LeRobot dataset directory (v2.0/v2.1/v3.0, the one holding meta/); default: the"
-        f" embedded demo dataset{note}",
+        help="a LeRobot dataset directory (v2.0/v2.1/v3.0, the one holding meta/), an RLDS /"
+        " TFDS builder directory (<name>/<version>/ with dataset_info.json), or a Hugging Face"
+        " dataset repo id owner/name[@revision] in the local hub cache; default: the embedded"
+        f" demo dataset{note}",
+    )
+    parser.add_argument(
+        "--split",
+        default=None,
+        metavar="NAME",
+        help="RLDS / TFDS datasets: the split whose examples are the episodes (default train)",
+    )
+    parser.add_argument(
+        "--fps",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="RLDS / TFDS datasets: their control rate (RLDS stores none; default: the known"
+        " rate of Open X-Embodiment datasets, else 10)",
+    )
+    add_allow_download_arg(parser)
+
+
+def add_allow_download_arg(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--allow-download`` (once per parser: DATASET and the video encoders share it)."""
+    if "--allow-download" in parser._option_string_actions:
+        return
+    parser.add_argument(
+        "--allow-download",
+        action="store_true",
+        help="allow network downloads: a DATASET repo id that is not in the local Hugging Face"
+        " cache, and a video encoder's checkpoint (default: offline)",
     )
 
 
-def dataset_path(arg: Path | None) -> Path:
-    """The DATASET argument, or the embedded demo dataset when it is omitted."""
+#: resolved DATASET path -> where it came from (a repo id), for the outputs' provenance
+_SOURCES: dict[Path, Any] = {}
+
+
+def dataset_path(arg: str | Path | None, *, allow_download: bool = False) -> Path:
+    """The local directory of the DATASET argument (the embedded demo dataset when omitted).
+
+    A path that exists is used as it is; ``owner/name[@revision]`` resolves through the
+    local Hugging Face hub cache (:mod:`sieve.hub`), downloading only with
+    ``allow_download``.
+    """
     if arg is not None:
-        return arg
+        from sieve.hub import resolve
+
+        source = resolve(arg, allow_download=allow_download)
+        if source.repo_id is not None:
+            logging.getLogger("sieve").info("dataset %s -> %s", source.label, source.path)
+            _SOURCES[source.path] = source
+        return source.path
     try:
         from sieve.datasets import default_dataset_path
     except ImportError as exc:
@@ -154,11 +198,7 @@ def add_encoder_args(
         help="checkpoint directory or hub id already in the local Hugging Face cache "
         "(vjepa2 default: facebook/vjepa2-vitl-fpc64-256; required for image)",
     )
-    parser.add_argument(
-        "--allow-download",
-        action="store_true",
-        help="let a video encoder download its checkpoint if it is not cached",
-    )
+    add_allow_download_arg(parser)
     parser.add_argument(
         "--camera",
         default=None,
@@ -277,8 +317,9 @@ def open_restricted(
     from sieve.inputs import restrict_reader, scan_bad_episodes
     from sieve.lerobot.reader import open_dataset
 
+    path = Path(path)
     reader = restrict_reader(
-        open_dataset(path),
+        open_dataset(path, split=getattr(args, "split", None), fps=getattr(args, "fps", None)),
         episodes=getattr(args, "episodes", None),
         exclude=getattr(args, "exclude_episodes", None),
     )
@@ -291,6 +332,9 @@ def open_restricted(
                 raise ConfigError(f"--skip-bad: every episode of {path} is unusable")
             reader = reader.restrict(keep)
     reader.skipped_bad = skipped
+    source = _SOURCES.get(path)
+    if source is not None:
+        reader.source_id = source.label
     return reader
 
 

@@ -153,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--ray-address needs --engine ray")
     from sieve.outputs import check_run_output, prepare_run_dir
 
-    source = dataset_path(args.dataset)
+    source = dataset_path(args.dataset, allow_download=args.allow_download)
     check_run_output(
         args.out,
         inputs=[source],

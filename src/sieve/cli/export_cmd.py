@@ -35,7 +35,19 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         type=Path,
         help="selection.json (uses selected_episodes), a JSON list, or a text file of indices",
     )
-    p.add_argument("--out", type=Path, default=None, help="directory of the new dataset")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="directory of the new dataset (--format rlds-ids: the ids file to write)",
+    )
+    p.add_argument(
+        "--format",
+        default="lerobot",
+        choices=["lerobot", "rlds-ids"],
+        help="lerobot (default): a LeRobot v3.0 dataset; rlds-ids (RLDS datasets): a text file"
+        " of the selected episodes' tfds ids and the snippet that filters a tfds pipeline",
+    )
     p.add_argument(
         "--overwrite", action="store_true", help="replace --out if it exists and SIEVE wrote it"
     )
@@ -66,14 +78,16 @@ def run(args: argparse.Namespace) -> int:
     from sieve.lerobot.reader import open_dataset
     from sieve.outputs import check_dataset_output
 
-    source = dataset_path(args.dataset)
+    source = dataset_path(args.dataset, allow_download=args.allow_download)
+    if args.format == "rlds-ids":
+        return _run_rlds_ids(args, source)
     if args.out is not None:
         check_dataset_output(
             args.out, inputs=[source], input_files=[args.selection], overwrite=args.overwrite
         )
     selection = read_selection_file(args.selection)
     episodes = sorted(set(selection.episodes))
-    with open_dataset(source) as reader:
+    with open_dataset(source, split=args.split, fps=args.fps) as reader:
         check_selection_dataset(selection, reader, force=args.force)
         if args.out is not None:
             progress = None
@@ -114,4 +128,64 @@ def run(args: argparse.Namespace) -> int:
                     f" ({reader.num_episodes} episodes)"
                 )
     print(f"to train on the selection in place: {training_episodes_arg(episodes)}")
+    return 0
+
+
+TFDS_SNIPPET = """\
+import tensorflow as tf
+import tensorflow_datasets as tfds
+
+ids = [l.strip() for l in open({ids!r}) if l.strip() and not l.startswith("#")]
+keep = tf.lookup.StaticHashTable(
+    tf.lookup.KeyValueTensorInitializer(ids, [True] * len(ids)), default_value=False
+)
+builder = tfds.builder_from_directory({root!r})
+ds = builder.as_dataset(split={split!r}, read_config=tfds.ReadConfig(add_tfds_id=True))
+ds = ds.filter(lambda episode: keep.lookup(episode["tfds_id"]))
+"""
+
+
+def _run_rlds_ids(args: argparse.Namespace, source: Path) -> int:
+    """``--format rlds-ids``: the selected episodes' tfds ids, one a line, in reading order."""
+    import os
+
+    from sieve.errors import ConfigError, EpisodeDataError
+    from sieve.lerobot.export import check_selection_dataset, read_selection_file
+    from sieve.lerobot.reader import open_dataset
+    from sieve.outputs import check_file_output, temp_prefix
+
+    if args.out is None:
+        raise ConfigError("--format rlds-ids needs --out FILE (the ids file to write)")
+    check_file_output(args.out, inputs=[source], input_files=[args.selection])
+    selection = read_selection_file(args.selection)
+    episodes = sorted(set(selection.episodes))
+    with open_dataset(source, split=args.split, fps=args.fps) as reader:
+        if not hasattr(reader, "tfds_id"):
+            raise ConfigError(
+                f"--format rlds-ids is for RLDS / TFDS datasets; {source} is LeRobot"
+                " (export it with the default --format lerobot)"
+            )
+        check_selection_dataset(selection, reader, force=args.force)
+        missing = sorted(set(episodes) - set(reader.episode_indices.tolist()))
+        if missing:
+            raise EpisodeDataError(
+                f"selected episode(s) {missing[:10]} do not exist in {reader.root}"
+                f" ({reader.num_episodes} episodes)"
+            )
+        ids = [reader.tfds_id(e) for e in episodes]
+        root, split = str(reader.root), reader.split  # type: ignore[attr-defined]
+    out = Path(args.out)
+    snippet = TFDS_SNIPPET.format(ids=str(out), root=root, split=split)
+    header = [
+        f"# {len(ids)} episodes selected by sieve from {root} (split {split}), as tfds ids",
+        "# (ReadConfig(add_tfds_id=True)), in the order tfds reads them with",
+        "# shuffle_files=False and interleave_cycle_length=1. Filter a tfds pipeline with:",
+        *("#   " + line for line in snippet.splitlines()),
+    ]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(temp_prefix(out.name).rstrip("-"))
+    tmp.write_text("\n".join([*header, *ids]) + "\n", encoding="utf-8")
+    os.replace(tmp, out)
+    print(f"wrote {len(ids)} tfds ids to {out}")
+    print("filter a tfds pipeline with:\n" + snippet)
     return 0

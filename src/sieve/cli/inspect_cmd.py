@@ -70,7 +70,8 @@ def format_summary(summary: dict[str, Any]) -> str:
 def run(args: argparse.Namespace) -> int:
     from sieve.lerobot.reader import open_dataset
 
-    with open_dataset(dataset_path(args.dataset)) as reader:
+    source = dataset_path(args.dataset, allow_download=args.allow_download)
+    with open_dataset(source, split=args.split, fps=args.fps) as reader:
         summary = reader.summary()
     if args.json:
         print(json.dumps(summary, indent=2))

@@ -24,9 +24,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="the --out DIR of `sieve select`")
     p.add_argument(
         "--dataset",
-        type=Path,
         default=None,
-        help="LeRobot dataset for the gallery frames (default: the one named in selection.json)",
+        help="dataset for the gallery frames: a directory or a repo id in the local Hugging Face"
+        " cache (default: the one named in selection.json)",
     )
     p.add_argument(
         "--out", type=Path, default=None, help="HTML file to write (default RUN_DIR/report.html)"
@@ -62,7 +62,10 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(
             f"run directory {args.run_dir} does not exist; pass the --out DIR of `sieve select`"
         )
-    dataset = args.dataset
+    from sieve.cli._common import dataset_path
+
+    given = dataset_path(args.dataset) if args.dataset is not None else None
+    dataset = given
     if dataset is None:
         recorded = read_selection(args.run_dir).get("dataset")
         if isinstance(recorded, dict) and recorded.get("path"):
@@ -86,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         path = write_report(
-            args.run_dir, dataset=args.dataset, out=args.out, config=config, progress=progress
+            args.run_dir, dataset=given, out=args.out, config=config, progress=progress
         )
     finally:
         if bar is not None:

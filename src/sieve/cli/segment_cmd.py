@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     )
 
     config = segmentation_config(args)
-    source = dataset_path(args.dataset)
+    source = dataset_path(args.dataset, allow_download=args.allow_download)
     check_run_output(args.out, inputs=[source], writes=[SEGMENTS_FILE])
     progress: Any = None
     if not args.no_progress:

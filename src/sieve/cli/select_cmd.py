@@ -304,7 +304,11 @@ def run(args: argparse.Namespace) -> int:
     budget = parse_budget(args.budget)
     if args.features is not None and args.segments is not None and args.dataset is None:
         raise ConfigError("--segments needs a DATASET (frame spans refer to it)")
-    source = args.dataset if args.features is not None else resolve_dataset(args.dataset)
+    source = (
+        None
+        if args.features is not None and args.dataset is None
+        else resolve_dataset(args.dataset, allow_download=args.allow_download)
+    )
     check_run_output(
         args.out,
         inputs=[source],
@@ -386,8 +390,8 @@ def _run_sieve(
         dataset = None
         reader = None
         if args.dataset is not None:
-            dataset_path = args.dataset
-            reader = open_restricted(args.dataset, args, progress=progress)
+            dataset_path = resolve_dataset(args.dataset, allow_download=args.allow_download)
+            reader = open_restricted(dataset_path, args, progress=progress)
             dataset = dataset_info(reader)
             if args.segments is not None:
                 from sieve.segmentation import read_segments
@@ -404,7 +408,7 @@ def _run_sieve(
             tasks=episode_tasks(reader) if reader is not None else None,
         )
     else:
-        dataset_path = resolve_dataset(args.dataset)
+        dataset_path = resolve_dataset(args.dataset, allow_download=args.allow_download)
         config = replace(config, encoder_options=_encoder_options(args))
         reader = open_restricted(dataset_path, args, progress=progress)
         segments = None
@@ -463,7 +467,7 @@ def _run_baseline(
     reader = segments = features = dataset = None
     dataset_path: Path | None = None
     if args.dataset is not None or args.features is None:
-        dataset_path = resolve_dataset(args.dataset)
+        dataset_path = resolve_dataset(args.dataset, allow_download=args.allow_download)
         reader = open_restricted(dataset_path, args, progress=progress)
         dataset = dataset_info(reader)
     if args.features is not None:

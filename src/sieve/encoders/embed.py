@@ -317,9 +317,12 @@ def _run_local_clips(
         if decode_workers == 1:
             return reader
         if not hasattr(local, "reader"):
-            from sieve.lerobot.reader import open_dataset
+            if hasattr(reader, "reopen"):
+                local.reader = reader.reopen()
+            else:
+                from sieve.lerobot.reader import open_dataset
 
-            local.reader = open_dataset(reader.root)
+                local.reader = open_dataset(reader.root)
         return local.reader  # type: ignore[no-any-return]
 
     def decode(group: list[int]) -> tuple[dict[int, np.ndarray], dict[int, DatasetError]]:

@@ -260,6 +260,7 @@ def export_subset(
         root=out, original_episode_index=wanted, num_frames=0, dropped_features=dropped
     )
     iterator: Iterable[int] = progress(wanted) if progress is not None else wanted
+    images = bool(getattr(reader, "frames_are_images", False))
     codecs: dict[str, tuple[str, int]] = {}  # camera -> (codec of the copied packets, episode)
     with LeRobotV3Writer(
         out,
@@ -275,13 +276,17 @@ def export_subset(
             videos: dict[str, np.ndarray | PacketRun] = {}
             samples: dict[str, np.ndarray] = {}
             for cam in reader.cameras:
-                clip, reason = (
-                    (None, "re-encoding was asked for") if reencode else _copyable(reader, ep, cam)
-                )
+                if images:
+                    clip, reason = None, "the source stores images (RLDS): encoded to video"
+                elif reencode:
+                    clip, reason = None, "re-encoding was asked for"
+                else:
+                    clip, reason = _copyable(reader, ep, cam)
                 if clip is not None:
                     _check_one_codec(codecs, reader, ep, cam, clip)
                 if clip is None:
-                    logger.warning("episode %d, camera %s: re-encoding (%s)", ep, cam, reason)
+                    if not images:
+                        logger.warning("episode %d, camera %s: re-encoding (%s)", ep, cam, reason)
                     videos[cam] = reader.read_frames(ep, cam, np.arange(length))
                     result.videos_reencoded.append({"episode": ep, "camera": cam, "reason": reason})
                 else:
@@ -299,6 +304,16 @@ def export_subset(
                 "source": os.path.realpath(reader.root),
                 "source_version": reader.version,
                 "source_fingerprint": reader.fingerprint(),
+                **(
+                    {"source_split": getattr(reader, "split", None)}
+                    if getattr(reader, "split", None)
+                    else {}
+                ),
+                **(
+                    {"source_tfds_id": [reader.tfds_id(e) for e in wanted]}
+                    if hasattr(reader, "tfds_id")
+                    else {}
+                ),
                 "num_episodes": len(wanted),
                 "original_episode_index": wanted,
                 "videos_copied": result.videos_copied,

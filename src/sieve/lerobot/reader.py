@@ -88,6 +88,8 @@ class LeRobotReader:
         self.restricted_from: int | None = None
         #: episodes left out by ``--skip-bad`` and why (set by the command line)
         self.skipped_bad: dict[int, str] = {}
+        #: the repo id the dataset was named by (``owner/name@revision``), if it was
+        self.source_id: str | None = None
 
     # --- metadata -------------------------------------------------------------------
     @property
@@ -394,6 +396,16 @@ class LeRobotReader:
             raise
 
     # --- lifetime -------------------------------------------------------------------
+    def reopen(self) -> LeRobotReader:
+        """The same dataset (and episode restriction) with its own open files (a thread's)."""
+        fresh = open_dataset(self.root)
+        if self.restricted_from is None:
+            return fresh
+        view = fresh.restrict(self.episode_indices.tolist())
+        view._full_fingerprint = self._full_fingerprint
+        view.restricted_from = self.restricted_from
+        return view
+
     def close(self) -> None:
         self._videos.close()
         self._pf = None
@@ -418,8 +430,20 @@ class LeRobotReader:
         )
 
 
-def open_dataset(root: str | os.PathLike[str]) -> LeRobotReader:
-    """Open the LeRobot dataset at ``root`` (the directory holding ``meta/``)."""
+def open_dataset(
+    root: str | os.PathLike[str], *, split: str | None = None, fps: float | None = None
+) -> LeRobotReader:
+    """Open the dataset at ``root``: a LeRobot dataset (the directory holding ``meta/``) or
+    an RLDS / TFDS builder directory (:func:`sieve.rlds.reader.open_rlds`, which takes
+    ``split``, default ``train``, and ``fps``)."""
+    if not (Path(root) / "meta").is_dir():
+        from sieve.rlds.reader import is_rlds_dir, open_rlds
+
+        if is_rlds_dir(root):
+            return open_rlds(root, split=split, fps=fps)
+    if (split is not None and split != "train") or fps is not None:
+        flag = "--fps" if fps is not None else "--split"
+        raise DatasetFormatError(f"{root}: {flag} is for RLDS / TFDS datasets, not LeRobot")
     meta = load_metadata(root)
     reader = LeRobotReader(
         meta.root,
