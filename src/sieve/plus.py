@@ -38,7 +38,14 @@ import numpy as np
 from sieve.allocation import allocate
 from sieve.patterns import Patterns, build_patterns
 
-__all__ = ["dedup_ranks", "guarded_allocate", "scoped_allocation", "split_budget"]
+__all__ = [
+    "dedup_ranks",
+    "demote",
+    "guarded_allocate",
+    "rough_or_long",
+    "scoped_allocation",
+    "split_budget",
+]
 
 log = logging.getLogger(__name__)
 
@@ -205,3 +212,82 @@ def dedup_ranks(
         ordered = taken + deferred
         new_rank[members[ordered]] = np.arange(members.size)
     return new_rank, duplicate
+
+
+def rough_or_long(
+    reader: Any,
+    episodes: np.ndarray,
+    scope: np.ndarray,
+    *,
+    cutoff: float,
+    column: str | None = None,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Flag episodes whose actions are much rougher, or whose duration much longer, than
+    their task's usual (the ``quality`` option; no labels, one pass over one column).
+
+    Roughness: mean squared second difference of the actions, each dimension scaled by its
+    standard deviation over the pool. Both it and log-duration become robust z-scores
+    within each scope (median / 1.4826 MAD); an episode is flagged when either exceeds
+    ``cutoff``. Demonstrations with action noise, slow or hesitant ones stand out this way;
+    a scope where most episodes are alike flags none.
+    """
+    if column is None:
+        names = [c for c in reader.numeric_columns if c == "action" or c.startswith("action")]
+        if not names:
+            raise ValueError(
+                f"the quality option needs an action column; {reader.root} has"
+                f" {reader.numeric_columns}"
+            )
+        column = names[0]
+    actions = [
+        np.asarray(reader.read_episode(int(e), [column])[column], dtype=np.float64).reshape(
+            reader.episode_length(int(e)), -1
+        )
+        for e in episodes
+    ]
+    scale = np.concatenate(actions).std(axis=0)
+    scale = np.where(scale > 1e-9, scale, 1.0)
+    rough = np.array(
+        [
+            float(np.mean((np.diff(a / scale, n=2, axis=0)) ** 2)) if len(a) > 2 else 0.0
+            for a in actions
+        ]
+    )
+    length = np.log(np.array([max(len(a), 1) for a in actions], dtype=np.float64))
+    flagged = np.zeros(episodes.size, dtype=bool)
+    z_rough = np.zeros(episodes.size)
+    z_len = np.zeros(episodes.size)
+    for sid in np.unique(scope):
+        m = scope == sid
+        for values, out in ((np.log(rough + 1e-12), z_rough), (length, z_len)):
+            v = values[m]
+            med = float(np.median(v))
+            mad = 1.4826 * float(np.median(np.abs(v - med)))
+            out[m] = (v - med) / mad if mad > 1e-12 else 0.0
+    flagged = (z_rough > cutoff) | (z_len > cutoff)
+    info = {
+        "column": column,
+        "cutoff": cutoff,
+        "flagged": int(flagged.sum()),
+        "flagged_rough": int((z_rough > cutoff).sum()),
+        "flagged_long": int((z_len > cutoff).sum()),
+    }
+    log.info(
+        "quality: %d of %d episodes flagged (%d rough, %d long) by %s",
+        info["flagged"],
+        episodes.size,
+        info["flagged_rough"],
+        info["flagged_long"],
+        column,
+    )
+    return flagged, info
+
+
+def demote(rank: np.ndarray, bucket: np.ndarray, flagged: np.ndarray) -> np.ndarray:
+    """Ranks with the flagged episodes of each bucket after the others (order kept)."""
+    order = np.lexsort((rank, flagged, bucket))
+    new_rank = np.empty_like(rank)
+    starts = np.r_[0, np.flatnonzero(np.diff(bucket[order])) + 1]
+    first = np.repeat(starts, np.diff(np.r_[starts, order.size]))
+    new_rank[order] = np.arange(order.size) - first
+    return new_rank

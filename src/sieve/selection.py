@@ -201,12 +201,18 @@ def _run(
     clock: _Clock,
     progress: ProgressFactory | None,
     tasks: Mapping[int, str] | None = None,
+    reader: Any = None,
 ) -> SelectionRun:
     from sieve.primitives import discover_primitives
     from sieve.reduction import reduce_dimensions
 
     n_eps = features.num_episodes
     budget_n = resolve_budget(budget, n_eps)
+    if config.quality > 0 and reader is None:
+        raise ConfigError(
+            "quality (--quality, sieve-plus) reads each episode's actions: give the DATASET"
+            " (with --features, pass it too)"
+        )
     if config.task_scope and tasks is None:
         raise ConfigError(
             "task_scope (--task-scope, sieve-plus) needs the dataset's task annotation: give"
@@ -286,6 +292,24 @@ def _run(
             rank, duplicate = dedup_ranks(
                 z, offsets, bucket, rank, within.distance, bucket_budget, ratio=config.dedup
             )
+    quality_flag = None
+    if config.quality > 0:
+        from sieve.plus import demote, rough_or_long
+
+        with clock.stage("quality"):
+            names = [tasks.get(int(e), "") for e in episodes] if tasks is not None else None
+            task_id = (
+                np.unique(np.asarray(names, dtype=object), return_inverse=True)[1]
+                if names is not None
+                else np.zeros(n_eps, dtype=np.int64)
+            )
+            try:
+                quality_flag, quality_info = rough_or_long(
+                    reader, episodes, np.asarray(task_id), cutoff=config.quality
+                )
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from exc
+            rank = demote(rank, bucket, quality_flag)
     with clock.stage("tables"):
         keep = rank < bucket_budget
         # episodes kept per pattern (whatever the buckets were scoped by)
@@ -313,6 +337,10 @@ def _run(
             ep_table = ep_table.append_column(
                 "near_duplicate", pa.array(duplicate, type=pa.bool_())
             )
+        if quality_flag is not None:
+            ep_table = ep_table.append_column(
+                "quality_flag", pa.array(quality_flag, type=pa.bool_())
+            )
         seg_table = _segments_table(features, prim.labels, segments)
     weights: dict[str, Any] = {
         "weights": config.weights,
@@ -335,6 +363,8 @@ def _run(
     }
     if scopes_info is not None:
         extra["scopes"] = scopes_info
+    if quality_flag is not None:
+        extra["quality"] = quality_info
     log.info(
         "selected %d of %d episodes (K=%d, %d patterns, %d kept)",
         selected.size,
@@ -412,12 +442,14 @@ def select_from_features(
     on_stage: StageCallback | None = None,
     progress: ProgressFactory | None = None,
     tasks: Mapping[int, str] | None = None,
+    reader: Any = None,
 ) -> SelectionRun:
     """Select from segment features (a :class:`SegmentFeatures` or a features parquet path).
 
     ``segments`` (optional): the segments table the features were computed on; its frame
     spans then appear in ``segments.parquet``. ``tasks`` (optional, episode -> task text,
     see :func:`episode_tasks`): reported per task, and needed by ``task_scope``.
+    ``reader`` (optional, the dataset the features belong to): needed by ``quality``.
     """
     config = _config_of(config)
     clock = _Clock(on_stage)
@@ -433,7 +465,8 @@ def select_from_features(
         dataset=dataset,
         clock=clock,
         progress=progress,
-        tasks=tasks,
+        tasks=tasks if tasks is not None or reader is None else episode_tasks(reader),
+        reader=reader,
     )
 
 
@@ -554,6 +587,7 @@ def select_from_dataset(
         clock=clock,
         progress=progress,
         tasks=episode_tasks(reader),
+        reader=reader,
     )
 
 

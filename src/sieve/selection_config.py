@@ -69,8 +69,8 @@ def resolve_budget(budget: float | int, n: int) -> int:
 
 # ---- config --------------------------------------------------------------------------------
 
-#: (task_scope, min_support, dedup) of ``--method sieve-plus`` (docs/sieve_plus.md).
-PLUS_DEFAULTS: tuple[bool, float, float] = (True, 0.05, 0.25)
+#: (task_scope, min_support, dedup, quality) of ``--method sieve-plus`` (docs/sieve_plus.md).
+PLUS_DEFAULTS: tuple[bool, float, float, float] = (True, 0.05, 0.25, 3.0)
 
 
 @dataclass
@@ -106,6 +106,9 @@ class SelectConfig:
     dedup: float = 0.0
     """SIEVE+: defer near-duplicates closer than this x the bucket's median medoid distance
     (--dedup); 0 keeps the paper's medoid order."""
+    quality: float = 0.0
+    """SIEVE+: inside a bucket, take last the episodes whose action roughness or duration
+    is more than this many robust z-scores above their task's (--quality); 0: off."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.primitives, PrimitiveConfig):
@@ -151,6 +154,12 @@ class SelectConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value < 1:
                 raise ConfigError(f"{name} must be a number in [0, 1), got {value!r}")
+        if (
+            isinstance(self.quality, bool)
+            or not isinstance(self.quality, int | float)
+            or not 0 <= self.quality < 1e6
+        ):
+            raise ConfigError(f"quality must be a cutoff >= 0 (0: off), got {self.quality!r}")
         if self.allocation_backend not in BACKENDS:
             raise ConfigError(
                 f"allocation_backend must be one of {BACKENDS}, got {self.allocation_backend!r}"
@@ -174,7 +183,7 @@ class SelectConfig:
     def method_name(self) -> str:
         """The registered method name this config corresponds to (``sieve``, ablations)."""
         name = "sieve"
-        plus = (self.task_scope, self.min_support, self.dedup)
+        plus = (self.task_scope, self.min_support, self.dedup, self.quality)
         if plus == PLUS_DEFAULTS:
             name = "sieve-plus"
         else:
@@ -184,6 +193,8 @@ class SelectConfig:
                 name += "-min-support"
             if self.dedup:
                 name += "-dedup"
+            if self.quality:
+                name += "-quality"
         if not self.transitions:
             name += "-no-transitions"
         if not self.primitive_terms:

@@ -105,6 +105,7 @@ def train_bc_policy(
     hidden: Sequence[int] = (256, 256),
     weight_decay: float = 0.0,
     seed: int = 0,
+    lr_schedule: str = "constant",
 ) -> BCPolicy:
     """Fit the MLP by mean-squared error on (state, task) -> action for ``steps`` steps.
 
@@ -124,6 +125,13 @@ def train_bc_policy(
     inputs = torch.from_numpy(policy._inputs(demos.states, demos.task_ids))
     targets = torch.from_numpy(np.asarray(demos.actions, np.float32))
     opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
+    # "cosine": the learning rate decays to 0 over the run, so that the final weights
+    # settle instead of stopping wherever the last constant-rate step left them
+    sched = (
+        torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, steps))
+        if lr_schedule == "cosine"
+        else None
+    )
     n = len(inputs)
     net.train()
     for step in range(steps):
@@ -132,6 +140,8 @@ def train_bc_policy(
         opt.zero_grad()
         loss.backward()
         opt.step()
+        if sched is not None:
+            sched.step()
         if step % 1000 == 0:
             logger.debug("bc step %d loss %.4f", step, float(loss.detach()))
     net.eval()

@@ -159,8 +159,13 @@ def _select(
 ) -> list[int]:
     from sieve._version import __version__
 
+    from sieve.methods.sieve_method import VARIANTS
+
     extra = list(config.selection.extra_args.get(method, ()))
-    key = _digest([config.selection.encoder, extra, __version__])
+    what = [config.selection.encoder, extra, __version__]
+    if method in VARIANTS:  # a SIEVE variant's options are part of what it selects
+        what.append(VARIANTS[method])
+    key = _digest(what)
     run_dir = out_dir / "selections" / f"{method}-b{budget:g}-s{seed}-{key}"
     sel_file = run_dir / "selection.json"
     if not sel_file.is_file():

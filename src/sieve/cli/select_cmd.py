@@ -75,8 +75,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         metavar="NAME",
         help="sieve (default, the paper), sieve-no-transitions, sieve-no-primitives,"
         " sieve-within-random, sieve-within-most-dissimilar; sieve-plus (beyond the paper:"
-        " --task-scope --min-support 0.05 --dedup 0.25) and its parts sieve-task-scope,"
-        " sieve-min-support, sieve-dedup; or a baseline: random, deminf, scizor",
+        " --task-scope --min-support 0.05 --dedup 0.25 --quality 3) and its parts sieve-task-scope,"
+        " sieve-min-support, sieve-dedup, sieve-quality; or a baseline: random, deminf, scizor",
     )
     p.add_argument(
         "--method-opt",
@@ -140,7 +140,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="which episodes a bucket keeps (default medoid: closest to the bucket's medoid)",
     )
     plus = p.add_argument_group(
-        "beyond the paper (SIEVE+, docs/sieve_plus.md; --method sieve-plus sets all three)"
+        "beyond the paper (SIEVE+, docs/sieve_plus.md; --method sieve-plus sets all four)"
     )
     plus.add_argument(
         "--task-scope",
@@ -161,6 +161,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         metavar="R",
         help="inside a bucket, defer episodes closer than R x the median medoid distance to one"
         " already kept (near-duplicates; default 0: off)",
+    )
+    plus.add_argument(
+        "--quality",
+        type=float,
+        default=0.0,
+        metavar="Z",
+        help="inside a bucket, take last the episodes whose action roughness or duration is"
+        " more than Z robust z-scores above their task's (default 0: off)",
     )
 
     e = p.add_argument_group("dataset input: segmentation and encoding")
@@ -239,6 +247,7 @@ def _select_config(args: argparse.Namespace) -> Any:
         task_scope=args.task_scope,
         min_support=args.min_support,
         dedup=args.dedup,
+        quality=args.quality,
         seed=args.seed,
         n_components=args.n_components,
         encoder=args.encoder,
@@ -406,6 +415,7 @@ def _run_sieve(
             on_stage=on_stage,
             progress=progress,
             tasks=episode_tasks(reader) if reader is not None else None,
+            reader=reader,
         )
     else:
         dataset_path = resolve_dataset(args.dataset, allow_download=args.allow_download)

@@ -38,10 +38,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "sieve-within-random": {"within": "random"},
     "sieve-within-most-dissimilar": {"within": "most-dissimilar"},
     # beyond the paper (docs/sieve_plus.md): the recommended combination and each part alone
-    "sieve-plus": {"task_scope": True, "min_support": 0.05, "dedup": 0.25},
+    "sieve-plus": {"task_scope": True, "min_support": 0.05, "dedup": 0.25, "quality": 3.0},
     "sieve-task-scope": {"task_scope": True},
     "sieve-min-support": {"min_support": 0.05},
     "sieve-dedup": {"dedup": 0.25},
+    "sieve-quality": {"quality": 3.0},
 }
 
 
@@ -76,7 +77,13 @@ class SieveMethod:
         features.check_episodes(np.asarray(data.episode_indices, dtype=np.int64))
         tasks = episode_tasks(data.reader) if data.reader is not None else None
         run = select_from_features(
-            features, int(budget), config=config, segments=segments, method=self.name, tasks=tasks
+            features,
+            int(budget),
+            config=config,
+            segments=segments,
+            method=self.name,
+            tasks=tasks,
+            reader=data.reader,
         )
         return run.to_method_result()
 
