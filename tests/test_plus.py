@@ -72,7 +72,11 @@ def test_near_duplicates_are_deferred() -> None:
 
 
 def test_sieve_plus_method_name_and_validation() -> None:
-    assert SelectConfig(task_scope=True, min_support=0.05, dedup=0.25).method_name == "sieve-plus"
+    plus = SelectConfig(task_scope=True, min_support=0.05, dedup=0.25, quality=3.0)
+    assert plus.method_name == "sieve-plus"
+    assert SelectConfig(task_scope=True, min_support=0.05, dedup=0.25).method_name == (
+        "sieve-task-scope-min-support-dedup"
+    )
     assert SelectConfig(task_scope=True).method_name == "sieve-task-scope"
     assert SelectConfig(dedup=0.1, transitions=False).method_name == "sieve-dedup-no-transitions"
     with pytest.raises(Exception, match="min_support must be a number in"):
@@ -110,3 +114,31 @@ def test_sieve_plus_does_not_starve_a_task(tmp_path: Path) -> None:
     html = (tmp_path / "sieve-plus" / "report.html").read_text()
     assert "Episodes per task" in html
     assert "<th>task B</th><td>10</td><td>5</td>" in html
+
+
+def test_quality_flags_rough_and_long_episodes(tmp_path: Path) -> None:
+    from sieve.lerobot.reader import open_dataset
+    from sieve.plus import demote, rough_or_long
+
+    root = make_dataset(tmp_path / "ds", version="v2.1", n_episodes=12,
+                        lengths=[30] * 10 + [30, 90], with_video=False)  # fmt: skip
+    # episode 10: actions with heavy noise; episode 11: three times as long
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path = root / "data" / "chunk-000" / "episode_000010.parquet"
+    table = pq.read_table(path)
+    action = table.column("action").combine_chunks()
+    flat = np.asarray(action.flatten().to_numpy(), dtype=np.float32)
+    flat = flat + np.random.default_rng(0).normal(0, 5.0, size=flat.size).astype(np.float32)
+    fixed = pa.FixedSizeListArray.from_arrays(pa.array(flat), len(flat) // len(action))
+    pq.write_table(table.set_column(table.column_names.index("action"), "action", fixed), path)
+    reader = open_dataset(root)
+    flagged, info = rough_or_long(reader, reader.episode_indices, np.zeros(12, int), cutoff=3.0)
+    assert np.flatnonzero(flagged).tolist() == [10, 11]
+    assert (info["flagged_rough"], info["flagged_long"]) >= (1, 1)
+    # flagged episodes go to the end of their bucket, the others keep their order
+    rank = np.array([0, 1, 2, 0, 1, 2])
+    bucket = np.array([0, 0, 0, 1, 1, 1])
+    new = demote(rank, bucket, np.array([True, False, False, False, False, False]))
+    assert new.tolist() == [2, 0, 1, 0, 1, 2]

@@ -228,8 +228,9 @@ def rough_or_long(
     Roughness: mean squared second difference of the actions, each dimension scaled by its
     standard deviation over the pool. Both it and log-duration become robust z-scores
     within each scope (median / 1.4826 MAD); an episode is flagged when either exceeds
-    ``cutoff``. Demonstrations with action noise, slow or hesitant ones stand out this way;
-    a scope where most episodes are alike flags none.
+    ``cutoff``. Demonstrations with action noise, slow or hesitant ones stand out this way.
+    The spread is floored at 0.05 (in log units), so a scope whose episodes are nearly
+    alike flags only the ones that differ by more than ``cutoff`` x 5%.
     """
     if column is None:
         names = [c for c in reader.numeric_columns if c == "action" or c.startswith("action")]
@@ -262,8 +263,10 @@ def rough_or_long(
         for values, out in ((np.log(rough + 1e-12), z_rough), (length, z_len)):
             v = values[m]
             med = float(np.median(v))
-            mad = 1.4826 * float(np.median(np.abs(v - med)))
-            out[m] = (v - med) / mad if mad > 1e-12 else 0.0
+            # (log scale) a spread floor of 5%: when nearly every episode is alike, an
+            # episode must still differ by more than a few percent to be flagged
+            mad = max(1.4826 * float(np.median(np.abs(v - med))), 0.05)
+            out[m] = (v - med) / mad
     flagged = (z_rough > cutoff) | (z_len > cutoff)
     info = {
         "column": column,
