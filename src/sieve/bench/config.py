@@ -101,11 +101,18 @@ class TrainConfig:
     lr: float = 1e-3
     hidden: tuple[int, ...] = (256, 256)
     weight_decay: float = 0.0
+    lr_schedule: str = "constant"
+    """"constant", or "cosine" (decay to 0 over the run: measured to cut the spread between
+    training seeds of one subset; the scenario configs use it)."""
 
     def __post_init__(self) -> None:
         if self.schedule not in ("fixed", "proportional", "equal"):
             raise ConfigError(
                 f"training.schedule must be fixed, proportional or equal, got {self.schedule!r}"
+            )
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ConfigError(
+                f"training.lr_schedule must be constant or cosine, got {self.lr_schedule!r}"
             )
         if self.steps < 1 or self.batch_size < 1 or self.lr <= 0:
             raise ConfigError("training.steps, batch_size must be >= 1 and lr > 0")

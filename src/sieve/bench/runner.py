@@ -264,6 +264,7 @@ def _train_and_evaluate(job: _Job, demos: DemoArrays, config: BenchConfig) -> di
             hidden=config.training.hidden,
             weight_decay=config.training.weight_decay,
             seed=job.training_seed,
+            lr_schedule=config.training.lr_schedule,
         )
         policy.save(job.policy_file)
     success = _evaluate(policy, config)
