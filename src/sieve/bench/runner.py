@@ -158,7 +158,6 @@ def _select(
     config: BenchConfig, pool_root: Path, method: str, budget: float, seed: int, out_dir: Path
 ) -> list[int]:
     from sieve._version import __version__
-
     from sieve.methods.sieve_method import VARIANTS
 
     extra = list(config.selection.extra_args.get(method, ()))
