@@ -64,6 +64,19 @@ def _complete_or_absent(command: str, out: Path, reference: object) -> str | Non
     return None
 
 
+def _wait_started(command: str, proc: subprocess.Popen[bytes], out: Path) -> float:
+    """Wait until the command has started writing its output; return that moment."""
+    deadline = time.perf_counter() + 120
+    while time.perf_counter() < deadline and proc.poll() is None:
+        if command == "export":
+            if any(p.name.startswith(f".{out.name}.tmp-") for p in out.parent.glob(".*")):
+                break
+        elif (out / ".sieve-output.json").exists():
+            break
+        time.sleep(0.002)
+    return time.perf_counter()
+
+
 @pytest.fixture(scope="module")
 def source(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     base = tmp_path_factory.mktemp("kill")
@@ -84,9 +97,15 @@ def test_kill_then_rerun_gives_the_same_result(
     before = tree_digest(src.parent)
 
     ref_out = tmp_path / "reference" / "out"
-    t0 = time.perf_counter()
-    subprocess.run(_argv(command, src, ref_out, keep), env=env, check=True, capture_output=True)
-    wall = time.perf_counter() - t0
+    proc = subprocess.Popen(
+        _argv(command, src, ref_out, keep),
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    started = _wait_started(command, proc, ref_out)
+    assert proc.wait() == 0
+    wall = time.perf_counter() - started  # the working part, after start-up and checks
     reference = _result(command, ref_out)
 
     rng = np.random.default_rng([SEED, len(command)])
@@ -95,14 +114,16 @@ def test_kill_then_rerun_gives_the_same_result(
     for k in range(KILLS[command]):
         work = tmp_path / f"k{k}"
         out = work / "out"
-        # a kill point anywhere from start-up to the end of an uninterrupted run
-        delay = float(rng.uniform(0.3, 1.0)) * wall
+        # a kill point anywhere in the working part of the run (once it is past start-up
+        # and has begun to write), scaled to how long an uninterrupted run worked
+        delay = float(rng.uniform(0.0, 1.0)) * wall
         proc = subprocess.Popen(
             _argv(command, src, out, keep),
             env=env,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
+        _wait_started(command, proc, out)
         time.sleep(delay)
         if proc.poll() is None:
             os.kill(proc.pid, signal.SIGKILL)
