@@ -161,7 +161,7 @@ def _select(
     from sieve.methods.sieve_method import VARIANTS
 
     extra = list(config.selection.extra_args.get(method, ()))
-    what = [config.selection.encoder, extra, __version__]
+    what: list[Any] = [config.selection.encoder, extra, __version__]
     if method in VARIANTS:  # a SIEVE variant's options are part of what it selects
         what.append(VARIANTS[method])
     key = _digest(what)
