@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import hashlib
 import re
+from collections.abc import Callable
 from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 # SIEVE's temporaries (see sieve.outputs): what a finished or rerun command must not leave.
 TEMP_NAME = re.compile(r"^\..+\.(tmp|old)-\d+|^\.sieve-tmp-|\.tmp$")
@@ -38,3 +43,13 @@ def leftovers(*dirs: Path) -> list[str]:
 def error_lines(stderr: str, command: str) -> list[str]:
     """Lines of ``stderr`` that are the CLI's error message for ``command``."""
     return [line for line in stderr.splitlines() if line.startswith(f"sieve {command}: error:")]
+
+
+def edit_vector_column(path: Path, column: str, edit: Callable[[np.ndarray], np.ndarray]) -> None:
+    """Rewrite one fixed-size vector column of a parquet file: ``edit`` maps its flat
+    float32 values to new ones (a NaN, noise, ...); everything else is kept."""
+    table = pq.read_table(path)
+    values = table.column(column).combine_chunks()
+    flat = np.asarray(values.flatten().to_numpy(), dtype=np.float32).copy()
+    new = pa.FixedSizeListArray.from_arrays(pa.array(edit(flat)), len(flat) // len(values))
+    pq.write_table(table.set_column(table.column_names.index(column), column, new), path)

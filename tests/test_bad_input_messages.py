@@ -7,11 +7,10 @@ import os
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from _safety import error_lines
+from _safety import edit_vector_column, error_lines
 from encoder_helpers import save_tiny_vjepa2
 from factories import DEFAULT_CAMERA, expected_frame, make_dataset
 from sieve.cli import EXIT_INTERNAL, main
@@ -154,14 +153,9 @@ def test_empty_and_nan_episodes_point_at_a_flag_that_exists(
         tmp_path / "ds", version="v2.1", n_episodes=5, lengths=[20] * 5, with_video=False
     )
     path = root / "data" / "chunk-000" / "episode_000003.parquet"
-    table = pq.read_table(path)
-    state = table.column("observation.state").combine_chunks()
-    flat = np.asarray(state.flatten().to_numpy(), dtype=np.float32).copy()
-    flat[5] = np.nan
-    fixed = pa.FixedSizeListArray.from_arrays(pa.array(flat), len(flat) // len(state))
-    names = table.column_names
-    table = table.set_column(names.index("observation.state"), "observation.state", fixed)
-    pq.write_table(table, path)
+    edit_vector_column(
+        path, "observation.state", lambda v: np.where(np.arange(v.size) == 5, np.nan, v)
+    )
     out = tmp_path / "sel"
     argv = ["select", str(root), "--budget", "2", "--k", "2", "--out", str(out), "--no-progress"]
     assert main(argv) == 1
@@ -287,12 +281,7 @@ def test_skip_bad_leaves_out_unusable_episodes(
         tmp_path / "ds", version="v2.1", n_episodes=6, lengths=[20] * 6, with_video=False
     )
     path = root / "data" / "chunk-000" / "episode_000002.parquet"
-    table = pq.read_table(path)
-    action = table.column("action").combine_chunks()
-    flat = np.asarray(action.flatten().to_numpy(), dtype=np.float32).copy()
-    flat[7] = np.inf
-    fixed = pa.FixedSizeListArray.from_arrays(pa.array(flat), len(flat) // len(action))
-    pq.write_table(table.set_column(table.column_names.index("action"), "action", fixed), path)
+    edit_vector_column(path, "action", lambda v: np.where(np.arange(v.size) == 7, np.inf, v))
     (root / "data" / "chunk-000" / "episode_000004.parquet").write_bytes(b"PAR1 broken")
 
     for command, extra in (("segment", []), ("select", ["--budget", "2", "--k", "2"])):

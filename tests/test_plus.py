@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from _safety import edit_vector_column
 from factories import make_dataset
 from sieve.cli import main
 from sieve.patterns import build_patterns
@@ -123,16 +124,9 @@ def test_quality_flags_rough_and_long_episodes(tmp_path: Path) -> None:
     root = make_dataset(tmp_path / "ds", version="v2.1", n_episodes=12,
                         lengths=[30] * 10 + [30, 90], with_video=False)  # fmt: skip
     # episode 10: actions with heavy noise; episode 11: three times as long
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
+    noise = np.random.default_rng(0).normal(0, 5.0, size=30 * 4).astype(np.float32)
     path = root / "data" / "chunk-000" / "episode_000010.parquet"
-    table = pq.read_table(path)
-    action = table.column("action").combine_chunks()
-    flat = np.asarray(action.flatten().to_numpy(), dtype=np.float32)
-    flat = flat + np.random.default_rng(0).normal(0, 5.0, size=flat.size).astype(np.float32)
-    fixed = pa.FixedSizeListArray.from_arrays(pa.array(flat), len(flat) // len(action))
-    pq.write_table(table.set_column(table.column_names.index("action"), "action", fixed), path)
+    edit_vector_column(path, "action", lambda v: v + noise)
     reader = open_dataset(root)
     flagged, info = rough_or_long(reader, reader.episode_indices, np.zeros(12, int), cutoff=3.0)
     assert np.flatnonzero(flagged).tolist() == [10, 11]

@@ -200,15 +200,18 @@ def dedup_ranks(
         u = np.divide(x, norms[:, None], out=np.zeros_like(x), where=norms[:, None] > 0)
         taken: list[int] = []
         deferred: list[int] = []
+        # closest cosine similarity of each member to an episode already taken
+        nearest = np.full(members.size, -np.inf)
         for i in range(members.size):
             if len(taken) >= quota:
                 deferred.extend(range(i, members.size))
                 break
-            if taken and float(np.max(u[taken] @ u[i])) > 1.0 - threshold:
+            if nearest[i] > 1.0 - threshold:
                 deferred.append(i)
                 duplicate[members[i]] = True
             else:
                 taken.append(i)
+                np.maximum(nearest[i + 1 :], u[i + 1 :] @ u[i], out=nearest[i + 1 :])
         ordered = taken + deferred
         new_rank[members[ordered]] = np.arange(members.size)
     return new_rank, duplicate
@@ -255,7 +258,6 @@ def rough_or_long(
         ]
     )
     length = np.log(np.array([max(len(a), 1) for a in actions], dtype=np.float64))
-    flagged = np.zeros(episodes.size, dtype=bool)
     z_rough = np.zeros(episodes.size)
     z_len = np.zeros(episodes.size)
     for sid in np.unique(scope):

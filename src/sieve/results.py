@@ -231,10 +231,11 @@ def task_counts(tasks: list[str], selected: np.ndarray) -> list[dict[str, Any]]:
     """
     keep = np.asarray(selected, dtype=bool)
     total, kept = len(tasks), int(keep.sum())
+    names, task_id = np.unique(np.asarray(tasks, dtype=object), return_inverse=True)
+    counts = np.bincount(task_id, minlength=len(names))
+    kept_counts = np.bincount(task_id[keep], minlength=len(names))
     rows = []
-    for task in sorted(set(tasks)):
-        member = np.array([t == task for t in tasks], dtype=bool)
-        n, k = int(member.sum()), int((member & keep).sum())
+    for task, n, k in zip(names.tolist(), counts.tolist(), kept_counts.tolist(), strict=True):
         proportional = n * kept / total if total else 0.0
         rows.append(
             {

@@ -253,17 +253,19 @@ def _run(
         "transitions": config.transitions,
         "backend": config.allocation_backend,
     }
+    # the task of each episode position as an id (0 for all when the tasks are unknown)
+    task_names: list[str] = ["" for _ in range(n_eps)]
+    task_id = np.zeros(n_eps, dtype=np.int64)
+    if tasks is not None:
+        task_names = [tasks.get(int(e), "") for e in episodes]
+        task_id = np.unique(np.asarray(task_names, dtype=object), return_inverse=True)[1]
+        task_id = task_id.astype(np.int64)
     scopes_info = None
     with clock.stage("allocation"):
         if config.task_scope or config.min_support > 0:
             from sieve.plus import scoped_allocation
 
-            names = [tasks.get(int(e), "") for e in episodes] if tasks is not None else None
-            scope = (
-                np.unique(np.asarray(names, dtype=object), return_inverse=True)[1].astype(np.int64)
-                if config.task_scope and names is not None
-                else np.zeros(n_eps, dtype=np.int64)
-            )
+            scope = task_id if config.task_scope else np.zeros(n_eps, dtype=np.int64)
             bucket, bucket_size, bucket_budget, scopes_info = scoped_allocation(
                 prim.labels,
                 offsets,
@@ -274,9 +276,9 @@ def _run(
                 min_support=config.min_support,
                 **alloc_options,
             )
-            if names is not None and config.task_scope:
+            if config.task_scope:
                 for row in scopes_info:
-                    row["task"] = names[int(np.flatnonzero(scope == row["scope"])[0])]
+                    row["task"] = task_names[int(np.flatnonzero(scope == row["scope"])[0])]
         else:
             alloc = allocate(pats, budget_n, **alloc_options)
             bucket = pats.bucket_of_episode
@@ -297,15 +299,9 @@ def _run(
         from sieve.plus import demote, rough_or_long
 
         with clock.stage("quality"):
-            names = [tasks.get(int(e), "") for e in episodes] if tasks is not None else None
-            task_id = (
-                np.unique(np.asarray(names, dtype=object), return_inverse=True)[1]
-                if names is not None
-                else np.zeros(n_eps, dtype=np.int64)
-            )
             try:
                 quality_flag, quality_info = rough_or_long(
-                    reader, episodes, np.asarray(task_id), cutoff=config.quality
+                    reader, episodes, task_id, cutoff=config.quality
                 )
             except ValueError as exc:
                 raise ConfigError(str(exc)) from exc
