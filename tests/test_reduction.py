@@ -35,9 +35,9 @@ def _match_signs(z: np.ndarray, ref: np.ndarray) -> np.ndarray:
 @pytest.mark.parametrize("method", ["covariance", "svd"])
 def test_exact_pca_matches_numpy_svd(method, monkeypatch):
     x = _features(500, 24)
-    if method == "svd":
+    if method == "svd":  # what incremental=False picks above the covariance width
         monkeypatch.setattr(reduction, "COVARIANCE_MAX_FEATURES", 8)
-    res = reduce_dimensions(x, n_components=10, batch_size=64)  # several chunks
+    res = reduce_dimensions(x, n_components=10, batch_size=64, incremental=False)
     assert res.method == method
     assert res.z.dtype == np.float32
     assert res.z.shape == (500, 10)
@@ -96,8 +96,39 @@ def test_memory_mapped_input(tmp_path):
     np.save(path, x)
     mm = np.load(path, mmap_mode="r")
     a = reduce_dimensions(mm, n_components=6, batch_size=100)
-    b = reduce_dimensions(x, n_components=6)
+    b = reduce_dimensions(x, n_components=6, batch_size=100)
     np.testing.assert_array_equal(a.z, b.z)
+
+
+def test_block_size_changes_only_rounding():
+    """The covariance pass is exact in any blocking: other block sizes move z by rounding."""
+    x = _features(2000, 20, seed=3)
+    a = reduce_dimensions(x, n_components=8, batch_size=64)
+    b = reduce_dimensions(x, n_components=8, batch_size=1999)  # a 1-row last block
+    assert a.block_rows == 64 and b.block_rows == 1999
+    np.testing.assert_allclose(a.z, b.z, rtol=1e-5, atol=1e-4)
+
+
+def test_shifted_scatter_survives_a_large_offset():
+    """Rows far from the origin (offset 1e4, spread 1): the one-pass scatter about the first
+    block's mean stays exact where the raw sum of squares would lose every digit in float32."""
+    rng = np.random.default_rng(5)
+    x = (rng.normal(size=(3000, 6)) * [3.0, 2.0, 1.0, 0.5, 0.2, 0.1] + 1e4).astype(np.float32)
+    res = reduce_dimensions(x, n_components=6, batch_size=128)
+    ref_z, ref_ratio = _reference(x, 6)
+    np.testing.assert_allclose(res.explained_variance_ratio, ref_ratio, rtol=1e-6)
+    np.testing.assert_allclose(_match_signs(res.z, ref_z), ref_z, atol=1e-3)
+
+
+def test_named_methods_and_wide_default(monkeypatch):
+    x = _features(600, 24)
+    for method in ("covariance", "svd", "incremental"):
+        assert reduce_dimensions(x, n_components=4, method=method).method == method
+    assert reduce_dimensions(x, n_components=4).method == "covariance"
+    monkeypatch.setattr(reduction, "COVARIANCE_MAX_FEATURES", 16)
+    assert reduce_dimensions(x, n_components=4).method == "incremental"
+    with pytest.raises(ConfigError, match="PCA method must be one of"):
+        reduce_dimensions(x, method="randomized")
 
 
 def test_deterministic():

@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import dataclass
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +31,7 @@ import pyarrow.parquet as pq
 
 from sieve.errors import FeaturesError
 
-__all__ = ["FEATURE_COLUMNS", "SegmentFeatures"]
+__all__ = ["FEATURE_COLUMNS", "SegmentFeatures", "check_segment_index"]
 
 FEATURE_COLUMNS = ("episode_index", "segment_index", "feature")
 
@@ -49,6 +50,43 @@ def _as_index(values: object, name: str) -> np.ndarray:
     if out.size and out.min() < 0:
         raise FeaturesError(f"{name} must be >= 0, found {int(out.min())}")
     return out
+
+
+def check_segment_index(ep: np.ndarray, seg: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
+    """Validate per-row (episode, segment) indices: ``(order, starts)``.
+
+    ``order`` sorts the rows by (episode, segment), or is ``None`` when they already are;
+    ``starts`` are the first sorted row of every episode. Raises a
+    :class:`~sieve.errors.FeaturesError` naming the episode for a duplicated pair or
+    segment indices that are not 0..L-1.
+    """
+    n = int(ep.size)
+    order: np.ndarray | None = None
+    key_sorted = bool(np.all((ep[1:] > ep[:-1]) | ((ep[1:] == ep[:-1]) & (seg[1:] > seg[:-1]))))
+    if not key_sorted:
+        order = np.lexsort((seg, ep))
+        ep, seg = ep[order], seg[order]
+    dup = (ep[1:] == ep[:-1]) & (seg[1:] == seg[:-1])
+    if dup.any():
+        row = int(np.argmax(dup)) + 1
+        raise FeaturesError(
+            f"episode {int(ep[row])} segment {int(seg[row])} appears more than once; "
+            "each (episode_index, segment_index) pair must be unique"
+        )
+    starts = np.flatnonzero(np.r_[True, ep[1:] != ep[:-1]])
+    position = np.arange(n, dtype=np.int64) - np.repeat(starts, np.diff(np.r_[starts, n]))
+    wrong = seg != position
+    if wrong.any():
+        row = int(np.argmax(wrong))
+        episode = int(ep[row])
+        have = seg[ep == episode]
+        missing = sorted(set(range(int(have.max()) + 1)) - set(have.tolist()))
+        raise FeaturesError(
+            f"episode {episode} has segment indices {have.tolist()[:10]}"
+            f"{'...' if have.size > 10 else ''}; they must be 0..L-1 without gaps"
+            f" (missing: {missing[:10]})"
+        )
+    return order, starts
 
 
 #: The most values a list<float> column can hold (int32 offsets); beyond it, large_list.
@@ -101,10 +139,8 @@ class SegmentFeatures:
             raise FeaturesError(f"values must be real numbers, got dtype {values.dtype}")
         values = values.astype(np.float32, copy=False)
 
-        # Sort by (episode, segment) unless already sorted (the common case: no copy).
-        key_sorted = bool(np.all((ep[1:] > ep[:-1]) | ((ep[1:] == ep[:-1]) & (seg[1:] > seg[:-1]))))
-        if not key_sorted:
-            order = np.lexsort((seg, ep))
+        order, starts = check_segment_index(ep, seg)
+        if order is not None:  # sort by (episode, segment) unless already sorted (no copy)
             ep, seg, values = ep[order], seg[order], values[order]
 
         finite = np.empty(n, dtype=bool)
@@ -117,26 +153,6 @@ class SegmentFeatures:
             raise FeaturesError(
                 f"features of episode {int(ep[row])} segment {int(seg[row])} contain NaN or "
                 f"inf ({count} segment(s) affected); recompute or drop these segments"
-            )
-        dup = (ep[1:] == ep[:-1]) & (seg[1:] == seg[:-1])
-        if dup.any():
-            row = int(np.argmax(dup)) + 1
-            raise FeaturesError(
-                f"episode {int(ep[row])} segment {int(seg[row])} appears more than once; "
-                "each (episode_index, segment_index) pair must be unique"
-            )
-        starts = np.flatnonzero(np.r_[True, ep[1:] != ep[:-1]])
-        position = np.arange(n, dtype=np.int64) - np.repeat(starts, np.diff(np.r_[starts, n]))
-        wrong = seg != position
-        if wrong.any():
-            row = int(np.argmax(wrong))
-            episode = int(ep[row])
-            have = seg[ep == episode]
-            missing = sorted(set(range(int(have.max()) + 1)) - set(have.tolist()))
-            raise FeaturesError(
-                f"episode {episode} has segment indices {have.tolist()[:10]}"
-                f"{'...' if have.size > 10 else ''}; they must be 0..L-1 without gaps"
-                f" (missing: {missing[:10]})"
             )
         self.episode_index = ep
         self.segment_index = seg
@@ -288,6 +304,18 @@ class SegmentFeatures:
         return p
 
     # ---- views ----------------------------------------------------------------------------
+
+    def blocks(
+        self, rows: int, *, check: bool = False
+    ) -> Iterator[tuple[slice | np.ndarray, np.ndarray]]:
+        """``(positions, block)`` over the rows in order, ``rows`` at a time (the last may be
+        shorter): the interface :func:`sieve.reduction.reduce_features` reads, shared with
+        :class:`sieve.feature_stream.StreamedFeatures`. ``check`` is accepted for that
+        interface; values held here were validated on construction."""
+        del check
+        n = self.num_segments
+        for a in range(0, n, rows):
+            yield slice(a, min(a + rows, n)), self.values[a : a + rows]
 
     @property
     def num_segments(self) -> int:

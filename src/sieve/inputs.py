@@ -24,6 +24,7 @@ import numpy as np
 from sieve.errors import ConfigError, FeaturesError
 
 if TYPE_CHECKING:
+    from sieve.feature_stream import StreamedFeatures
     from sieve.features import SegmentFeatures
     from sieve.lerobot.reader import LeRobotReader
 
@@ -185,12 +186,12 @@ def features_provenance(path: str | os.PathLike[str]) -> dict[str, Any]:
 
 
 def check_features_match_dataset(
-    features: SegmentFeatures,
+    features: SegmentFeatures | StreamedFeatures,
     reader: LeRobotReader,
     *,
     source: str | os.PathLike[str] | None = None,
     force: bool = False,
-) -> SegmentFeatures:
+) -> SegmentFeatures | StreamedFeatures:
     """Refuse features that were not computed on ``reader``'s dataset.
 
     Returns the features restricted to ``reader``'s episodes (which differ from all of

@@ -4,37 +4,74 @@ The projection is centred and NOT whitened: ``z = (x - mean) @ V[:, :c]`` with V
 principal axes, so distances in z are distances in the original feature space restricted
 to the top-c subspace. ``c = min(n_components, n_segments, n_features)``.
 
-Methods (``ReductionResult.method``):
+The features are read in blocks of rows (:func:`block_rows`: about 64 MB of float64
+each), from memory (:class:`~sieve.features.SegmentFeatures`, an array) or from disk
+(:class:`~sieve.feature_stream.StreamedFeatures`), so only the (n, c) output, one block
+and the d x d covariance are ever held. Methods (``ReductionResult.method``):
 
-* ``"covariance"`` (exact): the d x d covariance accumulated in float64 over row chunks,
-  then a symmetric eigendecomposition. Memory O(d² + chunk·d), one pass to fit and one
-  to project; the default while d <= :data:`COVARIANCE_MAX_FEATURES`.
-* ``"svd"`` (exact): LAPACK SVD of the centred data, for wide features that fit in memory.
-* ``"incremental"``: :class:`sklearn.decomposition.IncrementalPCA` over batches of
-  ``batch_size`` rows, for wide features that do not fit in memory, or on request
-  (``incremental=True``). Close to, not identical with, the exact projection.
+* ``"covariance"`` (exact, the default up to :data:`COVARIANCE_MAX_FEATURES` dims):
+  one pass accumulates, in float64 with BLAS, the sum and the scatter matrix of the
+  rows shifted by the first block's mean (the shift keeps the cancellation in
+  ``scatter - n * mean mean^T`` small); a symmetric eigendecomposition gives the axes;
+  a second pass projects every block. At d = 3072 the covariance is 75 MB.
+* ``"svd"`` (exact, on request): LAPACK SVD of the centred data, in memory only.
+* ``"incremental"``: :class:`sklearn.decomposition.IncrementalPCA` over the blocks; close
+  to, not identical with, the exact projection. The default only above
+  :data:`COVARIANCE_MAX_FEATURES` dims, where a d x d matrix gets large.
 
-Component signs are fixed (largest-magnitude loading of each axis positive) so the output
-is deterministic.
+The same blocks in the same order give the same floats: a sorted features file streamed
+from disk and the same file loaded into memory reduce to bit-identical z. Component signs
+are fixed (largest-magnitude loading of each axis positive) so the output is deterministic.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 import numpy as np
 
 from sieve.errors import ConfigError, FeaturesError
 
-__all__ = ["COVARIANCE_MAX_FEATURES", "ReductionResult", "reduce_dimensions"]
+__all__ = [
+    "COVARIANCE_MAX_FEATURES",
+    "PCA_METHODS",
+    "ReductionResult",
+    "block_rows",
+    "reduce_dimensions",
+    "reduce_features",
+]
 
 logger = logging.getLogger(__name__)
 
-#: Up to this many input features the exact covariance method is used.
-COVARIANCE_MAX_FEATURES = 2048
-#: Wide data whose float64 copy exceeds this many bytes goes incremental.
+#: Up to this many input features the exact covariance method is the default (a float64
+#: d x d matrix: 75 MB at 3072 = V-JEPA 2 ViT-L x 3 frames, 143 MB at 4224 = ViT-g x 3).
+COVARIANCE_MAX_FEATURES = 8192
+#: The in-memory SVD (on request) refuses data whose float64 copy exceeds this.
 EXACT_SVD_MAX_BYTES = 2 * 1024**3
+#: Float64 bytes of one block of rows.
+BLOCK_BYTES = 64 * 1024**2
+PCA_METHODS = ("auto", "covariance", "svd", "incremental")
+
+#: ``progress(phase, rows_done, rows_total)``, phase "fit" or "project".
+PcaProgress = Callable[[str, int, int], None]
+
+
+class FeatureBlocks(Protocol):
+    """What the PCA reads: a row count, a width, and the rows in blocks."""
+
+    @property
+    def num_segments(self) -> int: ...
+
+    @property
+    def dim(self) -> int: ...
+
+    def blocks(
+        self, rows: int, *, check: bool = False
+    ) -> Iterator[tuple[slice | np.ndarray, np.ndarray]]: ...
 
 
 @dataclass(frozen=True)
@@ -46,6 +83,45 @@ class ReductionResult:
     method: str  # "covariance" | "svd" | "incremental"
     mean: np.ndarray | None = None  # (d,) float64 the centre that was subtracted
     components: np.ndarray | None = None  # (c, d) float64 principal axes (rows)
+    timings: dict[str, float] = field(default_factory=dict)  # fit / eig / project seconds
+    block_rows: int = 0
+
+
+def block_rows(dim: int) -> int:
+    """Rows per block: :data:`BLOCK_BYTES` of float64, at least 256."""
+    return max(256, BLOCK_BYTES // (8 * max(1, int(dim))))
+
+
+class _ArrayBlocks:
+    """An (n, d) array (or memory map) as :class:`FeatureBlocks`, checked row by row."""
+
+    def __init__(self, values: Any) -> None:
+        self.values = values
+
+    @property
+    def num_segments(self) -> int:
+        return int(self.values.shape[0])
+
+    @property
+    def dim(self) -> int:
+        return int(self.values.shape[1])
+
+    def blocks(
+        self, rows: int, *, check: bool = False
+    ) -> Iterator[tuple[slice | np.ndarray, np.ndarray]]:
+        n = self.num_segments
+        for a in range(0, n, rows):
+            block = np.asarray(self.values[a : a + rows])
+            if check:
+                if not np.issubdtype(block.dtype, np.number):
+                    raise FeaturesError(f"segment features must be numeric, got dtype {block.dtype}")
+                bad = ~np.isfinite(block)
+                if bad.any():
+                    row = a + int(np.argwhere(bad)[0][0])
+                    raise FeaturesError(
+                        f"segment feature row {row} contains NaN or inf: fix or drop that segment"
+                    )
+            yield slice(a, a + block.shape[0]), block
 
 
 def _fix_signs(components: np.ndarray) -> np.ndarray:
@@ -58,33 +134,68 @@ def _fix_signs(components: np.ndarray) -> np.ndarray:
 
 
 def _project(
-    values: np.ndarray, mean: np.ndarray, components: np.ndarray, chunk: int
+    features: FeatureBlocks,
+    mean: np.ndarray,
+    components: np.ndarray,
+    rows: int,
+    progress: PcaProgress | None,
 ) -> np.ndarray:
-    n = values.shape[0]
+    n = features.num_segments
     z = np.empty((n, components.shape[0]), dtype=np.float32)
-    comp_t = components.T
-    for start in range(0, n, chunk):
-        block = np.asarray(values[start : start + chunk], dtype=np.float64) - mean
-        z[start : start + chunk] = block @ comp_t
+    comp_t = np.ascontiguousarray(components.T)
+    done = 0
+    for pos, block in features.blocks(rows):
+        x = np.asarray(block, dtype=np.float64)
+        x -= mean
+        z[pos] = x @ comp_t
+        done += block.shape[0]
+        if progress is not None:
+            progress("project", done, n)
     return z
 
 
-def _covariance_pca(
-    values: np.ndarray, c: int, chunk: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    n, d = values.shape
-    total = np.zeros(d, dtype=np.float64)
-    for start in range(0, n, chunk):
-        total += np.asarray(values[start : start + chunk], dtype=np.float64).sum(axis=0)
-    mean = total / n
-    scatter = np.zeros((d, d), dtype=np.float64)
-    for start in range(0, n, chunk):
-        block = np.asarray(values[start : start + chunk], dtype=np.float64) - mean
-        scatter += block.T @ block
-    eigval, eigvec = np.linalg.eigh(scatter)  # ascending
+def _top_eigen(scatter: np.ndarray, c: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``c`` largest eigenpairs of a symmetric matrix, largest first."""
+    d = scatter.shape[0]
+    try:
+        from scipy.linalg import eigh
+
+        eigval, eigvec = eigh(scatter, subset_by_index=[d - c, d - 1], driver="evr")
+    except ImportError:  # scipy comes with scikit-learn; numpy alone computes them all
+        eigval, eigvec = np.linalg.eigh(scatter)
     order = np.argsort(eigval)[::-1][:c]
-    eigval = np.clip(eigval[order], 0.0, None)
-    components = _fix_signs(eigvec[:, order].T)
+    return eigval[order], eigvec[:, order]
+
+
+def _covariance_pca(
+    features: FeatureBlocks, c: int, rows: int, progress: PcaProgress | None, timings: dict
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n, d = features.num_segments, features.dim
+    t0 = time.perf_counter()
+    shift: np.ndarray | None = None
+    total = np.zeros(d, dtype=np.float64)
+    scatter = np.zeros((d, d), dtype=np.float64)
+    done = 0
+    for _, block in features.blocks(rows, check=True):
+        x = np.asarray(block, dtype=np.float64)
+        if shift is None:
+            shift = x.mean(axis=0)
+        x -= shift
+        total += x.sum(axis=0)
+        scatter += x.T @ x  # numpy hands x.T @ x to BLAS syrk
+        done += x.shape[0]
+        if progress is not None:
+            progress("fit", done, n)
+    assert shift is not None and done == n
+    offset = total / n
+    mean = shift + offset
+    scatter -= n * np.outer(offset, offset)
+    timings["fit"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    eigval, eigvec = _top_eigen(scatter, c)
+    timings["eig"] = time.perf_counter() - t0
+    eigval = np.clip(eigval, 0.0, None)
+    components = _fix_signs(eigvec.T)
     total_var = float(np.trace(scatter))
     ratio = eigval / total_var if total_var > 0 else np.zeros(c, dtype=np.float64)
     return mean, components, ratio
@@ -102,65 +213,63 @@ def _svd_pca(values: np.ndarray, c: int) -> tuple[np.ndarray, np.ndarray, np.nda
 
 
 def _incremental_pca(
-    values: np.ndarray, c: int, batch_size: int
+    features: FeatureBlocks, c: int, rows: int, progress: PcaProgress | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     from sklearn.decomposition import IncrementalPCA
 
-    n = values.shape[0]
-    batch = max(batch_size, c)
-    if batch != batch_size:
-        logger.info("batch_size raised from %d to %d (it must be >= n_components)", batch_size, c)
+    n = features.num_segments
+    batch = max(rows, c)
+    if batch != rows:
+        logger.info("PCA block raised from %d to %d rows (it must be >= n_components)", rows, c)
     ipca = IncrementalPCA(n_components=c, whiten=False)
-    starts = list(range(0, n, batch))
-    # IncrementalPCA needs >= c rows per batch: fold a short last batch into the one before.
-    if len(starts) > 1 and n - starts[-1] < c:
-        starts.pop()
-    bounds = [*starts[1:], n]
-    for start, stop in zip(starts, bounds, strict=True):
-        ipca.partial_fit(np.asarray(values[start:stop], dtype=np.float64))
+    # IncrementalPCA needs >= c rows per batch: a short last block joins the one before.
+    held: np.ndarray | None = None
+    done = 0
+    for _, block in features.blocks(batch, check=True):
+        x = np.array(block, dtype=np.float64)  # a copy: blocks reuse their memory
+        if held is not None:
+            if x.shape[0] < c:
+                x = np.concatenate([held, x])
+            else:
+                ipca.partial_fit(held)
+        held = x
+        done += block.shape[0]
+        if progress is not None:
+            progress("fit", done, n)
+    assert held is not None
+    ipca.partial_fit(held)
     components = np.asarray(ipca.components_, dtype=np.float64)
     mean = np.asarray(ipca.mean_, dtype=np.float64)
     return mean, _fix_signs(components), np.asarray(ipca.explained_variance_ratio_, np.float64)
 
 
-def reduce_dimensions(
-    values: np.ndarray,
+def reduce_features(
+    features: FeatureBlocks,
     *,
     n_components: int = 256,
-    seed: int = 0,
-    incremental: bool | None = None,
-    batch_size: int = 65536,
+    method: str = "auto",
+    rows: int | None = None,
+    progress: PcaProgress | None = None,
 ) -> ReductionResult:
-    """Centred (not whitened) PCA of ``values`` (n, d) to ``min(n_components, n, d)`` dims.
+    """Centred (not whitened) PCA of ``features`` to ``min(n_components, n, d)`` dims.
 
-    ``incremental``: ``None`` picks the exact covariance or SVD method where it fits and
-    IncrementalPCA otherwise; ``True`` forces IncrementalPCA; ``False`` forces an exact
-    method. ``values`` may be a memory-mapped array (read in ``batch_size`` row chunks).
-    ``seed`` is accepted for API stability; every method here is deterministic.
+    ``features``: :class:`~sieve.features.SegmentFeatures`,
+    :class:`~sieve.feature_stream.StreamedFeatures` or anything with ``num_segments``,
+    ``dim`` and ``blocks(rows, check=...)``. ``method``: one of :data:`PCA_METHODS`;
+    ``"auto"`` is ``"covariance"`` up to :data:`COVARIANCE_MAX_FEATURES` dims and
+    ``"incremental"`` above. ``rows``: rows per block (default :func:`block_rows`); the
+    same rows give the same floats. ``z`` comes back in the features' sorted row order.
     """
-    del seed  # all methods are deterministic
     if not isinstance(n_components, int | np.integer) or n_components < 1:
         raise ConfigError(f"n_components must be a positive integer, got {n_components!r}")
-    if batch_size < 1:
-        raise ConfigError(f"batch_size must be >= 1, got {batch_size}")
-    if not hasattr(values, "shape") or len(values.shape) != 2:
-        raise FeaturesError(
-            f"segment features must be a 2-D (segments, dims) array, got shape"
-            f" {getattr(values, 'shape', None)}"
-        )
-    n, d = values.shape
+    if method not in PCA_METHODS:
+        raise ConfigError(f"PCA method must be one of {PCA_METHODS}, got {method!r}")
+    n, d = features.num_segments, features.dim
     if n == 0 or d == 0:
-        raise FeaturesError(f"segment features are empty (shape {values.shape}): nothing to reduce")
-    for start in range(0, n, batch_size):
-        block = np.asarray(values[start : start + batch_size])
-        if not np.issubdtype(block.dtype, np.number):
-            raise FeaturesError(f"segment features must be numeric, got dtype {block.dtype}")
-        bad = ~np.isfinite(block)
-        if bad.any():
-            row = start + int(np.argwhere(bad)[0][0])
-            raise FeaturesError(
-                f"segment feature row {row} contains NaN or inf: fix or drop that segment"
-            )
+        raise FeaturesError(f"segment features are empty ({n} x {d}): nothing to reduce")
+    rows = block_rows(d) if rows is None else int(rows)
+    if rows < 1:
+        raise ConfigError(f"PCA block rows must be >= 1, got {rows}")
     c = int(min(n_components, n, d))
     if c < n_components:
         logger.info(
@@ -170,22 +279,84 @@ def reduce_dimensions(
             n,
             d,
         )
-    if incremental is True:
-        method = "incremental"
-    elif d <= COVARIANCE_MAX_FEATURES:
-        method = "covariance"
-    elif incremental is False or n * d * 8 <= EXACT_SVD_MAX_BYTES:
-        method = "svd"
-    else:
-        method = "incremental"
-    logger.info("PCA (%s): %d x %d -> %d", method, n, d, c)
+    if method == "auto":
+        method = "covariance" if d <= COVARIANCE_MAX_FEATURES else "incremental"
+    logger.info("PCA (%s): %d x %d -> %d, blocks of %d rows", method, n, d, c, rows)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
     if method == "covariance":
-        mean, components, ratio = _covariance_pca(values, c, batch_size)
+        mean, components, ratio = _covariance_pca(features, c, rows, progress, timings)
     elif method == "svd":
+        values = getattr(features, "values", None)
+        if values is None:
+            raise ConfigError(
+                "the SVD method needs the features in memory; for features read from disk"
+                " use the covariance method (the default), which is exact too"
+            )
+        if n * d * 8 > EXACT_SVD_MAX_BYTES:
+            raise ConfigError(
+                f"an exact SVD of {n} x {d} needs {n * d * 8 / 1024**3:.1f} GB of float64;"
+                " use the covariance method (the default), which is exact and streams"
+            )
+        for _ in features.blocks(rows, check=True):
+            pass
         mean, components, ratio = _svd_pca(values, c)
+        timings["fit"] = time.perf_counter() - t0
     else:
-        mean, components, ratio = _incremental_pca(values, c, batch_size)
-    z = _project(values, mean, components, batch_size)
+        mean, components, ratio = _incremental_pca(features, c, rows, progress)
+        timings["fit"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    z = _project(features, mean, components, rows, progress)
+    timings["project"] = time.perf_counter() - t0
     return ReductionResult(
-        z=z, explained_variance_ratio=ratio, method=method, mean=mean, components=components
+        z=z,
+        explained_variance_ratio=ratio,
+        method=method,
+        mean=mean,
+        components=components,
+        timings=timings,
+        block_rows=rows,
     )
+
+
+def reduce_dimensions(
+    values: np.ndarray,
+    *,
+    n_components: int = 256,
+    seed: int = 0,
+    incremental: bool | None = None,
+    batch_size: int | None = None,
+    method: str | None = None,
+) -> ReductionResult:
+    """:func:`reduce_features` of an ``(n, d)`` array (or memory map).
+
+    ``incremental``: ``None`` the default method, ``True`` IncrementalPCA, ``False`` an
+    exact method (covariance up to :data:`COVARIANCE_MAX_FEATURES` dims, SVD above);
+    ``method`` names one directly. ``batch_size``: rows per block (default
+    :func:`block_rows`). ``seed`` is accepted for API stability; every method here is
+    deterministic.
+    """
+    del seed  # all methods are deterministic
+    if batch_size is not None and batch_size < 1:
+        raise ConfigError(f"batch_size must be >= 1, got {batch_size}")
+    if not hasattr(values, "shape") or len(values.shape) != 2:
+        raise FeaturesError(
+            f"segment features must be a 2-D (segments, dims) array, got shape"
+            f" {getattr(values, 'shape', None)}"
+        )
+    if values.shape[0] == 0 or values.shape[1] == 0:
+        raise FeaturesError(f"segment features are empty (shape {values.shape}): nothing to reduce")
+    if method is None:
+        method = pca_method(incremental, int(values.shape[1]))
+    return reduce_features(
+        _ArrayBlocks(values), n_components=n_components, method=method, rows=batch_size
+    )
+
+
+def pca_method(incremental: bool | None, dim: int) -> str:
+    """The method ``SelectConfig.incremental_pca`` asks for at width ``dim``."""
+    if incremental is True:
+        return "incremental"
+    if incremental is False:
+        return "covariance" if dim <= COVARIANCE_MAX_FEATURES else "svd"
+    return "auto"

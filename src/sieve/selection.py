@@ -40,6 +40,7 @@ from sieve.selection_config import SelectConfig, parse_budget, resolve_budget
 from sieve.within_bucket import rank_within_buckets
 
 if TYPE_CHECKING:
+    from sieve.feature_stream import StreamedFeatures
     from sieve.lerobot.reader import LeRobotReader
     from sieve.methods.base import MethodResult
     from sieve.segmentation import SegmentationConfig
@@ -190,8 +191,31 @@ def _kfit_progress(progress: ProgressFactory | None) -> tuple[Any, Any]:
     return update, close
 
 
+def _pca_progress(progress: ProgressFactory | None, total: int) -> tuple[Any, Any]:
+    """A bar per PCA pass (fit, project) over the segment rows."""
+    if progress is None:
+        return None, None
+    bars: dict[str, list[Any]] = {}  # phase -> [bar, rows shown]
+
+    def update(phase: str, done: int, total_rows: int) -> None:
+        if phase not in bars:
+            for bar, _ in bars.values():
+                bar.close()
+            bars[phase] = [progress(desc=f"PCA {phase}", total=total_rows, unit="seg"), 0]
+        entry = bars[phase]
+        entry[0].update(done - entry[1])
+        entry[1] = done
+
+    def close() -> None:
+        for bar, _ in bars.values():
+            bar.close()
+
+    del total
+    return update, close
+
+
 def _run(
-    features: SegmentFeatures,
+    features: SegmentFeatures | StreamedFeatures,
     budget: float | int,
     config: SelectConfig,
     *,
@@ -204,7 +228,7 @@ def _run(
     reader: Any = None,
 ) -> SelectionRun:
     from sieve.primitives import discover_primitives
-    from sieve.reduction import reduce_dimensions
+    from sieve.reduction import pca_method, reduce_features
 
     n_eps = features.num_episodes
     budget_n = resolve_budget(budget, n_eps)
@@ -224,14 +248,21 @@ def _run(
             f"k={k_fixed} is larger than the number of segments ({features.num_segments}); "
             f"choose k <= {features.num_segments}"
         )
+    pca_update, pca_close = _pca_progress(progress, features.num_segments)
     with clock.stage("pca"):
-        red = reduce_dimensions(
-            features.values,
-            n_components=config.n_components,
-            seed=config.seed,
-            incremental=config.incremental_pca,
-        )
+        try:
+            red = reduce_features(
+                features,
+                n_components=config.n_components,
+                method=pca_method(config.incremental_pca, features.dim),
+                progress=pca_update,
+            )
+        finally:
+            if pca_close is not None:
+                pca_close()
         z = red.z
+    for name, seconds in red.timings.items():
+        clock.timings[f"pca.{name}"] = float(seconds)
     update, close = _kfit_progress(progress)
     with clock.stage("primitives"):
         try:
@@ -350,6 +381,7 @@ def _run(
         },
         "pca": {
             "method": red.method,
+            "block_rows": int(red.block_rows),
             "n_components": int(z.shape[1]),
             "explained_variance": float(np.sum(red.explained_variance_ratio)),
         },
@@ -428,7 +460,7 @@ def _segments_table(
 
 
 def select_from_features(
-    features: SegmentFeatures | str | os.PathLike[str],
+    features: SegmentFeatures | StreamedFeatures | str | os.PathLike[str],
     budget: float | int,
     *,
     config: SelectConfig | None = None,
@@ -440,7 +472,9 @@ def select_from_features(
     tasks: Mapping[int, str] | None = None,
     reader: Any = None,
 ) -> SelectionRun:
-    """Select from segment features (a :class:`SegmentFeatures` or a features parquet path).
+    """Select from segment features: a :class:`SegmentFeatures` (in memory), a
+    :class:`~sieve.feature_stream.StreamedFeatures` or a features parquet path (both read
+    block by block: memory stays O(segments x 256) whatever the feature width).
 
     ``segments`` (optional): the segments table the features were computed on; its frame
     spans then appear in ``segments.parquet``. ``tasks`` (optional, episode -> task text,
@@ -449,9 +483,11 @@ def select_from_features(
     """
     config = _config_of(config)
     clock = _Clock(on_stage)
-    if not isinstance(features, SegmentFeatures):
-        with clock.stage("load_features"):
-            features = SegmentFeatures.from_parquet(features)
+    if isinstance(features, str | os.PathLike):
+        from sieve.feature_stream import StreamedFeatures
+
+        with clock.stage("load_features"):  # the index now; the vectors stream in the PCA
+            features = StreamedFeatures.from_parquet(features)
     return _run(
         features,
         budget,
@@ -514,7 +550,7 @@ def embed_dataset(
     clock: _Clock | None = None,
     progress: ProgressFactory | None = None,
     embedding_cache: str | os.PathLike[str] | None = None,
-) -> tuple[pa.Table, SegmentFeatures]:
+) -> tuple[pa.Table, SegmentFeatures | StreamedFeatures]:
     """Segment (unless ``segments`` is given) and encode a dataset: (segments, features).
 
     With ``embedding_cache`` (a run directory) the segment features are kept in
@@ -522,7 +558,7 @@ def embed_dataset(
     interrupted run resumes (the store of :mod:`sieve.encoders.store`, as ``sieve embed``).
     """
     from sieve.encoders.base import make_encoder
-    from sieve.encoders.embed import embed_segments
+    from sieve.encoders.embed import run_embedding
     from sieve.segmentation import segment_dataset
 
     clock = clock or _Clock(None)
@@ -531,9 +567,15 @@ def embed_dataset(
             segments = segment_dataset(reader, segmentation, progress=progress)
     with clock.stage("encoding"):
         encoder = make_encoder(config.encoder, **config.encoder_options)
-        features = embed_segments(
-            reader, segments, encoder, progress=progress, store=embedding_cache
-        )
+        # with a store the vectors stay in its shards and stream into the PCA
+        features = run_embedding(
+            reader,
+            segments,
+            encoder,
+            progress=progress,
+            store=embedding_cache,
+            stream=embedding_cache is not None,
+        ).features
     features.check_episodes(np.asarray(reader.episode_indices))
     return segments, features
 

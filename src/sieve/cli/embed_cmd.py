@@ -142,6 +142,7 @@ def _atomic_json(path: Path, data: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from sieve.encoders import make_encoder
     from sieve.encoders.embed import run_embedding
+    from sieve.feature_stream import write_features_parquet
     from sieve.segmentation import (
         read_segments,
         segment_dataset,
@@ -196,8 +197,10 @@ def run(args: argparse.Namespace) -> int:
         shard_episodes=args.shard_episodes,
         force=args.force,
         decode_workers=args.decode_workers,
+        stream=True,  # the vectors go from the store to features.parquet block by block
     )
-    features_path = result.features.to_parquet(
+    features_path = write_features_parquet(
+        result.features,
         out / FEATURES_FILE,
         provenance={
             "dataset": os.path.realpath(reader.root),
@@ -210,7 +213,7 @@ def run(args: argparse.Namespace) -> int:
         {"episode_index": ep, "reason": reason} for ep, reason in sorted(result.skipped.items())
     ]
     _atomic_json(out / SKIPPED_FILE, {"skipped": skipped})
-    n_seg, dim = result.features.values.shape
+    n_seg, dim = result.features.num_segments, result.features.dim
     summary = {
         "dataset": str(reader.root),
         "dataset_fingerprint": reader.fingerprint(),
@@ -219,7 +222,7 @@ def run(args: argparse.Namespace) -> int:
         "dim": dim,
         "engine": args.engine,
         "segments": n_seg,
-        "episodes": len(set(result.features.episode_index.tolist())),
+        "episodes": int(result.features.num_episodes),
         "computed_episodes": result.computed_episodes,
         "computed_segments": result.computed_segments,
         "reused_episodes": result.reused_episodes,

@@ -271,14 +271,24 @@ def _method_options(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def _load_features(args: argparse.Namespace, reader: Any, on_stage: Any) -> Any:
-    """``--features``, checked against DATASET when one is given (or cut to --episodes)."""
+def _load_features(
+    args: argparse.Namespace, reader: Any, on_stage: Any, *, stream: bool = False
+) -> Any:
+    """``--features``, checked against DATASET when one is given (or cut to --episodes).
+
+    ``stream``: open them for block-wise reading (SIEVE's PCA) instead of loading every
+    vector (the baselines that use features).
+    """
+    from sieve.feature_stream import StreamedFeatures
     from sieve.features import SegmentFeatures
     from sieve.inputs import check_features_match_dataset, parse_episode_spec
 
     if on_stage is not None:
         on_stage("load_features")
-    features = SegmentFeatures.from_parquet(args.features)
+    if stream:
+        features: Any = StreamedFeatures.from_parquet(args.features)
+    else:
+        features = SegmentFeatures.from_parquet(args.features)
     if reader is not None:
         return check_features_match_dataset(
             features, reader, source=args.features, force=args.force
@@ -407,7 +417,7 @@ def _run_sieve(
 
                 segments = read_segments(args.segments, reader=reader)
         run_ = select_from_features(
-            _load_features(args, reader, on_stage),
+            _load_features(args, reader, on_stage, stream=True),
             budget,
             config=config,
             segments=segments,

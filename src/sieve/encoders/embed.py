@@ -29,7 +29,7 @@ from collections import deque
 from collections.abc import Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import pyarrow as pa
@@ -46,6 +46,7 @@ from sieve.encoders.store import EmbeddingStore
 from sieve.errors import ConfigError, DatasetError, EncoderError, EpisodeDataError
 
 if TYPE_CHECKING:
+    from sieve.feature_stream import StreamedFeatures
     from sieve.features import SegmentFeatures
     from sieve.lerobot.reader import LeRobotReader
 
@@ -69,7 +70,7 @@ SEGMENT_COLUMNS = ("episode_index", "segment_index", "start_frame", "end_frame")
 class EmbedResult:
     """What :func:`run_embedding` did."""
 
-    features: SegmentFeatures
+    features: SegmentFeatures | StreamedFeatures
     store: EmbeddingStore | None = None
     skipped: dict[int, str] = field(default_factory=dict)  # episode -> reason
     reused_episodes: int = 0  # found complete in the store
@@ -133,9 +134,10 @@ def embed_segments(
     episodes whose data cannot be read are left out (and logged) instead of stopping the
     run; use :func:`run_embedding` to get the list.
     """
-    return run_embedding(
+    features = run_embedding(
         reader, segments, encoder, progress=progress, store=store, skip_bad=skip_bad
     ).features
+    return cast("SegmentFeatures", features)  # stream=False: always in memory
 
 
 def run_embedding(
@@ -150,6 +152,7 @@ def run_embedding(
     shard_episodes: int = 64,
     force: bool = False,
     decode_workers: int = 1,
+    stream: bool = False,
 ) -> EmbedResult:
     """Like :func:`embed_segments`, returning an :class:`EmbedResult`.
 
@@ -221,7 +224,11 @@ def run_embedding(
     seconds = time.perf_counter() - t0
 
     skipped = dict(sink.skipped)
-    if store is not None:
+    if store is not None and stream:
+        features: SegmentFeatures | StreamedFeatures = store.stream_features(
+            spans, skipped=skipped
+        )
+    elif store is not None:
         features = store.to_features(spans, skipped=skipped)
     else:
         features = _assemble(spans, sink.memory, skipped)

@@ -35,6 +35,7 @@ from sieve.encoders.base import SegmentSpan
 from sieve.errors import EncoderError, FeaturesError
 
 if TYPE_CHECKING:
+    from sieve.feature_stream import StreamedFeatures
     from sieve.features import SegmentFeatures
 
 __all__ = ["EmbeddingStore", "segmentation_hash", "store_key"]
@@ -217,6 +218,38 @@ class EmbeddingStore:
             if dim == 0 or flat.size != len(idx) * dim:
                 raise FeaturesError(f"store shard {p} holds ragged feature rows; pass --force")
             yield ep[idx], seg[idx], flat.reshape(len(idx), dim)
+
+    def stream_features(
+        self, spans: Mapping[int, Sequence[SegmentSpan]], *, skipped: Iterable[int] = ()
+    ) -> StreamedFeatures:
+        """Like :meth:`to_features`, without loading the vectors: the shards are read block
+        by block when the PCA asks (see :mod:`sieve.feature_stream`). Shards are read in
+        the order of their first episode, so a store filled in episode order streams in
+        sorted order."""
+        from sieve.feature_stream import StreamedFeatures
+
+        wanted = set(spans) - set(skipped)
+        if not wanted:
+            raise EncoderError("no episode could be embedded (all were skipped as unreadable)")
+        firsts = []
+        for p in self.shard_paths():
+            with _shard(p):
+                eps = pq.read_table(p, columns=["episode_index"]).column(0).to_numpy()
+            firsts.append((int(eps.min()) if eps.size else -1, p))
+        paths = [p for _, p in sorted(firsts)]
+        if not paths:
+            raise EncoderError(f"embedding store {self.path} holds no shard; rerun to embed")
+        features = StreamedFeatures.from_files(
+            paths, source=f"embedding store {self.path}", episodes=wanted
+        )
+        expected = sum(len(spans[e]) for e in wanted)
+        if features.num_segments != expected:
+            missing = sorted(wanted - set(features.episodes.tolist()))
+            raise EncoderError(
+                f"embedding store {self.path} holds {features.num_segments} segments, expected"
+                f" {expected} (missing episodes {missing[:10]}); rerun to finish or pass --force"
+            )
+        return features
 
     def to_features(
         self, spans: Mapping[int, Sequence[SegmentSpan]], *, skipped: Iterable[int] = ()
