@@ -254,19 +254,21 @@ class StreamedFeatures:
         """``(first stored row, float32 values)`` per decoded batch of one file."""
         d = self._dim
         batch = max(1, _READ_BYTES // (4 * d))
-        r = row0
+        r = group_row = row0
         try:
             pf = pq.ParquetFile(path)
-            batches = pf.iter_batches(batch_size=batch, columns=["feature"])
-            for rb in batches:
-                col = rb.column(0)
-                values = _vectors(col, d) if not check else self._checked(col, r)
-                yield r, values
-                r += values.shape[0]
+            for g in range(pf.num_row_groups):  # one row group at a time: errors say where
+                group_row = r
+                for rb in pf.iter_batches(batch_size=batch, row_groups=[g], columns=["feature"]):
+                    col = rb.column(0)
+                    values = _vectors(col, d) if not check else self._checked(col, r)
+                    yield r, values
+                    r += values.shape[0]
         except (pa.ArrowException, OSError) as exc:
             raise FeaturesError(
-                f"{self.source}: {path} cannot be read near episode"
-                f" {self._episode_at(r)} ({exc}); re-create the file (sieve embed --force)"
+                f"{self.source}: {path.name} cannot be read near episode"
+                f" {self._episode_at(group_row)} ({str(exc).strip()}); re-create the file"
+                " (sieve embed --force) or leave that episode out (--exclude-episodes)"
             ) from exc
 
     def _episode_at(self, raw_row: int) -> str:

@@ -1,0 +1,220 @@
+"""Features read block by block (sieve.feature_stream): the same PCA and selection as the
+whole file in memory, any row order, restriction, the store's shards, and clear errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+import sieve.reduction as reduction
+from encoder_helpers import CountingEncoder
+from factories import make_dataset
+from sieve.encoders import make_encoder
+from sieve.encoders.embed import run_embedding
+from sieve.errors import FeaturesError
+from sieve.feature_stream import StreamedFeatures, write_features_parquet
+from sieve.features import SegmentFeatures
+from sieve.lerobot.reader import open_dataset
+from sieve.primitives import PrimitiveConfig
+from sieve.reduction import reduce_features
+from sieve.segmentation import segment_dataset
+from sieve.selection import SelectConfig, select_from_features
+
+
+def _clustered(n_episodes: int, dim: int, seed: int = 0) -> SegmentFeatures:
+    """Episodes of 1-4 segments drawn around 12 centres, with a common offset."""
+    rng = np.random.default_rng(seed)
+    centres = rng.normal(size=(12, dim)) * 3.0 + 5.0
+    lengths = rng.integers(1, 5, size=n_episodes)
+    ep = np.repeat(np.arange(n_episodes, dtype=np.int64), lengths)
+    seg = np.concatenate([np.arange(k, dtype=np.int64) for k in lengths])
+    labels = rng.integers(0, 12, size=ep.size)
+    values = (centres[labels] + rng.normal(size=(ep.size, dim)) * 0.5).astype(np.float32)
+    return SegmentFeatures.from_arrays(values, ep, seg)
+
+
+def _write(
+    features: SegmentFeatures, path: Path, *, order: np.ndarray | None = None, rg: int = 50
+) -> Path:
+    table = features.to_table()
+    if order is not None:
+        table = table.take(pa.array(order))
+    pq.write_table(table, path, row_group_size=rg)
+    return path
+
+
+@pytest.fixture
+def small_blocks(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Blocks of 256 rows at the test widths, so every pass spans many blocks and
+    row groups (the production size is 64 MB)."""
+    monkeypatch.setattr(reduction, "BLOCK_BYTES", 256 * 8 * 48)
+
+
+def _config() -> SelectConfig:
+    return SelectConfig(primitives=PrimitiveConfig(k_min=2, k_max=12, k_candidates=6), n_components=16)
+
+
+def test_sorted_file_streams_to_the_same_floats_and_selection(tmp_path, small_blocks) -> None:
+    feats = _clustered(600, 48)
+    path = _write(feats, tmp_path / "f.parquet", rg=77)  # row groups cut across blocks
+    stream = StreamedFeatures.from_parquet(path)
+    assert (stream.num_segments, stream.dim, stream.num_episodes) == (
+        feats.num_segments,
+        48,
+        600,
+    )
+    np.testing.assert_array_equal(stream.offsets, feats.offsets)
+    a = reduce_features(stream, n_components=16)
+    b = reduce_features(SegmentFeatures.from_parquet(path), n_components=16)
+    assert a.block_rows == 256 and a.method == "covariance"
+    np.testing.assert_array_equal(a.z, b.z)  # bit for bit
+
+    streamed = select_from_features(path, 0.4, config=_config())
+    in_memory = select_from_features(SegmentFeatures.from_parquet(path), 0.4, config=_config())
+    np.testing.assert_array_equal(streamed.selected, in_memory.selected)
+    assert streamed.k == in_memory.k
+    assert streamed.episodes.equals(in_memory.episodes)
+
+
+def test_any_row_order_projects_into_sorted_order(tmp_path, small_blocks) -> None:
+    feats = _clustered(400, 48, seed=1)
+    order = np.random.default_rng(2).permutation(feats.num_segments)
+    path = _write(feats, tmp_path / "shuffled.parquet", order=order)
+    stream = StreamedFeatures.from_parquet(path)
+    np.testing.assert_array_equal(stream.episode_index, feats.episode_index)
+    np.testing.assert_array_equal(stream.segment_index, feats.segment_index)
+    a = reduce_features(stream, n_components=16)
+    b = reduce_features(feats, n_components=16)
+    # other blocks, other rounding: equal to float32 precision, row for row
+    np.testing.assert_allclose(a.z, b.z, rtol=1e-4, atol=1e-4)
+    got = np.empty((feats.num_segments, 48), dtype=np.float32)
+    seen = 0
+    for pos, block in stream.blocks(100):
+        got[pos] = block
+        seen += block.shape[0]
+    assert seen == feats.num_segments
+    np.testing.assert_array_equal(got, feats.values)
+
+
+def test_subset_matches_the_in_memory_subset(tmp_path, small_blocks) -> None:
+    feats = _clustered(300, 48, seed=3)
+    stream = StreamedFeatures.from_parquet(_write(feats, tmp_path / "f.parquet"))
+    keep = np.arange(0, 300, 3)
+    sub, ref = stream.subset(keep), feats.subset(keep)
+    np.testing.assert_array_equal(sub.episodes, keep)
+    np.testing.assert_array_equal(sub.offsets, ref.offsets)
+    got = np.empty((ref.num_segments, 48), dtype=np.float32)
+    for pos, block in sub.blocks(64):
+        got[pos] = block
+    np.testing.assert_array_equal(got, ref.values)
+    a, b = reduce_features(sub, n_components=8), reduce_features(ref, n_components=8)
+    np.testing.assert_allclose(a.z, b.z, rtol=1e-4, atol=1e-4)
+    with pytest.raises(FeaturesError, match="no segment of the episodes asked for"):
+        stream.subset([10_000])
+
+
+def test_large_list_and_float64_files_stream(tmp_path) -> None:
+    feats = _clustered(50, 8, seed=4)
+    table = feats.to_table()
+    flat = pa.array(feats.values.astype(np.float64).reshape(-1))
+    offsets = pa.array(np.arange(0, feats.num_segments * 8 + 1, 8, dtype=np.int64))
+    table = table.set_column(2, "feature", pa.LargeListArray.from_arrays(offsets, flat))
+    pq.write_table(table, tmp_path / "wide.parquet")
+    stream = StreamedFeatures.from_parquet(tmp_path / "wide.parquet")
+    got = np.concatenate([b.copy() for _, b in stream.blocks(17, check=True)])
+    np.testing.assert_array_equal(got, feats.values)
+
+
+def _corrupt(tmp_path: Path, edit) -> Path:
+    feats = _clustered(40, 6, seed=5)
+    rows = feats.to_table().to_pylist()
+    edit(rows)
+    path = tmp_path / "bad.parquet"
+    pq.write_table(pa.Table.from_pylist(rows), path, row_group_size=16)
+    return path
+
+
+def _row(rows: list[dict], ep: int, seg: int) -> dict:
+    return next(r for r in rows if r["episode_index"] == ep and r["segment_index"] == seg)
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda rows: _row(rows, 30, 0)["feature"].__setitem__(2, float("nan")),
+         "episode 30 segment 0 contain NaN or inf"),
+        (lambda rows: _row(rows, 31, 0).__setitem__("feature", None),
+         "episode 31 segment 0 has no feature"),
+        (lambda rows: _row(rows, 32, 0)["feature"].pop(),
+         "episode 32 segment 0 has 5 values where the others have 6"),
+        (lambda rows: _row(rows, 33, 0)["feature"].__setitem__(1, None),
+         "episode 33 segment 0 has a null value inside"),
+    ],
+)
+def test_bad_vectors_are_named_in_the_first_pass(tmp_path, edit, message) -> None:
+    stream = StreamedFeatures.from_parquet(_corrupt(tmp_path, edit))
+    with pytest.raises(FeaturesError, match=message):
+        reduce_features(stream, n_components=4)
+
+
+def test_bad_indices_fail_on_open(tmp_path) -> None:
+    def dup(rows: list[dict]) -> None:
+        rows.append(dict(rows[0]))
+
+    with pytest.raises(FeaturesError, match="appears more than once"):
+        StreamedFeatures.from_parquet(_corrupt(tmp_path, dup))
+    pq.write_table(pa.table({"episode_index": [0], "feature": [[1.0]]}), tmp_path / "m.parquet")
+    with pytest.raises(FeaturesError, match=r"lacks the column\(s\) \['segment_index'\]"):
+        StreamedFeatures.from_parquet(tmp_path / "m.parquet")
+    (tmp_path / "junk.parquet").write_bytes(b"not a parquet file at all")
+    with pytest.raises(FeaturesError, match="cannot read features parquet"):
+        StreamedFeatures.from_parquet(tmp_path / "junk.parquet")
+    with pytest.raises(FeaturesError, match="does not exist"):
+        StreamedFeatures.from_parquet(tmp_path / "absent.parquet")
+
+
+def test_damaged_data_pages_are_one_clear_error(tmp_path) -> None:
+    """The vectors of the second row group are damaged, the index and footer intact: the
+    file opens, and the first pass stops with the file and the episode where it broke."""
+    feats = _clustered(200, 32, seed=6)
+    path = tmp_path / "f.parquet"
+    pq.write_table(feats.to_table(), path, row_group_size=64, compression="none")
+    chunk = pq.ParquetFile(path).metadata.row_group(1).column(2)
+    data = bytearray(path.read_bytes())
+    start = chunk.data_page_offset
+    data[start : start + 64] = b"\xff" * 64  # the page header of that column chunk
+    path.write_bytes(bytes(data))
+    stream = StreamedFeatures.from_parquet(path)  # index columns and footer are fine
+    first_of_group = int(stream.episode_index[64])
+    with pytest.raises(FeaturesError, match=rf"cannot be read near episode {first_of_group}"):
+        reduce_features(stream, n_components=4)
+
+
+def test_store_streams_shards_in_episode_order(tmp_path: Path) -> None:
+    reader = open_dataset(make_dataset(tmp_path / "ds", n_episodes=9, with_video=False))
+    segments = segment_dataset(reader)
+    # a run cut after 4 episodes, resumed: the store holds several shards
+    crashing = CountingEncoder(make_encoder("proprio"), fail_after=4)
+    with pytest.raises(RuntimeError):
+        run_embedding(reader, segments, crashing, store=tmp_path / "run", shard_episodes=2)
+    streamed = run_embedding(
+        reader, segments, make_encoder("proprio"), store=tmp_path / "run", stream=True
+    )
+    loaded = run_embedding(reader, segments, make_encoder("proprio"), store=tmp_path / "run")
+    feats = streamed.features
+    assert isinstance(feats, StreamedFeatures)
+    assert len(feats.files) == 3
+    np.testing.assert_array_equal(feats.episode_index, loaded.features.episode_index)
+    got = np.concatenate([b.copy() for _, b in feats.blocks(5, check=True)])
+    np.testing.assert_array_equal(got, loaded.features.values)
+    # written block by block, it reads back as the same table
+    out = write_features_parquet(feats, tmp_path / "features.parquet", provenance={"x": 1})
+    again = SegmentFeatures.from_parquet(out)
+    np.testing.assert_array_equal(again.values, loaded.features.values)
+    np.testing.assert_array_equal(again.segment_index, loaded.features.segment_index)
+    assert b"sieve" in pq.read_schema(out).metadata.popitem()[0]
+    assert not [p for p in tmp_path.iterdir() if ".tmp" in p.name]
