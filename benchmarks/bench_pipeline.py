@@ -14,12 +14,27 @@ Two cases (each run in a fresh subprocess, so peak RSS belongs to that case alon
              k-means calls with the same seeds; the script checks they select the same
              episodes and reports the speed-up. Target: >= 20x at 100,000 episodes.
 
+``wide``     the selection from a features parquet at a real encoder width (``--dims 3072``:
+             V-JEPA 2 ViT-L, 3 frames x 1024), as ``sieve select --features F --budget
+             0.5 --k-range 2:200 --kmeans faiss`` runs it: the file is written first
+             (block by block, zstd, as ``sieve embed`` writes it), then selected from in
+             three ways, each in its own process: ``stream`` (this version: vectors read
+             block by block, only the 256-dim projection in memory), ``memory`` (this
+             version, every vector loaded first: the selections must be identical) and,
+             with ``--reference-src``, ``reference`` (an older checkout's ``src``, e.g.
+             0.1, which loads everything and falls back to IncrementalPCA). A mode runs
+             only where its memory estimate fits this machine. Targets (2 threads):
+             10K x 3 x 3072 < 10 s, 50K < 45 s, both < 2x the features in memory;
+             300K < 5 min, < 6 GB; 1M (37 GB) < 15 min, < 8 GB.
+
 Usage::
 
     python benchmarks/bench_pipeline.py              # scale 1M (sklearn, faiss) + compare 100K
     python benchmarks/bench_pipeline.py --case compare --episodes 20000
     python benchmarks/bench_pipeline.py --case scale --episodes 100000 --kmeans faiss
     python benchmarks/bench_pipeline.py --quick              # small sizes, a smoke run
+    python benchmarks/bench_pipeline.py --case wide --dims 3072 --threads 2 \
+        --sizes 10000 50000 150000 300000 1000000 --reference-src OLD_CHECKOUT/src
 
 Threads: numeric libraries are limited to ``--threads`` (default 1; on the shared 2-core
 machine two threads ran slower). The K search range is ``--k-range`` (default 2:200; the
@@ -33,6 +48,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -153,6 +169,92 @@ def worker_scale(args: argparse.Namespace) -> dict:
         "threads": args.threads,
         "numba": _numba(),
         "k_range": list(args.k_range),
+    }
+
+
+def write_wide_features(
+    path: Path, n_episodes: int, dim: int, *, seed: int = 0, n_primitives: int = 60
+) -> dict:
+    """Write N episodes x 3 segments x ``dim`` clustered features to ``path``, block by
+    block (never all in memory): primitive centres ~ N(0, 1) per dimension, noise 0.35,
+    one of 300 primitive triples per episode with Zipf-like frequencies."""
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    rng = np.random.default_rng(seed)
+    centres = rng.standard_normal((n_primitives, dim)).astype(np.float32)
+    templates = rng.integers(0, n_primitives, size=(300, 3))
+    freq = 1.0 / np.arange(1, 301) ** 0.8
+    choice = rng.choice(300, size=n_episodes, p=freq / freq.sum())
+    labels = templates[choice].reshape(-1)
+    n = labels.size
+    rows = max(1, (32 * 1024**2) // (4 * dim))
+    schema = pa.schema(
+        [
+            ("episode_index", pa.int64()),
+            ("segment_index", pa.int64()),
+            ("feature", pa.list_(pa.float32())),
+        ]
+    )
+    tmp = path.with_name(path.name + ".tmp")
+    with pq.ParquetWriter(tmp, schema, compression="zstd") as writer:
+        for a in range(0, n, rows):
+            m = min(rows, n - a)
+            block_rng = np.random.default_rng([seed, a])
+            block = block_rng.standard_normal((m, dim), dtype=np.float32)
+            block *= np.float32(0.35)
+            block += centres[labels[a : a + m]]
+            r = np.arange(a, a + m, dtype=np.int64)
+            offsets = pa.array(np.arange(0, m * dim + 1, dim, dtype=np.int32))
+            writer.write_table(
+                pa.table(
+                    {
+                        "episode_index": r // 3,
+                        "segment_index": r % 3,
+                        "feature": pa.ListArray.from_arrays(offsets, pa.array(block.reshape(-1))),
+                    },
+                    schema=schema,
+                )
+            )
+    os.replace(tmp, path)
+    return {"segments": int(n), "file_bytes": path.stat().st_size, "feature_bytes": n * dim * 4}
+
+
+def worker_wide(args: argparse.Namespace) -> dict:
+    """One selection from the features parquet ``args.features`` in ``args.mode``."""
+    import numpy as np
+
+    from sieve.primitives import PrimitiveConfig
+    from sieve.selection import SelectConfig, select_from_features
+
+    _limit_threads(args.threads)
+    rss_start = _peak_rss_bytes()
+    k_min, k_max = args.k_range
+    cfg = SelectConfig(
+        primitives=PrimitiveConfig(k_min=k_min, k_max=k_max, k_candidates=20, kmeans=args.kmeans),
+        seed=args.seed,
+    )
+    t0 = time.perf_counter()
+    if args.mode == "memory":
+        from sieve.features import SegmentFeatures
+
+        source = SegmentFeatures.from_parquet(args.features)
+    else:  # stream (this version) or reference (an older version, which loads the file)
+        source = args.features
+    run = select_from_features(source, args.budget, config=cfg)
+    wall = time.perf_counter() - t0
+    np.save(args.selection_out, np.asarray(run.selected, dtype=np.int64))
+    return {
+        "mode": args.mode,
+        "wall_s": wall,
+        "timings": run.timings,
+        "k": int(run.k),
+        "patterns": int(run.patterns.num_patterns),
+        "selected": int(run.selected.size),
+        "pca": run.extra.get("pca", {}),
+        "rss_start": rss_start,
+        "peak_rss": _peak_rss_bytes(),
     }
 
 
@@ -404,6 +506,162 @@ def _run_worker(case: str, args: argparse.Namespace, **over) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def _run_wide_worker(mode: str, path: Path, sel_out: Path, args: argparse.Namespace) -> dict:
+    env = dict(os.environ)
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        env[var] = str(args.threads)
+    if mode == "reference":
+        env["PYTHONPATH"] = os.pathsep.join(
+            [str(Path(args.reference_src).resolve()), env.get("PYTHONPATH", "")]
+        ).rstrip(os.pathsep)
+    cmd = [
+        sys.executable,
+        str(Path(__file__).resolve()),
+        "--worker",
+        "wide",
+        "--mode",
+        mode,
+        "--features",
+        str(path),
+        "--selection-out",
+        str(sel_out),
+        "--threads",
+        str(args.threads),
+        "--seed",
+        str(args.seed),
+        "--budget",
+        str(args.budget),
+        "--k-range",
+        f"{args.k_range[0]}:{args.k_range[1]}",
+        "--kmeans",
+        args.kmeans[0],
+    ]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        tail = proc.stderr.strip().splitlines()[-3:]
+        return {
+            "mode": mode,
+            "failed": f"exit {proc.returncode}: {' | '.join(tail)}",
+            "process_s": time.perf_counter() - t0,
+        }
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    out["process_s"] = time.perf_counter() - t0
+    return out
+
+
+def _ram_bytes() -> int:
+    return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+
+
+def _wide_estimate(mode: str, n_seg: int, dim: int) -> float:
+    """Rough peak memory of one mode (bytes), to skip what cannot fit."""
+    feats = n_seg * dim * 4
+    z = n_seg * 256 * 4
+    if mode == "stream":
+        return 2.2 * z + 1.0e9
+    if mode == "memory":
+        return 1.3 * feats + 2.2 * z + 1.0e9
+    svd = 3 * n_seg * dim * 8 if n_seg * dim * 8 <= 2 * 1024**3 else 0
+    return 4.0 * feats + svd + 0.5e9  # 0.1: 3.9x the features measured at 150K episodes
+
+
+def run_wide(args: argparse.Namespace) -> list[dict]:
+    import numpy as np
+
+    work = args.work_dir or Path(tempfile.mkdtemp(prefix="sieve-wide-"))
+    work.mkdir(parents=True, exist_ok=True)
+    modes = ["stream", "memory"] + (["reference"] if args.reference_src else [])
+    ram = _ram_bytes()
+    results = []
+    for n in args.sizes:
+        path = work / f"wide-{n}x3x{args.dims}.parquet"
+        print(f"wide: writing {n:,} x 3 x {args.dims} ...", file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+        gen = write_wide_features(path, n, args.dims, seed=args.seed)
+        gen["generate_s"] = time.perf_counter() - t0
+        entry: dict = {"episodes": n, "dim": args.dims, **gen, "modes": {}}
+        selections = {}
+        for mode in modes:
+            est = _wide_estimate(mode, gen["segments"], args.dims)
+            if est > 0.9 * ram:
+                entry["modes"][mode] = {"mode": mode, "skipped": f"needs ~{est / 1e9:.0f} GB"}
+                continue
+            print(f"wide: {n:,} episodes, {mode} ...", file=sys.stderr, flush=True)
+            sel = work / f"selected-{n}-{mode}.npy"
+            res = _run_wide_worker(mode, path, sel, args)
+            entry["modes"][mode] = res
+            if "failed" not in res:
+                selections[mode] = np.load(sel)
+        base = selections.get("stream")
+        for mode, chosen in selections.items():
+            if base is None or mode == "stream":
+                continue
+            same = np.array_equal(base, chosen)
+            inter = np.intersect1d(base, chosen).size
+            union = np.union1d(base, chosen).size
+            entry["modes"][mode]["identical_to_stream"] = bool(same)
+            entry["modes"][mode]["jaccard_to_stream"] = inter / union if union else 1.0
+        results.append(entry)
+        if not args.keep_files:
+            path.unlink()
+    return results
+
+
+def format_wide(results: list[dict], args: argparse.Namespace) -> list[str]:
+    out = [
+        "",
+        f"## Selection from a features parquet at {args.dims} dims (select_from_features)",
+        "",
+        f"3 segments per episode, 60 primitives, budget {args.budget}, K search 20 candidates in"
+        f" [{args.k_range[0]}, {args.k_range[1]}], kmeans {args.kmeans[0]}, threads"
+        f" {args.threads}. Peak RSS is the whole selecting process (imports included);"
+        " 'features' is the float32 size of all vectors; 'peak - start' leaves out what"
+        " the process held before the selection began (interpreter and libraries).",
+        "",
+        "| episodes | file | mode | wall | PCA fit | eig | project | primitives | other |"
+        " peak RSS | RSS / features | peak - start | K | selection vs stream |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for e in results:
+        for mode, r in e["modes"].items():
+            head = f"| {e['episodes']:,} | {e['file_bytes'] / 1e9:.1f} GB | {mode} |"
+            if "skipped" in r or "failed" in r:
+                out.append(head + f" {r.get('skipped') or r.get('failed')} |" + " |" * 11)
+                continue
+            t = r["timings"]
+            pca_total = t.get("pca", 0.0)
+            fit = t.get("pca.fit", float("nan"))
+            eig = t.get("pca.eig", float("nan"))
+            proj = t.get("pca.project", float("nan"))
+            prim = t.get("primitives", 0.0)
+            other = r["wall_s"] - pca_total - prim
+            if mode == "stream":
+                agree = "-"
+            elif r.get("identical_to_stream"):
+                agree = "identical"
+            else:
+                agree = f"Jaccard {r.get('jaccard_to_stream', float('nan')):.3f}"
+            pca_note = (
+                "" if "pca.fit" in t else f" ({r['pca'].get('method', '?')} {pca_total:.1f} s)"
+            )
+            out.append(
+                head
+                + f" {r['wall_s']:.1f} s | {fit:.1f} s | {eig:.1f} s | {proj:.1f} s{pca_note} |"
+                f" {prim:.1f} s | {other:.1f} s | {r['peak_rss'] / 1e9:.2f} GB |"
+                f" {r['peak_rss'] / e['feature_bytes']:.2f}x |"
+                f" {(r['peak_rss'] - r['rss_start']) / 1e9:.2f} GB | {r['k']} | {agree} |"
+            )
+    out.append("")
+    for e in results:
+        out.append(
+            f"{e['episodes']:,} episodes: file written in {e['generate_s']:.0f} s"
+            f" ({e['file_bytes'] / 1e9:.2f} GB on disk,"
+            f" {e['feature_bytes'] / 1e9:.2f} GB of float32)"
+        )
+    return out
+
+
 def _gb(x: float) -> str:
     return f"{x / 1e9:.2f} GB"
 
@@ -528,7 +786,26 @@ def format_compare(rows: list[dict]) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--case", choices=["all", "scale", "compare", "alloc"], default="all")
+    p.add_argument("--case", choices=["all", "scale", "compare", "alloc", "wide"], default="all")
+    p.add_argument("--dims", type=int, default=None, help="wide case: feature width (3072)")
+    p.add_argument(
+        "--sizes",
+        type=int,
+        nargs="+",
+        default=None,
+        help="wide case: episode counts (default 10000 50000)",
+    )
+    p.add_argument(
+        "--reference-src",
+        type=Path,
+        default=None,
+        help="wide case: an older checkout's src/ to compare against (e.g. 0.1)",
+    )
+    p.add_argument("--work-dir", type=Path, default=None, help="wide case: where files go")
+    p.add_argument("--keep-files", action="store_true", help="wide case: keep the parquets")
+    p.add_argument("--mode", choices=["stream", "memory", "reference"], help=argparse.SUPPRESS)
+    p.add_argument("--features", type=Path, help=argparse.SUPPRESS)
+    p.add_argument("--selection-out", type=Path, help=argparse.SUPPRESS)
     p.add_argument("--patterns", type=int, default=1000, help="alloc case: unique patterns")
     p.add_argument("--alloc-budget", type=int, default=1_000_000, help="alloc case: budget")
     p.add_argument(
@@ -559,12 +836,21 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--quick", action="store_true", help="small sizes (20K / 10K episodes)")
     p.add_argument("--out", type=Path, default=None, help="also write the table here")
-    p.add_argument("--worker", choices=["scale", "compare", "alloc"], help=argparse.SUPPRESS)
+    p.add_argument(
+        "--worker", choices=["scale", "compare", "alloc", "wide"], help=argparse.SUPPRESS
+    )
     args = p.parse_args(argv)
+    if args.dims is not None and args.case == "all":
+        args.case = "wide"  # --dims 3072 alone runs the wide case
 
     if args.worker:
         args.kmeans = args.kmeans[0]
-        fn = {"scale": worker_scale, "compare": worker_compare, "alloc": worker_alloc}[args.worker]
+        fn = {
+            "scale": worker_scale,
+            "compare": worker_compare,
+            "alloc": worker_alloc,
+            "wide": worker_wide,
+        }[args.worker]
         print(json.dumps(fn(args)))
         return 0
 
@@ -591,6 +877,16 @@ def main(argv: list[str] | None = None) -> int:
             print(f"compare: {n:,} episodes, {backend} ...", file=sys.stderr, flush=True)
             rows.append(_run_worker("compare", args, episodes=n, kmeans=backend))
         lines += format_compare(rows)
+    if args.case == "wide":
+        args.dims = args.dims or 3072
+        args.sizes = args.sizes or [10_000, 50_000]
+        if args.kmeans == ["sklearn", "faiss"]:
+            args.kmeans = ["faiss"]  # the issue's command: --kmeans faiss
+        results = run_wide(args)
+        lines += format_wide(results, args)
+        if args.out is not None:
+            raw = args.out.with_suffix(".json")
+            raw.write_text(json.dumps(results, indent=1, default=str))
     if args.case in ("all", "alloc"):
         print(f"alloc: budget {args.alloc_budget:,} ...", file=sys.stderr, flush=True)
         lines += format_alloc([_run_worker("alloc", args)])

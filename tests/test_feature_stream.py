@@ -55,7 +55,9 @@ def small_blocks(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def _config() -> SelectConfig:
-    return SelectConfig(primitives=PrimitiveConfig(k_min=2, k_max=12, k_candidates=6), n_components=16)
+    return SelectConfig(
+        primitives=PrimitiveConfig(k_min=2, k_max=12, k_candidates=6), n_components=16
+    )
 
 
 def test_sorted_file_streams_to_the_same_floats_and_selection(tmp_path, small_blocks) -> None:
@@ -70,7 +72,8 @@ def test_sorted_file_streams_to_the_same_floats_and_selection(tmp_path, small_bl
     np.testing.assert_array_equal(stream.offsets, feats.offsets)
     a = reduce_features(stream, n_components=16)
     b = reduce_features(SegmentFeatures.from_parquet(path), n_components=16)
-    assert a.block_rows == 256 and a.method == "covariance"
+    assert a.block_rows == 256
+    assert a.method == "covariance"
     np.testing.assert_array_equal(a.z, b.z)  # bit for bit
 
     streamed = select_from_features(path, 0.4, config=_config())
@@ -145,14 +148,22 @@ def _row(rows: list[dict], ep: int, seg: int) -> dict:
 @pytest.mark.parametrize(
     ("edit", "message"),
     [
-        (lambda rows: _row(rows, 30, 0)["feature"].__setitem__(2, float("nan")),
-         "episode 30 segment 0 contain NaN or inf"),
-        (lambda rows: _row(rows, 31, 0).__setitem__("feature", None),
-         "episode 31 segment 0 has no feature"),
-        (lambda rows: _row(rows, 32, 0)["feature"].pop(),
-         "episode 32 segment 0 has 5 values where the others have 6"),
-        (lambda rows: _row(rows, 33, 0)["feature"].__setitem__(1, None),
-         "episode 33 segment 0 has a null value inside"),
+        (
+            lambda rows: _row(rows, 30, 0)["feature"].__setitem__(2, float("nan")),
+            "episode 30 segment 0 contain NaN or inf",
+        ),
+        (
+            lambda rows: _row(rows, 31, 0).__setitem__("feature", None),
+            "episode 31 segment 0 has no feature",
+        ),
+        (
+            lambda rows: _row(rows, 32, 0)["feature"].pop(),
+            "episode 32 segment 0 has 5 values where the others have 6",
+        ),
+        (
+            lambda rows: _row(rows, 33, 0)["feature"].__setitem__(1, None),
+            "episode 33 segment 0 has a null value inside",
+        ),
     ],
 )
 def test_bad_vectors_are_named_in_the_first_pass(tmp_path, edit, message) -> None:

@@ -105,7 +105,8 @@ def test_block_size_changes_only_rounding():
     x = _features(2000, 20, seed=3)
     a = reduce_dimensions(x, n_components=8, batch_size=64)
     b = reduce_dimensions(x, n_components=8, batch_size=1999)  # a 1-row last block
-    assert a.block_rows == 64 and b.block_rows == 1999
+    assert a.block_rows == 64
+    assert b.block_rows == 1999
     np.testing.assert_allclose(a.z, b.z, rtol=1e-5, atol=1e-4)
 
 

@@ -248,9 +248,7 @@ class StreamedFeatures:
             return slice(int(p[0]), int(p[0]) + fill)
         return p.copy()
 
-    def _read_file(
-        self, path: Path, row0: int, *, check: bool
-    ) -> Iterator[tuple[int, np.ndarray]]:
+    def _read_file(self, path: Path, row0: int, *, check: bool) -> Iterator[tuple[int, np.ndarray]]:
         """``(first stored row, float32 values)`` per decoded batch of one file."""
         d = self._dim
         batch = max(1, _READ_BYTES // (4 * d))
@@ -343,9 +341,13 @@ def _read_index(path: Path) -> tuple[np.ndarray, np.ndarray, int | None]:
         )
     ftype = pf.schema_arrow.field("feature").type
     if not (
-        pa.types.is_list(ftype) or pa.types.is_large_list(ftype) or pa.types.is_fixed_size_list(ftype)
+        pa.types.is_list(ftype)
+        or pa.types.is_large_list(ftype)
+        or pa.types.is_fixed_size_list(ftype)
     ):
-        raise FeaturesError(f"{source}: column 'feature' must be a list of floats, got type {ftype}")
+        raise FeaturesError(
+            f"{source}: column 'feature' must be a list of floats, got type {ftype}"
+        )
     if not (pa.types.is_floating(ftype.value_type) or pa.types.is_integer(ftype.value_type)):
         raise FeaturesError(
             f"{source}: column 'feature' must hold floats, got list<{ftype.value_type}>"

@@ -12,8 +12,10 @@ and the d x d covariance are ever held. Methods (``ReductionResult.method``):
 * ``"covariance"`` (exact, the default up to :data:`COVARIANCE_MAX_FEATURES` dims):
   one pass accumulates, in float64 with BLAS, the sum and the scatter matrix of the
   rows shifted by the first block's mean (the shift keeps the cancellation in
-  ``scatter - n * mean mean^T`` small); a symmetric eigendecomposition gives the axes;
-  a second pass projects every block. At d = 3072 the covariance is 75 MB.
+  ``scatter - n * mean mean^T`` small); LAPACK computes only the top-c eigenpairs;
+  a second pass projects every block (centred on the mean, then float32 arithmetic:
+  the output is float32). At d = 3072 the covariance is 75 MB, and the fit costs
+  n * d^2 multiply-adds (BLAS syrk).
 * ``"svd"`` (exact, on request): LAPACK SVD of the centred data, in memory only.
 * ``"incremental"``: :class:`sklearn.decomposition.IncrementalPCA` over the blocks; close
   to, not identical with, the exact projection. The default only above
@@ -114,7 +116,9 @@ class _ArrayBlocks:
             block = np.asarray(self.values[a : a + rows])
             if check:
                 if not np.issubdtype(block.dtype, np.number):
-                    raise FeaturesError(f"segment features must be numeric, got dtype {block.dtype}")
+                    raise FeaturesError(
+                        f"segment features must be numeric, got dtype {block.dtype}"
+                    )
                 bad = ~np.isfinite(block)
                 if bad.any():
                     row = a + int(np.argwhere(bad)[0][0])
@@ -140,29 +144,40 @@ def _project(
     rows: int,
     progress: PcaProgress | None,
 ) -> np.ndarray:
-    n = features.num_segments
-    z = np.empty((n, components.shape[0]), dtype=np.float32)
-    comp_t = np.ascontiguousarray(components.T)
+    """``z = (x - mean) @ components.T`` block by block, in float32 arithmetic after
+    centring on the float32-rounded mean (the output is float32; a float64 correction
+    vector puts the centre back on the exact mean). Buffers are reused across blocks."""
+    n, d = features.num_segments, features.dim
+    c = components.shape[0]
+    z = np.empty((n, c), dtype=np.float32)
+    mean32 = mean.astype(np.float32)
+    comp_t = np.ascontiguousarray(components.T, dtype=np.float32)
+    correction = ((mean32.astype(np.float64) - mean) @ components.T).astype(np.float32)
+    work = np.empty((rows, d), dtype=np.float32)
+    out = np.empty((rows, c), dtype=np.float32)
     done = 0
     for pos, block in features.blocks(rows):
-        x = np.asarray(block, dtype=np.float64)
-        x -= mean
-        z[pos] = x @ comp_t
-        done += block.shape[0]
+        m = block.shape[0]
+        w, o = work[:m], out[:m]
+        np.subtract(block, mean32, out=w, casting="unsafe")
+        np.matmul(w, comp_t, out=o)
+        o += correction
+        z[pos] = o
+        done += m
         if progress is not None:
             progress("project", done, n)
     return z
 
 
-def _top_eigen(scatter: np.ndarray, c: int) -> tuple[np.ndarray, np.ndarray]:
-    """The ``c`` largest eigenpairs of a symmetric matrix, largest first."""
-    d = scatter.shape[0]
-    try:
-        from scipy.linalg import eigh
+def _top_eigen_upper(scatter: np.ndarray, c: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``c`` largest eigenpairs of a symmetric matrix of which only the upper
+    triangle is filled, largest first (LAPACK evr on the requested range only)."""
+    from scipy.linalg import eigh
 
-        eigval, eigvec = eigh(scatter, subset_by_index=[d - c, d - 1], driver="evr")
-    except ImportError:  # scipy comes with scikit-learn; numpy alone computes them all
-        eigval, eigvec = np.linalg.eigh(scatter)
+    d = scatter.shape[0]
+    eigval, eigvec = eigh(
+        scatter, lower=False, subset_by_index=[d - c, d - 1], driver="evr", overwrite_a=True
+    )
     order = np.argsort(eigval)[::-1][:c]
     return eigval[order], eigvec[:, order]
 
@@ -170,33 +185,42 @@ def _top_eigen(scatter: np.ndarray, c: int) -> tuple[np.ndarray, np.ndarray]:
 def _covariance_pca(
     features: FeatureBlocks, c: int, rows: int, progress: PcaProgress | None, timings: dict
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    from scipy.linalg.blas import dsyr, dsyrk
+
     n, d = features.num_segments, features.dim
     t0 = time.perf_counter()
     shift: np.ndarray | None = None
     total = np.zeros(d, dtype=np.float64)
-    scatter = np.zeros((d, d), dtype=np.float64)
+    # upper triangle only, updated in place (BLAS syrk: half the flops of x.T @ x)
+    scatter = np.zeros((d, d), dtype=np.float64, order="F")
+    work = np.empty((rows, d), dtype=np.float64)
     done = 0
     for _, block in features.blocks(rows, check=True):
-        x = np.asarray(block, dtype=np.float64)
+        m = block.shape[0]
+        x = work[:m]
+        np.copyto(x, block)
         if shift is None:
             shift = x.mean(axis=0)
         x -= shift
         total += x.sum(axis=0)
-        scatter += x.T @ x  # numpy hands x.T @ x to BLAS syrk
-        done += x.shape[0]
+        scatter = dsyrk(1.0, x.T, beta=1.0, c=scatter, trans=0, overwrite_c=1)
+        done += m
         if progress is not None:
             progress("fit", done, n)
-    assert shift is not None and done == n
+    assert shift is not None
+    assert done == n
+    del work
     offset = total / n
     mean = shift + offset
-    scatter -= n * np.outer(offset, offset)
+    # scatter about the mean = scatter about the shift - n * offset offset^T (rank one)
+    scatter = dsyr(-float(n), offset, a=scatter, lower=0, overwrite_a=1)
+    total_var = float(np.trace(scatter))
     timings["fit"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    eigval, eigvec = _top_eigen(scatter, c)
+    eigval, eigvec = _top_eigen_upper(scatter, c)
     timings["eig"] = time.perf_counter() - t0
     eigval = np.clip(eigval, 0.0, None)
     components = _fix_signs(eigvec.T)
-    total_var = float(np.trace(scatter))
     ratio = eigval / total_var if total_var > 0 else np.zeros(c, dtype=np.float64)
     return mean, components, ratio
 

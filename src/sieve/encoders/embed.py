@@ -225,9 +225,7 @@ def run_embedding(
 
     skipped = dict(sink.skipped)
     if store is not None and stream:
-        features: SegmentFeatures | StreamedFeatures = store.stream_features(
-            spans, skipped=skipped
-        )
+        features: SegmentFeatures | StreamedFeatures = store.stream_features(spans, skipped=skipped)
     elif store is not None:
         features = store.to_features(spans, skipped=skipped)
     else:
