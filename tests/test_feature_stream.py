@@ -229,3 +229,20 @@ def test_store_streams_shards_in_episode_order(tmp_path: Path) -> None:
     np.testing.assert_array_equal(again.segment_index, loaded.features.segment_index)
     assert b"sieve" in pq.read_schema(out).metadata.popitem()[0]
     assert not [p for p in tmp_path.iterdir() if ".tmp" in p.name]
+
+
+def test_in_memory_reading_never_combines_chunks() -> None:
+    """A column of several chunks (a big file reads as one chunk per row group) is read
+    chunk by chunk: no int32 offset limit, and errors still name the right row."""
+    feats = _clustered(90, 5, seed=7)
+    table = feats.to_table()
+    parts = pa.concat_tables([table.slice(0, 40), table.slice(40, 50), table.slice(90)])
+    assert parts.column("feature").num_chunks >= 2
+    back = SegmentFeatures.from_table(parts)
+    np.testing.assert_array_equal(back.values, feats.values)
+    rows = table.slice(40).to_pylist()
+    rows[7]["feature"] = rows[7]["feature"][:3]
+    bad = pa.concat_tables([table.slice(0, 40), pa.Table.from_pylist(rows, schema=table.schema)])
+    ep, seg = rows[7]["episode_index"], rows[7]["segment_index"]
+    with pytest.raises(FeaturesError, match=f"episode {ep} segment {seg} has 3 values"):
+        SegmentFeatures.from_table(bad)

@@ -207,3 +207,36 @@ def test_progress_and_timings():
     )
     assert calls == [(1, 4), (2, 4), (3, 4), (4, 4)]
     assert {"sample", "k_search", "k_search_criterion", "final_fit"} <= set(res.timings)
+
+
+def test_auto_backend_is_faiss_when_installed_else_sklearn(monkeypatch):
+    import importlib.util
+
+    import sieve.kmeans as km
+
+    real = importlib.util.find_spec
+    has_faiss = real("faiss") is not None
+    assert km.resolve_backend("auto") == ("faiss" if has_faiss else "sklearn")
+    assert km.resolve_backend("sklearn") == "sklearn"
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "faiss" else real(name, *a)
+    )
+    assert km.resolve_backend("auto") == "sklearn"
+    x = np.random.default_rng(0).normal(size=(300, 4)).astype(np.float32)
+    assert km.fit_kmeans(x, 3, backend="auto").backend == "sklearn"
+    with pytest.raises(ConfigError, match="kmeans must be one of"):
+        km.resolve_backend("kmeans++")
+
+
+def test_selection_records_the_backend_it_used():
+    from sieve.selection import SelectConfig, select_from_arrays
+
+    rng = np.random.default_rng(1)
+    values = rng.normal(size=(600, 8)).astype(np.float32)
+    episode = np.repeat(np.arange(200), 3)
+    segment = np.tile(np.arange(3), 200)
+    cfg = SelectConfig(primitives=PrimitiveConfig(k=4))
+    run = select_from_arrays(values, episode, segment, 0.5, config=cfg)
+    assert run.extra["kmeans"] == "faiss"
+    sk = SelectConfig(primitives=PrimitiveConfig(k=4, kmeans="sklearn"))
+    assert select_from_arrays(values, episode, segment, 0.5, config=sk).extra["kmeans"] == "sklearn"

@@ -191,8 +191,8 @@ class SegmentFeatures:
                 raise FeaturesError(f"{source}: column {name} has {col.null_count} null value(s)")
         ep_np = np.asarray(ep.to_numpy())
         seg_np = np.asarray(seg.to_numpy())
-        feat = table.column("feature").combine_chunks()
-        ftype = feat.type
+        column = table.column("feature")
+        ftype = column.type
         if not (
             pa.types.is_list(ftype)
             or pa.types.is_large_list(ftype)
@@ -205,34 +205,50 @@ class SegmentFeatures:
             raise FeaturesError(
                 f"{source}: column 'feature' must hold floats, got list<{ftype.value_type}>"
             )
-        if feat.null_count:
-            row = int(np.argmax(np.asarray(feat.is_null().to_numpy(zero_copy_only=False))))
-            raise FeaturesError(
-                f"{source}: episode {int(ep_np[row])} segment {int(seg_np[row])} has no feature "
-                "(null); every segment needs a vector"
-            )
-        lengths = np.asarray(pc.list_value_length(feat).to_numpy(zero_copy_only=False))
-        if lengths.size and np.any(lengths != lengths[0]):
-            row = int(np.argmax(lengths != lengths[0]))
-            raise FeaturesError(
-                f"{source}: ragged features: episode {int(ep_np[row])} segment "
-                f"{int(seg_np[row])} has {int(lengths[row])} values, episode {int(ep_np[0])} "
-                f"segment {int(seg_np[0])} has {int(lengths[0])}; all vectors must have "
-                "the same length"
-            )
-        flat = feat.flatten()
-        if flat.null_count:
-            per_row = np.asarray(
-                pc.list_value_length(feat).to_numpy(zero_copy_only=False), dtype=np.int64
-            )
-            null_pos = int(np.argmax(np.asarray(flat.is_null().to_numpy(zero_copy_only=False))))
-            row = int(np.searchsorted(np.cumsum(per_row), null_pos, side="right"))
-            raise FeaturesError(
-                f"{source}: episode {int(ep_np[row])} segment {int(seg_np[row])} has a null "
-                "value inside its feature vector"
-            )
-        dim = int(lengths[0])
-        values = np.asarray(flat.to_numpy(zero_copy_only=False), dtype=np.float32).reshape(-1, dim)
+        # Chunk by chunk, into one preallocated array: no chunk is ever combined, so a
+        # column past 2^31 values (int32 list offsets) reads as well as a small one.
+        values: np.ndarray | None = None
+        dim = 0
+        row0 = 0
+        for feat in column.chunks:
+            if len(feat) == 0:
+                continue
+            if feat.null_count:
+                at = row0 + int(
+                    np.argmax(np.asarray(feat.is_null().to_numpy(zero_copy_only=False)))
+                )
+                raise FeaturesError(
+                    f"{source}: episode {int(ep_np[at])} segment {int(seg_np[at])} has no"
+                    " feature (null); every segment needs a vector"
+                )
+            lengths = np.asarray(pc.list_value_length(feat).to_numpy(zero_copy_only=False))
+            if values is None:
+                dim = int(lengths[0])
+                values = np.empty((table.num_rows, dim), dtype=np.float32)
+            if np.any(lengths != dim):
+                at = row0 + int(np.argmax(lengths != dim))
+                raise FeaturesError(
+                    f"{source}: ragged features: episode {int(ep_np[at])} segment "
+                    f"{int(seg_np[at])} has {int(lengths[at - row0])} values, episode"
+                    f" {int(ep_np[0])} segment {int(seg_np[0])} has {dim}; all vectors must"
+                    " have the same length"
+                )
+            flat = feat.flatten()
+            if flat.null_count:
+                null_pos = int(np.argmax(np.asarray(flat.is_null().to_numpy(zero_copy_only=False))))
+                at = row0 + null_pos // max(dim, 1)
+                raise FeaturesError(
+                    f"{source}: episode {int(ep_np[at])} segment {int(seg_np[at])} has a null "
+                    "value inside its feature vector"
+                )
+            m = len(feat)
+            if dim:
+                values[row0 : row0 + m] = np.asarray(flat.to_numpy(zero_copy_only=False)).reshape(
+                    m, dim
+                )
+            row0 += m
+        if values is None:
+            values = np.empty((table.num_rows, 0), dtype=np.float32)
         return cls(episode_index=ep_np, segment_index=seg_np, values=values)
 
     @classmethod

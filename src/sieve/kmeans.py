@@ -1,12 +1,15 @@
 """K-means backends for primitive discovery.
 
-* ``"sklearn"`` (default, the paper's): :class:`sklearn.cluster.MiniBatchKMeans`
-  with k-means++ initialisation.
-* ``"faiss"`` (fast option, ``pip install 'sieve-vla[fast]'``): faiss' Lloyd k-means,
-  seeded with :func:`sklearn.cluster.kmeans_plusplus` on a sample of about 32 points
-  per cluster. Plain faiss (random initialisation) clusters noticeably worse; the
-  k-means++ seeding matches sklearn's inertia at 3-7x less time on large inputs (see
-  ``benchmarks/bench_primitives.py``).
+* ``"auto"`` (default): ``"faiss"`` when faiss is installed (``pip install
+  'sieve-vla[fast]'``), else ``"sklearn"``. The backend used is recorded in
+  ``selection.json`` (``extra.kmeans``).
+* ``"sklearn"`` (the paper's choice; ``--kmeans sklearn``):
+  :class:`sklearn.cluster.MiniBatchKMeans` with k-means++ initialisation.
+* ``"faiss"``: faiss' Lloyd k-means, seeded with :func:`sklearn.cluster.kmeans_plusplus`
+  on a sample of about 32 points per cluster. Plain faiss (random initialisation)
+  clusters noticeably worse; the k-means++ seeding matches sklearn's inertia at 3-7x
+  less time on large inputs (``benchmarks/bench_primitives.py``; on the Meta-World
+  pools, ``benchmarks/bench_kmeans_pools.py``).
 
 Both honour thread limits set with :mod:`threadpoolctl` (faiss: the smallest OpenMP
 limit in force is passed to ``faiss.omp_set_num_threads`` for the call).
@@ -26,11 +29,22 @@ import numpy as np
 from sieve._deps import require
 from sieve.errors import ConfigError
 
-__all__ = ["KMEANS_BACKENDS", "KMeansFit", "assign_labels", "fit_kmeans"]
+__all__ = ["KMEANS_BACKENDS", "KMeansFit", "assign_labels", "fit_kmeans", "resolve_backend"]
 
 logger = logging.getLogger(__name__)
 
-KMEANS_BACKENDS = ("sklearn", "faiss")
+KMEANS_BACKENDS = ("auto", "sklearn", "faiss")
+
+
+def resolve_backend(backend: str) -> str:
+    """The backend ``backend`` stands for: ``"auto"`` is faiss when it is installed."""
+    if backend not in KMEANS_BACKENDS:
+        raise ConfigError(f"kmeans must be one of {KMEANS_BACKENDS}, got {backend!r}")
+    if backend != "auto":
+        return backend
+    import importlib.util
+
+    return "faiss" if importlib.util.find_spec("faiss") is not None else "sklearn"
 
 #: faiss trains on at most this many points per centroid (faiss' own default).
 FAISS_MAX_POINTS_PER_CENTROID = 256
@@ -142,13 +156,16 @@ def _fit_faiss(x: np.ndarray, k: int, *, seed: int) -> KMeansFit:
 
 
 def fit_kmeans(
-    x: np.ndarray, k: int, *, backend: str = "sklearn", seed: int = 0, batch_size: int = 4096
+    x: np.ndarray, k: int, *, backend: str = "auto", seed: int = 0, batch_size: int = 4096
 ) -> KMeansFit:
-    """Cluster the rows of ``x`` into ``k`` clusters; same inputs and seed, same labels.
+    """Cluster the rows of ``x`` into ``k`` clusters; same inputs, backend and seed, same
+    labels.
 
-    ``batch_size`` is MiniBatchKMeans' mini-batch (ignored by faiss).
+    ``backend``: see the module docstring. ``batch_size`` is MiniBatchKMeans' mini-batch
+    (ignored by faiss).
     """
     x = _check(x, k, backend, batch_size)
+    backend = resolve_backend(backend)
     k = int(k)
     logger.debug("k-means (%s): %d points x %d dims, k=%d", backend, *x.shape, k)
     if backend == "sklearn":

@@ -227,6 +227,7 @@ def _run(
     tasks: Mapping[int, str] | None = None,
     reader: Any = None,
 ) -> SelectionRun:
+    from sieve.kmeans import resolve_backend
     from sieve.primitives import discover_primitives
     from sieve.reduction import pca_method, reduce_features
 
@@ -386,6 +387,7 @@ def _run(
             "explained_variance": float(np.sum(red.explained_variance_ratio)),
         },
         "k_sample_episodes": int(prim.sample_episodes.size),
+        "kmeans": resolve_backend(config.primitives.kmeans),
         "num_segments": features.num_segments,
         "feature_dim": features.dim,
     }

@@ -161,6 +161,10 @@ def _select(
     from sieve.methods.sieve_method import VARIANTS
 
     extra = list(config.selection.extra_args.get(method, ()))
+    if method in VARIANTS and "--kmeans" not in extra:
+        # The recorded tables were measured with the paper's k-means; the CLI default
+        # ("auto") would switch to faiss wherever it is installed.
+        extra += ["--kmeans", "sklearn"]
     what: list[Any] = [config.selection.encoder, extra, __version__]
     if method in VARIANTS:  # a SIEVE variant's options are part of what it selects
         what.append(VARIANTS[method])

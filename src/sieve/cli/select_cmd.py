@@ -116,9 +116,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     g.add_argument(
         "--kmeans",
-        choices=["sklearn", "faiss"],
-        default="sklearn",
-        help="sklearn MiniBatchKMeans (default, the paper's) or faiss (fast)",
+        choices=["auto", "sklearn", "faiss"],
+        default="auto",
+        help="auto (default): faiss when installed, else sklearn; sklearn: MiniBatchKMeans,"
+        " the paper's; faiss: Lloyd seeded with k-means++, same inertia, 3-7x faster at"
+        " scale (pip install 'sieve-vla[fast]')",
     )
     g.add_argument(
         "--n-components", type=int, default=256, metavar="D", help="PCA dimensions (default 256)"
