@@ -45,7 +45,7 @@ def run_pool(root: Path, seeds: int) -> tuple[list[str], dict]:
     from sieve.primitives import PrimitiveConfig, candidate_ks
     from sieve.selection import SelectConfig, select_from_features
 
-    reader, features, z = _pool_inputs(root)
+    _, features, z = _pool_inputs(root)
     ks = candidate_ks(PrimitiveConfig(), int(z.shape[0]))
     lines = [
         "",

@@ -240,3 +240,11 @@ def test_selection_records_the_backend_it_used():
     assert run.extra["kmeans"] == "faiss"
     sk = SelectConfig(primitives=PrimitiveConfig(k=4, kmeans="sklearn"))
     assert select_from_arrays(values, episode, segment, 0.5, config=sk).extra["kmeans"] == "sklearn"
+
+
+@pytest.mark.parametrize("backend", ["sklearn", "faiss"])
+def test_values_whose_distances_overflow_float32_are_refused(backend):
+    x = np.random.default_rng(0).normal(size=(100, 8)).astype(np.float32)
+    x[5, 3] = 3e19  # finite, but its square is not
+    with pytest.raises(FeaturesError, match="overflow float32"):
+        fit_kmeans(x, 4, backend=backend)

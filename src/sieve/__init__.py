@@ -37,6 +37,7 @@ _LAZY = {
     "SegmentationConfig": "sieve.segmentation",
     "segment_dataset": "sieve.segmentation",
     "SegmentFeatures": "sieve.features",
+    "StreamedFeatures": "sieve.feature_stream",
     "make_encoder": "sieve.encoders",
     "available_encoders": "sieve.encoders",
     "PrimitiveConfig": "sieve.primitives",

@@ -33,9 +33,15 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from sieve.errors import FeaturesError
-from sieve.features import FEATURE_COLUMNS, SegmentFeatures, _as_index, check_segment_index
+from sieve.features import (
+    FEATURE_COLUMNS,
+    SegmentFeatures,
+    _as_index,
+    check_covers_episodes,
+    check_segment_index,
+)
 
-__all__ = ["StreamedFeatures", "open_features", "write_features_parquet"]
+__all__ = ["StreamedFeatures", "write_features_parquet"]
 
 #: Rows decoded per parquet read (before re-blocking); bounded by bytes for wide rows.
 _READ_BYTES = 32 * 1024**2
@@ -164,7 +170,8 @@ class StreamedFeatures:
     @property
     def episodes(self) -> np.ndarray:
         """Sorted unique episode indices."""
-        return self.episode_index[self._starts]
+        out: np.ndarray = self.episode_index[self._starts]
+        return out
 
     @property
     def num_episodes(self) -> int:
@@ -181,7 +188,9 @@ class StreamedFeatures:
         """Number of segments per episode, aligned with :attr:`episodes`."""
         return np.diff(self.offsets)
 
-    check_episodes = SegmentFeatures.check_episodes
+    def check_episodes(self, expected: np.ndarray | list[int]) -> None:
+        """Raise unless the features cover exactly the ``expected`` episodes."""
+        check_covers_episodes(self.episodes, expected)
 
     @property
     def nbytes(self) -> int:
@@ -377,11 +386,6 @@ def _read_index(path: Path) -> tuple[np.ndarray, np.ndarray, int | None]:
     if dim == 0:
         raise FeaturesError(f"{source}: the feature vectors have length 0")
     return out[0], out[1], dim
-
-
-def open_features(path: str | os.PathLike[str]) -> StreamedFeatures:
-    """:meth:`StreamedFeatures.from_parquet`, the form selection reads ``--features`` in."""
-    return StreamedFeatures.from_parquet(path)
 
 
 def write_features_parquet(

@@ -89,6 +89,23 @@ def check_segment_index(ep: np.ndarray, seg: np.ndarray) -> tuple[np.ndarray | N
     return order, starts
 
 
+def check_covers_episodes(have: np.ndarray, expected: np.ndarray | list[int]) -> None:
+    """Raise unless the sorted episodes ``have`` are exactly the ``expected`` ones."""
+    want = np.unique(np.asarray(expected, dtype=np.int64))
+    missing = np.setdiff1d(want, have)
+    extra = np.setdiff1d(have, want)
+    if missing.size:
+        raise FeaturesError(
+            f"no features for episode(s) {missing[:10].tolist()}"
+            f"{'...' if missing.size > 10 else ''} ({missing.size} of {want.size}); "
+            "re-run the encoder on the whole dataset"
+        )
+    if extra.size:
+        raise FeaturesError(
+            f"features for episode(s) {extra[:10].tolist()} that are not in the dataset"
+        )
+
+
 #: The most values a list<float> column can hold (int32 offsets); beyond it, large_list.
 _INT32_OFFSETS_MAX = 2**31 - 1
 
@@ -344,7 +361,8 @@ class SegmentFeatures:
     @property
     def episodes(self) -> np.ndarray:
         """Sorted unique episode indices."""
-        return self.episode_index[self._starts]
+        out: np.ndarray = self.episode_index[self._starts]
+        return out
 
     @property
     def num_episodes(self) -> int:
@@ -371,20 +389,7 @@ class SegmentFeatures:
 
     def check_episodes(self, expected: np.ndarray | list[int]) -> None:
         """Raise unless the features cover exactly the ``expected`` episodes."""
-        want = np.unique(np.asarray(expected, dtype=np.int64))
-        have = self.episodes
-        missing = np.setdiff1d(want, have)
-        extra = np.setdiff1d(have, want)
-        if missing.size:
-            raise FeaturesError(
-                f"no features for episode(s) {missing[:10].tolist()}"
-                f"{'...' if missing.size > 10 else ''} ({missing.size} of {want.size}); "
-                "re-run the encoder on the whole dataset"
-            )
-        if extra.size:
-            raise FeaturesError(
-                f"features for episode(s) {extra[:10].tolist()} that are not in the dataset"
-            )
+        check_covers_episodes(self.episodes, expected)
 
     def subset(self, episodes: np.ndarray | list[int]) -> SegmentFeatures:
         """The features of ``episodes`` only (those without features are ignored)."""

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from sieve._deps import require
-from sieve.errors import ConfigError
+from sieve.errors import ConfigError, FeaturesError
 
 __all__ = ["KMEANS_BACKENDS", "KMeansFit", "assign_labels", "fit_kmeans", "resolve_backend"]
 
@@ -45,6 +45,7 @@ def resolve_backend(backend: str) -> str:
     import importlib.util
 
     return "faiss" if importlib.util.find_spec("faiss") is not None else "sklearn"
+
 
 #: faiss trains on at most this many points per centroid (faiss' own default).
 FAISS_MAX_POINTS_PER_CENTROID = 256
@@ -145,14 +146,33 @@ def _fit_faiss(x: np.ndarray, k: int, *, seed: int) -> KMeansFit:
             min_points_per_centroid=1,  # small samples are fine; silences faiss warnings
             verbose=False,
         )
-        km.train(x, init_centroids=np.ascontiguousarray(init, dtype=np.float32))
-        dist, idx = km.index.search(x, 1)
+        try:
+            km.train(x, init_centroids=np.ascontiguousarray(init, dtype=np.float32))
+            dist, idx = km.index.search(x, 1)
+        except RuntimeError as exc:  # faiss reports failed assertions as RuntimeError
+            first = str(exc).strip().splitlines()[0][-200:] if str(exc).strip() else ""
+            raise FeaturesError(
+                f"faiss k-means failed on these features ({first}); check them for extreme"
+                " values, or use --kmeans sklearn"
+            ) from exc
     return KMeansFit(
         labels=idx[:, 0].astype(np.int64),
         centers=np.asarray(km.centroids, dtype=np.float32),
         inertia=float(dist[:, 0].astype(np.float64).sum()),
         backend="faiss",
     )
+
+
+def _check_magnitude(x: np.ndarray) -> None:
+    """Refuse points whose squared distances overflow float32 (faiss computes in float32
+    and fails with an assertion on the resulting inf)."""
+    top = float(np.max(np.abs(x))) if x.size else 0.0
+    if top * top * x.shape[1] * 4.0 > float(np.finfo(np.float32).max):
+        raise FeaturesError(
+            f"the reduced features reach magnitude {top:.3g}: their squared distances overflow"
+            " float32, so k-means cannot compare them. The segment features hold extreme"
+            " values (a corrupt or unscaled file?); check them, or use --kmeans sklearn"
+        )
 
 
 def fit_kmeans(
@@ -165,6 +185,7 @@ def fit_kmeans(
     (ignored by faiss).
     """
     x = _check(x, k, backend, batch_size)
+    _check_magnitude(x)
     backend = resolve_backend(backend)
     k = int(k)
     logger.debug("k-means (%s): %d points x %d dims, k=%d", backend, *x.shape, k)

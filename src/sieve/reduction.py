@@ -183,7 +183,11 @@ def _top_eigen_upper(scatter: np.ndarray, c: int) -> tuple[np.ndarray, np.ndarra
 
 
 def _covariance_pca(
-    features: FeatureBlocks, c: int, rows: int, progress: PcaProgress | None, timings: dict
+    features: FeatureBlocks,
+    c: int,
+    rows: int,
+    progress: PcaProgress | None,
+    timings: dict[str, float],
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     from scipy.linalg.blas import dsyr, dsyrk
 

@@ -423,7 +423,7 @@ def _run(
 
 
 def _segments_table(
-    features: SegmentFeatures, labels: np.ndarray, segments: pa.Table | None
+    features: SegmentFeatures | StreamedFeatures, labels: np.ndarray, segments: pa.Table | None
 ) -> pa.Table:
     n = features.num_segments
     cols: dict[str, pa.Array] = {
