@@ -571,7 +571,7 @@ def run_wide(args: argparse.Namespace) -> list[dict]:
 
     work = args.work_dir or Path(tempfile.mkdtemp(prefix="sieve-wide-"))
     work.mkdir(parents=True, exist_ok=True)
-    modes = ["stream", "memory"] + (["reference"] if args.reference_src else [])
+    modes = args.modes or ["stream", "memory"] + (["reference"] if args.reference_src else [])
     ram = _ram_bytes()
     results = []
     for n in args.sizes:
@@ -802,6 +802,13 @@ def main(argv: list[str] | None = None) -> int:
         help="wide case: an older checkout's src/ to compare against (e.g. 0.1)",
     )
     p.add_argument("--work-dir", type=Path, default=None, help="wide case: where files go")
+    p.add_argument(
+        "--modes",
+        nargs="+",
+        choices=["stream", "memory", "reference"],
+        default=None,
+        help="wide case: which modes to run (default: all that apply)",
+    )
     p.add_argument("--keep-files", action="store_true", help="wide case: keep the parquets")
     p.add_argument("--mode", choices=["stream", "memory", "reference"], help=argparse.SUPPRESS)
     p.add_argument("--features", type=Path, help=argparse.SUPPRESS)

@@ -24,8 +24,11 @@ error names the episode and the segment.
 from __future__ import annotations
 
 import os
+import queue
+import threading
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 import pyarrow as pa
@@ -42,6 +45,8 @@ from sieve.features import (
 )
 
 __all__ = ["StreamedFeatures", "write_features_parquet"]
+
+T = TypeVar("T")
 
 #: Rows decoded per parquet read (before re-blocking); bounded by bytes for wide rows.
 _READ_BYTES = 32 * 1024**2
@@ -220,34 +225,39 @@ class StreamedFeatures:
         buf = np.empty((rows, d), dtype=np.float32)
         pos = np.empty(rows, dtype=np.int64)
         fill = 0
-        start_of_file = np.r_[0, np.cumsum(self._file_rows)]
         next_sorted = 0  # contiguous case: sorted position of the next row
-        for f_idx, path in enumerate(self.files):
-            row0 = int(start_of_file[f_idx])
-            for r, values in self._read_file(path, row0, check=check):
-                m = values.shape[0]
-                if self._dest is None:
-                    take = values
-                    dest = None
-                else:
-                    dest_all = self._dest[r : r + m]
-                    sel = dest_all >= 0
-                    take = values[sel] if not sel.all() else values
-                    dest = dest_all[sel]
-                a = 0
-                while a < take.shape[0]:
-                    b = min(take.shape[0], a + rows - fill)
-                    buf[fill : fill + b - a] = take[a:b]
-                    if dest is not None:
-                        pos[fill : fill + b - a] = dest[a:b]
-                    fill += b - a
-                    a = b
-                    if fill == rows:
-                        yield self._positions(pos, fill, next_sorted), buf
-                        next_sorted += fill
-                        fill = 0
+        # Decoding runs one batch ahead in a thread (pyarrow and numpy release the GIL),
+        # so reading the file overlaps with the BLAS work on the previous block.
+        for r, values in _read_ahead(self._batches(check=check)):
+            m = values.shape[0]
+            if self._dest is None:
+                take = values
+                dest = None
+            else:
+                dest_all = self._dest[r : r + m]
+                sel = dest_all >= 0
+                take = values[sel] if not sel.all() else values
+                dest = dest_all[sel]
+            a = 0
+            while a < take.shape[0]:
+                b = min(take.shape[0], a + rows - fill)
+                buf[fill : fill + b - a] = take[a:b]
+                if dest is not None:
+                    pos[fill : fill + b - a] = dest[a:b]
+                fill += b - a
+                a = b
+                if fill == rows:
+                    yield self._positions(pos, fill, next_sorted), buf
+                    next_sorted += fill
+                    fill = 0
         if fill:
             yield self._positions(pos, fill, next_sorted), buf[:fill]
+
+    def _batches(self, *, check: bool) -> Iterator[tuple[int, np.ndarray]]:
+        """``(first stored row, values)`` per decoded batch, over every file in order."""
+        start_of_file = np.r_[0, np.cumsum(self._file_rows)]
+        for f_idx, path in enumerate(self.files):
+            yield from self._read_file(path, int(start_of_file[f_idx]), check=check)
 
     def _positions(self, pos: np.ndarray, fill: int, next_sorted: int) -> slice | np.ndarray:
         if self._dest is None:
@@ -318,6 +328,56 @@ class StreamedFeatures:
                 " recompute or drop these segments"
             )
         return values
+
+
+class _Failed:
+    def __init__(self, exc: BaseException) -> None:
+        self.exc = exc
+
+
+_DONE = object()
+
+
+def _read_ahead(items: Iterator[T], depth: int = 2) -> Iterator[T]:
+    """Iterate ``items`` in a background thread, at most ``depth`` items ahead.
+
+    An exception raised by ``items`` is raised here, in the consumer; closing this
+    generator early (an error downstream, a break) stops the thread.
+    """
+    slots: queue.Queue[object] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def put(item: object) -> bool:
+        while not stop.is_set():
+            try:
+                slots.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for item in items:
+                if not put(item):
+                    return
+            put(_DONE)
+        except BaseException as exc:  # handed to the consumer, raised there
+            put(_Failed(exc))
+
+    worker = threading.Thread(target=produce, name="sieve-read-ahead", daemon=True)
+    worker.start()
+    try:
+        while True:
+            item = slots.get()
+            if item is _DONE:
+                return
+            if isinstance(item, _Failed):
+                raise item.exc
+            yield item  # type: ignore[misc]
+    finally:
+        stop.set()
+        worker.join()
 
 
 def _vectors(col: pa.Array, d: int) -> np.ndarray:

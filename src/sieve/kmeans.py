@@ -135,7 +135,10 @@ def _fit_faiss(x: np.ndarray, k: int, *, seed: int) -> KMeansFit:
     n_seed = min(n, max(k, FAISS_SEED_POINTS_PER_CENTROID * k))
     seed_idx = np.sort(rng.choice(n, size=n_seed, replace=False)) if n_seed < n else None
     seed_points = x if seed_idx is None else x[seed_idx]
-    init, _ = kmeans_plusplus(seed_points, k, random_state=int(rng.integers(2**31 - 1)))
+    # float64: sklearn computes float32 distances through a slow chunked upcast (3-4x)
+    init, _ = kmeans_plusplus(
+        seed_points.astype(np.float64), k, random_state=int(rng.integers(2**31 - 1))
+    )
     with _faiss_threads(faiss):
         km = faiss.Kmeans(
             d,
@@ -166,7 +169,7 @@ def _fit_faiss(x: np.ndarray, k: int, *, seed: int) -> KMeansFit:
 def _check_magnitude(x: np.ndarray) -> None:
     """Refuse points whose squared distances overflow float32 (faiss computes in float32
     and fails with an assertion on the resulting inf)."""
-    top = float(np.max(np.abs(x))) if x.size else 0.0
+    top = max(float(x.max()), -float(x.min())) if x.size else 0.0  # no |x| temporary
     if top * top * x.shape[1] * 4.0 > float(np.finfo(np.float32).max):
         raise FeaturesError(
             f"the reduced features reach magnitude {top:.3g}: their squared distances overflow"
