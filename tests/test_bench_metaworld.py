@@ -22,7 +22,7 @@ def _labels(out):
     return load_labels(pool).column("quality").to_pylist()
 
 
-def test_quick_benchmark_produces_tables_and_plots(tmp_path, capsys):
+def test_quick_benchmark_produces_tables_and_plots(tmp_path, capsys, monkeypatch):
     out = tmp_path / "bench"
     assert main(["bench", "metaworld", "--config", "quick", "--out", str(out)]) == 0
     config = load_bench_config("quick")
@@ -61,8 +61,10 @@ def test_quick_benchmark_produces_tables_and_plots(tmp_path, capsys):
     assert sum(per_task["full@1"].values()) == config.pool.num_episodes
     for name in ("results.md", "composition.md", "success_by_method.png", "success_by_task.png"):
         assert (out / name).stat().st_size > 0
-    # Every stage is cached: a rerun trains and evaluates nothing new.
+    # Every stage is cached: a rerun trains and evaluates nothing new, however --out is
+    # spelled (here relative to the working directory).
     policies = sorted(p.name for p in (out / "policies").iterdir())
-    assert main(["bench", "metaworld", "--config", "quick", "--out", str(out)]) == 0
+    monkeypatch.chdir(tmp_path)
+    assert main(["bench", "metaworld", "--config", "quick", "--out", "bench"]) == 0
     assert sorted(p.name for p in (out / "policies").iterdir()) == policies
     assert json.loads((out / "results.json").read_text())["rows"] == results["rows"]

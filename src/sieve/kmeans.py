@@ -2,7 +2,7 @@
 
 * ``"auto"`` (default): ``"faiss"`` when faiss is installed (``pip install
   'sieve-vla[fast]'``), else ``"sklearn"``. The backend used is recorded in
-  ``selection.json`` (``extra.kmeans``).
+  ``selection.json`` (its ``kmeans`` key).
 * ``"sklearn"`` (the paper's choice; ``--kmeans sklearn``):
   :class:`sklearn.cluster.MiniBatchKMeans` with k-means++ initialisation.
 * ``"faiss"``: faiss' Lloyd k-means, seeded with :func:`sklearn.cluster.kmeans_plusplus`

@@ -335,10 +335,12 @@ def run_benchmark(
             composition[label].update(pool.labels.get(e, "unknown") for e in episodes)
             per_task[label].update(pool.task_names[pool.task_of_episode[e]] for e in episodes)
             for train_seed in config.repeats.training_seeds:
-                # Keyed by what the policy learns from: the episodes and the recipe.
+                # Keyed by what the policy learns from: the episodes of this pool (its
+                # directory name is a digest of the pool's config) and the recipe; not
+                # by how --out was spelled, so a relative or absolute --out reuses it.
                 tag = (
                     f"{method}-b{budget:g}-s{sel_seed}-t{train_seed}-"
-                    f"{_digest([episodes, str(pool_root), train_key])}"
+                    f"{_digest([episodes, pool_root.name, train_key])}"
                 )
                 job = _Job(
                     method,
