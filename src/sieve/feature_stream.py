@@ -39,8 +39,8 @@ from sieve.errors import FeaturesError
 from sieve.features import (
     FEATURE_COLUMNS,
     SegmentFeatures,
+    SegmentIndexViews,
     _as_index,
-    check_covers_episodes,
     check_segment_index,
 )
 
@@ -52,7 +52,7 @@ T = TypeVar("T")
 _READ_BYTES = 32 * 1024**2
 
 
-class StreamedFeatures:
+class StreamedFeatures(SegmentIndexViews):
     """Segment features on disk: indices in memory, vectors read in blocks.
 
     Build with :meth:`from_parquet` or :meth:`from_files` (the shards of an embedding
@@ -171,31 +171,6 @@ class StreamedFeatures:
     @property
     def dim(self) -> int:
         return self._dim
-
-    @property
-    def episodes(self) -> np.ndarray:
-        """Sorted unique episode indices."""
-        out: np.ndarray = self.episode_index[self._starts]
-        return out
-
-    @property
-    def num_episodes(self) -> int:
-        return int(self._starts.size)
-
-    @property
-    def offsets(self) -> np.ndarray:
-        """``(num_episodes + 1,)`` row offsets: episode k owns rows offsets[k]:offsets[k+1]."""
-        out: np.ndarray = np.r_[self._starts, self.num_segments].astype(np.int64)
-        return out
-
-    @property
-    def lengths(self) -> np.ndarray:
-        """Number of segments per episode, aligned with :attr:`episodes`."""
-        return np.diff(self.offsets)
-
-    def check_episodes(self, expected: np.ndarray | list[int]) -> None:
-        """Raise unless the features cover exactly the ``expected`` episodes."""
-        check_covers_episodes(self.episodes, expected)
 
     @property
     def nbytes(self) -> int:

@@ -110,8 +110,46 @@ def check_covers_episodes(have: np.ndarray, expected: np.ndarray | list[int]) ->
 _INT32_OFFSETS_MAX = 2**31 - 1
 
 
+class SegmentIndexViews:
+    """Per-episode views shared by in-memory and streamed features; subclasses set
+    ``episode_index`` (sorted), ``_starts`` (first row of every episode) and
+    ``num_segments``."""
+
+    episode_index: np.ndarray
+    _starts: np.ndarray
+
+    @property
+    def num_segments(self) -> int:
+        raise NotImplementedError
+
+    @property
+    def episodes(self) -> np.ndarray:
+        """Sorted unique episode indices."""
+        out: np.ndarray = self.episode_index[self._starts]
+        return out
+
+    @property
+    def num_episodes(self) -> int:
+        return int(self._starts.size)
+
+    @property
+    def offsets(self) -> np.ndarray:
+        """``(num_episodes + 1,)`` row offsets: episode k owns rows offsets[k]:offsets[k+1]."""
+        out: np.ndarray = np.r_[self._starts, self.num_segments].astype(np.int64)
+        return out
+
+    @property
+    def lengths(self) -> np.ndarray:
+        """Number of segments per episode, aligned with :attr:`episodes`."""
+        return np.diff(self.offsets)
+
+    def check_episodes(self, expected: np.ndarray | list[int]) -> None:
+        """Raise unless the features cover exactly the ``expected`` episodes."""
+        check_covers_episodes(self.episodes, expected)
+
+
 @dataclass(eq=False)
-class SegmentFeatures:
+class SegmentFeatures(SegmentIndexViews):
     """Validated segment features, sorted by (episode_index, segment_index).
 
     ``values`` is float32 of shape ``(n_segments, dim)``; row r belongs to segment
@@ -358,27 +396,6 @@ class SegmentFeatures:
     def dim(self) -> int:
         return int(self.values.shape[1])
 
-    @property
-    def episodes(self) -> np.ndarray:
-        """Sorted unique episode indices."""
-        out: np.ndarray = self.episode_index[self._starts]
-        return out
-
-    @property
-    def num_episodes(self) -> int:
-        return int(self._starts.size)
-
-    @property
-    def offsets(self) -> np.ndarray:
-        """``(num_episodes + 1,)`` row offsets: episode k owns rows offsets[k]:offsets[k+1]."""
-        out: np.ndarray = np.r_[self._starts, self.num_segments].astype(np.int64)
-        return out
-
-    @property
-    def lengths(self) -> np.ndarray:
-        """Number of segments per episode, aligned with :attr:`episodes`."""
-        return np.diff(self.offsets)
-
     def episode_rows(self, episode: int) -> np.ndarray:
         """The feature rows of one episode, in segment order."""
         pos = int(np.searchsorted(self.episodes, episode))
@@ -386,10 +403,6 @@ class SegmentFeatures:
             raise FeaturesError(f"episode {episode} has no features")
         o = self.offsets
         return self.values[o[pos] : o[pos + 1]]
-
-    def check_episodes(self, expected: np.ndarray | list[int]) -> None:
-        """Raise unless the features cover exactly the ``expected`` episodes."""
-        check_covers_episodes(self.episodes, expected)
 
     def subset(self, episodes: np.ndarray | list[int]) -> SegmentFeatures:
         """The features of ``episodes`` only (those without features are ignored)."""
