@@ -90,9 +90,11 @@ def test_any_row_order_projects_into_sorted_order(tmp_path, small_blocks) -> Non
     stream = StreamedFeatures.from_parquet(path)
     np.testing.assert_array_equal(stream.episode_index, feats.episode_index)
     np.testing.assert_array_equal(stream.segment_index, feats.segment_index)
-    a = reduce_features(stream, n_components=16)
-    b = reduce_features(feats, n_components=16)
-    # other blocks, other rounding: equal to float32 precision, row for row
+    # other blocks, other rounding: equal to float32 precision, row for row (float64
+    # products: the trailing axes here are noise with near-equal eigenvalues, which the
+    # float32 products' rounding may rotate among themselves)
+    a = reduce_features(stream, n_components=16, products="float64")
+    b = reduce_features(feats, n_components=16, products="float64")
     np.testing.assert_allclose(a.z, b.z, rtol=1e-4, atol=1e-4)
     got = np.empty((feats.num_segments, 48), dtype=np.float32)
     seen = 0

@@ -248,3 +248,65 @@ def test_values_whose_distances_overflow_float32_are_refused(backend):
     x[5, 3] = 3e19  # finite, but its square is not
     with pytest.raises(FeaturesError, match="overflow float32"):
         fit_kmeans(x, 4, backend=backend)
+
+
+def test_kmeans_plusplus_seeds_spread_over_the_clusters():
+    """Greedy k-means++ puts one seed in each of k well-separated blobs, deterministically,
+    and its potential is as low as scikit-learn's greedy k-means++ on the same points."""
+    from sklearn.cluster import kmeans_plusplus
+
+    from sieve.kmeans import kmeans_plusplus_seeds
+
+    x, _, truth = _clustered(600, 8, seed=3)
+    seeds = kmeans_plusplus_seeds(x, 8, np.random.default_rng(0))
+    assert seeds.dtype == np.int64
+    assert seeds.shape == (8,)
+    assert sorted(truth[seeds].tolist()) == list(range(8))  # one seed per blob
+    again = kmeans_plusplus_seeds(x, 8, np.random.default_rng(0))
+    np.testing.assert_array_equal(seeds, again)
+
+    def potential(centres: np.ndarray) -> float:
+        d2 = ((x[:, None, :].astype(np.float64) - centres[None]) ** 2).sum(-1)
+        return float(d2.min(axis=1).sum())
+
+    x2, _, _ = _clustered(600, 8, seed=4, spread=1.0)  # overlapping: seeding matters
+    ours = [
+        potential(x2[kmeans_plusplus_seeds(x2, 30, np.random.default_rng(s))]) for s in range(5)
+    ]
+    theirs = [
+        potential(kmeans_plusplus(x2.astype(np.float64), 30, random_state=s)[0]) for s in range(5)
+    ]
+    assert np.mean(ours) < 1.05 * np.mean(theirs)
+
+
+def test_kmeans_plusplus_seeds_with_coincident_points():
+    from sieve.kmeans import kmeans_plusplus_seeds
+
+    x = np.zeros((20, 4), dtype=np.float32)
+    x[10:] = 1.0  # two distinct points, asked for 5 seeds: no error, valid rows
+    seeds = kmeans_plusplus_seeds(x, 5, np.random.default_rng(0))
+    assert seeds.min() >= 0
+    assert seeds.max() < 20
+    assert {tuple(r) for r in x[seeds].tolist()} == {(0.0,) * 4, (1.0,) * 4}
+
+
+def test_small_faiss_fits_train_on_one_thread(monkeypatch):
+    faiss = pytest.importorskip("faiss")
+    import sieve.kmeans as km
+
+    seen: list[int] = []
+    real_train = faiss.Kmeans.train
+
+    def train(self, *args, **kwargs):
+        seen.append(int(faiss.omp_get_max_threads()))
+        return real_train(self, *args, **kwargs)
+
+    monkeypatch.setattr(faiss.Kmeans, "train", train)
+    x, _, _ = _clustered(300, 4, seed=1)
+    before = int(faiss.omp_get_max_threads())
+    fit_kmeans(x, 4, backend="faiss")
+    assert seen == [1]
+    assert int(faiss.omp_get_max_threads()) == before  # restored
+    monkeypatch.setattr(km, "FAISS_SERIAL_TRAIN_WORK", 0)  # everything counts as large
+    fit_kmeans(x, 4, backend="faiss")
+    assert seen[1] == before

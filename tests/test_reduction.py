@@ -121,6 +121,47 @@ def test_shifted_scatter_survives_a_large_offset():
     np.testing.assert_allclose(_match_signs(res.z, ref_z), ref_z, atol=1e-3)
 
 
+def _sorted_clusters(n: int, d: int, seed: int = 0) -> np.ndarray:
+    """Rows sorted by cluster (as a features file sorted by episode of task after task):
+    the first block is one cluster, far from the overall mean, and a large common offset."""
+    rng = np.random.default_rng(seed)
+    centres = rng.normal(size=(6, d)) * 8.0 + 300.0
+    labels = np.sort(rng.integers(0, 6, size=n))
+    scales = np.geomspace(2.0, 0.05, d)
+    return (centres[labels] + rng.normal(size=(n, d)) * scales).astype(np.float32)
+
+
+def test_float32_products_match_float64():
+    """Per-block float32 products about each block's own mean, summed in float64: the
+    leading subspace, the spectrum and the distances in z agree with float64 products."""
+    from scipy.linalg import subspace_angles
+
+    x = _sorted_clusters(4000, 40)
+    blocks = reduction._ArrayBlocks(x)
+    f64 = reduction.reduce_features(blocks, n_components=12, rows=300, products="float64")
+    f32 = reduction.reduce_features(blocks, n_components=12, rows=300, products="float32")
+    assert (f32.products, f64.products) == ("float32", "float64")
+    assert f32.z.dtype == np.float32
+    _ref_z, ref_ratio = _reference(x, 12)
+    np.testing.assert_allclose(f64.explained_variance_ratio, ref_ratio, rtol=1e-6)
+    np.testing.assert_allclose(f32.explained_variance_ratio, ref_ratio, rtol=1e-5)
+    # five cluster axes, well separated from the rest: the same subspace
+    angles = subspace_angles(f32.components[:5].T, f64.components[:5].T)
+    assert angles.max() < 1e-5
+    np.testing.assert_allclose(f32.mean, f64.mean, rtol=0, atol=1e-6)
+    pairs = np.random.default_rng(1).integers(0, x.shape[0], size=(500, 2))
+    dist = {
+        name: np.linalg.norm(r.z[pairs[:, 0], :5] - r.z[pairs[:, 1], :5], axis=1)
+        for name, r in (("f32", f32), ("f64", f64))
+    }
+    np.testing.assert_allclose(dist["f32"], dist["f64"], rtol=1e-4, atol=1e-4)
+
+
+def test_products_are_checked():
+    with pytest.raises(ConfigError, match="products must be one of"):
+        reduction.reduce_features(reduction._ArrayBlocks(_features(50, 4)), products="float16")
+
+
 def test_named_methods_and_wide_default(monkeypatch):
     x = _features(600, 24)
     for method in ("covariance", "svd", "incremental"):

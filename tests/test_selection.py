@@ -176,6 +176,13 @@ def test_ablations_and_options_are_recorded():
         assert run.method == name
         assert run.selected.size == 50
         assert run.to_method_result().info["k"] == 5
+        assert run.extra["pca"]["products"] == "float32"
+    # the PCA's product arithmetic is recorded; on these well-separated clusters both
+    # arithmetics give the same selection
+    run64 = select_from_arrays(values, episode, segment, 50, config=fixed_k(pca_products="float64"))
+    assert run64.extra["pca"]["products"] == "float64"
+    run32 = select_from_arrays(values, episode, segment, 50, config=fixed_k())
+    np.testing.assert_array_equal(run64.selected, run32.selected)
 
 
 def test_bad_inputs_are_clear_errors():
@@ -203,6 +210,7 @@ def test_bad_inputs_are_clear_errors():
         ({"seed": -1}, r"seed must be >= 0, got -1"),
         ({"n_components": 0}, r"n_components must be a positive integer, got 0"),
         ({"allocation_backend": "gpu"}, r"allocation_backend must be one of"),
+        ({"pca_products": "float16"}, r"pca_products must be one of \('float32', 'float64'\)"),
     ],
 )
 def test_config_validation(kwargs, match):

@@ -5,11 +5,13 @@
   ``selection.json`` (its ``kmeans`` key).
 * ``"sklearn"`` (the paper's choice; ``--kmeans sklearn``):
   :class:`sklearn.cluster.MiniBatchKMeans` with k-means++ initialisation.
-* ``"faiss"``: faiss' Lloyd k-means, seeded with :func:`sklearn.cluster.kmeans_plusplus`
-  on a sample of about 32 points per cluster. Plain faiss (random initialisation)
-  clusters noticeably worse; the k-means++ seeding matches sklearn's inertia at 3-7x
-  less time on large inputs (``benchmarks/bench_primitives.py``; on the Meta-World
-  pools, ``benchmarks/bench_kmeans_pools.py``).
+* ``"faiss"``: faiss' Lloyd k-means, seeded with greedy k-means++
+  (:func:`kmeans_plusplus_seeds`, float32 BLAS) on a sample of about 32 points per
+  cluster. Plain faiss (random initialisation) clusters noticeably worse; the k-means++
+  seeding matches sklearn's inertia at 3-7x less time on large inputs
+  (``benchmarks/bench_primitives.py``; on the Meta-World pools,
+  ``benchmarks/bench_kmeans_pools.py``). Small fits train on one thread
+  (:data:`FAISS_SERIAL_TRAIN_WORK`).
 
 Both honour thread limits set with :mod:`threadpoolctl` (faiss: the smallest OpenMP
 limit in force is passed to ``faiss.omp_set_num_threads`` for the call).
@@ -29,7 +31,14 @@ import numpy as np
 from sieve._deps import require
 from sieve.errors import ConfigError, FeaturesError
 
-__all__ = ["KMEANS_BACKENDS", "KMeansFit", "assign_labels", "fit_kmeans", "resolve_backend"]
+__all__ = [
+    "KMEANS_BACKENDS",
+    "KMeansFit",
+    "assign_labels",
+    "fit_kmeans",
+    "kmeans_plusplus_seeds",
+    "resolve_backend",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -52,6 +61,10 @@ FAISS_MAX_POINTS_PER_CENTROID = 256
 #: k-means++ seeding for faiss runs on this many points per centroid.
 FAISS_SEED_POINTS_PER_CENTROID = 32
 FAISS_NITER = 25
+#: A faiss fit whose training does fewer multiply-adds than this (iterations x training
+#: points x k x d) trains on one thread: on 2 cores one thread was 1.1-2.5x faster below
+#: it, and two threads 1.5x faster at 25 x 51,200 x 200 x 256 (``docs/scale.md``).
+FAISS_SERIAL_TRAIN_WORK = 10**10
 
 
 @dataclass(frozen=True)
@@ -95,8 +108,9 @@ def _openmp_limit() -> int | None:
 
 
 @contextmanager
-def _faiss_threads(faiss: Any) -> Iterator[None]:
-    limit = _openmp_limit()
+def _faiss_threads(faiss: Any, *, serial: bool = False) -> Iterator[None]:
+    """faiss' OpenMP threads inside the block: the threadpoolctl limit, or one (``serial``)."""
+    limit = 1 if serial else _openmp_limit()
     before = int(faiss.omp_get_max_threads())
     if limit is not None and limit < before:
         faiss.omp_set_num_threads(limit)
@@ -126,38 +140,78 @@ def _fit_sklearn(x: np.ndarray, k: int, *, seed: int, batch_size: int) -> KMeans
     )
 
 
+def kmeans_plusplus_seeds(x: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
+    """Greedy k-means++ (Arthur & Vassilvitskii, 2007): the row indices of ``k`` seeds.
+
+    The first seed is uniform; each next one is the best of ``2 + ln k`` candidates drawn
+    with probability proportional to the squared distance to the nearest seed so far
+    ("best": the smallest total squared distance afterwards), the variant scikit-learn's
+    ``kmeans_plusplus`` uses. Dot products run in float32 BLAS (rows ``@`` candidates),
+    distances and potentials in float64; the rows are never copied to float64.
+    """
+    x = np.ascontiguousarray(x, dtype=np.float32)
+    n = x.shape[0]
+    k = int(k)
+    trials = 2 + int(np.log(k))
+    norm2 = np.einsum("ij,ij->i", x, x, dtype=np.float64)
+    seeds = np.empty(k, dtype=np.int64)
+    seeds[0] = int(rng.integers(n))
+
+    def sq_dist(rows: np.ndarray) -> np.ndarray:  # (len(rows), n) float64
+        dots = (x[rows] @ x.T).astype(np.float64)
+        out: np.ndarray = norm2[rows][:, None] + norm2[None, :] - 2.0 * dots
+        return np.maximum(out, 0.0, out=out)
+
+    closest = sq_dist(seeds[:1])[0]
+    potential = float(closest.sum())
+    for c in range(1, k):
+        if potential <= 0.0:  # every point coincides with a seed: any distinct row will do
+            cand = rng.integers(n, size=trials)
+        else:
+            cum = np.cumsum(closest)
+            cand = np.searchsorted(cum, rng.random(trials) * cum[-1], side="right")
+            cand = np.minimum(cand, n - 1)
+        dist = np.minimum(sq_dist(cand), closest[None, :])
+        totals = dist.sum(axis=1)
+        best = int(np.argmin(totals))
+        seeds[c] = cand[best]
+        closest = dist[best]
+        potential = float(totals[best])
+    return seeds
+
+
 def _fit_faiss(x: np.ndarray, k: int, *, seed: int) -> KMeansFit:
     faiss = require("faiss", extra="fast", purpose="--kmeans faiss")
-    from sklearn.cluster import kmeans_plusplus
 
     rng = np.random.default_rng(seed)
     n, d = x.shape
     n_seed = min(n, max(k, FAISS_SEED_POINTS_PER_CENTROID * k))
     seed_idx = np.sort(rng.choice(n, size=n_seed, replace=False)) if n_seed < n else None
     seed_points = x if seed_idx is None else x[seed_idx]
-    # float64: sklearn computes float32 distances through a slow chunked upcast (3-4x)
-    init, _ = kmeans_plusplus(
-        seed_points.astype(np.float64), k, random_state=int(rng.integers(2**31 - 1))
+    init = seed_points[kmeans_plusplus_seeds(seed_points, k, rng)]
+    km = faiss.Kmeans(
+        d,
+        k,
+        niter=FAISS_NITER,
+        seed=int(rng.integers(2**31 - 1)),
+        max_points_per_centroid=FAISS_MAX_POINTS_PER_CENTROID,
+        min_points_per_centroid=1,  # small samples are fine; silences faiss warnings
+        verbose=False,
     )
-    with _faiss_threads(faiss):
-        km = faiss.Kmeans(
-            d,
-            k,
-            niter=FAISS_NITER,
-            seed=int(rng.integers(2**31 - 1)),
-            max_points_per_centroid=FAISS_MAX_POINTS_PER_CENTROID,
-            min_points_per_centroid=1,  # small samples are fine; silences faiss warnings
-            verbose=False,
-        )
-        try:
+    train_work = FAISS_NITER * min(n, FAISS_MAX_POINTS_PER_CENTROID * k) * k * d
+    try:
+        # small fits train faster on one thread (OpenMP start-up and idle spinning cost
+        # more than the work they share); the search over all n points uses the limit
+        with _faiss_threads(faiss, serial=train_work < FAISS_SERIAL_TRAIN_WORK):
             km.train(x, init_centroids=np.ascontiguousarray(init, dtype=np.float32))
+        with _faiss_threads(faiss):
             dist, idx = km.index.search(x, 1)
-        except RuntimeError as exc:  # faiss reports failed assertions as RuntimeError
-            first = str(exc).strip().splitlines()[0][-200:] if str(exc).strip() else ""
-            raise FeaturesError(
-                f"faiss k-means failed on these features ({first}); check them for extreme"
-                " values, or use --kmeans sklearn"
-            ) from exc
+    except RuntimeError as exc:  # faiss reports failed assertions as RuntimeError
+        first = str(exc).strip().splitlines()[0][-200:] if str(exc).strip() else ""
+        raise FeaturesError(
+            f"faiss k-means failed on these features ({first}); check them for extreme"
+            " values, or use --kmeans sklearn"
+        ) from exc
     return KMeansFit(
         labels=idx[:, 0].astype(np.int64),
         centers=np.asarray(km.centroids, dtype=np.float32),

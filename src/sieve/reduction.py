@@ -41,6 +41,7 @@ from sieve.errors import ConfigError, FeaturesError
 __all__ = [
     "COVARIANCE_MAX_FEATURES",
     "PCA_METHODS",
+    "PCA_PRODUCTS",
     "ReductionResult",
     "block_rows",
     "reduce_dimensions",
@@ -57,6 +58,13 @@ EXACT_SVD_MAX_BYTES = 2 * 1024**3
 #: Float64 bytes of one block of rows.
 BLOCK_BYTES = 64 * 1024**2
 PCA_METHODS = ("auto", "covariance", "svd", "incremental")
+#: Arithmetic of each block's scatter product in the covariance method (the sum over blocks
+#: is float64 either way): float32 is twice as fast; see the module docstring.
+PCA_PRODUCTS = ("float32", "float64")
+#: With float32 products, the rows whose scatter is summed in float32 before it is added
+#: to the float64 total (the adding costs a d x d pass; the float32 sum's rounding grows
+#: with its length).
+FLOAT32_FOLD_ROWS = 8192
 
 #: ``progress(phase, rows_done, rows_total)``, phase "fit" or "project".
 PcaProgress = Callable[[str, int, int], None]
@@ -87,6 +95,7 @@ class ReductionResult:
     components: np.ndarray | None = None  # (c, d) float64 principal axes (rows)
     timings: dict[str, float] = field(default_factory=dict)  # fit / eig / project seconds
     block_rows: int = 0
+    products: str = ""  # covariance method: "float32" | "float64" block products
 
 
 def block_rows(dim: int) -> int:
@@ -188,8 +197,9 @@ def _covariance_pca(
     rows: int,
     progress: PcaProgress | None,
     timings: dict[str, float],
+    products: str = "float32",
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    from scipy.linalg.blas import dsyr, dsyrk
+    from scipy.linalg.blas import dsyr, dsyr2, dsyrk, ssyrk
 
     n, d = features.num_segments, features.dim
     t0 = time.perf_counter()
@@ -197,23 +207,48 @@ def _covariance_pca(
     total = np.zeros(d, dtype=np.float64)
     # upper triangle only, updated in place (BLAS syrk: half the flops of x.T @ x)
     scatter = np.zeros((d, d), dtype=np.float64, order="F")
-    work = np.empty((rows, d), dtype=np.float64)
+    single = products == "float32"
+    work = np.empty((rows, d), dtype=np.float32 if single else np.float64)
+    # float32 scatter of the last few blocks, each about its own mean (upper triangle)
+    part = np.zeros((d, d), dtype=np.float32, order="F") if single else None
+    pending = 0  # rows summed in `part` and not yet added to `scatter`
     done = 0
     for _, block in features.blocks(rows, check=True):
         m = block.shape[0]
         x = work[:m]
-        np.copyto(x, block)
-        if shift is None:
-            shift = x.mean(axis=0)
-        x -= shift
-        total += x.sum(axis=0)
-        scatter = dsyrk(1.0, x.T, beta=1.0, c=scatter, trans=0, overwrite_c=1)
+        if part is None:  # float64: every row about the first block's mean
+            np.copyto(x, block)
+            if shift is None:
+                shift = x.mean(axis=0)
+            x -= shift
+            total += x.sum(axis=0)
+            scatter = dsyrk(1.0, x.T, beta=1.0, c=scatter, trans=0, overwrite_c=1)
+        else:
+            # float32 products see only deviations from the block's own mean; the block
+            # mean's share goes to the float64 scatter exactly: with y = x + delta (x the
+            # stored deviations, s their sum, delta = block mean - shift),
+            # sum y y^T = sum x x^T + delta s^T + s delta^T + m delta delta^T.
+            block_mean = block.mean(axis=0, dtype=np.float64)
+            if shift is None:
+                shift = block_mean
+            np.subtract(block, block_mean, out=x, casting="unsafe")
+            dev_sum = x.sum(axis=0, dtype=np.float64)
+            delta = block_mean - shift
+            total += dev_sum + m * delta
+            scatter = dsyr2(1.0, delta, dev_sum + 0.5 * m * delta, a=scatter, overwrite_a=1)
+            part = ssyrk(1.0, x.T, beta=1.0 if pending else 0.0, c=part, trans=0, overwrite_c=1)
+            pending += m
+            if pending >= FLOAT32_FOLD_ROWS:
+                scatter += part
+                pending = 0
         done += m
         if progress is not None:
             progress("fit", done, n)
     assert shift is not None
     assert done == n
-    del work
+    if part is not None and pending:
+        scatter += part
+    del work, part
     offset = total / n
     mean = shift + offset
     # scatter about the mean = scatter about the shift - n * offset offset^T (rank one)
@@ -278,6 +313,7 @@ def reduce_features(
     method: str = "auto",
     rows: int | None = None,
     progress: PcaProgress | None = None,
+    products: str = "float32",
 ) -> ReductionResult:
     """Centred (not whitened) PCA of ``features`` to ``min(n_components, n, d)`` dims.
 
@@ -292,6 +328,8 @@ def reduce_features(
         raise ConfigError(f"n_components must be a positive integer, got {n_components!r}")
     if method not in PCA_METHODS:
         raise ConfigError(f"PCA method must be one of {PCA_METHODS}, got {method!r}")
+    if products not in PCA_PRODUCTS:
+        raise ConfigError(f"PCA products must be one of {PCA_PRODUCTS}, got {products!r}")
     n, d = features.num_segments, features.dim
     if n == 0 or d == 0:
         raise FeaturesError(f"segment features are empty ({n} x {d}): nothing to reduce")
@@ -313,7 +351,7 @@ def reduce_features(
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     if method == "covariance":
-        mean, components, ratio = _covariance_pca(features, c, rows, progress, timings)
+        mean, components, ratio = _covariance_pca(features, c, rows, progress, timings, products)
     elif method == "svd":
         values = getattr(features, "values", None)
         if values is None:
@@ -344,6 +382,7 @@ def reduce_features(
         components=components,
         timings=timings,
         block_rows=rows,
+        products=products if method == "covariance" else "",
     )
 
 

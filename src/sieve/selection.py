@@ -35,6 +35,7 @@ import pyarrow as pa
 from sieve.allocation import allocate, exposure
 from sieve.errors import ConfigError
 from sieve.features import SegmentFeatures
+from sieve.memory import without_huge_page_advice
 from sieve.patterns import Patterns, build_patterns
 from sieve.selection_config import SelectConfig, parse_budget, resolve_budget
 from sieve.within_bucket import rank_within_buckets
@@ -214,7 +215,13 @@ def _pca_progress(progress: ProgressFactory | None, total: int) -> tuple[Any, An
     return update, close
 
 
-def _run(
+def _run(*args: Any, **kwargs: Any) -> SelectionRun:
+    """:func:`_run_stages` without numpy's huge-page advice (see :mod:`sieve.memory`)."""
+    with without_huge_page_advice():
+        return _run_stages(*args, **kwargs)
+
+
+def _run_stages(
     features: SegmentFeatures | StreamedFeatures,
     budget: float | int,
     config: SelectConfig,
@@ -256,6 +263,7 @@ def _run(
                 features,
                 n_components=config.n_components,
                 method=pca_method(config.incremental_pca, features.dim),
+                products=config.pca_products,
                 progress=pca_update,
             )
         finally:
@@ -382,6 +390,7 @@ def _run(
         },
         "pca": {
             "method": red.method,
+            "products": red.products,
             "block_rows": int(red.block_rows),
             "n_components": int(z.shape[1]),
             "explained_variance": float(np.sum(red.explained_variance_ratio)),

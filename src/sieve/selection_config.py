@@ -16,6 +16,7 @@ import numpy as np
 from sieve.allocation import BACKENDS, WEIGHTS
 from sieve.errors import ConfigError
 from sieve.primitives import PrimitiveConfig
+from sieve.reduction import PCA_PRODUCTS
 from sieve.within_bucket import WITHIN_METHODS
 
 __all__ = ["SelectConfig", "parse_budget", "resolve_budget"]
@@ -93,6 +94,9 @@ class SelectConfig:
     """PCA dimensions (fewer when the data has fewer samples or features)."""
     incremental_pca: bool | None = None
     """None: exact PCA where it fits in memory; True: IncrementalPCA; False: always exact."""
+    pca_products: str = "float32"
+    """Arithmetic of the covariance PCA's per-block products, "float32" (twice as fast) or
+    "float64"; blocks are summed in float64 either way (docs/scale.md)."""
     encoder: str = "proprio"
     """Segment encoder for dataset input (--encoder)."""
     encoder_options: dict[str, Any] = field(default_factory=dict)
@@ -140,6 +144,10 @@ class SelectConfig:
         if self.incremental_pca not in (None, True, False):
             raise ConfigError(
                 f"incremental_pca must be None, True or False, got {self.incremental_pca!r}"
+            )
+        if self.pca_products not in PCA_PRODUCTS:
+            raise ConfigError(
+                f"pca_products must be one of {PCA_PRODUCTS}, got {self.pca_products!r}"
             )
         if not isinstance(self.encoder, str) or not self.encoder:
             raise ConfigError(f"encoder must be an encoder name, got {self.encoder!r}")
