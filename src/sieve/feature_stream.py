@@ -49,7 +49,7 @@ __all__ = ["StreamedFeatures", "write_features_parquet"]
 T = TypeVar("T")
 
 #: Rows decoded per parquet read (before re-blocking); bounded by bytes for wide rows.
-_READ_BYTES = 32 * 1024**2
+_READ_BYTES = 8 * 1024**2
 
 
 class StreamedFeatures(SegmentIndexViews):
