@@ -157,6 +157,23 @@ def test_float32_products_match_float64():
     np.testing.assert_allclose(dist["f32"], dist["f64"], rtol=1e-4, atol=1e-4)
 
 
+def test_float32_products_fall_back_for_extreme_values():
+    """Finite values whose squares overflow float32 (1e30): that block runs in float64, so
+    the result stays finite and equals the float64 products'."""
+    x = _features(600, 8).astype(np.float64)
+    x[350, 2] = 1e30
+    x = x.astype(np.float32)
+    blocks = reduction._ArrayBlocks(x)
+    f32 = reduction.reduce_features(blocks, n_components=4, rows=100, products="float32")
+    f64 = reduction.reduce_features(blocks, n_components=4, rows=100, products="float64")
+    assert np.isfinite(f32.explained_variance_ratio).all()
+    assert np.isfinite(f32.z).all()
+    # the outlier's axis holds all the variance; the other axes lie below float64's
+    # resolution of a 1e60 spectrum (in either arithmetic), so only the first is compared
+    np.testing.assert_allclose(f32.explained_variance_ratio[0], 1.0, rtol=1e-9)
+    np.testing.assert_allclose(f32.z[:, 0], f64.z[:, 0], rtol=1e-5)
+
+
 def test_products_are_checked():
     with pytest.raises(ConfigError, match="products must be one of"):
         reduction.reduce_features(reduction._ArrayBlocks(_features(50, 4)), products="float16")

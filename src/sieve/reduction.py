@@ -65,6 +65,9 @@ PCA_PRODUCTS = ("float32", "float64")
 #: to the float64 total (the adding costs a d x d pass; the float32 sum's rounding grows
 #: with its length).
 FLOAT32_FOLD_ROWS = 8192
+#: A block whose deviations from its mean exceed this magnitude is multiplied in float64
+#: instead (summing ~10^4 squares of it would overflow float32's 3.4e38).
+FLOAT32_PRODUCT_MAX = 1e16
 
 #: ``progress(phase, rows_done, rows_total)``, phase "fit" or "project".
 PcaProgress = Callable[[str, int, int], None]
@@ -232,15 +235,21 @@ def _covariance_pca(
             if shift is None:
                 shift = block_mean
             np.subtract(block, block_mean, out=x, casting="unsafe")
-            dev_sum = x.sum(axis=0, dtype=np.float64)
+            if max(float(x.max()), -float(x.min())) <= FLOAT32_PRODUCT_MAX:
+                dev_sum = x.sum(axis=0, dtype=np.float64)
+                part = ssyrk(1.0, x.T, beta=1.0 if pending else 0.0, c=part, trans=0, overwrite_c=1)
+                pending += m
+                if pending >= FLOAT32_FOLD_ROWS:
+                    scatter += part
+                    pending = 0
+            else:  # squares would overflow float32 (extreme values): this block in float64
+                x64 = np.subtract(block, block_mean, dtype=np.float64)
+                dev_sum = x64.sum(axis=0)
+                scatter = dsyrk(1.0, x64.T, beta=1.0, c=scatter, trans=0, overwrite_c=1)
+                del x64
             delta = block_mean - shift
             total += dev_sum + m * delta
             scatter = dsyr2(1.0, delta, dev_sum + 0.5 * m * delta, a=scatter, overwrite_a=1)
-            part = ssyrk(1.0, x.T, beta=1.0 if pending else 0.0, c=part, trans=0, overwrite_c=1)
-            pending += m
-            if pending >= FLOAT32_FOLD_ROWS:
-                scatter += part
-                pending = 0
         done += m
         if progress is not None:
             progress("fit", done, n)
