@@ -52,6 +52,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _out import write_out
+
 HERE = Path(__file__).resolve().parent
 
 
@@ -473,11 +475,16 @@ def format_alloc(rows: list[dict]) -> list[str]:
 # ---- driver ----------------------------------------------------------------------------
 
 
-def _run_worker(case: str, args: argparse.Namespace, **over) -> dict:
+def _worker_env(args: argparse.Namespace) -> dict[str, str]:
     env = dict(os.environ)
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
         env[var] = str(args.threads)
-    cmd = [
+    return env
+
+
+def _worker_cmd(case: str, args: argparse.Namespace, kmeans: str, extra: list[str]) -> list[str]:
+    """This script as a worker of ``case`` with the shared settings, then ``extra``."""
+    return [
         sys.executable,
         str(Path(__file__).resolve()),
         "--worker",
@@ -490,16 +497,23 @@ def _run_worker(case: str, args: argparse.Namespace, **over) -> dict:
         str(args.budget),
         "--k-range",
         f"{args.k_range[0]}:{args.k_range[1]}",
+        "--kmeans",
+        kmeans,
+        *extra,
+    ]
+
+
+def _run_worker(case: str, args: argparse.Namespace, **over) -> dict:
+    extra = [
         "--episodes",
         str(over.get("episodes", args.episodes or 0)),
-        "--kmeans",
-        over.get("kmeans", "sklearn"),
         "--patterns",
         str(args.patterns),
         "--alloc-budget",
         str(args.alloc_budget),
     ]
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    cmd = _worker_cmd(case, args, over.get("kmeans", "sklearn"), extra)
+    proc = subprocess.run(cmd, env=_worker_env(args), capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         sys.stderr.write(proc.stderr)
         raise SystemExit(f"worker {case} failed ({proc.returncode})")
@@ -507,42 +521,25 @@ def _run_worker(case: str, args: argparse.Namespace, **over) -> dict:
 
 
 def _run_wide_worker(mode: str, path: Path, sel_out: Path, args: argparse.Namespace) -> dict:
-    env = dict(os.environ)
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
-        env[var] = str(args.threads)
+    env = _worker_env(args)
     if mode == "reference":
         env["PYTHONPATH"] = os.pathsep.join(
             [str(Path(args.reference_src).resolve()), env.get("PYTHONPATH", "")]
         ).rstrip(os.pathsep)
-    cmd = [
-        sys.executable,
-        str(Path(__file__).resolve()),
-        "--worker",
-        "wide",
-        "--mode",
-        mode,
-        "--features",
-        str(path),
-        "--selection-out",
-        str(sel_out),
-        "--threads",
-        str(args.threads),
-        "--seed",
-        str(args.seed),
-        "--budget",
-        str(args.budget),
-        "--k-range",
-        f"{args.k_range[0]}:{args.k_range[1]}",
-        "--kmeans",
-        args.kmeans[0],
-    ]
+    extra = ["--mode", mode, "--features", str(path), "--selection-out", str(sel_out)]
+    cmd = _worker_cmd("wide", args, args.kmeans[0], extra)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         tail = proc.stderr.strip().splitlines()[-3:]
+        if proc.returncode < 0:  # a signal; SIGKILL here is the out-of-memory killer's
+            why = f"killed by signal {-proc.returncode}"
+            why += " (likely out of memory)" if proc.returncode == -9 else ""
+        else:
+            why = f"exit {proc.returncode}: {' | '.join(tail)}"
         return {
             "mode": mode,
-            "failed": f"exit {proc.returncode}: {' | '.join(tail)}",
+            "failed": why,
             "process_s": time.perf_counter() - t0,
         }
     out = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -900,10 +897,7 @@ def main(argv: list[str] | None = None) -> int:
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.out.with_name(args.out.name + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, args.out)
+        write_out(args.out, text)
     return 0
 
 

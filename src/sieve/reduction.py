@@ -9,13 +9,17 @@ each), from memory (:class:`~sieve.features.SegmentFeatures`, an array) or from 
 (:class:`~sieve.feature_stream.StreamedFeatures`), so only the (n, c) output, one block
 and the d x d covariance are ever held. Methods (``ReductionResult.method``):
 
-* ``"covariance"`` (exact, the default up to :data:`COVARIANCE_MAX_FEATURES` dims):
-  one pass accumulates, in float64 with BLAS, the sum and the scatter matrix of the
-  rows shifted by the first block's mean (the shift keeps the cancellation in
-  ``scatter - n * mean mean^T`` small); LAPACK computes only the top-c eigenpairs;
-  a second pass projects every block (centred on the mean, then float32 arithmetic:
-  the output is float32). At d = 3072 the covariance is 75 MB, and the fit costs
-  n * d^2 multiply-adds (BLAS syrk).
+* ``"covariance"`` (the default up to :data:`COVARIANCE_MAX_FEATURES` dims): one pass
+  accumulates the sum and the scatter matrix in float64. Each block is centred on its
+  own mean and multiplied by BLAS syrk, in float32 by default (``products``; see
+  :data:`PCA_PRODUCTS`): float32 sums of up to :data:`FLOAT32_FOLD_ROWS` rows go into
+  the float64 matrix, and each block mean's share is added there exactly (a rank-two
+  update), so the float32 products only see deviations within a block. With
+  ``products="float64"`` every row is multiplied in float64 about the first block's
+  mean (which keeps the cancellation in ``scatter - n * mean mean^T`` small). LAPACK
+  computes only the top-c eigenpairs; a second pass projects every block (centred on the
+  mean, then float32 arithmetic: the output is float32). At d = 3072 the covariance is
+  75 MB, and the fit costs n * d^2 multiply-adds.
 * ``"svd"`` (exact, on request): LAPACK SVD of the centred data, in memory only.
 * ``"incremental"``: :class:`sklearn.decomposition.IncrementalPCA` over the blocks; close
   to, not identical with, the exact projection. The default only above

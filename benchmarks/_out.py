@@ -1,0 +1,15 @@
+"""What the benchmark scripts share: writing a results file whole or not at all."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def write_out(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename, so a killed run
+    never leaves half a table."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
