@@ -132,6 +132,11 @@ def test_baseline_method_through_the_same_writer(tmp_path, features_file):
         (["--budget", "0.5", "--k", "3", "--k-range", "2:5"], "cannot be combined with --k-range"),
         (["--budget", "0.5", "--no-transitions", "--no-primitives"], "objective empty"),
         (["--budget", "0.5", "--method", "nonsense"], "unknown method 'nonsense'"),
+        (
+            ["--budget", "0.5", "--episodes", "0-9,500"],
+            "--episodes names episode(s) [500] that --features",
+        ),
+        (["--budget", "0.5", "--exclude-episodes", "0-159"], "leave no episode of --features"),
     ],
 )
 def test_bad_arguments_fail_cleanly(tmp_path, features_file, capsys, extra, message):
@@ -193,6 +198,18 @@ def test_select_dataset_end_to_end(tmp_path, capsys):
     segs = pq.read_table(out / "segments.parquet")
     assert segs.column("start_frame").null_count == 0
     assert "<html" in (out / "report.html").read_text().lower()
+
+
+def test_episode_flags_restrict_a_features_run(tmp_path, features_file):
+    out = tmp_path / "run"
+    args = ["select", "--features", str(features_file), "--budget", "10", "--k", "4"]
+    args += ["--episodes", "0-59", "--exclude-episodes", "10-19,900", "--out", str(out)]
+    assert main([*args, "--no-progress"]) == 0
+    eps = pq.read_table(out / "episodes.parquet").column("episode_index").to_pylist()
+    assert eps == [*range(10), *range(20, 60)]  # 900 is not there: only logged
+    doc = json.loads((out / "selection.json").read_text())
+    assert len(doc["selected_episodes"]) == 10
+    assert set(doc["selected_episodes"]) <= set(eps)
 
 
 def test_report_of_a_features_only_run_explains_the_missing_gallery(tmp_path, features_file):

@@ -76,6 +76,40 @@ def parse_episode_spec(text: str, *, flag: str = "--episodes") -> list[int]:
     return out
 
 
+def kept_episodes(
+    available: Iterable[int],
+    *,
+    episodes: str | None = None,
+    exclude: str | None = None,
+    source: str = "the dataset",
+) -> list[int]:
+    """The episodes of ``available`` that ``--episodes`` keeps and ``--exclude-episodes``
+    does not drop, sorted. ``--episodes`` naming an episode ``source`` lacks is an error
+    (a typo would otherwise shrink the run silently); excluding one is only logged."""
+    have = {int(e) for e in available}
+    keep = set(have)
+    if episodes is not None:
+        wanted = set(parse_episode_spec(episodes))
+        unknown = sorted(wanted - have)
+        if unknown:
+            raise ConfigError(
+                f"--episodes names episode(s) {unknown[:10]} that {source} does not have"
+                f" ({len(have)} episodes)"
+            )
+        keep = wanted
+    if exclude is not None:
+        dropped = set(parse_episode_spec(exclude, flag="--exclude-episodes"))
+        unknown = sorted(dropped - have)
+        if unknown:
+            logger.warning("--exclude-episodes: %s are not in %s", unknown[:10], source)
+        keep -= dropped
+    if not keep:
+        raise ConfigError(
+            f"--episodes / --exclude-episodes leave no episode of {source} to work on"
+        )
+    return sorted(keep)
+
+
 def restrict_reader(
     reader: LeRobotReader,
     *,
@@ -85,24 +119,9 @@ def restrict_reader(
     """The dataset with only ``--episodes`` and without ``--exclude-episodes`` (a view)."""
     if episodes is None and exclude is None:
         return reader
-    keep = set(reader.episode_indices.tolist())
-    if episodes is not None:
-        wanted = set(parse_episode_spec(episodes))
-        unknown = sorted(wanted - keep)
-        if unknown:
-            raise ConfigError(
-                f"--episodes names episode(s) {unknown[:10]} that {reader.root} does not have"
-                f" ({reader.num_episodes} episodes)"
-            )
-        keep = wanted
-    if exclude is not None:
-        dropped = set(parse_episode_spec(exclude, flag="--exclude-episodes"))
-        unknown = sorted(dropped - set(reader.episode_indices.tolist()))
-        if unknown:
-            logger.warning("--exclude-episodes: %s are not in %s", unknown[:10], reader.root)
-        keep -= dropped
-    if not keep:
-        raise ConfigError("--episodes / --exclude-episodes leave no episode to work on")
+    keep = kept_episodes(
+        reader.episode_indices.tolist(), episodes=episodes, exclude=exclude, source=str(reader.root)
+    )
     view = reader.restrict(keep)
     logger.info("working on %d of %d episodes", view.num_episodes, reader.num_episodes)
     return view

@@ -215,7 +215,11 @@ def check_dataset_output(
 
     The directory is replaced as a whole, so it must not contain any input file either.
     With ``overwrite``, an existing directory is accepted only if SIEVE wrote it (or it is
-    empty); anything else is refused, whatever the flag says.
+    empty); anything else is refused, whatever the flag says. Once the checks pass, the
+    temporary siblings that killed runs of the same command left (``.NAME.tmp-PID``,
+    their process gone) are removed, and a dataset that an interrupted ``--overwrite`` moved
+    aside is put back, as :func:`prepare_run_dir` does in a run directory:
+    the write that follows starts clean.
     """
     real = _real(out)
     if real.exists() and not real.is_dir():

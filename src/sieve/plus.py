@@ -112,14 +112,17 @@ def scoped_allocation(
     *,
     num_primitives: int,
     min_support: float = 0.0,
+    patterns: Patterns | None = None,
     **options: Any,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
     """Allocate ``budget`` per scope (task): patterns, split and greedy inside each scope.
 
     ``labels``: primitive id per segment; ``offsets``: (N+1,) segment offsets of the
-    episodes; ``scope``: (N,) int scope id per episode. Returns ``(bucket, bucket_size,
-    bucket_budget, scopes)`` per episode position: a bucket is a (scope, pattern) pair,
-    numbered scope by scope; ``scopes`` lists each scope's episodes, budget and buckets.
+    episodes; ``scope``: (N,) int scope id per episode. ``patterns``: the patterns of all
+    N episodes, when the caller has them (used as they are when one scope holds every
+    episode). Returns ``(bucket, bucket_size, bucket_budget, scopes)`` per episode
+    position: a bucket is a (scope, pattern) pair, numbered scope by scope; ``scopes``
+    lists each scope's episodes, budget and buckets.
     """
     n = episodes.size
     bucket = np.empty(n, dtype=np.int64)
@@ -132,11 +135,17 @@ def scoped_allocation(
     lengths = np.diff(offsets)
     for sid, count, share in zip(scope_ids.tolist(), scope_counts, shares, strict=True):
         pos = np.flatnonzero(scope == sid)
-        seg = np.concatenate([np.arange(offsets[p], offsets[p + 1]) for p in pos])
-        sub_offsets = np.concatenate([[0], np.cumsum(lengths[pos])]).astype(offsets.dtype)
-        pats = build_patterns(
-            labels[seg], sub_offsets, episodes[pos], num_primitives=num_primitives
-        )
+        if patterns is not None and pos.size == n:
+            pats = patterns
+        else:
+            sub_offsets = np.concatenate([[0], np.cumsum(lengths[pos])]).astype(offsets.dtype)
+            # the scope's segment rows: each episode's run offsets[p] .. offsets[p + 1]
+            seg = np.repeat(offsets[pos] - sub_offsets[:-1], lengths[pos]) + np.arange(
+                int(sub_offsets[-1])
+            )
+            pats = build_patterns(
+                labels[seg], sub_offsets, episodes[pos], num_primitives=num_primitives
+            )
         alloc = (
             guarded_allocate(
                 pats, int(share), min_support=min_support, scope_size=int(count), **options

@@ -314,6 +314,7 @@ def _run_stages(
                 budget_n,
                 num_primitives=prim.k,
                 min_support=config.min_support,
+                patterns=pats,
                 **alloc_options,
             )
             if config.task_scope:

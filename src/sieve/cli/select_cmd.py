@@ -283,7 +283,7 @@ def _load_features(
     """
     from sieve.feature_stream import StreamedFeatures
     from sieve.features import SegmentFeatures
-    from sieve.inputs import check_features_match_dataset, parse_episode_spec
+    from sieve.inputs import check_features_match_dataset, kept_episodes
 
     if on_stage is not None:
         on_stage("load_features")
@@ -296,14 +296,13 @@ def _load_features(
             features, reader, source=args.features, force=args.force
         )
     if args.episodes is not None or args.exclude_episodes is not None:
-        keep = set(features.episodes.tolist())
-        if args.episodes is not None:
-            keep &= set(parse_episode_spec(args.episodes))
-        if args.exclude_episodes is not None:
-            keep -= set(parse_episode_spec(args.exclude_episodes, flag="--exclude-episodes"))
-        if not keep:
-            raise ConfigError("--episodes / --exclude-episodes leave no episode of the features")
-        features = features.subset(sorted(keep))
+        keep = kept_episodes(
+            features.episodes.tolist(),
+            episodes=args.episodes,
+            exclude=args.exclude_episodes,
+            source=f"--features {args.features}",
+        )
+        features = features.subset(keep)
     return features
 
 
