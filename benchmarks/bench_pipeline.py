@@ -557,8 +557,8 @@ def _wide_estimate(mode: str, n_seg: int, dim: int) -> float:
     z = n_seg * 256 * 4
     if mode == "stream":
         return 2.2 * z + 1.0e9
-    if mode == "memory":
-        return 1.3 * feats + 2.2 * z + 1.0e9
+    if mode == "memory":  # loading the file: 3.6x the float32 features measured at 50K
+        return 3.6 * feats + 2.2 * z + 1.0e9
     svd = 3 * n_seg * dim * 8 if n_seg * dim * 8 <= 2 * 1024**3 else 0
     return 4.0 * feats + svd + 0.5e9  # 0.1: 3.9x the features measured at 150K episodes
 
