@@ -1,4 +1,5 @@
-"""What the benchmark scripts share: writing a results file whole or not at all."""
+"""What the benchmark scripts share: printing their table and writing it to ``--out``
+whole or not at all."""
 
 from __future__ import annotations
 
@@ -13,3 +14,11 @@ def write_out(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text)
     os.replace(tmp, path)
+
+
+def emit(lines: list[str], out: Path | None) -> None:
+    """Print the table ``lines`` and, when ``out`` is given, write them there too."""
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if out is not None:
+        write_out(out, text)

@@ -22,7 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-from _out import write_out
+from _out import emit
 
 
 def _pool_inputs(root: Path):
@@ -121,10 +121,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"pool {root} ...", file=sys.stderr, flush=True)
             more, _ = run_pool(root, args.seeds)
             lines += more
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out is not None:
-        write_out(args.out, text)
+    emit(lines, args.out)
     return 0
 
 

@@ -29,7 +29,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from _out import write_out
+from _out import emit
 
 
 def synthetic(rows: int, dims: int, alpha: float, seed: int = 0) -> np.ndarray:
@@ -143,10 +143,7 @@ def main(argv: list[str] | None = None) -> int:
             f" {r['eig_max']:.1e} ({r['eig_median']:.1e}) | {ang} | {r['dist']:.1e} |"
             f" {r['k'][0]}, {r['k'][1]} | {sel} |"
         )
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out is not None:
-        write_out(args.out, text)
+    emit(lines, args.out)
     return 0
 
 

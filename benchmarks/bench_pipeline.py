@@ -52,7 +52,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _out import write_out
+from _out import emit
 
 HERE = Path(__file__).resolve().parent
 
@@ -894,10 +894,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.case in ("all", "alloc"):
         print(f"alloc: budget {args.alloc_budget:,} ...", file=sys.stderr, flush=True)
         lines += format_alloc([_run_worker("alloc", args)])
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out is not None:
-        write_out(args.out, text)
+    emit(lines, args.out)
     return 0
 
 
