@@ -215,13 +215,8 @@ def _pca_progress(progress: ProgressFactory | None, total: int) -> tuple[Any, An
     return update, close
 
 
-def _run(*args: Any, **kwargs: Any) -> SelectionRun:
-    """:func:`_run_stages` without numpy's huge-page advice (see :mod:`sieve.memory`)."""
-    with without_huge_page_advice():
-        return _run_stages(*args, **kwargs)
-
-
-def _run_stages(
+@without_huge_page_advice()  # for every stage (see sieve.memory)
+def _run(
     features: SegmentFeatures | StreamedFeatures,
     budget: float | int,
     config: SelectConfig,
