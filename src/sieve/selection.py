@@ -320,19 +320,9 @@ def _run(
             bucket = pats.bucket_of_episode
             bucket_size = pats.bucket_sizes[bucket]
             bucket_budget = alloc[bucket]
-    with clock.stage("within_bucket"):
-        within = rank_within_buckets(z, offsets, bucket, method=config.within, seed=config.seed)
-        rank = within.rank
-        duplicate = None
-        if config.dedup > 0:
-            from sieve.plus import dedup_ranks
-
-            rank, duplicate = dedup_ranks(
-                z, offsets, bucket, rank, within.distance, bucket_budget, ratio=config.dedup
-            )
     quality_flag = None
     if config.quality > 0:
-        from sieve.plus import demote, rough_or_long
+        from sieve.plus import rough_or_long
 
         with clock.stage("quality"):
             try:
@@ -341,6 +331,28 @@ def _run(
                 )
             except ValueError as exc:
                 raise ConfigError(str(exc)) from exc
+    with clock.stage("within_bucket"):
+        coverage = config.within == "coverage"
+        within = rank_within_buckets(
+            z, offsets, bucket, method="medoid" if coverage else config.within, seed=config.seed
+        )
+        rank = within.rank
+        duplicate = None
+        if config.dedup > 0:
+            from sieve.plus import dedup_ranks
+
+            rank, duplicate = dedup_ranks(
+                z, offsets, bucket, rank, within.distance, bucket_budget, ratio=config.dedup
+            )
+        if coverage:
+            from sieve.coverage import coverage_ranks
+
+            rank = coverage_ranks(
+                z, offsets, bucket, rank, bucket_budget, last=quality_flag, seed=config.seed
+            )
+        if quality_flag is not None:
+            from sieve.plus import demote
+
             rank = demote(rank, bucket, quality_flag)
     with clock.stage("tables"):
         keep = rank < bucket_budget

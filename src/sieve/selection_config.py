@@ -19,7 +19,11 @@ from sieve.primitives import PrimitiveConfig
 from sieve.reduction import PCA_PRODUCTS
 from sieve.within_bucket import WITHIN_METHODS
 
-__all__ = ["SelectConfig", "parse_budget", "resolve_budget"]
+#: ``SelectConfig.within`` choices: the ranks of :mod:`sieve.within_bucket` plus SIEVE+'s
+#: facility-location order (:mod:`sieve.coverage`).
+WITHIN_CHOICES = (*WITHIN_METHODS, "coverage")
+
+__all__ = ["WITHIN_CHOICES", "SelectConfig", "parse_budget", "resolve_budget"]
 
 
 # ---- budget --------------------------------------------------------------------------------
@@ -68,6 +72,16 @@ def resolve_budget(budget: float | int, n: int) -> int:
     return max(1, min(n, math.floor(frac * n + 0.5)))
 
 
+def _with_ablations(name: str, config: SelectConfig, *, within: bool) -> str:
+    if not config.transitions:
+        name += "-no-transitions"
+    if not config.primitive_terms:
+        name += "-no-primitives"
+    if within and config.within != "medoid":
+        name += f"-within-{config.within}"
+    return name
+
+
 # ---- config --------------------------------------------------------------------------------
 
 #: (task_scope, min_support, dedup, quality) of ``--method sieve-plus`` (docs/sieve_plus.md).
@@ -87,7 +101,8 @@ class SelectConfig:
     primitive_terms: bool = True
     """Keep the primitive term of the objective (False: --no-primitives ablation)."""
     within: str = "medoid"
-    """Within-bucket choice: "medoid", "random" or "most-dissimilar" (--within)."""
+    """Within-bucket choice: "medoid", "random", "most-dissimilar" or, beyond the paper,
+    "coverage" (facility location, SIEVE+) (--within)."""
     seed: int = 0
     """Seed of every random step (episode sample, k-means, random ablation) (--seed)."""
     n_components: int = 256
@@ -129,8 +144,8 @@ class SelectConfig:
                 "transitions=False and primitive_terms=False together leave the exposure "
                 "objective empty; use at most one of --no-transitions / --no-primitives"
             )
-        if self.within not in WITHIN_METHODS:
-            raise ConfigError(f"within must be one of {WITHIN_METHODS}, got {self.within!r}")
+        if self.within not in WITHIN_CHOICES:
+            raise ConfigError(f"within must be one of {WITHIN_CHOICES}, got {self.within!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer):
             raise ConfigError(f"seed must be an integer, got {self.seed!r}")
         if self.seed < 0:
@@ -168,6 +183,11 @@ class SelectConfig:
             or not 0 <= self.quality < 1e6
         ):
             raise ConfigError(f"quality must be a cutoff >= 0 (0: off), got {self.quality!r}")
+        if self.dedup and self.within != "medoid":
+            raise ConfigError(
+                f"dedup re-orders the medoid order; it does not combine with within="
+                f"{self.within!r} (the coverage order already passes over near-duplicates)"
+            )
         if self.allocation_backend not in BACKENDS:
             raise ConfigError(
                 f"allocation_backend must be one of {BACKENDS}, got {self.allocation_backend!r}"
@@ -194,6 +214,8 @@ class SelectConfig:
         plus = (self.task_scope, self.min_support, self.dedup, self.quality)
         if plus == PLUS_DEFAULTS:
             name = "sieve-plus"
+        elif plus == (*PLUS_DEFAULTS[:2], 0.0, PLUS_DEFAULTS[3]) and self.within == "coverage":
+            return _with_ablations("sieve-plus-coverage", self, within=False)
         else:
             if self.task_scope:
                 name += "-task-scope"
@@ -203,13 +225,7 @@ class SelectConfig:
                 name += "-dedup"
             if self.quality:
                 name += "-quality"
-        if not self.transitions:
-            name += "-no-transitions"
-        if not self.primitive_terms:
-            name += "-no-primitives"
-        if self.within != "medoid":
-            name += f"-within-{self.within}"
-        return name
+        return _with_ablations(name, self, within=True)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able form (stored in selection.json)."""

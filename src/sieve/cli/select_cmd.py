@@ -137,9 +137,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     a.add_argument("--no-primitives", action="store_true", help="drop the primitive term")
     a.add_argument(
         "--within",
-        choices=["medoid", "random", "most-dissimilar"],
+        choices=["medoid", "random", "most-dissimilar", "coverage"],
         default="medoid",
-        help="which episodes a bucket keeps (default medoid: closest to the bucket's medoid)",
+        help="which episodes a bucket keeps (default medoid: closest to the bucket's medoid;"
+        " coverage, beyond the paper: the ones that best represent the whole bucket)",
     )
     plus = p.add_argument_group(
         "beyond the paper (SIEVE+, docs/sieve_plus.md; --method sieve-plus sets all four)"

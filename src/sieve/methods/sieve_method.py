@@ -37,8 +37,16 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "sieve-no-primitives": {"primitive_terms": False},
     "sieve-within-random": {"within": "random"},
     "sieve-within-most-dissimilar": {"within": "most-dissimilar"},
+    "sieve-within-coverage": {"within": "coverage"},
     # beyond the paper (docs/sieve_plus.md): the recommended combination and each part alone
     "sieve-plus": {"task_scope": True, "min_support": 0.05, "dedup": 0.25, "quality": 3.0},
+    # sieve-plus with the coverage order in place of the near-duplicate deferral
+    "sieve-plus-coverage": {
+        "task_scope": True,
+        "min_support": 0.05,
+        "within": "coverage",
+        "quality": 3.0,
+    },
     "sieve-task-scope": {"task_scope": True},
     "sieve-min-support": {"min_support": 0.05},
     "sieve-dedup": {"dedup": 0.25},
