@@ -20,6 +20,16 @@ def test_builtin_configs_load():
     assert "full" in standard.selection.methods
     assert len(standard.repeats.selection_seeds) * len(standard.repeats.training_seeds) >= 9
     assert standard.training.steps_for(0.5) == standard.training.steps
+    # every scenario of the suite loads, names only registered methods and has a baseline
+    from sieve.bench.config import BUILTIN_CONFIGS
+    from sieve.methods import available_methods
+
+    known = set(available_methods()) | {"full", "oracle"}
+    for name in BUILTIN_CONFIGS:
+        config = load_bench_config(name)
+        assert config.name == name
+        assert set(config.selection.methods) <= known, name
+        assert {"random", "sieve"} <= set(config.selection.methods), name
 
 
 def test_proportional_schedule_scales_steps(tmp_path):

@@ -73,8 +73,10 @@ def test_near_duplicates_are_deferred() -> None:
 
 
 def test_sieve_plus_method_name_and_validation() -> None:
-    plus = SelectConfig(task_scope=True, min_support=0.05, dedup=0.25, quality=3.0)
+    plus = SelectConfig(task_scope=True, min_support=0.05, within="coverage", quality=3.0)
     assert plus.method_name == "sieve-plus"
+    first = SelectConfig(task_scope=True, min_support=0.05, dedup=0.25, quality=3.0)
+    assert first.method_name == "sieve-plus-dedup"
     assert SelectConfig(task_scope=True, min_support=0.05, dedup=0.25).method_name == (
         "sieve-task-scope-min-support-dedup"
     )

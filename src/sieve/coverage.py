@@ -10,17 +10,17 @@ et al. 1978 for the greedy guarantee):
 
     F(S) = sum over clients j of  max over i in S of  (1 + cos(x_i, x_j))
 
-Clients are the bucket's episodes (a seeded sample of at most ``max_clients`` of them in
-large buckets). The first pick maximises sum_j (1 + cos) -- it is the medoid -- and every
-later pick adds the episode that raises the coverage of the part of the bucket the kept
-episodes represent worst. A near-duplicate of a kept episode adds almost nothing, and
+Clients and candidates are the bucket's episodes; in a bucket larger than ``max_clients``
+they are a seeded sample of that many. The first pick maximises sum_j (1 + cos): it is
+the medoid. Every later pick adds the episode that most raises the coverage of the
+episodes the kept ones represent worst. A near-duplicate of a kept episode adds almost nothing, and
 neither does an outlier (it only covers itself), so the order spreads over the bucket's
-modes rather than its fringe. F is monotone submodular, so the lazy greedy (re-evaluate
-only the best stale bound) gives the same order as the plain greedy.
+modes rather than its fringe. F is monotone submodular, so the greedy order is within
+1 - 1/e of the best subset of every size.
 
 Only a bucket's first ``quota`` places decide the selection, so the greedy stops there
-(and after ``max_clients`` picks, when every client could be covered by itself); the
-other episodes keep their medoid order behind the picks. Episodes flagged ``last`` (the
+(or after ``max_clients`` picks, or once every client is covered as well as it can be);
+the other episodes keep their medoid order behind the picks. Episodes flagged ``last`` (the
 quality guard) are neither candidates nor clients while unflagged ones remain: they come
 after, in medoid order. Ties (gains equal to 10 decimals) go to the episode earlier in
 medoid order, so the result is deterministic.
@@ -28,7 +28,6 @@ medoid order, so the result is deterministic.
 
 from __future__ import annotations
 
-import heapq
 import itertools
 import logging
 
@@ -38,11 +37,9 @@ __all__ = ["MAX_CLIENTS", "coverage_ranks"]
 
 log = logging.getLogger(__name__)
 
-#: Buckets with more (unflagged) episodes than this are covered as seen by a seeded sample
-#: of this many of them: each greedy evaluation costs ``clients x dims``.
+#: Buckets with more (unflagged) episodes than this are covered through a seeded sample of
+#: this many of them: a greedy step costs ``MAX_CLIENTS**2`` similarity values at most.
 MAX_CLIENTS = 1024
-#: Candidate-by-client similarities are precomputed when they fit in this many values.
-_DENSE_VALUES = 4 * 1024 * 1024
 _TIE_DECIMALS = 10
 
 
@@ -81,13 +78,11 @@ def coverage_ranks(
         pool = good if good.size else members
         if pool.size <= 1:
             continue
-        picks = _greedy(
-            _unit_vectors(z, offsets, pool),
-            min(quota, pool.size),
-            max_clients,
-            np.random.default_rng([seed, int(bucket[members[0]])]),
-        )
-        chosen = pool[picks]
+        rows = pool
+        if pool.size > max_clients:
+            rng = np.random.default_rng([seed, int(bucket[members[0]])])
+            rows = pool[np.sort(rng.choice(pool.size, size=max_clients, replace=False))]
+        chosen = rows[_greedy(_unit_vectors(z, offsets, rows), min(quota, rows.size))]
         rest = members[~np.isin(members, chosen)]
         rest = np.concatenate([rest[~flagged[rest]], rest[flagged[rest]]])
         new_rank[np.concatenate([chosen, rest])] = np.arange(members.size)
@@ -105,36 +100,31 @@ def _unit_vectors(z: np.ndarray, offsets: np.ndarray, rows: np.ndarray) -> np.nd
     return np.divide(x, norms, out=np.zeros_like(x), where=norms > 0)
 
 
-def _greedy(u: np.ndarray, picks: int, max_clients: int, rng: np.random.Generator) -> list[int]:
-    """Lazy greedy facility location over candidates ``u`` (in medoid order): positions
-    of the first ``picks`` (at most the number of clients) chosen."""
+def _greedy(u: np.ndarray, picks: int) -> list[int]:
+    """Greedy facility location over the unit vectors ``u`` (rows in medoid order, both
+    the clients and the candidates): positions of the first ``picks`` chosen.
+
+    Every candidate's gain is kept up to date through the clients whose coverage a pick
+    improves, so a step costs at most ``len(u)**2`` values whatever the data (a lazy
+    greedy re-evaluates without bound on nearly uniform data)."""
     m = u.shape[0]
-    if m > max_clients:
-        clients = u[np.sort(rng.choice(m, size=max_clients, replace=False))]
-    else:
-        clients = u
-    c = clients.shape[0]
-    picks = min(picks, c)
-    dense = m * c <= _DENSE_VALUES
-    sims = u @ clients.T + 1.0 if dense else None
-
-    def row(i: int) -> np.ndarray:
-        return sims[i] if sims is not None else u[i] @ clients.T + 1.0
-
-    cover = np.zeros(c)  # best similarity (shifted to [0, 2]) of each client to a pick
-    # first bounds: with nothing picked the gain is the row sum, u_i . sum(clients) + c
-    first = u @ clients.sum(axis=0) + c
-    heap = [(-round(float(g), _TIE_DECIMALS), i, 0) for i, g in enumerate(first)]
-    heapq.heapify(heap)
+    sims = u @ u.T + 1.0  # in [0, 2]
+    cover = np.zeros(m)  # best similarity of each client to a pick so far
+    gains = sims.sum(axis=1)  # with nothing picked, a candidate's gain is its row sum
+    taken = np.zeros(m, dtype=bool)
     chosen: list[int] = []
-    while heap and len(chosen) < picks:
-        neg, i, stamp = heapq.heappop(heap)
-        if stamp == len(chosen):
-            if neg == 0.0:
-                break  # nothing left to cover: the rest keeps its medoid order
-            chosen.append(i)
-            np.maximum(cover, row(i), out=cover)
-            continue
-        gain = float(np.maximum(row(i) - cover, 0.0).sum())
-        heapq.heappush(heap, (-round(gain, _TIE_DECIMALS), i, len(chosen)))
+    for _ in range(min(picks, m)):
+        score = np.round(gains, _TIE_DECIMALS)
+        score[taken] = -1.0
+        best = int(np.argmax(score))  # equal gains: the earlier row in medoid order
+        if score[best] <= 0.0:
+            break  # every client is covered as well as it can be
+        chosen.append(best)
+        taken[best] = True
+        # only the clients the pick covers better change every candidate's gain
+        changed = np.flatnonzero(sims[best] > cover)
+        block = sims[:, changed]
+        gains -= np.maximum(block - cover[changed], 0.0).sum(axis=1)
+        cover[changed] = sims[best, changed]
+        gains += np.maximum(block - cover[changed], 0.0).sum(axis=1)
     return chosen

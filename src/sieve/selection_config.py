@@ -84,8 +84,8 @@ def _with_ablations(name: str, config: SelectConfig, *, within: bool) -> str:
 
 # ---- config --------------------------------------------------------------------------------
 
-#: (task_scope, min_support, dedup, quality) of ``--method sieve-plus`` (docs/sieve_plus.md).
-PLUS_DEFAULTS: tuple[bool, float, float, float] = (True, 0.05, 0.25, 3.0)
+#: (task_scope, min_support, within, quality) of ``--method sieve-plus`` (docs/sieve_plus.md).
+PLUS_DEFAULTS: tuple[bool, float, str, float] = (True, 0.05, "coverage", 3.0)
 
 
 @dataclass
@@ -211,20 +211,19 @@ class SelectConfig:
     def method_name(self) -> str:
         """The registered method name this config corresponds to (``sieve``, ablations)."""
         name = "sieve"
-        plus = (self.task_scope, self.min_support, self.dedup, self.quality)
-        if plus == PLUS_DEFAULTS:
-            name = "sieve-plus"
-        elif plus == (*PLUS_DEFAULTS[:2], 0.0, PLUS_DEFAULTS[3]) and self.within == "coverage":
-            return _with_ablations("sieve-plus-coverage", self, within=False)
-        else:
-            if self.task_scope:
-                name += "-task-scope"
-            if self.min_support:
-                name += "-min-support"
-            if self.dedup:
-                name += "-dedup"
-            if self.quality:
-                name += "-quality"
+        plus = (self.task_scope, self.min_support, self.within, self.quality)
+        if plus == PLUS_DEFAULTS and not self.dedup:
+            return _with_ablations("sieve-plus", self, within=False)
+        if plus == (*PLUS_DEFAULTS[:2], "medoid", PLUS_DEFAULTS[3]) and self.dedup == 0.25:
+            return _with_ablations("sieve-plus-dedup", self, within=False)
+        if self.task_scope:
+            name += "-task-scope"
+        if self.min_support:
+            name += "-min-support"
+        if self.dedup:
+            name += "-dedup"
+        if self.quality:
+            name += "-quality"
         return _with_ablations(name, self, within=True)
 
     def to_dict(self) -> dict[str, Any]:

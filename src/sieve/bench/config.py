@@ -8,8 +8,9 @@ A benchmark config is a TOML file with one table per stage::
     [evaluation] # held-out rollouts in the simulator
     [repeats]    # selection seeds x training seeds
 
-Two configs ship with SIEVE (``quick`` and ``standard``, in ``sieve/configs/``); any other
-path is read as a file.
+The built-in configs (``BUILTIN_CONFIGS``, in ``sieve/configs/``) are ``quick`` (the CI
+smoke), ``standard``, and the scenario suite ``polluted``, ``imbalanced``, ``mixed`` and
+``holdout``; any other name is read as a TOML path.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ __all__ = [
     "load_bench_config",
 ]
 
-BUILTIN_CONFIGS = ("quick", "standard", "polluted", "imbalanced", "mixed")
+BUILTIN_CONFIGS = ("quick", "standard", "polluted", "imbalanced", "mixed", "holdout")
 
 
 @dataclass(frozen=True)

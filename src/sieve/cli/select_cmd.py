@@ -75,8 +75,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         metavar="NAME",
         help="sieve (default, the paper), sieve-no-transitions, sieve-no-primitives,"
         " sieve-within-random, sieve-within-most-dissimilar; sieve-plus (beyond the paper:"
-        " --task-scope --min-support 0.05 --dedup 0.25 --quality 3) and its parts sieve-task-scope,"
-        " sieve-min-support, sieve-dedup, sieve-quality; or a baseline: random, deminf, scizor",
+        " --task-scope --min-support 0.05 --within coverage --quality 3), its parts"
+        " sieve-task-scope, sieve-min-support, sieve-within-coverage, sieve-quality, and"
+        " sieve-plus-dedup (--dedup 0.25 in place of coverage); or a baseline: random,"
+        " deminf, scizor",
     )
     p.add_argument(
         "--method-opt",
@@ -143,7 +145,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         " coverage, beyond the paper: the ones that best represent the whole bucket)",
     )
     plus = p.add_argument_group(
-        "beyond the paper (SIEVE+, docs/sieve_plus.md; --method sieve-plus sets all four)"
+        "beyond the paper (SIEVE+, docs/sieve_plus.md; --method sieve-plus sets --task-scope,"
+        " --min-support 0.05, --within coverage and --quality 3)"
     )
     plus.add_argument(
         "--task-scope",

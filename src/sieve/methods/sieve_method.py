@@ -4,7 +4,8 @@ Registered names:
 
 - ``sieve`` - the method as the paper states it (docs/method.md, sections 2-6);
 - ``sieve-no-transitions`` / ``sieve-no-primitives`` - the exposure-term ablations;
-- ``sieve-within-random`` / ``sieve-within-most-dissimilar`` - the within-bucket ablations.
+- ``sieve-within-random`` / ``sieve-within-most-dissimilar`` - the within-bucket ablations;
+- ``sieve-plus`` and its parts (beyond the paper, docs/sieve_plus.md).
 
 Every name accepts the same keyword options, the flat fields of
 :class:`~sieve.selection.SelectConfig` and :class:`~sieve.primitives.PrimitiveConfig`
@@ -39,14 +40,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "sieve-within-most-dissimilar": {"within": "most-dissimilar"},
     "sieve-within-coverage": {"within": "coverage"},
     # beyond the paper (docs/sieve_plus.md): the recommended combination and each part alone
-    "sieve-plus": {"task_scope": True, "min_support": 0.05, "dedup": 0.25, "quality": 3.0},
-    # sieve-plus with the coverage order in place of the near-duplicate deferral
-    "sieve-plus-coverage": {
-        "task_scope": True,
-        "min_support": 0.05,
-        "within": "coverage",
-        "quality": 3.0,
-    },
+    "sieve-plus": {"task_scope": True, "min_support": 0.05, "within": "coverage", "quality": 3.0},
+    # the first recommended combination: near-duplicate deferral in place of coverage
+    "sieve-plus-dedup": {"task_scope": True, "min_support": 0.05, "dedup": 0.25, "quality": 3.0},
     "sieve-task-scope": {"task_scope": True},
     "sieve-min-support": {"min_support": 0.05},
     "sieve-dedup": {"dedup": 0.25},
