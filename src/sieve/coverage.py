@@ -97,7 +97,8 @@ def _unit_vectors(z: np.ndarray, offsets: np.ndarray, rows: np.ndarray) -> np.nd
     idx = offsets[rows][:, None] + np.arange(length)[None, :]
     x = z[idx.reshape(-1)].reshape(rows.size, -1).astype(np.float64)
     norms = np.linalg.norm(x, axis=1, keepdims=True)
-    return np.divide(x, norms, out=np.zeros_like(x), where=norms > 0)
+    unit: np.ndarray = np.divide(x, norms, out=np.zeros_like(x), where=norms > 0)
+    return unit
 
 
 def _greedy(u: np.ndarray, picks: int) -> list[int]:

@@ -160,7 +160,8 @@ def kmeans_plusplus_seeds(x: np.ndarray, k: int, rng: np.random.Generator) -> np
     def sq_dist(rows: np.ndarray) -> np.ndarray:  # (len(rows), n) float64
         dots = (x[rows] @ x.T).astype(np.float64)
         out: np.ndarray = norm2[rows][:, None] + norm2[None, :] - 2.0 * dots
-        return np.maximum(out, 0.0, out=out)
+        np.maximum(out, 0.0, out=out)
+        return out
 
     closest = sq_dist(seeds[:1])[0]
     potential = float(closest.sum())
