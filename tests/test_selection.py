@@ -183,6 +183,8 @@ def test_ablations_and_options_are_recorded():
     assert run64.extra["pca"]["products"] == "float64"
     run32 = select_from_arrays(values, episode, segment, 50, config=fixed_k())
     np.testing.assert_array_equal(run64.selected, run32.selected)
+    # every axis kept (256 >= the feature width): the recorded share is at most 1
+    assert 0.999999 < run32.extra["pca"]["explained_variance"] <= 1.0
 
 
 def test_bad_inputs_are_clear_errors():

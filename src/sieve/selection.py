@@ -401,7 +401,8 @@ def _run(
             "products": red.products,
             "block_rows": int(red.block_rows),
             "n_components": int(z.shape[1]),
-            "explained_variance": float(np.sum(red.explained_variance_ratio)),
+            # a share: rounding in the eigen-decomposition can sum it to 1 + 1e-7
+            "explained_variance": min(1.0, float(np.sum(red.explained_variance_ratio))),
         },
         "k_sample_episodes": int(prim.sample_episodes.size),
         "kmeans": resolve_backend(config.primitives.kmeans),
