@@ -15,6 +15,7 @@ Run:  python benchmarks/bench_coverage.py [--out benchmarks/results/coverage.md]
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 import time
 from pathlib import Path
@@ -22,10 +23,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _out import emit  # noqa: E402
+from _out import emit
 
-from sieve.coverage import MAX_CLIENTS, coverage_ranks  # noqa: E402
-from sieve.within_bucket import rank_within_buckets  # noqa: E402
+from sieve.coverage import MAX_CLIENTS, coverage_ranks
+from sieve.within_bucket import rank_within_buckets
 
 
 def _features(n: int, length: int, dim: int, seed: int) -> np.ndarray:
@@ -44,7 +45,7 @@ def _plain_order(
     picked = np.zeros(bucket.size, dtype=bool)
     order = np.lexsort((rank, bucket))
     starts = np.r_[0, np.flatnonzero(np.diff(bucket[order])) + 1, order.size]
-    for a, b in zip(starts[:-1], starts[1:], strict=True):
+    for a, b in itertools.pairwise(starts):
         members = order[a:b]
         q = int(quota[members[0]])
         if q <= 1 or q >= members.size:

@@ -28,8 +28,15 @@ def test_builtin_configs_load():
     for name in BUILTIN_CONFIGS:
         config = load_bench_config(name)
         assert config.name == name
-        assert set(config.selection.methods) <= known, name
+        assert set(config.selection.methods) | set(config.selection.ablations) <= known, name
         assert {"random", "sieve"} <= set(config.selection.methods), name
+    # the ablations join the methods only when asked for
+    polluted = load_bench_config("polluted")
+    assert "sieve-quality" not in polluted.selection.methods
+    every = polluted.selection.with_ablations()
+    assert every.methods[: len(polluted.selection.methods)] == polluted.selection.methods
+    assert {"sieve-quality", "sieve-within-coverage"} <= set(every.methods)
+    assert every.ablations == ()
 
 
 def test_proportional_schedule_scales_steps(tmp_path):
@@ -55,6 +62,11 @@ def test_proportional_schedule_scales_steps(tmp_path):
             '[pool]\ntasks=["a"]\nepisodes_per_task=2\nmix={clean=1.0}\n'
             '[selection]\nmethods=["random"]\nbudgets=[1.5]\n',
             r"fractions in \(0, 1\]",
+        ),
+        (
+            '[pool]\ntasks=["a"]\nepisodes_per_task=2\nmix={clean=1.0}\n'
+            '[selection]\nmethods=["random"]\nablations=["random"]\nbudgets=[0.5]\n',
+            r"ablations repeats methods already listed: \['random'\]",
         ),
         (
             '[pool]\ntasks=["a"]\nepisodes_per_task=2\nmix={clean=1.0}\nfoo=1\n'

@@ -16,7 +16,7 @@ smoke), ``standard``, and the scenario suite ``polluted``, ``imbalanced``, ``mix
 from __future__ import annotations
 
 import tomllib
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -82,13 +82,23 @@ class SelectionSpec:
     """Segment encoder SIEVE uses on the pool."""
     extra_args: dict[str, tuple[str, ...]] = field(default_factory=dict)
     """Extra `sieve select` arguments per method (e.g. {"sieve": ["--k", "8"]})."""
+    ablations: tuple[str, ...] = ()
+    """Methods run only with `sieve bench metaworld --ablations` (each part of a method
+    alone): the scenario suite stays within its time budget without them."""
 
     def __post_init__(self) -> None:
         if not self.methods:
             raise ConfigError("selection.methods must list at least one method")
+        both = sorted(set(self.methods) & set(self.ablations))
+        if both:
+            raise ConfigError(f"selection.ablations repeats methods already listed: {both}")
         bad = [b for b in self.budgets if not 0 < b <= 1]
         if bad:
             raise ConfigError(f"selection.budgets must be fractions in (0, 1], got {bad}")
+
+    def with_ablations(self) -> SelectionSpec:
+        """The same spec with the ablations appended to the methods."""
+        return replace(self, methods=(*self.methods, *self.ablations), ablations=())
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="override the config's training schedule: proportional (steps x budget, the"
         " paper's protocol) or fixed (every subset trains the same steps)",
     )
+    mw.add_argument(
+        "--ablations",
+        action="store_true",
+        help="also run the config's ablations (each part of sieve-plus alone); the scenario"
+        " suite's time budget does not include them",
+    )
     mw.set_defaults(func=_run)
 
 
@@ -39,6 +45,10 @@ def _run(args: argparse.Namespace) -> int:
     from sieve.outputs import check_run_output, prepare_run_dir
 
     config = load_bench_config(args.config)
+    if args.ablations:
+        from dataclasses import replace
+
+        config = replace(config, selection=config.selection.with_ablations())
     if args.schedule is not None and args.schedule != config.training.schedule:
         from dataclasses import replace
 
