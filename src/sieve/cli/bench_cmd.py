@@ -34,7 +34,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     mw.add_argument(
         "--ablations",
         action="store_true",
-        help="also run the config's ablations (each part of sieve-plus alone); the scenario"
+        help="also run the config's ablations (the first sieve-plus, each part of sieve-plus"
+        " alone); the scenario"
         " suite's time budget does not include them",
     )
     mw.set_defaults(func=_run)
