@@ -13,16 +13,16 @@ et al. 1978 for the greedy guarantee):
 Clients and candidates are the bucket's episodes; in a bucket larger than ``max_clients``
 they are a seeded sample of that many. The first pick maximises sum_j (1 + cos): it is
 the medoid. Every later pick adds the episode that most raises the coverage of the
-episodes the kept ones represent worst. A near-duplicate of a kept episode adds almost nothing, and
-neither does an outlier (it only covers itself), so the order spreads over the bucket's
-modes rather than its fringe. F is monotone submodular, so the greedy order is within
+episodes the kept ones represent worst. A near-duplicate of a kept episode adds almost
+nothing, and neither does an outlier (it only covers itself), so the order spreads over
+the bucket's modes rather than its fringe. F is monotone submodular, so the greedy order is within
 1 - 1/e of the best subset of every size.
 
 Only a bucket's first ``quota`` places decide the selection, so the greedy stops there
-(or after ``max_clients`` picks, or once every client is covered as well as it can be);
-the other episodes keep their medoid order behind the picks. Episodes flagged ``last`` (the
-quality guard) are neither candidates nor clients while unflagged ones remain: they come
-after, in medoid order. Ties (gains equal to 10 decimals) go to the episode earlier in
+(or after ``max_clients`` picks, or once every client is covered as well as it can
+be); the other episodes keep their medoid order behind the picks. Episodes flagged
+``last`` (the quality guard) are neither candidates nor clients while unflagged ones
+remain: they come after, in medoid order. Ties (gains equal to 10 decimals) go to the episode earlier in
 medoid order, so the result is deterministic.
 """
 
