@@ -62,13 +62,15 @@ def test_coverage_takes_one_episode_per_mode_where_the_medoid_order_does_not() -
     assert sorted(new.tolist()) == list(range(n))  # still a permutation of the bucket
 
 
-def test_lazy_greedy_matches_the_plain_greedy() -> None:
+@pytest.mark.parametrize(("n", "picks"), [(60, 25), (400, 150)])
+def test_greedy_matches_the_plain_greedy(n: int, picks: int) -> None:
+    # 60: the small-bucket path; 400: running gains updated pick by pick
     rng = np.random.default_rng(3)
-    x = rng.normal(size=(60, 5))
-    bucket = np.zeros(60, dtype=np.int64)
+    x = rng.normal(size=(n, 5))
+    bucket = np.zeros(n, dtype=np.int64)
     rank = _medoid_rank(x, bucket)
-    new = coverage_ranks(x, np.arange(61), bucket, rank, np.full(60, 25))
-    assert np.argsort(new)[:25].tolist() == _plain_greedy(x, 25, rank)
+    new = coverage_ranks(x, np.arange(n + 1), bucket, rank, np.full(n, picks))
+    assert np.argsort(new)[:picks].tolist() == _plain_greedy(x, picks, rank)
 
 
 def test_near_duplicates_of_a_kept_episode_come_later() -> None:

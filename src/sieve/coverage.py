@@ -22,8 +22,8 @@ Only a bucket's first ``quota`` places decide the selection, so the greedy stops
 (or after ``max_clients`` picks, or once every client is covered as well as it can
 be); the other episodes keep their medoid order behind the picks. Episodes flagged
 ``last`` (the quality guard) are neither candidates nor clients while unflagged ones
-remain: they come after, in medoid order. Ties (gains equal to 10 decimals) go to the episode earlier in
-medoid order, so the result is deterministic.
+remain: they come after, in medoid order. Ties (gains equal to 10 decimals) go to the
+episode earlier in medoid order, so the result is deterministic.
 """
 
 from __future__ import annotations
@@ -41,6 +41,10 @@ log = logging.getLogger(__name__)
 #: this many of them: a greedy step costs ``MAX_CLIENTS**2`` similarity values at most.
 MAX_CLIENTS = 1024
 _TIE_DECIMALS = 10
+#: Running gains this close to the best are recomputed exactly before a pick.
+_RESCORE = 1e-6
+#: Buckets up to this size recompute every gain at every step (no running updates).
+_PLAIN_MAX = 256
 
 
 def coverage_ranks(
@@ -105,23 +109,39 @@ def _greedy(u: np.ndarray, picks: int) -> list[int]:
     """Greedy facility location over the unit vectors ``u`` (rows in medoid order, both
     the clients and the candidates): positions of the first ``picks`` chosen.
 
-    Every candidate's gain is kept up to date through the clients whose coverage a pick
-    improves, so a step costs at most ``len(u)**2`` values whatever the data (a lazy
-    greedy re-evaluates without bound on nearly uniform data)."""
+    In a bucket of more than ``_PLAIN_MAX`` rows every candidate's gain is kept up to
+    date through the clients whose coverage a pick improves, so a step costs at most
+    ``len(u)**2`` values whatever the data (a lazy greedy re-evaluates without bound on
+    nearly uniform data); smaller buckets recompute every gain at each step."""
     m = u.shape[0]
     sims = u @ u.T + 1.0  # in [0, 2]
     cover = np.zeros(m)  # best similarity of each client to a pick so far
     gains = sims.sum(axis=1)  # with nothing picked, a candidate's gain is its row sum
     taken = np.zeros(m, dtype=bool)
     chosen: list[int] = []
+    plain = m <= _PLAIN_MAX
     for _ in range(min(picks, m)):
-        score = np.round(gains, _TIE_DECIMALS)
-        score[taken] = -1.0
-        best = int(np.argmax(score))  # equal gains: the earlier row in medoid order
-        if score[best] <= 0.0:
+        if plain:  # small bucket: every gain from scratch costs less than the updates
+            rounded = np.round(np.maximum(sims - cover, 0.0).sum(axis=1), _TIE_DECIMALS)
+            rounded[taken] = -1.0
+            best = int(np.argmax(rounded))  # equal gains: the earlier row in medoid order
+        else:
+            # The running gains carry rounding from their updates; the candidates within
+            # _RESCORE of the best are re-scored from scratch, so the choice (and the tie
+            # rule at 10 decimals) does not depend on the order of the updates.
+            score = np.where(taken, -1.0, gains)
+            near = np.flatnonzero(score >= score.max() - _RESCORE)
+            exact = np.maximum(sims[near] - cover, 0.0).sum(axis=1)
+            gains[near] = exact
+            rounded = np.round(exact, _TIE_DECIMALS)
+            best = int(near[np.argmax(rounded)])
+        if rounded.max() <= 0.0:
             break  # every client is covered as well as it can be
         chosen.append(best)
         taken[best] = True
+        if plain:
+            np.maximum(cover, sims[best], out=cover)
+            continue
         # only the clients the pick covers better change every candidate's gain
         changed = np.flatnonzero(sims[best] > cover)
         block = sims[:, changed]
