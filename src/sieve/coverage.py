@@ -33,6 +33,8 @@ import logging
 
 import numpy as np
 
+from sieve.within_bucket import unit_episode_vectors
+
 __all__ = ["MAX_CLIENTS", "coverage_ranks"]
 
 log = logging.getLogger(__name__)
@@ -86,23 +88,13 @@ def coverage_ranks(
         if pool.size > max_clients:
             rng = np.random.default_rng([seed, int(bucket[members[0]])])
             rows = pool[np.sort(rng.choice(pool.size, size=max_clients, replace=False))]
-        chosen = rows[_greedy(_unit_vectors(z, offsets, rows), min(quota, rows.size))]
+        chosen = rows[_greedy(unit_episode_vectors(z, offsets, rows), min(quota, rows.size))]
         rest = members[~np.isin(members, chosen)]
         rest = np.concatenate([rest[~flagged[rest]], rest[flagged[rest]]])
         new_rank[np.concatenate([chosen, rest])] = np.arange(members.size)
         reordered += 1
     log.debug("coverage order in %d bucket(s)", reordered)
     return new_rank
-
-
-def _unit_vectors(z: np.ndarray, offsets: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """Unit episode vectors (concatenated segments, float64) of the episodes ``rows``."""
-    length = int(offsets[rows[0] + 1] - offsets[rows[0]])
-    idx = offsets[rows][:, None] + np.arange(length)[None, :]
-    x = z[idx.reshape(-1)].reshape(rows.size, -1).astype(np.float64)
-    norms = np.linalg.norm(x, axis=1, keepdims=True)
-    unit: np.ndarray = np.divide(x, norms, out=np.zeros_like(x), where=norms > 0)
-    return unit
 
 
 def _greedy(u: np.ndarray, picks: int) -> list[int]:

@@ -37,6 +37,7 @@ import numpy as np
 
 from sieve.allocation import allocate
 from sieve.patterns import Patterns, build_patterns
+from sieve.within_bucket import unit_episode_vectors
 
 __all__ = [
     "dedup_ranks",
@@ -202,11 +203,7 @@ def dedup_ranks(
         threshold = ratio * float(np.median(distance[members]))
         if threshold <= 0:
             continue
-        length = int(offsets[members[0] + 1] - offsets[members[0]])
-        idx = offsets[members][:, None] + np.arange(length)[None, :]
-        x = z[idx.reshape(-1)].reshape(members.size, -1).astype(np.float64)
-        norms = np.linalg.norm(x, axis=1)
-        u = np.divide(x, norms[:, None], out=np.zeros_like(x), where=norms[:, None] > 0)
+        u = unit_episode_vectors(z, offsets, members)
         taken: list[int] = []
         deferred: list[int] = []
         # closest cosine similarity of each member to an episode already taken

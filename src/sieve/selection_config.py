@@ -23,7 +23,7 @@ from sieve.within_bucket import WITHIN_METHODS
 #: facility-location order (:mod:`sieve.coverage`).
 WITHIN_CHOICES = (*WITHIN_METHODS, "coverage")
 
-__all__ = ["WITHIN_CHOICES", "SelectConfig", "parse_budget", "resolve_budget"]
+__all__ = ["PLUS_COMBINATIONS", "WITHIN_CHOICES", "SelectConfig", "parse_budget", "resolve_budget"]
 
 
 # ---- budget --------------------------------------------------------------------------------
@@ -72,7 +72,8 @@ def resolve_budget(budget: float | int, n: int) -> int:
     return max(1, min(n, math.floor(frac * n + 0.5)))
 
 
-def _with_ablations(name: str, config: SelectConfig, *, within: bool) -> str:
+def _with_suffixes(name: str, config: SelectConfig, *, within: bool) -> str:
+    """``name`` plus the suffixes of the paper's ablations the config sets."""
     if not config.transitions:
         name += "-no-transitions"
     if not config.primitive_terms:
@@ -84,8 +85,20 @@ def _with_ablations(name: str, config: SelectConfig, *, within: bool) -> str:
 
 # ---- config --------------------------------------------------------------------------------
 
-#: (task_scope, min_support, within, quality) of ``--method sieve-plus`` (docs/sieve_plus.md).
-PLUS_DEFAULTS: tuple[bool, float, str, float] = (True, 0.05, "coverage", 3.0)
+#: The SIEVE+ combinations (docs/sieve_plus.md): registered name -> the options it sets.
+#: ``sieve-plus-dedup`` is the first recommended one, kept so its results reproduce.
+PLUS_COMBINATIONS: dict[str, dict[str, Any]] = {
+    "sieve-plus": {"task_scope": True, "min_support": 0.05, "within": "coverage", "quality": 3.0},
+    "sieve-plus-dedup": {"task_scope": True, "min_support": 0.05, "dedup": 0.25, "quality": 3.0},
+}
+#: The SIEVE+ options switched off (the paper's values).
+_PLUS_OFF: dict[str, Any] = {
+    "task_scope": False,
+    "min_support": 0.0,
+    "within": "medoid",
+    "dedup": 0.0,
+    "quality": 0.0,
+}
 
 
 @dataclass
@@ -210,12 +223,10 @@ class SelectConfig:
     @property
     def method_name(self) -> str:
         """The registered method name this config corresponds to (``sieve``, ablations)."""
+        for combination, options in PLUS_COMBINATIONS.items():
+            if all(getattr(self, k) == v for k, v in {**_PLUS_OFF, **options}.items()):
+                return _with_suffixes(combination, self, within=False)
         name = "sieve"
-        plus = (self.task_scope, self.min_support, self.within, self.quality)
-        if plus == PLUS_DEFAULTS and not self.dedup:
-            return _with_ablations("sieve-plus", self, within=False)
-        if plus == (*PLUS_DEFAULTS[:2], "medoid", PLUS_DEFAULTS[3]) and self.dedup == 0.25:
-            return _with_ablations("sieve-plus-dedup", self, within=False)
         if self.task_scope:
             name += "-task-scope"
         if self.min_support:
@@ -224,7 +235,7 @@ class SelectConfig:
             name += "-dedup"
         if self.quality:
             name += "-quality"
-        return _with_ablations(name, self, within=True)
+        return _with_suffixes(name, self, within=True)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able form (stored in selection.json)."""

@@ -33,6 +33,7 @@ __all__ = [
     "WithinBucketResult",
     "rank_within_buckets",
     "rank_within_buckets_pairwise",
+    "unit_episode_vectors",
 ]
 
 log = logging.getLogger(__name__)
@@ -131,6 +132,17 @@ def _row_dots(u: np.ndarray, vectors: np.ndarray, local: np.ndarray) -> np.ndarr
     for a, b in zip(cut[:-1].tolist(), cut[1:].tolist(), strict=True):
         out[a:b] = u[a:b] @ vectors[local[a]]  # one BLAS matrix-vector product per bucket
     return out
+
+
+def unit_episode_vectors(z: np.ndarray, offsets: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Unit vectors u_i (float64) of the episodes at positions ``rows``, which all have the
+    same number of segments (one bucket); an all-zero vector stays 0."""
+    length = int(offsets[rows[0] + 1] - offsets[rows[0]])
+    idx = offsets[rows][:, None] + np.arange(length)[None, :]
+    x = z[idx.reshape(-1)].reshape(rows.size, -1).astype(np.float64)
+    norms = np.linalg.norm(x, axis=1, keepdims=True)
+    unit: np.ndarray = np.divide(x, norms, out=np.zeros_like(x), where=norms > 0)
+    return unit
 
 
 def rank_within_buckets(

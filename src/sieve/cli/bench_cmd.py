@@ -35,24 +35,21 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "--ablations",
         action="store_true",
         help="also run the config's ablations (the first sieve-plus, each part of sieve-plus"
-        " alone); the scenario"
-        " suite's time budget does not include them",
+        " alone); the scenario suite's time budget does not include them",
     )
     mw.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from sieve.bench.runner import run_benchmark
     from sieve.outputs import check_run_output, prepare_run_dir
 
     config = load_bench_config(args.config)
     if args.ablations:
-        from dataclasses import replace
-
         config = replace(config, selection=config.selection.with_ablations())
     if args.schedule is not None and args.schedule != config.training.schedule:
-        from dataclasses import replace
-
         config = replace(
             config,
             name=f"{config.name} ({args.schedule} steps)",

@@ -28,6 +28,7 @@ from sieve.errors import ConfigError
 from sieve.features import SegmentFeatures
 from sieve.methods.base import MethodResult, SelectionInput, register_method
 from sieve.selection import SelectConfig, embed_dataset, episode_tasks, select_from_features
+from sieve.selection_config import PLUS_COMBINATIONS
 
 __all__ = ["SieveMethod"]
 
@@ -40,9 +41,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "sieve-within-most-dissimilar": {"within": "most-dissimilar"},
     "sieve-within-coverage": {"within": "coverage"},
     # beyond the paper (docs/sieve_plus.md): the recommended combination and each part alone
-    "sieve-plus": {"task_scope": True, "min_support": 0.05, "within": "coverage", "quality": 3.0},
-    # the first recommended combination: near-duplicate deferral in place of coverage
-    "sieve-plus-dedup": {"task_scope": True, "min_support": 0.05, "dedup": 0.25, "quality": 3.0},
+    **PLUS_COMBINATIONS,  # sieve-plus, and sieve-plus-dedup (the first combination)
     "sieve-task-scope": {"task_scope": True},
     "sieve-min-support": {"min_support": 0.05},
     "sieve-dedup": {"dedup": 0.25},
