@@ -15,6 +15,7 @@ from _safety import error_lines, leftovers, tree_digest
 from factories import make_dataset
 from sieve.cli import main
 from sieve.lerobot.reader import open_dataset
+from sieve.atomic import TEMP_SENTINEL
 from sieve.outputs import MARKER
 
 
@@ -109,7 +110,7 @@ def test_report_refuses_to_write_into_the_dataset(
     for out, message in [
         (world["src"] / "report.html", "is inside the input dataset"),
         (world["src"], "is a directory"),
-        (world["run"] / "selection.json", "is one of the command's inputs"),
+        (world["run"] / "selection.json", "would overwrite the input file"),
     ]:
         argv = ["report", str(world["run"]), "--out", str(out)]
         assert main(argv) == 1
@@ -132,7 +133,8 @@ def test_select_never_overwrites_its_own_inputs(
     ]  # fmt: skip
     capsys.readouterr()
     assert main(argv) == 1
-    assert "would overwrite the input file" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "would overwrite the input file" in err or "holds the output of `sieve embed`" in err
     assert tree_digest(emb) == before
 
 
@@ -144,7 +146,7 @@ def test_output_that_is_another_dataset_is_refused(
     before = tree_digest(other)
     argv = ["segment", str(world["src"]), "--out", str(other), "--no-progress"]
     assert main(argv) == 1
-    assert "is a LeRobot dataset" in capsys.readouterr().err
+    assert "is the LeRobot dataset" in capsys.readouterr().err
     assert tree_digest(other) == before
 
 
@@ -189,40 +191,49 @@ def test_next_run_removes_what_a_killed_run_left(
     world: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "subset"
-    # what a killed export leaves beside its output (a dead pid), and a killed select inside
+    # what a killed export leaves beside its output (a dead pid, SIEVE's sentinel inside)
     dead = 2**22 + 12345  # above the default pid_max: no such process
     partial = tmp_path / f".subset.tmp-{dead}-abcd1234"
     (partial / "data").mkdir(parents=True)
     (partial / "data" / "file-000.parquet").write_bytes(b"half a file")
-    legacy = tmp_path / ".subset.tmp-q1w2e3r4"  # the name older versions used
+    (partial / TEMP_SENTINEL).write_bytes(b"")
+    # names that look like temporaries but are the user's: all kept
+    lookalike = tmp_path / f".subset.tmp-{dead}-zzzz9999"  # no sentinel inside
+    (lookalike / "thesis").mkdir(parents=True)
+    legacy = tmp_path / ".subset.tmp-q1w2e3r4"  # the short form older versions used
     legacy.mkdir()
-    unrelated = tmp_path / ".subsetting-notes.tmp-x"  # not a SIEVE name: kept
+    unrelated = tmp_path / ".subsetting-notes.tmp-x"
     unrelated.write_text("mine")
     assert main(_commands(world, out)["export"]) == 0
     assert not partial.exists()
-    assert not legacy.exists()
-    assert unrelated.exists()
+    assert lookalike.is_dir() and legacy.is_dir() and unrelated.exists()
 
     run = tmp_path / "run"
-    run.mkdir()
-    (run / MARKER).write_text("{}")
-    stale = run / f".sieve.tmp-{dead}-zz"
-    stale.mkdir()
-    (run / ".sieve-tmp-abcdefgh").mkdir()
-    (run / f".selection.json.tmp-{dead}").write_text("{")
-    argv = [
-        "select",
-        str(world["src"]),
-        "--budget",
-        "2",
-        "--k",
-        "2",
-        "--out",
-        str(run),
-        "--no-progress",
-    ]
+    argv = ["select", str(world["src"]), "--budget", "3", "--k", "2", "--out", str(run),
+            "--no-progress"]  # fmt: skip
     assert main(argv) == 0
-    assert leftovers(run) == []
+    stale = run / f".sieve.tmp-{dead}-zzzzzzzz"  # write_selection's staging folder
+    stale.mkdir()
+    (stale / TEMP_SENTINEL).write_bytes(b"")
+    (run / f".selection.json.tmp-{dead}-abcdefgh").write_text("{")
+    user = {
+        ".thesis.old-2024": "dir",
+        ".draft.tmp-12345678": "file",
+        ".notes.old-backup01": "file",
+        f".thesis.tmp-{dead}-abcdefgh": "file",  # full form, but not a name SIEVE wrote
+    }
+    for name, kind in user.items():
+        if kind == "dir":
+            (run / name).mkdir()
+            (run / name / "chapter1.txt").write_text("mine")
+        else:
+            (run / name).write_text("mine")
+    argv[argv.index("3")] = "2"
+    assert main(argv) == 0
+    assert not stale.exists()
+    assert not (run / f".selection.json.tmp-{dead}-abcdefgh").exists()
+    for name in user:
+        assert (run / name).exists(), name
     assert json.loads((run / "selection.json").read_text())["budget_episodes"] == 2
 
 

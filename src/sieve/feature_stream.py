@@ -438,13 +438,12 @@ def write_features_parquet(
     """
     import json
 
+    from sieve.atomic import atomic_path
     from sieve.inputs import FEATURES_METADATA_KEY
-    from sieve.outputs import temp_prefix
     from sieve.reduction import block_rows
 
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(temp_prefix(p.name).rstrip("-"))
     schema = pa.schema(
         [
             ("episode_index", pa.int64()),
@@ -458,23 +457,18 @@ def write_features_parquet(
         )
     d = features.dim
     rows = max(1, min(block_rows(d), (1 << 30) // (4 * d)))
-    try:
-        with pq.ParquetWriter(tmp, schema, compression="zstd") as writer:
-            for pos, block in features.blocks(rows, check=True):
-                m = block.shape[0]
-                offsets = pa.array(np.arange(0, m * d + 1, d, dtype=np.int32), type=pa.int32())
-                flat = pa.array(np.ascontiguousarray(block).reshape(-1), type=pa.float32())
-                table = pa.table(
-                    {
-                        "episode_index": pa.array(features.episode_index[pos], type=pa.int64()),
-                        "segment_index": pa.array(features.segment_index[pos], type=pa.int64()),
-                        "feature": pa.ListArray.from_arrays(offsets, flat),
-                    },
-                    schema=schema,
-                )
-                writer.write_table(table)
-        os.replace(tmp, p)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic_path(p) as tmp, pq.ParquetWriter(tmp, schema, compression="zstd") as writer:
+        for pos, block in features.blocks(rows, check=True):
+            m = block.shape[0]
+            offsets = pa.array(np.arange(0, m * d + 1, d, dtype=np.int32), type=pa.int32())
+            flat = pa.array(np.ascontiguousarray(block).reshape(-1), type=pa.float32())
+            table = pa.table(
+                {
+                    "episode_index": pa.array(features.episode_index[pos], type=pa.int64()),
+                    "segment_index": pa.array(features.segment_index[pos], type=pa.int64()),
+                    "feature": pa.ListArray.from_arrays(offsets, flat),
+                },
+                schema=schema,
+            )
+            writer.write_table(table)
     return p

@@ -355,23 +355,18 @@ class SegmentFeatures(SegmentIndexViews):
         schema metadata, so ``sieve select --features F DATASET`` can check F against
         DATASET.
         """
+        from sieve.atomic import atomic_path
         from sieve.inputs import FEATURES_METADATA_KEY
-        from sieve.outputs import temp_prefix
 
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
-        tmp = p.with_name(temp_prefix(p.name).rstrip("-"))
         table = self.to_table()
         if provenance:
             table = table.replace_schema_metadata(
                 {FEATURES_METADATA_KEY: json.dumps(provenance, sort_keys=True, default=str)}
             )
-        try:
+        with atomic_path(p) as tmp:
             pq.write_table(table, tmp, compression="zstd")
-            os.replace(tmp, p)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
         return p
 
     # ---- views ----------------------------------------------------------------------------

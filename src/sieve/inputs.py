@@ -32,6 +32,7 @@ __all__ = [
     "FEATURES_METADATA_KEY",
     "check_features_match_dataset",
     "features_provenance",
+    "parse_episode_ranges",
     "parse_episode_spec",
     "restrict_reader",
     "scan_bad_episodes",
@@ -46,18 +47,32 @@ FEATURES_METADATA_KEY = b"sieve.provenance"
 _RANGE = re.compile(r"^(\d+)(?:-(\d+))?$")
 
 
-def parse_episode_spec(text: str, *, flag: str = "--episodes") -> list[int]:
-    """Episode indices from ``"3,5,10-20"`` (ranges inclusive) or ``"@path"`` (one per line)."""
+#: The largest episode index accepted (an int64 with room to spare).
+MAX_EPISODE_INDEX = 2**62
+
+
+def parse_episode_ranges(text: str, *, flag: str = "--episodes") -> list[tuple[int, int]]:
+    """Inclusive ``(low, high)`` ranges from ``"3,5,10-20"`` or ``"@path"`` (one per line).
+
+    Ranges stay ranges: ``0-5000000`` costs two integers, not five million.
+    """
     source = text
     if text.startswith("@"):
         path = Path(text[1:])
+        if path.is_dir():
+            raise ConfigError(
+                f"{flag} {text}: {path} is a directory; @FILE names a text file with one"
+                " episode index (or range) per line"
+            )
         if not path.is_file():
             raise ConfigError(f"{flag} {text}: file {path} does not exist")
         try:
-            source = path.read_text(encoding="utf-8")
+            source = path.read_text(encoding="utf-8-sig")
         except UnicodeDecodeError:
             raise ConfigError(f"{flag} {text}: {path} is not a text file") from None
-    out: list[int] = []
+        except OSError as exc:
+            raise ConfigError(f"{flag} {text}: cannot read {path} ({exc.strerror})") from None
+    out: list[tuple[int, int]] = []
     for line in source.splitlines() or [""]:
         line = line.split("#", 1)[0]
         for token in line.replace(",", " ").split():
@@ -66,14 +81,71 @@ def parse_episode_spec(text: str, *, flag: str = "--episodes") -> list[int]:
                 raise ConfigError(
                     f"{flag}: {token!r} is not an episode index or range (e.g. 3,5,10-20)"
                 )
+            if any(len(g) > 19 for g in m.groups() if g):
+                raise ConfigError(f"{flag}: {token!r} is larger than any episode index")
             lo = int(m[1])
             hi = int(m[2]) if m[2] is not None else lo
+            if hi > MAX_EPISODE_INDEX:
+                raise ConfigError(f"{flag}: {token!r} is larger than any episode index")
             if hi < lo:
                 raise ConfigError(f"{flag}: range {token!r} ends before it starts")
-            out.extend(range(lo, hi + 1))
+            out.append((lo, hi))
     if not out:
         raise ConfigError(f"{flag} {text!r} names no episode")
     return out
+
+
+def parse_episode_spec(text: str, *, flag: str = "--episodes") -> list[int]:
+    """Episode indices from ``"3,5,10-20"`` (ranges inclusive) or ``"@path"`` (one per line).
+
+    Expands the ranges: use :func:`parse_episode_ranges` where they may be huge.
+    """
+    out: list[int] = []
+    for lo, hi in parse_episode_ranges(text, flag=flag):
+        if hi - lo > 100_000_000:
+            raise ConfigError(f"{flag}: range {lo}-{hi} is too long to list")
+        out.extend(range(lo, hi + 1))
+    return out
+
+
+def _merged(ranges: list[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted, non-overlapping ``(lows, highs)`` covering the same indices as ``ranges``."""
+    lows: list[int] = []
+    highs: list[int] = []
+    for lo, hi in sorted(ranges):
+        if highs and lo <= highs[-1] + 1:
+            highs[-1] = max(highs[-1], hi)
+        else:
+            lows.append(lo)
+            highs.append(hi)
+    return np.asarray(lows, dtype=np.int64), np.asarray(highs, dtype=np.int64)
+
+
+def _in_ranges(values: np.ndarray, ranges: list[tuple[int, int]]) -> np.ndarray:
+    """Which of ``values`` fall in any of the inclusive ``ranges``."""
+    lows, highs = _merged(ranges)
+    slot = np.searchsorted(lows, values, side="right") - 1
+    ok = slot >= 0
+    inside = np.zeros(values.shape, dtype=bool)
+    inside[ok] = values[ok] <= highs[slot[ok]]
+    return inside
+
+
+def _missing_from(have: np.ndarray, ranges: list[tuple[int, int]], limit: int = 10) -> list[int]:
+    """Up to ``limit`` indices the ranges name that ``have`` (sorted, unique) lacks."""
+    missing: list[int] = []
+    for lo, hi in zip(*(a.tolist() for a in _merged(ranges)), strict=True):
+        start = int(np.searchsorted(have, lo, side="left"))
+        stop = int(np.searchsorted(have, hi, side="right"))
+        if stop - start == hi - lo + 1:
+            continue  # every index of the range is there
+        present = set(have[start:stop].tolist())
+        for value in range(lo, hi + 1):
+            if value not in present:
+                missing.append(value)
+                if len(missing) >= limit:
+                    return missing
+    return missing
 
 
 def kept_episodes(
@@ -86,28 +158,28 @@ def kept_episodes(
     """The episodes of ``available`` that ``--episodes`` keeps and ``--exclude-episodes``
     does not drop, sorted. ``--episodes`` naming an episode ``source`` lacks is an error
     (a typo would otherwise shrink the run silently); excluding one is only logged."""
-    have = {int(e) for e in available}
-    keep = set(have)
+    have = np.unique(np.fromiter((int(e) for e in available), dtype=np.int64))
+    keep = np.ones(have.shape, dtype=bool)
     if episodes is not None:
-        wanted = set(parse_episode_spec(episodes))
-        unknown = sorted(wanted - have)
+        wanted = parse_episode_ranges(episodes)
+        unknown = _missing_from(have, wanted)
         if unknown:
             raise ConfigError(
                 f"--episodes names episode(s) {unknown[:10]} that {source} does not have"
                 f" ({len(have)} episodes)"
             )
-        keep = wanted
+        keep &= _in_ranges(have, wanted)
     if exclude is not None:
-        dropped = set(parse_episode_spec(exclude, flag="--exclude-episodes"))
-        unknown = sorted(dropped - have)
+        dropped = parse_episode_ranges(exclude, flag="--exclude-episodes")
+        unknown = _missing_from(have, dropped, limit=10)
         if unknown:
             logger.warning("--exclude-episodes: %s are not in %s", unknown[:10], source)
-        keep -= dropped
-    if not keep:
+        keep &= ~_in_ranges(have, dropped)
+    if not keep.any():
         raise ConfigError(
             f"--episodes / --exclude-episodes leave no episode of {source} to work on"
         )
-    return sorted(keep)
+    return have[keep].tolist()
 
 
 def restrict_reader(

@@ -42,7 +42,7 @@ import pyarrow.parquet as pq
 
 from sieve._version import __version__
 from sieve.errors import ConfigError
-from sieve.outputs import make_temp_dir
+from sieve.outputs import claim, make_temp_dir
 
 if TYPE_CHECKING:
     from sieve.methods.base import MethodResult
@@ -201,7 +201,7 @@ def write_selection(
             raise ConfigError(f"extra table name {name!r} is reserved or not a plain file name")
         tables[file] = table
 
-    out.mkdir(parents=True, exist_ok=True)
+    claim(out, [*tables, TIMINGS_FILE, SELECTION_FILE])
     tmp = make_temp_dir(out, "sieve")
     try:
         for file, table in tables.items():
@@ -256,5 +256,16 @@ def read_selection(out_dir: str | os.PathLike[str]) -> dict[str, Any]:
         path = path / SELECTION_FILE
     if not path.is_file():
         raise ConfigError(f"no selection found at {path}: run `sieve select ... --out DIR` first")
-    data: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
+    try:
+        data = json.loads(path.read_text(encoding="utf-8-sig"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise ConfigError(
+            f"{path} is not a valid selection.json ({type(exc).__name__}: {exc}); is it"
+            " truncated? Run `sieve select ... --out DIR` again"
+        ) from None
+    if not isinstance(data, dict):
+        raise ConfigError(
+            f"{path} is not a selection.json written by `sieve select` (not a JSON object);"
+            " run `sieve select ... --out DIR` again"
+        )
     return data

@@ -22,7 +22,6 @@ import json
 import logging
 import math
 import os
-import tempfile
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -32,6 +31,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from sieve.atomic import atomic_path
 from sieve.errors import ConfigError, EpisodeDataError
 from sieve.gripper import (
     GripperSpec,
@@ -40,7 +40,6 @@ from sieve.gripper import (
     midpoint_threshold,
     parse_gripper_spec,
 )
-from sieve.outputs import temp_prefix
 
 if TYPE_CHECKING:
     from sieve.lerobot.reader import LeRobotReader
@@ -392,14 +391,8 @@ def write_segments(table: pa.Table, path: str | os.PathLike[str]) -> Path:
     path = Path(path)
     table = validate_segments(table, source="segments table to write")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(path.name), dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         pq.write_table(table, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
 
 

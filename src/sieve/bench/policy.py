@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from sieve._deps import require
+from sieve.errors import SieveError
 
 __all__ = ["BCPolicy", "DemoArrays", "train_bc_policy"]
 
@@ -29,6 +30,10 @@ class DemoArrays:
     task_ids: np.ndarray
     actions: np.ndarray
     num_tasks: int
+
+
+class PolicyCacheError(SieveError):
+    """A cached policy that cannot be loaded safely (retrain it)."""
 
 
 class BCPolicy:
@@ -55,23 +60,32 @@ class BCPolicy:
 
     def save(self, path: Path) -> None:
         torch = require("torch", extra="bench", purpose="the Meta-World benchmark")
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        torch.save(
-            {
-                "state_dict": self.net.state_dict(),
-                "state_mean": self.state_mean,
-                "state_std": self.state_std,
-                "num_tasks": self.num_tasks,
-                "hidden": [m.out_features for m in self.net if hasattr(m, "out_features")][:-1],
-            },
-            tmp,
-        )
-        tmp.replace(path)
+        from sieve.atomic import atomic_path
+
+        blob = {
+            "state_dict": self.net.state_dict(),
+            # plain tensors, ints and lists only: the cache loads with weights_only=True
+            "state_mean": torch.from_numpy(np.asarray(self.state_mean, dtype=np.float32)),
+            "state_std": torch.from_numpy(np.asarray(self.state_std, dtype=np.float32)),
+            "num_tasks": int(self.num_tasks),
+            "hidden": [int(m.out_features) for m in self.net if hasattr(m, "out_features")][:-1],
+        }
+        with atomic_path(path) as tmp:
+            torch.save(blob, tmp)
 
     @classmethod
     def load(cls, path: Path) -> BCPolicy:
         torch = require("torch", extra="bench", purpose="the Meta-World benchmark")
-        blob = torch.load(path, weights_only=False)
+        # weights_only: a cache folder copied from elsewhere cannot run code when loaded
+        try:
+            blob = torch.load(path, weights_only=True, map_location="cpu")
+        except Exception as exc:  # an older cache (numpy arrays inside) or a foreign file
+            raise PolicyCacheError(
+                f"policy cache {path} is not a plain-tensor checkpoint ({type(exc).__name__});"
+                " delete it to retrain that policy"
+            ) from exc
+        blob["state_mean"] = np.asarray(blob["state_mean"], dtype=np.float32)
+        blob["state_std"] = np.asarray(blob["state_std"], dtype=np.float32)
         in_dim = len(blob["state_mean"]) + blob["num_tasks"]
         out_dim = next(reversed(blob["state_dict"].values())).shape[0]
         net = _mlp(in_dim, out_dim, blob["hidden"])

@@ -26,8 +26,9 @@ from typing import Any
 
 import numpy as np
 
+from sieve.atomic import write_text_atomic
 from sieve.bench.config import BenchConfig
-from sieve.bench.policy import BCPolicy, DemoArrays, train_bc_policy
+from sieve.bench.policy import BCPolicy, DemoArrays, PolicyCacheError, train_bc_policy
 from sieve.bench.tables import (
     SummaryRow,
     format_markdown,
@@ -62,9 +63,7 @@ def _digest(obj: Any) -> str:
 
 
 def _write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True))
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(obj, indent=2, sort_keys=True))
 
 
 # --------------------------------------------------------------------------- pool
@@ -256,9 +255,13 @@ def _train_and_evaluate(job: _Job, demos: DemoArrays, config: BenchConfig) -> di
     import torch
 
     torch.set_num_threads(1)
+    policy = None
     if job.policy_file.is_file():
-        policy = BCPolicy.load(job.policy_file)
-    else:
+        try:
+            policy = BCPolicy.load(job.policy_file)
+        except PolicyCacheError as exc:
+            logger.warning("%s; retraining it", exc)
+    if policy is None:
         policy = train_bc_policy(
             demos,
             steps=config.training.steps_for(job.budget),

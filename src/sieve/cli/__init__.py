@@ -9,13 +9,16 @@ in the library.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import importlib
 import logging
 import os
+import signal
 import sys
 import traceback
 from collections.abc import Sequence
+from typing import NoReturn
 
 from sieve._version import __version__
 from sieve.errors import SieveError
@@ -40,8 +43,22 @@ SUBCOMMANDS = (
 )
 
 
+class Terminated(BaseException):
+    """Raised in the main thread when SIGTERM arrives: unwinds like Ctrl-C, so every
+    temporary is removed on the way out."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a usage error as one line that names the fix (and exit status 1)."""
+
+    def error(self, message: str) -> NoReturn:
+        command = self.prog if self.prog.startswith("sieve") else f"sieve {self.prog}"
+        sys.stderr.write(f"{command}: error: {message} (see `{command} --help`)\n")
+        sys.exit(EXIT_ERROR)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="sieve",
         description="SIEVE: select the most useful episodes of a LeRobot robot-demonstration"
         " dataset.",
@@ -55,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="print the full traceback of an error (also: environment variable SIEVE_DEBUG=1)",
     )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in SUBCOMMANDS:
         module = importlib.import_module(f"sieve.cli.{name}_cmd")
         module.register(sub)
@@ -77,7 +94,59 @@ def _all_subparsers(action: argparse._SubParsersAction) -> list[argparse.Argumen
     return found
 
 
+def _on_sigterm(signum: int, frame: object) -> None:
+    raise Terminated()
+
+
+def _install_signals() -> object:
+    """SIGTERM raises :class:`Terminated` (only possible in the main thread)."""
+    try:
+        return signal.signal(signal.SIGTERM, _on_sigterm)
+    except (ValueError, OSError):  # not the main thread
+        return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    previous = _install_signals()
+    command = _command_of(argv)
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        _quiet_stdout()
+        print(f"sieve {command}: interrupted", file=sys.stderr)
+        return 130
+    except Terminated:
+        _quiet_stdout()
+        print(f"sieve {command}: interrupted (terminated)", file=sys.stderr)
+        return 143
+    except BrokenPipeError:
+        # `sieve inspect DS | head`: the reader went away; nothing left to say
+        _quiet_stdout()
+        return 0
+    finally:
+        if previous is not None:
+            with contextlib.suppress(ValueError, OSError, TypeError):
+                signal.signal(signal.SIGTERM, previous)  # type: ignore[arg-type]
+
+
+def _command_of(argv: Sequence[str] | None) -> str:
+    words = list(sys.argv[1:] if argv is None else argv)
+    for word in words:
+        if word in SUBCOMMANDS:
+            return word
+    return "sieve" if not words else next((w for w in words if not w.startswith("-")), "sieve")
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at /dev/null so that flushing it at exit cannot fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     # Our own log lines at INFO by default (-v: DEBUG); other libraries only warn
@@ -94,16 +163,21 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     debug = bool(args.debug) or os.environ.get("SIEVE_DEBUG", "") not in ("", "0")
     try:
+        from sieve.cli._common import check_numeric_options
+
+        check_numeric_options(args)
         # Log lines go through tqdm so they do not break a progress bar in the middle.
         with logging_redirect_tqdm():
-            return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+            code = int(args.func(args) or 0)
+        sys.stdout.flush()
+        return code
+    except (KeyboardInterrupt, Terminated, BrokenPipeError):
+        raise
     except Exception as exc:
         if debug:
             traceback.print_exc()
-        print(_one_line(args.command, exc, debug=debug), file=sys.stderr)
+        print(_one_line(args.command, exc, debug=debug, out=getattr(args, "out", None)),
+              file=sys.stderr)  # fmt: skip
         return EXIT_INTERNAL if _is_internal(exc) else EXIT_ERROR
 
 
@@ -112,19 +186,32 @@ def _is_internal(exc: BaseException) -> bool:
     return not isinstance(exc, (SieveError, OSError, MemoryError))
 
 
-def _one_line(command: str, exc: BaseException, *, debug: bool) -> str:
+def _is_disk_full(exc: OSError) -> bool:
+    text = str(exc).lower()
+    return (
+        exc.errno in (errno.ENOSPC, errno.EDQUOT)
+        or "no space left" in text
+        or ("error writing bytes" in text)
+    )
+
+
+def _one_line(command: str, exc: BaseException, *, debug: bool, out: object = None) -> str:
     """The error as one line: what went wrong, where, and what to do."""
     if isinstance(exc, SieveError):
         text = str(exc)
+    elif isinstance(exc, OSError) and _is_disk_full(exc):
+        where = exc.filename or out
+        text = (
+            f"the disk is full (or over quota) while writing {where or 'the output'}; nothing"
+            " half-written was kept. Free some space or choose an --out on another disk"
+        )
     elif isinstance(exc, OSError):
-        # PermissionError, a read-only file system, a full disk, ...
+        # PermissionError, a read-only file system, ...
         where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
         reason = exc.strerror or str(exc)
         text = f"cannot access {where}{reason}"
         if exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
             text += "; choose an --out on a writable file system (or fix the permissions)"
-        elif exc.errno == errno.ENOSPC:
-            text += "; free some disk space or choose another --out"
     elif isinstance(exc, MemoryError):
         text = "out of memory; try a smaller --budget count, fewer episodes, or a bigger machine"
     else:

@@ -346,13 +346,61 @@ def write_skipped(out: Path, reader: LeRobotReader) -> Path | None:
     if not getattr(reader, "skipped_bad", None):
         return None
     import json
-    import os
 
-    from sieve.outputs import temp_prefix
+    from sieve.atomic import write_text_atomic
 
     rows = [{"episode_index": ep, "reason": why} for ep, why in sorted(reader.skipped_bad.items())]
     path = Path(out) / SKIPPED_FILE
-    tmp = path.with_name(temp_prefix(path.name).rstrip("-"))
-    tmp.write_text(json.dumps({"skipped": rows}, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps({"skipped": rows}, indent=2) + "\n")
     return path
+
+
+#: Allowed ranges of the numeric options, by destination: (low, low inclusive, high).
+#: Every float option must also be finite; an option not listed here only needs that.
+NUMERIC_RANGES: dict[str, tuple[float, bool, float]] = {
+    "fps": (0.0, False, 10_000.0),
+    "k": (1, True, 100_000),
+    "k_candidates": (1, True, 10_000),
+    "k_sample": (0.0, False, 1.0),
+    "k_sample_min": (0, True, 100_000_000),
+    "n_components": (1, True, 100_000),
+    "seed": (0, True, 2**32 - 1),
+    "min_support": (0.0, True, 1.0),
+    "dedup": (0.0, True, 1_000.0),
+    "quality": (0.0, True, 1_000.0),
+    "gripper_threshold": (-1e12, True, 1e12),
+    "encoder_batch_size": (1, True, 1_000_000),
+    "batch_size": (1, True, 1_000_000),
+    "decode_workers": (0, True, 1_024),
+    "ray_cpus": (1, True, 100_000),
+    "ray_actors": (1, True, 100_000),
+    "ray_gpus_per_actor": (0.0, True, 64.0),
+    "shard_episodes": (1, True, 100_000_000),
+    "examples": (0, True, 1_000),
+    "thumb_width": (8, True, 4_096),
+    "image_size": (8, True, 2_048),
+    "crf": (0, True, 63),
+    "workers": (1, True, 1_024),
+    "noise_sigma": (0.0, True, 1e6),
+    "max_steps": (1, True, 10_000_000),
+}
+
+
+def check_numeric_options(args: argparse.Namespace) -> None:
+    """Refuse a numeric option that is nan, inf or out of its range (see NUMERIC_RANGES)."""
+    import math
+
+    for dest, value in vars(args).items():
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            continue
+        flag = "--" + dest.replace("_", "-")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"{flag} must be a finite number, got {value}")
+        limits = NUMERIC_RANGES.get(dest)
+        if limits is None:
+            continue
+        low, inclusive, high = limits
+        too_low = value < low if inclusive else value <= low
+        if too_low or value > high:
+            bound = f"{'>=' if inclusive else '>'} {low:g} and <= {high:g}"
+            raise ConfigError(f"{flag} must be {bound}, got {value:g}")

@@ -44,7 +44,7 @@ def _run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from sieve.bench.runner import run_benchmark
-    from sieve.outputs import check_run_output, prepare_run_dir
+    from sieve.outputs import check_run_output, finish_run_dir, prepare_run_dir
 
     config = load_bench_config(args.config)
     if args.ablations:
@@ -55,17 +55,26 @@ def _run(args: argparse.Namespace) -> int:
             name=f"{config.name} ({args.schedule} steps)",
             training=replace(config.training, schedule=args.schedule),
         )
-    check_run_output(
-        args.out,
-        input_files=[args.config],
-        writes=["results.json", "results.md", "composition.md", "config.json"],
-    )
-    prepare_run_dir(args.out, "bench")
+    writes = [
+        "results.json",
+        "results.md",
+        "composition.md",
+        "config.json",
+        "success_by_method.png",
+        "success_by_task.png",
+        "pool",
+        "selections",
+        "policies",
+        "evals",
+    ]
+    check_run_output(args.out, command="bench", input_files=[args.config], writes=writes)
+    run_dir = prepare_run_dir(args.out, "bench", writes)
 
     def say(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
     result = run_benchmark(config, args.out, progress=say)
+    finish_run_dir(run_dir)
     print(result.table_markdown)
     print(f"\nwall time {result.wall_seconds:.0f} s; tables and plots in {args.out}")
     return 0

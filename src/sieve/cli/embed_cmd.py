@@ -132,11 +132,9 @@ def _progress(args: argparse.Namespace) -> Any:
 
 
 def _atomic_json(path: Path, data: Any) -> None:
-    from sieve.outputs import temp_prefix
+    from sieve.atomic import write_text_atomic
 
-    tmp = path.with_name(temp_prefix(path.name).rstrip("-"))
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=str) + "\n")
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(data, indent=2, sort_keys=True, default=str) + "\n")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -152,20 +150,23 @@ def run(args: argparse.Namespace) -> int:
     check_encoder_args(args)
     if args.ray_address and args.engine != "ray":
         raise ConfigError("--ray-address needs --engine ray")
-    from sieve.outputs import check_run_output, prepare_run_dir
+    from sieve.outputs import check_run_output, finish_run_dir, prepare_run_dir
 
     source = dataset_path(args.dataset, allow_download=args.allow_download)
+    writes = [FEATURES_FILE, SEGMENTS_FILE, SKIPPED_FILE, SUMMARY_FILE, "embeddings"]
     check_run_output(
         args.out,
+        command="embed",
         inputs=[source],
         input_files=[args.segments],
-        writes=[FEATURES_FILE, SEGMENTS_FILE, SKIPPED_FILE, SUMMARY_FILE],
+        writes=writes,
     )
     t_start = time.perf_counter()
     reader = open_restricted(source, args)
     progress = _progress(args)
     encoder = make_encoder(args.encoder, **encoder_options(args))  # bad options fail first
-    out = prepare_run_dir(args.out, "embed")
+    run_dir = prepare_run_dir(args.out, "embed", writes)
+    out = run_dir.path
 
     t0 = time.perf_counter()
     if args.segments is not None:
@@ -236,6 +237,7 @@ def run(args: argparse.Namespace) -> int:
         "clips_per_s": round(result.clips_per_second, 2),
     }
     _atomic_json(out / SUMMARY_FILE, summary)
+    finish_run_dir(run_dir)
     line = (
         f"embedded {n_seg} segments of {summary['episodes']} episodes with {encoder.name}"
         f" (dim {dim}): computed {result.computed_segments} in {result.seconds:.1f} s"

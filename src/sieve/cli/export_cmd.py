@@ -49,7 +49,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         " of the selected episodes' tfds ids and the snippet that filters a tfds pipeline",
     )
     p.add_argument(
-        "--overwrite", action="store_true", help="replace --out if it exists and SIEVE wrote it"
+        "--overwrite",
+        action="store_true",
+        help="replace --out if it exists and SIEVE wrote it (a dataset holding only SIEVE's"
+        " files, or an ids file)",
     )
     p.add_argument(
         "--reencode", action="store_true", help="decode and re-encode all video instead of copying"
@@ -131,6 +134,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+#: What the first line of every ids file says: how ``--overwrite`` knows the file is SIEVE's.
+IDS_SIGNATURE = b"episodes selected by sieve from"
+
 TFDS_SNIPPET = """\
 import tensorflow as tf
 import tensorflow_datasets as tfds
@@ -147,16 +153,22 @@ ds = ds.filter(lambda episode: keep.lookup(episode["tfds_id"]))
 
 def _run_rlds_ids(args: argparse.Namespace, source: Path) -> int:
     """``--format rlds-ids``: the selected episodes' tfds ids, one a line, in reading order."""
-    import os
 
+    from sieve.atomic import write_text_atomic
     from sieve.errors import ConfigError, EpisodeDataError
     from sieve.lerobot.export import check_selection_dataset, read_selection_file
     from sieve.lerobot.reader import open_dataset
-    from sieve.outputs import check_file_output, temp_prefix
+    from sieve.outputs import check_file_output
 
     if args.out is None:
         raise ConfigError("--format rlds-ids needs --out FILE (the ids file to write)")
-    check_file_output(args.out, inputs=[source], input_files=[args.selection])
+    check_file_output(
+        args.out,
+        inputs=[source],
+        input_files=[args.selection],
+        overwrite=args.overwrite,
+        signature=IDS_SIGNATURE,
+    )
     selection = read_selection_file(args.selection)
     episodes = sorted(set(selection.episodes))
     with open_dataset(source, split=args.split, fps=args.fps) as reader:
@@ -177,15 +189,13 @@ def _run_rlds_ids(args: argparse.Namespace, source: Path) -> int:
     out = Path(args.out)
     snippet = TFDS_SNIPPET.format(ids=str(out), root=root, split=split)
     header = [
-        f"# {len(ids)} episodes selected by sieve from {root} (split {split}), as tfds ids",
+        f"# {len(ids)} {IDS_SIGNATURE.decode()} {root} (split {split}), as tfds ids",
         "# (ReadConfig(add_tfds_id=True)), in the order tfds reads them with",
         "# shuffle_files=False and interleave_cycle_length=1. Filter a tfds pipeline with:",
         *("#   " + line for line in snippet.splitlines()),
     ]
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(temp_prefix(out.name).rstrip("-"))
-    tmp.write_text("\n".join([*header, *ids]) + "\n", encoding="utf-8")
-    os.replace(tmp, out)
+    write_text_atomic(out, "\n".join([*header, *ids]) + "\n")
     print(f"wrote {len(ids)} tfds ids to {out}")
     print("filter a tfds pipeline with:\n" + snippet)
     return 0

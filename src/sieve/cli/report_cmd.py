@@ -31,6 +31,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument(
         "--out", type=Path, default=None, help="HTML file to write (default RUN_DIR/report.html)"
     )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing --out file (only a report SIEVE wrote)",
+    )
     p.add_argument("--camera", default=None, help="camera key for the gallery (default: the first)")
     p.add_argument(
         "--examples", type=int, default=3, help="member segments shown per primitive (default 3)"
@@ -53,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from sieve.outputs import check_file_output
-    from sieve.report import ReportConfig, write_report
+    from sieve.report import REPORT_SIGNATURE, ReportConfig, write_report
     from sieve.results import EPISODES_FILE, SEGMENTS_FILE, SELECTION_FILE, read_selection
 
     if not Path(args.run_dir).is_dir():
@@ -75,6 +80,8 @@ def run(args: argparse.Namespace) -> int:
         args.out if args.out is not None else run_dir / "report.html",
         inputs=[dataset],
         input_files=[run_dir / SELECTION_FILE, run_dir / EPISODES_FILE, run_dir / SEGMENTS_FILE],
+        overwrite=args.overwrite,
+        signature=REPORT_SIGNATURE,
     )
     config = ReportConfig(
         camera=args.camera, examples_per_primitive=args.examples, thumb_width=args.thumb_width

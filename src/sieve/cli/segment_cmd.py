@@ -66,7 +66,8 @@ def _histogram(counts: np.ndarray, width: int = 40) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sieve.outputs import check_run_output, prepare_run_dir
+    from sieve.cli._common import SKIPPED_FILE
+    from sieve.outputs import check_run_output, finish_run_dir, prepare_run_dir
     from sieve.segmentation import (
         segment_dataset,
         segmentation_info,
@@ -75,7 +76,8 @@ def run(args: argparse.Namespace) -> int:
 
     config = segmentation_config(args)
     source = dataset_path(args.dataset, allow_download=args.allow_download)
-    check_run_output(args.out, inputs=[source], writes=[SEGMENTS_FILE])
+    writes = [SEGMENTS_FILE, SKIPPED_FILE]
+    check_run_output(args.out, command="segment", inputs=[source], writes=writes)
     progress: Any = None
     if not args.no_progress:
         from functools import partial
@@ -85,8 +87,10 @@ def run(args: argparse.Namespace) -> int:
         progress = partial(tqdm, file=sys.stderr, leave=False, dynamic_ncols=True)
     reader = open_restricted(source, args, progress=progress)
     table = segment_dataset(reader, config, progress=progress)
-    out = write_segments(table, prepare_run_dir(args.out, "segment") / SEGMENTS_FILE)
+    run_dir = prepare_run_dir(args.out, "segment", writes)
+    out = write_segments(table, run_dir.path / SEGMENTS_FILE)
     skipped_file = write_skipped(Path(args.out), reader)
+    finish_run_dir(run_dir)
 
     info = segmentation_info(table)
     ep = table.column("episode_index").to_numpy()

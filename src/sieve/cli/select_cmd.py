@@ -140,7 +140,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     a.add_argument(
         "--within",
         choices=["medoid", "random", "most-dissimilar", "coverage"],
-        default="medoid",
+        default=None,
         help="which episodes a bucket keeps (default medoid: closest to the bucket's medoid;"
         " coverage, beyond the paper: the ones that best represent the whole bucket)",
     )
@@ -156,14 +156,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     plus.add_argument(
         "--min-support",
         type=float,
-        default=0.0,
+        default=None,
         metavar="F",
         help="fill buckets with fewer than max(2, F x the task's episodes) last (default 0: off)",
     )
     plus.add_argument(
         "--dedup",
         type=float,
-        default=0.0,
+        default=None,
         metavar="R",
         help="inside a bucket, defer episodes closer than R x the median medoid distance to one"
         " already kept (near-duplicates; default 0: off)",
@@ -171,7 +171,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     plus.add_argument(
         "--quality",
         type=float,
-        default=0.0,
+        default=None,
         metavar="Z",
         help="inside a bucket, take last the episodes whose action roughness or duration is"
         " more than Z robust z-scores above their task's (default 0: off)",
@@ -244,20 +244,53 @@ def _select_config(args: argparse.Namespace) -> Any:
         if args.k is not None:
             raise ConfigError("--k fixes K; it cannot be combined with --k-range")
         prim["k_min"], prim["k_max"] = args.k_range
+    defaults = SelectConfig()
     return SelectConfig(
         primitives=PrimitiveConfig(**prim),
         weights=args.weights,
-        transitions=not args.no_transitions,
-        primitive_terms=not args.no_primitives,
-        within=args.within,
-        task_scope=args.task_scope,
-        min_support=args.min_support,
-        dedup=args.dedup,
-        quality=args.quality,
+        encoder=args.encoder,
         seed=args.seed,
         n_components=args.n_components,
-        encoder=args.encoder,
+        **{
+            name: defaults.__dict__[name] if value is None else value
+            for name, value in _explicit_options(args).items()
+        },
     )
+
+
+# SelectConfig field -> (its flag, how the parsed value maps to the field's value or None
+# when the flag was not given)
+_FIXABLE_FLAGS: dict[str, tuple[str, Any]] = {
+    "transitions": ("--no-transitions", lambda a: False if a.no_transitions else None),
+    "primitive_terms": ("--no-primitives", lambda a: False if a.no_primitives else None),
+    "within": ("--within", lambda a: a.within),
+    "task_scope": ("--task-scope", lambda a: True if a.task_scope else None),
+    "min_support": ("--min-support", lambda a: a.min_support),
+    "dedup": ("--dedup", lambda a: a.dedup),
+    "quality": ("--quality", lambda a: a.quality),
+}
+
+
+def _explicit_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The SelectConfig fields a variant may fix, with the value given on the command line
+    (None: the flag was not given)."""
+    return {name: read(args) for name, (_, read) in _FIXABLE_FLAGS.items()}
+
+
+def _apply_variant(args: argparse.Namespace, config: Any, fixed: dict[str, Any]) -> Any:
+    """``config`` with the fields that ``--method`` fixes; a flag that says otherwise is an
+    error, never silently replaced."""
+    from dataclasses import replace
+
+    given = _explicit_options(args)
+    for name, value in fixed.items():
+        if given.get(name) is not None and given[name] != value:
+            flag = _FIXABLE_FLAGS[name][0]
+            raise ConfigError(
+                f"--method {args.method} sets {flag} to {value!r}, but {flag} {given[name]!r}"
+                f" was given; drop {flag}, or use --method sieve with the flags you want"
+            )
+    return replace(config, **fixed)
 
 
 def _encoder_options(args: argparse.Namespace) -> dict[str, Any]:
@@ -320,8 +353,9 @@ def _print_summary(rows: list[tuple[str, str]], timings: dict[str, float]) -> No
 
 
 def run(args: argparse.Namespace) -> int:
+    from sieve.cli._common import SKIPPED_FILE
     from sieve.methods.sieve_method import VARIANTS
-    from sieve.outputs import check_run_output, prepare_run_dir
+    from sieve.outputs import check_run_output, finish_run_dir, prepare_run_dir
     from sieve.results import EPISODES_FILE, SEGMENTS_FILE, SELECTION_FILE, TIMINGS_FILE
     from sieve.selection import parse_budget
 
@@ -333,31 +367,31 @@ def run(args: argparse.Namespace) -> int:
         if args.features is not None and args.dataset is None
         else resolve_dataset(args.dataset, allow_download=args.allow_download)
     )
+    writes = [
+        SELECTION_FILE,
+        EPISODES_FILE,
+        SEGMENTS_FILE,
+        TIMINGS_FILE,
+        SKIPPED_FILE,
+        "report.html",
+        "embeddings",
+    ]
     check_run_output(
         args.out,
+        command="select",
         inputs=[source],
         input_files=[args.features, args.segments],
-        writes=[
-            SELECTION_FILE,
-            EPISODES_FILE,
-            SEGMENTS_FILE,
-            TIMINGS_FILE,
-            "report.html",
-            "embeddings",
-        ],
+        writes=writes,
     )
-    prepare_run_dir(args.out, "select")
+    run_dir = prepare_run_dir(args.out, "select", writes)
     segmentation = segmentation_config(args)
     progress = _progress(args)
     on_stage = _stage_printer(args)
     started = time.perf_counter()
 
     if args.method in VARIANTS:
-        config = _select_config(args)
         fixed = VARIANTS[args.method]
-        from dataclasses import replace
-
-        config = replace(config, **fixed)
+        config = _apply_variant(args, _select_config(args), fixed)
         if config.method_name != args.method and fixed:
             raise ConfigError(
                 f"--method {args.method} conflicts with the ablation flags given "
@@ -385,6 +419,7 @@ def run(args: argparse.Namespace) -> int:
             on_stage("report")
         report = write_report(out, dataset=dataset_path)
         rows.append(("report", str(report)))
+    finish_run_dir(run_dir)
     rows.append(("total time", f"{time.perf_counter() - started:.1f} s"))
     print(f"sieve select: wrote {out / 'selection.json'}")
     _print_summary(rows, timings)

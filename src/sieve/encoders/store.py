@@ -31,6 +31,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from sieve.atomic import atomic_path, parse_temp_name, process_alive, write_text_atomic
 from sieve.encoders.base import SegmentSpan
 from sieve.errors import EncoderError, FeaturesError
 
@@ -135,8 +136,10 @@ class EmbeddingStore:
                 )
         else:
             _atomic_write_text(key_file, json.dumps(record, indent=2, sort_keys=True, default=str))
-        for leftover in path.glob(f"*{TMP_SUFFIX}"):
-            leftover.unlink()  # a shard whose write was interrupted
+        for leftover in path.iterdir():  # a shard whose write was interrupted
+            info = parse_temp_name(leftover.name)
+            if leftover.name.endswith(TMP_SUFFIX) or (info and not process_alive(info[2])):
+                leftover.unlink()
         return cls(path, record)
 
     # -- what is there ---------------------------------------------------------------
@@ -186,9 +189,8 @@ class EmbeddingStore:
         )
         seq = len(self.shard_paths())
         final = self.path / f"{SHARD_PREFIX}{seq:06d}-{uuid.uuid4().hex[:8]}{SHARD_SUFFIX}"
-        tmp = final.with_name(final.name + TMP_SUFFIX)
-        pq.write_table(table, tmp)
-        os.replace(tmp, final)
+        with atomic_path(final) as tmp:
+            pq.write_table(table, tmp)
         self._done = done | set(values)
         logger.debug("wrote %s (%d episodes)", final.name, len(values))
         return final
@@ -299,6 +301,4 @@ def _shard(path: Path) -> Iterator[None]:
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + TMP_SUFFIX)
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_text_atomic(path, text)

@@ -107,7 +107,7 @@ def read_selection_file(path: str | os.PathLike[str]) -> SelectionFile:
         raise ConfigError(f"selection {path} is not a file; pass selection.json or a list file")
     raw = path.read_bytes()
     try:
-        text = raw.decode("utf-8")
+        text = raw.decode("utf-8-sig")  # a byte-order mark (Windows editors) is fine
     except UnicodeDecodeError:
         text = None
     if text is None or "\x00" in text:
@@ -125,6 +125,11 @@ def read_selection_file(path: str | os.PathLike[str]) -> SelectionFile:
             raise ConfigError(
                 f"{path} starts like JSON but is not valid JSON ({exc.msg} at line {exc.lineno},"
                 f" column {exc.colno}); is the file truncated? Write it again"
+            ) from None
+        except RecursionError:
+            raise ConfigError(
+                f"{path} is JSON nested too deeply to be a selection; pass the selection.json"
+                " written by `sieve select` or a flat list of episode indices"
             ) from None
         if isinstance(values, dict):
             if "selected_episodes" not in values:
@@ -269,6 +274,7 @@ def export_subset(
         robot_type=reader.robot_type,
         vcodec=vcodec,
         overwrite=overwrite,
+        command="export",
     ) as writer:
         for ep in iterator:
             data = reader.read_episode(ep, data_columns)

@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from sieve.atomic import release_temp_dir
 from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError
 from sieve.lerobot import layout
 from sieve.lerobot._stats import video_stats
@@ -50,7 +51,7 @@ from sieve.lerobot._writer_columns import (
 from sieve.lerobot._writer_files import CameraFiles, DataFiles, next_file
 from sieve.lerobot._writer_meta import EpisodeRecord, write_meta
 from sieve.lerobot.video import PacketRun
-from sieve.outputs import MARKER, make_temp_dir, marker_content
+from sieve.outputs import MARKER, check_replaceable_dataset, make_temp_dir, marker_content
 
 __all__ = ["LeRobotV3Writer", "arrow_column", "tasks_table"]
 
@@ -104,6 +105,7 @@ class LeRobotV3Writer:
         video_file_size_mb: float = layout.DEFAULT_VIDEO_FILE_SIZE_MB,
         chunks_size: int = layout.DEFAULT_CHUNK_SIZE,
         overwrite: bool = False,
+        command: str = "write",
     ) -> None:
         if int(fps) != fps or fps <= 0:
             raise ConfigError(
@@ -114,6 +116,7 @@ class LeRobotV3Writer:
         if chunks_size < 1:
             raise ConfigError(f"chunks_size must be >= 1, got {chunks_size!r}")
         self.root = Path(root)
+        self.command = command  # what the marker says wrote the dataset
         self.fps = int(fps)
         self.features = normalise_features(features)
         self.robot_type = robot_type
@@ -162,6 +165,8 @@ class LeRobotV3Writer:
             raise DatasetFormatError(
                 f"{self.root} already exists; choose another path or pass overwrite=True"
             )
+        if self.root.exists():
+            check_replaceable_dataset(self.root, flag="the output")
         self.root.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = make_temp_dir(self.root.parent, self.root.name)
 
@@ -289,7 +294,9 @@ class LeRobotV3Writer:
                 path = tmp / relpath
                 path.parent.mkdir(parents=True, exist_ok=True)
                 path.write_bytes(content)
-            (tmp / MARKER).write_text(marker_content("write"), encoding="utf-8")
+            release_temp_dir(tmp)
+            files = sorted(f.relative_to(tmp).as_posix() for f in tmp.rglob("*") if not f.is_dir())
+            (tmp / MARKER).write_text(marker_content(self.command, files), encoding="utf-8")
             self._move_into_place(tmp)
         except BaseException:
             self.abort()
@@ -326,6 +333,7 @@ class LeRobotV3Writer:
         if self.root.exists():
             if not self.overwrite:
                 raise DatasetFormatError(f"{self.root} appeared while writing; not replacing it")
+            check_replaceable_dataset(self.root, flag="the output")
             trash = make_temp_dir(self.root.parent, self.root.name, kind="old")
             os.replace(self.root, trash / "old")
             os.replace(tmp, self.root)

@@ -15,22 +15,31 @@ Modules: :mod:`~sieve.report.data` (loading, derived counts), :mod:`~sieve.repor
 from __future__ import annotations
 
 import logging
-import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from sieve.atomic import write_text_atomic
 from sieve.errors import ConfigError
-from sieve.outputs import temp_prefix
+from sieve.outputs import claim
 from sieve.report.data import ReportError, RunData, coverage, episode_table_blob, load_run
 
-__all__ = ["REPORT_FILE", "ReportConfig", "ReportError", "RunData", "load_run", "write_report"]
+__all__ = [
+    "REPORT_FILE",
+    "REPORT_SIGNATURE",
+    "ReportConfig",
+    "ReportError",
+    "RunData",
+    "load_run",
+    "write_report",
+]
 
 log = logging.getLogger(__name__)
 
 REPORT_FILE = "report.html"
+#: Bytes in the first 4 KB of every report: how ``--overwrite`` knows a file is one.
+REPORT_SIGNATURE = b'<meta name="generator" content="sieve '
 
 
 @dataclass(frozen=True)
@@ -120,15 +129,9 @@ def write_report(
     )
     target = Path(out) if out is not None else run.run_dir / REPORT_FILE
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(target.name), dir=target.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(page)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    if out is None:
+        claim(run.run_dir, [REPORT_FILE])
+    write_text_atomic(target, page)
     log.info(
         "wrote %s (%.1f MB; episode table %d rows, %.1f MB gzip) in %.2f s",
         target,

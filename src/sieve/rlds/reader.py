@@ -273,6 +273,7 @@ class RLDSReader(LeRobotReader):
             "name": self.name,
             "builder_version": self.builder_version,
             "split": self.split,
+            "fps": self.fps,  # RLDS stores none: the rate assumed (--fps) is part of the input
             "features": {k: [f.dtype, list(f.shape)] for k, f in sorted(self.features.items())},
             "episodes": [
                 [e.index, e.length, list(e.tasks), self._records[i].shard]
@@ -506,6 +507,12 @@ def open_rlds(
     ]
     meta_leaves = [lf for lf in leaves if not lf.in_steps]
     wanted = {counter.key, *task_keys, *(lf.key for lf in meta_leaves)}
+    if fps is not None and (
+        isinstance(fps, bool) or not isinstance(fps, int | float) or not 0 < fps <= 10_000
+    ):
+        raise ConfigError(
+            f"fps must be a positive, finite control rate in Hz (at most 10000), got {fps!r}"
+        )
     if fps is None:
         fps = KNOWN_FPS.get(name)
         if fps is None:

@@ -251,6 +251,7 @@ def generate_metaworld_dataset(
             robot_type=ROBOT_TYPE,
             crf=crf,
             overwrite=overwrite,
+            command="generate",
         ) as writer,
     ):
         for job, res in zip(jobs, results, strict=True):
