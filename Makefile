@@ -8,7 +8,7 @@ BIN    := $(VENV)/bin
 TORCH  ?= torch==2.13.0
 DEMO_OUT ?= runs/demo
 
-.PHONY: demo test lint bench clean-venv
+.PHONY: demo test test-foreign lint bench clean-venv
 
 $(BIN)/.core-installed:
 	$(PYTHON) -m venv $(VENV)
@@ -29,6 +29,10 @@ demo: $(BIN)/.core-installed
 
 test: $(BIN)/.test-installed
 	$(BIN)/python -m pytest -q
+
+# The property test of docs/safety.md at full size (CI runs 100 of these cases).
+test-foreign: $(BIN)/.test-installed
+	SIEVE_FOREIGN_CASES=500 $(BIN)/python -m pytest -q tests/test_foreign_files.py
 
 lint: $(BIN)/.test-installed
 	$(BIN)/ruff check src tests benchmarks

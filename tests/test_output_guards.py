@@ -13,9 +13,9 @@ import pytest
 
 from _safety import error_lines, leftovers, tree_digest
 from factories import make_dataset
+from sieve.atomic import TEMP_SENTINEL
 from sieve.cli import main
 from sieve.lerobot.reader import open_dataset
-from sieve.atomic import TEMP_SENTINEL
 from sieve.outputs import MARKER
 
 
@@ -206,7 +206,9 @@ def test_next_run_removes_what_a_killed_run_left(
     unrelated.write_text("mine")
     assert main(_commands(world, out)["export"]) == 0
     assert not partial.exists()
-    assert lookalike.is_dir() and legacy.is_dir() and unrelated.exists()
+    assert lookalike.is_dir()
+    assert legacy.is_dir()
+    assert unrelated.exists()
 
     run = tmp_path / "run"
     argv = ["select", str(world["src"]), "--budget", "3", "--k", "2", "--out", str(run),

@@ -61,6 +61,7 @@ def test_writes_all_files(tmp_path):
     assert doc["timings_file"] == "timings.json"
     assert json.loads((tmp_path / "out" / "timings.json").read_text()) == {"select": 1.25}
     assert sorted(os.listdir(tmp_path / "out")) == [
+        ".sieve-output.json",  # lists what SIEVE wrote there, for later runs
         "episodes.parquet",
         "frame_mask.parquet",
         "segments.parquet",

@@ -84,6 +84,14 @@ def resolve(arg: str | os.PathLike[str], *, allow_download: bool = False) -> Dat
     if path.exists() or not looks_like_repo_id(text):
         return DatasetSource(path)
     repo_id, revision = parse_repo_id(text)
+    offline = os.environ.get("HF_HUB_OFFLINE", "").strip().lower() in ("1", "true", "yes", "on")
+    if allow_download and offline:
+        raise ConfigError(
+            f"--allow-download was given for {text!r}, but HF_HUB_OFFLINE is set, which forbids"
+            " every download; unset HF_HUB_OFFLINE (or download the repo where the network is"
+            " allowed and copy the cache)"
+        )
+    _check_cache_entry(hub_cache_dir(), repo_id, revision, text)
     hub = require("huggingface_hub", extra="core", purpose="DATASET given as a repo id")
     errors = require("huggingface_hub.errors", extra="core", purpose="DATASET as a repo id")
     cache = hub_cache_dir()
@@ -109,4 +117,43 @@ def resolve(arg: str | os.PathLike[str], *, allow_download: bool = False) -> Dat
         ) from exc
     except OSError as exc:  # network failures while downloading
         raise DatasetFormatError(f"{text!r}: download failed ({exc})") from exc
+    _check_snapshot_links(Path(str(local)), text)
     return DatasetSource(Path(str(local)), repo_id=repo_id, revision=revision)
+
+
+_REDOWNLOAD = (
+    "download it again: `huggingface-cli download --repo-type dataset {repo}` (or pass"
+    " --allow-download)"
+)
+
+
+def _check_cache_entry(cache: Path, repo_id: str, revision: str | None, text: str) -> None:
+    """A damaged cache entry (an empty ref) named plainly, with the fix."""
+    base = cache / ("datasets--" + repo_id.replace("/", "--"))
+    ref = base / "refs" / (revision or "main")
+    if ref.is_file():
+        try:
+            sha = ref.read_text(encoding="utf-8").strip()
+        except (OSError, UnicodeDecodeError):
+            sha = ""
+        if not sha:
+            raise DatasetFormatError(
+                f"{text!r}: the hub cache entry {ref} is empty (an interrupted download?);"
+                " " + _REDOWNLOAD.format(repo=repo_id)
+            )
+        if not (base / "snapshots" / sha).is_dir():
+            raise DatasetFormatError(
+                f"{text!r}: {ref} names snapshot {sha}, which is not in the cache {base};"
+                " " + _REDOWNLOAD.format(repo=repo_id)
+            )
+
+
+def _check_snapshot_links(snapshot: Path, text: str) -> None:
+    """Every file of a cached snapshot must reach its blob."""
+    repo = text.split("@", 1)[0]
+    for path in snapshot.rglob("*"):
+        if path.is_symlink() and not path.exists():
+            raise DatasetFormatError(
+                f"{text!r}: {path} in the hub cache links to a missing blob"
+                f" ({os.readlink(path)}); " + _REDOWNLOAD.format(repo=repo)
+            )

@@ -518,7 +518,9 @@ def check_dataset_output(
         raise ConfigError(f"{flag} {out} is an existing file; {flag} names a new dataset directory")
     _check_against_inputs(real, flag, inputs, input_files, files_may_be_inside=False)
     _check_not_in_foreign_dataset(real.parent, flag, out)
-    if real.is_dir() and any(real.iterdir()):
+    if real.is_dir() and read_marker(real) is None:
+        _check_not_in_foreign_dataset(real, flag, out)  # another dataset: name it as one
+    if real.is_dir():
         if not overwrite:
             raise ConfigError(
                 f"{flag} {out} already exists; choose another path or pass --overwrite"

@@ -275,7 +275,10 @@ def segment_dataset(
         source = _episode_signals(reader, spec, progress, "segment")
     cols: dict[str, list[np.ndarray]] = {f.name: [] for f in SEGMENTS_SCHEMA}
     n_episodes = 0
+    seen_lo, seen_hi = np.inf, -np.inf
     for ep, signal in source:
+        if signal.size:
+            seen_lo, seen_hi = min(seen_lo, float(signal.min())), max(seen_hi, float(signal.max()))
         starts, ends, states = _segment_arrays(
             binarize(signal, threshold, config.invert), config.min_hold
         )
@@ -288,6 +291,19 @@ def segment_dataset(
         n_episodes += 1
     if n_episodes == 0:
         raise EpisodeDataError(f"dataset {reader.root} has no episodes to segment")
+    if (
+        threshold_source == "given"
+        and math.isfinite(seen_lo)
+        and not (seen_lo < threshold < seen_hi)
+    ):
+        logger.warning(
+            "--gripper-threshold %.6g is outside the gripper signal's range [%.6g, %.6g]: every"
+            " frame is on one side of it, so no episode is split. Leave it out (the midpoint"
+            " is used) or pick a value inside the range",
+            threshold,
+            seen_lo,
+            seen_hi,
+        )
 
     arrays = {k: np.concatenate(v) for k, v in cols.items()}
     order = np.lexsort((arrays["segment_index"], arrays["episode_index"]))

@@ -57,6 +57,10 @@ class _Parser(argparse.ArgumentParser):
         sys.exit(EXIT_ERROR)
 
 
+#: subcommand name -> its parser (filled by build_parser), for usage errors
+_SUBPARSERS: dict[str, argparse.ArgumentParser] = {}
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="sieve",
@@ -76,6 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name in SUBCOMMANDS:
         module = importlib.import_module(f"sieve.cli.{name}_cmd")
         module.register(sub)
+    _SUBPARSERS.update(sub.choices)
     # `--debug` also works after the subcommand (`sieve select ... --debug`).
     for subparser in _all_subparsers(sub):
         subparser.add_argument(
@@ -111,22 +116,36 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = _command_of(argv)
     try:
         return _main(argv)
-    except KeyboardInterrupt:
-        _quiet_stdout()
-        print(f"sieve {command}: interrupted", file=sys.stderr)
-        return 130
-    except Terminated:
-        _quiet_stdout()
-        print(f"sieve {command}: interrupted (terminated)", file=sys.stderr)
-        return 143
+    except SystemExit as exc:  # argparse: --help, --version, a usage error (one line)
+        return exc.code if isinstance(exc.code, int) else EXIT_ERROR
     except BrokenPipeError:
         # `sieve inspect DS | head`: the reader went away; nothing left to say
         _quiet_stdout()
         return 0
+    except BaseException as exc:
+        signum = _interruption(exc)
+        if signum is None:
+            raise
+        _quiet_stdout()
+        print(f"sieve {command}: interrupted", file=sys.stderr)
+        return 128 + signum
     finally:
         if previous is not None:
             with contextlib.suppress(ValueError, OSError, TypeError):
                 signal.signal(signal.SIGTERM, previous)  # type: ignore[arg-type]
+
+
+def _interruption(exc: BaseException | None) -> int | None:
+    """The signal behind ``exc`` (also when an import turned it into another error)."""
+    seen = 0
+    while exc is not None and seen < 20:
+        if isinstance(exc, KeyboardInterrupt):
+            return int(signal.SIGINT)
+        if isinstance(exc, Terminated):
+            return int(signal.SIGTERM)
+        exc = exc.__cause__ or exc.__context__
+        seen += 1
+    return None
 
 
 def _command_of(argv: Sequence[str] | None) -> str:
@@ -147,22 +166,30 @@ def _quiet_stdout() -> None:
 
 
 def _main(argv: Sequence[str] | None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    # Our own log lines at INFO by default (-v: DEBUG); other libraries only warn
-    # unless -vv is given.
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose >= 2 else logging.WARNING,
-        format="%(levelname)s %(name)s: %(message)s",
-    )
-    logging.getLogger("sieve").setLevel(logging.DEBUG if args.verbose else logging.INFO)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 2
-    from tqdm.contrib.logging import logging_redirect_tqdm
-
-    debug = bool(args.debug) or os.environ.get("SIEVE_DEBUG", "") not in ("", "0")
+    debug = "--debug" in (sys.argv[1:] if argv is None else argv) or os.environ.get(
+        "SIEVE_DEBUG", ""
+    ) not in ("", "0")
+    command = _command_of(argv)
     try:
+        parser = build_parser()
+        args, extra = parser.parse_known_args(argv)
+        if extra:  # name the subcommand whose options these are not
+            chosen = _SUBPARSERS.get(getattr(args, "command", None) or "", parser)
+            chosen.error(f"unrecognized arguments: {' '.join(extra)}")
+        command = args.command or command
+        debug = debug or bool(args.debug)
+        # Our own log lines at INFO by default (-v: DEBUG); other libraries only warn
+        # unless -vv is given.
+        logging.basicConfig(
+            level=logging.DEBUG if args.verbose >= 2 else logging.WARNING,
+            format="%(levelname)s %(name)s: %(message)s",
+        )
+        logging.getLogger("sieve").setLevel(logging.DEBUG if args.verbose else logging.INFO)
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return 2
+        from tqdm.contrib.logging import logging_redirect_tqdm
+
         from sieve.cli._common import check_numeric_options
 
         check_numeric_options(args)
@@ -171,13 +198,15 @@ def _main(argv: Sequence[str] | None) -> int:
             code = int(args.func(args) or 0)
         sys.stdout.flush()
         return code
-    except (KeyboardInterrupt, Terminated, BrokenPipeError):
+    except (KeyboardInterrupt, Terminated, BrokenPipeError, SystemExit):
         raise
     except Exception as exc:
+        if _interruption(exc) is not None:
+            raise
         if debug:
             traceback.print_exc()
-        print(_one_line(args.command, exc, debug=debug, out=getattr(args, "out", None)),
-              file=sys.stderr)  # fmt: skip
+        out = getattr(locals().get("args"), "out", None)
+        print(_one_line(command, exc, debug=debug, out=out), file=sys.stderr)
         return EXIT_INTERNAL if _is_internal(exc) else EXIT_ERROR
 
 

@@ -58,8 +58,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         nargs="+",
         default=None,
         metavar="TASK",
-        help="Meta-World v3 task names (default: pick-place, assembly, bin-picking, "
-        "peg-insert-side, stick-pull); --list-tasks shows all",
+        help="Meta-World v3 task names (default: pick-place-v3, assembly-v3, bin-picking-v3,"
+        " peg-insert-side-v3, stick-pull-v3); --list-tasks shows all",
     )
     m.add_argument(
         "--episodes-per-task",

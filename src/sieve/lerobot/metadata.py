@@ -372,6 +372,20 @@ def load_metadata(root: str | os.PathLike[str]) -> DatasetMetadata:
         hint = ""
         if root.is_dir() and (root / "info.json").is_file():
             hint = " (found info.json directly under it: pass the parent directory)"
+        if info_path.is_symlink():
+            raise DatasetFormatError(
+                f"{info_path} is a link to a missing file ({os.readlink(info_path)}): the"
+                " download of this dataset is damaged. Download it again (in the Hugging"
+                " Face cache: `huggingface-cli download --repo-type dataset OWNER/NAME`)"
+            )
+        tfrecords = [*root.glob("*.tfrecord*"), *root.glob("*/*.tfrecord*")][:1]
+        if tfrecords:
+            raise DatasetFormatError(
+                f"{root} holds TFRecord files ({tfrecords[0].name}) but no dataset_info.json"
+                " and features.json, so it is neither a LeRobot nor a complete RLDS / TFDS"
+                " dataset; pass the TFDS builder folder (<name>/<version>/) that holds all"
+                " three, or rebuild it with tfds"
+            )
         raise DatasetFormatError(
             f"{info_path} is missing: {root} is not a LeRobot dataset root{hint}; pass the"
             " directory that contains meta/, data/ and videos/"

@@ -213,8 +213,14 @@ def parse_mix(text: str) -> dict[str, float]:
         name, sep, value = part.partition("=")
         if not sep:
             raise ConfigError(f"--mix entry {part!r} must look like label=fraction")
+        label = name.strip()
+        if label in out:
+            raise ConfigError(
+                f"--mix names {label!r} twice; give each label once (e.g. --mix"
+                " clean=0.6,noisy=0.4)"
+            )
         try:
-            out[name.strip()] = float(value)
+            out[label] = float(value)
         except ValueError:
             raise ConfigError(f"--mix entry {part!r}: {value!r} is not a number") from None
     if not out:
