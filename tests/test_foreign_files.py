@@ -38,6 +38,7 @@ def _hub_cache(root: Path) -> None:
     base = root / "hf" / "hub" / "datasets--o--toy"
     snap = base / "snapshots" / SHA
     make_dataset(snap, version="v3.0", n_episodes=4, lengths=[20, 24, 22, 26], with_video=False)
+    (snap / ".sieve-output.json").unlink()  # a download, not something SIEVE wrote
     (base / "blobs").mkdir()
     for path in sorted(p for p in snap.rglob("*") if p.is_file()):
         data = path.read_bytes()
@@ -60,8 +61,9 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> Path:
     (root / "storage").mkdir()
     shutil.move(linked / "data", root / "storage" / "ds_data")
     (linked / "data").symlink_to(os.path.relpath(root / "storage" / "ds_data", linked))
-    other = make_dataset(root / "other", version="v2.1", n_episodes=2, with_video=False, seed=2)
-    (other / ".sieve-output.json").unlink(missing_ok=True)
+    make_dataset(root / "other", version="v2.1", n_episodes=2, with_video=False, seed=2)
+    for name in ("ds", "ds_linked", "other"):  # the user's datasets (the factory marks them)
+        (root / name / ".sieve-output.json").unlink(missing_ok=True)
     rlds = root / "rlds" / "1.0.0"
     rlds.mkdir(parents=True)
     (rlds / "dataset_info.json").write_text('{"name": "toy"}')

@@ -171,6 +171,7 @@ def test_allow_download_calls_snapshot_download(
 
     monkeypatch.setattr(huggingface_hub, "snapshot_download", fake)
     monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "cache"))
+    monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)  # downloads are stubbed here
     assert resolve("o/n@dev", allow_download=True).path == tmp_path
     repo, kw = calls[0]
     assert repo == "o/n"

@@ -125,6 +125,7 @@ def _hub(tmp_path: Path) -> Path:
     base = tmp_path / "hub" / "datasets--o--toy"
     snap = base / "snapshots" / SHA
     make_dataset(snap, version="v3.0", n_episodes=4, with_video=False)
+    (snap / ".sieve-output.json").unlink()  # a download, not something SIEVE wrote
     (base / "blobs").mkdir()
     for path in sorted(p for p in snap.rglob("*") if p.is_file()):
         blob = base / "blobs" / hashlib.sha256(path.read_bytes()).hexdigest()
@@ -458,3 +459,69 @@ def test_mix_names_a_label_once() -> None:
 
     with pytest.raises(ConfigError, match="twice"):
         parse_mix("clean=0.5,clean=0.5")
+
+
+def _numeric_flags() -> list[tuple[str, str]]:
+    """(subcommand, flag) for every option whose value is an int or a float."""
+    import argparse
+
+    from sieve.cli import _SUBPARSERS, build_parser
+
+    build_parser()
+    found = []
+    for command, parser in _SUBPARSERS.items():
+        if command in ("bench", "generate"):
+            continue  # they need the bench / sim extras; their options share the same check
+        for action in parser._actions:
+            if (
+                action.type in (int, float)
+                and action.option_strings
+                and not isinstance(action, argparse._HelpAction)
+            ):
+                found.append((command, action.option_strings[0]))
+    return sorted(set(found))
+
+
+@pytest.mark.parametrize(("command", "flag"), _numeric_flags())
+def test_every_numeric_option_rejects_bad_numbers(
+    ds: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], command: str, flag: str
+) -> None:
+    run = tmp_path / "run"
+    assert main(_select(ds, run)) == 0
+    base = {
+        "inspect": ["inspect", str(ds)],
+        "segment": ["segment", str(ds), "--out", str(tmp_path / "o"), "--no-progress"],
+        "embed": ["embed", str(ds), "--out", str(tmp_path / "o"), "--no-progress"],
+        "select": _select(ds, tmp_path / "o"),
+        "export": ["export", str(ds), "--selection", str(run / "selection.json")],
+        "report": ["report", str(run), "--out", str(tmp_path / "r.html")],
+    }[command]
+    for value in ["nan", "inf", "-inf", "1e308", "-1", "0"]:
+        capsys.readouterr()
+        code = main([*base, f"{flag}={value}"])
+        err = capsys.readouterr().err
+        assert code in (0, 1), (flag, value, err)
+        assert "Traceback" not in err
+        if value in ("nan", "inf", "-inf", "1e308"):
+            assert code == 1, (flag, value)
+        if code == 1:
+            lines = error_lines(err, command)
+            assert len(lines) == 1, (flag, value, err)
+
+
+def test_a_full_disk_is_named_with_the_path(
+    ds: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import errno
+
+    import pyarrow.parquet as pq
+
+    def full(*args: object, **kwargs: object) -> None:
+        raise OSError(errno.ENOSPC, "Error writing bytes to file")
+
+    monkeypatch.setattr(pq, "write_table", full)
+    out = tmp_path / "seg"
+    line = _refused(capsys, ["segment", str(ds), "--out", str(out), "--no-progress"],
+                    "disk is full", "choose an --out on another disk")  # fmt: skip
+    assert "cannot access" not in line
+    assert leftovers(out) == []

@@ -9,8 +9,9 @@ A benchmark config is a TOML file with one table per stage::
     [repeats]    # selection seeds x training seeds
 
 The built-in configs (``BUILTIN_CONFIGS``, in ``sieve/configs/``) are ``quick`` (the CI
-smoke), ``standard``, and the scenario suite ``polluted``, ``imbalanced``, ``mixed`` and
-``holdout``; any other name is read as a TOML path.
+smoke), ``standard``, and the scenario suite ``polluted``, ``imbalanced``, ``mixed``,
+``holdout``, ``degraded`` and ``annotations`` (+ ``annotations-clean``, its pool with clean
+task text); any other name is read as a TOML path.
 """
 
 from __future__ import annotations
@@ -33,7 +34,17 @@ __all__ = [
     "load_bench_config",
 ]
 
-BUILTIN_CONFIGS = ("quick", "standard", "polluted", "imbalanced", "mixed", "holdout")
+BUILTIN_CONFIGS = (
+    "quick",
+    "standard",
+    "polluted",
+    "imbalanced",
+    "mixed",
+    "holdout",
+    "degraded",
+    "annotations",
+    "annotations-clean",
+)
 
 
 @dataclass(frozen=True)
@@ -52,6 +63,12 @@ class PoolConfig:
     """Camera resolution of the recorded video (SIEVE's proprio encoder does not need it)."""
     noise_sigma: float = 0.3
     """Gaussian action-noise standard deviation of "noisy" episodes."""
+    task_text: str = "clean"
+    """How the task strings are written: "clean" (one per task), "paraphrase" or
+    "per-episode" (a string of its own for almost every episode, as BridgeData's
+    conversion has); the policy always gets the true task (sieve.sim.annotations)."""
+    empty_task_fraction: float = 0.0
+    """Fraction of episodes whose task string is empty."""
 
     def __post_init__(self) -> None:
         if not self.tasks:
@@ -62,6 +79,9 @@ class PoolConfig:
         bad = {t: n for t, n in self.episodes_per_task.items() if int(n) < 1}
         if bad:
             raise ConfigError(f"pool.episodes_per_task must be >= 1, got {bad}")
+        from sieve.sim.annotations import TaskTextStyle
+
+        TaskTextStyle(self.task_text, self.empty_task_fraction)  # checks both
         total = sum(self.mix.values())
         if not self.mix or any(v < 0 for v in self.mix.values()) or abs(total - 1.0) > 1e-6:
             raise ConfigError(f"pool.mix fractions must be >= 0 and sum to 1, got {self.mix}")

@@ -73,7 +73,15 @@ def _build_pool(config: BenchConfig, out_dir: Path, say: Progress) -> Path:
     from sieve.sim.generate import generate_metaworld_dataset
     from sieve.sim.quality import QualityMix
 
+    from sieve.sim.annotations import TaskTextStyle
+
     pool_cfg = asdict(config.pool)
+    text = TaskTextStyle(
+        config.pool.task_text, config.pool.empty_task_fraction, seed=config.pool.seed
+    )
+    if text.is_clean:  # pools written before these options keep their cache key
+        pool_cfg.pop("task_text")
+        pool_cfg.pop("empty_task_fraction")
     root = out_dir / "pool" / f"metaworld-{_digest(pool_cfg)}"
     if (root / "meta" / "info.json").is_file():
         say(f"pool: reusing {root}")
@@ -93,6 +101,7 @@ def _build_pool(config: BenchConfig, out_dir: Path, say: Progress) -> Path:
         image_size=config.pool.image_size,
         max_steps=config.pool.max_steps,
         workers=min(2, os.cpu_count() or 1),
+        annotate=None if text.is_clean else text.text,
     )
     return root
 
@@ -113,10 +122,20 @@ def _load_pool(root: Path, tasks: tuple[str, ...]) -> _PoolData:
     from sieve.sim.metaworld_env import task_text
 
     reader = open_dataset(root)
-    # The policy's task input comes from the dataset's own task text; the hidden labels
-    # are read only to report what each subset holds.
+    # The policy's task input is the true task: the dataset's own text where it is the
+    # clean instruction, else (messy annotations, sieve.sim.annotations) the hidden label's.
+    # The labels are otherwise read only to report what each subset holds.
     task_of_text = {task_text(t): i for i, t in enumerate(tasks)}
+    task_of_name = {t: i for i, t in enumerate(tasks)}
     labels_table = load_labels(root)
+    true_task = {
+        int(e): str(t)
+        for e, t in zip(
+            labels_table.column("episode_index").to_pylist(),
+            labels_table.column("task").to_pylist(),
+            strict=True,
+        )
+    }
     labels = {
         int(e): str(q)
         for e, q in zip(
@@ -130,12 +149,15 @@ def _load_pool(root: Path, tasks: tuple[str, ...]) -> _PoolData:
         states[ep] = np.asarray(data[STATE_KEY], np.float32)
         actions[ep] = np.asarray(data[ACTION_KEY], np.float32)
         text = reader.episode_task(ep)
-        if text not in task_of_text:
+        if text in task_of_text:
+            task_of[ep] = task_of_text[text]
+        elif true_task.get(ep) in task_of_name:
+            task_of[ep] = task_of_name[true_task[ep]]
+        else:
             raise SieveError(
                 f"episode {ep} of the pool has task {text!r}, which is none of the"
                 f" benchmark's tasks {list(tasks)}: regenerate the pool (delete {root})"
             )
-        task_of[ep] = task_of_text[text]
     return _PoolData(reader.episode_indices, list(tasks), task_of, states, actions, labels)
 
 

@@ -179,6 +179,7 @@ def generate_metaworld_dataset(
     workers: int = 1,
     overwrite: bool = False,
     progress: Callable[[dict[str, Any]], None] | None = None,
+    annotate: Callable[[str, int], str] | None = None,
 ) -> Path:
     """Roll out the experts with ``mix`` and write a LeRobot v3.0 dataset at ``out_root``.
 
@@ -189,7 +190,10 @@ def generate_metaworld_dataset(
     episodes out in that many processes (identical output: every episode is a pure
     function of its seed).
     ``progress``, if given, is called after every episode with a dict (``episode_index``,
-    ``task``, ``quality``, ``length``, ``success``). Returns ``out_root``; the hidden
+    ``task``, ``quality``, ``length``, ``success``). ``annotate(instruction, episode_index)``,
+    if given, writes each episode's task string instead of the clean instruction (messy
+    annotations, :mod:`sieve.sim.annotations`); the labels keep the true task. Returns
+    ``out_root``; the hidden
     labels are at :func:`labels_path` (``out_root / "meta/sieve_labels.parquet"``).
     """
     from sieve.lerobot.writer import LeRobotV3Writer
@@ -259,7 +263,11 @@ def generate_metaworld_dataset(
             frames = ro.frames if ro.frames is not None else np.zeros((0, 1, 1, 3), np.uint8)
             ep = writer.add_episode(
                 {STATE_KEY: ro.states, ACTION_KEY: ro.actions},
-                task=task_text(job.task),
+                task=(
+                    task_text(job.task)
+                    if annotate is None
+                    else annotate(task_text(job.task), len(records))
+                ),
                 videos={CAMERA_KEY: frames},
             )
             rec = _record(job, res, ep, first_of_task[job.task])
