@@ -70,10 +70,9 @@ def _write_json(path: Path, obj: Any) -> None:
 
 
 def _build_pool(config: BenchConfig, out_dir: Path, say: Progress) -> Path:
+    from sieve.sim.annotations import TaskTextStyle
     from sieve.sim.generate import generate_metaworld_dataset
     from sieve.sim.quality import QualityMix
-
-    from sieve.sim.annotations import TaskTextStyle
 
     pool_cfg = asdict(config.pool)
     text = TaskTextStyle(
