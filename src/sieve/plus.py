@@ -51,11 +51,12 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 
-def split_budget(counts: Sequence[int], budget: int) -> np.ndarray:
+def split_budget(counts: Sequence[int], budget: int, *, tie_seed: int | None = None) -> np.ndarray:
     """Split ``budget`` over groups in proportion to ``counts`` (largest remainder).
 
-    Ties of the remainder go to the larger group, then the earlier one. No group gets more
-    than its count.
+    Ties of the remainder go to the larger group, then (``tie_seed`` None) the earlier one
+    or (an int) a seeded random one, so that the order of the groups decides nothing. No
+    group gets more than its count.
     """
     counts_arr = np.asarray(counts, dtype=np.int64)
     total = int(counts_arr.sum())
@@ -64,8 +65,15 @@ def split_budget(counts: Sequence[int], budget: int) -> np.ndarray:
     exact = counts_arr * (budget / total) if total else np.zeros(len(counts_arr))
     share = np.minimum(np.floor(exact).astype(np.int64), counts_arr)
     left = budget - int(share.sum())
+    last = (
+        np.arange(len(counts_arr))
+        if tie_seed is None
+        else np.random.default_rng(tie_seed).permutation(len(counts_arr))
+    )
+    digits = 12 if tie_seed is not None else 17  # seeded: equal up to rounding is a tie
     order = sorted(
-        range(len(counts_arr)), key=lambda i: (-(exact[i] - share[i]), -counts_arr[i], i)
+        range(len(counts_arr)),
+        key=lambda i: (-round(float(exact[i] - share[i]), digits), -counts_arr[i], last[i]),
     )
     while left > 0:
         for i in order:
@@ -78,28 +86,48 @@ def split_budget(counts: Sequence[int], budget: int) -> np.ndarray:
 
 
 def guarded_allocate(
-    patterns: Patterns, budget: int, *, min_support: float, scope_size: int, **options: Any
+    patterns: Patterns,
+    budget: int,
+    *,
+    min_support: float,
+    scope_size: int,
+    flagged_counts: np.ndarray | None = None,
+    **options: Any,
 ) -> np.ndarray:
-    """:func:`~sieve.allocation.allocate`, filling rare buckets only after the common ones."""
+    """:func:`~sieve.allocation.allocate` in tiers: the common buckets first, then the rare
+    ones (``min_support``), then the flagged episodes (``flagged_counts`` per bucket).
+
+    Flagged episodes do not count towards a bucket's size or its support: a bucket made
+    only of flagged demonstrations (slow attempts that time out and form a pattern of their
+    own) gets budget only once the clean episodes of every bucket are used up.
+    """
     sizes = patterns.bucket_sizes
-    if min_support <= 0:
-        return allocate(patterns, budget, **options)
-    floor = max(2, math.ceil(min_support * scope_size))
-    rare = sizes < floor
-    common_total = int(sizes[~rare].sum())
-    if not rare.any() or common_total == 0:
-        return allocate(patterns, budget, **options)
-    first = min(budget, common_total)
-    alloc = allocate(replace(patterns, bucket_sizes=np.where(rare, 0, sizes)), first, **options)
-    if budget > first:
-        alloc = alloc + allocate(
-            replace(patterns, bucket_sizes=np.where(rare, sizes, 0)), budget - first, **options
-        )
+    flagged = np.zeros_like(sizes) if flagged_counts is None else np.minimum(flagged_counts, sizes)
+    clean = sizes - flagged
+    if min_support > 0:
+        floor = max(2, math.ceil(min_support * scope_size))
+        rare = clean < floor
+    else:
+        floor, rare = 0, np.zeros(sizes.shape, dtype=bool)
+    tiers = [np.where(rare, 0, clean), np.where(rare, clean, 0), flagged]
+    if flagged_counts is None and not (rare.any() and (~rare).any()):
+        return allocate(patterns, budget, **options)  # one tier: the paper's allocation
+    alloc = np.zeros(sizes.shape, dtype=np.int64)
+    left = budget
+    for tier in tiers:
+        capacity = int(tier.sum())
+        if left <= 0 or capacity == 0:
+            continue
+        take = min(left, capacity)
+        alloc = alloc + allocate(replace(patterns, bucket_sizes=tier), take, **options)
+        left -= take
     log.debug(
-        "%d of %d buckets are rare (< %d episodes): filled after the others",
+        "%d of %d buckets are rare (< %d clean episodes), %d episodes flagged: filled after"
+        " the others",
         int(rare.sum()),
         rare.size,
         floor,
+        int(flagged.sum()),
     )
     return alloc
 
@@ -114,6 +142,8 @@ def scoped_allocation(
     num_primitives: int,
     min_support: float = 0.0,
     patterns: Patterns | None = None,
+    flagged: np.ndarray | None = None,
+    tie_seed: int | None = None,
     **options: Any,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
     """Allocate ``budget`` per scope (task): patterns, split and greedy inside each scope.
@@ -123,19 +153,27 @@ def scoped_allocation(
     N episodes, when the caller has them (used as they are when one scope holds every
     episode). Returns ``(bucket, bucket_size, bucket_budget, scopes)`` per episode
     position: a bucket is a (scope, pattern) pair, numbered scope by scope; ``scopes``
-    lists each scope's episodes, budget and buckets.
+    lists each scope's episodes, budget and buckets. ``flagged``: (N,) episodes that count
+    last (:func:`guarded_allocate`); ``tie_seed``: see :func:`split_budget`.
+
+    One pass over the episodes sorted by scope (not one scan of all N per scope), so that
+    50K one-episode scopes cost what one scope does.
     """
     n = episodes.size
     bucket = np.empty(n, dtype=np.int64)
     bucket_size = np.empty(n, dtype=np.int64)
     bucket_budget = np.empty(n, dtype=np.int64)
     scope_ids, scope_counts = np.unique(scope, return_counts=True)
-    shares = split_budget(scope_counts.tolist(), budget)
+    shares = split_budget(scope_counts.tolist(), budget, tie_seed=tie_seed)
     next_id = 0
     summary = []
     lengths = np.diff(offsets)
-    for sid, count, share in zip(scope_ids.tolist(), scope_counts, shares, strict=True):
-        pos = np.flatnonzero(scope == sid)
+    by_scope = np.argsort(scope, kind="stable")  # positions grouped by scope, in order
+    ends = np.cumsum(scope_counts)
+    for j, (sid, count, share) in enumerate(
+        zip(scope_ids.tolist(), scope_counts, shares, strict=True)
+    ):
+        pos = by_scope[ends[j] - count : ends[j]]
         if patterns is not None and pos.size == n:
             pats = patterns
         else:
@@ -147,14 +185,24 @@ def scoped_allocation(
             pats = build_patterns(
                 labels[seg], sub_offsets, episodes[pos], num_primitives=num_primitives
             )
+        local = pats.bucket_of_episode
+        flagged_counts = (
+            None
+            if flagged is None
+            else np.bincount(local[flagged[pos]], minlength=pats.num_patterns)
+        )
         alloc = (
             guarded_allocate(
-                pats, int(share), min_support=min_support, scope_size=int(count), **options
+                pats,
+                int(share),
+                min_support=min_support,
+                scope_size=int(count),
+                flagged_counts=flagged_counts,
+                **options,
             )
             if share > 0
             else np.zeros(pats.num_patterns, dtype=np.int64)
         )
-        local = pats.bucket_of_episode
         bucket[pos] = local + next_id
         bucket_size[pos] = pats.bucket_sizes[local]
         bucket_budget[pos] = alloc[local]

@@ -152,17 +152,9 @@ def write_selection(
         names = [tasks.get(int(e), "") for e in pool]
         if "task" not in episodes_table.column_names:
             episodes_table = episodes_table.append_column("task", pa.array(names, pa.string()))
-        task_summary = task_counts(names, np.isin(pool, selected))
-        for row in task_summary:
-            if row["starved"]:
-                log.warning(
-                    "task %r keeps %d of its %d episodes, less than a quarter of its"
-                    " proportional share (%.1f): the selection starves it",
-                    row["task"],
-                    row["selected"],
-                    row["episodes"],
-                    row["proportional"],
-                )
+        kept = np.isin(pool, selected)
+        task_summary = task_counts(names, kept)
+        _warn_starved(episodes_table, names, kept, result.info)
     if isinstance(dataset, (str, os.PathLike)):
         dataset = {"path": str(dataset)}
 
@@ -219,6 +211,38 @@ def write_selection(
         shutil.rmtree(tmp, ignore_errors=True)
     log.info("wrote %s (%d of %d episodes selected)", final, selected.size, num_episodes)
     return final
+
+
+def _warn_starved(
+    episodes_table: pa.Table, names: list[str], kept: np.ndarray, info: Mapping[str, Any]
+) -> None:
+    """One warning line for the tasks (or, where the run made its own scopes, the scopes)
+    that keep less than a quarter of their proportional share. A group whose share is
+    under one episode cannot be starved and is not counted."""
+    what = "tasks"
+    groups = names
+    if "scope" in episodes_table.column_names and isinstance(info.get("scopes"), list):
+        label = {int(r["scope"]): str(r.get("task", r["scope"])) for r in info["scopes"]}
+        scope = episodes_table.column("scope").to_numpy()
+        groups = [label.get(int(s), str(s)) for s in scope]
+        what = "task scopes"
+    rows = [r for r in task_counts(groups, kept) if r["proportional"] >= 1.0]
+    starved = [r for r in rows if r["starved"]]
+    if starved:
+        shown = ", ".join(
+            f"{r['task']!r} ({r['selected']} of {r['episodes']}, share {r['proportional']:.1f})"
+            for r in starved[:5]
+        )
+        more = f" and {len(starved) - 5} more" if len(starved) > 5 else ""
+        log.warning(
+            "%d of %d %s keep less than a quarter of their proportional share: %s%s"
+            " (selection.json lists every task)",
+            len(starved),
+            len(rows),
+            what,
+            shown,
+            more,
+        )
 
 
 def task_counts(tasks: list[str], selected: np.ndarray) -> list[dict[str, Any]]:

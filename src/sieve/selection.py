@@ -295,12 +295,47 @@ def _run(
         task_names = [tasks.get(int(e), "") for e in episodes]
         task_id = np.unique(np.asarray(task_names, dtype=object), return_inverse=True)[1]
         task_id = task_id.astype(np.int64)
+    scopes = None
+    scope = np.zeros(n_eps, dtype=np.int64)
+    if config.task_scope:
+        from sieve.task_scopes import episode_vectors, resolve_scopes
+
+        with clock.stage("scopes"):
+            vectors = episode_vectors(z, offsets) if config.scope_text == "auto" else None
+            scopes = resolve_scopes(task_names, vectors, mode=config.scope_text, seed=config.seed)
+        scope = scopes.scope
+    quality_flag = quality_reasons = None
+    if config.quality > 0:
+        with clock.stage("quality"):
+            if config.quality_budget:
+                from sieve.quality import episode_quality
+
+                report = episode_quality(
+                    reader,
+                    episodes,
+                    scope if config.task_scope else task_id,
+                    cutoff=config.quality,
+                    extended=True,
+                )
+                quality_flag, quality_reasons, quality_info = (
+                    report.flagged,
+                    report.reasons,
+                    report.info,
+                )
+            else:
+                from sieve.plus import rough_or_long
+
+                try:
+                    quality_flag, quality_info = rough_or_long(
+                        reader, episodes, task_id, cutoff=config.quality
+                    )
+                except ValueError as exc:
+                    raise ConfigError(str(exc)) from exc
     scopes_info = None
     with clock.stage("allocation"):
-        if config.task_scope or config.min_support > 0:
+        if config.task_scope or config.min_support > 0 or config.quality_budget:
             from sieve.plus import scoped_allocation
 
-            scope = task_id if config.task_scope else np.zeros(n_eps, dtype=np.int64)
             bucket, bucket_size, bucket_budget, scopes_info = scoped_allocation(
                 prim.labels,
                 offsets,
@@ -310,27 +345,18 @@ def _run(
                 num_primitives=prim.k,
                 min_support=config.min_support,
                 patterns=pats,
+                flagged=quality_flag if config.quality_budget else None,
+                tie_seed=config.seed if config.scope_text == "auto" else None,
                 **alloc_options,
             )
-            if config.task_scope:
+            if scopes is not None:
                 for row in scopes_info:
-                    row["task"] = task_names[int(np.flatnonzero(scope == row["scope"])[0])]
+                    row["task"] = scopes.names[int(row["scope"])]
         else:
             alloc = allocate(pats, budget_n, **alloc_options)
             bucket = pats.bucket_of_episode
             bucket_size = pats.bucket_sizes[bucket]
             bucket_budget = alloc[bucket]
-    quality_flag = None
-    if config.quality > 0:
-        from sieve.plus import rough_or_long
-
-        with clock.stage("quality"):
-            try:
-                quality_flag, quality_info = rough_or_long(
-                    reader, episodes, task_id, cutoff=config.quality
-                )
-            except ValueError as exc:
-                raise ConfigError(str(exc)) from exc
     with clock.stage("within_bucket"):
         coverage = config.within == "coverage"
         within = rank_within_buckets(
@@ -385,6 +411,12 @@ def _run(
             ep_table = ep_table.append_column(
                 "quality_flag", pa.array(quality_flag, type=pa.bool_())
             )
+        if quality_reasons is not None:
+            ep_table = ep_table.append_column(
+                "quality_reason", pa.array(quality_reasons, type=pa.string())
+            )
+        if scopes is not None and config.scope_text != "exact":
+            ep_table = ep_table.append_column("scope", pa.array(scope, type=pa.int64()))
         seg_table = _segments_table(features, prim.labels, segments)
     weights: dict[str, Any] = {
         "weights": config.weights,
@@ -411,6 +443,8 @@ def _run(
     }
     if scopes_info is not None:
         extra["scopes"] = scopes_info
+    if scopes is not None and config.scope_text != "exact":
+        extra["scope_source"] = scopes.info
     if quality_flag is not None:
         extra["quality"] = quality_info
     log.info(

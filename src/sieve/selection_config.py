@@ -88,12 +88,28 @@ def _with_suffixes(name: str, config: SelectConfig, *, within: bool) -> str:
 #: The SIEVE+ combinations (docs/sieve_plus.md): registered name -> the options it sets.
 #: ``sieve-plus-dedup`` is the first recommended one, kept so its results reproduce.
 PLUS_COMBINATIONS: dict[str, dict[str, Any]] = {
-    "sieve-plus": {"task_scope": True, "min_support": 0.05, "within": "coverage", "quality": 3.0},
+    "sieve-plus": {
+        "task_scope": True,
+        "scope_text": "auto",
+        "min_support": 0.05,
+        "within": "coverage",
+        "quality": 3.0,
+        "quality_budget": True,
+    },
+    # the combination of 0.2 (exact task strings, quality only reorders a bucket)
+    "sieve-plus-order": {
+        "task_scope": True,
+        "min_support": 0.05,
+        "within": "coverage",
+        "quality": 3.0,
+    },
     "sieve-plus-dedup": {"task_scope": True, "min_support": 0.05, "dedup": 0.25, "quality": 3.0},
 }
 #: The SIEVE+ options switched off (the paper's values).
 _PLUS_OFF: dict[str, Any] = {
     "task_scope": False,
+    "scope_text": "exact",
+    "quality_budget": False,
     "min_support": 0.0,
     "within": "medoid",
     "dedup": 0.0,
@@ -141,6 +157,14 @@ class SelectConfig:
     quality: float = 0.0
     """SIEVE+: inside a bucket, take last the episodes whose action roughness or duration
     is more than this many robust z-scores above their task's (--quality); 0: off."""
+    quality_budget: bool = False
+    """SIEVE+: flagged episodes also lose budget, not only their place in a bucket: they do
+    not count towards a bucket's size or support and are filled last; adds the timeout,
+    stall, end-state and recorded-outcome signals (--quality-budget; sieve.quality)."""
+    scope_text: str = "exact"
+    """SIEVE+: how task strings become scopes with task_scope: "exact" (as given) or "auto"
+    (normalised; rare and empty strings placed by structure; scopes from structure when
+    the text does not group the episodes; --scope-text; sieve.task_scopes)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.primitives, PrimitiveConfig):
@@ -186,6 +210,15 @@ class SelectConfig:
         self.encoder_options = dict(self.encoder_options)
         if not isinstance(self.task_scope, bool):
             raise ConfigError(f"task_scope must be True or False, got {self.task_scope!r}")
+        if self.scope_text not in ("exact", "auto"):
+            raise ConfigError(f"scope_text must be 'exact' or 'auto', got {self.scope_text!r}")
+        if not isinstance(self.quality_budget, bool):
+            raise ConfigError(f"quality_budget must be True or False, got {self.quality_budget!r}")
+        if self.quality_budget and not self.quality:
+            raise ConfigError(
+                "quality_budget moves budget away from the episodes --quality flags; give a"
+                " --quality cutoff too (sieve-plus uses 3)"
+            )
         for name in ("min_support", "dedup"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value < 1:
@@ -229,12 +262,16 @@ class SelectConfig:
         name = "sieve"
         if self.task_scope:
             name += "-task-scope"
+            if self.scope_text != "exact":
+                name += f"-{self.scope_text}"
         if self.min_support:
             name += "-min-support"
         if self.dedup:
             name += "-dedup"
         if self.quality:
             name += "-quality"
+            if self.quality_budget:
+                name += "-budget"
         return _with_suffixes(name, self, within=True)
 
     def to_dict(self) -> dict[str, Any]:

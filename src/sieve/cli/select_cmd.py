@@ -75,9 +75,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         metavar="NAME",
         help="sieve (default, the paper), sieve-no-transitions, sieve-no-primitives,"
         " sieve-within-random, sieve-within-most-dissimilar; sieve-plus (beyond the paper:"
-        " --task-scope --min-support 0.05 --within coverage --quality 3), its parts"
-        " sieve-task-scope, sieve-min-support, sieve-within-coverage, sieve-quality, and"
-        " sieve-plus-dedup (--dedup 0.25 in place of coverage); or a baseline: random,"
+        " --task-scope --scope-text auto --min-support 0.05 --within coverage --quality 3"
+        " --quality-budget), its parts sieve-task-scope(-auto), sieve-min-support,"
+        " sieve-within-coverage, sieve-quality(-budget), and the earlier combinations"
+        " sieve-plus-order (0.2's sieve-plus) and sieve-plus-dedup; or a baseline: random,"
         " deminf, scizor",
     )
     p.add_argument(
@@ -177,6 +178,22 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         " more than Z robust z-scores above their task's (default 0: off)",
     )
 
+    plus.add_argument(
+        "--quality-budget",
+        action="store_true",
+        help="with --quality: flagged episodes do not count towards a bucket's size and are"
+        " filled last (budget moves to clean ones); adds timeout, stall, end-state and"
+        " recorded-outcome (next.success / reward) signals",
+    )
+    plus.add_argument(
+        "--scope-text",
+        choices=["exact", "auto"],
+        default=None,
+        help="with --task-scope: exact (default: one scope per task string) or auto"
+        " (normalised text, rare and empty strings placed by structure, scopes from"
+        " structure when the strings are near unique)",
+    )
+
     e = p.add_argument_group("dataset input: segmentation and encoding")
     add_encoder_args(e)
     e.add_argument(
@@ -268,6 +285,8 @@ _FIXABLE_FLAGS: dict[str, tuple[str, Any]] = {
     "min_support": ("--min-support", lambda a: a.min_support),
     "dedup": ("--dedup", lambda a: a.dedup),
     "quality": ("--quality", lambda a: a.quality),
+    "quality_budget": ("--quality-budget", lambda a: True if a.quality_budget else None),
+    "scope_text": ("--scope-text", lambda a: a.scope_text),
 }
 
 

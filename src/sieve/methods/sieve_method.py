@@ -43,6 +43,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # beyond the paper (docs/sieve_plus.md): the recommended combination and each part alone
     **PLUS_COMBINATIONS,  # sieve-plus, and sieve-plus-dedup (the first combination)
     "sieve-task-scope": {"task_scope": True},
+    "sieve-task-scope-auto": {"task_scope": True, "scope_text": "auto"},
+    "sieve-quality-budget": {"quality": 3.0, "quality_budget": True},
     "sieve-min-support": {"min_support": 0.05},
     "sieve-dedup": {"dedup": 0.25},
     "sieve-quality": {"quality": 3.0},

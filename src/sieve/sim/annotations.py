@@ -75,9 +75,7 @@ class TaskTextStyle:
         if self.style not in STYLES:
             raise ConfigError(f"task text style must be one of {STYLES}, got {self.style!r}")
         if not 0.0 <= self.empty_fraction < 1.0:
-            raise ConfigError(
-                f"empty_fraction must be in [0, 1), got {self.empty_fraction!r}"
-            )
+            raise ConfigError(f"empty_fraction must be in [0, 1), got {self.empty_fraction!r}")
 
     @property
     def is_clean(self) -> bool:

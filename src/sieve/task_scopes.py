@@ -1,0 +1,202 @@
+"""Task scopes from the task annotations users have.
+
+With ``task_scope`` the budget is split over tasks and patterns are compared within a
+task. Real annotations make "the task" hard to read off: the LeRobot conversion of
+BridgeData V2 has 22,199 task strings for 50,415 episodes, strings differ in case and
+punctuation, and many Open X-Embodiment episodes carry none. Used as they are, every
+one-episode string becomes a scope with a budget share of a fraction of an episode, and
+the split of the remainders decides which tasks are kept at all.
+
+:func:`resolve_scopes` turns the strings into scopes:
+
+``exact``
+    one scope per distinct string, as given (what the first version did);
+``auto``
+    1. strings are normalised: Unicode NFKC, lower case, punctuation dropped, filler
+       words ("please", "the", "robot", ...) dropped, spaces collapsed;
+    2. a normalised string held by at least ``min_scope`` episodes
+       (``max(2, ceil(1%`` of the pool``))``) is a trusted scope;
+    3. if the trusted scopes hold at least half of the annotated episodes, every other
+       episode (a rare string, an empty one) joins the trusted scope whose episodes it is
+       closest to in structure (cosine between its mean segment feature and the scope's);
+    4. otherwise the annotation does not group the episodes (it is near unique), and the
+       scopes come from structure alone: k-means over the episodes' mean segment
+       features, K chosen by the silhouette score (at most 20, at least 2 episodes per
+       scope on average x 10).
+
+``none`` puts every episode into one scope. The result says which case applied, so that
+``selection.json`` records how the scopes were made.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+import unicodedata
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sieve.errors import ConfigError
+
+__all__ = ["SCOPE_MODES", "Scopes", "episode_vectors", "normalise_task", "resolve_scopes"]
+
+log = logging.getLogger(__name__)
+
+SCOPE_MODES = ("exact", "auto", "none")
+
+_FILLER = frozenset(
+    [
+        "please",
+        "kindly",
+        "now",
+        "then",
+        "robot",
+        "can",
+        "could",
+        "you",
+        "go",
+        "and",
+        "the",
+        "a",
+        "an",
+        "just",
+        "to",
+    ]
+)
+_PUNCT = re.compile(r"[^\w\s]+", re.UNICODE)
+_SPACE = re.compile(r"\s+")
+
+
+def normalise_task(text: str) -> str:
+    """The comparable form of a task string ("" for an empty or filler-only one)."""
+    text = unicodedata.normalize("NFKC", str(text)).lower()
+    text = _PUNCT.sub(" ", text).replace("_", " ")
+    words = [w for w in _SPACE.split(text) if w and w not in _FILLER]
+    return " ".join(words)
+
+
+@dataclass
+class Scopes:
+    """Scope id per episode position, a name per scope, and how they were made."""
+
+    scope: np.ndarray
+    names: list[str]
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def episode_vectors(z: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Unit mean segment feature of each episode (float64, (N, d))."""
+    lengths = np.diff(offsets)
+    sums = np.add.reduceat(z.astype(np.float64), offsets[:-1], axis=0)
+    sums[lengths == 0] = 0.0
+    norms = np.linalg.norm(sums, axis=1, keepdims=True)
+    out: np.ndarray = np.divide(sums, norms, out=np.zeros_like(sums), where=norms > 0)
+    return out
+
+
+def _structural_clusters(vectors: np.ndarray, seed: int) -> tuple[np.ndarray, int, float]:
+    from sklearn.cluster import KMeans
+    from sklearn.metrics import silhouette_score
+
+    n = vectors.shape[0]
+    k_max = max(2, min(20, n // 10))
+    if n < 4:
+        return np.zeros(n, dtype=np.int64), 1, 0.0
+    rng = np.random.default_rng(seed)
+    sample = rng.choice(n, size=min(n, 4000), replace=False)
+    best: tuple[float, int, np.ndarray] | None = None
+    for k in range(2, k_max + 1):
+        model = KMeans(n_clusters=k, n_init=4, random_state=seed).fit(vectors)
+        labels = model.labels_
+        if len(np.unique(labels[sample])) < 2:
+            continue
+        score = float(silhouette_score(vectors[sample], labels[sample], metric="cosine"))
+        if best is None or score > best[0] + 1e-12:
+            best = (score, k, labels.astype(np.int64))
+    if best is None:
+        return np.zeros(n, dtype=np.int64), 1, 0.0
+    return best[2], best[1], best[0]
+
+
+def resolve_scopes(
+    tasks: Sequence[str],
+    vectors: np.ndarray | None,
+    *,
+    mode: str = "auto",
+    seed: int = 0,
+) -> Scopes:
+    """Scopes for the episodes whose task strings are ``tasks`` (see the module docstring).
+
+    ``vectors``: (N, d) unit structural vectors (:func:`episode_vectors`), needed by
+    ``auto`` to place rare or empty strings and for structural scopes.
+    """
+    if mode not in SCOPE_MODES:
+        raise ConfigError(f"task scope mode must be one of {SCOPE_MODES}, got {mode!r}")
+    n = len(tasks)
+    if mode == "none" or n == 0:
+        return Scopes(np.zeros(n, dtype=np.int64), ["(all)"], {"mode": "none", "scopes": 1})
+    if mode == "exact":
+        names_arr, scope = np.unique(np.asarray(list(tasks), dtype=object), return_inverse=True)
+        return Scopes(
+            scope.astype(np.int64),
+            [str(x) for x in names_arr],
+            {"mode": "exact", "scopes": len(names_arr), "distinct_strings": len(names_arr)},
+        )
+    if vectors is None:
+        raise ConfigError("automatic task scopes need the episodes' structural vectors")
+    norm = [normalise_task(t) for t in tasks]
+    annotated = [i for i, t in enumerate(norm) if t]
+    counts = Counter(norm[i] for i in annotated)
+    min_scope = max(2, math.ceil(0.01 * n))
+    trusted = sorted(t for t, c in counts.items() if c >= min_scope)
+    covered = sum(counts[t] for t in trusted)
+    info: dict[str, Any] = {
+        "mode": "auto",
+        "distinct_strings": len(set(tasks)),
+        "distinct_normalised": len(counts),
+        "empty": n - len(annotated),
+        "min_scope": min_scope,
+        "trusted_coverage": round(covered / max(len(annotated), 1), 4),
+    }
+    if trusted and covered >= 0.5 * max(len(annotated), 1):
+        index = {t: i for i, t in enumerate(trusted)}
+        scope = np.array([index.get(t, -1) for t in norm], dtype=np.int64)
+        centroids = np.stack([vectors[scope == s].mean(axis=0) for s in range(len(trusted))])
+        centroids /= np.maximum(np.linalg.norm(centroids, axis=1, keepdims=True), 1e-12)
+        loose = np.flatnonzero(scope < 0)
+        if loose.size:
+            scope[loose] = np.argmax(vectors[loose] @ centroids.T, axis=1)
+        info.update(
+            {"source": "text", "scopes": len(trusted), "placed_by_structure": int(loose.size)}
+        )
+        log.info(
+            "task scopes: %d from the task text (%d distinct strings); %d episodes with a rare"
+            " or empty string placed by structure",
+            len(trusted),
+            info["distinct_strings"],
+            loose.size,
+        )
+        return Scopes(scope, trusted, info)
+    labels, k, score = _structural_clusters(vectors, seed)
+    names = []
+    for s in range(k):
+        members = [norm[i] for i in np.flatnonzero(labels == s) if norm[i]]
+        common = Counter(w for t in members for w in set(t.split())).most_common(3)
+        names.append(
+            f"structure {s}: " + " ".join(w for w, _ in common) if common else f"structure {s}"
+        )
+    info.update({"source": "structure", "scopes": k, "silhouette": round(score, 4)})
+    log.warning(
+        "task scopes: the task text does not group the episodes (%d distinct strings for %d"
+        " episodes, %d empty); using %d scopes found from the episodes' structure instead",
+        info["distinct_strings"],
+        n,
+        info["empty"],
+        k,
+    )
+    return Scopes(labels, names, info)

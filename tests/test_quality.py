@@ -1,0 +1,159 @@
+"""Quality that moves budget: the flags of sieve.quality, the tiers of guarded_allocate,
+and the failure the first version had (a bucket made only of failed, slow demonstrations
+filled completely because its pattern is rare)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from sieve.cli import main
+from sieve.lerobot.reader import open_dataset
+from sieve.lerobot.writer import LeRobotV3Writer
+from sieve.patterns import build_patterns
+from sieve.plus import guarded_allocate
+from sieve.quality import episode_quality
+
+FEATURES = {
+    "observation.state": {"dtype": "float32", "shape": [4], "names": ["x", "y", "z", "gripper"]},
+    "action": {"dtype": "float32", "shape": [4], "names": ["dx", "dy", "dz", "gripper"]},
+}
+
+
+def _episode(
+    rng: np.random.Generator,
+    length: int,
+    *,
+    closes: bool = True,
+    rough: bool = False,
+    pause: float = 0.0,
+    end_offset: float = 0.0,
+    success: bool | None = None,
+) -> dict[str, np.ndarray]:
+    """A smooth reach (grasp in the middle third) with the asked degradation."""
+    t = np.linspace(0.0, 1.0, length)
+    action = np.stack(
+        [np.sin(np.pi * t), np.cos(np.pi * t), 0.5 * np.sin(2 * np.pi * t)], axis=1
+    ) + rng.normal(0, 0.01, (length, 3))
+    if rough:
+        action += rng.normal(0, 0.8, action.shape)
+    if pause:
+        action[: int(pause * length)] = 0.0
+    closed = (t > 1 / 3) & (t < 2 / 3) if closes else np.zeros(length, dtype=bool)
+    grip = np.where(closed, 1.0, -1.0)[:, None]
+    state = np.cumsum(action, axis=0) / length
+    state[-1, :3] += end_offset
+    out = {
+        "observation.state": np.hstack([state, np.where(closed, 0.0, 1.0)[:, None]]).astype(
+            np.float32
+        ),
+        "action": np.hstack([action, grip]).astype(np.float32),
+    }
+    if success is not None:
+        out["next.success"] = np.r_[np.zeros(length - 1), float(success)].astype(bool)
+    return out
+
+
+def _write(root: Path, episodes: list[dict[str, np.ndarray]], task: str = "reach") -> Path:
+    feats = dict(FEATURES)
+    if "next.success" in episodes[0]:
+        feats["next.success"] = {"dtype": "bool", "shape": [1], "names": None}
+    with LeRobotV3Writer(root, fps=10, features=feats) as writer:
+        for data in episodes:
+            writer.add_episode(data, task=task)
+    return root
+
+
+def test_each_signal_flags_its_degradation(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    eps = [_episode(rng, 40 + i % 3, success=True) for i in range(12)]
+    eps += [
+        _episode(rng, 41, rough=True, success=True),  # 12: jitter
+        _episode(rng, 120, pause=0.5, success=True),  # 13: slow and stalled
+        _episode(rng, 40, end_offset=3.0, success=True),  # 14: ends elsewhere
+        _episode(rng, 41, success=False),  # 15: the dataset says it failed
+    ]
+    reader = open_dataset(_write(tmp_path / "ds", eps))
+    report = episode_quality(
+        reader, reader.episode_indices, np.zeros(16, dtype=np.int64), cutoff=3.0, extended=True
+    )
+    assert not report.flagged[:12].any(), report.reasons[:12]
+    assert "rough" in report.reasons[12]
+    assert "long" in report.reasons[13] and "stall" in report.reasons[13]
+    assert "end-state" in report.reasons[14]
+    assert report.reasons[15] == "failed"
+    assert report.info["outcome_column"] == "next.success"
+    assert report.info["by_reason"]["failed"] == 1
+    # without the extended signals: roughness and duration only, as in 0.2
+    basic = episode_quality(reader, reader.episode_indices, np.zeros(16, np.int64), cutoff=3.0)
+    assert basic.flagged.tolist() == [False] * 12 + [True, True, False, False]
+
+
+def _patterns(sizes: list[int]) -> object:
+    """Bucket b holds sizes[b] episodes with pattern (b, b+1)."""
+    labels, offsets, ep = [], [0], []
+    for b, n in enumerate(sizes):
+        for _ in range(n):
+            labels += [b, b + 1]
+            offsets.append(offsets[-1] + 2)
+            ep.append(len(ep))
+    return build_patterns(
+        np.array(labels), np.array(offsets), np.array(ep), num_primitives=len(sizes) + 1
+    )
+
+
+def test_flagged_episodes_get_budget_only_after_clean_ones() -> None:
+    pats = _patterns([10, 10, 5])
+    plain = guarded_allocate(pats, 12, min_support=0.0, scope_size=25)
+    assert plain[2] > 0  # the rare bucket is what the exposure objective likes best
+    flagged = np.array([0, 0, 5])  # ...but all five of its episodes are flagged
+    moved = guarded_allocate(pats, 12, min_support=0.0, scope_size=25, flagged_counts=flagged)
+    assert moved[2] == 0
+    assert moved.sum() == 12
+    full = guarded_allocate(pats, 23, min_support=0.0, scope_size=25, flagged_counts=flagged)
+    assert full.tolist() == [10, 10, 3]  # clean capacity used up first
+    # no flags and no support floor: exactly the paper's allocation
+    same = guarded_allocate(pats, 12, min_support=0.0, scope_size=25, flagged_counts=None)
+    assert same.tolist() == plain.tolist()
+
+
+def test_sieve_plus_no_longer_keeps_a_bucket_of_failed_slow_attempts(tmp_path: Path) -> None:
+    """The hammer case of issue 20: slow attempts that never close the gripper time out at
+    the length cap and form a one-segment pattern; the first sieve-plus kept all of them."""
+    rng = np.random.default_rng(1)
+    eps = [_episode(rng, 40 + (i % 5)) for i in range(30)]
+    eps += [_episode(rng, 90, closes=False) for _ in range(5)]  # 30..34: time out at 90
+    root = _write(tmp_path / "ds", eps)
+    kept = {}
+    for method in ("sieve-plus-order", "sieve-plus"):
+        out = tmp_path / method
+        argv = ["select", str(root), "--method", method, "--budget", "0.5", "--k", "3",
+                "--gripper", "action[-1]", "--out", str(out), "--no-progress"]  # fmt: skip
+        assert main(argv) == 0
+        kept[method] = set(json.loads((out / "selection.json").read_text())["selected_episodes"])
+    failed = set(range(30, 35))
+    assert kept["sieve-plus-order"] & failed  # the defect, reproduced by the old combination
+    assert not kept["sieve-plus"] & failed
+    table = pq.read_table(tmp_path / "sieve-plus" / "episodes.parquet").to_pydict()
+    reasons = dict(zip(table["episode_index"], table["quality_reason"], strict=True))
+    assert all("timeout" in reasons[e] for e in failed), reasons
+    doc = json.loads((tmp_path / "sieve-plus" / "selection.json").read_text())
+    assert doc["quality"]["by_reason"]["timeout"] == 5
+    assert doc["config"]["quality_budget"] is True
+
+
+@pytest.mark.parametrize("value", ["0", "nan"])
+def test_quality_budget_needs_a_cutoff(tmp_path: Path, value: str) -> None:
+    from sieve.errors import ConfigError
+    from sieve.selection_config import SelectConfig
+
+    if value == "0":
+        with pytest.raises(ConfigError, match="give a --quality cutoff"):
+            SelectConfig(quality_budget=True)
+    else:
+        assert main(["select", "--budget", "0.5", "--quality", value, "--quality-budget",
+                     "--out", str(tmp_path / "o"), "--no-progress"]) == 1  # fmt: skip

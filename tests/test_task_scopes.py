@@ -1,0 +1,110 @@
+"""Task scopes from messy annotations (sieve.task_scopes): normalised text, rare and empty
+strings placed by structure, structural scopes when the text is near unique, and a budget
+split that does not depend on the order of the strings."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from factories import make_dataset
+from sieve.cli import main
+from sieve.plus import split_budget
+from sieve.task_scopes import normalise_task, resolve_scopes
+
+
+def test_normalise_task() -> None:
+    assert normalise_task("  Please PICK up the Cube!! ") == "pick up cube"
+    assert normalise_task("robot, pick up cube...") == "pick up cube"
+    assert normalise_task("Ｐick up cube") == "pick up cube"  # NFKC folds full-width letters
+    assert normalise_task("") == normalise_task("the") == ""
+
+
+def _vectors(true: np.ndarray, seed: int = 0) -> np.ndarray:
+    """Unit vectors near one direction per true task."""
+    rng = np.random.default_rng(seed)
+    centres = np.eye(8)[: true.max() + 1] * 3.0
+    v = centres[true] + rng.normal(0, 0.3, (true.size, 8))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def test_paraphrases_group_and_empty_strings_join_by_structure() -> None:
+    true = np.repeat([0, 1, 2], 12)
+    texts = {0: "pick up the cube", 1: "open the drawer", 2: "push the button"}
+    tasks = []
+    for i, t in enumerate(true):
+        s = texts[int(t)]
+        tasks.append(["", s.upper() + ".", "please " + s, s + "!", f"take {i}: {s}"][i % 5])
+    scopes = resolve_scopes(tasks, _vectors(true), mode="auto")
+    assert scopes.info["source"] == "text"
+    assert scopes.info["scopes"] == 3
+    assert scopes.info["placed_by_structure"] > 0
+    # each scope is one true task: the paraphrases grouped, the empty and rare ones placed
+    for s in range(3):
+        assert len(set(true[scopes.scope == s].tolist())) == 1
+    exact = resolve_scopes(tasks, None, mode="exact")
+    assert exact.info["scopes"] == len(set(tasks))
+
+
+def test_near_unique_text_falls_back_to_structure(caplog: pytest.LogCaptureFixture) -> None:
+    true = np.repeat([0, 1, 2, 3], 15)
+    tasks = [f"task variant {i} at place {i * 7 % 11}" if i % 3 else "" for i in range(60)]
+    with caplog.at_level(logging.WARNING, logger="sieve"):
+        scopes = resolve_scopes(tasks, _vectors(true, seed=1), mode="auto", seed=0)
+    assert scopes.info["source"] == "structure"
+    assert scopes.info["scopes"] == 4
+    purity = sum(np.bincount(true[scopes.scope == s]).max() for s in range(4)) / 60
+    assert purity == 1.0
+    assert "does not group the episodes" in caplog.text
+
+
+def test_budget_split_ties_are_seeded_not_ordered() -> None:
+    counts = [1] * 10
+    by_order = split_budget(counts, 5)
+    assert by_order.tolist() == [1] * 5 + [0] * 5  # the first version: earlier groups win
+    seeded = [split_budget(counts, 5, tie_seed=s) for s in range(4)]
+    assert all(s.sum() == 5 for s in seeded)
+    assert len({tuple(s.tolist()) for s in seeded}) > 1
+    assert split_budget([30, 10], 20, tie_seed=3).tolist() == [15, 5]  # no tie: proportional
+
+
+def test_one_string_per_episode_keeps_every_task_and_warns_once(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Issue 20's annotation case: a string per episode used to give every one-episode
+    "task" a share of half an episode, the earlier strings winning every remainder."""
+    n = 24
+    tasks = [f"do thing {i:02d} near spot {i % 5}" for i in range(n)]
+    root = make_dataset(tmp_path / "ds", version="v3.0", n_episodes=n, with_video=False,
+                        tasks=tasks)  # fmt: skip
+    runs = {}
+    for method in ("sieve-plus-order", "sieve-plus"):
+        out = tmp_path / method
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="sieve"):
+            argv = ["select", str(root), "--method", method, "--budget", "0.5", "--k", "2",
+                    "--out", str(out), "--no-progress"]  # fmt: skip
+            assert main(argv) == 0
+        starving = [r for r in caplog.records if "proportional share" in r.getMessage()]
+        assert len(starving) <= 1, [r.getMessage() for r in starving]
+        runs[method] = json.loads((out / "selection.json").read_text())
+    assert len(runs["sieve-plus-order"]["scopes"]) == n  # one scope per string
+    plus = runs["sieve-plus"]
+    assert plus["scope_source"]["source"] == "structure"
+    assert len(plus["scopes"]) < n
+
+    # the strings' order decides nothing: renaming them (so that they sort differently)
+    # gives the same selection
+    renamed = [f"{chr(ord('z') - i)} other wording {i}" for i in range(n)]
+    root2 = make_dataset(tmp_path / "ds2", version="v3.0", n_episodes=n, with_video=False,
+                         tasks=renamed)  # fmt: skip
+    out = tmp_path / "renamed"
+    argv = ["select", str(root2), "--method", "sieve-plus", "--budget", "0.5", "--k", "2",
+            "--out", str(out), "--no-progress"]  # fmt: skip
+    assert main(argv) == 0
+    again = json.loads((out / "selection.json").read_text())
+    assert again["selected_episodes"] == plus["selected_episodes"]
