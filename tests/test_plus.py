@@ -84,9 +84,7 @@ def test_sieve_plus_method_name_and_validation() -> None:
     assert plus.method_name == "sieve-plus"
     order = SelectConfig(task_scope=True, min_support=0.05, within="coverage", quality=3.0)
     assert order.method_name == "sieve-plus-order"  # 0.2's sieve-plus
-    assert SelectConfig(task_scope=True, scope_text="auto").method_name == (
-        "sieve-task-scope-auto"
-    )
+    assert SelectConfig(task_scope=True, scope_text="auto").method_name == ("sieve-task-scope-auto")
     assert SelectConfig(quality=3.0, quality_budget=True).method_name == "sieve-quality-budget"
     first = SelectConfig(task_scope=True, min_support=0.05, dedup=0.25, quality=3.0)
     assert first.method_name == "sieve-plus-dedup"

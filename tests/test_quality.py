@@ -83,7 +83,8 @@ def test_each_signal_flags_its_degradation(tmp_path: Path) -> None:
     )
     assert not report.flagged[:12].any(), report.reasons[:12]
     assert "rough" in report.reasons[12]
-    assert "long" in report.reasons[13] and "stall" in report.reasons[13]
+    assert "long" in report.reasons[13]
+    assert "stall" in report.reasons[13]
     assert "end-state" in report.reasons[14]
     assert report.reasons[15] == "failed"
     assert report.info["outcome_column"] == "next.success"
