@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -283,3 +284,23 @@ def test_reads_a_dataset_written_by_lerobot_itself() -> None:
         frames = r.read_frames(ep, DEFAULT_CAMERA, np.arange(n))
         grey = np.array([(40 + 6 * t + 23 * ep) % 200 for t in range(n)])
         assert np.abs(frames.mean(axis=(1, 2, 3)) - grey).max() < 2.0
+
+
+def test_large_row_groups_read_the_same_in_any_order(tmp_path: Path) -> None:
+    """A file rewritten with one row group for all episodes (pandas, conversion scripts)
+    reads exactly as the row-group-per-episode file, in order and at random (the decoded
+    group is reused between consecutive reads, never for another file or column set)."""
+    a = make_dataset(tmp_path / "a", version="v3.0", n_episodes=7, with_video=False)
+    b = tmp_path / "b"
+    shutil.copytree(a, b)
+    for path in (b / "data").rglob("*.parquet"):
+        table = pq.read_table(path)
+        pq.write_table(table, path, row_group_size=table.num_rows)
+    ra, rb = open_dataset(a), open_dataset(b)
+    order = [3, 3, 0, 6, 1, 5, 2, 4, 6]
+    for ep in order:
+        for cols in (None, ["action"]):
+            got, want = rb.read_episode(ep, cols), ra.read_episode(ep, cols)
+            assert sorted(got) == sorted(want)
+            for name in want:
+                np.testing.assert_array_equal(got[name], want[name])

@@ -81,6 +81,11 @@ class LeRobotReader:
         self._pf_path: Path | None = None
         self._pf: pq.ParquetFile | None = None
         self._pf_offsets: np.ndarray | None = None
+        # the row groups decoded last: consecutive episodes of one large row group (a file
+        # rewritten by pandas or a conversion script) decode it once, not once each
+        # (key, table), replaced as one value so that a reader shared by threads never
+        # pairs one key with another key's table
+        self._groups_cache: tuple[tuple[Any, ...], pa.Table] | None = None
         self._videos = VideoReaderCache()
         self._checked_video: set[tuple[int, str]] = set()
         # Set on a view made by restrict(): the fingerprint stays the whole dataset's.
@@ -270,11 +275,20 @@ class LeRobotReader:
         last = int(np.searchsorted(offsets, stop, side="left"))
         groups = list(range(max(first, 0), max(last, first + 1)))
         groups = [g for g in groups if g < pf.metadata.num_row_groups]
-        table = (
-            pf.read_row_groups(groups, columns=read_cols)
-            if groups
-            else pf.schema_arrow.empty_table()
-        )
+        key = (info.data_path, tuple(groups), tuple(read_cols))
+        cached = self._groups_cache
+        if cached is not None and cached[0] == key:
+            table = cached[1]
+        else:
+            table = (
+                pf.read_row_groups(groups, columns=read_cols)
+                if groups
+                else pf.schema_arrow.empty_table()
+            )
+            if len(groups) == 1 and int(offsets[groups[0] + 1] - offsets[groups[0]]) > (
+                info.row_stop - info.row_start
+            ):  # the group holds other episodes too: keep it for the next read
+                self._groups_cache = (key, table)
         base = int(offsets[groups[0]]) if groups else 0
         table = table.slice(info.row_start - base, info.row_stop - info.row_start)
         if "episode_index" in table.column_names:
