@@ -38,6 +38,7 @@ import pyarrow.parquet as pq
 from sieve.errors import FeaturesError
 from sieve.features import (
     FEATURE_COLUMNS,
+    FEATURES_METADATA_KEY,
     SegmentFeatures,
     SegmentIndexViews,
     _as_index,
@@ -439,7 +440,6 @@ def write_features_parquet(
     import json
 
     from sieve.atomic import atomic_path
-    from sieve.inputs import FEATURES_METADATA_KEY
     from sieve.reduction import block_rows
 
     p = Path(path)

@@ -31,7 +31,11 @@ import pyarrow.parquet as pq
 
 from sieve.errors import FeaturesError
 
-__all__ = ["FEATURE_COLUMNS", "SegmentFeatures", "check_segment_index"]
+__all__ = ["FEATURES_METADATA_KEY", "FEATURE_COLUMNS", "SegmentFeatures", "check_segment_index"]
+
+#: Key of the JSON provenance (dataset fingerprint, encoder) in a features parquet's
+#: schema metadata, written by ``sieve embed`` (also importable from ``sieve.inputs``).
+FEATURES_METADATA_KEY = b"sieve.provenance"
 
 FEATURE_COLUMNS = ("episode_index", "segment_index", "feature")
 
@@ -356,7 +360,6 @@ class SegmentFeatures(SegmentIndexViews):
         DATASET.
         """
         from sieve.atomic import atomic_path
-        from sieve.inputs import FEATURES_METADATA_KEY
 
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)

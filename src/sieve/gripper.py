@@ -32,7 +32,7 @@ import numpy as np
 from sieve.errors import ConfigError, EpisodeDataError
 
 if TYPE_CHECKING:
-    from sieve.lerobot.reader import LeRobotReader
+    from sieve.reader_protocol import EpisodeReader
 
 __all__ = [
     "GripperDetection",
@@ -262,7 +262,7 @@ def _width(shape: tuple[int, ...]) -> int:
     return int(np.prod(shape)) if shape else 1
 
 
-def detect_gripper(reader: LeRobotReader) -> GripperDetection:
+def detect_gripper(reader: EpisodeReader) -> GripperDetection:
     """Choose the end-effector signal from the dataset's feature names.
 
     Order of preference: a feature whose per-dimension names contain "gripper" (action
@@ -318,7 +318,7 @@ def detect_gripper(reader: LeRobotReader) -> GripperDetection:
 
 
 def dataset_signal_range(
-    reader: LeRobotReader, spec: GripperSpec | str, *, progress: Any = None
+    reader: EpisodeReader, spec: GripperSpec | str, *, progress: Any = None
 ) -> tuple[float, float]:
     """(min, max) of the end-effector signal over every frame of the dataset, streamed.
 

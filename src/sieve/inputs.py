@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from sieve.errors import ConfigError, FeaturesError
+from sieve.features import FEATURES_METADATA_KEY
 
 if TYPE_CHECKING:
     from sieve.feature_stream import StreamedFeatures
@@ -40,9 +41,6 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-#: Key of the JSON provenance (dataset fingerprint, encoder) in a features parquet's
-#: schema metadata, written by ``sieve embed``.
-FEATURES_METADATA_KEY = b"sieve.provenance"
 
 _RANGE = re.compile(r"^(\d+)(?:-(\d+))?$")
 
