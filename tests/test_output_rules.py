@@ -387,6 +387,12 @@ def test_signals_give_one_line_and_leave_nothing(
         time.sleep(float(delay))
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=120)
+        if proc.returncode == -sig:
+            # the signal came while the interpreter itself started, before any SIEVE code
+            # ran (a shell reports it as the same 128 + N): nothing may have been written
+            assert err == "", err
+            assert not out.exists()
+            continue
         assert proc.returncode in (0, code), (delay, err)
         assert "Traceback" not in err, err
         if proc.returncode == code:

@@ -130,9 +130,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"sieve {command}: interrupted", file=sys.stderr)
         return 128 + signum
     finally:
-        if previous is not None:
+        if argv is None:
+            _quiet_exit_on_signals()  # the process ends now: a late signal ends it quietly
+        elif previous is not None:
             with contextlib.suppress(ValueError, OSError, TypeError):
                 signal.signal(signal.SIGTERM, previous)  # type: ignore[arg-type]
+
+
+def _quiet_exit_on_signals() -> None:
+    """After the command (the ``sieve`` program): Ctrl-C or SIGTERM while the interpreter
+    shuts down exits with 130 / 143 and no traceback; every output is already in place."""
+
+    def leave(signum: int, frame: object) -> None:
+        os._exit(128 + signum)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(ValueError, OSError):
+            signal.signal(sig, leave)
 
 
 def _interruption(exc: BaseException | None) -> int | None:
