@@ -182,7 +182,7 @@ def episode_quality(
             hits["failed"] = failed
     names = list(hits)
     matrix = np.stack([hits[k] for k in names], axis=1) if names else np.zeros((n, 0), bool)
-    flagged = matrix.any(axis=1)
+    flagged: np.ndarray = np.asarray(matrix.any(axis=1), dtype=bool)
     reasons = [",".join(k for k, hit in zip(names, row, strict=True) if hit) for row in matrix]
     info: dict[str, Any] = {
         "column": action_col,
