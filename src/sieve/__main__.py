@@ -1,3 +1,3 @@
-from sieve.cli import main
+from sieve._entry import main
 
 raise SystemExit(main())

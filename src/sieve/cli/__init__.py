@@ -104,8 +104,11 @@ def _on_sigterm(signum: int, frame: object) -> None:
 
 
 def _install_signals() -> object:
-    """SIGTERM raises :class:`Terminated` (only possible in the main thread)."""
+    """SIGTERM raises :class:`Terminated`, Ctrl-C raises KeyboardInterrupt (replacing the
+    entry point's start-up handlers; only possible in the main thread)."""
     try:
+        if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
         return signal.signal(signal.SIGTERM, _on_sigterm)
     except (ValueError, OSError):  # not the main thread
         return None
