@@ -177,7 +177,8 @@ def kept_episodes(
         raise ConfigError(
             f"--episodes / --exclude-episodes leave no episode of {source} to work on"
         )
-    return have[keep].tolist()
+    kept: list[int] = have[keep].tolist()
+    return kept
 
 
 def restrict_reader(

@@ -21,9 +21,14 @@ __all__ = ["EpisodeReader"]
 class EpisodeReader(Protocol):
     """A dataset seen as episodes of numeric columns."""
 
-    root: Path
-    numeric_columns: list[str]
-    features: Mapping[str, Any]
+    @property
+    def root(self) -> Path: ...
+
+    @property
+    def numeric_columns(self) -> Sequence[str]: ...
+
+    @property
+    def features(self) -> Mapping[str, Any]: ...
 
     @property
     def num_episodes(self) -> int: ...
