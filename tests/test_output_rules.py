@@ -388,10 +388,17 @@ def test_signals_give_one_line_and_leave_nothing(
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=120)
         if proc.returncode == -sig:
-            # the signal came while the interpreter itself started, before any SIEVE code
-            # ran (a shell reports it as the same 128 + N): nothing may have been written
-            assert err == "", err
-            assert not out.exists()
+            # ended by the signal itself (a shell shows the same 128 + N): while the
+            # interpreter started or shut down, outside SIEVE's code. Then nothing was
+            # written, or the run had finished, or it said it was interrupted; never a
+            # traceback, never a temporary left
+            assert "Traceback" not in err, err
+            finished = (out / "selection.json").is_file()
+            said = err.strip().splitlines()[-1:] == ["sieve select: interrupted"]
+            assert finished or said or (err == "" and not out.exists()), err
+            if finished:
+                json.loads((out / "selection.json").read_text())
+            assert leftovers(out) == []
             continue
         assert proc.returncode in (0, code), (delay, err)
         assert "Traceback" not in err, err
