@@ -149,3 +149,51 @@ def test_quality_flags_rough_and_long_episodes(tmp_path: Path) -> None:
     bucket = np.array([0, 0, 0, 1, 1, 1])
     new = demote(rank, bucket, np.array([True, False, False, False, False, False]))
     assert new.tolist() == [2, 0, 1, 0, 1, 2]
+
+
+def test_scoped_allocation_fast_paths_match_the_per_scope_greedy() -> None:
+    """Scopes that need no greedy (share 0, all, one bucket) take a shortcut; the result
+    must be what building each scope's patterns and allocating gives."""
+    from sieve.patterns import build_patterns
+    from sieve.plus import guarded_allocate, scoped_allocation, split_budget
+
+    rng = np.random.default_rng(4)
+    n = 400
+    lengths = rng.integers(1, 4, n)
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    labels = rng.integers(0, 5, int(offsets[-1]))
+    episodes = np.arange(n, dtype=np.int64)
+    scope = rng.integers(0, 150, n)  # many tiny scopes, a few larger ones
+    scope[:60] = 999
+    flagged = rng.random(n) < 0.2
+    budget = 170
+    got = scoped_allocation(labels, offsets, episodes, scope, budget, num_primitives=5,
+                            min_support=0.05, flagged=flagged, tie_seed=3)  # fmt: skip
+    ids, counts = np.unique(scope, return_counts=True)
+    shares = split_budget(counts.tolist(), budget, tie_seed=3)
+    bucket = np.empty(n, np.int64)
+    size = np.empty(n, np.int64)
+    alloc_of = np.empty(n, np.int64)
+    next_id = 0
+    for sid, count, share in zip(ids, counts, shares, strict=True):
+        pos = np.flatnonzero(scope == sid)
+        sub = np.concatenate([[0], np.cumsum(lengths[pos])]).astype(np.int64)
+        seg = np.concatenate([np.arange(offsets[p], offsets[p + 1]) for p in pos])
+        pats = build_patterns(labels[seg], sub, episodes[pos], num_primitives=5)
+        local = pats.bucket_of_episode
+        fc = np.bincount(local[flagged[pos]], minlength=pats.num_patterns)
+        alloc = (
+            guarded_allocate(
+                pats, int(share), min_support=0.05, scope_size=int(count), flagged_counts=fc
+            )  # fmt: skip
+            if share > 0
+            else np.zeros(pats.num_patterns, np.int64)
+        )
+        bucket[pos] = local + next_id
+        size[pos] = pats.bucket_sizes[local]
+        alloc_of[pos] = alloc[local]
+        next_id += pats.num_patterns
+    assert got[0].tolist() == bucket.tolist()
+    assert got[1].tolist() == size.tolist()
+    assert got[2].tolist() == alloc_of.tolist()
+    assert sum(r["budget"] for r in got[3]) == budget

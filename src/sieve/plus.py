@@ -170,11 +170,40 @@ def scoped_allocation(
     lengths = np.diff(offsets)
     by_scope = np.argsort(scope, kind="stable")  # positions grouped by scope, in order
     ends = np.cumsum(scope_counts)
+    if patterns is None:
+        patterns = build_patterns(labels, offsets, episodes, num_primitives=num_primitives)
+    global_bucket = patterns.bucket_of_episode
     for j, (sid, count, share) in enumerate(
         zip(scope_ids.tolist(), scope_counts, shares, strict=True)
     ):
         pos = by_scope[ends[j] - count : ends[j]]
-        if patterns is not None and pos.size == n:
+        if pos.size < n:
+            # A scope whose allocation needs no greedy: nothing to keep, everything, or a
+            # single bucket. Its buckets are its distinct global patterns, in the global
+            # (lexicographic) order build_patterns would give them.
+            uniq, local_ids = np.unique(global_bucket[pos], return_inverse=True)
+            if share == 0 or share >= count or uniq.size == 1:
+                sizes = np.bincount(local_ids, minlength=uniq.size).astype(np.int64)
+                trivial = (
+                    np.zeros(uniq.size, dtype=np.int64)
+                    if share == 0
+                    else (sizes if share >= count else np.array([share], dtype=np.int64))
+                )
+                bucket[pos] = local_ids + next_id
+                bucket_size[pos] = sizes[local_ids]
+                bucket_budget[pos] = trivial[local_ids]
+                summary.append(
+                    {
+                        "scope": int(sid),
+                        "episodes": int(count),
+                        "budget": int(share),
+                        "buckets": int(uniq.size),
+                        "buckets_kept": int((trivial > 0).sum()),
+                    }
+                )
+                next_id += int(uniq.size)
+                continue
+        if pos.size == n:
             pats = patterns
         else:
             sub_offsets = np.concatenate([[0], np.cumsum(lengths[pos])]).astype(offsets.dtype)
