@@ -185,7 +185,7 @@ def test_scoped_allocation_fast_paths_match_the_per_scope_greedy() -> None:
         alloc = (
             guarded_allocate(
                 pats, int(share), min_support=0.05, scope_size=int(count), flagged_counts=fc
-            )  # fmt: skip
+            )
             if share > 0
             else np.zeros(pats.num_patterns, np.int64)
         )
