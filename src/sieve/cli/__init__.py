@@ -123,13 +123,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return exc.code if isinstance(exc.code, int) else EXIT_ERROR
     except BrokenPipeError:
         # `sieve inspect DS | head`: the reader went away; nothing left to say
-        _quiet_stdout()
+        if argv is None:
+            _quiet_stdout()
         return 0
     except BaseException as exc:
         signum = _interruption(exc)
         if signum is None:
             raise
-        _quiet_stdout()
+        if argv is None:
+            _quiet_stdout()
         print(f"sieve {command}: interrupted", file=sys.stderr)
         return 128 + signum
     finally:
@@ -174,7 +176,8 @@ def _command_of(argv: Sequence[str] | None) -> str:
 
 
 def _quiet_stdout() -> None:
-    """Point stdout at /dev/null so that flushing it at exit cannot fail again."""
+    """Point stdout at /dev/null so that flushing it at exit cannot fail again (the
+    ``sieve`` program only: a caller of ``main(argv)`` keeps its stdout)."""
     try:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
