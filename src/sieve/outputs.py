@@ -78,9 +78,6 @@ _MARKER_FORMAT = 2
 #: Run-folder entries a rerun resumes from, kept when the new run did not touch them.
 RESUMABLE = frozenset({"embeddings", "pool", "selections", "policies", "evals"})
 
-#: Which commands write which kind of folder.
-RUN_COMMANDS = frozenset({"segment", "embed", "select", "bench"})
-
 
 @dataclass
 class Marker:

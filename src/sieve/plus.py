@@ -309,66 +309,17 @@ def rough_or_long(
     column: str | None = None,
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """Flag episodes whose actions are much rougher, or whose duration much longer, than
-    their task's usual (the ``quality`` option; no labels, one pass over one column).
+    their task's usual (the ``quality`` option of 0.2; no labels, one pass over one column).
 
-    Roughness: mean squared second difference of the actions, each dimension scaled by its
-    standard deviation over the pool. Both it and log-duration become robust z-scores
-    within each scope (median / 1.4826 MAD); an episode is flagged when either exceeds
-    ``cutoff``. Demonstrations with action noise, slow or hesitant ones stand out this way.
-    The spread is floored at 0.05 (in log units), so a scope whose episodes are nearly
-    alike flags only the ones that differ by more than ``cutoff`` x 5%.
+    The roughness and duration signals of :func:`sieve.quality.episode_quality` without
+    its extended ones; the returned dict has 0.2's keys, so ``selection.json`` of
+    ``sieve-quality`` and ``sieve-plus-order`` is unchanged.
     """
-    if column is None:
-        names = [c for c in reader.numeric_columns if c == "action" or c.startswith("action")]
-        if not names:
-            raise ValueError(
-                f"the quality option needs an action column; {reader.root} has"
-                f" {reader.numeric_columns}"
-            )
-        column = names[0]
-    actions = [
-        np.asarray(reader.read_episode(int(e), [column])[column], dtype=np.float64).reshape(
-            reader.episode_length(int(e)), -1
-        )
-        for e in episodes
-    ]
-    scale = np.concatenate(actions).std(axis=0)
-    scale = np.where(scale > 1e-9, scale, 1.0)
-    rough = np.array(
-        [
-            float(np.mean((np.diff(a / scale, n=2, axis=0)) ** 2)) if len(a) > 2 else 0.0
-            for a in actions
-        ]
-    )
-    length = np.log(np.array([max(len(a), 1) for a in actions], dtype=np.float64))
-    z_rough = np.zeros(episodes.size)
-    z_len = np.zeros(episodes.size)
-    for sid in np.unique(scope):
-        m = scope == sid
-        for values, out in ((np.log(rough + 1e-12), z_rough), (length, z_len)):
-            v = values[m]
-            med = float(np.median(v))
-            # (log scale) a spread floor of 5%: when nearly every episode is alike, an
-            # episode must still differ by more than a few percent to be flagged
-            mad = max(1.4826 * float(np.median(np.abs(v - med))), 0.05)
-            out[m] = (v - med) / mad
-    flagged = (z_rough > cutoff) | (z_len > cutoff)
-    info = {
-        "column": column,
-        "cutoff": cutoff,
-        "flagged": int(flagged.sum()),
-        "flagged_rough": int((z_rough > cutoff).sum()),
-        "flagged_long": int((z_len > cutoff).sum()),
-    }
-    log.info(
-        "quality: %d of %d episodes flagged (%d rough, %d long) by %s",
-        info["flagged"],
-        episodes.size,
-        info["flagged_rough"],
-        info["flagged_long"],
-        column,
-    )
-    return flagged, info
+    from sieve.quality import episode_quality
+
+    report = episode_quality(reader, episodes, scope, cutoff=cutoff, column=column)
+    keys = ("column", "cutoff", "flagged", "flagged_rough", "flagged_long")
+    return report.flagged, {k: report.info[k] for k in keys}
 
 
 def demote(rank: np.ndarray, bucket: np.ndarray, flagged: np.ndarray) -> np.ndarray:
