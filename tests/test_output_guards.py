@@ -16,7 +16,7 @@ from factories import make_dataset
 from sieve.atomic import TEMP_SENTINEL
 from sieve.cli import main
 from sieve.lerobot.reader import open_dataset
-from sieve.outputs import MARKER
+from sieve.outputs import MARKER, marker_content
 
 
 @pytest.fixture(scope="module")
@@ -204,8 +204,18 @@ def test_next_run_removes_what_a_killed_run_left(
     legacy.mkdir()
     unrelated = tmp_path / ".subsetting-notes.tmp-x"
     unrelated.write_text("mine")
+    # killed between creating its folder and writing the sentinel: an empty folder
+    empty = tmp_path / f".subset.tmp-{dead}-emptyfld"
+    empty.mkdir()
+    # killed after the marker and before the rename: a complete dataset, no sentinel
+    finished = tmp_path / f".subset.tmp-{dead}-finished"
+    (finished / "meta").mkdir(parents=True)
+    (finished / "meta" / "info.json").write_text("{}")
+    (finished / MARKER).write_text(marker_content("export", ["meta/info.json"]))
     assert main(_commands(world, out)["export"]) == 0
     assert not partial.exists()
+    assert not empty.exists()
+    assert not finished.exists()
     assert lookalike.is_dir()
     assert legacy.is_dir()
     assert unrelated.exists()

@@ -26,6 +26,7 @@ path and the fix.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -573,6 +574,12 @@ def remove_stale_temps(
             continue
         is_dir = entry.is_dir()
         if is_dir and not _is_sieve_temp_dir(entry):
+            # a run killed between creating its temporary folder and writing the sentinel
+            # leaves it empty: removing an empty folder loses nothing
+            with contextlib.suppress(OSError):
+                entry.rmdir()
+                removed.append(entry)
+                logger.info("removed %s, left by an interrupted run", entry)
             continue
         if not is_dir and dirs_only:
             continue

@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from sieve.atomic import release_temp_dir
+from sieve.atomic import TEMP_SENTINEL, release_temp_dir, write_text_atomic
 from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError
 from sieve.lerobot import layout
 from sieve.lerobot._stats import video_stats
@@ -294,9 +294,15 @@ class LeRobotV3Writer:
                 path = tmp / relpath
                 path.parent.mkdir(parents=True, exist_ok=True)
                 path.write_bytes(content)
+            # the marker is complete before the sentinel goes, so a kill at any moment leaves
+            # a temporary the next run recognises as SIEVE's (one or the other is there)
+            files = sorted(
+                f.relative_to(tmp).as_posix()
+                for f in tmp.rglob("*")
+                if not f.is_dir() and f.name != TEMP_SENTINEL
+            )
+            write_text_atomic(tmp / MARKER, marker_content(self.command, files))
             release_temp_dir(tmp)
-            files = sorted(f.relative_to(tmp).as_posix() for f in tmp.rglob("*") if not f.is_dir())
-            (tmp / MARKER).write_text(marker_content(self.command, files), encoding="utf-8")
             self._move_into_place(tmp)
         except BaseException:
             self.abort()
