@@ -10,8 +10,8 @@ A benchmark config is a TOML file with one table per stage::
 
 The built-in configs (``BUILTIN_CONFIGS``, in ``sieve/configs/``) are ``quick`` (the CI
 smoke), ``standard``, and the scenario suite ``polluted``, ``imbalanced``, ``mixed``,
-``holdout``, ``degraded`` and ``annotations`` (+ ``annotations-clean``, its pool with clean
-task text); any other name is read as a TOML path.
+``holdout``, ``degraded``, ``annotations`` (+ ``annotations-clean``, its pool with clean
+task text) and ``skewed``; any other name is read as a TOML path.
 """
 
 from __future__ import annotations
@@ -44,6 +44,7 @@ BUILTIN_CONFIGS = (
     "degraded",
     "annotations",
     "annotations-clean",
+    "skewed",
 )
 
 
