@@ -75,6 +75,39 @@ def test_monotone_in_budget(buckets, data):
     np.testing.assert_array_equal(allocate(pats, total, backend="python"), pats.bucket_sizes)
 
 
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(pattern_sets, st.data())
+def test_a_warm_start_continues_the_greedy(buckets, data):
+    pats = patterns_from(sorted(buckets.items()))
+    total = int(pats.bucket_sizes.sum())
+    b1 = data.draw(st.integers(0, total))
+    b2 = data.draw(st.integers(b1, total))
+    options = data.draw(st.sampled_from(ABLATIONS))
+    first = allocate(pats, b1, backend="python", **options)
+    whole = allocate(pats, b2, backend="python", **options)
+    for backend in ("python", "numba"):
+        continued = allocate(pats, b2 - b1, backend=backend, start=first, **options)
+        np.testing.assert_array_equal(continued, whole, err_msg=f"backend={backend}")
+    np.testing.assert_array_equal(allocate_naive(pats, b2 - b1, start=first, **options), whole)
+    # from any start (not one the greedy would reach), lazy and naive still agree
+    start = np.array([data.draw(st.integers(0, int(n))) for n in pats.bucket_sizes])
+    more = data.draw(st.integers(0, total - int(start.sum())))
+    naive = allocate_naive(pats, more, start=start, **options)
+    np.testing.assert_array_equal(allocate(pats, more, start=start, **options), naive)
+    assert naive.sum() == start.sum() + more
+    assert np.all(naive >= start) and np.all(naive <= pats.bucket_sizes)
+
+
+def test_a_bad_start_is_refused():
+    pats = patterns_from([((0,), 3), ((1,), 2)])
+    with pytest.raises(ConfigError, match="between 0 and each bucket's size"):
+        allocate(pats, 1, start=np.array([4, 0]))
+    with pytest.raises(ConfigError, match="integer episodes per bucket"):
+        allocate(pats, 1, start=np.array([1.0, 0.0]))
+    with pytest.raises(ConfigError, match="budget must be between 0 and 2"):
+        allocate(pats, 3, start=np.array([3, 0]))
+
+
 def test_larger_random_pools_agree_across_implementations():
     rng = np.random.default_rng(7)
     for _ in range(5):

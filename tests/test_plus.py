@@ -197,3 +197,104 @@ def test_scoped_allocation_fast_paths_match_the_per_scope_greedy() -> None:
     assert got[1].tolist() == size.tolist()
     assert got[2].tolist() == alloc_of.tolist()
     assert sum(r["budget"] for r in got[3]) == budget
+
+
+def _random_pool(seed: int, n: int, num_scopes: int, k: int = 6):
+    rng = np.random.default_rng(seed)
+    lengths = rng.integers(1, 4, n)
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    labels = rng.integers(0, k, int(offsets[-1]))
+    scope = rng.integers(0, num_scopes, n)
+    return labels, offsets, np.arange(n, dtype=np.int64), scope
+
+
+def test_a_task_floor_of_one_is_the_proportional_split() -> None:
+    from sieve.plus import scoped_allocation
+
+    labels, offsets, episodes, scope = _random_pool(5, 300, 7)
+    flagged = np.random.default_rng(1).random(300) < 0.15
+    common = dict(num_primitives=6, min_support=0.05, flagged=flagged, tie_seed=2)
+    a = scoped_allocation(labels, offsets, episodes, scope, 120, **common)
+    b = scoped_allocation(labels, offsets, episodes, scope, 120, floor=1.0, **common)
+    for x, y in zip(a[:3], b[:3], strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_a_task_floor_of_zero_on_one_scope_is_the_paper_allocation() -> None:
+    from sieve.allocation import allocate
+    from sieve.plus import scoped_allocation
+
+    labels, offsets, episodes, _ = _random_pool(6, 250, 1)
+    scope = np.zeros(250, dtype=np.int64)
+    pats = build_patterns(labels, offsets, episodes, num_primitives=6)
+    for budget in (1, 40, 137, 250):
+        bucket, _, bucket_budget, rows = scoped_allocation(
+            labels, offsets, episodes, scope, budget, num_primitives=6, floor=0.0
+        )
+        paper = allocate(pats, budget)
+        np.testing.assert_array_equal(bucket_budget, paper[pats.bucket_of_episode])
+        assert rows[0]["guaranteed"] == 0 and rows[0]["budget"] == budget
+
+
+@pytest.mark.parametrize("floor", [0.0, 0.25, 0.5, 0.9])
+def test_a_task_floor_guarantees_each_scope_its_part(floor: float) -> None:
+    from sieve.plus import scoped_allocation, split_budget
+
+    labels, offsets, episodes, scope = _random_pool(7, 400, 9)
+    flagged = np.random.default_rng(2).random(400) < 0.2
+    budget = 160
+    bucket, size, bucket_budget, rows = scoped_allocation(
+        labels, offsets, episodes, scope, budget, num_primitives=6, min_support=0.05,
+        flagged=flagged, floor=floor, tie_seed=0,
+    )  # fmt: skip
+    ids, counts = np.unique(scope, return_counts=True)
+    share = split_budget(counts.tolist(), budget, tie_seed=0)
+    per_bucket = np.zeros(int(bucket.max()) + 1, dtype=np.int64)
+    per_bucket[bucket] = bucket_budget
+    sizes = np.bincount(bucket)
+    assert per_bucket.sum() == budget
+    assert np.all(per_bucket <= sizes)
+    np.testing.assert_array_equal(size, sizes[bucket])
+    for sid, count, s in zip(ids, counts, share, strict=True):
+        in_scope = np.unique(bucket[scope == sid])
+        kept = int(per_bucket[in_scope].sum())
+        assert kept >= min(int(count), int(np.ceil(floor * s - 1e-9))), sid
+        row = next(r for r in rows if r["scope"] == sid)
+        assert row["budget"] == kept and row["guaranteed"] <= kept
+
+
+def test_the_cross_task_greedy_moves_budget_to_the_task_others_do_not_cover(
+    tmp_path: Path,
+) -> None:
+    """Task A: 30 near-identical one-segment episodes; task B: 10 three-segment ones with
+    primitives of their own. Proportional: A 15, B 5. With a floor of one half, A keeps at
+    least 8 (half of 15, rounded up) and the rest goes where the objective gains: B."""
+    lengths = [30] * 40
+    toggles = [[] for _ in range(30)] + [[10, 20] for _ in range(10)]
+    root = make_dataset(
+        tmp_path / "ds",
+        version="v3.0",
+        n_episodes=40,
+        lengths=lengths,
+        gripper=toggles,
+        with_video=False,
+        tasks=["task A"] * 30 + ["task B"] * 10,
+    )
+    kept = {}
+    for floor in ("1", "0.5"):
+        out = tmp_path / f"floor{floor}"
+        argv = ["select", str(root), "--budget", "0.5", "--k", "3", "--task-scope",
+                "--task-floor", floor, "--out", str(out), "--no-progress"]  # fmt: skip
+        assert main(argv) == 0
+        doc = json.loads((out / "selection.json").read_text())
+        kept[floor] = {row["task"]: row["selected"] for row in doc["tasks"]}
+    assert kept["1"] == {"task A": 15, "task B": 5}
+    assert kept["0.5"]["task A"] >= 8
+    assert kept["0.5"]["task B"] > 5
+    assert sum(kept["0.5"].values()) == 20
+    # the flag needs --task-scope, and is range-checked
+    bad = tmp_path / "bad"
+    assert main(["select", str(root), "--budget", "0.5", "--task-floor", "0.5",
+                 "--out", str(bad), "--no-progress"]) == 1  # fmt: skip
+    assert main(["select", str(root), "--budget", "0.5", "--task-scope", "--task-floor",
+                 "1.5", "--out", str(bad), "--no-progress"]) == 1  # fmt: skip

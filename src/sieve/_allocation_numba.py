@@ -58,10 +58,10 @@ def _gain(b, indptr, indices, data, w, counts, table, zero):  # type: ignore[no-
 
 
 @numba.njit(cache=True, nogil=True)
-def lazy_greedy(indptr, indices, data, w, sizes, budget, table):  # type: ignore[no-untyped-def]
-    num_p = sizes.shape[0]
-    counts = np.zeros(w.shape[0], dtype=np.int64)
-    rem = sizes.copy()
+def lazy_greedy(indptr, indices, data, w, left, budget, table, counts0):  # type: ignore[no-untyped-def]
+    num_p = left.shape[0]
+    counts = counts0.copy()
+    rem = left.copy()
     alloc = np.zeros(num_p, dtype=np.int64)
     hg = np.zeros(num_p, dtype=w.dtype)  # stored gain per bucket (int64 or float64)
     zero = np.zeros(1, dtype=w.dtype)[0]

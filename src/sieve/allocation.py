@@ -249,6 +249,20 @@ def _check_budget(budget: object, sizes: np.ndarray) -> int:
     return int(budget)
 
 
+def _check_start(start: np.ndarray | None, sizes: np.ndarray) -> np.ndarray:
+    """Episodes already kept per bucket (zeros when None), checked against the sizes."""
+    if start is None:
+        return np.zeros(sizes.shape, dtype=np.int64)
+    start = np.asarray(start)
+    if start.shape != sizes.shape or not np.issubdtype(start.dtype, np.integer):
+        raise ConfigError(
+            f"start must be ({sizes.size},) integer episodes per bucket, got shape {start.shape}"
+        )
+    if (start < 0).any() or (start > sizes).any():
+        raise ConfigError("start must keep between 0 and each bucket's size")
+    return start.astype(np.int64)
+
+
 def numba_available() -> bool:
     try:
         import numba  # noqa: F401
@@ -265,17 +279,20 @@ def _lazy_python(
     indices: np.ndarray,
     data: np.ndarray,
     w: np.ndarray,
-    sizes: np.ndarray,
+    left: np.ndarray,
     budget: int,
     table: np.ndarray,
+    counts0: np.ndarray,
 ) -> np.ndarray:
+    """Add ``budget`` episodes to buckets with ``left`` episodes each, from term counts
+    ``counts0``; returns the episodes added per bucket."""
     ip = indptr.tolist()
     ix = indices.tolist()
     dt = data.tolist()
     ww = w.tolist()
     tab = table.tolist()
-    counts = [0] * len(ww)
-    rem = sizes.tolist()
+    counts = counts0.tolist()
+    rem = left.tolist()
     num_p = len(rem)
     alloc = [0] * num_p
 
@@ -341,17 +358,24 @@ def allocate(
     primitives: bool = True,
     transitions: bool = True,
     backend: str = "auto",
+    start: np.ndarray | None = None,
 ) -> np.ndarray:
     """Lazy greedy allocation: ``(P,)`` int64 episodes per bucket, summing to ``budget``.
 
     Identical to :func:`allocate_naive`. ``backend``: ``"auto"`` (numba when installed and
     the budget is above 20,000 episodes),
     ``"numba"`` (error if missing), ``"python"``.
+
+    ``start``: episodes already kept per bucket (at most its size). They count in the
+    objective from the first step, and the greedy adds ``budget`` more; the result is the
+    whole allocation (``start`` plus what was added). Continuing from the allocation of a
+    smaller budget gives the allocation of the larger one.
     """
     if backend not in BACKENDS:
         raise ConfigError(f"backend must be one of {BACKENDS}, got {backend!r}")
     terms = _terms_of(patterns, weights, primitives, transitions)
-    budget = _check_budget(budget, terms.sizes)
+    first = _check_start(start, terms.sizes)
+    budget = _check_budget(budget, terms.sizes - first)
     w, table = _gain_inputs(terms)
     m = terms.m
     args = (
@@ -359,9 +383,10 @@ def allocate(
         m.indices.astype(np.int64),
         m.data.astype(np.int64),
         w,
-        terms.sizes.astype(np.int64),
+        terms.sizes.astype(np.int64) - first,
         budget,
         table,
+        np.asarray(m.T @ first, dtype=np.int64).reshape(-1),
     )
     # "auto": small budgets run faster in Python than numba takes to load its kernel.
     use_numba = backend == "numba" or (
@@ -375,6 +400,7 @@ def allocate(
         alloc: np.ndarray = _numba_kernel()(*args)
     else:
         alloc = _lazy_python(*args)
+    alloc = alloc + first
     log.debug("allocated %d episodes over %d buckets", budget, int((alloc > 0).sum()))
     return alloc
 
@@ -386,14 +412,17 @@ def allocate_naive(
     weights: str = "paper",
     primitives: bool = True,
     transitions: bool = True,
+    start: np.ndarray | None = None,
 ) -> np.ndarray:
     """Reference greedy: every step evaluates every bucket's marginal gain.
 
     Vectorised over buckets, with each bucket's gain summed term by term in the same order
     as :func:`allocate` (from the same integer weights and table), so the two agree exactly.
+    ``start``: as in :func:`allocate`.
     """
     terms = _terms_of(patterns, weights, primitives, transitions)
-    budget = _check_budget(budget, terms.sizes)
+    first = _check_start(start, terms.sizes)
+    budget = _check_budget(budget, terms.sizes - first)
     w, table = _gain_inputs(terms)
     m = terms.m
     num_p = m.shape[0]
@@ -406,9 +435,9 @@ def allocate_naive(
     idx = np.where(valid, m.indices[src], 0).astype(np.int64)
     inc = np.where(valid, m.data[src], 0).astype(np.int64)
     wt = np.where(valid, w[idx], 0).astype(w.dtype)
-    counts = np.zeros(w.size, dtype=np.int64)
-    rem = terms.sizes.astype(np.int64).copy()
-    alloc = np.zeros(num_p, dtype=np.int64)
+    counts = np.asarray(m.T @ first, dtype=np.int64).reshape(-1)
+    rem = terms.sizes.astype(np.int64) - first
+    alloc = first.copy()
     for _ in range(budget):
         gains = np.zeros(num_p, dtype=w.dtype)
         for j in range(width):

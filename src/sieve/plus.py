@@ -35,11 +35,12 @@ from typing import Any
 
 import numpy as np
 
-from sieve.allocation import allocate
+from sieve.allocation import ExposureTerms, allocate, exposure_terms
 from sieve.patterns import Patterns, build_patterns
 from sieve.within_bucket import unit_episode_vectors
 
 __all__ = [
+    "cross_scope_fill",
     "dedup_ranks",
     "demote",
     "guarded_allocate",
@@ -144,6 +145,7 @@ def scoped_allocation(
     patterns: Patterns | None = None,
     flagged: np.ndarray | None = None,
     tie_seed: int | None = None,
+    floor: float = 1.0,
     **options: Any,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
     """Allocate ``budget`` per scope (task): patterns, split and greedy inside each scope.
@@ -156,15 +158,25 @@ def scoped_allocation(
     lists each scope's episodes, budget and buckets. ``flagged``: (N,) episodes that count
     last (:func:`guarded_allocate`); ``tie_seed``: see :func:`split_budget`.
 
+    ``floor`` (0..1): the share of its proportional budget each scope is guaranteed
+    (rounded up). 1 splits the whole budget in proportion; below 1 the guaranteed part is
+    allocated per scope and the rest by one greedy over the buckets of every scope, which
+    continues from the guaranteed part (:func:`cross_scope_fill`): budget moves to the
+    scopes whose primitives and transitions the others do not already cover.
+
     One pass over the episodes sorted by scope (not one scan of all N per scope), so that
     50K one-episode scopes cost what one scope does.
     """
+    if not 0.0 <= floor <= 1.0:
+        raise ValueError(f"floor must be in [0, 1], got {floor!r}")
     n = episodes.size
     bucket = np.empty(n, dtype=np.int64)
     bucket_size = np.empty(n, dtype=np.int64)
     bucket_budget = np.empty(n, dtype=np.int64)
     scope_ids, scope_counts = np.unique(scope, return_counts=True)
     shares = split_budget(scope_counts.tolist(), budget, tie_seed=tie_seed)
+    if floor < 1.0:
+        shares = np.minimum(np.ceil(floor * shares - 1e-9).astype(np.int64), scope_counts)
     next_id = 0
     summary = []
     lengths = np.diff(offsets)
@@ -245,7 +257,92 @@ def scoped_allocation(
             }
         )
         next_id += pats.num_patterns
+    rest = budget - int(shares.sum())
+    if rest > 0:
+        added = cross_scope_fill(
+            patterns,
+            bucket,
+            bucket_budget,
+            scope,
+            rest,
+            min_support=min_support,
+            flagged=flagged,
+            **options,
+        )
+        bucket_budget = bucket_budget + added[bucket]
+        scope_of = np.zeros(added.size, dtype=np.int64)
+        scope_of[bucket] = scope
+        top = int(scope.max()) + 1
+        gained = np.bincount(scope_of, weights=added, minlength=top).astype(np.int64)
+        kept = np.zeros(added.size, dtype=np.int64)
+        kept[bucket] = bucket_budget
+        buckets_kept = np.bincount(scope_of[kept > 0], minlength=top)
+        for row in summary:
+            sid = int(row["scope"])
+            row["guaranteed"] = row["budget"]
+            row["budget"] += int(gained[sid])
+            row["buckets_kept"] = int(buckets_kept[sid])
     return bucket, bucket_size, bucket_budget, summary
+
+
+def cross_scope_fill(
+    patterns: Patterns,
+    bucket: np.ndarray,
+    bucket_budget: np.ndarray,
+    scope: np.ndarray,
+    budget: int,
+    *,
+    min_support: float = 0.0,
+    flagged: np.ndarray | None = None,
+    weights: str = "paper",
+    primitives: bool = True,
+    transitions: bool = True,
+    backend: str = "auto",
+) -> np.ndarray:
+    """Spend ``budget`` more episodes over the (scope, pattern) buckets of every scope at
+    once, continuing the exposure objective from what each bucket already keeps.
+
+    ``patterns``: the patterns of all episodes (their primitive and transition counts and
+    weights are the pool's, as in the paper); ``bucket``/``bucket_budget``: per episode
+    position, its (scope, pattern) bucket and that bucket's budget so far. The same tiers
+    as :func:`guarded_allocate`: clean episodes of common buckets first, then those of
+    buckets rare in their scope, then flagged episodes. Returns the episodes added per
+    bucket.
+    """
+    num_b = int(bucket.max()) + 1 if bucket.size else 0
+    pattern_of = np.zeros(num_b, dtype=np.int64)
+    pattern_of[bucket] = patterns.bucket_of_episode
+    sizes = np.bincount(bucket, minlength=num_b).astype(np.int64)
+    kept = np.zeros(num_b, dtype=np.int64)
+    kept[bucket] = bucket_budget
+    scope_size = np.zeros(num_b, dtype=np.int64)
+    scope_size[bucket] = np.bincount(scope)[scope]
+    bad = (
+        np.zeros(num_b, dtype=np.int64)
+        if flagged is None
+        else np.bincount(bucket[flagged], minlength=num_b).astype(np.int64)
+    )
+    clean = sizes - bad
+    if min_support > 0:
+        rare = clean < np.maximum(2, np.ceil(min_support * scope_size - 1e-9))
+    else:
+        rare = np.zeros(num_b, dtype=bool)
+    clean_left = clean - np.minimum(kept, clean)
+    bad_left = bad - (kept - np.minimum(kept, clean))
+    pool = exposure_terms(patterns, weights=weights, primitives=primitives, transitions=transitions)
+    terms = ExposureTerms(
+        m=pool.m[pattern_of], w=pool.w, sizes=sizes, kinds=pool.kinds, w_int=pool.w_int
+    )
+    total = kept.copy()
+    left = budget
+    for tier in (np.where(rare, 0, clean_left), np.where(rare, clean_left, 0), bad_left):
+        take = min(left, int(tier.sum()))
+        if take <= 0:
+            continue
+        capacity = replace(terms, sizes=total + tier)
+        total = allocate(capacity, take, start=total, backend=backend)
+        left -= take
+    return total - kept
 
 
 def dedup_ranks(

@@ -347,6 +347,7 @@ def _run(
                 patterns=pats,
                 flagged=quality_flag if config.quality_budget else None,
                 tie_seed=config.seed if config.scope_text == "auto" else None,
+                floor=config.task_floor,
                 **alloc_options,
             )
             if scopes is not None:

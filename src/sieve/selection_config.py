@@ -96,6 +96,18 @@ PLUS_COMBINATIONS: dict[str, dict[str, Any]] = {
         "quality": 3.0,
         "quality_budget": True,
     },
+    # sieve-plus whose scopes are guaranteed half their proportional share, the rest of
+    # the budget going to one greedy over every scope's buckets (the paper's cross-task
+    # objective above a per-task floor)
+    "sieve-plus-cross": {
+        "task_scope": True,
+        "scope_text": "auto",
+        "task_floor": 0.5,
+        "min_support": 0.05,
+        "within": "coverage",
+        "quality": 3.0,
+        "quality_budget": True,
+    },
     # the combination of 0.2 (exact task strings, quality only reorders a bucket)
     "sieve-plus-order": {
         "task_scope": True,
@@ -110,6 +122,7 @@ _PLUS_OFF: dict[str, Any] = {
     "task_scope": False,
     "scope_text": "exact",
     "quality_budget": False,
+    "task_floor": 1.0,
     "min_support": 0.0,
     "within": "medoid",
     "dedup": 0.0,
@@ -165,6 +178,10 @@ class SelectConfig:
     """SIEVE+: how task strings become scopes with task_scope: "exact" (as given) or "auto"
     (normalised; rare and empty strings placed by structure; scopes from structure when
     the text does not group the episodes; --scope-text; sieve.task_scopes)."""
+    task_floor: float = 1.0
+    """SIEVE+: with task_scope, the share of its proportional budget each scope is
+    guaranteed; the rest goes to one greedy over the buckets of every scope, continuing
+    the exposure objective (--task-floor). 1: the budget is split in proportion."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.primitives, PrimitiveConfig):
@@ -219,6 +236,14 @@ class SelectConfig:
                 "quality_budget moves budget away from the episodes --quality flags; give a"
                 " --quality cutoff too (sieve-plus uses 3)"
             )
+        value = self.task_floor
+        if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= 1:
+            raise ConfigError(f"task_floor must be a number in [0, 1], got {value!r}")
+        if value < 1 and not self.task_scope:
+            raise ConfigError(
+                "task_floor guarantees each task scope part of its share; it needs task_scope"
+                " (--task-scope)"
+            )
         for name in ("min_support", "dedup"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value < 1:
@@ -264,6 +289,8 @@ class SelectConfig:
             name += "-task-scope"
             if self.scope_text != "exact":
                 name += f"-{self.scope_text}"
+            if self.task_floor < 1:
+                name += "-floor"
         if self.min_support:
             name += "-min-support"
         if self.dedup:

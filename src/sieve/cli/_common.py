@@ -366,6 +366,7 @@ NUMERIC_RANGES: dict[str, tuple[float, bool, float]] = {
     "n_components": (1, True, 100_000),
     "seed": (0, True, 2**32 - 1),
     "min_support": (0.0, True, 1.0),
+    "task_floor": (0.0, True, 1.0),
     "dedup": (0.0, True, 1_000.0),
     "quality": (0.0, True, 1_000.0),
     "gripper_threshold": (-1e12, True, 1e12),

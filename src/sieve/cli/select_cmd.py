@@ -78,7 +78,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         " --task-scope --scope-text auto --min-support 0.05 --within coverage --quality 3"
         " --quality-budget), its parts sieve-task-scope(-auto), sieve-min-support,"
         " sieve-within-coverage, sieve-quality(-budget), and the earlier combinations"
-        " sieve-plus-order (0.2's sieve-plus) and sieve-plus-dedup; or a baseline: random,"
+        " sieve-plus-order (0.2's sieve-plus) and sieve-plus-dedup; sieve-plus-cross"
+        " (sieve-plus with --task-floor 0.5); or a baseline: random,"
         " deminf, scizor",
     )
     p.add_argument(
@@ -194,6 +195,16 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         " structure when the strings are near unique)",
     )
 
+    plus.add_argument(
+        "--task-floor",
+        type=float,
+        default=None,
+        metavar="F",
+        help="with --task-scope: each scope is guaranteed F x its proportional share of the"
+        " budget and the rest goes to one greedy over every scope's buckets (default 1:"
+        " the budget split in proportion)",
+    )
+
     e = p.add_argument_group("dataset input: segmentation and encoding")
     add_encoder_args(e)
     e.add_argument(
@@ -287,6 +298,7 @@ _FIXABLE_FLAGS: dict[str, tuple[str, Any]] = {
     "quality": ("--quality", lambda a: a.quality),
     "quality_budget": ("--quality-budget", lambda a: True if a.quality_budget else None),
     "scope_text": ("--scope-text", lambda a: a.scope_text),
+    "task_floor": ("--task-floor", lambda a: a.task_floor),
 }
 
 
