@@ -95,7 +95,8 @@ def test_a_warm_start_continues_the_greedy(buckets, data):
     naive = allocate_naive(pats, more, start=start, **options)
     np.testing.assert_array_equal(allocate(pats, more, start=start, **options), naive)
     assert naive.sum() == start.sum() + more
-    assert np.all(naive >= start) and np.all(naive <= pats.bucket_sizes)
+    assert np.all(naive >= start)
+    assert np.all(naive <= pats.bucket_sizes)
 
 
 def test_a_bad_start_is_refused():

@@ -228,12 +228,13 @@ def test_a_task_floor_of_zero_on_one_scope_is_the_paper_allocation() -> None:
     scope = np.zeros(250, dtype=np.int64)
     pats = build_patterns(labels, offsets, episodes, num_primitives=6)
     for budget in (1, 40, 137, 250):
-        bucket, _, bucket_budget, rows = scoped_allocation(
+        _bucket, _, bucket_budget, rows = scoped_allocation(
             labels, offsets, episodes, scope, budget, num_primitives=6, floor=0.0
         )
         paper = allocate(pats, budget)
         np.testing.assert_array_equal(bucket_budget, paper[pats.bucket_of_episode])
-        assert rows[0]["guaranteed"] == 0 and rows[0]["budget"] == budget
+        assert rows[0]["guaranteed"] == 0
+        assert rows[0]["budget"] == budget
 
 
 @pytest.mark.parametrize("floor", [0.0, 0.25, 0.5, 0.9])
@@ -260,7 +261,8 @@ def test_a_task_floor_guarantees_each_scope_its_part(floor: float) -> None:
         kept = int(per_bucket[in_scope].sum())
         assert kept >= min(int(count), int(np.ceil(floor * s - 1e-9))), sid
         row = next(r for r in rows if r["scope"] == sid)
-        assert row["budget"] == kept and row["guaranteed"] <= kept
+        assert row["budget"] == kept
+        assert row["guaranteed"] <= kept
 
 
 def test_the_cross_task_greedy_moves_budget_to_the_task_others_do_not_cover(
