@@ -259,7 +259,10 @@ def test_a_task_floor_guarantees_each_scope_its_part(floor: float) -> None:
     for sid, count, s in zip(ids, counts, share, strict=True):
         in_scope = np.unique(bucket[scope == sid])
         kept = int(per_bucket[in_scope].sum())
-        assert kept >= min(int(count), int(np.ceil(floor * s - 1e-9))), sid
+        exact = count * budget / 400
+        assert kept >= min(int(s), int(np.ceil(floor * exact - 1e-9))), sid
+        if s >= floor * exact:  # the guarantee, stated on the exact share
+            assert kept >= floor * exact - 1e-9, sid
         row = next(r for r in rows if r["scope"] == sid)
         assert row["budget"] == kept
         assert row["guaranteed"] <= kept

@@ -159,7 +159,7 @@ def scoped_allocation(
     last (:func:`guarded_allocate`); ``tie_seed``: see :func:`split_budget`.
 
     ``floor`` (0..1): the share of its proportional budget each scope is guaranteed
-    (rounded up). 1 splits the whole budget in proportion; below 1 the guaranteed part is
+    (``floor`` x its exact share, rounded up, at most its integer share). 1 splits the whole budget in proportion; below 1 the guaranteed part is
     allocated per scope and the rest by one greedy over the buckets of every scope, which
     continues from the guaranteed part (:func:`cross_scope_fill`): budget moves to the
     scopes whose primitives and transitions the others do not already cover.
@@ -176,7 +176,10 @@ def scoped_allocation(
     scope_ids, scope_counts = np.unique(scope, return_counts=True)
     shares = split_budget(scope_counts.tolist(), budget, tie_seed=tie_seed)
     if floor < 1.0:
-        shares = np.minimum(np.ceil(floor * shares - 1e-9).astype(np.int64), scope_counts)
+        # floor x the exact proportional share, rounded up, but never above the scope's
+        # integer share (so the guaranteed parts never exceed the budget)
+        exact = scope_counts * (budget / max(int(scope_counts.sum()), 1))
+        shares = np.minimum(np.ceil(floor * exact - 1e-9).astype(np.int64), shares)
     next_id = 0
     summary = []
     lengths = np.diff(offsets)
