@@ -38,11 +38,11 @@ from threadpoolctl import threadpool_limits
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from factories import pick_place_episode
 from sieve.errors import DatasetFormatError
-from sieve.lerobot.reader import open_dataset
 from sieve.lerobot.writer import LeRobotV3Writer
 from sieve.methods import SelectionInput, make_method
 from sieve.methods._dedup import _max_sim_to_earlier
 from sieve.methods._ksg import ksg_batch_scores
+from sieve.readers import open_dataset
 
 METHODS = ("random", "deminf", "scizor")
 

@@ -173,7 +173,7 @@ def main() -> int:
 
     from sieve.encoders import make_encoder
     from sieve.encoders.embed import run_embedding, spans_by_episode
-    from sieve.lerobot.reader import open_dataset
+    from sieve.readers import open_dataset
     from sieve.segmentation import segment_dataset
 
     torch.set_num_threads(1)

@@ -28,7 +28,7 @@ from _out import emit
 def _pool_inputs(root: Path):
     from sieve.encoders import make_encoder
     from sieve.encoders.embed import embed_segments
-    from sieve.lerobot.reader import open_dataset
+    from sieve.readers import open_dataset
     from sieve.reduction import reduce_features
     from sieve.segmentation import segment_dataset
 

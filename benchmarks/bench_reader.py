@@ -33,8 +33,9 @@ import numpy as np
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from sieve.lerobot.reader import LeRobotReader, open_dataset
+from sieve.lerobot.reader import LeRobotReader
 from sieve.lerobot.writer import LeRobotV3Writer
+from sieve.readers import open_dataset
 
 
 def generate(root: Path, n_episodes: int, *, seed: int = 0, size: int = 64) -> Path:

@@ -27,8 +27,8 @@ from threadpoolctl import threadpool_limits
 
 from sieve.encoders.embed import spans_by_episode
 from sieve.encoders.proprio import ProprioEncoder
-from sieve.lerobot.reader import open_dataset
 from sieve.lerobot.writer import LeRobotV3Writer
+from sieve.readers import open_dataset
 from sieve.segmentation import (
     SegmentationConfig,
     segment_dataset,

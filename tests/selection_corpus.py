@@ -39,8 +39,8 @@ import pyarrow.parquet as pq
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from factories import make_dataset
 from sieve.cli import main
-from sieve.lerobot.reader import open_dataset
 from sieve.methods import available_methods
+from sieve.readers import open_dataset
 from sieve.rlds.writer import write_rlds
 
 BUDGET = "0.5"

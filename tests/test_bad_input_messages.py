@@ -16,8 +16,8 @@ from factories import DEFAULT_CAMERA, expected_frame, make_dataset
 from sieve.cli import EXIT_INTERNAL, main
 from sieve.features import SegmentFeatures
 from sieve.lerobot import layout
-from sieve.lerobot.reader import open_dataset
 from sieve.lerobot.video import VideoFileEncoder
+from sieve.readers import open_dataset
 from sieve.segmentation import read_segments
 
 

@@ -11,7 +11,7 @@ import pytest
 from factories import DEFAULT_CAMERA, make_dataset
 from sieve.cli import main
 from sieve.lerobot import layout
-from sieve.lerobot.reader import open_dataset
+from sieve.readers import open_dataset
 
 
 @pytest.mark.parametrize("version", ["v2.1", "v3.0"])

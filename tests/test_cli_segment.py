@@ -104,7 +104,7 @@ def test_segment_defaults_to_the_embedded_dataset(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     from sieve.datasets import default_dataset_path
-    from sieve.lerobot.reader import open_dataset
+    from sieve.readers import open_dataset
 
     assert main(["segment", "--out", str(tmp_path), "--no-progress"]) == 0
     table = pq.read_table(tmp_path / "segments.parquet")

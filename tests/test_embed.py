@@ -13,7 +13,7 @@ from factories import make_dataset
 from sieve.encoders import make_encoder
 from sieve.encoders.embed import embed_segments, episode_groups, run_embedding, spans_by_episode
 from sieve.errors import ConfigError, EncoderError, EpisodeDataError, VideoError
-from sieve.lerobot.reader import open_dataset
+from sieve.readers import open_dataset
 from sieve.segmentation import segment_dataset
 
 

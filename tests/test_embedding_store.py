@@ -14,7 +14,7 @@ from sieve.encoders import make_encoder
 from sieve.encoders.embed import run_embedding, spans_by_episode
 from sieve.encoders.store import EmbeddingStore, segmentation_hash
 from sieve.errors import EncoderError
-from sieve.lerobot.reader import open_dataset
+from sieve.readers import open_dataset
 from sieve.segmentation import SegmentationConfig, segment_dataset
 
 

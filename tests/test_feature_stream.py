@@ -18,8 +18,8 @@ from sieve.encoders.embed import run_embedding
 from sieve.errors import FeaturesError
 from sieve.feature_stream import StreamedFeatures, write_features_parquet
 from sieve.features import SegmentFeatures
-from sieve.lerobot.reader import open_dataset
 from sieve.primitives import PrimitiveConfig
+from sieve.readers import open_dataset
 from sieve.reduction import reduce_features
 from sieve.segmentation import segment_dataset
 from sieve.selection import SelectConfig, select_from_features

@@ -27,7 +27,7 @@ from factories import DEFAULT_CAMERA, make_dataset
 from sieve.cli import EXIT_INTERNAL, main
 from sieve.features import SegmentFeatures
 from sieve.lerobot import layout
-from sieve.lerobot.reader import open_dataset
+from sieve.readers import open_dataset
 from sieve.segmentation import read_segments
 
 SEED = 20261215

@@ -21,8 +21,8 @@ from sieve.gripper import (
     midpoint_threshold,
     parse_gripper_spec,
 )
-from sieve.lerobot.reader import open_dataset
 from sieve.lerobot.writer import LeRobotV3Writer
+from sieve.readers import open_dataset
 
 # -- parsing --------------------------------------------------------------------------------
 

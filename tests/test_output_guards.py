@@ -15,8 +15,8 @@ from _safety import error_lines, leftovers, tree_digest
 from factories import make_dataset
 from sieve.atomic import TEMP_SENTINEL
 from sieve.cli import main
-from sieve.lerobot.reader import open_dataset
 from sieve.outputs import MARKER, marker_content
+from sieve.readers import open_dataset
 
 
 @pytest.fixture(scope="module")

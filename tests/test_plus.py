@@ -131,8 +131,8 @@ def test_sieve_plus_does_not_starve_a_task(tmp_path: Path) -> None:
 
 
 def test_quality_flags_rough_and_long_episodes(tmp_path: Path) -> None:
-    from sieve.lerobot.reader import open_dataset
     from sieve.plus import demote, rough_or_long
+    from sieve.readers import open_dataset
 
     root = make_dataset(tmp_path / "ds", version="v2.1", n_episodes=12,
                         lengths=[30] * 10 + [30, 90], with_video=False)  # fmt: skip

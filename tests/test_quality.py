@@ -12,11 +12,11 @@ import pyarrow.parquet as pq
 import pytest
 
 from sieve.cli import main
-from sieve.lerobot.reader import open_dataset
 from sieve.lerobot.writer import LeRobotV3Writer
 from sieve.patterns import build_patterns
 from sieve.plus import guarded_allocate
 from sieve.quality import episode_quality
+from sieve.readers import open_dataset
 
 FEATURES = {
     "observation.state": {"dtype": "float32", "shape": [4], "names": ["x", "y", "z", "gripper"]},

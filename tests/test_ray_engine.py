@@ -13,7 +13,7 @@ from sieve.encoders import make_encoder
 from sieve.encoders.embed import run_embedding
 from sieve.encoders.ray_engine import RayEngine
 from sieve.errors import ConfigError
-from sieve.lerobot.reader import open_dataset
+from sieve.readers import open_dataset
 from sieve.segmentation import segment_dataset
 
 pytestmark = pytest.mark.slow

@@ -21,7 +21,8 @@ from encoder_helpers import save_tiny_vit
 from factories import make_dataset
 from sieve.cli import main
 from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError
-from sieve.lerobot.reader import LeRobotReader, open_dataset
+from sieve.lerobot.reader import LeRobotReader
+from sieve.readers import open_dataset
 from sieve.rlds import tfrecord
 from sieve.rlds.reader import RLDSReader, find_builder_dir, is_rlds_dir, open_rlds
 from sieve.rlds.writer import write_rlds

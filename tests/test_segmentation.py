@@ -15,8 +15,8 @@ from hypothesis import strategies as st
 
 from factories import closed_mask, make_dataset
 from sieve.errors import ConfigError, EpisodeDataError
-from sieve.lerobot.reader import open_dataset
 from sieve.lerobot.writer import LeRobotV3Writer
+from sieve.readers import open_dataset
 from sieve.segmentation import (
     SEGMENTS_SCHEMA,
     SegmentationConfig,

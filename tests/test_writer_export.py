@@ -15,9 +15,9 @@ from factories import DEFAULT_CAMERA, expected_frame, make_dataset
 from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError, VideoError
 from sieve.lerobot import layout
 from sieve.lerobot.export import export_subset, load_selection, training_episodes_arg
-from sieve.lerobot.reader import open_dataset
 from sieve.lerobot.video import VideoFileEncoder
 from sieve.lerobot.writer import LeRobotV3Writer
+from sieve.readers import open_dataset
 
 FEATURES = {
     "observation.state": {"dtype": "float32", "shape": [3], "names": ["a", "b", "gripper"]},

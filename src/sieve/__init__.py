@@ -30,7 +30,7 @@ from sieve.errors import (
 
 # public name -> module that defines it
 _LAZY = {
-    "open_dataset": "sieve.lerobot",
+    "open_dataset": "sieve.readers",
     "LeRobotReader": "sieve.lerobot",
     "LeRobotV3Writer": "sieve.lerobot",
     "export_subset": "sieve.lerobot",

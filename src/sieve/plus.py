@@ -159,10 +159,11 @@ def scoped_allocation(
     last (:func:`guarded_allocate`); ``tie_seed``: see :func:`split_budget`.
 
     ``floor`` (0..1): the share of its proportional budget each scope is guaranteed
-    (``floor`` x its exact share, rounded up, at most its integer share). 1 splits the whole budget in proportion; below 1 the guaranteed part is
-    allocated per scope and the rest by one greedy over the buckets of every scope, which
-    continues from the guaranteed part (:func:`cross_scope_fill`): budget moves to the
-    scopes whose primitives and transitions the others do not already cover.
+    (``floor`` x its exact share, rounded up, at most its integer share). 1 splits the
+    whole budget in proportion; below 1 the guaranteed part is allocated per scope and the
+    rest by one greedy over the buckets of every scope, which continues from the
+    guaranteed part (:func:`cross_scope_fill`): budget moves to the scopes whose
+    primitives and transitions the others do not already cover.
 
     One pass over the episodes sorted by scope (not one scan of all N per scope), so that
     50K one-episode scopes cost what one scope does.

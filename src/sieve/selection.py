@@ -653,7 +653,8 @@ def select_from_dataset(
     ``embedding_cache``: a directory whose ``embeddings/`` store keeps the segment features
     (reused by a rerun, resumed after an interruption; ``sieve select`` uses ``--out``).
     """
-    from sieve.lerobot.reader import LeRobotReader, open_dataset
+    from sieve.lerobot.reader import LeRobotReader
+    from sieve.readers import open_dataset
 
     config = _config_of(config)
     clock = _Clock(on_stage)

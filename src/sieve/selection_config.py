@@ -17,6 +17,7 @@ from sieve.allocation import BACKENDS, WEIGHTS
 from sieve.errors import ConfigError
 from sieve.primitives import PrimitiveConfig
 from sieve.reduction import PCA_PRODUCTS
+from sieve.variants import PAPER_VALUES, VARIANTS
 from sieve.within_bucket import WITHIN_METHODS
 
 #: ``SelectConfig.within`` choices: the ranks of :mod:`sieve.within_bucket` plus SIEVE+'s
@@ -85,49 +86,13 @@ def _with_suffixes(name: str, config: SelectConfig, *, within: bool) -> str:
 
 # ---- config --------------------------------------------------------------------------------
 
-#: The SIEVE+ combinations (docs/sieve_plus.md): registered name -> the options it sets.
-#: ``sieve-plus-dedup`` is the first recommended one, kept so its results reproduce.
+#: The SIEVE+ combinations (docs/sieve_plus.md): registered name -> the options it sets
+#: (read from the variant table, :mod:`sieve.variants`).
 PLUS_COMBINATIONS: dict[str, dict[str, Any]] = {
-    "sieve-plus": {
-        "task_scope": True,
-        "scope_text": "auto",
-        "min_support": 0.05,
-        "within": "coverage",
-        "quality": 3.0,
-        "quality_budget": True,
-    },
-    # sieve-plus whose scopes are guaranteed half their proportional share, the rest of
-    # the budget going to one greedy over every scope's buckets (the paper's cross-task
-    # objective above a per-task floor)
-    "sieve-plus-cross": {
-        "task_scope": True,
-        "scope_text": "auto",
-        "task_floor": 0.5,
-        "min_support": 0.05,
-        "within": "coverage",
-        "quality": 3.0,
-        "quality_budget": True,
-    },
-    # the combination of 0.2 (exact task strings, quality only reorders a bucket)
-    "sieve-plus-order": {
-        "task_scope": True,
-        "min_support": 0.05,
-        "within": "coverage",
-        "quality": 3.0,
-    },
-    "sieve-plus-dedup": {"task_scope": True, "min_support": 0.05, "dedup": 0.25, "quality": 3.0},
+    name: dict(variant.options) for name, variant in VARIANTS.items() if variant.combination
 }
 #: The SIEVE+ options switched off (the paper's values).
-_PLUS_OFF: dict[str, Any] = {
-    "task_scope": False,
-    "scope_text": "exact",
-    "quality_budget": False,
-    "task_floor": 1.0,
-    "min_support": 0.0,
-    "within": "medoid",
-    "dedup": 0.0,
-    "quality": 0.0,
-}
+_PLUS_OFF: dict[str, Any] = dict(PAPER_VALUES)
 
 
 @dataclass

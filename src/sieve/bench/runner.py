@@ -116,7 +116,7 @@ class _PoolData:
 
 
 def _load_pool(root: Path, tasks: tuple[str, ...]) -> _PoolData:
-    from sieve.lerobot.reader import open_dataset
+    from sieve.readers import open_dataset
     from sieve.sim.generate import load_labels
     from sieve.sim.metaworld_env import task_text
 

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from sieve.errors import ConfigError
+from sieve.variants import OPTION_FLAGS
 
 if TYPE_CHECKING:
     from sieve.lerobot.reader import LeRobotReader
@@ -315,7 +316,7 @@ def open_restricted(
     Episodes left out by ``--skip-bad`` are in ``reader.skipped_bad`` ({episode: reason}).
     """
     from sieve.inputs import restrict_reader, scan_bad_episodes
-    from sieve.lerobot.reader import open_dataset
+    from sieve.readers import open_dataset
 
     path = Path(path)
     reader = restrict_reader(
@@ -365,10 +366,6 @@ NUMERIC_RANGES: dict[str, tuple[float, bool, float]] = {
     "k_sample_min": (0, True, 100_000_000),
     "n_components": (1, True, 100_000),
     "seed": (0, True, 2**32 - 1),
-    "min_support": (0.0, True, 1.0),
-    "task_floor": (0.0, True, 1.0),
-    "dedup": (0.0, True, 1_000.0),
-    "quality": (0.0, True, 1_000.0),
     "gripper_threshold": (-1e12, True, 1e12),
     "encoder_batch_size": (1, True, 1_000_000),
     "batch_size": (1, True, 1_000_000),
@@ -385,6 +382,8 @@ NUMERIC_RANGES: dict[str, tuple[float, bool, float]] = {
     "noise_sigma": (0.0, True, 1e6),
     "max_steps": (1, True, 10_000_000),
 }
+# the selection options' limits, declared with their flags (sieve.variants)
+NUMERIC_RANGES.update({o.field: o.limits for o in OPTION_FLAGS if o.limits is not None})
 
 
 def check_numeric_options(args: argparse.Namespace) -> None:

@@ -78,8 +78,8 @@ def run(args: argparse.Namespace) -> int:
         read_selection_file,
         training_episodes_arg,
     )
-    from sieve.lerobot.reader import open_dataset
     from sieve.outputs import check_dataset_output
+    from sieve.readers import open_dataset
 
     source = dataset_path(args.dataset, allow_download=args.allow_download)
     if args.format == "rlds-ids":
@@ -157,8 +157,8 @@ def _run_rlds_ids(args: argparse.Namespace, source: Path) -> int:
     from sieve.atomic import write_text_atomic
     from sieve.errors import ConfigError, EpisodeDataError
     from sieve.lerobot.export import check_selection_dataset, read_selection_file
-    from sieve.lerobot.reader import open_dataset
     from sieve.outputs import check_file_output
+    from sieve.readers import open_dataset
 
     if args.out is None:
         raise ConfigError("--format rlds-ids needs --out FILE (the ids file to write)")

@@ -30,6 +30,8 @@ from sieve.cli._common import (
 )
 from sieve.cli._common import dataset_path as resolve_dataset
 from sieve.errors import ConfigError
+from sieve.methods.base import BASELINE_NAMES
+from sieve.variants import OPTION_FLAGS, VARIANTS, OptionFlag, as_flags, method_help
 
 __all__ = ["register", "run"]
 
@@ -73,14 +75,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "--method",
         default="sieve",
         metavar="NAME",
-        help="sieve (default, the paper), sieve-no-transitions, sieve-no-primitives,"
-        " sieve-within-random, sieve-within-most-dissimilar; sieve-plus (beyond the paper:"
-        " --task-scope --scope-text auto --min-support 0.05 --within coverage --quality 3"
-        " --quality-budget), its parts sieve-task-scope(-auto), sieve-min-support,"
-        " sieve-within-coverage, sieve-quality(-budget), and the earlier combinations"
-        " sieve-plus-order (0.2's sieve-plus) and sieve-plus-dedup; sieve-plus-cross"
-        " (sieve-plus with --task-floor 0.5); or a baseline: random,"
-        " deminf, scizor",
+        help=method_help(list(BASELINE_NAMES)),
     )
     p.add_argument(
         "--method-opt",
@@ -137,73 +132,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         default="paper",
         help="exposure weights: q/|P| (paper, default) or q/mean(q)",
     )
-    a.add_argument("--no-transitions", action="store_true", help="drop the transition term")
-    a.add_argument("--no-primitives", action="store_true", help="drop the primitive term")
-    a.add_argument(
-        "--within",
-        choices=["medoid", "random", "most-dissimilar", "coverage"],
-        default=None,
-        help="which episodes a bucket keeps (default medoid: closest to the bucket's medoid;"
-        " coverage, beyond the paper: the ones that best represent the whole bucket)",
-    )
     plus = p.add_argument_group(
-        "beyond the paper (SIEVE+, docs/sieve_plus.md; --method sieve-plus sets --task-scope,"
-        " --min-support 0.05, --within coverage and --quality 3)"
+        "beyond the paper (SIEVE+, docs/sieve_plus.md; --method sieve-plus sets "
+        + as_flags(VARIANTS["sieve-plus"].options)
+        + ")"
     )
-    plus.add_argument(
-        "--task-scope",
-        action="store_true",
-        help="build patterns and split the budget per task (the dataset's task annotation)",
-    )
-    plus.add_argument(
-        "--min-support",
-        type=float,
-        default=None,
-        metavar="F",
-        help="fill buckets with fewer than max(2, F x the task's episodes) last (default 0: off)",
-    )
-    plus.add_argument(
-        "--dedup",
-        type=float,
-        default=None,
-        metavar="R",
-        help="inside a bucket, defer episodes closer than R x the median medoid distance to one"
-        " already kept (near-duplicates; default 0: off)",
-    )
-    plus.add_argument(
-        "--quality",
-        type=float,
-        default=None,
-        metavar="Z",
-        help="inside a bucket, take last the episodes whose action roughness or duration is"
-        " more than Z robust z-scores above their task's (default 0: off)",
-    )
-
-    plus.add_argument(
-        "--quality-budget",
-        action="store_true",
-        help="with --quality: flagged episodes do not count towards a bucket's size and are"
-        " filled last (budget moves to clean ones); adds timeout, stall, end-state and"
-        " recorded-outcome (next.success / reward) signals",
-    )
-    plus.add_argument(
-        "--scope-text",
-        choices=["exact", "auto"],
-        default=None,
-        help="with --task-scope: exact (default: one scope per task string) or auto"
-        " (normalised text, rare and empty strings placed by structure, scopes from"
-        " structure when the strings are near unique)",
-    )
-
-    plus.add_argument(
-        "--task-floor",
-        type=float,
-        default=None,
-        metavar="F",
-        help="with --task-scope: each scope is guaranteed F x its proportional share of the"
-        " budget and the rest goes to one greedy over every scope's buckets (default 1:"
-        " the budget split in proportion)",
-    )
+    _add_option_flags({"ablation": a, "plus": plus})
 
     e = p.add_argument_group("dataset input: segmentation and encoding")
     add_encoder_args(e)
@@ -286,26 +220,43 @@ def _select_config(args: argparse.Namespace) -> Any:
     )
 
 
-# SelectConfig field -> (its flag, how the parsed value maps to the field's value or None
-# when the flag was not given)
-_FIXABLE_FLAGS: dict[str, tuple[str, Any]] = {
-    "transitions": ("--no-transitions", lambda a: False if a.no_transitions else None),
-    "primitive_terms": ("--no-primitives", lambda a: False if a.no_primitives else None),
-    "within": ("--within", lambda a: a.within),
-    "task_scope": ("--task-scope", lambda a: True if a.task_scope else None),
-    "min_support": ("--min-support", lambda a: a.min_support),
-    "dedup": ("--dedup", lambda a: a.dedup),
-    "quality": ("--quality", lambda a: a.quality),
-    "quality_budget": ("--quality-budget", lambda a: True if a.quality_budget else None),
-    "scope_text": ("--scope-text", lambda a: a.scope_text),
-    "task_floor": ("--task-floor", lambda a: a.task_floor),
-}
+def _add_option_flags(groups: dict[str, Any]) -> None:
+    """The selection options of :data:`sieve.variants.OPTION_FLAGS`, each declared once."""
+    for option in OPTION_FLAGS:
+        group = groups[option.group]
+        if option.action == "value":
+            group.add_argument(
+                option.flag,
+                dest=option.field,
+                type=option.type,
+                choices=list(option.choices) if option.choices else None,
+                default=None,
+                metavar=option.metavar,
+                help=option.help,
+            )
+        else:
+            group.add_argument(option.flag, dest=option.field, action="store_true",
+                               help=option.help)  # fmt: skip
+
+
+def _given(args: argparse.Namespace, option: OptionFlag) -> Any:
+    """The value the command line gives an option's field, None when its flag is absent."""
+    value = getattr(args, option.field)
+    if option.action == "value":
+        return value
+    if not value:
+        return None
+    return option.action == "on"
+
+
+#: SelectConfig field -> its flag (the options a variant may fix)
+_FIXABLE_FLAGS: dict[str, str] = {option.field: option.flag for option in OPTION_FLAGS}
 
 
 def _explicit_options(args: argparse.Namespace) -> dict[str, Any]:
     """The SelectConfig fields a variant may fix, with the value given on the command line
     (None: the flag was not given)."""
-    return {name: read(args) for name, (_, read) in _FIXABLE_FLAGS.items()}
+    return {option.field: _given(args, option) for option in OPTION_FLAGS}
 
 
 def _apply_variant(args: argparse.Namespace, config: Any, fixed: dict[str, Any]) -> Any:
@@ -316,7 +267,7 @@ def _apply_variant(args: argparse.Namespace, config: Any, fixed: dict[str, Any])
     given = _explicit_options(args)
     for name, value in fixed.items():
         if given.get(name) is not None and given[name] != value:
-            flag = _FIXABLE_FLAGS[name][0]
+            flag = _FIXABLE_FLAGS[name]
             raise ConfigError(
                 f"--method {args.method} sets {flag} to {value!r}, but {flag} {given[name]!r}"
                 f" was given; drop {flag}, or use --method sieve with the flags you want"

@@ -325,7 +325,7 @@ def _run_local_clips(
             if hasattr(reader, "reopen"):
                 local.reader = reader.reopen()
             else:
-                from sieve.lerobot.reader import open_dataset
+                from sieve.readers import open_dataset
 
                 local.reader = open_dataset(reader.root)
         return local.reader  # type: ignore[no-any-return]

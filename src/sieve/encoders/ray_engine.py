@@ -196,7 +196,7 @@ def _without_model(encoder: Any) -> Any:
 
 def _reader(root: str) -> Any:
     if root not in _READERS:
-        from sieve.lerobot.reader import open_dataset
+        from sieve.readers import open_dataset
 
         _READERS[root] = open_dataset(root)
     return _READERS[root]

@@ -1,7 +1,8 @@
 """Reading and writing LeRobot datasets (v2.0, v2.1, v3.0) with pyarrow and PyAV.
 
-- :func:`open_dataset` / :class:`LeRobotReader`: read any of the three versions, episode by
-  episode, and decode video frames at episode-relative indices.
+- :func:`open_lerobot` / :class:`LeRobotReader`: read any of the three versions, episode by
+  episode, and decode video frames at episode-relative indices (:func:`sieve.open_dataset`
+  opens RLDS datasets too).
 - :class:`LeRobotV3Writer`: write a v3.0 dataset (atomically).
 - :func:`export_subset`: a new v3.0 dataset holding only selected episodes, copying video
   packets instead of re-encoding where possible.
@@ -9,8 +10,10 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from sieve.lerobot.export import ExportResult, export_subset, load_selection
-from sieve.lerobot.reader import EpisodeInfo, FeatureInfo, LeRobotReader, VideoRef, open_dataset
+from sieve.lerobot.reader import EpisodeInfo, FeatureInfo, LeRobotReader, VideoRef, open_lerobot
 from sieve.lerobot.writer import LeRobotV3Writer
 
 __all__ = [
@@ -22,5 +25,21 @@ __all__ = [
     "VideoRef",
     "export_subset",
     "load_selection",
-    "open_dataset",
+    "open_lerobot",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    # open_dataset moved to sieve.readers in 0.3; the old name works, with a warning, until 0.4
+    if name == "open_dataset":
+        import importlib
+        import warnings
+
+        warnings.warn(
+            "sieve.lerobot.open_dataset moved to sieve.readers.open_dataset (also"
+            " sieve.open_dataset); the old name goes in 0.4",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return importlib.import_module("sieve.readers").open_dataset
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -41,10 +41,11 @@ import numpy as np
 from sieve._version import __version__
 from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError
 from sieve.lerobot import layout
-from sieve.lerobot.reader import LeRobotReader, open_dataset
+from sieve.lerobot.reader import LeRobotReader
 from sieve.lerobot.video import PacketRun, read_packet_run, time_base_of
 from sieve.lerobot.writer import LeRobotV3Writer
 from sieve.outputs import check_dataset_output
+from sieve.readers import open_dataset
 
 __all__ = [
     "ExportResult",

@@ -27,7 +27,7 @@ from sieve.lerobot import layout
 from sieve.lerobot.metadata import EpisodeInfo, FeatureInfo, VideoRef, load_metadata
 from sieve.lerobot.video import VideoReaderCache, decode_at_timestamps, read_packet_run
 
-__all__ = ["EpisodeInfo", "FeatureInfo", "LeRobotReader", "VideoRef", "open_dataset"]
+__all__ = ["EpisodeInfo", "FeatureInfo", "LeRobotReader", "VideoRef", "open_lerobot"]
 
 logger = logging.getLogger(__name__)
 
@@ -412,7 +412,7 @@ class LeRobotReader:
     # --- lifetime -------------------------------------------------------------------
     def reopen(self) -> LeRobotReader:
         """The same dataset (and episode restriction) with its own open files (a thread's)."""
-        fresh = open_dataset(self.root)
+        fresh = open_lerobot(self.root)
         if self.restricted_from is None:
             return fresh
         view = fresh.restrict(self.episode_indices.tolist())
@@ -444,20 +444,9 @@ class LeRobotReader:
         )
 
 
-def open_dataset(
-    root: str | os.PathLike[str], *, split: str | None = None, fps: float | None = None
-) -> LeRobotReader:
-    """Open the dataset at ``root``: a LeRobot dataset (the directory holding ``meta/``) or
-    an RLDS / TFDS builder directory (:func:`sieve.rlds.reader.open_rlds`, which takes
-    ``split``, default ``train``, and ``fps``)."""
-    if not (Path(root) / "meta").is_dir():
-        from sieve.rlds.reader import is_rlds_dir, open_rlds
-
-        if is_rlds_dir(root):
-            return open_rlds(root, split=split, fps=fps)
-    if (split is not None and split != "train") or fps is not None:
-        flag = "--fps" if fps is not None else "--split"
-        raise DatasetFormatError(f"{root}: {flag} is for RLDS / TFDS datasets, not LeRobot")
+def open_lerobot(root: str | os.PathLike[str]) -> LeRobotReader:
+    """Open the LeRobot dataset at ``root`` (the directory holding ``meta/``). For any
+    dataset SIEVE reads (RLDS too) use :func:`sieve.readers.open_dataset`."""
     meta = load_metadata(root)
     reader = LeRobotReader(
         meta.root,
@@ -469,3 +458,20 @@ def open_dataset(
     )
     logger.debug("opened %r", reader)
     return reader
+
+
+def __getattr__(name: str) -> Any:
+    # open_dataset moved to sieve.readers in 0.3 (it opens RLDS too, which builds on this
+    # module); the old name works, with a warning, until 0.4
+    if name == "open_dataset":
+        import importlib
+        import warnings
+
+        warnings.warn(
+            "sieve.lerobot.reader.open_dataset moved to sieve.readers.open_dataset (also"
+            " sieve.open_dataset); the old name goes in 0.4",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return importlib.import_module("sieve.readers").open_dataset
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -92,6 +92,10 @@ def make_method(name: str, **options: Any) -> SelectionMethod:
     return factory(**options)
 
 
+#: The built-in baselines (the SIEVE variants are :data:`sieve.variants.VARIANTS`).
+BASELINE_NAMES = ("random", "deminf", "scizor")
+
+
 def _load_builtin() -> None:
     import importlib
 

@@ -24,30 +24,18 @@ from typing import Any
 
 import numpy as np
 
+from sieve import variants
 from sieve.errors import ConfigError
 from sieve.features import SegmentFeatures
 from sieve.methods.base import MethodResult, SelectionInput, register_method
 from sieve.selection import SelectConfig, embed_dataset, episode_tasks, select_from_features
-from sieve.selection_config import PLUS_COMBINATIONS
 
 __all__ = ["SieveMethod"]
 
-#: Registered name -> the SelectConfig fields it fixes.
+#: Registered name -> the SelectConfig fields it fixes (from :data:`sieve.variants.VARIANTS`,
+#: where each variant is declared once).
 VARIANTS: dict[str, dict[str, Any]] = {
-    "sieve": {},
-    "sieve-no-transitions": {"transitions": False},
-    "sieve-no-primitives": {"primitive_terms": False},
-    "sieve-within-random": {"within": "random"},
-    "sieve-within-most-dissimilar": {"within": "most-dissimilar"},
-    "sieve-within-coverage": {"within": "coverage"},
-    # beyond the paper (docs/sieve_plus.md): the recommended combination and each part alone
-    **PLUS_COMBINATIONS,  # sieve-plus, and sieve-plus-dedup (the first combination)
-    "sieve-task-scope": {"task_scope": True},
-    "sieve-task-scope-auto": {"task_scope": True, "scope_text": "auto"},
-    "sieve-quality-budget": {"quality": 3.0, "quality_budget": True},
-    "sieve-min-support": {"min_support": 0.05},
-    "sieve-dedup": {"dedup": 0.25},
-    "sieve-quality": {"quality": 3.0},
+    name: dict(variant.options) for name, variant in variants.VARIANTS.items()
 }
 
 
