@@ -259,3 +259,34 @@ def test_dataset_selection_caches_segment_features_and_reuses_them(tmp_path, cap
     assert main([*base, "--out", str(other), "--no-cache"]) == 0
     assert not (other / "embeddings").exists()
     assert (other / "selection.json").read_bytes() == first
+
+
+def test_pca_fit_rows_is_recorded_and_checked(tmp_path) -> None:
+    import json
+
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from sieve.cli import main
+
+    rng = np.random.default_rng(0)
+    rows = {"episode_index": [], "segment_index": [], "feature": []}
+    for ep in range(120):
+        for seg in range(2):
+            rows["episode_index"].append(ep)
+            rows["segment_index"].append(seg)
+            rows["feature"].append(rng.normal(size=12).astype(np.float32).tolist())
+    path = tmp_path / "f.parquet"
+    pq.write_table(pa.table(rows), path)
+    out = tmp_path / "run"
+    argv = ["select", "--features", str(path), "--budget", "0.5", "--out", str(out),
+            "--pca-fit-rows", "100", "--no-progress"]  # fmt: skip
+    assert main(argv) == 0
+    pca = json.loads((out / "selection.json").read_text())["pca"]
+    assert pca["fit_rows"] == 100
+    assert 0 < pca["explained_variance"] <= 1
+    bad = ["select", "--features", str(path), "--budget", "0.5", "--out",
+           str(tmp_path / "bad"), "--pca-fit-rows", "0", "--no-progress"]  # fmt: skip
+    assert main(bad) == 1
+    assert not (tmp_path / "bad" / "selection.json").exists()

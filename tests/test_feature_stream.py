@@ -248,3 +248,27 @@ def test_in_memory_reading_never_combines_chunks() -> None:
     ep, seg = rows[7]["episode_index"], rows[7]["segment_index"]
     with pytest.raises(FeaturesError, match=f"episode {ep} segment {seg} has 3 values"):
         SegmentFeatures.from_table(bad)
+
+
+def test_a_sampled_fit_streams_to_the_same_floats(tmp_path, small_blocks) -> None:
+    """Axes fitted on a seeded sample: the same for the file streamed from disk and the
+    same file in memory, a different sample for another seed, close to the full fit."""
+    feats = _clustered(600, 48, seed=3)
+    path = _write(feats, tmp_path / "f.parquet", rg=77)
+    stream = StreamedFeatures.from_parquet(path)
+    a = reduce_features(stream, n_components=16, fit_rows=500, seed=4)
+    b = reduce_features(SegmentFeatures.from_parquet(path), n_components=16, fit_rows=500, seed=4)
+    np.testing.assert_array_equal(a.z, b.z)
+    assert a.fit_rows == 500
+    other = reduce_features(feats, n_components=16, fit_rows=500, seed=5)
+    assert not np.array_equal(other.z, a.z)
+    full = reduce_features(feats, n_components=16)
+    # the share of every row's variance the sampled axes explain: below the full fit's
+    # (which maximises it), and close to it
+    explained = float(a.explained_variance_ratio.sum())
+    best = float(full.explained_variance_ratio.sum())
+    assert best - 0.02 < explained <= best + 1e-9
+    # a fit on every row is the full fit, bit for bit
+    every = reduce_features(feats, n_components=16, fit_rows=feats.num_segments, seed=4)
+    np.testing.assert_array_equal(every.z, full.z)
+    assert every.fit_rows == feats.num_segments

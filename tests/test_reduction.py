@@ -210,3 +210,19 @@ def test_bad_input():
         reduce_dimensions(_features(20, 4), n_components=0)
     with pytest.raises(ConfigError, match="batch_size must be >= 1"):
         reduce_dimensions(_features(20, 4), batch_size=0)
+
+
+def test_a_sampled_fit_is_checked():
+    x = np.random.default_rng(0).normal(size=(300, 20))
+    with pytest.raises(ConfigError, match="fewer than the 8 components"):
+        reduction.reduce_features(reduction._ArrayBlocks(x), n_components=8, fit_rows=5)
+    with pytest.raises(ConfigError, match="SVD method fits on every segment"):
+        reduction.reduce_features(
+            reduction._ArrayBlocks(x), n_components=8, method="svd", fit_rows=100
+        )
+    with pytest.raises(ConfigError, match="segment count"):
+        reduction.reduce_features(reduction._ArrayBlocks(x), n_components=8, fit_rows=1.5)
+    # NaN outside the sample is still found: every block is read and checked
+    x[299, 3] = np.nan
+    with pytest.raises(FeaturesError, match="row 299"):
+        reduction.reduce_features(reduction._ArrayBlocks(x), n_components=8, fit_rows=10)

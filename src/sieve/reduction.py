@@ -103,6 +103,7 @@ class ReductionResult:
     timings: dict[str, float] = field(default_factory=dict)  # fit / eig / project seconds
     block_rows: int = 0
     products: str = ""  # covariance method: "float32" | "float64" block products
+    fit_rows: int = 0  # segments the axes were fitted on (all of them unless sampled)
 
 
 def block_rows(dim: int) -> int:
@@ -144,6 +145,48 @@ class _ArrayBlocks:
             yield slice(a, a + block.shape[0]), block
 
 
+class _SampledBlocks:
+    """The rows ``keep`` (sorted positions) of ``features``, in their order, as blocks.
+
+    Every block of ``features`` is still read (and checked), so a sampled fit sees the
+    same NaN / dtype errors a full one would; only the kept rows reach the fit."""
+
+    def __init__(self, features: FeatureBlocks, keep: np.ndarray) -> None:
+        self.features = features
+        self.keep = keep
+
+    @property
+    def num_segments(self) -> int:
+        return int(self.keep.size)
+
+    @property
+    def dim(self) -> int:
+        return self.features.dim
+
+    def blocks(
+        self, rows: int, *, check: bool = False
+    ) -> Iterator[tuple[slice | np.ndarray, np.ndarray]]:
+        done = 0
+        for pos, block in self.features.blocks(rows, check=check):
+            if isinstance(pos, slice):
+                start, stop = int(pos.start), int(pos.start) + block.shape[0]
+                lo, hi = np.searchsorted(self.keep, [start, stop])
+                if hi > lo:
+                    yield slice(done, done + hi - lo), block[self.keep[lo:hi] - start]
+                    done += int(hi - lo)
+            else:  # positions: keep the block rows whose position is sampled
+                mask = np.isin(pos, self.keep)
+                if mask.any():
+                    yield slice(done, done + int(mask.sum())), block[mask]
+                    done += int(mask.sum())
+
+
+def sample_rows(n: int, fit_rows: int, seed: int) -> np.ndarray:
+    """The sorted positions of a seeded uniform sample of ``fit_rows`` of ``n`` rows."""
+    rng = np.random.default_rng([seed, n, fit_rows, 0x5CA])
+    return np.sort(rng.choice(n, size=fit_rows, replace=False)).astype(np.int64)
+
+
 def _fix_signs(components: np.ndarray) -> np.ndarray:
     """Flip each row so that its largest-magnitude entry is positive."""
     idx = np.argmax(np.abs(components), axis=1)
@@ -159,10 +202,14 @@ def _project(
     components: np.ndarray,
     rows: int,
     progress: PcaProgress | None,
+    variance: list[float] | None = None,
 ) -> np.ndarray:
     """``z = (x - mean) @ components.T`` block by block, in float32 arithmetic after
     centring on the float32-rounded mean (the output is float32; a float64 correction
-    vector puts the centre back on the exact mean). Buffers are reused across blocks."""
+    vector puts the centre back on the exact mean). Buffers are reused across blocks.
+
+    ``variance``: a list that receives the total variance of all rows (sum over features),
+    for axes fitted on a sample."""
     n, d = features.num_segments, features.dim
     c = components.shape[0]
     z = np.empty((n, c), dtype=np.float32)
@@ -171,17 +218,24 @@ def _project(
     correction = ((mean32.astype(np.float64) - mean) @ components.T).astype(np.float32)
     work = np.empty((rows, d), dtype=np.float32)
     out = np.empty((rows, c), dtype=np.float32)
+    sums, squares = np.zeros(d, dtype=np.float64), 0.0  # for ``variance``
     done = 0
     for pos, block in features.blocks(rows):
         m = block.shape[0]
         w, o = work[:m], out[:m]
         np.subtract(block, mean32, out=w, casting="unsafe")
+        if variance is not None:
+            sums += w.sum(axis=0, dtype=np.float64)
+            squares += float(np.einsum("ij,ij->", w, w, dtype=np.float64))
         np.matmul(w, comp_t, out=o)
         o += correction
         z[pos] = o
         done += m
         if progress is not None:
             progress("project", done, n)
+    if variance is not None and n:
+        # about the mean of all rows: sum |x - m32|^2 - n |mean(x) - m32|^2
+        variance.append((squares - float(sums @ sums) / n) / n)
     return z
 
 
@@ -327,6 +381,8 @@ def reduce_features(
     rows: int | None = None,
     progress: PcaProgress | None = None,
     products: str = "float32",
+    fit_rows: int | None = None,
+    seed: int = 0,
 ) -> ReductionResult:
     """Centred (not whitened) PCA of ``features`` to ``min(n_components, n, d)`` dims.
 
@@ -336,6 +392,11 @@ def reduce_features(
     ``"auto"`` is ``"covariance"`` up to :data:`COVARIANCE_MAX_FEATURES` dims and
     ``"incremental"`` above. ``rows``: rows per block (default :func:`block_rows`); the
     same rows give the same floats. ``z`` comes back in the features' sorted row order.
+
+    ``fit_rows``: fit the axes (mean, components) on a seeded uniform sample of this many
+    segments (``seed``) and project every segment on them; None or >= n: all segments.
+    The fit costs n x d^2, the projection n x d x c: at d = 3072 a sample of a tenth of
+    the rows makes the fit ten times cheaper. docs/scale.md measures what it changes.
     """
     if not isinstance(n_components, int | np.integer) or n_components < 1:
         raise ConfigError(f"n_components must be a positive integer, got {n_components!r}")
@@ -360,11 +421,33 @@ def reduce_features(
         )
     if method == "auto":
         method = "covariance" if d <= COVARIANCE_MAX_FEATURES else "incremental"
-    logger.info("PCA (%s): %d x %d -> %d, blocks of %d rows", method, n, d, c, rows)
+    if fit_rows is not None:
+        if isinstance(fit_rows, bool) or not isinstance(fit_rows, int | np.integer):
+            raise ConfigError(f"fit_rows must be a segment count, got {fit_rows!r}")
+        if fit_rows < c:
+            raise ConfigError(
+                f"fit_rows={fit_rows} is fewer than the {c} components: fit on at least {c}"
+                " segments"
+            )
+    fitted: FeatureBlocks = features
+    if fit_rows is not None and fit_rows < n:
+        if method == "svd":
+            raise ConfigError("the SVD method fits on every segment; drop fit_rows or use"
+                              " the covariance method")  # fmt: skip
+        fitted = _SampledBlocks(features, sample_rows(n, int(fit_rows), seed))
+    logger.info(
+        "PCA (%s): %d x %d -> %d, fitted on %d segments, blocks of %d rows",
+        method,
+        n,
+        d,
+        c,
+        fitted.num_segments,
+        rows,
+    )
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     if method == "covariance":
-        mean, components, ratio = _covariance_pca(features, c, rows, progress, timings, products)
+        mean, components, ratio = _covariance_pca(fitted, c, rows, progress, timings, products)
     elif method == "svd":
         values = getattr(features, "values", None)
         if values is None:
@@ -382,11 +465,17 @@ def reduce_features(
         mean, components, ratio = _svd_pca(values, c)
         timings["fit"] = time.perf_counter() - t0
     else:
-        mean, components, ratio = _incremental_pca(features, c, rows, progress)
+        mean, components, ratio = _incremental_pca(fitted, c, rows, progress)
         timings["fit"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    z = _project(features, mean, components, rows, progress)
+    total: list[float] | None = [] if fitted is not features else None
+    z = _project(features, mean, components, rows, progress, total)
     timings["project"] = time.perf_counter() - t0
+    if total:  # axes from a sample: the share of all rows' variance they explain
+        z64 = z.astype(np.float64)
+        axis_var = z64.var(axis=0)
+        ratio = axis_var / total[0] if total[0] > 0 else np.zeros_like(axis_var)
+        del z64
     return ReductionResult(
         z=z,
         explained_variance_ratio=ratio,
@@ -396,6 +485,7 @@ def reduce_features(
         timings=timings,
         block_rows=rows,
         products=products if method == "covariance" else "",
+        fit_rows=fitted.num_segments,
     )
 
 

@@ -260,6 +260,8 @@ def _run(
                 method=pca_method(config.incremental_pca, features.dim),
                 products=config.pca_products,
                 progress=pca_update,
+                fit_rows=config.pca_fit_rows,
+                seed=config.seed,
             )
         finally:
             if pca_close is not None:
@@ -433,6 +435,7 @@ def _run(
             "method": red.method,
             "products": red.products,
             "block_rows": int(red.block_rows),
+            "fit_rows": int(red.fit_rows),
             "n_components": int(z.shape[1]),
             # a share: rounding in the eigen-decomposition can sum it to 1 + 1e-7
             "explained_variance": min(1.0, float(np.sum(red.explained_variance_ratio))),

@@ -119,6 +119,9 @@ class SelectConfig:
     pca_products: str = "float32"
     """Arithmetic of the covariance PCA's per-block products, "float32" (twice as fast) or
     "float64"; blocks are summed in float64 either way (docs/scale.md)."""
+    pca_fit_rows: int | None = None
+    """Fit the PCA axes on a seeded sample of this many segments and project all of them
+    on those axes (--pca-fit-rows); None: fit on every segment (docs/scale.md)."""
     encoder: str = "proprio"
     """Segment encoder for dataset input (--encoder)."""
     encoder_options: dict[str, Any] = field(default_factory=dict)
@@ -182,6 +185,14 @@ class SelectConfig:
         if self.pca_products not in PCA_PRODUCTS:
             raise ConfigError(
                 f"pca_products must be one of {PCA_PRODUCTS}, got {self.pca_products!r}"
+            )
+        if self.pca_fit_rows is not None and (
+            isinstance(self.pca_fit_rows, bool)
+            or not isinstance(self.pca_fit_rows, int | np.integer)
+            or self.pca_fit_rows < 1
+        ):
+            raise ConfigError(
+                f"pca_fit_rows must be a positive segment count or None, got {self.pca_fit_rows!r}"
             )
         if not isinstance(self.encoder, str) or not self.encoder:
             raise ConfigError(f"encoder must be an encoder name, got {self.encoder!r}")

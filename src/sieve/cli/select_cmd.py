@@ -124,6 +124,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     g.add_argument(
         "--n-components", type=int, default=256, metavar="D", help="PCA dimensions (default 256)"
     )
+    g.add_argument(
+        "--pca-fit-rows",
+        type=int,
+        default=None,
+        metavar="N",
+        help="fit the PCA axes on a seeded sample of N segments, then project all of them"
+        " (default: fit on every segment; docs/scale.md measures the difference)",
+    )
 
     a = p.add_argument_group("allocation and within-bucket choice (ablations)")
     a.add_argument(
@@ -213,6 +221,7 @@ def _select_config(args: argparse.Namespace) -> Any:
         encoder=args.encoder,
         seed=args.seed,
         n_components=args.n_components,
+        pca_fit_rows=args.pca_fit_rows,
         **{
             name: defaults.__dict__[name] if value is None else value
             for name, value in _explicit_options(args).items()
