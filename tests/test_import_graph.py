@@ -1,9 +1,14 @@
-"""No import circle among SIEVE's modules (module-level imports; lazy ones inside
-functions are how optional parts stay optional and are not counted)."""
+"""No import circle among SIEVE's modules, counting the imports inside functions too (a
+lazy import hides a circle from the import system, not from the design), and every module
+imports on its own in a fresh interpreter (a circle through a package's ``__init__``
+shows only then)."""
 
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import sieve
@@ -24,7 +29,7 @@ def _modules() -> dict[str, Path]:
 def _graph(mods: dict[str, Path]) -> dict[str, set[str]]:
     graph: dict[str, set[str]] = {m: set() for m in mods}
     for mod, path in mods.items():
-        for node in ast.parse(path.read_text()).body:
+        for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.ImportFrom):
                 name = node.module or ""
                 if node.level:
@@ -71,3 +76,37 @@ def test_no_import_circle() -> None:
 
 def test_a_circle_would_be_found() -> None:
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == [["a", "b", "c", "a"]]
+
+
+def test_a_function_level_import_is_an_edge() -> None:
+    graph = _graph(_modules())
+    # sieve.lerobot.export opens a dataset path with sieve.readers, inside a function
+    assert "sieve.readers" in graph["sieve.lerobot.export"]
+
+
+# modules that need an optional dependency this environment may not have
+_OPTIONAL = {"sieve._allocation_numba": "numba"}
+
+
+def _imports_alone(module: str) -> tuple[str, str]:
+    proc = subprocess.run(
+        [sys.executable, "-c", f"import {module}"], capture_output=True, text=True, check=False
+    )
+    if proc.returncode == 0:
+        return module, ""
+    lines = proc.stderr.strip().splitlines()
+    return module, lines[-1] if lines else f"exit {proc.returncode}"
+
+
+def test_every_module_imports_alone_in_a_fresh_interpreter() -> None:
+    import importlib.util
+
+    mods = sorted(
+        m
+        for m in _modules()
+        if m != "sieve.__main__"  # runs the program
+        and not (m in _OPTIONAL and importlib.util.find_spec(_OPTIONAL[m]) is None)
+    )
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        failures = [f"{m}: {err}" for m, err in pool.map(_imports_alone, mods) if err]
+    assert failures == []

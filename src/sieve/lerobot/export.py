@@ -45,7 +45,6 @@ from sieve.lerobot.reader import LeRobotReader
 from sieve.lerobot.video import PacketRun, read_packet_run, time_base_of
 from sieve.lerobot.writer import LeRobotV3Writer
 from sieve.outputs import check_dataset_output
-from sieve.readers import open_dataset
 
 __all__ = [
     "ExportResult",
@@ -220,7 +219,13 @@ def export_subset(
     ``reencode=True`` decodes and re-encodes every video (with ``vcodec``) instead of
     copying packets. See the module docstring for exactly what is written.
     """
-    reader = dataset if isinstance(dataset, LeRobotReader) else open_dataset(dataset)
+    if isinstance(dataset, LeRobotReader):
+        reader = dataset
+    else:
+        # imported here: sieve.readers builds on this package (its __init__ imports export)
+        from sieve.readers import open_dataset
+
+        reader = open_dataset(dataset)
     out = Path(out)
     if not episodes:
         raise ConfigError("the selection is empty: nothing to export")
