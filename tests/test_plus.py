@@ -81,10 +81,10 @@ def test_sieve_plus_method_name_and_validation() -> None:
         quality=3.0,
         quality_budget=True,
     )
-    assert plus.method_name == "sieve-plus-proportional"
+    assert plus.method_name == "sieve-plus"
     from dataclasses import replace
 
-    assert replace(plus, task_floor=0.5).method_name == "sieve-plus"
+    assert replace(plus, task_floor=0.5).method_name == "sieve-plus-cross"
     order = SelectConfig(task_scope=True, min_support=0.05, within="coverage", quality=3.0)
     assert order.method_name == "sieve-plus-order"  # 0.2's sieve-plus
     assert SelectConfig(task_scope=True, scope_text="auto").method_name == ("sieve-task-scope-auto")
@@ -114,19 +114,19 @@ def test_sieve_plus_does_not_starve_a_task(tmp_path: Path) -> None:
         tasks=["task A"] * 30 + ["task B"] * 10,
     )
     kept = {}
-    for method in ("sieve", "sieve-plus", "sieve-plus-proportional"):
+    for method in ("sieve", "sieve-plus", "sieve-plus-cross"):
         out = tmp_path / method
         argv = ["select", str(root), "--budget", "0.5", "--k", "3", "--method", method,
                 "--out", str(out), "--no-progress", "--report"]  # fmt: skip
         assert main(argv) == 0
         doc = json.loads((out / "selection.json").read_text())
         kept[method] = {row["task"]: row["selected"] for row in doc["tasks"]}
-    # proportional to 30 : 10; sieve-plus guarantees half of it (8 and 3) and moves the
-    # rest to where the exposure objective gains: task B's own primitives
-    assert kept["sieve-plus-proportional"] == {"task A": 15, "task B": 5}
-    assert kept["sieve-plus"]["task A"] >= 8
-    assert kept["sieve-plus"]["task B"] > 5
-    assert sum(kept["sieve-plus"].values()) == sum(kept["sieve"].values()) == 20
+    assert kept["sieve-plus"] == {"task A": 15, "task B": 5}  # proportional to 30 : 10
+    # sieve-plus-cross guarantees half of that (8 and 3) and moves the rest to where the
+    # exposure objective gains: task B's own primitives
+    assert kept["sieve-plus-cross"]["task A"] >= 8
+    assert kept["sieve-plus-cross"]["task B"] > 5
+    assert sum(kept["sieve-plus-cross"].values()) == sum(kept["sieve"].values()) == 20
     # users see it: the task is a column of episodes.parquet, and the report has the table
     import pyarrow.parquet as pq
 
@@ -134,7 +134,7 @@ def test_sieve_plus_does_not_starve_a_task(tmp_path: Path) -> None:
     assert sorted(set(tasks.to_pylist())) == ["task A", "task B"]
     html = (tmp_path / "sieve-plus" / "report.html").read_text()
     assert "Episodes per task" in html
-    assert f"<th>task B</th><td>10</td><td>{kept['sieve-plus']['task B']}</td>" in html
+    assert "<th>task B</th><td>10</td><td>5</td>" in html
 
 
 def test_quality_flags_rough_and_long_episodes(tmp_path: Path) -> None:

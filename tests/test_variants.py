@@ -61,10 +61,10 @@ def test_a_flag_that_contradicts_the_variant_is_refused() -> None:
     from sieve.errors import ConfigError
 
     args = _parser().parse_args(
-        ["select", "--budget", "0.5", "--out", "x", "--method", "sieve-plus",
+        ["select", "--budget", "0.5", "--out", "x", "--method", "sieve-plus-cross",
          "--task-scope", "--task-floor", "0.3"]
     )  # fmt: skip
-    with pytest.raises(ConfigError, match=r"--method sieve-plus sets --task-floor to 0\.5"):
+    with pytest.raises(ConfigError, match=r"--method sieve-plus-cross sets --task-floor to 0\.5"):
         select_cmd._apply_variant(
-            args, select_cmd._select_config(args), VARIANTS["sieve-plus"].options
+            args, select_cmd._select_config(args), VARIANTS["sieve-plus-cross"].options
         )

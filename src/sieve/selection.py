@@ -215,26 +215,13 @@ def _pca_progress(progress: ProgressFactory | None, total: int) -> tuple[Any, An
     return update, close
 
 
-@without_huge_page_advice()  # for every stage (see sieve.memory)
-def _run(
+def _check_inputs(
     features: SegmentFeatures | StreamedFeatures,
-    budget: float | int,
     config: SelectConfig,
-    *,
-    method: str,
-    segments: pa.Table | None,
-    dataset: dict[str, Any] | None,
-    clock: _Clock,
-    progress: ProgressFactory | None,
-    tasks: Mapping[int, str] | None = None,
-    reader: Any = None,
-) -> SelectionRun:
-    from sieve.kmeans import resolve_backend
-    from sieve.primitives import discover_primitives
-    from sieve.reduction import pca_method, reduce_features
-
-    n_eps = features.num_episodes
-    budget_n = resolve_budget(budget, n_eps)
+    tasks: Mapping[int, str] | None,
+    reader: Any,
+) -> None:
+    """What the config needs beyond the features, checked before any stage runs."""
     if config.quality > 0 and reader is None:
         raise ConfigError(
             "quality (--quality, sieve-plus) reads each episode's actions: give the DATASET"
@@ -251,6 +238,17 @@ def _run(
             f"k={k_fixed} is larger than the number of segments ({features.num_segments}); "
             f"choose k <= {features.num_segments}"
         )
+
+
+def _stage_pca(
+    features: SegmentFeatures | StreamedFeatures,
+    config: SelectConfig,
+    clock: _Clock,
+    progress: ProgressFactory | None,
+) -> Any:
+    """Stage 2: PCA of the segment features (sieve.reduction)."""
+    from sieve.reduction import pca_method, reduce_features
+
     pca_update, pca_close = _pca_progress(progress, features.num_segments)
     with clock.stage("pca"):
         try:
@@ -266,9 +264,21 @@ def _run(
         finally:
             if pca_close is not None:
                 pca_close()
-        z = red.z
     for name, seconds in red.timings.items():
         clock.timings[f"pca.{name}"] = float(seconds)
+    return red
+
+
+def _stage_primitives(
+    z: np.ndarray,
+    features: SegmentFeatures | StreamedFeatures,
+    config: SelectConfig,
+    clock: _Clock,
+    progress: ProgressFactory | None,
+) -> Any:
+    """Stage 3: the K search and the primitives (sieve.primitives)."""
+    from sieve.primitives import discover_primitives
+
     update, close = _kfit_progress(progress)
     with clock.stage("primitives"):
         try:
@@ -280,86 +290,132 @@ def _run(
                 close()
     for name, seconds in prim.timings.items():
         clock.timings[f"primitives.{name}"] = float(seconds)
-    offsets = features.offsets
-    episodes = features.episodes
-    with clock.stage("patterns"):
-        pats = build_patterns(prim.labels, offsets, episodes, num_primitives=prim.k)
-    alloc_options: dict[str, Any] = {
-        "weights": config.weights,
-        "primitives": config.primitive_terms,
-        "transitions": config.transitions,
-        "backend": config.allocation_backend,
-    }
-    # the task of each episode position as an id (0 for all when the tasks are unknown)
+    return prim
+
+
+@dataclass
+class _Scopes:
+    """Who belongs with whom: the task of each episode position, and the scopes."""
+
+    task_names: list[str]
+    task_id: np.ndarray  # (N,) int64 id of the task string (0 for all without tasks)
+    scope: np.ndarray  # (N,) int64 scope id (0 for all without task_scope)
+    resolved: Any = None  # sieve.task_scopes.TaskScopes, with task_scope
+
+
+def _stage_scopes(
+    z: np.ndarray,
+    offsets: np.ndarray,
+    episodes: np.ndarray,
+    tasks: Mapping[int, str] | None,
+    config: SelectConfig,
+    clock: _Clock,
+) -> _Scopes:
+    """SIEVE+: the task of every episode, and the scopes made from them (sieve.task_scopes)."""
+    n_eps = episodes.size
     task_names: list[str] = ["" for _ in range(n_eps)]
     task_id = np.zeros(n_eps, dtype=np.int64)
     if tasks is not None:
         task_names = [tasks.get(int(e), "") for e in episodes]
         task_id = np.unique(np.asarray(task_names, dtype=object), return_inverse=True)[1]
         task_id = task_id.astype(np.int64)
-    scopes = None
-    scope = np.zeros(n_eps, dtype=np.int64)
+    out = _Scopes(task_names, task_id, np.zeros(n_eps, dtype=np.int64))
     if config.task_scope:
         from sieve.task_scopes import episode_vectors, resolve_scopes
 
         with clock.stage("scopes"):
             vectors = episode_vectors(z, offsets) if config.scope_text == "auto" else None
-            scopes = resolve_scopes(task_names, vectors, mode=config.scope_text, seed=config.seed)
-        scope = scopes.scope
-    quality_flag = quality_reasons = None
-    if config.quality > 0:
-        with clock.stage("quality"):
-            if config.quality_budget:
-                from sieve.quality import episode_quality
-
-                report = episode_quality(
-                    reader,
-                    episodes,
-                    scope if config.task_scope else task_id,
-                    cutoff=config.quality,
-                    extended=True,
-                )
-                quality_flag, quality_reasons, quality_info = (
-                    report.flagged,
-                    report.reasons,
-                    report.info,
-                )
-            else:
-                from sieve.plus import rough_or_long
-
-                try:
-                    quality_flag, quality_info = rough_or_long(
-                        reader, episodes, task_id, cutoff=config.quality
-                    )
-                except ValueError as exc:
-                    raise ConfigError(str(exc)) from exc
-    scopes_info = None
-    with clock.stage("allocation"):
-        if config.task_scope or config.min_support > 0 or config.quality_budget:
-            from sieve.plus import scoped_allocation
-
-            bucket, bucket_size, bucket_budget, scopes_info = scoped_allocation(
-                prim.labels,
-                offsets,
-                episodes,
-                scope,
-                budget_n,
-                num_primitives=prim.k,
-                min_support=config.min_support,
-                patterns=pats,
-                flagged=quality_flag if config.quality_budget else None,
-                tie_seed=config.seed if config.scope_text == "auto" else None,
-                floor=config.task_floor,
-                **alloc_options,
+            out.resolved = resolve_scopes(
+                task_names, vectors, mode=config.scope_text, seed=config.seed
             )
-            if scopes is not None:
-                for row in scopes_info:
-                    row["task"] = scopes.names[int(row["scope"])]
-        else:
+        out.scope = out.resolved.scope
+    return out
+
+
+def _stage_quality(
+    reader: Any, episodes: np.ndarray, scopes: _Scopes, config: SelectConfig, clock: _Clock
+) -> tuple[np.ndarray | None, list[str] | None, dict[str, Any] | None]:
+    """SIEVE+: the episodes the quality guard flags, their reasons and the counts."""
+    if config.quality <= 0:
+        return None, None, None
+    with clock.stage("quality"):
+        if config.quality_budget:
+            from sieve.quality import episode_quality
+
+            report = episode_quality(
+                reader,
+                episodes,
+                scopes.scope if config.task_scope else scopes.task_id,
+                cutoff=config.quality,
+                extended=True,
+            )
+            return report.flagged, report.reasons, report.info
+        from sieve.plus import rough_or_long
+
+        try:
+            flagged, info = rough_or_long(reader, episodes, scopes.task_id, cutoff=config.quality)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from exc
+        return flagged, None, info
+
+
+def _stage_allocation(
+    prim: Any,
+    pats: Patterns,
+    offsets: np.ndarray,
+    episodes: np.ndarray,
+    budget_n: int,
+    scopes: _Scopes,
+    quality_flag: np.ndarray | None,
+    config: SelectConfig,
+    clock: _Clock,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]] | None]:
+    """Stage 5: episodes per bucket, as (bucket, bucket_size, bucket_budget) per episode
+    position, and the per-scope summary where the allocation was scoped (SIEVE+)."""
+    alloc_options: dict[str, Any] = {
+        "weights": config.weights,
+        "primitives": config.primitive_terms,
+        "transitions": config.transitions,
+        "backend": config.allocation_backend,
+    }
+    with clock.stage("allocation"):
+        if not (config.task_scope or config.min_support > 0 or config.quality_budget):
             alloc = allocate(pats, budget_n, **alloc_options)
             bucket = pats.bucket_of_episode
-            bucket_size = pats.bucket_sizes[bucket]
-            bucket_budget = alloc[bucket]
+            return bucket, pats.bucket_sizes[bucket], alloc[bucket], None
+        from sieve.plus import scoped_allocation
+
+        bucket, bucket_size, bucket_budget, scopes_info = scoped_allocation(
+            prim.labels,
+            offsets,
+            episodes,
+            scopes.scope,
+            budget_n,
+            num_primitives=prim.k,
+            min_support=config.min_support,
+            patterns=pats,
+            flagged=quality_flag if config.quality_budget else None,
+            tie_seed=config.seed if config.scope_text == "auto" else None,
+            floor=config.task_floor,
+            **alloc_options,
+        )
+        if scopes.resolved is not None:
+            for row in scopes_info:
+                row["task"] = scopes.resolved.names[int(row["scope"])]
+        return bucket, bucket_size, bucket_budget, scopes_info
+
+
+def _stage_within(
+    z: np.ndarray,
+    offsets: np.ndarray,
+    bucket: np.ndarray,
+    bucket_budget: np.ndarray,
+    quality_flag: np.ndarray | None,
+    config: SelectConfig,
+    clock: _Clock,
+) -> tuple[Any, np.ndarray, np.ndarray | None]:
+    """Stage 6: the order inside each bucket (medoid, or an ablation or SIEVE+ order);
+    returns the medoid ranking, the final rank and the near-duplicate flags (dedup)."""
     with clock.stage("within_bucket"):
         coverage = config.within == "coverage"
         within = rank_within_buckets(
@@ -383,44 +439,55 @@ def _run(
             from sieve.plus import demote
 
             rank = demote(rank, bucket, quality_flag)
-    with clock.stage("tables"):
-        keep = rank < bucket_budget
-        # episodes kept per pattern (whatever the buckets were scoped by)
-        alloc = np.bincount(pats.bucket_of_episode[keep], minlength=pats.num_patterns)
-        selected = episodes[keep]
-        pattern_col = pa.ListArray.from_arrays(
-            pa.array(offsets.astype(np.int32), type=pa.int32()),
-            pa.array(prim.labels.astype(np.int64), type=pa.int64()),
-        )
-        ep_table = pa.table(
-            {
-                "episode_index": pa.array(episodes, type=pa.int64()),
-                "pattern": pattern_col,
-                "num_segments": pa.array(features.lengths.astype(np.int64), type=pa.int64()),
-                "bucket": pa.array(bucket, type=pa.int64()),
-                "bucket_size": pa.array(bucket_size, type=pa.int64()),
-                "bucket_budget": pa.array(bucket_budget.astype(np.int64), type=pa.int64()),
-                "rank": pa.array(rank, type=pa.int64()),
-                "distance": pa.array(within.distance, type=pa.float64()),
-                "similarity": pa.array(within.similarity, type=pa.float64()),
-                "selected": pa.array(keep, type=pa.bool_()),
-            }
-        )
-        if duplicate is not None:
-            ep_table = ep_table.append_column(
-                "near_duplicate", pa.array(duplicate, type=pa.bool_())
-            )
-        if quality_flag is not None:
-            ep_table = ep_table.append_column(
-                "quality_flag", pa.array(quality_flag, type=pa.bool_())
-            )
-        if quality_reasons is not None:
-            ep_table = ep_table.append_column(
-                "quality_reason", pa.array(quality_reasons, type=pa.string())
-            )
-        if scopes is not None and config.scope_text != "exact":
-            ep_table = ep_table.append_column("scope", pa.array(scope, type=pa.int64()))
-        seg_table = _segments_table(features, prim.labels, segments)
+    return within, rank, duplicate
+
+
+def _episodes_table(
+    features: SegmentFeatures | StreamedFeatures,
+    labels: np.ndarray,
+    columns: dict[str, np.ndarray],
+    extra: dict[str, tuple[Any, Any]],
+) -> pa.Table:
+    """``episodes.parquet``: the standard columns, then the optional ones given."""
+    offsets = features.offsets
+    pattern_col = pa.ListArray.from_arrays(
+        pa.array(offsets.astype(np.int32), type=pa.int32()),
+        pa.array(labels.astype(np.int64), type=pa.int64()),
+    )
+    types = {"distance": pa.float64(), "similarity": pa.float64(), "selected": pa.bool_()}
+    table = pa.table(
+        {
+            "episode_index": pa.array(features.episodes, type=pa.int64()),
+            "pattern": pattern_col,
+            "num_segments": pa.array(features.lengths.astype(np.int64), type=pa.int64()),
+            **{
+                name: pa.array(values, type=types.get(name, pa.int64()))
+                for name, values in columns.items()
+            },
+        }
+    )
+    for name, (values, typ) in extra.items():
+        if values is not None:
+            table = table.append_column(name, pa.array(values, type=typ))
+    return table
+
+
+def _run_info(
+    red: Any,
+    prim: Any,
+    pats: Patterns,
+    alloc: np.ndarray,
+    features: SegmentFeatures | StreamedFeatures,
+    config: SelectConfig,
+    scopes: _Scopes,
+    scopes_info: list[dict[str, Any]] | None,
+    scoped: bool,
+    quality_info: dict[str, Any] | None,
+) -> dict[str, Any]:
+    """What ``selection.json`` records of the run beyond the selection itself."""
+    from sieve.kmeans import resolve_backend
+
+    z = red.z
     weights: dict[str, Any] = {
         "weights": config.weights,
         "primitives": config.primitive_terms,
@@ -447,10 +514,76 @@ def _run(
     }
     if scopes_info is not None:
         extra["scopes"] = scopes_info
-    if scopes is not None and config.scope_text != "exact":
-        extra["scope_source"] = scopes.info
-    if quality_flag is not None:
+    if scoped:
+        extra["scope_source"] = scopes.resolved.info
+    if quality_info is not None:
         extra["quality"] = quality_info
+    return extra
+
+
+@without_huge_page_advice()  # for every stage (see sieve.memory)
+def _run(
+    features: SegmentFeatures | StreamedFeatures,
+    budget: float | int,
+    config: SelectConfig,
+    *,
+    method: str,
+    segments: pa.Table | None,
+    dataset: dict[str, Any] | None,
+    clock: _Clock,
+    progress: ProgressFactory | None,
+    tasks: Mapping[int, str] | None = None,
+    reader: Any = None,
+) -> SelectionRun:
+    """The stages in the paper's order, one function each."""
+    n_eps = features.num_episodes
+    budget_n = resolve_budget(budget, n_eps)
+    _check_inputs(features, config, tasks, reader)
+    red = _stage_pca(features, config, clock, progress)
+    z = red.z
+    prim = _stage_primitives(z, features, config, clock, progress)
+    offsets, episodes = features.offsets, features.episodes
+    with clock.stage("patterns"):
+        pats = build_patterns(prim.labels, offsets, episodes, num_primitives=prim.k)
+    scopes = _stage_scopes(z, offsets, episodes, tasks, config, clock)
+    quality_flag, quality_reasons, quality_info = _stage_quality(
+        reader, episodes, scopes, config, clock
+    )
+    bucket, bucket_size, bucket_budget, scopes_info = _stage_allocation(
+        prim, pats, offsets, episodes, budget_n, scopes, quality_flag, config, clock
+    )
+    within, rank, duplicate = _stage_within(
+        z, offsets, bucket, bucket_budget, quality_flag, config, clock
+    )
+    with clock.stage("tables"):
+        keep = rank < bucket_budget
+        # episodes kept per pattern (whatever the buckets were scoped by)
+        alloc = np.bincount(pats.bucket_of_episode[keep], minlength=pats.num_patterns)
+        selected = episodes[keep]
+        scoped = scopes.resolved is not None and config.scope_text != "exact"
+        ep_table = _episodes_table(
+            features,
+            prim.labels,
+            {
+                "bucket": bucket,
+                "bucket_size": bucket_size,
+                "bucket_budget": bucket_budget.astype(np.int64),
+                "rank": rank,
+                "distance": within.distance,
+                "similarity": within.similarity,
+                "selected": keep,
+            },
+            {
+                "near_duplicate": (duplicate, pa.bool_()),
+                "quality_flag": (quality_flag, pa.bool_()),
+                "quality_reason": (quality_reasons, pa.string()),
+                "scope": (scopes.scope if scoped else None, pa.int64()),
+            },
+        )
+        seg_table = _segments_table(features, prim.labels, segments)
+    extra = _run_info(
+        red, prim, pats, alloc, features, config, scopes, scopes_info, scoped, quality_info
+    )
     log.info(
         "selected %d of %d episodes (K=%d, %d patterns, %d kept)",
         selected.size,

@@ -166,11 +166,9 @@ VARIANTS: dict[str, Variant] = {
     "sieve-within-random": Variant("ablation", {"within": "random"}),
     "sieve-within-most-dissimilar": Variant("ablation", {"within": "most-dissimilar"}),
     "sieve-within-coverage": Variant("beyond the paper", {"within": "coverage"}),
-    "sieve-plus": Variant(
-        "beyond the paper, recommended", {**_PLUS, "task_floor": 0.5}, combination=True
-    ),
-    "sieve-plus-proportional": Variant(
-        "sieve-plus with the budget split in proportion to the tasks", dict(_PLUS), True
+    "sieve-plus": Variant("beyond the paper, recommended", dict(_PLUS), combination=True),
+    "sieve-plus-cross": Variant(
+        "sieve-plus with budget moving across tasks", {**_PLUS, "task_floor": 0.5}, True
     ),
     "sieve-plus-order": Variant(
         "0.2's sieve-plus",
