@@ -100,19 +100,24 @@ def test_sieve_plus_method_name_and_validation() -> None:
         SelectConfig(min_support=1.5)
 
 
-def test_sieve_plus_does_not_starve_a_task(tmp_path: Path) -> None:
-    # task A: 30 one-segment episodes (gripper never moves); task B: 10 three-segment ones.
-    lengths = [30] * 40
+def _two_tasks(root: Path) -> Path:
+    """Task A: 30 one-segment episodes (the gripper never moves); task B: 10 three-segment
+    ones, with primitives of their own."""
     toggles = [[] for _ in range(30)] + [[10, 20] for _ in range(10)]
-    root = make_dataset(
-        tmp_path / "ds",
+    return make_dataset(
+        root,
         version="v3.0",
         n_episodes=40,
-        lengths=lengths,
+        lengths=[30] * 40,
         gripper=toggles,
         with_video=False,
         tasks=["task A"] * 30 + ["task B"] * 10,
     )
+
+
+def test_sieve_plus_does_not_starve_a_task(tmp_path: Path) -> None:
+    # task A: 30 one-segment episodes (gripper never moves); task B: 10 three-segment ones.
+    root = _two_tasks(tmp_path / "ds")
     kept = {}
     for method in ("sieve", "sieve-plus", "sieve-plus-cross"):
         out = tmp_path / method
@@ -281,17 +286,7 @@ def test_the_cross_task_greedy_moves_budget_to_the_task_others_do_not_cover(
     """Task A: 30 near-identical one-segment episodes; task B: 10 three-segment ones with
     primitives of their own. Proportional: A 15, B 5. With a floor of one half, A keeps at
     least 8 (half of 15, rounded up) and the rest goes where the objective gains: B."""
-    lengths = [30] * 40
-    toggles = [[] for _ in range(30)] + [[10, 20] for _ in range(10)]
-    root = make_dataset(
-        tmp_path / "ds",
-        version="v3.0",
-        n_episodes=40,
-        lengths=lengths,
-        gripper=toggles,
-        with_video=False,
-        tasks=["task A"] * 30 + ["task B"] * 10,
-    )
+    root = _two_tasks(tmp_path / "ds")
     kept = {}
     for floor in ("1", "0.5"):
         out = tmp_path / f"floor{floor}"

@@ -13,7 +13,14 @@ from __future__ import annotations
 from typing import Any
 
 from sieve.lerobot.export import ExportResult, export_subset, load_selection
-from sieve.lerobot.reader import EpisodeInfo, FeatureInfo, LeRobotReader, VideoRef, open_lerobot
+from sieve.lerobot.reader import (
+    EpisodeInfo,
+    FeatureInfo,
+    LeRobotReader,
+    VideoRef,
+    moved_attribute,
+    open_lerobot,
+)
 from sieve.lerobot.writer import LeRobotV3Writer
 
 __all__ = [
@@ -30,16 +37,5 @@ __all__ = [
 
 
 def __getattr__(name: str) -> Any:
-    # open_dataset moved to sieve.readers in 0.3; the old name works, with a warning, until 0.4
-    if name == "open_dataset":
-        import importlib
-        import warnings
-
-        warnings.warn(
-            "sieve.lerobot.open_dataset moved to sieve.readers.open_dataset (also"
-            " sieve.open_dataset); the old name goes in 0.4",
-            DeprecationWarning,
-            stacklevel=2,
-        )
-        return importlib.import_module("sieve.readers").open_dataset
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    # open_dataset moved to sieve.readers in 0.3 (sieve.lerobot.reader.moved_attribute)
+    return moved_attribute(__name__, name)

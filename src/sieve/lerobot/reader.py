@@ -460,18 +460,25 @@ def open_lerobot(root: str | os.PathLike[str]) -> LeRobotReader:
     return reader
 
 
-def __getattr__(name: str) -> Any:
-    # open_dataset moved to sieve.readers in 0.3 (it opens RLDS too, which builds on this
-    # module); the old name works, with a warning, until 0.4
+def moved_attribute(module: str, name: str) -> Any:
+    """A name that moved in 0.3, found with a DeprecationWarning (the old name goes in 0.4).
+
+    ``open_dataset`` moved to :mod:`sieve.readers`: it opens RLDS too, which builds on this
+    module, so it cannot live here without an import circle. Resolved lazily by name (from
+    the modules' ``__getattr__``), never imported at module level."""
     if name == "open_dataset":
         import importlib
         import warnings
 
         warnings.warn(
-            "sieve.lerobot.reader.open_dataset moved to sieve.readers.open_dataset (also"
+            f"{module}.open_dataset moved to sieve.readers.open_dataset (also"
             " sieve.open_dataset); the old name goes in 0.4",
             DeprecationWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
         return importlib.import_module("sieve.readers").open_dataset
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    raise AttributeError(f"module {module!r} has no attribute {name!r}")
+
+
+def __getattr__(name: str) -> Any:
+    return moved_attribute(__name__, name)
