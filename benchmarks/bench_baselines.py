@@ -4,7 +4,7 @@ references.
 Prints:
 
 1. Each method's wall time (default options) on the embedded Meta-World dataset
-   (``sieve.datasets.default_dataset_path()``, when it is present) and on a generated
+   (``sieve.io.embedded.default_dataset_path()``, when it is present) and on a generated
    ``--episodes``-episode v3.0 dataset (a point-mass pick-and-place with known clean /
    noisy / slow / duplicate episodes, written with the LeRobot writer). Where quality
    labels are known, the mean episode score per label is printed as well.
@@ -38,11 +38,11 @@ from threadpoolctl import threadpool_limits
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from factories import pick_place_episode
 from sieve.errors import DatasetFormatError
-from sieve.lerobot.writer import LeRobotV3Writer
+from sieve.io.dispatch import open_dataset
+from sieve.io.lerobot.writer import LeRobotV3Writer
 from sieve.methods import SelectionInput, make_method
 from sieve.methods._dedup import _max_sim_to_earlier
 from sieve.methods._ksg import ksg_batch_scores
-from sieve.readers import open_dataset
 
 METHODS = ("random", "deminf", "scizor")
 
@@ -148,7 +148,7 @@ def main() -> None:
     with threadpool_limits(1):
         if not args.skip_embedded:
             try:
-                from sieve.datasets import default_dataset_path, default_labels_path
+                from sieve.io.embedded import default_dataset_path, default_labels_path
 
                 root = default_dataset_path()
                 labels = None

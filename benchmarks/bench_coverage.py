@@ -25,8 +25,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _out import emit
 
-from sieve.coverage import MAX_CLIENTS, coverage_ranks
-from sieve.within_bucket import rank_within_buckets
+from sieve.stages.coverage import MAX_CLIENTS, coverage_ranks
+from sieve.stages.within_bucket import rank_within_buckets
 
 
 def _features(n: int, length: int, dim: int, seed: int) -> np.ndarray:

@@ -173,8 +173,8 @@ def main() -> int:
 
     from sieve.encoders import make_encoder
     from sieve.encoders.embed import run_embedding, spans_by_episode
-    from sieve.readers import open_dataset
-    from sieve.segmentation import segment_dataset
+    from sieve.io.dispatch import open_dataset
+    from sieve.stages.segmentation import segment_dataset
 
     torch.set_num_threads(1)
     threadpool_limits(1)

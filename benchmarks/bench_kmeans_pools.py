@@ -28,9 +28,9 @@ from _out import emit
 def _pool_inputs(root: Path):
     from sieve.encoders import make_encoder
     from sieve.encoders.embed import embed_segments
-    from sieve.readers import open_dataset
-    from sieve.reduction import reduce_features
-    from sieve.segmentation import segment_dataset
+    from sieve.io.dispatch import open_dataset
+    from sieve.stages.reduction import reduce_features
+    from sieve.stages.segmentation import segment_dataset
 
     reader = open_dataset(root)
     segments = segment_dataset(reader)
@@ -42,9 +42,9 @@ def _pool_inputs(root: Path):
 def run_pool(root: Path, seeds: int) -> tuple[list[str], dict]:
     import numpy as np
 
-    from sieve.kmeans import fit_kmeans
-    from sieve.primitives import PrimitiveConfig, candidate_ks
-    from sieve.selection import SelectConfig, select_from_features
+    from sieve.pipeline.run import SelectConfig, select_from_features
+    from sieve.stages.kmeans import fit_kmeans
+    from sieve.stages.primitives import PrimitiveConfig, candidate_ks
 
     _, features, z = _pool_inputs(root)
     ks = candidate_ks(PrimitiveConfig(), int(z.shape[0]))
@@ -108,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     from threadpoolctl import threadpool_limits
 
-    from sieve.datasets import default_dataset_path
+    from sieve.io.embedded import default_dataset_path
 
     roots = args.datasets or [default_dataset_path()]
     lines = [

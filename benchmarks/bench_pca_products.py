@@ -1,6 +1,6 @@
 """The covariance PCA with float32 block products against float64 products.
 
-``sieve.reduction`` multiplies each block of rows in float32 (about its own mean) and sums
+``sieve.stages.reduction`` multiplies each block of rows in float32 (about its own mean) and sums
 the blocks in float64; ``SelectConfig(pca_products="float64")`` multiplies in float64. This
 script measures what the faster arithmetic costs in accuracy and what it saves in time, on
 
@@ -45,9 +45,9 @@ def synthetic(rows: int, dims: int, alpha: float, seed: int = 0) -> np.ndarray:
 def compare(name: str, features, repeats: int) -> dict:
     from scipy.linalg import subspace_angles
 
-    from sieve.primitives import PrimitiveConfig
-    from sieve.reduction import reduce_features
-    from sieve.selection import SelectConfig, select_from_features
+    from sieve.pipeline.run import SelectConfig, select_from_features
+    from sieve.stages.primitives import PrimitiveConfig
+    from sieve.stages.reduction import reduce_features
 
     fits: dict[str, list[float]] = {"float32": [], "float64": []}
     results = {}
@@ -107,8 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     from threadpoolctl import threadpool_limits
 
-    from sieve.feature_stream import StreamedFeatures
-    from sieve.features import SegmentFeatures
+    from sieve.features.stream import StreamedFeatures
+    from sieve.features.table import SegmentFeatures
 
     rows = []
     with threadpool_limits(args.threads):

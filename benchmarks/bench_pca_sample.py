@@ -29,7 +29,7 @@ from _out import emit
 
 def synthetic(episodes: int, dims: int, seed: int = 0):
     """Segment features of ``episodes`` episodes (a SegmentFeatures), sorted by episode."""
-    from sieve.features import SegmentFeatures
+    from sieve.features.table import SegmentFeatures
 
     rng = np.random.default_rng(seed)
     k, n_patterns = 40, 120
@@ -57,8 +57,8 @@ def synthetic(episodes: int, dims: int, seed: int = 0):
 
 
 def run(features, fit_rows, budget: float):
-    from sieve.primitives import PrimitiveConfig
-    from sieve.selection import SelectConfig, select_from_features
+    from sieve.pipeline.run import SelectConfig, select_from_features
+    from sieve.stages.primitives import PrimitiveConfig
 
     config = SelectConfig(
         primitives=PrimitiveConfig(k_min=2, k_max=80, k_candidates=20, kmeans="sklearn"),
@@ -79,7 +79,7 @@ def main() -> None:
     args = p.parse_args()
     from scipy.linalg import subspace_angles
 
-    from sieve.reduction import reduce_features
+    from sieve.stages.reduction import reduce_features
 
     t0 = time.perf_counter()
     features = synthetic(args.episodes, args.dims)

@@ -2,7 +2,7 @@
 
 Two cases (each run in a fresh subprocess, so peak RSS belongs to that case alone):
 
-``scale``    the whole library pipeline (``sieve.selection.select_from_arrays``: PCA, K search
+``scale``    the whole library pipeline (``sieve.pipeline.run.select_from_arrays``: PCA, K search
              over 20 candidates, final clustering, patterns, allocation, medoid ranking) on
              N episodes x 3 segments x 256 dims, once per k-means backend. Reports wall time
              per stage and peak RSS against the feature matrix's size.
@@ -134,8 +134,8 @@ def _peak_rss_bytes() -> int:
 
 def worker_scale(args: argparse.Namespace) -> dict:
 
-    from sieve.primitives import PrimitiveConfig
-    from sieve.selection import SelectConfig, select_from_arrays
+    from sieve.pipeline.run import SelectConfig, select_from_arrays
+    from sieve.stages.primitives import PrimitiveConfig
 
     _limit_threads(args.threads)
     _warm_up()
@@ -227,8 +227,8 @@ def worker_wide(args: argparse.Namespace) -> dict:
     """One selection from the features parquet ``args.features`` in ``args.mode``."""
     import numpy as np
 
-    from sieve.primitives import PrimitiveConfig
-    from sieve.selection import SelectConfig, select_from_features
+    from sieve.pipeline.run import SelectConfig, select_from_features
+    from sieve.stages.primitives import PrimitiveConfig
 
     _limit_threads(args.threads)
     rss_start = _peak_rss_bytes()
@@ -239,7 +239,7 @@ def worker_wide(args: argparse.Namespace) -> dict:
     )
     t0 = time.perf_counter()
     if args.mode == "memory":
-        from sieve.features import SegmentFeatures
+        from sieve.features.table import SegmentFeatures
 
         source = SegmentFeatures.from_parquet(args.features)
     else:  # stream (this version) or reference (an older version, which loads the file)
@@ -262,9 +262,9 @@ def worker_wide(args: argparse.Namespace) -> dict:
 
 def _warm_up() -> None:
     """Import everything and load the compiled kernels once, on a tiny input."""
-    from sieve.allocation import allocate
-    from sieve.primitives import PrimitiveConfig
-    from sieve.selection import SelectConfig, select_from_arrays
+    from sieve.pipeline.run import SelectConfig, select_from_arrays
+    from sieve.stages.allocation import allocate
+    from sieve.stages.primitives import PrimitiveConfig
 
     values, episode, segment, _ = make_features(300, dim=16, n_primitives=4, n_templates=5)
     run = select_from_arrays(
@@ -274,7 +274,7 @@ def _warm_up() -> None:
 
 
 def _numba() -> bool:
-    from sieve.allocation import numba_available
+    from sieve.stages.allocation import numba_available
 
     return numba_available()
 
@@ -282,15 +282,20 @@ def _numba() -> bool:
 def worker_compare(args: argparse.Namespace) -> dict:
     import numpy as np
 
-    from sieve.allocation import allocate, allocate_naive
-    from sieve.criterion import cluster_reach, cluster_sets, criterion_score, jaccard_concentration
-    from sieve.features import SegmentFeatures
-    from sieve.kmeans import fit_kmeans
-    from sieve.patterns import build_patterns
-    from sieve.primitives import PrimitiveConfig, _stage_seed, candidate_ks, sample_episodes
-    from sieve.reduction import reduce_dimensions
-    from sieve.selection import SelectConfig, resolve_budget, select_from_arrays
-    from sieve.within_bucket import rank_within_buckets, rank_within_buckets_pairwise
+    from sieve.features.table import SegmentFeatures
+    from sieve.pipeline.run import SelectConfig, resolve_budget, select_from_arrays
+    from sieve.stages.allocation import allocate, allocate_naive
+    from sieve.stages.criterion import (
+        cluster_reach,
+        cluster_sets,
+        criterion_score,
+        jaccard_concentration,
+    )
+    from sieve.stages.kmeans import fit_kmeans
+    from sieve.stages.patterns import build_patterns
+    from sieve.stages.primitives import PrimitiveConfig, _stage_seed, candidate_ks, sample_episodes
+    from sieve.stages.reduction import reduce_dimensions
+    from sieve.stages.within_bucket import rank_within_buckets, rank_within_buckets_pairwise
 
     _limit_threads(args.threads)
     _warm_up()
@@ -412,8 +417,8 @@ def worker_alloc(args: argparse.Namespace) -> dict:
     """The greedy allocation alone: naive vs lazy (Python heapq) vs lazy (numba)."""
     import numpy as np
 
-    from sieve.allocation import allocate, allocate_naive, numba_available
-    from sieve.patterns import build_patterns
+    from sieve.stages.allocation import allocate, allocate_naive, numba_available
+    from sieve.stages.patterns import build_patterns
 
     _limit_threads(args.threads)
     rng = np.random.default_rng(args.seed)

@@ -5,7 +5,7 @@ reference implementation:
 
 1. J: the exact fast method (unique sets + shared-subset counting) vs the pairwise
    definition, vectorised with numpy in row blocks (O(n²)), and the pure-Python double
-   loop of :func:`sieve.criterion.jaccard_concentration_pairwise` where it is feasible.
+   loop of :func:`sieve.stages.criterion.jaccard_concentration_pairwise` where it is feasible.
 2. k-means on N x 256 synthetic clustered features: sklearn MiniBatchKMeans (default,
    the paper's), faiss seeded with k-means++ (``--kmeans faiss``), and plain faiss
    (random init, for reference): wall time, inertia per segment, adjusted Rand vs truth.
@@ -34,13 +34,13 @@ import numpy as np  # noqa: E402
 from sklearn.metrics import adjusted_rand_score  # noqa: E402
 from threadpoolctl import threadpool_limits  # noqa: E402
 
-from sieve.criterion import (  # noqa: E402
+from sieve.stages.criterion import (  # noqa: E402
     cluster_sets,
     jaccard_concentration,
     jaccard_concentration_pairwise,
 )
-from sieve.kmeans import assign_labels, fit_kmeans  # noqa: E402
-from sieve.primitives import PrimitiveConfig, discover_primitives  # noqa: E402
+from sieve.stages.kmeans import assign_labels, fit_kmeans  # noqa: E402
+from sieve.stages.primitives import PrimitiveConfig, discover_primitives  # noqa: E402
 
 
 def _table(title: str, header: list[str], rows: list[list[object]]) -> None:
@@ -295,7 +295,7 @@ def bench_search(n_eps: int, k_max: int | None, backends: list[str], n_true: int
 def bench_pca(n: int, d: int) -> None:
     from sklearn.decomposition import PCA
 
-    from sieve.reduction import reduce_dimensions
+    from sieve.stages.reduction import reduce_dimensions
 
     rng = np.random.default_rng(3)
     basis, _ = np.linalg.qr(rng.normal(size=(d, d)))

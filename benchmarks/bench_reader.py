@@ -33,9 +33,9 @@ import numpy as np
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from sieve.lerobot.reader import LeRobotReader
-from sieve.lerobot.writer import LeRobotV3Writer
-from sieve.readers import open_dataset
+from sieve.io.dispatch import open_dataset
+from sieve.io.lerobot.reader import LeRobotReader
+from sieve.io.lerobot.writer import LeRobotV3Writer
 
 
 def generate(root: Path, n_episodes: int, *, seed: int = 0, size: int = 64) -> Path:
@@ -166,7 +166,7 @@ def main() -> None:
         targets.append(("given", args.dataset))
     else:
         try:
-            from sieve.datasets import default_dataset_path
+            from sieve.io.embedded import default_dataset_path
 
             targets.append(("embedded", Path(default_dataset_path())))
         except (ImportError, FileNotFoundError, OSError):

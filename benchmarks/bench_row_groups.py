@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from sieve.lerobot.writer import LeRobotV3Writer
-from sieve.readers import open_dataset
+from sieve.io.dispatch import open_dataset
+from sieve.io.lerobot.writer import LeRobotV3Writer
 
 
 def write(root: Path, episodes: int, length: int, one_group: bool) -> Path:

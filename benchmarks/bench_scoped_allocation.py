@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-import sieve.plus as plus
+import sieve.stages.scoped_allocation as plus
 
 
 def reference_positions(scope: np.ndarray) -> list[np.ndarray]:

@@ -27,9 +27,9 @@ from threadpoolctl import threadpool_limits
 
 from sieve.encoders.embed import spans_by_episode
 from sieve.encoders.proprio import ProprioEncoder
-from sieve.lerobot.writer import LeRobotV3Writer
-from sieve.readers import open_dataset
-from sieve.segmentation import (
+from sieve.io.dispatch import open_dataset
+from sieve.io.lerobot.writer import LeRobotV3Writer
+from sieve.stages.segmentation import (
     SegmentationConfig,
     segment_dataset,
     segment_signal,

@@ -3,7 +3,7 @@
 set -euo pipefail
 BIN=${1:-.venv/bin}
 OUT=${2:-runs/demo}
-DATA=$("$BIN/python" -c "import sieve.datasets as d; print(d.default_dataset_path())")
+DATA=$("$BIN/python" -c "import sieve.io.embedded as d; print(d.default_dataset_path())")
 "$BIN/sieve" inspect "$DATA"
 "$BIN/sieve" segment "$DATA" --out "$OUT/segments"
 "$BIN/sieve" select "$DATA" --budget 0.5 --out "$OUT/select" --report

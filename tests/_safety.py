@@ -11,7 +11,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-# SIEVE's temporaries (see sieve.outputs): what a finished or rerun command must not leave.
+# SIEVE's temporaries (see sieve.io.output_guard): what a finished or rerun command must not leave.
 TEMP_NAME = re.compile(r"^\..+\.(tmp|old)-\d+|^\.sieve-tmp-|\.tmp$")
 
 

@@ -41,7 +41,7 @@ matched to their index (unique up to 416 frames) within codec error.
 
 Numeric columns are float32; the state is a seeded random walk, so two episodes never
 coincide. Everything is written through real files: v3.0 with
-:class:`sieve.lerobot.writer.LeRobotV3Writer`, v2.x with the per-episode layout of
+:class:`sieve.io.lerobot.writer.LeRobotV3Writer`, v2.x with the per-episode layout of
 lerobot <= 0.3 (``data/chunk-000/episode_000000.parquet``,
 ``videos/chunk-000/<key>/episode_000000.mp4``, ``meta/episodes.jsonl``,
 ``meta/tasks.jsonl``, ``meta/episodes_stats.jsonl`` for v2.1, ``meta/stats.json``).
@@ -58,10 +58,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from sieve.lerobot import layout
-from sieve.lerobot._stats import aggregate_stats, numeric_stats, stats_to_json, video_stats
-from sieve.lerobot.video import VideoFileEncoder, probe_video_info
-from sieve.lerobot.writer import LeRobotV3Writer, arrow_column
+from sieve.io.lerobot import layout
+from sieve.io.lerobot._stats import aggregate_stats, numeric_stats, stats_to_json, video_stats
+from sieve.io.lerobot.video import VideoFileEncoder, probe_video_info
+from sieve.io.lerobot.writer import LeRobotV3Writer, arrow_column
 
 __all__ = [
     "DEFAULT_CAMERA",

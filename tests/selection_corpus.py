@@ -39,9 +39,9 @@ import pyarrow.parquet as pq
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from factories import make_dataset
 from sieve.cli import main
+from sieve.io.dispatch import open_dataset
+from sieve.io.rlds.writer import write_rlds
 from sieve.methods import available_methods
-from sieve.readers import open_dataset
-from sieve.rlds.writer import write_rlds
 
 BUDGET = "0.5"
 TASKS = ["pick up the cube", "Pick up the cube.", "open the drawer", "", "push the block left"]

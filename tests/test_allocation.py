@@ -9,10 +9,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import sieve.allocation as allocation
-from sieve.allocation import _log_table, allocate, allocate_naive, exposure, exposure_terms
+import sieve.stages.allocation as allocation
 from sieve.errors import ConfigError, MissingDependencyError
-from sieve.patterns import build_patterns
+from sieve.stages.allocation import _log_table, allocate, allocate_naive, exposure, exposure_terms
+from sieve.stages.patterns import build_patterns
 
 ABLATIONS = [
     {},
@@ -216,7 +216,7 @@ def test_python_fallback_when_numba_is_missing(monkeypatch):
     pats = patterns_from([((0, 1), 30), ((1,), 20), ((2, 0), 25)])
     with_numba = allocate(pats, 50, backend="numba")
     monkeypatch.setitem(sys.modules, "numba", None)  # import numba -> ImportError
-    monkeypatch.delitem(sys.modules, "sieve._allocation_numba", raising=False)
+    monkeypatch.delitem(sys.modules, "sieve.stages._allocation_numba", raising=False)
     assert not allocation.numba_available()
     monkeypatch.setattr(allocation, "_AUTO_PYTHON_MAX_BUDGET", 0)  # auto would pick numba
     np.testing.assert_array_equal(allocate(pats, 50), with_numba)

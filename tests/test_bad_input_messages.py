@@ -14,11 +14,11 @@ from _safety import edit_vector_column, error_lines
 from encoder_helpers import save_tiny_vjepa2
 from factories import DEFAULT_CAMERA, expected_frame, make_dataset
 from sieve.cli import EXIT_INTERNAL, main
-from sieve.features import SegmentFeatures
-from sieve.lerobot import layout
-from sieve.lerobot.video import VideoFileEncoder
-from sieve.readers import open_dataset
-from sieve.segmentation import read_segments
+from sieve.features.table import SegmentFeatures
+from sieve.io.dispatch import open_dataset
+from sieve.io.lerobot import layout
+from sieve.io.lerobot.video import VideoFileEncoder
+from sieve.stages.segmentation import read_segments
 
 
 def _error(capsys: pytest.CaptureFixture[str], command: str) -> str:
@@ -260,12 +260,12 @@ def test_debug_shows_the_traceback(
 def test_an_unexpected_error_is_one_line_with_its_own_exit_code(
     ds: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import sieve.segmentation
+    import sieve.stages.segmentation
 
     def broken(*args: object, **kwargs: object) -> None:
         raise ZeroDivisionError("a bug")
 
-    monkeypatch.setattr(sieve.segmentation, "segment_dataset", broken)
+    monkeypatch.setattr(sieve.stages.segmentation, "segment_dataset", broken)
     assert (
         main(["segment", str(ds), "--out", str(tmp_path / "o"), "--no-progress"]) == EXIT_INTERNAL
     )

@@ -17,13 +17,13 @@ import torch
 
 from factories import pick_place_episode
 from sieve.errors import ConfigError, EpisodeDataError
-from sieve.lerobot.writer import LeRobotV3Writer
+from sieve.io.dispatch import open_dataset
+from sieve.io.lerobot.writer import LeRobotV3Writer
+from sieve.io.selection_files import write_selection
 from sieve.methods import SelectionInput, available_methods, make_method
 from sieve.methods._dedup import _top_count, semdedup, spherical_kmeans
 from sieve.methods._ksg import ksg_batch_scores
 from sieve.methods._progress import TIME_BINS, sample_pairs
-from sieve.readers import open_dataset
-from sieve.results import write_selection
 
 torch.set_num_threads(1)
 

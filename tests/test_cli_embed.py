@@ -16,8 +16,8 @@ from encoder_helpers import (
 )
 from factories import make_dataset
 from sieve.cli import main
-from sieve.features import SegmentFeatures
-from sieve.segmentation import read_segments
+from sieve.features.table import SegmentFeatures
+from sieve.stages.segmentation import read_segments
 
 
 @pytest.fixture(scope="module")

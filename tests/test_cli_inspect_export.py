@@ -10,8 +10,8 @@ import pytest
 
 from factories import DEFAULT_CAMERA, make_dataset
 from sieve.cli import main
-from sieve.lerobot import layout
-from sieve.readers import open_dataset
+from sieve.io.dispatch import open_dataset
+from sieve.io.lerobot import layout
 
 
 @pytest.mark.parametrize("version", ["v2.1", "v3.0"])

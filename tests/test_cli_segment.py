@@ -10,7 +10,7 @@ import pytest
 
 from factories import make_dataset
 from sieve.cli import main
-from sieve.segmentation import SEGMENTS_SCHEMA, segmentation_info
+from sieve.stages.segmentation import SEGMENTS_SCHEMA, segmentation_info
 
 
 def test_segment_writes_parquet_and_summary(
@@ -103,8 +103,8 @@ def test_segment_missing_dataset(tmp_path: Path, capsys: pytest.CaptureFixture[s
 def test_segment_defaults_to_the_embedded_dataset(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from sieve.datasets import default_dataset_path
-    from sieve.readers import open_dataset
+    from sieve.io.dispatch import open_dataset
+    from sieve.io.embedded import default_dataset_path
 
     assert main(["segment", "--out", str(tmp_path), "--no-progress"]) == 0
     table = pq.read_table(tmp_path / "segments.parquet")

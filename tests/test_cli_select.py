@@ -9,7 +9,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from sieve.cli import main
-from sieve.features import SegmentFeatures
+from sieve.features.table import SegmentFeatures
 
 
 @pytest.fixture

@@ -13,10 +13,10 @@ import pytest
 
 from factories import make_dataset
 from sieve.cli import main
-from sieve.coverage import coverage_ranks
 from sieve.errors import ConfigError
-from sieve.selection import SelectConfig
-from sieve.within_bucket import rank_within_buckets
+from sieve.pipeline.run import SelectConfig
+from sieve.stages.coverage import coverage_ranks
+from sieve.stages.within_bucket import rank_within_buckets
 
 
 def _modes(sizes: list[int], dim: int = 8, spread: float = 0.05, seed: int = 0) -> np.ndarray:

@@ -10,8 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import sieve.criterion as criterion
-from sieve.criterion import (
+import sieve.stages.criterion as criterion
+from sieve.errors import ConfigError
+from sieve.stages.criterion import (
     cluster_reach,
     cluster_reach_pairwise,
     cluster_sets,
@@ -19,7 +20,6 @@ from sieve.criterion import (
     jaccard_concentration,
     jaccard_concentration_pairwise,
 )
-from sieve.errors import ConfigError
 
 
 def _labels_from_sets(sets: list[frozenset[int]], rng: np.random.Generator):
@@ -114,7 +114,7 @@ def test_large_overlapping_sets_switch_to_sparse(monkeypatch, caplog):
     cs = cluster_sets(labels, episodes)
     want = jaccard_concentration_pairwise(sets)
     monkeypatch.setattr(criterion, "AUTO_MIN_SUBSET_ROWS", 1000)
-    with caplog.at_level(logging.INFO, logger="sieve.criterion"):
+    with caplog.at_level(logging.INFO, logger="sieve.stages.criterion"):
         assert jaccard_concentration(cs) == pytest.approx(want, abs=1e-12)
     assert "computing J with sparse products" in caplog.text
     assert jaccard_concentration(cs, method="sparse") == pytest.approx(want, abs=1e-12)

@@ -6,8 +6,8 @@ from collections import Counter
 
 import numpy as np
 
-from sieve.datasets import default_dataset_path, default_labels_path
-from sieve.readers import open_dataset
+from sieve.io.dispatch import open_dataset
+from sieve.io.embedded import default_dataset_path, default_labels_path
 from sieve.sim.generate import load_labels
 from sieve.sim.metaworld_env import TASKS, expert_policy, make_env, rollout
 from sieve.sim.quality import LABELS

@@ -13,8 +13,8 @@ from factories import make_dataset
 from sieve.encoders import make_encoder
 from sieve.encoders.embed import embed_segments, episode_groups, run_embedding, spans_by_episode
 from sieve.errors import ConfigError, EncoderError, EpisodeDataError, VideoError
-from sieve.readers import open_dataset
-from sieve.segmentation import segment_dataset
+from sieve.io.dispatch import open_dataset
+from sieve.stages.segmentation import segment_dataset
 
 
 @pytest.fixture(scope="module")

@@ -14,8 +14,8 @@ from sieve.encoders import make_encoder
 from sieve.encoders.embed import run_embedding, spans_by_episode
 from sieve.encoders.store import EmbeddingStore, segmentation_hash
 from sieve.errors import EncoderError
-from sieve.readers import open_dataset
-from sieve.segmentation import SegmentationConfig, segment_dataset
+from sieve.io.dispatch import open_dataset
+from sieve.stages.segmentation import SegmentationConfig, segment_dataset
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Features read block by block (sieve.feature_stream): the same PCA and selection as the
+"""Features read block by block (sieve.features.stream): the same PCA and selection as the
 whole file in memory, any row order, restriction, the store's shards, and clear errors."""
 
 from __future__ import annotations
@@ -10,19 +10,19 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-import sieve.reduction as reduction
+import sieve.stages.reduction as reduction
 from encoder_helpers import CountingEncoder
 from factories import make_dataset
 from sieve.encoders import make_encoder
 from sieve.encoders.embed import run_embedding
 from sieve.errors import FeaturesError
-from sieve.feature_stream import StreamedFeatures, write_features_parquet
-from sieve.features import SegmentFeatures
-from sieve.primitives import PrimitiveConfig
-from sieve.readers import open_dataset
-from sieve.reduction import reduce_features
-from sieve.segmentation import segment_dataset
-from sieve.selection import SelectConfig, select_from_features
+from sieve.features.stream import StreamedFeatures, write_features_parquet
+from sieve.features.table import SegmentFeatures
+from sieve.io.dispatch import open_dataset
+from sieve.pipeline.run import SelectConfig, select_from_features
+from sieve.stages.primitives import PrimitiveConfig
+from sieve.stages.reduction import reduce_features
+from sieve.stages.segmentation import segment_dataset
 
 
 def _clustered(n_episodes: int, dim: int, seed: int = 0) -> SegmentFeatures:

@@ -8,7 +8,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from sieve.errors import FeaturesError
-from sieve.features import SegmentFeatures
+from sieve.features.table import SegmentFeatures
 
 
 def test_sorts_rows_and_exposes_episode_views():
@@ -120,7 +120,7 @@ def test_check_episodes():
 def test_wide_features_switch_to_64_bit_offsets(tmp_path, monkeypatch):
     # past 2^31 values a list<float> column's int32 offsets would wrap negative; the
     # threshold is lowered here so that the switch can be tested on a small table
-    import sieve.features as features_module
+    import sieve.features.table as features_module
 
     monkeypatch.setattr(features_module, "_INT32_OFFSETS_MAX", 50)
     rng = np.random.default_rng(0)

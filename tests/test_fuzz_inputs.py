@@ -25,10 +25,10 @@ import pytest
 from _safety import error_lines, tree_digest
 from factories import DEFAULT_CAMERA, make_dataset
 from sieve.cli import EXIT_INTERNAL, main
-from sieve.features import SegmentFeatures
-from sieve.lerobot import layout
-from sieve.readers import open_dataset
-from sieve.segmentation import read_segments
+from sieve.features.table import SegmentFeatures
+from sieve.io.dispatch import open_dataset
+from sieve.io.lerobot import layout
+from sieve.stages.segmentation import read_segments
 
 SEED = 20261215
 KEEP = [0, 2, 4]  # the episodes of the plain selection list

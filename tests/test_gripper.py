@@ -11,7 +11,9 @@ import pytest
 
 from factories import make_dataset
 from sieve.errors import ConfigError, EpisodeDataError
-from sieve.gripper import (
+from sieve.io.dispatch import open_dataset
+from sieve.io.lerobot.writer import LeRobotV3Writer
+from sieve.stages.gripper import (
     GripperSpec,
     IndexRange,
     dataset_signal_range,
@@ -21,8 +23,6 @@ from sieve.gripper import (
     midpoint_threshold,
     parse_gripper_spec,
 )
-from sieve.lerobot.writer import LeRobotV3Writer
-from sieve.readers import open_dataset
 
 # -- parsing --------------------------------------------------------------------------------
 

@@ -11,7 +11,7 @@ import pytest
 from factories import make_dataset
 from sieve.cli import main
 from sieve.errors import ConfigError, DatasetFormatError
-from sieve.hub import hub_cache_dir, looks_like_repo_id, parse_repo_id, resolve
+from sieve.io.hub import hub_cache_dir, looks_like_repo_id, parse_repo_id, resolve
 
 SHA = "0123456789abcdef0123456789abcdef01234567"
 SHA2 = "89abcdef0123456789abcdef0123456789abcdef"

@@ -14,7 +14,7 @@ from sieve.encoders import available_encoders, make_encoder
 from sieve.encoders._clips import resize_crop, sample_indices
 from sieve.encoders.embed import embed_segments
 from sieve.errors import ConfigError
-from sieve.readers import open_dataset
+from sieve.io.dispatch import open_dataset
 
 SPANS = {0: [(0, 10), (10, 30)], 1: [(0, 36)]}
 

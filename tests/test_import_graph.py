@@ -69,8 +69,8 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 def test_no_import_circle() -> None:
     mods = _modules()
-    assert "sieve.selection" in mods
-    assert "sieve.allocation" in _graph(mods)["sieve.selection"]  # the graph is real
+    assert "sieve.pipeline.run" in mods
+    assert "sieve.stages.allocation" in _graph(mods)["sieve.pipeline.run"]  # the graph is real
     assert _cycles(_graph(mods)) == []
 
 
@@ -80,12 +80,12 @@ def test_a_circle_would_be_found() -> None:
 
 def test_a_function_level_import_is_an_edge() -> None:
     graph = _graph(_modules())
-    # sieve.lerobot.export opens a dataset path with sieve.readers, inside a function
-    assert "sieve.readers" in graph["sieve.lerobot.export"]
+    # sieve.io.lerobot.export opens a dataset path with sieve.io.dispatch, inside a function
+    assert "sieve.io.dispatch" in graph["sieve.io.lerobot.export"]
 
 
 # modules that need an optional dependency this environment may not have
-_OPTIONAL = {"sieve._allocation_numba": "numba"}
+_OPTIONAL = {"sieve.stages._allocation_numba": "numba"}
 
 
 def _imports_alone(module: str) -> tuple[str, str]:
@@ -110,3 +110,29 @@ def test_every_module_imports_alone_in_a_fresh_interpreter() -> None:
     with ThreadPoolExecutor(max_workers=4) as pool:
         failures = [f"{m}: {err}" for m, err in pool.map(_imports_alone, mods) if err]
     assert failures == []
+
+
+# what a paper stage may import: other stages, the errors, optional dependencies and the
+# reader protocol; never the pipeline, the CLI or a concrete reader
+_STAGE_MAY_IMPORT = ("sieve.stages", "sieve.errors", "sieve._deps", "sieve.io.protocol")
+
+
+def _stage_violations(graph: dict[str, set[str]]) -> list[str]:
+    return sorted(
+        f"{mod} imports {target}"
+        for mod, targets in graph.items()
+        if mod.startswith("sieve.stages")
+        for target in targets
+        if not target.startswith(_STAGE_MAY_IMPORT)
+    )
+
+
+def test_stages_import_no_pipeline_cli_or_concrete_reader() -> None:
+    graph = _graph(_modules())
+    assert "sieve.stages.criterion" in graph["sieve.stages.primitives"]  # the graph is real
+    assert _stage_violations(graph) == []
+
+
+def test_a_stage_importing_the_pipeline_would_be_found() -> None:
+    graph = {"sieve.stages.patterns": {"sieve.pipeline.run", "sieve.errors"}}
+    assert _stage_violations(graph) == ["sieve.stages.patterns imports sieve.pipeline.run"]

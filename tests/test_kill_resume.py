@@ -19,7 +19,7 @@ import pytest
 
 from _safety import leftovers, tree_digest
 from factories import make_dataset
-from sieve.features import SegmentFeatures
+from sieve.features.table import SegmentFeatures
 
 SEED = 91
 KILLS = {"select": 8, "embed": 7, "export": 7}

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-import sieve.selection as selection
-from sieve import memory
-from sieve.memory import HUGE_PAGE_ENV, without_huge_page_advice
+import sieve.pipeline.run as selection
+from sieve.pipeline import memory
+from sieve.pipeline.memory import HUGE_PAGE_ENV, without_huge_page_advice
 
 
 def _advice_now(setter) -> bool:

@@ -13,10 +13,10 @@ import pytest
 
 from _safety import error_lines, leftovers, tree_digest
 from factories import make_dataset
-from sieve.atomic import TEMP_SENTINEL
 from sieve.cli import main
-from sieve.outputs import MARKER, marker_content
-from sieve.readers import open_dataset
+from sieve.io.atomic import TEMP_SENTINEL
+from sieve.io.dispatch import open_dataset
+from sieve.io.output_guard import MARKER, marker_content
 
 
 @pytest.fixture(scope="module")

@@ -25,7 +25,7 @@ import pytest
 from _safety import error_lines, leftovers, tree_digest
 from factories import make_dataset
 from sieve.cli import main
-from sieve.rlds.writer import write_rlds
+from sieve.io.rlds.writer import write_rlds
 
 SHA = "0123456789abcdef0123456789abcdef01234567"
 
@@ -352,7 +352,7 @@ def test_bad_numbers_and_selections_exit_1(
 
 
 def test_huge_episode_range_is_handled_as_a_range(ds: Path, tmp_path: Path) -> None:
-    from sieve.inputs import kept_episodes
+    from sieve.io.input_checks import kept_episodes
 
     with pytest.raises(Exception, match="leave no episode"):
         kept_episodes(range(10), exclude="0-5000000")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sieve.errors import FeaturesError
-from sieve.patterns import END, build_patterns
+from sieve.stages.patterns import END, build_patterns
 
 
 def test_patterns_buckets_and_counts():

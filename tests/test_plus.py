@@ -12,9 +12,9 @@ import pytest
 from _safety import edit_vector_column
 from factories import make_dataset
 from sieve.cli import main
-from sieve.patterns import build_patterns
-from sieve.plus import dedup_ranks, guarded_allocate, split_budget
-from sieve.selection import SelectConfig
+from sieve.pipeline.run import SelectConfig
+from sieve.stages.patterns import build_patterns
+from sieve.stages.scoped_allocation import dedup_ranks, guarded_allocate, split_budget
 
 
 def test_split_budget_is_proportional_with_largest_remainders() -> None:
@@ -41,7 +41,7 @@ def test_rare_patterns_are_filled_after_the_common_ones() -> None:
     # bring new primitives, which the paper's greedy takes first
     seqs = [[0, 1]] * 8 + [[0, 2, 1], [3, 1]]
     pats = _patterns(seqs, 4)
-    from sieve.allocation import allocate
+    from sieve.stages.allocation import allocate
 
     plain = allocate(pats, 3)
     rare_buckets = [b for b, p in enumerate(pats.patterns) if pats.bucket_sizes[b] == 1]
@@ -143,8 +143,8 @@ def test_sieve_plus_does_not_starve_a_task(tmp_path: Path) -> None:
 
 
 def test_quality_flags_rough_and_long_episodes(tmp_path: Path) -> None:
-    from sieve.plus import demote, rough_or_long
-    from sieve.readers import open_dataset
+    from sieve.io.dispatch import open_dataset
+    from sieve.stages.scoped_allocation import demote, rough_or_long
 
     root = make_dataset(tmp_path / "ds", version="v2.1", n_episodes=12,
                         lengths=[30] * 10 + [30, 90], with_video=False)  # fmt: skip
@@ -166,8 +166,8 @@ def test_quality_flags_rough_and_long_episodes(tmp_path: Path) -> None:
 def test_scoped_allocation_fast_paths_match_the_per_scope_greedy() -> None:
     """Scopes that need no greedy (share 0, all, one bucket) take a shortcut; the result
     must be what building each scope's patterns and allocating gives."""
-    from sieve.patterns import build_patterns
-    from sieve.plus import guarded_allocate, scoped_allocation, split_budget
+    from sieve.stages.patterns import build_patterns
+    from sieve.stages.scoped_allocation import guarded_allocate, scoped_allocation, split_budget
 
     rng = np.random.default_rng(4)
     n = 400
@@ -221,7 +221,7 @@ def _random_pool(seed: int, n: int, num_scopes: int, k: int = 6):
 
 
 def test_a_task_floor_of_one_is_the_proportional_split() -> None:
-    from sieve.plus import scoped_allocation
+    from sieve.stages.scoped_allocation import scoped_allocation
 
     labels, offsets, episodes, scope = _random_pool(5, 300, 7)
     flagged = np.random.default_rng(1).random(300) < 0.15
@@ -233,8 +233,8 @@ def test_a_task_floor_of_one_is_the_proportional_split() -> None:
 
 
 def test_a_task_floor_of_zero_on_one_scope_is_the_paper_allocation() -> None:
-    from sieve.allocation import allocate
-    from sieve.plus import scoped_allocation
+    from sieve.stages.allocation import allocate
+    from sieve.stages.scoped_allocation import scoped_allocation
 
     labels, offsets, episodes, _ = _random_pool(6, 250, 1)
     scope = np.zeros(250, dtype=np.int64)
@@ -251,7 +251,7 @@ def test_a_task_floor_of_zero_on_one_scope_is_the_paper_allocation() -> None:
 
 @pytest.mark.parametrize("floor", [0.0, 0.25, 0.5, 0.9])
 def test_a_task_floor_guarantees_each_scope_its_part(floor: float) -> None:
-    from sieve.plus import scoped_allocation, split_budget
+    from sieve.stages.scoped_allocation import scoped_allocation, split_budget
 
     labels, offsets, episodes, scope = _random_pool(7, 400, 9)
     flagged = np.random.default_rng(2).random(400) < 0.2

@@ -6,17 +6,17 @@ import numpy as np
 import pytest
 from sklearn.metrics import adjusted_rand_score
 
-import sieve.primitives as primitives
+import sieve.stages.primitives as primitives
 from sieve.errors import ConfigError, FeaturesError
-from sieve.kmeans import fit_kmeans
-from sieve.primitives import (
+from sieve.stages.kmeans import fit_kmeans
+from sieve.stages.primitives import (
     DegenerateClusteringWarning,
     PrimitiveConfig,
     candidate_ks,
     discover_primitives,
     sample_episodes,
 )
-from sieve.reduction import reduce_dimensions
+from sieve.stages.reduction import reduce_dimensions
 
 
 def _clustered(n_episodes: int, k: int, *, d: int = 48, seed: int = 0, spread: float = 12.0):
@@ -212,7 +212,7 @@ def test_progress_and_timings():
 def test_auto_backend_is_faiss_when_installed_else_sklearn(monkeypatch):
     import importlib.util
 
-    import sieve.kmeans as km
+    import sieve.stages.kmeans as km
 
     real = importlib.util.find_spec
     has_faiss = real("faiss") is not None
@@ -229,7 +229,7 @@ def test_auto_backend_is_faiss_when_installed_else_sklearn(monkeypatch):
 
 
 def test_selection_records_the_backend_it_used():
-    from sieve.selection import SelectConfig, select_from_arrays
+    from sieve.pipeline.run import SelectConfig, select_from_arrays
 
     rng = np.random.default_rng(1)
     values = rng.normal(size=(600, 8)).astype(np.float32)
@@ -255,7 +255,7 @@ def test_kmeans_plusplus_seeds_spread_over_the_clusters():
     and its potential is as low as scikit-learn's greedy k-means++ on the same points."""
     from sklearn.cluster import kmeans_plusplus
 
-    from sieve.kmeans import kmeans_plusplus_seeds
+    from sieve.stages.kmeans import kmeans_plusplus_seeds
 
     x, _, truth = _clustered(600, 8, seed=3)
     seeds = kmeans_plusplus_seeds(x, 8, np.random.default_rng(0))
@@ -280,7 +280,7 @@ def test_kmeans_plusplus_seeds_spread_over_the_clusters():
 
 
 def test_kmeans_plusplus_seeds_with_coincident_points():
-    from sieve.kmeans import kmeans_plusplus_seeds
+    from sieve.stages.kmeans import kmeans_plusplus_seeds
 
     x = np.zeros((20, 4), dtype=np.float32)
     x[10:] = 1.0  # two distinct points, asked for 5 seeds: no error, valid rows
@@ -292,7 +292,7 @@ def test_kmeans_plusplus_seeds_with_coincident_points():
 
 def test_small_faiss_fits_train_on_one_thread(monkeypatch):
     faiss = pytest.importorskip("faiss")
-    import sieve.kmeans as km
+    import sieve.stages.kmeans as km
 
     seen: list[int] = []
     real_train = faiss.Kmeans.train

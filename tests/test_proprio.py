@@ -12,10 +12,10 @@ from sieve.encoders.base import SegmentEncoder, make_encoder
 from sieve.encoders.embed import embed_segments, spans_by_episode
 from sieve.encoders.proprio import ProprioEncoder
 from sieve.errors import ConfigError, EncoderError, EpisodeDataError
-from sieve.lerobot.reader import LeRobotReader
-from sieve.lerobot.writer import LeRobotV3Writer
-from sieve.readers import open_dataset
-from sieve.segmentation import segment_dataset
+from sieve.io.dispatch import open_dataset
+from sieve.io.lerobot.reader import LeRobotReader
+from sieve.io.lerobot.writer import LeRobotV3Writer
+from sieve.stages.segmentation import segment_dataset
 
 
 def reference_raw(

@@ -43,17 +43,17 @@ def test_the_old_open_dataset_paths_still_work_with_a_warning(tmp_path) -> None:
     import pytest
 
     import sieve
-    import sieve.lerobot
-    import sieve.lerobot.reader
+    import sieve.io.lerobot
+    import sieve.io.lerobot.reader
     from factories import make_dataset
-    from sieve.readers import open_dataset
+    from sieve.io.dispatch import open_dataset
 
     root = make_dataset(tmp_path / "ds", n_episodes=2, with_video=False)
     assert sieve.open_dataset is open_dataset
-    for module in (sieve.lerobot.reader, sieve.lerobot):
-        with pytest.warns(DeprecationWarning, match="moved to sieve.readers.open_dataset"):
+    for module in (sieve.io.lerobot.reader, sieve.io.lerobot):
+        with pytest.warns(DeprecationWarning, match="moved to sieve.io.dispatch.open_dataset"):
             old = module.open_dataset
         assert old is open_dataset
         assert old(root).num_episodes == 2
     with pytest.raises(AttributeError):
-        _ = sieve.lerobot.reader.no_such_name
+        _ = sieve.io.lerobot.reader.no_such_name

@@ -1,6 +1,6 @@
-"""Quality that moves budget: the flags of sieve.quality, the tiers of guarded_allocate,
-and the failure the first version had (a bucket made only of failed, slow demonstrations
-filled completely because its pattern is rare)."""
+"""Quality that moves budget: the flags of sieve.stages.episode_quality, the tiers of
+guarded_allocate, and the failure the first version had (a bucket made only of failed, slow
+demonstrations filled completely because its pattern is rare)."""
 
 from __future__ import annotations
 
@@ -12,11 +12,11 @@ import pyarrow.parquet as pq
 import pytest
 
 from sieve.cli import main
-from sieve.lerobot.writer import LeRobotV3Writer
-from sieve.patterns import build_patterns
-from sieve.plus import guarded_allocate
-from sieve.quality import episode_quality
-from sieve.readers import open_dataset
+from sieve.io.dispatch import open_dataset
+from sieve.io.lerobot.writer import LeRobotV3Writer
+from sieve.stages.episode_quality import episode_quality
+from sieve.stages.patterns import build_patterns
+from sieve.stages.scoped_allocation import guarded_allocate
 
 FEATURES = {
     "observation.state": {"dtype": "float32", "shape": [4], "names": ["x", "y", "z", "gripper"]},
@@ -150,7 +150,7 @@ def test_sieve_plus_no_longer_keeps_a_bucket_of_failed_slow_attempts(tmp_path: P
 @pytest.mark.parametrize("value", ["0", "nan"])
 def test_quality_budget_needs_a_cutoff(tmp_path: Path, value: str) -> None:
     from sieve.errors import ConfigError
-    from sieve.selection_config import SelectConfig
+    from sieve.pipeline.config import SelectConfig
 
     if value == "0":
         with pytest.raises(ConfigError, match="give a --quality cutoff"):

@@ -13,8 +13,8 @@ from sieve.encoders import make_encoder
 from sieve.encoders.embed import run_embedding
 from sieve.encoders.ray_engine import RayEngine
 from sieve.errors import ConfigError
-from sieve.readers import open_dataset
-from sieve.segmentation import segment_dataset
+from sieve.io.dispatch import open_dataset
+from sieve.stages.segmentation import segment_dataset
 
 pytestmark = pytest.mark.slow
 

@@ -13,9 +13,9 @@ import pytest
 
 from factories import DEFAULT_CAMERA, closed_mask, expected_frame, make_dataset
 from sieve.errors import DatasetFormatError, EpisodeDataError, VideoError
-from sieve.lerobot import layout
-from sieve.lerobot.video import VideoFileEncoder
-from sieve.readers import open_dataset
+from sieve.io.dispatch import open_dataset
+from sieve.io.lerobot import layout
+from sieve.io.lerobot.video import VideoFileEncoder
 
 VERSIONS = ["v2.0", "v2.1", "v3.0"]
 LENGTHS = [30, 36, 42, 20]

@@ -7,9 +7,9 @@ import logging
 import numpy as np
 import pytest
 
-import sieve.reduction as reduction
+import sieve.stages.reduction as reduction
 from sieve.errors import ConfigError, FeaturesError
-from sieve.reduction import reduce_dimensions
+from sieve.stages.reduction import reduce_dimensions
 
 
 def _features(n: int, d: int, seed: int = 0) -> np.ndarray:
@@ -63,7 +63,7 @@ def test_full_rank_rotation_keeps_distances():
 
 def test_fewer_samples_than_components_is_logged(caplog):
     x = _features(5, 40)
-    with caplog.at_level(logging.INFO, logger="sieve.reduction"):
+    with caplog.at_level(logging.INFO, logger="sieve.stages.reduction"):
         res = reduce_dimensions(x, n_components=256)
     assert res.z.shape == (5, 5)
     assert "PCA keeps 5 components, fewer than the 256 asked for" in caplog.text

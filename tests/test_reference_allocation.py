@@ -1,9 +1,10 @@
 """The allocation against an independent greedy on the true objective.
 
-The reference below shares no code with :mod:`sieve.allocation` or :mod:`sieve.patterns`:
-it reads the raw patterns, counts primitives and transitions itself, evaluates F with
-``math.log1p`` and decides exact ties (equal true gains) by the documented rule: the bucket
-with more episodes left, then the smaller bucket id (the lexicographic rank of the pattern).
+The reference below shares no code with :mod:`sieve.stages.allocation` or
+:mod:`sieve.stages.patterns`: it reads the raw patterns, counts primitives and transitions
+itself, evaluates F with ``math.log1p`` and decides exact ties (equal true gains) by the
+documented rule: the bucket with more episodes left, then the smaller bucket id (the
+lexicographic rank of the pattern).
 Gains closer than 1e-9 are compared exactly, as products of rationals, so float rounding
 never decides anything in the reference either.
 """
@@ -18,8 +19,8 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from sieve.allocation import allocate, allocate_naive, numba_available
-from sieve.patterns import build_patterns
+from sieve.stages.allocation import allocate, allocate_naive, numba_available
+from sieve.stages.patterns import build_patterns
 
 BACKENDS = ["python", "naive"] + (["numba"] if numba_available() else [])
 OPTIONS = [{}, {"weights": "mean"}, {"transitions": False}, {"primitives": False}]
@@ -90,7 +91,7 @@ def patterns_of(buckets):
 
 
 def allocation_of(buckets, budget, backend, **options):
-    """{pattern: episodes kept} from sieve.allocation."""
+    """{pattern: episodes kept} from sieve.stages.allocation."""
     pats = patterns_of(buckets)
     if backend == "naive":
         alloc = allocate_naive(pats, budget, **options)

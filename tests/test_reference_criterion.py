@@ -1,6 +1,6 @@
 """The K search against a brute-force J, R and K* written from the paper's definitions.
 
-Nothing here calls :mod:`sieve.criterion`'s helpers for the expected values: every
+Nothing here calls :mod:`sieve.stages.criterion`'s helpers for the expected values: every
 episode's cluster set, every pairwise Jaccard similarity and every reach count is
 computed directly, with plain Python sets.
 """
@@ -13,10 +13,10 @@ import statistics
 import numpy as np
 import pytest
 
-import sieve.primitives as primitives
-from sieve.criterion import cluster_reach, cluster_sets, jaccard_concentration
-from sieve.kmeans import KMeansFit
-from sieve.primitives import PrimitiveConfig, discover_primitives
+import sieve.stages.primitives as primitives
+from sieve.stages.criterion import cluster_reach, cluster_sets, jaccard_concentration
+from sieve.stages.kmeans import KMeansFit
+from sieve.stages.primitives import PrimitiveConfig, discover_primitives
 
 
 def brute_force(labels, episodes, k):

@@ -19,11 +19,11 @@ import pytest
 from factories import expected_frame, make_dataset
 from sieve.cli import main
 from sieve.errors import ConfigError
+from sieve.io.selection_files import write_selection
 from sieve.methods.base import MethodResult
 from sieve.report import ReportConfig, ReportError, load_run, write_report
 from sieve.report.data import END, coverage, episode_table_blob
 from sieve.report.gallery import encode_jpeg
-from sieve.results import write_selection
 
 # Four episodes with known patterns; episodes 0 and 2 are kept.
 PATTERNS = [(0, 1), (0, 1), (2,), (1, 2, 1)]
@@ -259,7 +259,7 @@ def test_cli_report_writes_the_file_and_reports_errors(tmp_path: Path, capsys) -
 def test_report_of_a_real_run_on_the_embedded_dataset_in_headless_chromium(
     tmp_path: Path,
 ) -> None:
-    from sieve.datasets import default_dataset_path
+    from sieve.io.embedded import default_dataset_path
     from sieve.report.browser import ChromiumPage
 
     run_dir = tmp_path / "run"

@@ -10,10 +10,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-import sieve.results as results
+import sieve.io.selection_files as results
 from sieve.errors import ConfigError
+from sieve.io.selection_files import read_selection, write_selection
 from sieve.methods.base import MethodResult
-from sieve.results import read_selection, write_selection
 
 
 def result(selected=(0, 3), n=5, **kw):

@@ -1,6 +1,6 @@
 """RLDS / TFDS builder directories: the TFRecord reader, the dataset reader and the CLI.
 
-The RLDS datasets here are written by :func:`sieve.rlds.writer.write_rlds`, SIEVE's own
+The RLDS datasets here are written by :func:`sieve.io.rlds.writer.write_rlds`, SIEVE's own
 writer of the TFDS layout (features.json, dataset_info.json, tfrecord shards of
 tf.train.Example records), not by tensorflow-datasets, which CI does not install (about
 600 MB). docs/rlds.md records the one-off check of the reader against tfds-written data.
@@ -21,12 +21,12 @@ from encoder_helpers import save_tiny_vit
 from factories import make_dataset
 from sieve.cli import main
 from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError
-from sieve.lerobot.reader import LeRobotReader
-from sieve.readers import open_dataset
-from sieve.rlds import tfrecord
-from sieve.rlds.reader import RLDSReader, find_builder_dir, is_rlds_dir, open_rlds
-from sieve.rlds.writer import write_rlds
-from sieve.segmentation import SegmentationConfig, segment_dataset
+from sieve.io.dispatch import open_dataset
+from sieve.io.lerobot.reader import LeRobotReader
+from sieve.io.rlds import tfrecord
+from sieve.io.rlds.reader import RLDSReader, find_builder_dir, is_rlds_dir, open_rlds
+from sieve.io.rlds.writer import write_rlds
+from sieve.stages.segmentation import SegmentationConfig, segment_dataset
 
 STEP_FEATURES = {
     "observation/image_0": ("image", (32, 32, 3)),

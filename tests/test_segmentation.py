@@ -15,9 +15,9 @@ from hypothesis import strategies as st
 
 from factories import closed_mask, make_dataset
 from sieve.errors import ConfigError, EpisodeDataError
-from sieve.lerobot.writer import LeRobotV3Writer
-from sieve.readers import open_dataset
-from sieve.segmentation import (
+from sieve.io.dispatch import open_dataset
+from sieve.io.lerobot.writer import LeRobotV3Writer
+from sieve.stages.segmentation import (
     SEGMENTS_SCHEMA,
     SegmentationConfig,
     binarize,

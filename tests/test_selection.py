@@ -10,10 +10,9 @@ import pyarrow.parquet as pq
 import pytest
 
 from sieve.errors import ConfigError, FeaturesError
-from sieve.features import SegmentFeatures
+from sieve.features.table import SegmentFeatures
 from sieve.methods.base import SelectionInput, available_methods, make_method
-from sieve.primitives import PrimitiveConfig
-from sieve.selection import (
+from sieve.pipeline.run import (
     SelectConfig,
     parse_budget,
     resolve_budget,
@@ -21,6 +20,7 @@ from sieve.selection import (
     select_from_dataset,
     select_from_features,
 )
+from sieve.stages.primitives import PrimitiveConfig
 
 
 def clustered(n_eps=240, *, k=5, dim=24, seed=0, noise=0.05):
@@ -277,15 +277,15 @@ def test_select_from_a_lerobot_dataset(tmp_path):
     ],
 )
 def test_parse_budget_rejects_bad_values_before_any_work(text, match):
-    from sieve.selection import parse_budget
+    from sieve.pipeline.run import parse_budget
 
     with pytest.raises(ConfigError, match=match):
         parse_budget(text)
 
 
 def test_budget_larger_than_the_dataset_fails_before_segmenting(monkeypatch):
-    import sieve.selection as selection
-    from sieve.datasets import default_dataset_path
+    import sieve.pipeline.run as selection
+    from sieve.io.embedded import default_dataset_path
 
     def must_not_run(*args, **kwargs):
         raise AssertionError("segmentation/encoding ran before the budget was checked")

@@ -10,7 +10,7 @@ import pytest
 
 from sieve.cli import main as sieve_main
 from sieve.errors import ConfigError, DatasetFormatError
-from sieve.readers import open_dataset
+from sieve.io.dispatch import open_dataset
 from sieve.sim.generate import CAMERA_KEY, LABELS_PATH, generate_metaworld_dataset, load_labels
 from sieve.sim.metaworld_env import STATE_NAMES, expert_policy, make_env, rollout
 from sieve.sim.quality import (

@@ -1,4 +1,4 @@
-"""Task scopes from messy annotations (sieve.task_scopes): normalised text, rare and empty
+"""Task scopes from messy annotations (sieve.stages.task_scopes): normalised text, rare and empty
 strings placed by structure, structural scopes when the text is near unique, and a budget
 split that does not depend on the order of the strings."""
 
@@ -13,8 +13,8 @@ import pytest
 
 from factories import make_dataset
 from sieve.cli import main
-from sieve.plus import split_budget
-from sieve.task_scopes import normalise_task, resolve_scopes
+from sieve.stages.scoped_allocation import split_budget
+from sieve.stages.task_scopes import normalise_task, resolve_scopes
 
 
 def test_normalise_task() -> None:

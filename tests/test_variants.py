@@ -1,4 +1,4 @@
-"""The variant table (sieve.variants) is the one place a SIEVE variant is declared: the
+"""The variant table (sieve.pipeline.variants) is the one place a SIEVE variant is declared: the
 registry, SelectConfig.method_name, the CLI flags and the --method help all follow it."""
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ import pytest
 from sieve.cli import select_cmd
 from sieve.methods import available_methods, make_method
 from sieve.methods.base import BASELINE_NAMES
-from sieve.selection import SelectConfig
-from sieve.variants import OPTION_FLAGS, PAPER_VALUES, VARIANTS, as_flags, method_help
+from sieve.pipeline.run import SelectConfig
+from sieve.pipeline.variants import OPTION_FLAGS, PAPER_VALUES, VARIANTS, as_flags, method_help
 
 
 def _parser():

@@ -18,7 +18,7 @@ from sieve.encoders._clips import resize_crop, sample_indices
 from sieve.encoders.embed import embed_segments
 from sieve.encoders.vjepa2 import VJEPA2Encoder, pool_patch_tokens
 from sieve.errors import ConfigError, EncoderError, MissingDependencyError
-from sieve.readers import open_dataset
+from sieve.io.dispatch import open_dataset
 
 D = TINY_VJEPA2["hidden_size"]
 

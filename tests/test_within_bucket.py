@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import sieve.within_bucket as wb
+import sieve.stages.within_bucket as wb
 from sieve.errors import ConfigError
-from sieve.within_bucket import rank_within_buckets, rank_within_buckets_pairwise
+from sieve.stages.within_bucket import rank_within_buckets, rank_within_buckets_pairwise
 
 
 def random_pool(rng, n_eps, n_buckets, dim=6):

@@ -13,11 +13,11 @@ import pytest
 
 from factories import DEFAULT_CAMERA, expected_frame, make_dataset
 from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError, VideoError
-from sieve.lerobot import layout
-from sieve.lerobot.export import export_subset, load_selection, training_episodes_arg
-from sieve.lerobot.video import VideoFileEncoder
-from sieve.lerobot.writer import LeRobotV3Writer
-from sieve.readers import open_dataset
+from sieve.io.dispatch import open_dataset
+from sieve.io.lerobot import layout
+from sieve.io.lerobot.export import export_subset, load_selection, training_episodes_arg
+from sieve.io.lerobot.video import VideoFileEncoder
+from sieve.io.lerobot.writer import LeRobotV3Writer
 
 FEATURES = {
     "observation.state": {"dtype": "float32", "shape": [3], "names": ["a", "b", "gripper"]},
@@ -72,7 +72,7 @@ def test_writer_layout_matches_lerobot_v3(tmp_path: Path) -> None:
     assert vinfo["video.height"] == 32
     assert vinfo["video.fps"] == 15
     assert sorted(p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file()) == [
-        ".sieve-output.json",  # marks the directory as SIEVE's own (see sieve.outputs)
+        ".sieve-output.json",  # marks the directory as SIEVE's own (see sieve.io.output_guard)
         "data/chunk-000/file-000.parquet",
         "data/chunk-000/file-001.parquet",
         "meta/episodes/chunk-000/file-000.parquet",
@@ -253,7 +253,7 @@ def test_export_reencodes_episode_not_starting_on_keyframe(
     enc.add_frames(np.concatenate([_frames(e, 20) for e in range(3)]))
     enc.close()
     src = open_dataset(root)
-    with caplog.at_level("WARNING", logger="sieve.lerobot.export"):
+    with caplog.at_level("WARNING", logger="sieve.io.lerobot.export"):
         res = export_subset(src, [0, 2], tmp_path / "out")
     assert res.videos_copied == 1
     assert res.videos_reencoded == [

@@ -15,6 +15,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+from sieve import _old_paths
 from sieve._version import __version__
 from sieve.errors import (
     ConfigError,
@@ -28,28 +29,30 @@ from sieve.errors import (
     VideoError,
 )
 
+_old_paths.install()  # 0.2's module paths, until 0.4
+
 # public name -> module that defines it
 _LAZY = {
-    "open_dataset": "sieve.readers",
-    "LeRobotReader": "sieve.lerobot",
-    "LeRobotV3Writer": "sieve.lerobot",
-    "export_subset": "sieve.lerobot",
-    "SegmentationConfig": "sieve.segmentation",
-    "segment_dataset": "sieve.segmentation",
-    "SegmentFeatures": "sieve.features",
-    "StreamedFeatures": "sieve.feature_stream",
+    "open_dataset": "sieve.io.dispatch",
+    "LeRobotReader": "sieve.io.lerobot",
+    "LeRobotV3Writer": "sieve.io.lerobot",
+    "export_subset": "sieve.io.lerobot",
+    "SegmentationConfig": "sieve.stages.segmentation",
+    "segment_dataset": "sieve.stages.segmentation",
+    "SegmentFeatures": "sieve.features.table",
+    "StreamedFeatures": "sieve.features.stream",
     "make_encoder": "sieve.encoders",
     "available_encoders": "sieve.encoders",
-    "PrimitiveConfig": "sieve.primitives",
-    "SelectConfig": "sieve.selection",
-    "SelectionRun": "sieve.selection",
-    "select_from_arrays": "sieve.selection",
-    "select_from_dataset": "sieve.selection",
-    "select_from_features": "sieve.selection",
+    "PrimitiveConfig": "sieve.stages.primitives",
+    "SelectConfig": "sieve.pipeline.run",
+    "SelectionRun": "sieve.pipeline.run",
+    "select_from_arrays": "sieve.pipeline.run",
+    "select_from_dataset": "sieve.pipeline.run",
+    "select_from_features": "sieve.pipeline.run",
     "make_method": "sieve.methods",
     "available_methods": "sieve.methods",
     "write_report": "sieve.report",
-    "default_dataset_path": "sieve.datasets",
+    "default_dataset_path": "sieve.io.embedded",
 }
 
 __all__ = [

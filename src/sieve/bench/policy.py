@@ -60,7 +60,7 @@ class BCPolicy:
 
     def save(self, path: Path) -> None:
         torch = require("torch", extra="bench", purpose="the Meta-World benchmark")
-        from sieve.atomic import atomic_path
+        from sieve.io.atomic import atomic_path
 
         blob = {
             "state_dict": self.net.state_dict(),

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from sieve.atomic import write_text_atomic
+from sieve.io.atomic import write_text_atomic
 from sieve.bench.config import BenchConfig
 from sieve.bench.policy import BCPolicy, DemoArrays, PolicyCacheError, train_bc_policy
 from sieve.bench.tables import (
@@ -116,7 +116,7 @@ class _PoolData:
 
 
 def _load_pool(root: Path, tasks: tuple[str, ...]) -> _PoolData:
-    from sieve.readers import open_dataset
+    from sieve.io.dispatch import open_dataset
     from sieve.sim.generate import load_labels
     from sieve.sim.metaworld_env import task_text
 
@@ -250,7 +250,7 @@ def _oracle(pool: _PoolData, budget: float, seed: int) -> list[int]:
     of the same size would give, nothing more (it is not an upper bound: it ignores
     coverage).
     """
-    from sieve.selection import resolve_budget
+    from sieve.pipeline.run import resolve_budget
 
     rng = np.random.default_rng(seed)
     eps = np.asarray(pool.episode_indices, dtype=np.int64)

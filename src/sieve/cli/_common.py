@@ -10,11 +10,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from sieve.errors import ConfigError
-from sieve.variants import OPTION_FLAGS
+from sieve.pipeline.variants import OPTION_FLAGS
 
 if TYPE_CHECKING:
-    from sieve.lerobot.reader import LeRobotReader
-    from sieve.segmentation import SegmentationConfig
+    from sieve.io.lerobot.reader import LeRobotReader
+    from sieve.stages.segmentation import SegmentationConfig
 
 __all__ = [
     "add_allow_download_arg",
@@ -79,11 +79,11 @@ def dataset_path(arg: str | Path | None, *, allow_download: bool = False) -> Pat
     """The local directory of the DATASET argument (the embedded demo dataset when omitted).
 
     A path that exists is used as it is; ``owner/name[@revision]`` resolves through the
-    local Hugging Face hub cache (:mod:`sieve.hub`), downloading only with
+    local Hugging Face hub cache (:mod:`sieve.io.hub`), downloading only with
     ``allow_download``.
     """
     if arg is not None:
-        from sieve.hub import resolve
+        from sieve.io.hub import resolve
 
         source = resolve(arg, allow_download=allow_download)
         if source.repo_id is not None:
@@ -91,7 +91,7 @@ def dataset_path(arg: str | Path | None, *, allow_download: bool = False) -> Pat
             _SOURCES[source.path] = source
         return source.path
     try:
-        from sieve.datasets import default_dataset_path
+        from sieve.io.embedded import default_dataset_path
     except ImportError as exc:
         raise ConfigError(
             "no DATASET given and the embedded demo dataset is not available; "
@@ -132,7 +132,7 @@ def add_segmentation_args(parser: argparse.ArgumentParser | argparse._ArgumentGr
 
 def segmentation_config(args: argparse.Namespace) -> SegmentationConfig:
     """The :class:`SegmentationConfig` that :func:`add_segmentation_args` describes."""
-    from sieve.segmentation import SegmentationConfig
+    from sieve.stages.segmentation import SegmentationConfig
 
     return SegmentationConfig(
         gripper=args.gripper,
@@ -315,8 +315,8 @@ def open_restricted(
 
     Episodes left out by ``--skip-bad`` are in ``reader.skipped_bad`` ({episode: reason}).
     """
-    from sieve.inputs import restrict_reader, scan_bad_episodes
-    from sieve.readers import open_dataset
+    from sieve.io.dispatch import open_dataset
+    from sieve.io.input_checks import restrict_reader, scan_bad_episodes
 
     path = Path(path)
     reader = restrict_reader(
@@ -348,7 +348,7 @@ def write_skipped(out: Path, reader: LeRobotReader) -> Path | None:
         return None
     import json
 
-    from sieve.atomic import write_text_atomic
+    from sieve.io.atomic import write_text_atomic
 
     rows = [{"episode_index": ep, "reason": why} for ep, why in sorted(reader.skipped_bad.items())]
     path = Path(out) / SKIPPED_FILE
@@ -383,7 +383,7 @@ NUMERIC_RANGES: dict[str, tuple[float, bool, float]] = {
     "noise_sigma": (0.0, True, 1e6),
     "max_steps": (1, True, 10_000_000),
 }
-# the selection options' limits, declared with their flags (sieve.variants)
+# the selection options' limits, declared with their flags (sieve.pipeline.variants)
 NUMERIC_RANGES.update({o.field: o.limits for o in OPTION_FLAGS if o.limits is not None})
 
 

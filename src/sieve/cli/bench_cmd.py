@@ -44,7 +44,7 @@ def _run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from sieve.bench.runner import run_benchmark
-    from sieve.outputs import check_run_output, finish_run_dir, prepare_run_dir
+    from sieve.io.output_guard import check_run_output, finish_run_dir, prepare_run_dir
 
     config = load_bench_config(args.config)
     if args.ablations:

@@ -132,7 +132,7 @@ def _progress(args: argparse.Namespace) -> Any:
 
 
 def _atomic_json(path: Path, data: Any) -> None:
-    from sieve.atomic import write_text_atomic
+    from sieve.io.atomic import write_text_atomic
 
     write_text_atomic(path, json.dumps(data, indent=2, sort_keys=True, default=str) + "\n")
 
@@ -140,8 +140,8 @@ def _atomic_json(path: Path, data: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from sieve.encoders import make_encoder
     from sieve.encoders.embed import run_embedding
-    from sieve.feature_stream import write_features_parquet
-    from sieve.segmentation import (
+    from sieve.features.stream import write_features_parquet
+    from sieve.stages.segmentation import (
         read_segments,
         segment_dataset,
         write_segments,
@@ -150,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
     check_encoder_args(args)
     if args.ray_address and args.engine != "ray":
         raise ConfigError("--ray-address needs --engine ray")
-    from sieve.outputs import check_run_output, finish_run_dir, prepare_run_dir
+    from sieve.io.output_guard import check_run_output, finish_run_dir, prepare_run_dir
 
     source = dataset_path(args.dataset, allow_download=args.allow_download)
     writes = [FEATURES_FILE, SEGMENTS_FILE, SKIPPED_FILE, SUMMARY_FILE, "embeddings"]

@@ -72,14 +72,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def run(args: argparse.Namespace) -> int:
-    from sieve.lerobot.export import (
+    from sieve.io.dispatch import open_dataset
+    from sieve.io.lerobot.export import (
         check_selection_dataset,
         export_subset,
         read_selection_file,
         training_episodes_arg,
     )
-    from sieve.outputs import check_dataset_output
-    from sieve.readers import open_dataset
+    from sieve.io.output_guard import check_dataset_output
 
     source = dataset_path(args.dataset, allow_download=args.allow_download)
     if args.format == "rlds-ids":
@@ -154,11 +154,11 @@ ds = ds.filter(lambda episode: keep.lookup(episode["tfds_id"]))
 def _run_rlds_ids(args: argparse.Namespace, source: Path) -> int:
     """``--format rlds-ids``: the selected episodes' tfds ids, one a line, in reading order."""
 
-    from sieve.atomic import write_text_atomic
     from sieve.errors import ConfigError, EpisodeDataError
-    from sieve.lerobot.export import check_selection_dataset, read_selection_file
-    from sieve.outputs import check_file_output
-    from sieve.readers import open_dataset
+    from sieve.io.atomic import write_text_atomic
+    from sieve.io.dispatch import open_dataset
+    from sieve.io.lerobot.export import check_selection_dataset, read_selection_file
+    from sieve.io.output_guard import check_file_output
 
     if args.out is None:
         raise ConfigError("--format rlds-ids needs --out FILE (the ids file to write)")

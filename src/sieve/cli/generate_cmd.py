@@ -110,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.out is None:
         raise ConfigError("--out DIR is required (the dataset directory to create)")
-    from sieve.outputs import check_dataset_output
+    from sieve.io.output_guard import check_dataset_output
 
     check_dataset_output(args.out, overwrite=args.overwrite)
     tasks = list(args.tasks) if args.tasks else list(TASKS)

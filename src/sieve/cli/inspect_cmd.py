@@ -68,7 +68,7 @@ def format_summary(summary: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sieve.readers import open_dataset
+    from sieve.io.dispatch import open_dataset
 
     source = dataset_path(args.dataset, allow_download=args.allow_download)
     with open_dataset(source, split=args.split, fps=args.fps) as reader:

@@ -57,9 +57,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from sieve.outputs import check_file_output
+    from sieve.io.output_guard import check_file_output
+    from sieve.io.selection_files import (
+        EPISODES_FILE,
+        SEGMENTS_FILE,
+        SELECTION_FILE,
+        read_selection,
+    )
     from sieve.report import REPORT_SIGNATURE, ReportConfig, write_report
-    from sieve.results import EPISODES_FILE, SEGMENTS_FILE, SELECTION_FILE, read_selection
 
     if not Path(args.run_dir).is_dir():
         from sieve.errors import ConfigError

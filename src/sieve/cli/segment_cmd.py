@@ -67,8 +67,8 @@ def _histogram(counts: np.ndarray, width: int = 40) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     from sieve.cli._common import SKIPPED_FILE
-    from sieve.outputs import check_run_output, finish_run_dir, prepare_run_dir
-    from sieve.segmentation import (
+    from sieve.io.output_guard import check_run_output, finish_run_dir, prepare_run_dir
+    from sieve.stages.segmentation import (
         segment_dataset,
         segmentation_info,
         write_segments,

@@ -6,7 +6,7 @@
     sieve select --features SEGMENTS.parquet --budget 0.5 --out DIR
 
 DIR gets ``selection.json``, ``timings.json``, ``episodes.parquet`` and ``segments.parquet``
-(see :mod:`sieve.results`), written atomically; ``--report`` adds ``report.html``.
+(see :mod:`sieve.io.selection_files`), written atomically; ``--report`` adds ``report.html``.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from sieve.cli._common import (
 from sieve.cli._common import dataset_path as resolve_dataset
 from sieve.errors import ConfigError
 from sieve.methods.base import BASELINE_NAMES
-from sieve.variants import OPTION_FLAGS, VARIANTS, OptionFlag, as_flags, method_help
+from sieve.pipeline.variants import OPTION_FLAGS, VARIANTS, OptionFlag, as_flags, method_help
 
 __all__ = ["register", "run"]
 
@@ -200,8 +200,8 @@ def _stage_printer(args: argparse.Namespace) -> Any:
 
 
 def _select_config(args: argparse.Namespace) -> Any:
-    from sieve.primitives import PrimitiveConfig
-    from sieve.selection import SelectConfig
+    from sieve.stages.primitives import PrimitiveConfig
+    from sieve.pipeline.run import SelectConfig
 
     prim: dict[str, Any] = {
         "k": args.k,
@@ -230,7 +230,7 @@ def _select_config(args: argparse.Namespace) -> Any:
 
 
 def _add_option_flags(groups: dict[str, Any]) -> None:
-    """The selection options of :data:`sieve.variants.OPTION_FLAGS`, each declared once."""
+    """The selection options of :data:`sieve.pipeline.variants.OPTION_FLAGS`, each declared once."""
     for option in OPTION_FLAGS:
         group = groups[option.group]
         if option.action == "value":
@@ -309,9 +309,9 @@ def _load_features(
     ``stream``: open them for block-wise reading (SIEVE's PCA) instead of loading every
     vector (the baselines that use features).
     """
-    from sieve.feature_stream import StreamedFeatures
-    from sieve.features import SegmentFeatures
-    from sieve.inputs import check_features_match_dataset, kept_episodes
+    from sieve.features.stream import StreamedFeatures
+    from sieve.features.table import SegmentFeatures
+    from sieve.io.input_checks import check_features_match_dataset, kept_episodes
 
     if on_stage is not None:
         on_stage("load_features")
@@ -346,9 +346,9 @@ def _print_summary(rows: list[tuple[str, str]], timings: dict[str, float]) -> No
 def run(args: argparse.Namespace) -> int:
     from sieve.cli._common import SKIPPED_FILE
     from sieve.methods.sieve_method import VARIANTS
-    from sieve.outputs import check_run_output, finish_run_dir, prepare_run_dir
-    from sieve.results import EPISODES_FILE, SEGMENTS_FILE, SELECTION_FILE, TIMINGS_FILE
-    from sieve.selection import parse_budget
+    from sieve.io.output_guard import check_run_output, finish_run_dir, prepare_run_dir
+    from sieve.io.selection_files import EPISODES_FILE, SEGMENTS_FILE, SELECTION_FILE, TIMINGS_FILE
+    from sieve.pipeline.run import parse_budget
 
     budget = parse_budget(args.budget)
     if args.features is not None and args.segments is not None and args.dataset is None:
@@ -427,7 +427,7 @@ def _run_sieve(
 ) -> tuple[Path, Path | None, list[tuple[str, str]], dict[str, float]]:
     from dataclasses import replace
 
-    from sieve.selection import (
+    from sieve.pipeline.run import (
         dataset_info,
         episode_tasks,
         select_from_dataset,
@@ -444,7 +444,7 @@ def _run_sieve(
             reader = open_restricted(dataset_path, args, progress=progress)
             dataset = dataset_info(reader)
             if args.segments is not None:
-                from sieve.segmentation import read_segments
+                from sieve.stages.segmentation import read_segments
 
                 segments = read_segments(args.segments, reader=reader)
         run_ = select_from_features(
@@ -464,7 +464,7 @@ def _run_sieve(
         reader = open_restricted(dataset_path, args, progress=progress)
         segments = None
         if args.segments is not None:
-            from sieve.segmentation import read_segments
+            from sieve.stages.segmentation import read_segments
 
             segments = read_segments(args.segments, reader=reader)
         run_ = select_from_dataset(
@@ -509,8 +509,8 @@ def _run_baseline(
     import numpy as np
 
     from sieve.methods.base import SelectionInput, make_method
-    from sieve.results import write_selection
-    from sieve.selection import dataset_info, episode_tasks, resolve_budget
+    from sieve.io.selection_files import write_selection
+    from sieve.pipeline.run import dataset_info, episode_tasks, resolve_budget
 
     options = _method_options(args.method_opt)
     method = make_method(args.method, **options)
@@ -526,7 +526,7 @@ def _run_baseline(
         features = _load_features(args, reader, on_stage)
         timings["load_features"] = time.perf_counter() - t0
     if reader is not None:
-        from sieve.segmentation import read_segments, segment_dataset
+        from sieve.stages.segmentation import read_segments, segment_dataset
 
         t0 = time.perf_counter()
         if on_stage is not None:

@@ -25,7 +25,7 @@ from sieve.errors import ConfigError, EncoderError, VideoError
 if TYPE_CHECKING:
     import torch
 
-    from sieve.lerobot.reader import LeRobotReader
+    from sieve.io.lerobot.reader import LeRobotReader
 
 logger = logging.getLogger(__name__)
 

@@ -15,7 +15,7 @@ import numpy as np
 from sieve.errors import ConfigError
 
 if TYPE_CHECKING:
-    from sieve.lerobot.reader import LeRobotReader
+    from sieve.io.lerobot.reader import LeRobotReader
 
 __all__ = [
     "SegmentEncoder",

@@ -46,9 +46,9 @@ from sieve.encoders.store import EmbeddingStore
 from sieve.errors import ConfigError, DatasetError, EncoderError, EpisodeDataError
 
 if TYPE_CHECKING:
-    from sieve.feature_stream import StreamedFeatures
-    from sieve.features import SegmentFeatures
-    from sieve.lerobot.reader import LeRobotReader
+    from sieve.features.stream import StreamedFeatures
+    from sieve.features.table import SegmentFeatures
+    from sieve.io.lerobot.reader import LeRobotReader
 
 __all__ = [
     "ClipEncoder",
@@ -93,7 +93,7 @@ def spans_by_episode(segments: pa.Table) -> dict[int, list[SegmentSpan]]:
     if missing:
         raise ConfigError(
             f"segments table lacks column(s) {missing}; expected {list(SEGMENT_COLUMNS)}"
-            " (see sieve.segmentation.segment_dataset)"
+            " (see sieve.stages.segmentation.segment_dataset)"
         )
     cols = {c: np.asarray(segments.column(c).to_numpy(), dtype=np.int64) for c in SEGMENT_COLUMNS}
     order = np.lexsort((cols["segment_index"], cols["episode_index"]))
@@ -128,7 +128,7 @@ def embed_segments(
 ) -> SegmentFeatures:
     """Encode every segment of ``segments`` with ``encoder``: fit it, then encode.
 
-    Returns :class:`~sieve.features.SegmentFeatures` in (episode, segment) order.
+    Returns :class:`~sieve.features.table.SegmentFeatures` in (episode, segment) order.
     ``store``: an :class:`~sieve.encoders.store.EmbeddingStore`, or a run directory in which
     to open (or reuse) the store for this dataset/encoder/segmentation. With ``skip_bad``,
     episodes whose data cannot be read are left out (and logged) instead of stopping the
@@ -325,7 +325,7 @@ def _run_local_clips(
             if hasattr(reader, "reopen"):
                 local.reader = reader.reopen()
             else:
-                from sieve.readers import open_dataset
+                from sieve.io.dispatch import open_dataset
 
                 local.reader = open_dataset(reader.root)
         return local.reader  # type: ignore[no-any-return]
@@ -403,7 +403,7 @@ def _assemble(
     values: dict[int, np.ndarray],
     skipped: dict[int, str],
 ) -> SegmentFeatures:
-    from sieve.features import SegmentFeatures
+    from sieve.features.table import SegmentFeatures
 
     episodes = [ep for ep in sorted(spans) if ep not in skipped]
     missing = [ep for ep in episodes if ep not in values]

@@ -17,7 +17,7 @@ from sieve.errors import DatasetError, EncoderError, VideoError
 
 if TYPE_CHECKING:
     from sieve.encoders.store import EmbeddingStore
-    from sieve.lerobot.reader import LeRobotReader
+    from sieve.io.lerobot.reader import LeRobotReader
 
 __all__ = ["ClipEncoder", "ProgressFactory", "Sink", "bad_episode_error", "check_output"]
 

@@ -30,7 +30,7 @@ from sieve.encoders.base import SegmentSpan, register_encoder
 from sieve.errors import ConfigError, EncoderError
 
 if TYPE_CHECKING:
-    from sieve.lerobot.reader import LeRobotReader
+    from sieve.io.lerobot.reader import LeRobotReader
 
 __all__ = ["ImageEncoder", "frame_vectors"]
 

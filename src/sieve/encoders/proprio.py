@@ -31,7 +31,7 @@ import numpy as np
 
 from sieve.encoders.base import SegmentSpan, register_encoder
 from sieve.errors import ConfigError, EncoderError, EpisodeDataError
-from sieve.gripper import (
+from sieve.stages.gripper import (
     GripperSpec,
     IndexRange,
     extract_signal,
@@ -40,7 +40,7 @@ from sieve.gripper import (
 )
 
 if TYPE_CHECKING:
-    from sieve.lerobot.reader import LeRobotReader
+    from sieve.io.lerobot.reader import LeRobotReader
 
 __all__ = ["DEFAULT_COLUMNS", "ProprioEncoder"]
 

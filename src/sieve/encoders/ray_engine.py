@@ -31,7 +31,7 @@ from sieve.errors import ConfigError, DatasetError
 
 if TYPE_CHECKING:
     from sieve.encoders.engine import ProgressFactory, Sink
-    from sieve.lerobot.reader import LeRobotReader
+    from sieve.io.lerobot.reader import LeRobotReader
 
 __all__ = ["RayEngine"]
 
@@ -196,7 +196,7 @@ def _without_model(encoder: Any) -> Any:
 
 def _reader(root: str) -> Any:
     if root not in _READERS:
-        from sieve.readers import open_dataset
+        from sieve.io.dispatch import open_dataset
 
         _READERS[root] = open_dataset(root)
     return _READERS[root]

@@ -31,13 +31,13 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from sieve.atomic import atomic_path, parse_temp_name, process_alive, write_text_atomic
 from sieve.encoders.base import SegmentSpan
 from sieve.errors import EncoderError, FeaturesError
+from sieve.io.atomic import atomic_path, parse_temp_name, process_alive, write_text_atomic
 
 if TYPE_CHECKING:
-    from sieve.feature_stream import StreamedFeatures
-    from sieve.features import SegmentFeatures
+    from sieve.features.stream import StreamedFeatures
+    from sieve.features.table import SegmentFeatures
 
 __all__ = ["EmbeddingStore", "segmentation_hash", "store_key"]
 
@@ -225,10 +225,10 @@ class EmbeddingStore:
         self, spans: Mapping[int, Sequence[SegmentSpan]], *, skipped: Iterable[int] = ()
     ) -> StreamedFeatures:
         """Like :meth:`to_features`, without loading the vectors: the shards are read block
-        by block when the PCA asks (see :mod:`sieve.feature_stream`). Shards are read in
+        by block when the PCA asks (see :mod:`sieve.features.stream`). Shards are read in
         the order of their first episode, so a store filled in episode order streams in
         sorted order."""
-        from sieve.feature_stream import StreamedFeatures
+        from sieve.features.stream import StreamedFeatures
 
         wanted = set(spans) - set(skipped)
         if not wanted:
@@ -257,7 +257,7 @@ class EmbeddingStore:
         self, spans: Mapping[int, Sequence[SegmentSpan]], *, skipped: Iterable[int] = ()
     ) -> SegmentFeatures:
         """The stored features of every episode of ``spans`` except ``skipped``, sorted."""
-        from sieve.features import SegmentFeatures
+        from sieve.features.table import SegmentFeatures
 
         left_out = set(skipped)
         wanted = set(spans) - left_out

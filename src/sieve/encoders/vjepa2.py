@@ -31,7 +31,7 @@ from sieve.encoders.base import SegmentSpan, register_encoder
 from sieve.errors import ConfigError, EncoderError
 
 if TYPE_CHECKING:
-    from sieve.lerobot.reader import LeRobotReader
+    from sieve.io.lerobot.reader import LeRobotReader
 
 __all__ = ["DEFAULT_MODEL_ID", "VJEPA2Encoder", "pool_patch_tokens"]
 

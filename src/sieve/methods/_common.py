@@ -28,7 +28,7 @@ def check_budget(budget: int, n: int, *, method: str) -> int:
     if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)):
         raise ConfigError(
             f"{method}: budget must be an episode count (int), got {budget!r}; convert a "
-            "fraction with sieve.selection.resolve_budget(budget, num_episodes)"
+            "fraction with sieve.pipeline.run.resolve_budget(budget, num_episodes)"
         )
     if not 0 <= int(budget) <= n:
         raise ConfigError(f"{method}: budget must be in [0, {n}] (the pool size), got {budget}")

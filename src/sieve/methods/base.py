@@ -3,7 +3,7 @@
 A method receives a :class:`SelectionInput` (what the data offers: a dataset reader, the
 segment table, segment features, any subset of them) and an episode budget, and returns
 a :class:`MethodResult`. Writing the shared output files (``selection.json``,
-``episodes.parquet``, ``segments.parquet``) is done once, by :mod:`sieve.results`, for
+``episodes.parquet``, ``segments.parquet``) is done once, by :mod:`sieve.io.selection_files`, for
 every method alike.
 """
 
@@ -20,7 +20,7 @@ from sieve.errors import ConfigError
 if TYPE_CHECKING:
     import pyarrow as pa
 
-    from sieve.lerobot.reader import LeRobotReader
+    from sieve.io.lerobot.reader import LeRobotReader
 
 __all__ = [
     "MethodResult",
@@ -92,7 +92,7 @@ def make_method(name: str, **options: Any) -> SelectionMethod:
     return factory(**options)
 
 
-#: The built-in baselines (the SIEVE variants are :data:`sieve.variants.VARIANTS`).
+#: The built-in baselines (the SIEVE variants are :data:`sieve.pipeline.variants.VARIANTS`).
 BASELINE_NAMES = ("random", "deminf", "scizor")
 
 

@@ -8,7 +8,7 @@ Registered names:
 - ``sieve-plus`` and its parts (beyond the paper, docs/sieve_plus.md).
 
 Every name accepts the same keyword options, the flat fields of
-:class:`~sieve.selection.SelectConfig` and :class:`~sieve.primitives.PrimitiveConfig`
+:class:`~sieve.pipeline.run.SelectConfig` and :class:`~sieve.stages.primitives.PrimitiveConfig`
 (``k``, ``k_min``, ``k_max``, ``k_candidates``, ``k_sample``, ``kmeans``, ``weights``,
 ``within``, ``n_components``, ``encoder``, ...), or a whole ``config=SelectConfig(...)``.
 The seed comes from ``select(..., seed=)``.
@@ -24,16 +24,16 @@ from typing import Any
 
 import numpy as np
 
-from sieve import variants
 from sieve.errors import ConfigError
-from sieve.features import SegmentFeatures
+from sieve.features.table import SegmentFeatures
 from sieve.methods.base import MethodResult, SelectionInput, register_method
-from sieve.selection import SelectConfig, embed_dataset, episode_tasks, select_from_features
+from sieve.pipeline import variants
+from sieve.pipeline.run import SelectConfig, embed_dataset, episode_tasks, select_from_features
 
 __all__ = ["SieveMethod"]
 
-#: Registered name -> the SelectConfig fields it fixes (from :data:`sieve.variants.VARIANTS`,
-#: where each variant is declared once).
+#: Registered name -> the SelectConfig fields it fixes (from
+#: :data:`sieve.pipeline.variants.VARIANTS`, where each variant is declared once).
 VARIANTS: dict[str, dict[str, Any]] = {
     name: dict(variant.options) for name, variant in variants.VARIANTS.items()
 }
@@ -50,7 +50,7 @@ class SieveMethod:
         if isinstance(budget, bool) or not isinstance(budget, int | np.integer):
             raise ConfigError(
                 f"{self.name}: budget must be an episode count (int), got {budget!r}; convert "
-                "a fraction with sieve.selection.resolve_budget(budget, num_episodes)"
+                "a fraction with sieve.pipeline.run.resolve_budget(budget, num_episodes)"
             )
         config = replace(self.config, seed=int(seed))
         features = data.features

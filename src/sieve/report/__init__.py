@@ -20,9 +20,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from sieve.atomic import write_text_atomic
 from sieve.errors import ConfigError
-from sieve.outputs import claim
+from sieve.io.atomic import write_text_atomic
+from sieve.io.output_guard import claim
 from sieve.report.data import ReportError, RunData, coverage, episode_table_blob, load_run
 
 __all__ = [

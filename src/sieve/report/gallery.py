@@ -1,6 +1,6 @@
 """The primitive gallery: for each primitive, a few member segments' start/middle/end frames.
 
-Frames come from the dataset's camera through :func:`sieve.readers.open_dataset`
+Frames come from the dataset's camera through :func:`sieve.io.dispatch.open_dataset`
 and are embedded as small JPEG data URIs, encoded with PyAV's MJPEG encoder (a core
 dependency, so no imaging library is needed). Anything that keeps the gallery from being
 drawn (no dataset, no camera, unreadable video) becomes a notice in the report rather
@@ -127,7 +127,7 @@ def _pick_examples(run: RunData, per_primitive: int, seed: int) -> list[GalleryP
 
 
 def _open_reader(path: Path) -> Any:
-    from sieve.readers import open_dataset
+    from sieve.io.dispatch import open_dataset
 
     return open_dataset(path)
 

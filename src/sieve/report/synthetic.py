@@ -1,6 +1,6 @@
 """A synthetic SIEVE run directory of any size (for trying the report and benchmarking it).
 
-The files are written with :func:`sieve.results.write_selection`, exactly as
+The files are written with :func:`sieve.io.selection_files.write_selection`, exactly as
 ``sieve select`` writes them. The numbers follow the shape of a real run, not its
 algorithm: patterns are drawn from a skewed distribution over primitive sequences,
 each bucket's budget grows like the square root of its size (frequent patterns give up
@@ -35,8 +35,8 @@ def write_synthetic_run(
     frames can be shown in the gallery; ``dataset`` is recorded in selection.json.
     Returns ``out_dir``.
     """
+    from sieve.io.selection_files import write_selection
     from sieve.methods.base import MethodResult
-    from sieve.results import write_selection
 
     if episode_lengths is not None:
         num_episodes = len(episode_lengths)

@@ -196,7 +196,7 @@ def generate_metaworld_dataset(
     ``out_root``; the hidden
     labels are at :func:`labels_path` (``out_root / "meta/sieve_labels.parquet"``).
     """
-    from sieve.lerobot.writer import LeRobotV3Writer
+    from sieve.io.lerobot.writer import LeRobotV3Writer
 
     mix = mix if mix is not None else QualityMix()
     tasks = list(tasks)

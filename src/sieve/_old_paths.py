@@ -1,0 +1,103 @@
+"""Import paths that moved in 0.3, still importable until 0.4 with a DeprecationWarning.
+
+0.3 grouped the modules by role (``stages/``, ``io/``, ``features/``, ``pipeline/``; see
+docs/ARCHITECTURE.md). An old path such as ``sieve.primitives`` or ``sieve.lerobot.writer``
+is resolved by a finder on ``sys.meta_path`` to the module at its new path: the very same
+module object, so classes, monkeypatching and ``isinstance`` behave as before. The finder
+answers only for the names in :data:`MOVED` and below them, and is installed by
+``import sieve``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.abc
+import importlib.machinery
+import sys
+import types
+import warnings
+from collections.abc import Sequence
+
+# old module or package -> its new path
+MOVED: dict[str, str] = {
+    "sieve.gripper": "sieve.stages.gripper",
+    "sieve.segmentation": "sieve.stages.segmentation",
+    "sieve.reduction": "sieve.stages.reduction",
+    "sieve.kmeans": "sieve.stages.kmeans",
+    "sieve.criterion": "sieve.stages.criterion",
+    "sieve.primitives": "sieve.stages.primitives",
+    "sieve.patterns": "sieve.stages.patterns",
+    "sieve.allocation": "sieve.stages.allocation",
+    "sieve._allocation_numba": "sieve.stages._allocation_numba",
+    "sieve.within_bucket": "sieve.stages.within_bucket",
+    "sieve.coverage": "sieve.stages.coverage",
+    "sieve.quality": "sieve.stages.episode_quality",
+    "sieve.task_scopes": "sieve.stages.task_scopes",
+    "sieve.plus": "sieve.stages.scoped_allocation",
+    "sieve.feature_stream": "sieve.features.stream",
+    "sieve.reader_protocol": "sieve.io.protocol",
+    "sieve.readers": "sieve.io.dispatch",
+    "sieve.storage": "sieve.io.storage",
+    "sieve.outputs": "sieve.io.output_guard",
+    "sieve.atomic": "sieve.io.atomic",
+    "sieve.inputs": "sieve.io.input_checks",
+    "sieve.hub": "sieve.io.hub",
+    "sieve.datasets": "sieve.io.embedded",
+    "sieve.results": "sieve.io.selection_files",
+    "sieve.selection": "sieve.pipeline.run",
+    "sieve.selection_config": "sieve.pipeline.config",
+    "sieve.variants": "sieve.pipeline.variants",
+    "sieve.memory": "sieve.pipeline.memory",
+    "sieve.lerobot": "sieve.io.lerobot",
+    "sieve.rlds": "sieve.io.rlds",
+}
+
+
+def new_path(name: str) -> str | None:
+    """The module path that replaced ``name``, or None when ``name`` did not move."""
+    if name in MOVED:
+        return MOVED[name]
+    head, dot, _ = name.rpartition(".")
+    while dot:
+        if head in MOVED:
+            return f"{MOVED[head]}.{name[len(head) + 1 :]}"
+        head, dot, _ = head.rpartition(".")
+    return None
+
+
+class _Alias(importlib.abc.Loader):
+    """Loads an old name as the module at its new path (same object, under both names)."""
+
+    def __init__(self, target: str) -> None:
+        self.target = target
+
+    def create_module(self, spec: importlib.machinery.ModuleSpec) -> types.ModuleType:
+        return types.ModuleType(spec.name)  # a placeholder, replaced in exec_module
+
+    def exec_module(self, module: types.ModuleType) -> None:
+        sys.modules[module.__name__] = importlib.import_module(self.target)
+
+
+class _OldPathFinder(importlib.abc.MetaPathFinder):
+    def find_spec(
+        self,
+        fullname: str,
+        path: Sequence[str] | None,
+        target: types.ModuleType | None = None,
+    ) -> importlib.machinery.ModuleSpec | None:
+        new = new_path(fullname)
+        if new is None:
+            return None
+        warnings.warn(
+            f"{fullname} moved to {new} in 0.3; the old path goes in 0.4",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return importlib.machinery.ModuleSpec(fullname, _Alias(new))
+
+
+def install() -> None:
+    """Put the finder first on ``sys.meta_path`` (once): an old subpackage's children must
+    not be found again, as new modules, through the new package's ``__path__``."""
+    if not any(isinstance(f, _OldPathFinder) for f in sys.meta_path):
+        sys.meta_path.insert(0, _OldPathFinder())

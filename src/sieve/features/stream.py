@@ -1,0 +1,474 @@
+"""Segment features read block by block, never all at once.
+
+A features parquet or an embedding store can hold more than this machine's memory:
+1,000,000 episodes x 3 segments x 3072 dims (V-JEPA 2 ViT-L) is 37 GB of float32.
+Selection needs the full-width vectors only for the PCA (:mod:`sieve.stages.reduction`), which
+reads them twice: once to accumulate the covariance, once to project every row to 256
+dims. :class:`StreamedFeatures` serves those two passes from disk. It keeps in memory
+only the per-row episode and segment indices (16 bytes a segment); the vectors arrive
+in fixed-size row blocks, so memory stays O(block rows x dim) whatever the pool size.
+
+Rows may be stored in any order (shards of an interrupted embedding run, a file written
+by another tool). Each block comes with the sorted positions of its rows, so the
+projection lands in (episode, segment) order. When the stored order is already sorted,
+which is how SIEVE writes features, the blocks are the same row ranges the in-memory
+:class:`~sieve.features.table.SegmentFeatures` yields, and the PCA, hence the selection, is
+bit-for-bit the same as reading the whole file into memory.
+
+The checks are those of :class:`~sieve.features.table.SegmentFeatures`. The index columns are
+checked when the features are opened: a missing column, nulls, duplicated pairs, segment
+gaps. The vectors are checked during the first pass: nulls, ragged rows, NaN/inf. Every
+error names the episode and the segment.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import threading
+from collections.abc import Iterable, Iterator, Sequence
+from pathlib import Path
+from typing import TypeVar
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from sieve.errors import FeaturesError
+from sieve.features.table import (
+    FEATURE_COLUMNS,
+    FEATURES_METADATA_KEY,
+    SegmentFeatures,
+    SegmentIndexViews,
+    _as_index,
+    check_segment_index,
+)
+
+__all__ = ["StreamedFeatures", "write_features_parquet"]
+
+T = TypeVar("T")
+
+#: Rows decoded per parquet read (before re-blocking); bounded by bytes for wide rows.
+_READ_BYTES = 8 * 1024**2
+
+
+class StreamedFeatures(SegmentIndexViews):
+    """Segment features on disk: indices in memory, vectors read in blocks.
+
+    Build with :meth:`from_parquet` or :meth:`from_files` (the shards of an embedding
+    store). Offers the index views of :class:`~sieve.features.table.SegmentFeatures`
+    (``episodes``, ``offsets``, ``lengths``, ...), :meth:`subset`, and :meth:`blocks`,
+    which is what :func:`sieve.stages.reduction.reduce_features` reads.
+    """
+
+    def __init__(
+        self,
+        files: Sequence[Path],
+        file_rows: np.ndarray,
+        raw_episode: np.ndarray,
+        raw_segment: np.ndarray,
+        dim: int,
+        *,
+        source: str,
+        keep: np.ndarray | None = None,
+    ) -> None:
+        self.files = list(files)
+        self.source = source
+        self._file_rows = np.asarray(file_rows, dtype=np.int64)  # rows per file
+        self._raw_ep = raw_episode  # per stored row, in storage order
+        self._raw_seg = raw_segment
+        self._keep = keep  # None: every stored row
+        self._dim = int(dim)
+        kept = np.arange(raw_episode.size) if keep is None else np.flatnonzero(keep)
+        if kept.size == 0:
+            raise FeaturesError(f"{source} holds no segment of the episodes asked for")
+        ep, seg = raw_episode[kept], raw_segment[kept]
+        order, starts = check_segment_index(ep, seg)
+        # dest[stored row] = its sorted position (-1: not kept)
+        self._dest: np.ndarray | None = None
+        self._contiguous = order is None and keep is None
+        if not self._contiguous:
+            dest = np.full(raw_episode.size, -1, dtype=np.int64)
+            dest[kept if order is None else kept[order]] = np.arange(kept.size, dtype=np.int64)
+            self._dest = dest
+        if order is not None:
+            ep, seg = ep[order], seg[order]
+        self.episode_index = ep
+        self.segment_index = seg
+        self._starts = starts
+
+    # ---- construction -------------------------------------------------------------------
+
+    @classmethod
+    def from_parquet(cls, path: str | os.PathLike[str]) -> StreamedFeatures:
+        """Open a features parquet (columns ``episode_index``, ``segment_index``,
+        ``feature``; any row order) without reading its vectors."""
+        p = Path(path)
+        if not p.exists():
+            raise FeaturesError(f"features file {p} does not exist")
+        return cls.from_files([p], source=f"features parquet {p}")
+
+    @classmethod
+    def from_files(
+        cls,
+        paths: Iterable[str | os.PathLike[str]],
+        *,
+        source: str,
+        episodes: Iterable[int] | None = None,
+    ) -> StreamedFeatures:
+        """Open parquet files that together hold the features (e.g. store shards), read
+        in the order given. ``episodes``: keep only these."""
+        files = [Path(p) for p in paths]
+        if not files:
+            raise FeaturesError(f"{source} has no files")
+        eps, segs, rows = [], [], []
+        dim: int | None = None
+        for f in files:
+            ep, seg, d = _read_index(f)
+            if dim is None:
+                dim = d
+            elif d is not None and d != dim:
+                raise FeaturesError(
+                    f"{source}: {f} holds {d}-dim features, {files[0]} holds {dim}; all "
+                    "vectors must have the same length"
+                )
+            eps.append(ep)
+            segs.append(seg)
+            rows.append(ep.size)
+        raw_ep = np.concatenate(eps)
+        raw_seg = np.concatenate(segs)
+        if raw_ep.size == 0 or dim is None:
+            raise FeaturesError(f"{source} is empty: it has no segments")
+        keep = None
+        if episodes is not None:
+            wanted = np.fromiter((int(e) for e in episodes), dtype=np.int64)
+            keep = np.isin(raw_ep, wanted)
+            if keep.all():
+                keep = None
+        return cls(files, np.asarray(rows), raw_ep, raw_seg, dim, source=source, keep=keep)
+
+    def subset(self, episodes: np.ndarray | list[int]) -> StreamedFeatures:
+        """The features of ``episodes`` only (those without features are ignored)."""
+        keep = np.isin(self._raw_ep, np.asarray(episodes, dtype=np.int64))
+        if self._keep is not None:
+            keep &= self._keep
+        return StreamedFeatures(
+            self.files,
+            self._file_rows,
+            self._raw_ep,
+            self._raw_seg,
+            self._dim,
+            source=self.source,
+            keep=None if keep.all() else keep,
+        )
+
+    # ---- views (as SegmentFeatures) -------------------------------------------------------
+
+    @property
+    def num_segments(self) -> int:
+        return int(self.episode_index.size)
+
+    @property
+    def dim(self) -> int:
+        return self._dim
+
+    @property
+    def nbytes(self) -> int:
+        """Size of the vectors as float32 (what loading them all would take)."""
+        return self.num_segments * self._dim * 4
+
+    def __repr__(self) -> str:
+        return (
+            f"StreamedFeatures({self.num_episodes} episodes, {self.num_segments} segments, "
+            f"dim {self.dim}, {len(self.files)} file(s))"
+        )
+
+    # ---- reading --------------------------------------------------------------------------
+
+    def blocks(
+        self, rows: int, *, check: bool = False
+    ) -> Iterator[tuple[slice | np.ndarray, np.ndarray]]:
+        """``(positions, block)``: every kept row once, ``rows`` at a time (the last block
+        may be shorter), ``block`` float32 ``(m, dim)`` and ``positions`` the rows' sorted
+        positions (a slice when they are consecutive). The block's memory is reused by the
+        next one: consume it before advancing. ``check``: validate the vectors (nulls,
+        length, NaN/inf) and raise naming the episode and segment.
+        """
+        if rows < 1:
+            raise ValueError(f"rows must be >= 1, got {rows}")
+        d = self._dim
+        buf = np.empty((rows, d), dtype=np.float32)
+        pos = np.empty(rows, dtype=np.int64)
+        fill = 0
+        next_sorted = 0  # contiguous case: sorted position of the next row
+        # Decoding runs one batch ahead in a thread (pyarrow and numpy release the GIL),
+        # so reading the file overlaps with the BLAS work on the previous block.
+        for r, values in _read_ahead(self._batches(check=check)):
+            m = values.shape[0]
+            if self._dest is None:
+                take = values
+                dest = None
+            else:
+                dest_all = self._dest[r : r + m]
+                sel = dest_all >= 0
+                take = values[sel] if not sel.all() else values
+                dest = dest_all[sel]
+            a = 0
+            while a < take.shape[0]:
+                b = min(take.shape[0], a + rows - fill)
+                buf[fill : fill + b - a] = take[a:b]
+                if dest is not None:
+                    pos[fill : fill + b - a] = dest[a:b]
+                fill += b - a
+                a = b
+                if fill == rows:
+                    yield self._positions(pos, fill, next_sorted), buf
+                    next_sorted += fill
+                    fill = 0
+        if fill:
+            yield self._positions(pos, fill, next_sorted), buf[:fill]
+
+    def _batches(self, *, check: bool) -> Iterator[tuple[int, np.ndarray]]:
+        """``(first stored row, values)`` per decoded batch, over every file in order."""
+        start_of_file = np.r_[0, np.cumsum(self._file_rows)]
+        for f_idx, path in enumerate(self.files):
+            yield from self._read_file(path, int(start_of_file[f_idx]), check=check)
+
+    def _positions(self, pos: np.ndarray, fill: int, next_sorted: int) -> slice | np.ndarray:
+        if self._dest is None:
+            return slice(next_sorted, next_sorted + fill)
+        p = pos[:fill]
+        if p[-1] - p[0] == fill - 1 and np.all(np.diff(p) == 1):
+            return slice(int(p[0]), int(p[0]) + fill)
+        return p.copy()
+
+    def _read_file(self, path: Path, row0: int, *, check: bool) -> Iterator[tuple[int, np.ndarray]]:
+        """``(first stored row, float32 values)`` per decoded batch of one file."""
+        d = self._dim
+        batch = max(1, _READ_BYTES // (4 * d))
+        r = group_row = row0
+        try:
+            pf = pq.ParquetFile(path)
+            for g in range(pf.num_row_groups):  # one row group at a time: errors say where
+                group_row = r
+                for rb in pf.iter_batches(batch_size=batch, row_groups=[g], columns=["feature"]):
+                    col = rb.column(0)
+                    values = _vectors(col, d) if not check else self._checked(col, r)
+                    yield r, values
+                    r += values.shape[0]
+        except (pa.ArrowException, OSError) as exc:
+            raise FeaturesError(
+                f"{self.source}: {path.name} cannot be read near episode"
+                f" {self._episode_at(group_row)} ({str(exc).strip()}); re-create the file"
+                " (sieve embed --force) or leave that episode out (--exclude-episodes)"
+            ) from exc
+
+    def _episode_at(self, raw_row: int) -> str:
+        if 0 <= raw_row < self._raw_ep.size:
+            return str(int(self._raw_ep[raw_row]))
+        return "?"
+
+    def _where(self, raw_row: int) -> str:
+        return f"episode {int(self._raw_ep[raw_row])} segment {int(self._raw_seg[raw_row])}"
+
+    def _checked(self, col: pa.Array, r: int) -> np.ndarray:
+        d = self._dim
+        if col.null_count:
+            row = int(np.argmax(np.asarray(col.is_null().to_numpy(zero_copy_only=False))))
+            raise FeaturesError(
+                f"{self.source}: {self._where(r + row)} has no feature (null); every segment"
+                " needs a vector"
+            )
+        lengths = np.asarray(pc.list_value_length(col).to_numpy(zero_copy_only=False))
+        if np.any(lengths != d):
+            row = int(np.argmax(lengths != d))
+            raise FeaturesError(
+                f"{self.source}: ragged features: {self._where(r + row)} has"
+                f" {int(lengths[row])} values where the others have {d}; all vectors must"
+                " have the same length"
+            )
+        flat = col.flatten()
+        if flat.null_count:
+            at = int(np.argmax(np.asarray(flat.is_null().to_numpy(zero_copy_only=False))))
+            raise FeaturesError(
+                f"{self.source}: {self._where(r + at // d)} has a null value inside its"
+                " feature vector"
+            )
+        values = _vectors(col, d)
+        finite = np.isfinite(values).all(axis=1)
+        if not finite.all():
+            row = int(np.argmin(finite))
+            raise FeaturesError(
+                f"{self.source}: features of {self._where(r + row)} contain NaN or inf;"
+                " recompute or drop these segments"
+            )
+        return values
+
+
+class _Failed:
+    def __init__(self, exc: BaseException) -> None:
+        self.exc = exc
+
+
+_DONE = object()
+
+
+def _read_ahead(items: Iterator[T], depth: int = 2) -> Iterator[T]:
+    """Iterate ``items`` in a background thread, at most ``depth`` items ahead.
+
+    An exception raised by ``items`` is raised here, in the consumer; closing this
+    generator early (an error downstream, a break) stops the thread.
+    """
+    slots: queue.Queue[object] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def put(item: object) -> bool:
+        while not stop.is_set():
+            try:
+                slots.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for item in items:
+                if not put(item):
+                    return
+            put(_DONE)
+        except BaseException as exc:  # handed to the consumer, raised there
+            put(_Failed(exc))
+
+    worker = threading.Thread(target=produce, name="sieve-read-ahead", daemon=True)
+    worker.start()
+    try:
+        while True:
+            item = slots.get()
+            if item is _DONE:
+                return
+            if isinstance(item, _Failed):
+                raise item.exc
+            yield item  # type: ignore[misc]
+    finally:
+        stop.set()
+        worker.join()
+
+
+def _vectors(col: pa.Array, d: int) -> np.ndarray:
+    """A list column of equal-length rows as float32 ``(rows, d)`` (no copy when float32)."""
+    flat = col.flatten()
+    arr = np.asarray(flat.to_numpy(zero_copy_only=False))
+    if arr.dtype != np.float32:
+        arr = arr.astype(np.float32)
+    if arr.size != len(col) * d:
+        raise FeaturesError(
+            f"a feature batch holds {arr.size} values for {len(col)} rows of {d}; the file's"
+            " vectors are ragged (open it with check on to find the row)"
+        )
+    return arr.reshape(len(col), d)
+
+
+def _read_index(path: Path) -> tuple[np.ndarray, np.ndarray, int | None]:
+    """The index columns of one parquet file and its vector length (None: no rows)."""
+    source = f"features parquet {path}"
+    try:
+        pf = pq.ParquetFile(path)
+    except (pa.ArrowException, OSError) as exc:
+        raise FeaturesError(f"cannot read features parquet {path}: {exc}") from exc
+    names = pf.schema_arrow.names
+    missing = [c for c in FEATURE_COLUMNS if c not in names]
+    if missing:
+        raise FeaturesError(
+            f"{source} lacks the column(s) {missing}; it has {names}. Expected one row per"
+            " segment with episode_index (int), segment_index (int) and feature (list of float)"
+        )
+    ftype = pf.schema_arrow.field("feature").type
+    if not (
+        pa.types.is_list(ftype)
+        or pa.types.is_large_list(ftype)
+        or pa.types.is_fixed_size_list(ftype)
+    ):
+        raise FeaturesError(
+            f"{source}: column 'feature' must be a list of floats, got type {ftype}"
+        )
+    if not (pa.types.is_floating(ftype.value_type) or pa.types.is_integer(ftype.value_type)):
+        raise FeaturesError(
+            f"{source}: column 'feature' must hold floats, got list<{ftype.value_type}>"
+        )
+    try:
+        table = pf.read(columns=["episode_index", "segment_index"])
+    except (pa.ArrowException, OSError) as exc:
+        raise FeaturesError(f"cannot read features parquet {path}: {exc}") from exc
+    out = []
+    for name in ("episode_index", "segment_index"):
+        col = table.column(name)
+        if col.null_count:
+            raise FeaturesError(f"{source}: column {name} has {col.null_count} null value(s)")
+        out.append(_as_index(np.asarray(col.to_numpy()), name))
+    if table.num_rows == 0:
+        return out[0], out[1], None
+    try:
+        first = next(pf.iter_batches(batch_size=1, columns=["feature"])).column(0)
+    except (pa.ArrowException, OSError) as exc:
+        raise FeaturesError(f"cannot read features parquet {path}: {exc}") from exc
+    if first.null_count:
+        raise FeaturesError(
+            f"{source}: episode {int(out[0][0])} segment {int(out[1][0])} has no feature"
+            " (null); every segment needs a vector"
+        )
+    dim = int(pc.list_value_length(first)[0].as_py())
+    if dim == 0:
+        raise FeaturesError(f"{source}: the feature vectors have length 0")
+    return out[0], out[1], dim
+
+
+def write_features_parquet(
+    features: SegmentFeatures | StreamedFeatures,
+    path: str | os.PathLike[str],
+    *,
+    provenance: dict[str, object] | None = None,
+) -> Path:
+    """Write a features parquet block by block, atomically (temp file, then rename).
+
+    Memory stays one block whatever the pool; every row group has its own list offsets,
+    so no column ever needs more than 32-bit offsets. Rows keep the order the features
+    are stored in (sorted for a store filled in episode order). ``provenance`` goes into
+    the schema metadata, as :meth:`SegmentFeatures.to_parquet` does.
+    """
+    import json
+
+    from sieve.io.atomic import atomic_path
+    from sieve.stages.reduction import block_rows
+
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    schema = pa.schema(
+        [
+            ("episode_index", pa.int64()),
+            ("segment_index", pa.int64()),
+            ("feature", pa.list_(pa.float32())),
+        ]
+    )
+    if provenance:
+        schema = schema.with_metadata(
+            {FEATURES_METADATA_KEY: json.dumps(provenance, sort_keys=True, default=str)}
+        )
+    d = features.dim
+    rows = max(1, min(block_rows(d), (1 << 30) // (4 * d)))
+    with atomic_path(p) as tmp, pq.ParquetWriter(tmp, schema, compression="zstd") as writer:
+        for pos, block in features.blocks(rows, check=True):
+            m = block.shape[0]
+            offsets = pa.array(np.arange(0, m * d + 1, d, dtype=np.int32), type=pa.int32())
+            flat = pa.array(np.ascontiguousarray(block).reshape(-1), type=pa.float32())
+            table = pa.table(
+                {
+                    "episode_index": pa.array(features.episode_index[pos], type=pa.int64()),
+                    "segment_index": pa.array(features.segment_index[pos], type=pa.int64()),
+                    "feature": pa.ListArray.from_arrays(offsets, flat),
+                },
+                schema=schema,
+            )
+            writer.write_table(table)
+    return p

@@ -1,0 +1,381 @@
+"""Export selected episodes of a LeRobot dataset (any version) as a new v3.0 dataset.
+
+What happens, exactly:
+
+- Episodes are written in ascending order of their original index and renumbered
+  0..n-1; ``meta/sieve_export.json`` records ``original_episode_index[new] = old`` (and the
+  source path, version and fingerprint).
+- Parquet rows are copied value for value. ``episode_index`` becomes the new index,
+  ``index`` is renumbered to run 0..N-1 over the new dataset, ``frame_index`` and
+  ``timestamp`` restart at 0 per episode (``frame_index / fps``), ``task_index`` points into
+  the new ``meta/tasks.parquet`` (only the tasks of the kept episodes).
+- Video is not re-encoded where the format allows: an episode's compressed packets are
+  demuxed from the source mp4 (v2.x: its own file; v3.0: the time range
+  ``[from_timestamp, to_timestamp)`` of the shared file) and muxed into the new shared
+  mp4 with shifted timestamps. This needs the episode to start on a keyframe (true for
+  files lerobot and SIEVE write) and its packet count to equal its length. Otherwise
+  that one episode is decoded and re-encoded (logged as a warning and listed in
+  ``sieve_export.json``), and it goes into a file of its own, since one mp4 cannot mix
+  codec settings. Episodes whose copied packets come from files with different codec
+  parameters likewise start a new mp4.
+- Numeric per-frame features are kept; non-numeric ones (``image`` columns, strings)
+  cannot be copied by this exporter and are dropped with a warning (listed in
+  ``sieve_export.json``).
+- Everything is written to a temporary directory next to ``out`` and renamed at the end:
+  an error or interrupt leaves no partial dataset.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import re
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sieve._version import __version__
+from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError
+from sieve.io.lerobot import layout
+from sieve.io.lerobot.reader import LeRobotReader
+from sieve.io.lerobot.video import PacketRun, read_packet_run, time_base_of
+from sieve.io.lerobot.writer import LeRobotV3Writer
+from sieve.io.output_guard import check_dataset_output
+
+__all__ = [
+    "ExportResult",
+    "SelectionFile",
+    "check_selection_dataset",
+    "export_subset",
+    "load_selection",
+    "read_selection_file",
+    "training_episodes_arg",
+]
+
+logger = logging.getLogger(__name__)
+
+_WRITABLE = {"float16", "float32", "float64", "int8", "int16", "int32", "int64", "uint8", "bool"}
+
+
+@dataclass
+class ExportResult:
+    """What :func:`export_subset` wrote."""
+
+    root: Path
+    original_episode_index: list[int]
+    num_frames: int
+    videos_copied: int = 0
+    videos_reencoded: list[dict[str, Any]] = field(default_factory=list)
+    dropped_features: list[str] = field(default_factory=list)
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self.original_episode_index)
+
+
+@dataclass(frozen=True)
+class SelectionFile:
+    """What a ``--selection`` file holds: the episodes, and the dataset it was made on."""
+
+    path: Path
+    episodes: list[int]
+    #: ``dataset.fingerprint`` of a ``selection.json`` (None for plain lists)
+    dataset_fingerprint: str | None = None
+    dataset_path: str | None = None
+
+
+_INTEGER = re.compile(r"^[+]?\d+$")
+
+
+def read_selection_file(path: str | os.PathLike[str]) -> SelectionFile:
+    """Parse a selection strictly.
+
+    Accepted: a ``selection.json`` from ``sieve select`` (its ``selected_episodes``), a JSON
+    list of integers, or a text file of non-negative integers separated by whitespace,
+    commas or newlines (``#`` starts a comment). Anything else (a truncated JSON document,
+    a binary file, a token that is not an integer, no episodes at all) is a
+    :class:`ConfigError` naming the file and the problem.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"selection file {path} does not exist")
+    if not path.is_file():
+        raise ConfigError(f"selection {path} is not a file; pass selection.json or a list file")
+    raw = path.read_bytes()
+    try:
+        text = raw.decode("utf-8-sig")  # a byte-order mark (Windows editors) is fine
+    except UnicodeDecodeError:
+        text = None
+    if text is None or "\x00" in text:
+        raise ConfigError(
+            f"{path} is not a text file; pass the selection.json written by `sieve select`,"
+            " a JSON list of episode indices, or one index per line"
+        )
+    stripped = text.lstrip()
+    fingerprint = dataset_path = None
+    values: Any
+    if stripped[:1] in ("[", "{"):
+        try:
+            values = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ConfigError(
+                f"{path} starts like JSON but is not valid JSON ({exc.msg} at line {exc.lineno},"
+                f" column {exc.colno}); is the file truncated? Write it again"
+            ) from None
+        except RecursionError:
+            raise ConfigError(
+                f"{path} is JSON nested too deeply to be a selection; pass the selection.json"
+                " written by `sieve select` or a flat list of episode indices"
+            ) from None
+        if isinstance(values, dict):
+            if "selected_episodes" not in values:
+                raise ConfigError(
+                    f"{path} is a JSON object without 'selected_episodes' (keys:"
+                    f" {sorted(values)}); pass the selection.json written by `sieve select` or"
+                    " a list of episode indices"
+                )
+            dataset = values.get("dataset")
+            if isinstance(dataset, dict):
+                fingerprint = dataset.get("fingerprint")
+                dataset_path = dataset.get("path")
+            values = values["selected_episodes"]
+        if not isinstance(values, list):
+            raise ConfigError(
+                f"{path}: expected a list of episode indices, got {type(values).__name__}"
+            )
+    else:
+        values = []
+        for line in text.splitlines():
+            line = line.split("#", 1)[0]
+            values += [t for t in line.replace(",", " ").split() if t]
+    episodes = []
+    for v in values:
+        ok = (isinstance(v, int) and not isinstance(v, bool) and v >= 0) or (
+            isinstance(v, str) and _INTEGER.match(v) is not None
+        )
+        if not ok:
+            raise ConfigError(f"{path}: {v!r} is not an episode index (a non-negative integer)")
+        episodes.append(int(v))
+    if not episodes:
+        raise ConfigError(f"{path} lists no episodes; nothing to export")
+    return SelectionFile(
+        path=path,
+        episodes=episodes,
+        dataset_fingerprint=str(fingerprint) if fingerprint else None,
+        dataset_path=str(dataset_path) if dataset_path else None,
+    )
+
+
+def load_selection(path: str | os.PathLike[str]) -> list[int]:
+    """The episode indices of a selection file (see :func:`read_selection_file`)."""
+    return read_selection_file(path).episodes
+
+
+def check_selection_dataset(
+    selection: SelectionFile, reader: LeRobotReader, *, force: bool = False
+) -> None:
+    """Refuse a selection made on another dataset (its recorded fingerprint differs)."""
+    if selection.dataset_fingerprint is None:
+        return
+    actual = reader.fingerprint()
+    if selection.dataset_fingerprint == actual:
+        return
+    where = f" ({selection.dataset_path})" if selection.dataset_path else ""
+    message = (
+        f"{selection.path} was made on another dataset{where}: its fingerprint"
+        f" {selection.dataset_fingerprint} differs from {reader.root}'s {actual}"
+    )
+    if force:
+        logger.warning("%s; exporting anyway (--force)", message)
+        return
+    raise ConfigError(f"{message}; pass the dataset it was made on, or --force to export anyway")
+
+
+def training_episodes_arg(episodes: Iterable[int]) -> str:
+    """The lerobot training flag that trains on these episodes of the original dataset."""
+    return "--dataset.episodes=[" + ",".join(str(int(e)) for e in episodes) + "]"
+
+
+def _sample_indices(length: int, n: int = 8) -> np.ndarray:
+    return np.unique(np.linspace(0, length - 1, num=min(n, length)).round().astype(np.int64))
+
+
+def export_subset(
+    dataset: LeRobotReader | str | os.PathLike[str],
+    episodes: Sequence[int],
+    out: str | os.PathLike[str],
+    *,
+    overwrite: bool = False,
+    reencode: bool = False,
+    vcodec: str | None = None,
+    progress: Callable[[Iterable[int]], Iterable[int]] | None = None,
+) -> ExportResult:
+    """Write the ``episodes`` of ``dataset`` as a new LeRobot v3.0 dataset at ``out``.
+
+    ``reencode=True`` decodes and re-encodes every video (with ``vcodec``) instead of
+    copying packets. See the module docstring for exactly what is written.
+    """
+    if isinstance(dataset, LeRobotReader):
+        reader = dataset
+    else:
+        # imported here: sieve.io.dispatch builds on this package (its __init__ imports export)
+        from sieve.io.dispatch import open_dataset
+
+        reader = open_dataset(dataset)
+    out = Path(out)
+    if not episodes:
+        raise ConfigError("the selection is empty: nothing to export")
+    wanted = sorted(set(int(e) for e in episodes))
+    if len(wanted) != len(episodes):
+        logger.warning(
+            "the selection lists %d episodes more than once", len(episodes) - len(wanted)
+        )
+    unknown = [e for e in wanted if e not in set(reader.episode_indices.tolist())]
+    if unknown:
+        lo, hi = int(reader.episode_indices[0]), int(reader.episode_indices[-1])
+        raise EpisodeDataError(
+            f"selected episode(s) {unknown[:10]} do not exist in {reader.root}"
+            f" ({reader.num_episodes} episodes, indices {lo}..{hi}); was the selection made"
+            " on another dataset?"
+        )
+    empty = [e for e in wanted if reader.episode_length(e) == 0]
+    if empty:
+        raise EpisodeDataError(f"selected episode(s) {empty[:10]} are empty (0 frames); drop them")
+    check_dataset_output(out, inputs=[reader.root], overwrite=overwrite)
+
+    keep: dict[str, dict[str, Any]] = {}
+    dropped = []
+    for name, feat in reader.features.items():
+        if feat.is_video:
+            keep[name] = {"dtype": "video", "shape": list(feat.shape), "names": feat.names}
+        elif name in layout.INDEX_COLUMNS:
+            continue
+        elif feat.dtype in _WRITABLE:
+            keep[name] = {"dtype": feat.dtype, "shape": list(feat.shape), "names": feat.names}
+        else:
+            dropped.append(name)
+    if dropped:
+        logger.warning("dropping non-numeric features %s (not supported by the exporter)", dropped)
+    data_columns = [k for k, v in keep.items() if v["dtype"] != "video"]
+    fps = reader.fps
+    if fps != int(fps):
+        raise DatasetFormatError(
+            f"{reader.root}: fps {fps} is not an integer; LeRobot v3.0 needs one"
+        )
+
+    result = ExportResult(
+        root=out, original_episode_index=wanted, num_frames=0, dropped_features=dropped
+    )
+    iterator: Iterable[int] = progress(wanted) if progress is not None else wanted
+    images = bool(getattr(reader, "frames_are_images", False))
+    codecs: dict[str, tuple[str, int]] = {}  # camera -> (codec of the copied packets, episode)
+    with LeRobotV3Writer(
+        out,
+        fps=int(fps),
+        features=keep,
+        robot_type=reader.robot_type,
+        vcodec=vcodec,
+        overwrite=overwrite,
+        command="export",
+    ) as writer:
+        for ep in iterator:
+            data = reader.read_episode(ep, data_columns)
+            length = reader.episode_length(ep)
+            videos: dict[str, np.ndarray | PacketRun] = {}
+            samples: dict[str, np.ndarray] = {}
+            for cam in reader.cameras:
+                if images:
+                    clip, reason = None, "the source stores images (RLDS): encoded to video"
+                elif reencode:
+                    clip, reason = None, "re-encoding was asked for"
+                else:
+                    clip, reason = _copyable(reader, ep, cam)
+                if clip is not None:
+                    _check_one_codec(codecs, reader, ep, cam, clip)
+                if clip is None:
+                    if not images:
+                        logger.warning("episode %d, camera %s: re-encoding (%s)", ep, cam, reason)
+                    videos[cam] = reader.read_frames(ep, cam, np.arange(length))
+                    result.videos_reencoded.append({"episode": ep, "camera": cam, "reason": reason})
+                else:
+                    videos[cam] = clip
+                    samples[cam] = reader.read_frames(ep, cam, _sample_indices(length))
+                    result.videos_copied += 1
+            writer.add_episode(
+                data, task=reader.episode_task(ep), videos=videos, frame_samples=samples
+            )
+            result.num_frames += length
+        writer.add_meta_file(
+            layout.SIEVE_EXPORT_PATH,
+            {
+                "sieve_version": __version__,
+                "source": os.path.realpath(reader.root),
+                "source_version": reader.version,
+                "source_fingerprint": reader.fingerprint(),
+                **(
+                    {"source_split": getattr(reader, "split", None)}
+                    if getattr(reader, "split", None)
+                    else {}
+                ),
+                **(
+                    {"source_tfds_id": [reader.tfds_id(e) for e in wanted]}
+                    if hasattr(reader, "tfds_id")
+                    else {}
+                ),
+                "num_episodes": len(wanted),
+                "original_episode_index": wanted,
+                "videos_copied": result.videos_copied,
+                "videos_reencoded": result.videos_reencoded,
+                "dropped_features": dropped,
+            },
+        )
+    logger.info(
+        "exported %d episodes (%d frames) to %s; %d videos copied, %d re-encoded",
+        len(wanted),
+        result.num_frames,
+        out,
+        result.videos_copied,
+        len(result.videos_reencoded),
+    )
+    return result
+
+
+def _check_one_codec(
+    codecs: dict[str, tuple[str, int]], reader: LeRobotReader, ep: int, cam: str, run: PacketRun
+) -> None:
+    """One camera of a LeRobot v3.0 dataset has one codec: refuse to copy a mix."""
+    codec = run.stream.codec_context.codec
+    name = str(getattr(codec, "canonical_name", None) or codec.name)  # "av1", not "libdav1d"
+    first = codecs.setdefault(cam, (name, ep))
+    if first[0] != name:
+        raise ConfigError(
+            f"camera {cam!r} of {reader.root} mixes video codecs: episode {first[1]} is"
+            f" {first[0]}, episode {ep} is {name} ({reader.video_path(ep, cam)}); a LeRobot"
+            " v3.0 camera has one codec, so the packets cannot be copied as they are. Pass"
+            " --reencode (optionally --vcodec) to re-encode the selection with one codec"
+        )
+
+
+def _copyable(reader: LeRobotReader, ep: int, cam: str) -> tuple[PacketRun | None, str]:
+    """The episode's packets if they can be copied as they are, else (None, why not)."""
+    ref = reader.episode(ep).videos[cam]
+    path = reader.root / ref.path
+    container = reader._videos.get(path)
+    to_ts = ref.to_timestamp if ref.to_timestamp is not None else float("inf")
+    run = read_packet_run(container, ref.from_timestamp, to_ts, fps=reader.fps)
+    length = reader.episode_length(ep)
+    if run.num_frames != length:
+        return None, f"{run.num_frames} packets in the source time range, {length} frames expected"
+    if not run.starts_on_keyframe:
+        return None, f"the episode does not start on a keyframe in {ref.path}"
+    tb = time_base_of(run.stream)
+    pts = np.sort(np.array([int(p.pts or 0) for p in run.packets], dtype=np.int64))
+    times = (pts - run.first_pts) * float(tb)
+    expected = np.arange(length) / reader.fps
+    if np.abs(times - expected).max(initial=0.0) > 0.5 / reader.fps:
+        return None, "the source frame times are not evenly spaced at the dataset fps"
+    return run, ""

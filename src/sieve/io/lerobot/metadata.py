@@ -1,0 +1,420 @@
+"""The metadata of a LeRobot dataset (``meta/``) for v2.0, v2.1 and v3.0.
+
+:func:`load_metadata` reads ``meta/info.json``, detects the version and lists every
+episode with where its rows and videos are; :mod:`sieve.io.lerobot.reader` reads the data.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from sieve.errors import DatasetFormatError
+from sieve.io.lerobot import layout
+
+__all__ = ["DatasetMetadata", "EpisodeInfo", "FeatureInfo", "VideoRef", "load_metadata"]
+
+_NUMERIC = {
+    "float16",
+    "float32",
+    "float64",
+    "int8",
+    "int16",
+    "int32",
+    "int64",
+    "uint8",
+    "uint16",
+    "uint32",
+    "uint64",
+    "bool",
+}
+
+
+@dataclass(frozen=True)
+class FeatureInfo:
+    """One feature of ``meta/info.json``."""
+
+    name: str
+    dtype: str
+    shape: tuple[int, ...]
+    names: Any = None
+
+    @property
+    def is_video(self) -> bool:
+        return self.dtype == "video"
+
+    @property
+    def is_numeric(self) -> bool:
+        return self.dtype in _NUMERIC
+
+
+@dataclass(frozen=True)
+class VideoRef:
+    """Where one camera's frames of one episode live."""
+
+    path: str  # relative to the dataset root
+    from_timestamp: float
+    to_timestamp: float | None
+
+
+@dataclass(frozen=True)
+class EpisodeInfo:
+    """Where one episode lives on disk."""
+
+    index: int
+    length: int
+    tasks: tuple[str, ...]
+    data_path: str  # relative to the dataset root
+    row_start: int  # first row inside data_path
+    row_stop: int  # one past the last row
+    videos: dict[str, VideoRef] = field(default_factory=dict)
+
+
+# What a corrupt metadata file raises while it is parsed: turned into a DatasetFormatError
+# that names the file, never a traceback.
+_PARSE_ERRORS = (
+    pa.ArrowException,
+    ValueError,  # includes json.JSONDecodeError and UnicodeDecodeError
+    TypeError,
+    KeyError,
+    IndexError,
+    OverflowError,
+    AttributeError,
+)
+
+
+@contextlib.contextmanager
+def reading(path: Path, what: str = "the dataset metadata is corrupt") -> Iterator[None]:
+    """Turn a parse failure inside the block into a DatasetFormatError naming ``path``."""
+    try:
+        yield
+    except DatasetFormatError:
+        raise
+    except _PARSE_ERRORS as exc:
+        detail = " ".join(str(exc).split())[:200]
+        raise DatasetFormatError(
+            f"{path} cannot be read ({type(exc).__name__}: {detail}); {what}: re-download or"
+            " re-convert the dataset"
+        ) from exc
+
+
+def _load_json(path: Path, what: str) -> Any:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise DatasetFormatError(f"{path} is not a text file ({exc.reason}); {what}") from exc
+    except json.JSONDecodeError as exc:
+        raise DatasetFormatError(f"{path} is not valid JSON ({exc}); {what}") from exc
+
+
+def _load_jsonl(path: Path) -> list[dict[str, Any]]:
+    if not path.is_file():
+        raise DatasetFormatError(
+            f"{path} is missing; a LeRobot v2.x dataset lists its episodes and tasks in"
+            f" {layout.EPISODES_JSONL} and {layout.TASKS_JSONL}"
+        )
+    rows = []
+    with reading(path):
+        text = path.read_text(encoding="utf-8")
+    for n, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise DatasetFormatError(f"{path}, line {n}: not valid JSON ({exc})") from exc
+        if not isinstance(row, dict):
+            raise DatasetFormatError(f"{path}, line {n}: expected a JSON object, got {row!r:.60}")
+        rows.append(row)
+    return rows
+
+
+@dataclass(frozen=True)
+class DatasetMetadata:
+    """What ``meta/`` says about a dataset, checked."""
+
+    root: Path
+    version: str
+    info: dict[str, Any]
+    episodes: dict[int, EpisodeInfo]
+    tasks: list[str]
+    features: dict[str, FeatureInfo]
+
+
+def _features(info: dict[str, Any], info_path: Path) -> dict[str, FeatureInfo]:
+    raw = info.get("features")
+    if not isinstance(raw, dict) or not raw:
+        raise DatasetFormatError(f"{info_path} has no 'features' mapping; the metadata is corrupt")
+    out = {}
+    for name, spec in raw.items():
+        if not isinstance(spec, dict) or "dtype" not in spec:
+            raise DatasetFormatError(f"{info_path}: feature {name!r} has no dtype")
+        shape_spec = spec.get("shape") or (1,)
+        if not isinstance(shape_spec, (list, tuple)) or not all(
+            isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in shape_spec
+        ):
+            raise DatasetFormatError(
+                f"{info_path}: feature {name!r} has shape {shape_spec!r}; expected a list of"
+                " non-negative integers"
+            )
+        if not isinstance(spec["dtype"], str):
+            raise DatasetFormatError(
+                f"{info_path}: feature {name!r} has dtype {spec['dtype']!r}; expected a string"
+            )
+        shape = tuple(shape_spec)
+        out[name] = FeatureInfo(
+            name=name, dtype=str(spec["dtype"]), shape=shape, names=spec.get("names")
+        )
+    return out
+
+
+def _load_v2(
+    root: Path, info: dict[str, Any], cameras: list[str]
+) -> tuple[dict[int, EpisodeInfo], list[str]]:
+    chunks_size = int(info.get("chunks_size") or layout.DEFAULT_CHUNK_SIZE)
+    data_tpl = info.get("data_path") or layout.DATA_PATH_V2
+    video_tpl = info.get("video_path") or layout.VIDEO_PATH_V2
+    task_rows = _load_jsonl(root / layout.TASKS_JSONL)
+    with reading(root / layout.TASKS_JSONL, "each line needs task_index and task"):
+        tasks_by_index = {int(r["task_index"]): str(r["task"]) for r in task_rows}
+    tasks = [tasks_by_index[i] for i in sorted(tasks_by_index)]
+    episodes: dict[int, EpisodeInfo] = {}
+    for row in _load_jsonl(root / layout.EPISODES_JSONL):
+        try:
+            ep = int(row["episode_index"])
+            length = int(row["length"])
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
+            raise DatasetFormatError(
+                f"{root / layout.EPISODES_JSONL}: entry {row!r:.120} lacks episode_index/length"
+            ) from exc
+        if length < 0 or ep < 0:
+            raise DatasetFormatError(
+                f"{root / layout.EPISODES_JSONL}: episode {ep} has length {length}; the episode"
+                " metadata is corrupt"
+            )
+        if ep in episodes:
+            raise DatasetFormatError(
+                f"{root / layout.EPISODES_JSONL}: episode {ep} is listed twice"
+            )
+        tasks_list = row.get("tasks") or ()
+        if not isinstance(tasks_list, (list, tuple)):
+            raise DatasetFormatError(
+                f"{root / layout.EPISODES_JSONL}: episode {ep} has tasks {tasks_list!r:.60};"
+                " expected a list of strings"
+            )
+        videos = {
+            cam: VideoRef(
+                path=layout.video_path_v2(ep, cam, chunks_size, video_tpl),
+                from_timestamp=0.0,
+                to_timestamp=None,
+            )
+            for cam in cameras
+        }
+        episodes[ep] = EpisodeInfo(
+            index=ep,
+            length=length,
+            tasks=tuple(str(t) for t in tasks_list),
+            data_path=layout.data_path_v2(ep, chunks_size, data_tpl),
+            row_start=0,
+            row_stop=length,
+            videos=videos,
+        )
+    return episodes, tasks
+
+
+def _load_tasks_v3(root: Path) -> list[str]:
+    path = root / layout.TASKS_PARQUET
+    if not path.is_file():
+        raise DatasetFormatError(f"{path} is missing; a LeRobot v3.0 dataset lists its tasks there")
+    with reading(path):
+        table = pq.read_table(path)
+    name = "task" if "task" in table.column_names else None
+    if name is None:
+        meta = table.schema.pandas_metadata or {}
+        idx = [c for c in meta.get("index_columns", []) if isinstance(c, str)]
+        name = (
+            idx[0]
+            if idx
+            else ("__index_level_0__" if "__index_level_0__" in table.column_names else None)
+        )
+    if name is None or "task_index" not in table.column_names:
+        raise DatasetFormatError(
+            f"{path} has columns {table.column_names}; expected task_index and the task text"
+        )
+    with reading(path):
+        order = np.argsort(table.column("task_index").to_numpy())
+        texts = table.column(name).to_pylist()
+        return [str(texts[i]) for i in order]
+
+
+def _load_v3(
+    root: Path, info: dict[str, Any], cameras: list[str]
+) -> tuple[dict[int, EpisodeInfo], list[str]]:
+    tasks = _load_tasks_v3(root)
+    ep_dir = root / layout.EPISODES_DIR_V3
+    files = sorted(ep_dir.glob("chunk-*/file-*.parquet"))
+    if not files:
+        raise DatasetFormatError(
+            f"no episode metadata under {ep_dir}; a LeRobot v3.0 dataset lists its episodes in"
+            f" {layout.EPISODES_PATH_V3}"
+        )
+    needed = [
+        "episode_index",
+        "length",
+        "tasks",
+        "data/chunk_index",
+        "data/file_index",
+        "dataset_from_index",
+        "dataset_to_index",
+    ]
+    for cam in cameras:
+        needed += [
+            layout.video_column(cam, f)
+            for f in ("chunk_index", "file_index", "from_timestamp", "to_timestamp")
+        ]
+    tables = []
+    for path in files:
+        with reading(path):
+            names = pq.read_schema(path).names
+        missing = [c for c in needed if c not in names]
+        if missing:
+            raise DatasetFormatError(f"{path} lacks the episode columns {missing}")
+        with reading(path):
+            tables.append(pq.read_table(path, columns=needed))
+    with reading(ep_dir, "the episode files disagree on their columns"):
+        table = pa.concat_tables(tables)
+    with reading(ep_dir):
+        return _episodes_v3(ep_dir, table, needed, info, cameras), tasks
+
+
+def _episodes_v3(
+    ep_dir: Path,
+    table: pa.Table,
+    needed: list[str],
+    info: dict[str, Any],
+    cameras: list[str],
+) -> dict[int, EpisodeInfo]:
+    cols = {c: table.column(c).to_pylist() for c in needed}
+    data_tpl = info.get("data_path") or layout.DATA_PATH_V3
+    video_tpl = info.get("video_path") or layout.VIDEO_PATH_V3
+    # First global row of each data file = smallest dataset_from_index of its episodes.
+    file_start: dict[tuple[int, int], int] = {}
+    for i in range(table.num_rows):
+        key = (int(cols["data/chunk_index"][i]), int(cols["data/file_index"][i]))
+        start = int(cols["dataset_from_index"][i])
+        file_start[key] = min(file_start.get(key, start), start)
+    episodes: dict[int, EpisodeInfo] = {}
+    for i in range(table.num_rows):
+        ep = int(cols["episode_index"][i])
+        length = int(cols["length"][i])
+        span = int(cols["dataset_to_index"][i]) - int(cols["dataset_from_index"][i])
+        # (a span that differs from the length is reported when the episode is read)
+        if ep < 0 or length < 0 or span < 0:
+            raise DatasetFormatError(
+                f"{ep_dir}: episode {ep} has length {length} but rows"
+                f" {cols['dataset_from_index'][i]}..{cols['dataset_to_index'][i]}; the episode"
+                " metadata is corrupt"
+            )
+        if ep in episodes:
+            raise DatasetFormatError(f"{ep_dir}: episode {ep} is listed twice")
+        key = (int(cols["data/chunk_index"][i]), int(cols["data/file_index"][i]))
+        start = int(cols["dataset_from_index"][i]) - file_start[key]
+        stop = int(cols["dataset_to_index"][i]) - file_start[key]
+        videos = {}
+        for cam in cameras:
+            videos[cam] = VideoRef(
+                path=layout.video_path_v3(
+                    cam,
+                    int(cols[layout.video_column(cam, "chunk_index")][i]),
+                    int(cols[layout.video_column(cam, "file_index")][i]),
+                    video_tpl,
+                ),
+                from_timestamp=float(cols[layout.video_column(cam, "from_timestamp")][i]),
+                to_timestamp=float(cols[layout.video_column(cam, "to_timestamp")][i]),
+            )
+        episodes[ep] = EpisodeInfo(
+            index=ep,
+            length=length,
+            tasks=tuple(str(t) for t in cols["tasks"][i] or ()),
+            data_path=layout.data_path_v3(key[0], key[1], data_tpl),
+            row_start=start,
+            row_stop=stop,
+            videos=videos,
+        )
+    return episodes
+
+
+def load_metadata(root: str | os.PathLike[str]) -> DatasetMetadata:
+    """Read and check ``root/meta``: version, features, episodes and tasks."""
+    root = Path(root).expanduser()
+    info_path = root / layout.INFO_PATH
+    if not root.exists():
+        raise DatasetFormatError(
+            f"dataset {root} does not exist; check the path (it is the directory that holds"
+            " meta/, data/ and videos/)"
+        )
+    if not root.is_dir():
+        raise DatasetFormatError(
+            f"dataset {root} is a file, not a directory; pass the LeRobot dataset root (the"
+            " directory that holds meta/)"
+        )
+    if not info_path.is_file():
+        hint = ""
+        if root.is_dir() and (root / "info.json").is_file():
+            hint = " (found info.json directly under it: pass the parent directory)"
+        if info_path.is_symlink():
+            raise DatasetFormatError(
+                f"{info_path} is a link to a missing file ({os.readlink(info_path)}): the"
+                " download of this dataset is damaged. Download it again (in the Hugging"
+                " Face cache: `huggingface-cli download --repo-type dataset OWNER/NAME`)"
+            )
+        tfrecords = [*root.glob("*.tfrecord*"), *root.glob("*/*.tfrecord*")][:1]
+        if tfrecords:
+            raise DatasetFormatError(
+                f"{root} holds TFRecord files ({tfrecords[0].name}) but no dataset_info.json"
+                " and features.json, so it is neither a LeRobot nor a complete RLDS / TFDS"
+                " dataset; pass the TFDS builder folder (<name>/<version>/) that holds all"
+                " three, or rebuild it with tfds"
+            )
+        raise DatasetFormatError(
+            f"{info_path} is missing: {root} is not a LeRobot dataset root{hint}; pass the"
+            " directory that contains meta/, data/ and videos/"
+        )
+    info = _load_json(info_path, "re-download the dataset metadata")
+    if not isinstance(info, dict):
+        raise DatasetFormatError(f"{info_path} does not hold a JSON object")
+    version = str(info.get("codebase_version", ""))
+    if version not in layout.SUPPORTED_VERSIONS:
+        raise DatasetFormatError(
+            f"{info_path}: codebase_version {version or '(missing)'!r} is not supported;"
+            f" SIEVE reads {', '.join(layout.SUPPORTED_VERSIONS)} (convert older datasets with"
+            " lerobot's conversion scripts)"
+        )
+    fps = info.get("fps")
+    if (
+        isinstance(fps, bool)
+        or not isinstance(fps, (int, float))
+        or not math.isfinite(fps)
+        or fps <= 0
+    ):
+        raise DatasetFormatError(f"{info_path}: fps is missing or not a positive number ({fps!r})")
+    with reading(info_path):
+        features = _features(info, info_path)
+        cameras = [k for k, f in features.items() if f.is_video]
+        loader = _load_v3 if version == layout.CODEBASE_V3 else _load_v2
+        episodes, tasks = loader(root, info, cameras)
+    if not episodes:
+        raise DatasetFormatError(f"{root} lists no episodes")
+    return DatasetMetadata(
+        root=root, version=version, info=info, episodes=episodes, tasks=tasks, features=features
+    )

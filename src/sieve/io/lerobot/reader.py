@@ -1,0 +1,484 @@
+"""Read LeRobot datasets (v2.0, v2.1, v3.0) episode by episode with pyarrow and PyAV.
+
+``open_dataset(root)`` reads only the metadata (``meta/``). Episode data is read on demand:
+for v3.0 only the parquet row groups that hold the asked episode (and only the asked
+columns); for v2.x the episode's own parquet file. Video frames are decoded from the
+camera's mp4 at the episode-relative frame indices asked for (v3.0: offset by the
+episode's ``from_timestamp`` inside the shared file), seeking to the nearest keyframe.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+from collections.abc import Iterable, Iterator, Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from sieve.errors import DatasetFormatError, EpisodeDataError, VideoError
+from sieve.io.lerobot import layout
+from sieve.io.lerobot.metadata import EpisodeInfo, FeatureInfo, VideoRef, load_metadata
+from sieve.io.lerobot.video import VideoReaderCache, decode_at_timestamps, read_packet_run
+
+__all__ = ["EpisodeInfo", "FeatureInfo", "LeRobotReader", "VideoRef", "open_lerobot"]
+
+logger = logging.getLogger(__name__)
+
+
+def _column_to_numpy(column: pa.ChunkedArray | pa.Array, name: str, what: str) -> np.ndarray:
+    """A parquet column as (T,) or (T, d...) numpy."""
+    if isinstance(column, pa.ChunkedArray):
+        column = column.combine_chunks() if column.num_chunks != 1 else column.chunk(0)
+    if column.null_count:
+        raise EpisodeDataError(f"{what}: column {name!r} has {column.null_count} missing values")
+    typ = column.type
+    if pa.types.is_fixed_size_list(typ) or pa.types.is_list(typ) or pa.types.is_large_list(typ):
+        n = len(column)
+        inner = _column_to_numpy(column.flatten(), name, what)
+        if n == 0:
+            return inner.reshape((0, *inner.shape[1:]))
+        if len(inner) % n:
+            raise EpisodeDataError(f"{what}: column {name!r} has rows of different lengths")
+        return inner.reshape((n, len(inner) // n, *inner.shape[1:]))
+    if not (pa.types.is_integer(typ) or pa.types.is_floating(typ) or pa.types.is_boolean(typ)):
+        raise EpisodeDataError(f"{what}: column {name!r} has type {typ}, not a numeric column")
+    return np.asarray(column.to_numpy(zero_copy_only=False))
+
+
+class LeRobotReader:
+    """A LeRobot dataset on disk. Build it with :func:`open_dataset`."""
+
+    def __init__(
+        self,
+        root: Path,
+        *,
+        version: str,
+        info: dict[str, Any],
+        episodes: dict[int, EpisodeInfo],
+        tasks: list[str],
+        features: dict[str, FeatureInfo],
+    ) -> None:
+        self.root = root
+        self.version = version
+        self.info = info
+        self.fps = float(info["fps"])
+        self.robot_type: str | None = info.get("robot_type")
+        self.features = features
+        self.tasks = tasks
+        self._episodes = episodes
+        self.episode_indices = np.array(sorted(episodes), dtype=np.int64)
+        self.cameras = [k for k, f in features.items() if f.is_video]
+        self.numeric_columns = [
+            k for k, f in features.items() if f.is_numeric and k not in layout.INDEX_COLUMNS
+        ]
+        self._pf_path: Path | None = None
+        self._pf: pq.ParquetFile | None = None
+        self._pf_offsets: np.ndarray | None = None
+        # the row groups decoded last: consecutive episodes of one large row group (a file
+        # rewritten by pandas or a conversion script) decode it once, not once each
+        # (key, table), replaced as one value so that a reader shared by threads never
+        # pairs one key with another key's table
+        self._groups_cache: tuple[tuple[Any, ...], pa.Table] | None = None
+        self._videos = VideoReaderCache()
+        self._checked_video: set[tuple[int, str]] = set()
+        # Set on a view made by restrict(): the fingerprint stays the whole dataset's.
+        self._full_fingerprint: str | None = None
+        self.restricted_from: int | None = None
+        #: episodes left out by ``--skip-bad`` and why (set by the command line)
+        self.skipped_bad: dict[int, str] = {}
+        #: the repo id the dataset was named by (``owner/name@revision``), if it was
+        self.source_id: str | None = None
+
+    # --- metadata -------------------------------------------------------------------
+    @property
+    def num_episodes(self) -> int:
+        return len(self._episodes)
+
+    @property
+    def num_frames(self) -> int:
+        return int(sum(e.length for e in self._episodes.values()))
+
+    def episode(self, ep: int) -> EpisodeInfo:
+        """The on-disk location of episode ``ep``."""
+        try:
+            return self._episodes[int(ep)]
+        except (KeyError, ValueError, TypeError):
+            lo, hi = (
+                (int(self.episode_indices[0]), int(self.episode_indices[-1]))
+                if len(self.episode_indices)
+                else (0, -1)
+            )
+            raise EpisodeDataError(
+                f"episode {ep!r} does not exist in {self.root}: it has {self.num_episodes}"
+                f" episodes, indices {lo}..{hi}"
+            ) from None
+
+    def episode_length(self, ep: int) -> int:
+        return self.episode(ep).length
+
+    def episode_task(self, ep: int) -> str:
+        tasks = self.episode(ep).tasks
+        return tasks[0] if tasks else ""
+
+    def summary(self) -> dict[str, Any]:
+        """A JSON-able description of the dataset."""
+        lengths = np.array([e.length for e in self._episodes.values()], dtype=np.int64)
+        return {
+            "root": str(self.root),
+            "version": self.version,
+            "fps": self.fps,
+            "robot_type": self.robot_type,
+            "episodes": self.num_episodes,
+            "frames": self.num_frames,
+            "episode_length": {
+                "min": int(lengths.min()) if len(lengths) else 0,
+                "max": int(lengths.max()) if len(lengths) else 0,
+                "mean": float(lengths.mean()) if len(lengths) else 0.0,
+            },
+            "tasks": list(self.tasks),
+            "cameras": list(self.cameras),
+            "numeric_columns": list(self.numeric_columns),
+            "features": {
+                k: {"dtype": f.dtype, "shape": list(f.shape), "names": f.names}
+                for k, f in self.features.items()
+            },
+            "fingerprint": self.fingerprint(),
+        }
+
+    def restrict(self, episodes: Iterable[int]) -> LeRobotReader:
+        """A view of this dataset with only ``episodes`` (for ``--episodes`` and friends).
+
+        Its :meth:`fingerprint` stays the whole dataset's, so a selection made on the view
+        still matches the dataset on export; :attr:`restricted_from` holds the number of
+        episodes of the whole dataset.
+        """
+        wanted = sorted({int(e) for e in episodes})
+        for ep in wanted:
+            self.episode(ep)  # raises, naming the episode, when it does not exist
+        if not wanted:
+            raise EpisodeDataError(f"the episode restriction leaves no episode of {self.root}")
+        view = LeRobotReader(
+            self.root,
+            version=self.version,
+            info=self.info,
+            episodes={ep: self._episodes[ep] for ep in wanted},
+            tasks=self.tasks,
+            features=self.features,
+        )
+        view._full_fingerprint = self.fingerprint()
+        view.restricted_from = self.restricted_from or self.num_episodes
+        return view
+
+    def fingerprint(self) -> str:
+        """A stable hash of the metadata (version, fps, features, episodes, tasks)."""
+        if self._full_fingerprint is not None:
+            return self._full_fingerprint
+        payload = {
+            "version": self.version,
+            "fps": self.fps,
+            "features": {k: [f.dtype, list(f.shape)] for k, f in sorted(self.features.items())},
+            "episodes": [
+                [e.index, e.length, list(e.tasks)] for _, e in sorted(self._episodes.items())
+            ],
+            "tasks": self.tasks,
+        }
+        blob = json.dumps(payload, sort_keys=True, separators=(",", ":")).encode()
+        return hashlib.sha256(blob).hexdigest()[:20]
+
+    # --- numeric data ---------------------------------------------------------------
+    def _parquet(self, rel: str) -> tuple[pq.ParquetFile, np.ndarray]:
+        path = self.root / rel
+        if self._pf is None or self._pf_path != path:
+            if not path.is_file():
+                raise DatasetFormatError(
+                    f"data file {path} is missing; the dataset is incomplete (re-download it)"
+                )
+            try:
+                pf = pq.ParquetFile(path)
+            except (pa.ArrowInvalid, OSError) as exc:
+                raise DatasetFormatError(
+                    f"data file {path} is not a readable parquet file ({exc})"
+                ) from exc
+            rows = [pf.metadata.row_group(i).num_rows for i in range(pf.metadata.num_row_groups)]
+            self._pf, self._pf_path = pf, path
+            self._pf_offsets = np.concatenate([[0], np.cumsum(rows)]).astype(np.int64)
+        assert self._pf is not None
+        assert self._pf_offsets is not None
+        return self._pf, self._pf_offsets
+
+    def _resolve_columns(
+        self, ep: int, columns: Sequence[str] | None, schema: pa.Schema
+    ) -> list[str]:
+        if columns is None:
+            return list(self.numeric_columns)
+        if isinstance(columns, str):
+            columns = [columns]
+        present = set(schema.names)
+        missing = [c for c in columns if c not in present]
+        if missing:
+            available = [
+                c for c in schema.names if c in self.features and self.features[c].is_numeric
+            ]
+            raise EpisodeDataError(
+                f"episode {ep}: column(s) {missing} do not exist in {self.root}; the numeric"
+                f" columns are {available}"
+            )
+        return list(columns)
+
+    def read_episode(self, ep: int, columns: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+        """The asked columns (default: :attr:`numeric_columns`) of episode ``ep``.
+
+        Each value is ``(T,)`` for scalar columns or ``(T, d)`` for vector columns.
+        A data file that cannot be decoded (corrupt pages, wrong column types) raises
+        :class:`DatasetFormatError` naming the episode and the file.
+        """
+        info = self.episode(ep)
+        try:
+            return self._read_episode(info, columns)
+        except (DatasetFormatError, EpisodeDataError):
+            raise
+        except (pa.ArrowException, OSError, ValueError, TypeError, IndexError) as exc:
+            if isinstance(exc, OSError) and exc.errno is not None:
+                raise  # a real I/O problem (permissions, disk), not a corrupt file
+            detail = " ".join(str(exc).split())[:200]
+            raise DatasetFormatError(
+                f"episode {info.index}: data file {self.root / info.data_path} cannot be read"
+                f" ({type(exc).__name__}: {detail}); the file is corrupt: re-download it, or"
+                f" leave the episode out with --exclude-episodes {info.index}"
+            ) from exc
+
+    def _read_episode(
+        self, info: EpisodeInfo, columns: Sequence[str] | None
+    ) -> dict[str, np.ndarray]:
+        what = f"episode {info.index} ({info.data_path})"
+        if info.length == 0:
+            raise EpisodeDataError(
+                f"episode {info.index} is empty (length 0 in the episode metadata); leave it out"
+                f" with --exclude-episodes {info.index}"
+            )
+        pf, offsets = self._parquet(info.data_path)
+        cols = self._resolve_columns(info.index, columns, pf.schema_arrow)
+        read_cols = (
+            list(dict.fromkeys([*cols, "episode_index"]))
+            if "episode_index" in pf.schema_arrow.names
+            else cols
+        )
+        stop = min(info.row_stop, int(offsets[-1]))
+        first = int(np.searchsorted(offsets, info.row_start, side="right") - 1)
+        last = int(np.searchsorted(offsets, stop, side="left"))
+        groups = list(range(max(first, 0), max(last, first + 1)))
+        groups = [g for g in groups if g < pf.metadata.num_row_groups]
+        key = (info.data_path, tuple(groups), tuple(read_cols))
+        cached = self._groups_cache
+        if cached is not None and cached[0] == key:
+            table = cached[1]
+        else:
+            table = (
+                pf.read_row_groups(groups, columns=read_cols)
+                if groups
+                else pf.schema_arrow.empty_table()
+            )
+            if len(groups) == 1 and int(offsets[groups[0] + 1] - offsets[groups[0]]) > (
+                info.row_stop - info.row_start
+            ):  # the group holds other episodes too: keep it for the next read
+                self._groups_cache = (key, table)
+        base = int(offsets[groups[0]]) if groups else 0
+        table = table.slice(info.row_start - base, info.row_stop - info.row_start)
+        if "episode_index" in table.column_names:
+            ep_col = table.column("episode_index").to_numpy()
+            if len(ep_col) != info.length or (len(ep_col) and (ep_col != info.index).any()):
+                table = self._read_by_filter(info, read_cols)
+        if table.num_rows == 0:
+            raise EpisodeDataError(
+                f"{what} has no rows in its parquet file; the episode is empty or the"
+                " metadata points at the wrong file"
+            )
+        if table.num_rows != info.length:
+            raise EpisodeDataError(
+                f"{what}: the parquet holds {table.num_rows} rows, the episode metadata says"
+                f" {info.length}; the dataset metadata is out of date"
+            )
+        return {c: _column_to_numpy(table.column(c), c, what) for c in cols}
+
+    def _read_by_filter(self, info: EpisodeInfo, columns: list[str]) -> pa.Table:
+        """Slow path: the row range in the metadata is off, select rows by episode_index."""
+        logger.warning(
+            "episode %d: rows %d..%d of %s are not this episode; selecting by episode_index",
+            info.index,
+            info.row_start,
+            info.row_stop,
+            info.data_path,
+        )
+        table = pq.read_table(
+            self.root / info.data_path,
+            columns=columns,
+            filters=[("episode_index", "=", info.index)],
+        )
+        return table
+
+    def iter_episodes(
+        self, columns: Sequence[str] | None = None, episodes: Iterable[int] | None = None
+    ) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+        """Yield ``(episode_index, columns)`` one episode at a time (sorted unless given)."""
+        order = self.episode_indices.tolist() if episodes is None else [int(e) for e in episodes]
+        for ep in order:
+            yield ep, self.read_episode(ep, columns)
+
+    # --- video ----------------------------------------------------------------------
+    def _camera(self, ep: int, camera: str) -> VideoRef:
+        info = self.episode(ep)
+        if camera not in self.cameras:
+            raise EpisodeDataError(
+                f"camera {camera!r} does not exist in {self.root}; the cameras are {self.cameras}"
+            )
+        ref = info.videos.get(camera)
+        if ref is None:
+            raise DatasetFormatError(
+                f"episode {ep}: the episode metadata has no video entry for camera {camera!r}"
+            )
+        return ref
+
+    def video_path(self, ep: int, camera: str) -> Path:
+        return self.root / self._camera(ep, camera).path
+
+    def video_frame_count(self, ep: int, camera: str) -> int:
+        """Frames of ``camera`` in episode ``ep`` as the mp4 holds them (demuxed, not decoded)."""
+        ref = self._camera(ep, camera)
+        path = self.root / ref.path
+        container = self._videos.get(path)
+        stream = container.streams.video[0]
+        if self.version != layout.CODEBASE_V3 and stream.frames:
+            return int(stream.frames)
+        to_ts = ref.to_timestamp if ref.to_timestamp is not None else float("inf")
+        try:
+            run = read_packet_run(container, ref.from_timestamp, to_ts, fps=self.fps)
+        except Exception as exc:
+            self._videos.discard(path)
+            raise VideoError(
+                f"episode {ep}: cannot demux {path} ({exc}); the mp4 is corrupt"
+            ) from exc
+        return run.num_frames
+
+    def _check_video(self, ep: int, camera: str) -> None:
+        key = (ep, camera)
+        if key in self._checked_video:
+            return
+        n = self.video_frame_count(ep, camera)
+        length = self.episode_length(ep)
+        if n != length:
+            raise VideoError(
+                f"episode {ep}, camera {camera!r}: the video {self.video_path(ep, camera)} has {n}"
+                f" frames for this episode but the parquet has {length} rows; re-encode the"
+                " video or fix the episode metadata"
+            )
+        self._checked_video.add(key)
+
+    def read_frames(
+        self, ep: int, camera: str, frame_indices: Sequence[int] | np.ndarray
+    ) -> np.ndarray:
+        """Decoded frames ``uint8 (n, H, W, 3)`` at episode-relative ``frame_indices``."""
+        ref = self._camera(ep, camera)
+        length = self.episode_length(ep)
+        if length == 0:
+            raise EpisodeDataError(f"episode {ep} is empty (0 frames); it has no video frames")
+        idx = np.asarray(frame_indices, dtype=np.int64).reshape(-1)
+        bad = idx[(idx < 0) | (idx >= length)]
+        if len(bad):
+            raise EpisodeDataError(
+                f"episode {ep}: frame indices {bad[:5].tolist()} are outside 0..{length - 1}"
+            )
+        self._check_video(ep, camera)
+        path = self.root / ref.path
+        container = self._videos.get(path)
+        timestamps = ref.from_timestamp + idx / self.fps
+        try:
+            return decode_at_timestamps(
+                container,
+                timestamps,
+                fps=self.fps,
+                what=f"episode {ep}, camera {camera!r} ({path})",
+            )
+        except VideoError:
+            self._videos.discard(path)
+            raise
+
+    # --- lifetime -------------------------------------------------------------------
+    def reopen(self) -> LeRobotReader:
+        """The same dataset (and episode restriction) with its own open files (a thread's)."""
+        fresh = open_lerobot(self.root)
+        if self.restricted_from is None:
+            return fresh
+        view = fresh.restrict(self.episode_indices.tolist())
+        view._full_fingerprint = self._full_fingerprint
+        view.restricted_from = self.restricted_from
+        return view
+
+    def close(self) -> None:
+        self._videos.close()
+        self._pf = None
+        self._pf_path = None
+
+    def __enter__(self) -> LeRobotReader:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return (
+            f"LeRobotReader({str(self.root)!r}, version={self.version},"
+            f" episodes={self.num_episodes},"
+            f" frames={self.num_frames}, cameras={self.cameras})"
+        )
+
+
+def open_lerobot(root: str | os.PathLike[str]) -> LeRobotReader:
+    """Open the LeRobot dataset at ``root`` (the directory holding ``meta/``). For any
+    dataset SIEVE reads (RLDS too) use :func:`sieve.io.dispatch.open_dataset`."""
+    meta = load_metadata(root)
+    reader = LeRobotReader(
+        meta.root,
+        version=meta.version,
+        info=meta.info,
+        episodes=meta.episodes,
+        tasks=meta.tasks,
+        features=meta.features,
+    )
+    logger.debug("opened %r", reader)
+    return reader
+
+
+def moved_attribute(module: str, name: str) -> Any:
+    """A name that moved in 0.3, found with a DeprecationWarning (the old name goes in 0.4).
+
+    ``open_dataset`` moved to :mod:`sieve.io.dispatch`: it opens RLDS too, which builds on this
+    module, so it cannot live here without an import circle. Resolved lazily by name (from
+    the modules' ``__getattr__``), never imported at module level."""
+    if name == "open_dataset":
+        import importlib
+        import warnings
+
+        warnings.warn(
+            f"{module}.open_dataset moved to sieve.io.dispatch.open_dataset (also"
+            " sieve.open_dataset); the old name goes in 0.4",
+            DeprecationWarning,
+            stacklevel=3,
+        )
+        return importlib.import_module("sieve.io.dispatch").open_dataset
+    raise AttributeError(f"module {module!r} has no attribute {name!r}")
+
+
+def __getattr__(name: str) -> Any:
+    return moved_attribute(__name__, name)

@@ -1,0 +1,827 @@
+"""The SIEVE pipeline after segmentation: PCA, primitives, patterns, allocation, medoids.
+
+Three entry points with the same reach and the same result (:class:`SelectionRun`):
+
+- :func:`select_from_dataset` - a LeRobot dataset on disk: segment it, encode every
+  segment (``config.encoder``), then select;
+- :func:`select_from_features` - precomputed segment features (a parquet file or a
+  :class:`~sieve.features.table.SegmentFeatures`);
+- :func:`select_from_arrays` - plain arrays: one feature row per segment plus its episode
+  and segment index.
+
+>>> from sieve.pipeline.run import SelectConfig, select_from_features
+>>> run = select_from_features("segments.parquet", 0.5, config=SelectConfig(seed=0))
+>>> run.selected[:5], run.k
+>>> run.write("out/")            # selection.json, episodes.parquet, segments.parquet
+
+Budgets are a fraction of the pool in (0, 1] or an integer episode count
+(:func:`resolve_budget`).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pyarrow as pa
+
+from sieve.errors import ConfigError
+from sieve.features.table import SegmentFeatures
+from sieve.pipeline.config import SelectConfig, parse_budget, resolve_budget
+from sieve.pipeline.memory import without_huge_page_advice
+from sieve.stages.allocation import allocate, exposure
+from sieve.stages.patterns import Patterns, build_patterns
+from sieve.stages.within_bucket import rank_within_buckets
+
+if TYPE_CHECKING:
+    from sieve.features.stream import StreamedFeatures
+    from sieve.io.lerobot.reader import LeRobotReader
+    from sieve.methods.base import MethodResult
+    from sieve.stages.segmentation import SegmentationConfig
+
+__all__ = [
+    "SelectConfig",
+    "SelectionRun",
+    "parse_budget",
+    "resolve_budget",
+    "select_from_arrays",
+    "select_from_dataset",
+    "select_from_features",
+]
+
+log = logging.getLogger(__name__)
+
+#: ``on_stage(name)`` is called as each stage starts (the CLI prints it).
+StageCallback = Callable[[str], None]
+#: tqdm-like factory ``progress(desc=..., total=..., unit=...)`` for long loops.
+ProgressFactory = Callable[..., Any]
+
+
+# ---- result --------------------------------------------------------------------------------
+
+
+@dataclass(eq=False)
+class SelectionRun:
+    """The outcome of one SIEVE selection, with everything needed to inspect it."""
+
+    selected: np.ndarray  # sorted int64 episode indices kept
+    episodes: pa.Table  # one row per episode (see ARCHITECTURE "Output files")
+    segments: pa.Table  # one row per segment with its primitive id
+    k: int
+    k_curve: list[dict[str, float]]
+    patterns: Patterns
+    allocation: np.ndarray  # (P,) episodes kept per bucket
+    config: SelectConfig
+    budget: float | int  # as given
+    budget_episodes: int
+    method: str = "sieve"
+    dataset: dict[str, Any] | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
+    tasks: dict[int, str] | None = None  # episode -> task text, when the dataset is known
+
+    @property
+    def num_episodes(self) -> int:
+        return int(self.episodes.num_rows)
+
+    @property
+    def pattern_distribution(self) -> dict[str, list[dict[str, Any]]]:
+        return {
+            "before": self.patterns.distribution(),
+            "after": self.patterns.distribution(self.allocation),
+        }
+
+    def info(self) -> dict[str, Any]:
+        """JSON-able extras for selection.json."""
+        return {
+            "k": int(self.k),
+            "k_curve": self.k_curve,
+            "pattern_distribution": self.pattern_distribution,
+            "num_patterns": self.patterns.num_patterns,
+            "num_transitions": int(self.patterns.transitions.shape[0]),
+            **self.extra,
+        }
+
+    def to_method_result(self) -> MethodResult:
+        from sieve.methods.base import MethodResult
+
+        return MethodResult(
+            selected=self.selected, episodes=self.episodes, info=self.info(), segments=self.segments
+        )
+
+    def write(self, out_dir: str | os.PathLike[str]) -> Path:
+        """Write selection.json, timings.json, episodes.parquet, segments.parquet atomically."""
+        from sieve.io.selection_files import write_selection
+
+        return write_selection(
+            out_dir,
+            self.to_method_result(),
+            method=self.method,
+            budget=self.budget,
+            seed=self.config.seed,
+            config=self.config.to_dict(),
+            dataset=self.dataset,
+            timings=self.timings,
+            budget_episodes=self.budget_episodes,
+            tasks=self.tasks,
+        )
+
+    def summary(self) -> dict[str, Any]:
+        """Numbers for a one-screen summary."""
+        return {
+            "episodes_before": self.num_episodes,
+            "episodes_after": int(self.selected.size),
+            "k": int(self.k),
+            "patterns": self.patterns.num_patterns,
+            "patterns_kept": int((self.allocation > 0).sum()),
+            "seconds": float(sum(v for k, v in self.timings.items() if "." not in k)),
+        }
+
+
+# ---- pipeline ------------------------------------------------------------------------------
+
+
+class _Clock:
+    def __init__(self, on_stage: StageCallback | None) -> None:
+        self.timings: dict[str, float] = {}
+        self.on_stage = on_stage
+
+    @contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        if self.on_stage is not None:
+            self.on_stage(name)
+        log.debug("stage %s", name)
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
+
+
+def _config_of(config: SelectConfig | None) -> SelectConfig:
+    if config is None:
+        return SelectConfig()
+    if not isinstance(config, SelectConfig):
+        raise ConfigError(f"config must be a SelectConfig, got {type(config).__name__}")
+    return config
+
+
+def _kfit_progress(progress: ProgressFactory | None) -> tuple[Any, Any]:
+    if progress is None:
+        return None, None
+    bar: dict[str, Any] = {}
+
+    def update(done: int, total: int) -> None:
+        if "bar" not in bar:
+            bar["bar"] = progress(desc="k-means", total=total, unit="fit")
+            bar["done"] = 0
+        bar["bar"].update(done - bar["done"])
+        bar["done"] = done
+
+    def close() -> None:
+        if "bar" in bar:
+            bar["bar"].close()
+
+    return update, close
+
+
+def _pca_progress(progress: ProgressFactory | None, total: int) -> tuple[Any, Any]:
+    """A bar per PCA pass (fit, project) over the segment rows."""
+    if progress is None:
+        return None, None
+    bars: dict[str, list[Any]] = {}  # phase -> [bar, rows shown]
+
+    def update(phase: str, done: int, total_rows: int) -> None:
+        if phase not in bars:
+            for bar, _ in bars.values():
+                bar.close()
+            bars[phase] = [progress(desc=f"PCA {phase}", total=total_rows, unit="seg"), 0]
+        entry = bars[phase]
+        entry[0].update(done - entry[1])
+        entry[1] = done
+
+    def close() -> None:
+        for bar, _ in bars.values():
+            bar.close()
+
+    del total
+    return update, close
+
+
+def _check_inputs(
+    features: SegmentFeatures | StreamedFeatures,
+    config: SelectConfig,
+    tasks: Mapping[int, str] | None,
+    reader: Any,
+) -> None:
+    """What the config needs beyond the features, checked before any stage runs."""
+    if config.quality > 0 and reader is None:
+        raise ConfigError(
+            "quality (--quality, sieve-plus) reads each episode's actions: give the DATASET"
+            " (with --features, pass it too)"
+        )
+    if config.task_scope and tasks is None:
+        raise ConfigError(
+            "task_scope (--task-scope, sieve-plus) needs the dataset's task annotation: give"
+            " the DATASET (with --features, pass it too)"
+        )
+    k_fixed = config.primitives.k
+    if k_fixed is not None and k_fixed > features.num_segments:
+        raise ConfigError(
+            f"k={k_fixed} is larger than the number of segments ({features.num_segments}); "
+            f"choose k <= {features.num_segments}"
+        )
+
+
+def _stage_pca(
+    features: SegmentFeatures | StreamedFeatures,
+    config: SelectConfig,
+    clock: _Clock,
+    progress: ProgressFactory | None,
+) -> Any:
+    """Stage 2: PCA of the segment features (sieve.stages.reduction)."""
+    from sieve.stages.reduction import pca_method, reduce_features
+
+    pca_update, pca_close = _pca_progress(progress, features.num_segments)
+    with clock.stage("pca"):
+        try:
+            red = reduce_features(
+                features,
+                n_components=config.n_components,
+                method=pca_method(config.incremental_pca, features.dim),
+                products=config.pca_products,
+                progress=pca_update,
+                fit_rows=config.pca_fit_rows,
+                seed=config.seed,
+            )
+        finally:
+            if pca_close is not None:
+                pca_close()
+    for name, seconds in red.timings.items():
+        clock.timings[f"pca.{name}"] = float(seconds)
+    return red
+
+
+def _stage_primitives(
+    z: np.ndarray,
+    features: SegmentFeatures | StreamedFeatures,
+    config: SelectConfig,
+    clock: _Clock,
+    progress: ProgressFactory | None,
+) -> Any:
+    """Stage 3: the K search and the primitives (sieve.stages.primitives)."""
+    from sieve.stages.primitives import discover_primitives
+
+    update, close = _kfit_progress(progress)
+    with clock.stage("primitives"):
+        try:
+            prim = discover_primitives(
+                z, features.episode_index, config.primitives, seed=config.seed, progress=update
+            )
+        finally:
+            if close is not None:
+                close()
+    for name, seconds in prim.timings.items():
+        clock.timings[f"primitives.{name}"] = float(seconds)
+    return prim
+
+
+@dataclass
+class _Scopes:
+    """Who belongs with whom: the task of each episode position, and the scopes."""
+
+    task_names: list[str]
+    task_id: np.ndarray  # (N,) int64 id of the task string (0 for all without tasks)
+    scope: np.ndarray  # (N,) int64 scope id (0 for all without task_scope)
+    resolved: Any = None  # sieve.stages.task_scopes.TaskScopes, with task_scope
+
+
+def _stage_scopes(
+    z: np.ndarray,
+    offsets: np.ndarray,
+    episodes: np.ndarray,
+    tasks: Mapping[int, str] | None,
+    config: SelectConfig,
+    clock: _Clock,
+) -> _Scopes:
+    """SIEVE+: the task of every episode, and the scopes made from them
+    (sieve.stages.task_scopes)."""
+    n_eps = episodes.size
+    task_names: list[str] = ["" for _ in range(n_eps)]
+    task_id = np.zeros(n_eps, dtype=np.int64)
+    if tasks is not None:
+        task_names = [tasks.get(int(e), "") for e in episodes]
+        task_id = np.unique(np.asarray(task_names, dtype=object), return_inverse=True)[1]
+        task_id = task_id.astype(np.int64)
+    out = _Scopes(task_names, task_id, np.zeros(n_eps, dtype=np.int64))
+    if config.task_scope:
+        from sieve.stages.task_scopes import episode_vectors, resolve_scopes
+
+        with clock.stage("scopes"):
+            vectors = episode_vectors(z, offsets) if config.scope_text == "auto" else None
+            out.resolved = resolve_scopes(
+                task_names, vectors, mode=config.scope_text, seed=config.seed
+            )
+        out.scope = out.resolved.scope
+    return out
+
+
+def _stage_quality(
+    reader: Any, episodes: np.ndarray, scopes: _Scopes, config: SelectConfig, clock: _Clock
+) -> tuple[np.ndarray | None, list[str] | None, dict[str, Any] | None]:
+    """SIEVE+: the episodes the quality guard flags, their reasons and the counts."""
+    if config.quality <= 0:
+        return None, None, None
+    with clock.stage("quality"):
+        if config.quality_budget:
+            from sieve.stages.episode_quality import episode_quality
+
+            report = episode_quality(
+                reader,
+                episodes,
+                scopes.scope if config.task_scope else scopes.task_id,
+                cutoff=config.quality,
+                extended=True,
+            )
+            return report.flagged, report.reasons, report.info
+        from sieve.stages.scoped_allocation import rough_or_long
+
+        try:
+            flagged, info = rough_or_long(reader, episodes, scopes.task_id, cutoff=config.quality)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from exc
+        return flagged, None, info
+
+
+def _stage_allocation(
+    prim: Any,
+    pats: Patterns,
+    offsets: np.ndarray,
+    episodes: np.ndarray,
+    budget_n: int,
+    scopes: _Scopes,
+    quality_flag: np.ndarray | None,
+    config: SelectConfig,
+    clock: _Clock,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]] | None]:
+    """Stage 5: episodes per bucket, as (bucket, bucket_size, bucket_budget) per episode
+    position, and the per-scope summary where the allocation was scoped (SIEVE+)."""
+    alloc_options: dict[str, Any] = {
+        "weights": config.weights,
+        "primitives": config.primitive_terms,
+        "transitions": config.transitions,
+        "backend": config.allocation_backend,
+    }
+    with clock.stage("allocation"):
+        if not (config.task_scope or config.min_support > 0 or config.quality_budget):
+            alloc = allocate(pats, budget_n, **alloc_options)
+            bucket = pats.bucket_of_episode
+            return bucket, pats.bucket_sizes[bucket], alloc[bucket], None
+        from sieve.stages.scoped_allocation import scoped_allocation
+
+        bucket, bucket_size, bucket_budget, scopes_info = scoped_allocation(
+            prim.labels,
+            offsets,
+            episodes,
+            scopes.scope,
+            budget_n,
+            num_primitives=prim.k,
+            min_support=config.min_support,
+            patterns=pats,
+            flagged=quality_flag if config.quality_budget else None,
+            tie_seed=config.seed if config.scope_text == "auto" else None,
+            floor=config.task_floor,
+            **alloc_options,
+        )
+        if scopes.resolved is not None:
+            for row in scopes_info:
+                row["task"] = scopes.resolved.names[int(row["scope"])]
+        return bucket, bucket_size, bucket_budget, scopes_info
+
+
+def _stage_within(
+    z: np.ndarray,
+    offsets: np.ndarray,
+    bucket: np.ndarray,
+    bucket_budget: np.ndarray,
+    quality_flag: np.ndarray | None,
+    config: SelectConfig,
+    clock: _Clock,
+) -> tuple[Any, np.ndarray, np.ndarray | None]:
+    """Stage 6: the order inside each bucket (medoid, or an ablation or SIEVE+ order);
+    returns the medoid ranking, the final rank and the near-duplicate flags (dedup)."""
+    with clock.stage("within_bucket"):
+        coverage = config.within == "coverage"
+        within = rank_within_buckets(
+            z, offsets, bucket, method="medoid" if coverage else config.within, seed=config.seed
+        )
+        rank = within.rank
+        duplicate = None
+        if config.dedup > 0:
+            from sieve.stages.scoped_allocation import dedup_ranks
+
+            rank, duplicate = dedup_ranks(
+                z, offsets, bucket, rank, within.distance, bucket_budget, ratio=config.dedup
+            )
+        if coverage:
+            from sieve.stages.coverage import coverage_ranks
+
+            rank = coverage_ranks(
+                z, offsets, bucket, rank, bucket_budget, last=quality_flag, seed=config.seed
+            )
+        if quality_flag is not None:
+            from sieve.stages.scoped_allocation import demote
+
+            rank = demote(rank, bucket, quality_flag)
+    return within, rank, duplicate
+
+
+def _episodes_table(
+    features: SegmentFeatures | StreamedFeatures,
+    labels: np.ndarray,
+    columns: dict[str, np.ndarray],
+    extra: dict[str, tuple[Any, Any]],
+) -> pa.Table:
+    """``episodes.parquet``: the standard columns, then the optional ones given."""
+    offsets = features.offsets
+    pattern_col = pa.ListArray.from_arrays(
+        pa.array(offsets.astype(np.int32), type=pa.int32()),
+        pa.array(labels.astype(np.int64), type=pa.int64()),
+    )
+    types = {"distance": pa.float64(), "similarity": pa.float64(), "selected": pa.bool_()}
+    table = pa.table(
+        {
+            "episode_index": pa.array(features.episodes, type=pa.int64()),
+            "pattern": pattern_col,
+            "num_segments": pa.array(features.lengths.astype(np.int64), type=pa.int64()),
+            **{
+                name: pa.array(values, type=types.get(name, pa.int64()))
+                for name, values in columns.items()
+            },
+        }
+    )
+    for name, (values, typ) in extra.items():
+        if values is not None:
+            table = table.append_column(name, pa.array(values, type=typ))
+    return table
+
+
+def _run_info(
+    red: Any,
+    prim: Any,
+    pats: Patterns,
+    alloc: np.ndarray,
+    features: SegmentFeatures | StreamedFeatures,
+    config: SelectConfig,
+    scopes: _Scopes,
+    scopes_info: list[dict[str, Any]] | None,
+    scoped: bool,
+    quality_info: dict[str, Any] | None,
+) -> dict[str, Any]:
+    """What ``selection.json`` records of the run beyond the selection itself."""
+    from sieve.stages.kmeans import resolve_backend
+
+    z = red.z
+    weights: dict[str, Any] = {
+        "weights": config.weights,
+        "primitives": config.primitive_terms,
+        "transitions": config.transitions,
+    }
+    extra = {
+        "exposure": {
+            "selected": exposure(pats, alloc, **weights),
+            "all": exposure(pats, pats.bucket_sizes, **weights),
+        },
+        "pca": {
+            "method": red.method,
+            "products": red.products,
+            "block_rows": int(red.block_rows),
+            "fit_rows": int(red.fit_rows),
+            "n_components": int(z.shape[1]),
+            # a share: rounding in the eigen-decomposition can sum it to 1 + 1e-7
+            "explained_variance": min(1.0, float(np.sum(red.explained_variance_ratio))),
+        },
+        "k_sample_episodes": int(prim.sample_episodes.size),
+        "kmeans": resolve_backend(config.primitives.kmeans),
+        "num_segments": features.num_segments,
+        "feature_dim": features.dim,
+    }
+    if scopes_info is not None:
+        extra["scopes"] = scopes_info
+    if scoped:
+        extra["scope_source"] = scopes.resolved.info
+    if quality_info is not None:
+        extra["quality"] = quality_info
+    return extra
+
+
+@without_huge_page_advice()  # for every stage (see sieve.pipeline.memory)
+def _run(
+    features: SegmentFeatures | StreamedFeatures,
+    budget: float | int,
+    config: SelectConfig,
+    *,
+    method: str,
+    segments: pa.Table | None,
+    dataset: dict[str, Any] | None,
+    clock: _Clock,
+    progress: ProgressFactory | None,
+    tasks: Mapping[int, str] | None = None,
+    reader: Any = None,
+) -> SelectionRun:
+    """The stages in the paper's order, one function each."""
+    n_eps = features.num_episodes
+    budget_n = resolve_budget(budget, n_eps)
+    _check_inputs(features, config, tasks, reader)
+    red = _stage_pca(features, config, clock, progress)
+    z = red.z
+    prim = _stage_primitives(z, features, config, clock, progress)
+    offsets, episodes = features.offsets, features.episodes
+    with clock.stage("patterns"):
+        pats = build_patterns(prim.labels, offsets, episodes, num_primitives=prim.k)
+    scopes = _stage_scopes(z, offsets, episodes, tasks, config, clock)
+    quality_flag, quality_reasons, quality_info = _stage_quality(
+        reader, episodes, scopes, config, clock
+    )
+    bucket, bucket_size, bucket_budget, scopes_info = _stage_allocation(
+        prim, pats, offsets, episodes, budget_n, scopes, quality_flag, config, clock
+    )
+    within, rank, duplicate = _stage_within(
+        z, offsets, bucket, bucket_budget, quality_flag, config, clock
+    )
+    with clock.stage("tables"):
+        keep = rank < bucket_budget
+        # episodes kept per pattern (whatever the buckets were scoped by)
+        alloc = np.bincount(pats.bucket_of_episode[keep], minlength=pats.num_patterns)
+        selected = episodes[keep]
+        scoped = scopes.resolved is not None and config.scope_text != "exact"
+        ep_table = _episodes_table(
+            features,
+            prim.labels,
+            {
+                "bucket": bucket,
+                "bucket_size": bucket_size,
+                "bucket_budget": bucket_budget.astype(np.int64),
+                "rank": rank,
+                "distance": within.distance,
+                "similarity": within.similarity,
+                "selected": keep,
+            },
+            {
+                "near_duplicate": (duplicate, pa.bool_()),
+                "quality_flag": (quality_flag, pa.bool_()),
+                "quality_reason": (quality_reasons, pa.string()),
+                "scope": (scopes.scope if scoped else None, pa.int64()),
+            },
+        )
+        seg_table = _segments_table(features, prim.labels, segments)
+    extra = _run_info(
+        red, prim, pats, alloc, features, config, scopes, scopes_info, scoped, quality_info
+    )
+    log.info(
+        "selected %d of %d episodes (K=%d, %d patterns, %d kept)",
+        selected.size,
+        n_eps,
+        prim.k,
+        pats.num_patterns,
+        int((alloc > 0).sum()),
+    )
+    return SelectionRun(
+        selected=selected,
+        episodes=ep_table,
+        segments=seg_table,
+        k=int(prim.k),
+        k_curve=[{k: float(v) if k != "k" else int(v) for k, v in e.items()} for e in prim.k_curve],
+        patterns=pats,
+        allocation=alloc,
+        config=config,
+        budget=budget,
+        budget_episodes=budget_n,
+        method=method,
+        dataset=dataset,
+        timings=clock.timings,
+        extra=extra,
+        tasks=dict(tasks) if tasks is not None else None,
+    )
+
+
+def _segments_table(
+    features: SegmentFeatures | StreamedFeatures, labels: np.ndarray, segments: pa.Table | None
+) -> pa.Table:
+    n = features.num_segments
+    cols: dict[str, pa.Array] = {
+        "episode_index": pa.array(features.episode_index, type=pa.int64()),
+        "segment_index": pa.array(features.segment_index, type=pa.int64()),
+    }
+    if segments is not None:
+        ep = np.asarray(segments.column("episode_index").to_numpy(), dtype=np.int64)
+        seg = np.asarray(segments.column("segment_index").to_numpy(), dtype=np.int64)
+        order = np.lexsort((seg, ep))
+        if not (
+            np.array_equal(ep[order], features.episode_index)
+            and np.array_equal(seg[order], features.segment_index)
+        ):
+            raise ConfigError(
+                "the segments table and the segment features describe different segments; "
+                "re-run the encoder on this segmentation"
+            )
+        for name in ("start_frame", "end_frame"):
+            cols[name] = pa.array(
+                np.asarray(segments.column(name).to_numpy(), dtype=np.int64)[order],
+                type=pa.int64(),
+            )
+        if "gripper_state" in segments.column_names:
+            cols["gripper_state"] = pa.array(
+                np.asarray(segments.column("gripper_state").to_numpy())[order], type=pa.int8()
+            )
+    else:  # features without frame spans (e.g. --features): spans unknown
+        cols["start_frame"] = pa.nulls(n, type=pa.int64())
+        cols["end_frame"] = pa.nulls(n, type=pa.int64())
+    cols["primitive"] = pa.array(np.asarray(labels, dtype=np.int64), type=pa.int64())
+    return pa.table(cols)
+
+
+# ---- entry points --------------------------------------------------------------------------
+
+
+def select_from_features(
+    features: SegmentFeatures | StreamedFeatures | str | os.PathLike[str],
+    budget: float | int,
+    *,
+    config: SelectConfig | None = None,
+    segments: pa.Table | None = None,
+    method: str | None = None,
+    dataset: dict[str, Any] | None = None,
+    on_stage: StageCallback | None = None,
+    progress: ProgressFactory | None = None,
+    tasks: Mapping[int, str] | None = None,
+    reader: Any = None,
+) -> SelectionRun:
+    """Select from segment features: a :class:`SegmentFeatures` (in memory), a
+    :class:`~sieve.features.stream.StreamedFeatures` or a features parquet path (both read
+    block by block: memory stays O(segments x 256) whatever the feature width).
+
+    ``segments`` (optional): the segments table the features were computed on; its frame
+    spans then appear in ``segments.parquet``. ``tasks`` (optional, episode -> task text,
+    see :func:`episode_tasks`): reported per task, and needed by ``task_scope``.
+    ``reader`` (optional, the dataset the features belong to): needed by ``quality``.
+    """
+    config = _config_of(config)
+    clock = _Clock(on_stage)
+    if isinstance(features, str | os.PathLike):
+        from sieve.features.stream import StreamedFeatures
+
+        with clock.stage("load_features"):  # the index now; the vectors stream in the PCA
+            features = StreamedFeatures.from_parquet(features)
+    return _run(
+        features,
+        budget,
+        config,
+        method=method or config.method_name,
+        segments=segments,
+        dataset=dataset,
+        clock=clock,
+        progress=progress,
+        tasks=tasks if tasks is not None or reader is None else episode_tasks(reader),
+        reader=reader,
+    )
+
+
+def select_from_arrays(
+    values: np.ndarray,
+    episode_index: np.ndarray,
+    segment_index: np.ndarray,
+    budget: float | int,
+    *,
+    config: SelectConfig | None = None,
+    on_stage: StageCallback | None = None,
+    progress: ProgressFactory | None = None,
+) -> SelectionRun:
+    """Select from a ``(n_segments, d)`` feature array and per-row episode/segment indices."""
+    features = SegmentFeatures.from_arrays(values, episode_index, segment_index)
+    return select_from_features(
+        features, budget, config=config, on_stage=on_stage, progress=progress
+    )
+
+
+def episode_tasks(reader: Any) -> dict[int, str]:
+    """Episode -> task text of a dataset reader (its first task when it lists several)."""
+    return {int(e): str(reader.episode_task(int(e))) for e in reader.episode_indices}
+
+
+def dataset_info(reader: Any) -> dict[str, Any]:
+    """The ``dataset`` entry of selection.json for a reader."""
+    info: dict[str, Any] = {"path": str(Path(reader.root).resolve())}
+    for key in ("fingerprint", "version"):
+        value = getattr(reader, key, None)
+        info[key] = value() if callable(value) else value
+    if getattr(reader, "source_id", None):
+        info["repo_id"] = str(reader.source_id)
+    if getattr(reader, "split", None):
+        info["split"] = str(reader.split)
+    if getattr(reader, "restricted_from", None) is not None:
+        # --episodes / --exclude-episodes: the pool is part of the dataset
+        info["episodes_total"] = int(reader.restricted_from)
+        info["episodes_used"] = int(reader.num_episodes)
+    return info
+
+
+def embed_dataset(
+    reader: Any,
+    config: SelectConfig,
+    segmentation: SegmentationConfig | None,
+    *,
+    segments: pa.Table | None = None,
+    clock: _Clock | None = None,
+    progress: ProgressFactory | None = None,
+    embedding_cache: str | os.PathLike[str] | None = None,
+) -> tuple[pa.Table, SegmentFeatures | StreamedFeatures]:
+    """Segment (unless ``segments`` is given) and encode a dataset: (segments, features).
+
+    With ``embedding_cache`` (a run directory) the segment features are kept in
+    ``embedding_cache/embeddings/`` as they are computed: a rerun reuses them and an
+    interrupted run resumes (the store of :mod:`sieve.encoders.store`, as ``sieve embed``).
+    """
+    from sieve.encoders.base import make_encoder
+    from sieve.encoders.embed import run_embedding
+    from sieve.stages.segmentation import segment_dataset
+
+    clock = clock or _Clock(None)
+    if segments is None:
+        with clock.stage("segmentation"):
+            segments = segment_dataset(reader, segmentation, progress=progress)
+    with clock.stage("encoding"):
+        encoder = make_encoder(config.encoder, **config.encoder_options)
+        # with a store the vectors stay in its shards and stream into the PCA
+        features = run_embedding(
+            reader,
+            segments,
+            encoder,
+            progress=progress,
+            store=embedding_cache,
+            stream=embedding_cache is not None,
+        ).features
+    features.check_episodes(np.asarray(reader.episode_indices))
+    return segments, features
+
+
+def select_from_dataset(
+    root: str | os.PathLike[str] | LeRobotReader,
+    budget: float | int,
+    *,
+    config: SelectConfig | None = None,
+    segmentation: SegmentationConfig | None = None,
+    segments: pa.Table | None = None,
+    on_stage: StageCallback | None = None,
+    progress: ProgressFactory | None = None,
+    embedding_cache: str | os.PathLike[str] | None = None,
+) -> SelectionRun:
+    """Select from a LeRobot dataset (a directory or an open reader): segment, encode, select.
+
+    ``segmentation`` defaults to ``SegmentationConfig()`` (gripper auto-detected,
+    ``min_hold=5``); a precomputed ``segments`` table (``sieve segment``) skips that step.
+    ``embedding_cache``: a directory whose ``embeddings/`` store keeps the segment features
+    (reused by a rerun, resumed after an interruption; ``sieve select`` uses ``--out``).
+    """
+    from sieve.io.dispatch import open_dataset
+    from sieve.io.lerobot.reader import LeRobotReader
+
+    config = _config_of(config)
+    clock = _Clock(on_stage)
+    with clock.stage("open_dataset"):
+        reader = root if isinstance(root, LeRobotReader) else open_dataset(root)
+    # Check the budget against the dataset now, before hours of segmentation and encoding.
+    resolve_budget(budget, reader.num_episodes)
+    segments, features = embed_dataset(
+        reader,
+        config,
+        segmentation,
+        segments=segments,
+        clock=clock,
+        progress=progress,
+        embedding_cache=embedding_cache,
+    )
+    return _run(
+        features,
+        budget,
+        config,
+        method=config.method_name,
+        segments=segments,
+        dataset=dataset_info(reader),
+        clock=clock,
+        progress=progress,
+        tasks=episode_tasks(reader),
+        reader=reader,
+    )
+
+
+def with_seed(config: SelectConfig, seed: int) -> SelectConfig:
+    """A copy of ``config`` with another seed."""
+    return replace(config, seed=int(seed))

@@ -1,0 +1,352 @@
+"""Which column carries the end-effector signal, and how to turn it into one value per frame.
+
+SIEVE segments every episode at grasp/release flips of the end effector
+(docs/method.md, section 1).
+The signal is named with a *gripper spec*, the value of ``--gripper``::
+
+    action[-1]                      last dimension of the action (a parallel gripper command)
+    observation.state[7]            one dimension of the state
+    observation.state[7:13,29:35]   several dimensions (a dexterous hand): reduced by their mean
+    gripper                         a scalar column, or every dimension of a vector column
+
+Indices follow Python: negative indices count from the end, ``a:b`` excludes ``b`` and
+either end may be left out (``7:``). They are resolved against the column's width when the
+signal is read, so ``action[-1]`` works for any action size.
+
+Where no spec is given, :func:`detect_gripper` looks for "gripper" in the feature keys and in
+their per-dimension ``names`` (action features first: a commanded gripper flips cleanly,
+a measured opening lags). The default threshold is the midpoint of the signal's range over the
+whole dataset, :func:`dataset_signal_range`, streamed one episode at a time.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from sieve.errors import ConfigError, EpisodeDataError
+
+if TYPE_CHECKING:
+    from sieve.io.protocol import EpisodeReader
+
+__all__ = [
+    "GripperDetection",
+    "GripperSpec",
+    "IndexRange",
+    "dataset_signal_range",
+    "detect_gripper",
+    "extract_signal",
+    "feature_dim_names",
+    "midpoint_threshold",
+    "parse_gripper_spec",
+]
+
+logger = logging.getLogger(__name__)
+
+_KEYWORD = "gripper"
+_SPEC_RE = re.compile(r"^\s*(?P<column>[^\[\]\s][^\[\]]*?)\s*(?:\[(?P<index>[^\[\]]*)\])?\s*$")
+_INT_RE = re.compile(r"^[+-]?\d+$")
+
+
+@dataclass(frozen=True)
+class IndexRange:
+    """A Python-style slice ``start:stop`` (stop excluded); ``None`` leaves that end open."""
+
+    start: int | None
+    stop: int | None
+
+    def __str__(self) -> str:
+        return (
+            f"{'' if self.start is None else self.start}:{'' if self.stop is None else self.stop}"
+        )
+
+
+IndexItem = int | IndexRange
+
+
+@dataclass(frozen=True)
+class GripperSpec:
+    """A column and, optionally, which of its dimensions form the end-effector signal.
+
+    ``indices=None`` takes the whole column (a scalar column, or the mean of every dimension
+    of a vector column). ``str(spec)`` gives back the text :func:`parse_gripper_spec` reads.
+    """
+
+    column: str
+    indices: tuple[IndexItem, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.column, str) or not self.column.strip():
+            raise ConfigError(f"gripper column must be a non-empty string, got {self.column!r}")
+        if any(ch in self.column for ch in "[]"):
+            raise ConfigError(f"gripper column must not contain brackets, got {self.column!r}")
+        if self.indices is None:
+            return
+        if not isinstance(self.indices, tuple) or not self.indices:
+            raise ConfigError(
+                f"gripper indices must be a non-empty tuple or None, got {self.indices!r}"
+            )
+        for item in self.indices:
+            if isinstance(item, IndexRange):
+                for end in (item.start, item.stop):
+                    if end is not None and (isinstance(end, bool) or not isinstance(end, int)):
+                        raise ConfigError(f"gripper index range {item} must hold integers")
+            elif isinstance(item, bool) or not isinstance(item, int):
+                raise ConfigError(
+                    f"gripper index must be an int or IndexRange, got {item!r} in {self.indices!r}"
+                )
+
+    def __str__(self) -> str:
+        if self.indices is None:
+            return self.column
+        return f"{self.column}[{','.join(str(i) for i in self.indices)}]"
+
+    def resolve(self, width: int, *, episode_index: int | None = None) -> np.ndarray:
+        """The column positions this spec selects from a column ``width`` dimensions wide."""
+        if self.indices is None:
+            return np.arange(width, dtype=np.int64)
+        where = "" if episode_index is None else f" in episode {episode_index}"
+        out: list[int] = []
+        for item in self.indices:
+            if isinstance(item, IndexRange):
+                if (item.start is not None and not -width <= item.start <= width) or (
+                    item.stop is not None and not -width <= item.stop <= width
+                ):
+                    raise EpisodeDataError(
+                        f"gripper spec {self}: range {item} is out of range for column "
+                        f"{self.column!r}{where}, which has width {width} "
+                        f"(valid indices 0..{width - 1} or -{width}..-1)"
+                    )
+                picked = range(width)[slice(item.start, item.stop)]
+                if len(picked) == 0:
+                    raise EpisodeDataError(
+                        f"gripper spec {self}: range {item} selects no dimension of column "
+                        f"{self.column!r}{where} (width {width})"
+                    )
+                out.extend(picked)
+            else:
+                if not -width <= item < width:
+                    raise EpisodeDataError(
+                        f"gripper spec {self}: index {item} is out of range for column "
+                        f"{self.column!r}{where}, which has width {width} "
+                        f"(valid indices 0..{width - 1} or -{width}..-1)"
+                    )
+                out.append(item % width)
+        # Keep the order given, drop repeats: a dimension named twice is not counted twice.
+        return np.asarray(list(dict.fromkeys(out)), dtype=np.int64)
+
+
+def parse_gripper_spec(text: str | GripperSpec) -> GripperSpec:
+    """Parse ``--gripper`` text such as ``observation.state[7:13,29:35]``."""
+    if isinstance(text, GripperSpec):
+        return text
+    if not isinstance(text, str):
+        raise ConfigError(f"gripper spec must be a string, got {text!r}")
+    match = _SPEC_RE.match(text)
+    if match is None:
+        raise ConfigError(
+            f"cannot parse gripper spec {text!r}; expected COLUMN or COLUMN[INDICES], e.g. "
+            "'action[-1]', 'observation.state[7]', 'observation.state[7:13,29:35]'"
+        )
+    column, index_text = match["column"], match["index"]
+    if index_text is None:
+        return GripperSpec(column)
+    items: list[IndexItem] = []
+    for raw in index_text.split(","):
+        part = raw.strip()
+        if _INT_RE.match(part):
+            items.append(int(part))
+            continue
+        ends = part.split(":")
+        if len(ends) == 2 and all(not e.strip() or _INT_RE.match(e.strip()) for e in ends):
+            start, stop = (int(e) if e.strip() else None for e in ends)
+            items.append(IndexRange(start, stop))
+            continue
+        raise ConfigError(
+            f"cannot parse index {part!r} in gripper spec {text!r}; use integers and "
+            "start:stop ranges separated by commas, e.g. 'observation.state[7:13,29:35]'"
+        )
+    return GripperSpec(column, tuple(items))
+
+
+def extract_signal(
+    episode_data: Mapping[str, np.ndarray],
+    spec: GripperSpec | str,
+    *,
+    episode_index: int | None = None,
+) -> np.ndarray:
+    """The end-effector signal of one episode: ``(T,)`` float64, the mean of the chosen dims.
+
+    Raises :class:`EpisodeDataError` when the column is missing (listing the numeric columns
+    that are there), an index is out of range (giving the column's width) or the signal holds
+    NaN/inf (naming the episode and the first bad frame).
+    """
+    spec = parse_gripper_spec(spec)
+    where = "" if episode_index is None else f" in episode {episode_index}"
+    if spec.column not in episode_data:
+        numeric = [
+            k
+            for k, v in episode_data.items()
+            if np.asarray(v).dtype.kind in "biuf" and np.asarray(v).ndim >= 1
+        ]
+        raise EpisodeDataError(
+            f"gripper column {spec.column!r} not found{where}; numeric columns: "
+            f"{', '.join(numeric) if numeric else '(none)'}. Pass e.g. --gripper "
+            f"'{numeric[0] if numeric else 'action'}[-1]'"
+        )
+    values = np.asarray(episode_data[spec.column])
+    if values.dtype.kind not in "biuf":
+        raise EpisodeDataError(
+            f"gripper column {spec.column!r}{where} is not numeric (dtype {values.dtype})"
+        )
+    if values.ndim == 0:
+        raise EpisodeDataError(f"gripper column {spec.column!r}{where} is a scalar, not per-frame")
+    matrix = values.reshape(values.shape[0], -1)
+    idx = spec.resolve(matrix.shape[1], episode_index=episode_index)
+    chosen = matrix[:, idx].astype(np.float64, copy=False)
+    signal = chosen[:, 0].copy() if chosen.shape[1] == 1 else chosen.mean(axis=1)
+    finite = np.isfinite(chosen).all(axis=1)
+    if not finite.all():
+        frame = int(np.flatnonzero(~finite)[0])
+        bad = chosen[frame][~np.isfinite(chosen[frame])][0]
+        raise EpisodeDataError(
+            f"gripper signal {spec}{where} is {bad} at frame {frame} "
+            f"({int((~finite).sum())} non-finite frame(s)); clean the data, pick another "
+            "column with --gripper, or leave the episode out with --exclude-episodes"
+            + (f" {episode_index}" if episode_index is not None else "")
+        )
+    return signal
+
+
+@dataclass(frozen=True)
+class GripperDetection:
+    """The outcome of :func:`detect_gripper`: the spec and why it was chosen."""
+
+    spec: GripperSpec
+    reason: str
+
+
+def feature_dim_names(names: Any, width: int) -> list[str] | None:
+    """Per-dimension names of a LeRobot feature, or ``None`` when they are not usable.
+
+    LeRobot stores ``names`` as a list (``["x", "y", "gripper"]``), a dict of one list
+    (``{"motors": [...]}``, common in v2.x conversions) or nested lists; anything whose
+    flattened length is not the feature's width is ignored.
+    """
+    if names is None:
+        return None
+    if isinstance(names, Mapping):
+        lists = [v for v in names.values() if isinstance(v, list | tuple)]
+        flat = [str(x) for lst in lists for x in _flatten(lst)]
+    elif isinstance(names, list | tuple):
+        flat = [str(x) for x in _flatten(names)]
+    else:
+        return None
+    return flat if len(flat) == width else None
+
+
+def _flatten(items: Iterable[Any]) -> Iterable[Any]:
+    for item in items:
+        if isinstance(item, list | tuple):
+            yield from _flatten(item)
+        else:
+            yield item
+
+
+def _width(shape: tuple[int, ...]) -> int:
+    return int(np.prod(shape)) if shape else 1
+
+
+def detect_gripper(reader: EpisodeReader) -> GripperDetection:
+    """Choose the end-effector signal from the dataset's feature names.
+
+    Order of preference: a feature whose per-dimension names contain "gripper" (action
+    features first, then the others in their order in ``info.json``), then a feature whose
+    key contains "gripper". Several matching dimensions in one feature are averaged (and a
+    warning says so: for a two-armed robot pass one arm with ``--gripper``).
+    """
+    hook = getattr(reader, "gripper_detection", None)
+    known = hook() if callable(hook) else None
+    if isinstance(known, GripperDetection):
+        return known  # a dataset format's own convention (RLDS / Open X-Embodiment)
+    columns = list(reader.numeric_columns)
+    ordered = sorted(columns, key=lambda c: (not c.startswith("action"), columns.index(c)))
+    for column in ordered:
+        info = reader.features[column]
+        width = _width(tuple(info.shape))
+        dim_names = feature_dim_names(info.names, width)
+        if not dim_names:
+            continue
+        hits = [i for i, n in enumerate(dim_names) if _KEYWORD in n.lower()]
+        if not hits:
+            continue
+        spec = GripperSpec(column, tuple(hits))
+        named = ", ".join(repr(dim_names[i]) for i in hits)
+        reason = f"using {spec} (feature names contain {_KEYWORD!r}: {named})"
+        if len(hits) > 1:
+            logger.warning(
+                "%d dimensions of %s are named like a gripper (%s); their mean is the signal. "
+                "Pass --gripper to choose one.",
+                len(hits),
+                column,
+                named,
+            )
+        return GripperDetection(spec, reason)
+    for column in ordered:
+        if _KEYWORD in column.lower():
+            spec = GripperSpec(column)
+            width = _width(tuple(reader.features[column].shape))
+            extra = "" if width == 1 else f", mean of its {width} dimensions"
+            return GripperDetection(
+                spec, f"using {spec} (feature key contains {_KEYWORD!r}{extra})"
+            )
+    described = ", ".join(f"{c} {list(reader.features[c].shape)}" for c in columns) or "(none)"
+    example = next(
+        (c for c in ordered if c.startswith("action")), columns[0] if columns else "action"
+    )
+    raise ConfigError(
+        f"no end-effector signal found in {reader.root}: no feature key or per-dimension name "
+        f"contains {_KEYWORD!r}. Numeric columns: {described}. Pass it explicitly, e.g. "
+        f"--gripper '{example}[-1]' (one dimension) or --gripper 'observation.state[7:13]' "
+        "(a dexterous hand, averaged)"
+    )
+
+
+def dataset_signal_range(
+    reader: EpisodeReader, spec: GripperSpec | str, *, progress: Any = None
+) -> tuple[float, float]:
+    """(min, max) of the end-effector signal over every frame of the dataset, streamed.
+
+    ``progress``: an optional tqdm-like factory, ``progress(desc=..., total=..., unit=...)``.
+    """
+    spec = parse_gripper_spec(spec)
+    lo, hi = np.inf, -np.inf
+    bar = progress(desc="gripper range", total=reader.num_episodes, unit="ep") if progress else None
+    try:
+        for ep, data in reader.iter_episodes(columns=[spec.column]):
+            signal = extract_signal(data, spec, episode_index=int(ep))
+            if signal.size:
+                lo, hi = min(lo, float(signal.min())), max(hi, float(signal.max()))
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    if not np.isfinite(lo):
+        raise EpisodeDataError(f"dataset {reader.root} has no frames to read {spec} from")
+    return lo, hi
+
+
+def midpoint_threshold(lo: float, hi: float) -> float:
+    """The default threshold: the middle of the dataset's signal range."""
+    if lo == hi:
+        logger.warning(
+            "the gripper signal is constant (%g) over the whole dataset: no episode will be split",
+            lo,
+        )
+    return 0.5 * (lo + hi)

@@ -1,0 +1,532 @@
+"""PCA of the segment features to (at most) 256 dimensions (docs/method.md, section 2).
+
+The projection is centred and NOT whitened: ``z = (x - mean) @ V[:, :c]`` with V the
+principal axes, so distances in z are distances in the original feature space restricted
+to the top-c subspace. ``c = min(n_components, n_segments, n_features)``.
+
+The features are read in blocks of rows (:func:`block_rows`: about 64 MB of float64
+each), from memory (:class:`~sieve.features.table.SegmentFeatures`, an array) or from disk
+(:class:`~sieve.features.stream.StreamedFeatures`), so only the (n, c) output, one block
+and the d x d covariance are ever held. Methods (``ReductionResult.method``):
+
+* ``"covariance"`` (the default up to :data:`COVARIANCE_MAX_FEATURES` dims): one pass
+  accumulates the sum and the scatter matrix in float64. Each block is centred on its
+  own mean and multiplied by BLAS syrk, in float32 by default (``products``; see
+  :data:`PCA_PRODUCTS`): float32 sums of up to :data:`FLOAT32_FOLD_ROWS` rows go into
+  the float64 matrix, and each block mean's share is added there exactly (a rank-two
+  update), so the float32 products only see deviations within a block. With
+  ``products="float64"`` every row is multiplied in float64 about the first block's
+  mean (which keeps the cancellation in ``scatter - n * mean mean^T`` small). LAPACK
+  computes only the top-c eigenpairs; a second pass projects every block (centred on the
+  mean, then float32 arithmetic: the output is float32). At d = 3072 the covariance is
+  75 MB, and the fit costs n * d^2 multiply-adds.
+* ``"svd"`` (exact, on request): LAPACK SVD of the centred data, in memory only.
+* ``"incremental"``: :class:`sklearn.decomposition.IncrementalPCA` over the blocks; close
+  to, not identical with, the exact projection. The default only above
+  :data:`COVARIANCE_MAX_FEATURES` dims, where a d x d matrix gets large.
+
+The same blocks in the same order give the same floats: a sorted features file streamed
+from disk and the same file loaded into memory reduce to bit-identical z. Component signs
+are fixed (largest-magnitude loading of each axis positive) so the output is deterministic.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from sieve.errors import ConfigError, FeaturesError
+
+__all__ = [
+    "COVARIANCE_MAX_FEATURES",
+    "PCA_METHODS",
+    "PCA_PRODUCTS",
+    "ReductionResult",
+    "block_rows",
+    "reduce_dimensions",
+    "reduce_features",
+]
+
+logger = logging.getLogger(__name__)
+
+#: Up to this many input features the exact covariance method is the default (a float64
+#: d x d matrix: 75 MB at 3072 = V-JEPA 2 ViT-L x 3 frames, 143 MB at 4224 = ViT-g x 3).
+COVARIANCE_MAX_FEATURES = 8192
+#: The in-memory SVD (on request) refuses data whose float64 copy exceeds this.
+EXACT_SVD_MAX_BYTES = 2 * 1024**3
+#: Float64 bytes of one block of rows.
+BLOCK_BYTES = 64 * 1024**2
+PCA_METHODS = ("auto", "covariance", "svd", "incremental")
+#: Arithmetic of each block's scatter product in the covariance method (the sum over blocks
+#: is float64 either way): float32 is twice as fast; see the module docstring.
+PCA_PRODUCTS = ("float32", "float64")
+#: With float32 products, the rows whose scatter is summed in float32 before it is added
+#: to the float64 total (the adding costs a d x d pass; the float32 sum's rounding grows
+#: with its length).
+FLOAT32_FOLD_ROWS = 8192
+#: A block whose deviations from its mean exceed this magnitude is multiplied in float64
+#: instead (summing ~10^4 squares of it would overflow float32's 3.4e38).
+FLOAT32_PRODUCT_MAX = 1e16
+
+#: ``progress(phase, rows_done, rows_total)``, phase "fit" or "project".
+PcaProgress = Callable[[str, int, int], None]
+
+
+class FeatureBlocks(Protocol):
+    """What the PCA reads: a row count, a width, and the rows in blocks."""
+
+    @property
+    def num_segments(self) -> int: ...
+
+    @property
+    def dim(self) -> int: ...
+
+    def blocks(
+        self, rows: int, *, check: bool = False
+    ) -> Iterator[tuple[slice | np.ndarray, np.ndarray]]: ...
+
+
+@dataclass(frozen=True)
+class ReductionResult:
+    """The reduced features and how they were obtained."""
+
+    z: np.ndarray  # (n, c) float32
+    explained_variance_ratio: np.ndarray  # (c,) float64, share of total variance per axis
+    method: str  # "covariance" | "svd" | "incremental"
+    mean: np.ndarray | None = None  # (d,) float64 the centre that was subtracted
+    components: np.ndarray | None = None  # (c, d) float64 principal axes (rows)
+    timings: dict[str, float] = field(default_factory=dict)  # fit / eig / project seconds
+    block_rows: int = 0
+    products: str = ""  # covariance method: "float32" | "float64" block products
+    fit_rows: int = 0  # segments the axes were fitted on (all of them unless sampled)
+
+
+def block_rows(dim: int) -> int:
+    """Rows per block: :data:`BLOCK_BYTES` of float64, at least 256."""
+    return max(256, BLOCK_BYTES // (8 * max(1, int(dim))))
+
+
+class _ArrayBlocks:
+    """An (n, d) array (or memory map) as :class:`FeatureBlocks`, checked row by row."""
+
+    def __init__(self, values: Any) -> None:
+        self.values = values
+
+    @property
+    def num_segments(self) -> int:
+        return int(self.values.shape[0])
+
+    @property
+    def dim(self) -> int:
+        return int(self.values.shape[1])
+
+    def blocks(
+        self, rows: int, *, check: bool = False
+    ) -> Iterator[tuple[slice | np.ndarray, np.ndarray]]:
+        n = self.num_segments
+        for a in range(0, n, rows):
+            block = np.asarray(self.values[a : a + rows])
+            if check:
+                if not np.issubdtype(block.dtype, np.number):
+                    raise FeaturesError(
+                        f"segment features must be numeric, got dtype {block.dtype}"
+                    )
+                bad = ~np.isfinite(block)
+                if bad.any():
+                    row = a + int(np.argwhere(bad)[0][0])
+                    raise FeaturesError(
+                        f"segment feature row {row} contains NaN or inf: fix or drop that segment"
+                    )
+            yield slice(a, a + block.shape[0]), block
+
+
+class _SampledBlocks:
+    """The rows ``keep`` (sorted positions) of ``features``, in their order, as blocks.
+
+    Every block of ``features`` is still read (and checked), so a sampled fit sees the
+    same NaN / dtype errors a full one would; only the kept rows reach the fit."""
+
+    def __init__(self, features: FeatureBlocks, keep: np.ndarray) -> None:
+        self.features = features
+        self.keep = keep
+
+    @property
+    def num_segments(self) -> int:
+        return int(self.keep.size)
+
+    @property
+    def dim(self) -> int:
+        return self.features.dim
+
+    def blocks(
+        self, rows: int, *, check: bool = False
+    ) -> Iterator[tuple[slice | np.ndarray, np.ndarray]]:
+        done = 0
+        for pos, block in self.features.blocks(rows, check=check):
+            if isinstance(pos, slice):
+                start, stop = int(pos.start), int(pos.start) + block.shape[0]
+                lo, hi = np.searchsorted(self.keep, [start, stop])
+                if hi > lo:
+                    yield slice(done, done + hi - lo), block[self.keep[lo:hi] - start]
+                    done += int(hi - lo)
+            else:  # positions: keep the block rows whose position is sampled
+                mask = np.isin(pos, self.keep)
+                if mask.any():
+                    yield slice(done, done + int(mask.sum())), block[mask]
+                    done += int(mask.sum())
+
+
+def sample_rows(n: int, fit_rows: int, seed: int) -> np.ndarray:
+    """The sorted positions of a seeded uniform sample of ``fit_rows`` of ``n`` rows."""
+    rng = np.random.default_rng([seed, n, fit_rows, 0x5CA])
+    return np.sort(rng.choice(n, size=fit_rows, replace=False)).astype(np.int64)
+
+
+def _fix_signs(components: np.ndarray) -> np.ndarray:
+    """Flip each row so that its largest-magnitude entry is positive."""
+    idx = np.argmax(np.abs(components), axis=1)
+    signs = np.sign(components[np.arange(components.shape[0]), idx])
+    signs[signs == 0] = 1.0
+    fixed: np.ndarray = components * signs[:, None]
+    return fixed
+
+
+def _project(
+    features: FeatureBlocks,
+    mean: np.ndarray,
+    components: np.ndarray,
+    rows: int,
+    progress: PcaProgress | None,
+    variance: list[float] | None = None,
+) -> np.ndarray:
+    """``z = (x - mean) @ components.T`` block by block, in float32 arithmetic after
+    centring on the float32-rounded mean (the output is float32; a float64 correction
+    vector puts the centre back on the exact mean). Buffers are reused across blocks.
+
+    ``variance``: a list that receives the total variance of all rows (sum over features),
+    for axes fitted on a sample."""
+    n, d = features.num_segments, features.dim
+    c = components.shape[0]
+    z = np.empty((n, c), dtype=np.float32)
+    mean32 = mean.astype(np.float32)
+    comp_t = np.ascontiguousarray(components.T, dtype=np.float32)
+    correction = ((mean32.astype(np.float64) - mean) @ components.T).astype(np.float32)
+    work = np.empty((rows, d), dtype=np.float32)
+    out = np.empty((rows, c), dtype=np.float32)
+    sums, squares = np.zeros(d, dtype=np.float64), 0.0  # for ``variance``
+    done = 0
+    for pos, block in features.blocks(rows):
+        m = block.shape[0]
+        w, o = work[:m], out[:m]
+        np.subtract(block, mean32, out=w, casting="unsafe")
+        if variance is not None:
+            sums += w.sum(axis=0, dtype=np.float64)
+            squares += float(np.einsum("ij,ij->", w, w, dtype=np.float64))
+        np.matmul(w, comp_t, out=o)
+        o += correction
+        z[pos] = o
+        done += m
+        if progress is not None:
+            progress("project", done, n)
+    if variance is not None and n:
+        # about the mean of all rows: sum |x - m32|^2 - n |mean(x) - m32|^2
+        variance.append((squares - float(sums @ sums) / n) / n)
+    return z
+
+
+def _top_eigen_upper(scatter: np.ndarray, c: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``c`` largest eigenpairs of a symmetric matrix of which only the upper
+    triangle is filled, largest first (LAPACK evr on the requested range only)."""
+    from scipy.linalg import eigh
+
+    d = scatter.shape[0]
+    eigval, eigvec = eigh(
+        scatter, lower=False, subset_by_index=[d - c, d - 1], driver="evr", overwrite_a=True
+    )
+    order = np.argsort(eigval)[::-1][:c]
+    return eigval[order], eigvec[:, order]
+
+
+def _covariance_pca(
+    features: FeatureBlocks,
+    c: int,
+    rows: int,
+    progress: PcaProgress | None,
+    timings: dict[str, float],
+    products: str = "float32",
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    from scipy.linalg.blas import dsyr, dsyr2, dsyrk, ssyrk
+
+    n, d = features.num_segments, features.dim
+    t0 = time.perf_counter()
+    shift: np.ndarray | None = None
+    total = np.zeros(d, dtype=np.float64)
+    # upper triangle only, updated in place (BLAS syrk: half the flops of x.T @ x)
+    scatter = np.zeros((d, d), dtype=np.float64, order="F")
+    single = products == "float32"
+    work = np.empty((rows, d), dtype=np.float32 if single else np.float64)
+    # float32 scatter of the last few blocks, each about its own mean (upper triangle)
+    part = np.zeros((d, d), dtype=np.float32, order="F") if single else None
+    pending = 0  # rows summed in `part` and not yet added to `scatter`
+    done = 0
+    for _, block in features.blocks(rows, check=True):
+        m = block.shape[0]
+        x = work[:m]
+        if part is None:  # float64: every row about the first block's mean
+            np.copyto(x, block)
+            if shift is None:
+                shift = x.mean(axis=0)
+            x -= shift
+            total += x.sum(axis=0)
+            scatter = dsyrk(1.0, x.T, beta=1.0, c=scatter, trans=0, overwrite_c=1)
+        else:
+            # float32 products see only deviations from the block's own mean; the block
+            # mean's share goes to the float64 scatter exactly: with y = x + delta (x the
+            # stored deviations, s their sum, delta = block mean - shift),
+            # sum y y^T = sum x x^T + delta s^T + s delta^T + m delta delta^T.
+            block_mean = block.mean(axis=0, dtype=np.float64)
+            if shift is None:
+                shift = block_mean
+            np.subtract(block, block_mean, out=x, casting="unsafe")
+            if max(float(x.max()), -float(x.min())) <= FLOAT32_PRODUCT_MAX:
+                dev_sum = x.sum(axis=0, dtype=np.float64)
+                part = ssyrk(1.0, x.T, beta=1.0 if pending else 0.0, c=part, trans=0, overwrite_c=1)
+                pending += m
+                if pending >= FLOAT32_FOLD_ROWS:
+                    scatter += part
+                    pending = 0
+            else:  # squares would overflow float32 (extreme values): this block in float64
+                x64 = np.subtract(block, block_mean, dtype=np.float64)
+                dev_sum = x64.sum(axis=0)
+                scatter = dsyrk(1.0, x64.T, beta=1.0, c=scatter, trans=0, overwrite_c=1)
+                del x64
+            delta = block_mean - shift
+            total += dev_sum + m * delta
+            scatter = dsyr2(1.0, delta, dev_sum + 0.5 * m * delta, a=scatter, overwrite_a=1)
+        done += m
+        if progress is not None:
+            progress("fit", done, n)
+    assert shift is not None
+    assert done == n
+    if part is not None and pending:
+        scatter += part
+    del work, part
+    offset = total / n
+    mean = shift + offset
+    # scatter about the mean = scatter about the shift - n * offset offset^T (rank one)
+    scatter = dsyr(-float(n), offset, a=scatter, lower=0, overwrite_a=1)
+    total_var = float(np.trace(scatter))
+    timings["fit"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    eigval, eigvec = _top_eigen_upper(scatter, c)
+    timings["eig"] = time.perf_counter() - t0
+    eigval = np.clip(eigval, 0.0, None)
+    components = _fix_signs(eigvec.T)
+    ratio = eigval / total_var if total_var > 0 else np.zeros(c, dtype=np.float64)
+    return mean, components, ratio
+
+
+def _svd_pca(values: np.ndarray, c: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    x = np.asarray(values, dtype=np.float64)
+    mean = x.mean(axis=0)
+    x = x - mean
+    _, s, vt = np.linalg.svd(x, full_matrices=False)
+    var = s**2
+    total_var = float(var.sum())
+    ratio = var[:c] / total_var if total_var > 0 else np.zeros(c, dtype=np.float64)
+    return mean, _fix_signs(vt[:c]), ratio
+
+
+def _incremental_pca(
+    features: FeatureBlocks, c: int, rows: int, progress: PcaProgress | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    from sklearn.decomposition import IncrementalPCA
+
+    n = features.num_segments
+    batch = max(rows, c)
+    if batch != rows:
+        logger.info("PCA block raised from %d to %d rows (it must be >= n_components)", rows, c)
+    ipca = IncrementalPCA(n_components=c, whiten=False)
+    # IncrementalPCA needs >= c rows per batch: a short last block joins the one before.
+    held: np.ndarray | None = None
+    done = 0
+    for _, block in features.blocks(batch, check=True):
+        x = np.array(block, dtype=np.float64)  # a copy: blocks reuse their memory
+        if held is not None:
+            if x.shape[0] < c:
+                x = np.concatenate([held, x])
+            else:
+                ipca.partial_fit(held)
+        held = x
+        done += block.shape[0]
+        if progress is not None:
+            progress("fit", done, n)
+    assert held is not None
+    ipca.partial_fit(held)
+    components = np.asarray(ipca.components_, dtype=np.float64)
+    mean = np.asarray(ipca.mean_, dtype=np.float64)
+    return mean, _fix_signs(components), np.asarray(ipca.explained_variance_ratio_, np.float64)
+
+
+def reduce_features(
+    features: FeatureBlocks,
+    *,
+    n_components: int = 256,
+    method: str = "auto",
+    rows: int | None = None,
+    progress: PcaProgress | None = None,
+    products: str = "float32",
+    fit_rows: int | None = None,
+    seed: int = 0,
+) -> ReductionResult:
+    """Centred (not whitened) PCA of ``features`` to ``min(n_components, n, d)`` dims.
+
+    ``features``: :class:`~sieve.features.table.SegmentFeatures`,
+    :class:`~sieve.features.stream.StreamedFeatures` or anything with ``num_segments``,
+    ``dim`` and ``blocks(rows, check=...)``. ``method``: one of :data:`PCA_METHODS`;
+    ``"auto"`` is ``"covariance"`` up to :data:`COVARIANCE_MAX_FEATURES` dims and
+    ``"incremental"`` above. ``rows``: rows per block (default :func:`block_rows`); the
+    same rows give the same floats. ``z`` comes back in the features' sorted row order.
+
+    ``fit_rows``: fit the axes (mean, components) on a seeded uniform sample of this many
+    segments (``seed``) and project every segment on them; None or >= n: all segments.
+    The fit costs n x d^2, the projection n x d x c: at d = 3072 a sample of a tenth of
+    the rows makes the fit ten times cheaper. docs/scale.md measures what it changes.
+    """
+    if not isinstance(n_components, int | np.integer) or n_components < 1:
+        raise ConfigError(f"n_components must be a positive integer, got {n_components!r}")
+    if method not in PCA_METHODS:
+        raise ConfigError(f"PCA method must be one of {PCA_METHODS}, got {method!r}")
+    if products not in PCA_PRODUCTS:
+        raise ConfigError(f"PCA products must be one of {PCA_PRODUCTS}, got {products!r}")
+    n, d = features.num_segments, features.dim
+    if n == 0 or d == 0:
+        raise FeaturesError(f"segment features are empty ({n} x {d}): nothing to reduce")
+    rows = block_rows(d) if rows is None else int(rows)
+    if rows < 1:
+        raise ConfigError(f"PCA block rows must be >= 1, got {rows}")
+    c = int(min(n_components, n, d))
+    if c < n_components:
+        logger.info(
+            "PCA keeps %d components, fewer than the %d asked for (%d segments x %d features)",
+            c,
+            n_components,
+            n,
+            d,
+        )
+    if method == "auto":
+        method = "covariance" if d <= COVARIANCE_MAX_FEATURES else "incremental"
+    if fit_rows is not None:
+        if isinstance(fit_rows, bool) or not isinstance(fit_rows, int | np.integer):
+            raise ConfigError(f"fit_rows must be a segment count, got {fit_rows!r}")
+        if fit_rows < c:
+            raise ConfigError(
+                f"fit_rows={fit_rows} is fewer than the {c} components: fit on at least {c}"
+                " segments"
+            )
+    fitted: FeatureBlocks = features
+    if fit_rows is not None and fit_rows < n:
+        if method == "svd":
+            raise ConfigError("the SVD method fits on every segment; drop fit_rows or use"
+                              " the covariance method")  # fmt: skip
+        fitted = _SampledBlocks(features, sample_rows(n, int(fit_rows), seed))
+    logger.info(
+        "PCA (%s): %d x %d -> %d, fitted on %d segments, blocks of %d rows",
+        method,
+        n,
+        d,
+        c,
+        fitted.num_segments,
+        rows,
+    )
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    if method == "covariance":
+        mean, components, ratio = _covariance_pca(fitted, c, rows, progress, timings, products)
+    elif method == "svd":
+        values = getattr(features, "values", None)
+        if values is None:
+            raise ConfigError(
+                "the SVD method needs the features in memory; for features read from disk"
+                " use the covariance method (the default), which is exact too"
+            )
+        if n * d * 8 > EXACT_SVD_MAX_BYTES:
+            raise ConfigError(
+                f"an exact SVD of {n} x {d} needs {n * d * 8 / 1024**3:.1f} GB of float64;"
+                " use the covariance method (the default), which is exact and streams"
+            )
+        for _ in features.blocks(rows, check=True):
+            pass
+        mean, components, ratio = _svd_pca(values, c)
+        timings["fit"] = time.perf_counter() - t0
+    else:
+        mean, components, ratio = _incremental_pca(fitted, c, rows, progress)
+        timings["fit"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    total: list[float] | None = [] if fitted is not features else None
+    z = _project(features, mean, components, rows, progress, total)
+    timings["project"] = time.perf_counter() - t0
+    if total:  # axes from a sample: the share of all rows' variance they explain
+        z64 = z.astype(np.float64)
+        axis_var = z64.var(axis=0)
+        ratio = axis_var / total[0] if total[0] > 0 else np.zeros_like(axis_var)
+        del z64
+    return ReductionResult(
+        z=z,
+        explained_variance_ratio=ratio,
+        method=method,
+        mean=mean,
+        components=components,
+        timings=timings,
+        block_rows=rows,
+        products=products if method == "covariance" else "",
+        fit_rows=fitted.num_segments,
+    )
+
+
+def reduce_dimensions(
+    values: np.ndarray,
+    *,
+    n_components: int = 256,
+    seed: int = 0,
+    incremental: bool | None = None,
+    batch_size: int | None = None,
+    method: str | None = None,
+) -> ReductionResult:
+    """:func:`reduce_features` of an ``(n, d)`` array (or memory map).
+
+    ``incremental``: ``None`` the default method, ``True`` IncrementalPCA, ``False`` an
+    exact method (covariance up to :data:`COVARIANCE_MAX_FEATURES` dims, SVD above);
+    ``method`` names one directly. ``batch_size``: rows per block (default
+    :func:`block_rows`). ``seed`` is accepted for API stability; every method here is
+    deterministic.
+    """
+    del seed  # all methods are deterministic
+    if batch_size is not None and batch_size < 1:
+        raise ConfigError(f"batch_size must be >= 1, got {batch_size}")
+    if not hasattr(values, "shape") or len(values.shape) != 2:
+        raise FeaturesError(
+            f"segment features must be a 2-D (segments, dims) array, got shape"
+            f" {getattr(values, 'shape', None)}"
+        )
+    if values.shape[0] == 0 or values.shape[1] == 0:
+        raise FeaturesError(f"segment features are empty (shape {values.shape}): nothing to reduce")
+    if method is None:
+        method = pca_method(incremental, int(values.shape[1]))
+    return reduce_features(
+        _ArrayBlocks(values), n_components=n_components, method=method, rows=batch_size
+    )
+
+
+def pca_method(incremental: bool | None, dim: int) -> str:
+    """The method ``SelectConfig.incremental_pca`` asks for at width ``dim``."""
+    if incremental is True:
+        return "incremental"
+    if incremental is False:
+        return "covariance" if dim <= COVARIANCE_MAX_FEATURES else "svd"
+    return "auto"

@@ -1,0 +1,434 @@
+"""SIEVE+: options beyond the paper that keep structure-aware selection from failing on
+real pools (``--method sieve-plus``; each option also works alone as an ablation).
+
+The paper's method (``--method sieve``) treats the pool as one population of composition
+patterns. Measured on Meta-World pools (docs/sieve_plus.md), that lets four things go
+wrong; each option below answers one:
+
+``task_scope`` (task starvation, length bias across tasks)
+    Patterns are built and the exposure objective is maximised *per task* (the dataset's
+    task annotation), with the budget split over tasks in proportion to their episode
+    counts (largest remainder). One task's long patterns then cannot take the slots of
+    another task whose primitives they happen to share.
+``min_support`` (rare broken demonstrations filled first)
+    A bucket whose pattern is rare in its scope -- fewer than ``max(2, min_support * n)``
+    of the scope's ``n`` episodes -- is usually the product of a degraded demonstration
+    (a spurious flip, a hesitation). The greedy fills the common buckets first and gives
+    rare ones only what is left when the common ones are exhausted.
+``dedup`` (nearest-to-medoid keeps near-duplicates)
+    Inside a bucket, episodes are taken in medoid order but an episode whose cosine
+    distance to one already taken is below ``dedup`` times the bucket's median distance to
+    its medoid counts as a near-duplicate and goes to the end of the order.
+
+All three are deterministic and need no labels. See :func:`scoped_allocation` and
+:func:`dedup_ranks`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from sieve.stages.allocation import ExposureTerms, allocate, exposure_terms
+from sieve.stages.patterns import Patterns, build_patterns
+from sieve.stages.within_bucket import unit_episode_vectors
+
+__all__ = [
+    "cross_scope_fill",
+    "dedup_ranks",
+    "demote",
+    "guarded_allocate",
+    "rough_or_long",
+    "scoped_allocation",
+    "split_budget",
+]
+
+log = logging.getLogger(__name__)
+
+
+def split_budget(counts: Sequence[int], budget: int, *, tie_seed: int | None = None) -> np.ndarray:
+    """Split ``budget`` over groups in proportion to ``counts`` (largest remainder).
+
+    Ties of the remainder go to the larger group, then (``tie_seed`` None) the earlier one
+    or (an int) a seeded random one, so that the order of the groups decides nothing. No
+    group gets more than its count.
+    """
+    counts_arr = np.asarray(counts, dtype=np.int64)
+    total = int(counts_arr.sum())
+    if budget > total:
+        raise ValueError(f"budget {budget} exceeds the {total} episodes of the groups")
+    exact = counts_arr * (budget / total) if total else np.zeros(len(counts_arr))
+    share = np.minimum(np.floor(exact).astype(np.int64), counts_arr)
+    left = budget - int(share.sum())
+    last = (
+        np.arange(len(counts_arr))
+        if tie_seed is None
+        else np.random.default_rng(tie_seed).permutation(len(counts_arr))
+    )
+    digits = 12 if tie_seed is not None else 17  # seeded: equal up to rounding is a tie
+    order = sorted(
+        range(len(counts_arr)),
+        key=lambda i: (-round(float(exact[i] - share[i]), digits), -counts_arr[i], last[i]),
+    )
+    while left > 0:
+        for i in order:
+            if left == 0:
+                break
+            if share[i] < counts_arr[i]:
+                share[i] += 1
+                left -= 1
+    return share
+
+
+def guarded_allocate(
+    patterns: Patterns,
+    budget: int,
+    *,
+    min_support: float,
+    scope_size: int,
+    flagged_counts: np.ndarray | None = None,
+    **options: Any,
+) -> np.ndarray:
+    """:func:`~sieve.stages.allocation.allocate` in tiers: the common buckets first, then the rare
+    ones (``min_support``), then the flagged episodes (``flagged_counts`` per bucket).
+
+    Flagged episodes do not count towards a bucket's size or its support: a bucket made
+    only of flagged demonstrations (slow attempts that time out and form a pattern of their
+    own) gets budget only once the clean episodes of every bucket are used up.
+    """
+    sizes = patterns.bucket_sizes
+    flagged = np.zeros_like(sizes) if flagged_counts is None else np.minimum(flagged_counts, sizes)
+    clean = sizes - flagged
+    if min_support > 0:
+        floor = max(2, math.ceil(min_support * scope_size))
+        rare = clean < floor
+    else:
+        floor, rare = 0, np.zeros(sizes.shape, dtype=bool)
+    tiers = [np.where(rare, 0, clean), np.where(rare, clean, 0), flagged]
+    if flagged_counts is None and not (rare.any() and (~rare).any()):
+        return allocate(patterns, budget, **options)  # one tier: the paper's allocation
+    alloc = np.zeros(sizes.shape, dtype=np.int64)
+    left = budget
+    for tier in tiers:
+        capacity = int(tier.sum())
+        if left <= 0 or capacity == 0:
+            continue
+        take = min(left, capacity)
+        alloc = alloc + allocate(replace(patterns, bucket_sizes=tier), take, **options)
+        left -= take
+    log.debug(
+        "%d of %d buckets are rare (< %d clean episodes), %d episodes flagged: filled after"
+        " the others",
+        int(rare.sum()),
+        rare.size,
+        floor,
+        int(flagged.sum()),
+    )
+    return alloc
+
+
+def scoped_allocation(
+    labels: np.ndarray,
+    offsets: np.ndarray,
+    episodes: np.ndarray,
+    scope: np.ndarray,
+    budget: int,
+    *,
+    num_primitives: int,
+    min_support: float = 0.0,
+    patterns: Patterns | None = None,
+    flagged: np.ndarray | None = None,
+    tie_seed: int | None = None,
+    floor: float = 1.0,
+    **options: Any,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+    """Allocate ``budget`` per scope (task): patterns, split and greedy inside each scope.
+
+    ``labels``: primitive id per segment; ``offsets``: (N+1,) segment offsets of the
+    episodes; ``scope``: (N,) int scope id per episode. ``patterns``: the patterns of all
+    N episodes, when the caller has them (used as they are when one scope holds every
+    episode). Returns ``(bucket, bucket_size, bucket_budget, scopes)`` per episode
+    position: a bucket is a (scope, pattern) pair, numbered scope by scope; ``scopes``
+    lists each scope's episodes, budget and buckets. ``flagged``: (N,) episodes that count
+    last (:func:`guarded_allocate`); ``tie_seed``: see :func:`split_budget`.
+
+    ``floor`` (0..1): the share of its proportional budget each scope is guaranteed
+    (``floor`` x its exact share, rounded up, at most its integer share). 1 splits the
+    whole budget in proportion; below 1 the guaranteed part is allocated per scope and the
+    rest by one greedy over the buckets of every scope, which continues from the
+    guaranteed part (:func:`cross_scope_fill`): budget moves to the scopes whose
+    primitives and transitions the others do not already cover.
+
+    One pass over the episodes sorted by scope (not one scan of all N per scope), so that
+    50K one-episode scopes cost what one scope does.
+    """
+    if not 0.0 <= floor <= 1.0:
+        raise ValueError(f"floor must be in [0, 1], got {floor!r}")
+    n = episodes.size
+    bucket = np.empty(n, dtype=np.int64)
+    bucket_size = np.empty(n, dtype=np.int64)
+    bucket_budget = np.empty(n, dtype=np.int64)
+    scope_ids, scope_counts = np.unique(scope, return_counts=True)
+    shares = split_budget(scope_counts.tolist(), budget, tie_seed=tie_seed)
+    if floor < 1.0:
+        # floor x the exact proportional share, rounded up, but never above the scope's
+        # integer share (so the guaranteed parts never exceed the budget)
+        exact = scope_counts * (budget / max(int(scope_counts.sum()), 1))
+        shares = np.minimum(np.ceil(floor * exact - 1e-9).astype(np.int64), shares)
+    next_id = 0
+    summary = []
+    lengths = np.diff(offsets)
+    by_scope = np.argsort(scope, kind="stable")  # positions grouped by scope, in order
+    ends = np.cumsum(scope_counts)
+    if patterns is None:
+        patterns = build_patterns(labels, offsets, episodes, num_primitives=num_primitives)
+    global_bucket = patterns.bucket_of_episode
+    for j, (sid, count, share) in enumerate(
+        zip(scope_ids.tolist(), scope_counts, shares, strict=True)
+    ):
+        pos = by_scope[ends[j] - count : ends[j]]
+        if pos.size < n:
+            # A scope whose allocation needs no greedy: nothing to keep, everything, or a
+            # single bucket. Its buckets are its distinct global patterns, in the global
+            # (lexicographic) order build_patterns would give them.
+            uniq, local_ids = np.unique(global_bucket[pos], return_inverse=True)
+            if share == 0 or share >= count or uniq.size == 1:
+                sizes = np.bincount(local_ids, minlength=uniq.size).astype(np.int64)
+                trivial = (
+                    np.zeros(uniq.size, dtype=np.int64)
+                    if share == 0
+                    else (sizes if share >= count else np.array([share], dtype=np.int64))
+                )
+                bucket[pos] = local_ids + next_id
+                bucket_size[pos] = sizes[local_ids]
+                bucket_budget[pos] = trivial[local_ids]
+                summary.append(
+                    {
+                        "scope": int(sid),
+                        "episodes": int(count),
+                        "budget": int(share),
+                        "buckets": int(uniq.size),
+                        "buckets_kept": int((trivial > 0).sum()),
+                    }
+                )
+                next_id += int(uniq.size)
+                continue
+        if pos.size == n:
+            pats = patterns
+        else:
+            sub_offsets = np.concatenate([[0], np.cumsum(lengths[pos])]).astype(offsets.dtype)
+            # the scope's segment rows: each episode's run offsets[p] .. offsets[p + 1]
+            seg = np.repeat(offsets[pos] - sub_offsets[:-1], lengths[pos]) + np.arange(
+                int(sub_offsets[-1])
+            )
+            pats = build_patterns(
+                labels[seg], sub_offsets, episodes[pos], num_primitives=num_primitives
+            )
+        local = pats.bucket_of_episode
+        flagged_counts = (
+            None
+            if flagged is None
+            else np.bincount(local[flagged[pos]], minlength=pats.num_patterns)
+        )
+        alloc = (
+            guarded_allocate(
+                pats,
+                int(share),
+                min_support=min_support,
+                scope_size=int(count),
+                flagged_counts=flagged_counts,
+                **options,
+            )
+            if share > 0
+            else np.zeros(pats.num_patterns, dtype=np.int64)
+        )
+        bucket[pos] = local + next_id
+        bucket_size[pos] = pats.bucket_sizes[local]
+        bucket_budget[pos] = alloc[local]
+        summary.append(
+            {
+                "scope": int(sid),
+                "episodes": int(count),
+                "budget": int(share),
+                "buckets": int(pats.num_patterns),
+                "buckets_kept": int((alloc > 0).sum()),
+            }
+        )
+        next_id += pats.num_patterns
+    rest = budget - int(shares.sum())
+    if rest > 0:
+        added = cross_scope_fill(
+            patterns,
+            bucket,
+            bucket_budget,
+            scope,
+            rest,
+            min_support=min_support,
+            flagged=flagged,
+            **options,
+        )
+        bucket_budget = bucket_budget + added[bucket]
+        scope_of = np.zeros(added.size, dtype=np.int64)
+        scope_of[bucket] = scope
+        top = int(scope.max()) + 1
+        gained = np.bincount(scope_of, weights=added, minlength=top).astype(np.int64)
+        kept = np.zeros(added.size, dtype=np.int64)
+        kept[bucket] = bucket_budget
+        buckets_kept = np.bincount(scope_of[kept > 0], minlength=top)
+        for row in summary:
+            sid = int(row["scope"])
+            row["guaranteed"] = row["budget"]
+            row["budget"] += int(gained[sid])
+            row["buckets_kept"] = int(buckets_kept[sid])
+    return bucket, bucket_size, bucket_budget, summary
+
+
+def cross_scope_fill(
+    patterns: Patterns,
+    bucket: np.ndarray,
+    bucket_budget: np.ndarray,
+    scope: np.ndarray,
+    budget: int,
+    *,
+    min_support: float = 0.0,
+    flagged: np.ndarray | None = None,
+    weights: str = "paper",
+    primitives: bool = True,
+    transitions: bool = True,
+    backend: str = "auto",
+) -> np.ndarray:
+    """Spend ``budget`` more episodes over the (scope, pattern) buckets of every scope at
+    once, continuing the exposure objective from what each bucket already keeps.
+
+    ``patterns``: the patterns of all episodes (their primitive and transition counts and
+    weights are the pool's, as in the paper); ``bucket``/``bucket_budget``: per episode
+    position, its (scope, pattern) bucket and that bucket's budget so far. The same tiers
+    as :func:`guarded_allocate`: clean episodes of common buckets first, then those of
+    buckets rare in their scope, then flagged episodes. Returns the episodes added per
+    bucket.
+    """
+    num_b = int(bucket.max()) + 1 if bucket.size else 0
+    pattern_of = np.zeros(num_b, dtype=np.int64)
+    pattern_of[bucket] = patterns.bucket_of_episode
+    sizes = np.bincount(bucket, minlength=num_b).astype(np.int64)
+    kept = np.zeros(num_b, dtype=np.int64)
+    kept[bucket] = bucket_budget
+    scope_size = np.zeros(num_b, dtype=np.int64)
+    scope_size[bucket] = np.bincount(scope)[scope]
+    bad = (
+        np.zeros(num_b, dtype=np.int64)
+        if flagged is None
+        else np.bincount(bucket[flagged], minlength=num_b).astype(np.int64)
+    )
+    clean = sizes - bad
+    if min_support > 0:
+        rare = clean < np.maximum(2, np.ceil(min_support * scope_size - 1e-9))
+    else:
+        rare = np.zeros(num_b, dtype=bool)
+    clean_left = clean - np.minimum(kept, clean)
+    bad_left = bad - (kept - np.minimum(kept, clean))
+    pool = exposure_terms(patterns, weights=weights, primitives=primitives, transitions=transitions)
+    terms = ExposureTerms(
+        m=pool.m[pattern_of], w=pool.w, sizes=sizes, kinds=pool.kinds, w_int=pool.w_int
+    )
+    total = kept.copy()
+    left = budget
+    for tier in (np.where(rare, 0, clean_left), np.where(rare, clean_left, 0), bad_left):
+        take = min(left, int(tier.sum()))
+        if take <= 0:
+            continue
+        capacity = replace(terms, sizes=total + tier)
+        total = allocate(capacity, take, start=total, backend=backend)
+        left -= take
+    return total - kept
+
+
+def dedup_ranks(
+    z: np.ndarray,
+    offsets: np.ndarray,
+    bucket: np.ndarray,
+    rank: np.ndarray,
+    distance: np.ndarray,
+    bucket_budget: np.ndarray,
+    *,
+    ratio: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Re-rank each bucket so that near-duplicates of kept episodes come last.
+
+    Walks a bucket in its medoid ``rank`` order; an episode whose cosine distance to an
+    episode already taken is below ``ratio`` x the bucket's median ``distance`` (to the
+    medoid) is deferred. Only the first ``bucket_budget`` places matter, so the walk stops
+    once they are filled; the rest keep their medoid order after them. Returns the new
+    ranks and a flag per episode: deferred as a near-duplicate.
+    """
+    new_rank = rank.copy()
+    duplicate = np.zeros(bucket.size, dtype=bool)
+    if ratio <= 0:
+        return new_rank, duplicate
+    order = np.lexsort((rank, bucket))
+    starts = np.r_[0, np.flatnonzero(np.diff(bucket[order])) + 1, order.size]
+    for a, b in itertools.pairwise(starts):
+        members = order[a:b]  # in rank order
+        quota = int(bucket_budget[members[0]])
+        if quota <= 1 or members.size <= 1:
+            continue
+        threshold = ratio * float(np.median(distance[members]))
+        if threshold <= 0:
+            continue
+        u = unit_episode_vectors(z, offsets, members)
+        taken: list[int] = []
+        deferred: list[int] = []
+        # closest cosine similarity of each member to an episode already taken
+        nearest = np.full(members.size, -np.inf)
+        for i in range(members.size):
+            if len(taken) >= quota:
+                deferred.extend(range(i, members.size))
+                break
+            if nearest[i] > 1.0 - threshold:
+                deferred.append(i)
+                duplicate[members[i]] = True
+            else:
+                taken.append(i)
+                np.maximum(nearest[i + 1 :], u[i + 1 :] @ u[i], out=nearest[i + 1 :])
+        ordered = taken + deferred
+        new_rank[members[ordered]] = np.arange(members.size)
+    return new_rank, duplicate
+
+
+def rough_or_long(
+    reader: Any,
+    episodes: np.ndarray,
+    scope: np.ndarray,
+    *,
+    cutoff: float,
+    column: str | None = None,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Flag episodes whose actions are much rougher, or whose duration much longer, than
+    their task's usual (the ``quality`` option of 0.2; no labels, one pass over one column).
+
+    The roughness and duration signals of
+    :func:`sieve.stages.episode_quality.episode_quality` without its extended ones; the
+    returned dict has 0.2's keys, so ``selection.json`` of ``sieve-quality``
+    and ``sieve-plus-order`` is unchanged.
+    """
+    from sieve.stages.episode_quality import episode_quality
+
+    report = episode_quality(reader, episodes, scope, cutoff=cutoff, column=column)
+    keys = ("column", "cutoff", "flagged", "flagged_rough", "flagged_long")
+    return report.flagged, {k: report.info[k] for k in keys}
+
+
+def demote(rank: np.ndarray, bucket: np.ndarray, flagged: np.ndarray) -> np.ndarray:
+    """Ranks with the flagged episodes of each bucket after the others (order kept)."""
+    order = np.lexsort((rank, flagged, bucket))
+    new_rank = np.empty_like(rank)
+    starts = np.r_[0, np.flatnonzero(np.diff(bucket[order])) + 1]
+    first = np.repeat(starts, np.diff(np.r_[starts, order.size]))
+    new_rank[order] = np.arange(order.size) - first
+    return new_rank

@@ -1,0 +1,430 @@
+"""Split every episode at grasp/release flips of the end effector (docs/method.md, section 1).
+
+The end-effector signal (see :mod:`sieve.stages.gripper`) is binarised per frame into open (0) or
+closed (1). A change of state at frame ``t`` is a segment boundary only if the new state
+holds for ``min_hold`` consecutive frames starting at ``t``; shorter excursions are jitter
+and are ignored. The boundaries cut the episode into contiguous segments covering every
+frame; an episode without an accepted flip is one segment.
+
+The result is a ``pyarrow.Table`` with one row per segment::
+
+    episode_index int64, segment_index int64, start_frame int64,
+    end_frame int64 (exclusive), gripper_state int8 (1 = closed)
+
+sorted by (episode, segment). The table's schema metadata (key ``sieve.stages.segmentation``)
+records the gripper spec, threshold, invert flag and ``min_hold`` that produced it; read it
+back with :func:`segmentation_info`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from sieve.errors import ConfigError, EpisodeDataError
+from sieve.io.atomic import atomic_path
+from sieve.stages.gripper import (
+    GripperSpec,
+    detect_gripper,
+    extract_signal,
+    midpoint_threshold,
+    parse_gripper_spec,
+)
+
+if TYPE_CHECKING:
+    from sieve.io.lerobot.reader import LeRobotReader
+
+__all__ = [
+    "SEGMENTS_SCHEMA",
+    "SegmentationConfig",
+    "binarize",
+    "read_segments",
+    "segment_dataset",
+    "segment_signal",
+    "segment_signal_arrays",
+    "segmentation_info",
+    "validate_segments",
+    "write_segments",
+]
+
+logger = logging.getLogger(__name__)
+
+METADATA_KEY = b"sieve.segmentation"
+SEGMENTS_SCHEMA = pa.schema(
+    [
+        pa.field("episode_index", pa.int64(), nullable=False),
+        pa.field("segment_index", pa.int64(), nullable=False),
+        pa.field("start_frame", pa.int64(), nullable=False),
+        pa.field("end_frame", pa.int64(), nullable=False),
+        pa.field("gripper_state", pa.int8(), nullable=False),
+    ]
+)
+# Signals of up to this many frames are kept in memory between the range pass and the
+# segmentation pass (8 bytes a frame); larger datasets are read twice instead.
+_CACHE_MAX_FRAMES = 64_000_000
+
+# A tqdm-like factory, as in sieve.encoders.embed: ``progress(desc=..., total=..., unit=...)``
+# returns an object with ``update(n)`` and ``close()``; ``tqdm.tqdm`` itself fits.
+ProgressFactory = Callable[..., Any]
+
+
+@dataclass(frozen=True)
+class SegmentationConfig:
+    """How episodes are cut into segments."""
+
+    gripper: str | None = None
+    """End-effector signal spec, e.g. ``action[-1]``; ``None`` detects it from feature names."""
+    threshold: float | None = None
+    """Open/closed threshold; ``None`` uses the midpoint of the signal's range over the dataset."""
+    invert: bool = False
+    """Treat values below the threshold as closed (for signals where larger means open)."""
+    min_hold: int = 5
+    """A flip is a boundary only if the new state holds for this many consecutive frames."""
+
+    def __post_init__(self) -> None:
+        if self.gripper is not None:
+            if not isinstance(self.gripper, str):
+                raise ConfigError(f"gripper must be a spec string or None, got {self.gripper!r}")
+            parse_gripper_spec(self.gripper)
+        if self.threshold is not None and (
+            isinstance(self.threshold, bool)
+            or not isinstance(self.threshold, int | float)
+            or not math.isfinite(self.threshold)
+        ):
+            raise ConfigError(f"threshold must be a finite number or None, got {self.threshold!r}")
+        if not isinstance(self.invert, bool):
+            raise ConfigError(f"invert must be True or False, got {self.invert!r}")
+        if isinstance(self.min_hold, bool) or not isinstance(self.min_hold, int | np.integer):
+            raise ConfigError(f"min_hold must be an integer >= 1, got {self.min_hold!r}")
+        if self.min_hold < 1:
+            raise ConfigError(f"min_hold must be an integer >= 1, got {self.min_hold!r}")
+
+
+def binarize(signal: np.ndarray, threshold: float, invert: bool = False) -> np.ndarray:
+    """Per-frame closed (True) / open (False).
+
+    Closed means strictly above ``threshold`` (strictly below with ``invert``); a value equal
+    to the threshold counts as open either way.
+    """
+    values = np.asarray(signal, dtype=np.float64)
+    return values < threshold if invert else values > threshold
+
+
+def _segment_arrays(binary: np.ndarray, min_hold: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(starts, ends_exclusive, states) of the segments of one episode; see segment_signal."""
+    b = np.asarray(binary, dtype=bool).ravel()
+    n = b.shape[0]
+    if n == 0:
+        raise EpisodeDataError("cannot segment an empty signal (0 frames)")
+    # Maximal runs of equal state.
+    change = np.flatnonzero(b[1:] != b[:-1]) + 1
+    run_starts = np.concatenate(([0], change))
+    run_lengths = np.diff(np.concatenate((run_starts, [n])))
+    stable = run_lengths >= min_hold
+    if not stable.any():
+        # Nothing holds long enough: one segment whose state is the majority (ties: frame 0).
+        closed = int(b.sum())
+        state = b[0] if 2 * closed == n else 2 * closed > n
+        return (
+            np.zeros(1, np.int64),
+            np.full(1, n, np.int64),
+            np.full(1, int(state), np.int8),
+        )
+    stable_starts = run_starts[stable]
+    stable_states = b[stable_starts]
+    # A boundary is the first frame of a stable run whose state differs from the state that
+    # held before it (the previous stable run); stable runs of the same state separated only
+    # by jitter stay one segment.
+    flips = np.flatnonzero(stable_states[1:] != stable_states[:-1]) + 1
+    boundaries = stable_starts[flips].astype(np.int64)
+    starts = np.concatenate(([0], boundaries)).astype(np.int64)
+    ends = np.concatenate((boundaries, [n])).astype(np.int64)
+    states = np.concatenate((stable_states[:1], stable_states[flips])).astype(np.int8)
+    return starts, ends, states
+
+
+def segment_signal(binary: np.ndarray, min_hold: int) -> list[tuple[int, int, int]]:
+    """Segments ``(start, end_exclusive, state)`` of one binarised episode (1 = closed).
+
+    Rule (docs/method.md, section 1): a change of state at frame ``t`` is a boundary only if the new
+    state holds for ``min_hold`` consecutive frames from ``t`` on. Runs shorter than
+    ``min_hold`` are jitter: they stay inside the segment around them and never create a
+    boundary, and a stable run of the same state after jitter continues the same segment.
+    The segments are contiguous, start at 0, end at ``len(binary)`` and alternate state.
+
+    Decisions the paper leaves open:
+
+    * **Initial state.** The first segment takes the state of the episode's first run that
+      holds for ``min_hold`` frames, not the raw value of frame 0: a few jittery frames at
+      the start (a gripper reading that settles) are absorbed into the first segment instead
+      of becoming a segment of their own. If no run anywhere holds ``min_hold`` frames, the
+      episode is one segment whose state is the majority of its frames (ties: frame 0).
+    * **Flip near the end.** A change with fewer than ``min_hold`` frames left before the
+      episode ends cannot hold for ``min_hold`` frames, so it is not a boundary: those last
+      frames stay in the final segment. This is the same rule applied literally, and it keeps
+      the tail of a release (the last few frames of a recording) from becoming a tiny segment.
+    * **Boundary frame.** A boundary sits at the first frame of the run that holds, so the
+      jitter frames just before an accepted flip belong to the earlier segment.
+
+    Vectorised: a few numpy passes over the frames, plus one Python tuple per segment
+    (:func:`segment_signal_arrays` returns arrays and skips that).
+    """
+    starts, ends, states = segment_signal_arrays(binary, min_hold)
+    return list(zip(starts.tolist(), ends.tolist(), states.tolist(), strict=True))
+
+
+def segment_signal_arrays(
+    binary: np.ndarray, min_hold: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`segment_signal` as arrays ``(starts, ends_exclusive, states)`` (int64, int64, int8).
+
+    The same rule without building Python tuples: several times faster on long signals.
+    """
+    if isinstance(min_hold, bool) or not isinstance(min_hold, int | np.integer) or min_hold < 1:
+        raise ConfigError(f"min_hold must be an integer >= 1, got {min_hold!r}")
+    return _segment_arrays(binary, int(min_hold))
+
+
+def _check_column(reader: LeRobotReader, spec: GripperSpec) -> None:
+    columns = list(reader.numeric_columns)
+    if spec.column not in columns:
+        raise EpisodeDataError(
+            f"gripper column {spec.column!r} does not exist in {reader.root}; numeric columns: "
+            f"{', '.join(f'{c} {list(reader.features[c].shape)}' for c in columns) or '(none)'}."
+            f" Pass one with --gripper, e.g. --gripper '{columns[0] if columns else 'action'}[-1]'"
+        )
+    shape = tuple(reader.features[spec.column].shape)
+    spec.resolve(int(np.prod(shape)) if shape else 1)
+
+
+def _episode_signals(
+    reader: LeRobotReader, spec: GripperSpec, progress: ProgressFactory | None, desc: str
+) -> Iterator[tuple[int, np.ndarray]]:
+    bar = progress(desc=desc, total=reader.num_episodes, unit="ep") if progress else None
+    try:
+        for ep, data in reader.iter_episodes(columns=[spec.column]):
+            signal = extract_signal(data, spec, episode_index=int(ep))
+            if signal.shape[0] == 0:
+                raise EpisodeDataError(
+                    f"episode {int(ep)} of {reader.root} has no frames; remove it from the "
+                    "dataset (or its metadata) before segmenting"
+                )
+            if bar is not None:
+                bar.update(1)
+            yield int(ep), signal
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def segment_dataset(
+    reader: LeRobotReader,
+    config: SegmentationConfig | None = None,
+    *,
+    progress: ProgressFactory | None = None,
+) -> pa.Table:
+    """Segment every episode of ``reader``; see the module docstring for the table.
+
+    ``progress``, if given, is a tqdm-like factory (``tqdm.tqdm`` fits) called as
+    ``progress(desc=..., total=..., unit="ep")``; the bar is advanced once per episode.
+    Without a ``threshold`` the dataset is read once for the signal range (signals are kept
+    in memory up to 64M frames, so the second pass does not read again).
+    """
+    config = config or SegmentationConfig()
+    if config.gripper is not None:
+        spec = parse_gripper_spec(config.gripper)
+        reason = f"using {spec} (given)"
+    else:
+        detection = detect_gripper(reader)
+        spec, reason = detection.spec, detection.reason
+    logger.info("%s", reason)
+    _check_column(reader, spec)
+
+    cache: list[tuple[int, np.ndarray]] | None = None
+    if config.threshold is None:
+        lo, hi = np.inf, -np.inf
+        cache = [] if reader.num_frames <= _CACHE_MAX_FRAMES else None
+        for ep, signal in _episode_signals(reader, spec, progress, "gripper range"):
+            lo, hi = min(lo, float(signal.min())), max(hi, float(signal.max()))
+            if cache is not None:
+                cache.append((ep, signal))
+        if not math.isfinite(lo):
+            raise EpisodeDataError(f"dataset {reader.root} has no episodes to segment")
+        threshold = midpoint_threshold(lo, hi)
+        threshold_source = "midpoint"
+        signal_range: list[float] | None = [lo, hi]
+        logger.info("threshold %.6g = midpoint of the signal range [%.6g, %.6g]", threshold, lo, hi)
+    else:
+        threshold = float(config.threshold)
+        threshold_source = "given"
+        signal_range = None
+
+    if cache is not None:
+        source: Iterable[tuple[int, np.ndarray]] = cache
+    else:
+        source = _episode_signals(reader, spec, progress, "segment")
+    cols: dict[str, list[np.ndarray]] = {f.name: [] for f in SEGMENTS_SCHEMA}
+    n_episodes = 0
+    seen_lo, seen_hi = np.inf, -np.inf
+    for ep, signal in source:
+        if signal.size:
+            seen_lo, seen_hi = min(seen_lo, float(signal.min())), max(seen_hi, float(signal.max()))
+        starts, ends, states = _segment_arrays(
+            binarize(signal, threshold, config.invert), config.min_hold
+        )
+        n = starts.shape[0]
+        cols["episode_index"].append(np.full(n, ep, np.int64))
+        cols["segment_index"].append(np.arange(n, dtype=np.int64))
+        cols["start_frame"].append(starts)
+        cols["end_frame"].append(ends)
+        cols["gripper_state"].append(states)
+        n_episodes += 1
+    if n_episodes == 0:
+        raise EpisodeDataError(f"dataset {reader.root} has no episodes to segment")
+    if (
+        threshold_source == "given"
+        and math.isfinite(seen_lo)
+        and not (seen_lo < threshold < seen_hi)
+    ):
+        logger.warning(
+            "--gripper-threshold %.6g is outside the gripper signal's range [%.6g, %.6g]: every"
+            " frame is on one side of it, so no episode is split. Leave it out (the midpoint"
+            " is used) or pick a value inside the range",
+            threshold,
+            seen_lo,
+            seen_hi,
+        )
+
+    arrays = {k: np.concatenate(v) for k, v in cols.items()}
+    order = np.lexsort((arrays["segment_index"], arrays["episode_index"]))
+    info = {
+        "gripper": str(spec),
+        "reason": reason,
+        "threshold": threshold,
+        "threshold_source": threshold_source,
+        "signal_range": signal_range,
+        "invert": config.invert,
+        "min_hold": int(config.min_hold),
+        "config": asdict(config),
+    }
+    table = pa.Table.from_arrays(
+        [pa.array(arrays[f.name][order], type=f.type) for f in SEGMENTS_SCHEMA],
+        schema=SEGMENTS_SCHEMA.with_metadata({METADATA_KEY: json.dumps(info).encode()}),
+    )
+    logger.info("%d episodes -> %d segments", n_episodes, table.num_rows)
+    return table
+
+
+def segmentation_info(table: pa.Table) -> dict[str, Any]:
+    """The settings recorded in a segments table (empty dict if it has none)."""
+    meta = table.schema.metadata or {}
+    raw = meta.get(METADATA_KEY)
+    return dict(json.loads(raw)) if raw else {}
+
+
+def validate_segments(
+    table: pa.Table, *, reader: LeRobotReader | None = None, source: str = "segments table"
+) -> pa.Table:
+    """Check a segments table: columns, order, contiguous coverage of each episode.
+
+    With ``reader``, also check that the episodes are the dataset's and each episode's last
+    segment ends at its length. Returns the table cast to :data:`SEGMENTS_SCHEMA`
+    (metadata kept).
+    """
+    missing = [f.name for f in SEGMENTS_SCHEMA if f.name not in table.column_names]
+    if missing:
+        raise EpisodeDataError(
+            f"{source} lacks column(s) {', '.join(missing)}; "
+            f"it has {', '.join(table.column_names)}."
+            " Write it with `sieve segment`"
+        )
+    meta = table.schema.metadata
+    table = table.select([f.name for f in SEGMENTS_SCHEMA])
+    if table.num_rows == 0:
+        raise EpisodeDataError(f"{source} has no rows")
+    if any(table.column(f.name).null_count for f in SEGMENTS_SCHEMA):
+        raise EpisodeDataError(f"{source} has null values")
+    table = table.cast(SEGMENTS_SCHEMA.with_metadata(meta) if meta else SEGMENTS_SCHEMA)
+    ep, seg, start, end = (
+        table.column(name).to_numpy()
+        for name in ("episode_index", "segment_index", "start_frame", "end_frame")
+    )
+    if np.any(end <= start):
+        row = int(np.flatnonzero(end <= start)[0])
+        raise EpisodeDataError(
+            f"{source}: episode {ep[row]} segment {seg[row]} is empty or reversed "
+            f"(start {start[row]}, end {end[row]})"
+        )
+    first = np.concatenate(([True], ep[1:] != ep[:-1]))
+    if np.any(np.diff(ep) < 0):
+        raise EpisodeDataError(f"{source} is not sorted by (episode_index, segment_index)")
+    expected_seg = np.arange(len(ep)) - np.maximum.accumulate(
+        np.where(first, np.arange(len(ep)), 0)
+    )
+    bad = (seg != expected_seg) | (first & (start != 0))
+    bad[1:] |= ~first[1:] & (start[1:] != end[:-1])
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        raise EpisodeDataError(
+            f"{source}: episode {ep[row]} segment {seg[row]} breaks contiguity (segments must "
+            "be numbered 0.. and cover the episode from frame 0 without gaps)"
+        )
+    if reader is not None:
+        episodes = ep[first]
+        known = np.asarray(reader.episode_indices)
+        if not np.array_equal(episodes, known):
+            unknown = np.setdiff1d(episodes, known)
+            absent = np.setdiff1d(known, episodes)
+            raise EpisodeDataError(
+                f"{source} does not match dataset {reader.root}: "
+                f"{len(unknown)} unknown episode(s) {unknown[:5].tolist()}, "
+                f"{len(absent)} episode(s) without segments {absent[:5].tolist()}; "
+                "re-run `sieve segment` on this dataset"
+            )
+        last = np.concatenate((np.flatnonzero(first)[1:] - 1, [len(ep) - 1]))
+        for row in last:
+            length = reader.episode_length(int(ep[row]))
+            if int(end[row]) != length:
+                raise EpisodeDataError(
+                    f"{source}: episode {ep[row]} segments end at frame {end[row]} but the "
+                    f"episode has {length} frames; re-run `sieve segment` on this dataset"
+                )
+    return table
+
+
+def write_segments(table: pa.Table, path: str | os.PathLike[str]) -> Path:
+    """Write a segments table to ``path`` atomically (a temp file beside it, then rename)."""
+    path = Path(path)
+    table = validate_segments(table, source="segments table to write")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp)
+    return path
+
+
+def read_segments(path: str | os.PathLike[str], *, reader: LeRobotReader | None = None) -> pa.Table:
+    """Read and validate a ``segments.parquet`` written by :func:`write_segments`."""
+    path = Path(path)
+    if not path.is_file():
+        raise EpisodeDataError(
+            f"segments file {path} does not exist; write it with `sieve segment`"
+        )
+    try:
+        table = pq.read_table(path)
+    except (OSError, pa.ArrowInvalid) as exc:
+        raise EpisodeDataError(f"cannot read segments file {path}: {exc}") from exc
+    if reader is not None and getattr(reader, "restricted_from", None) is not None:
+        # --episodes / --exclude-episodes: the file may cover the whole dataset
+        keep = np.isin(table.column("episode_index").to_numpy(), reader.episode_indices)
+        table = table.filter(pa.array(keep))
+    return validate_segments(table, reader=reader, source=str(path))
