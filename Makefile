@@ -32,7 +32,7 @@ test: $(BIN)/.test-installed
 
 # The property test of docs/safety.md at full size (CI runs 100 of these cases).
 test-foreign: $(BIN)/.test-installed
-	SIEVE_FOREIGN_CASES=500 $(BIN)/python -m pytest -q tests/test_foreign_files.py
+	SIEVE_FOREIGN_CASES=500 $(BIN)/python -m pytest -q tests/io/test_foreign_files.py
 
 lint: $(BIN)/.test-installed
 	$(BIN)/ruff check src tests benchmarks

@@ -112,9 +112,16 @@ def test_every_module_imports_alone_in_a_fresh_interpreter() -> None:
     assert failures == []
 
 
-# what a paper stage may import: other stages, the errors, optional dependencies and the
-# reader protocol; never the pipeline, the CLI or a concrete reader
-_STAGE_MAY_IMPORT = ("sieve.stages", "sieve.errors", "sieve._deps", "sieve.io.protocol")
+# what a paper stage may import: other stages, the errors, optional dependencies, the
+# reader protocol and the atomic write (a leaf on the standard library); never the
+# pipeline, the CLI or a concrete reader
+_STAGE_MAY_IMPORT = (
+    "sieve.stages",
+    "sieve.errors",
+    "sieve._deps",
+    "sieve.io.protocol",
+    "sieve.io.atomic",
+)
 
 
 def _stage_violations(graph: dict[str, set[str]]) -> list[str]:

@@ -5,9 +5,9 @@ imported on first use, so ``import sieve`` stays fast and needs only the core pa
 
     import sieve
 
-    run = sieve.select_from_dataset("path/to/lerobot_dataset", 0.5)
-    run.write("runs/sel")
-    sieve.export_subset("path/to/lerobot_dataset", run.selected, "path/to/subset")
+    sel = sieve.select("path/to/lerobot_dataset", 0.5, method="sieve-plus")
+    sel.write("runs/sel")
+    sieve.export_subset("path/to/lerobot_dataset", sel.selected, "path/to/subset")
 """
 
 from __future__ import annotations
@@ -49,6 +49,7 @@ _LAZY = {
     "select_from_arrays": "sieve.pipeline.run",
     "select_from_dataset": "sieve.pipeline.run",
     "select_from_features": "sieve.pipeline.run",
+    "select": "sieve.methods.select",
     "make_method": "sieve.methods",
     "available_methods": "sieve.methods",
     "write_report": "sieve.report",

@@ -101,8 +101,10 @@ class SelectionSpec:
     """Fractions of the pool in (0, 1]."""
     encoder: str = "proprio"
     """Segment encoder SIEVE uses on the pool."""
-    extra_args: dict[str, tuple[str, ...]] = field(default_factory=dict)
-    """Extra `sieve select` arguments per method (e.g. {"sieve": ["--k", "8"]})."""
+    options: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Options per method, as ``sieve.select(options=...)`` takes them: SelectConfig fields
+    for a SIEVE variant (e.g. ``{"sieve": {"k": 8}}``), ``--method-opt`` keys for a
+    baseline."""
     ablations: tuple[str, ...] = ()
     """Methods run only with `sieve bench metaworld --ablations` (each part of a method
     alone): the scenario suite stays within its time budget without them."""
@@ -231,8 +233,8 @@ def load_bench_config(name_or_path: str | Path) -> BenchConfig:
     if isinstance(per_task, int):
         pool["episodes_per_task"] = {t: per_task for t in tasks}
     selection = dict(raw["selection"])
-    if "extra_args" in selection:
-        selection["extra_args"] = {k: tuple(v) for k, v in selection["extra_args"].items()}
+    if "options" in selection:
+        selection["options"] = {k: dict(v) for k, v in selection["options"].items()}
     return BenchConfig(
         name=str(raw.get("name", name)),
         pool=_build(PoolConfig, pool, "pool"),

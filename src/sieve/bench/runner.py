@@ -26,7 +26,6 @@ from typing import Any
 
 import numpy as np
 
-from sieve.io.atomic import write_text_atomic
 from sieve.bench.config import BenchConfig
 from sieve.bench.policy import BCPolicy, DemoArrays, PolicyCacheError, train_bc_policy
 from sieve.bench.tables import (
@@ -38,6 +37,7 @@ from sieve.bench.tables import (
     summarise,
 )
 from sieve.errors import SieveError
+from sieve.io.atomic import write_text_atomic
 
 __all__ = ["BenchResult", "run_benchmark"]
 
@@ -178,40 +178,38 @@ def _select(
     config: BenchConfig, pool_root: Path, method: str, budget: float, seed: int, out_dir: Path
 ) -> list[int]:
     from sieve._version import __version__
+    from sieve.methods.select import select
     from sieve.methods.sieve_method import VARIANTS
 
-    extra = list(config.selection.extra_args.get(method, ()))
-    if method in VARIANTS and "--kmeans" not in extra:
-        # The recorded tables were measured with the paper's k-means; the CLI default
-        # ("auto") would switch to faiss wherever it is installed.
-        extra += ["--kmeans", "sklearn"]
-    what: list[Any] = [config.selection.encoder, extra, __version__]
+    options = dict(config.selection.options.get(method, {}))
+    if method in VARIANTS:
+        # The recorded tables were measured with the paper's k-means; the default ("auto")
+        # would switch to faiss wherever it is installed.
+        options.setdefault("kmeans", "sklearn")
+        options["encoder"] = config.selection.encoder
+    # The cache key of 0.3's first runs (made from CLI flags) where no option is set, so
+    # that their cached selections stay valid.
+    flags = ["--kmeans", "sklearn"] if method in VARIANTS else []
+    extra = {k: v for k, v in options.items() if k not in ("kmeans", "encoder")}
+    what: list[Any] = [config.selection.encoder, flags, __version__]
     if method in VARIANTS:  # a SIEVE variant's options are part of what it selects
         what.append(VARIANTS[method])
+    if extra or options.get("kmeans", "sklearn") != "sklearn":
+        what.append(sorted(options.items()))
     key = _digest(what)
     run_dir = out_dir / "selections" / f"{method}-b{budget:g}-s{seed}-{key}"
     sel_file = run_dir / "selection.json"
     if not sel_file.is_file():
-        from sieve.cli import main as sieve_main
-
-        args = [
-            "select",
-            str(pool_root),
-            "--method",
-            method,
-            "--budget",
-            f"{budget:g}",
-            "--seed",
-            str(seed),
-            "--out",
-            str(run_dir),
-            "--encoder",
-            config.selection.encoder,
-            *extra,
-        ]
-        code = sieve_main(args)
-        if code != 0 or not sel_file.is_file():
-            raise SieveError(f"sieve {' '.join(args)} failed with exit code {code}")
+        selection = select(
+            pool_root,
+            budget,
+            method=method,
+            seed=seed,
+            options=options if method in VARIANTS else options or None,
+        )
+        selection.write(run_dir)
+        if not sel_file.is_file():
+            raise SieveError(f"selection {method} wrote no {sel_file}")
     return [int(e) for e in json.loads(sel_file.read_text())["selected_episodes"]]
 
 
@@ -324,23 +322,85 @@ def run_benchmark(
     _write_json(out_dir / "config.json", config.to_dict())
     pool_root = _build_pool(config, out_dir, say)
     pool = _load_pool(pool_root, config.pool.tasks)
+    for sub in ("policies", "evals"):
+        (out_dir / sub).mkdir(exist_ok=True)
+
+    plan = _plan_jobs(config, pool, pool_root, out_dir, say)
+    jobs = plan.jobs
+    results, todo = _cached_results(jobs, config)
+    reused = len(results)
+    say(f"policies: {len(todo)} to train and evaluate, {reused} cached")
+    workers = _train_all(jobs, todo, results, pool, config, say)
+
+    rows: list[dict[str, Any]] = [
+        dict(
+            method=job.method,
+            budget=job.budget,
+            task=task,
+            success=value,
+            selection_seed=job.selection_seed,
+            training_seed=job.training_seed,
+        )
+        for i, job in enumerate(jobs)
+        for task, value in results[i].items()
+    ]
+    total = len(jobs)
+    summary = summarise(rows)
+    table = format_markdown(summary, config.pool.tasks)
+    paired = paired_differences(rows)
+    comp_frac = {
+        label: {q: c / sum(counter.values()) for q, c in sorted(counter.items())}
+        for label, counter in plan.composition.items()
+    }
+    wall = time.perf_counter() - t0
+    timing = (
+        f"{wall:.0f} s ({total - reused} of {total} policies trained and evaluated,"
+        f" {reused} reused from the cache; {workers} worker process(es))"
+    )
+    _write_results(
+        out_dir,
+        config,
+        summary,
+        table,
+        rows,
+        comp_frac,
+        plan.composition,
+        plan.per_task,
+        wall,
+        timing,
+        paired,
+    )
+    from sieve.bench.plots import plot_results
+
+    plot_results(out_dir, summary, config.pool.tasks)
+    return BenchResult(out_dir, summary, comp_frac, table + "\n\n" + format_paired(paired), wall)
+
+
+@dataclass
+class _Plan:
+    """Every (method, budget, selection seed, training seed) to run, with what each
+    method's selections hold (quality labels and tasks, per method label)."""
+
+    jobs: list[_Job]
+    composition: dict[str, Counter[str]]
+    per_task: dict[str, Counter[str]]
+
+
+def _plan_jobs(
+    config: BenchConfig, pool: _PoolData, pool_root: Path, out_dir: Path, say: Progress
+) -> _Plan:
+    """Select every method's episodes (cached) and name each policy by what it learns from."""
     train_key = _digest(asdict(config.training))
     # the number of worker processes does not change a result: not part of the cache key
     evaluation = {k: v for k, v in asdict(config.evaluation).items() if k != "workers"}
     eval_key = _digest([evaluation, list(config.pool.tasks)])
-    for sub in ("policies", "evals"):
-        (out_dir / sub).mkdir(exist_ok=True)
-
-    composition: dict[str, Counter[str]] = defaultdict(Counter)
-    per_task: dict[str, Counter[str]] = defaultdict(Counter)
-    plan = [
+    plan = _Plan([], defaultdict(Counter), defaultdict(Counter))
+    runs = [
         (m, b)
         for m in config.selection.methods
         for b in ([1.0] if m == "full" else config.selection.budgets)
     ]
-    jobs: list[_Job] = []
-    demos_of: dict[int, DemoArrays] = {}
-    for method, budget in plan:
+    for method, budget in runs:
         label = f"{method}@{budget:g}"
         # "full" has nothing to draw: its repetitions are the training seeds alone.
         sel_seeds = (
@@ -356,8 +416,8 @@ def run_benchmark(
             else:
                 say(f"select: {label} seed {sel_seed}")
                 episodes = _select(config, pool_root, method, budget, sel_seed, out_dir)
-            composition[label].update(pool.labels.get(e, "unknown") for e in episodes)
-            per_task[label].update(pool.task_names[pool.task_of_episode[e]] for e in episodes)
+            plan.composition[label].update(pool.labels.get(e, "unknown") for e in episodes)
+            plan.per_task[label].update(pool.task_names[pool.task_of_episode[e]] for e in episodes)
             for train_seed in config.repeats.training_seeds:
                 # Keyed by what the policy learns from: the episodes of this pool (its
                 # directory name is a digest of the pool's config) and the recipe; not
@@ -366,17 +426,24 @@ def run_benchmark(
                     f"{method}-b{budget:g}-s{sel_seed}-t{train_seed}-"
                     f"{_digest([episodes, pool_root.name, train_key])}"
                 )
-                job = _Job(
-                    method,
-                    budget,
-                    sel_seed,
-                    train_seed,
-                    episodes,
-                    out_dir / "evals" / f"{tag}-{eval_key}.json",
-                    out_dir / "policies" / f"{tag}.pt",
+                plan.jobs.append(
+                    _Job(
+                        method,
+                        budget,
+                        sel_seed,
+                        train_seed,
+                        episodes,
+                        out_dir / "evals" / f"{tag}-{eval_key}.json",
+                        out_dir / "policies" / f"{tag}.pt",
+                    )
                 )
-                jobs.append(job)
+    return plan
 
+
+def _cached_results(
+    jobs: list[_Job], config: BenchConfig
+) -> tuple[dict[int, dict[str, float]], list[int]]:
+    """The evaluations already on disk, and the jobs still to run."""
     results: dict[int, dict[str, float]] = {}
     todo = []
     for i, job in enumerate(jobs):
@@ -385,8 +452,19 @@ def run_benchmark(
             results[i] = {task: cached[task] for task in config.pool.tasks}
         else:
             todo.append(i)
-    reused = len(results)
-    say(f"policies: {len(todo)} to train and evaluate, {reused} cached")
+    return results, todo
+
+
+def _train_all(
+    jobs: list[_Job],
+    todo: list[int],
+    results: dict[int, dict[str, float]],
+    pool: _PoolData,
+    config: BenchConfig,
+    say: Progress,
+) -> int:
+    """Train and evaluate the jobs of ``todo`` into ``results``; returns the worker count."""
+    demos_of: dict[int, DemoArrays] = {}
 
     def report(i: int, done: int) -> None:
         job = jobs[i]
@@ -408,60 +486,17 @@ def run_benchmark(
         for done, i in enumerate(todo, start=1):
             results[i] = _train_and_evaluate(jobs[i], demos(i), config)
             report(i, done)
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+        return workers
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as executor:
-            futures = {executor.submit(_worker, (jobs[i], demos(i), config)): i for i in todo}
-            for done, future in enumerate(as_completed(futures), start=1):
-                i = futures[future]
-                results[i] = future.result()
-                report(i, done)
-
-    rows: list[dict[str, Any]] = []
-    for i, job in enumerate(jobs):
-        for task, value in results[i].items():
-            rows.append(
-                dict(
-                    method=job.method,
-                    budget=job.budget,
-                    task=task,
-                    success=value,
-                    selection_seed=job.selection_seed,
-                    training_seed=job.training_seed,
-                )
-            )
-    total = len(jobs)
-    summary = summarise(rows)
-    table = format_markdown(summary, config.pool.tasks)
-    paired = paired_differences(rows)
-    comp_frac = {
-        label: {q: c / sum(counter.values()) for q, c in sorted(counter.items())}
-        for label, counter in composition.items()
-    }
-    wall = time.perf_counter() - t0
-    timing = (
-        f"{wall:.0f} s ({total - reused} of {total} policies trained and evaluated,"
-        f" {reused} reused from the cache; {workers} worker process(es))"
-    )
-    _write_results(
-        out_dir,
-        config,
-        summary,
-        table,
-        rows,
-        comp_frac,
-        composition,
-        per_task,
-        wall,
-        timing,
-        paired,
-    )
-    from sieve.bench.plots import plot_results
-
-    plot_results(out_dir, summary, config.pool.tasks)
-    return BenchResult(out_dir, summary, comp_frac, table + "\n\n" + format_paired(paired), wall)
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as executor:
+        futures = {executor.submit(_worker, (jobs[i], demos(i), config)): i for i in todo}
+        for done, future in enumerate(as_completed(futures), start=1):
+            i = futures[future]
+            results[i] = future.result()
+            report(i, done)
+    return workers
 
 
 def _write_results(

@@ -20,7 +20,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sieve.cli._common import (
     add_dataset_arg,
@@ -34,6 +34,13 @@ from sieve.cli._common import (
     segmentation_config,
 )
 from sieve.errors import ConfigError
+
+if TYPE_CHECKING:
+    import pyarrow as pa
+
+    from sieve.encoders.base import SegmentEncoder
+    from sieve.encoders.embed import EmbedResult
+    from sieve.io.lerobot.reader import LeRobotReader
 
 __all__ = ["register", "run"]
 
@@ -140,12 +147,6 @@ def _atomic_json(path: Path, data: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from sieve.encoders import make_encoder
     from sieve.encoders.embed import run_embedding
-    from sieve.features.stream import write_features_parquet
-    from sieve.stages.segmentation import (
-        read_segments,
-        segment_dataset,
-        write_segments,
-    )
 
     check_encoder_args(args)
     if args.ray_address and args.engine != "ray":
@@ -169,24 +170,9 @@ def run(args: argparse.Namespace) -> int:
     out = run_dir.path
 
     t0 = time.perf_counter()
-    if args.segments is not None:
-        segments = read_segments(args.segments, reader=reader)
-    else:
-        config = segmentation_config(args)
-        segments = segment_dataset(reader, config, progress=progress)
-    write_segments(segments, out / SEGMENTS_FILE)
+    segments = _write_run_segments(args, reader, out, progress)
     t_segment = time.perf_counter() - t0
 
-    engine: Any = "local"
-    if args.engine == "ray":
-        from sieve.encoders.ray_engine import RayEngine
-
-        engine = RayEngine(
-            address=args.ray_address,
-            num_cpus=args.ray_cpus,
-            num_actors=args.ray_actors,
-            actor_num_gpus=args.ray_gpus_per_actor,
-        )
     result = run_embedding(
         reader,
         segments,
@@ -194,50 +180,23 @@ def run(args: argparse.Namespace) -> int:
         progress=progress,
         store=out,
         skip_bad=args.skip_bad,
-        engine=engine,
+        engine=_engine(args),
         shard_episodes=args.shard_episodes,
         force=args.force,
         decode_workers=args.decode_workers,
         stream=True,  # the vectors go from the store to features.parquet block by block
     )
-    features_path = write_features_parquet(
-        result.features,
-        out / FEATURES_FILE,
-        provenance={
-            "dataset": os.path.realpath(reader.root),
-            "dataset_fingerprint": reader.fingerprint(),
-            "encoder": encoder.name,
-            "settings": encoder.settings,
-        },
-    )
+    features_path = _write_features(result, reader, encoder, out)
     skipped = [
         {"episode_index": ep, "reason": reason} for ep, reason in sorted(result.skipped.items())
     ]
     _atomic_json(out / SKIPPED_FILE, {"skipped": skipped})
-    n_seg, dim = result.features.num_segments, result.features.dim
-    summary = {
-        "dataset": str(reader.root),
-        "dataset_fingerprint": reader.fingerprint(),
-        "encoder": encoder.name,
-        "settings": encoder.settings,
-        "dim": dim,
-        "engine": args.engine,
-        "segments": n_seg,
-        "episodes": int(result.features.num_episodes),
-        "computed_episodes": result.computed_episodes,
-        "computed_segments": result.computed_segments,
-        "reused_episodes": result.reused_episodes,
-        "skipped_episodes": len(skipped),
-        "store": str(result.store.path) if result.store is not None else None,
-        "timings": {
-            "segment_s": round(t_segment, 3),
-            "embed_s": round(result.seconds, 3),
-            "total_s": round(time.perf_counter() - t_start, 3),
-        },
-        "clips_per_s": round(result.clips_per_second, 2),
-    }
+    summary = _summary(
+        args, reader, encoder, result, skipped=len(skipped), t_segment=t_segment, t_start=t_start
+    )
     _atomic_json(out / SUMMARY_FILE, summary)
     finish_run_dir(run_dir)
+    n_seg, dim = result.features.num_segments, result.features.dim
     line = (
         f"embedded {n_seg} segments of {summary['episodes']} episodes with {encoder.name}"
         f" (dim {dim}): computed {result.computed_segments} in {result.seconds:.1f} s"
@@ -249,3 +208,90 @@ def run(args: argparse.Namespace) -> int:
     print(line)
     print(f"wrote {features_path}")
     return 0
+
+
+def _write_run_segments(
+    args: argparse.Namespace, reader: LeRobotReader, out: Path, progress: Any
+) -> pa.Table:
+    """The segments to embed (read from ``--segments``, else computed with the
+    segmentation options), written to ``out/segments.parquet``."""
+    from sieve.stages.segmentation import (
+        read_segments,
+        segment_dataset,
+        write_segments,
+    )
+
+    if args.segments is not None:
+        segments = read_segments(args.segments, reader=reader)
+    else:
+        config = segmentation_config(args)
+        segments = segment_dataset(reader, config, progress=progress)
+    write_segments(segments, out / SEGMENTS_FILE)
+    return segments
+
+
+def _engine(args: argparse.Namespace) -> Any:
+    """``"local"``, or a :class:`~sieve.encoders.ray_engine.RayEngine` for ``--engine ray``."""
+    if args.engine != "ray":
+        return "local"
+    from sieve.encoders.ray_engine import RayEngine
+
+    return RayEngine(
+        address=args.ray_address,
+        num_cpus=args.ray_cpus,
+        num_actors=args.ray_actors,
+        actor_num_gpus=args.ray_gpus_per_actor,
+    )
+
+
+def _write_features(
+    result: EmbedResult, reader: LeRobotReader, encoder: SegmentEncoder, out: Path
+) -> Path:
+    """Write ``out/features.parquet`` with its provenance; return its path."""
+    from sieve.features.stream import write_features_parquet
+
+    return write_features_parquet(
+        result.features,
+        out / FEATURES_FILE,
+        provenance={
+            "dataset": os.path.realpath(reader.root),
+            "dataset_fingerprint": reader.fingerprint(),
+            "encoder": encoder.name,
+            "settings": encoder.settings,
+        },
+    )
+
+
+def _summary(
+    args: argparse.Namespace,
+    reader: LeRobotReader,
+    encoder: SegmentEncoder,
+    result: EmbedResult,
+    *,
+    skipped: int,
+    t_segment: float,
+    t_start: float,
+) -> dict[str, Any]:
+    """The content of ``embed.json``: what was run, the counts and the timings (the total
+    runs from ``t_start`` to now)."""
+    return {
+        "dataset": str(reader.root),
+        "dataset_fingerprint": reader.fingerprint(),
+        "encoder": encoder.name,
+        "settings": encoder.settings,
+        "dim": result.features.dim,
+        "engine": args.engine,
+        "segments": result.features.num_segments,
+        "episodes": int(result.features.num_episodes),
+        "computed_episodes": result.computed_episodes,
+        "computed_segments": result.computed_segments,
+        "reused_episodes": result.reused_episodes,
+        "skipped_episodes": skipped,
+        "store": str(result.store.path) if result.store is not None else None,
+        "timings": {
+            "segment_s": round(t_segment, 3),
+            "embed_s": round(result.seconds, 3),
+            "total_s": round(time.perf_counter() - t_start, 3),
+        },
+        "clips_per_s": round(result.clips_per_second, 2),
+    }

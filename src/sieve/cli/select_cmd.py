@@ -56,6 +56,16 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
             "(--features). Writes selection.json, episodes.parquet and segments.parquet to --out."
         ),
     )
+    _add_input_args(p)
+    _add_primitive_args(p.add_argument_group("primitives (K search and clustering)"))
+    _add_allocation_args(p)
+    _add_dataset_input_args(p.add_argument_group("dataset input: segmentation and encoding"))
+    _add_output_args(p)
+    p.set_defaults(func=run)
+
+
+def _add_input_args(p: argparse.ArgumentParser) -> None:
+    """What to select from, how much, with which method and seed, and where to write."""
     add_dataset_arg(p, note=" (unless --features)")
     p.add_argument(
         "--features",
@@ -86,7 +96,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
 
-    g = p.add_argument_group("primitives (K search and clustering)")
+
+def _add_primitive_args(g: Any) -> None:
+    """The K search, the clustering backend and the PCA."""
     g.add_argument("--k", type=int, default=None, help="fix the number of primitives K (no search)")
     g.add_argument(
         "--k-range",
@@ -133,6 +145,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         " (default: fit on every segment; docs/scale.md measures the difference)",
     )
 
+
+def _add_allocation_args(p: argparse.ArgumentParser) -> None:
+    """The paper's ablations and SIEVE+'s options (declared once, in the variant table)."""
     a = p.add_argument_group("allocation and within-bucket choice (ablations)")
     a.add_argument(
         "--weights",
@@ -147,7 +162,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     _add_option_flags({"ablation": a, "plus": plus})
 
-    e = p.add_argument_group("dataset input: segmentation and encoding")
+
+def _add_dataset_input_args(e: Any) -> None:
+    """Segmentation, encoding and episode restrictions (a DATASET run)."""
     add_encoder_args(e)
     e.add_argument(
         "--segments",
@@ -164,6 +181,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="use --features even if they record another dataset's fingerprint than DATASET's",
     )
 
+
+def _add_output_args(p: argparse.ArgumentParser) -> None:
+    """The report, the embedding cache and progress output."""
     p.add_argument("--report", action="store_true", help="also write DIR/report.html")
     p.add_argument(
         "--no-cache",
@@ -172,7 +192,6 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         " them and an interrupted run resumes the encoding)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bars / stage lines")
-    p.set_defaults(func=run)
 
 
 def _progress(args: argparse.Namespace) -> Any:
@@ -200,8 +219,8 @@ def _stage_printer(args: argparse.Namespace) -> Any:
 
 
 def _select_config(args: argparse.Namespace) -> Any:
-    from sieve.stages.primitives import PrimitiveConfig
     from sieve.pipeline.run import SelectConfig
+    from sieve.stages.primitives import PrimitiveConfig
 
     prim: dict[str, Any] = {
         "k": args.k,
@@ -345,9 +364,9 @@ def _print_summary(rows: list[tuple[str, str]], timings: dict[str, float]) -> No
 
 def run(args: argparse.Namespace) -> int:
     from sieve.cli._common import SKIPPED_FILE
-    from sieve.methods.sieve_method import VARIANTS
     from sieve.io.output_guard import check_run_output, finish_run_dir, prepare_run_dir
     from sieve.io.selection_files import EPISODES_FILE, SEGMENTS_FILE, SELECTION_FILE, TIMINGS_FILE
+    from sieve.methods.sieve_method import VARIANTS
     from sieve.pipeline.run import parse_budget
 
     budget = parse_budget(args.budget)
@@ -427,76 +446,39 @@ def _run_sieve(
 ) -> tuple[Path, Path | None, list[tuple[str, str]], dict[str, float]]:
     from dataclasses import replace
 
-    from sieve.pipeline.run import (
-        dataset_info,
-        episode_tasks,
-        select_from_dataset,
-        select_from_features,
-    )
+    from sieve.methods.select import select
 
     dataset_path: Path | None = None
-    if args.features is not None:
-        segments = None
-        dataset = None
-        reader = None
-        if args.dataset is not None:
-            dataset_path = resolve_dataset(args.dataset, allow_download=args.allow_download)
-            reader = open_restricted(dataset_path, args, progress=progress)
-            dataset = dataset_info(reader)
-            if args.segments is not None:
-                from sieve.stages.segmentation import read_segments
-
-                segments = read_segments(args.segments, reader=reader)
-        run_ = select_from_features(
-            _load_features(args, reader, on_stage, stream=True),
-            budget,
-            config=config,
-            segments=segments,
-            dataset=dataset,
-            on_stage=on_stage,
-            progress=progress,
-            tasks=episode_tasks(reader) if reader is not None else None,
-            reader=reader,
-        )
-    else:
+    reader = segments = features = None
+    if args.features is None or args.dataset is not None:
         dataset_path = resolve_dataset(args.dataset, allow_download=args.allow_download)
-        config = replace(config, encoder_options=_encoder_options(args))
         reader = open_restricted(dataset_path, args, progress=progress)
-        segments = None
         if args.segments is not None:
             from sieve.stages.segmentation import read_segments
 
             segments = read_segments(args.segments, reader=reader)
-        run_ = select_from_dataset(
-            reader,
-            budget,
-            config=config,
-            segmentation=segmentation,
-            segments=segments,
-            on_stage=on_stage,
-            progress=progress,
-            embedding_cache=None if args.no_cache else args.out,
-        )
+    if args.features is not None:
+        features = _load_features(args, reader, on_stage, stream=True)
+    else:
+        config = replace(config, encoder_options=_encoder_options(args))
+    selection = select(
+        reader,
+        budget,
+        method=args.method,
+        config=config,
+        features=features,
+        segments=segments,
+        segmentation=segmentation,
+        embedding_cache=None if args.no_cache or features is not None else args.out,
+        progress=progress,
+        on_stage=on_stage,
+    )
     if on_stage is not None:
         on_stage("write")
-    run_.write(args.out)
+    selection.write(args.out)
     if reader is not None:
         write_skipped(Path(args.out), reader)
-    s = run_.summary()
-    rows = [
-        ("method", run_.method),
-        ("episodes", f"{s['episodes_before']} -> {s['episodes_after']} (budget {run_.budget})"),
-        (
-            "K (primitives)",
-            f"{s['k']}"
-            + (
-                "" if config.primitives.k is not None else f" (searched {len(run_.k_curve)} values)"
-            ),
-        ),
-        ("buckets (patterns)", f"{s['patterns']}, {s['patterns_kept']} kept"),
-        ("segments", str(run_.extra.get("num_segments"))),
-    ]
-    return Path(args.out), dataset_path, rows, run_.timings
+    return Path(args.out), dataset_path, selection.rows, selection.timings
 
 
 def _run_baseline(
@@ -506,68 +488,39 @@ def _run_baseline(
     progress: Any,
     on_stage: Any,
 ) -> tuple[Path, Path | None, list[tuple[str, str]], dict[str, float]]:
-    import numpy as np
+    from sieve.methods.select import select
 
-    from sieve.methods.base import SelectionInput, make_method
-    from sieve.io.selection_files import write_selection
-    from sieve.pipeline.run import dataset_info, episode_tasks, resolve_budget
-
-    options = _method_options(args.method_opt)
-    method = make_method(args.method, **options)
-    timings: dict[str, float] = {}
-    reader = segments = features = dataset = None
+    reader = segments = features = None
     dataset_path: Path | None = None
     if args.dataset is not None or args.features is None:
         dataset_path = resolve_dataset(args.dataset, allow_download=args.allow_download)
         reader = open_restricted(dataset_path, args, progress=progress)
-        dataset = dataset_info(reader)
+    load_seconds = None
     if args.features is not None:
         t0 = time.perf_counter()
         features = _load_features(args, reader, on_stage)
-        timings["load_features"] = time.perf_counter() - t0
-    if reader is not None:
-        from sieve.stages.segmentation import read_segments, segment_dataset
+        load_seconds = time.perf_counter() - t0
+    if reader is not None and args.segments is not None:
+        from sieve.stages.segmentation import read_segments
 
-        t0 = time.perf_counter()
         if on_stage is not None:
             on_stage("segmentation")
-        if args.segments is not None:
-            segments = read_segments(args.segments, reader=reader)
-        else:
-            segments = segment_dataset(reader, segmentation, progress=progress)
-        timings["segmentation"] = time.perf_counter() - t0
-        pool = np.asarray(reader.episode_indices, dtype=np.int64)
-    else:
-        assert features is not None
-        pool = features.episodes
-    n = int(pool.size)
-    budget_n = resolve_budget(budget, n)
-    if on_stage is not None:
-        on_stage(args.method)
-    t0 = time.perf_counter()
-    result = method.select(
-        SelectionInput(episode_indices=pool, reader=reader, segments=segments, features=features),
-        budget_n,
-        seed=args.seed,
-    )
-    timings[args.method] = time.perf_counter() - t0
-    config = {"method_options": options, **dict(result.info.get("method_config") or {})}
-    write_selection(
-        args.out,
-        result,
+        segments = read_segments(args.segments, reader=reader)
+    selection = select(
+        reader,
+        budget,
         method=args.method,
-        budget=budget,
         seed=args.seed,
-        config=config,
-        dataset=dataset,
-        timings=timings,
-        budget_episodes=budget_n,
-        tasks=episode_tasks(reader) if reader is not None else None,
+        options=_method_options(args.method_opt),
+        features=features,
+        segments=segments,
+        segmentation=segmentation,
+        progress=progress,
+        on_stage=on_stage,
     )
+    if load_seconds is not None:
+        selection.timings["load_features"] = load_seconds
+    selection.write(args.out)
     if reader is not None:
         write_skipped(Path(args.out), reader)
-    rows = [
-        ("method", args.method),
-        ("episodes", f"{n} -> {len(result.selected)} (budget {budget})"),
-    ]
-    return Path(args.out), dataset_path, rows, timings
+    return Path(args.out), dataset_path, selection.rows, selection.timings

@@ -165,36 +165,13 @@ def run_embedding(
     ``decode_workers``: threads decoding video for a clip encoder in the local engine (each
     with its own open files); more than one pays off when a GPU waits for frames.
     """
-    if shard_episodes < 1:
-        raise ConfigError(f"shard_episodes must be >= 1, got {shard_episodes!r}")
-    if engine == "ray":
-        from sieve.encoders.ray_engine import RayEngine
-
-        engine = RayEngine()
-    elif isinstance(engine, str) and engine != "local":
-        raise ConfigError(f"engine must be 'local', 'ray' or an engine object, got {engine!r}")
-    if decode_workers < 1:
-        raise ConfigError(f"decode_workers must be >= 1, got {decode_workers!r}")
+    engine = _resolve_engine(engine, shard_episodes=shard_episodes, decode_workers=decode_workers)
     spans = spans_by_episode(segments)
-    known = set(np.asarray(reader.episode_indices).tolist())
-    unknown = sorted(set(spans) - known)
-    if unknown:
-        raise EpisodeDataError(
-            f"segments table names episode(s) {unknown[:10]} that the dataset at"
-            f" {reader.root} does not have; re-run segmentation on this dataset"
-        )
+    _check_known_episodes(reader, spans)
 
     encoder.fit(reader, spans)  # type: ignore[arg-type]  # list spans are Sequences
-    if store is not None and not isinstance(store, EmbeddingStore):
-        # Opened after fit: the key includes settings that fit resolves (camera, precision).
-        store = EmbeddingStore.open(
-            store,
-            dataset_fingerprint=reader.fingerprint(),
-            encoder_name=encoder.name,
-            encoder_settings=encoder.settings,
-            spans=spans,
-            force=force,
-        )
+    # Opened after fit: the key includes settings that fit resolves (camera, precision).
+    store = _open_store(store, reader, encoder, spans, force=force)
     done: set[int] = store.done_episodes() if store is not None else set()
     todo = [ep for ep in spans if ep not in done]
     reused = len(spans) - len(todo)
@@ -205,25 +182,122 @@ def run_embedding(
     t0 = time.perf_counter()
     try:
         if todo:
-            if engine is None or engine == "local":
-                _run_local(
-                    reader,
-                    spans,
-                    todo,
-                    encoder,
-                    sink,
-                    progress=progress,
-                    skip_bad=skip_bad,
-                    decode_workers=decode_workers,
-                )
-            else:
-                engine.run(reader, spans, todo, encoder, sink, progress=progress, skip_bad=skip_bad)
+            _run_engine(
+                engine,
+                reader,
+                spans,
+                todo,
+                encoder,
+                sink,
+                progress=progress,
+                skip_bad=skip_bad,
+                decode_workers=decode_workers,
+            )
     finally:
         # Whatever finished is kept, also when the run is interrupted.
         sink.flush()
     seconds = time.perf_counter() - t0
 
     skipped = dict(sink.skipped)
+    features = _collect_features(store, spans, sink, skipped, stream=stream)
+    return EmbedResult(
+        features=features,
+        store=store,
+        skipped=skipped,
+        reused_episodes=reused,
+        computed_episodes=sink.episodes_added,
+        computed_segments=sink.segments_added,
+        seconds=seconds,
+    )
+
+
+def _resolve_engine(engine: Any, *, shard_episodes: int, decode_workers: int) -> Any:
+    """The engine to run (``"ray"`` becomes a default RayEngine), once the settings are
+    checked."""
+    if shard_episodes < 1:
+        raise ConfigError(f"shard_episodes must be >= 1, got {shard_episodes!r}")
+    if engine == "ray":
+        from sieve.encoders.ray_engine import RayEngine
+
+        engine = RayEngine()
+    elif isinstance(engine, str) and engine != "local":
+        raise ConfigError(f"engine must be 'local', 'ray' or an engine object, got {engine!r}")
+    if decode_workers < 1:
+        raise ConfigError(f"decode_workers must be >= 1, got {decode_workers!r}")
+    return engine
+
+
+def _check_known_episodes(reader: LeRobotReader, spans: dict[int, list[SegmentSpan]]) -> None:
+    """Refuse segments of episodes that the dataset does not have."""
+    known = set(np.asarray(reader.episode_indices).tolist())
+    unknown = sorted(set(spans) - known)
+    if unknown:
+        raise EpisodeDataError(
+            f"segments table names episode(s) {unknown[:10]} that the dataset at"
+            f" {reader.root} does not have; re-run segmentation on this dataset"
+        )
+
+
+def _open_store(
+    store: EmbeddingStore | str | os.PathLike[str] | None,
+    reader: LeRobotReader,
+    encoder: SegmentEncoder,
+    spans: dict[int, list[SegmentSpan]],
+    *,
+    force: bool,
+) -> EmbeddingStore | None:
+    """``store`` itself if it is an :class:`EmbeddingStore` (or None), else the store for
+    this dataset, encoder and segmentation opened in the run directory ``store``."""
+    if store is not None and not isinstance(store, EmbeddingStore):
+        store = EmbeddingStore.open(
+            store,
+            dataset_fingerprint=reader.fingerprint(),
+            encoder_name=encoder.name,
+            encoder_settings=encoder.settings,
+            spans=spans,
+            force=force,
+        )
+    return store
+
+
+def _run_engine(
+    engine: Any,
+    reader: LeRobotReader,
+    spans: dict[int, list[SegmentSpan]],
+    todo: list[int],
+    encoder: SegmentEncoder,
+    sink: Sink,
+    *,
+    progress: ProgressFactory | None,
+    skip_bad: bool,
+    decode_workers: int,
+) -> None:
+    """Embed the ``todo`` episodes into ``sink`` with the local loop or ``engine``."""
+    if engine is None or engine == "local":
+        _run_local(
+            reader,
+            spans,
+            todo,
+            encoder,
+            sink,
+            progress=progress,
+            skip_bad=skip_bad,
+            decode_workers=decode_workers,
+        )
+    else:
+        engine.run(reader, spans, todo, encoder, sink, progress=progress, skip_bad=skip_bad)
+
+
+def _collect_features(
+    store: EmbeddingStore | None,
+    spans: dict[int, list[SegmentSpan]],
+    sink: Sink,
+    skipped: dict[int, str],
+    *,
+    stream: bool,
+) -> SegmentFeatures | StreamedFeatures:
+    """The features of every episode not skipped: streamed from or loaded out of the
+    store, or assembled from the sink's memory without one. Logs the skipped episodes."""
     if store is not None and stream:
         features: SegmentFeatures | StreamedFeatures = store.stream_features(spans, skipped=skipped)
     elif store is not None:
@@ -236,15 +310,7 @@ def run_embedding(
             len(skipped),
             ", ".join(str(e) for e in sorted(skipped)[:20]),
         )
-    return EmbedResult(
-        features=features,
-        store=store,
-        skipped=skipped,
-        reused_episodes=reused,
-        computed_episodes=sink.episodes_added,
-        computed_segments=sink.segments_added,
-        seconds=seconds,
-    )
+    return features
 
 
 def _run_local(

@@ -145,26 +145,11 @@ def write_selection(
         raise ConfigError("the method selected some episodes more than once")
     _check_episodes_table(result.episodes, selected)
     num_episodes = result.episodes.num_rows
-    episodes_table = result.episodes
-    task_summary = None
-    if tasks is not None:
-        pool = np.asarray(episodes_table.column("episode_index").to_numpy(), dtype=np.int64)
-        names = [tasks.get(int(e), "") for e in pool]
-        if "task" not in episodes_table.column_names:
-            episodes_table = episodes_table.append_column("task", pa.array(names, pa.string()))
-        kept = np.isin(pool, selected)
-        task_summary = task_counts(names, kept)
-        _warn_starved(episodes_table, names, kept, result.info)
+    episodes_table, task_summary = _add_tasks(result, selected, tasks)
     if isinstance(dataset, (str, os.PathLike)):
         dataset = {"path": str(dataset)}
 
-    info = dict(result.info)
-    doc: dict[str, Any] = {
-        "k": None,
-        "k_curve": [],
-        "pattern_distribution": None,
-    }
-    doc.update(to_jsonable(info))
+    doc = _selection_doc(result.info)
     doc.update(
         {
             "selected_episodes": selected,
@@ -184,6 +169,46 @@ def write_selection(
     selection_text = _dumps(doc)
     timings_text = _dumps({k: float(v) for k, v in (timings or {}).items()})
 
+    tables = _selection_tables(result, episodes_table)
+    final = _write_files(out, tables, timings_text=timings_text, selection_text=selection_text)
+    log.info("wrote %s (%d of %d episodes selected)", final, selected.size, num_episodes)
+    return final
+
+
+def _add_tasks(
+    result: MethodResult, selected: np.ndarray, tasks: Mapping[int, str] | None
+) -> tuple[pa.Table, list[dict[str, Any]] | None]:
+    """The episodes table (with a ``task`` column when ``tasks`` is given and it has none)
+    and the episodes per task before and after (None without ``tasks``). Warns about
+    starved tasks."""
+    episodes_table = result.episodes
+    task_summary = None
+    if tasks is not None:
+        pool = np.asarray(episodes_table.column("episode_index").to_numpy(), dtype=np.int64)
+        names = [tasks.get(int(e), "") for e in pool]
+        if "task" not in episodes_table.column_names:
+            episodes_table = episodes_table.append_column("task", pa.array(names, pa.string()))
+        kept = np.isin(pool, selected)
+        task_summary = task_counts(names, kept)
+        _warn_starved(episodes_table, names, kept, result.info)
+    return episodes_table, task_summary
+
+
+def _selection_doc(info: Mapping[str, Any]) -> dict[str, Any]:
+    """The start of ``selection.json``: defaults for ``k``, ``k_curve`` and
+    ``pattern_distribution``, overridden by the method's ``info``."""
+    doc: dict[str, Any] = {
+        "k": None,
+        "k_curve": [],
+        "pattern_distribution": None,
+    }
+    doc.update(to_jsonable(dict(info)))
+    return doc
+
+
+def _selection_tables(result: MethodResult, episodes_table: pa.Table) -> dict[str, pa.Table]:
+    """File name -> table of every parquet file of the selection (refuses an extra table
+    whose name is reserved or not a plain file name)."""
     tables: dict[str, pa.Table] = {EPISODES_FILE: episodes_table}
     if result.segments is not None:
         tables[SEGMENTS_FILE] = result.segments
@@ -192,7 +217,15 @@ def write_selection(
         if file in tables or "/" in name or name.startswith("."):
             raise ConfigError(f"extra table name {name!r} is reserved or not a plain file name")
         tables[file] = table
+    return tables
 
+
+def _write_files(
+    out: Path, tables: dict[str, pa.Table], *, timings_text: str, selection_text: str
+) -> Path:
+    """Write every file into a temporary directory in ``out``, then move them into place:
+    an old ``selection.json`` is removed first and the new one moved last. Returns the
+    path of the new ``selection.json``."""
     claim(out, [*tables, TIMINGS_FILE, SELECTION_FILE])
     tmp = make_temp_dir(out, "sieve")
     try:
@@ -209,7 +242,6 @@ def write_selection(
         os.replace(tmp / SELECTION_FILE, final)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    log.info("wrote %s (%d of %d episodes selected)", final, selected.size, num_episodes)
     return final
 
 

@@ -153,6 +153,14 @@ class SelectConfig:
     the exposure objective (--task-floor). 1: the budget is split in proportion."""
 
     def __post_init__(self) -> None:
+        self._check_objective()
+        self._check_seed_and_pca()
+        self._check_encoder()
+        self._check_task_options()
+        self._check_plus_cutoffs()
+
+    def _check_objective(self) -> None:
+        """Check the primitives config, the objective's terms and weights, and ``within``."""
         if not isinstance(self.primitives, PrimitiveConfig):
             raise ConfigError(
                 f"primitives must be a PrimitiveConfig, got {type(self.primitives).__name__}"
@@ -169,6 +177,9 @@ class SelectConfig:
             )
         if self.within not in WITHIN_CHOICES:
             raise ConfigError(f"within must be one of {WITHIN_CHOICES}, got {self.within!r}")
+
+    def _check_seed_and_pca(self) -> None:
+        """Check the seed and the PCA settings."""
         if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer):
             raise ConfigError(f"seed must be an integer, got {self.seed!r}")
         if self.seed < 0:
@@ -195,6 +206,9 @@ class SelectConfig:
             raise ConfigError(
                 f"pca_fit_rows must be a positive segment count or None, got {self.pca_fit_rows!r}"
             )
+
+    def _check_encoder(self) -> None:
+        """Check the encoder name and options, and copy the options into a plain dict."""
         if not isinstance(self.encoder, str) or not self.encoder:
             raise ConfigError(f"encoder must be an encoder name, got {self.encoder!r}")
         if not isinstance(self.encoder_options, Mapping):
@@ -202,6 +216,9 @@ class SelectConfig:
                 f"encoder_options must be a dict, got {type(self.encoder_options).__name__}"
             )
         self.encoder_options = dict(self.encoder_options)
+
+    def _check_task_options(self) -> None:
+        """Check SIEVE+'s task scope, scope text, quality budget and task floor options."""
         if not isinstance(self.task_scope, bool):
             raise ConfigError(f"task_scope must be True or False, got {self.task_scope!r}")
         if self.scope_text not in ("exact", "auto"):
@@ -221,6 +238,9 @@ class SelectConfig:
                 "task_floor guarantees each task scope part of its share; it needs task_scope"
                 " (--task-scope)"
             )
+
+    def _check_plus_cutoffs(self) -> None:
+        """Check SIEVE+'s min-support, dedup and quality cutoffs, and the allocation backend."""
         for name in ("min_support", "dedup"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value < 1:

@@ -522,6 +522,56 @@ def _run_info(
     return extra
 
 
+@dataclass
+class _Placement:
+    """Where each episode position lands: its bucket, that bucket's size and budget, the
+    within-bucket ranking (distance, similarity) and its final rank inside the bucket."""
+
+    bucket: np.ndarray  # (N,) int64 bucket id
+    bucket_size: np.ndarray  # (N,) episodes in the bucket
+    bucket_budget: np.ndarray  # (N,) episodes the bucket keeps
+    within: Any  # sieve.stages.within_bucket ranking (distance, similarity)
+    rank: np.ndarray  # (N,) final rank inside the bucket (kept if rank < bucket_budget)
+    duplicate: np.ndarray | None  # (N,) near-duplicate flags, with dedup
+
+
+def _selection_episodes_table(
+    features: SegmentFeatures | StreamedFeatures,
+    labels: np.ndarray,
+    placement: _Placement,
+    keep: np.ndarray,
+    quality_flag: np.ndarray | None,
+    quality_reasons: list[str] | None,
+    scope: np.ndarray | None,
+) -> pa.Table:
+    """``episodes.parquet`` of a run: the placement and selection of every episode, plus the
+    near-duplicate, quality and scope columns where the run has them."""
+    return _episodes_table(
+        features,
+        labels,
+        {
+            "bucket": placement.bucket,
+            "bucket_size": placement.bucket_size,
+            "bucket_budget": placement.bucket_budget.astype(np.int64),
+            "rank": placement.rank,
+            "distance": placement.within.distance,
+            "similarity": placement.within.similarity,
+            "selected": keep,
+        },
+        {
+            "near_duplicate": (placement.duplicate, pa.bool_()),
+            "quality_flag": (quality_flag, pa.bool_()),
+            "quality_reason": (quality_reasons, pa.string()),
+            "scope": (scope, pa.int64()),
+        },
+    )
+
+
+def _k_curve_rows(k_curve: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The K search's curve as JSON-able rows: ``k`` an int, every other value a float."""
+    return [{k: float(v) if k != "k" else int(v) for k, v in e.items()} for e in k_curve]
+
+
 @without_huge_page_advice()  # for every stage (see sieve.pipeline.memory)
 def _run(
     features: SegmentFeatures | StreamedFeatures,
@@ -562,24 +612,15 @@ def _run(
         alloc = np.bincount(pats.bucket_of_episode[keep], minlength=pats.num_patterns)
         selected = episodes[keep]
         scoped = scopes.resolved is not None and config.scope_text != "exact"
-        ep_table = _episodes_table(
+        placement = _Placement(bucket, bucket_size, bucket_budget, within, rank, duplicate)
+        ep_table = _selection_episodes_table(
             features,
             prim.labels,
-            {
-                "bucket": bucket,
-                "bucket_size": bucket_size,
-                "bucket_budget": bucket_budget.astype(np.int64),
-                "rank": rank,
-                "distance": within.distance,
-                "similarity": within.similarity,
-                "selected": keep,
-            },
-            {
-                "near_duplicate": (duplicate, pa.bool_()),
-                "quality_flag": (quality_flag, pa.bool_()),
-                "quality_reason": (quality_reasons, pa.string()),
-                "scope": (scopes.scope if scoped else None, pa.int64()),
-            },
+            placement,
+            keep,
+            quality_flag,
+            quality_reasons,
+            scopes.scope if scoped else None,
         )
         seg_table = _segments_table(features, prim.labels, segments)
     extra = _run_info(
@@ -598,7 +639,7 @@ def _run(
         episodes=ep_table,
         segments=seg_table,
         k=int(prim.k),
-        k_curve=[{k: float(v) if k != "k" else int(v) for k, v in e.items()} for e in prim.k_curve],
+        k_curve=_k_curve_rows(prim.k_curve),
         patterns=pats,
         allocation=alloc,
         config=config,

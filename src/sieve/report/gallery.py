@@ -164,6 +164,45 @@ def build_gallery(
                 "`--features` without `--segments`), so there are no frames to show."
             ),
         )
+    opened = _open_gallery_dataset(run, dataset, primitives)
+    if isinstance(opened, Gallery):
+        return opened
+    reader, path = opened
+    cameras = list(getattr(reader, "cameras", []) or [])
+    if camera is not None and camera not in cameras:
+        raise ConfigError(
+            f"camera {camera!r} is not in the dataset {path}; its cameras are: "
+            f"{', '.join(cameras) or '(none)'}"
+        )
+    if not cameras:
+        return Gallery(
+            primitives,
+            dataset=str(path),
+            notice=(
+                f"The dataset {path} has no camera (video) features, so there are no frames "
+                "to show."
+            ),
+        )
+    cam = camera or cameras[0]
+    notices: list[str] = []
+    mismatch = _fingerprint_notice(run, reader, path)
+    if mismatch is not None:
+        notices.append(mismatch)
+    failed = _fill_frames(reader, cam, primitives, thumb_width=thumb_width, progress=progress)
+    if failed:
+        notices.append(
+            f"Frames of {len(failed)} episode(s) could not be read and are left out: "
+            + "; ".join(failed[:3])
+            + (" ..." if len(failed) > 3 else "")
+        )
+    return Gallery(primitives, notice=" ".join(notices), camera=cam, dataset=str(path))
+
+
+def _open_gallery_dataset(
+    run: RunData, dataset: str | Path | None, primitives: list[GalleryPrimitive]
+) -> tuple[Any, Path] | Gallery:
+    """The dataset's reader and path, or the frameless :class:`Gallery` saying why there
+    is none (no dataset known, not found, or not readable)."""
     path = Path(dataset) if dataset is not None else run.dataset_path()
     if path is None:
         return Gallery(
@@ -194,35 +233,37 @@ def build_gallery(
         return Gallery(
             primitives, dataset=str(path), notice=f"The dataset {path} cannot be read: {exc}"
         )
-    cameras = list(getattr(reader, "cameras", []) or [])
-    if camera is not None and camera not in cameras:
-        raise ConfigError(
-            f"camera {camera!r} is not in the dataset {path}; its cameras are: "
-            f"{', '.join(cameras) or '(none)'}"
-        )
-    if not cameras:
-        return Gallery(
-            primitives,
-            dataset=str(path),
-            notice=(
-                f"The dataset {path} has no camera (video) features, so there are no frames "
-                "to show."
-            ),
-        )
-    cam = camera or cameras[0]
-    notices: list[str] = []
-    fingerprint = run.dataset_fingerprint()
-    if fingerprint is not None:
-        try:
-            actual = reader.fingerprint()
-        except (AttributeError, SieveError):
-            actual = None
-        if actual is not None and actual != fingerprint:
-            notices.append(
-                f"The dataset at {path} is not the one this run selected from (fingerprint "
-                f"{actual} ≠ {fingerprint}); the frames below may not match the segments."
-            )
+    return reader, path
 
+
+def _fingerprint_notice(run: RunData, reader: Any, path: Path) -> str | None:
+    """A notice when the dataset's fingerprint differs from the one the run recorded
+    (None when they match or either is unknown)."""
+    fingerprint = run.dataset_fingerprint()
+    if fingerprint is None:
+        return None
+    try:
+        actual = reader.fingerprint()
+    except (AttributeError, SieveError):
+        actual = None
+    if actual is not None and actual != fingerprint:
+        return (
+            f"The dataset at {path} is not the one this run selected from (fingerprint "
+            f"{actual} ≠ {fingerprint}); the frames below may not match the segments."
+        )
+    return None
+
+
+def _fill_frames(
+    reader: Any,
+    cam: str,
+    primitives: list[GalleryPrimitive],
+    *,
+    thumb_width: int,
+    progress: Any,
+) -> list[str]:
+    """Read and encode every example's start, middle and last frame from camera ``cam``,
+    one episode at a time; return why each unreadable episode was left out."""
     by_episode: dict[int, list[GalleryExample]] = {}
     for entry in primitives:
         for ex in entry.examples:
@@ -247,10 +288,4 @@ def build_gallery(
                 ex.frames.append((f, encode_jpeg(np.asarray(frames[pos[f]]), width=thumb_width)))
         if progress is not None:
             progress(n_done, len(by_episode))
-    if failed:
-        notices.append(
-            f"Frames of {len(failed)} episode(s) could not be read and are left out: "
-            + "; ".join(failed[:3])
-            + (" ..." if len(failed) > 3 else "")
-        )
-    return Gallery(primitives, notice=" ".join(notices), camera=cam, dataset=str(path))
+    return failed

@@ -30,12 +30,12 @@ import json
 import logging
 import multiprocessing
 import zlib
-from collections.abc import Callable, Generator, Mapping, Sequence
+from collections.abc import Callable, Generator, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import closing
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pyarrow as pa
@@ -55,6 +55,9 @@ from sieve.sim.metaworld_env import (
     task_text,
 )
 from sieve.sim.quality import EpisodePlan, QualityMix, assign_labels
+
+if TYPE_CHECKING:
+    from sieve.io.lerobot.writer import LeRobotV3Writer
 
 __all__ = [
     "CAMERA_KEY",
@@ -200,6 +203,47 @@ def generate_metaworld_dataset(
 
     mix = mix if mix is not None else QualityMix()
     tasks = list(tasks)
+    _check_generate_args(tasks, max_steps=max_steps, workers=workers, crf=crf)
+    counts = _resolve_counts(tasks, episodes_per_task)
+    out_root = Path(out_root)
+
+    features = _dataset_features(image_size)
+    jobs, first_of_task = _make_jobs(
+        tasks,
+        counts,
+        mix,
+        seed=seed,
+        image_size=image_size,
+        camera=camera,
+        max_steps=max_steps,
+        solvable_layouts=solvable_layouts,
+    )
+    results = _serial_results(jobs) if workers == 1 else _parallel_results(jobs, workers)
+    with (
+        closing(results),
+        LeRobotV3Writer(
+            out_root,
+            fps=FPS,
+            features=features,
+            robot_type=ROBOT_TYPE,
+            crf=crf,
+            overwrite=overwrite,
+            command="generate",
+        ) as writer,
+    ):
+        records = _write_episodes(
+            writer, jobs, results, first_of_task, annotate=annotate, progress=progress
+        )
+        writer.add_meta_file(LABELS_PATH, _labels_bytes(records, mix=mix, seed=seed))
+    n_ok = sum(r.success for r in records)
+    logger.info(
+        "generated %d Meta-World episodes (%d successful) at %s", len(records), n_ok, out_root
+    )
+    return out_root
+
+
+def _check_generate_args(tasks: list[str], *, max_steps: int, workers: int, crf: int) -> None:
+    """Refuse an empty or repeating task list and out-of-range settings."""
     if not tasks:
         raise ConfigError("tasks must name at least one Meta-World task")
     if len(set(tasks)) != len(tasks):
@@ -210,10 +254,11 @@ def generate_metaworld_dataset(
         raise ConfigError(f"workers must be >= 1, got {workers}")
     if not (0 <= crf <= 51):
         raise ConfigError(f"crf must be in [0, 51], got {crf}")
-    counts = _resolve_counts(tasks, episodes_per_task)
-    out_root = Path(out_root)
 
-    features = {
+
+def _dataset_features(image_size: int) -> dict[str, dict[str, Any]]:
+    """The LeRobot features of a generated dataset: state, action and one camera."""
+    return {
         STATE_KEY: {"dtype": "float32", "shape": [OBS_DIM], "names": list(STATE_NAMES)},
         ACTION_KEY: {"dtype": "float32", "shape": [4], "names": list(ACTION_NAMES)},
         CAMERA_KEY: {
@@ -222,6 +267,23 @@ def generate_metaworld_dataset(
             "names": ["height", "width", "channels"],
         },
     }
+
+
+def _make_jobs(
+    tasks: list[str],
+    counts: dict[str, int],
+    mix: QualityMix,
+    *,
+    seed: int,
+    image_size: int,
+    camera: str,
+    max_steps: int,
+    solvable_layouts: bool,
+) -> tuple[list[_Job], dict[str, int]]:
+    """One job per episode, task by task, and the position of each task's first job.
+
+    Each task's quality labels are drawn from its own seeded stream.
+    """
     jobs: list[_Job] = []
     first_of_task: dict[str, int] = {}
     for task in tasks:
@@ -244,58 +306,53 @@ def generate_metaworld_dataset(
             )
             for i in range(counts[task])
         )
-    results = _serial_results(jobs) if workers == 1 else _parallel_results(jobs, workers)
+    return jobs, first_of_task
+
+
+def _write_episodes(
+    writer: LeRobotV3Writer,
+    jobs: list[_Job],
+    results: Iterable[_Result],
+    first_of_task: dict[str, int],
+    *,
+    annotate: Callable[[str, int], str] | None,
+    progress: Callable[[dict[str, Any]], None] | None,
+) -> list[EpisodeRecord]:
+    """Add each job's rolled-out episode to ``writer``; return the hidden-label records."""
     records: list[EpisodeRecord] = []
-    with (
-        closing(results),
-        LeRobotV3Writer(
-            out_root,
-            fps=FPS,
-            features=features,
-            robot_type=ROBOT_TYPE,
-            crf=crf,
-            overwrite=overwrite,
-            command="generate",
-        ) as writer,
-    ):
-        for job, res in zip(jobs, results, strict=True):
-            ro = res.rollout
-            frames = ro.frames if ro.frames is not None else np.zeros((0, 1, 1, 3), np.uint8)
-            ep = writer.add_episode(
-                {STATE_KEY: ro.states, ACTION_KEY: ro.actions},
-                task=(
-                    task_text(job.task)
-                    if annotate is None
-                    else annotate(task_text(job.task), len(records))
-                ),
-                videos={CAMERA_KEY: frames},
+    for job, res in zip(jobs, results, strict=True):
+        ro = res.rollout
+        frames = ro.frames if ro.frames is not None else np.zeros((0, 1, 1, 3), np.uint8)
+        ep = writer.add_episode(
+            {STATE_KEY: ro.states, ACTION_KEY: ro.actions},
+            task=(
+                task_text(job.task)
+                if annotate is None
+                else annotate(task_text(job.task), len(records))
+            ),
+            videos={CAMERA_KEY: frames},
+        )
+        rec = _record(job, res, ep, first_of_task[job.task])
+        records.append(rec)
+        logger.debug(
+            "episode %d: %s %s, %d steps, success=%s",
+            ep,
+            job.task,
+            rec.quality,
+            rec.length,
+            rec.success,
+        )
+        if progress is not None:
+            progress(
+                {
+                    "episode_index": rec.episode_index,
+                    "task": rec.task,
+                    "quality": rec.quality,
+                    "length": rec.length,
+                    "success": rec.success,
+                }
             )
-            rec = _record(job, res, ep, first_of_task[job.task])
-            records.append(rec)
-            logger.debug(
-                "episode %d: %s %s, %d steps, success=%s",
-                ep,
-                job.task,
-                rec.quality,
-                rec.length,
-                rec.success,
-            )
-            if progress is not None:
-                progress(
-                    {
-                        "episode_index": rec.episode_index,
-                        "task": rec.task,
-                        "quality": rec.quality,
-                        "length": rec.length,
-                        "success": rec.success,
-                    }
-                )
-        writer.add_meta_file(LABELS_PATH, _labels_bytes(records, mix=mix, seed=seed))
-    n_ok = sum(r.success for r in records)
-    logger.info(
-        "generated %d Meta-World episodes (%d successful) at %s", len(records), n_ok, out_root
-    )
-    return out_root
+    return records
 
 
 @dataclass(frozen=True)

@@ -97,6 +97,138 @@ def _failed_by_outcome(values: np.ndarray, name: str) -> bool | None:
     return None
 
 
+@dataclass
+class _EpisodeSignals:
+    """What one pass over the pool's episodes reads: per position, in pool order."""
+
+    actions: list[np.ndarray]  # (length, action dim) float64 actions of each episode
+    lengths: np.ndarray  # (N,) episode lengths, at least 1
+    last_states: list[np.ndarray]  # last observed state of each episode (empty without one)
+    failed: np.ndarray  # (N,) bool: the outcome column says the episode failed
+    outcome_known: int  # how many episodes the outcome column gives a verdict for
+
+
+def _read_signals(
+    reader: Any,
+    episodes: np.ndarray,
+    action_col: str,
+    state_col: str | None,
+    outcome_col: str | None,
+) -> _EpisodeSignals:
+    """The actions, lengths, last states and recorded outcomes of ``episodes``, one read each."""
+    cols = [c for c in (action_col, state_col, outcome_col) if c is not None]
+    n = episodes.size
+    lengths = np.zeros(n)
+    last_states: list[np.ndarray] = []
+    failed = np.zeros(n, dtype=bool)
+    outcome_known = 0
+    actions: list[np.ndarray] = []
+    for i, ep in enumerate(episodes.tolist()):
+        data = reader.read_episode(int(ep), cols)
+        length = reader.episode_length(int(ep))
+        a = np.asarray(data[action_col], dtype=np.float64).reshape(length, -1)
+        actions.append(a)
+        lengths[i] = max(length, 1)
+        if state_col is not None:
+            s = np.asarray(data[state_col], dtype=np.float64).reshape(length, -1)
+            last_states.append(s[-1] if length else np.zeros(s.shape[1]))
+        if outcome_col is not None:
+            verdict = _failed_by_outcome(data[outcome_col], outcome_col)
+            if verdict is not None:
+                outcome_known += 1
+                failed[i] = verdict
+    return _EpisodeSignals(actions, lengths, last_states, failed, outcome_known)
+
+
+def _roughness_and_stillness(actions: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Per episode: the mean squared second difference of its scaled actions (roughness),
+    and the fraction of its frames whose continuous action barely moves (stillness)."""
+    n = len(actions)
+    rough = np.zeros(n)
+    still = np.zeros(n)
+    scale = np.concatenate(actions).std(axis=0) if actions else np.ones(1)
+    scale = np.where(scale > 1e-9, scale, 1.0)
+    # motion is measured on the continuous dimensions: a gripper command (two or three
+    # values) would hide a pause of the arm
+    pooled = np.concatenate(actions) if actions else np.zeros((0, 1))
+    moving = np.array([np.unique(pooled[:5000, j]).size > 3 for j in range(pooled.shape[1])])
+    if not moving.any():
+        moving[:] = True
+    norms = [np.linalg.norm((a / scale)[:, moving], axis=1) for a in actions]
+    typical = float(np.median(np.concatenate(norms))) if norms else 0.0
+    for i, a in enumerate(actions):
+        rough[i] = float(np.mean(np.diff(a / scale, n=2, axis=0) ** 2)) if len(a) > 2 else 0.0
+        still[i] = float(np.mean(norms[i] < 0.1 * typical)) if typical > 0 and len(a) else 0.0
+    return rough, still
+
+
+def _timeout_hits(lengths: np.ndarray, scope: np.ndarray) -> np.ndarray:
+    """Episodes at the pool's longest length (shared by two or more) and well above their
+    scope's median length: recordings cut off by a time limit."""
+    n = lengths.size
+    longest = lengths.max() if n else 0
+    at_cap = (lengths == longest) & (int((lengths == longest).sum()) >= 2)
+    median_len = np.zeros(n)
+    for sid in np.unique(scope):
+        median_len[scope == sid] = np.median(lengths[scope == sid])
+    hit: np.ndarray = at_cap & (lengths > 1.25 * median_len)
+    return hit
+
+
+def _end_state_hits(last_states: list[np.ndarray], scope: np.ndarray, cutoff: float) -> np.ndarray:
+    """Episodes whose scaled last state is unusually far from their scope's median one."""
+    end = np.stack(last_states)
+    end_scale = end.std(axis=0)
+    end = end / np.where(end_scale > 1e-9, end_scale, 1.0)
+    dist = np.zeros(len(last_states))
+    for sid in np.unique(scope):
+        m = scope == sid
+        dist[m] = np.linalg.norm(end[m] - np.median(end[m], axis=0), axis=1)
+    hit: np.ndarray = _robust_z(np.log(dist + 1e-6), scope, 0.25) > cutoff
+    return hit
+
+
+def _extended_hits(
+    signals: _EpisodeSignals,
+    still: np.ndarray,
+    scope: np.ndarray,
+    cutoff: float,
+    outcome_col: str | None,
+) -> dict[str, np.ndarray]:
+    """The timeout, stall, end-state and (where recorded) outcome flags, in that order."""
+    hits = {"timeout": _timeout_hits(signals.lengths, scope)}
+    z_still = _robust_z(still, scope, _SPREAD_FLOOR)
+    hits["stall"] = (z_still > cutoff) & (still > 0.1)
+    if signals.last_states:
+        hits["end-state"] = _end_state_hits(signals.last_states, scope, cutoff)
+    if outcome_col is not None and signals.outcome_known:
+        hits["failed"] = signals.failed
+    return hits
+
+
+def _quality_info(
+    hits: dict[str, np.ndarray],
+    flagged: np.ndarray,
+    action_col: str,
+    cutoff: float,
+    extended: bool,
+    outcome_col: str | None,
+) -> dict[str, Any]:
+    """The counts ``selection.json`` records: per reason, in total, and the settings."""
+    info: dict[str, Any] = {
+        "column": action_col,
+        "cutoff": float(cutoff),
+        "extended": bool(extended),
+        "flagged": int(flagged.sum()),
+        "by_reason": {k: int(hits[k].sum()) for k in hits},
+        "outcome_column": outcome_col,
+    }
+    # the keys of the first version, kept for readers of selection.json
+    info["flagged_rough"] = info["by_reason"]["rough"]
+    info["flagged_long"] = info["by_reason"]["long"]
+    return info
+
+
 def episode_quality(
     reader: Any,
     episodes: np.ndarray,
@@ -119,83 +251,29 @@ def episode_quality(
         )
     state_col = _column(reader, "observation.state") if extended else None
     outcome_col = _outcome_column(reader) if extended else None
-    cols = [c for c in (action_col, state_col, outcome_col) if c is not None]
     n = episodes.size
-    rough = np.zeros(n)
-    lengths = np.zeros(n)
-    still = np.zeros(n)
-    last_states: list[np.ndarray] = []
-    failed = np.zeros(n, dtype=bool)
-    outcome_known = 0
-    actions: list[np.ndarray] = []
-    for i, ep in enumerate(episodes.tolist()):
-        data = reader.read_episode(int(ep), cols)
-        length = reader.episode_length(int(ep))
-        a = np.asarray(data[action_col], dtype=np.float64).reshape(length, -1)
-        actions.append(a)
-        lengths[i] = max(length, 1)
-        if state_col is not None:
-            s = np.asarray(data[state_col], dtype=np.float64).reshape(length, -1)
-            last_states.append(s[-1] if length else np.zeros(s.shape[1]))
-        if outcome_col is not None:
-            verdict = _failed_by_outcome(data[outcome_col], outcome_col)
-            if verdict is not None:
-                outcome_known += 1
-                failed[i] = verdict
-    scale = np.concatenate(actions).std(axis=0) if actions else np.ones(1)
-    scale = np.where(scale > 1e-9, scale, 1.0)
-    # motion is measured on the continuous dimensions: a gripper command (two or three
-    # values) would hide a pause of the arm
-    pooled = np.concatenate(actions) if actions else np.zeros((0, 1))
-    moving = np.array([np.unique(pooled[:5000, j]).size > 3 for j in range(pooled.shape[1])])
-    if not moving.any():
-        moving[:] = True
-    norms = [np.linalg.norm((a / scale)[:, moving], axis=1) for a in actions]
-    typical = float(np.median(np.concatenate(norms))) if norms else 0.0
-    for i, a in enumerate(actions):
-        rough[i] = float(np.mean(np.diff(a / scale, n=2, axis=0) ** 2)) if len(a) > 2 else 0.0
-        still[i] = float(np.mean(norms[i] < 0.1 * typical)) if typical > 0 and len(a) else 0.0
+    signals = _read_signals(reader, episodes, action_col, state_col, outcome_col)
+    rough, still = _roughness_and_stillness(signals.actions)
 
     scores = {
         "rough": _robust_z(np.log(rough + 1e-12), scope, _SPREAD_FLOOR),
-        "long": _robust_z(np.log(lengths), scope, _SPREAD_FLOOR),
+        "long": _robust_z(np.log(signals.lengths), scope, _SPREAD_FLOOR),
     }
     hits = {name: z > cutoff for name, z in scores.items()}
     if extended:
-        longest = lengths.max() if n else 0
-        at_cap = (lengths == longest) & (int((lengths == longest).sum()) >= 2)
-        median_len = np.zeros(n)
-        for sid in np.unique(scope):
-            median_len[scope == sid] = np.median(lengths[scope == sid])
-        hits["timeout"] = at_cap & (lengths > 1.25 * median_len)
-        z_still = _robust_z(still, scope, _SPREAD_FLOOR)
-        hits["stall"] = (z_still > cutoff) & (still > 0.1)
-        if last_states:
-            end = np.stack(last_states)
-            end_scale = end.std(axis=0)
-            end = end / np.where(end_scale > 1e-9, end_scale, 1.0)
-            dist = np.zeros(n)
-            for sid in np.unique(scope):
-                m = scope == sid
-                dist[m] = np.linalg.norm(end[m] - np.median(end[m], axis=0), axis=1)
-            hits["end-state"] = _robust_z(np.log(dist + 1e-6), scope, 0.25) > cutoff
-        if outcome_col is not None and outcome_known:
-            hits["failed"] = failed
+        hits.update(_extended_hits(signals, still, scope, cutoff, outcome_col))
     names = list(hits)
     matrix = np.stack([hits[k] for k in names], axis=1) if names else np.zeros((n, 0), bool)
     flagged: np.ndarray = np.asarray(matrix.any(axis=1), dtype=bool)
     reasons = [",".join(k for k, hit in zip(names, row, strict=True) if hit) for row in matrix]
-    info: dict[str, Any] = {
-        "column": action_col,
-        "cutoff": float(cutoff),
-        "extended": bool(extended),
-        "flagged": int(flagged.sum()),
-        "by_reason": {k: int(hits[k].sum()) for k in names},
-        "outcome_column": outcome_col if outcome_known else None,
-    }
-    # the keys of the first version, kept for readers of selection.json
-    info["flagged_rough"] = info["by_reason"]["rough"]
-    info["flagged_long"] = info["by_reason"]["long"]
+    info = _quality_info(
+        hits,
+        flagged,
+        action_col,
+        cutoff,
+        extended,
+        outcome_col if signals.outcome_known else None,
+    )
     log.info(
         "quality: %d of %d episodes flagged (%s)",
         info["flagged"],

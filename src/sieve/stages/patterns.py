@@ -76,22 +76,8 @@ def _unique_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return uniq, inverse.reshape(-1)
 
 
-def build_patterns(
-    labels: np.ndarray,
-    offsets: np.ndarray,
-    episodes: np.ndarray,
-    *,
-    num_primitives: int | None = None,
-) -> Patterns:
-    """Patterns of episodes whose segments are rows ``offsets[i]:offsets[i+1]`` of ``labels``.
-
-    ``labels``: (n_segments,) primitive id per segment, grouped by episode and in segment
-    order (as :class:`sieve.features.table.SegmentFeatures` stores them); ``offsets``: (N+1,);
-    ``episodes``: (N,) the episode indices. ``num_primitives`` defaults to max label + 1.
-    """
-    labels = np.asarray(labels, dtype=np.int64)
-    offsets = np.asarray(offsets, dtype=np.int64)
-    episodes = np.asarray(episodes, dtype=np.int64)
+def _checked_lengths(labels: np.ndarray, offsets: np.ndarray, episodes: np.ndarray) -> np.ndarray:
+    """The number of segments of each episode, after checking the pool is well-formed."""
     n = episodes.size
     if n == 0:
         raise FeaturesError("no episodes: cannot build composition patterns of an empty pool")
@@ -103,12 +89,24 @@ def build_patterns(
     if np.any(lengths < 1):
         bad = int(episodes[np.argmax(lengths < 1)])
         raise FeaturesError(f"episode {bad} has no segments")
+    return lengths
+
+
+def _checked_num_primitives(labels: np.ndarray, num_primitives: int | None) -> int:
+    """K (max label + 1 unless given), after checking every label is in 0..K-1."""
     if labels.size and labels.min() < 0:
         raise FeaturesError(f"primitive ids must be >= 0, found {int(labels.min())}")
     k = int(labels.max()) + 1 if num_primitives is None else int(num_primitives)
     if labels.size and labels.max() >= k:
         raise FeaturesError(f"primitive id {int(labels.max())} >= num_primitives {k}")
+    return k
 
+
+def _sorted_patterns(
+    labels: np.ndarray, offsets: np.ndarray, lengths: np.ndarray
+) -> tuple[list[tuple[int, ...]], np.ndarray]:
+    """The unique patterns in lexicographic order, and the bucket id of each episode."""
+    n = lengths.size
     # Unique patterns per length, then one global lexicographic order over all lengths.
     local_bucket = np.empty(n, dtype=np.int64)
     groups: list[tuple[np.ndarray, np.ndarray]] = []  # (episode positions, unique rows)
@@ -130,16 +128,42 @@ def build_patterns(
     bucket_of_episode = np.empty(n, dtype=np.int64)
     for (pos, _), base in zip(groups, group_base, strict=True):
         bucket_of_episode[pos] = rank[base + local_bucket[pos]]
-    num_p = len(patterns)
-    bucket_sizes = np.bincount(bucket_of_episode, minlength=num_p).astype(np.int64)
+    return patterns, bucket_of_episode
 
-    # Occurrence matrices, built from (row, column) pairs of all patterns at once.
+
+@dataclass
+class _FlatPatterns:
+    """All patterns' primitive ids end to end, with the pattern (row) each one belongs to."""
+
+    plen: np.ndarray  # (P,) int64 length of each pattern
+    flat: np.ndarray  # (sum plen,) int64 primitive ids, pattern after pattern
+    row_of: np.ndarray  # (sum plen,) int64 pattern id of each entry of ``flat``
+
+
+def _flatten(patterns: list[tuple[int, ...]]) -> _FlatPatterns:
+    """The patterns as one flat array of primitive ids plus their pattern ids."""
+    num_p = len(patterns)
     plen = np.fromiter((len(p) for p in patterns), dtype=np.int64, count=num_p)
     flat = np.fromiter((c for p in patterns for c in p), dtype=np.int64, count=int(plen.sum()))
     row_of = np.repeat(np.arange(num_p, dtype=np.int64), plen)
-    m_c = sp.csr_matrix((np.ones(flat.size, dtype=np.int64), (row_of, flat)), shape=(num_p, k))
+    return _FlatPatterns(plen, flat, row_of)
+
+
+def _primitive_matrix(fp: _FlatPatterns, num_p: int, k: int) -> sp.csr_matrix:
+    """``m_c``: occurrences of each primitive in each pattern (P, K)."""
+    m_c = sp.csr_matrix(
+        (np.ones(fp.flat.size, dtype=np.int64), (fp.row_of, fp.flat)), shape=(num_p, k)
+    )
     m_c.sum_duplicates()
     m_c.sort_indices()
+    return m_c
+
+
+def _transition_matrix(
+    fp: _FlatPatterns, num_p: int, k: int
+) -> tuple[sp.csr_matrix, np.ndarray, int]:
+    """``m_e`` (P, E), the (E, 2) transitions with END as ``-1``, and E."""
+    plen, flat, row_of = fp.plen, fp.flat, fp.row_of
     # Transitions: pairs (a, b) with b = k standing in for END so that END sorts last.
     starts = np.r_[0, np.cumsum(plen)[:-1]]
     is_last = np.zeros(flat.size, dtype=bool)
@@ -158,14 +182,45 @@ def build_patterns(
     m_e.sort_indices()
     transitions = np.stack([uniq_codes // (k + 1), uniq_codes % (k + 1)], axis=1)
     transitions[transitions[:, 1] == k, 1] = END
+    return m_e, transitions, int(uniq_codes.size)
+
+
+def build_patterns(
+    labels: np.ndarray,
+    offsets: np.ndarray,
+    episodes: np.ndarray,
+    *,
+    num_primitives: int | None = None,
+) -> Patterns:
+    """Patterns of episodes whose segments are rows ``offsets[i]:offsets[i+1]`` of ``labels``.
+
+    ``labels``: (n_segments,) primitive id per segment, grouped by episode and in segment
+    order (as :class:`sieve.features.table.SegmentFeatures` stores them); ``offsets``: (N+1,);
+    ``episodes``: (N,) the episode indices. ``num_primitives`` defaults to max label + 1.
+    """
+    labels = np.asarray(labels, dtype=np.int64)
+    offsets = np.asarray(offsets, dtype=np.int64)
+    episodes = np.asarray(episodes, dtype=np.int64)
+    n = episodes.size
+    lengths = _checked_lengths(labels, offsets, episodes)
+    k = _checked_num_primitives(labels, num_primitives)
+
+    patterns, bucket_of_episode = _sorted_patterns(labels, offsets, lengths)
+    num_p = len(patterns)
+    bucket_sizes = np.bincount(bucket_of_episode, minlength=num_p).astype(np.int64)
+
+    # Occurrence matrices, built from (row, column) pairs of all patterns at once.
+    fp = _flatten(patterns)
+    m_c = _primitive_matrix(fp, num_p, k)
+    m_e, transitions, num_transitions = _transition_matrix(fp, num_p, k)
     q_c = np.bincount(m_c.indices, minlength=k).astype(np.int64)
-    q_e = np.bincount(m_e.indices, minlength=uniq_codes.size).astype(np.int64)
+    q_e = np.bincount(m_e.indices, minlength=num_transitions).astype(np.int64)
     log.info(
         "%d episodes -> %d patterns over %d primitives, %d transitions",
         n,
         num_p,
         k,
-        uniq_codes.size,
+        num_transitions,
     )
     return Patterns(
         episodes=episodes,

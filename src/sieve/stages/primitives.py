@@ -205,21 +205,19 @@ def _curve_entry(labels: np.ndarray, episodes: np.ndarray, k: int) -> dict[str, 
     return {"k": int(k), "J": float(j), "R": float(r), "score": float(criterion_score(j, r))}
 
 
-def discover_primitives(
-    z: np.ndarray,
-    episode_of_segment: np.ndarray,
-    config: PrimitiveConfig,
-    *,
-    seed: int,
-    progress: Callable[[int, int], None] | None = None,
-) -> PrimitiveResult:
-    """Choose K (unless fixed) and assign every segment of ``z`` to a primitive.
+@dataclass(frozen=True)
+class _KSample:
+    """The seeded sample of episodes the K search (and a fixed K's curve) is measured on."""
 
-    ``z``: (n_segments, d) reduced features; ``episode_of_segment``: (n_segments,) the
-    episode id of each row. ``progress(done, total)`` is called after every k-means fit.
-    Same inputs and seed give identical labels.
-    """
-    backend = resolve_backend(config.kmeans)  # auto: faiss when installed
+    episodes: np.ndarray  # sorted ids of the sampled episodes
+    in_sample: np.ndarray  # (n_segments,) bool: the segment's episode is sampled
+    z: np.ndarray  # the sampled segments' rows of z
+    episode_of_segment: np.ndarray  # the sampled segments' episode ids
+
+
+def _checked_inputs(z: np.ndarray, episode_of_segment: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``z`` as contiguous float32 and the episode ids as int64, after checking their
+    shapes, the ids' dtype and that every value of ``z`` is finite."""
     z = np.asarray(z)
     episodes = np.asarray(episode_of_segment)
     if z.ndim != 2 or z.shape[0] == 0 or z.shape[1] == 0:
@@ -236,11 +234,21 @@ def discover_primitives(
         if bad.any():
             row = start + int(np.argwhere(bad)[0][0])
             raise FeaturesError(f"z row {row} contains NaN or inf")
-    z = np.ascontiguousarray(z, dtype=np.float32)
-    episodes = episodes.astype(np.int64, copy=False)
-    n_seg = z.shape[0]
-    timings: dict[str, float] = {}
+    return np.ascontiguousarray(z, dtype=np.float32), episodes.astype(np.int64, copy=False)
 
+
+def _draw_k_sample(
+    z: np.ndarray,
+    episodes: np.ndarray,
+    config: PrimitiveConfig,
+    *,
+    seed: int,
+    timings: dict[str, float],
+) -> _KSample:
+    """The episodes sampled for the K search (:func:`sample_episodes`, with enough
+    segments for the largest K), after checking that K fits the segments; records the
+    ``"sample"`` time in ``timings``."""
+    n_seg = z.shape[0]
     ep_ids, seg_counts = np.unique(episodes, return_counts=True)
     largest = (
         config.k
@@ -261,50 +269,92 @@ def discover_primitives(
         min_episodes=config.k_sample_min,
     )
     in_sample = np.isin(episodes, sample)
-    z_sample = z[in_sample]
-    ep_sample = episodes[in_sample]
+    drawn = _KSample(
+        episodes=sample, in_sample=in_sample, z=z[in_sample], episode_of_segment=episodes[in_sample]
+    )
     timings["sample"] = time.perf_counter() - t0
+    return drawn
+
+
+def _search_k(
+    sample: _KSample,
+    config: PrimitiveConfig,
+    *,
+    backend: str,
+    seed: int,
+    progress: Callable[[int, int], None] | None,
+    timings: dict[str, float],
+) -> tuple[int, list[dict[str, float]]]:
+    """K* and the K curve: k-means with every candidate K on the sample, scored by the
+    criterion (ties: the smaller K). Records the search times in ``timings``; calls
+    ``progress(done, candidates + 1)`` after every fit."""
+    ks = candidate_ks(config, int(sample.z.shape[0]))
+    total_fits = len(ks) + 1
+    logger.info(
+        "K search: %d candidates in [%d, %d] on %d episodes / %d segments (%s)",
+        len(ks),
+        ks[0],
+        ks[-1],
+        sample.episodes.shape[0],
+        sample.z.shape[0],
+        backend,
+    )
+    curve: list[dict[str, float]] = []
+    t0 = time.perf_counter()
+    t_criterion = 0.0
+    for done, k in enumerate(ks, start=1):
+        fit = fit_kmeans(
+            sample.z,
+            k,
+            backend=backend,
+            seed=_stage_seed(seed, 2, k),
+            batch_size=config.batch_size,
+        )
+        if fit.n_distinct < k:
+            logger.info("K=%d: only %d distinct clusters on the sample", k, fit.n_distinct)
+        t1 = time.perf_counter()
+        entry = _curve_entry(fit.labels, sample.episode_of_segment, k)
+        t_criterion += time.perf_counter() - t1
+        logger.debug("K=%d J=%.4f R=%.1f score=%.4f", k, entry["J"], entry["R"], entry["score"])
+        curve.append(entry)
+        if progress is not None:
+            progress(done, total_fits)
+    timings["k_search"] = time.perf_counter() - t0
+    timings["k_search_criterion"] = t_criterion
+    best = max(curve, key=lambda e: (e["score"], -e["k"]))  # ties -> smaller K
+    k_star = int(best["k"])
+    logger.info("K* = %d (score %.4f)", k_star, best["score"])
+    return k_star, curve
+
+
+def discover_primitives(
+    z: np.ndarray,
+    episode_of_segment: np.ndarray,
+    config: PrimitiveConfig,
+    *,
+    seed: int,
+    progress: Callable[[int, int], None] | None = None,
+) -> PrimitiveResult:
+    """Choose K (unless fixed) and assign every segment of ``z`` to a primitive.
+
+    ``z``: (n_segments, d) reduced features; ``episode_of_segment``: (n_segments,) the
+    episode id of each row. ``progress(done, total)`` is called after every k-means fit.
+    Same inputs and seed give identical labels.
+    """
+    backend = resolve_backend(config.kmeans)  # auto: faiss when installed
+    z, episodes = _checked_inputs(z, episode_of_segment)
+    timings: dict[str, float] = {}
+    sample = _draw_k_sample(z, episodes, config, seed=seed, timings=timings)
 
     curve: list[dict[str, float]] = []
     if config.k is not None:
         k_star = int(config.k)
         total_fits = 1
     else:
-        ks = candidate_ks(config, int(z_sample.shape[0]))
-        total_fits = len(ks) + 1
-        logger.info(
-            "K search: %d candidates in [%d, %d] on %d episodes / %d segments (%s)",
-            len(ks),
-            ks[0],
-            ks[-1],
-            sample.shape[0],
-            z_sample.shape[0],
-            backend,
+        k_star, curve = _search_k(
+            sample, config, backend=backend, seed=seed, progress=progress, timings=timings
         )
-        t0 = time.perf_counter()
-        t_criterion = 0.0
-        for done, k in enumerate(ks, start=1):
-            fit = fit_kmeans(
-                z_sample,
-                k,
-                backend=backend,
-                seed=_stage_seed(seed, 2, k),
-                batch_size=config.batch_size,
-            )
-            if fit.n_distinct < k:
-                logger.info("K=%d: only %d distinct clusters on the sample", k, fit.n_distinct)
-            t1 = time.perf_counter()
-            entry = _curve_entry(fit.labels, ep_sample, k)
-            t_criterion += time.perf_counter() - t1
-            logger.debug("K=%d J=%.4f R=%.1f score=%.4f", k, entry["J"], entry["R"], entry["score"])
-            curve.append(entry)
-            if progress is not None:
-                progress(done, total_fits)
-        timings["k_search"] = time.perf_counter() - t0
-        timings["k_search_criterion"] = t_criterion
-        best = max(curve, key=lambda e: (e["score"], -e["k"]))  # ties -> smaller K
-        k_star = int(best["k"])
-        logger.info("K* = %d (score %.4f)", k_star, best["score"])
+        total_fits = len(curve) + 1
 
     t0 = time.perf_counter()
     final = fit_kmeans(
@@ -317,7 +367,7 @@ def discover_primitives(
     timings["final_fit"] = time.perf_counter() - t0
     _warn_degenerate(final, k_star, "on all segments")
     if config.k is not None:
-        curve = [_curve_entry(final.labels[in_sample], ep_sample, k_star)]
+        curve = [_curve_entry(final.labels[sample.in_sample], sample.episode_of_segment, k_star)]
     if progress is not None:
         progress(total_fits, total_fits)
     return PrimitiveResult(
@@ -325,6 +375,6 @@ def discover_primitives(
         k=k_star,
         k_curve=curve,
         centers=final.centers,
-        sample_episodes=sample,
+        sample_episodes=sample.episodes,
         timings=timings,
     )

@@ -373,6 +373,106 @@ def _incremental_pca(
     return mean, _fix_signs(components), np.asarray(ipca.explained_variance_ratio_, np.float64)
 
 
+def _check_options(n_components: int, method: str, products: str) -> None:
+    """Raise :class:`ConfigError` for an invalid component count, method or products."""
+    if not isinstance(n_components, int | np.integer) or n_components < 1:
+        raise ConfigError(f"n_components must be a positive integer, got {n_components!r}")
+    if method not in PCA_METHODS:
+        raise ConfigError(f"PCA method must be one of {PCA_METHODS}, got {method!r}")
+    if products not in PCA_PRODUCTS:
+        raise ConfigError(f"PCA products must be one of {PCA_PRODUCTS}, got {products!r}")
+
+
+def _kept_components(n_components: int, n: int, d: int) -> int:
+    """``min(n_components, n, d)``: the components an ``n x d`` input keeps (logged when
+    fewer than asked for)."""
+    c = int(min(n_components, n, d))
+    if c < n_components:
+        logger.info(
+            "PCA keeps %d components, fewer than the %d asked for (%d segments x %d features)",
+            c,
+            n_components,
+            n,
+            d,
+        )
+    return c
+
+
+def _fit_features(
+    features: FeatureBlocks, method: str, c: int, fit_rows: int | None, seed: int
+) -> FeatureBlocks:
+    """The rows the axes are fitted on: ``features`` itself, or a seeded sample of
+    ``fit_rows`` of them (:func:`sample_rows`) when that is fewer than all."""
+    n = features.num_segments
+    if fit_rows is not None:
+        if isinstance(fit_rows, bool) or not isinstance(fit_rows, int | np.integer):
+            raise ConfigError(f"fit_rows must be a segment count, got {fit_rows!r}")
+        if fit_rows < c:
+            raise ConfigError(
+                f"fit_rows={fit_rows} is fewer than the {c} components: fit on at least {c}"
+                " segments"
+            )
+    if fit_rows is not None and fit_rows < n:
+        if method == "svd":
+            raise ConfigError("the SVD method fits on every segment; drop fit_rows or use"
+                              " the covariance method")  # fmt: skip
+        return _SampledBlocks(features, sample_rows(n, int(fit_rows), seed))
+    return features
+
+
+def _exact_svd_fit(
+    features: FeatureBlocks, c: int, rows: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_svd_pca` of in-memory ``features`` (every block checked first); refuses
+    features read from disk or too large for a float64 copy."""
+    n, d = features.num_segments, features.dim
+    values = getattr(features, "values", None)
+    if values is None:
+        raise ConfigError(
+            "the SVD method needs the features in memory; for features read from disk"
+            " use the covariance method (the default), which is exact too"
+        )
+    if n * d * 8 > EXACT_SVD_MAX_BYTES:
+        raise ConfigError(
+            f"an exact SVD of {n} x {d} needs {n * d * 8 / 1024**3:.1f} GB of float64;"
+            " use the covariance method (the default), which is exact and streams"
+        )
+    for _ in features.blocks(rows, check=True):
+        pass
+    return _svd_pca(values, c)
+
+
+def _fit_axes(
+    method: str,
+    features: FeatureBlocks,
+    fitted: FeatureBlocks,
+    c: int,
+    rows: int,
+    progress: PcaProgress | None,
+    timings: dict[str, float],
+    products: str,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(mean, components, explained_variance_ratio)`` of the ``fitted`` rows by
+    ``method`` (the SVD reads all of ``features``); records the fit time in ``timings``."""
+    t0 = time.perf_counter()
+    if method == "covariance":
+        return _covariance_pca(fitted, c, rows, progress, timings, products)
+    if method == "svd":
+        fit = _exact_svd_fit(features, c, rows)
+    else:
+        fit = _incremental_pca(fitted, c, rows, progress)
+    timings["fit"] = time.perf_counter() - t0
+    return fit
+
+
+def _explained_by_sample(z: np.ndarray, total_variance: float) -> np.ndarray:
+    """For axes fitted on a sample: the share of all rows' variance (``total_variance``)
+    each axis of ``z`` explains."""
+    axis_var = z.astype(np.float64).var(axis=0)
+    ratio: np.ndarray = axis_var / total_variance if total_variance > 0 else np.zeros_like(axis_var)
+    return ratio
+
+
 def reduce_features(
     features: FeatureBlocks,
     *,
@@ -398,43 +498,17 @@ def reduce_features(
     The fit costs n x d^2, the projection n x d x c: at d = 3072 a sample of a tenth of
     the rows makes the fit ten times cheaper. docs/scale.md measures what it changes.
     """
-    if not isinstance(n_components, int | np.integer) or n_components < 1:
-        raise ConfigError(f"n_components must be a positive integer, got {n_components!r}")
-    if method not in PCA_METHODS:
-        raise ConfigError(f"PCA method must be one of {PCA_METHODS}, got {method!r}")
-    if products not in PCA_PRODUCTS:
-        raise ConfigError(f"PCA products must be one of {PCA_PRODUCTS}, got {products!r}")
+    _check_options(n_components, method, products)
     n, d = features.num_segments, features.dim
     if n == 0 or d == 0:
         raise FeaturesError(f"segment features are empty ({n} x {d}): nothing to reduce")
     rows = block_rows(d) if rows is None else int(rows)
     if rows < 1:
         raise ConfigError(f"PCA block rows must be >= 1, got {rows}")
-    c = int(min(n_components, n, d))
-    if c < n_components:
-        logger.info(
-            "PCA keeps %d components, fewer than the %d asked for (%d segments x %d features)",
-            c,
-            n_components,
-            n,
-            d,
-        )
+    c = _kept_components(n_components, n, d)
     if method == "auto":
         method = "covariance" if d <= COVARIANCE_MAX_FEATURES else "incremental"
-    if fit_rows is not None:
-        if isinstance(fit_rows, bool) or not isinstance(fit_rows, int | np.integer):
-            raise ConfigError(f"fit_rows must be a segment count, got {fit_rows!r}")
-        if fit_rows < c:
-            raise ConfigError(
-                f"fit_rows={fit_rows} is fewer than the {c} components: fit on at least {c}"
-                " segments"
-            )
-    fitted: FeatureBlocks = features
-    if fit_rows is not None and fit_rows < n:
-        if method == "svd":
-            raise ConfigError("the SVD method fits on every segment; drop fit_rows or use"
-                              " the covariance method")  # fmt: skip
-        fitted = _SampledBlocks(features, sample_rows(n, int(fit_rows), seed))
+    fitted = _fit_features(features, method, c, fit_rows, seed)
     logger.info(
         "PCA (%s): %d x %d -> %d, fitted on %d segments, blocks of %d rows",
         method,
@@ -445,37 +519,15 @@ def reduce_features(
         rows,
     )
     timings: dict[str, float] = {}
-    t0 = time.perf_counter()
-    if method == "covariance":
-        mean, components, ratio = _covariance_pca(fitted, c, rows, progress, timings, products)
-    elif method == "svd":
-        values = getattr(features, "values", None)
-        if values is None:
-            raise ConfigError(
-                "the SVD method needs the features in memory; for features read from disk"
-                " use the covariance method (the default), which is exact too"
-            )
-        if n * d * 8 > EXACT_SVD_MAX_BYTES:
-            raise ConfigError(
-                f"an exact SVD of {n} x {d} needs {n * d * 8 / 1024**3:.1f} GB of float64;"
-                " use the covariance method (the default), which is exact and streams"
-            )
-        for _ in features.blocks(rows, check=True):
-            pass
-        mean, components, ratio = _svd_pca(values, c)
-        timings["fit"] = time.perf_counter() - t0
-    else:
-        mean, components, ratio = _incremental_pca(fitted, c, rows, progress)
-        timings["fit"] = time.perf_counter() - t0
+    mean, components, ratio = _fit_axes(
+        method, features, fitted, c, rows, progress, timings, products
+    )
     t0 = time.perf_counter()
     total: list[float] | None = [] if fitted is not features else None
     z = _project(features, mean, components, rows, progress, total)
     timings["project"] = time.perf_counter() - t0
     if total:  # axes from a sample: the share of all rows' variance they explain
-        z64 = z.astype(np.float64)
-        axis_var = z64.var(axis=0)
-        ratio = axis_var / total[0] if total[0] > 0 else np.zeros_like(axis_var)
-        del z64
+        ratio = _explained_by_sample(z, total[0])
     return ReductionResult(
         z=z,
         explained_variance_ratio=ratio,

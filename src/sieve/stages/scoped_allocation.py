@@ -30,7 +30,7 @@ import itertools
 import logging
 import math
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -133,6 +133,171 @@ def guarded_allocate(
     return alloc
 
 
+@dataclass(frozen=True)
+class _ScopeBuckets:
+    """One scope's buckets: each episode's scope-local bucket and what each bucket keeps."""
+
+    local: np.ndarray  # (scope episodes,) scope-local bucket of each of the scope's episodes
+    sizes: np.ndarray  # (buckets,) episodes per bucket
+    budget: np.ndarray  # (buckets,) episodes each bucket keeps
+    num_buckets: int
+
+    def summary_row(
+        self, sid: int, count: int | np.integer[Any], share: int | np.integer[Any]
+    ) -> dict[str, Any]:
+        """The scope's entry in the ``scopes`` list of :func:`scoped_allocation`."""
+        return {
+            "scope": int(sid),
+            "episodes": int(count),
+            "budget": int(share),
+            "buckets": self.num_buckets,
+            "buckets_kept": int((self.budget > 0).sum()),
+        }
+
+
+@dataclass(frozen=True)
+class _Pool:
+    """The segments and patterns of all N episodes, which each scope's allocation reads."""
+
+    labels: np.ndarray  # primitive id per segment
+    offsets: np.ndarray  # (N+1,) segment offsets of the episodes
+    lengths: np.ndarray  # (N,) segments per episode
+    episodes: np.ndarray  # (N,) episode indices
+    patterns: Patterns  # the patterns of all N episodes
+    num_primitives: int
+
+    def scope_patterns(self, pos: np.ndarray) -> Patterns:
+        """The patterns of the episodes at positions ``pos`` (one scope), built from their
+        segments alone."""
+        if pos.size == self.episodes.size:
+            return self.patterns
+        lengths = self.lengths[pos]
+        sub_offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(self.offsets.dtype)
+        # the scope's segment rows: each episode's run offsets[p] .. offsets[p + 1]
+        seg = np.repeat(self.offsets[pos] - sub_offsets[:-1], lengths) + np.arange(
+            int(sub_offsets[-1])
+        )
+        return build_patterns(
+            self.labels[seg], sub_offsets, self.episodes[pos], num_primitives=self.num_primitives
+        )
+
+
+def _scope_shares(
+    scope_counts: np.ndarray, budget: int, *, tie_seed: int | None, floor: float
+) -> np.ndarray:
+    """The budget each scope gets from its own allocation: its proportional share, or with
+    ``floor`` below 1 the guaranteed part of it (see :func:`scoped_allocation`)."""
+    shares = split_budget(scope_counts.tolist(), budget, tie_seed=tie_seed)
+    if floor < 1.0:
+        # floor x the exact proportional share, rounded up, but never above the scope's
+        # integer share (so the guaranteed parts never exceed the budget)
+        exact = scope_counts * (budget / max(int(scope_counts.sum()), 1))
+        shares = np.minimum(np.ceil(floor * exact - 1e-9).astype(np.int64), shares)
+    return shares
+
+
+def _trivial_scope(
+    global_of_scope: np.ndarray, share: int | np.integer[Any], count: int | np.integer[Any]
+) -> _ScopeBuckets | None:
+    """The buckets of a scope whose allocation needs no greedy (nothing to keep,
+    everything, or a single bucket), or None when it needs one.
+
+    ``global_of_scope``: the global pattern bucket of each of the scope's episodes. The
+    scope's buckets are its distinct global patterns, in the global (lexicographic) order
+    build_patterns would give them.
+    """
+    uniq, local_ids = np.unique(global_of_scope, return_inverse=True)
+    if not (share == 0 or share >= count or uniq.size == 1):
+        return None
+    sizes = np.bincount(local_ids, minlength=uniq.size).astype(np.int64)
+    kept = (
+        np.zeros(uniq.size, dtype=np.int64)
+        if share == 0
+        else (sizes if share >= count else np.array([share], dtype=np.int64))
+    )
+    return _ScopeBuckets(local=local_ids, sizes=sizes, budget=kept, num_buckets=int(uniq.size))
+
+
+def _allocate_scope(
+    pool: _Pool,
+    pos: np.ndarray,
+    flagged: np.ndarray | None,
+    share: int | np.integer[Any],
+    count: int | np.integer[Any],
+    *,
+    min_support: float,
+    options: dict[str, Any],
+) -> _ScopeBuckets:
+    """The buckets of the scope at positions ``pos`` and the budget each keeps of the
+    scope's ``share``: :func:`_trivial_scope` when it applies (never to a scope of every
+    episode), else :func:`guarded_allocate` over the scope's own patterns."""
+    if pos.size < pool.episodes.size:
+        trivial = _trivial_scope(pool.patterns.bucket_of_episode[pos], share, count)
+        if trivial is not None:
+            return trivial
+    pats = pool.scope_patterns(pos)
+    local = pats.bucket_of_episode
+    flagged_counts = (
+        None if flagged is None else np.bincount(local[flagged[pos]], minlength=pats.num_patterns)
+    )
+    alloc = (
+        guarded_allocate(
+            pats,
+            int(share),
+            min_support=min_support,
+            scope_size=int(count),
+            flagged_counts=flagged_counts,
+            **options,
+        )
+        if share > 0
+        else np.zeros(pats.num_patterns, dtype=np.int64)
+    )
+    return _ScopeBuckets(
+        local=local, sizes=pats.bucket_sizes, budget=alloc, num_buckets=pats.num_patterns
+    )
+
+
+def _fill_across_scopes(
+    patterns: Patterns,
+    bucket: np.ndarray,
+    bucket_budget: np.ndarray,
+    scope: np.ndarray,
+    rest: int,
+    summary: list[dict[str, Any]],
+    *,
+    min_support: float,
+    flagged: np.ndarray | None,
+    options: dict[str, Any],
+) -> np.ndarray:
+    """Each episode's bucket budget after :func:`cross_scope_fill` spends the ``rest`` of
+    the budget over every scope's buckets; each ``summary`` row gets its ``guaranteed``
+    budget and its new ``budget`` and ``buckets_kept``."""
+    added = cross_scope_fill(
+        patterns,
+        bucket,
+        bucket_budget,
+        scope,
+        rest,
+        min_support=min_support,
+        flagged=flagged,
+        **options,
+    )
+    bucket_budget = bucket_budget + added[bucket]
+    scope_of = np.zeros(added.size, dtype=np.int64)
+    scope_of[bucket] = scope
+    top = int(scope.max()) + 1
+    gained = np.bincount(scope_of, weights=added, minlength=top).astype(np.int64)
+    kept = np.zeros(added.size, dtype=np.int64)
+    kept[bucket] = bucket_budget
+    buckets_kept = np.bincount(scope_of[kept > 0], minlength=top)
+    for row in summary:
+        sid = int(row["scope"])
+        row["guaranteed"] = row["budget"]
+        row["budget"] += int(gained[sid])
+        row["buckets_kept"] = int(buckets_kept[sid])
+    return bucket_budget
+
+
 def scoped_allocation(
     labels: np.ndarray,
     offsets: np.ndarray,
@@ -175,117 +340,39 @@ def scoped_allocation(
     bucket_size = np.empty(n, dtype=np.int64)
     bucket_budget = np.empty(n, dtype=np.int64)
     scope_ids, scope_counts = np.unique(scope, return_counts=True)
-    shares = split_budget(scope_counts.tolist(), budget, tie_seed=tie_seed)
-    if floor < 1.0:
-        # floor x the exact proportional share, rounded up, but never above the scope's
-        # integer share (so the guaranteed parts never exceed the budget)
-        exact = scope_counts * (budget / max(int(scope_counts.sum()), 1))
-        shares = np.minimum(np.ceil(floor * exact - 1e-9).astype(np.int64), shares)
+    shares = _scope_shares(scope_counts, budget, tie_seed=tie_seed, floor=floor)
     next_id = 0
     summary = []
-    lengths = np.diff(offsets)
     by_scope = np.argsort(scope, kind="stable")  # positions grouped by scope, in order
     ends = np.cumsum(scope_counts)
     if patterns is None:
         patterns = build_patterns(labels, offsets, episodes, num_primitives=num_primitives)
-    global_bucket = patterns.bucket_of_episode
+    pool = _Pool(labels, offsets, np.diff(offsets), episodes, patterns, num_primitives)
     for j, (sid, count, share) in enumerate(
         zip(scope_ids.tolist(), scope_counts, shares, strict=True)
     ):
         pos = by_scope[ends[j] - count : ends[j]]
-        if pos.size < n:
-            # A scope whose allocation needs no greedy: nothing to keep, everything, or a
-            # single bucket. Its buckets are its distinct global patterns, in the global
-            # (lexicographic) order build_patterns would give them.
-            uniq, local_ids = np.unique(global_bucket[pos], return_inverse=True)
-            if share == 0 or share >= count or uniq.size == 1:
-                sizes = np.bincount(local_ids, minlength=uniq.size).astype(np.int64)
-                trivial = (
-                    np.zeros(uniq.size, dtype=np.int64)
-                    if share == 0
-                    else (sizes if share >= count else np.array([share], dtype=np.int64))
-                )
-                bucket[pos] = local_ids + next_id
-                bucket_size[pos] = sizes[local_ids]
-                bucket_budget[pos] = trivial[local_ids]
-                summary.append(
-                    {
-                        "scope": int(sid),
-                        "episodes": int(count),
-                        "budget": int(share),
-                        "buckets": int(uniq.size),
-                        "buckets_kept": int((trivial > 0).sum()),
-                    }
-                )
-                next_id += int(uniq.size)
-                continue
-        if pos.size == n:
-            pats = patterns
-        else:
-            sub_offsets = np.concatenate([[0], np.cumsum(lengths[pos])]).astype(offsets.dtype)
-            # the scope's segment rows: each episode's run offsets[p] .. offsets[p + 1]
-            seg = np.repeat(offsets[pos] - sub_offsets[:-1], lengths[pos]) + np.arange(
-                int(sub_offsets[-1])
-            )
-            pats = build_patterns(
-                labels[seg], sub_offsets, episodes[pos], num_primitives=num_primitives
-            )
-        local = pats.bucket_of_episode
-        flagged_counts = (
-            None
-            if flagged is None
-            else np.bincount(local[flagged[pos]], minlength=pats.num_patterns)
+        scoped = _allocate_scope(
+            pool, pos, flagged, share, count, min_support=min_support, options=options
         )
-        alloc = (
-            guarded_allocate(
-                pats,
-                int(share),
-                min_support=min_support,
-                scope_size=int(count),
-                flagged_counts=flagged_counts,
-                **options,
-            )
-            if share > 0
-            else np.zeros(pats.num_patterns, dtype=np.int64)
-        )
-        bucket[pos] = local + next_id
-        bucket_size[pos] = pats.bucket_sizes[local]
-        bucket_budget[pos] = alloc[local]
-        summary.append(
-            {
-                "scope": int(sid),
-                "episodes": int(count),
-                "budget": int(share),
-                "buckets": int(pats.num_patterns),
-                "buckets_kept": int((alloc > 0).sum()),
-            }
-        )
-        next_id += pats.num_patterns
+        bucket[pos] = scoped.local + next_id
+        bucket_size[pos] = scoped.sizes[scoped.local]
+        bucket_budget[pos] = scoped.budget[scoped.local]
+        summary.append(scoped.summary_row(sid, count, share))
+        next_id += scoped.num_buckets
     rest = budget - int(shares.sum())
     if rest > 0:
-        added = cross_scope_fill(
+        bucket_budget = _fill_across_scopes(
             patterns,
             bucket,
             bucket_budget,
             scope,
             rest,
+            summary,
             min_support=min_support,
             flagged=flagged,
-            **options,
+            options=options,
         )
-        bucket_budget = bucket_budget + added[bucket]
-        scope_of = np.zeros(added.size, dtype=np.int64)
-        scope_of[bucket] = scope
-        top = int(scope.max()) + 1
-        gained = np.bincount(scope_of, weights=added, minlength=top).astype(np.int64)
-        kept = np.zeros(added.size, dtype=np.int64)
-        kept[bucket] = bucket_budget
-        buckets_kept = np.bincount(scope_of[kept > 0], minlength=top)
-        for row in summary:
-            sid = int(row["scope"])
-            row["guaranteed"] = row["budget"]
-            row["budget"] += int(gained[sid])
-            row["buckets_kept"] = int(buckets_kept[sid])
     return bucket, bucket_size, bucket_budget, summary
 
 

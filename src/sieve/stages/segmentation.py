@@ -33,6 +33,7 @@ import pyarrow.parquet as pq
 
 from sieve.errors import ConfigError, EpisodeDataError
 from sieve.io.atomic import atomic_path
+from sieve.io.protocol import EpisodeBlock, iter_blocks
 from sieve.stages.gripper import (
     GripperSpec,
     detect_gripper,
@@ -42,7 +43,7 @@ from sieve.stages.gripper import (
 )
 
 if TYPE_CHECKING:
-    from sieve.io.lerobot.reader import LeRobotReader
+    from sieve.io.protocol import EpisodeReader
 
 __all__ = [
     "SEGMENTS_SCHEMA",
@@ -153,6 +154,71 @@ def _segment_arrays(binary: np.ndarray, min_hold: int) -> tuple[np.ndarray, np.n
     return starts, ends, states
 
 
+def segment_block(
+    binary: np.ndarray, offsets: np.ndarray, min_hold: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`segment_signal` for many episodes at once, without a loop over them.
+
+    ``binary`` holds the episodes' frames one after the other, episode ``i`` being
+    ``binary[offsets[i]:offsets[i + 1]]`` (every episode at least one frame). Returns
+    ``(episode_position, starts, ends_exclusive, states)`` of every segment, sorted by
+    episode then start, with frames counted from each episode's start: the same segments,
+    value for value, as :func:`segment_signal` on each episode alone.
+    """
+    b = np.asarray(binary, dtype=bool).ravel()
+    offsets = np.asarray(offsets, dtype=np.int64)
+    n_eps = offsets.size - 1
+    lengths = np.diff(offsets)
+    if n_eps <= 0:
+        empty = np.zeros(0, np.int64)
+        return empty, empty, empty, np.zeros(0, np.int8)
+    if (lengths <= 0).any():
+        raise EpisodeDataError("cannot segment an empty signal (0 frames)")
+    # Maximal runs of equal state, never across an episode boundary.
+    run_start = np.zeros(b.size, dtype=bool)
+    run_start[1:] = b[1:] != b[:-1]
+    run_start[offsets[:-1]] = True
+    run_starts = np.flatnonzero(run_start)
+    run_lengths = np.diff(np.append(run_starts, b.size))
+    run_episode = np.searchsorted(offsets, run_starts, side="right") - 1
+    stable = run_lengths >= min_hold
+    has_stable = np.zeros(n_eps, dtype=bool)
+    has_stable[run_episode[stable]] = True
+
+    # Episodes where nothing holds long enough: one segment in the majority state (ties:
+    # the state of frame 0).
+    quiet = np.flatnonzero(~has_stable)
+    closed = np.add.reduceat(b.astype(np.int64), offsets[:-1])[quiet]
+    first_state = b[offsets[quiet]]
+    quiet_state = np.where(2 * closed == lengths[quiet], first_state, 2 * closed > lengths[quiet])
+
+    # Elsewhere a boundary is the first frame of a stable run whose state differs from the
+    # previous stable run's in the same episode; each episode's first stable run gives its
+    # first segment's state.
+    s_starts = run_starts[stable]
+    s_episode = run_episode[stable]
+    s_states = b[s_starts]
+    first = np.ones(s_starts.size, dtype=bool)
+    first[1:] = s_episode[1:] != s_episode[:-1]
+    flip = np.zeros(s_starts.size, dtype=bool)
+    flip[1:] = ~first[1:] & (s_states[1:] != s_states[:-1])
+    keep = first | flip
+    seg_episode = s_episode[keep]
+    seg_start = np.where(first[keep], 0, s_starts[keep] - offsets[seg_episode])
+    seg_state = s_states[keep]
+
+    episode_pos = np.concatenate((seg_episode, quiet))
+    starts = np.concatenate((seg_start, np.zeros(quiet.size, np.int64)))
+    states = np.concatenate((seg_state, quiet_state)).astype(np.int8)
+    order = np.lexsort((starts, episode_pos))
+    episode_pos, starts, states = episode_pos[order], starts[order], states[order]
+    ends = np.empty_like(starts)
+    same_next = episode_pos[1:] == episode_pos[:-1]
+    ends[:-1] = np.where(same_next, starts[1:], lengths[episode_pos[:-1]])
+    ends[-1] = lengths[episode_pos[-1]]
+    return episode_pos.astype(np.int64), starts.astype(np.int64), ends.astype(np.int64), states
+
+
 def segment_signal(binary: np.ndarray, min_hold: int) -> list[tuple[int, int, int]]:
     """Segments ``(start, end_exclusive, state)`` of one binarised episode (1 = closed).
 
@@ -195,7 +261,7 @@ def segment_signal_arrays(
     return _segment_arrays(binary, int(min_hold))
 
 
-def _check_column(reader: LeRobotReader, spec: GripperSpec) -> None:
+def _check_column(reader: EpisodeReader, spec: GripperSpec) -> None:
     columns = list(reader.numeric_columns)
     if spec.column not in columns:
         raise EpisodeDataError(
@@ -207,28 +273,157 @@ def _check_column(reader: LeRobotReader, spec: GripperSpec) -> None:
     spec.resolve(int(np.prod(shape)) if shape else 1)
 
 
+@dataclass(frozen=True)
+class _SignalBlock:
+    """Consecutive episodes' gripper signals, concatenated (see EpisodeBlock)."""
+
+    episodes: np.ndarray  # (B,) int64
+    offsets: np.ndarray  # (B + 1,) int64
+    signal: np.ndarray  # (rows,) float64
+
+
+def _block_signal(block: EpisodeBlock, spec: GripperSpec, root: Any) -> np.ndarray:
+    """The gripper signal of every frame of ``block``; an episode's own error when one is bad."""
+    lengths = block.lengths
+    if (lengths == 0).any():
+        ep = int(block.episodes[np.flatnonzero(lengths == 0)[0]])
+        raise EpisodeDataError(
+            f"episode {ep} of {root} has no frames; remove it from the "
+            "dataset (or its metadata) before segmenting"
+        )
+    try:
+        return extract_signal(block.columns, spec)
+    except EpisodeDataError:
+        for i, ep in enumerate(block.episodes.tolist()):  # name the episode and its frame
+            extract_signal(block.episode(i), spec, episode_index=int(ep))
+        raise
+
+
 def _episode_signals(
-    reader: LeRobotReader, spec: GripperSpec, progress: ProgressFactory | None, desc: str
-) -> Iterator[tuple[int, np.ndarray]]:
+    reader: EpisodeReader, spec: GripperSpec, progress: ProgressFactory | None, desc: str
+) -> Iterator[_SignalBlock]:
+    """The gripper signal of every episode, a block of consecutive episodes at a time."""
     bar = progress(desc=desc, total=reader.num_episodes, unit="ep") if progress else None
     try:
-        for ep, data in reader.iter_episodes(columns=[spec.column]):
-            signal = extract_signal(data, spec, episode_index=int(ep))
-            if signal.shape[0] == 0:
-                raise EpisodeDataError(
-                    f"episode {int(ep)} of {reader.root} has no frames; remove it from the "
-                    "dataset (or its metadata) before segmenting"
-                )
+        for block in iter_blocks(reader, [spec.column]):
+            signal = _block_signal(block, spec, reader.root)
             if bar is not None:
-                bar.update(1)
-            yield int(ep), signal
+                bar.update(int(block.episodes.size))
+            yield _SignalBlock(block.episodes, block.offsets, signal)
     finally:
         if bar is not None:
             bar.close()
 
 
+def _gripper_spec(reader: EpisodeReader, config: SegmentationConfig) -> tuple[GripperSpec, str]:
+    """The gripper signal to segment by (given or detected) and why it was chosen."""
+    if config.gripper is not None:
+        spec = parse_gripper_spec(config.gripper)
+        reason = f"using {spec} (given)"
+    else:
+        detection = detect_gripper(reader)
+        spec, reason = detection.spec, detection.reason
+    return spec, reason
+
+
+@dataclass
+class _Threshold:
+    """The open/closed threshold, where it came from, and the signals read to find it."""
+
+    value: float
+    source: str  # "midpoint" or "given"
+    signal_range: list[float] | None  # [lo, hi] over the dataset, for the midpoint
+    cache: list[_SignalBlock] | None  # the signals kept from the range pass
+
+
+def _choose_threshold(
+    reader: EpisodeReader,
+    spec: GripperSpec,
+    config: SegmentationConfig,
+    progress: ProgressFactory | None,
+) -> _Threshold:
+    """The given threshold, or the midpoint of the signal range (one pass over the dataset,
+    keeping the signals when they fit in memory)."""
+    if config.threshold is not None:
+        return _Threshold(float(config.threshold), "given", None, None)
+    lo, hi = np.inf, -np.inf
+    cache: list[_SignalBlock] | None = [] if reader.num_frames <= _CACHE_MAX_FRAMES else None
+    for block in _episode_signals(reader, spec, progress, "gripper range"):
+        if block.signal.size:
+            lo = min(lo, float(block.signal.min()))
+            hi = max(hi, float(block.signal.max()))
+        if cache is not None:
+            cache.append(block)
+    if not math.isfinite(lo):
+        raise EpisodeDataError(f"dataset {reader.root} has no episodes to segment")
+    threshold = midpoint_threshold(lo, hi)
+    logger.info("threshold %.6g = midpoint of the signal range [%.6g, %.6g]", threshold, lo, hi)
+    return _Threshold(threshold, "midpoint", [lo, hi], cache)
+
+
+@dataclass
+class _SegmentColumns:
+    """The segments table's columns, one array per episode, and what the pass saw."""
+
+    cols: dict[str, list[np.ndarray]]  # column name -> one array per episode
+    n_episodes: int
+    seen_lo: float  # smallest signal value seen (inf if none)
+    seen_hi: float  # largest signal value seen (-inf if none)
+
+
+def _segment_signals(
+    source: Iterable[_SignalBlock], threshold: float, config: SegmentationConfig
+) -> _SegmentColumns:
+    """Segment every episode of every block of ``source`` into the table's columns."""
+    cols: dict[str, list[np.ndarray]] = {f.name: [] for f in SEGMENTS_SCHEMA}
+    n_episodes = 0
+    seen_lo, seen_hi = np.inf, -np.inf
+    for block in source:
+        if block.signal.size:
+            seen_lo = min(seen_lo, float(block.signal.min()))
+            seen_hi = max(seen_hi, float(block.signal.max()))
+        position, starts, ends, states = segment_block(
+            binarize(block.signal, threshold, config.invert), block.offsets, config.min_hold
+        )
+        first_of_episode = np.searchsorted(position, np.arange(block.episodes.size))
+        cols["episode_index"].append(block.episodes[position])
+        cols["segment_index"].append(np.arange(position.size) - first_of_episode[position])
+        cols["start_frame"].append(starts)
+        cols["end_frame"].append(ends)
+        cols["gripper_state"].append(states)
+        n_episodes += int(block.episodes.size)
+    return _SegmentColumns(cols, n_episodes, seen_lo, seen_hi)
+
+
+def _warn_threshold_outside(threshold: _Threshold, segmented: _SegmentColumns) -> None:
+    """Warn when a given threshold lies outside the signal's range (no episode is split)."""
+    if (
+        threshold.source == "given"
+        and math.isfinite(segmented.seen_lo)
+        and not (segmented.seen_lo < threshold.value < segmented.seen_hi)
+    ):
+        logger.warning(
+            "--gripper-threshold %.6g is outside the gripper signal's range [%.6g, %.6g]: every"
+            " frame is on one side of it, so no episode is split. Leave it out (the midpoint"
+            " is used) or pick a value inside the range",
+            threshold.value,
+            segmented.seen_lo,
+            segmented.seen_hi,
+        )
+
+
+def _sorted_segments_table(cols: dict[str, list[np.ndarray]], info: dict[str, Any]) -> pa.Table:
+    """The segments table sorted by (episode, segment), with ``info`` as its metadata."""
+    arrays = {k: np.concatenate(v) for k, v in cols.items()}
+    order = np.lexsort((arrays["segment_index"], arrays["episode_index"]))
+    return pa.Table.from_arrays(
+        [pa.array(arrays[f.name][order], type=f.type) for f in SEGMENTS_SCHEMA],
+        schema=SEGMENTS_SCHEMA.with_metadata({METADATA_KEY: json.dumps(info).encode()}),
+    )
+
+
 def segment_dataset(
-    reader: LeRobotReader,
+    reader: EpisodeReader,
     config: SegmentationConfig | None = None,
     *,
     progress: ProgressFactory | None = None,
@@ -241,87 +436,32 @@ def segment_dataset(
     in memory up to 64M frames, so the second pass does not read again).
     """
     config = config or SegmentationConfig()
-    if config.gripper is not None:
-        spec = parse_gripper_spec(config.gripper)
-        reason = f"using {spec} (given)"
-    else:
-        detection = detect_gripper(reader)
-        spec, reason = detection.spec, detection.reason
+    spec, reason = _gripper_spec(reader, config)
     logger.info("%s", reason)
     _check_column(reader, spec)
 
-    cache: list[tuple[int, np.ndarray]] | None = None
-    if config.threshold is None:
-        lo, hi = np.inf, -np.inf
-        cache = [] if reader.num_frames <= _CACHE_MAX_FRAMES else None
-        for ep, signal in _episode_signals(reader, spec, progress, "gripper range"):
-            lo, hi = min(lo, float(signal.min())), max(hi, float(signal.max()))
-            if cache is not None:
-                cache.append((ep, signal))
-        if not math.isfinite(lo):
-            raise EpisodeDataError(f"dataset {reader.root} has no episodes to segment")
-        threshold = midpoint_threshold(lo, hi)
-        threshold_source = "midpoint"
-        signal_range: list[float] | None = [lo, hi]
-        logger.info("threshold %.6g = midpoint of the signal range [%.6g, %.6g]", threshold, lo, hi)
-    else:
-        threshold = float(config.threshold)
-        threshold_source = "given"
-        signal_range = None
-
-    if cache is not None:
-        source: Iterable[tuple[int, np.ndarray]] = cache
+    threshold = _choose_threshold(reader, spec, config, progress)
+    if threshold.cache is not None:
+        source: Iterable[_SignalBlock] = threshold.cache
     else:
         source = _episode_signals(reader, spec, progress, "segment")
-    cols: dict[str, list[np.ndarray]] = {f.name: [] for f in SEGMENTS_SCHEMA}
-    n_episodes = 0
-    seen_lo, seen_hi = np.inf, -np.inf
-    for ep, signal in source:
-        if signal.size:
-            seen_lo, seen_hi = min(seen_lo, float(signal.min())), max(seen_hi, float(signal.max()))
-        starts, ends, states = _segment_arrays(
-            binarize(signal, threshold, config.invert), config.min_hold
-        )
-        n = starts.shape[0]
-        cols["episode_index"].append(np.full(n, ep, np.int64))
-        cols["segment_index"].append(np.arange(n, dtype=np.int64))
-        cols["start_frame"].append(starts)
-        cols["end_frame"].append(ends)
-        cols["gripper_state"].append(states)
-        n_episodes += 1
-    if n_episodes == 0:
+    segmented = _segment_signals(source, threshold.value, config)
+    if segmented.n_episodes == 0:
         raise EpisodeDataError(f"dataset {reader.root} has no episodes to segment")
-    if (
-        threshold_source == "given"
-        and math.isfinite(seen_lo)
-        and not (seen_lo < threshold < seen_hi)
-    ):
-        logger.warning(
-            "--gripper-threshold %.6g is outside the gripper signal's range [%.6g, %.6g]: every"
-            " frame is on one side of it, so no episode is split. Leave it out (the midpoint"
-            " is used) or pick a value inside the range",
-            threshold,
-            seen_lo,
-            seen_hi,
-        )
+    _warn_threshold_outside(threshold, segmented)
 
-    arrays = {k: np.concatenate(v) for k, v in cols.items()}
-    order = np.lexsort((arrays["segment_index"], arrays["episode_index"]))
     info = {
         "gripper": str(spec),
         "reason": reason,
-        "threshold": threshold,
-        "threshold_source": threshold_source,
-        "signal_range": signal_range,
+        "threshold": threshold.value,
+        "threshold_source": threshold.source,
+        "signal_range": threshold.signal_range,
         "invert": config.invert,
         "min_hold": int(config.min_hold),
         "config": asdict(config),
     }
-    table = pa.Table.from_arrays(
-        [pa.array(arrays[f.name][order], type=f.type) for f in SEGMENTS_SCHEMA],
-        schema=SEGMENTS_SCHEMA.with_metadata({METADATA_KEY: json.dumps(info).encode()}),
-    )
-    logger.info("%d episodes -> %d segments", n_episodes, table.num_rows)
+    table = _sorted_segments_table(segmented.cols, info)
+    logger.info("%d episodes -> %d segments", segmented.n_episodes, table.num_rows)
     return table
 
 
@@ -333,7 +473,7 @@ def segmentation_info(table: pa.Table) -> dict[str, Any]:
 
 
 def validate_segments(
-    table: pa.Table, *, reader: LeRobotReader | None = None, source: str = "segments table"
+    table: pa.Table, *, reader: EpisodeReader | None = None, source: str = "segments table"
 ) -> pa.Table:
     """Check a segments table: columns, order, contiguous coverage of each episode.
 
@@ -412,7 +552,7 @@ def write_segments(table: pa.Table, path: str | os.PathLike[str]) -> Path:
     return path
 
 
-def read_segments(path: str | os.PathLike[str], *, reader: LeRobotReader | None = None) -> pa.Table:
+def read_segments(path: str | os.PathLike[str], *, reader: EpisodeReader | None = None) -> pa.Table:
     """Read and validate a ``segments.parquet`` written by :func:`write_segments`."""
     path = Path(path)
     if not path.is_file():

@@ -145,6 +145,135 @@ def unit_episode_vectors(z: np.ndarray, offsets: np.ndarray, rows: np.ndarray) -
     return unit
 
 
+class _UnitRows:
+    """Unit episode vectors ``u_i = x_i * inv[i]`` of rows of one segment count, gathered
+    into buffers reused across calls: fresh multi-hundred-MB arrays per block cost as much
+    in page faults as the arithmetic itself."""
+
+    def __init__(self, z: np.ndarray, offsets: np.ndarray, inv: np.ndarray) -> None:
+        self.z = z
+        self.offsets = offsets
+        self.inv = inv  # (N,) 1 / |x_i|, 0 for an all-zero vector
+        self.buf32 = np.empty(0, dtype=np.float32)
+        self.buf64 = np.empty(0, dtype=np.float64)
+
+    def __call__(self, rows: np.ndarray, length: int, *, scratch: bool = True) -> np.ndarray:
+        """(rows, length * d) float64 unit vectors of the episodes ``rows``, each of
+        ``length`` segments. ``scratch``: in the reused buffer, valid until the next
+        scratch call; else a fresh array."""
+        z, offsets, inv = self.z, self.offsets, self.inv
+        d = z.shape[1]
+        size = rows.size * length * d
+        if not scratch:
+            x = z[(offsets[rows][:, None] + np.arange(length)[None, :]).reshape(-1)]
+            fresh: np.ndarray = np.multiply(x.reshape(rows.size, length * d), inv[rows][:, None])
+            return fresh
+        if self.buf32.size < size:
+            self.buf32 = np.empty(size, dtype=np.float32)
+            self.buf64 = np.empty(size, dtype=np.float64)
+        idx = (offsets[rows][:, None] + np.arange(length)[None, :]).reshape(-1)
+        x = self.buf32[:size].reshape(rows.size * length, d)
+        np.take(z, idx, axis=0, out=x)
+        out = self.buf64[:size].reshape(rows.size, length * d)
+        np.multiply(x.reshape(rows.size, length * d), inv[rows][:, None], out=out)
+        return out
+
+
+def _block_end(
+    order: np.ndarray,
+    a: int,
+    length: int,
+    cap: int,
+    *,
+    lengths: np.ndarray,
+    bucket: np.ndarray,
+    sizes: np.ndarray,
+) -> int:
+    """End (in ``order``) of the block that starts at ``a``: whole buckets of the one
+    ``length``, up to ``cap`` episodes (or one big bucket)."""
+    n = order.size
+    b = a
+    while b < n and lengths[order[b]] == length:
+        size = int(sizes[bucket[order[b]]])
+        if b > a and b - a + size > cap:
+            break
+        b += size
+    return b
+
+
+class _Block:
+    """The episodes ``rows`` of whole buckets of one segment count ``length``, sorted by
+    bucket then position, and their unit vectors in chunks of at most ``cap`` rows."""
+
+    def __init__(
+        self, rows: np.ndarray, bucket: np.ndarray, length: int, cap: int, unit: _UnitRows
+    ) -> None:
+        self.rows = rows
+        self.length = length
+        self.width = length * unit.z.shape[1]  # values per episode vector
+        self.unit = unit
+        rb = bucket[rows]
+        self.row_buckets = rb  # (rows,) bucket of each row
+        self.starts = np.r_[0, np.flatnonzero(rb[1:] != rb[:-1]) + 1]  # each bucket's first row
+        # (rows,) block-local bucket number of each row
+        self.local = np.repeat(np.arange(self.starts.size), np.diff(np.r_[self.starts, rows.size]))
+        self.chunks = [(c, min(c + cap, rows.size)) for c in range(0, rows.size, cap)]
+        # one chunk: its vectors are gathered once and reused by every pass
+        self.cache = unit(rows, length) if len(self.chunks) == 1 else None
+
+    def vectors(self, c0: int, c1: int) -> np.ndarray:
+        """Unit vectors of the rows ``c0:c1`` of the block."""
+        if self.cache is not None:
+            return self.cache[c0:c1]
+        return self.unit(self.rows[c0:c1], self.length)
+
+    def bucket_sums(self) -> np.ndarray:
+        """(buckets, width) float64 sum of the unit vectors of each bucket."""
+        sums = np.zeros((self.starts.size, self.width), dtype=np.float64)
+        for c0, c1 in self.chunks:
+            u = self.vectors(c0, c1)
+            lc = self.local[c0:c1]
+            lo = int(lc[0])
+            # per-bucket sums as a sparse 0/1 matrix product (rows added in order)
+            member = sp.csr_matrix(
+                (np.ones(lc.size), (lc - lo, np.arange(lc.size))),
+                shape=(int(lc[-1]) - lo + 1, lc.size),
+            )
+            sums[lo : int(lc[-1]) + 1] += member @ u
+        return sums
+
+    def dots(self, vectors: np.ndarray) -> np.ndarray:
+        """(rows,) ``u_i . vectors[bucket of i]`` for every row of the block."""
+        out = np.empty(self.rows.size, dtype=np.float64)
+        for c0, c1 in self.chunks:
+            out[c0:c1] = _row_dots(self.vectors(c0, c1), vectors, self.local[c0:c1])
+        return out
+
+
+def _rank_block(
+    block: _Block,
+    sizes: np.ndarray,
+    zero: np.ndarray,
+    similarity: np.ndarray,
+    distance: np.ndarray,
+    medoid: np.ndarray,
+) -> None:
+    """Fill ``similarity`` and ``distance`` of the block's rows and ``medoid`` of its
+    buckets (``sizes``: episodes per bucket; ``zero``: all-zero episode vectors)."""
+    rows, starts, local = block.rows, block.starts, block.local
+    similarity[rows] = block.dots(block.bucket_sums()) - 1.0
+    s_blk = _tie_key_s(similarity[rows], sizes[block.row_buckets])
+    best = np.maximum.reduceat(s_blk, starts)
+    is_best = s_blk == best[local]
+    # rows are sorted by position within a bucket: the first maximum is the medoid
+    first = np.minimum.reduceat(np.where(is_best, np.arange(rows.size), rows.size), starts)
+    med_rows = rows[first]
+    medoid[block.row_buckets[starts]] = med_rows
+    med_u = block.unit(med_rows, block.length, scratch=False)
+    distance[rows] = np.maximum(1.0 - block.dots(med_u), 0.0)
+    distance[med_rows] = np.where(zero[med_rows], 1.0, 0.0)
+
+
 def rank_within_buckets(
     z: np.ndarray,
     offsets: np.ndarray,
@@ -177,84 +306,14 @@ def rank_within_buckets(
     pos = np.arange(n, dtype=np.int64)
     order = np.lexsort((pos, bucket, lengths))  # by pattern length, bucket, episode
     sizes = np.bincount(bucket, minlength=num_p)
-
-    # Reused buffers: fresh multi-hundred-MB arrays per block cost as much in page faults
-    # as the arithmetic itself.
-    buf32 = np.empty(0, dtype=np.float32)
-    buf64 = np.empty(0, dtype=np.float64)
-
-    def unit(rows: np.ndarray, length: int, *, scratch: bool = True) -> np.ndarray:
-        nonlocal buf32, buf64
-        size = rows.size * length * d
-        if not scratch:
-            x = z[(offsets[rows][:, None] + np.arange(length)[None, :]).reshape(-1)]
-            fresh: np.ndarray = np.multiply(x.reshape(rows.size, length * d), inv[rows][:, None])
-            return fresh
-        if buf32.size < size:
-            buf32 = np.empty(size, dtype=np.float32)
-            buf64 = np.empty(size, dtype=np.float64)
-        idx = (offsets[rows][:, None] + np.arange(length)[None, :]).reshape(-1)
-        x = buf32[:size].reshape(rows.size * length, d)
-        np.take(z, idx, axis=0, out=x)
-        out = buf64[:size].reshape(rows.size, length * d)
-        np.multiply(x.reshape(rows.size, length * d), inv[rows][:, None], out=out)
-        return out
-
+    unit = _UnitRows(z, offsets, inv)
     a = 0
     while a < n:
         length = int(lengths[order[a]])
         cap = max(1, _BLOCK_VALUES // (length * d))
-        # A block: whole buckets of one length, up to `cap` episodes (or one big bucket).
-        b = a
-        while b < n and lengths[order[b]] == length:
-            size = int(sizes[bucket[order[b]]])
-            if b > a and b - a + size > cap:
-                break
-            b += size
-        rows = order[a:b]
-        rb = bucket[rows]
-        starts = np.r_[0, np.flatnonzero(rb[1:] != rb[:-1]) + 1]
-        blk_buckets = rb[starts]
-        local = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, rows.size]))
-        chunks = [(c, min(c + cap, rows.size)) for c in range(0, rows.size, cap)]
-        cache = unit(rows, length) if len(chunks) == 1 else None
-
-        def get(
-            c0: int,
-            c1: int,
-            rows: np.ndarray = rows,
-            cache: np.ndarray | None = cache,
-            length: int = length,
-        ) -> np.ndarray:
-            return cache[c0:c1] if cache is not None else unit(rows[c0:c1], length)
-
-        sums = np.zeros((starts.size, length * d), dtype=np.float64)
-        for c0, c1 in chunks:
-            u = get(c0, c1)
-            lc = local[c0:c1]
-            lo = int(lc[0])
-            # per-bucket sums as a sparse 0/1 matrix product (rows added in order)
-            member = sp.csr_matrix(
-                (np.ones(lc.size), (lc - lo, np.arange(lc.size))),
-                shape=(int(lc[-1]) - lo + 1, lc.size),
-            )
-            sums[lo : int(lc[-1]) + 1] += member @ u
-        for c0, c1 in chunks:
-            u = get(c0, c1)
-            similarity[rows[c0:c1]] = _row_dots(u, sums, local[c0:c1]) - 1.0
-        s_blk = _tie_key_s(similarity[rows], sizes[rb])
-        best = np.maximum.reduceat(s_blk, starts)
-        is_best = s_blk == best[local]
-        # rows are sorted by position within a bucket: the first maximum is the medoid
-        first = np.minimum.reduceat(np.where(is_best, np.arange(rows.size), rows.size), starts)
-        med_rows = rows[first]
-        medoid[blk_buckets] = med_rows
-        med_u = unit(med_rows, length, scratch=False)
-        for c0, c1 in chunks:
-            u = get(c0, c1)
-            dots = _row_dots(u, med_u, local[c0:c1])
-            distance[rows[c0:c1]] = np.maximum(1.0 - dots, 0.0)
-        distance[med_rows] = np.where(zero[med_rows], 1.0, 0.0)
+        b = _block_end(order, a, length, cap, lengths=lengths, bucket=bucket, sizes=sizes)
+        block = _Block(order[a:b], bucket, length, cap, unit)
+        _rank_block(block, sizes, zero, similarity, distance, medoid)
         a = b
 
     rank = _rank_by(method, distance, similarity, bucket, seed)

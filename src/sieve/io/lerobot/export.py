@@ -219,47 +219,12 @@ def export_subset(
     ``reencode=True`` decodes and re-encodes every video (with ``vcodec``) instead of
     copying packets. See the module docstring for exactly what is written.
     """
-    if isinstance(dataset, LeRobotReader):
-        reader = dataset
-    else:
-        # imported here: sieve.io.dispatch builds on this package (its __init__ imports export)
-        from sieve.io.dispatch import open_dataset
-
-        reader = open_dataset(dataset)
+    reader = _export_reader(dataset)
     out = Path(out)
-    if not episodes:
-        raise ConfigError("the selection is empty: nothing to export")
-    wanted = sorted(set(int(e) for e in episodes))
-    if len(wanted) != len(episodes):
-        logger.warning(
-            "the selection lists %d episodes more than once", len(episodes) - len(wanted)
-        )
-    unknown = [e for e in wanted if e not in set(reader.episode_indices.tolist())]
-    if unknown:
-        lo, hi = int(reader.episode_indices[0]), int(reader.episode_indices[-1])
-        raise EpisodeDataError(
-            f"selected episode(s) {unknown[:10]} do not exist in {reader.root}"
-            f" ({reader.num_episodes} episodes, indices {lo}..{hi}); was the selection made"
-            " on another dataset?"
-        )
-    empty = [e for e in wanted if reader.episode_length(e) == 0]
-    if empty:
-        raise EpisodeDataError(f"selected episode(s) {empty[:10]} are empty (0 frames); drop them")
+    wanted = _wanted_episodes(reader, episodes)
     check_dataset_output(out, inputs=[reader.root], overwrite=overwrite)
 
-    keep: dict[str, dict[str, Any]] = {}
-    dropped = []
-    for name, feat in reader.features.items():
-        if feat.is_video:
-            keep[name] = {"dtype": "video", "shape": list(feat.shape), "names": feat.names}
-        elif name in layout.INDEX_COLUMNS:
-            continue
-        elif feat.dtype in _WRITABLE:
-            keep[name] = {"dtype": feat.dtype, "shape": list(feat.shape), "names": feat.names}
-        else:
-            dropped.append(name)
-    if dropped:
-        logger.warning("dropping non-numeric features %s (not supported by the exporter)", dropped)
+    keep, dropped = _export_features(reader)
     data_columns = [k for k, v in keep.items() if v["dtype"] != "video"]
     fps = reader.fps
     if fps != int(fps):
@@ -285,54 +250,14 @@ def export_subset(
         for ep in iterator:
             data = reader.read_episode(ep, data_columns)
             length = reader.episode_length(ep)
-            videos: dict[str, np.ndarray | PacketRun] = {}
-            samples: dict[str, np.ndarray] = {}
-            for cam in reader.cameras:
-                if images:
-                    clip, reason = None, "the source stores images (RLDS): encoded to video"
-                elif reencode:
-                    clip, reason = None, "re-encoding was asked for"
-                else:
-                    clip, reason = _copyable(reader, ep, cam)
-                if clip is not None:
-                    _check_one_codec(codecs, reader, ep, cam, clip)
-                if clip is None:
-                    if not images:
-                        logger.warning("episode %d, camera %s: re-encoding (%s)", ep, cam, reason)
-                    videos[cam] = reader.read_frames(ep, cam, np.arange(length))
-                    result.videos_reencoded.append({"episode": ep, "camera": cam, "reason": reason})
-                else:
-                    videos[cam] = clip
-                    samples[cam] = reader.read_frames(ep, cam, _sample_indices(length))
-                    result.videos_copied += 1
+            videos, samples = _episode_videos(
+                reader, ep, length, result, codecs, images=images, reencode=reencode
+            )
             writer.add_episode(
                 data, task=reader.episode_task(ep), videos=videos, frame_samples=samples
             )
             result.num_frames += length
-        writer.add_meta_file(
-            layout.SIEVE_EXPORT_PATH,
-            {
-                "sieve_version": __version__,
-                "source": os.path.realpath(reader.root),
-                "source_version": reader.version,
-                "source_fingerprint": reader.fingerprint(),
-                **(
-                    {"source_split": getattr(reader, "split", None)}
-                    if getattr(reader, "split", None)
-                    else {}
-                ),
-                **(
-                    {"source_tfds_id": [reader.tfds_id(e) for e in wanted]}
-                    if hasattr(reader, "tfds_id")
-                    else {}
-                ),
-                "num_episodes": len(wanted),
-                "original_episode_index": wanted,
-                "videos_copied": result.videos_copied,
-                "videos_reencoded": result.videos_reencoded,
-                "dropped_features": dropped,
-            },
-        )
+        writer.add_meta_file(layout.SIEVE_EXPORT_PATH, _export_meta(reader, wanted, result))
     logger.info(
         "exported %d episodes (%d frames) to %s; %d videos copied, %d re-encoded",
         len(wanted),
@@ -342,6 +267,119 @@ def export_subset(
         len(result.videos_reencoded),
     )
     return result
+
+
+def _export_reader(dataset: LeRobotReader | str | os.PathLike[str]) -> LeRobotReader:
+    """``dataset`` itself if it is a reader, else the dataset opened at that path."""
+    if isinstance(dataset, LeRobotReader):
+        return dataset
+    # imported here: sieve.io.dispatch builds on this package (its __init__ imports export)
+    from sieve.io.dispatch import open_dataset
+
+    return open_dataset(dataset)
+
+
+def _wanted_episodes(reader: LeRobotReader, episodes: Sequence[int]) -> list[int]:
+    """The selected episodes, sorted and without repeats; refuses an empty selection and
+    episodes that do not exist in ``reader`` or have no frames."""
+    if not episodes:
+        raise ConfigError("the selection is empty: nothing to export")
+    wanted = sorted(set(int(e) for e in episodes))
+    if len(wanted) != len(episodes):
+        logger.warning(
+            "the selection lists %d episodes more than once", len(episodes) - len(wanted)
+        )
+    unknown = [e for e in wanted if e not in set(reader.episode_indices.tolist())]
+    if unknown:
+        lo, hi = int(reader.episode_indices[0]), int(reader.episode_indices[-1])
+        raise EpisodeDataError(
+            f"selected episode(s) {unknown[:10]} do not exist in {reader.root}"
+            f" ({reader.num_episodes} episodes, indices {lo}..{hi}); was the selection made"
+            " on another dataset?"
+        )
+    empty = [e for e in wanted if reader.episode_length(e) == 0]
+    if empty:
+        raise EpisodeDataError(f"selected episode(s) {empty[:10]} are empty (0 frames); drop them")
+    return wanted
+
+
+def _export_features(reader: LeRobotReader) -> tuple[dict[str, dict[str, Any]], list[str]]:
+    """The features the export writes (cameras and numeric columns, index columns left to
+    the writer) and the names of the non-numeric ones it drops (logged as a warning)."""
+    keep: dict[str, dict[str, Any]] = {}
+    dropped = []
+    for name, feat in reader.features.items():
+        if feat.is_video:
+            keep[name] = {"dtype": "video", "shape": list(feat.shape), "names": feat.names}
+        elif name in layout.INDEX_COLUMNS:
+            continue
+        elif feat.dtype in _WRITABLE:
+            keep[name] = {"dtype": feat.dtype, "shape": list(feat.shape), "names": feat.names}
+        else:
+            dropped.append(name)
+    if dropped:
+        logger.warning("dropping non-numeric features %s (not supported by the exporter)", dropped)
+    return keep, dropped
+
+
+def _episode_videos(
+    reader: LeRobotReader,
+    ep: int,
+    length: int,
+    result: ExportResult,
+    codecs: dict[str, tuple[str, int]],
+    *,
+    images: bool,
+    reencode: bool,
+) -> tuple[dict[str, np.ndarray | PacketRun], dict[str, np.ndarray]]:
+    """Episode ``ep``'s video per camera (copied packets, or decoded frames to re-encode)
+    and the sample frames of the copied ones; counts each in ``result``."""
+    videos: dict[str, np.ndarray | PacketRun] = {}
+    samples: dict[str, np.ndarray] = {}
+    for cam in reader.cameras:
+        if images:
+            clip, reason = None, "the source stores images (RLDS): encoded to video"
+        elif reencode:
+            clip, reason = None, "re-encoding was asked for"
+        else:
+            clip, reason = _copyable(reader, ep, cam)
+        if clip is not None:
+            _check_one_codec(codecs, reader, ep, cam, clip)
+        if clip is None:
+            if not images:
+                logger.warning("episode %d, camera %s: re-encoding (%s)", ep, cam, reason)
+            videos[cam] = reader.read_frames(ep, cam, np.arange(length))
+            result.videos_reencoded.append({"episode": ep, "camera": cam, "reason": reason})
+        else:
+            videos[cam] = clip
+            samples[cam] = reader.read_frames(ep, cam, _sample_indices(length))
+            result.videos_copied += 1
+    return videos, samples
+
+
+def _export_meta(reader: LeRobotReader, wanted: list[int], result: ExportResult) -> dict[str, Any]:
+    """The content of ``meta/sieve_export.json``."""
+    return {
+        "sieve_version": __version__,
+        "source": os.path.realpath(reader.root),
+        "source_version": reader.version,
+        "source_fingerprint": reader.fingerprint(),
+        **(
+            {"source_split": getattr(reader, "split", None)}
+            if getattr(reader, "split", None)
+            else {}
+        ),
+        **(
+            {"source_tfds_id": [reader.tfds_id(e) for e in wanted]}
+            if hasattr(reader, "tfds_id")
+            else {}
+        ),
+        "num_episodes": len(wanted),
+        "original_episode_index": wanted,
+        "videos_copied": result.videos_copied,
+        "videos_reencoded": result.videos_reencoded,
+        "dropped_features": result.dropped_features,
+    }
 
 
 def _check_one_codec(

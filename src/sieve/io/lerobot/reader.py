@@ -26,6 +26,7 @@ from sieve.errors import DatasetFormatError, EpisodeDataError, VideoError
 from sieve.io.lerobot import layout
 from sieve.io.lerobot.metadata import EpisodeInfo, FeatureInfo, VideoRef, load_metadata
 from sieve.io.lerobot.video import VideoReaderCache, decode_at_timestamps, read_packet_run
+from sieve.io.protocol import BLOCK_FRAMES, EpisodeBlock, concatenate_episodes
 
 __all__ = ["EpisodeInfo", "FeatureInfo", "LeRobotReader", "VideoRef", "open_lerobot"]
 
@@ -330,6 +331,89 @@ class LeRobotReader:
         order = self.episode_indices.tolist() if episodes is None else [int(e) for e in episodes]
         for ep in order:
             yield ep, self.read_episode(ep, columns)
+
+    def iter_blocks(
+        self,
+        columns: Sequence[str],
+        *,
+        episodes: Iterable[int] | None = None,
+        max_frames: int = BLOCK_FRAMES,
+    ) -> Iterator[EpisodeBlock]:
+        """The episodes (sorted unless given) in blocks of consecutive episodes of one data
+        file, each block's rows decoded once (:func:`sieve.io.protocol.iter_blocks`).
+
+        A block whose rows do not check out (an episode_index that is not the metadata's, an
+        empty episode, nulls, a column that does not decode) is read again episode by
+        episode, so that every error and warning is the one :meth:`read_episode` gives."""
+        order = self.episode_indices.tolist() if episodes is None else [int(e) for e in episodes]
+        group: list[EpisodeInfo] = []
+        frames = 0
+        for ep in order:
+            info = self.episode(ep)
+            if group and (info.data_path != group[-1].data_path or frames >= max_frames):
+                yield self._read_block(group, columns)
+                group, frames = [], 0
+            group.append(info)
+            frames += info.length
+        if group:
+            yield self._read_block(group, columns)
+
+    def _read_block(self, infos: list[EpisodeInfo], columns: Sequence[str]) -> EpisodeBlock:
+        try:
+            block = self._read_block_fast(infos, columns)
+        except (DatasetFormatError, EpisodeDataError, pa.ArrowException, ValueError, TypeError):
+            block = None
+        except OSError as exc:
+            if exc.errno is not None:
+                raise  # a real I/O problem (permissions, disk), as in read_episode
+            block = None  # a corrupt file: read_episode names the episode and the file
+        if block is None:  # the careful path: each episode read (and checked) on its own
+            return concatenate_episodes(
+                [(info.index, self.read_episode(info.index, columns)) for info in infos], columns
+            )
+        return block
+
+    def _read_block_fast(
+        self, infos: list[EpisodeInfo], columns: Sequence[str]
+    ) -> EpisodeBlock | None:
+        """Episodes of one data file whose rows lie in increasing order, decoded at once;
+        None when the block needs the per-episode path."""
+        starts = np.array([i.row_start for i in infos], dtype=np.int64)
+        stops = np.array([i.row_stop for i in infos], dtype=np.int64)
+        lengths = np.array([i.length for i in infos], dtype=np.int64)
+        if (lengths <= 0).any() or ((stops - starts) != lengths).any():
+            return None
+        if len(infos) > 1 and (starts[1:] < stops[:-1]).any():
+            return None
+        pf, offsets = self._parquet(infos[0].data_path)
+        cols = self._resolve_columns(infos[0].index, columns, pf.schema_arrow)
+        if "episode_index" not in pf.schema_arrow.names:
+            return None
+        read_cols = list(dict.fromkeys([*cols, "episode_index"]))
+        lo, hi = int(starts[0]), int(stops[-1])
+        if hi > int(offsets[-1]):
+            return None
+        first = int(np.searchsorted(offsets, lo, side="right") - 1)
+        last = int(np.searchsorted(offsets, hi, side="left"))
+        table = pf.read_row_groups(list(range(first, last)), columns=read_cols)
+        table = table.slice(lo - int(offsets[first]), hi - lo)
+        what = f"episodes {infos[0].index}..{infos[-1].index} ({infos[0].data_path})"
+        arrays = {c: _column_to_numpy(table.column(c), c, what) for c in read_cols}
+        block_offsets = np.zeros(len(infos) + 1, dtype=np.int64)
+        np.cumsum(lengths, out=block_offsets[1:])
+        if hi - lo != int(block_offsets[-1]):  # gaps between the episodes: keep their rows
+            rows = np.repeat(starts - lo - block_offsets[:-1], lengths) + np.arange(
+                int(block_offsets[-1])
+            )
+            arrays = {c: v[rows] for c, v in arrays.items()}
+        episodes = np.array([i.index for i in infos], dtype=np.int64)
+        if not np.array_equal(arrays["episode_index"], np.repeat(episodes, lengths)):
+            return None
+        return EpisodeBlock(
+            episodes=episodes,
+            offsets=block_offsets,
+            columns={c: arrays[c] for c in cols},
+        )
 
     # --- video ----------------------------------------------------------------------
     def _camera(self, ep: int, camera: str) -> VideoRef:

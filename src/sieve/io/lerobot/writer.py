@@ -237,7 +237,27 @@ class LeRobotV3Writer:
             "dataset_from_index": self._total_frames,
             "dataset_to_index": self._total_frames + length,
         }
-        # ---- videos
+        self._write_videos(tmp, videos, frame_samples, length, row=row, stats=stats)
+        row["meta/episodes/chunk_index"] = 0
+        row["meta/episodes/file_index"] = 0
+        self._episodes.append(EpisodeRecord(row=row, stats=stats))
+        self._total_frames += length
+        logger.debug("wrote episode %d (%d frames) to %s", ep, length, tmp)
+        return ep
+
+    def _write_videos(
+        self,
+        tmp: Path,
+        videos: Mapping[str, np.ndarray | PacketRun],
+        frame_samples: Mapping[str, np.ndarray] | None,
+        length: int,
+        *,
+        row: dict[str, Any],
+        stats: dict[str, dict[str, np.ndarray]],
+    ) -> None:
+        """Append every camera's clip of the episode to its video file; record where it
+        went in the episode's ``row`` and its frame stats in ``stats`` (from the frames,
+        or from ``frame_samples`` for copied packets)."""
         for key in self.cameras:
             clip = videos[key]
             cam_chunk, cam_file, t0, t1 = self._cams[key].write(
@@ -260,12 +280,6 @@ class LeRobotV3Writer:
             elif frame_samples is not None and key in frame_samples:
                 stats[key] = video_stats(np.asarray(frame_samples[key]))
                 stats[key]["count"] = np.array([length], dtype=np.int64)
-        row["meta/episodes/chunk_index"] = 0
-        row["meta/episodes/file_index"] = 0
-        self._episodes.append(EpisodeRecord(row=row, stats=stats))
-        self._total_frames += length
-        logger.debug("wrote episode %d (%d frames) to %s", ep, length, tmp)
-        return ep
 
     def add_meta_file(self, relpath: str, content: bytes | str | dict[str, Any]) -> None:
         """Write an extra file (e.g. ``meta/sieve_export.json``) into the dataset."""

@@ -34,7 +34,7 @@ import math
 import os
 import re
 import zlib
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,6 +44,7 @@ import numpy as np
 from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError
 from sieve.io.lerobot.metadata import EpisodeInfo, FeatureInfo
 from sieve.io.lerobot.reader import LeRobotReader
+from sieve.io.protocol import BLOCK_FRAMES, EpisodeBlock, blocks_from_episodes
 from sieve.io.rlds import tfrecord
 from sieve.stages.gripper import GripperDetection, GripperSpec, parse_gripper_spec
 
@@ -339,6 +340,16 @@ class RLDSReader(LeRobotReader):
         feat = tfrecord.decode_feature(data, span) if span is not None else ("empty", None)
         return _decode_values(leaf, feat, n, what)
 
+    def iter_blocks(
+        self,
+        columns: Sequence[str],
+        *,
+        episodes: Iterable[int] | None = None,
+        max_frames: int = BLOCK_FRAMES,
+    ) -> Iterator[EpisodeBlock]:
+        """Blocks of episodes decoded one by one (each is one TFRecord example)."""
+        yield from blocks_from_episodes(self, columns, episodes=episodes, max_frames=max_frames)
+
     def read_episode(self, ep: int, columns: Sequence[str] | None = None) -> dict[str, np.ndarray]:
         info = self.episode(ep)
         if info.length == 0:
@@ -472,11 +483,7 @@ def open_rlds(
     ``episode_metadata`` decoded (the images are not decoded).
     """
     builder = find_builder_dir(Path(root))
-    try:
-        info = json.loads((builder / "dataset_info.json").read_text(encoding="utf-8"))
-        features_json = json.loads((builder / "features.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise DatasetFormatError(f"{builder}: unreadable TFDS metadata ({exc})") from exc
+    info, features_json = _read_tfds_metadata(builder)
     name = str(info.get("name") or builder.parent.name)
     file_format = str(info.get("fileFormat") or "tfrecord")
     if file_format != "tfrecord":
@@ -490,6 +497,59 @@ def open_rlds(
             f"{builder} has no split {split!r}; its splits are {sorted(splits)} (pass --split)"
         )
     leaves = _leaves(features_json)
+    plan = _scan_plan(builder, leaves)
+    fps = _resolve_fps(fps, name, builder)
+    scan = _SplitScan()
+    lengths = [int(x) for x in splits[split].get("shardLengths", [])]
+    for shard, expected in zip(
+        _shard_names(name, splits[split], file_format), lengths, strict=True
+    ):
+        path = builder / shard
+        if not path.is_file():
+            raise DatasetFormatError(f"shard {path} of split {split!r} is missing; re-download it")
+        position = _scan_shard(path, shard, plan, scan)
+        if position != expected:
+            raise DatasetFormatError(
+                f"{path} holds {position} records, dataset_info.json says {expected};"
+                " the shard is incomplete: re-download it"
+            )
+    reader = RLDSReader(
+        builder,
+        name=name,
+        builder_version=str(info.get("version") or builder.name),
+        split=split,
+        fps=float(fps),
+        leaves=leaves,
+        records=scan.records,
+        episodes=scan.episodes,
+        tasks=scan.tasks,
+    )
+    logger.debug("opened %r", reader)
+    return reader
+
+
+def _read_tfds_metadata(builder: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The builder's ``dataset_info.json`` and ``features.json``, parsed."""
+    try:
+        info = json.loads((builder / "dataset_info.json").read_text(encoding="utf-8"))
+        features_json = json.loads((builder / "features.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise DatasetFormatError(f"{builder}: unreadable TFDS metadata ({exc})") from exc
+    return info, features_json
+
+
+@dataclass(frozen=True)
+class _ScanPlan:
+    """Which features of each record :func:`open_rlds` decodes, and what for."""
+
+    counter: Leaf  # the feature whose length is the episode's step count
+    task_keys: list[str]  # step text features that hold the task
+    meta_leaves: list[Leaf]  # the episode_metadata features
+    wanted: set[str]  # every key above
+
+
+def _scan_plan(builder: Path, leaves: list[Leaf]) -> _ScanPlan:
+    """The features to decode per episode (refuses a builder with no ``steps``)."""
     step_leaves = [leaf for leaf in leaves if leaf.in_steps]
     if not step_leaves:
         raise DatasetFormatError(f"{builder}: no 'steps' sequence in features.json; not RLDS")
@@ -507,6 +567,12 @@ def open_rlds(
     ]
     meta_leaves = [lf for lf in leaves if not lf.in_steps]
     wanted = {counter.key, *task_keys, *(lf.key for lf in meta_leaves)}
+    return _ScanPlan(counter, task_keys, meta_leaves, wanted)
+
+
+def _resolve_fps(fps: float | None, name: str, builder: Path) -> float:
+    """``fps`` checked, or the known rate of dataset ``name``, or :data:`DEFAULT_FPS`
+    (with a warning)."""
     if fps is not None and (
         isinstance(fps, bool) or not isinstance(fps, int | float) or not 0 < fps <= 10_000
     ):
@@ -521,64 +587,58 @@ def open_rlds(
                 "%s: RLDS stores no frame rate and %r is not a known Open X-Embodiment dataset;"
                 " assuming %g fps (pass --fps)", builder, name, fps,
             )  # fmt: skip
-    records: dict[int, _Record] = {}
-    episodes: dict[int, EpisodeInfo] = {}
-    tasks: list[str] = []
-    seen: set[str] = set()
-    lengths = [int(x) for x in splits[split].get("shardLengths", [])]
-    for shard, expected in zip(
-        _shard_names(name, splits[split], file_format), lengths, strict=True
-    ):
-        path = builder / shard
-        if not path.is_file():
-            raise DatasetFormatError(f"shard {path} of split {split!r} is missing; re-download it")
-        with open(path, "rb") as fh:
-            position = 0
-            for offset, size in tfrecord.iter_record_offsets(path):
-                ep = len(records)
-                what = f"episode {ep} ({shard}, record {position})"
-                data = tfrecord.read_record(fh, offset, size, what=what)
-                feats = tfrecord.parse_example(data, wanted)
-                length = len(
-                    _decode_values(counter, feats.get(counter.key, ("empty", None)), None, what)
-                )
-                task = next(
-                    (
-                        _text(feats[k][1])
-                        for k in task_keys
-                        if feats.get(k, ("empty",))[0] == "bytes"
-                    ),
-                    "",
-                )
-                meta: dict[str, Any] = {}
-                for lf in meta_leaves:
-                    kind, values = feats.get(lf.key, ("empty", None))
-                    if kind == "bytes":
-                        meta[lf.name] = _text(values) if lf.kind == "text" else values[0]
-                    elif kind in ("float", "int64"):
-                        v = _decode_values(lf, (kind, values), 1, what)[0]
-                        meta[lf.name] = v.item() if v.ndim == 0 else v.tolist()
-                records[ep] = _Record(shard, position, offset, size, meta)
-                episodes[ep] = EpisodeInfo(ep, length, (task,) if task else (), shard, 0, length)
-                if task and task not in seen:
-                    seen.add(task)
-                    tasks.append(task)
-                position += 1
-        if position != expected:
-            raise DatasetFormatError(
-                f"{path} holds {position} records, dataset_info.json says {expected};"
-                " the shard is incomplete: re-download it"
+    return fps
+
+
+@dataclass
+class _SplitScan:
+    """What :func:`open_rlds` has gathered so far, episode by episode in file order."""
+
+    records: dict[int, _Record] = field(default_factory=dict)
+    episodes: dict[int, EpisodeInfo] = field(default_factory=dict)
+    tasks: list[str] = field(default_factory=list)  # distinct, in order of first use
+    seen: set[str] = field(default_factory=set)
+
+
+def _scan_shard(path: Path, shard: str, plan: _ScanPlan, scan: _SplitScan) -> int:
+    """Add every record of the shard at ``path`` to ``scan``; return how many there were."""
+    with open(path, "rb") as fh:
+        position = 0
+        for offset, size in tfrecord.iter_record_offsets(path):
+            ep = len(scan.records)
+            what = f"episode {ep} ({shard}, record {position})"
+            data = tfrecord.read_record(fh, offset, size, what=what)
+            feats = tfrecord.parse_example(data, plan.wanted)
+            counter = plan.counter
+            length = len(
+                _decode_values(counter, feats.get(counter.key, ("empty", None)), None, what)
             )
-    reader = RLDSReader(
-        builder,
-        name=name,
-        builder_version=str(info.get("version") or builder.name),
-        split=split,
-        fps=float(fps),
-        leaves=leaves,
-        records=records,
-        episodes=episodes,
-        tasks=tasks,
-    )
-    logger.debug("opened %r", reader)
-    return reader
+            task = next(
+                (
+                    _text(feats[k][1])
+                    for k in plan.task_keys
+                    if feats.get(k, ("empty",))[0] == "bytes"
+                ),
+                "",
+            )
+            meta = _episode_meta(feats, plan.meta_leaves, what)
+            scan.records[ep] = _Record(shard, position, offset, size, meta)
+            scan.episodes[ep] = EpisodeInfo(ep, length, (task,) if task else (), shard, 0, length)
+            if task and task not in scan.seen:
+                scan.seen.add(task)
+                scan.tasks.append(task)
+            position += 1
+    return position
+
+
+def _episode_meta(feats: dict[str, Any], meta_leaves: list[Leaf], what: str) -> dict[str, Any]:
+    """The ``episode_metadata`` values of one parsed record (text as str, scalars unwrapped)."""
+    meta: dict[str, Any] = {}
+    for lf in meta_leaves:
+        kind, values = feats.get(lf.key, ("empty", None))
+        if kind == "bytes":
+            meta[lf.name] = _text(values) if lf.kind == "text" else values[0]
+        elif kind in ("float", "int64"):
+            v = _decode_values(lf, (kind, values), 1, what)[0]
+            meta[lf.name] = v.item() if v.ndim == 0 else v.tolist()
+    return meta

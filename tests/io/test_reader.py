@@ -260,7 +260,7 @@ def test_corrupt_and_missing_mp4(tmp_path: Path, version: str) -> None:
         open_dataset(root).read_frames(0, DEFAULT_CAMERA, [0])
 
 
-LEROBOT_FIXTURE = Path(__file__).parent / "data" / "lerobot061_v30"
+LEROBOT_FIXTURE = Path(__file__).parent.parent / "data" / "lerobot061_v30"
 
 
 def test_reads_a_dataset_written_by_lerobot_itself() -> None:

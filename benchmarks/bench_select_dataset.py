@@ -1,0 +1,237 @@
+"""`sieve select DATASET` end to end on large numeric LeRobot v3.0 datasets.
+
+Writes the datasets it needs (numeric columns only: an 8-dim state and a 7-dim action whose
+last dimension is the gripper, closed over the middle third of every episode, so three
+segments per episode) in two row-group layouts: one row group per episode (what lerobot
+writes) and one row group per data file (a file rewritten by pandas or a conversion script).
+Then runs the default path (segment, proprio encoder, paper SIEVE; and `sieve-plus` with
+task ids) in a fresh process per run and prints the seconds of every stage, frames/s of
+the reading stages and the peak resident memory.
+
+    python benchmarks/bench_select_dataset.py --episodes 10000 100000
+    python benchmarks/bench_select_dataset.py --episodes 10000 --reference-src /path/to/old/src
+
+``--reference-src`` runs the same command with another checkout's ``src`` first on the
+import path (for example the commit before a change) and prints the ratio; with
+``--check-same`` the two selections must be identical.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+_FILE_EPISODES = 25_000  # episodes per data file (lerobot caps files at 100 MB)
+_STATE, _ACTION = 8, 7
+
+
+def _fixed_list(values: np.ndarray) -> pa.Array:
+    flat = pa.array(values.reshape(-1), type=pa.float32())
+    return pa.FixedSizeListArray.from_arrays(flat, values.shape[1])
+
+
+def write_dataset(root: Path, episodes: int, length: int, layout: str, tasks: int) -> Path:
+    """A numeric LeRobot v3.0 dataset, written with pyarrow directly (fast at 1M episodes)."""
+    rng = np.random.default_rng(0)
+    (root / "meta" / "episodes" / "chunk-000").mkdir(parents=True)
+    (root / "data" / "chunk-000").mkdir(parents=True)
+    t = np.arange(length)
+    closed = (t >= length // 3) & (t < 2 * length // 3)
+    rows = []
+    for file_index, first in enumerate(range(0, episodes, _FILE_EPISODES)):
+        n = min(_FILE_EPISODES, episodes - first)
+        frames = n * length
+        state = rng.normal(size=(frames, _STATE)).astype(np.float32)
+        state[:, :3] = np.cumsum(state[:, :3] * 0.01, axis=0)
+        action = rng.normal(size=(frames, _ACTION)).astype(np.float32)
+        action[:, -1] = np.tile(np.where(closed, 1.0, -1.0), n)
+        ep = np.repeat(np.arange(first, first + n, dtype=np.int64), length)
+        table = pa.table(
+            {
+                "observation.state": _fixed_list(state),
+                "action": _fixed_list(action),
+                "timestamp": pa.array(np.tile(t / 10.0, n).astype(np.float32)),
+                "frame_index": pa.array(np.tile(t, n).astype(np.int64)),
+                "episode_index": pa.array(ep),
+                "index": pa.array(np.arange(first * length, first * length + frames)),
+                "task_index": pa.array(ep % tasks),
+            }
+        )
+        group = length if layout == "per-episode" else frames
+        path = root / "data" / "chunk-000" / f"file-{file_index:03d}.parquet"
+        pq.write_table(table, path, row_group_size=group)
+        for e in range(first, first + n):
+            rows.append((e, file_index))
+    eps = np.array([r[0] for r in rows], dtype=np.int64)
+    files = np.array([r[1] for r in rows], dtype=np.int64)
+    starts = eps * length
+    file_first = (files * _FILE_EPISODES) * length
+    meta = pa.table(
+        {
+            "episode_index": pa.array(eps),
+            "tasks": pa.array([[f"task {e % tasks}"] for e in eps.tolist()]),
+            "length": pa.array(np.full(eps.size, length, dtype=np.int64)),
+            "data/chunk_index": pa.array(np.zeros(eps.size, dtype=np.int64)),
+            "data/file_index": pa.array(files),
+            "dataset_from_index": pa.array(starts),
+            "dataset_to_index": pa.array(starts + length),
+            "meta/episodes/chunk_index": pa.array(np.zeros(eps.size, dtype=np.int64)),
+            "meta/episodes/file_index": pa.array(np.zeros(eps.size, dtype=np.int64)),
+        }
+    )
+    del file_first
+    pq.write_table(meta, root / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+    pq.write_table(
+        pa.table(
+            {
+                "task_index": pa.array(np.arange(tasks, dtype=np.int64)),
+                "task": pa.array([f"task {i}" for i in range(tasks)]),
+            }
+        ),
+        root / "meta" / "tasks.parquet",
+    )
+    feature = {"dtype": "float32", "names": None}
+    info = {
+        "codebase_version": "v3.0",
+        "robot_type": None,
+        "total_episodes": episodes,
+        "total_frames": episodes * length,
+        "total_tasks": tasks,
+        "chunks_size": 1000,
+        "data_files_size_in_mb": 100,
+        "video_files_size_in_mb": 200,
+        "fps": 10,
+        "splits": {"train": f"0:{episodes}"},
+        "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
+        "video_path": None,
+        "features": {
+            "observation.state": {**feature, "shape": [_STATE]},
+            "action": {
+                "dtype": "float32",
+                "shape": [_ACTION],
+                "names": [*(f"joint_{i}" for i in range(_ACTION - 1)), "gripper"],
+            },
+            "timestamp": {"dtype": "float32", "shape": [1], "names": None},
+            "frame_index": {"dtype": "int64", "shape": [1], "names": None},
+            "episode_index": {"dtype": "int64", "shape": [1], "names": None},
+            "index": {"dtype": "int64", "shape": [1], "names": None},
+            "task_index": {"dtype": "int64", "shape": [1], "names": None},
+        },
+    }
+    (root / "meta" / "info.json").write_text(json.dumps(info, indent=2))
+    return root
+
+
+# The measured run, in a fresh interpreter so that its peak memory is its own.
+_RUN = r"""
+import json, resource, sys, time
+t0 = time.perf_counter()
+import sieve
+root, method, out = sys.argv[1], sys.argv[2], sys.argv[3]
+stages = {}
+state = {"name": None, "t": time.perf_counter()}
+def on_stage(name):
+    now = time.perf_counter()
+    if state["name"] is not None:
+        stages[state["name"]] = stages.get(state["name"], 0.0) + now - state["t"]
+    state["name"], state["t"] = name, now
+select = getattr(sieve, "select", None)
+if select is not None:
+    sel = select(root, 0.5, method=method, seed=0, options={"kmeans": "sklearn"},
+                 on_stage=on_stage)
+    timings, selected = sel.timings, sel.selected
+else:  # older checkouts: the pipeline call
+    from sieve.selection import SelectConfig, select_from_dataset
+    from sieve.primitives import PrimitiveConfig
+    from sieve.methods.sieve_method import VARIANTS
+    cfg = SelectConfig.from_options(kmeans="sklearn", **VARIANTS[method])
+    run = select_from_dataset(root, 0.5, config=cfg, on_stage=on_stage)
+    timings, selected = run.timings, [int(e) for e in run.selected]
+on_stage(None)
+peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+json.dump({"timings": timings, "stages": stages, "selected": selected,
+           "wall_s": time.perf_counter() - t0, "peak_gb": peak_gb}, open(out, "w"))
+"""
+
+
+def run_once(root: Path, method: str, src: Path | None, threads: int) -> dict:
+    with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as f:
+        out = Path(f.name)
+    env = dict(os.environ)
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        env[var] = str(threads)
+    if src is not None:
+        env["PYTHONPATH"] = str(src)
+    subprocess.run([sys.executable, "-c", _RUN, str(root), method, str(out)], check=True, env=env)
+    result = json.loads(out.read_text())
+    out.unlink()
+    return result
+
+
+def _row(label: str, frames: int, result: dict) -> str:
+    t = result["timings"]
+    seg = t.get("segmentation", float("nan"))
+    enc = t.get("encoding", t.get("embedding", float("nan")))
+    rest = result["wall_s"] - seg - enc
+    return (
+        f"| {label} | {result['wall_s']:.1f} | {seg:.1f} ({frames / seg / 1e3:.0f}K fr/s) |"
+        f" {enc:.1f} ({frames / enc / 1e3:.0f}K fr/s) | {rest:.1f} | {result['peak_gb']:.2f} |"
+    )
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--episodes", type=int, nargs="+", default=[10_000])
+    p.add_argument("--length", type=int, default=50)
+    p.add_argument("--layouts", nargs="+", default=["per-episode", "one-group"])
+    p.add_argument("--methods", nargs="+", default=["sieve"])
+    p.add_argument("--tasks", type=int, default=0, help="task ids (default: episodes / 3.3)")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--reference-src", type=Path, default=None)
+    p.add_argument("--check-same", action="store_true")
+    p.add_argument("--keep", type=Path, default=None, help="write the datasets here and keep them")
+    args = p.parse_args()
+    print(
+        "| run | total s | segmentation s | encoding s | rest s (open, PCA, K, allocation) |"
+        " peak GB |"
+    )
+    print("|---|---|---|---|---|---|")
+    with tempfile.TemporaryDirectory() as tmp:
+        base = args.keep or Path(tmp)
+        for n in args.episodes:
+            tasks = args.tasks or max(1, int(n / 3.3))
+            for layout in args.layouts:
+                root = base / f"ds-{n}-{layout}"
+                if not root.exists():
+                    t0 = time.perf_counter()
+                    write_dataset(root, n, args.length, layout, tasks)
+                    print(f"<!-- wrote {root.name} in {time.perf_counter() - t0:.0f} s -->")
+                frames = n * args.length
+                for method in args.methods:
+                    label = f"{n:,} eps, {layout}, {method}"
+                    new = run_once(root, method, None, args.threads)
+                    print(_row(label, frames, new), flush=True)
+                    if args.reference_src is not None:
+                        ref = run_once(root, method, args.reference_src, args.threads)
+                        print(_row(label + " (reference)", frames, ref), flush=True)
+                        same = ref["selected"] == new["selected"]
+                        print(
+                            f"<!-- ratio reference/new {ref['wall_s'] / new['wall_s']:.2f},"
+                            f" same selection: {same} -->"
+                        )
+                        if args.check_same and not same:
+                            raise SystemExit(f"{label}: selections differ from the reference")
+
+
+if __name__ == "__main__":
+    main()
