@@ -147,14 +147,12 @@ def on_stage(name):
     state["name"], state["t"] = name, now
 select = getattr(sieve, "select", None)
 if select is not None:
-    sel = select(root, 0.5, method=method, seed=0, options={"kmeans": "sklearn"},
-                 on_stage=on_stage)
+    sel = select(root, 0.5, method=method, seed=0, on_stage=on_stage)
     timings, selected = sel.timings, sel.selected
 else:  # older checkouts: the pipeline call
     from sieve.selection import SelectConfig, select_from_dataset
-    from sieve.primitives import PrimitiveConfig
     from sieve.methods.sieve_method import VARIANTS
-    cfg = SelectConfig.from_options(kmeans="sklearn", **VARIANTS[method])
+    cfg = SelectConfig.from_options(**VARIANTS[method])
     run = select_from_dataset(root, 0.5, config=cfg, on_stage=on_stage)
     timings, selected = run.timings, [int(e) for e in run.selected]
 on_stage(None)

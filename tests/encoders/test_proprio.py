@@ -217,3 +217,79 @@ def test_constant_dataset_gives_zeros_not_nan(tmp_path: Path) -> None:
     enc = ProprioEncoder().fit(reader, spans)
     out = enc.encode_episode(reader, 1, spans[1])
     np.testing.assert_array_equal(out, 0.0)
+
+
+def _per_episode_fit(enc: ProprioEncoder, reader: LeRobotReader, spans: dict) -> tuple:
+    """fit's statistics the way 0.3's first version computed them: one episode at a time."""
+    count, mean, m2 = 0, None, None
+    for ep in [e for e in spans if spans[e]]:
+        raw = enc._raw_features(reader.read_episode(ep, enc._read_columns), ep, spans[ep], 10)
+        n_b, mean_b = raw.shape[0], raw.mean(axis=0)
+        m2_b = ((raw - mean_b) ** 2).sum(axis=0)
+        if mean is None:
+            count, mean, m2 = n_b, mean_b, m2_b
+            continue
+        total = count + n_b
+        delta = mean_b - mean
+        mean = mean + delta * (n_b / total)
+        m2 = m2 + m2_b + delta**2 * (count * n_b / total)
+        count = total
+    return mean, m2 / count
+
+
+@pytest.mark.parametrize("one_group", [False, True])
+@pytest.mark.parametrize("options", [{}, {"gripper": "action[-1]"}])
+def test_blocks_give_the_values_of_one_episode_at_a_time(
+    tmp_path: Path, one_group: bool, options: dict
+) -> None:
+    import pyarrow.parquet as pq
+
+    root = make_dataset(tmp_path / "ds", n_episodes=12, with_video=False, seed=5)
+    if one_group:
+        for path in (root / "data").rglob("*.parquet"):
+            table = pq.read_table(path)
+            pq.write_table(table, path, row_group_size=table.num_rows)
+    reader = open_dataset(root)
+    spans = spans_by_episode(segment_dataset(reader))
+    enc = ProprioEncoder(**options).fit(reader, spans)
+    mean, var = _per_episode_fit(enc, reader, spans)
+    np.testing.assert_array_equal(enc.mean_, mean)  # bit for bit
+    np.testing.assert_array_equal(enc.scale_[var > 0], np.sqrt(var)[var > 0])
+    enc._cache.clear()  # read again, a block at a time
+    blocks = dict(enc.encode_episodes(reader, spans, sorted(spans)))
+    assert list(blocks) == sorted(spans)
+    for ep in sorted(spans):
+        one = enc.encode_episode(reader, ep, spans[ep])
+        np.testing.assert_array_equal(blocks[ep], one)
+
+
+def test_a_bad_episode_in_a_block_is_named_and_skippable(tmp_path: Path) -> None:
+    feats = {
+        "observation.state": {"dtype": "float32", "shape": [3], "names": None},
+        "action": {"dtype": "float32", "shape": [2], "names": None},
+    }
+    with (
+        np.errstate(invalid="ignore"),
+        LeRobotV3Writer(tmp_path / "ds", fps=10, features=feats) as w,
+    ):
+        for ep in range(4):
+            state = np.random.default_rng(ep).normal(size=(15, 3)).astype(np.float32)
+            if ep == 2:
+                state[9, 1] = np.inf
+            w.add_episode({"observation.state": state, "action": np.zeros((15, 2))}, task="t")
+    reader = open_dataset(tmp_path / "ds")
+    spans = {ep: [(0, 7), (7, 15)] for ep in range(4)}
+    enc = ProprioEncoder().fit(reader.restrict([0, 1, 3]), {e: spans[e] for e in (0, 1, 3)})
+    enc._cache.clear()
+    with pytest.raises(EpisodeDataError, match=r"episode 2: column 'observation.state'.*frame 9"):
+        list(enc.encode_episodes(reader, spans, [0, 1, 2, 3]))
+    # the embedding loop goes on from the bad episode one by one and skips it on request
+    from sieve.encoders.embed import _run_local
+    from sieve.encoders.engine import Sink
+
+    sink = Sink(None, 64)
+    _run_local(reader, spans, [0, 1, 2, 3], enc, sink, progress=None, skip_bad=True)
+    sink.flush()
+    assert sorted(sink.skipped) == [2]
+    assert sorted(sink.memory) == [0, 1, 3]
+    np.testing.assert_array_equal(sink.memory[3], enc.encode_episode(reader, 3, spans[3]))

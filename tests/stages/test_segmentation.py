@@ -22,6 +22,7 @@ from sieve.stages.segmentation import (
     SegmentationConfig,
     binarize,
     read_segments,
+    segment_block,
     segment_dataset,
     segment_signal,
     segment_signal_arrays,
@@ -415,3 +416,42 @@ def test_write_read_segments_roundtrip(tmp_path: Path) -> None:
         read_segments(out, reader=other)
     with pytest.raises(EpisodeDataError, match="does not exist"):
         read_segments(tmp_path / "nope.parquet")
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    episodes=st.lists(
+        st.lists(st.booleans(), min_size=1, max_size=40).map(np.array), min_size=1, max_size=6
+    ),
+    min_hold=st.integers(1, 8),
+)
+def test_segment_block_equals_segment_signal_per_episode(episodes, min_hold):
+    offsets = np.concatenate(([0], np.cumsum([len(e) for e in episodes])))
+    position, starts, ends, states = segment_block(np.concatenate(episodes), offsets, min_hold)
+    got = list(zip(position.tolist(), starts.tolist(), ends.tolist(), states.tolist(), strict=True))
+    want = [
+        (i, *segment) for i, ep in enumerate(episodes) for segment in segment_signal(ep, min_hold)
+    ]
+    assert got == want
+
+
+def test_segment_block_refuses_an_empty_episode():
+    with pytest.raises(EpisodeDataError, match="0 frames"):
+        segment_block(np.array([True, False]), np.array([0, 2, 2]), 1)
+
+
+@pytest.mark.parametrize("one_group", [False, True])
+def test_segments_are_the_same_whatever_the_row_groups(tmp_path, one_group):
+    root = make_dataset(tmp_path / "ds", n_episodes=9, with_video=False, seed=4)
+    reference = segment_dataset(open_dataset(root))
+    if one_group:  # rewrite the data file as one row group holding every episode
+        for path in (root / "data").rglob("*.parquet"):
+            table = pq.read_table(path)
+            pq.write_table(table, path, row_group_size=table.num_rows)
+    again = segment_dataset(open_dataset(root))
+    assert again.equals(reference)
+    # a restricted reader: blocks with gaps between their episodes
+    reader = open_dataset(root).restrict([0, 2, 3, 7])
+    subset = segment_dataset(reader)
+    keep = np.isin(reference.column("episode_index").to_numpy(), [0, 2, 3, 7])
+    assert subset.select(reference.column_names).equals(reference.filter(pa.array(keep)))

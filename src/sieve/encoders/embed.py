@@ -332,7 +332,8 @@ def _run_local(
         return
     bar = _bar(progress, "encode", total)
     try:
-        for ep in todo:
+        left = _encode_in_blocks(reader, spans, todo, encoder, sink, bar)
+        for ep in left:
             try:
                 values = encoder.encode_episode(reader, ep, spans[ep])
             except Exception as exc:
@@ -349,6 +350,32 @@ def _run_local(
             bar.update(len(spans[ep]))
     finally:
         bar.close()
+
+
+def _encode_in_blocks(
+    reader: LeRobotReader,
+    spans: dict[int, list[SegmentSpan]],
+    todo: list[int],
+    encoder: SegmentEncoder,
+    sink: Sink,
+    bar: Any,
+) -> list[int]:
+    """Encode ``todo`` with the encoder's block path (``encode_episodes``) where it has one;
+    returns the episodes left for the per-episode loop: all of them without a block path,
+    and from the first episode the block path could not encode on (the loop then raises
+    that episode's error, or skips it with ``--skip-bad``)."""
+    encode_episodes = getattr(encoder, "encode_episodes", None)
+    if encode_episodes is None:
+        return todo
+    done = 0
+    try:
+        for ep, values in encode_episodes(reader, spans, todo):
+            sink.add(ep, check_output(values, ep, len(spans[ep]), encoder))
+            bar.update(len(spans[ep]))
+            done += 1
+    except (DatasetError, EncoderError, OSError, ValueError) as exc:
+        logger.debug("block encoding stopped at episode %d (%s)", todo[done], exc)
+    return todo[done:]
 
 
 def episode_groups(

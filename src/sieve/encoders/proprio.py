@@ -24,13 +24,14 @@ from __future__ import annotations
 import hashlib
 import logging
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from sieve.encoders.base import SegmentSpan, register_encoder
 from sieve.errors import ConfigError, EncoderError, EpisodeDataError
+from sieve.io.protocol import EpisodeBlock, iter_blocks
 from sieve.stages.gripper import (
     GripperSpec,
     IndexRange,
@@ -124,15 +125,11 @@ class ProprioEncoder:
         self._cache = {}
         cached_bytes = 0
         episodes = [int(e) for e in spans if len(spans[e])]
-        for ep, data in reader.iter_episodes(columns=self._read_columns, episodes=episodes):
-            ep_spans = tuple((int(s), int(e)) for s, e in spans[int(ep)])
-            raw = self._raw_features(data, int(ep), ep_spans, reader.fps)
+        for ep, ep_spans, raw, mean_b, m2_b in self._episode_moments(reader, spans, episodes):
             if cached_bytes + raw.nbytes <= _CACHE_MAX_BYTES:
-                self._cache[int(ep)] = (ep_spans, raw)
+                self._cache[ep] = (ep_spans, raw)
                 cached_bytes += raw.nbytes
             n_b = raw.shape[0]
-            mean_b = raw.mean(axis=0)
-            m2_b = ((raw - mean_b) ** 2).sum(axis=0)
             if mean is None or m2 is None:
                 count, mean, m2 = n_b, mean_b, m2_b
                 continue
@@ -181,6 +178,32 @@ class ProprioEncoder:
         if not np.isfinite(out).all():  # pragma: no cover - inputs are checked finite
             raise EncoderError(f"proprio encoder produced non-finite features for episode {ep}")
         return out
+
+    def encode_episodes(
+        self,
+        reader: LeRobotReader,
+        spans: Mapping[int, Sequence[SegmentSpan]],
+        episodes: Sequence[int],
+    ) -> Iterator[tuple[int, np.ndarray]]:
+        """:meth:`encode_episode` of every episode of ``episodes`` (in that order), reading
+        the dataset a block of episodes at a time: the same values, without a loop over
+        episodes for the reading and the raw features."""
+        if not hasattr(self, "mean_"):
+            raise EncoderError(
+                "proprio encoder is not fitted: call fit(reader, spans) before encode_episodes"
+            )
+        order = [int(e) for e in episodes]
+        if order and all(e in self._cache for e in order):
+            for ep in order:
+                yield ep, self.encode_episode(reader, ep, spans[ep])
+            return
+        for block in iter_blocks(reader, self._read_columns, episodes=order):
+            for ep, raw in zip(
+                block.episodes.tolist(), self._raw_block(block, spans, reader.fps), strict=True
+            ):
+                self._cache.pop(ep, None)
+                out: np.ndarray = ((raw - self.mean_) / self.scale_).astype(np.float32)
+                yield ep, out
 
     @property
     def feature_names_(self) -> list[str]:
@@ -257,6 +280,141 @@ class ProprioEncoder:
         )
         self.dim = len(names)
 
+    def _episode_moments(
+        self, reader: LeRobotReader, spans: Mapping[int, Sequence[SegmentSpan]], episodes: list[int]
+    ) -> Iterator[tuple[int, tuple[SegmentSpan, ...], np.ndarray, np.ndarray, np.ndarray]]:
+        """Each episode's spans, raw features, and their per-dimension mean and sum of
+        squared deviations (what fit merges), the raw features computed a block at a time."""
+        for block in iter_blocks(reader, self._read_columns, episodes=episodes):
+            raws = self._raw_block(block, spans, reader.fps)
+            # ndarray.mean and .sum per episode, as before blocks: the same statistics bit for
+            # bit (a grouped reduceat rounds differently), at a few microseconds an episode.
+            means = [r.mean(axis=0) for r in raws]
+            m2s = [((r - m) ** 2).sum(axis=0) for r, m in zip(raws, means, strict=True)]
+            for i, ep in enumerate(block.episodes.tolist()):
+                ep_spans = tuple((int(s), int(e)) for s, e in spans[ep])
+                yield ep, ep_spans, raws[i], means[i], m2s[i]
+
+    def _raw_block(
+        self, block: EpisodeBlock, spans: Mapping[int, Sequence[SegmentSpan]], fps: float
+    ) -> list[np.ndarray]:
+        """The raw features of every episode of ``block`` (one array per episode, in order).
+
+        Computed for the whole block at once; a block with anything irregular (a bad span,
+        NaN, a column of another length) is computed episode by episode instead, so that
+        the error names the episode, as :meth:`_raw_features` does."""
+        per = [tuple((int(s), int(e)) for s, e in spans[ep]) for ep in block.episodes.tolist()]
+        counts = np.array([len(p) for p in per], dtype=np.int64)
+        raw = None if (counts == 0).any() else self._raw_features_block(block, per, counts, fps)
+        if raw is None:
+            return [
+                self._raw_features(block.episode(i), ep, per[i], fps)
+                if per[i]
+                else np.zeros((0, self.dim), np.float64)
+                for i, ep in enumerate(block.episodes.tolist())
+            ]
+        return np.split(raw, np.cumsum(counts)[:-1])
+
+    def _raw_features_block(
+        self,
+        block: EpisodeBlock,
+        per: list[tuple[SegmentSpan, ...]],
+        counts: np.ndarray,
+        fps: float,
+    ) -> np.ndarray | None:
+        """:meth:`_raw_features` of every span of ``block``, row for row the same values;
+        None when the block must go episode by episode (see :meth:`_raw_block`)."""
+        rows = int(block.offsets[-1])
+        lengths = block.lengths
+        if (lengths == 0).any() or any(len(block.columns[c]) != rows for c in self._read_columns):
+            return None
+        flat = [span for spans in per for span in spans]
+        starts = np.fromiter((s for s, _ in flat), np.int64, len(flat))
+        ends = np.fromiter((e for _, e in flat), np.int64, len(flat))
+        position = np.repeat(np.arange(len(per)), counts)
+        if ((starts < 0) | (ends <= starts) | (ends > lengths[position])).any():
+            return None
+        base = block.offsets[:-1][position]
+        first, stop = base + starts, base + ends
+        middles = base + (starts + ends - 1) // 2
+        last = stop - 1
+        parts: list[np.ndarray] = []
+        for c in self.columns_:
+            x = _finite_block(block.columns[c])
+            if x is None:
+                return None
+            mean, std = _span_mean_std(x, first, stop)
+            parts += [x[first], x[middles], x[last], mean, std]
+        seg_lengths = ends - starts
+        duration = seg_lengths / float(fps) if fps and fps > 0 else seg_lengths.astype(np.float64)
+        parts += [duration[:, None], np.log(seg_lengths.astype(np.float64))[:, None]]
+        if self._position is not None:
+            extra = self._position_block(block, first, last, starts, ends, counts)
+            if extra is None:
+                return None
+            parts += extra
+        if self._gripper is not None:
+            extra = self._gripper_block(block, first, last, starts, ends, counts)
+            if extra is None:
+                return None
+            parts += extra
+        return np.concatenate(parts, axis=1)
+
+    def _position_block(
+        self,
+        block: EpisodeBlock,
+        first: np.ndarray,
+        last: np.ndarray,
+        starts: np.ndarray,
+        ends: np.ndarray,
+        counts: np.ndarray,
+    ) -> list[np.ndarray] | None:
+        """Net displacement and path length of every span (the position part)."""
+        assert self._position is not None
+        pm = _finite_block(block.columns[self._position.column])
+        if pm is None:
+            return None
+        xyz = pm[:, self._position.resolve(pm.shape[1])]
+        disp = xyz[last] - xyz[first]
+        steps = np.zeros(len(xyz))
+        steps[1:] = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
+        steps[block.offsets[:-1]] = 0.0  # no step across an episode boundary
+        path = np.empty(len(starts))
+        seg = 0
+        for i in range(len(counts)):  # each episode's own running sum, as per episode
+            k = int(counts[i])
+            cum = np.cumsum(steps[block.offsets[i] : block.offsets[i + 1]])
+            path[seg : seg + k] = cum[ends[seg : seg + k] - 1] - cum[starts[seg : seg + k]]
+            seg += k
+        return [disp, np.linalg.norm(disp, axis=1)[:, None], path[:, None]]
+
+    def _gripper_block(
+        self,
+        block: EpisodeBlock,
+        first: np.ndarray,
+        last: np.ndarray,
+        starts: np.ndarray,
+        ends: np.ndarray,
+        counts: np.ndarray,
+    ) -> list[np.ndarray] | None:
+        """The end-effector signal at start and end of every span, and its mean."""
+        assert self._gripper is not None
+        try:
+            g = extract_signal(block.columns, self._gripper)
+        except EpisodeDataError:
+            return None
+        gmean = np.empty(len(starts))
+        seg = 0
+        for i in range(len(counts)):  # each episode's own mean and running sum
+            k = int(counts[i])
+            ge = g[block.offsets[i] : block.offsets[i + 1]]
+            centre = ge.mean()
+            gcum = np.concatenate(([0.0], np.cumsum(ge - centre)))
+            s, e = starts[seg : seg + k], ends[seg : seg + k]
+            gmean[seg : seg + k] = (gcum[e] - gcum[s]) / (e - s) + centre
+            seg += k
+        return [g[first][:, None], g[last][:, None], gmean[:, None]]
+
     def _raw_features(
         self,
         data: Mapping[str, np.ndarray],
@@ -317,6 +475,15 @@ def _episode_length(data: Mapping[str, np.ndarray], columns: Sequence[str], ep: 
     if length == 0:
         raise EpisodeDataError(f"episode {ep} has no frames; remove it before encoding")
     return length
+
+
+def _finite_block(values: np.ndarray) -> np.ndarray | None:
+    """A block's column as float64 rows, or None when it is not numeric or not finite."""
+    arr = np.asarray(values)
+    if arr.dtype.kind not in "biuf":
+        return None
+    x = arr.reshape(arr.shape[0], -1).astype(np.float64, copy=False)
+    return x if np.isfinite(x).all() else None
 
 
 def _finite_matrix(values: np.ndarray, column: str, ep: int) -> np.ndarray:
