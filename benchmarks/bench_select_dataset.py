@@ -137,7 +137,11 @@ _RUN = r"""
 import json, resource, sys, time
 t0 = time.perf_counter()
 import sieve
-root, method, out = sys.argv[1], sys.argv[2], sys.argv[3]
+root, method, out, via, k_range = sys.argv[1:6]
+k_opts = {}
+if k_range:
+    lo, hi = (int(v) for v in k_range.split(":"))
+    k_opts = {"k_min": lo, "k_max": hi}
 stages = {}
 state = {"name": None, "t": time.perf_counter()}
 def on_stage(name):
@@ -146,23 +150,35 @@ def on_stage(name):
         stages[state["name"]] = stages.get(state["name"], 0.0) + now - state["t"]
     state["name"], state["t"] = name, now
 select = getattr(sieve, "select", None)
-if select is not None:
-    sel = select(root, 0.5, method=method, seed=0, on_stage=on_stage)
+if via == "cli":  # the command line, as a user runs it (embedding store in --out)
+    import pathlib, tempfile
+    from sieve.cli import main
+    run_dir = pathlib.Path(tempfile.mkdtemp()) / "sel"
+    code = main(["select", root, "--budget", "0.5", "--method", method, "--out", str(run_dir),
+                 "--no-progress", *(["--k-range", k_range] if k_range else [])])
+    assert code == 0, code
+    timings = json.loads((run_dir / "timings.json").read_text())
+    timings = timings.get("stages", timings)
+    selected = json.loads((run_dir / "selection.json").read_text())["selected_episodes"]
+elif select is not None:
+    sel = select(root, 0.5, method=method, seed=0, on_stage=on_stage, options=k_opts)
     timings, selected = sel.timings, sel.selected
 else:  # older checkouts: the pipeline call
     from sieve.selection import SelectConfig, select_from_dataset
     from sieve.methods.sieve_method import VARIANTS
-    cfg = SelectConfig.from_options(**VARIANTS[method])
+    cfg = SelectConfig.from_options(**k_opts, **VARIANTS[method])
     run = select_from_dataset(root, 0.5, config=cfg, on_stage=on_stage)
     timings, selected = run.timings, [int(e) for e in run.selected]
 on_stage(None)
 peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-json.dump({"timings": timings, "stages": stages, "selected": selected,
+json.dump({"timings": timings, "stages": stages, "selected": selected, "argv": sys.argv[1:],
            "wall_s": time.perf_counter() - t0, "peak_gb": peak_gb}, open(out, "w"))
 """
 
 
-def run_once(root: Path, method: str, src: Path | None, threads: int) -> dict:
+def run_once(
+    root: Path, method: str, src: Path | None, threads: int, cli: bool, k_range: str
+) -> dict:
     with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as f:
         out = Path(f.name)
     env = dict(os.environ)
@@ -170,7 +186,9 @@ def run_once(root: Path, method: str, src: Path | None, threads: int) -> dict:
         env[var] = str(threads)
     if src is not None:
         env["PYTHONPATH"] = str(src)
-    subprocess.run([sys.executable, "-c", _RUN, str(root), method, str(out)], check=True, env=env)
+    via = "cli" if cli else "library"
+    argv = [sys.executable, "-c", _RUN, str(root), method, str(out), via, k_range]
+    subprocess.run(argv, check=True, env=env)
     result = json.loads(out.read_text())
     out.unlink()
     return result
@@ -180,10 +198,13 @@ def _row(label: str, frames: int, result: dict) -> str:
     t = result["timings"]
     seg = t.get("segmentation", float("nan"))
     enc = t.get("encoding", t.get("embedding", float("nan")))
-    rest = result["wall_s"] - seg - enc
+    pca = t.get("pca", 0.0)
+    prim = t.get("primitives", 0.0)
+    rest = result["wall_s"] - seg - enc - pca - prim
     return (
         f"| {label} | {result['wall_s']:.1f} | {seg:.1f} ({frames / seg / 1e3:.0f}K fr/s) |"
-        f" {enc:.1f} ({frames / enc / 1e3:.0f}K fr/s) | {rest:.1f} | {result['peak_gb']:.2f} |"
+        f" {enc:.1f} ({frames / enc / 1e3:.0f}K fr/s) | {pca:.1f} | {prim:.1f} | {rest:.1f} |"
+        f" {result['peak_gb']:.2f} |"
     )
 
 
@@ -197,13 +218,25 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--reference-src", type=Path, default=None)
     p.add_argument("--check-same", action="store_true")
+    p.add_argument(
+        "--k-range",
+        default="",
+        metavar="MIN:MAX",
+        help="K search range (default: SIEVE's, sampled segments // 20 at the top)",
+    )
+    p.add_argument(
+        "--cli",
+        action="store_true",
+        help="run `sieve select DATASET --out DIR` (with its embedding store) instead of"
+        " sieve.select",
+    )
     p.add_argument("--keep", type=Path, default=None, help="write the datasets here and keep them")
     args = p.parse_args()
     print(
-        "| run | total s | segmentation s | encoding s | rest s (open, PCA, K, allocation) |"
-        " peak GB |"
+        "| run | total s | segmentation s | encoding s | PCA s | primitives s (K search, fit) |"
+        " rest s (start-up, allocation, writing) | peak GB |"
     )
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         base = args.keep or Path(tmp)
         for n in args.episodes:
@@ -217,10 +250,12 @@ def main() -> None:
                 frames = n * args.length
                 for method in args.methods:
                     label = f"{n:,} eps, {layout}, {method}"
-                    new = run_once(root, method, None, args.threads)
+                    new = run_once(root, method, None, args.threads, args.cli, args.k_range)
                     print(_row(label, frames, new), flush=True)
                     if args.reference_src is not None:
-                        ref = run_once(root, method, args.reference_src, args.threads)
+                        ref = run_once(
+                            root, method, args.reference_src, args.threads, args.cli, args.k_range
+                        )
                         print(_row(label + " (reference)", frames, ref), flush=True)
                         same = ref["selected"] == new["selected"]
                         print(

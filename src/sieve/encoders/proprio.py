@@ -50,9 +50,10 @@ logger = logging.getLogger(__name__)
 DEFAULT_COLUMNS = ("observation.state", "action")
 _VERSION = 1
 _STAT_NAMES = ("start", "middle", "end", "mean", "std")
-# Raw features of up to this many bytes are kept from ``fit`` so that ``encode_episode``
-# does not read the episode again.
-_CACHE_MAX_BYTES = 256 * 2**20
+# Raw features of up to this many bytes are kept from ``fit`` so that encoding does not
+# read and compute them again: 2 GiB holds 1M episodes x 3 segments x 77 dims (float64),
+# and computing them twice was 45% of the encoder's time at that size.
+_CACHE_MAX_BYTES = 2 * 2**30
 _XYZ_RE = re.compile(r"^(?P<prefix>.*?)[\s_.\-/]?(?P<axis>[xyz])$")
 
 
