@@ -808,9 +808,20 @@ def embed_dataset(
             progress=progress,
             store=embedding_cache,
             stream=embedding_cache is not None,
+            shard_episodes=_shard_episodes(encoder),
         ).features
     features.check_episodes(np.asarray(reader.episode_indices))
     return segments, features
+
+
+def _shard_episodes(encoder: Any) -> int:
+    """Episodes per embedding-store shard: what an interruption can lose. A clip encoder
+    (video model) takes seconds per shard of 64 episodes; the proprio encoder takes about a
+    millisecond, and writing and reading 64-episode shards then cost twice the encoding
+    (100K episodes: 45 s against 14 s), so its shards hold 8,192 episodes."""
+    from sieve.encoders.engine import ClipEncoder
+
+    return 64 if isinstance(encoder, ClipEncoder) else 8192
 
 
 def select_from_dataset(
