@@ -36,12 +36,14 @@ RoboticsDiffusionTransformer and SCIZOR's progress-based filter.
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from sieve.errors import ConfigError
+from sieve.io.protocol import iter_blocks
 
 __all__ = ["SUCCESS_COLUMNS", "QualityReport", "episode_quality"]
 
@@ -108,6 +110,17 @@ class _EpisodeSignals:
     outcome_known: int  # how many episodes the outcome column gives a verdict for
 
 
+def _episode_columns(
+    reader: Any, episodes: np.ndarray, cols: list[str]
+) -> Iterator[tuple[int, int, dict[str, np.ndarray]]]:
+    """(position, episode, its columns) of every episode, read a block at a time."""
+    i = 0
+    for block in iter_blocks(reader, cols, episodes=episodes.tolist()):
+        for j, ep in enumerate(block.episodes.tolist()):
+            yield i, int(ep), block.episode(j)
+            i += 1
+
+
 def _read_signals(
     reader: Any,
     episodes: np.ndarray,
@@ -123,9 +136,8 @@ def _read_signals(
     failed = np.zeros(n, dtype=bool)
     outcome_known = 0
     actions: list[np.ndarray] = []
-    for i, ep in enumerate(episodes.tolist()):
-        data = reader.read_episode(int(ep), cols)
-        length = reader.episode_length(int(ep))
+    for i, ep, data in _episode_columns(reader, episodes, cols):
+        length = reader.episode_length(ep)
         a = np.asarray(data[action_col], dtype=np.float64).reshape(length, -1)
         actions.append(a)
         lengths[i] = max(length, 1)
