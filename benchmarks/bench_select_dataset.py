@@ -6,7 +6,8 @@ segments per episode) in two row-group layouts: one row group per episode (what 
 writes) and one row group per data file (a file rewritten by pandas or a conversion script).
 Then runs the default path (segment, proprio encoder, paper SIEVE; and `sieve-plus` with
 task ids) in a fresh process per run and prints the seconds of every stage, frames/s of
-the reading stages and the peak resident memory.
+the reading stages and the peak resident memory; with ``--read``, the frames/s of one
+pass over the numeric columns, against pyarrow reading each file whole.
 
     python benchmarks/bench_select_dataset.py --episodes 10000 100000
     python benchmarks/bench_select_dataset.py --episodes 10000 --reference-src /path/to/old/src
@@ -176,6 +177,57 @@ json.dump({"timings": timings, "stages": stages, "selected": selected, "argv": s
 """
 
 
+# One pass over the numeric columns: SIEVE's block reader, then the simplest reference
+# (pyarrow reads each data file whole and nothing splits it into episodes), each in a fresh
+# interpreter. Nothing here is cached between the two but the operating system's page cache,
+# which the dataset writing has already filled for both.
+_READ = r"""
+import json, sys, time
+import pyarrow.parquet as pq
+from pathlib import Path
+root, out = sys.argv[1], sys.argv[2]
+cols = ["observation.state", "action"]
+t0 = time.perf_counter()
+from sieve.io.dispatch import open_dataset
+from sieve.io.protocol import iter_blocks
+reader = open_dataset(root)
+frames = 0
+for block in iter_blocks(reader, cols):
+    frames += int(block.offsets[-1])
+sieve_s = time.perf_counter() - t0
+t0 = time.perf_counter()
+ref_frames = 0
+for path in sorted(Path(root, "data").rglob("*.parquet")):
+    table = pq.read_table(path, columns=cols)
+    for c in cols:
+        table.column(c).combine_chunks().flatten().to_numpy()
+    ref_frames += table.num_rows
+ref_s = time.perf_counter() - t0
+json.dump({"frames": frames, "sieve_s": sieve_s, "ref_frames": ref_frames, "ref_s": ref_s},
+          open(out, "w"))
+"""
+
+
+def read_once(root: Path, threads: int) -> str:
+    """A row of the reading table: frames/s of one pass, SIEVE's and pyarrow's."""
+    with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as f:
+        out = Path(f.name)
+    env = dict(os.environ)
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        env[var] = str(threads)
+    subprocess.run([sys.executable, "-c", _READ, str(root), str(out)], check=True, env=env)
+    r = json.loads(out.read_text())
+    out.unlink()
+    assert r["frames"] == r["ref_frames"], r
+    return (
+        f"<!-- read {root.name} (observation.state, action; one pass): SIEVE's blocks"
+        f" {r['sieve_s']:.1f} s ({r['frames'] / r['sieve_s'] / 1e6:.2f}M frames/s); pyarrow,"
+        f" whole files, no episode split {r['ref_s']:.1f} s"
+        f" ({r['frames'] / r['ref_s'] / 1e6:.2f}M frames/s); ratio"
+        f" {r['sieve_s'] / r['ref_s']:.2f} -->"
+    )
+
+
 def run_once(
     root: Path, method: str, src: Path | None, threads: int, cli: bool, k_range: str
 ) -> dict:
@@ -230,6 +282,11 @@ def main() -> None:
         help="run `sieve select DATASET --out DIR` (with its embedding store) instead of"
         " sieve.select",
     )
+    p.add_argument(
+        "--read",
+        action="store_true",
+        help="also time one read of the numeric columns (SIEVE's blocks and plain pyarrow)",
+    )
     p.add_argument("--keep", type=Path, default=None, help="write the datasets here and keep them")
     args = p.parse_args()
     print(
@@ -248,6 +305,8 @@ def main() -> None:
                     write_dataset(root, n, args.length, layout, tasks)
                     print(f"<!-- wrote {root.name} in {time.perf_counter() - t0:.0f} s -->")
                 frames = n * args.length
+                if args.read:
+                    print(read_once(root, args.threads), flush=True)
                 for method in args.methods:
                     label = f"{n:,} eps, {layout}, {method}"
                     new = run_once(root, method, None, args.threads, args.cli, args.k_range)

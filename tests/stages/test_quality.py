@@ -158,3 +158,49 @@ def test_quality_budget_needs_a_cutoff(tmp_path: Path, value: str) -> None:
     else:
         assert main(["select", "--budget", "0.5", "--quality", value, "--quality-budget",
                      "--out", str(tmp_path / "o"), "--no-progress"]) == 1  # fmt: skip
+
+
+def _per_episode_roughness_and_stillness(
+    actions: list[np.ndarray],
+) -> tuple[np.ndarray, np.ndarray]:
+    """The first version's loop over episodes: the reference for the pooled computation."""
+    pooled = np.concatenate(actions)
+    scale = pooled.std(axis=0)
+    scale = np.where(scale > 1e-9, scale, 1.0)
+    moving = np.array([np.unique(pooled[:5000, j]).size > 3 for j in range(pooled.shape[1])])
+    if not moving.any():
+        moving[:] = True
+    norms = [np.linalg.norm((a / scale)[:, moving], axis=1) for a in actions]
+    typical = float(np.median(np.concatenate(norms)))
+    rough = np.zeros(len(actions))
+    still = np.zeros(len(actions))
+    for i, a in enumerate(actions):
+        rough[i] = float(np.mean(np.diff(a / scale, n=2, axis=0) ** 2)) if len(a) > 2 else 0.0
+        still[i] = float(np.mean(norms[i] < 0.1 * typical)) if typical > 0 and len(a) else 0.0
+    return rough, still
+
+
+def test_pooled_roughness_is_bit_identical_to_the_per_episode_loop() -> None:
+    from sieve.stages.episode_quality import _roughness_and_stillness
+
+    rng = np.random.default_rng(7)
+    paused_cases = rough_cases = 0
+    for _ in range(60):
+        dim = int(rng.integers(1, 9))
+        actions = [
+            rng.normal(size=(int(rng.integers(0, 120)), dim)) * rng.uniform(0.1, 10.0)
+            for _ in range(int(rng.integers(1, 30)))
+        ]
+        actions.append(rng.normal(size=(5, dim)))  # at least one frame in the pool
+        if rng.random() < 0.4:  # a gripper-like last dimension and a paused stretch
+            for a in actions:
+                a[:, -1] = np.sign(a[:, -1])
+                a[: len(a) // 3, :-1] *= 1e-3
+        rough, still = _roughness_and_stillness(actions)
+        ref_rough, ref_still = _per_episode_roughness_and_stillness(actions)
+        np.testing.assert_array_equal(rough, ref_rough)
+        np.testing.assert_array_equal(still, ref_still)
+        paused_cases += int(still.max() > 0)
+        rough_cases += int(rough.max() > 0)
+    # the comparison saw both signals at work, not only zeros
+    assert paused_cases >= 10 and rough_cases >= 50

@@ -108,3 +108,30 @@ def test_one_string_per_episode_keeps_every_task_and_warns_once(
     assert main(argv) == 0
     again = json.loads((out / "selection.json").read_text())
     assert again["selected_episodes"] == plus["selected_episodes"]
+
+
+def test_structural_scopes_of_a_large_pool_come_from_a_sample() -> None:
+    """Above the sample size the clusters are fitted on a seeded sample and every episode
+    joins its nearest centre: on separated tasks that is the same partition as a fit on
+    every episode, and the assignment is sklearn's own ``predict``."""
+    from sklearn.cluster import KMeans
+
+    from sieve.stages.task_scopes import _nearest_centre, _structural_clusters
+
+    true = np.repeat([0, 1, 2, 3, 4], 240)
+    vectors = _vectors(true, seed=3)
+    full_labels, k_full, _ = _structural_clusters(vectors, seed=0, fit_rows=10_000)
+    sampled, k_sampled, _ = _structural_clusters(vectors, seed=0, fit_rows=300)
+    assert k_full == k_sampled == 5
+    # the same partition up to the names of the clusters
+    pairs = set(zip(full_labels.tolist(), sampled.tolist()))
+    assert len(pairs) == 5
+    again, _, _ = _structural_clusters(vectors, seed=0, fit_rows=300)
+    np.testing.assert_array_equal(again, sampled)
+
+    rng = np.random.default_rng(0)
+    rows = rng.normal(size=(3000, 6))
+    model = KMeans(n_clusters=7, n_init=1, random_state=0).fit(rows[:500])
+    np.testing.assert_array_equal(
+        _nearest_centre(rows, model.cluster_centers_, block=256), model.predict(rows)
+    )

@@ -154,23 +154,42 @@ def _read_signals(
 
 def _roughness_and_stillness(actions: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Per episode: the mean squared second difference of its scaled actions (roughness),
-    and the fraction of its frames whose continuous action barely moves (stillness)."""
+    and the fraction of its frames whose continuous action barely moves (stillness).
+
+    Computed on the pooled frames at once; each episode's values are bit-identical to
+    computing them on its own array (its second differences never cross into the next
+    episode, and each mean sums the same contiguous values in the same order)."""
     n = len(actions)
     rough = np.zeros(n)
     still = np.zeros(n)
-    scale = np.concatenate(actions).std(axis=0) if actions else np.ones(1)
+    if n == 0:
+        return rough, still
+    pooled = np.concatenate(actions)
+    scale = pooled.std(axis=0)
     scale = np.where(scale > 1e-9, scale, 1.0)
     # motion is measured on the continuous dimensions: a gripper command (two or three
     # values) would hide a pause of the arm
-    pooled = np.concatenate(actions) if actions else np.zeros((0, 1))
     moving = np.array([np.unique(pooled[:5000, j]).size > 3 for j in range(pooled.shape[1])])
     if not moving.any():
         moving[:] = True
-    norms = [np.linalg.norm((a / scale)[:, moving], axis=1) for a in actions]
-    typical = float(np.median(np.concatenate(norms))) if norms else 0.0
-    for i, a in enumerate(actions):
-        rough[i] = float(np.mean(np.diff(a / scale, n=2, axis=0) ** 2)) if len(a) > 2 else 0.0
-        still[i] = float(np.mean(norms[i] < 0.1 * typical)) if typical > 0 and len(a) else 0.0
+    scaled = pooled / scale
+    lengths = np.array([len(a) for a in actions], dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+    norms = np.linalg.norm(scaled[:, moving], axis=1)
+    typical = float(np.median(norms)) if norms.size else 0.0
+    if typical > 0:
+        quiet = np.concatenate([[0], np.cumsum(norms < 0.1 * typical)])
+        has = lengths > 0
+        still[has] = (quiet[starts + lengths] - quiet[starts])[has] / lengths[has]
+    long_enough = np.flatnonzero(lengths > 2)
+    if long_enough.size:
+        d1 = scaled[1:] - scaled[:-1]
+        flat = ((d1[1:] - d1[:-1]) ** 2).ravel()
+        dim = scaled.shape[1]
+        lo = (starts[long_enough] * dim).tolist()
+        hi = ((starts[long_enough] + lengths[long_enough] - 2) * dim).tolist()
+        sums = np.array([flat[a:b].sum() for a, b in zip(lo, hi, strict=True)])
+        rough[long_enough] = sums / ((lengths[long_enough] - 2) * dim)
     return rough, still
 
 

@@ -22,7 +22,9 @@ the split of the remainders decides which tasks are kept at all.
     4. otherwise the annotation does not group the episodes (it is near unique), and the
        scopes come from structure alone: k-means over the episodes' mean segment
        features, K chosen by the silhouette score (at most 20, at least 2 episodes per
-       scope on average x 10).
+       scope on average x 10). Above ``STRUCTURE_FIT_ROWS`` episodes K is chosen and the
+       clusters fitted on a seeded sample of that many, and every episode joins its
+       nearest centre.
 
 ``none`` puts every episode into one scope. The result says which case applied, so that
 ``selection.json`` records how the scopes were made.
@@ -43,7 +45,14 @@ import numpy as np
 
 from sieve.errors import ConfigError
 
-__all__ = ["SCOPE_MODES", "Scopes", "episode_vectors", "normalise_task", "resolve_scopes"]
+__all__ = [
+    "SCOPE_MODES",
+    "STRUCTURE_FIT_ROWS",
+    "Scopes",
+    "episode_vectors",
+    "normalise_task",
+    "resolve_scopes",
+]
 
 log = logging.getLogger(__name__)
 
@@ -99,28 +108,58 @@ def episode_vectors(z: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     return out
 
 
-def _structural_clusters(vectors: np.ndarray, seed: int) -> tuple[np.ndarray, int, float]:
+# Above this many episodes the structural K is chosen, and the clusters fitted, on a
+# seeded sample; every episode then joins its nearest centre. At most 20 scopes are
+# looked for, which a sample of this size resolves; fitting 19 candidate K with 4 starts
+# each on every episode took most of sieve-plus's time at 100K episodes.
+STRUCTURE_FIT_ROWS = 10_000
+
+
+def _structural_clusters(
+    vectors: np.ndarray, seed: int, fit_rows: int = STRUCTURE_FIT_ROWS
+) -> tuple[np.ndarray, int, float]:
     from sklearn.cluster import KMeans
     from sklearn.metrics import silhouette_score
+    from sklearn.metrics.pairwise import cosine_distances
 
     n = vectors.shape[0]
-    k_max = max(2, min(20, n // 10))
     if n < 4:
         return np.zeros(n, dtype=np.int64), 1, 0.0
     rng = np.random.default_rng(seed)
-    sample = rng.choice(n, size=min(n, 4000), replace=False)
-    best: tuple[float, int, np.ndarray] | None = None
+    fit = vectors
+    if n > fit_rows:
+        fit = vectors[np.sort(rng.choice(n, size=fit_rows, replace=False))]
+    m = fit.shape[0]
+    k_max = max(2, min(20, n // 10))
+    sample = rng.choice(m, size=min(m, 4000), replace=False)
+    # the silhouette of every candidate K is scored on the same sample: its distances once
+    distances = cosine_distances(fit[sample])
+    best: tuple[float, int, Any] | None = None
     for k in range(2, k_max + 1):
-        model = KMeans(n_clusters=k, n_init=4, random_state=seed).fit(vectors)
+        model = KMeans(n_clusters=k, n_init=4, random_state=seed).fit(fit)
         labels = model.labels_
         if len(np.unique(labels[sample])) < 2:
             continue
-        score = float(silhouette_score(vectors[sample], labels[sample], metric="cosine"))
+        score = float(silhouette_score(distances, labels[sample], metric="precomputed"))
         if best is None or score > best[0] + 1e-12:
-            best = (score, k, labels.astype(np.int64))
+            best = (score, k, model)
     if best is None:
         return np.zeros(n, dtype=np.int64), 1, 0.0
-    return best[2], best[1], best[0]
+    score, k, model = best
+    if fit is vectors:
+        return model.labels_.astype(np.int64), k, score
+    return _nearest_centre(vectors, model.cluster_centers_), k, score
+
+
+def _nearest_centre(vectors: np.ndarray, centres: np.ndarray, block: int = 65_536) -> np.ndarray:
+    """Index of the closest centre (squared Euclidean) of every row, a block at a time."""
+    centres = np.asarray(centres, dtype=np.float64)
+    c_sq = np.einsum("ij,ij->i", centres, centres)
+    out = np.empty(vectors.shape[0], dtype=np.int64)
+    for start in range(0, vectors.shape[0], block):
+        rows = np.asarray(vectors[start : start + block], dtype=np.float64)
+        out[start : start + block] = np.argmin(c_sq[None, :] - 2.0 * rows @ centres.T, axis=1)
+    return out
 
 
 def resolve_scopes(
@@ -191,6 +230,8 @@ def resolve_scopes(
             f"structure {s}: " + " ".join(w for w, _ in common) if common else f"structure {s}"
         )
     info.update({"source": "structure", "scopes": k, "silhouette": round(score, 4)})
+    if n > STRUCTURE_FIT_ROWS:
+        info["structure_fit_rows"] = STRUCTURE_FIT_ROWS
     log.warning(
         "task scopes: the task text does not group the episodes (%d distinct strings for %d"
         " episodes, %d empty); using %d scopes found from the episodes' structure instead",
