@@ -203,4 +203,5 @@ def test_pooled_roughness_is_bit_identical_to_the_per_episode_loop() -> None:
         paused_cases += int(still.max() > 0)
         rough_cases += int(rough.max() > 0)
     # the comparison saw both signals at work, not only zeros
-    assert paused_cases >= 10 and rough_cases >= 50
+    assert paused_cases >= 10
+    assert rough_cases >= 50

@@ -124,7 +124,7 @@ def test_structural_scopes_of_a_large_pool_come_from_a_sample() -> None:
     sampled, k_sampled, _ = _structural_clusters(vectors, seed=0, fit_rows=300)
     assert k_full == k_sampled == 5
     # the same partition up to the names of the clusters
-    pairs = set(zip(full_labels.tolist(), sampled.tolist()))
+    pairs = set(zip(full_labels.tolist(), sampled.tolist(), strict=True))
     assert len(pairs) == 5
     again, _, _ = _structural_clusters(vectors, seed=0, fit_rows=300)
     np.testing.assert_array_equal(again, sampled)
