@@ -180,28 +180,42 @@ def _per_episode_roughness_and_stillness(
     return rough, still
 
 
-def test_pooled_roughness_is_bit_identical_to_the_per_episode_loop() -> None:
-    from sieve.stages.episode_quality import _roughness_and_stillness
+def test_block_passes_match_the_per_episode_loop(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Roughness and stillness read a block at a time: bit-identical to the first version's
+    loop over episodes where the pool is one block, the same up to float rounding (and the
+    same flags) when it is read in blocks of a few episodes."""
+    from sieve.stages import episode_quality as eq
 
     rng = np.random.default_rng(7)
-    paused_cases = rough_cases = 0
-    for _ in range(60):
-        dim = int(rng.integers(1, 9))
-        actions = [
-            rng.normal(size=(int(rng.integers(0, 120)), dim)) * rng.uniform(0.1, 10.0)
-            for _ in range(int(rng.integers(1, 30)))
-        ]
-        actions.append(rng.normal(size=(5, dim)))  # at least one frame in the pool
-        if rng.random() < 0.4:  # a gripper-like last dimension and a paused stretch
-            for a in actions:
-                a[:, -1] = np.sign(a[:, -1])
-                a[: len(a) // 3, :-1] *= 1e-3
-        rough, still = _roughness_and_stillness(actions)
-        ref_rough, ref_still = _per_episode_roughness_and_stillness(actions)
-        np.testing.assert_array_equal(rough, ref_rough)
-        np.testing.assert_array_equal(still, ref_still)
-        paused_cases += int(still.max() > 0)
-        rough_cases += int(rough.max() > 0)
-    # the comparison saw both signals at work, not only zeros
-    assert paused_cases >= 10
-    assert rough_cases >= 50
+    eps = [
+        _episode(rng, int(rng.integers(3, 90)), rough=bool(i % 7 == 3), pause=0.4 * (i % 5 == 1))
+        for i in range(40)
+    ]
+    eps.append(_episode(rng, 2))  # too short for a second difference
+    reader = open_dataset(_write(tmp_path / "ds", eps))
+    episodes = np.arange(len(eps))
+    actions = [e["action"].astype(np.float64) for e in eps]
+    ref_rough, ref_still = _per_episode_roughness_and_stillness(actions)
+    assert (ref_still > 0).sum() >= 5
+    assert ref_rough.max() > 10 * np.median(ref_rough)
+
+    def signals_and_scores() -> tuple[np.ndarray, np.ndarray]:
+        signals = eq._read_signals(reader, episodes, "action", "observation.state", None)
+        return eq._roughness_and_stillness(reader, episodes, "action", signals)
+
+    rough, still = signals_and_scores()
+    np.testing.assert_array_equal(rough, ref_rough)
+    np.testing.assert_array_equal(still, ref_still)
+    scope = np.zeros(len(eps), dtype=np.int64)
+    one_block = episode_quality(reader, episodes, scope, cutoff=3.0, extended=True)
+
+    monkeypatch.setattr(eq, "QUALITY_BLOCK_FRAMES", 120)  # blocks of a few episodes
+    rough, still = signals_and_scores()
+    np.testing.assert_allclose(rough, ref_rough, rtol=1e-12)
+    np.testing.assert_array_equal(still, ref_still)
+    blocks = episode_quality(reader, episodes, scope, cutoff=3.0, extended=True)
+    np.testing.assert_array_equal(blocks.flagged, one_block.flagged)
+    assert blocks.reasons == one_block.reasons
+    assert one_block.flagged.sum() >= 3

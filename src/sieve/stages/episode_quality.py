@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from sieve.errors import ConfigError
-from sieve.io.protocol import iter_blocks
+from sieve.io.protocol import BLOCK_FRAMES, iter_blocks
 
 __all__ = ["SUCCESS_COLUMNS", "QualityReport", "episode_quality"]
 
@@ -53,6 +53,10 @@ log = logging.getLogger(__name__)
 SUCCESS_COLUMNS = ("next.success", "next.reward", "reward", "success")
 
 _SPREAD_FLOOR = 0.05  # in the units of each score (log units for roughness and duration)
+
+# Rows per block of the two passes over the actions (read when they run, so a test can
+# make the blocks small).
+QUALITY_BLOCK_FRAMES = BLOCK_FRAMES
 
 
 @dataclass
@@ -101,24 +105,60 @@ def _failed_by_outcome(values: np.ndarray, name: str) -> bool | None:
 
 @dataclass
 class _EpisodeSignals:
-    """What one pass over the pool's episodes reads: per position, in pool order."""
+    """What the first pass over the pool's episodes reads: per position, in pool order."""
 
-    actions: list[np.ndarray]  # (length, action dim) float64 actions of each episode
     lengths: np.ndarray  # (N,) episode lengths, at least 1
-    last_states: list[np.ndarray]  # last observed state of each episode (empty without one)
+    last_states: np.ndarray | None  # (N, state dim) last observed state (None without one)
     failed: np.ndarray  # (N,) bool: the outcome column says the episode failed
     outcome_known: int  # how many episodes the outcome column gives a verdict for
+    action_scale: np.ndarray  # (action dim,) spread of every action dimension over the pool
+    moving: np.ndarray  # (action dim,) bool: the continuous dimensions
 
 
-def _episode_columns(
-    reader: Any, episodes: np.ndarray, cols: list[str]
-) -> Iterator[tuple[int, int, dict[str, np.ndarray]]]:
-    """(position, episode, its columns) of every episode, read a block at a time."""
+class _Spread:
+    """Each dimension's standard deviation over blocks of rows, combined exactly as one
+    ``np.std(axis=0)`` over the rows would be where there is one block (Chan et al.'s
+    pairwise update otherwise)."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.mean: np.ndarray | None = None
+        self.m2: np.ndarray | None = None
+
+    def add(self, rows: np.ndarray) -> None:
+        if rows.shape[0] == 0:
+            return
+        mean = rows.mean(axis=0)
+        m2 = ((rows - mean) ** 2).sum(axis=0)
+        if self.mean is None or self.m2 is None:
+            self.count, self.mean, self.m2 = rows.shape[0], mean, m2
+            return
+        n_a, n_b = self.count, rows.shape[0]
+        delta = mean - self.mean
+        total = n_a + n_b
+        self.mean = self.mean + delta * (n_b / total)
+        self.m2 = self.m2 + m2 + delta**2 * (n_a * n_b / total)
+        self.count = total
+
+    def std(self, dim: int) -> np.ndarray:
+        if self.m2 is None or self.count == 0:
+            return np.ones(dim)
+        spread: np.ndarray = np.sqrt(self.m2 / self.count)
+        return spread
+
+
+def _action_blocks(
+    reader: Any, episodes: np.ndarray, cols: list[str], action_col: str
+) -> Iterator[tuple[int, Any, np.ndarray]]:
+    """(position of the block's first episode, the block, its float64 actions), a block at
+    a time, for every episode of ``episodes`` in pool order."""
     i = 0
-    for block in iter_blocks(reader, cols, episodes=episodes.tolist()):
-        for j, ep in enumerate(block.episodes.tolist()):
-            yield i, int(ep), block.episode(j)
-            i += 1
+    blocks = iter_blocks(reader, cols, episodes=episodes.tolist(), max_frames=QUALITY_BLOCK_FRAMES)
+    for block in blocks:
+        rows = int(block.offsets[-1])
+        actions = np.asarray(block.columns[action_col], dtype=np.float64).reshape(rows, -1)
+        yield i, block, actions
+        i += block.episodes.size
 
 
 def _read_signals(
@@ -128,69 +168,96 @@ def _read_signals(
     state_col: str | None,
     outcome_col: str | None,
 ) -> _EpisodeSignals:
-    """The actions, lengths, last states and recorded outcomes of ``episodes``, one read each."""
+    """Lengths, last states, recorded outcomes and the actions' spread of ``episodes``."""
     cols = [c for c in (action_col, state_col, outcome_col) if c is not None]
     n = episodes.size
-    lengths = np.zeros(n)
-    last_states: list[np.ndarray] = []
+    lengths = np.ones(n)
+    last_states: np.ndarray | None = None
     failed = np.zeros(n, dtype=bool)
     outcome_known = 0
-    actions: list[np.ndarray] = []
-    for i, ep, data in _episode_columns(reader, episodes, cols):
-        length = reader.episode_length(ep)
-        a = np.asarray(data[action_col], dtype=np.float64).reshape(length, -1)
-        actions.append(a)
-        lengths[i] = max(length, 1)
+    spread = _Spread()
+    first: list[np.ndarray] = []  # the pool's first 5,000 frames decide which dims move
+    first_rows = 0
+    dim = 1
+    for i, block, actions in _action_blocks(reader, episodes, cols, action_col):
+        dim = actions.shape[1]
+        spread.add(actions)
+        if first_rows < 5000:
+            first.append(actions[: 5000 - first_rows])
+            first_rows += first[-1].shape[0]
+        lens = block.lengths
+        lengths[i : i + lens.size] = np.maximum(lens, 1)
         if state_col is not None:
-            s = np.asarray(data[state_col], dtype=np.float64).reshape(length, -1)
-            last_states.append(s[-1] if length else np.zeros(s.shape[1]))
+            states = np.asarray(block.columns[state_col], dtype=np.float64)
+            states = states.reshape(int(block.offsets[-1]), -1)
+            if last_states is None:
+                last_states = np.zeros((n, states.shape[1]))
+            ends = block.offsets[1:][lens > 0] - 1
+            last_states[i + np.flatnonzero(lens > 0)] = states[ends]
         if outcome_col is not None:
-            verdict = _failed_by_outcome(data[outcome_col], outcome_col)
-            if verdict is not None:
-                outcome_known += 1
-                failed[i] = verdict
-    return _EpisodeSignals(actions, lengths, last_states, failed, outcome_known)
+            for j in range(lens.size):
+                verdict = _failed_by_outcome(block.episode(j)[outcome_col], outcome_col)
+                if verdict is not None:
+                    outcome_known += 1
+                    failed[i + j] = verdict
+    scale = spread.std(dim)
+    scale = np.where(scale > 1e-9, scale, 1.0)
+    pooled = np.concatenate(first) if first else np.zeros((0, dim))
+    moving = np.array([np.unique(pooled[:, j]).size > 3 for j in range(dim)])
+    if not moving.any():
+        moving[:] = True
+    return _EpisodeSignals(lengths, last_states, failed, outcome_known, scale, moving)
 
 
-def _roughness_and_stillness(actions: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+def _roughness_and_stillness(
+    reader: Any,
+    episodes: np.ndarray,
+    action_col: str,
+    signals: _EpisodeSignals,
+) -> tuple[np.ndarray, np.ndarray]:
     """Per episode: the mean squared second difference of its scaled actions (roughness),
     and the fraction of its frames whose continuous action barely moves (stillness).
 
-    Computed on the pooled frames at once; each episode's values are bit-identical to
-    computing them on its own array (its second differences never cross into the next
-    episode, and each mean sums the same contiguous values in the same order)."""
-    n = len(actions)
+    A second pass over the actions, a block at a time, now that their spread is known; each
+    episode's values are those of computing them on its own array (its second differences
+    never cross into the next episode, each mean sums the same contiguous values in the
+    same order). Memory: one block, and one float64 motion size per frame."""
+    n = episodes.size
     rough = np.zeros(n)
+    norm_blocks: list[np.ndarray] = []
+    length_blocks: list[np.ndarray] = []
+    for i, block, actions in _action_blocks(reader, episodes, [action_col], action_col):
+        scaled = actions / signals.action_scale
+        lens = block.lengths.astype(np.int64)
+        norm_blocks.append(np.linalg.norm(scaled[:, signals.moving], axis=1))
+        length_blocks.append(lens)
+        long_enough = np.flatnonzero(lens > 2)
+        if long_enough.size:
+            d1 = scaled[1:] - scaled[:-1]
+            flat = ((d1[1:] - d1[:-1]) ** 2).ravel()
+            dim = scaled.shape[1]
+            starts = block.offsets[:-1].astype(np.int64)[long_enough]
+            lo = (starts * dim).tolist()
+            hi = ((starts + lens[long_enough] - 2) * dim).tolist()
+            sums = np.array([flat[a:b].sum() for a, b in zip(lo, hi, strict=True)])
+            rough[i + long_enough] = sums / ((lens[long_enough] - 2) * dim)
+    return rough, _stillness(norm_blocks, length_blocks, n)
+
+
+def _stillness(
+    norm_blocks: list[np.ndarray], length_blocks: list[np.ndarray], n: int
+) -> np.ndarray:
+    """The fraction of each episode's frames below 10% of the pool's median motion size."""
     still = np.zeros(n)
-    if n == 0:
-        return rough, still
-    pooled = np.concatenate(actions)
-    scale = pooled.std(axis=0)
-    scale = np.where(scale > 1e-9, scale, 1.0)
-    # motion is measured on the continuous dimensions: a gripper command (two or three
-    # values) would hide a pause of the arm
-    moving = np.array([np.unique(pooled[:5000, j]).size > 3 for j in range(pooled.shape[1])])
-    if not moving.any():
-        moving[:] = True
-    scaled = pooled / scale
-    lengths = np.array([len(a) for a in actions], dtype=np.int64)
-    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
-    norms = np.linalg.norm(scaled[:, moving], axis=1)
+    norms = np.concatenate(norm_blocks) if norm_blocks else np.zeros(0)
+    lengths = np.concatenate(length_blocks) if length_blocks else np.zeros(0, dtype=np.int64)
     typical = float(np.median(norms)) if norms.size else 0.0
     if typical > 0:
+        starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
         quiet = np.concatenate([[0], np.cumsum(norms < 0.1 * typical)])
         has = lengths > 0
         still[has] = (quiet[starts + lengths] - quiet[starts])[has] / lengths[has]
-    long_enough = np.flatnonzero(lengths > 2)
-    if long_enough.size:
-        d1 = scaled[1:] - scaled[:-1]
-        flat = ((d1[1:] - d1[:-1]) ** 2).ravel()
-        dim = scaled.shape[1]
-        lo = (starts[long_enough] * dim).tolist()
-        hi = ((starts[long_enough] + lengths[long_enough] - 2) * dim).tolist()
-        sums = np.array([flat[a:b].sum() for a, b in zip(lo, hi, strict=True)])
-        rough[long_enough] = sums / ((lengths[long_enough] - 2) * dim)
-    return rough, still
+    return still
 
 
 def _timeout_hits(lengths: np.ndarray, scope: np.ndarray) -> np.ndarray:
@@ -206,9 +273,9 @@ def _timeout_hits(lengths: np.ndarray, scope: np.ndarray) -> np.ndarray:
     return hit
 
 
-def _end_state_hits(last_states: list[np.ndarray], scope: np.ndarray, cutoff: float) -> np.ndarray:
+def _end_state_hits(last_states: np.ndarray, scope: np.ndarray, cutoff: float) -> np.ndarray:
     """Episodes whose scaled last state is unusually far from their scope's median one."""
-    end = np.stack(last_states)
+    end = last_states
     end_scale = end.std(axis=0)
     end = end / np.where(end_scale > 1e-9, end_scale, 1.0)
     dist = np.zeros(len(last_states))
@@ -230,7 +297,7 @@ def _extended_hits(
     hits = {"timeout": _timeout_hits(signals.lengths, scope)}
     z_still = _robust_z(still, scope, _SPREAD_FLOOR)
     hits["stall"] = (z_still > cutoff) & (still > 0.1)
-    if signals.last_states:
+    if signals.last_states is not None:
         hits["end-state"] = _end_state_hits(signals.last_states, scope, cutoff)
     if outcome_col is not None and signals.outcome_known:
         hits["failed"] = signals.failed
@@ -284,7 +351,7 @@ def episode_quality(
     outcome_col = _outcome_column(reader) if extended else None
     n = episodes.size
     signals = _read_signals(reader, episodes, action_col, state_col, outcome_col)
-    rough, still = _roughness_and_stillness(signals.actions)
+    rough, still = _roughness_and_stillness(reader, episodes, action_col, signals)
 
     scores = {
         "rough": _robust_z(np.log(rough + 1e-12), scope, _SPREAD_FLOOR),
