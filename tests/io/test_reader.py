@@ -304,3 +304,39 @@ def test_large_row_groups_read_the_same_in_any_order(tmp_path: Path) -> None:
             assert sorted(got) == sorted(want)
             for name in want:
                 np.testing.assert_array_equal(got[name], want[name])
+
+
+def test_blocks_of_one_large_row_group_decode_it_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Blocks smaller than a file's one row group (the row group of a rewritten file holds
+    every episode) reuse the decoded group: one decode per pass, the same arrays as reading
+    each episode, and the group is let go when the pass ends."""
+    from sieve.io.protocol import iter_blocks
+
+    root = make_dataset(tmp_path / "ds", version="v3.0", n_episodes=12, with_video=False)
+    for path in (root / "data").rglob("*.parquet"):
+        table = pq.read_table(path)
+        pq.write_table(table, path, row_group_size=table.num_rows)
+    reader = open_dataset(root)
+    decodes = []
+    original = pq.ParquetFile.read_row_groups
+
+    def counting(self, groups, *args, **kwargs):  # type: ignore[no-untyped-def]
+        decodes.append(tuple(groups))
+        return original(self, groups, *args, **kwargs)
+
+    monkeypatch.setattr(pq.ParquetFile, "read_row_groups", counting)
+    blocks = list(iter_blocks(reader, ["action", "observation.state"], max_frames=60))
+    assert len(blocks) >= 4
+    assert decodes == [(0,)]
+    assert reader._groups_cache is None
+    position = 0
+    for block in blocks:
+        for j, ep in enumerate(block.episodes.tolist()):
+            assert ep == position
+            want = open_dataset(root).read_episode(ep, ["action", "observation.state"])
+            for name in want:
+                np.testing.assert_array_equal(block.episode(j)[name], want[name])
+            position += 1
+    assert position == 12

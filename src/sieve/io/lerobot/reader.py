@@ -357,6 +357,7 @@ class LeRobotReader:
             frames += info.length
         if group:
             yield self._read_block(group, columns)
+        self._groups_cache = None  # the pass is over: free the last large group
 
     def _read_block(self, infos: list[EpisodeInfo], columns: Sequence[str]) -> EpisodeBlock:
         try:
@@ -395,7 +396,15 @@ class LeRobotReader:
             return None
         first = int(np.searchsorted(offsets, lo, side="right") - 1)
         last = int(np.searchsorted(offsets, hi, side="left"))
-        table = pf.read_row_groups(list(range(first, last)), columns=read_cols)
+        groups = list(range(first, last))
+        key = (infos[0].data_path, tuple(groups), tuple(read_cols))
+        cached = self._groups_cache
+        if cached is not None and cached[0] == key:  # a large group the last block began
+            table = cached[1]
+        else:
+            table = pf.read_row_groups(groups, columns=read_cols)
+            if len(groups) == 1 and int(offsets[last] - offsets[first]) > hi - lo:
+                self._groups_cache = (key, table)  # the next block reads on from here
         table = table.slice(lo - int(offsets[first]), hi - lo)
         what = f"episodes {infos[0].index}..{infos[-1].index} ({infos[0].data_path})"
         arrays = {c: _column_to_numpy(table.column(c), c, what) for c in read_cols}
