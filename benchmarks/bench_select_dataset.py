@@ -191,6 +191,8 @@ t0 = time.perf_counter()
 from sieve.io.dispatch import open_dataset
 from sieve.io.protocol import iter_blocks
 reader = open_dataset(root)
+open_s = time.perf_counter() - t0
+t0 = time.perf_counter()
 frames = 0
 for block in iter_blocks(reader, cols):
     frames += int(block.offsets[-1])
@@ -203,8 +205,8 @@ for path in sorted(Path(root, "data").rglob("*.parquet")):
         table.column(c).combine_chunks().flatten().to_numpy()
     ref_frames += table.num_rows
 ref_s = time.perf_counter() - t0
-json.dump({"frames": frames, "sieve_s": sieve_s, "ref_frames": ref_frames, "ref_s": ref_s},
-          open(out, "w"))
+json.dump({"frames": frames, "sieve_s": sieve_s, "open_s": open_s, "ref_frames": ref_frames,
+           "ref_s": ref_s}, open(out, "w"))
 """
 
 
@@ -221,7 +223,8 @@ def read_once(root: Path, threads: int) -> str:
     assert r["frames"] == r["ref_frames"], r
     return (
         f"<!-- read {root.name} (observation.state, action; one pass): SIEVE's blocks"
-        f" {r['sieve_s']:.1f} s ({r['frames'] / r['sieve_s'] / 1e6:.2f}M frames/s); pyarrow,"
+        f" {r['sieve_s']:.1f} s ({r['frames'] / r['sieve_s'] / 1e6:.2f}M frames/s; opening the"
+        f" dataset before it {r['open_s']:.1f} s); pyarrow,"
         f" whole files, no episode split {r['ref_s']:.1f} s"
         f" ({r['frames'] / r['ref_s'] / 1e6:.2f}M frames/s); ratio"
         f" {r['sieve_s'] / r['ref_s']:.2f} -->"
