@@ -45,6 +45,7 @@ BUILTIN_CONFIGS = (
     "annotations",
     "annotations-clean",
     "skewed",
+    "longtail",
 )
 
 
