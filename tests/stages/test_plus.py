@@ -12,6 +12,7 @@ import pytest
 from _safety import edit_vector_column
 from factories import make_dataset
 from sieve.cli import main
+from sieve.errors import ConfigError
 from sieve.pipeline.run import SelectConfig
 from sieve.stages.patterns import build_patterns
 from sieve.stages.scoped_allocation import dedup_ranks, guarded_allocate, split_budget
@@ -305,3 +306,58 @@ def test_the_cross_task_greedy_moves_budget_to_the_task_others_do_not_cover(
                  "--out", str(bad), "--no-progress"]) == 1  # fmt: skip
     assert main(["select", str(root), "--budget", "0.5", "--task-scope", "--task-floor",
                  "1.5", "--out", str(bad), "--no-progress"]) == 1  # fmt: skip
+
+
+def _kept_per_scope(bucket: np.ndarray, bucket_budget: np.ndarray, scope: np.ndarray) -> list:
+    per_bucket = np.zeros(int(bucket.max()) + 1, dtype=np.int64)
+    per_bucket[bucket] = bucket_budget
+    return [int(per_bucket[np.unique(bucket[scope == s])].sum()) for s in np.unique(scope)]
+
+
+def test_exposure_per_task_lets_tasks_that_share_primitives_keep_their_budget() -> None:
+    """Tasks A and B: 40 episodes each of the same pattern (0, 1, 2); task C: 20 of its own
+    (3, 4, 5). Budget 40 with a floor of one half guarantees 8, 8 and 4. Counted over the
+    pool, A's kept episodes already expose B's primitives, so the rest goes to C; counted
+    per task, A and B each have their own exposure to fill."""
+    from sieve.stages.scoped_allocation import scoped_allocation
+
+    patterns = [(0, 1, 2)] * 80 + [(3, 4, 5)] * 20
+    labels = np.array([c for p in patterns for c in p], dtype=np.int64)
+    offsets = np.arange(0, 3 * len(patterns) + 1, 3, dtype=np.int64)
+    episodes = np.arange(len(patterns), dtype=np.int64)
+    scope = np.repeat([0, 1, 2], [40, 40, 20])
+    common = dict(num_primitives=6, floor=0.5, tie_seed=0)
+    kept = {}
+    for exposure in ("pool", "task"):
+        bucket, _, budget, rows = scoped_allocation(
+            labels, offsets, episodes, scope, 40, cross_exposure=exposure, **common
+        )
+        kept[exposure] = _kept_per_scope(bucket, budget, scope)
+        assert sum(kept[exposure]) == 40
+        assert [r["guaranteed"] for r in rows] == [8, 8, 4]
+    assert kept["pool"][2] > kept["task"][2]
+    assert kept["task"][0] + kept["task"][1] > kept["pool"][0] + kept["pool"][1]
+    assert kept["task"][0] >= 8 and kept["task"][1] >= 8  # noqa: PT018
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_exposure_per_task_on_one_scope_is_the_pool_exposure(seed: int) -> None:
+    from sieve.stages.scoped_allocation import scoped_allocation
+
+    labels, offsets, episodes, _ = _random_pool(seed, 300, 1)
+    scope = np.zeros(300, dtype=np.int64)
+    flagged = np.random.default_rng(seed).random(300) < 0.2
+    common = dict(num_primitives=6, min_support=0.05, flagged=flagged, floor=0.3, tie_seed=0)
+    pool = scoped_allocation(labels, offsets, episodes, scope, 111, **common)
+    task = scoped_allocation(labels, offsets, episodes, scope, 111, cross_exposure="task", **common)
+    for x, y in zip(pool[:3], task[:3], strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_cross_exposure_needs_a_floor_below_one() -> None:
+    with pytest.raises(ConfigError, match="give --task-floor below 1"):
+        SelectConfig(task_scope=True, cross_exposure="task")
+    with pytest.raises(ConfigError, match="cross_exposure must be"):
+        SelectConfig(task_scope=True, task_floor=0.5, cross_exposure="scope")
+    local = SelectConfig(task_scope=True, task_floor=0.5, cross_exposure="task")
+    assert local.method_name == "sieve-task-scope-floor-local"

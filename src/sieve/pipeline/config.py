@@ -151,6 +151,10 @@ class SelectConfig:
     """SIEVE+: with task_scope, the share of its proportional budget each scope is
     guaranteed; the rest goes to one greedy over the buckets of every scope, continuing
     the exposure objective (--task-floor). 1: the budget is split in proportion."""
+    cross_exposure: str = "pool"
+    """SIEVE+: with task_floor below 1, what that greedy counts as already seen: "pool" (a
+    primitive or transition in any task's kept episodes) or "task" (only in the same
+    task's; --cross-exposure)."""
 
     def __post_init__(self) -> None:
         self._check_objective()
@@ -238,6 +242,15 @@ class SelectConfig:
                 "task_floor guarantees each task scope part of its share; it needs task_scope"
                 " (--task-scope)"
             )
+        if self.cross_exposure not in ("pool", "task"):
+            raise ConfigError(
+                f"cross_exposure must be 'pool' or 'task', got {self.cross_exposure!r}"
+            )
+        if self.cross_exposure != "pool" and value >= 1:
+            raise ConfigError(
+                "cross_exposure changes the greedy that spends the budget above each task's"
+                " floor; with task_floor 1 there is none: give --task-floor below 1"
+            )
 
     def _check_plus_cutoffs(self) -> None:
         """Check SIEVE+'s min-support, dedup and quality cutoffs, and the allocation backend."""
@@ -288,6 +301,8 @@ class SelectConfig:
                 name += f"-{self.scope_text}"
             if self.task_floor < 1:
                 name += "-floor"
+                if self.cross_exposure != "pool":
+                    name += "-local"
         if self.min_support:
             name += "-min-support"
         if self.dedup:

@@ -122,6 +122,16 @@ OPTION_FLAGS: tuple[OptionFlag, ...] = (
         metavar="F",
         limits=(0.0, True, 1.0),
     ),
+    OptionFlag(
+        "cross_exposure",
+        "--cross-exposure",
+        "with --task-floor below 1: what the greedy over every scope's buckets counts as"
+        " already seen: pool (default: a primitive or transition seen in any task) or task"
+        " (seen in the same task: tasks that share primitives do not take budget from each"
+        " other)",
+        "plus",
+        choices=("pool", "task"),
+    ),
 )
 
 #: The paper's value of every option in :data:`OPTION_FLAGS` (what ``--method sieve`` uses).
@@ -136,6 +146,7 @@ PAPER_VALUES: dict[str, Any] = {
     "quality_budget": False,
     "scope_text": "exact",
     "task_floor": 1.0,
+    "cross_exposure": "pool",
 }
 
 
@@ -169,6 +180,11 @@ VARIANTS: dict[str, Variant] = {
     "sieve-plus": Variant("beyond the paper, recommended", dict(_PLUS), combination=True),
     "sieve-plus-cross": Variant(
         "sieve-plus with budget moving across tasks", {**_PLUS, "task_floor": 0.5}, True
+    ),
+    "sieve-plus-cross-local": Variant(
+        "sieve-plus-cross, exposure counted within each task",
+        {**_PLUS, "task_floor": 0.5, "cross_exposure": "task"},
+        True,
     ),
     "sieve-plus-order": Variant(
         "0.2's sieve-plus",

@@ -34,6 +34,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 
 from sieve.stages.allocation import ExposureTerms, allocate, exposure_terms
 from sieve.stages.patterns import Patterns, build_patterns
@@ -311,6 +312,7 @@ def scoped_allocation(
     flagged: np.ndarray | None = None,
     tie_seed: int | None = None,
     floor: float = 1.0,
+    cross_exposure: str = "pool",
     **options: Any,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
     """Allocate ``budget`` per scope (task): patterns, split and greedy inside each scope.
@@ -328,7 +330,8 @@ def scoped_allocation(
     whole budget in proportion; below 1 the guaranteed part is allocated per scope and the
     rest by one greedy over the buckets of every scope, which continues from the
     guaranteed part (:func:`cross_scope_fill`): budget moves to the scopes whose
-    primitives and transitions the others do not already cover.
+    primitives and transitions the others do not already cover. ``cross_exposure``
+    ("pool" or "task") is what that greedy counts as covered (:func:`cross_scope_fill`).
 
     One pass over the episodes sorted by scope (not one scan of all N per scope), so that
     50K one-episode scopes cost what one scope does.
@@ -371,7 +374,7 @@ def scoped_allocation(
             summary,
             min_support=min_support,
             flagged=flagged,
-            options=options,
+            options={**options, "exposure": cross_exposure},
         )
     return bucket, bucket_size, bucket_budget, summary
 
@@ -389,9 +392,16 @@ def cross_scope_fill(
     primitives: bool = True,
     transitions: bool = True,
     backend: str = "auto",
+    exposure: str = "pool",
 ) -> np.ndarray:
     """Spend ``budget`` more episodes over the (scope, pattern) buckets of every scope at
     once, continuing the exposure objective from what each bucket already keeps.
+
+    ``exposure="pool"``: a primitive (or transition) is one term of the objective whatever
+    the task it occurs in, so a task whose primitives other tasks' kept episodes already
+    show gains little. ``exposure="task"``: every (scope, term) pair is a term of its own,
+    with the pool's weight of the term, so the budget goes to the tasks whose *own*
+    exposure is least saturated, and tasks that share primitives do not compete for them.
 
     ``patterns``: the patterns of all episodes (their primitive and transition counts and
     weights are the pool's, as in the paper); ``bucket``/``bucket_budget``: per episode
@@ -424,6 +434,12 @@ def cross_scope_fill(
     terms = ExposureTerms(
         m=pool.m[pattern_of], w=pool.w, sizes=sizes, kinds=pool.kinds, w_int=pool.w_int
     )
+    if exposure == "task":
+        bucket_scope = np.zeros(num_b, dtype=np.int64)
+        bucket_scope[bucket] = scope
+        terms = _terms_per_scope(terms, bucket_scope)
+    elif exposure != "pool":
+        raise ValueError(f"exposure must be 'pool' or 'task', got {exposure!r}")
     total = kept.copy()
     left = budget
     for tier in (np.where(rare, 0, clean_left), np.where(rare, clean_left, 0), bad_left):
@@ -434,6 +450,27 @@ def cross_scope_fill(
         total = allocate(capacity, take, start=total, backend=backend)
         left -= take
     return total - kept
+
+
+def _terms_per_scope(terms: ExposureTerms, bucket_scope: np.ndarray) -> ExposureTerms:
+    """The objective's terms with one copy of every term per scope: bucket ``b``'s term
+    ``t`` becomes column ``scope(b) * T + t``; every copy keeps the term's weight. Only the
+    (scope, term) pairs that occur become columns."""
+    m = terms.m.tocsr()
+    num_t = m.shape[1]
+    rows = np.repeat(np.arange(m.shape[0]), np.diff(m.indptr))
+    wide = m.indices.astype(np.int64) + bucket_scope[rows] * num_t
+    used, cols = np.unique(wide, return_inverse=True)
+    local = sp.csr_matrix((m.data, cols.reshape(-1), m.indptr), shape=(m.shape[0], used.size))
+    local.sort_indices()
+    base = used % num_t
+    return ExposureTerms(
+        m=local,
+        w=terms.w[base],
+        sizes=terms.sizes,
+        kinds=terms.kinds[base],
+        w_int=None if terms.w_int is None else terms.w_int[base],
+    )
 
 
 def dedup_ranks(
