@@ -3,7 +3,8 @@
 Writes the datasets it needs (numeric columns only: an 8-dim state and a 7-dim action whose
 last dimension is the gripper, closed over the middle third of every episode, so three
 segments per episode) in two row-group layouts: one row group per episode (what lerobot
-writes) and one row group per data file (a file rewritten by pandas or a conversion script).
+writes) and one row group per data file (a file rewritten by pandas or a conversion script);
+and, with ``--layouts v2.1``, as LeRobot v2.1 (a parquet file per episode).
 Then runs the default path (segment, proprio encoder, paper SIEVE; and `sieve-plus` with
 task ids) in a fresh process per run and prints the seconds of every stage, frames/s of
 the reading stages and the peak resident memory; with ``--read``, the frames/s of one
@@ -42,7 +43,10 @@ def _fixed_list(values: np.ndarray) -> pa.Array:
 
 
 def write_dataset(root: Path, episodes: int, length: int, layout: str, tasks: int) -> Path:
-    """A numeric LeRobot v3.0 dataset, written with pyarrow directly (fast at 1M episodes)."""
+    """A numeric LeRobot v3.0 dataset, written with pyarrow directly (fast at 1M episodes);
+    ``layout="v2.1"`` writes the same frames as LeRobot v2.1 (a parquet file per episode)."""
+    if layout == "v2.1":
+        return _write_v21(root, episodes, length, tasks)
     rng = np.random.default_rng(0)
     (root / "meta" / "episodes" / "chunk-000").mkdir(parents=True)
     (root / "data" / "chunk-000").mkdir(parents=True)
@@ -130,6 +134,44 @@ def write_dataset(root: Path, episodes: int, length: int, layout: str, tasks: in
         },
     }
     (root / "meta" / "info.json").write_text(json.dumps(info, indent=2))
+    return root
+
+
+def _write_v21(root: Path, episodes: int, length: int, tasks: int) -> Path:
+    """The frames of :func:`write_dataset` in LeRobot v2.1's layout: one parquet file per
+    episode, ``meta/episodes.jsonl`` and ``meta/tasks.jsonl``."""
+    v3 = root.with_name(root.name + ".v3-tmp")
+    write_dataset(v3, episodes, length, "one-group", tasks)
+    info = json.loads((v3 / "meta" / "info.json").read_text())
+    chunks = 1000
+    info.update(
+        codebase_version="v2.1",
+        chunks_size=chunks,
+        total_chunks=(episodes + chunks - 1) // chunks,
+        data_path="data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
+    )
+    (root / "meta").mkdir(parents=True)
+    for path in sorted((v3 / "data").rglob("*.parquet")):
+        table = pq.read_table(path)
+        ep = table.column("episode_index").to_numpy()
+        first = int(ep[0])
+        for e in range(first, int(ep[-1]) + 1):
+            out = root / "data" / f"chunk-{e // chunks:03d}" / f"episode_{e:06d}.parquet"
+            out.parent.mkdir(parents=True, exist_ok=True)
+            pq.write_table(table.slice((e - first) * length, length), out)
+    with open(root / "meta" / "episodes.jsonl", "w") as f:
+        for e in range(episodes):
+            f.write(
+                json.dumps({"episode_index": e, "tasks": [f"task {e % tasks}"], "length": length})
+            )
+            f.write("\n")
+    with open(root / "meta" / "tasks.jsonl", "w") as f:
+        for t in range(tasks):
+            f.write(json.dumps({"task_index": t, "task": f"task {t}"}) + "\n")
+    (root / "meta" / "info.json").write_text(json.dumps(info, indent=2))
+    for path in sorted(v3.rglob("*"), reverse=True):
+        path.unlink() if path.is_file() else path.rmdir()
+    v3.rmdir()
     return root
 
 

@@ -135,3 +135,25 @@ def test_structural_scopes_of_a_large_pool_come_from_a_sample() -> None:
     np.testing.assert_array_equal(
         _nearest_centre(rows, model.cluster_centers_, block=256), model.predict(rows)
     )
+
+
+def test_episode_vectors_in_blocks_are_the_whole_computation() -> None:
+    from sieve.stages.task_scopes import episode_vectors
+
+    rng = np.random.default_rng(5)
+    lengths = rng.integers(0, 5, 301)
+    lengths[-1] = 2
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    z = rng.normal(size=(int(offsets[-1]), 6)).astype(np.float32)
+    z[offsets[7] : offsets[8]] = 0.0  # an all-zero episode stays 0
+    whole = np.zeros((300 + 1, 6))
+    for i in range(301):
+        if lengths[i]:
+            s = z[offsets[i] : offsets[i + 1]].astype(np.float64).sum(axis=0)
+            n = np.linalg.norm(s)
+            whole[i] = s / n if n > 0 else 0.0
+    for block in (1, 7, 64, 10_000):
+        got = episode_vectors(z, offsets, block=block)
+        np.testing.assert_allclose(got, whole, rtol=1e-12, atol=1e-15)
+        np.testing.assert_array_equal(got, episode_vectors(z, offsets))
+    assert not whole[lengths == 0].any()

@@ -98,13 +98,22 @@ class Scopes:
     info: dict[str, Any] = field(default_factory=dict)
 
 
-def episode_vectors(z: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-    """Unit mean segment feature of each episode (float64, (N, d))."""
+def episode_vectors(z: np.ndarray, offsets: np.ndarray, block: int = 65_536) -> np.ndarray:
+    """Unit mean segment feature of each episode (float64, (N, d)), ``block`` episodes at
+    a time (z is never converted to float64 whole: 6 GB for 3M segments x 256)."""
+    n = offsets.size - 1
+    out = np.zeros((n, z.shape[1]), dtype=np.float64)
     lengths = np.diff(offsets)
-    sums = np.add.reduceat(z.astype(np.float64), offsets[:-1], axis=0)
-    sums[lengths == 0] = 0.0
-    norms = np.linalg.norm(sums, axis=1, keepdims=True)
-    out: np.ndarray = np.divide(sums, norms, out=np.zeros_like(sums), where=norms > 0)
+    for first in range(0, n, block):
+        last = min(first + block, n)
+        lo, hi = int(offsets[first]), int(offsets[last])
+        if hi == lo:
+            continue
+        has = np.flatnonzero(lengths[first:last] > 0)  # an empty episode's vector stays 0
+        sums = np.add.reduceat(z[lo:hi].astype(np.float64), offsets[first + has] - lo, axis=0)
+        norms = np.linalg.norm(sums, axis=1, keepdims=True)
+        unit = np.divide(sums, norms, out=np.zeros_like(sums), where=norms > 0)
+        out[first + has] = unit
     return out
 
 
@@ -188,7 +197,11 @@ def resolve_scopes(
         )
     if vectors is None:
         raise ConfigError("automatic task scopes need the episodes' structural vectors")
-    norm = [normalise_task(t) for t in tasks]
+    normalised: dict[str, str] = {}  # each distinct string normalised once
+    norm = [
+        normalised[t] if t in normalised else normalised.setdefault(t, normalise_task(t))
+        for t in tasks
+    ]
     annotated = [i for i, t in enumerate(norm) if t]
     counts = Counter(norm[i] for i in annotated)
     min_scope = max(2, math.ceil(0.01 * n))
