@@ -1,0 +1,91 @@
+"""Paired comparisons of one method's new benchmark rows with rows stored by earlier runs.
+
+Training and roll-outs are seeded, so a rerun of the same scenario with the same seeds
+reproduces every row exactly (the benchmark's own tables say so, and rerunning `random`,
+`sieve-plus` and `sieve-plus-cross` on `imbalanced` gave the stored numbers to the last
+digit). A new method can therefore be run alone and paired, repetition by repetition
+(selection seed, training seed), with the methods of a stored run of the same scenario:
+
+    python benchmarks/pair_results.py NEW_RUN/results.json STORED/results.json [...] \
+        --method sieve-plus-cross-local --against random sieve-plus sieve-plus-cross
+
+The stored runs must use the same pool, training and evaluation settings (checked: every
+config key both runs record, but the method lists and the seed lists, must agree). A
+(method, budget) is taken from the first file that has it. Prints the average success of
+every method and the paired difference of ``--method`` against each of ``--against``, with
+the 95% Student-t interval.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from sieve.bench.tables import _rep_averages, mean_ci
+
+# the method lists differ by construction; repetitions are paired on the seeds both have
+_IGNORED = {"selection", "repeats"}
+
+
+def _settings(results: Path) -> dict[str, Any]:
+    """The run's config.json (beside its results.json), method lists left out."""
+    config = json.loads((results.parent / "config.json").read_text())
+    return {k: v for k, v in config.items() if k not in _IGNORED}
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Equal, where a key an older run did not record yet is left out of the comparison."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return all(_same(a[k], b[k]) for k in a.keys() & b.keys())
+    return bool(a == b)
+
+
+def merged_rows(paths: list[Path]) -> list[dict[str, Any]]:
+    """Rows of every (method, budget), each from the first file that has it."""
+    docs = [json.loads(p.read_text()) for p in paths]
+    base = _settings(paths[0])
+    seen: set[tuple[str, float]] = set()
+    rows: list[dict[str, Any]] = []
+    for path, doc in zip(paths, docs, strict=True):
+        settings = _settings(path)
+        diff = [k for k in base if not _same(base[k], settings.get(k))]
+        if diff:
+            raise SystemExit(f"{path}: not the same scenario settings as {paths[0]} ({diff})")
+        keys = {(r["method"], float(r["budget"])) for r in doc["rows"]}
+        rows += [r for r in doc["rows"] if (r["method"], float(r["budget"])) not in seen]
+        seen |= keys
+    return rows
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("results", type=Path, nargs="+")
+    p.add_argument("--method", required=True)
+    p.add_argument("--against", nargs="+", default=["random", "sieve-plus"])
+    args = p.parse_args()
+    reps = _rep_averages(merged_rows(args.results))
+    budgets = sorted({b for m, b in reps if m == args.method})
+    print("| method | budget | average success | repetitions |")
+    print("|---|---|---|---|")
+    table = [(b, m, *mean_ci(list(v.values())), len(v)) for (m, b), v in reps.items()]
+    for b, m, mean, ci, n in sorted(table, key=lambda row: (row[0], -row[2])):
+        print(f"| {m} | {b:g} | {mean:.3f} ± {ci:.3f} | {n} |")
+    print()
+    print(f"| {args.method} minus | budget | paired difference | pairs |")
+    print("|---|---|---|---|")
+    for b in budgets:
+        mine = reps[(args.method, b)]
+        for other in args.against:
+            ref = reps.get((other, b))
+            if ref is None:
+                continue
+            diffs = [mine[k] - ref[k] for k in sorted(mine) if k in ref]
+            mean, ci = mean_ci(diffs)
+            mark = " **>0**" if mean - ci > 0 else " **<0**" if mean + ci < 0 else ""
+            print(f"| {other} | {b:g} | {mean:+.3f} ± {ci:.3f}{mark} | {len(diffs)} |")
+
+
+if __name__ == "__main__":
+    main()
