@@ -361,3 +361,50 @@ def test_cross_exposure_needs_a_floor_below_one() -> None:
         SelectConfig(task_scope=True, task_floor=0.5, cross_exposure="scope")
     local = SelectConfig(task_scope=True, task_floor=0.5, cross_exposure="task")
     assert local.method_name == "sieve-task-scope-floor-local"
+
+
+def test_capped_floor_moves_budget_only_from_tasks_larger_than_average() -> None:
+    """With the floor capped at the equal share, equal-sized tasks keep their proportional
+    split exactly, and in a long-tailed pool every task no larger than average keeps at
+    least its proportional share; the larger ones keep at least the equal share."""
+    from sieve.stages.scoped_allocation import scoped_allocation, split_budget
+
+    labels, offsets, episodes, _ = _random_pool(3, 240, 1)
+    equal = np.repeat(np.arange(6), 40)
+    common = dict(num_primitives=6, min_support=0.05, tie_seed=0)
+    plain = scoped_allocation(labels, offsets, episodes, equal, 120, **common)
+    capped = scoped_allocation(
+        labels, offsets, episodes, equal, 120, floor_cap="equal", cross_exposure="task", **common
+    )
+    for x, y in zip(plain[:3], capped[:3], strict=True):
+        np.testing.assert_array_equal(x, y)
+
+    sizes = [90, 60, 40, 25, 15, 10]
+    tail = np.repeat(np.arange(6), sizes)
+    budget = 120
+    moved = 0
+    for exposure in ("pool", "task"):
+        bucket, _, bucket_budget, rows = scoped_allocation(
+            labels, offsets, episodes, tail, budget, floor_cap="equal",
+            cross_exposure=exposure, **common,
+        )  # fmt: skip
+        kept = _kept_per_scope(bucket, bucket_budget, tail)
+        share = split_budget(sizes, budget, tie_seed=0)
+        assert sum(kept) == budget
+        for s, size in enumerate(sizes):
+            if size <= 240 / 6:
+                assert kept[s] >= share[s], (exposure, s)
+            else:
+                assert kept[s] >= np.ceil(budget / 6 - 1e-9), (exposure, s)
+        moved += sum(abs(k - int(sh)) for k, sh in zip(kept, share, strict=True))
+        assert [r["guaranteed"] for r in rows][:2] == [20, 20]
+    assert moved > 0  # the greedy did move budget away from the proportional split
+
+
+def test_capped_variant_name_and_checks() -> None:
+    capped = SelectConfig(task_scope=True, task_floor_cap="equal", cross_exposure="task")
+    assert capped.method_name == "sieve-task-scope-capped-local"
+    with pytest.raises(ConfigError, match="needs task_scope"):
+        SelectConfig(task_floor_cap="equal")
+    with pytest.raises(ConfigError, match="task_floor_cap must be"):
+        SelectConfig(task_scope=True, task_floor_cap="half")

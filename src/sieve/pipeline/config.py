@@ -151,8 +151,13 @@ class SelectConfig:
     """SIEVE+: with task_scope, the share of its proportional budget each scope is
     guaranteed; the rest goes to one greedy over the buckets of every scope, continuing
     the exposure objective (--task-floor). 1: the budget is split in proportion."""
+    task_floor_cap: str = "none"
+    """SIEVE+: with task_scope, "equal" caps the share task_floor guarantees at the equal
+    share (budget / scopes): only scopes larger than average give budget to the greedy over
+    every scope's buckets (--task-floor-cap)."""
     cross_exposure: str = "pool"
-    """SIEVE+: with task_floor below 1, what that greedy counts as already seen: "pool" (a
+    """SIEVE+: with task_floor below 1 or task_floor_cap "equal", what that greedy counts
+    as already seen: "pool" (a
     primitive or transition in any task's kept episodes) or "task" (only in the same
     task's; --cross-exposure)."""
 
@@ -242,14 +247,24 @@ class SelectConfig:
                 "task_floor guarantees each task scope part of its share; it needs task_scope"
                 " (--task-scope)"
             )
+        if self.task_floor_cap not in ("none", "equal"):
+            raise ConfigError(
+                f"task_floor_cap must be 'none' or 'equal', got {self.task_floor_cap!r}"
+            )
+        if self.task_floor_cap != "none" and not self.task_scope:
+            raise ConfigError(
+                "task_floor_cap caps what each task scope is guaranteed; it needs task_scope"
+                " (--task-scope)"
+            )
         if self.cross_exposure not in ("pool", "task"):
             raise ConfigError(
                 f"cross_exposure must be 'pool' or 'task', got {self.cross_exposure!r}"
             )
-        if self.cross_exposure != "pool" and value >= 1:
+        if self.cross_exposure != "pool" and value >= 1 and self.task_floor_cap == "none":
             raise ConfigError(
                 "cross_exposure changes the greedy that spends the budget above each task's"
-                " floor; with task_floor 1 there is none: give --task-floor below 1"
+                " floor; with task_floor 1 there is none: give --task-floor below 1 or"
+                " --task-floor-cap equal"
             )
 
     def _check_plus_cutoffs(self) -> None:
@@ -301,8 +316,10 @@ class SelectConfig:
                 name += f"-{self.scope_text}"
             if self.task_floor < 1:
                 name += "-floor"
-                if self.cross_exposure != "pool":
-                    name += "-local"
+            if self.task_floor_cap != "none":
+                name += "-capped"
+            if self.cross_exposure != "pool":
+                name += "-local"
         if self.min_support:
             name += "-min-support"
         if self.dedup:

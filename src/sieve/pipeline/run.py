@@ -398,6 +398,7 @@ def _stage_allocation(
             flagged=quality_flag if config.quality_budget else None,
             tie_seed=config.seed if config.scope_text == "auto" else None,
             floor=config.task_floor,
+            floor_cap=config.task_floor_cap,
             cross_exposure=config.cross_exposure,
             **alloc_options,
         )

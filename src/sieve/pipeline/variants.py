@@ -123,9 +123,20 @@ OPTION_FLAGS: tuple[OptionFlag, ...] = (
         limits=(0.0, True, 1.0),
     ),
     OptionFlag(
+        "task_floor_cap",
+        "--task-floor-cap",
+        "with --task-scope: none (default) or equal: the share --task-floor guarantees is"
+        " capped at the equal share (budget / tasks), so a task no larger than average keeps"
+        " its whole proportional share and only larger tasks give budget to the greedy over"
+        " every task's buckets",
+        "plus",
+        choices=("none", "equal"),
+    ),
+    OptionFlag(
         "cross_exposure",
         "--cross-exposure",
-        "with --task-floor below 1: what the greedy over every scope's buckets counts as"
+        "with --task-floor below 1 or --task-floor-cap equal: what the greedy over every"
+        " scope's buckets counts as"
         " already seen: pool (default: a primitive or transition seen in any task) or task"
         " (seen in the same task: tasks that share primitives do not take budget from each"
         " other)",
@@ -146,6 +157,7 @@ PAPER_VALUES: dict[str, Any] = {
     "quality_budget": False,
     "scope_text": "exact",
     "task_floor": 1.0,
+    "task_floor_cap": "none",
     "cross_exposure": "pool",
 }
 
@@ -184,6 +196,11 @@ VARIANTS: dict[str, Variant] = {
     "sieve-plus-cross-local": Variant(
         "sieve-plus-cross, exposure counted within each task",
         {**_PLUS, "task_floor": 0.5, "cross_exposure": "task"},
+        True,
+    ),
+    "sieve-plus-capped": Variant(
+        "sieve-plus whose larger-than-average tasks give budget to where exposure gains",
+        {**_PLUS, "task_floor_cap": "equal", "cross_exposure": "task"},
         True,
     ),
     "sieve-plus-order": Variant(

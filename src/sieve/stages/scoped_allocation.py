@@ -184,16 +184,27 @@ class _Pool:
 
 
 def _scope_shares(
-    scope_counts: np.ndarray, budget: int, *, tie_seed: int | None, floor: float
+    scope_counts: np.ndarray,
+    budget: int,
+    *,
+    tie_seed: int | None,
+    floor: float,
+    cap: str = "none",
 ) -> np.ndarray:
     """The budget each scope gets from its own allocation: its proportional share, or with
-    ``floor`` below 1 the guaranteed part of it (see :func:`scoped_allocation`)."""
+    ``floor`` below 1 or ``cap="equal"`` the guaranteed part of it (see
+    :func:`scoped_allocation`)."""
     shares = split_budget(scope_counts.tolist(), budget, tie_seed=tie_seed)
-    if floor < 1.0:
-        # floor x the exact proportional share, rounded up, but never above the scope's
-        # integer share (so the guaranteed parts never exceed the budget)
+    if floor < 1.0 or cap == "equal":
+        # floor x the exact proportional share (capped at the equal share), rounded up, but
+        # never above the scope's integer share (so the guaranteed parts never exceed the
+        # budget)
         exact = scope_counts * (budget / max(int(scope_counts.sum()), 1))
+        if cap == "equal":
+            exact = np.minimum(exact, budget / max(scope_counts.size, 1))
         shares = np.minimum(np.ceil(floor * exact - 1e-9).astype(np.int64), shares)
+    elif cap != "none":
+        raise ValueError(f"cap must be 'none' or 'equal', got {cap!r}")
     return shares
 
 
@@ -312,6 +323,7 @@ def scoped_allocation(
     flagged: np.ndarray | None = None,
     tie_seed: int | None = None,
     floor: float = 1.0,
+    floor_cap: str = "none",
     cross_exposure: str = "pool",
     **options: Any,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
@@ -330,7 +342,10 @@ def scoped_allocation(
     whole budget in proportion; below 1 the guaranteed part is allocated per scope and the
     rest by one greedy over the buckets of every scope, which continues from the
     guaranteed part (:func:`cross_scope_fill`): budget moves to the scopes whose
-    primitives and transitions the others do not already cover. ``cross_exposure``
+    primitives and transitions the others do not already cover. ``floor_cap="equal"``
+    caps the share the floor applies to at the equal share (budget / number of scopes): a
+    scope at or below the average size keeps its whole proportional share, and only what
+    larger scopes hold beyond the equal share is spent by that greedy. ``cross_exposure``
     ("pool" or "task") is what that greedy counts as covered (:func:`cross_scope_fill`).
 
     One pass over the episodes sorted by scope (not one scan of all N per scope), so that
@@ -343,7 +358,7 @@ def scoped_allocation(
     bucket_size = np.empty(n, dtype=np.int64)
     bucket_budget = np.empty(n, dtype=np.int64)
     scope_ids, scope_counts = np.unique(scope, return_counts=True)
-    shares = _scope_shares(scope_counts, budget, tie_seed=tie_seed, floor=floor)
+    shares = _scope_shares(scope_counts, budget, tie_seed=tie_seed, floor=floor, cap=floor_cap)
     next_id = 0
     summary = []
     by_scope = np.argsort(scope, kind="stable")  # positions grouped by scope, in order
