@@ -11,9 +11,10 @@ digit). A new method can therefore be run alone and paired, repetition by repeti
 
 The stored runs must use the same pool, training and evaluation settings (checked: every
 config key both runs record, but the method lists and the seed lists, must agree). A
-(method, budget) is taken from the first file that has it. Prints the average success of
-every method and the paired difference of ``--method`` against each of ``--against``, with
-the 95% Student-t interval.
+(method, budget) is taken from the first file that has it (list the newest first: a
+method name can mean an older version in an older run). Prints the average success of
+every method at ``--method``'s budgets and the paired difference of ``--method`` against
+each of ``--against``, with the 95% Student-t interval.
 """
 
 from __future__ import annotations
@@ -69,7 +70,11 @@ def main() -> None:
     budgets = sorted({b for m, b in reps if m == args.method})
     print("| method | budget | average success | repetitions |")
     print("|---|---|---|---|")
-    table = [(b, m, *mean_ci(list(v.values())), len(v)) for (m, b), v in reps.items()]
+    table = [
+        (b, m, *mean_ci(list(v.values())), len(v))
+        for (m, b), v in reps.items()
+        if b in budgets or m == "full"
+    ]
     for b, m, mean, ci, n in sorted(table, key=lambda row: (row[0], -row[2])):
         print(f"| {m} | {b:g} | {mean:.3f} ± {ci:.3f} | {n} |")
     print()
