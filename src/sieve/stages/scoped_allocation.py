@@ -337,16 +337,12 @@ def scoped_allocation(
     lists each scope's episodes, budget and buckets. ``flagged``: (N,) episodes that count
     last (:func:`guarded_allocate`); ``tie_seed``: see :func:`split_budget`.
 
-    ``floor`` (0..1): the share of its proportional budget each scope is guaranteed
-    (``floor`` x its exact share, rounded up, at most its integer share). 1 splits the
-    whole budget in proportion; below 1 the guaranteed part is allocated per scope and the
-    rest by one greedy over the buckets of every scope, which continues from the
-    guaranteed part (:func:`cross_scope_fill`): budget moves to the scopes whose
-    primitives and transitions the others do not already cover. ``floor_cap="equal"``
-    caps the share the floor applies to at the equal share (budget / number of scopes): a
-    scope at or below the average size keeps its whole proportional share, and only what
-    larger scopes hold beyond the equal share is spent by that greedy. ``cross_exposure``
-    ("pool" or "task") is what that greedy counts as covered (:func:`cross_scope_fill`).
+    ``floor`` (0..1): each scope is guaranteed ``floor`` x its exact proportional share,
+    rounded up, at most its integer share (1: the proportional split); with
+    ``floor_cap="equal"`` that share is first capped at budget / number of scopes, so only
+    scopes larger than average give budget away. The guaranteed part is allocated per
+    scope, the rest by one greedy over every scope's buckets that continues from it
+    (:func:`cross_scope_fill`, which ``cross_exposure`` "pool" or "task" is passed to).
 
     One pass over the episodes sorted by scope (not one scan of all N per scope), so that
     50K one-episode scopes cost what one scope does.

@@ -171,6 +171,15 @@ def _nearest_centre(vectors: np.ndarray, centres: np.ndarray, block: int = 65_53
     return out
 
 
+def _normalise_all(tasks: Sequence[str]) -> list[str]:
+    """:func:`normalise_task` of every string, each distinct string normalised once."""
+    normalised: dict[str, str] = {}
+    return [
+        normalised[t] if t in normalised else normalised.setdefault(t, normalise_task(t))
+        for t in tasks
+    ]
+
+
 def resolve_scopes(
     tasks: Sequence[str],
     vectors: np.ndarray | None,
@@ -197,11 +206,7 @@ def resolve_scopes(
         )
     if vectors is None:
         raise ConfigError("automatic task scopes need the episodes' structural vectors")
-    normalised: dict[str, str] = {}  # each distinct string normalised once
-    norm = [
-        normalised[t] if t in normalised else normalised.setdefault(t, normalise_task(t))
-        for t in tasks
-    ]
+    norm = _normalise_all(tasks)
     annotated = [i for i, t in enumerate(norm) if t]
     counts = Counter(norm[i] for i in annotated)
     min_scope = max(2, math.ceil(0.01 * n))
