@@ -276,20 +276,9 @@ class LeRobotReader:
         last = int(np.searchsorted(offsets, stop, side="left"))
         groups = list(range(max(first, 0), max(last, first + 1)))
         groups = [g for g in groups if g < pf.metadata.num_row_groups]
-        key = (info.data_path, tuple(groups), tuple(read_cols))
-        cached = self._groups_cache
-        if cached is not None and cached[0] == key:
-            table = cached[1]
-        else:
-            table = (
-                pf.read_row_groups(groups, columns=read_cols)
-                if groups
-                else pf.schema_arrow.empty_table()
-            )
-            if len(groups) == 1 and int(offsets[groups[0] + 1] - offsets[groups[0]]) > (
-                info.row_stop - info.row_start
-            ):  # the group holds other episodes too: keep it for the next read
-                self._groups_cache = (key, table)
+        table = self._decode_groups(
+            info.data_path, pf, offsets, groups, read_cols, info.row_stop - info.row_start
+        )
         base = int(offsets[groups[0]]) if groups else 0
         table = table.slice(info.row_start - base, info.row_stop - info.row_start)
         if "episode_index" in table.column_names:
@@ -359,6 +348,29 @@ class LeRobotReader:
             yield self._read_block(group, columns)
         self._groups_cache = None  # the pass is over: free the last large group
 
+    def _decode_groups(
+        self,
+        rel: str,
+        pf: pq.ParquetFile,
+        offsets: np.ndarray,
+        groups: list[int],
+        read_cols: list[str],
+        rows_wanted: int,
+    ) -> pa.Table:
+        """Row groups ``groups`` of data file ``rel`` (columns ``read_cols``), decoded once
+        for consecutive reads: a single group holding more than the ``rows_wanted`` rows of
+        this read (other episodes too) is kept for the next read, episode or block."""
+        key = (rel, tuple(groups), tuple(read_cols))
+        cached = self._groups_cache
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        if not groups:
+            return pf.schema_arrow.empty_table()
+        table = pf.read_row_groups(groups, columns=read_cols)
+        if len(groups) == 1 and int(offsets[groups[0] + 1] - offsets[groups[0]]) > rows_wanted:
+            self._groups_cache = (key, table)
+        return table
+
     def _read_block(self, infos: list[EpisodeInfo], columns: Sequence[str]) -> EpisodeBlock:
         try:
             block = self._read_block_fast(infos, columns)
@@ -397,14 +409,7 @@ class LeRobotReader:
         first = int(np.searchsorted(offsets, lo, side="right") - 1)
         last = int(np.searchsorted(offsets, hi, side="left"))
         groups = list(range(first, last))
-        key = (infos[0].data_path, tuple(groups), tuple(read_cols))
-        cached = self._groups_cache
-        if cached is not None and cached[0] == key:  # a large group the last block began
-            table = cached[1]
-        else:
-            table = pf.read_row_groups(groups, columns=read_cols)
-            if len(groups) == 1 and int(offsets[last] - offsets[first]) > hi - lo:
-                self._groups_cache = (key, table)  # the next block reads on from here
+        table = self._decode_groups(infos[0].data_path, pf, offsets, groups, read_cols, hi - lo)
         table = table.slice(lo - int(offsets[first]), hi - lo)
         what = f"episodes {infos[0].index}..{infos[-1].index} ({infos[0].data_path})"
         arrays = {c: _column_to_numpy(table.column(c), c, what) for c in read_cols}
