@@ -356,6 +356,7 @@ def main() -> None:
                     label = f"{n:,} eps, {layout}, {method}"
                     new = run_once(root, method, None, args.threads, args.cli, args.k_range)
                     print(_row(label, frames, new), flush=True)
+                    print(f"<!-- stages (s): {json.dumps(new['timings'])} -->", flush=True)
                     if args.reference_src is not None:
                         ref = run_once(
                             root, method, args.reference_src, args.threads, args.cli, args.k_range

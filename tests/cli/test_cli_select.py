@@ -290,3 +290,23 @@ def test_pca_fit_rows_is_recorded_and_checked(tmp_path) -> None:
            str(tmp_path / "bad"), "--pca-fit-rows", "0", "--no-progress"]  # fmt: skip
     assert main(bad) == 1
     assert not (tmp_path / "bad" / "selection.json").exists()
+
+
+def test_read_workers_give_the_same_selection(tmp_path, capsys):
+    from factories import make_dataset
+
+    root = make_dataset(
+        tmp_path / "ds", n_episodes=16, with_video=False, seed=4, episodes_per_file=3
+    )
+    chosen = []
+    for workers in ("0", "1", "3"):
+        out = tmp_path / f"run{workers}"
+        args = ["select", str(root), "--budget", "0.5", "--out", str(out), "--k", "3"]
+        code = main([*args, "--read-workers", workers, "--no-progress", "--no-cache"])
+        assert code == 0, capsys.readouterr().err
+        chosen.append(json.loads((out / "selection.json").read_text())["selected_episodes"])
+    assert chosen[0] == chosen[1] == chosen[2]
+    assert len(chosen[0]) == 8
+    code = main(["select", str(root), "--budget", "0.5", "--read-workers", "-1"])
+    assert code != 0
+    assert "--read-workers must be between 0 and 64" in capsys.readouterr().err

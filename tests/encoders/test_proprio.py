@@ -238,7 +238,14 @@ def _per_episode_fit(enc: ProprioEncoder, reader: LeRobotReader, spans: dict) ->
 
 
 @pytest.mark.parametrize("one_group", [False, True])
-@pytest.mark.parametrize("options", [{}, {"gripper": "action[-1]"}])
+@pytest.mark.parametrize(
+    "options",
+    [
+        {},
+        {"gripper": "action[-1]"},
+        {"gripper": "action[-1]", "position": "observation.state[0:3]"},
+    ],
+)
 def test_blocks_give_the_values_of_one_episode_at_a_time(
     tmp_path: Path, one_group: bool, options: dict
 ) -> None:

@@ -306,6 +306,28 @@ def add_episode_args(
         metavar="LIST",
         help="leave these episodes out (e.g. an empty or corrupt one): 17,40-42 or @file",
     )
+    parser.add_argument(
+        "--read-workers",
+        type=_read_workers,
+        default=1,
+        metavar="N",
+        help="threads reading LeRobot data files (default 1: one thread reads ahead while the"
+        " stages compute; more read several files at once, which helps with LeRobot v2.x's"
+        " file per episode and with many cores; 0: read in the main thread). The result is"
+        " the same for any N",
+    )
+
+
+def _read_workers(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--read-workers takes a whole number, got {text!r}"
+        ) from None
+    if not 0 <= value <= 64:
+        raise argparse.ArgumentTypeError(f"--read-workers must be between 0 and 64, got {value}")
+    return value
 
 
 def open_restricted(
@@ -319,8 +341,11 @@ def open_restricted(
     from sieve.io.input_checks import restrict_reader, scan_bad_episodes
 
     path = Path(path)
+    opened = open_dataset(path, split=getattr(args, "split", None), fps=getattr(args, "fps", None))
+    if hasattr(opened, "read_workers"):  # the LeRobot reader
+        opened.read_workers = getattr(args, "read_workers", opened.read_workers)
     reader = restrict_reader(
-        open_dataset(path, split=getattr(args, "split", None), fps=getattr(args, "fps", None)),
+        opened,
         episodes=getattr(args, "episodes", None),
         exclude=getattr(args, "exclude_episodes", None),
     )

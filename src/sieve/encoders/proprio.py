@@ -199,9 +199,8 @@ class ProprioEncoder:
                 yield ep, self.encode_episode(reader, ep, spans[ep])
             return
         for block in iter_blocks(reader, self._read_columns, episodes=order):
-            for ep, raw in zip(
-                block.episodes.tolist(), self._raw_block(block, spans, reader.fps), strict=True
-            ):
+            _, raws = self._raw_block(block, spans, reader.fps)
+            for ep, raw in zip(block.episodes.tolist(), raws, strict=True):
                 self._cache.pop(ep, None)
                 out: np.ndarray = ((raw - self.mean_) / self.scale_).astype(np.float32)
                 yield ep, out
@@ -287,19 +286,16 @@ class ProprioEncoder:
         """Each episode's spans, raw features, and their per-dimension mean and sum of
         squared deviations (what fit merges), the raw features computed a block at a time."""
         for block in iter_blocks(reader, self._read_columns, episodes=episodes):
-            raws = self._raw_block(block, spans, reader.fps)
-            # ndarray.mean and .sum per episode, as before blocks: the same statistics bit for
-            # bit (a grouped reduceat rounds differently), at a few microseconds an episode.
-            means = [r.mean(axis=0) for r in raws]
-            m2s = [((r - m) ** 2).sum(axis=0) for r, m in zip(raws, means, strict=True)]
+            per, raws = self._raw_block(block, spans, reader.fps)
+            means, m2s = _episode_moments(raws)
             for i, ep in enumerate(block.episodes.tolist()):
-                ep_spans = tuple((int(s), int(e)) for s, e in spans[ep])
-                yield ep, ep_spans, raws[i], means[i], m2s[i]
+                yield ep, per[i], raws[i], means[i], m2s[i]
 
     def _raw_block(
         self, block: EpisodeBlock, spans: Mapping[int, Sequence[SegmentSpan]], fps: float
-    ) -> list[np.ndarray]:
-        """The raw features of every episode of ``block`` (one array per episode, in order).
+    ) -> tuple[list[tuple[SegmentSpan, ...]], list[np.ndarray]]:
+        """Each episode's spans of ``block`` and their raw features (one array per episode,
+        in order).
 
         Computed for the whole block at once; a block with anything irregular (a bad span,
         NaN, a column of another length) is computed episode by episode instead, so that
@@ -308,13 +304,13 @@ class ProprioEncoder:
         counts = np.array([len(p) for p in per], dtype=np.int64)
         raw = None if (counts == 0).any() else self._raw_features_block(block, per, counts, fps)
         if raw is None:
-            return [
+            return per, [
                 self._raw_features(block.episode(i), ep, per[i], fps)
                 if per[i]
                 else np.zeros((0, self.dim), np.float64)
                 for i, ep in enumerate(block.episodes.tolist())
             ]
-        return np.split(raw, np.cumsum(counts)[:-1])
+        return per, np.split(raw, np.cumsum(counts)[:-1])
 
     def _raw_features_block(
         self,
@@ -380,13 +376,10 @@ class ProprioEncoder:
         steps = np.zeros(len(xyz))
         steps[1:] = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
         steps[block.offsets[:-1]] = 0.0  # no step across an episode boundary
-        path = np.empty(len(starts))
-        seg = 0
-        for i in range(len(counts)):  # each episode's own running sum, as per episode
-            k = int(counts[i])
-            cum = np.cumsum(steps[block.offsets[i] : block.offsets[i + 1]])
-            path[seg : seg + k] = cum[ends[seg : seg + k] - 1] - cum[starts[seg : seg + k]]
-            seg += k
+        # each episode's own running sum (as per episode), with a 0 before each episode
+        cum, base = _running_sums(steps, block.offsets)
+        at = base[np.repeat(np.arange(len(counts)), counts)]
+        path = cum[at + ends] - cum[at + starts + 1]
         return [disp, np.linalg.norm(disp, axis=1)[:, None], path[:, None]]
 
     def _gripper_block(
@@ -404,16 +397,12 @@ class ProprioEncoder:
             g = extract_signal(block.columns, self._gripper)
         except EpisodeDataError:
             return None
-        gmean = np.empty(len(starts))
-        seg = 0
-        for i in range(len(counts)):  # each episode's own mean and running sum
-            k = int(counts[i])
-            ge = g[block.offsets[i] : block.offsets[i + 1]]
-            centre = ge.mean()
-            gcum = np.concatenate(([0.0], np.cumsum(ge - centre)))
-            s, e = starts[seg : seg + k], ends[seg : seg + k]
-            gmean[seg : seg + k] = (gcum[e] - gcum[s]) / (e - s) + centre
-            seg += k
+        # each episode's own mean and running sum, as per episode
+        position = np.repeat(np.arange(len(counts)), counts)
+        centre = _row_means(g, block.offsets)
+        cum, base = _running_sums(g, block.offsets, centre)
+        at = base[position]
+        gmean = (cum[at + ends] - cum[at + starts]) / (ends - starts) + centre[position]
         return [g[first][:, None], g[last][:, None], gmean[:, None]]
 
     def _raw_features(
@@ -459,6 +448,59 @@ class ProprioEncoder:
             gmean = (gcum[ends] - gcum[starts]) / lengths + g.mean()
             blocks += [g[starts][:, None], g[last][:, None], gmean[:, None]]
         return np.concatenate(blocks, axis=1)
+
+
+def _by_value(values: np.ndarray) -> Iterator[tuple[int, np.ndarray]]:
+    """``(v, positions of the entries equal to v)`` for each distinct value ``v``."""
+    order = np.argsort(values, kind="stable")
+    for idx in np.split(order, np.flatnonzero(np.diff(values[order])) + 1):
+        if idx.size:
+            yield int(values[idx[0]]), idx
+
+
+def _row_means(values: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Each episode's mean of the 1-D ``values`` (episode ``i`` is rows
+    ``offsets[i]:offsets[i + 1]``), bit for bit ``values[lo:hi].mean()``: the episodes of
+    one length are stacked and reduced along their rows, which sums each row as a 1-D
+    array is summed."""
+    means = np.empty(len(offsets) - 1)
+    for length, idx in _by_value(np.diff(offsets)):
+        means[idx] = values[offsets[idx][:, None] + np.arange(length)].mean(axis=1)
+    return means
+
+
+def _running_sums(
+    values: np.ndarray, offsets: np.ndarray, centre: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each episode's running sum of the 1-D ``values`` (less that episode's ``centre``),
+    bit for bit ``np.cumsum`` of the episode alone, in one flat array with a 0 before each
+    episode: episode ``i``'s sums are ``out[base[i] : base[i] + length_i + 1]``."""
+    n = len(offsets) - 1
+    base = offsets[:-1] + np.arange(n)
+    out = np.zeros(int(offsets[-1]) + n)
+    for length, idx in _by_value(np.diff(offsets)):
+        rows = values[offsets[idx][:, None] + np.arange(length)]
+        if centre is not None:
+            rows = rows - centre[idx][:, None]
+        out[base[idx][:, None] + 1 + np.arange(length)] = np.cumsum(rows, axis=1)
+    return out, base
+
+
+def _episode_moments(raws: list[np.ndarray]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Each episode's per-dimension mean and sum of squared deviations of its raw
+    features, bit for bit ``r.mean(axis=0)`` and ``((r - mean) ** 2).sum(axis=0)``: the
+    episodes with the same number of segments are stacked and reduced together (the
+    segments summed in the same order)."""
+    counts = np.array([len(r) for r in raws], dtype=np.int64)
+    means: list[np.ndarray] = [np.empty(0)] * len(raws)
+    m2s: list[np.ndarray] = [np.empty(0)] * len(raws)
+    for _, idx in _by_value(counts):
+        stacked = np.stack([raws[i] for i in idx.tolist()])
+        mean = stacked.mean(axis=1)
+        m2 = ((stacked - mean[:, None, :]) ** 2).sum(axis=1)
+        for j, i in enumerate(idx.tolist()):
+            means[i], m2s[i] = mean[j], m2[j]
+    return means, m2s
 
 
 def _width(shape: Sequence[int]) -> int:

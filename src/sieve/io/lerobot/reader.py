@@ -9,10 +9,12 @@ episode's ``from_timestamp`` inside the shared file), seeking to the nearest key
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import logging
 import os
+import threading
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from types import TracebackType
@@ -27,6 +29,7 @@ from sieve.io.lerobot import layout
 from sieve.io.lerobot.metadata import EpisodeInfo, FeatureInfo, VideoRef, load_metadata
 from sieve.io.lerobot.video import VideoReaderCache, decode_at_timestamps, read_packet_run
 from sieve.io.protocol import BLOCK_FRAMES, EpisodeBlock, concatenate_episodes
+from sieve.io.read_ahead import READ_AHEAD_BLOCKS, map_ahead, read_ahead
 
 __all__ = ["EpisodeInfo", "FeatureInfo", "LeRobotReader", "VideoRef", "open_lerobot"]
 
@@ -96,6 +99,9 @@ class LeRobotReader:
         self.skipped_bad: dict[int, str] = {}
         #: the repo id the dataset was named by (``owner/name@revision``), if it was
         self.source_id: str | None = None
+        #: threads :meth:`iter_blocks` reads with: 0 none (the caller's thread), 1 one
+        #: thread reading a few blocks ahead, N > 1 threads reading a data file each
+        self.read_workers = 1
 
     # --- metadata -------------------------------------------------------------------
     @property
@@ -175,6 +181,7 @@ class LeRobotReader:
         )
         view._full_fingerprint = self.fingerprint()
         view.restricted_from = self.restricted_from or self.num_episodes
+        view.read_workers = self.read_workers
         return view
 
     def fingerprint(self) -> str:
@@ -333,20 +340,91 @@ class LeRobotReader:
 
         A block whose rows do not check out (an episode_index that is not the metadata's, an
         empty episode, nulls, a column that does not decode) is read again episode by
-        episode, so that every error and warning is the one :meth:`read_episode` gives."""
+        episode, so that every error and warning is the one :meth:`read_episode` gives.
+        Blocks are read by :attr:`read_workers` background threads (each with its own open
+        files) while the caller works on the current one: the same blocks, in the same
+        order, whatever the number of threads."""
         order = self.episode_indices.tolist() if episodes is None else [int(e) for e in episodes]
+        if self.read_workers <= 0:
+            yield from self._blocks_in_order(order, columns, max_frames)
+        elif self.read_workers == 1:
+            twin = self._data_twin()
+            yield from read_ahead(
+                twin._blocks_in_order(order, columns, max_frames), READ_AHEAD_BLOCKS
+            )
+        else:
+            yield from self._blocks_from_threads(order, columns, max_frames)
+
+    def _data_twin(self) -> LeRobotReader:
+        """This reader with its own (not yet opened) data files, for another thread."""
+        twin = copy.copy(self)
+        twin._pf = twin._pf_path = twin._pf_offsets = None
+        twin._groups_cache = None
+        twin._videos = VideoReaderCache()
+        twin._checked_video = set()
+        return twin
+
+    def _file_units(self, order: list[int], max_frames: int) -> Iterator[list[list[EpisodeInfo]]]:
+        """The blocks of :meth:`iter_blocks` (each a list of episodes), grouped by run of
+        consecutive blocks in one data file."""
+        unit: list[list[EpisodeInfo]] = []
         group: list[EpisodeInfo] = []
         frames = 0
         for ep in order:
             info = self.episode(ep)
             if group and (info.data_path != group[-1].data_path or frames >= max_frames):
-                yield self._read_block(group, columns)
+                unit.append(group)
+                if info.data_path != group[-1].data_path:
+                    yield unit
+                    unit = []
                 group, frames = [], 0
             group.append(info)
             frames += info.length
         if group:
-            yield self._read_block(group, columns)
-        self._groups_cache = None  # the pass is over: free the last large group
+            unit.append(group)
+        if unit:
+            yield unit
+
+    def _blocks_in_order(
+        self, order: list[int], columns: Sequence[str], max_frames: int
+    ) -> Iterator[EpisodeBlock]:
+        try:
+            for unit in self._file_units(order, max_frames):
+                for group in unit:
+                    yield self._read_block(group, columns)
+        finally:
+            self._groups_cache = None  # the pass is over: free the last large group
+
+    def _blocks_from_threads(
+        self, order: list[int], columns: Sequence[str], max_frames: int
+    ) -> Iterator[EpisodeBlock]:
+        """:meth:`_blocks_in_order` with :attr:`read_workers` threads, each reading a data
+        file's blocks at a time (with its own open files); the same blocks in the same order,
+        and an error after the blocks read before it."""
+        twins = threading.local()
+
+        def read_unit(
+            unit: list[list[EpisodeInfo]],
+        ) -> tuple[list[EpisodeBlock], BaseException | None]:
+            twin = getattr(twins, "reader", None)
+            if twin is None:
+                twin = twins.reader = self._data_twin()
+            blocks: list[EpisodeBlock] = []
+            try:
+                for group in unit:
+                    blocks.append(twin._read_block(group, columns))
+                return blocks, None
+            except Exception as exc:  # raised by the caller after the blocks before it
+                return blocks, exc
+            finally:  # let the file (and its parsed footer) go
+                twin._groups_cache = None
+                twin._pf = twin._pf_path = twin._pf_offsets = None
+
+        units = self._file_units(order, max_frames)
+        for blocks, error in map_ahead(read_unit, units, self.read_workers):
+            yield from blocks
+            if error is not None:
+                raise error
 
     def _decode_groups(
         self,
