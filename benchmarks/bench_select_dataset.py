@@ -227,18 +227,22 @@ _READ = r"""
 import json, sys, time
 import pyarrow.parquet as pq
 from pathlib import Path
-root, out = sys.argv[1], sys.argv[2]
+root, out, workers = sys.argv[1], sys.argv[2], [int(w) for w in sys.argv[3].split(",")]
 cols = ["observation.state", "action"]
 t0 = time.perf_counter()
 from sieve.io.dispatch import open_dataset
 from sieve.io.protocol import iter_blocks
 reader = open_dataset(root)
 open_s = time.perf_counter() - t0
-t0 = time.perf_counter()
-frames = 0
-for block in iter_blocks(reader, cols):
-    frames += int(block.offsets[-1])
-sieve_s = time.perf_counter() - t0
+sieve_s = {}
+for w in workers:
+    if hasattr(reader, "read_workers"):
+        reader.read_workers = w
+    t0 = time.perf_counter()
+    frames = 0
+    for block in iter_blocks(reader, cols):
+        frames += int(block.offsets[-1])
+    sieve_s[w] = time.perf_counter() - t0
 t0 = time.perf_counter()
 ref_frames = 0
 for path in sorted(Path(root, "data").rglob("*.parquet")):
@@ -252,24 +256,30 @@ json.dump({"frames": frames, "sieve_s": sieve_s, "open_s": open_s, "ref_frames":
 """
 
 
-def read_once(root: Path, threads: int) -> str:
-    """A row of the reading table: frames/s of one pass, SIEVE's and pyarrow's."""
+def read_once(root: Path, threads: int, workers: list[int]) -> str:
+    """A row of the reading table: frames/s of one pass, SIEVE's (with each number of read
+    workers) and pyarrow's."""
     with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as f:
         out = Path(f.name)
     env = dict(os.environ)
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         env[var] = str(threads)
-    subprocess.run([sys.executable, "-c", _READ, str(root), str(out)], check=True, env=env)
+    argv = [sys.executable, "-c", _READ, str(root), str(out), ",".join(map(str, workers))]
+    subprocess.run(argv, check=True, env=env)
     r = json.loads(out.read_text())
     out.unlink()
     assert r["frames"] == r["ref_frames"], r
+    ours = "; ".join(
+        f"{w} read worker(s) {t:.1f} s ({r['frames'] / t / 1e6:.2f}M frames/s)"
+        for w, t in r["sieve_s"].items()
+    )
+    best = min(r["sieve_s"].values())
     return (
-        f"<!-- read {root.name} (observation.state, action; one pass): SIEVE's blocks"
-        f" {r['sieve_s']:.1f} s ({r['frames'] / r['sieve_s'] / 1e6:.2f}M frames/s; opening the"
-        f" dataset before it {r['open_s']:.1f} s); pyarrow,"
+        f"<!-- read {root.name} (observation.state, action; one pass): SIEVE's blocks, {ours};"
+        f" opening the dataset before it {r['open_s']:.1f} s; pyarrow,"
         f" whole files, no episode split {r['ref_s']:.1f} s"
-        f" ({r['frames'] / r['ref_s'] / 1e6:.2f}M frames/s); ratio"
-        f" {r['sieve_s'] / r['ref_s']:.2f} -->"
+        f" ({r['frames'] / r['ref_s'] / 1e6:.2f}M frames/s); ratio of the fastest"
+        f" {best / r['ref_s']:.2f} -->"
     )
 
 
@@ -332,6 +342,13 @@ def main() -> None:
         action="store_true",
         help="also time one read of the numeric columns (SIEVE's blocks and plain pyarrow)",
     )
+    p.add_argument(
+        "--read-workers",
+        type=int,
+        nargs="+",
+        default=[1],
+        help="with --read: time SIEVE's pass with each of these numbers of read workers",
+    )
     p.add_argument("--keep", type=Path, default=None, help="write the datasets here and keep them")
     args = p.parse_args()
     print(
@@ -351,7 +368,7 @@ def main() -> None:
                     print(f"<!-- wrote {root.name} in {time.perf_counter() - t0:.0f} s -->")
                 frames = n * args.length
                 if args.read:
-                    print(read_once(root, args.threads), flush=True)
+                    print(read_once(root, args.threads, args.read_workers), flush=True)
                 for method in args.methods:
                     label = f"{n:,} eps, {layout}, {method}"
                     new = run_once(root, method, None, args.threads, args.cli, args.k_range)

@@ -219,3 +219,37 @@ def test_block_passes_match_the_per_episode_loop(
     np.testing.assert_array_equal(blocks.flagged, one_block.flagged)
     assert blocks.reasons == one_block.reasons
     assert one_block.flagged.sum() >= 3
+
+
+def test_the_actions_are_read_once_when_they_fit_the_cache(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The first pass keeps the actions for the second (the dataset is read once) where they
+    fit QUALITY_CACHE_BYTES, and reads them again where they do not: the same values."""
+    from sieve.stages import episode_quality as eq
+
+    rng = np.random.default_rng(3)
+    eps = [_episode(rng, int(rng.integers(5, 60)), rough=i % 6 == 2) for i in range(30)]
+    reader = open_dataset(_write(tmp_path / "ds", eps))
+    episodes = np.arange(len(eps))
+    passes: list[list[str]] = []
+    real = eq.iter_blocks
+
+    def counted(reader, columns, **kwargs):  # type: ignore[no-untyped-def]
+        passes.append(list(columns))
+        return real(reader, columns, **kwargs)
+
+    monkeypatch.setattr(eq, "iter_blocks", counted)
+    monkeypatch.setattr(eq, "QUALITY_BLOCK_FRAMES", 200)  # several blocks
+    results = {}
+    for cache in (eq.QUALITY_CACHE_BYTES, 0):
+        monkeypatch.setattr(eq, "QUALITY_CACHE_BYTES", cache)
+        passes.clear()
+        signals = eq._read_signals(reader, episodes, "action", "observation.state", None)
+        results[cache] = eq._roughness_and_stillness(reader, episodes, "action", signals)
+        assert len(passes) == (1 if cache else 2)
+        assert (signals.kept_actions is None) == (cache == 0)
+    (rough_kept, still_kept), (rough_read, still_read) = results.values()
+    np.testing.assert_array_equal(rough_kept, rough_read)
+    np.testing.assert_array_equal(still_kept, still_read)
+    assert rough_kept.max() > 5 * np.median(rough_kept)

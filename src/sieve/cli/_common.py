@@ -309,12 +309,12 @@ def add_episode_args(
     parser.add_argument(
         "--read-workers",
         type=_read_workers,
-        default=1,
+        default=None,
         metavar="N",
-        help="threads reading LeRobot data files (default 1: one thread reads ahead while the"
-        " stages compute; more read several files at once, which helps with LeRobot v2.x's"
-        " file per episode and with many cores; 0: read in the main thread). The result is"
-        " the same for any N",
+        help="threads reading LeRobot data files while the stages compute (default: the"
+        " cores, at most 4; 1: one thread reading ahead; 0: read in the main thread). More"
+        " threads read several files at once, which helps most with LeRobot v2.x's file per"
+        " episode. The result is the same for any N",
     )
 
 
@@ -342,8 +342,9 @@ def open_restricted(
 
     path = Path(path)
     opened = open_dataset(path, split=getattr(args, "split", None), fps=getattr(args, "fps", None))
-    if hasattr(opened, "read_workers"):  # the LeRobot reader
-        opened.read_workers = getattr(args, "read_workers", opened.read_workers)
+    workers = getattr(args, "read_workers", None)
+    if workers is not None and hasattr(opened, "read_workers"):  # the LeRobot reader
+        opened.read_workers = workers
     reader = restrict_reader(
         opened,
         episodes=getattr(args, "episodes", None),

@@ -57,6 +57,10 @@ _SPREAD_FLOOR = 0.05  # in the units of each score (log units for roughness and 
 # Rows per block of the two passes over the actions (read when they run, so a test can
 # make the blocks small).
 QUALITY_BLOCK_FRAMES = BLOCK_FRAMES
+# The first pass keeps the actions as read (their own dtype) for the second pass up to this
+# many bytes, so the dataset is read once: 1M episodes x 50 frames x 7 float32 dims is 1.4
+# GB, and a second read of a file-per-episode-row-group dataset cost ~90 s at that size.
+QUALITY_CACHE_BYTES = 2 * 2**30
 
 
 @dataclass
@@ -113,6 +117,9 @@ class _EpisodeSignals:
     outcome_known: int  # how many episodes the outcome column gives a verdict for
     action_scale: np.ndarray  # (action dim,) spread of every action dimension over the pool
     moving: np.ndarray  # (action dim,) bool: the continuous dimensions
+    # the first pass's blocks, (first position, offsets, actions as read), when they fit
+    # QUALITY_CACHE_BYTES; None: the second pass reads the dataset again
+    kept_actions: list[tuple[int, np.ndarray, np.ndarray]] | None = None
 
 
 class _Spread:
@@ -155,10 +162,12 @@ def _action_blocks(
     i = 0
     blocks = iter_blocks(reader, cols, episodes=episodes.tolist(), max_frames=QUALITY_BLOCK_FRAMES)
     for block in blocks:
-        rows = int(block.offsets[-1])
-        actions = np.asarray(block.columns[action_col], dtype=np.float64).reshape(rows, -1)
-        yield i, block, actions
+        yield i, block, _as_rows(block.columns[action_col], int(block.offsets[-1]))
         i += block.episodes.size
+
+
+def _as_rows(actions: np.ndarray, rows: int) -> np.ndarray:
+    return np.asarray(actions, dtype=np.float64).reshape(rows, -1)
 
 
 def _read_signals(
@@ -179,9 +188,18 @@ def _read_signals(
     first: list[np.ndarray] = []  # the pool's first 5,000 frames decide which dims move
     first_rows = 0
     dim = 1
+    kept: list[tuple[int, np.ndarray, np.ndarray]] | None = []
+    kept_bytes = 0
     for i, block, actions in _action_blocks(reader, episodes, cols, action_col):
         dim = actions.shape[1]
         spread.add(actions)
+        if kept is not None:
+            as_read = np.array(block.columns[action_col], copy=True)  # not a view of the file
+            kept_bytes += as_read.nbytes
+            if kept_bytes <= QUALITY_CACHE_BYTES:
+                kept.append((i, block.offsets, as_read))
+            else:
+                kept = None  # too large to keep: the second pass reads the dataset again
         if first_rows < 5000:
             first.append(actions[: 5000 - first_rows])
             first_rows += first[-1].shape[0]
@@ -206,7 +224,20 @@ def _read_signals(
     moving = np.array([np.unique(pooled[:, j]).size > 3 for j in range(dim)])
     if not moving.any():
         moving[:] = True
-    return _EpisodeSignals(lengths, last_states, failed, outcome_known, scale, moving)
+    return _EpisodeSignals(lengths, last_states, failed, outcome_known, scale, moving, kept)
+
+
+def _second_pass(
+    reader: Any, episodes: np.ndarray, action_col: str, signals: _EpisodeSignals
+) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+    """(first position, offsets, float64 actions) of every block: the first pass's blocks
+    where they were kept, else read again."""
+    if signals.kept_actions is not None:
+        for i, offsets, as_read in signals.kept_actions:
+            yield i, offsets, _as_rows(as_read, int(offsets[-1]))
+        return
+    for i, block, actions in _action_blocks(reader, episodes, [action_col], action_col):
+        yield i, block.offsets, actions
 
 
 def _roughness_and_stillness(
@@ -218,7 +249,8 @@ def _roughness_and_stillness(
     """Per episode: the mean squared second difference of its scaled actions (roughness),
     and the fraction of its frames whose continuous action barely moves (stillness).
 
-    A second pass over the actions, a block at a time, now that their spread is known; each
+    A second pass over the actions (those the first pass kept, or read again), a block at a
+    time, now that their spread is known; each
     episode's values are those of computing them on its own array (its second differences
     never cross into the next episode, each mean sums the same contiguous values in the
     same order). Memory: one block, and one float64 motion size per frame."""
@@ -226,9 +258,9 @@ def _roughness_and_stillness(
     rough = np.zeros(n)
     norm_blocks: list[np.ndarray] = []
     length_blocks: list[np.ndarray] = []
-    for i, block, actions in _action_blocks(reader, episodes, [action_col], action_col):
+    for i, offsets, actions in _second_pass(reader, episodes, action_col, signals):
         scaled = actions / signals.action_scale
-        lens = block.lengths.astype(np.int64)
+        lens = np.diff(offsets).astype(np.int64)
         norm_blocks.append(np.linalg.norm(scaled[:, signals.moving], axis=1))
         length_blocks.append(lens)
         long_enough = np.flatnonzero(lens > 2)
@@ -236,7 +268,7 @@ def _roughness_and_stillness(
             d1 = scaled[1:] - scaled[:-1]
             flat = ((d1[1:] - d1[:-1]) ** 2).ravel()
             dim = scaled.shape[1]
-            starts = block.offsets[:-1].astype(np.int64)[long_enough]
+            starts = offsets[:-1].astype(np.int64)[long_enough]
             sums = _row_sums(flat, starts * dim, (lens[long_enough] - 2) * dim)
             rough[i + long_enough] = sums / ((lens[long_enough] - 2) * dim)
     return rough, _stillness(norm_blocks, length_blocks, n)

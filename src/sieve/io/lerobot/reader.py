@@ -56,6 +56,16 @@ def _column_to_numpy(column: pa.ChunkedArray | pa.Array, name: str, what: str) -
     return np.asarray(column.to_numpy(zero_copy_only=False))
 
 
+def default_read_workers() -> int:
+    """Threads to read data files with: the usable cores, at most 4 (each holds one file's
+    decoded columns, and a file's parsed footer: ~160 MB for 25,000 row groups)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not on Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(4, cores))
+
+
 class LeRobotReader:
     """A LeRobot dataset on disk. Build it with :func:`open_dataset`."""
 
@@ -101,7 +111,7 @@ class LeRobotReader:
         self.source_id: str | None = None
         #: threads :meth:`iter_blocks` reads with: 0 none (the caller's thread), 1 one
         #: thread reading a few blocks ahead, N > 1 threads reading a data file each
-        self.read_workers = 1
+        self.read_workers = default_read_workers()
 
     # --- metadata -------------------------------------------------------------------
     @property
