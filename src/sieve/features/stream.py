@@ -24,11 +24,8 @@ error names the episode and the segment.
 from __future__ import annotations
 
 import os
-import queue
-import threading
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import TypeVar
 
 import numpy as np
 import pyarrow as pa
@@ -44,10 +41,10 @@ from sieve.features.table import (
     _as_index,
     check_segment_index,
 )
+from sieve.io.read_ahead import read_ahead
 
 __all__ = ["StreamedFeatures", "write_features_parquet"]
 
-T = TypeVar("T")
 
 #: Rows decoded per parquet read (before re-blocking); bounded by bytes for wide rows.
 _READ_BYTES = 8 * 1024**2
@@ -204,7 +201,7 @@ class StreamedFeatures(SegmentIndexViews):
         next_sorted = 0  # contiguous case: sorted position of the next row
         # Decoding runs one batch ahead in a thread (pyarrow and numpy release the GIL),
         # so reading the file overlaps with the BLAS work on the previous block.
-        for r, values in _read_ahead(self._batches(check=check)):
+        for r, values in read_ahead(self._batches(check=check)):
             m = values.shape[0]
             if self._dest is None:
                 take = values
@@ -304,56 +301,6 @@ class StreamedFeatures(SegmentIndexViews):
                 " recompute or drop these segments"
             )
         return values
-
-
-class _Failed:
-    def __init__(self, exc: BaseException) -> None:
-        self.exc = exc
-
-
-_DONE = object()
-
-
-def _read_ahead(items: Iterator[T], depth: int = 2) -> Iterator[T]:
-    """Iterate ``items`` in a background thread, at most ``depth`` items ahead.
-
-    An exception raised by ``items`` is raised here, in the consumer; closing this
-    generator early (an error downstream, a break) stops the thread.
-    """
-    slots: queue.Queue[object] = queue.Queue(maxsize=depth)
-    stop = threading.Event()
-
-    def put(item: object) -> bool:
-        while not stop.is_set():
-            try:
-                slots.put(item, timeout=0.05)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def produce() -> None:
-        try:
-            for item in items:
-                if not put(item):
-                    return
-            put(_DONE)
-        except BaseException as exc:  # handed to the consumer, raised there
-            put(_Failed(exc))
-
-    worker = threading.Thread(target=produce, name="sieve-read-ahead", daemon=True)
-    worker.start()
-    try:
-        while True:
-            item = slots.get()
-            if item is _DONE:
-                return
-            if isinstance(item, _Failed):
-                raise item.exc
-            yield item  # type: ignore[misc]
-    finally:
-        stop.set()
-        worker.join()
 
 
 def _vectors(col: pa.Array, d: int) -> np.ndarray:

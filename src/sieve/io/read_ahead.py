@@ -7,7 +7,8 @@ computing on the block (numpy). :func:`read_ahead` runs the reading generator in
 background thread, up to ``depth`` blocks ahead, so the two overlap. The blocks arrive in
 the order the generator makes them, each exactly as it would be without the thread, so
 results do not depend on ``depth``; an error the reader raises reaches the stage at the
-block where it happened. ``depth = 0`` reads in the caller's thread.
+block where it happened. ``depth = 0`` reads in the caller's thread. The streamed
+features file (:mod:`sieve.features.stream`) reads its row groups ahead the same way.
 
 :func:`map_ahead` is the same with several threads, each making a whole unit (the LeRobot
 reader's units are data files: parsing a file's footer is single-threaded in pyarrow, so
