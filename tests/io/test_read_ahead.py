@@ -112,3 +112,29 @@ def test_a_corrupt_file_is_named_when_read_ahead(tmp_path: Path, workers: int) -
     with pytest.raises(DatasetFormatError, match=str(files[1].name)):
         drain()
     assert seen == [0, 1, 2, 3, 4]
+
+
+def test_files_larger_than_a_few_blocks_are_read_by_one_thread(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Several threads each hold a whole file: where a file holds more than FILE_UNIT_BLOCKS
+    blocks, one thread reads ahead instead (memory stays a few blocks), the same blocks."""
+    from sieve.io.lerobot import reader as reader_module
+
+    root = make_dataset(tmp_path / "ds", n_episodes=12, with_video=False, seed=2)
+    columns = ["action"]
+    serial = open_dataset(root)
+    serial.read_workers = 0
+    want = _blocks(serial, columns, max_frames=40)
+
+    def no_threads(*args, **kwargs):  # type: ignore[no-untyped-def]
+        raise AssertionError("a file of more than FILE_UNIT_BLOCKS blocks went to threads")
+
+    monkeypatch.setattr(reader_module, "map_ahead", no_threads)
+    reader = open_dataset(root)
+    reader.read_workers = 3
+    assert reader._largest_file_rows() > reader_module.FILE_UNIT_BLOCKS * 40
+    got = _blocks(reader, columns, max_frames=40)
+    assert [b[:2] for b in got] == [b[:2] for b in want]
+    for (_, _, a), (_, _, b) in zip(got, want, strict=True):
+        np.testing.assert_array_equal(a["action"], b["action"])

@@ -56,6 +56,11 @@ def _column_to_numpy(column: pa.ChunkedArray | pa.Array, name: str, what: str) -
     return np.asarray(column.to_numpy(zero_copy_only=False))
 
 
+#: Several read threads each read a whole data file: only where no file holds more than
+#: this many blocks' rows (else one thread reads ahead, a block at a time).
+FILE_UNIT_BLOCKS = 4
+
+
 def default_read_workers() -> int:
     """Threads to read data files with: the usable cores, at most 4 (each holds one file's
     decoded columns, and a file's parsed footer: ~160 MB for 25,000 row groups)."""
@@ -112,6 +117,7 @@ class LeRobotReader:
         #: threads :meth:`iter_blocks` reads with: 0 none (the caller's thread), 1 one
         #: thread reading a few blocks ahead, N > 1 threads reading a data file each
         self.read_workers = default_read_workers()
+        self._largest_rows: int | None = None
 
     # --- metadata -------------------------------------------------------------------
     @property
@@ -357,13 +363,21 @@ class LeRobotReader:
         order = self.episode_indices.tolist() if episodes is None else [int(e) for e in episodes]
         if self.read_workers <= 0:
             yield from self._blocks_in_order(order, columns, max_frames)
-        elif self.read_workers == 1:
+        elif self.read_workers == 1 or self._largest_file_rows() > FILE_UNIT_BLOCKS * max_frames:
+            # one thread: a file this large read whole by each of several threads would hold
+            # several files' columns at once
             twin = self._data_twin()
             yield from read_ahead(
                 twin._blocks_in_order(order, columns, max_frames), READ_AHEAD_BLOCKS
             )
         else:
             yield from self._blocks_from_threads(order, columns, max_frames)
+
+    def _largest_file_rows(self) -> int:
+        """Rows of the largest data file (from the episode metadata; computed once)."""
+        if self._largest_rows is None:
+            self._largest_rows = max((e.row_stop for e in self._episodes.values()), default=0)
+        return self._largest_rows
 
     def _data_twin(self) -> LeRobotReader:
         """This reader with its own (not yet opened) data files, for another thread."""
