@@ -287,7 +287,7 @@ class ProprioEncoder:
         squared deviations (what fit merges), the raw features computed a block at a time."""
         for block in iter_blocks(reader, self._read_columns, episodes=episodes):
             per, raws = self._raw_block(block, spans, reader.fps)
-            means, m2s = _episode_moments(raws)
+            means, m2s = _moments_by_segment_count(raws)
             for i, ep in enumerate(block.episodes.tolist()):
                 yield ep, per[i], raws[i], means[i], m2s[i]
 
@@ -486,7 +486,7 @@ def _running_sums(
     return out, base
 
 
-def _episode_moments(raws: list[np.ndarray]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def _moments_by_segment_count(raws: list[np.ndarray]) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Each episode's per-dimension mean and sum of squared deviations of its raw
     features, bit for bit ``r.mean(axis=0)`` and ``((r - mean) ** 2).sum(axis=0)``: the
     episodes with the same number of segments are stacked and reduced together (the
