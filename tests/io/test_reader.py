@@ -340,3 +340,45 @@ def test_blocks_of_one_large_row_group_decode_it_once(
                 np.testing.assert_array_equal(block.episode(j)[name], want[name])
             position += 1
     assert position == 12
+
+
+@pytest.mark.parametrize("workers", [0, 2])
+def test_v2_blocks_span_many_files_with_the_arrays_of_each_episode(
+    tmp_path: Path, workers: int
+) -> None:
+    """LeRobot v2.x keeps a file per episode: a block gathers many files and decodes them in
+    one pyarrow scan; the arrays are those of reading each episode."""
+    from sieve.io.protocol import iter_blocks
+
+    root = make_dataset(tmp_path / "ds", version="v2.1", n_episodes=23, with_video=False)
+    reader = open_dataset(root)
+    reader.read_workers = workers
+    columns = ["action", "observation.state"]
+    blocks = list(iter_blocks(reader, columns, max_frames=150))
+    assert 3 <= len(blocks) <= 8
+    assert max(b.episodes.size for b in blocks) >= 4  # several files per block
+    single = open_dataset(root)
+    assert [e for b in blocks for e in b.episodes.tolist()] == list(range(23))
+    for block in blocks:
+        for j, ep in enumerate(block.episodes.tolist()):
+            want = single.read_episode(ep, columns)
+            for name in columns:
+                np.testing.assert_array_equal(block.episode(j)[name], want[name])
+
+
+def test_a_corrupt_v2_file_is_named_by_its_episode_in_a_block(tmp_path: Path) -> None:
+    from sieve.io.protocol import iter_blocks
+
+    root = make_dataset(tmp_path / "ds", version="v2.1", n_episodes=9, with_video=False)
+    reader = open_dataset(root)
+    bad = root / reader.episode(5).data_path
+    bad.write_bytes(b"PAR1 not a parquet file PAR1")
+    seen: list[int] = []
+
+    def drain() -> None:
+        for block in iter_blocks(reader, ["action"]):
+            seen.extend(block.episodes.tolist())
+
+    with pytest.raises(DatasetFormatError, match=r"episode_000005\.parquet"):
+        drain()
+    assert seen == []  # the block holding episode 5 (all nine) is not handed out

@@ -392,6 +392,7 @@ NUMERIC_RANGES: dict[str, tuple[float, bool, float]] = {
     "k_sample_min": (0, True, 100_000_000),
     "n_components": (1, True, 100_000),
     "pca_fit_rows": (1, True, 10**12),
+    "column_memory": (0.0, True, 1e6),
     "seed": (0, True, 2**32 - 1),
     "gripper_threshold": (-1e12, True, 1e12),
     "encoder_batch_size": (1, True, 1_000_000),

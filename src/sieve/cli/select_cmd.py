@@ -144,6 +144,15 @@ def _add_primitive_args(g: Any) -> None:
         help="fit the PCA axes on a seeded sample of N segments, then project all of them"
         " (default: fit on every segment; docs/scale.md measures the difference)",
     )
+    g.add_argument(
+        "--column-memory",
+        type=float,
+        default=4.0,
+        metavar="GB",
+        help="with the quality stage (sieve-plus): keep the state and action columns the"
+        " encoder reads in memory (up to GB, default 4), so the quality stage does not read"
+        " the dataset again; 0 reads it again. The same selection either way",
+    )
 
 
 def _add_allocation_args(p: argparse.ArgumentParser) -> None:
@@ -241,6 +250,7 @@ def _select_config(args: argparse.Namespace) -> Any:
         seed=args.seed,
         n_components=args.n_components,
         pca_fit_rows=args.pca_fit_rows,
+        column_memory_gb=args.column_memory,
         **{
             name: defaults.__dict__[name] if value is None else value
             for name, value in _explicit_options(args).items()

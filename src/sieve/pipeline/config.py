@@ -128,6 +128,11 @@ class SelectConfig:
     """Keyword options of the encoder (JSON-able)."""
     allocation_backend: str = "auto"
     """Lazy greedy implementation: "auto", "numba" or "python" (identical results)."""
+    column_memory_gb: float = 4.0
+    """Dataset input with the quality stage: memory (GB) for keeping the state, action and
+    outcome columns from the encoder's read, so the quality stage does not read the
+    dataset again (--column-memory; 0: it reads again). The same selection either way
+    (docs/scale.md)."""
     task_scope: bool = False
     """SIEVE+ (beyond the paper): patterns and the budget per task (--task-scope)."""
     min_support: float = 0.0
@@ -207,6 +212,14 @@ class SelectConfig:
             raise ConfigError(
                 f"pca_products must be one of {PCA_PRODUCTS}, got {self.pca_products!r}"
             )
+        memory = self.column_memory_gb
+        if (
+            isinstance(memory, bool)
+            or not isinstance(memory, int | float | np.integer | np.floating)
+            or not math.isfinite(float(memory))
+            or memory < 0
+        ):
+            raise ConfigError(f"column_memory_gb must be a number of GB >= 0, got {memory!r}")
         if self.pca_fit_rows is not None and (
             isinstance(self.pca_fit_rows, bool)
             or not isinstance(self.pca_fit_rows, int | np.integer)

@@ -34,9 +34,11 @@ import pyarrow as pa
 
 from sieve.errors import ConfigError
 from sieve.features.table import SegmentFeatures
+from sieve.io.kept_columns import KeptColumnsReader
 from sieve.pipeline.config import SelectConfig, parse_budget, resolve_budget
 from sieve.pipeline.memory import without_huge_page_advice
 from sieve.stages.allocation import allocate, exposure
+from sieve.stages.episode_quality import QualitySignals
 from sieve.stages.patterns import Patterns, build_patterns
 from sieve.stages.within_bucket import rank_within_buckets
 
@@ -334,27 +336,35 @@ def _stage_scopes(
 
 
 def _stage_quality(
-    reader: Any, episodes: np.ndarray, scopes: _Scopes, config: SelectConfig, clock: _Clock
+    reader: Any,
+    episodes: np.ndarray,
+    scopes: _Scopes,
+    config: SelectConfig,
+    clock: _Clock,
+    signals: QualitySignals | None = None,
 ) -> tuple[np.ndarray | None, list[str] | None, dict[str, Any] | None]:
-    """SIEVE+: the episodes the quality guard flags, their reasons and the counts."""
+    """SIEVE+: the episodes the quality guard flags, their reasons and the counts
+    (from ``signals`` where the dataset was read for them already, else reading it)."""
     if config.quality <= 0:
         return None, None, None
     with clock.stage("quality"):
         if config.quality_budget:
-            from sieve.stages.episode_quality import episode_quality
+            from sieve.stages.episode_quality import flag_episodes, read_quality_signals
 
-            report = episode_quality(
-                reader,
-                episodes,
+            if signals is None:
+                signals = read_quality_signals(reader, episodes, extended=True)
+            report = flag_episodes(
+                signals,
                 scopes.scope if config.task_scope else scopes.task_id,
                 cutoff=config.quality,
-                extended=True,
             )
             return report.flagged, report.reasons, report.info
         from sieve.stages.scoped_allocation import rough_or_long
 
         try:
-            flagged, info = rough_or_long(reader, episodes, scopes.task_id, cutoff=config.quality)
+            flagged, info = rough_or_long(
+                reader, episodes, scopes.task_id, cutoff=config.quality, signals=signals
+            )
         except ValueError as exc:
             raise ConfigError(str(exc)) from exc
         return flagged, None, info
@@ -587,8 +597,10 @@ def _run(
     progress: ProgressFactory | None,
     tasks: Mapping[int, str] | None = None,
     reader: Any = None,
+    quality_signals: QualitySignals | None = None,
 ) -> SelectionRun:
-    """The stages in the paper's order, one function each."""
+    """The stages in the paper's order, one function each (``quality_signals``: the
+    quality stage's reading, done already while the dataset's columns were at hand)."""
     n_eps = features.num_episodes
     budget_n = resolve_budget(budget, n_eps)
     _check_inputs(features, config, tasks, reader)
@@ -600,7 +612,7 @@ def _run(
         pats = build_patterns(prim.labels, offsets, episodes, num_primitives=prim.k)
     scopes = _stage_scopes(z, offsets, episodes, tasks, config, clock)
     quality_flag, quality_reasons, quality_info = _stage_quality(
-        reader, episodes, scopes, config, clock
+        reader, episodes, scopes, config, clock, quality_signals
     )
     bucket, bucket_size, bucket_budget, scopes_info = _stage_allocation(
         prim, pats, offsets, episodes, budget_n, scopes, quality_flag, config, clock
@@ -853,15 +865,32 @@ def select_from_dataset(
         reader = root if isinstance(root, LeRobotReader) else open_dataset(root)
     # Check the budget against the dataset now, before hours of segmentation and encoding.
     resolve_budget(budget, reader.num_episodes)
-    segments, features = embed_dataset(
-        reader,
-        config,
-        segmentation,
-        segments=segments,
-        clock=clock,
-        progress=progress,
-        embedding_cache=embedding_cache,
-    )
+    if segments is None:
+        from sieve.stages.segmentation import segment_dataset
+
+        with clock.stage("segmentation"):
+            segments = segment_dataset(reader, segmentation, progress=progress)
+    walked = _kept_reader(reader, config)
+    try:
+        segments, features = embed_dataset(
+            walked,
+            config,
+            segmentation,
+            segments=segments,
+            clock=clock,
+            progress=progress,
+            embedding_cache=embedding_cache,
+        )
+        quality_signals = None
+        if config.quality > 0:  # read now, from the columns the encoder's walks kept
+            from sieve.stages.episode_quality import read_quality_signals
+
+            with clock.stage("quality.read"):
+                quality_signals = read_quality_signals(
+                    walked, features.episodes, extended=config.quality_budget
+                )
+    finally:
+        walked.release()
     return _run(
         features,
         budget,
@@ -873,7 +902,24 @@ def select_from_dataset(
         progress=progress,
         tasks=episode_tasks(reader),
         reader=reader,
+        quality_signals=quality_signals,
     )
+
+
+def _kept_reader(reader: Any, config: SelectConfig) -> KeptColumnsReader:
+    """``reader`` with the columns the quality stage reads kept from the encoder's first
+    walk over the dataset (:mod:`sieve.io.kept_columns`): the state, the action, an outcome
+    column. Without the quality stage nothing is kept: the encoder's compute hides its
+    reading behind the read threads, and keeping would only cost memory (measured at 1M
+    episodes: the same time, 2.5 GB more)."""
+    from sieve.stages.episode_quality import SUCCESS_COLUMNS
+
+    numeric = list(getattr(reader, "numeric_columns", ()))
+    wanted: list[str] = []
+    if config.quality > 0:
+        wanted = [c for c in numeric if c.startswith(("observation.state", "action"))]
+        wanted += [c for c in SUCCESS_COLUMNS if c in numeric][:1]
+    return KeptColumnsReader(reader, wanted, int(config.column_memory_gb * 2**30))
 
 
 def with_seed(config: SelectConfig, seed: int) -> SelectConfig:

@@ -45,7 +45,14 @@ import numpy as np
 from sieve.errors import ConfigError
 from sieve.io.protocol import BLOCK_FRAMES, iter_blocks
 
-__all__ = ["SUCCESS_COLUMNS", "QualityReport", "episode_quality"]
+__all__ = [
+    "SUCCESS_COLUMNS",
+    "QualityReport",
+    "QualitySignals",
+    "episode_quality",
+    "flag_episodes",
+    "read_quality_signals",
+]
 
 log = logging.getLogger(__name__)
 
@@ -188,7 +195,12 @@ def _read_signals(
     first: list[np.ndarray] = []  # the pool's first 5,000 frames decide which dims move
     first_rows = 0
     dim = 1
-    kept: list[tuple[int, np.ndarray, np.ndarray]] | None = []
+    # a reader that holds the columns in memory (sieve.io.kept_columns) serves the second
+    # pass itself: no copy of its own
+    held = getattr(reader, "holds", None)
+    kept: list[tuple[int, np.ndarray, np.ndarray]] | None = (
+        None if held is not None and held([action_col]) else []
+    )
     kept_bytes = 0
     for i, block, actions in _action_blocks(reader, episodes, cols, action_col):
         dim = actions.shape[1]
@@ -369,6 +381,37 @@ def _quality_info(
     return info
 
 
+@dataclass
+class QualitySignals:
+    """What the quality stage reads from the dataset (its per-episode signals, before any
+    comparison within a scope), so that the reading can happen while the columns are at
+    hand (:mod:`sieve.io.kept_columns`) and the flagging later, once the scopes are known."""
+
+    action_col: str
+    outcome_col: str | None
+    extended: bool
+    signals: _EpisodeSignals
+    rough: np.ndarray  # (N,) mean squared second difference of the scaled actions
+    still: np.ndarray  # (N,) fraction of near-motionless frames
+
+
+def read_quality_signals(
+    reader: Any, episodes: np.ndarray, *, extended: bool = False, column: str | None = None
+) -> QualitySignals:
+    """The per-episode signals of :func:`episode_quality` (``episodes`` in pool order)."""
+    action_col = column or _column(reader, "action")
+    if action_col is None:
+        raise ConfigError(
+            f"the quality option needs an action column; {reader.root} has {reader.numeric_columns}"
+        )
+    state_col = _column(reader, "observation.state") if extended else None
+    outcome_col = _outcome_column(reader) if extended else None
+    signals = _read_signals(reader, episodes, action_col, state_col, outcome_col)
+    rough, still = _roughness_and_stillness(reader, episodes, action_col, signals)
+    signals.kept_actions = None  # the second pass is done: let the copy go
+    return QualitySignals(action_col, outcome_col, extended, signals, rough, still)
+
+
 def episode_quality(
     reader: Any,
     episodes: np.ndarray,
@@ -384,24 +427,22 @@ def episode_quality(
     (scores are compared within a scope). ``extended`` adds the timeout, stall, end-state
     and outcome signals to the roughness and duration ones.
     """
-    action_col = column or _column(reader, "action")
-    if action_col is None:
-        raise ConfigError(
-            f"the quality option needs an action column; {reader.root} has {reader.numeric_columns}"
-        )
-    state_col = _column(reader, "observation.state") if extended else None
-    outcome_col = _outcome_column(reader) if extended else None
-    n = episodes.size
-    signals = _read_signals(reader, episodes, action_col, state_col, outcome_col)
-    rough, still = _roughness_and_stillness(reader, episodes, action_col, signals)
+    signals = read_quality_signals(reader, episodes, extended=extended, column=column)
+    return flag_episodes(signals, scope, cutoff=cutoff)
 
+
+def flag_episodes(read: QualitySignals, scope: np.ndarray, *, cutoff: float) -> QualityReport:
+    """The flags, reasons and counts of :func:`episode_quality` from signals already read:
+    every score is compared with the episodes of the same ``scope``."""
+    signals, extended, outcome_col = read.signals, read.extended, read.outcome_col
+    n = signals.lengths.size
     scores = {
-        "rough": _robust_z(np.log(rough + 1e-12), scope, _SPREAD_FLOOR),
+        "rough": _robust_z(np.log(read.rough + 1e-12), scope, _SPREAD_FLOOR),
         "long": _robust_z(np.log(signals.lengths), scope, _SPREAD_FLOOR),
     }
     hits = {name: z > cutoff for name, z in scores.items()}
     if extended:
-        hits.update(_extended_hits(signals, still, scope, cutoff, outcome_col))
+        hits.update(_extended_hits(signals, read.still, scope, cutoff, outcome_col))
     names = list(hits)
     matrix = np.stack([hits[k] for k in names], axis=1) if names else np.zeros((n, 0), bool)
     flagged: np.ndarray = np.asarray(matrix.any(axis=1), dtype=bool)
@@ -409,7 +450,7 @@ def episode_quality(
     info = _quality_info(
         hits,
         flagged,
-        action_col,
+        read.action_col,
         cutoff,
         extended,
         outcome_col if signals.outcome_known else None,

@@ -543,6 +543,7 @@ def rough_or_long(
     *,
     cutoff: float,
     column: str | None = None,
+    signals: Any = None,
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """Flag episodes whose actions are much rougher, or whose duration much longer, than
     their task's usual (the ``quality`` option of 0.2; no labels, one pass over one column).
@@ -550,11 +551,14 @@ def rough_or_long(
     The roughness and duration signals of
     :func:`sieve.stages.episode_quality.episode_quality` without its extended ones; the
     returned dict has 0.2's keys, so ``selection.json`` of ``sieve-quality``
-    and ``sieve-plus-order`` is unchanged.
+    and ``sieve-plus-order`` is unchanged. ``signals``: those signals already read
+    (:func:`sieve.stages.episode_quality.read_quality_signals`); ``reader`` is then unused.
     """
-    from sieve.stages.episode_quality import episode_quality
+    from sieve.stages.episode_quality import flag_episodes, read_quality_signals
 
-    report = episode_quality(reader, episodes, scope, cutoff=cutoff, column=column)
+    if signals is None:
+        signals = read_quality_signals(reader, episodes, column=column)
+    report = flag_episodes(signals, scope, cutoff=cutoff)
     keys = ("column", "cutoff", "flagged", "flagged_rough", "flagged_long")
     return report.flagged, {k: report.info[k] for k in keys}
 

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.dataset as pa_dataset
 import pyarrow.parquet as pq
 
 from sieve.errors import DatasetFormatError, EpisodeDataError, VideoError
@@ -55,6 +56,9 @@ def _column_to_numpy(column: pa.ChunkedArray | pa.Array, name: str, what: str) -
         raise EpisodeDataError(f"{what}: column {name!r} has type {typ}, not a numeric column")
     return np.asarray(column.to_numpy(zero_copy_only=False))
 
+
+#: LeRobot v2.x (a file per episode): at most this many files make one block.
+EPISODE_FILES_PER_BLOCK = 2048
 
 #: Several read threads each read a whole data file: only where no file holds more than
 #: this many blocks' rows (else one thread reads ahead, a block at a time).
@@ -391,14 +395,19 @@ class LeRobotReader:
     def _file_units(self, order: list[int], max_frames: int) -> Iterator[list[list[EpisodeInfo]]]:
         """The blocks of :meth:`iter_blocks` (each a list of episodes), grouped by run of
         consecutive blocks in one data file."""
+        # LeRobot v2.x: a file per episode, so a block spans many files (each of its own
+        # unit: one thread reads a block); v3.0: a block stays inside one data file
+        per_file = self.version != layout.CODEBASE_V3
         unit: list[list[EpisodeInfo]] = []
         group: list[EpisodeInfo] = []
         frames = 0
         for ep in order:
             info = self.episode(ep)
-            if group and (info.data_path != group[-1].data_path or frames >= max_frames):
+            new_file = bool(group) and info.data_path != group[-1].data_path
+            full = frames >= max_frames or (per_file and len(group) >= EPISODE_FILES_PER_BLOCK)
+            if group and ((new_file and not per_file) or full):
                 unit.append(group)
-                if info.data_path != group[-1].data_path:
+                if new_file:
                     yield unit
                     unit = []
                 group, frames = [], 0
@@ -475,7 +484,10 @@ class LeRobotReader:
 
     def _read_block(self, infos: list[EpisodeInfo], columns: Sequence[str]) -> EpisodeBlock:
         try:
-            block = self._read_block_fast(infos, columns)
+            if len(infos) > 1 and infos[0].data_path != infos[1].data_path:
+                block = self._read_files_fast(infos, columns)
+            else:
+                block = self._read_block_fast(infos, columns)
         except (DatasetFormatError, EpisodeDataError, pa.ArrowException, ValueError, TypeError):
             block = None
         except OSError as exc:
@@ -529,6 +541,42 @@ class LeRobotReader:
             episodes=episodes,
             offsets=block_offsets,
             columns={c: arrays[c] for c in cols},
+        )
+
+    def _read_files_fast(
+        self, infos: list[EpisodeInfo], columns: Sequence[str]
+    ) -> EpisodeBlock | None:
+        """Episodes of as many data files, one episode each (LeRobot v2.x), decoded by one
+        pyarrow dataset scan (its own threads open and decode the files without the GIL);
+        None when anything does not check out, for the per-episode path to explain."""
+        lengths = np.array([i.length for i in infos], dtype=np.int64)
+        if (lengths <= 0).any() or any(i.row_start != 0 for i in infos):
+            return None
+        if len({i.data_path for i in infos}) != len(infos):
+            return None
+        try:
+            schema = self._parquet(infos[0].data_path)[0].schema_arrow
+            cols = self._resolve_columns(infos[0].index, columns, schema)
+            if "episode_index" not in schema.names:
+                return None
+            read_cols = list(dict.fromkeys([*cols, "episode_index"]))
+            scan = pa_dataset.dataset(
+                [str(self.root / i.data_path) for i in infos], schema=schema, format="parquet"
+            )
+            table = scan.to_table(columns=read_cols)
+        except (OSError, pa.ArrowException, ValueError, TypeError):
+            return None  # a missing or corrupt file: read_episode names it
+        episodes = np.array([i.index for i in infos], dtype=np.int64)
+        what = f"episodes {infos[0].index}..{infos[-1].index} ({len(infos)} data files)"
+        if table.num_rows != int(lengths.sum()):
+            return None
+        arrays = {c: _column_to_numpy(table.column(c), c, what) for c in read_cols}
+        if not np.array_equal(arrays["episode_index"], np.repeat(episodes, lengths)):
+            return None
+        offsets = np.zeros(len(infos) + 1, dtype=np.int64)
+        np.cumsum(lengths, out=offsets[1:])
+        return EpisodeBlock(
+            episodes=episodes, offsets=offsets, columns={c: arrays[c] for c in cols}
         )
 
     # --- video ----------------------------------------------------------------------

@@ -1,0 +1,223 @@
+"""The dataset's columns read once and kept for the later stages: the same blocks, the
+same selections, the files read once."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from factories import make_dataset
+from sieve.cli import main
+from sieve.errors import ConfigError
+from sieve.io.dispatch import open_dataset
+from sieve.io.kept_columns import KeptColumnsReader
+from sieve.io.lerobot.reader import LeRobotReader
+from sieve.io.protocol import iter_blocks
+from sieve.pipeline.config import SelectConfig
+from sieve.pipeline.run import select_from_dataset
+from sieve.pipeline.variants import VARIANTS
+
+COLUMNS = ["observation.state", "action"]
+
+
+def _blocks(reader, columns, **kwargs):  # type: ignore[no-untyped-def]
+    return [
+        (b.episodes.tolist(), b.offsets.tolist(), {c: np.array(b.columns[c]) for c in b.columns})
+        for b in iter_blocks(reader, columns, **kwargs)
+    ]
+
+
+def _same(a, b) -> None:  # type: ignore[no-untyped-def]
+    assert [x[:2] for x in a] == [x[:2] for x in b]
+    for (_, _, ca), (_, _, cb) in zip(a, b, strict=True):
+        assert list(ca) == list(cb)
+        for name in ca:
+            np.testing.assert_array_equal(ca[name], cb[name])
+
+
+class _Counting:
+    """Counts the walks that reach the files."""
+
+    def __init__(self, reader: LeRobotReader) -> None:
+        self.reader = reader
+        self.walks: list[tuple[str, ...]] = []
+
+    def __getattr__(self, name: str):  # type: ignore[no-untyped-def]
+        return getattr(self.reader, name)
+
+    def iter_blocks(self, columns, **kwargs):  # type: ignore[no-untyped-def]
+        self.walks.append(tuple(columns))
+        return self.reader.iter_blocks(columns, **kwargs)
+
+
+@pytest.fixture
+def dataset(tmp_path: Path) -> Path:
+    return make_dataset(
+        tmp_path / "ds", n_episodes=15, with_video=False, episodes_per_file=4, seed=5
+    )
+
+
+def test_later_walks_come_from_memory_with_the_blocks_the_files_give(dataset: Path) -> None:
+    plain = open_dataset(dataset)
+    files = _Counting(open_dataset(dataset))
+    kept = KeptColumnsReader(files, COLUMNS)
+    # the first walk asks for one column: it gets only that one, and both are kept
+    first = _blocks(kept, ["action"], max_frames=60)
+    _same(first, _blocks(plain, ["action"], max_frames=60))
+    assert files.walks == [("action", "observation.state")]
+    assert kept.kept_bytes == sum(
+        a.nbytes for _, _, c in _blocks(plain, COLUMNS) for a in c.values()
+    )
+    again = _blocks(kept, COLUMNS, max_frames=60, episodes=plain.episode_indices.tolist())
+    _same(again, _blocks(plain, COLUMNS, max_frames=60))
+    assert len(files.walks) == 1
+    assert kept.served == 1
+    # another block size or a subset of episodes is read from the files, as before
+    _same(_blocks(kept, ["action"], max_frames=90), _blocks(plain, ["action"], max_frames=90))
+    _same(
+        _blocks(kept, ["action"], max_frames=60, episodes=[3, 1]),
+        _blocks(plain, ["action"], max_frames=60, episodes=[3, 1]),
+    )
+    assert len(files.walks) == 3
+    assert kept.served == 1
+    # kept arrays cannot be written into by a stage (the next stage would read the change)
+    block = next(iter(kept.iter_blocks(["action"], max_frames=60)))
+    with pytest.raises(ValueError, match="read-only"):
+        block.columns["action"][0, 0] = 5.0
+    kept.release()
+    assert kept.kept_bytes == 0
+    _same(_blocks(kept, ["action"], max_frames=60), first)
+    assert len(files.walks) == 4
+
+
+def test_columns_too_large_for_the_memory_are_read_each_time(dataset: Path) -> None:
+    plain = open_dataset(dataset)
+    files = _Counting(open_dataset(dataset))
+    # the metadata's estimate is over the limit: nothing is read twice, nothing kept
+    small = KeptColumnsReader(files, COLUMNS, max_bytes=1000)
+    assert small.info["estimated_bytes"] > 1000
+    assert small.info["kept"] is False
+    for _ in range(2):
+        _same(_blocks(small, ["action"]), _blocks(plain, ["action"]))
+    assert files.walks == [("action",), ("action",)]
+    assert small.kept_bytes == 0
+    # the estimate fits but the blocks do not (counted while reading): dropped, then read
+    files.walks.clear()
+    tight = KeptColumnsReader(files, COLUMNS, max_bytes=10**9)
+    tight.max_bytes = 2000
+    _same(_blocks(tight, COLUMNS), _blocks(plain, COLUMNS))
+    _same(_blocks(tight, COLUMNS), _blocks(plain, COLUMNS))
+    assert len(files.walks) == 2
+    assert tight.info["kept"] is False
+
+
+def test_a_walk_stopped_early_keeps_nothing_and_the_next_one_keeps(dataset: Path) -> None:
+    files = _Counting(open_dataset(dataset))
+    kept = KeptColumnsReader(files, COLUMNS)
+    walk = kept.iter_blocks(["action"], max_frames=40)
+    next(walk)
+    walk.close()
+    assert kept.kept_bytes == 0
+    assert not kept.holds(["action"])
+    list(kept.iter_blocks(["action"], max_frames=40))
+    assert kept.holds(COLUMNS)
+    assert kept.kept_bytes > 0
+    list(kept.iter_blocks(["observation.state"], max_frames=40))
+    assert len(files.walks) == 2
+
+
+def _count_file_walks(monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, ...]]:
+    walks: list[tuple[str, ...]] = []
+    original = LeRobotReader.iter_blocks
+
+    def counting(self, columns, **kwargs):  # type: ignore[no-untyped-def]
+        walks.append(tuple(columns))
+        return original(self, columns, **kwargs)
+
+    monkeypatch.setattr(LeRobotReader, "iter_blocks", counting)
+    return walks
+
+
+@pytest.mark.parametrize("method", ["sieve", "sieve-plus"])
+def test_the_selection_is_the_same_and_the_files_are_read_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, method: str
+) -> None:
+    root = make_dataset(
+        tmp_path / "ds",
+        n_episodes=36,
+        with_video=False,
+        episodes_per_file=5,
+        seed=9,
+        tasks=["pick the cube", "open the drawer", "push the button"],
+    )
+    walks = _count_file_walks(monkeypatch)
+    config = SelectConfig(**VARIANTS[method].options) if method != "sieve" else SelectConfig()
+    # the encoder keeps no raw features of its own: its fit and encoding each walk the data
+    monkeypatch.setattr("sieve.encoders.proprio._CACHE_MAX_BYTES", 0)
+    runs = {}
+    for memory in (4.0, 0.0):
+        walks.clear()
+        runs[memory] = select_from_dataset(
+            root, 0.5, config=replace(config, column_memory_gb=memory)
+        )
+        runs[memory, "walks"] = list(walks)
+    assert runs[4.0].selected.tolist() == runs[0.0].selected.tolist()
+    assert runs[4.0].episodes.equals(runs[0.0].episodes)
+    if method == "sieve":  # nothing kept: the encoder's compute hides its reading
+        assert runs[4.0, "walks"] == runs[0.0, "walks"]
+        assert len(runs[0.0, "walks"]) == 3  # segmentation, the encoder's fit, its encoding
+    else:  # the encoder's fit walk keeps the columns; its encoding and the quality stage
+        # (two passes) read them from memory
+        assert len(runs[4.0, "walks"]) == 2
+        assert len(runs[0.0, "walks"]) == 4
+
+
+def test_the_cli_flag_keeps_the_selection_and_refuses_a_negative_size(
+    dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    chosen = []
+    for memory in ("4", "0"):
+        out = tmp_path / f"run{memory}"
+        code = main(
+            [
+                "select",
+                str(dataset),
+                "--budget",
+                "0.5",
+                "--out",
+                str(out),
+                "--k",
+                "3",
+                "--method",
+                "sieve-plus",
+                "--column-memory",
+                memory,
+                "--no-progress",
+                "--no-cache",
+            ]
+        )
+        assert code == 0, capsys.readouterr().err
+        chosen.append(json.loads((out / "selection.json").read_text())["selected_episodes"])
+    assert chosen[0] == chosen[1]
+    assert len(chosen[0]) == 8
+    code = main(
+        [
+            "select",
+            str(dataset),
+            "--budget",
+            "0.5",
+            "--out",
+            str(tmp_path / "bad"),
+            "--column-memory",
+            "-1",
+            "--no-progress",
+        ]
+    )
+    assert code != 0
+    assert "--column-memory" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="column_memory_gb"):
+        SelectConfig(column_memory_gb=float("nan"))
