@@ -166,6 +166,14 @@ def test_the_selection_is_the_same_and_the_files_are_read_once(
         )
         runs[memory, "walks"] = list(walks)
     assert runs[4.0].selected.tolist() == runs[0.0].selected.tolist()
+    kept_info = (runs[4.0].dataset or {}).get("kept_columns")
+    if method == "sieve-plus":  # selection.json says what was kept
+        assert kept_info["kept"] is True
+        assert kept_info["columns"] == ["observation.state", "action"]
+        assert kept_info["kept_bytes"] > 0
+    else:
+        assert kept_info is None
+    assert (runs[0.0].dataset or {}).get("kept_columns", {"kept": False})["kept"] is False
     assert runs[4.0].episodes.equals(runs[0.0].episodes)
     if method == "sieve":  # nothing kept: the encoder's compute hides its reading
         assert runs[4.0, "walks"] == runs[0.0, "walks"]

@@ -39,6 +39,7 @@ from sieve.stages.gripper import (
     feature_dim_names,
     parse_gripper_spec,
 )
+from sieve.stages.grouped_sums import positions_by_value
 
 if TYPE_CHECKING:
     from sieve.io.lerobot.reader import LeRobotReader
@@ -450,21 +451,13 @@ class ProprioEncoder:
         return np.concatenate(blocks, axis=1)
 
 
-def _by_value(values: np.ndarray) -> Iterator[tuple[int, np.ndarray]]:
-    """``(v, positions of the entries equal to v)`` for each distinct value ``v``."""
-    order = np.argsort(values, kind="stable")
-    for idx in np.split(order, np.flatnonzero(np.diff(values[order])) + 1):
-        if idx.size:
-            yield int(values[idx[0]]), idx
-
-
 def _row_means(values: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """Each episode's mean of the 1-D ``values`` (episode ``i`` is rows
     ``offsets[i]:offsets[i + 1]``), bit for bit ``values[lo:hi].mean()``: the episodes of
     one length are stacked and reduced along their rows, which sums each row as a 1-D
     array is summed."""
     means = np.empty(len(offsets) - 1)
-    for length, idx in _by_value(np.diff(offsets)):
+    for length, idx in positions_by_value(np.diff(offsets)):
         means[idx] = values[offsets[idx][:, None] + np.arange(length)].mean(axis=1)
     return means
 
@@ -478,7 +471,7 @@ def _running_sums(
     n = len(offsets) - 1
     base = offsets[:-1] + np.arange(n)
     out = np.zeros(int(offsets[-1]) + n)
-    for length, idx in _by_value(np.diff(offsets)):
+    for length, idx in positions_by_value(np.diff(offsets)):
         rows = values[offsets[idx][:, None] + np.arange(length)]
         if centre is not None:
             rows = rows - centre[idx][:, None]
@@ -494,7 +487,7 @@ def _moments_by_segment_count(raws: list[np.ndarray]) -> tuple[list[np.ndarray],
     counts = np.array([len(r) for r in raws], dtype=np.int64)
     means: list[np.ndarray] = [np.empty(0)] * len(raws)
     m2s: list[np.ndarray] = [np.empty(0)] * len(raws)
-    for _, idx in _by_value(counts):
+    for _, idx in positions_by_value(counts):
         stacked = np.stack([raws[i] for i in idx.tolist()])
         mean = stacked.mean(axis=1)
         m2 = ((stacked - mean[:, None, :]) ** 2).sum(axis=1)

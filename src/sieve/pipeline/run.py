@@ -891,13 +891,16 @@ def select_from_dataset(
                 )
     finally:
         walked.release()
+    dataset = dataset_info(reader)
+    if walked.kept:  # what the quality stage read from memory (selection.json)
+        dataset["kept_columns"] = dict(walked.info)
     return _run(
         features,
         budget,
         config,
         method=config.method_name,
         segments=segments,
-        dataset=dataset_info(reader),
+        dataset=dataset,
         clock=clock,
         progress=progress,
         tasks=episode_tasks(reader),

@@ -44,6 +44,7 @@ import numpy as np
 
 from sieve.errors import ConfigError
 from sieve.io.protocol import BLOCK_FRAMES, iter_blocks
+from sieve.stages.grouped_sums import run_sums
 
 __all__ = [
     "SUCCESS_COLUMNS",
@@ -281,21 +282,9 @@ def _roughness_and_stillness(
             flat = ((d1[1:] - d1[:-1]) ** 2).ravel()
             dim = scaled.shape[1]
             starts = offsets[:-1].astype(np.int64)[long_enough]
-            sums = _row_sums(flat, starts * dim, (lens[long_enough] - 2) * dim)
+            sums = run_sums(flat, starts * dim, (lens[long_enough] - 2) * dim)
             rough[i + long_enough] = sums / ((lens[long_enough] - 2) * dim)
     return rough, _stillness(norm_blocks, length_blocks, n)
-
-
-def _row_sums(flat: np.ndarray, starts: np.ndarray, sizes: np.ndarray) -> np.ndarray:
-    """``flat[starts[k] : starts[k] + sizes[k]].sum()`` for every k, bit for bit: the runs of
-    one size are stacked as rows and each row summed as the 1-D slice would be."""
-    sums = np.empty(starts.size)
-    order = np.argsort(sizes, kind="stable")
-    for idx in np.split(order, np.flatnonzero(np.diff(sizes[order])) + 1):
-        if idx.size:
-            size = int(sizes[idx[0]])
-            sums[idx] = flat[starts[idx][:, None] + np.arange(size)].sum(axis=1)
-    return sums
 
 
 def _stillness(
