@@ -187,44 +187,19 @@ def test_the_selection_is_the_same_and_the_files_are_read_once(
 def test_the_cli_flag_keeps_the_selection_and_refuses_a_negative_size(
     dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    def select(out: Path, memory: str) -> int:
+        args = ["--out", str(out), "--method", "sieve-plus", "--column-memory", memory]
+        return main(["select", str(dataset), "--budget", "0.5", "--k", "3", *args, "--no-cache"])
+
     chosen = []
     for memory in ("4", "0"):
-        out = tmp_path / f"run{memory}"
-        code = main(
-            [
-                "select",
-                str(dataset),
-                "--budget",
-                "0.5",
-                "--out",
-                str(out),
-                "--k",
-                "3",
-                "--method",
-                "sieve-plus",
-                "--column-memory",
-                memory,
-                "--no-progress",
-                "--no-cache",
-            ]
-        )
+        code = select(tmp_path / f"run{memory}", memory)
         assert code == 0, capsys.readouterr().err
-        chosen.append(json.loads((out / "selection.json").read_text())["selected_episodes"])
+        selection = json.loads((tmp_path / f"run{memory}" / "selection.json").read_text())
+        chosen.append(selection["selected_episodes"])
     assert chosen[0] == chosen[1]
     assert len(chosen[0]) == 8
-    code = main(
-        [
-            "select",
-            str(dataset),
-            "--budget",
-            "0.5",
-            "--out",
-            str(tmp_path / "bad"),
-            "--column-memory",
-            "-1",
-            "--no-progress",
-        ]
-    )
+    code = select(tmp_path / "bad", "-1")
     assert code != 0
     assert "--column-memory" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="column_memory_gb"):
