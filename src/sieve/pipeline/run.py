@@ -885,7 +885,7 @@ def select_from_dataset(
         if config.quality > 0:  # read now, from the columns the encoder's walks kept
             from sieve.stages.episode_quality import read_quality_signals
 
-            with clock.stage("quality.read"):
+            with clock.stage("quality_read"):
                 quality_signals = read_quality_signals(
                     walked, features.episodes, extended=config.quality_budget
                 )
