@@ -233,9 +233,16 @@ def worker_wide(args: argparse.Namespace) -> dict:
     _limit_threads(args.threads)
     rss_start = _peak_rss_bytes()
     k_min, k_max = args.k_range
+    fit_rows = None
+    if args.mode == "sampled":  # the PCA axes fitted on a seeded sample (--pca-fit-rows)
+        import pyarrow.parquet as pq
+
+        segments = pq.ParquetFile(args.features).metadata.num_rows
+        fit_rows = max(1, int(segments * args.pca_fit_fraction))
     cfg = SelectConfig(
         primitives=PrimitiveConfig(k_min=k_min, k_max=k_max, k_candidates=20, kmeans=args.kmeans),
         seed=args.seed,
+        pca_fit_rows=fit_rows,
     )
     t0 = time.perf_counter()
     if args.mode == "memory":
@@ -532,6 +539,7 @@ def _run_wide_worker(mode: str, path: Path, sel_out: Path, args: argparse.Namesp
             [str(Path(args.reference_src).resolve()), env.get("PYTHONPATH", "")]
         ).rstrip(os.pathsep)
     extra = ["--mode", mode, "--features", str(path), "--selection-out", str(sel_out)]
+    extra += ["--pca-fit-fraction", str(args.pca_fit_fraction)]
     cmd = _worker_cmd("wide", args, args.kmeans[0], extra)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
@@ -560,7 +568,7 @@ def _wide_estimate(mode: str, n_seg: int, dim: int) -> float:
     """Rough peak memory of one mode (bytes), to skip what cannot fit."""
     feats = n_seg * dim * 4
     z = n_seg * 256 * 4
-    if mode == "stream":
+    if mode in ("stream", "sampled"):
         return 2.2 * z + 1.0e9
     if mode == "memory":  # loading the file: 3.6x the float32 features measured at 50K
         return 3.6 * feats + 2.2 * z + 1.0e9
@@ -644,6 +652,11 @@ def format_wide(results: list[dict], args: argparse.Namespace) -> list[str]:
                 agree = "identical"
             else:
                 agree = f"Jaccard {r.get('jaccard_to_stream', float('nan')):.3f}"
+            if mode in ("stream", "sampled"):
+                agree += (
+                    f"; fitted on {r['pca'].get('fit_rows', 0):,} segments, explained"
+                    f" variance {r['pca'].get('explained_variance', float('nan')):.4f}"
+                )
             pca_note = (
                 "" if "pca.fit" in t else f" ({r['pca'].get('method', '?')} {pca_total:.1f} s)"
             )
@@ -807,12 +820,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--modes",
         nargs="+",
-        choices=["stream", "memory", "reference"],
+        choices=["stream", "memory", "reference", "sampled"],
         default=None,
         help="wide case: which modes to run (default: all that apply)",
     )
     p.add_argument("--keep-files", action="store_true", help="wide case: keep the parquets")
-    p.add_argument("--mode", choices=["stream", "memory", "reference"], help=argparse.SUPPRESS)
+    p.add_argument(
+        "--mode", choices=["stream", "memory", "reference", "sampled"], help=argparse.SUPPRESS
+    )
+    p.add_argument(
+        "--pca-fit-fraction",
+        type=float,
+        default=0.1,
+        help="wide case, mode sampled: fit the PCA axes on this share of the segments",
+    )
     p.add_argument("--features", type=Path, help=argparse.SUPPRESS)
     p.add_argument("--selection-out", type=Path, help=argparse.SUPPRESS)
     p.add_argument("--patterns", type=int, default=1000, help="alloc case: unique patterns")
