@@ -204,3 +204,17 @@ def test_the_cli_flag_keeps_the_selection_and_refuses_a_negative_size(
     assert "--column-memory" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="column_memory_gb"):
         SelectConfig(column_memory_gb=float("nan"))
+
+
+def test_everything_else_is_the_wrapped_readers(dataset: Path) -> None:
+    import copy
+
+    plain = open_dataset(dataset)
+    kept = KeptColumnsReader(plain, COLUMNS)
+    assert kept.num_episodes == plain.num_episodes
+    assert kept.read_episode(3, ["action"])["action"].shape == (
+        plain.episode_length(3),
+        plain.features["action"].shape[0],
+    )
+    twin = copy.copy(kept)  # no recursion through the attribute lookup
+    assert twin.inner is plain

@@ -99,6 +99,8 @@ class KeptColumnsReader:
             self.info["kept"] = False
 
     def __getattr__(self, name: str) -> Any:  # everything else is the wrapped reader's
+        if name == "inner" or name.startswith("__"):  # not set yet (a copy being made)
+            raise AttributeError(name)
         return getattr(self.inner, name)
 
     @property
