@@ -226,3 +226,15 @@ def test_a_sampled_fit_is_checked():
     x[299, 3] = np.nan
     with pytest.raises(FeaturesError, match="row 299"):
         reduction.reduce_features(reduction._ArrayBlocks(x), n_components=8, fit_rows=10)
+
+
+def test_the_per_axis_variance_of_z_is_taken_in_blocks(monkeypatch: pytest.MonkeyPatch) -> None:
+    """For axes fitted on a sample the explained variance is measured on every row of z;
+    taking it a block at a time gives numpy's whole-array variance (which held two float64
+    copies of z: 12 GB at 3M x 256)."""
+    monkeypatch.setattr(reduction, "_VARIANCE_BLOCK_ROWS", 7)
+    rng = np.random.default_rng(3)
+    z = (rng.normal(size=(100, 5)) * [4.0, 2.0, 1.0, 0.5, 1e-3] + 10.0).astype(np.float32)
+    want = z.astype(np.float64).var(axis=0)
+    np.testing.assert_allclose(reduction._column_variance(z), want, rtol=1e-12)
+    assert reduction._column_variance(z[:0]).tolist() == [0.0] * 5

@@ -465,10 +465,32 @@ def _fit_axes(
     return fit
 
 
+#: Rows of z per float64 block when its per-axis variance is taken (16 MB at 256 axes).
+_VARIANCE_BLOCK_ROWS = 8192
+
+
+def _column_variance(z: np.ndarray) -> np.ndarray:
+    """``z.astype(np.float64).var(axis=0)`` (to rounding), a block of rows at a time: the
+    whole-array form holds two float64 copies of z (12 GB at 3M x 256)."""
+    n, c = z.shape
+    if n == 0:
+        return np.zeros(c)
+    total = np.zeros(c)
+    for a in range(0, n, _VARIANCE_BLOCK_ROWS):
+        total += z[a : a + _VARIANCE_BLOCK_ROWS].sum(axis=0, dtype=np.float64)
+    mean = total / n
+    squares = np.zeros(c)
+    for a in range(0, n, _VARIANCE_BLOCK_ROWS):
+        dev = z[a : a + _VARIANCE_BLOCK_ROWS].astype(np.float64) - mean
+        squares += np.einsum("ij,ij->j", dev, dev)
+    variance: np.ndarray = squares / n
+    return variance
+
+
 def _explained_by_sample(z: np.ndarray, total_variance: float) -> np.ndarray:
     """For axes fitted on a sample: the share of all rows' variance (``total_variance``)
     each axis of ``z`` explains."""
-    axis_var = z.astype(np.float64).var(axis=0)
+    axis_var = _column_variance(z)
     ratio: np.ndarray = axis_var / total_variance if total_variance > 0 else np.zeros_like(axis_var)
     return ratio
 
