@@ -11,7 +11,8 @@ A benchmark config is a TOML file with one table per stage::
 The built-in configs (``BUILTIN_CONFIGS``, in ``sieve/configs/``) are ``quick`` (the CI
 smoke), ``standard``, and the scenario suite ``polluted``, ``imbalanced``, ``mixed``,
 ``holdout``, ``degraded``, ``annotations`` (+ ``annotations-clean``, its pool with clean
-task text) and ``skewed``; any other name is read as a TOML path.
+task text), ``skewed``, ``longtail`` and ``imbalanced-no-release`` (``imbalanced``'s pool
+without the scripted release after success); any other name is read as a TOML path.
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ BUILTIN_CONFIGS = (
     "annotations-clean",
     "skewed",
     "longtail",
+    "imbalanced-no-release",
 )
 
 
@@ -71,6 +73,11 @@ class PoolConfig:
     conversion has); the policy always gets the true task (sieve.sim.annotations)."""
     empty_task_fraction: float = 0.0
     """Fraction of episodes whose task string is empty."""
+    release_steps: int = 15
+    """Scripted steps recorded after the first success: open the gripper, then lift away
+    (0: a demonstration ends at its first success). The policy learns these steps too; on
+    door-open they teach it to let go a little before the door is open far enough
+    (docs/benchmark.md, "Why `imbalanced` is a tie")."""
 
     def __post_init__(self) -> None:
         if not self.tasks:
@@ -84,6 +91,8 @@ class PoolConfig:
         from sieve.sim.annotations import TaskTextStyle
 
         TaskTextStyle(self.task_text, self.empty_task_fraction)  # checks both
+        if not 0 <= int(self.release_steps) <= 1000:
+            raise ConfigError(f"pool.release_steps must be in [0, 1000], got {self.release_steps}")
         total = sum(self.mix.values())
         if not self.mix or any(v < 0 for v in self.mix.values()) or abs(total - 1.0) > 1e-6:
             raise ConfigError(f"pool.mix fractions must be >= 0 and sum to 1, got {self.mix}")

@@ -81,6 +81,8 @@ def _build_pool(config: BenchConfig, out_dir: Path, say: Progress) -> Path:
     if text.is_clean:  # pools written before these options keep their cache key
         pool_cfg.pop("task_text")
         pool_cfg.pop("empty_task_fraction")
+    if config.pool.release_steps == QualityMix.release_steps:  # and those of the default release
+        pool_cfg.pop("release_steps")
     root = out_dir / "pool" / f"metaworld-{_digest(pool_cfg)}"
     if (root / "meta" / "info.json").is_file():
         say(f"pool: reusing {root}")
@@ -90,7 +92,11 @@ def _build_pool(config: BenchConfig, out_dir: Path, say: Progress) -> Path:
         f" over {len(config.pool.tasks)} tasks"
     )
     root.parent.mkdir(parents=True, exist_ok=True)
-    mix = QualityMix(fractions=dict(config.pool.mix), noise_sigma=config.pool.noise_sigma)
+    mix = QualityMix(
+        fractions=dict(config.pool.mix),
+        noise_sigma=config.pool.noise_sigma,
+        release_steps=config.pool.release_steps,
+    )
     generate_metaworld_dataset(
         root,
         tasks=list(config.pool.tasks),
