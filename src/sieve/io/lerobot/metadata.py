@@ -10,9 +10,10 @@ import contextlib
 import json
 import math
 import os
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -58,7 +59,7 @@ class FeatureInfo:
         return self.dtype in _NUMERIC
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class VideoRef:
     """Where one camera's frames of one episode live."""
 
@@ -67,9 +68,14 @@ class VideoRef:
     to_timestamp: float | None
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class EpisodeInfo:
-    """Where one episode lives on disk."""
+    """Where one episode lives on disk.
+
+    A dataset of a million episodes holds a million of these, so they have slots, and the
+    loaders share equal values between episodes: one path string per data file, one tuple
+    per distinct task list, one empty camera mapping.
+    """
 
     index: int
     length: int
@@ -77,7 +83,21 @@ class EpisodeInfo:
     data_path: str  # relative to the dataset root
     row_start: int  # first row inside data_path
     row_stop: int  # one past the last row
-    videos: dict[str, VideoRef] = field(default_factory=dict)
+    videos: Mapping[str, VideoRef] = field(default_factory=dict)
+
+
+# the camera mapping of every episode of a dataset without video (read-only, so sharable)
+_NO_VIDEOS: Mapping[str, VideoRef] = MappingProxyType({})
+
+
+class _Shared:
+    """Hands out one object per distinct value (task tuples, data paths)."""
+
+    def __init__(self) -> None:
+        self._seen: dict[Any, Any] = {}
+
+    def __call__(self, value: Any) -> Any:
+        return self._seen.setdefault(value, value)
 
 
 # What a corrupt metadata file raises while it is parsed: turned into a DatasetFormatError
@@ -189,6 +209,7 @@ def _load_v2(
         tasks_by_index = {int(r["task_index"]): str(r["task"]) for r in task_rows}
     tasks = [tasks_by_index[i] for i in sorted(tasks_by_index)]
     episodes: dict[int, EpisodeInfo] = {}
+    shared = _Shared()
     for row in _load_jsonl(root / layout.EPISODES_JSONL):
         try:
             ep = int(row["episode_index"])
@@ -223,11 +244,11 @@ def _load_v2(
         episodes[ep] = EpisodeInfo(
             index=ep,
             length=length,
-            tasks=tuple(str(t) for t in tasks_list),
+            tasks=shared(tuple(str(t) for t in tasks_list)),
             data_path=layout.data_path_v2(ep, chunks_size, data_tpl),
             row_start=0,
             row_stop=length,
-            videos=videos,
+            videos=videos if videos else _NO_VIDEOS,
         )
     return episodes, tasks
 
@@ -314,6 +335,7 @@ def _episodes_v3(
         start = int(cols["dataset_from_index"][i])
         file_start[key] = min(file_start.get(key, start), start)
     episodes: dict[int, EpisodeInfo] = {}
+    shared = _Shared()
     for i in range(table.num_rows):
         ep = int(cols["episode_index"][i])
         length = int(cols["length"][i])
@@ -345,11 +367,11 @@ def _episodes_v3(
         episodes[ep] = EpisodeInfo(
             index=ep,
             length=length,
-            tasks=tuple(str(t) for t in cols["tasks"][i] or ()),
-            data_path=layout.data_path_v3(key[0], key[1], data_tpl),
+            tasks=shared(tuple(str(t) for t in cols["tasks"][i] or ())),
+            data_path=shared(layout.data_path_v3(key[0], key[1], data_tpl)),
             row_start=start,
             row_stop=stop,
-            videos=videos,
+            videos=videos if videos else _NO_VIDEOS,
         )
     return episodes
 
