@@ -130,3 +130,53 @@ def test_encoder_output_contract_enforced(reader) -> None:
     Wrong.dim = 5
     with pytest.raises(EncoderError, match=r"shape \(1, 4\) for episode 0; expected \(1, 5\)"):
         embed_segments(reader, spans_table({0: [(0, 3)]}), Wrong())
+
+
+def _spans_as_dict(segments: pa.Table) -> dict[int, list[tuple[int, int]]]:
+    """The first version of spans_by_episode: a dict of lists, built row by row."""
+    rows = sorted(
+        zip(
+            segments.column("episode_index").to_pylist(),
+            segments.column("segment_index").to_pylist(),
+            segments.column("start_frame").to_pylist(),
+            segments.column("end_frame").to_pylist(),
+            strict=True,
+        )
+    )
+    out: dict[int, list[tuple[int, int]]] = {}
+    for ep, _seg, start, end in rows:
+        out.setdefault(ep, []).append((start, end))
+    return out
+
+
+def test_segment_spans_hold_what_a_dict_of_lists_held_and_hash_the_same() -> None:
+    from sieve.encoders.store import segmentation_hash
+
+    rng = np.random.default_rng(4)
+    counts = rng.integers(1, 6, size=300)
+    episodes = rng.choice(10_000, size=300, replace=False)  # sparse, unsorted ids
+    ep = np.repeat(episodes, counts)
+    seg = np.concatenate([np.arange(c) for c in counts])
+    start = rng.integers(0, 500, size=len(ep))
+    end = start + rng.integers(1, 40, size=len(ep))
+    shuffle = rng.permutation(len(ep))  # the table's rows in no particular order
+    segments = pa.table(
+        {
+            "episode_index": ep[shuffle],
+            "segment_index": seg[shuffle],
+            "start_frame": start[shuffle],
+            "end_frame": end[shuffle],
+        }
+    )
+    spans = spans_by_episode(segments)
+    expected = _spans_as_dict(segments)
+    assert list(spans) == sorted(expected)
+    assert len(spans) == len(expected)
+    assert {e: spans[e] for e in spans} == expected
+    assert int(episodes[0]) in spans
+    assert 10_001 not in spans
+    with pytest.raises(KeyError):
+        spans[10_001]
+    # the embedding store's key is unchanged: the same hash as the dict of lists
+    assert segmentation_hash(spans) == segmentation_hash(expected)
+    assert segmentation_hash(spans) != segmentation_hash({**expected, 10_001: [(0, 1)]})
