@@ -32,22 +32,8 @@ from sieve.sim.generate import load_labels
 
 def _success_rate(policy, task: str, task_id: int, config) -> tuple[float, float]:
     """Success on the held-out layouts, and the mean last x of the task object (obs[4])."""
-    from sieve.sim.metaworld_env import make_env
-
-    ev = config.evaluation
-    wins, last_x = 0, []
-    with make_env(task, seed=ev.seed, max_path_length=ev.max_steps + 1) as env:
-        for i in range(ev.rollouts_per_task):
-            obs, _ = env.reset(seed=ev.seed + i)
-            for _ in range(ev.max_steps):
-                obs, _, terminated, truncated, info = env.step(policy.act(obs, task_id))
-                if info.get("success", 0) > 0.5:
-                    wins += 1
-                    break
-                if terminated or truncated:
-                    break
-            last_x.append(float(obs[4]))
-    return wins / ev.rollouts_per_task, float(np.mean(last_x))
+    wins, last = runner.task_rollouts(policy, task, task_id, config)
+    return wins / config.evaluation.rollouts_per_task, float(np.mean([o[4] for o in last]))
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -39,7 +39,7 @@ from sieve.bench.tables import (
 from sieve.errors import SieveError
 from sieve.io.atomic import write_text_atomic
 
-__all__ = ["BenchResult", "run_benchmark"]
+__all__ = ["BenchResult", "run_benchmark", "task_rollouts"]
 
 logger = logging.getLogger(__name__)
 
@@ -222,25 +222,35 @@ def _select(
 # --------------------------------------------------------------------------- evaluation
 
 
-def _evaluate(policy: BCPolicy, config: BenchConfig) -> dict[str, float]:
+def task_rollouts(
+    policy: BCPolicy, task: str, task_id: int, config: BenchConfig
+) -> tuple[int, list[np.ndarray]]:
+    """Roll ``policy`` out on ``task``'s held-out layouts; returns the number of successes
+    and each roll-out's last observation (a roll-out stops at its first success)."""
     from sieve.sim.metaworld_env import make_env
 
-    results = {}
     ev = config.evaluation
+    wins, last = 0, []
+    # One env per task; each held-out layout is a reset with its own seed.
+    with make_env(task, seed=ev.seed, max_path_length=ev.max_steps + 1) as env:
+        for i in range(ev.rollouts_per_task):
+            obs, _ = env.reset(seed=ev.seed + i)
+            for _ in range(ev.max_steps):
+                obs, _, terminated, truncated, info = env.step(policy.act(obs, task_id))
+                if info.get("success", 0) > 0.5:
+                    wins += 1
+                    break
+                if terminated or truncated:
+                    break
+            last.append(obs)
+    return wins, last
+
+
+def _evaluate(policy: BCPolicy, config: BenchConfig) -> dict[str, float]:
+    results = {}
     for task_id, task in enumerate(config.pool.tasks):
-        wins = 0
-        # One env per task; each held-out layout is a reset with its own seed.
-        with make_env(task, seed=ev.seed, max_path_length=ev.max_steps + 1) as env:
-            for i in range(ev.rollouts_per_task):
-                obs, _ = env.reset(seed=ev.seed + i)
-                for _ in range(ev.max_steps):
-                    obs, _, terminated, truncated, info = env.step(policy.act(obs, task_id))
-                    if info.get("success", 0) > 0.5:
-                        wins += 1
-                        break
-                    if terminated or truncated:
-                        break
-        results[task] = wins / ev.rollouts_per_task
+        wins, _ = task_rollouts(policy, task, task_id, config)
+        results[task] = wins / config.evaluation.rollouts_per_task
     return results
 
 
