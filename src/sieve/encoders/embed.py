@@ -26,7 +26,7 @@ import os
 import threading
 import time
 from collections import deque
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, cast
@@ -54,7 +54,6 @@ __all__ = [
     "ClipEncoder",
     "EmbedResult",
     "ProgressFactory",
-    "SegmentSpans",
     "bad_episode_error",
     "check_output",
     "embed_segments",
@@ -84,69 +83,11 @@ class EmbedResult:
         return self.computed_segments / self.seconds if self.seconds > 0 else 0.0
 
 
-class SegmentSpans(Mapping[int, list[SegmentSpan]]):
-    """Every episode's segment spans, ``{episode: [(start, end), ...]}``, held as arrays.
-
-    A million episodes as a dict of lists of tuples would take about 0.35 GB and ten
-    seconds to build; here they are four int64 arrays. ``spans[ep]`` builds that episode's
-    list when asked; episodes iterate in ascending order, as the dict's did.
-    """
-
-    def __init__(
-        self, episodes: np.ndarray, offsets: np.ndarray, starts: np.ndarray, ends: np.ndarray
-    ) -> None:
-        self._episodes = episodes  # ascending, unique
-        self._offsets = offsets  # episode i's spans are rows offsets[i]:offsets[i + 1]
-        self._starts = starts
-        self._ends = ends
-
-    def _position(self, episode: object) -> int:
-        if isinstance(episode, (int, np.integer)):
-            i = int(np.searchsorted(self._episodes, int(episode)))
-            if i < len(self._episodes) and int(self._episodes[i]) == int(episode):
-                return i
-        raise KeyError(episode)
-
-    def __getitem__(self, episode: int) -> list[SegmentSpan]:
-        i = self._position(episode)
-        a, b = int(self._offsets[i]), int(self._offsets[i + 1])
-        return list(zip(self._starts[a:b].tolist(), self._ends[a:b].tolist(), strict=True))
-
-    def __contains__(self, episode: object) -> bool:
-        try:
-            self._position(episode)
-        except KeyError:
-            return False
-        return True
-
-    def __iter__(self) -> Iterator[int]:
-        return iter(self._episodes.tolist())
-
-    def __len__(self) -> int:
-        return len(self._episodes)
-
-    def hash_words(self) -> np.ndarray:
-        """``[ep, n, s0, e0, s1, e1, ...]`` per episode in ascending order, as int64: the
-        words :func:`sieve.encoders.store.segmentation_hash` feeds to its hash."""
-        counts = np.diff(self._offsets)
-        n = len(self._episodes)
-        words = np.empty(2 * n + 2 * len(self._starts), np.int64)
-        head = np.arange(n, dtype=np.int64) * 2 + 2 * self._offsets[:-1]
-        words[head] = self._episodes
-        words[head + 1] = counts
-        body = np.ones(len(words), bool)
-        body[head] = False
-        body[head + 1] = False
-        words[body] = np.stack([self._starts, self._ends], axis=1).reshape(-1)
-        return words
-
-
-def spans_by_episode(segments: pa.Table) -> SegmentSpans:
+def spans_by_episode(segments: pa.Table) -> dict[int, list[SegmentSpan]]:
     """Group a segments table into ``{episode: [(start, end), ...]}`` in segment order.
 
     Checks that the columns exist, that segment indices run 0..L-1 within each episode and
-    that every span is non-empty; the first offending row (in episode, segment order) is
-    named.
+    that every span is non-empty.
     """
     missing = [c for c in SEGMENT_COLUMNS if c not in segments.column_names]
     if missing:
@@ -156,35 +97,24 @@ def spans_by_episode(segments: pa.Table) -> SegmentSpans:
         )
     cols = {c: np.asarray(segments.column(c).to_numpy(), dtype=np.int64) for c in SEGMENT_COLUMNS}
     order = np.lexsort((cols["segment_index"], cols["episode_index"]))
-    ep = cols["episode_index"][order]
-    seg = cols["segment_index"][order]
-    start = cols["start_frame"][order]
-    end = cols["end_frame"][order]
-    first = np.ones(len(ep), bool)
-    first[1:] = ep[1:] != ep[:-1]
-    heads = np.flatnonzero(first)
-    # each row's expected segment index: its position within its episode
-    expected = np.arange(len(ep), dtype=np.int64) - np.repeat(
-        heads, np.diff(np.append(heads, len(ep)))
-    )
-    bad_index = seg != expected
-    bad_span = ~((start >= 0) & (start < end))
-    bad = np.flatnonzero(bad_index | bad_span)
-    if len(bad):
-        i = int(bad[0])
-        if bad_index[i]:
+    out: dict[int, list[SegmentSpan]] = {}
+    for i in order:
+        ep = int(cols["episode_index"][i])
+        seg = int(cols["segment_index"][i])
+        start, end = int(cols["start_frame"][i]), int(cols["end_frame"][i])
+        spans = out.setdefault(ep, [])
+        if seg != len(spans):
             raise ConfigError(
-                f"episode {int(ep[i])}: segment indices must run 0..L-1 without gaps or"
-                f" repeats, found segment_index {int(seg[i])} where {int(expected[i])} was"
-                " expected"
+                f"episode {ep}: segment indices must run 0..L-1 without gaps or repeats,"
+                f" found segment_index {seg} where {len(spans)} was expected"
             )
-        raise ConfigError(
-            f"episode {int(ep[i])} segment {int(seg[i])}: empty or negative span"
-            f" [{int(start[i])}, {int(end[i])}); end_frame is exclusive and must exceed"
-            " start_frame"
-        )
-    offsets = np.append(heads, len(ep)).astype(np.int64)
-    return SegmentSpans(ep[heads].copy(), offsets, start, end)
+        if not 0 <= start < end:
+            raise ConfigError(
+                f"episode {ep} segment {seg}: empty or negative span [{start}, {end});"
+                " end_frame is exclusive and must exceed start_frame"
+            )
+        spans.append((start, end))
+    return out
 
 
 def embed_segments(
@@ -297,7 +227,7 @@ def _resolve_engine(engine: Any, *, shard_episodes: int, decode_workers: int) ->
     return engine
 
 
-def _check_known_episodes(reader: LeRobotReader, spans: Mapping[int, list[SegmentSpan]]) -> None:
+def _check_known_episodes(reader: LeRobotReader, spans: dict[int, list[SegmentSpan]]) -> None:
     """Refuse segments of episodes that the dataset does not have."""
     known = set(np.asarray(reader.episode_indices).tolist())
     unknown = sorted(set(spans) - known)
@@ -312,7 +242,7 @@ def _open_store(
     store: EmbeddingStore | str | os.PathLike[str] | None,
     reader: LeRobotReader,
     encoder: SegmentEncoder,
-    spans: Mapping[int, list[SegmentSpan]],
+    spans: dict[int, list[SegmentSpan]],
     *,
     force: bool,
 ) -> EmbeddingStore | None:
@@ -333,7 +263,7 @@ def _open_store(
 def _run_engine(
     engine: Any,
     reader: LeRobotReader,
-    spans: Mapping[int, list[SegmentSpan]],
+    spans: dict[int, list[SegmentSpan]],
     todo: list[int],
     encoder: SegmentEncoder,
     sink: Sink,
@@ -360,7 +290,7 @@ def _run_engine(
 
 def _collect_features(
     store: EmbeddingStore | None,
-    spans: Mapping[int, list[SegmentSpan]],
+    spans: dict[int, list[SegmentSpan]],
     sink: Sink,
     skipped: dict[int, str],
     *,
@@ -385,7 +315,7 @@ def _collect_features(
 
 def _run_local(
     reader: LeRobotReader,
-    spans: Mapping[int, list[SegmentSpan]],
+    spans: dict[int, list[SegmentSpan]],
     todo: list[int],
     encoder: SegmentEncoder,
     sink: Sink,
@@ -424,7 +354,7 @@ def _run_local(
 
 def _encode_in_blocks(
     reader: LeRobotReader,
-    spans: Mapping[int, list[SegmentSpan]],
+    spans: dict[int, list[SegmentSpan]],
     todo: list[int],
     encoder: SegmentEncoder,
     sink: Sink,
@@ -449,7 +379,7 @@ def _encode_in_blocks(
 
 
 def episode_groups(
-    todo: Sequence[int], spans: Mapping[int, list[SegmentSpan]], batch_size: int
+    todo: Sequence[int], spans: dict[int, list[SegmentSpan]], batch_size: int
 ) -> Iterator[list[int]]:
     """Consecutive groups of episodes holding at least ``batch_size`` segments (last: fewer)."""
     group: list[int] = []
@@ -466,7 +396,7 @@ def episode_groups(
 
 def _run_local_clips(
     reader: LeRobotReader,
-    spans: Mapping[int, list[SegmentSpan]],
+    spans: dict[int, list[SegmentSpan]],
     todo: list[int],
     encoder: ClipEncoder,
     sink: Sink,
@@ -562,7 +492,7 @@ def encode_clip_batches(
 
 
 def _assemble(
-    spans: Mapping[int, list[SegmentSpan]],
+    spans: dict[int, list[SegmentSpan]],
     values: dict[int, np.ndarray],
     skipped: dict[int, str],
 ) -> SegmentFeatures:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import copy
 import logging
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -98,7 +98,7 @@ class RayEngine:
     def run(
         self,
         reader: LeRobotReader,
-        spans: Mapping[int, list[SegmentSpan]],
+        spans: dict[int, list[SegmentSpan]],
         todo: list[int],
         encoder: SegmentEncoder,
         sink: Sink,
@@ -117,7 +117,7 @@ class RayEngine:
         self,
         ray: Any,
         reader: LeRobotReader,
-        spans: Mapping[int, list[SegmentSpan]],
+        spans: dict[int, list[SegmentSpan]],
         todo: list[int],
         encoder: SegmentEncoder,
         sink: Sink,

@@ -61,10 +61,6 @@ _SCHEMA = pa.schema(
 def segmentation_hash(spans: Mapping[int, Sequence[SegmentSpan]]) -> str:
     """A stable hash of ``{episode: [(start, end), ...]}`` (changes when segments change)."""
     h = hashlib.sha256()
-    words = getattr(spans, "hash_words", None)
-    if words is not None:  # SegmentSpans: the same words, made in one go
-        h.update(np.ascontiguousarray(words(), dtype=np.int64).tobytes())
-        return h.hexdigest()[:16]
     for ep in sorted(spans):
         arr = np.asarray(spans[ep], dtype=np.int64).reshape(-1, 2)
         h.update(np.int64(ep).tobytes())
