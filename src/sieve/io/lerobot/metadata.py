@@ -336,6 +336,7 @@ def _episodes_v3(
         file_start[key] = min(file_start.get(key, start), start)
     episodes: dict[int, EpisodeInfo] = {}
     shared = _Shared()
+    path_of: dict[tuple[int, int], str] = {}  # one path string per data file
     for i in range(table.num_rows):
         ep = int(cols["episode_index"][i])
         length = int(cols["length"][i])
@@ -364,11 +365,14 @@ def _episodes_v3(
                 from_timestamp=float(cols[layout.video_column(cam, "from_timestamp")][i]),
                 to_timestamp=float(cols[layout.video_column(cam, "to_timestamp")][i]),
             )
+        data_path = path_of.get(key)
+        if data_path is None:
+            data_path = path_of[key] = layout.data_path_v3(key[0], key[1], data_tpl)
         episodes[ep] = EpisodeInfo(
             index=ep,
             length=length,
-            tasks=shared(tuple(str(t) for t in cols["tasks"][i] or ())),
-            data_path=shared(layout.data_path_v3(key[0], key[1], data_tpl)),
+            tasks=shared(tuple(map(str, cols["tasks"][i] or ()))),
+            data_path=data_path,
             row_start=start,
             row_stop=stop,
             videos=videos if videos else _NO_VIDEOS,
