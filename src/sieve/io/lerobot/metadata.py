@@ -90,14 +90,11 @@ class EpisodeInfo:
 _NO_VIDEOS: Mapping[str, VideoRef] = MappingProxyType({})
 
 
-class _Shared:
-    """Hands out one object per distinct value (task tuples, data paths)."""
-
-    def __init__(self) -> None:
-        self._seen: dict[Any, Any] = {}
-
-    def __call__(self, value: Any) -> Any:
-        return self._seen.setdefault(value, value)
+def _one_of(
+    seen: dict[tuple[str, ...], tuple[str, ...]], tasks: tuple[str, ...]
+) -> tuple[str, ...]:
+    """The tuple equal to ``tasks`` that an earlier episode already holds, if any."""
+    return seen.setdefault(tasks, tasks)
 
 
 # What a corrupt metadata file raises while it is parsed: turned into a DatasetFormatError
@@ -209,7 +206,7 @@ def _load_v2(
         tasks_by_index = {int(r["task_index"]): str(r["task"]) for r in task_rows}
     tasks = [tasks_by_index[i] for i in sorted(tasks_by_index)]
     episodes: dict[int, EpisodeInfo] = {}
-    shared = _Shared()
+    task_lists: dict[tuple[str, ...], tuple[str, ...]] = {}  # one tuple per distinct list
     for row in _load_jsonl(root / layout.EPISODES_JSONL):
         try:
             ep = int(row["episode_index"])
@@ -244,7 +241,7 @@ def _load_v2(
         episodes[ep] = EpisodeInfo(
             index=ep,
             length=length,
-            tasks=shared(tuple(str(t) for t in tasks_list)),
+            tasks=_one_of(task_lists, tuple(str(t) for t in tasks_list)),
             data_path=layout.data_path_v2(ep, chunks_size, data_tpl),
             row_start=0,
             row_stop=length,
@@ -335,7 +332,7 @@ def _episodes_v3(
         start = int(cols["dataset_from_index"][i])
         file_start[key] = min(file_start.get(key, start), start)
     episodes: dict[int, EpisodeInfo] = {}
-    shared = _Shared()
+    task_lists: dict[tuple[str, ...], tuple[str, ...]] = {}  # one tuple per distinct list
     path_of: dict[tuple[int, int], str] = {}  # one path string per data file
     for i in range(table.num_rows):
         ep = int(cols["episode_index"][i])
@@ -371,7 +368,7 @@ def _episodes_v3(
         episodes[ep] = EpisodeInfo(
             index=ep,
             length=length,
-            tasks=shared(tuple(map(str, cols["tasks"][i] or ()))),
+            tasks=_one_of(task_lists, tuple(map(str, cols["tasks"][i] or ()))),
             data_path=data_path,
             row_start=start,
             row_stop=stop,
