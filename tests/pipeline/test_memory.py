@@ -1,8 +1,12 @@
-"""numpy's huge-page advice is off while a selection runs, and restored afterwards."""
+"""numpy's huge-page advice is off while a selection runs, and restored afterwards; freed
+memory goes back to the operating system between stages."""
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
+import pytest
 
 import sieve.pipeline.run as selection
 from sieve.pipeline import memory
@@ -72,3 +76,28 @@ def test_a_selection_runs_without_the_advice(monkeypatch):
         assert _advice_now(setter) is True  # restored after the run
     finally:
         setter(before)
+
+
+def _resident_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * 4096 / 2**20
+
+
+@pytest.mark.skipif(
+    not sys.platform.startswith("linux"), reason="reads /proc/self/statm; glibc's malloc_trim"
+)
+def test_release_free_memory_gives_freed_heap_back() -> None:
+    """Freed small arrays stay with glibc's malloc (resident) until it is asked to trim;
+    the last one alive pins the heap's top, so only a trim of the free chunks inside it
+    gives the memory back."""
+    from sieve.pipeline.memory import _malloc_trim, release_free_memory
+
+    assert _malloc_trim() is not None  # glibc: the CI machines and this project's VM
+    arrays = [np.ones(1024) for _ in range(40_000)]  # 320 MB in 8 KB arrays
+    last = arrays[-1]
+    del arrays
+    before = _resident_mb()
+    release_free_memory()
+    after = _resident_mb()
+    assert before - after > 200, (before, after)
+    assert last.sum() == 1024  # what is alive is untouched

@@ -44,6 +44,7 @@ from sieve.encoders.engine import (
 )
 from sieve.encoders.store import EmbeddingStore
 from sieve.errors import ConfigError, DatasetError, EncoderError, EpisodeDataError
+from sieve.pipeline.memory import release_free_memory
 
 if TYPE_CHECKING:
     from sieve.features.stream import StreamedFeatures
@@ -170,6 +171,7 @@ def run_embedding(
     _check_known_episodes(reader, spans)
 
     encoder.fit(reader, spans)  # type: ignore[arg-type]  # list spans are Sequences
+    release_free_memory()  # the fit's blocks, before encoding allocates its own
     # Opened after fit: the key includes settings that fit resolves (camera, precision).
     store = _open_store(store, reader, encoder, spans, force=force)
     done: set[int] = store.done_episodes() if store is not None else set()
@@ -197,6 +199,7 @@ def run_embedding(
         # Whatever finished is kept, also when the run is interrupted.
         sink.flush()
     seconds = time.perf_counter() - t0
+    release_free_memory()  # the encoder's freed blocks, before the features are assembled
 
     skipped = dict(sink.skipped)
     features = _collect_features(store, spans, sink, skipped, stream=stream)
@@ -504,9 +507,20 @@ def _assemble(
         raise EncoderError(f"internal error: episodes {missing[:10]} were never encoded")
     if not episodes:
         raise EncoderError("no episode could be embedded (all were skipped as unreadable)")
-    ep_idx = np.concatenate([np.full(len(spans[ep]), ep, dtype=np.int64) for ep in episodes])
-    seg_idx = np.concatenate([np.arange(len(spans[ep]), dtype=np.int64) for ep in episodes])
-    mat = np.concatenate([values[ep] for ep in episodes], axis=0).astype(np.float32, copy=False)
+    counts = np.fromiter((len(spans[ep]) for ep in episodes), np.int64, len(episodes))
+    ep_idx = np.repeat(np.asarray(episodes, np.int64), counts)
+    seg_idx = np.arange(int(counts.sum()), dtype=np.int64) - np.repeat(
+        np.cumsum(counts) - counts, counts
+    )
+    dim = next(iter(values.values())).shape[1] if values else 0
+    mat = np.empty((int(counts.sum()), dim), np.float32)
+    # Moved out of ``values`` one episode at a time: the encoder's blocks (which the
+    # episodes' arrays are views of) are freed as the matrix fills, so the features are
+    # not held twice.
+    row = 0
+    for ep, n in zip(episodes, counts.tolist(), strict=True):
+        mat[row : row + n] = values.pop(ep)
+        row += n
     return SegmentFeatures(episode_index=ep_idx, segment_index=seg_idx, values=mat)
 
 

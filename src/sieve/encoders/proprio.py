@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from sieve.encoders._raw_cache import RawFeatureCache
 from sieve.encoders.base import SegmentSpan, register_encoder
 from sieve.errors import ConfigError, EncoderError, EpisodeDataError
 from sieve.io.protocol import EpisodeBlock, iter_blocks
@@ -52,8 +53,9 @@ DEFAULT_COLUMNS = ("observation.state", "action")
 _VERSION = 1
 _STAT_NAMES = ("start", "middle", "end", "mean", "std")
 # Raw features of up to this many bytes are kept from ``fit`` so that encoding does not
-# read and compute them again: 2 GiB holds 1M episodes x 3 segments x 77 dims (float64),
-# and computing them twice was 45% of the encoder's time at that size.
+# read and compute them again (sieve.encoders._raw_cache): 2 GiB holds 1M episodes x 3
+# segments x 77 dims (float64), and computing them twice was 45% of the encoder's time at
+# that size. A dataset whose raw features are larger keeps none: encoding reads it again.
 _CACHE_MAX_BYTES = 2 * 2**30
 _XYZ_RE = re.compile(r"^(?P<prefix>.*?)[\s_.\-/]?(?P<axis>[xyz])$")
 
@@ -98,7 +100,7 @@ class ProprioEncoder:
             position = str(parse_gripper_spec(position))
         self.position = position
         self.dim = 0  # set by fit
-        self._cache: dict[int, tuple[tuple[SegmentSpan, ...], np.ndarray]] = {}
+        self._cache = RawFeatureCache()
 
     # -- contract ---------------------------------------------------------------------------
     @property
@@ -124,13 +126,9 @@ class ProprioEncoder:
         count = 0
         mean: np.ndarray | None = None
         m2: np.ndarray | None = None
-        self._cache = {}
-        cached_bytes = 0
+        self._cache = RawFeatureCache(_CACHE_MAX_BYTES)
         episodes = [int(e) for e in spans if len(spans[e])]
-        for ep, ep_spans, raw, mean_b, m2_b in self._episode_moments(reader, spans, episodes):
-            if cached_bytes + raw.nbytes <= _CACHE_MAX_BYTES:
-                self._cache[ep] = (ep_spans, raw)
-                cached_bytes += raw.nbytes
+        for raw, mean_b, m2_b in self._episode_moments(reader, spans, episodes):
             n_b = raw.shape[0]
             if mean is None or m2 is None:
                 count, mean, m2 = n_b, mean_b, m2_b
@@ -140,6 +138,7 @@ class ProprioEncoder:
             mean = mean + delta * (n_b / total)
             m2 = m2 + m2_b + delta**2 * (count * n_b / total)
             count = total
+        self._cache.seal()
         if mean is None or m2 is None or count == 0:
             raise EncoderError(f"proprio encoder: no segments to fit on in {reader.root}")
         std = np.sqrt(m2 / count)
@@ -170,13 +169,11 @@ class ProprioEncoder:
         key = tuple((int(s), int(e)) for s, e in spans)
         if not key:
             return np.zeros((0, self.dim), np.float32)
-        cached = self._cache.pop(ep, None)
-        if cached is not None and cached[0] == key:
-            raw = cached[1]
-        else:
+        raw = self._cache.take(ep, key)
+        if raw is None:
             data = reader.read_episode(ep, columns=self._read_columns)
             raw = self._raw_features(data, ep, key, reader.fps)
-        out: np.ndarray = ((raw - self.mean_) / self.scale_).astype(np.float32)
+        out = self._standardise(raw)
         if not np.isfinite(out).all():  # pragma: no cover - inputs are checked finite
             raise EncoderError(f"proprio encoder produced non-finite features for episode {ep}")
         return out
@@ -195,16 +192,53 @@ class ProprioEncoder:
                 "proprio encoder is not fitted: call fit(reader, spans) before encode_episodes"
             )
         order = [int(e) for e in episodes]
+        if self._cache.covers_in_order(order):
+            yield from self._encode_cached_blocks(reader, spans, order)
+            return
         if order and all(e in self._cache for e in order):
             for ep in order:
                 yield ep, self.encode_episode(reader, ep, spans[ep])
             return
         for block in iter_blocks(reader, self._read_columns, episodes=order):
-            _, raws = self._raw_block(block, spans, reader.fps)
-            for ep, raw in zip(block.episodes.tolist(), raws, strict=True):
-                self._cache.pop(ep, None)
-                out: np.ndarray = ((raw - self.mean_) / self.scale_).astype(np.float32)
-                yield ep, out
+            _, counts, raw = self._raw_block(block, spans, reader.fps)
+            out = self._standardise(raw)
+            for ep, rows in zip(block.episodes.tolist(), _split_rows(out, counts), strict=True):
+                self._cache.take(ep, ())
+                yield ep, rows
+
+    def _encode_cached_blocks(
+        self,
+        reader: LeRobotReader,
+        spans: Mapping[int, Sequence[SegmentSpan]],
+        order: list[int],
+    ) -> Iterator[tuple[int, np.ndarray]]:
+        """The cache's blocks standardised a block at a time (the cache covers the order);
+        a block whose spans are not the ones asked for is computed episode by episode."""
+        for block in self._cache.take_in_order(order):
+            eps = block.episodes.tolist()
+            counts = np.diff(block.offsets)
+            asked = np.fromiter((len(spans[ep]) for ep in eps), np.int64, len(eps))
+            same = np.array_equal(asked, counts) and np.array_equal(
+                np.fromiter(
+                    (int(x) for ep in eps for span in spans[ep] for x in span),
+                    np.int64,
+                    2 * int(counts.sum()),
+                ),
+                block.spans.ravel(),
+            )
+            if same:
+                out = self._standardise(block.raw)
+                del block  # the raw block is freed once its rows are standardised
+                yield from zip(eps, _split_rows(out, counts), strict=True)
+            else:
+                del block
+                for ep in eps:
+                    yield ep, self.encode_episode(reader, ep, spans[ep])
+
+    def _standardise(self, raw: np.ndarray) -> np.ndarray:
+        """Raw features as the encoder's output: standardised, float32."""
+        out: np.ndarray = ((raw - self.mean_) / self.scale_).astype(np.float32)
+        return out
 
     @property
     def feature_names_(self) -> list[str]:
@@ -283,20 +317,22 @@ class ProprioEncoder:
 
     def _episode_moments(
         self, reader: LeRobotReader, spans: Mapping[int, Sequence[SegmentSpan]], episodes: list[int]
-    ) -> Iterator[tuple[int, tuple[SegmentSpan, ...], np.ndarray, np.ndarray, np.ndarray]]:
-        """Each episode's spans, raw features, and their per-dimension mean and sum of
-        squared deviations (what fit merges), the raw features computed a block at a time."""
+    ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Each episode's raw features and their per-dimension mean and sum of squared
+        deviations (what fit merges), the raw features computed a block at a time and kept
+        in the cache while it has room."""
         for block in iter_blocks(reader, self._read_columns, episodes=episodes):
-            per, raws = self._raw_block(block, spans, reader.fps)
+            per, counts, raw = self._raw_block(block, spans, reader.fps)
+            self._cache.add(block.episodes, per, counts, raw)
+            raws = _split_rows(raw, counts)
             means, m2s = _moments_by_segment_count(raws)
-            for i, ep in enumerate(block.episodes.tolist()):
-                yield ep, per[i], raws[i], means[i], m2s[i]
+            yield from zip(raws, means, m2s, strict=True)
 
     def _raw_block(
         self, block: EpisodeBlock, spans: Mapping[int, Sequence[SegmentSpan]], fps: float
-    ) -> tuple[list[tuple[SegmentSpan, ...]], list[np.ndarray]]:
-        """Each episode's spans of ``block`` and their raw features (one array per episode,
-        in order).
+    ) -> tuple[list[tuple[SegmentSpan, ...]], np.ndarray, np.ndarray]:
+        """Each episode's spans of ``block``, its number of spans, and the raw features of
+        all of them (one row per span, in order).
 
         Computed for the whole block at once; a block with anything irregular (a bad span,
         NaN, a column of another length) is computed episode by episode instead, so that
@@ -305,13 +341,14 @@ class ProprioEncoder:
         counts = np.array([len(p) for p in per], dtype=np.int64)
         raw = None if (counts == 0).any() else self._raw_features_block(block, per, counts, fps)
         if raw is None:
-            return per, [
+            raws = [
                 self._raw_features(block.episode(i), ep, per[i], fps)
                 if per[i]
                 else np.zeros((0, self.dim), np.float64)
                 for i, ep in enumerate(block.episodes.tolist())
             ]
-        return per, np.split(raw, np.cumsum(counts)[:-1])
+            raw = np.concatenate(raws, axis=0) if raws else np.zeros((0, self.dim), np.float64)
+        return per, counts, raw
 
     def _raw_features_block(
         self,
@@ -477,6 +514,11 @@ def _running_sums(
             rows = rows - centre[idx][:, None]
         out[base[idx][:, None] + 1 + np.arange(length)] = np.cumsum(rows, axis=1)
     return out, base
+
+
+def _split_rows(rows: np.ndarray, counts: np.ndarray) -> list[np.ndarray]:
+    """``rows`` cut into consecutive pieces of ``counts`` rows (views)."""
+    return np.split(rows, np.cumsum(counts)[:-1]) if len(counts) else []
 
 
 def _moments_by_segment_count(raws: list[np.ndarray]) -> tuple[list[np.ndarray], list[np.ndarray]]:

@@ -25,8 +25,12 @@ __all__ = [
     "iter_blocks",
 ]
 
-#: Frames per block of :func:`iter_blocks` (about 60 MB of float64 per 8-dim column).
-BLOCK_FRAMES = 1_000_000
+#: Frames per block of :func:`iter_blocks` (about 16 MB of float64 per 8-dim column). The
+#: read threads hold a few blocks each and a stage's arithmetic makes several temporaries
+#: of a block's size, so this sets most of a pass's working memory: at 1M episodes, 1M-frame
+#: blocks took the segmentation to a 1.85 GB peak and 250K-frame ones to 1.52 GB, with the
+#: encoder faster rather than slower (docs/scale.md, "Where the memory goes").
+BLOCK_FRAMES = 250_000
 
 
 class EpisodeReader(Protocol):

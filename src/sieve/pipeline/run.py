@@ -36,7 +36,7 @@ from sieve.errors import ConfigError
 from sieve.features.table import SegmentFeatures
 from sieve.io.kept_columns import KeptColumnsReader
 from sieve.pipeline.config import SelectConfig, parse_budget, resolve_budget
-from sieve.pipeline.memory import without_huge_page_advice
+from sieve.pipeline.memory import release_free_memory, without_huge_page_advice
 from sieve.stages.allocation import allocate, exposure
 from sieve.stages.episode_quality import QualitySignals
 from sieve.stages.patterns import Patterns, build_patterns
@@ -164,6 +164,7 @@ class _Clock:
         try:
             yield
         finally:
+            release_free_memory()  # what the stage freed is not held through the next
             self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
 
 

@@ -1,0 +1,165 @@
+"""The proprio encoder's raw features kept from ``fit`` for the encoding pass.
+
+Fitting computes every segment's raw features to get the dataset's mean and scale;
+encoding needs the same raw features again. Keeping them saves a second read and a second
+computation, but at a million episodes they are most of the memory the selection holds,
+so they are kept the way they were computed: one float64 matrix per block of episodes,
+with the block's episode numbers, row offsets and frame spans as int64 arrays. (Kept as
+one small array per episode, with a dict entry, a tuple of spans and an array header
+each, they took about 0.5 GB more at 1M episodes.) Each block is freed as soon as its last
+episode is taken, so the cache shrinks while the encoded features grow.
+
+An episode can be taken once; a second request, or a request with other spans than the
+ones the rows were computed for, is a miss and the encoder computes it again. A pickled
+cache (an encoder sent to worker processes) arrives empty.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from sieve.encoders.base import SegmentSpan
+
+__all__ = ["CachedBlock", "RawFeatureCache"]
+
+
+@dataclass
+class CachedBlock:
+    """One block's raw features and what they were computed for."""
+
+    episodes: np.ndarray  # (n,) int64
+    offsets: np.ndarray  # (n + 1,) int64: episode i owns rows offsets[i]:offsets[i + 1]
+    spans: np.ndarray  # (rows, 2) int64: the (start, end) each row was computed for
+    raw: np.ndarray  # (rows, dim) float64
+    left: int  # episodes not taken yet
+
+
+class RawFeatureCache:
+    """Raw features by block, up to ``max_bytes`` of them (see the module docstring)."""
+
+    def __init__(self, max_bytes: int = 0) -> None:
+        self.max_bytes = int(max_bytes)
+        self.clear()
+
+    def clear(self) -> None:
+        """Forget everything (the encoder then reads and computes every episode)."""
+        self._blocks: list[CachedBlock | None] = []
+        self.nbytes = 0
+        self._sealed = False
+        self._episodes = np.zeros(0, np.int64)  # sorted
+        self._block_of = np.zeros(0, np.int64)
+        self._position = np.zeros(0, np.int64)  # the episode's position within its block
+        self._taken = np.zeros(0, bool)
+        self._overflowed = False
+
+    def __reduce__(self) -> tuple[type[RawFeatureCache], tuple[int]]:
+        # An encoder sent to other processes (the Ray engine's workers) goes without its
+        # cache: gigabytes to copy, and what a copy takes would not be freed here.
+        return (RawFeatureCache, (self.max_bytes,))
+
+    def __len__(self) -> int:
+        """Episodes held and not taken."""
+        return sum(b.left for b in self._blocks if b is not None)
+
+    def add(
+        self,
+        episodes: np.ndarray,
+        spans: Sequence[tuple[SegmentSpan, ...]],
+        counts: np.ndarray,
+        raw: np.ndarray,
+    ) -> bool:
+        """Keep one block's raw features (rows in episode order). False when they do not
+        fit in what is left of ``max_bytes``: the cache then lets go of every block and
+        keeps none of those that follow."""
+        if self._sealed:
+            raise RuntimeError("RawFeatureCache.add after the cache was sealed")
+        if self._overflowed or len(episodes) == 0:
+            return False
+        if self.nbytes + raw.nbytes > self.max_bytes:
+            # The encoding pass reads everything again unless it is all held, so a
+            # part would only take memory: give it all back.
+            self.clear()
+            self._overflowed = True
+            return False
+        rows = int(np.sum(counts))
+        flat = np.fromiter(
+            (int(x) for ep_spans in spans for span in ep_spans for x in span), np.int64, 2 * rows
+        ).reshape(rows, 2)
+        offsets = np.zeros(len(counts) + 1, np.int64)
+        np.cumsum(counts, out=offsets[1:])
+        self._blocks.append(
+            CachedBlock(np.asarray(episodes, np.int64).copy(), offsets, flat, raw, len(episodes))
+        )
+        self.nbytes += raw.nbytes
+        return True
+
+    def seal(self) -> None:
+        """Build the episode index (after the last ``add``)."""
+        live = [(i, b) for i, b in enumerate(self._blocks) if b is not None]
+        if live:
+            eps = np.concatenate([b.episodes for _, b in live])
+            block_of = np.concatenate([np.full(len(b.episodes), i, np.int64) for i, b in live])
+            position = np.concatenate([np.arange(len(b.episodes), dtype=np.int64) for _, b in live])
+            order = np.argsort(eps, kind="stable")
+            self._episodes, self._block_of, self._position = (
+                eps[order],
+                block_of[order],
+                position[order],
+            )
+            self._taken = np.zeros(len(eps), bool)
+        self._sealed = True
+
+    def _find(self, episode: int) -> int:
+        i = int(np.searchsorted(self._episodes, episode))
+        if i < len(self._episodes) and self._episodes[i] == episode and not self._taken[i]:
+            return i
+        return -1
+
+    def __contains__(self, episode: object) -> bool:
+        return isinstance(episode, (int, np.integer)) and self._find(int(episode)) >= 0
+
+    def take(self, episode: int, spans: Sequence[SegmentSpan]) -> np.ndarray | None:
+        """The raw rows of ``episode`` if held for exactly these ``spans``, else None. Either
+        way the episode is no longer held."""
+        i = self._find(int(episode))
+        if i < 0:
+            return None
+        self._taken[i] = True
+        b_id, pos = int(self._block_of[i]), int(self._position[i])
+        block = self._blocks[b_id]
+        assert block is not None
+        lo, hi = int(block.offsets[pos]), int(block.offsets[pos + 1])
+        rows = block.raw[lo:hi]
+        same = block.spans[lo:hi].tolist() == [[int(s), int(e)] for s, e in spans]
+        self._release(b_id, block, 1)
+        return rows if same else None
+
+    def take_in_order(self, episodes: Sequence[int]) -> Iterator[CachedBlock]:
+        """Every block held, in the order added (each is freed here; the caller's reference
+        is the last one), when ``episodes`` is exactly the held episodes in that order and
+        none was taken; nothing otherwise (check :meth:`covers_in_order` first)."""
+        if not self.covers_in_order(episodes):
+            return
+        for b_id, block in enumerate(self._blocks):
+            if block is None:
+                continue
+            self._taken[np.searchsorted(self._episodes, block.episodes)] = True
+            self._release(b_id, block, block.left)
+            yield block
+
+    def covers_in_order(self, episodes: Sequence[int]) -> bool:
+        live = [b for b in self._blocks if b is not None]
+        if not live or self._taken.any():
+            return False
+        held = np.concatenate([b.episodes for b in live])
+        order = np.asarray(episodes, np.int64)
+        return held.shape == order.shape and bool(np.array_equal(held, order))
+
+    def _release(self, b_id: int, block: CachedBlock, n: int) -> None:
+        block.left -= n
+        if block.left <= 0:
+            self._blocks[b_id] = None
+            self.nbytes -= block.raw.nbytes
