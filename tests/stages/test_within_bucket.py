@@ -74,15 +74,24 @@ def test_zero_vector_is_least_similar(caplog):
     assert "all-zero feature vector" in caplog.text
 
 
-def test_chunked_processing_matches(monkeypatch):
+@pytest.mark.parametrize("block_values", [50, 997, 4096])
+def test_chunked_processing_matches_bit_for_bit(monkeypatch, block_values):
+    """Buckets split between chunks (and chunks of a few buckets each) give the values of
+    one chunk for everything: the block size is a memory setting, not a result."""
     rng = np.random.default_rng(3)
     z, offsets, bucket = random_pool(rng, 300, 4)
+    # and one bucket far larger than a chunk
+    z2, offsets2, bucket2 = random_pool(rng, 400, 1)
+    z = np.vstack([z, z2])
+    offsets = np.r_[offsets, offsets[-1] + offsets2[1:]]
+    bucket = np.r_[bucket, bucket.max() + 1 + bucket2]
     whole = rank_within_buckets(z, offsets, bucket)
-    monkeypatch.setattr(wb, "_BLOCK_VALUES", 50)  # a few episodes per chunk
+    monkeypatch.setattr(wb, "_BLOCK_VALUES", block_values)
     chunked = rank_within_buckets(z, offsets, bucket)
     np.testing.assert_array_equal(whole.rank, chunked.rank)
     np.testing.assert_array_equal(whole.medoid, chunked.medoid)
-    np.testing.assert_allclose(whole.distance, chunked.distance, atol=1e-12)
+    np.testing.assert_array_equal(whole.similarity, chunked.similarity)
+    np.testing.assert_array_equal(whole.distance, chunked.distance)
 
 
 def test_random_ablation_is_seeded_per_bucket_permutation():

@@ -39,11 +39,11 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 WITHIN_METHODS = ("medoid", "random", "most-dissimilar")
-#: Work on at most this many float64 values of episode vectors at once (~256 MB).
-_BLOCK_VALUES = 32 * 1024 * 1024
-#: Up to this many buckets in a block, dot products run as one BLAS call per bucket
-#: (no gathered copy of the per-bucket vectors).
-_MATVEC_MAX_GROUPS = 256
+#: Work on at most this many float64 values of episode vectors at once (~64 MB). A block
+#: holds its unit vectors twice (float32 gathered, float64 scaled) and the dot products
+#: gather as many again, so this sets the stage's working memory: 256 MB blocks took 0.9
+#: GB at 1M episodes. Bucket sums and dot products give the same values for any size.
+_BLOCK_VALUES = 8 * 1024 * 1024
 #: Similarities (scaled to [-1, 1]) and distances equal to this many decimals are ties,
 #: broken by the smaller episode index: float rounding (~1e-16 per term) must not decide.
 _TIE_DECIMALS = 10
@@ -123,14 +123,21 @@ def _rank_by(
 
 
 def _row_dots(u: np.ndarray, vectors: np.ndarray, local: np.ndarray) -> np.ndarray:
-    """``u[i] . vectors[local[i]]`` for rows grouped by ``local`` (sorted)."""
-    cut = np.r_[0, np.flatnonzero(local[1:] != local[:-1]) + 1, local.size]
-    if cut.size - 1 > _MATVEC_MAX_GROUPS:  # many small buckets: one vectorised pass
-        out: np.ndarray = np.einsum("ij,ij->i", u, vectors[local])
-        return out
-    out = np.empty(local.size, dtype=np.float64)
-    for a, b in zip(cut[:-1].tolist(), cut[1:].tolist(), strict=True):
-        out[a:b] = u[a:b] @ vectors[local[a]]  # one BLAS matrix-vector product per bucket
+    """``u[i] . vectors[local[i]]`` for every row: one vectorised pass, whose value for a
+    row does not depend on the other rows of the call (a BLAS product per bucket would
+    round differently where a bucket's rows are split between two chunks)."""
+    out: np.ndarray = np.einsum("ij,ij->i", u, vectors[local])
+    return out
+
+
+def _ordered_sums(group: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """(groups, width) sums of ``rows`` by ``group`` (sorted, 0-based), each group's rows
+    added in order: a sparse 0/1 matrix product, which adds a row's terms one by one."""
+    member = sp.csr_matrix(
+        (np.ones(group.size), (group, np.arange(group.size))),
+        shape=(int(group[-1]) + 1, group.size),
+    )
+    out: np.ndarray = member @ rows
     return out
 
 
@@ -228,18 +235,23 @@ class _Block:
         return self.unit(self.rows[c0:c1], self.length)
 
     def bucket_sums(self) -> np.ndarray:
-        """(buckets, width) float64 sum of the unit vectors of each bucket."""
+        """(buckets, width) float64 sum of the unit vectors of each bucket, its rows added
+        one after another in order: the same values whatever the chunk size."""
         sums = np.zeros((self.starts.size, self.width), dtype=np.float64)
         for c0, c1 in self.chunks:
             u = self.vectors(c0, c1)
             lc = self.local[c0:c1]
             lo = int(lc[0])
-            # per-bucket sums as a sparse 0/1 matrix product (rows added in order)
-            member = sp.csr_matrix(
-                (np.ones(lc.size), (lc - lo, np.arange(lc.size))),
-                shape=(int(lc[-1]) - lo + 1, lc.size),
-            )
-            sums[lo : int(lc[-1]) + 1] += member @ u
+            if c0 > 0 and int(self.local[c0 - 1]) == lo:
+                # The chunk goes on with a bucket the last chunk began: its sum so far is
+                # the first term and its rows follow, as if the two chunks were one.
+                m = int(np.searchsorted(lc, lo, side="right"))
+                sums[lo] = _ordered_sums(np.zeros(m + 1, np.int64), np.vstack([sums[lo], u[:m]]))
+                u, lc = u[m:], lc[m:]
+                if lc.size == 0:
+                    continue
+                lo = int(lc[0])
+            sums[lo : int(lc[-1]) + 1] = _ordered_sums(lc - lo, u)
         return sums
 
     def dots(self, vectors: np.ndarray) -> np.ndarray:
