@@ -4,9 +4,9 @@ Fitting computes every segment's raw features to get the dataset's mean and scal
 encoding needs the same raw features again. Keeping them saves a second read and a second
 computation, but at a million episodes they are most of the memory the selection holds,
 so they are kept the way they were computed: one float64 matrix per block of episodes,
-with the block's episode numbers, row offsets and frame spans as int64 arrays. (Kept as
-one small array per episode, with a dict entry, a tuple of spans and an array header
-each, they took about 0.5 GB more at 1M episodes.) Each block is freed as soon as its last
+with the block's episode numbers, row offsets and frame spans as int64 arrays, not one
+small array per episode with its own header, tuple of spans and dict entry (some 450 bytes
+an episode beside its 1.8 KB of values, by count). Each block is freed as soon as its last
 episode is taken, so the cache shrinks while the encoded features grow.
 
 An episode can be taken once; a second request, or a request with other spans than the
