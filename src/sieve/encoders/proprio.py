@@ -203,7 +203,7 @@ class ProprioEncoder:
             _, counts, raw = self._raw_block(block, spans, reader.fps)
             out = self._standardise(raw)
             for ep, rows in zip(block.episodes.tolist(), _split_rows(out, counts), strict=True):
-                self._cache.take(ep, ())
+                self._cache.take(ep, ())  # computed again: let go of a kept copy, if any
                 yield ep, rows
 
     def _encode_cached_blocks(
