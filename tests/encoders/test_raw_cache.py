@@ -53,6 +53,8 @@ def test_cached_blocks_give_the_values_of_reading_again(
     enc = ProprioEncoder(**options).fit(reader, spans)
     assert len(enc._cache) == len(spans)
     assert enc._cache.nbytes > 0
+    # the start/middle/end values of float32 data are kept as float32: less than 8 bytes a value
+    assert enc._cache.nbytes < 8 * enc.dim * sum(len(s) for s in spans.values())
     calls = _count_reads(monkeypatch)
     got = dict(enc.encode_episodes(reader, spans, sorted(spans)))
     assert calls == []  # every value came from the cache
@@ -102,6 +104,8 @@ def test_other_spans_or_order_are_computed_from_the_data(pool: tuple) -> None:
 def test_an_episode_is_taken_once_and_a_pickled_cache_is_empty() -> None:
     cache = RawFeatureCache(1 << 20)
     raw = np.arange(12, dtype=np.float64).reshape(4, 3)
+    raw[:, 1] += 0.1  # not a float32 value: this column stays float64
+    raw[2, 2] = 2.0**30 + 1.0  # exact in float64, rounded in float32: so does this one
     spans = [((0, 5), (5, 9)), ((0, 4),), ((0, 7),)]
     assert cache.add(np.array([3, 7, 9]), spans, np.array([2, 1, 1]), raw)
     cache.seal()
@@ -113,7 +117,7 @@ def test_an_episode_is_taken_once_and_a_pickled_cache_is_empty() -> None:
     assert cache.take(9, [(0, 6)]) is None  # other spans: a miss, and no longer held
     assert 9 not in cache
     assert len(cache) == 1
-    assert cache.nbytes == raw.nbytes
+    assert cache.nbytes == 4 * 4 + 8 * 4 * 2  # one float32 column, two float64
     assert cache.take(3, [(0, 5), (5, 9)]) is not None
     assert len(cache) == 0
     assert cache.nbytes == 0

@@ -3,11 +3,14 @@
 Fitting computes every segment's raw features to get the dataset's mean and scale;
 encoding needs the same raw features again. Keeping them saves a second read and a second
 computation, but at a million episodes they are most of the memory the selection holds,
-so they are kept the way they were computed: one float64 matrix per block of episodes,
-with the block's episode numbers, row offsets and frame spans as int64 arrays, not one
+so they are kept the way they were computed: one matrix per block of episodes, with the
+block's episode numbers, row offsets and frame spans as int64 arrays, not one
 small array per episode with its own header, tuple of spans and dict entry (some 450 bytes
 an episode beside its 1.8 KB of values, by count). Each block is freed as soon as its last
-episode is taken, so the cache shrinks while the encoded features grow.
+episode is taken, so the cache shrinks while the encoded features grow. A block's columns
+that float32 holds exactly (the segment's start, middle and end values of float32 state
+and action data: 45 of the 77 columns of the default encoder) are kept as float32, the
+others as float64, and put back together as the float64 values they were.
 
 An episode can be taken once; a second request, or a request with other spans than the
 ones the rows were computed for, is a miss and the encoder computes it again. A pickled
@@ -33,8 +36,35 @@ class CachedBlock:
     episodes: np.ndarray  # (n,) int64
     offsets: np.ndarray  # (n + 1,) int64: episode i owns rows offsets[i]:offsets[i + 1]
     spans: np.ndarray  # (rows, 2) int64: the (start, end) each row was computed for
-    raw: np.ndarray  # (rows, dim) float64
+    narrow: np.ndarray  # (rows, n32) float32: the columns float32 holds exactly
+    wide: np.ndarray  # (rows, dim - n32) float64: the others
+    exact32: np.ndarray  # (dim,) bool: which columns are in ``narrow``
     left: int  # episodes not taken yet
+
+    @classmethod
+    def of(
+        cls, episodes: np.ndarray, offsets: np.ndarray, spans: np.ndarray, raw: np.ndarray
+    ) -> CachedBlock:
+        """A block holding ``raw`` (float64): a column whose every value float32 holds
+        exactly (a state or action value copied from float32 data, as the start, middle
+        and end values of a segment are) is kept as float32, the rest as float64."""
+        raw32 = raw.astype(np.float32)
+        exact32 = (raw32.astype(np.float64) == raw).all(axis=0)
+        narrow = np.ascontiguousarray(raw32[:, exact32])
+        wide = np.ascontiguousarray(raw[:, ~exact32])
+        return cls(episodes, offsets, spans, narrow, wide, exact32, len(episodes))
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.narrow.nbytes + self.wide.nbytes)
+
+    def raw(self, lo: int = 0, hi: int | None = None) -> np.ndarray:
+        """Rows ``lo:hi`` as the float64 raw features they were (the same values)."""
+        hi = self.narrow.shape[0] if hi is None else hi
+        out = np.empty((hi - lo, self.exact32.size), np.float64)
+        out[:, self.exact32] = self.narrow[lo:hi]
+        out[:, ~self.exact32] = self.wide[lo:hi]
+        return out
 
 
 class RawFeatureCache:
@@ -78,22 +108,21 @@ class RawFeatureCache:
             raise RuntimeError("RawFeatureCache.add after the cache was sealed")
         if self._overflowed or len(episodes) == 0:
             return False
-        if self.nbytes + raw.nbytes > self.max_bytes:
-            # The encoding pass reads everything again unless it is all held, so a
-            # part would only take memory: give it all back.
-            self.clear()
-            self._overflowed = True
-            return False
         rows = int(np.sum(counts))
         flat = np.fromiter(
             (int(x) for ep_spans in spans for span in ep_spans for x in span), np.int64, 2 * rows
         ).reshape(rows, 2)
         offsets = np.zeros(len(counts) + 1, np.int64)
         np.cumsum(counts, out=offsets[1:])
-        self._blocks.append(
-            CachedBlock(np.asarray(episodes, np.int64).copy(), offsets, flat, raw, len(episodes))
-        )
-        self.nbytes += raw.nbytes
+        block = CachedBlock.of(np.asarray(episodes, np.int64).copy(), offsets, flat, raw)
+        if self.nbytes + block.nbytes > self.max_bytes:
+            # The encoding pass reads everything again unless it is all held, so a
+            # part would only take memory: give it all back.
+            self.clear()
+            self._overflowed = True
+            return False
+        self._blocks.append(block)
+        self.nbytes += block.nbytes
         return True
 
     def seal(self) -> None:
@@ -132,7 +161,7 @@ class RawFeatureCache:
         block = self._blocks[b_id]
         assert block is not None
         lo, hi = int(block.offsets[pos]), int(block.offsets[pos + 1])
-        rows = block.raw[lo:hi]
+        rows = block.raw(lo, hi)
         same = block.spans[lo:hi].tolist() == [[int(s), int(e)] for s, e in spans]
         self._release(b_id, block, 1)
         return rows if same else None
@@ -162,4 +191,4 @@ class RawFeatureCache:
         block.left -= n
         if block.left <= 0:
             self._blocks[b_id] = None
-            self.nbytes -= block.raw.nbytes
+            self.nbytes -= block.nbytes

@@ -227,7 +227,7 @@ class ProprioEncoder:
                 block.spans.ravel(),
             )
             if same:
-                out = self._standardise(block.raw)
+                out = self._standardise(block.raw())
                 del block  # the raw block is freed once its rows are standardised
                 yield from zip(eps, _split_rows(out, counts), strict=True)
             else:
