@@ -70,6 +70,10 @@ SEGMENTS_SCHEMA = pa.schema(
         pa.field("gripper_state", pa.int8(), nullable=False),
     ]
 )
+# Frames per block read for the gripper signal. Larger than the other stages' blocks
+# (sieve.io.protocol.BLOCK_FRAMES): this pass reads one column and its peak is below the
+# encoder's, and at 1M episodes 250K-frame blocks made it 7 s slower (25.1 s against 18.1 s).
+_SIGNAL_BLOCK_FRAMES = 1_000_000
 # Signals of up to this many frames are kept in memory between the range pass and the
 # segmentation pass (8 bytes a frame); larger datasets are read twice instead.
 _CACHE_MAX_FRAMES = 64_000_000
@@ -305,7 +309,7 @@ def _episode_signals(
     """The gripper signal of every episode, a block of consecutive episodes at a time."""
     bar = progress(desc=desc, total=reader.num_episodes, unit="ep") if progress else None
     try:
-        for block in iter_blocks(reader, [spec.column]):
+        for block in iter_blocks(reader, [spec.column], max_frames=_SIGNAL_BLOCK_FRAMES):
             signal = _block_signal(block, spec, reader.root)
             if bar is not None:
                 bar.update(int(block.episodes.size))
