@@ -161,10 +161,10 @@ class RawFeatureCache:
         block = self._blocks[b_id]
         assert block is not None
         lo, hi = int(block.offsets[pos]), int(block.offsets[pos + 1])
-        rows = block.raw(lo, hi)
         same = block.spans[lo:hi].tolist() == [[int(s), int(e)] for s, e in spans]
+        rows = block.raw(lo, hi) if same else None  # put back together only when used
         self._release(b_id, block, 1)
-        return rows if same else None
+        return rows
 
     def take_in_order(self, episodes: Sequence[int]) -> Iterator[CachedBlock]:
         """Every block held, in the order added (each is freed here; the caller's reference
