@@ -17,7 +17,7 @@ Two cases (each run in a fresh subprocess, so peak RSS belongs to that case alon
 ``wide``     the selection from a features parquet at a real encoder width (``--dims 3072``:
              V-JEPA 2 ViT-L, 3 frames x 1024), as ``sieve select --features F --budget
              0.5 --k-range 2:200 --kmeans faiss`` runs it: the file is written first
-             (block by block, zstd, as ``sieve embed`` writes it), then selected from in
+             (block by block, snappy, as ``sieve embed`` writes it), then selected from in
              three ways, each in its own process: ``stream`` (this version: vectors read
              block by block, only the 256-dim projection in memory), ``memory`` (this
              version, every vector loaded first: the selections must be identical) and,
@@ -200,7 +200,7 @@ def write_wide_features(
         ]
     )
     tmp = path.with_name(path.name + ".tmp")
-    with pq.ParquetWriter(tmp, schema, compression="zstd") as writer:
+    with pq.ParquetWriter(tmp, schema, compression="snappy") as writer:
         for a in range(0, n, rows):
             m = min(rows, n - a)
             block_rng = np.random.default_rng([seed, a])
@@ -234,7 +234,7 @@ def worker_wide(args: argparse.Namespace) -> dict:
     rss_start = _peak_rss_bytes()
     k_min, k_max = args.k_range
     fit_rows = None
-    if args.mode == "sampled":  # the PCA axes fitted on a seeded sample (--pca-fit-rows)
+    if args.mode in ("sampled", "reference-sampled"):  # axes fitted on a sample (--pca-fit-rows)
         import pyarrow.parquet as pq
 
         segments = pq.ParquetFile(args.features).metadata.num_rows
@@ -534,7 +534,7 @@ def _run_worker(case: str, args: argparse.Namespace, **over) -> dict:
 
 def _run_wide_worker(mode: str, path: Path, sel_out: Path, args: argparse.Namespace) -> dict:
     env = _worker_env(args)
-    if mode == "reference":
+    if mode.startswith("reference"):
         env["PYTHONPATH"] = os.pathsep.join(
             [str(Path(args.reference_src).resolve()), env.get("PYTHONPATH", "")]
         ).rstrip(os.pathsep)
@@ -568,7 +568,7 @@ def _wide_estimate(mode: str, n_seg: int, dim: int) -> float:
     """Rough peak memory of one mode (bytes), to skip what cannot fit."""
     feats = n_seg * dim * 4
     z = n_seg * 256 * 4
-    if mode in ("stream", "sampled"):
+    if mode in ("stream", "sampled", "reference-sampled"):
         return 2.2 * z + 1.0e9
     if mode == "memory":  # loading the file: 3.6x the float32 features measured at 50K
         return 3.6 * feats + 2.2 * z + 1.0e9
@@ -612,6 +612,11 @@ def run_wide(args: argparse.Namespace) -> list[dict]:
             union = np.union1d(base, chosen).size
             entry["modes"][mode]["identical_to_stream"] = bool(same)
             entry["modes"][mode]["jaccard_to_stream"] = inter / union if union else 1.0
+        if "sampled" in selections and "reference-sampled" in selections:
+            a, b = selections["sampled"], selections["reference-sampled"]
+            union = np.union1d(a, b).size
+            jac = np.intersect1d(a, b).size / union if union else 1.0
+            entry["modes"]["sampled"]["jaccard_to_reference_sampled"] = jac
         results.append(entry)
         if not args.keep_files:
             path.unlink()
@@ -652,9 +657,14 @@ def format_wide(results: list[dict], args: argparse.Namespace) -> list[str]:
                 agree = "identical"
             else:
                 agree = f"Jaccard {r.get('jaccard_to_stream', float('nan')):.3f}"
-            if mode in ("stream", "sampled"):
+            if "jaccard_to_reference_sampled" in r:
+                agree += f"; Jaccard {r['jaccard_to_reference_sampled']:.3f} to reference-sampled"
+            if mode in ("stream", "sampled", "reference-sampled"):
+                kind = r["pca"].get("fit_sample")
                 agree += (
-                    f"; fitted on {r['pca'].get('fit_rows', 0):,} segments, explained"
+                    f"; fitted on {r['pca'].get('fit_rows', 0):,} segments"
+                    + (f" ({kind})" if kind else "")
+                    + ", explained"
                     f" variance {r['pca'].get('explained_variance', float('nan')):.4f}"
                 )
             pca_note = (
@@ -820,13 +830,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--modes",
         nargs="+",
-        choices=["stream", "memory", "reference", "sampled"],
+        choices=["stream", "memory", "reference", "sampled", "reference-sampled"],
         default=None,
         help="wide case: which modes to run (default: all that apply)",
     )
     p.add_argument("--keep-files", action="store_true", help="wide case: keep the parquets")
     p.add_argument(
-        "--mode", choices=["stream", "memory", "reference", "sampled"], help=argparse.SUPPRESS
+        "--mode",
+        choices=["stream", "memory", "reference", "sampled", "reference-sampled"],
+        help=argparse.SUPPRESS,
     )
     p.add_argument(
         "--pca-fit-fraction",

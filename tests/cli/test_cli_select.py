@@ -285,7 +285,16 @@ def test_pca_fit_rows_is_recorded_and_checked(tmp_path) -> None:
     assert main(argv) == 0
     pca = json.loads((out / "selection.json").read_text())["pca"]
     assert pca["fit_rows"] == 100
+    assert pca["fit_sample"] == "segments"  # one row group: rows are sampled
     assert 0 < pca["explained_variance"] <= 1
+    # the same file in row groups of 2 segments: whole groups are sampled, and said so
+    grouped = tmp_path / "grouped.parquet"
+    pq.write_table(pa.table(rows), grouped, row_group_size=2)
+    argv = ["select", "--features", str(grouped), "--budget", "0.5", "--out",
+            str(tmp_path / "run2"), "--pca-fit-rows", "140", "--no-progress"]  # fmt: skip
+    assert main(argv) == 0
+    pca = json.loads((tmp_path / "run2" / "selection.json").read_text())["pca"]
+    assert (pca["fit_sample"], pca["fit_rows"]) == ("row groups", 140)
     bad = ["select", "--features", str(path), "--budget", "0.5", "--out",
            str(tmp_path / "bad"), "--pca-fit-rows", "0", "--no-progress"]  # fmt: skip
     assert main(bad) == 1

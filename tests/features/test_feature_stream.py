@@ -272,3 +272,147 @@ def test_a_sampled_fit_streams_to_the_same_floats(tmp_path, small_blocks) -> Non
     every = reduce_features(feats, n_components=16, fit_rows=feats.num_segments, seed=4)
     np.testing.assert_array_equal(every.z, full.z)
     assert every.fit_rows == feats.num_segments
+
+
+def _many_groups(
+    tmp_path: Path, n_episodes: int = 1200, rg: int = 12
+) -> tuple[SegmentFeatures, Path]:
+    """A file of many small row groups (as a large features file has), in episode order."""
+    feats = _clustered(n_episodes, 24, seed=11)
+    return feats, _write(feats, tmp_path / "groups.parquet", rg=rg)
+
+
+def _spy_on_reads(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """Record the row groups every ``iter_batches`` call of pyarrow reads."""
+    read: list[int] = []
+    original = pq.ParquetFile.iter_batches
+
+    def spy(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        read.extend(kwargs.get("row_groups") or range(self.num_row_groups))
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(pq.ParquetFile, "iter_batches", spy)
+    return read
+
+
+def test_a_row_group_sample_reads_only_its_groups(tmp_path, monkeypatch) -> None:
+    """With enough row groups, a sampled fit reads whole groups spread over the file and
+    nothing else; its axes are those of exactly those rows, and close to the full fit."""
+    feats, path = _many_groups(tmp_path)
+    stream = StreamedFeatures.from_parquet(path)
+    n_groups = pq.ParquetFile(path).num_row_groups
+    fit_rows = feats.num_segments * 2 // 5
+    sample = stream.row_group_sample(fit_rows, seed=3)
+    assert sample is not None
+    draws = len(sample.groups)
+    assert draws >= 64
+    assert abs(sample.num_segments - fit_rows) <= 12 * 3  # whole groups of 12 rows
+    # one group from each stretch of the file: the drawn groups are never far apart
+    firsts = np.array([g.index for g in sample.groups])
+    assert np.all(np.diff(firsts) > 0)
+    assert np.diff(np.r_[-1, firsts, n_groups]).max() <= 2 * int(np.ceil(n_groups / draws))
+    read = _spy_on_reads(monkeypatch)
+    rows = np.concatenate([b.copy() for _, b in sample.blocks(100, check=True)])
+    assert sorted(read) == sorted(firsts.tolist())
+    expected = np.concatenate(
+        [feats.values[g.first_row : g.first_row + g.rows] for g in sample.groups]
+    )
+    np.testing.assert_array_equal(rows, expected)
+    # the fit: mean and axes of those rows; every row projected and checked
+    read.clear()
+    result = reduce_features(stream, n_components=8, fit_rows=fit_rows, seed=3)
+    assert result.fit_sample == "row groups"
+    assert result.fit_rows == sample.num_segments
+    np.testing.assert_allclose(result.mean, expected.mean(axis=0, dtype=np.float64), rtol=1e-6)
+    assert result.z.shape == (feats.num_segments, 8)
+    assert len(read) == draws + n_groups  # the sample once, then every group once
+    full = reduce_features(feats, n_components=8)
+    best = float(full.explained_variance_ratio.sum())
+    assert best - 0.02 < float(result.explained_variance_ratio.sum()) <= best + 1e-9
+    # the same seed draws the same groups, another seed others
+    again = stream.row_group_sample(fit_rows, seed=3)
+    other = stream.row_group_sample(fit_rows, seed=4)
+    assert again is not None
+    assert other is not None
+    assert [g.index for g in again.groups] == firsts.tolist()
+    assert [g.index for g in other.groups] != firsts.tolist()
+
+
+def test_a_nan_outside_the_row_group_sample_is_still_an_error(tmp_path) -> None:
+    """The fit does not read the rows outside its sample, so the projection checks every
+    row: a NaN there stops the reduction, naming its episode and segment."""
+    feats, path = _many_groups(tmp_path)
+    stream = StreamedFeatures.from_parquet(path)
+    fit_rows = feats.num_segments * 2 // 5
+    sample = stream.row_group_sample(fit_rows, seed=3)
+    assert sample is not None
+    drawn = {g.index for g in sample.groups}
+    skipped = next(g for g in range(pq.ParquetFile(path).num_row_groups) if g not in drawn)
+    row = skipped * 12 + 5
+    ep, seg = int(feats.episode_index[row]), int(feats.segment_index[row])
+    values = feats.values.copy()
+    values[row, 3] = np.nan
+    d = values.shape[1]
+    offsets = pa.array(np.arange(0, values.size + 1, d, dtype=np.int32))
+    vectors = pa.ListArray.from_arrays(offsets, pa.array(values.reshape(-1)))
+    pq.write_table(feats.to_table().set_column(2, "feature", vectors), path, row_group_size=12)
+    with pytest.raises(FeaturesError, match=f"episode {ep} segment {seg} contain NaN or inf"):
+        reduce_features(
+            StreamedFeatures.from_parquet(path), n_components=8, fit_rows=fit_rows, seed=3
+        )
+
+
+def test_a_row_group_sample_of_a_subset_uses_only_its_rows(tmp_path) -> None:
+    feats, path = _many_groups(tmp_path, n_episodes=1500)
+    keep = np.arange(0, 1500, 2)
+    sub = StreamedFeatures.from_parquet(path).subset(keep)
+    ref = feats.subset(keep)
+    sample = sub.row_group_sample(ref.num_segments // 2, seed=0)
+    assert sample is not None
+    rows = np.concatenate([b.copy() for _, b in sample.blocks(64)])
+    assert rows.shape[0] == sample.num_segments
+    kept = np.isin(feats.episode_index, keep)
+    expected = np.concatenate(
+        [
+            feats.values[g.first_row : g.first_row + g.rows][
+                kept[g.first_row : g.first_row + g.rows]
+            ]
+            for g in sample.groups
+        ]
+    )
+    np.testing.assert_array_equal(rows, expected)
+    result = reduce_features(sub, n_components=8, fit_rows=ref.num_segments // 2, seed=0)
+    assert result.fit_sample == "row groups"
+    assert result.z.shape == (ref.num_segments, 8)
+
+
+def test_too_few_row_groups_sample_rows_instead(tmp_path) -> None:
+    """A file of a few large groups: whole groups would be too coarse a sample, so the fit
+    samples rows (reading every group) and says so."""
+    feats = _clustered(300, 24, seed=12)
+    path = _write(feats, tmp_path / "few.parquet", rg=100)
+    stream = StreamedFeatures.from_parquet(path)
+    assert stream.row_group_sample(200, seed=0) is None
+    result = reduce_features(stream, n_components=8, fit_rows=200, seed=0)
+    assert (result.fit_sample, result.fit_rows) == ("segments", 200)
+    assert reduce_features(stream, n_components=8).fit_sample == "all"
+
+
+def test_spread_sample_draws_one_group_per_stretch() -> None:
+    from sieve.features._row_groups import spread_sample
+
+    rows = np.full(1000, 30)
+    rows[100:200] = 0  # groups without kept rows are never drawn
+    picked = spread_sample(rows, target_rows=3000, seed=1)
+    assert picked is not None
+    assert picked.size == 100  # 3,000 of 27,000 rows: a ninth of the 900 groups holding rows
+    assert not np.isin(picked, np.arange(100, 200)).any()
+    holding = np.flatnonzero(rows)
+    for stratum, group in zip(np.array_split(holding, 100), picked, strict=True):
+        assert group in stratum
+    np.testing.assert_array_equal(spread_sample(rows, 3000, seed=1), picked)
+    assert not np.array_equal(spread_sample(rows, 3000, seed=2), picked)
+    # too few draws, or every group: None (sample rows instead)
+    assert spread_sample(rows, 1000, seed=1) is None
+    assert spread_sample(rows, 27_000, seed=1) is None
+    assert spread_sample(np.zeros(5, dtype=np.int64), 10, seed=1) is None

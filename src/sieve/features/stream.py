@@ -23,6 +23,8 @@ error names the episode and the segment.
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import os
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
@@ -33,8 +35,10 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from sieve.errors import FeaturesError
+from sieve.features import _row_groups
 from sieve.features.table import (
     FEATURE_COLUMNS,
+    FEATURES_COMPRESSION,
     FEATURES_METADATA_KEY,
     SegmentFeatures,
     SegmentIndexViews,
@@ -77,6 +81,7 @@ class StreamedFeatures(SegmentIndexViews):
         self._raw_seg = raw_segment
         self._keep = keep  # None: every stored row
         self._dim = int(dim)
+        self._groups: list[_row_groups.RowGroup] | None = None  # listed on first read
         kept = np.arange(raw_episode.size) if keep is None else np.flatnonzero(keep)
         if kept.size == 0:
             raise FeaturesError(f"{source} holds no segment of the episodes asked for")
@@ -192,72 +197,98 @@ class StreamedFeatures(SegmentIndexViews):
         next one: consume it before advancing. ``check``: validate the vectors (nulls,
         length, NaN/inf) and raise naming the episode and segment.
         """
-        if rows < 1:
-            raise ValueError(f"rows must be >= 1, got {rows}")
-        d = self._dim
-        buf = np.empty((rows, d), dtype=np.float32)
-        pos = np.empty(rows, dtype=np.int64)
-        fill = 0
         next_sorted = 0  # contiguous case: sorted position of the next row
-        # Decoding runs one batch ahead in a thread (pyarrow and numpy release the GIL),
-        # so reading the file overlaps with the BLAS work on the previous block.
-        for r, values in read_ahead(self._batches(check=check)):
-            m = values.shape[0]
-            if self._dest is None:
-                take = values
-                dest = None
+        for pos, block in _reblocked(self._pieces(self._all_groups(), check), rows, self._dim):
+            m = block.shape[0]
+            if pos is None:
+                yield slice(next_sorted, next_sorted + m), block
+            elif pos[-1] - pos[0] == m - 1 and np.all(np.diff(pos) == 1):
+                yield slice(int(pos[0]), int(pos[0]) + m), block
             else:
-                dest_all = self._dest[r : r + m]
-                sel = dest_all >= 0
-                take = values[sel] if not sel.all() else values
-                dest = dest_all[sel]
-            a = 0
-            while a < take.shape[0]:
-                b = min(take.shape[0], a + rows - fill)
-                buf[fill : fill + b - a] = take[a:b]
-                if dest is not None:
-                    pos[fill : fill + b - a] = dest[a:b]
-                fill += b - a
-                a = b
-                if fill == rows:
-                    yield self._positions(pos, fill, next_sorted), buf
-                    next_sorted += fill
-                    fill = 0
-        if fill:
-            yield self._positions(pos, fill, next_sorted), buf[:fill]
+                yield pos.copy(), block
+            next_sorted += m
 
-    def _batches(self, *, check: bool) -> Iterator[tuple[int, np.ndarray]]:
-        """``(first stored row, values)`` per decoded batch, over every file in order."""
-        start_of_file = np.r_[0, np.cumsum(self._file_rows)]
-        for f_idx, path in enumerate(self.files):
-            yield from self._read_file(path, int(start_of_file[f_idx]), check=check)
+    def row_group_sample(
+        self, fit_rows: int, seed: int, *, min_rows: int = 1
+    ) -> _RowGroupSample | None:
+        """Whole row groups holding about ``fit_rows`` of the kept rows, drawn (seeded)
+        from every stretch of the files (:func:`~sieve.features._row_groups.spread_sample`),
+        for a PCA fit that reads only its sample. None when the files have too few row
+        groups for that (or the sample would hold fewer than ``min_rows`` rows): sample
+        rows instead."""
+        groups = self._all_groups()
+        kept = np.array([self._kept_in(g) for g in groups], dtype=np.int64)
+        picked = _row_groups.spread_sample(kept, int(fit_rows), int(seed))
+        if picked is None or int(kept[picked].sum()) < min_rows:
+            return None
+        return _RowGroupSample(self, [groups[i] for i in picked], int(kept[picked].sum()))
 
-    def _positions(self, pos: np.ndarray, fill: int, next_sorted: int) -> slice | np.ndarray:
-        if self._dest is None:
-            return slice(next_sorted, next_sorted + fill)
-        p = pos[:fill]
-        if p[-1] - p[0] == fill - 1 and np.all(np.diff(p) == 1):
-            return slice(int(p[0]), int(p[0]) + fill)
-        return p.copy()
+    def _all_groups(self) -> list[_row_groups.RowGroup]:
+        if self._groups is None:
+            try:
+                self._groups = _row_groups.list_row_groups(self.files)
+            except (pa.ArrowException, OSError) as exc:
+                raise FeaturesError(f"{self.source} cannot be read: {exc}") from exc
+        return self._groups
 
-    def _read_file(self, path: Path, row0: int, *, check: bool) -> Iterator[tuple[int, np.ndarray]]:
-        """``(first stored row, float32 values)`` per decoded batch of one file."""
-        d = self._dim
-        batch = max(1, _READ_BYTES // (4 * d))
-        r = group_row = row0
+    def _kept_in(self, group: _row_groups.RowGroup) -> int:
+        if self._keep is None:
+            return group.rows
+        return int(np.count_nonzero(self._keep[group.first_row : group.first_row + group.rows]))
+
+    def _pieces(
+        self, groups: list[_row_groups.RowGroup], check: bool
+    ) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
+        """``(values, sorted positions or None)`` of the kept rows of ``groups``, in storage
+        order; None: the rows follow the previous piece's (no reordering, nothing left out).
+        Decoding runs ahead in a thread (:func:`~sieve.io.read_ahead.read_ahead`), so
+        reading overlaps with the caller's work on the previous block."""
+        wanted = [g for g in groups if self._kept_in(g)]
+        for r, values in read_ahead(self._batches(wanted, check)):
+            if self._dest is None:
+                yield values, None
+                continue
+            dest = self._dest[r : r + values.shape[0]]
+            sel = dest >= 0
+            if sel.all():
+                yield values, dest
+            elif sel.any():
+                yield values[sel], dest[sel]
+
+    def _batches(
+        self, groups: list[_row_groups.RowGroup], check: bool
+    ) -> Iterator[tuple[int, np.ndarray]]:
+        """``(first stored row, float32 values)`` per decoded batch of ``groups``, in
+        order, a row group at a time (so that an error names where it happened); each
+        file is opened once, its footer parsed once."""
+        batch = max(1, _READ_BYTES // (4 * self._dim))
+        for path, run in itertools.groupby(groups, key=lambda g: g.path):
+            in_file = list(run)
+            with self._naming_failures(in_file[0]):
+                pf = pq.ParquetFile(path, metadata=in_file[0].metadata)
+            with pf:
+                for group in in_file:
+                    r = group.first_row
+                    with self._naming_failures(group):
+                        for rb in pf.iter_batches(
+                            batch_size=batch, row_groups=[group.index], columns=["feature"]
+                        ):
+                            col = rb.column(0)
+                            values = (
+                                _vectors(col, self._dim) if not check else self._checked(col, r)
+                            )
+                            yield r, values
+                            r += values.shape[0]
+
+    @contextlib.contextmanager
+    def _naming_failures(self, group: _row_groups.RowGroup) -> Iterator[None]:
+        """Turn a read error inside ``group`` into one that names its file and episode."""
         try:
-            pf = pq.ParquetFile(path)
-            for g in range(pf.num_row_groups):  # one row group at a time: errors say where
-                group_row = r
-                for rb in pf.iter_batches(batch_size=batch, row_groups=[g], columns=["feature"]):
-                    col = rb.column(0)
-                    values = _vectors(col, d) if not check else self._checked(col, r)
-                    yield r, values
-                    r += values.shape[0]
+            yield
         except (pa.ArrowException, OSError) as exc:
             raise FeaturesError(
-                f"{self.source}: {path.name} cannot be read near episode"
-                f" {self._episode_at(group_row)} ({str(exc).strip()}); re-create the file"
+                f"{self.source}: {group.path.name} cannot be read near episode"
+                f" {self._episode_at(group.first_row)} ({str(exc).strip()}); re-create the file"
                 " (sieve embed --force) or leave that episode out (--exclude-episodes)"
             ) from exc
 
@@ -301,6 +332,69 @@ class StreamedFeatures(SegmentIndexViews):
                 " recompute or drop these segments"
             )
         return values
+
+
+class _RowGroupSample:
+    """Whole row groups of a :class:`StreamedFeatures`, as the rows a PCA is fitted on
+    (:meth:`StreamedFeatures.row_group_sample`). Only these groups are read, so the fit
+    does not check the other rows: the projection, which reads every row, does."""
+
+    reads_every_row = False
+
+    def __init__(
+        self, features: StreamedFeatures, groups: list[_row_groups.RowGroup], rows: int
+    ) -> None:
+        self.features = features
+        self.groups = groups
+        self._rows = rows
+
+    @property
+    def num_segments(self) -> int:
+        return self._rows
+
+    @property
+    def dim(self) -> int:
+        return self.features.dim
+
+    def blocks(
+        self, rows: int, *, check: bool = False
+    ) -> Iterator[tuple[slice | np.ndarray, np.ndarray]]:
+        """The sampled rows in storage order, ``rows`` at a time; positions count the
+        sample's rows (a fit does not use them)."""
+        done = 0
+        pieces = self.features._pieces(self.groups, check)
+        for _, block in _reblocked(((v, None) for v, _ in pieces), rows, self.dim):
+            yield slice(done, done + block.shape[0]), block
+            done += block.shape[0]
+
+
+def _reblocked(
+    pieces: Iterable[tuple[np.ndarray, np.ndarray | None]], rows: int, dim: int
+) -> Iterator[tuple[np.ndarray | None, np.ndarray]]:
+    """``pieces`` of any sizes (values, their positions or None) regrouped into blocks of
+    exactly ``rows`` rows (the last may be shorter), in one reused buffer: ``(positions,
+    block)``, positions None when no piece had any."""
+    if rows < 1:
+        raise ValueError(f"rows must be >= 1, got {rows}")
+    buf = np.empty((rows, dim), dtype=np.float32)
+    pos = np.empty(rows, dtype=np.int64)
+    fill = 0
+    positioned = False
+    for values, dest in pieces:
+        positioned = positioned or dest is not None
+        a = 0
+        while a < values.shape[0]:
+            b = min(values.shape[0], a + rows - fill)
+            buf[fill : fill + b - a] = values[a:b]
+            if dest is not None:
+                pos[fill : fill + b - a] = dest[a:b]
+            fill += b - a
+            a = b
+            if fill == rows:
+                yield (pos if positioned else None), buf
+                fill = 0
+    if fill:
+        yield (pos[:fill] if positioned else None), buf[:fill]
 
 
 def _vectors(col: pa.Array, d: int) -> np.ndarray:
@@ -404,7 +498,10 @@ def write_features_parquet(
         )
     d = features.dim
     rows = max(1, min(block_rows(d), (1 << 30) // (4 * d)))
-    with atomic_path(p) as tmp, pq.ParquetWriter(tmp, schema, compression="zstd") as writer:
+    with (
+        atomic_path(p) as tmp,
+        pq.ParquetWriter(tmp, schema, compression=FEATURES_COMPRESSION) as writer,
+    ):
         for pos, block in features.blocks(rows, check=True):
             m = block.shape[0]
             offsets = pa.array(np.arange(0, m * d + 1, d, dtype=np.int32), type=pa.int32())

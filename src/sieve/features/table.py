@@ -38,6 +38,11 @@ __all__ = ["FEATURES_METADATA_KEY", "FEATURE_COLUMNS", "SegmentFeatures", "check
 FEATURES_METADATA_KEY = b"sieve.provenance"
 
 FEATURE_COLUMNS = ("episode_index", "segment_index", "feature")
+#: Codec of the features files SIEVE writes. Float features barely compress (zstd saves
+#: about 8% at 3072 dims) and zstd more than doubles the decoding time of a pass over them
+#: (2.14 s against 0.96 s for snappy, 60K rows x 3072 on the 2-core VM); every selection
+#: reads the file at least once, so the fast codec is worth its few extra bytes.
+FEATURES_COMPRESSION = "snappy"
 
 
 def _as_index(values: object, name: str) -> np.ndarray:
@@ -369,7 +374,7 @@ class SegmentFeatures(SegmentIndexViews):
                 {FEATURES_METADATA_KEY: json.dumps(provenance, sort_keys=True, default=str)}
             )
         with atomic_path(p) as tmp:
-            pq.write_table(table, tmp, compression="zstd")
+            pq.write_table(table, tmp, compression=FEATURES_COMPRESSION)
         return p
 
     # ---- views ----------------------------------------------------------------------------

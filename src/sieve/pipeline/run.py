@@ -517,6 +517,7 @@ def _run_info(
             "products": red.products,
             "block_rows": int(red.block_rows),
             "fit_rows": int(red.fit_rows),
+            "fit_sample": red.fit_sample,
             "n_components": int(z.shape[1]),
             # a share: rounding in the eigen-decomposition can sum it to 1 + 1e-7
             "explained_variance": min(1.0, float(np.sum(red.explained_variance_ratio))),

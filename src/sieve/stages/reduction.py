@@ -104,6 +104,7 @@ class ReductionResult:
     block_rows: int = 0
     products: str = ""  # covariance method: "float32" | "float64" block products
     fit_rows: int = 0  # segments the axes were fitted on (all of them unless sampled)
+    fit_sample: str = "all"  # "all" | "segments" (a row sample) | "row groups" (whole groups)
 
 
 def block_rows(dim: int) -> int:
@@ -150,6 +151,8 @@ class _SampledBlocks:
 
     Every block of ``features`` is still read (and checked), so a sampled fit sees the
     same NaN / dtype errors a full one would; only the kept rows reach the fit."""
+
+    reads_every_row = True
 
     def __init__(self, features: FeatureBlocks, keep: np.ndarray) -> None:
         self.features = features
@@ -203,13 +206,15 @@ def _project(
     rows: int,
     progress: PcaProgress | None,
     variance: list[float] | None = None,
+    check: bool = False,
 ) -> np.ndarray:
     """``z = (x - mean) @ components.T`` block by block, in float32 arithmetic after
     centring on the float32-rounded mean (the output is float32; a float64 correction
     vector puts the centre back on the exact mean). Buffers are reused across blocks.
 
     ``variance``: a list that receives the total variance of all rows (sum over features),
-    for axes fitted on a sample."""
+    for axes fitted on a sample. ``check``: validate every block (when the fit did not
+    read every row)."""
     n, d = features.num_segments, features.dim
     c = components.shape[0]
     z = np.empty((n, c), dtype=np.float32)
@@ -220,7 +225,7 @@ def _project(
     out = np.empty((rows, c), dtype=np.float32)
     sums, squares = np.zeros(d, dtype=np.float64), 0.0  # for ``variance``
     done = 0
-    for pos, block in features.blocks(rows):
+    for pos, block in features.blocks(rows, check=check):
         m = block.shape[0]
         w, o = work[:m], out[:m]
         np.subtract(block, mean32, out=w, casting="unsafe")
@@ -401,8 +406,12 @@ def _kept_components(n_components: int, n: int, d: int) -> int:
 def _fit_features(
     features: FeatureBlocks, method: str, c: int, fit_rows: int | None, seed: int
 ) -> FeatureBlocks:
-    """The rows the axes are fitted on: ``features`` itself, or a seeded sample of
-    ``fit_rows`` of them (:func:`sample_rows`) when that is fewer than all."""
+    """The rows the axes are fitted on: ``features`` itself, or a seeded sample of about
+    ``fit_rows`` of them when that is fewer than all. Features on disk with enough row
+    groups give whole row groups spread over the file
+    (:meth:`~sieve.features.stream.StreamedFeatures.row_group_sample`: only the sample is
+    read); otherwise the sample is ``fit_rows`` rows (:func:`sample_rows`), and every
+    block is read to pick them out."""
     n = features.num_segments
     if fit_rows is not None:
         if isinstance(fit_rows, bool) or not isinstance(fit_rows, int | np.integer):
@@ -416,8 +425,20 @@ def _fit_features(
         if method == "svd":
             raise ConfigError("the SVD method fits on every segment; drop fit_rows or use"
                               " the covariance method")  # fmt: skip
+        by_groups = getattr(features, "row_group_sample", None)
+        if by_groups is not None:  # on disk: read only whole row groups of the sample
+            grouped: FeatureBlocks | None = by_groups(int(fit_rows), seed, min_rows=c)
+            if grouped is not None:
+                return grouped
         return _SampledBlocks(features, sample_rows(n, int(fit_rows), seed))
     return features
+
+
+def _fit_sample_kind(features: FeatureBlocks, fitted: FeatureBlocks) -> str:
+    """What the axes were fitted on: "all", "segments" or "row groups"."""
+    if fitted is features:
+        return "all"
+    return "segments" if getattr(fitted, "reads_every_row", True) else "row groups"
 
 
 def _exact_svd_fit(
@@ -515,10 +536,13 @@ def reduce_features(
     ``"incremental"`` above. ``rows``: rows per block (default :func:`block_rows`); the
     same rows give the same floats. ``z`` comes back in the features' sorted row order.
 
-    ``fit_rows``: fit the axes (mean, components) on a seeded uniform sample of this many
+    ``fit_rows``: fit the axes (mean, components) on a seeded sample of about this many
     segments (``seed``) and project every segment on them; None or >= n: all segments.
     The fit costs n x d^2, the projection n x d x c: at d = 3072 a sample of a tenth of
-    the rows makes the fit ten times cheaper. docs/scale.md measures what it changes.
+    the rows makes the fit ten times cheaper. From a file with enough row groups the
+    sample is whole row groups spread over the file, and only they are read for the fit;
+    the projection then checks every row. ``ReductionResult.fit_sample`` says which
+    (:func:`_fit_features`); docs/scale.md measures what it changes.
     """
     _check_options(n_components, method, products)
     n, d = features.num_segments, features.dim
@@ -531,13 +555,15 @@ def reduce_features(
     if method == "auto":
         method = "covariance" if d <= COVARIANCE_MAX_FEATURES else "incremental"
     fitted = _fit_features(features, method, c, fit_rows, seed)
+    sample = _fit_sample_kind(features, fitted)
     logger.info(
-        "PCA (%s): %d x %d -> %d, fitted on %d segments, blocks of %d rows",
+        "PCA (%s): %d x %d -> %d, fitted on %d segments (%s), blocks of %d rows",
         method,
         n,
         d,
         c,
         fitted.num_segments,
+        sample,
         rows,
     )
     timings: dict[str, float] = {}
@@ -546,7 +572,8 @@ def reduce_features(
     )
     t0 = time.perf_counter()
     total: list[float] | None = [] if fitted is not features else None
-    z = _project(features, mean, components, rows, progress, total)
+    unchecked = not getattr(fitted, "reads_every_row", True)
+    z = _project(features, mean, components, rows, progress, total, check=unchecked)
     timings["project"] = time.perf_counter() - t0
     if total:  # axes from a sample: the share of all rows' variance they explain
         ratio = _explained_by_sample(z, total[0])
@@ -560,6 +587,7 @@ def reduce_features(
         block_rows=rows,
         products=products if method == "covariance" else "",
         fit_rows=fitted.num_segments,
+        fit_sample=sample,
     )
 
 
