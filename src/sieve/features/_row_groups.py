@@ -34,13 +34,16 @@ class RowGroup:
     rows: int
 
 
-def list_row_groups(files: Sequence[Path]) -> list[RowGroup]:
+def list_row_groups(
+    files: Sequence[Path], footers: Sequence[pq.FileMetaData] | None = None
+) -> list[RowGroup]:
     """Every row group of ``files``, in storage order (files as given, groups in file
-    order). Raises what pyarrow raises for a file that cannot be opened."""
+    order). ``footers``: the files' parsed footers, when already at hand. Raises what
+    pyarrow raises for a file that cannot be opened."""
     out: list[RowGroup] = []
     row = 0
-    for path in files:
-        meta = pq.ParquetFile(path).metadata
+    for k, path in enumerate(files):
+        meta = pq.ParquetFile(path).metadata if footers is None else footers[k]
         for g in range(meta.num_row_groups):
             info = meta.row_group(g)
             out.append(RowGroup(path, meta, g, row, info.num_rows))

@@ -73,6 +73,7 @@ class StreamedFeatures(SegmentIndexViews):
         *,
         source: str,
         keep: np.ndarray | None = None,
+        footers: Sequence[pq.FileMetaData] | None = None,
     ) -> None:
         self.files = list(files)
         self.source = source
@@ -81,6 +82,7 @@ class StreamedFeatures(SegmentIndexViews):
         self._raw_seg = raw_segment
         self._keep = keep  # None: every stored row
         self._dim = int(dim)
+        self._footers = None if footers is None else list(footers)  # parsed once, kept
         self._groups: list[_row_groups.RowGroup] | None = None  # listed on first read
         kept = np.arange(raw_episode.size) if keep is None else np.flatnonzero(keep)
         if kept.size == 0:
@@ -124,10 +126,11 @@ class StreamedFeatures(SegmentIndexViews):
         files = [Path(p) for p in paths]
         if not files:
             raise FeaturesError(f"{source} has no files")
-        eps, segs, rows = [], [], []
+        eps, segs, rows, footers = [], [], [], []
         dim: int | None = None
         for f in files:
-            ep, seg, d = _read_index(f)
+            ep, seg, d, footer = _read_index(f)
+            footers.append(footer)
             if dim is None:
                 dim = d
             elif d is not None and d != dim:
@@ -148,7 +151,9 @@ class StreamedFeatures(SegmentIndexViews):
             keep = np.isin(raw_ep, wanted)
             if keep.all():
                 keep = None
-        return cls(files, np.asarray(rows), raw_ep, raw_seg, dim, source=source, keep=keep)
+        return cls(
+            files, np.asarray(rows), raw_ep, raw_seg, dim, source=source, keep=keep, footers=footers
+        )
 
     def subset(self, episodes: np.ndarray | list[int]) -> StreamedFeatures:
         """The features of ``episodes`` only (those without features are ignored)."""
@@ -163,6 +168,7 @@ class StreamedFeatures(SegmentIndexViews):
             self._dim,
             source=self.source,
             keep=None if keep.all() else keep,
+            footers=self._footers,
         )
 
     # ---- views (as SegmentFeatures) -------------------------------------------------------
@@ -226,7 +232,7 @@ class StreamedFeatures(SegmentIndexViews):
     def _all_groups(self) -> list[_row_groups.RowGroup]:
         if self._groups is None:
             try:
-                self._groups = _row_groups.list_row_groups(self.files)
+                self._groups = _row_groups.list_row_groups(self.files, self._footers)
             except (pa.ArrowException, OSError) as exc:
                 raise FeaturesError(f"{self.source} cannot be read: {exc}") from exc
         return self._groups
@@ -411,8 +417,9 @@ def _vectors(col: pa.Array, d: int) -> np.ndarray:
     return arr.reshape(len(col), d)
 
 
-def _read_index(path: Path) -> tuple[np.ndarray, np.ndarray, int | None]:
-    """The index columns of one parquet file and its vector length (None: no rows)."""
+def _read_index(path: Path) -> tuple[np.ndarray, np.ndarray, int | None, pq.FileMetaData]:
+    """The index columns of one parquet file, its vector length (None: no rows) and its
+    parsed footer."""
     source = f"features parquet {path}"
     try:
         pf = pq.ParquetFile(path)
@@ -449,7 +456,7 @@ def _read_index(path: Path) -> tuple[np.ndarray, np.ndarray, int | None]:
             raise FeaturesError(f"{source}: column {name} has {col.null_count} null value(s)")
         out.append(_as_index(np.asarray(col.to_numpy()), name))
     if table.num_rows == 0:
-        return out[0], out[1], None
+        return out[0], out[1], None, pf.metadata
     try:
         first = next(pf.iter_batches(batch_size=1, columns=["feature"])).column(0)
     except (pa.ArrowException, OSError) as exc:
@@ -462,7 +469,7 @@ def _read_index(path: Path) -> tuple[np.ndarray, np.ndarray, int | None]:
     dim = int(pc.list_value_length(first)[0].as_py())
     if dim == 0:
         raise FeaturesError(f"{source}: the feature vectors have length 0")
-    return out[0], out[1], dim
+    return out[0], out[1], dim, pf.metadata
 
 
 def write_features_parquet(
