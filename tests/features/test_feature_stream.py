@@ -416,3 +416,16 @@ def test_spread_sample_draws_one_group_per_stretch() -> None:
     assert spread_sample(rows, 1000, seed=1) is None
     assert spread_sample(rows, 27_000, seed=1) is None
     assert spread_sample(np.zeros(5, dtype=np.int64), 10, seed=1) is None
+
+
+def test_a_footer_whose_names_are_not_utf8_is_one_clear_error(tmp_path) -> None:
+    """A flipped byte in a column name of the footer: pyarrow raises UnicodeDecodeError
+    when it opens the file; both readers turn it into a FeaturesError naming the file."""
+    path = _write(_clustered(20, 4, seed=13), tmp_path / "f.parquet")
+    data = bytearray(path.read_bytes())
+    at = data.find(b"segment_index", len(data) // 2)  # the schema in the footer
+    data[at + 2] = 0xFF  # not valid UTF-8; the string keeps its length
+    path.write_bytes(bytes(data))
+    for read in (StreamedFeatures.from_parquet, SegmentFeatures.from_parquet):
+        with pytest.raises(FeaturesError, match="cannot read features parquet"):
+            read(path)

@@ -50,6 +50,10 @@ from sieve.io.read_ahead import read_ahead
 __all__ = ["StreamedFeatures", "write_features_parquet"]
 
 
+#: What pyarrow raises on a damaged file: its own errors, I/O errors, and a footer whose
+#: column names no longer decode as UTF-8.
+_READ_ERRORS = (pa.ArrowException, OSError, UnicodeDecodeError)
+
 #: Rows decoded per parquet read (before re-blocking); bounded by bytes for wide rows.
 _READ_BYTES = 8 * 1024**2
 
@@ -233,7 +237,7 @@ class StreamedFeatures(SegmentIndexViews):
         if self._groups is None:
             try:
                 self._groups = _row_groups.list_row_groups(self.files, self._footers)
-            except (pa.ArrowException, OSError) as exc:
+            except _READ_ERRORS as exc:
                 raise FeaturesError(f"{self.source} cannot be read: {exc}") from exc
         return self._groups
 
@@ -291,7 +295,7 @@ class StreamedFeatures(SegmentIndexViews):
         """Turn a read error inside ``group`` into one that names its file and episode."""
         try:
             yield
-        except (pa.ArrowException, OSError) as exc:
+        except _READ_ERRORS as exc:
             raise FeaturesError(
                 f"{self.source}: {group.path.name} cannot be read near episode"
                 f" {self._episode_at(group.first_row)} ({str(exc).strip()}); re-create the file"
@@ -423,7 +427,7 @@ def _read_index(path: Path) -> tuple[np.ndarray, np.ndarray, int | None, pq.File
     source = f"features parquet {path}"
     try:
         pf = pq.ParquetFile(path)
-    except (pa.ArrowException, OSError) as exc:
+    except _READ_ERRORS as exc:
         raise FeaturesError(f"cannot read features parquet {path}: {exc}") from exc
     names = pf.schema_arrow.names
     missing = [c for c in FEATURE_COLUMNS if c not in names]
@@ -447,7 +451,7 @@ def _read_index(path: Path) -> tuple[np.ndarray, np.ndarray, int | None, pq.File
         )
     try:
         table = pf.read(columns=["episode_index", "segment_index"])
-    except (pa.ArrowException, OSError) as exc:
+    except _READ_ERRORS as exc:
         raise FeaturesError(f"cannot read features parquet {path}: {exc}") from exc
     out = []
     for name in ("episode_index", "segment_index"):
@@ -459,7 +463,7 @@ def _read_index(path: Path) -> tuple[np.ndarray, np.ndarray, int | None, pq.File
         return out[0], out[1], None, pf.metadata
     try:
         first = next(pf.iter_batches(batch_size=1, columns=["feature"])).column(0)
-    except (pa.ArrowException, OSError) as exc:
+    except _READ_ERRORS as exc:
         raise FeaturesError(f"cannot read features parquet {path}: {exc}") from exc
     if first.null_count:
         raise FeaturesError(

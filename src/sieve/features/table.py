@@ -332,6 +332,8 @@ class SegmentFeatures(SegmentIndexViews):
             raise FeaturesError(
                 f"features parquet {p} lacks the column(s) {missing}; it has {names}"
             ) from exc
+        except (pa.ArrowException, OSError, UnicodeDecodeError) as exc:  # a damaged file
+            raise FeaturesError(f"cannot read features parquet {p}: {exc}") from exc
         return cls.from_table(table, source=f"features parquet {p}")
 
     # ---- output ---------------------------------------------------------------------------
