@@ -141,8 +141,10 @@ def _add_primitive_args(g: Any) -> None:
         type=int,
         default=None,
         metavar="N",
-        help="fit the PCA axes on a seeded sample of N segments, then project all of them"
-        " (default: fit on every segment; docs/scale.md measures the difference)",
+        help="fit the PCA axes on a seeded sample of about N segments (whole row groups"
+        " spread over a features file that has enough of them, so the fit reads only those),"
+        " then project all of them (default: fit on every segment; docs/scale.md measures"
+        " the difference)",
     )
     g.add_argument(
         "--column-memory",

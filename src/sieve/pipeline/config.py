@@ -120,8 +120,10 @@ class SelectConfig:
     """Arithmetic of the covariance PCA's per-block products, "float32" (twice as fast) or
     "float64"; blocks are summed in float64 either way (docs/scale.md)."""
     pca_fit_rows: int | None = None
-    """Fit the PCA axes on a seeded sample of this many segments and project all of them
-    on those axes (--pca-fit-rows); None: fit on every segment (docs/scale.md)."""
+    """Fit the PCA axes on a seeded sample of about this many segments (whole row groups
+    of a features file that has enough of them, else exactly this many rows) and project
+    all of them on those axes (--pca-fit-rows); None: fit on every segment
+    (docs/scale.md)."""
     encoder: str = "proprio"
     """Segment encoder for dataset input (--encoder)."""
     encoder_options: dict[str, Any] = field(default_factory=dict)
