@@ -17,8 +17,10 @@ bit-for-bit the same as reading the whole file into memory.
 
 The checks are those of :class:`~sieve.features.table.SegmentFeatures`. The index columns are
 checked when the features are opened: a missing column, nulls, duplicated pairs, segment
-gaps. The vectors are checked during the first pass: nulls, ragged rows, NaN/inf. Every
-error names the episode and the segment.
+gaps. The vectors are checked during the first pass that reads them all (nulls, ragged
+rows, NaN/inf): the PCA's fit, or its projection when the fit read only a sample of whole
+row groups (:meth:`StreamedFeatures.row_group_sample`). Every error names the episode and
+the segment.
 """
 
 from __future__ import annotations
@@ -70,7 +72,6 @@ class StreamedFeatures(SegmentIndexViews):
     def __init__(
         self,
         files: Sequence[Path],
-        file_rows: np.ndarray,
         raw_episode: np.ndarray,
         raw_segment: np.ndarray,
         dim: int,
@@ -81,7 +82,6 @@ class StreamedFeatures(SegmentIndexViews):
     ) -> None:
         self.files = list(files)
         self.source = source
-        self._file_rows = np.asarray(file_rows, dtype=np.int64)  # rows per file
         self._raw_ep = raw_episode  # per stored row, in storage order
         self._raw_seg = raw_segment
         self._keep = keep  # None: every stored row
@@ -130,7 +130,7 @@ class StreamedFeatures(SegmentIndexViews):
         files = [Path(p) for p in paths]
         if not files:
             raise FeaturesError(f"{source} has no files")
-        eps, segs, rows, footers = [], [], [], []
+        eps, segs, footers = [], [], []
         dim: int | None = None
         for f in files:
             ep, seg, d, footer = _read_index(f)
@@ -144,7 +144,6 @@ class StreamedFeatures(SegmentIndexViews):
                 )
             eps.append(ep)
             segs.append(seg)
-            rows.append(ep.size)
         raw_ep = np.concatenate(eps)
         raw_seg = np.concatenate(segs)
         if raw_ep.size == 0 or dim is None:
@@ -155,9 +154,7 @@ class StreamedFeatures(SegmentIndexViews):
             keep = np.isin(raw_ep, wanted)
             if keep.all():
                 keep = None
-        return cls(
-            files, np.asarray(rows), raw_ep, raw_seg, dim, source=source, keep=keep, footers=footers
-        )
+        return cls(files, raw_ep, raw_seg, dim, source=source, keep=keep, footers=footers)
 
     def subset(self, episodes: np.ndarray | list[int]) -> StreamedFeatures:
         """The features of ``episodes`` only (those without features are ignored)."""
@@ -166,7 +163,6 @@ class StreamedFeatures(SegmentIndexViews):
             keep &= self._keep
         return StreamedFeatures(
             self.files,
-            self._file_rows,
             self._raw_ep,
             self._raw_seg,
             self._dim,
