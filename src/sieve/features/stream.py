@@ -225,9 +225,10 @@ class StreamedFeatures(SegmentIndexViews):
         groups = self._all_groups()
         kept = np.array([self._kept_in(g) for g in groups], dtype=np.int64)
         picked = _row_groups.spread_sample(kept, int(fit_rows), int(seed))
-        if picked is None or int(kept[picked].sum()) < min_rows:
+        sampled = 0 if picked is None else int(kept[picked].sum())
+        if picked is None or sampled < min_rows:
             return None
-        return _RowGroupSample(self, [groups[i] for i in picked], int(kept[picked].sum()))
+        return _RowGroupSample(self, [groups[i] for i in picked], sampled)
 
     def _all_groups(self) -> list[_row_groups.RowGroup]:
         if self._groups is None:
