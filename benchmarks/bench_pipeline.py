@@ -200,7 +200,9 @@ def write_wide_features(
         ]
     )
     tmp = path.with_name(path.name + ".tmp")
-    with pq.ParquetWriter(tmp, schema, compression="snappy") as writer:
+    from sieve.features.table import FEATURES_WRITE_OPTIONS
+
+    with pq.ParquetWriter(tmp, schema, **FEATURES_WRITE_OPTIONS) as writer:
         for a in range(0, n, rows):
             m = min(rows, n - a)
             block_rng = np.random.default_rng([seed, a])

@@ -33,6 +33,7 @@ import pyarrow.parquet as pq
 
 from sieve.encoders.base import SegmentSpan
 from sieve.errors import EncoderError, FeaturesError
+from sieve.features.table import FEATURES_WRITE_OPTIONS
 from sieve.io.atomic import atomic_path, parse_temp_name, process_alive, write_text_atomic
 
 if TYPE_CHECKING:
@@ -190,7 +191,7 @@ class EmbeddingStore:
         seq = len(self.shard_paths())
         final = self.path / f"{SHARD_PREFIX}{seq:06d}-{uuid.uuid4().hex[:8]}{SHARD_SUFFIX}"
         with atomic_path(final) as tmp:
-            pq.write_table(table, tmp)
+            pq.write_table(table, tmp, **FEATURES_WRITE_OPTIONS)
         self._done = done | set(values)
         logger.debug("wrote %s (%d episodes)", final.name, len(values))
         return final

@@ -37,11 +37,11 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from sieve.errors import FeaturesError
-from sieve.features import _row_groups
+from sieve.features import _plain_pages, _row_groups
 from sieve.features.table import (
     FEATURE_COLUMNS,
-    FEATURES_COMPRESSION,
     FEATURES_METADATA_KEY,
+    FEATURES_WRITE_OPTIONS,
     SegmentFeatures,
     SegmentIndexViews,
     _as_index,
@@ -267,15 +267,38 @@ class StreamedFeatures(SegmentIndexViews):
     ) -> Iterator[tuple[int, np.ndarray]]:
         """``(first stored row, float32 values)`` per decoded batch of ``groups``, in
         order, a row group at a time (so that an error names where it happened); each
-        file is opened once, its footer parsed once."""
+        file is opened once, its footer parsed once. Groups in the layout SIEVE writes are
+        copied from their data pages (:mod:`sieve.features._plain_pages`), the kernel
+        asked to read the next group meanwhile; any other group is decoded by pyarrow."""
         batch = max(1, _READ_BYTES // (4 * self._dim))
         for path, run in itertools.groupby(groups, key=lambda g: g.path):
             in_file = list(run)
+            footer = in_file[0].metadata
             with self._naming_failures(in_file[0]):
-                pf = pq.ParquetFile(path, metadata=in_file[0].metadata)
-            with pf:
-                for group in in_file:
+                pf = pq.ParquetFile(path, metadata=footer)
+                leaf = _plain_pages.plain_feature_leaf(footer)
+                pages = (
+                    None
+                    if leaf is None
+                    else _plain_pages.PlainPageReader(path, footer, leaf, self._dim)
+                )
+            with pf, pages if pages is not None else contextlib.nullcontext():
+                if pages is not None:
+                    pages.prefetch(in_file[0].index)
+                for k, group in enumerate(in_file):
                     r = group.first_row
+                    direct = None
+                    if pages is not None:
+                        if k + 1 < len(in_file):
+                            pages.prefetch(in_file[k + 1].index)
+                        direct = pages.batches(group.index, batch)
+                    if direct is not None:
+                        for values in direct:
+                            if check:
+                                self._check_finite(values, r)
+                            yield r, values
+                            r += values.shape[0]
+                        continue
                     with self._naming_failures(group):
                         for rb in pf.iter_batches(
                             batch_size=batch, row_groups=[group.index], columns=["feature"]
@@ -331,6 +354,10 @@ class StreamedFeatures(SegmentIndexViews):
                 " feature vector"
             )
         values = _vectors(col, d)
+        self._check_finite(values, r)
+        return values
+
+    def _check_finite(self, values: np.ndarray, r: int) -> None:
         finite = np.isfinite(values).all(axis=1)
         if not finite.all():
             row = int(np.argmin(finite))
@@ -338,7 +365,6 @@ class StreamedFeatures(SegmentIndexViews):
                 f"{self.source}: features of {self._where(r + row)} contain NaN or inf;"
                 " recompute or drop these segments"
             )
-        return values
 
 
 class _RowGroupSample:
@@ -508,7 +534,7 @@ def write_features_parquet(
     rows = max(1, min(block_rows(d), (1 << 30) // (4 * d)))
     with (
         atomic_path(p) as tmp,
-        pq.ParquetWriter(tmp, schema, compression=FEATURES_COMPRESSION) as writer,
+        pq.ParquetWriter(tmp, schema, **FEATURES_WRITE_OPTIONS) as writer,
     ):
         for pos, block in features.blocks(rows, check=True):
             m = block.shape[0]

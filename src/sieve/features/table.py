@@ -38,11 +38,18 @@ __all__ = ["FEATURES_METADATA_KEY", "FEATURE_COLUMNS", "SegmentFeatures", "check
 FEATURES_METADATA_KEY = b"sieve.provenance"
 
 FEATURE_COLUMNS = ("episode_index", "segment_index", "feature")
-#: Codec of the features files SIEVE writes. Float features barely compress (zstd saves
-#: about 8% at 3072 dims) and zstd more than doubles the decoding time of a pass over them
-#: (2.14 s against 0.96 s for snappy, 60K rows x 3072 on the 2-core VM); every selection
-#: reads the file at least once, so the fast codec is worth its few extra bytes.
-FEATURES_COMPRESSION = "snappy"
+#: How SIEVE writes a features file. The index columns are small and compress well; the
+#: vectors are written as plain floats: float features barely compress (snappy saves
+#: nothing, zstd about 8% at 3072 dims), and every selection reads them at least once.
+#: Plain, uncompressed, dictionary-free pages let a pass copy the values straight from the
+#: file (:mod:`sieve.features._plain_pages`): 0.2 s for 60K rows x 3072 where pyarrow's
+#: decoding takes 1.1 s (snappy, the codec used before) and zstd's 2.1 s, on the 2-core VM.
+FEATURES_WRITE_OPTIONS: dict[str, Any] = {
+    "compression": {"episode_index": "snappy", "segment_index": "snappy", "feature": "none"},
+    "use_dictionary": ["episode_index", "segment_index"],
+    "write_statistics": ["episode_index", "segment_index"],
+    "data_page_version": "1.0",
+}
 
 
 def _as_index(values: object, name: str) -> np.ndarray:
@@ -376,7 +383,7 @@ class SegmentFeatures(SegmentIndexViews):
                 {FEATURES_METADATA_KEY: json.dumps(provenance, sort_keys=True, default=str)}
             )
         with atomic_path(p) as tmp:
-            pq.write_table(table, tmp, compression=FEATURES_COMPRESSION)
+            pq.write_table(table, tmp, **FEATURES_WRITE_OPTIONS)
         return p
 
     # ---- views ----------------------------------------------------------------------------

@@ -1,0 +1,396 @@
+"""The vectors of a features parquet read straight from its data pages.
+
+A pass over a large features file (1,000,000 episodes x 3 segments x 3072 dims is 37 GB)
+is bound by memory copies on a small machine: pyarrow reads each column chunk into a
+buffer, decompresses it, rebuilds the list offsets from the repetition and definition
+levels and copies the values out, each a full pass over the bytes. For the layout SIEVE
+writes (float values PLAIN-encoded in version-1 data pages, no dictionary, no nulls,
+every row the same length), the values of a page are one contiguous run of little-endian
+floats, so :class:`PlainPageReader` maps the file into memory and copies each run
+straight into the row block the caller gets.
+
+Nothing is assumed about a file: the column must be a list of FLOAT or DOUBLE with one
+repetition level, and every page's header and levels are checked, so a page whose levels
+say "null", "empty list" or "row of another length" is never read as vectors. The levels
+of a page are decoded in full the first time a given byte pattern is met; pages of a
+regular file repeat a handful of patterns, so later pages are checked by comparing bytes.
+Anything else (a dictionary page, another encoding or codec, version-2 pages, a header
+that does not parse) makes :meth:`PlainPageReader.batches` return None for that row
+group, and the caller reads it with pyarrow, which also names any damage.
+
+The page header is Thrift's compact protocol (parquet-format's ``PageHeader``); only the
+fields needed here are kept, the others are skipped by their wire type.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import mmap
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+__all__ = ["PlainPageReader", "plain_feature_leaf"]
+
+# parquet-format enums
+_DATA_PAGE = 0
+_PLAIN = 0
+_RLE = 3
+_CODECS = {"UNCOMPRESSED": None, "SNAPPY": "snappy", "ZSTD": "zstd"}
+_DTYPES: dict[str, np.dtype] = {"FLOAT": np.dtype("<f4"), "DOUBLE": np.dtype("<f8")}
+
+#: Distinct level patterns remembered per file (a regular file needs a few dozen).
+_MAX_PATTERNS = 4096
+
+
+class _Unsupported(Exception):
+    """The row group is not in the layout this reader handles: read it with pyarrow."""
+
+
+@dataclass(frozen=True, slots=True)
+class PlainLeaf:
+    """The leaf column that holds a list column's values, as the footer describes it."""
+
+    index: int  # leaf column number in the file
+    max_def: int
+    dtype: np.dtype
+
+
+def plain_feature_leaf(footer: pq.FileMetaData, name: str = "feature") -> PlainLeaf | None:
+    """The one leaf of list column ``name`` if it can be read page by page, else None."""
+    schema = footer.schema
+    leaves = [i for i in range(len(schema)) if schema.column(i).path.split(".")[0] == name]
+    if len(leaves) != 1:
+        return None
+    col = schema.column(leaves[0])
+    dtype = _DTYPES.get(col.physical_type)
+    if dtype is None or col.max_repetition_level != 1 or col.max_definition_level < 1:
+        return None
+    return PlainLeaf(leaves[0], int(col.max_definition_level), dtype)
+
+
+class PlainPageReader:
+    """Row blocks of one file's list column, copied from its mapped data pages.
+
+    ``dim``: the length every row must have. Use as a context manager (it holds the file
+    open); :meth:`batches` gives the blocks of one row group, or None when that group must
+    be read another way.
+    """
+
+    def __init__(
+        self, path: str | os.PathLike[str], footer: pq.FileMetaData, leaf: PlainLeaf, dim: int
+    ) -> None:
+        self._footer = footer
+        self._leaf = leaf
+        self._dim = int(dim)
+        self._file = open(path, "rb")  # noqa: SIM115 - closed by close()
+        self._verified: set[tuple[int, int, bytes, bytes]] = set()
+
+    def __enter__(self) -> PlainPageReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._file.close()
+
+    def prefetch(self, group: int) -> None:
+        """Ask the kernel to start reading row group ``group``'s column chunk now."""
+        start, length = self._chunk_range(group)
+        if hasattr(os, "posix_fadvise") and length > 0:
+            os.posix_fadvise(self._file.fileno(), start, length, os.POSIX_FADV_WILLNEED)
+
+    def batches(self, group: int, rows: int) -> Iterator[np.ndarray] | None:
+        """Row group ``group`` as float32 blocks of ``rows`` rows (the last may be
+        shorter), each a new array, or None when the group's layout is not handled.
+
+        The whole chunk is checked before the first block is made (headers, levels, value
+        counts), so a None never comes after blocks were handed out.
+        """
+        try:
+            pages = self._pages(group)
+        except (_Unsupported, ValueError, IndexError, OverflowError):
+            return None
+        return self._blocks(pages, group, max(1, int(rows)))
+
+    # ---- internals ------------------------------------------------------------------------
+
+    def _chunk_range(self, group: int) -> tuple[int, int]:
+        col = self._footer.row_group(group).column(self._leaf.index)
+        start = col.dictionary_page_offset if col.has_dictionary_page else col.data_page_offset
+        return int(start), int(col.total_compressed_size)
+
+    def _pages(self, group: int) -> tuple[mmap.mmap, int, list[tuple[int, int, int, int]]]:
+        """Map the chunk and check every page: ``(map, shift, pages)``, a page being
+        ``(offset, values, compressed size, size)`` with the offset in the map (of its values
+        when uncompressed, of its body otherwise). Raises _Unsupported."""
+        meta = self._footer.row_group(group)
+        col = meta.column(self._leaf.index)
+        if col.has_dictionary_page or col.compression not in _CODECS:
+            raise _Unsupported
+        start, length = self._chunk_range(group)
+        rows = int(meta.num_rows)
+        if length <= 0 or rows == 0 or col.num_values != rows * self._dim:
+            raise _Unsupported
+        aligned = start - start % mmap.ALLOCATIONGRANULARITY
+        shift = start - aligned
+        mm = mmap.mmap(self._file.fileno(), shift + length, offset=aligned, access=mmap.ACCESS_READ)
+        try:
+            pages = self._check_pages(mm, shift, shift + length, col.compression)
+        except BaseException:
+            _close(mm)
+            raise
+        return mm, shift, pages
+
+    def _check_pages(
+        self, mm: mmap.mmap, at: int, end: int, compression: str
+    ) -> list[tuple[int, int, int, int]]:
+        codec = _CODECS[compression]
+        d = self._dim
+        phase = 0  # values since the last row start
+        pages: list[tuple[int, int, int, int]] = []
+        while at < end:
+            h = _page_header(mm, at)
+            body, nv, size, raw_size = h.body, h.num_values, h.size, h.raw_size
+            if h.kind != _DATA_PAGE or nv <= 0 or size < 0 or body + size > end:
+                raise _Unsupported
+            if h.encoding != _PLAIN or h.def_encoding != _RLE or h.rep_encoding != _RLE:
+                raise _Unsupported
+            if codec is None:
+                if raw_size != size:
+                    raise _Unsupported
+                page: memoryview | pa.Buffer = memoryview(mm)[body : body + size]
+            else:
+                page = pa.decompress(memoryview(mm)[body : body + size], raw_size, codec=codec)
+            values_at = self._check_levels(page, nv, phase)
+            if len(page) - values_at != nv * self._leaf.dtype.itemsize:
+                raise _Unsupported
+            # uncompressed: where the values are; compressed: the body, decompressed again
+            pages.append(
+                (body + values_at, nv, 0, 0) if codec is None else (body, nv, size, raw_size)
+            )
+            del page
+            phase = (phase + nv) % d
+            at = body + size
+        if at != end or phase != 0:
+            raise _Unsupported
+        return pages
+
+    def _check_levels(self, page: memoryview | pa.Buffer, nv: int, phase: int) -> int:
+        """Check a page's repetition and definition levels; return where its values
+        start. Repetition 0 must fall exactly at every ``dim``-th value (a new row),
+        every definition level must be the maximum (a present value)."""
+        buf = memoryview(page)
+        rep_len = int.from_bytes(buf[0:4], "little")
+        rep = bytes(buf[4 : 4 + rep_len])
+        p = 4 + rep_len
+        def_len = int.from_bytes(buf[p : p + 4], "little")
+        dfn = bytes(buf[p + 4 : p + 4 + def_len])
+        key = (phase, nv, rep, dfn)
+        if key not in self._verified:
+            want_rep = ((np.arange(nv) + phase) % self._dim != 0).astype(np.uint8)
+            if not np.array_equal(_hybrid_levels(rep, nv, 1), want_rep):
+                raise _Unsupported
+            bits = max(1, int(self._leaf.max_def).bit_length())
+            if not np.all(_hybrid_levels(dfn, nv, bits) == self._leaf.max_def):
+                raise _Unsupported
+            if len(self._verified) < _MAX_PATTERNS:
+                self._verified.add(key)
+        return p + 4 + def_len
+
+    def _blocks(
+        self, checked: tuple[mmap.mmap, int, list[tuple[int, int, int, int]]], group: int, rows: int
+    ) -> Iterator[np.ndarray]:
+        mm, _, pages = checked
+        d = self._dim
+        col = self._footer.row_group(group).column(self._leaf.index)
+        codec = _CODECS[col.compression]
+        dtype = self._leaf.dtype
+        left = int(self._footer.row_group(group).num_rows)
+        try:
+            out = np.empty((min(rows, left), d), dtype=np.float32)
+            flat = out.reshape(-1)
+            fill = 0
+            for at, nv, size, raw_size in pages:
+                if codec is None:
+                    values = np.frombuffer(mm, dtype=dtype, count=nv, offset=at)
+                else:
+                    page = pa.decompress(memoryview(mm)[at : at + size], raw_size, codec=codec)
+                    values = np.frombuffer(
+                        page, dtype=dtype, count=nv, offset=len(page) - nv * dtype.itemsize
+                    )
+                a = 0
+                while a < nv:
+                    b = min(nv, a + flat.size - fill)
+                    flat[fill : fill + b - a] = values[a:b]
+                    fill += b - a
+                    a = b
+                    if fill == flat.size:
+                        left -= out.shape[0]
+                        yield out
+                        if left:
+                            out = np.empty((min(rows, left), d), dtype=np.float32)
+                            flat = out.reshape(-1)
+                        fill = 0
+                del values
+        finally:
+            # views of the map must go before it closes
+            values = page = None  # type: ignore[assignment]  # noqa: F841
+            _close(mm)
+
+
+def _close(mm: mmap.mmap) -> None:
+    """Unmap ``mm``; if a view of it is still alive (a traceback holding a frame), leave
+    the unmapping to the garbage collector."""
+    with contextlib.suppress(BufferError):
+        mm.close()
+
+
+# ---- Thrift compact protocol (the page header) ---------------------------------------------
+
+_I16, _I32, _I64 = 4, 5, 6
+_STRUCT = 12
+
+#: Field ids kept: PageHeader 1 type, 2 uncompressed size, 3 compressed size,
+#: 5 DataPageHeader (1 num_values, 2 encoding, 3 definition level encoding,
+#: 4 repetition level encoding). Everything else is skipped.
+_DATA_PAGE_FIELDS: dict[int, object] = {1: None, 2: None, 3: None, 4: None}
+_PAGE_FIELDS: dict[int, object] = {1: None, 2: None, 3: None, 5: _DATA_PAGE_FIELDS}
+
+
+@dataclass(frozen=True, slots=True)
+class _PageHeader:
+    """What a data page's header says (-1: the field is absent)."""
+
+    kind: int
+    raw_size: int
+    size: int
+    num_values: int
+    encoding: int
+    def_encoding: int
+    rep_encoding: int
+    body: int  # where the page body starts
+
+
+def _page_header(buf: mmap.mmap, at: int) -> _PageHeader:
+    """The page header that starts at ``at``."""
+    fields, body = _struct(buf, at, _PAGE_FIELDS)
+    data = fields.get(5)
+    dph: dict[int, object] = data if isinstance(data, dict) else {}
+
+    def num(d: dict[int, object], key: int) -> int:
+        value = d.get(key, -1)
+        return value if isinstance(value, int) else -1
+
+    return _PageHeader(
+        kind=num(fields, 1),
+        raw_size=num(fields, 2),
+        size=num(fields, 3),
+        num_values=num(dph, 1),
+        encoding=num(dph, 2),
+        def_encoding=num(dph, 3),
+        rep_encoding=num(dph, 4),
+        body=body,
+    )
+
+
+def _varint(buf: mmap.mmap | bytes, at: int) -> tuple[int, int]:
+    value = shift = 0
+    while True:
+        byte = buf[at]
+        at += 1
+        value |= (byte & 0x7F) << shift
+        if byte < 0x80:
+            return value, at
+        shift += 7
+        if shift > 63:
+            raise ValueError("varint too long")
+
+
+def _struct(buf: mmap.mmap, at: int, keep: dict[int, object]) -> tuple[dict[int, object], int]:
+    out: dict[int, object] = {}
+    field = 0
+    while True:
+        head = buf[at]
+        at += 1
+        if head == 0:
+            return out, at
+        kind, delta = head & 0x0F, head >> 4
+        if delta:
+            field += delta
+        else:
+            raw, at = _varint(buf, at)
+            field = (raw >> 1) ^ -(raw & 1)
+        sub = keep.get(field, False)
+        if sub is None and kind in (_I16, _I32, _I64):
+            raw, at = _varint(buf, at)
+            out[field] = (raw >> 1) ^ -(raw & 1)
+        elif isinstance(sub, dict) and kind == _STRUCT:
+            out[field], at = _struct(buf, at, sub)
+        else:
+            at = _skip(buf, at, kind)
+
+
+def _skip(buf: mmap.mmap, at: int, kind: int) -> int:
+    if kind in (1, 2):  # bool, stored in the type nibble
+        return at
+    if kind == 3:  # byte
+        return at + 1
+    if kind in (_I16, _I32, _I64):
+        return _varint(buf, at)[1]
+    if kind == 7:  # double
+        return at + 8
+    if kind == 8:  # binary
+        n, at = _varint(buf, at)
+        return at + n
+    if kind in (9, 10):  # list, set
+        head = buf[at]
+        at += 1
+        n, item = head >> 4, head & 0x0F
+        if n == 15:
+            n, at = _varint(buf, at)
+        for _ in range(n):
+            at = at + 1 if item in (1, 2) else _skip(buf, at, item)
+        return at
+    if kind == 11:  # map
+        n, at = _varint(buf, at)
+        if n:
+            types = buf[at]
+            at += 1
+            for _ in range(n):
+                at = _skip(buf, _skip(buf, at, types >> 4), types & 0x0F)
+        return at
+    if kind == _STRUCT:
+        return _struct(buf, at, {})[1]
+    raise ValueError(f"unknown thrift type {kind}")
+
+
+def _hybrid_levels(data: bytes, count: int, bits: int) -> np.ndarray:
+    """``count`` levels of ``bits`` bits from parquet's RLE / bit-packed hybrid encoding."""
+    out = np.empty(count, dtype=np.uint8)
+    width = (bits + 7) // 8
+    done = at = 0
+    while done < count:
+        if at >= len(data):
+            raise ValueError("levels end early")
+        head, at = _varint(data, at)
+        if head & 1:  # bit-packed: head >> 1 groups of 8 values
+            nbytes = (head >> 1) * bits
+            raw = np.frombuffer(data, dtype=np.uint8, count=nbytes, offset=at)
+            at += nbytes
+            unpacked = np.unpackbits(raw, bitorder="little").reshape(-1, bits)
+            values = (unpacked << np.arange(bits, dtype=np.uint8)).sum(axis=1, dtype=np.uint8)
+        else:  # a run: head >> 1 repeats of one value
+            n = head >> 1
+            value = int.from_bytes(data[at : at + width], "little")
+            at += width
+            values = np.full(n, value, dtype=np.uint8)
+        take = min(count - done, values.size)
+        out[done : done + take] = values[:take]
+        done += take
+    return out

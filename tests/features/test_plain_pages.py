@@ -1,0 +1,228 @@
+"""Vectors copied straight from a features file's data pages (sieve.features._plain_pages):
+the same values as pyarrow's decoding for every layout it accepts, and a fall back to
+pyarrow (with its errors) for every layout it does not."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from sieve.errors import FeaturesError
+from sieve.features._plain_pages import PlainPageReader, plain_feature_leaf
+from sieve.features.stream import StreamedFeatures, write_features_parquet
+from sieve.features.table import FEATURES_WRITE_OPTIONS, SegmentFeatures
+
+
+def _table(values: list[np.ndarray], value_type: pa.DataType = pa.float32()) -> pa.Table:
+    n = len(values)
+    return pa.table(
+        {
+            "episode_index": pa.array(np.arange(n) // 2, type=pa.int64()),
+            "segment_index": pa.array(np.arange(n) % 2, type=pa.int64()),
+            "feature": pa.array([v.tolist() for v in values], type=pa.list_(value_type)),
+        }
+    )
+
+
+def _pyarrow_group(path: Path, group: int) -> np.ndarray:
+    col = pq.ParquetFile(path).read_row_group(group, columns=["feature"]).column(0)
+    flat = col.combine_chunks().flatten().to_numpy()
+    return flat.astype(np.float32).reshape(len(col), -1)
+
+
+def _direct(path: Path, group: int, dim: int, rows: int = 5) -> np.ndarray | None:
+    footer = pq.ParquetFile(path).metadata
+    leaf = plain_feature_leaf(footer)
+    assert leaf is not None
+    with PlainPageReader(path, footer, leaf, dim) as reader:
+        blocks = reader.batches(group, rows)
+        if blocks is None:
+            return None
+        out = list(blocks)
+    assert all(b.shape[0] <= rows and b.dtype == np.float32 for b in out)
+    return np.concatenate(out)
+
+
+def _rows(n: int, dim: int, seed: int = 0) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return list(rng.standard_normal((n, dim)).astype(np.float32))
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        FEATURES_WRITE_OPTIONS,
+        {**FEATURES_WRITE_OPTIONS, "compression": "snappy"},
+        {**FEATURES_WRITE_OPTIONS, "compression": "zstd"},
+    ],
+    ids=["plain", "snappy", "zstd"],
+)
+@pytest.mark.parametrize("dim", [1, 7, 300])
+def test_pages_give_pyarrow_values_when_pages_split_rows(
+    tmp_path: Path, options: dict[str, object], dim: int
+) -> None:
+    """Tiny pages (512 bytes) cut rows anywhere; row groups of 37 rows."""
+    path = tmp_path / "f.parquet"
+    pq.write_table(
+        _table(_rows(120, dim)), path, row_group_size=37, data_page_size=512, **options
+    )
+    footer = pq.ParquetFile(path).metadata
+    assert footer.num_row_groups == 4
+    for g in range(footer.num_row_groups):
+        got = _direct(path, g, dim)
+        assert got is not None, f"group {g} fell back"
+        np.testing.assert_array_equal(got, _pyarrow_group(path, g))
+
+
+def test_double_values_become_float32_as_pyarrow_would(tmp_path: Path) -> None:
+    path = tmp_path / "f.parquet"
+    rows = [r.astype(np.float64) * 1e-3 for r in _rows(40, 9)]
+    pq.write_table(_table(rows, pa.float64()), path, **FEATURES_WRITE_OPTIONS)
+    got = _direct(path, 0, 9)
+    assert got is not None
+    np.testing.assert_array_equal(got, np.stack(rows).astype(np.float32))
+
+
+def test_what_sieve_writes_is_read_from_pages(tmp_path: Path) -> None:
+    rng = np.random.default_rng(1)
+    ep = np.repeat(np.arange(50, dtype=np.int64), 3)
+    seg = np.tile(np.arange(3, dtype=np.int64), 50)
+    feats = SegmentFeatures.from_arrays(rng.standard_normal((150, 16)).astype(np.float32), ep, seg)
+    for path in (
+        feats.to_parquet(tmp_path / "a.parquet"),
+        write_features_parquet(feats, tmp_path / "b.parquet"),
+    ):
+        got = _direct(path, 0, 16, rows=1000)
+        assert got is not None
+        np.testing.assert_array_equal(got, feats.values)
+        streamed = StreamedFeatures.from_parquet(path)
+        blocks = [b.copy() for _, b in streamed.blocks(40, check=True)]
+        np.testing.assert_array_equal(np.concatenate(blocks), feats.values)
+
+
+def test_dictionary_pages_fall_back_to_pyarrow(tmp_path: Path) -> None:
+    path = tmp_path / "f.parquet"
+    pq.write_table(_table(_rows(30, 8)), path)  # pyarrow's defaults: a dictionary page
+    assert _direct(path, 0, 8) is None
+    streamed = StreamedFeatures.from_parquet(path)
+    got = np.concatenate([b.copy() for _, b in streamed.blocks(7, check=True)])
+    np.testing.assert_array_equal(got, _pyarrow_group(path, 0))
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.integers(min_value=1, max_value=9), min_size=2, max_size=40),
+    st.integers(min_value=1, max_value=9),
+)
+def test_rows_of_other_lengths_are_never_read_as_vectors(
+    tmp_path_factory: pytest.TempPathFactory, lengths: list[int], dim: int
+) -> None:
+    """Unless every row has ``dim`` values, the page reader declines the group; the values
+    total may still be rows x dim (3 + 5 against 4 + 4)."""
+    path = tmp_path_factory.mktemp("ragged") / "f.parquet"
+    rng = np.random.default_rng(len(lengths))
+    rows = [rng.standard_normal(k).astype(np.float32) for k in lengths]
+    pq.write_table(_table(rows), path, data_page_size=64, **FEATURES_WRITE_OPTIONS)
+    got = _direct(path, 0, dim)
+    if all(k == dim for k in lengths):
+        assert got is not None
+        np.testing.assert_array_equal(got, np.stack(rows))
+    else:
+        assert got is None
+
+
+def test_ragged_rows_with_the_right_total_are_an_error(tmp_path: Path) -> None:
+    path = tmp_path / "f.parquet"
+    rows = _rows(10, 4)
+    rows[3], rows[4] = rows[3][:3], np.concatenate([rows[4], rows[4][:1]])
+    pq.write_table(_table(rows), path, **FEATURES_WRITE_OPTIONS)
+    streamed = StreamedFeatures(
+        [path], np.arange(10) // 2, np.arange(10) % 2, 4, source="test", footers=None
+    )
+    with pytest.raises(FeaturesError, match="ragged features: episode 1 segment 1"):
+        list(streamed.blocks(4, check=True))
+
+
+@pytest.mark.parametrize("where", ["row", "element"])
+def test_nulls_fall_back_and_are_named(tmp_path: Path, where: str) -> None:
+    values: list[list[float] | None] = [list(r) for r in _rows(6, 3)]
+    if where == "row":
+        values[5] = None
+    else:
+        values[5] = [1.0, None, 2.0]  # type: ignore[list-item]
+    table = pa.table(
+        {
+            "episode_index": pa.array(np.arange(6) // 2, type=pa.int64()),
+            "segment_index": pa.array(np.arange(6) % 2, type=pa.int64()),
+            "feature": pa.array(values, type=pa.list_(pa.float32())),
+        }
+    )
+    path = tmp_path / "f.parquet"
+    pq.write_table(table, path, **FEATURES_WRITE_OPTIONS)
+    assert _direct(path, 0, 3) is None
+    streamed = StreamedFeatures(
+        [path], np.arange(6) // 2, np.arange(6) % 2, 3, source="test", footers=None
+    )
+    with pytest.raises(FeaturesError, match="episode 2 segment 1"):
+        list(streamed.blocks(2, check=True))
+
+
+def test_nan_read_from_pages_is_named(tmp_path: Path) -> None:
+    rows = _rows(8, 5)
+    rows[6][2] = np.nan
+    path = tmp_path / "f.parquet"
+    pq.write_table(_table(rows), path, **FEATURES_WRITE_OPTIONS)
+    assert _direct(path, 0, 5) is not None
+    streamed = StreamedFeatures.from_parquet(path)
+    with pytest.raises(FeaturesError, match="episode 3 segment 0 contain NaN"):
+        list(streamed.blocks(3, check=True))
+
+
+def test_a_damaged_page_header_falls_back_to_pyarrow_and_its_error(tmp_path: Path) -> None:
+    path = tmp_path / "f.parquet"
+    pq.write_table(_table(_rows(60, 6)), path, row_group_size=20, **FEATURES_WRITE_OPTIONS)
+    footer = pq.ParquetFile(path).metadata
+    leaf = plain_feature_leaf(footer)
+    assert leaf is not None
+    at = footer.row_group(1).column(leaf.index).data_page_offset
+    data = bytearray(path.read_bytes())
+    data[at : at + 8] = b"\xff" * 8
+    path.write_bytes(bytes(data))
+    assert _direct(path, 0, 6) is not None
+    assert _direct(path, 1, 6) is None
+    streamed = StreamedFeatures.from_parquet(path)
+    with pytest.raises(FeaturesError, match="cannot be read near episode 10"):
+        list(streamed.blocks(8, check=True))
+
+
+def test_stopping_early_closes_the_map(tmp_path: Path) -> None:
+    path = tmp_path / "f.parquet"
+    pq.write_table(_table(_rows(50, 4)), path, **FEATURES_WRITE_OPTIONS)
+    footer = pq.ParquetFile(path).metadata
+    leaf = plain_feature_leaf(footer)
+    assert leaf is not None
+    with PlainPageReader(path, footer, leaf, 4) as reader:
+        blocks = reader.batches(0, 3)
+        assert blocks is not None
+        first = next(blocks)
+        blocks.close()  # a consumer that stops: no exported-buffer error
+        assert first.shape == (3, 4)
+        again = reader.batches(0, 100)
+        assert again is not None
+        np.testing.assert_array_equal(next(again)[:3], first)
+
+
+def test_columns_it_cannot_read_are_declined(tmp_path: Path) -> None:
+    ints = pa.table({"feature": pa.array([[1, 2], [3, 4]], type=pa.list_(pa.int32()))})
+    nested = pa.table(
+        {"feature": pa.array([[[1.0]], [[2.0]]], type=pa.list_(pa.list_(pa.float32())))}
+    )
+    for i, table in enumerate((ints, nested)):
+        pq.write_table(table, tmp_path / f"{i}.parquet")
+        assert plain_feature_leaf(pq.ParquetFile(tmp_path / f"{i}.parquet").metadata) is None
