@@ -18,8 +18,10 @@ from sieve.features._plain_pages import PlainPageReader, plain_feature_leaf
 from sieve.features.stream import StreamedFeatures, write_features_parquet
 from sieve.features.table import FEATURES_WRITE_OPTIONS, SegmentFeatures
 
+_FLOAT32 = pa.float32()
 
-def _table(values: list[np.ndarray], value_type: pa.DataType = pa.float32()) -> pa.Table:
+
+def _table(values: list[np.ndarray], value_type: pa.DataType = _FLOAT32) -> pa.Table:
     n = len(values)
     return pa.table(
         {
@@ -69,9 +71,7 @@ def test_pages_give_pyarrow_values_when_pages_split_rows(
 ) -> None:
     """Tiny pages (512 bytes) cut rows anywhere; row groups of 37 rows."""
     path = tmp_path / "f.parquet"
-    pq.write_table(
-        _table(_rows(120, dim)), path, row_group_size=37, data_page_size=512, **options
-    )
+    pq.write_table(_table(_rows(120, dim)), path, row_group_size=37, data_page_size=512, **options)
     footer = pq.ParquetFile(path).metadata
     assert footer.num_row_groups == 4
     for g in range(footer.num_row_groups):
