@@ -588,9 +588,20 @@ def run_wide(args: argparse.Namespace) -> list[dict]:
     results = []
     for n in args.sizes:
         path = work / f"wide-{n}x3x{args.dims}.parquet"
-        print(f"wide: writing {n:,} x 3 x {args.dims} ...", file=sys.stderr, flush=True)
         t0 = time.perf_counter()
-        gen = write_wide_features(path, n, args.dims, seed=args.seed)
+        if args.reuse_files and path.exists():  # written by an earlier run (--keep-files)
+            import pyarrow.parquet as pq
+
+            segments = pq.ParquetFile(path).metadata.num_rows
+            gen = {
+                "segments": segments,
+                "file_bytes": path.stat().st_size,
+                "feature_bytes": segments * args.dims * 4,
+                "reused": True,
+            }
+        else:
+            print(f"wide: writing {n:,} x 3 x {args.dims} ...", file=sys.stderr, flush=True)
+            gen = write_wide_features(path, n, args.dims, seed=args.seed)
         gen["generate_s"] = time.perf_counter() - t0
         entry: dict = {"episodes": n, "dim": args.dims, **gen, "modes": {}}
         selections = {}
@@ -681,8 +692,13 @@ def format_wide(results: list[dict], args: argparse.Namespace) -> list[str]:
             )
     out.append("")
     for e in results:
+        made = (
+            "file from an earlier run"
+            if e.get("reused")
+            else f"file written in {e['generate_s']:.0f} s"
+        )
         out.append(
-            f"{e['episodes']:,} episodes: file written in {e['generate_s']:.0f} s"
+            f"{e['episodes']:,} episodes: {made}"
             f" ({e['file_bytes'] / 1e9:.2f} GB on disk,"
             f" {e['feature_bytes'] / 1e9:.2f} GB of float32)"
         )
@@ -837,6 +853,11 @@ def main(argv: list[str] | None = None) -> int:
         help="wide case: which modes to run (default: all that apply)",
     )
     p.add_argument("--keep-files", action="store_true", help="wide case: keep the parquets")
+    p.add_argument(
+        "--reuse-files",
+        action="store_true",
+        help="wide case: select from the parquets an earlier --keep-files run left in --work-dir",
+    )
     p.add_argument(
         "--mode",
         choices=["stream", "memory", "reference", "sampled", "reference-sampled"],

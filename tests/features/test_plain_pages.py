@@ -226,3 +226,95 @@ def test_columns_it_cannot_read_are_declined(tmp_path: Path) -> None:
     for i, table in enumerate((ints, nested)):
         pq.write_table(table, tmp_path / f"{i}.parquet")
         assert plain_feature_leaf(pq.ParquetFile(tmp_path / f"{i}.parquet").metadata) is None
+
+
+def test_blocks_of_the_group_size_match_any_block_size_in_any_order(tmp_path: Path) -> None:
+    """Blocks as large as the row groups are the groups' own arrays (no copy); the values
+    and their sorted positions are those of any other block size, stored order shuffled."""
+    rng = np.random.default_rng(3)
+    n, dim = 96, 5
+    order = rng.permutation(n)
+    ep, seg = (np.arange(n) // 3)[order], (np.arange(n) % 3)[order]
+    values = rng.standard_normal((n, dim)).astype(np.float32)
+    table = pa.table(
+        {
+            "episode_index": pa.array(ep, type=pa.int64()),
+            "segment_index": pa.array(seg, type=pa.int64()),
+            "feature": pa.array([v.tolist() for v in values], type=pa.list_(pa.float32())),
+        }
+    )
+    path = tmp_path / "f.parquet"
+    pq.write_table(table, path, row_group_size=16, **FEATURES_WRITE_OPTIONS)
+    streamed = StreamedFeatures.from_parquet(path)
+    expected = np.empty_like(values)
+    expected[ep * 3 + seg] = values
+    for rows in (16, 7, 1000):
+        got = np.full_like(values, np.nan)
+        for pos, block in streamed.blocks(rows, check=True):
+            got[pos] = block
+        np.testing.assert_array_equal(got, expected)
+
+
+def test_the_disk_read_ahead_thread_ends_with_the_pass(tmp_path: Path) -> None:
+    import threading
+
+    path = tmp_path / "f.parquet"
+    pq.write_table(_table(_rows(90, 4)), path, row_group_size=10, **FEATURES_WRITE_OPTIONS)
+    streamed = StreamedFeatures.from_parquet(path)
+    for stop_after in (None, 2):
+        for i, _ in enumerate(streamed.blocks(10)):
+            if stop_after is not None and i == stop_after:
+                break
+        alive = [t for t in threading.enumerate() if t.name == "sieve-disk-ahead"]
+        for t in alive:
+            t.join(timeout=5)
+        assert not any(t.is_alive() for t in alive)
+
+
+def test_reads_around_the_page_cache_give_the_same_blocks(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A file as large as memory is read with O_DIRECT into an aligned buffer; any file
+    here is, with the threshold at 0. Offsets that are not multiples of 4096 included."""
+    import sieve.features._plain_pages as plain_pages
+
+    path = tmp_path / "f.parquet"
+    pq.write_table(
+        _table(_rows(300, 13)), path, row_group_size=70, data_page_size=1000,
+        **FEATURES_WRITE_OPTIONS,
+    )  # fmt: skip
+    monkeypatch.setattr(plain_pages, "DIRECT_MIN_FRACTION", 0.0)
+    direct = plain_pages._DirectReader.open(path)
+    if direct is None:
+        pytest.skip(f"the file system under {tmp_path} refuses O_DIRECT")
+    direct.close()
+    footer = pq.ParquetFile(path).metadata
+    leaf = plain_feature_leaf(footer)
+    assert leaf is not None
+    with PlainPageReader(path, footer, leaf, 13) as reader:
+        assert reader._direct is not None
+        for g in range(footer.num_row_groups):
+            blocks = reader.batches(g, 32)
+            assert blocks is not None
+            np.testing.assert_array_equal(np.concatenate(list(blocks)), _pyarrow_group(path, g))
+    streamed = StreamedFeatures.from_parquet(path)
+    got = np.concatenate([b.copy() for _, b in streamed.blocks(64, check=True)])
+    np.testing.assert_array_equal(got, np.concatenate(_rows(300, 13)).reshape(300, 13))
+
+
+def test_a_large_file_in_a_slow_layout_gets_one_hint(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    import sieve.features.stream as stream
+
+    path = tmp_path / "f.parquet"
+    pq.write_table(_table(_rows(40, 4)), path, row_group_size=10)  # dictionary pages
+    plain = tmp_path / "plain.parquet"
+    pq.write_table(_table(_rows(40, 4)), plain, row_group_size=10, **FEATURES_WRITE_OPTIONS)
+    monkeypatch.setattr(stream, "_SLOW_LAYOUT_HINT_BYTES", 1)
+    with caplog.at_level("INFO", logger="sieve.features.stream"):
+        for p in (path, plain):
+            list(StreamedFeatures.from_parquet(p).blocks(8))
+    hints = [r for r in caplog.records if "not stored as plain floats" in r.getMessage()]
+    assert len(hints) == 1
+    assert str(path) in hints[0].getMessage()

@@ -6,8 +6,11 @@ buffer, decompresses it, rebuilds the list offsets from the repetition and defin
 levels and copies the values out, each a full pass over the bytes. For the layout SIEVE
 writes (float values PLAIN-encoded in version-1 data pages, no dictionary, no nulls,
 every row the same length), the values of a page are one contiguous run of little-endian
-floats, so :class:`PlainPageReader` maps the file into memory and copies each run
-straight into the row block the caller gets.
+floats, so :class:`PlainPageReader` copies each run straight into the row block the
+caller gets. The bytes come from a read-only map of the file, with a thread reading the
+disk ahead; a file larger than half the machine's memory is read around the page cache
+instead (``O_DIRECT``), since one pass over it cannot be served from the cache and filling
+the cache costs the kernel time the caller's products then lack.
 
 Nothing is assumed about a file: the column must be a list of FLOAT or DOUBLE with one
 repetition level, and every page's header and levels are checked, so a page whose levels
@@ -27,12 +30,17 @@ from __future__ import annotations
 import contextlib
 import mmap
 import os
+import queue
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+from sieve.io.varint import read_varint
 
 __all__ = ["PlainPageReader", "plain_feature_leaf"]
 
@@ -42,6 +50,12 @@ _PLAIN = 0
 _RLE = 3
 _CODECS = {"UNCOMPRESSED": None, "SNAPPY": "snappy", "ZSTD": "zstd"}
 _DTYPES: dict[str, np.dtype] = {"FLOAT": np.dtype("<f4"), "DOUBLE": np.dtype("<f8")}
+
+#: Files at least this share of the machine's memory are read around the page cache.
+DIRECT_MIN_FRACTION = 0.5
+
+#: How far ahead of the chunk being copied the disk is read (bytes of column chunks).
+PREFETCH_BYTES = 256 << 20
 
 #: Distinct level patterns remembered per file (a regular file needs a few dozen).
 _MAX_PATTERNS = 4096
@@ -89,6 +103,8 @@ class PlainPageReader:
         self._dim = int(dim)
         self._file = open(path, "rb")  # noqa: SIM115 - closed by close()
         self._verified: set[tuple[int, int, bytes, bytes]] = set()
+        self._ahead: _DiskAhead | None = None
+        self._direct = _DirectReader.open(path)
 
     def __enter__(self) -> PlainPageReader:
         return self
@@ -97,13 +113,28 @@ class PlainPageReader:
         self.close()
 
     def close(self) -> None:
+        if self._ahead is not None:
+            self._ahead.stop()
+        if self._direct is not None:
+            self._direct.close()
         self._file.close()
 
-    def prefetch(self, group: int) -> None:
-        """Ask the kernel to start reading row group ``group``'s column chunk now."""
-        start, length = self._chunk_range(group)
-        if hasattr(os, "posix_fadvise") and length > 0:
-            os.posix_fadvise(self._file.fileno(), start, length, os.POSIX_FADV_WILLNEED)
+    def prefetch_ahead(self, groups: list[int], current: int, asked: int) -> int:
+        """Have the column chunks of ``groups[current:]`` read from disk up to
+        :data:`PREFETCH_BYTES` ahead, in a background thread (those before ``asked`` were
+        queued already); return the new ``asked``."""
+        if self._direct is not None or not hasattr(os, "preadv"):
+            return len(groups)  # direct reads do not go through the cache
+        if self._ahead is None:
+            self._ahead = _DiskAhead(self._file.fileno())
+        ahead = sum(self._chunk_range(g)[1] for g in groups[current + 1 : asked])
+        asked = max(asked, current + 1)
+        while asked < len(groups) and ahead < PREFETCH_BYTES:
+            start, length = self._chunk_range(groups[asked])
+            self._ahead.read(start, length)
+            ahead += length
+            asked += 1
+        return asked
 
     def batches(self, group: int, rows: int) -> Iterator[np.ndarray] | None:
         """Row group ``group`` as float32 blocks of ``rows`` rows (the last may be
@@ -125,7 +156,7 @@ class PlainPageReader:
         start = col.dictionary_page_offset if col.has_dictionary_page else col.data_page_offset
         return int(start), int(col.total_compressed_size)
 
-    def _pages(self, group: int) -> tuple[mmap.mmap, int, list[tuple[int, int, int, int]]]:
+    def _pages(self, group: int) -> tuple[Any, int, list[tuple[int, int, int, int]]]:
         """Map the chunk and check every page: ``(map, shift, pages)``, a page being
         ``(offset, values, compressed size, size)`` with the offset in the map (of its values
         when uncompressed, of its body otherwise). Raises _Unsupported."""
@@ -137,9 +168,7 @@ class PlainPageReader:
         rows = int(meta.num_rows)
         if length <= 0 or rows == 0 or col.num_values != rows * self._dim:
             raise _Unsupported
-        aligned = start - start % mmap.ALLOCATIONGRANULARITY
-        shift = start - aligned
-        mm = mmap.mmap(self._file.fileno(), shift + length, offset=aligned, access=mmap.ACCESS_READ)
+        mm, shift = self._chunk_bytes(start, length)
         try:
             pages = self._check_pages(mm, shift, shift + length, col.compression)
         except BaseException:
@@ -147,8 +176,23 @@ class PlainPageReader:
             raise
         return mm, shift, pages
 
+    def _chunk_bytes(self, start: int, length: int) -> tuple[Any, int]:
+        """The bytes ``[start, start + length)`` of the file and where they begin in what
+        is returned: a read-only map of the file, or, for a file larger than the page cache
+        could hold (:data:`DIRECT_MIN_FRACTION`), a buffer the disk writes into directly."""
+        if self._direct is not None:
+            got = self._direct.read(start, length)
+            if got is not None:
+                return got
+            self._direct = None  # the file system refused: use the page cache from now on
+        aligned = start - start % mmap.ALLOCATIONGRANULARITY
+        mm = mmap.mmap(
+            self._file.fileno(), start - aligned + length, offset=aligned, access=mmap.ACCESS_READ
+        )
+        return mm, start - aligned
+
     def _check_pages(
-        self, mm: mmap.mmap, at: int, end: int, compression: str
+        self, mm: Any, at: int, end: int, compression: str
     ) -> list[tuple[int, int, int, int]]:
         codec = _CODECS[compression]
         d = self._dim
@@ -204,7 +248,7 @@ class PlainPageReader:
         return p + 4 + def_len
 
     def _blocks(
-        self, checked: tuple[mmap.mmap, int, list[tuple[int, int, int, int]]], group: int, rows: int
+        self, checked: tuple[Any, int, list[tuple[int, int, int, int]]], group: int, rows: int
     ) -> Iterator[np.ndarray]:
         mm, _, pages = checked
         d = self._dim
@@ -244,11 +288,106 @@ class PlainPageReader:
             _close(mm)
 
 
-def _close(mm: mmap.mmap) -> None:
-    """Unmap ``mm``; if a view of it is still alive (a traceback holding a frame), leave
-    the unmapping to the garbage collector."""
-    with contextlib.suppress(BufferError):
-        mm.close()
+def _close(mm: Any) -> None:
+    """Unmap ``mm`` (a direct-read buffer needs nothing); if a view of a map is still
+    alive (a traceback holding a frame), leave the unmapping to the garbage collector."""
+    if isinstance(mm, mmap.mmap):
+        with contextlib.suppress(BufferError):
+            mm.close()
+
+
+class _DirectReader:
+    """Reads that bypass the kernel's page cache (``O_DIRECT``), into one reused aligned
+    buffer. A single pass over a file larger than the cache gains nothing from caching it
+    and pays for it: 1M x 3 x 3072 (37 GB) spent 35 s of kernel time and 6 s of page
+    reclaim on 2 cores, time the products then lack."""
+
+    _ALIGN = 4096
+
+    def __init__(self, fd: int) -> None:
+        self._fd = fd
+        self._buffer = np.empty(0, dtype=np.uint8)
+
+    @classmethod
+    def open(cls, path: str | os.PathLike[str]) -> _DirectReader | None:
+        flag = getattr(os, "O_DIRECT", 0)
+        if not flag:
+            return None
+        try:
+            size = os.stat(path).st_size
+            memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+        except (OSError, ValueError):
+            return None
+        if size < DIRECT_MIN_FRACTION * memory:
+            return None
+        try:
+            return cls(os.open(path, os.O_RDONLY | flag))
+        except OSError:
+            return None
+
+    def read(self, start: int, length: int) -> tuple[memoryview, int] | None:
+        """``(bytes, shift)`` with the range at ``shift``; None when the file system
+        refuses direct reads."""
+        a = self._ALIGN
+        first = start - start % a
+        size = -(-(start + length - first) // a) * a
+        if self._buffer.size < size + a:
+            self._buffer = np.empty(size + a, dtype=np.uint8)
+        skip = -self._buffer.ctypes.data % a
+        view = self._buffer[skip : skip + size].data
+        done = 0
+        try:
+            while done < start + length - first:
+                got = os.preadv(self._fd, [view[done:]], first + done)
+                if got <= 0:
+                    return None
+                done += got
+        except OSError:
+            return None
+        return view, start - first
+
+    def close(self) -> None:
+        os.close(self._fd)
+
+
+class _DiskAhead:
+    """A thread that reads byte ranges of a file into a small scratch buffer, so that the
+    pages are in the kernel's cache when the mapping touches them (a mapping's page
+    faults read from disk one small window at a time, and the kernel's own advice calls
+    did not help on the VM measured)."""
+
+    _PIECE = 1 << 20
+
+    def __init__(self, fd: int) -> None:
+        self._fd = fd
+        self._ranges: queue.SimpleQueue[tuple[int, int] | None] = queue.SimpleQueue()
+        self._stopped = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="sieve-disk-ahead", daemon=True)
+        self._thread.start()
+
+    def read(self, start: int, length: int) -> None:
+        self._ranges.put((start, length))
+
+    def stop(self) -> None:
+        self._stopped.set()
+        self._ranges.put(None)
+        self._thread.join()
+
+    def _run(self) -> None:
+        scratch = memoryview(bytearray(self._PIECE))
+        while not self._stopped.is_set():
+            item = self._ranges.get()
+            if item is None:
+                return
+            at, end = item[0], item[0] + item[1]
+            while at < end and not self._stopped.is_set():
+                try:
+                    got = os.preadv(self._fd, [scratch[: min(self._PIECE, end - at)]], at)
+                except OSError:
+                    return  # only a hint: the reading itself reports any error
+                if got <= 0:
+                    break
+                at += got
 
 
 # ---- Thrift compact protocol (the page header) ---------------------------------------------
@@ -299,19 +438,6 @@ def _page_header(buf: mmap.mmap, at: int) -> _PageHeader:
     )
 
 
-def _varint(buf: mmap.mmap | bytes, at: int) -> tuple[int, int]:
-    value = shift = 0
-    while True:
-        byte = buf[at]
-        at += 1
-        value |= (byte & 0x7F) << shift
-        if byte < 0x80:
-            return value, at
-        shift += 7
-        if shift > 63:
-            raise ValueError("varint too long")
-
-
 def _struct(buf: mmap.mmap, at: int, keep: dict[int, object]) -> tuple[dict[int, object], int]:
     out: dict[int, object] = {}
     field = 0
@@ -324,11 +450,11 @@ def _struct(buf: mmap.mmap, at: int, keep: dict[int, object]) -> tuple[dict[int,
         if delta:
             field += delta
         else:
-            raw, at = _varint(buf, at)
+            raw, at = read_varint(buf, at)
             field = (raw >> 1) ^ -(raw & 1)
         sub = keep.get(field, False)
         if sub is None and kind in (_I16, _I32, _I64):
-            raw, at = _varint(buf, at)
+            raw, at = read_varint(buf, at)
             out[field] = (raw >> 1) ^ -(raw & 1)
         elif isinstance(sub, dict) and kind == _STRUCT:
             out[field], at = _struct(buf, at, sub)
@@ -342,23 +468,23 @@ def _skip(buf: mmap.mmap, at: int, kind: int) -> int:
     if kind == 3:  # byte
         return at + 1
     if kind in (_I16, _I32, _I64):
-        return _varint(buf, at)[1]
+        return read_varint(buf, at)[1]
     if kind == 7:  # double
         return at + 8
     if kind == 8:  # binary
-        n, at = _varint(buf, at)
+        n, at = read_varint(buf, at)
         return at + n
     if kind in (9, 10):  # list, set
         head = buf[at]
         at += 1
         n, item = head >> 4, head & 0x0F
         if n == 15:
-            n, at = _varint(buf, at)
+            n, at = read_varint(buf, at)
         for _ in range(n):
             at = at + 1 if item in (1, 2) else _skip(buf, at, item)
         return at
     if kind == 11:  # map
-        n, at = _varint(buf, at)
+        n, at = read_varint(buf, at)
         if n:
             types = buf[at]
             at += 1
@@ -378,7 +504,7 @@ def _hybrid_levels(data: bytes, count: int, bits: int) -> np.ndarray:
     while done < count:
         if at >= len(data):
             raise ValueError("levels end early")
-        head, at = _varint(data, at)
+        head, at = read_varint(data, at)
         if head & 1:  # bit-packed: head >> 1 groups of 8 values
             nbytes = (head >> 1) * bits
             raw = np.frombuffer(data, dtype=np.uint8, count=nbytes, offset=at)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import itertools
+import logging
 import os
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
@@ -50,6 +51,11 @@ from sieve.features.table import (
 from sieve.io.read_ahead import read_ahead
 
 __all__ = ["StreamedFeatures", "write_features_parquet"]
+
+logger = logging.getLogger(__name__)
+
+#: A file at least this large whose vectors pyarrow must decode is worth a hint.
+_SLOW_LAYOUT_HINT_BYTES = 1 << 30
 
 
 #: What pyarrow raises on a damaged file: its own errors, I/O errors, and a footer whose
@@ -88,6 +94,7 @@ class StreamedFeatures(SegmentIndexViews):
         self._dim = int(dim)
         self._footers = None if footers is None else list(footers)  # parsed once, kept
         self._groups: list[_row_groups.RowGroup] | None = None  # listed on first read
+        self._hinted: set[Path] = set()  # files said to be in a slow layout
         kept = np.arange(raw_episode.size) if keep is None else np.flatnonzero(keep)
         if kept.size == 0:
             raise FeaturesError(f"{source} holds no segment of the episodes asked for")
@@ -204,7 +211,8 @@ class StreamedFeatures(SegmentIndexViews):
         length, NaN/inf) and raise naming the episode and segment.
         """
         next_sorted = 0  # contiguous case: sorted position of the next row
-        for pos, block in _reblocked(self._pieces(self._all_groups(), check), rows, self._dim):
+        pieces = self._pieces(self._all_groups(), check, rows)
+        for pos, block in _reblocked(pieces, rows, self._dim):
             m = block.shape[0]
             if pos is None:
                 yield slice(next_sorted, next_sorted + m), block
@@ -244,14 +252,14 @@ class StreamedFeatures(SegmentIndexViews):
         return int(np.count_nonzero(self._keep[group.first_row : group.first_row + group.rows]))
 
     def _pieces(
-        self, groups: list[_row_groups.RowGroup], check: bool
+        self, groups: list[_row_groups.RowGroup], check: bool, rows: int
     ) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
         """``(values, sorted positions or None)`` of the kept rows of ``groups``, in storage
         order; None: the rows follow the previous piece's (no reordering, nothing left out).
         Decoding runs ahead in a thread (:func:`~sieve.io.read_ahead.read_ahead`), so
         reading overlaps with the caller's work on the previous block."""
         wanted = [g for g in groups if self._kept_in(g)]
-        for r, values in read_ahead(self._batches(wanted, check)):
+        for r, values in read_ahead(self._batches(wanted, check, rows)):
             if self._dest is None:
                 yield values, None
                 continue
@@ -263,7 +271,7 @@ class StreamedFeatures(SegmentIndexViews):
                 yield values[sel], dest[sel]
 
     def _batches(
-        self, groups: list[_row_groups.RowGroup], check: bool
+        self, groups: list[_row_groups.RowGroup], check: bool, rows: int
     ) -> Iterator[tuple[int, np.ndarray]]:
         """``(first stored row, float32 values)`` per decoded batch of ``groups``, in
         order, a row group at a time (so that an error names where it happened); each
@@ -283,15 +291,13 @@ class StreamedFeatures(SegmentIndexViews):
                     else _plain_pages.PlainPageReader(path, footer, leaf, self._dim)
                 )
             with pf, pages if pages is not None else contextlib.nullcontext():
-                if pages is not None:
-                    pages.prefetch(in_file[0].index)
+                asked = 0  # groups of this file whose reading the kernel was asked for
                 for k, group in enumerate(in_file):
                     r = group.first_row
                     direct = None
                     if pages is not None:
-                        if k + 1 < len(in_file):
-                            pages.prefetch(in_file[k + 1].index)
-                        direct = pages.batches(group.index, batch)
+                        asked = pages.prefetch_ahead([g.index for g in in_file], k, asked)
+                        direct = pages.batches(group.index, rows)
                     if direct is not None:
                         for values in direct:
                             if check:
@@ -299,6 +305,7 @@ class StreamedFeatures(SegmentIndexViews):
                             yield r, values
                             r += values.shape[0]
                         continue
+                    self._hint_slow_layout(path, footer)
                     with self._naming_failures(group):
                         for rb in pf.iter_batches(
                             batch_size=batch, row_groups=[group.index], columns=["feature"]
@@ -309,6 +316,22 @@ class StreamedFeatures(SegmentIndexViews):
                             )
                             yield r, values
                             r += values.shape[0]
+
+    def _hint_slow_layout(self, path: Path, footer: pq.FileMetaData) -> None:
+        """Say once per file, for a large one, that its vectors take the slow path."""
+        if path in self._hinted:
+            return
+        self._hinted.add(path)
+        size = sum(footer.row_group(i).total_byte_size for i in range(footer.num_row_groups))
+        if size >= _SLOW_LAYOUT_HINT_BYTES:
+            logger.info(
+                "%s: its feature column is not stored as plain floats (a dictionary, a"
+                " codec or another page layout), so pyarrow decodes it, several times"
+                " slower per pass; rewrite it once with"
+                " sieve.features.stream.write_features_parquet to read it straight from"
+                " the file",
+                path,
+            )
 
     @contextlib.contextmanager
     def _naming_failures(self, group: _row_groups.RowGroup) -> Iterator[None]:
@@ -395,7 +418,7 @@ class _RowGroupSample:
         """The sampled rows in storage order, ``rows`` at a time; positions count the
         sample's rows (a fit does not use them)."""
         done = 0
-        pieces = self.features._pieces(self.groups, check)
+        pieces = self.features._pieces(self.groups, check, rows)
         for _, block in _reblocked(((v, None) for v, _ in pieces), rows, self.dim):
             yield slice(done, done + block.shape[0]), block
             done += block.shape[0]
@@ -405,8 +428,9 @@ def _reblocked(
     pieces: Iterable[tuple[np.ndarray, np.ndarray | None]], rows: int, dim: int
 ) -> Iterator[tuple[np.ndarray | None, np.ndarray]]:
     """``pieces`` of any sizes (values, their positions or None) regrouped into blocks of
-    exactly ``rows`` rows (the last may be shorter), in one reused buffer: ``(positions,
-    block)``, positions None when no piece had any."""
+    exactly ``rows`` rows (the last may be shorter), in one reused buffer, or the piece
+    itself when it is a whole block: ``(positions, block)``, positions None when no piece
+    had any."""
     if rows < 1:
         raise ValueError(f"rows must be >= 1, got {rows}")
     buf = np.empty((rows, dim), dtype=np.float32)
@@ -415,6 +439,9 @@ def _reblocked(
     positioned = False
     for values, dest in pieces:
         positioned = positioned or dest is not None
+        if fill == 0 and values.shape[0] == rows and (dest is not None or not positioned):
+            yield dest, values  # a whole block already: no copy
+            continue
         a = 0
         while a < values.shape[0]:
             b = min(values.shape[0], a + rows - fill)

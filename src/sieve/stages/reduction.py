@@ -224,14 +224,15 @@ def _project(
     work = np.empty((rows, d), dtype=np.float32)
     out = np.empty((rows, c), dtype=np.float32)
     sums, squares = np.zeros(d, dtype=np.float64), 0.0  # for ``variance``
+    ones = np.ones((1, rows), dtype=np.float32)
     done = 0
     for pos, block in features.blocks(rows, check=check):
         m = block.shape[0]
         w, o = work[:m], out[:m]
         np.subtract(block, mean32, out=w, casting="unsafe")
-        if variance is not None:
-            sums += w.sum(axis=0, dtype=np.float64)
-            squares += float(np.einsum("ij,ij->", w, w, dtype=np.float64))
+        if variance is not None:  # float32 within a block (a row, a column), float64 across
+            sums += (ones[:, :m] @ w)[0]
+            squares += float(np.einsum("ij,ij->i", w, w).sum(dtype=np.float64))
         np.matmul(w, comp_t, out=o)
         o += correction
         z[pos] = o

@@ -25,6 +25,7 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from sieve.errors import DatasetFormatError
+from sieve.io.varint import read_varint
 
 __all__ = [
     "Feature",
@@ -146,33 +147,20 @@ def write_records(path: Path, records: list[bytes]) -> None:
 Feature = tuple[str, Any]
 
 
-def _varint(buf: bytes, pos: int) -> tuple[int, int]:
-    result = shift = 0
-    while True:
-        b = buf[pos]
-        pos += 1
-        result |= (b & 0x7F) << shift
-        if b < 0x80:
-            return result, pos
-        shift += 7
-        if shift > 63:
-            raise ValueError("varint too long")
-
-
 def _fields(buf: bytes, start: int, stop: int) -> Iterator[tuple[int, int, int, int]]:
     """``(field number, wire type, value start, value stop or varint value)``."""
     pos = start
     while pos < stop:
-        key, pos = _varint(buf, pos)
+        key, pos = read_varint(buf, pos)
         field, wire = key >> 3, key & 7
         if wire == 2:
-            n, pos = _varint(buf, pos)
+            n, pos = read_varint(buf, pos)
             if pos + n > stop:
                 raise ValueError("length-delimited field runs past its message")
             yield field, wire, pos, pos + n
             pos += n
         elif wire == 0:
-            value, pos = _varint(buf, pos)
+            value, pos = read_varint(buf, pos)
             yield field, wire, value, pos
         elif wire == 5:
             yield field, wire, pos, pos + 4
