@@ -56,6 +56,8 @@ def test_parquet_written_elsewhere_with_doubles_and_shuffled_rows(tmp_path):
         ([0, 0], [0, 0], r"episode 0 segment 0 appears more than once"),
         ([0, 0], [0, 2], r"episode 0 has segment indices \[0, 2\].*missing: \[1\]"),
         ([3, 3], [1, 2], r"episode 3 has segment indices \[1, 2\].*missing: \[0\]"),
+        # a damaged index (a flipped high bit): named at once, not a set of 2**40 numbers
+        ([0, 0], [0, 2**40], r"episode 0 has segment indices .*missing: \[1, 2, 3, 4, 5"),
         ([0, -1], [0, 0], r"episode_index must be >= 0"),
         ([0.5, 1], [0, 0], r"episode_index must hold integers"),
     ],

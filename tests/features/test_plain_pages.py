@@ -318,3 +318,43 @@ def test_a_large_file_in_a_slow_layout_gets_one_hint(
     hints = [r for r in caplog.records if "not stored as plain floats" in r.getMessage()]
     assert len(hints) == 1
     assert str(path) in hints[0].getMessage()
+
+
+def test_damaged_plain_files_read_or_fail_with_a_features_error(tmp_path: Path) -> None:
+    """Bits flipped, bytes zeroed, the file cut short, in 200 seeded ways: every outcome is
+    either blocks of the right shape or a FeaturesError, never another exception (a flip
+    inside a float is not detectable: parquet pages carry no checksum unless asked)."""
+    import random
+
+    n, dim = 120, 6
+    path = tmp_path / "f.parquet"
+    pq.write_table(
+        _table(_rows(n, dim)), path, row_group_size=30, data_page_size=300,
+        **FEATURES_WRITE_OPTIONS,
+    )  # fmt: skip
+    original = path.read_bytes()
+    outcomes = {"read": 0, "refused": 0}
+    for seed in range(200):
+        r = random.Random(seed)
+        data = bytearray(original)
+        kind = seed % 3
+        if kind == 0:
+            for _ in range(r.randint(1, 8)):
+                data[r.randrange(len(data))] ^= 1 << r.randrange(8)
+        elif kind == 1:
+            data = data[: r.randrange(len(data))]
+        else:
+            at, k = r.randrange(len(data)), r.randint(1, 64)
+            data[at : at + k] = bytes(len(data[at : at + k]))
+        damaged = tmp_path / f"damaged-{seed}.parquet"
+        damaged.write_bytes(bytes(data))
+        try:
+            streamed = StreamedFeatures.from_parquet(damaged)
+            rows = sum(b.shape[0] for _, b in streamed.blocks(16, check=True))
+        except FeaturesError:
+            outcomes["refused"] += 1
+        else:
+            assert rows == streamed.num_segments
+            outcomes["read"] += 1
+        damaged.unlink()
+    assert outcomes["refused"] > 100

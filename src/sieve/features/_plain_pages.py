@@ -61,6 +61,11 @@ PREFETCH_BYTES = 256 << 20
 _MAX_PATTERNS = 4096
 
 
+#: What a damaged file can make the page parsing raise; the group then goes to pyarrow,
+#: whose error names the file and the episode.
+_DAMAGE = (ValueError, IndexError, OverflowError, RecursionError, OSError, pa.ArrowException)
+
+
 class _Unsupported(Exception):
     """The row group is not in the layout this reader handles: read it with pyarrow."""
 
@@ -105,6 +110,7 @@ class PlainPageReader:
         self._verified: set[tuple[int, int, bytes, bytes]] = set()
         self._ahead: _DiskAhead | None = None
         self._direct = _DirectReader.open(path)
+        self._values_in_chunk = 0
 
     def __enter__(self) -> PlainPageReader:
         return self
@@ -145,7 +151,7 @@ class PlainPageReader:
         """
         try:
             pages = self._pages(group)
-        except (_Unsupported, ValueError, IndexError, OverflowError):
+        except (_Unsupported, *_DAMAGE):
             return None
         return self._blocks(pages, group, max(1, int(rows)))
 
@@ -169,6 +175,7 @@ class PlainPageReader:
         if length <= 0 or rows == 0 or col.num_values != rows * self._dim:
             raise _Unsupported
         mm, shift = self._chunk_bytes(start, length)
+        self._values_in_chunk = rows * self._dim
         try:
             pages = self._check_pages(mm, shift, shift + length, col.compression)
         except BaseException:
@@ -198,10 +205,14 @@ class PlainPageReader:
         d = self._dim
         phase = 0  # values since the last row start
         pages: list[tuple[int, int, int, int]] = []
+        # a page holds at most all the chunk's values and a byte or two of levels for each
+        limit = int(self._values_in_chunk * (self._leaf.dtype.itemsize + 2)) + (1 << 16)
         while at < end:
             h = _page_header(mm, at)
             body, nv, size, raw_size = h.body, h.num_values, h.size, h.raw_size
             if h.kind != _DATA_PAGE or nv <= 0 or size < 0 or body + size > end:
+                raise _Unsupported
+            if raw_size < 0 or raw_size > limit:  # levels and values can take no more
                 raise _Unsupported
             if h.encoding != _PLAIN or h.def_encoding != _RLE or h.rep_encoding != _RLE:
                 raise _Unsupported

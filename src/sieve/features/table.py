@@ -96,7 +96,10 @@ def check_segment_index(ep: np.ndarray, seg: np.ndarray) -> tuple[np.ndarray | N
         row = int(np.argmax(wrong))
         episode = int(ep[row])
         have = seg[ep == episode]
-        missing = sorted(set(range(int(have.max()) + 1)) - set(have.tolist()))
+        present = set(have.tolist())
+        # the first gaps lie within len(have) + 10 of 0, however large the indices are
+        upto = min(int(have.max()), have.size + 10)
+        missing = [k for k in range(upto + 1) if k not in present]
         raise FeaturesError(
             f"episode {episode} has segment indices {have.tolist()[:10]}"
             f"{'...' if have.size > 10 else ''}; they must be 0..L-1 without gaps"
