@@ -358,3 +358,20 @@ def test_damaged_plain_files_read_or_fail_with_a_features_error(tmp_path: Path) 
             outcomes["read"] += 1
         damaged.unlink()
     assert outcomes["refused"] > 100
+
+
+def test_fixed_size_list_columns_are_read_from_pages(tmp_path: Path) -> None:
+    """The store writes list<float>; other tools write fixed_size_list<float, d>."""
+    values = np.random.default_rng(5).standard_normal((25, 12)).astype(np.float32)
+    table = pa.table(
+        {
+            "episode_index": pa.array(np.arange(25), type=pa.int64()),
+            "segment_index": pa.array(np.zeros(25), type=pa.int64()),
+            "feature": pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1)), 12),
+        }
+    )
+    path = tmp_path / "f.parquet"
+    pq.write_table(table, path, data_page_size=200, **FEATURES_WRITE_OPTIONS)
+    got = _direct(path, 0, 12)
+    assert got is not None
+    np.testing.assert_array_equal(got, values)
