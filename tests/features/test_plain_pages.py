@@ -320,10 +320,10 @@ def test_a_large_file_in_a_slow_layout_gets_one_hint(
     assert str(path) in hints[0].getMessage()
 
 
-def test_damaged_plain_files_read_or_fail_with_a_features_error(tmp_path: Path) -> None:
+def test_damaged_plain_files_read_right_or_fail_with_a_features_error(tmp_path: Path) -> None:
     """Bits flipped, bytes zeroed, the file cut short, in 200 seeded ways: every outcome is
-    either blocks of the right shape or a FeaturesError, never another exception (a flip
-    inside a float is not detectable: parquet pages carry no checksum unless asked)."""
+    either the original vectors or a FeaturesError, never another exception and never
+    other numbers (every page carries a CRC-32, checked on every read)."""
     import random
 
     n, dim = 120, 6
@@ -332,6 +332,7 @@ def test_damaged_plain_files_read_or_fail_with_a_features_error(tmp_path: Path) 
         _table(_rows(n, dim)), path, row_group_size=30, data_page_size=300,
         **FEATURES_WRITE_OPTIONS,
     )  # fmt: skip
+    expected = np.stack(_rows(n, dim))
     original = path.read_bytes()
     outcomes = {"read": 0, "refused": 0}
     for seed in range(200):
@@ -350,11 +351,13 @@ def test_damaged_plain_files_read_or_fail_with_a_features_error(tmp_path: Path) 
         damaged.write_bytes(bytes(data))
         try:
             streamed = StreamedFeatures.from_parquet(damaged)
-            rows = sum(b.shape[0] for _, b in streamed.blocks(16, check=True))
+            got = np.full_like(expected, np.nan)
+            for pos, block in streamed.blocks(16, check=True):
+                got[pos] = block
         except FeaturesError:
             outcomes["refused"] += 1
         else:
-            assert rows == streamed.num_segments
+            np.testing.assert_array_equal(got, expected, err_msg=f"seed {seed}")
             outcomes["read"] += 1
         damaged.unlink()
     assert outcomes["refused"] > 100
@@ -375,3 +378,18 @@ def test_fixed_size_list_columns_are_read_from_pages(tmp_path: Path) -> None:
     got = _direct(path, 0, 12)
     assert got is not None
     np.testing.assert_array_equal(got, values)
+
+
+def test_a_flipped_bit_inside_a_float_fails_the_page_checksum(tmp_path: Path) -> None:
+    path = tmp_path / "f.parquet"
+    pq.write_table(_table(_rows(40, 8)), path, row_group_size=20, **FEATURES_WRITE_OPTIONS)
+    footer = pq.ParquetFile(path).metadata
+    leaf = plain_feature_leaf(footer)
+    assert leaf is not None
+    chunk = footer.row_group(1).column(leaf.index)
+    data = bytearray(path.read_bytes())
+    data[chunk.data_page_offset + chunk.total_compressed_size - 3] ^= 0x04  # a value's bit
+    path.write_bytes(bytes(data))
+    streamed = StreamedFeatures.from_parquet(path)
+    with pytest.raises(FeaturesError, match=r"damaged near episode 10 .*CRC-32"):
+        list(streamed.blocks(8, check=True))

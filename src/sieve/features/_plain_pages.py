@@ -32,6 +32,7 @@ import mmap
 import os
 import queue
 import threading
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -42,7 +43,7 @@ import pyarrow.parquet as pq
 
 from sieve.io.varint import read_varint
 
-__all__ = ["PlainPageReader", "plain_feature_leaf"]
+__all__ = ["DamagedPage", "PlainPageReader", "plain_feature_leaf"]
 
 # parquet-format enums
 _DATA_PAGE = 0
@@ -64,6 +65,10 @@ _MAX_PATTERNS = 4096
 #: What a damaged file can make the page parsing raise; the group then goes to pyarrow,
 #: whose error names the file and the episode.
 _DAMAGE = (ValueError, IndexError, OverflowError, RecursionError, OSError, pa.ArrowException)
+
+
+class DamagedPage(Exception):
+    """A page's bytes do not match the CRC-32 its writer stored: the file is damaged."""
 
 
 class _Unsupported(Exception):
@@ -111,6 +116,7 @@ class PlainPageReader:
         self._ahead: _DiskAhead | None = None
         self._direct = _DirectReader.open(path)
         self._values_in_chunk = 0
+        self._chunk_start = 0
 
     def __enter__(self) -> PlainPageReader:
         return self
@@ -142,15 +148,16 @@ class PlainPageReader:
             asked += 1
         return asked
 
-    def batches(self, group: int, rows: int) -> Iterator[np.ndarray] | None:
+    def batches(self, group: int, rows: int, *, verify: bool = True) -> Iterator[np.ndarray] | None:
         """Row group ``group`` as float32 blocks of ``rows`` rows (the last may be
         shorter), each a new array, or None when the group's layout is not handled.
 
         The whole chunk is checked before the first block is made (headers, levels, value
-        counts), so a None never comes after blocks were handed out.
+        counts), so a None never comes after blocks were handed out. ``verify``: check
+        the pages' CRC-32 where the writer stored one (raises :class:`DamagedPage`).
         """
         try:
-            pages = self._pages(group)
+            pages = self._pages(group, verify)
         except (_Unsupported, *_DAMAGE):
             return None
         return self._blocks(pages, group, max(1, int(rows)))
@@ -162,7 +169,7 @@ class PlainPageReader:
         start = col.dictionary_page_offset if col.has_dictionary_page else col.data_page_offset
         return int(start), int(col.total_compressed_size)
 
-    def _pages(self, group: int) -> tuple[Any, int, list[tuple[int, int, int, int]]]:
+    def _pages(self, group: int, verify: bool) -> tuple[Any, int, list[tuple[int, int, int, int]]]:
         """Map the chunk and check every page: ``(map, shift, pages)``, a page being
         ``(offset, values, compressed size, size)`` with the offset in the map (of its values
         when uncompressed, of its body otherwise). Raises _Unsupported."""
@@ -176,8 +183,9 @@ class PlainPageReader:
             raise _Unsupported
         mm, shift = self._chunk_bytes(start, length)
         self._values_in_chunk = rows * self._dim
+        self._chunk_start = start
         try:
-            pages = self._check_pages(mm, shift, shift + length, col.compression)
+            pages = self._check_pages(mm, shift, shift + length, col.compression, verify)
         except BaseException:
             _close(mm)
             raise
@@ -199,11 +207,12 @@ class PlainPageReader:
         return mm, start - aligned
 
     def _check_pages(
-        self, mm: Any, at: int, end: int, compression: str
+        self, mm: Any, at: int, end: int, compression: str, verify: bool
     ) -> list[tuple[int, int, int, int]]:
         codec = _CODECS[compression]
         d = self._dim
         phase = 0  # values since the last row start
+        at0 = at
         pages: list[tuple[int, int, int, int]] = []
         # a page holds at most all the chunk's values and a byte or two of levels for each
         limit = int(self._values_in_chunk * (self._leaf.dtype.itemsize + 2)) + (1 << 16)
@@ -216,6 +225,14 @@ class PlainPageReader:
                 raise _Unsupported
             if h.encoding != _PLAIN or h.def_encoding != _RLE or h.rep_encoding != _RLE:
                 raise _Unsupported
+            if (
+                verify
+                and h.crc is not None
+                and zlib.crc32(memoryview(mm)[body : body + size]) != (h.crc & 0xFFFFFFFF)
+            ):
+                raise DamagedPage(
+                    f"page at byte {self._chunk_start + body - at0} fails its CRC-32 check"
+                )
             if codec is None:
                 if raw_size != size:
                     raise _Unsupported
@@ -406,11 +423,11 @@ class _DiskAhead:
 _I16, _I32, _I64 = 4, 5, 6
 _STRUCT = 12
 
-#: Field ids kept: PageHeader 1 type, 2 uncompressed size, 3 compressed size,
+#: Field ids kept: PageHeader 1 type, 2 uncompressed size, 3 compressed size, 4 CRC-32,
 #: 5 DataPageHeader (1 num_values, 2 encoding, 3 definition level encoding,
 #: 4 repetition level encoding). Everything else is skipped.
 _DATA_PAGE_FIELDS: dict[int, object] = {1: None, 2: None, 3: None, 4: None}
-_PAGE_FIELDS: dict[int, object] = {1: None, 2: None, 3: None, 5: _DATA_PAGE_FIELDS}
+_PAGE_FIELDS: dict[int, object] = {1: None, 2: None, 3: None, 4: None, 5: _DATA_PAGE_FIELDS}
 
 
 @dataclass(frozen=True, slots=True)
@@ -424,6 +441,7 @@ class _PageHeader:
     encoding: int
     def_encoding: int
     rep_encoding: int
+    crc: int | None  # CRC-32 of the page body as stored, when the writer added one
     body: int  # where the page body starts
 
 
@@ -445,6 +463,7 @@ def _page_header(buf: mmap.mmap, at: int) -> _PageHeader:
         encoding=num(dph, 2),
         def_encoding=num(dph, 3),
         rep_encoding=num(dph, 4),
+        crc=fields[4] if isinstance(fields.get(4), int) else None,  # type: ignore[arg-type]
         body=body,
     )
 

@@ -283,7 +283,7 @@ class StreamedFeatures(SegmentIndexViews):
             in_file = list(run)
             footer = in_file[0].metadata
             with self._naming_failures(in_file[0]):
-                pf = pq.ParquetFile(path, metadata=footer)
+                pf = pq.ParquetFile(path, metadata=footer, page_checksum_verification=True)
                 leaf = _plain_pages.plain_feature_leaf(footer)
                 pages = (
                     None
@@ -297,7 +297,15 @@ class StreamedFeatures(SegmentIndexViews):
                     direct = None
                     if pages is not None:
                         asked = pages.prefetch_ahead([g.index for g in in_file], k, asked)
-                        direct = pages.batches(group.index, rows)
+                        try:
+                            direct = pages.batches(group.index, rows, verify=check)
+                        except _plain_pages.DamagedPage as exc:
+                            raise FeaturesError(
+                                f"{self.source}: {group.path.name} is damaged near episode"
+                                f" {self._episode_at(group.first_row)} ({exc}); re-create the"
+                                " file (sieve embed --force) or leave that episode out"
+                                " (--exclude-episodes)"
+                            ) from exc
                     if direct is not None:
                         for values in direct:
                             if check:
@@ -476,7 +484,7 @@ def _read_index(path: Path) -> tuple[np.ndarray, np.ndarray, int | None, pq.File
     parsed footer."""
     source = f"features parquet {path}"
     try:
-        pf = pq.ParquetFile(path)
+        pf = pq.ParquetFile(path, page_checksum_verification=True)
     except _READ_ERRORS as exc:
         raise FeaturesError(f"cannot read features parquet {path}: {exc}") from exc
     names = pf.schema_arrow.names

@@ -49,6 +49,9 @@ FEATURES_WRITE_OPTIONS: dict[str, Any] = {
     "use_dictionary": ["episode_index", "segment_index"],
     "write_statistics": ["episode_index", "segment_index"],
     "data_page_version": "1.0",
+    # a CRC-32 per page, checked on every read (3.4 GB/s here: about 11 s of one core for
+    # 37 GB), so that a damaged file is an error rather than other numbers
+    "write_page_checksum": True,
 }
 
 
@@ -332,7 +335,7 @@ class SegmentFeatures(SegmentIndexViews):
         if not p.exists():
             raise FeaturesError(f"features file {p} does not exist")
         try:
-            table = pq.read_table(p, columns=list(FEATURE_COLUMNS))
+            table = pq.read_table(p, columns=list(FEATURE_COLUMNS), page_checksum_verification=True)
         except (pa.ArrowInvalid, KeyError) as exc:
             try:
                 names = pq.read_schema(p).names
