@@ -17,6 +17,8 @@ repetition level, and every page's header and levels are checked, so a page whos
 say "null", "empty list" or "row of another length" is never read as vectors. The levels
 of a page are decoded in full the first time a given byte pattern is met; pages of a
 regular file repeat a handful of patterns, so later pages are checked by comparing bytes.
+A page whose header holds a CRC-32 (SIEVE writes one) is checked against it when asked, and
+a mismatch raises :class:`DamagedPage`.
 Anything else (a dictionary page, another encoding or codec, version-2 pages, a header
 that does not parse) makes :meth:`PlainPageReader.batches` return None for that row
 group, and the caller reads it with pyarrow, which also names any damage.
