@@ -321,7 +321,7 @@ def test_a_large_file_in_a_slow_layout_gets_one_hint(
 
 
 def test_damaged_plain_files_read_right_or_fail_with_a_features_error(tmp_path: Path) -> None:
-    """Bits flipped, bytes zeroed, the file cut short, in 200 seeded ways: every outcome is
+    """Bits flipped, bytes zeroed, the file cut short, in 1,500 seeded ways: every outcome is
     either the original vectors or a FeaturesError, never another exception and never
     other numbers (every page carries a CRC-32, checked on every read)."""
     import random
@@ -335,7 +335,7 @@ def test_damaged_plain_files_read_right_or_fail_with_a_features_error(tmp_path: 
     expected = np.stack(_rows(n, dim))
     original = path.read_bytes()
     outcomes = {"read": 0, "refused": 0}
-    for seed in range(200):
+    for seed in range(1500):
         r = random.Random(seed)
         data = bytearray(original)
         kind = seed % 3
@@ -360,7 +360,7 @@ def test_damaged_plain_files_read_right_or_fail_with_a_features_error(tmp_path: 
             np.testing.assert_array_equal(got, expected, err_msg=f"seed {seed}")
             outcomes["read"] += 1
         damaged.unlink()
-    assert outcomes["refused"] > 100
+    assert outcomes["refused"] > 1000
 
 
 def test_fixed_size_list_columns_are_read_from_pages(tmp_path: Path) -> None:

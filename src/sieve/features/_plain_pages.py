@@ -251,7 +251,7 @@ class PlainPageReader:
             del page
             phase = (phase + nv) % d
             at = body + size
-        if at != end or phase != 0:
+        if at != end or phase != 0 or sum(nv for _, nv, _, _ in pages) != self._values_in_chunk:
             raise _Unsupported
         return pages
 

@@ -312,6 +312,7 @@ class StreamedFeatures(SegmentIndexViews):
                                 self._check_finite(values, r)
                             yield r, values
                             r += values.shape[0]
+                        self._check_count(group, r)
                         continue
                     self._hint_slow_layout(path, footer)
                     with self._naming_failures(group):
@@ -324,6 +325,17 @@ class StreamedFeatures(SegmentIndexViews):
                             )
                             yield r, values
                             r += values.shape[0]
+                    self._check_count(group, r)
+
+    def _check_count(self, group: _row_groups.RowGroup, end: int) -> None:
+        """Raise unless reading ``group`` gave as many rows as its footer lists."""
+        if end - group.first_row != group.rows:
+            raise FeaturesError(
+                f"{self.source}: {group.path.name} is damaged near episode"
+                f" {self._episode_at(group.first_row)}: a row group gave"
+                f" {end - group.first_row} vectors where its footer lists {group.rows};"
+                " re-create the file (sieve embed --force)"
+            )
 
     def _hint_slow_layout(self, path: Path, footer: pq.FileMetaData) -> None:
         """Say once per file, for a large one, that its vectors take the slow path."""
