@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sieve.errors import FeaturesError
-from sieve.features._plain_pages import PlainPageReader, plain_feature_leaf
+from sieve.features._plain_pages import PlainLeaf, PlainPageReader, plain_feature_leaf
 from sieve.features.stream import StreamedFeatures, write_features_parquet
 from sieve.features.table import FEATURES_WRITE_OPTIONS, SegmentFeatures
 
@@ -38,10 +38,15 @@ def _pyarrow_group(path: Path, group: int) -> np.ndarray:
     return flat.astype(np.float32).reshape(len(col), -1)
 
 
-def _direct(path: Path, group: int, dim: int, rows: int = 5) -> np.ndarray | None:
+def _footer_and_leaf(path: Path) -> tuple[pq.FileMetaData, PlainLeaf]:
     footer = pq.ParquetFile(path).metadata
     leaf = plain_feature_leaf(footer)
     assert leaf is not None
+    return footer, leaf
+
+
+def _direct(path: Path, group: int, dim: int, rows: int = 5) -> np.ndarray | None:
+    footer, leaf = _footer_and_leaf(path)
     with PlainPageReader(path, footer, leaf, dim) as reader:
         blocks = reader.batches(group, rows)
         if blocks is None:
@@ -187,9 +192,7 @@ def test_nan_read_from_pages_is_named(tmp_path: Path) -> None:
 def test_a_damaged_page_header_falls_back_to_pyarrow_and_its_error(tmp_path: Path) -> None:
     path = tmp_path / "f.parquet"
     pq.write_table(_table(_rows(60, 6)), path, row_group_size=20, **FEATURES_WRITE_OPTIONS)
-    footer = pq.ParquetFile(path).metadata
-    leaf = plain_feature_leaf(footer)
-    assert leaf is not None
+    footer, leaf = _footer_and_leaf(path)
     at = footer.row_group(1).column(leaf.index).data_page_offset
     data = bytearray(path.read_bytes())
     data[at : at + 8] = b"\xff" * 8
@@ -204,9 +207,7 @@ def test_a_damaged_page_header_falls_back_to_pyarrow_and_its_error(tmp_path: Pat
 def test_stopping_early_closes_the_map(tmp_path: Path) -> None:
     path = tmp_path / "f.parquet"
     pq.write_table(_table(_rows(50, 4)), path, **FEATURES_WRITE_OPTIONS)
-    footer = pq.ParquetFile(path).metadata
-    leaf = plain_feature_leaf(footer)
-    assert leaf is not None
+    footer, leaf = _footer_and_leaf(path)
     with PlainPageReader(path, footer, leaf, 4) as reader:
         blocks = reader.batches(0, 3)
         assert blocks is not None
@@ -288,9 +289,7 @@ def test_reads_around_the_page_cache_give_the_same_blocks(
     if direct is None:
         pytest.skip(f"the file system under {tmp_path} refuses O_DIRECT")
     direct.close()
-    footer = pq.ParquetFile(path).metadata
-    leaf = plain_feature_leaf(footer)
-    assert leaf is not None
+    footer, leaf = _footer_and_leaf(path)
     with PlainPageReader(path, footer, leaf, 13) as reader:
         assert reader._direct is not None
         for g in range(footer.num_row_groups):
@@ -383,9 +382,7 @@ def test_fixed_size_list_columns_are_read_from_pages(tmp_path: Path) -> None:
 def test_a_flipped_bit_inside_a_float_fails_the_page_checksum(tmp_path: Path) -> None:
     path = tmp_path / "f.parquet"
     pq.write_table(_table(_rows(40, 8)), path, row_group_size=20, **FEATURES_WRITE_OPTIONS)
-    footer = pq.ParquetFile(path).metadata
-    leaf = plain_feature_leaf(footer)
-    assert leaf is not None
+    footer, leaf = _footer_and_leaf(path)
     chunk = footer.row_group(1).column(leaf.index)
     data = bytearray(path.read_bytes())
     data[chunk.data_page_offset + chunk.total_compressed_size - 3] ^= 0x04  # a value's bit

@@ -117,8 +117,6 @@ class PlainPageReader:
         self._verified: set[tuple[int, int, bytes, bytes]] = set()
         self._ahead: _DiskAhead | None = None
         self._direct = _DirectReader.open(path)
-        self._values_in_chunk = 0
-        self._chunk_start = 0
 
     def __enter__(self) -> PlainPageReader:
         return self
@@ -184,10 +182,10 @@ class PlainPageReader:
         if length <= 0 or rows == 0 or col.num_values != rows * self._dim:
             raise _Unsupported
         mm, shift = self._chunk_bytes(start, length)
-        self._values_in_chunk = rows * self._dim
-        self._chunk_start = start
         try:
-            pages = self._check_pages(mm, shift, shift + length, col.compression, verify)
+            pages = self._check_pages(
+                mm, shift, shift + length, col.compression, verify, rows * self._dim, start
+            )
         except BaseException:
             _close(mm)
             raise
@@ -209,7 +207,14 @@ class PlainPageReader:
         return mm, start - aligned
 
     def _check_pages(
-        self, mm: Any, at: int, end: int, compression: str, verify: bool
+        self,
+        mm: Any,
+        at: int,
+        end: int,
+        compression: str,
+        verify: bool,
+        values: int,
+        file_offset: int,
     ) -> list[tuple[int, int, int, int]]:
         codec = _CODECS[compression]
         d = self._dim
@@ -217,7 +222,7 @@ class PlainPageReader:
         at0 = at
         pages: list[tuple[int, int, int, int]] = []
         # a page holds at most all the chunk's values and a byte or two of levels for each
-        limit = int(self._values_in_chunk * (self._leaf.dtype.itemsize + 2)) + (1 << 16)
+        limit = int(values * (self._leaf.dtype.itemsize + 2)) + (1 << 16)
         while at < end:
             h = _page_header(mm, at)
             body, nv, size, raw_size = h.body, h.num_values, h.size, h.raw_size
@@ -232,9 +237,7 @@ class PlainPageReader:
                 and h.crc is not None
                 and zlib.crc32(memoryview(mm)[body : body + size]) != (h.crc & 0xFFFFFFFF)
             ):
-                raise DamagedPage(
-                    f"page at byte {self._chunk_start + body - at0} fails its CRC-32 check"
-                )
+                raise DamagedPage(f"page at byte {file_offset + body - at0} fails its CRC-32 check")
             if codec is None:
                 if raw_size != size:
                     raise _Unsupported
@@ -251,7 +254,7 @@ class PlainPageReader:
             del page
             phase = (phase + nv) % d
             at = body + size
-        if at != end or phase != 0 or sum(nv for _, nv, _, _ in pages) != self._values_in_chunk:
+        if at != end or phase != 0 or sum(nv for _, nv, _, _ in pages) != values:
             raise _Unsupported
         return pages
 
