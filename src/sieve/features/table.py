@@ -49,8 +49,8 @@ FEATURES_WRITE_OPTIONS: dict[str, Any] = {
     "use_dictionary": ["episode_index", "segment_index"],
     "write_statistics": ["episode_index", "segment_index"],
     "data_page_version": "1.0",
-    # a CRC-32 per page, checked on every read (3.4 GB/s here: about 11 s of one core for
-    # 37 GB), so that a damaged file is an error rather than other numbers
+    # a CRC-32 per page, checked whenever the vectors are checked (3.4 GB/s here: about
+    # 11 s of one core for 37 GB), so that a damaged file is an error, not other numbers
     "write_page_checksum": True,
 }
 
