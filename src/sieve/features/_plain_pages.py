@@ -155,6 +155,8 @@ class PlainPageReader:
         The whole chunk is checked before the first block is made (headers, levels, value
         counts), so a None never comes after blocks were handed out. ``verify``: check
         the pages' CRC-32 where the writer stored one (raises :class:`DamagedPage`).
+        Finish (or close) one group's blocks before asking for the next group: direct
+        reads reuse one buffer for every chunk.
         """
         try:
             pages = self._pages(group, verify)
@@ -219,7 +221,7 @@ class PlainPageReader:
         codec = _CODECS[compression]
         d = self._dim
         phase = 0  # values since the last row start
-        at0 = at
+        at0 = at  # where the chunk starts in ``mm`` (file offset ``file_offset``)
         pages: list[tuple[int, int, int, int]] = []
         # a page holds at most all the chunk's values and a byte or two of levels for each
         limit = int(values * (self._leaf.dtype.itemsize + 2)) + (1 << 16)
