@@ -429,3 +429,29 @@ def test_a_footer_whose_names_are_not_utf8_is_one_clear_error(tmp_path) -> None:
     for read in (StreamedFeatures.from_parquet, SegmentFeatures.from_parquet):
         with pytest.raises(FeaturesError, match="cannot read features parquet"):
             read(path)
+
+
+@pytest.mark.parametrize("layout", ["plain", "plain-doubles", "snappy"])
+def test_the_projection_centred_while_reading_has_the_in_memory_floats(
+    tmp_path, small_blocks, layout
+) -> None:
+    """The projection has the file subtract the mean while it copies the vectors out of
+    their pages (many small pages; doubles rounded to float32 first) or after pyarrow
+    decodes them: z has the bits of the in-memory projection, exact and sampled fit.
+    (pyarrow ends pages at rows; pages that end inside one: test_plain_pages.)"""
+    from sieve.features.table import FEATURES_WRITE_OPTIONS
+
+    feats = _clustered(500, 48, seed=4)
+    table = feats.to_table()
+    options: dict = {}
+    if layout.startswith("plain"):
+        options = {**FEATURES_WRITE_OPTIONS, "data_page_size": 512, "write_batch_size": 7}
+    if layout == "plain-doubles":
+        table = table.set_column(2, "feature", table.column("feature").cast(pa.list_(pa.float64())))
+    path = tmp_path / "f.parquet"
+    pq.write_table(table, path, row_group_size=61, **options)
+    for fit_rows in (None, 400):
+        a = reduce_features(StreamedFeatures.from_parquet(path), n_components=16, fit_rows=fit_rows)
+        b = reduce_features(SegmentFeatures.from_parquet(path), n_components=16, fit_rows=fit_rows)
+        np.testing.assert_array_equal(a.z, b.z)
+        np.testing.assert_array_equal(a.explained_variance_ratio, b.explained_variance_ratio)

@@ -296,6 +296,18 @@ def test_reads_around_the_page_cache_give_the_same_blocks(
             blocks = reader.batches(g, 32)
             assert blocks is not None
             np.testing.assert_array_equal(np.concatenate(list(blocks)), _pyarrow_group(path, g))
+    # the next chunk read into the other buffer while one is copied: in the order
+    # announced, and in an order that breaks the announcement (the read is discarded)
+    groups = list(range(footer.num_row_groups))
+    with PlainPageReader(path, footer, leaf, 13) as reader:
+        for order in (groups, groups[::-1]):
+            for g in order:
+                reader.prefetch_ahead(groups, g, 0)  # announces g + 1
+                blocks = reader.batches(g, 32)
+                assert blocks is not None
+                np.testing.assert_array_equal(np.concatenate(list(blocks)), _pyarrow_group(path, g))
+        assert reader._direct is not None
+        assert reader._direct._pool is not None
     streamed = StreamedFeatures.from_parquet(path)
     got = np.concatenate([b.copy() for _, b in streamed.blocks(64, check=True)])
     np.testing.assert_array_equal(got, np.concatenate(_rows(300, 13)).reshape(300, 13))
@@ -390,3 +402,92 @@ def test_a_flipped_bit_inside_a_float_fails_the_page_checksum(tmp_path: Path) ->
     streamed = StreamedFeatures.from_parquet(path)
     with pytest.raises(FeaturesError, match=r"damaged near episode 10 .*CRC-32"):
         list(streamed.blocks(8, check=True))
+
+
+def test_reused_block_buffers_hold_each_block_until_the_caller_moves_on(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Pages are copied into a ring of reused buffers. A caller slower than the reading
+    (the read-ahead queue full the whole time), over several files, still sees each
+    block's own values while it holds it, and no more buffers are made than the ring."""
+    import time
+
+    from sieve.features import _plain_pages
+
+    rng = np.random.default_rng(8)
+    dim, per_file = 6, 60
+    paths = []
+    for f in range(3):
+        n = per_file
+        values = rng.standard_normal((n, dim)).astype(np.float32)
+        table = pa.table(
+            {
+                "episode_index": pa.array(f * n + np.arange(n), type=pa.int64()),
+                "segment_index": pa.array(np.zeros(n, dtype=np.int64)),
+                "feature": pa.array([v.tolist() for v in values], type=pa.list_(pa.float32())),
+            }
+        )
+        paths.append(tmp_path / f"shard-{f}.parquet")
+        pq.write_table(table, paths[-1], row_group_size=10, **FEATURES_WRITE_OPTIONS)
+    expected = np.concatenate([_pyarrow_group_all(p) for p in paths])
+    made: list[int] = []
+    take = _plain_pages.BlockRing.take
+
+    def counting_take(self: _plain_pages.BlockRing, rows: int, d: int, capacity: int) -> np.ndarray:
+        out = take(self, rows, d, capacity)
+        made.append(out.ctypes.data)
+        return out
+
+    monkeypatch.setattr(_plain_pages.BlockRing, "take", counting_take)
+    streamed = StreamedFeatures.from_files(paths, source="shards")
+    for rows in (10, 4):
+        made.clear()
+        seen = 0
+        for pos, block in streamed.blocks(rows, check=True):
+            held = block.copy()
+            time.sleep(0.01)  # the reader fills its queue and waits
+            np.testing.assert_array_equal(block, held)
+            np.testing.assert_array_equal(block, expected[pos])
+            seen += block.shape[0]
+        assert seen == expected.shape[0]
+        assert 0 < len(set(made)) <= 5 < len(made)
+
+
+def _pyarrow_group_all(path: Path) -> np.ndarray:
+    return np.concatenate(
+        [_pyarrow_group(path, g) for g in range(pq.ParquetFile(path).num_row_groups)]
+    )
+
+
+def test_the_page_checksum_is_zlibs_crc32() -> None:
+    """The CRC-32 the page check uses (zlib-ng's where installed) is zlib's, on the
+    memory views it is given."""
+    import zlib
+
+    from sieve.features._plain_pages import _crc32
+
+    data = np.random.default_rng(2).integers(0, 256, size=1 << 16, dtype=np.uint8).tobytes()
+    for lo, hi in ((0, 0), (0, 1), (3, 4099), (0, len(data))):
+        assert _crc32(memoryview(data)[lo:hi]) == zlib.crc32(data[lo:hi])
+
+
+def test_subtracting_the_shift_from_pieces_that_cut_rows_anywhere() -> None:
+    """Pages of other writers may end inside a row: every piece, starting at any phase
+    of a row and of any length, gets the floats of one subtraction over whole rows."""
+    from sieve.features._plain_pages import _subtract_tiled
+
+    rng = np.random.default_rng(5)
+    for d in (1, 2, 7, 64):
+        rows = 9
+        block = rng.standard_normal((rows, d)).astype(np.float32)
+        shift = rng.standard_normal(d).astype(np.float32)
+        want = (block - shift).reshape(-1)
+        flat = block.reshape(-1)
+        for _ in range(30):
+            cuts = np.sort(
+                rng.choice(np.arange(1, flat.size), size=min(4, flat.size - 1), replace=False)
+            )
+            got = np.full_like(flat, np.nan)
+            for a, b in zip(np.r_[0, cuts], np.r_[cuts, flat.size], strict=True):
+                _subtract_tiled(flat[a:b], shift, got, int(a))
+            np.testing.assert_array_equal(got, want)

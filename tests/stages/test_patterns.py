@@ -61,3 +61,21 @@ def test_bad_inputs():
         build_patterns(np.array([0]), np.array([0, 0, 1]), np.array([7, 8]))
     with pytest.raises(FeaturesError, match="primitive id 5 >= num_primitives 3"):
         build_patterns(np.array([5]), np.array([0, 1]), np.array([0]), num_primitives=3)
+
+
+@pytest.mark.parametrize(
+    ("n", "length", "high"), [(500, 1, 3), (2000, 3, 40), (800, 6, 1000), (300, 9, 2**40)]
+)
+def test_unique_rows_match_numpys_unique_over_rows(n, length, high):
+    """Rows packed into one int64 (or numpy's row unique where they do not fit, the
+    last case): the same unique rows, in the same order, and the same inverse."""
+    from sieve.stages.patterns import _unique_rows
+
+    rng = np.random.default_rng(length)
+    rows = rng.integers(0, high, size=(n, length), dtype=np.int64)
+    rows[n // 2 :] = rows[: n - n // 2]  # repeats
+    uniq, inverse = _unique_rows(rows)
+    want, want_inverse = np.unique(rows, axis=0, return_inverse=True)
+    np.testing.assert_array_equal(uniq, want)
+    np.testing.assert_array_equal(inverse, want_inverse.reshape(-1))
+    np.testing.assert_array_equal(uniq[inverse], rows)

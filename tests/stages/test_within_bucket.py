@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -122,3 +124,36 @@ def test_bad_inputs():
         rank_within_buckets(z, np.arange(4), np.zeros(3, np.int64), method="farthest")
     with pytest.raises(ConfigError, match="same number of segments"):
         rank_within_buckets(z, np.array([0, 1, 3]), np.zeros(2, np.int64))
+
+
+@pytest.mark.parametrize("width", [1, 7, 64, 768])
+def test_row_dots_of_long_runs_have_the_gathered_bits(width):
+    """A run of rows of one bucket is one einsum against its vector; the rows of short
+    runs gather their vectors. Every row's value must have the bits of the gathered form
+    (the stored distances must not depend on how many rows a bucket has)."""
+    rng = np.random.default_rng(width)
+    runs = [1, 2, wb._RUN_ROWS - 1, wb._RUN_ROWS, 3, 40, 1, 200]
+    local = np.repeat(np.arange(len(runs)), runs)
+    u = rng.normal(size=(local.size + 3, width))[3:]  # rows not at the buffer's start
+    vectors = rng.normal(size=(len(runs), width))
+    got = wb._row_dots(u, vectors, local)
+    np.testing.assert_array_equal(got, np.einsum("ij,ij->i", u, vectors[local]))
+    assert wb._row_dots(u[:0], vectors, local[:0]).shape == (0,)
+
+
+def test_threads_do_not_change_the_ranking(monkeypatch):
+    """Blocks of whole buckets run on several threads; one thread gives the same bits."""
+    from threadpoolctl import threadpool_limits
+
+    rng = np.random.default_rng(11)
+    z, offsets, bucket = random_pool(rng, 3000, 40, dim=16)
+    monkeypatch.setattr(wb, "_BLOCK_VALUES", 2000)  # many blocks, some buckets split
+    with threadpool_limits(1):
+        one = rank_within_buckets(z, offsets, bucket)
+    with threadpool_limits(2):
+        assert wb.numeric_threads() == min(2, len(os.sched_getaffinity(0)))
+        two = rank_within_buckets(z, offsets, bucket)
+    for name in ("rank", "medoid", "similarity", "distance"):
+        np.testing.assert_array_equal(getattr(one, name), getattr(two, name))
+    ref = rank_within_buckets_pairwise(z, offsets, bucket)
+    np.testing.assert_array_equal(two.rank, ref.rank)

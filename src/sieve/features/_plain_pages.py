@@ -34,8 +34,8 @@ import mmap
 import os
 import queue
 import threading
-import zlib
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -45,7 +45,12 @@ import pyarrow.parquet as pq
 
 from sieve.io.varint import read_varint
 
-__all__ = ["DamagedPage", "PlainPageReader", "plain_feature_leaf"]
+try:  # zlib-ng's CRC-32 (extra ``fast``) runs at about 13 GB/s here, zlib's at 3.4 GB/s
+    from zlib_ng.zlib_ng import crc32 as _crc32
+except ImportError:  # the same checksum, slower
+    from zlib import crc32 as _crc32
+
+__all__ = ["BlockRing", "DamagedPage", "PlainPageReader", "plain_feature_leaf"]
 
 # parquet-format enums
 _DATA_PAGE = 0
@@ -108,11 +113,18 @@ class PlainPageReader:
     """
 
     def __init__(
-        self, path: str | os.PathLike[str], footer: pq.FileMetaData, leaf: PlainLeaf, dim: int
+        self,
+        path: str | os.PathLike[str],
+        footer: pq.FileMetaData,
+        leaf: PlainLeaf,
+        dim: int,
+        *,
+        ring: BlockRing | None = None,
     ) -> None:
         self._footer = footer
         self._leaf = leaf
         self._dim = int(dim)
+        self._ring = ring if ring is not None else BlockRing(0)
         self._file = open(path, "rb")  # noqa: SIM115 - closed by close()
         self._verified: set[tuple[int, int, bytes, bytes]] = set()
         self._ahead: _DiskAhead | None = None
@@ -135,8 +147,12 @@ class PlainPageReader:
         """Have the column chunks of ``groups[current:]`` read from disk up to
         :data:`PREFETCH_BYTES` ahead, in a background thread (those before ``asked`` were
         queued already); return the new ``asked``."""
-        if self._direct is not None or not hasattr(os, "preadv"):
-            return len(groups)  # direct reads do not go through the cache
+        if self._direct is not None:  # the next chunk is read while this one is copied
+            following = groups[current + 1] if current + 1 < len(groups) else None
+            self._direct.next_range = None if following is None else self._chunk_range(following)
+            return len(groups)
+        if not hasattr(os, "preadv"):
+            return len(groups)
         if self._ahead is None:
             self._ahead = _DiskAhead(self._file.fileno())
         ahead = sum(self._chunk_range(g)[1] for g in groups[current + 1 : asked])
@@ -148,9 +164,15 @@ class PlainPageReader:
             asked += 1
         return asked
 
-    def batches(self, group: int, rows: int, *, verify: bool = True) -> Iterator[np.ndarray] | None:
+    def batches(
+        self, group: int, rows: int, *, verify: bool = True, shift: np.ndarray | None = None
+    ) -> Iterator[np.ndarray] | None:
         """Row group ``group`` as float32 blocks of ``rows`` rows (the last may be
-        shorter), each a new array, or None when the group's layout is not handled.
+        shorter), or None when the group's layout is not handled. Each block is a new
+        array, or one of the reader's ``ring`` buffers (see :class:`BlockRing`).
+        ``shift``: a float32 ``(dim,)`` vector subtracted from every row as the values are
+        copied (the same floats as ``np.subtract(block, shift)`` afterwards, without
+        another pass over the block).
 
         The whole chunk is checked before the first block is made (headers, levels, value
         counts), so a None never comes after blocks were handed out. ``verify``: check
@@ -162,7 +184,11 @@ class PlainPageReader:
             pages = self._pages(group, verify)
         except (_Unsupported, *_DAMAGE):
             return None
-        return self._blocks(pages, group, max(1, int(rows)))
+        if shift is not None:
+            shift = np.ascontiguousarray(shift, dtype=np.float32)
+            if shift.shape != (self._dim,):
+                raise ValueError(f"shift must have shape ({self._dim},), got {shift.shape}")
+        return self._blocks(pages, group, max(1, int(rows)), shift)
 
     # ---- internals ------------------------------------------------------------------------
 
@@ -201,6 +227,7 @@ class PlainPageReader:
             got = self._direct.read(start, length)
             if got is not None:
                 return got
+            self._direct.close()
             self._direct = None  # the file system refused: use the page cache from now on
         aligned = start - start % mmap.ALLOCATIONGRANULARITY
         mm = mmap.mmap(
@@ -237,7 +264,7 @@ class PlainPageReader:
             if (
                 verify
                 and h.crc is not None
-                and zlib.crc32(memoryview(mm)[body : body + size]) != (h.crc & 0xFFFFFFFF)
+                and _crc32(memoryview(mm)[body : body + size]) != (h.crc & 0xFFFFFFFF)
             ):
                 raise DamagedPage(f"page at byte {file_offset + body - at0} fails its CRC-32 check")
             if codec is None:
@@ -283,7 +310,11 @@ class PlainPageReader:
         return p + 4 + def_len
 
     def _blocks(
-        self, checked: tuple[Any, int, list[tuple[int, int, int, int]]], group: int, rows: int
+        self,
+        checked: tuple[Any, int, list[tuple[int, int, int, int]]],
+        group: int,
+        rows: int,
+        shift: np.ndarray | None,
     ) -> Iterator[np.ndarray]:
         mm, _, pages = checked
         d = self._dim
@@ -292,7 +323,8 @@ class PlainPageReader:
         dtype = self._leaf.dtype
         left = int(self._footer.row_group(group).num_rows)
         try:
-            out = np.empty((min(rows, left), d), dtype=np.float32)
+            full = min(rows, left)  # the group's blocks but its last
+            out = self._ring.take(full, d, full)
             flat = out.reshape(-1)
             fill = 0
             for at, nv, size, raw_size in pages:
@@ -306,14 +338,20 @@ class PlainPageReader:
                 a = 0
                 while a < nv:
                     b = min(nv, a + flat.size - fill)
-                    flat[fill : fill + b - a] = values[a:b]
+                    if shift is None:
+                        flat[fill : fill + b - a] = values[a:b]
+                    elif dtype == np.float32:
+                        _subtract_tiled(values[a:b], shift, flat, fill)
+                    else:  # doubles: rounded to float32 first, as a block would be
+                        flat[fill : fill + b - a] = values[a:b]
+                        _subtract_tiled(flat[fill : fill + b - a], shift, flat, fill)
                     fill += b - a
                     a = b
                     if fill == flat.size:
                         left -= out.shape[0]
                         yield out
                         if left:
-                            out = np.empty((min(rows, left), d), dtype=np.float32)
+                            out = self._ring.take(min(rows, left), d, full)
                             flat = out.reshape(-1)
                         fill = 0
                 del values
@@ -321,6 +359,60 @@ class PlainPageReader:
             # views of the map must go before it closes
             values = page = None  # type: ignore[assignment]  # noqa: F841
             _close(mm)
+
+
+def _subtract_tiled(src: np.ndarray, shift: np.ndarray, dest: np.ndarray, at: int) -> None:
+    """``dest[at : at + len(src)] = src - shift`` with ``shift`` repeated along the rows
+    of ``dest`` (flat, whole rows of ``len(shift)`` values; ``at`` may fall inside a row)."""
+    d, n = shift.size, src.size
+    i = 0
+    phase = at % d
+    if phase:  # the end of a row begun by the previous page
+        i = min(n, d - phase)
+        np.subtract(src[:i], shift[phase : phase + i], out=dest[at : at + i])
+    whole = (n - i) // d
+    if whole:
+        span = slice(at + i, at + i + whole * d)
+        np.subtract(
+            src[i : i + whole * d].reshape(whole, d), shift, out=dest[span].reshape(whole, d)
+        )
+        i += whole * d
+    if i < n:  # the start of a row the next page ends
+        np.subtract(src[i:], shift[: n - i], out=dest[at + i : at + n])
+
+
+class BlockRing:
+    """``size`` float32 block buffers handed out in turn (0: a new array every time): a
+    block's memory is written again ``size`` blocks later, so ``size`` must exceed the
+    blocks alive at any time. One ring can serve the readers of several files in turn.
+
+    A pass over a large file makes one block per 32 MB; fresh arrays that size are mapped
+    and unmapped by the allocator every time, and first touching their pages cost a fifth
+    of the projection's time on the VM measured (with numpy's huge-page advice off, as a
+    selection runs). Reused buffers are touched once."""
+
+    def __init__(self, size: int) -> None:
+        self._size = max(0, size)
+        self._buffers: list[np.ndarray] = []
+        self._next = 0
+
+    def take(self, rows: int, dim: int, capacity: int) -> np.ndarray:
+        """A ``(rows, dim)`` block in the next buffer, which holds at least ``capacity``
+        rows (the size of the blocks to come, so that a short last block does not make
+        a buffer that the next full one must replace)."""
+        if self._size == 0:
+            return np.empty((rows, dim), dtype=np.float32)
+        if self._buffers and self._buffers[0].shape[1] != dim:
+            self._buffers = []
+        size = max(rows, capacity)
+        if len(self._buffers) < self._size:
+            self._buffers.append(np.empty((size, dim), dtype=np.float32))
+            return self._buffers[-1][:rows]
+        slot = self._next
+        self._next = (slot + 1) % self._size
+        if self._buffers[slot].shape[0] < rows:
+            self._buffers[slot] = np.empty((size, dim), dtype=np.float32)
+        return self._buffers[slot][:rows]
 
 
 def _close(mm: Any) -> None:
@@ -332,16 +424,24 @@ def _close(mm: Any) -> None:
 
 
 class _DirectReader:
-    """Reads that bypass the kernel's page cache (``O_DIRECT``), into one reused aligned
-    buffer. A single pass over a file larger than the cache gains nothing from caching it
-    and pays for it: 1M x 3 x 3072 (37 GB) spent 35 s of kernel time and 6 s of page
-    reclaim on 2 cores, time the products then lack."""
+    """Reads that bypass the kernel's page cache (``O_DIRECT``), into two reused aligned
+    buffers: while the caller copies the pages of one chunk out of one buffer, a thread
+    reads the next chunk (:attr:`next_range`) into the other. A single pass over a file
+    larger than the cache gains nothing from caching it and pays for it: 1M x 3 x 3072
+    (37 GB) spent 35 s of kernel time and 6 s of page reclaim on 2 cores, time the
+    products then lack. Read one after the other, the disk's time and the copying's
+    added up (the projection waited 18 s for its blocks)."""
 
     _ALIGN = 4096
 
     def __init__(self, fd: int) -> None:
         self._fd = fd
-        self._buffer = np.empty(0, dtype=np.uint8)
+        self._buffers = [np.empty(0, dtype=np.uint8), np.empty(0, dtype=np.uint8)]
+        self._current = 0  # the buffer the last chunk was handed out in
+        self._pending: tuple[tuple[int, int], Future[tuple[memoryview, int] | None]] | None = None
+        self._pool: ThreadPoolExecutor | None = None
+        #: ``(start, length)`` of the chunk the caller will ask for next, if it knows
+        self.next_range: tuple[int, int] | None = None
 
     @classmethod
     def open(cls, path: str | os.PathLike[str]) -> _DirectReader | None:
@@ -361,15 +461,35 @@ class _DirectReader:
             return None
 
     def read(self, start: int, length: int) -> tuple[memoryview, int] | None:
-        """``(bytes, shift)`` with the range at ``shift``; None when the file system
-        refuses direct reads."""
+        """``(bytes, shift)`` with the range at ``shift``, valid until the next call;
+        None when the file system refuses direct reads. Starts reading
+        :attr:`next_range` into the other buffer before it returns."""
+        got: tuple[memoryview, int] | None
+        pending, self._pending = self._pending, None
+        if pending is not None and pending[0] == (start, length):
+            got = pending[1].result()
+            self._current = 1 - self._current
+        else:
+            if pending is not None:
+                pending[1].result()  # a read nobody wants: let it finish first
+            got = self._read_into(self._current, start, length)
+        following, self.next_range = self.next_range, None
+        if got is not None and following is not None:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(1, thread_name_prefix="sieve-direct-read")
+            spare = 1 - self._current
+            self._pending = (following, self._pool.submit(self._read_into, spare, *following))
+        return got
+
+    def _read_into(self, which: int, start: int, length: int) -> tuple[memoryview, int] | None:
         a = self._ALIGN
         first = start - start % a
         size = -(-(start + length - first) // a) * a
-        if self._buffer.size < size + a:
-            self._buffer = np.empty(size + a, dtype=np.uint8)
-        skip = -self._buffer.ctypes.data % a
-        view = self._buffer[skip : skip + size].data
+        if self._buffers[which].size < size + a:
+            self._buffers[which] = np.empty(size + a, dtype=np.uint8)
+        buffer = self._buffers[which]
+        skip = -buffer.ctypes.data % a
+        view = buffer[skip : skip + size].data
         done = 0
         try:
             while done < start + length - first:
@@ -382,6 +502,8 @@ class _DirectReader:
         return view, start - first
 
     def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)  # a read in flight writes into our buffer
         os.close(self._fd)
 
 

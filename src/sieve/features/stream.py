@@ -48,9 +48,12 @@ from sieve.features.table import (
     _as_index,
     check_segment_index,
 )
-from sieve.io.read_ahead import read_ahead
+from sieve.io.read_ahead import READ_AHEAD_BLOCKS, read_ahead
 
 __all__ = ["StreamedFeatures", "write_features_parquet"]
+
+#: Blocks decoded ahead of the caller (:func:`~sieve.io.read_ahead.read_ahead`).
+_AHEAD = READ_AHEAD_BLOCKS
 
 logger = logging.getLogger(__name__)
 
@@ -201,17 +204,26 @@ class StreamedFeatures(SegmentIndexViews):
 
     # ---- reading --------------------------------------------------------------------------
 
+    #: :meth:`blocks` takes ``shift`` (the PCA's projection centres the rows that way).
+    subtracts_shift = True
+
     def blocks(
-        self, rows: int, *, check: bool = False
+        self, rows: int, *, check: bool = False, shift: np.ndarray | None = None
     ) -> Iterator[tuple[slice | np.ndarray, np.ndarray]]:
         """``(positions, block)``: every kept row once, ``rows`` at a time (the last block
         may be shorter), ``block`` float32 ``(m, dim)`` and ``positions`` the rows' sorted
         positions (a slice when they are consecutive). The block's memory is reused by the
         next one: consume it before advancing. ``check``: validate the vectors (nulls,
-        length, NaN/inf) and raise naming the episode and segment.
+        length, NaN/inf) and raise naming the episode and segment. ``shift``: a float32
+        ``(dim,)`` vector subtracted from every row while it is read (the floats of
+        ``np.subtract(block, shift)``, without a pass of its own).
         """
         next_sorted = 0  # contiguous case: sorted position of the next row
-        pieces = self._pieces(self._all_groups(), check, rows)
+        if shift is not None:
+            shift = np.ascontiguousarray(shift, dtype=np.float32)
+            if shift.shape != (self._dim,):
+                raise ValueError(f"shift must have shape ({self._dim},), got {shift.shape}")
+        pieces = self._pieces(self._all_groups(), check, rows, shift)
         for pos, block in _reblocked(pieces, rows, self._dim):
             m = block.shape[0]
             if pos is None:
@@ -252,14 +264,18 @@ class StreamedFeatures(SegmentIndexViews):
         return int(np.count_nonzero(self._keep[group.first_row : group.first_row + group.rows]))
 
     def _pieces(
-        self, groups: list[_row_groups.RowGroup], check: bool, rows: int
+        self,
+        groups: list[_row_groups.RowGroup],
+        check: bool,
+        rows: int,
+        shift: np.ndarray | None = None,
     ) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
         """``(values, sorted positions or None)`` of the kept rows of ``groups``, in storage
         order; None: the rows follow the previous piece's (no reordering, nothing left out).
         Decoding runs ahead in a thread (:func:`~sieve.io.read_ahead.read_ahead`), so
         reading overlaps with the caller's work on the previous block."""
         wanted = [g for g in groups if self._kept_in(g)]
-        for r, values in read_ahead(self._batches(wanted, check, rows)):
+        for r, values in read_ahead(self._batches(wanted, check, rows, shift), _AHEAD):
             if self._dest is None:
                 yield values, None
                 continue
@@ -271,7 +287,11 @@ class StreamedFeatures(SegmentIndexViews):
                 yield values[sel], dest[sel]
 
     def _batches(
-        self, groups: list[_row_groups.RowGroup], check: bool, rows: int
+        self,
+        groups: list[_row_groups.RowGroup],
+        check: bool,
+        rows: int,
+        shift: np.ndarray | None,
     ) -> Iterator[tuple[int, np.ndarray]]:
         """``(first stored row, float32 values)`` per decoded batch of ``groups``, in
         order, a row group at a time (so that an error names where it happened); each
@@ -279,6 +299,10 @@ class StreamedFeatures(SegmentIndexViews):
         copied from their data pages (:mod:`sieve.features._plain_pages`), the kernel
         asked to read the next group meanwhile; any other group is decoded by pyarrow."""
         batch = max(1, _READ_BYTES // (4 * self._dim))
+        # Blocks alive at once: the caller's, those queued by read_ahead and the one being
+        # made (the next is begun only once the caller has taken a queued one, and so let
+        # go of its last). Pages are copied into these buffers in turn.
+        ring = _plain_pages.BlockRing(_AHEAD + 2)
         for path, run in itertools.groupby(groups, key=lambda g: g.path):
             in_file = list(run)
             footer = in_file[0].metadata
@@ -288,7 +312,7 @@ class StreamedFeatures(SegmentIndexViews):
                 pages = (
                     None
                     if leaf is None
-                    else _plain_pages.PlainPageReader(path, footer, leaf, self._dim)
+                    else _plain_pages.PlainPageReader(path, footer, leaf, self._dim, ring=ring)
                 )
             with pf, pages if pages is not None else contextlib.nullcontext():
                 asked = 0  # groups of this file whose reading the kernel was asked for
@@ -298,7 +322,7 @@ class StreamedFeatures(SegmentIndexViews):
                     if pages is not None:
                         asked = pages.prefetch_ahead([g.index for g in in_file], k, asked)
                         try:
-                            direct = pages.batches(group.index, rows, verify=check)
+                            direct = pages.batches(group.index, rows, verify=check, shift=shift)
                         except _plain_pages.DamagedPage as exc:
                             raise FeaturesError(
                                 f"{self.source}: {group.path.name} is damaged near episode"
@@ -323,6 +347,8 @@ class StreamedFeatures(SegmentIndexViews):
                             values = (
                                 _vectors(col, self._dim) if not check else self._checked(col, r)
                             )
+                            if shift is not None:
+                                values = np.subtract(values, shift)
                             yield r, values
                             r += values.shape[0]
                     self._check_count(group, r)

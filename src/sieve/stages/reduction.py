@@ -221,15 +221,27 @@ def _project(
     mean32 = mean.astype(np.float32)
     comp_t = np.ascontiguousarray(components.T, dtype=np.float32)
     correction = ((mean32.astype(np.float64) - mean) @ components.T).astype(np.float32)
-    work = np.empty((rows, d), dtype=np.float32)
+    work = np.empty((0 if getattr(features, "subtracts_shift", False) else rows, d), np.float32)
     out = np.empty((rows, c), dtype=np.float32)
     sums, squares = np.zeros(d, dtype=np.float64), 0.0  # for ``variance``
     ones = np.ones((1, rows), dtype=np.float32)
     done = 0
-    for pos, block in features.blocks(rows, check=check):
+    # A features file subtracts the mean while it copies the vectors out of its pages
+    # (the same float32 differences, without another pass over every block).
+    shifted = bool(getattr(features, "subtracts_shift", False))
+    blocks = (
+        features.blocks(rows, check=check, shift=mean32)  # type: ignore[call-arg]
+        if shifted
+        else features.blocks(rows, check=check)
+    )
+    for pos, block in blocks:
         m = block.shape[0]
-        w, o = work[:m], out[:m]
-        np.subtract(block, mean32, out=w, casting="unsafe")
+        o = out[:m]
+        if shifted:
+            w = block
+        else:
+            w = work[:m]
+            np.subtract(block, mean32, out=w, casting="unsafe")
         if variance is not None:  # float32 within a block (a row, a column), float64 across
             sums += (ones[:, :m] @ w)[0]
             squares += float(np.einsum("ij,ij->i", w, w).sum(dtype=np.float64))

@@ -21,11 +21,14 @@ report the distance to the medoid. An all-zero episode vector has no direction: 
 from __future__ import annotations
 
 import logging
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
+from sieve._threads import numeric_threads
 from sieve.errors import ConfigError
 
 __all__ = [
@@ -39,14 +42,17 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 WITHIN_METHODS = ("medoid", "random", "most-dissimilar")
-#: Work on at most this many float64 values of episode vectors at once (~64 MB). A block
-#: holds its unit vectors twice (float32 gathered, float64 scaled) and the dot products
-#: gather as many again, so this sets the stage's working memory: 256 MB blocks took 0.9
-#: GB at 1M episodes. Bucket sums and dot products give the same values for any size.
+#: Work on at most this many float64 values of episode vectors at once (~64 MB, shared
+#: out between the threads). A block holds its unit vectors twice (float32 gathered,
+#: float64 scaled), so this sets the stage's working memory: 256 MB blocks took 0.9 GB at
+#: 1M episodes. Bucket sums and dot products give the same values for any size.
 _BLOCK_VALUES = 8 * 1024 * 1024
 #: Similarities (scaled to [-1, 1]) and distances equal to this many decimals are ties,
 #: broken by the smaller episode index: float rounding (~1e-16 per term) must not decide.
 _TIE_DECIMALS = 10
+#: Rows of one bucket from which their dot products with the bucket's vector are one
+#: einsum call rather than part of a gathered batch (see :func:`_row_dots`).
+_RUN_ROWS = 16
 
 
 @dataclass(eq=False)
@@ -123,10 +129,28 @@ def _rank_by(
 
 
 def _row_dots(u: np.ndarray, vectors: np.ndarray, local: np.ndarray) -> np.ndarray:
-    """``u[i] . vectors[local[i]]`` for every row: one vectorised pass, whose value for a
-    row does not depend on the other rows of the call (a BLAS product per bucket would
-    round differently where a bucket's rows are split between two chunks)."""
-    out: np.ndarray = np.einsum("ij,ij->i", u, vectors[local])
+    """``u[i] . vectors[local[i]]`` for every row (``local`` sorted), each row's value
+    summed by einsum's own loop over that row alone, so it does not depend on the other
+    rows of the call (a BLAS product per bucket would round differently where a bucket's
+    rows are split between two chunks).
+
+    A run of at least :data:`_RUN_ROWS` rows with one vector is one einsum against that
+    vector; the other rows gather their vectors first. Both sum a row's products in the
+    same order (tests check the bits), and the runs need no gathered copy of the vectors:
+    at 1M episodes the copies were half of this stage's time."""
+    n = local.size
+    out = np.empty(n, dtype=np.float64)
+    if n == 0:
+        return out
+    starts = np.r_[0, np.flatnonzero(local[1:] != local[:-1]) + 1]
+    ends = np.r_[starts[1:], n]
+    long = (ends - starts) >= _RUN_ROWS
+    for s, e in zip(starts[long].tolist(), ends[long].tolist(), strict=True):
+        np.einsum("ij,j->i", u[s:e], vectors[local[s]], out=out[s:e])
+    if not long.all():
+        short = np.repeat(~long, ends - starts)
+        rows = np.flatnonzero(short)
+        out[rows] = np.einsum("ij,ij->i", u[rows], vectors[local[rows]])
     return out
 
 
@@ -318,15 +342,35 @@ def rank_within_buckets(
     pos = np.arange(n, dtype=np.int64)
     order = np.lexsort((pos, bucket, lengths))  # by pattern length, bucket, episode
     sizes = np.bincount(bucket, minlength=num_p)
-    unit = _UnitRows(z, offsets, inv)
+    spans: list[tuple[int, int, int, int]] = []  # (start, end, length, cap) in ``order``
+    threads = numeric_threads()
+    per_thread = _BLOCK_VALUES // threads  # the working memory of one thread's blocks
     a = 0
     while a < n:
         length = int(lengths[order[a]])
-        cap = max(1, _BLOCK_VALUES // (length * d))
+        cap = max(1, per_thread // (length * d))
         b = _block_end(order, a, length, cap, lengths=lengths, bucket=bucket, sizes=sizes)
-        block = _Block(order[a:b], bucket, length, cap, unit)
-        _rank_block(block, sizes, zero, similarity, distance, medoid)
+        spans.append((a, b, length, cap))
         a = b
+    # Blocks hold whole buckets and fill disjoint rows, so they can run in any order, on
+    # several threads (numpy releases the GIL in its loops): the values do not change.
+    local = threading.local()
+
+    def rank_span(span: tuple[int, int, int, int]) -> None:
+        if not hasattr(local, "unit"):  # gathering buffers, one set per thread
+            local.unit = _UnitRows(z, offsets, inv)
+        start, end, length, cap = span
+        block = _Block(order[start:end], bucket, length, cap, local.unit)
+        _rank_block(block, sizes, zero, similarity, distance, medoid)
+
+    threads = min(threads, len(spans))
+    if threads <= 1:
+        for span in spans:
+            rank_span(span)
+    else:
+        with ThreadPoolExecutor(threads, thread_name_prefix="sieve-within") as pool:
+            for _ in pool.map(rank_span, spans):
+                pass
 
     rank = _rank_by(method, distance, similarity, bucket, seed)
     return WithinBucketResult(rank=rank, distance=distance, similarity=similarity, medoid=medoid)
