@@ -9,6 +9,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from threadpoolctl import threadpool_limits
 
 import sieve.stages.reduction as reduction
 from encoder_helpers import CountingEncoder
@@ -450,8 +451,24 @@ def test_the_projection_centred_while_reading_has_the_in_memory_floats(
         table = table.set_column(2, "feature", table.column("feature").cast(pa.list_(pa.float64())))
     path = tmp_path / "f.parquet"
     pq.write_table(table, path, row_group_size=61, **options)
-    for fit_rows in (None, 400):
-        a = reduce_features(StreamedFeatures.from_parquet(path), n_components=16, fit_rows=fit_rows)
-        b = reduce_features(SegmentFeatures.from_parquet(path), n_components=16, fit_rows=fit_rows)
-        np.testing.assert_array_equal(a.z, b.z)
-        np.testing.assert_array_equal(a.explained_variance_ratio, b.explained_variance_ratio)
+    by_threads = {}
+    for threads in (1, 2):  # the projection cuts each block into a part per thread
+        with threadpool_limits(threads):
+            for fit_rows in (None, 400):
+                a = reduce_features(
+                    StreamedFeatures.from_parquet(path), n_components=16, fit_rows=fit_rows
+                )
+                b = reduce_features(
+                    SegmentFeatures.from_parquet(path), n_components=16, fit_rows=fit_rows
+                )
+                np.testing.assert_array_equal(a.z, b.z)
+                np.testing.assert_array_equal(
+                    a.explained_variance_ratio, b.explained_variance_ratio
+                )
+                by_threads[threads, fit_rows] = a
+    for fit_rows in (None, 400):  # BLAS rounds by the cut: close, not the same bits
+        one, two = by_threads[1, fit_rows], by_threads[2, fit_rows]
+        np.testing.assert_allclose(one.z, two.z, rtol=0, atol=1e-4 * np.abs(one.z).max())
+        np.testing.assert_allclose(
+            one.explained_variance_ratio, two.explained_variance_ratio, rtol=1e-5
+        )

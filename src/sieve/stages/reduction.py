@@ -32,14 +32,17 @@ are fixed (largest-magnitude loading of each axis positive) so the output is det
 
 from __future__ import annotations
 
+import itertools
 import logging
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 
+from sieve._threads import numeric_threads
 from sieve.errors import ConfigError, FeaturesError
 
 __all__ = [
@@ -212,45 +215,73 @@ def _project(
     centring on the float32-rounded mean (the output is float32; a float64 correction
     vector puts the centre back on the exact mean). Buffers are reused across blocks.
 
+    Each block's rows are cut into one part per thread (:func:`numeric_threads`), each
+    part multiplied by single-threaded BLAS in its own thread: on 2 cores beside the
+    thread that reads the file, BLAS's own threads waited for each other and spun (the
+    projection of 1M x 3 x 3072 took about a fifth longer). BLAS rounds a row's products
+    by how the rows are cut, so the floats depend on the thread count, as they did with
+    BLAS's threads.
+
     ``variance``: a list that receives the total variance of all rows (sum over features),
     for axes fitted on a sample. ``check``: validate every block (when the fit did not
     read every row)."""
+    from threadpoolctl import threadpool_limits
+
     n, d = features.num_segments, features.dim
     c = components.shape[0]
     z = np.empty((n, c), dtype=np.float32)
     mean32 = mean.astype(np.float32)
     comp_t = np.ascontiguousarray(components.T, dtype=np.float32)
     correction = ((mean32.astype(np.float64) - mean) @ components.T).astype(np.float32)
-    work = np.empty((0 if getattr(features, "subtracts_shift", False) else rows, d), np.float32)
-    out = np.empty((rows, c), dtype=np.float32)
-    sums, squares = np.zeros(d, dtype=np.float64), 0.0  # for ``variance``
-    ones = np.ones((1, rows), dtype=np.float32)
-    done = 0
     # A features file subtracts the mean while it copies the vectors out of its pages
     # (the same float32 differences, without another pass over every block).
     shifted = bool(getattr(features, "subtracts_shift", False))
-    blocks = (
-        features.blocks(rows, check=check, shift=mean32)  # type: ignore[call-arg]
-        if shifted
-        else features.blocks(rows, check=check)
-    )
-    for pos, block in blocks:
-        m = block.shape[0]
-        o = out[:m]
-        if shifted:
-            w = block
-        else:
-            w = work[:m]
-            np.subtract(block, mean32, out=w, casting="unsafe")
-        if variance is not None:  # float32 within a block (a row, a column), float64 across
-            sums += (ones[:, :m] @ w)[0]
-            squares += float(np.einsum("ij,ij->i", w, w).sum(dtype=np.float64))
+    work = np.empty((0 if shifted else rows, d), dtype=np.float32)
+    out = np.empty((rows, c), dtype=np.float32)
+    sums, squares = np.zeros(d, dtype=np.float64), 0.0  # for ``variance``
+    ones = np.ones((1, rows), dtype=np.float32)
+
+    def product(w: np.ndarray, o: np.ndarray) -> tuple[np.ndarray, float] | None:
         np.matmul(w, comp_t, out=o)
         o += correction
-        z[pos] = o
-        done += m
-        if progress is not None:
-            progress("project", done, n)
+        if variance is None:
+            return None
+        # float32 within a part (a row, a column), float64 across parts and blocks
+        part_sums = (ones[:, : w.shape[0]] @ w)[0].astype(np.float64)
+        return part_sums, float(np.einsum("ij,ij->i", w, w).sum(dtype=np.float64))
+
+    threads = numeric_threads()
+    pool = ThreadPoolExecutor(threads - 1, "sieve-project") if threads > 1 else None
+    done = 0
+    try:
+        with threadpool_limits(1):
+            blocks = (
+                features.blocks(rows, check=check, shift=mean32)  # type: ignore[call-arg]
+                if shifted
+                else features.blocks(rows, check=check)
+            )
+            for pos, block in blocks:
+                m = block.shape[0]
+                if shifted:
+                    w = block
+                else:
+                    w = work[:m]
+                    np.subtract(block, mean32, out=w, casting="unsafe")
+                cuts = [m * t // threads for t in range(threads + 1)]
+                parts = [(w[a:b], out[a:b]) for a, b in itertools.pairwise(cuts)]
+                later = [pool.submit(product, *p) for p in parts[1:]] if pool is not None else []
+                results = [product(*parts[0])] + [f.result() for f in later]
+                for r in results:
+                    if r is not None:
+                        sums += r[0]
+                        squares += r[1]
+                z[pos] = out[:m]
+                done += m
+                if progress is not None:
+                    progress("project", done, n)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True)
     if variance is not None and n:
         # about the mean of all rows: sum |x - m32|^2 - n |mean(x) - m32|^2
         variance.append((squares - float(sums @ sums) / n) / n)
