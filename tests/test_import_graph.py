@@ -113,12 +113,13 @@ def test_every_module_imports_alone_in_a_fresh_interpreter() -> None:
 
 
 # what a paper stage may import: other stages, the errors, optional dependencies, the
-# reader protocol and the atomic write (a leaf on the standard library); never the
-# pipeline, the CLI or a concrete reader
+# thread count (a leaf on threadpoolctl), the reader protocol and the atomic write (a
+# leaf on the standard library); never the pipeline, the CLI or a concrete reader
 _STAGE_MAY_IMPORT = (
     "sieve.stages",
     "sieve.errors",
     "sieve._deps",
+    "sieve._threads",
     "sieve.io.protocol",
     "sieve.io.atomic",
 )

@@ -238,3 +238,32 @@ def test_the_per_axis_variance_of_z_is_taken_in_blocks(monkeypatch: pytest.Monke
     want = z.astype(np.float64).var(axis=0)
     np.testing.assert_allclose(reduction._column_variance(z), want, rtol=1e-12)
     assert reduction._column_variance(z[:0]).tolist() == [0.0] * 5
+
+
+def test_the_projection_cuts_each_block_into_a_part_per_thread() -> None:
+    """Under a limit of two threads the product runs as two parts (counted before BLAS is
+    limited to one thread for them), each the product of its rows, and the variance
+    partials are each part's sums."""
+    import os
+
+    from threadpoolctl import threadpool_limits
+
+    from sieve.stages.reduction import _PartedProduct
+
+    rng = np.random.default_rng(0)
+    w = rng.standard_normal((101, 12)).astype(np.float32)
+    comp_t = rng.standard_normal((12, 5)).astype(np.float32)
+    correction = rng.standard_normal(5).astype(np.float32)
+    cores = len(os.sched_getaffinity(0))
+    with threadpool_limits(2), _PartedProduct(comp_t, correction, True) as product:
+        assert product.threads == min(2, cores)
+        with threadpool_limits(1):
+            o = np.empty((101, 5), dtype=np.float32)
+            parts = product(w, o)
+    assert len(parts) == product.threads
+    cuts = [101 * t // product.threads for t in range(product.threads + 1)]
+    for (sums, squares), a, b in zip(parts, cuts, cuts[1:], strict=False):
+        np.testing.assert_allclose(sums, w[a:b].sum(axis=0), rtol=1e-5)
+        assert squares == pytest.approx(float((w[a:b].astype(np.float64) ** 2).sum()), rel=1e-5)
+        with threadpool_limits(1):
+            np.testing.assert_array_equal(o[a:b], w[a:b] @ comp_t + correction)

@@ -239,53 +239,74 @@ def _project(
     work = np.empty((0 if shifted else rows, d), dtype=np.float32)
     out = np.empty((rows, c), dtype=np.float32)
     sums, squares = np.zeros(d, dtype=np.float64), 0.0  # for ``variance``
-    ones = np.ones((1, rows), dtype=np.float32)
-
-    def product(w: np.ndarray, o: np.ndarray) -> tuple[np.ndarray, float] | None:
-        np.matmul(w, comp_t, out=o)
-        o += correction
-        if variance is None:
-            return None
-        # float32 within a part (a row, a column), float64 across parts and blocks
-        part_sums = (ones[:, : w.shape[0]] @ w)[0].astype(np.float64)
-        return part_sums, float(np.einsum("ij,ij->i", w, w).sum(dtype=np.float64))
-
-    threads = numeric_threads()
-    pool = ThreadPoolExecutor(threads - 1, "sieve-project") if threads > 1 else None
     done = 0
-    try:
-        with threadpool_limits(1):
-            blocks = (
-                features.blocks(rows, check=check, shift=mean32)  # type: ignore[call-arg]
-                if shifted
-                else features.blocks(rows, check=check)
-            )
-            for pos, block in blocks:
-                m = block.shape[0]
-                if shifted:
-                    w = block
-                else:
-                    w = work[:m]
-                    np.subtract(block, mean32, out=w, casting="unsafe")
-                cuts = [m * t // threads for t in range(threads + 1)]
-                parts = [(w[a:b], out[a:b]) for a, b in itertools.pairwise(cuts)]
-                later = [pool.submit(product, *p) for p in parts[1:]] if pool is not None else []
-                results = [product(*parts[0])] + [f.result() for f in later]
-                for r in results:
-                    if r is not None:
-                        sums += r[0]
-                        squares += r[1]
-                z[pos] = out[:m]
-                done += m
-                if progress is not None:
-                    progress("project", done, n)
-    finally:
-        if pool is not None:
-            pool.shutdown(wait=True)
+    # the parts are counted before BLAS is limited to one thread for them
+    with _PartedProduct(comp_t, correction, variance is not None) as product, threadpool_limits(1):
+        blocks = (
+            features.blocks(rows, check=check, shift=mean32)  # type: ignore[call-arg]
+            if shifted
+            else features.blocks(rows, check=check)
+        )
+        for pos, block in blocks:
+            m = block.shape[0]
+            if shifted:
+                w = block
+            else:
+                w = work[:m]
+                np.subtract(block, mean32, out=w, casting="unsafe")
+            for part_sums, part_squares in product(w, out[:m]):
+                sums += part_sums
+                squares += part_squares
+            z[pos] = out[:m]
+            done += m
+            if progress is not None:
+                progress("project", done, n)
     if variance is not None and n:
         # about the mean of all rows: sum |x - m32|^2 - n |mean(x) - m32|^2
         variance.append((squares - float(sums @ sums) / n) / n)
     return z
+
+
+class _PartedProduct:
+    """``o = w @ comp_t + correction`` with the rows of ``w`` cut into one part per thread
+    (:func:`numeric_threads`), each part in its own thread; calling it returns each part's
+    column sums and sum of squares of ``w`` (float32 within a part, as float64) when
+    ``sums`` is set, else nothing. A context manager: it owns the threads."""
+
+    def __init__(self, comp_t: np.ndarray, correction: np.ndarray, sums: bool) -> None:
+        self.comp_t, self.correction, self.sums = comp_t, correction, sums
+        self.threads = numeric_threads()
+        self.pool = (
+            ThreadPoolExecutor(self.threads - 1, "sieve-project") if self.threads > 1 else None
+        )
+        self.ones = np.ones((1, 0), dtype=np.float32)
+
+    def __enter__(self) -> _PartedProduct:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=True)
+
+    def _part(self, w: np.ndarray, o: np.ndarray) -> tuple[np.ndarray, float] | None:
+        np.matmul(w, self.comp_t, out=o)
+        o += self.correction
+        if not self.sums:
+            return None
+        ones = self.ones[:, : w.shape[0]]
+        return (ones @ w)[0].astype(np.float64), float(
+            np.einsum("ij,ij->i", w, w).sum(dtype=np.float64)
+        )
+
+    def __call__(self, w: np.ndarray, o: np.ndarray) -> list[tuple[np.ndarray, float]]:
+        m = w.shape[0]
+        if self.sums and self.ones.shape[1] < m:
+            self.ones = np.ones((1, m), dtype=np.float32)
+        cuts = [m * t // self.threads for t in range(self.threads + 1)]
+        parts = [(w[a:b], o[a:b]) for a, b in itertools.pairwise(cuts)]
+        later = [self.pool.submit(self._part, *p) for p in parts[1:]] if self.pool else []
+        results = [self._part(*parts[0]), *(f.result() for f in later)]
+        return [r for r in results if r is not None]
 
 
 def _top_eigen_upper(scatter: np.ndarray, c: int) -> tuple[np.ndarray, np.ndarray]:
