@@ -25,8 +25,9 @@ and the d x d covariance are ever held. Methods (``ReductionResult.method``):
   to, not identical with, the exact projection. The default only above
   :data:`COVARIANCE_MAX_FEATURES` dims, where a d x d matrix gets large.
 
-The same blocks in the same order give the same floats: a sorted features file streamed
-from disk and the same file loaded into memory reduce to bit-identical z. Component signs
+The same blocks in the same order, with the same thread count, give the same floats: a
+sorted features file streamed from disk and the same file loaded into memory reduce to
+bit-identical z (BLAS rounds a product by how its rows are cut between threads). Component signs
 are fixed (largest-magnitude loading of each axis positive) so the output is deterministic.
 """
 
@@ -599,7 +600,8 @@ def reduce_features(
     ``dim`` and ``blocks(rows, check=...)``. ``method``: one of :data:`PCA_METHODS`;
     ``"auto"`` is ``"covariance"`` up to :data:`COVARIANCE_MAX_FEATURES` dims and
     ``"incremental"`` above. ``rows``: rows per block (default :func:`block_rows`); the
-    same rows give the same floats. ``z`` comes back in the features' sorted row order.
+    same rows and thread count give the same floats. ``z`` comes back in the features'
+    sorted row order.
 
     ``fit_rows``: fit the axes (mean, components) on a seeded sample of about this many
     segments (``seed``) and project every segment on them; None or >= n: all segments.
