@@ -522,8 +522,8 @@ def _read_index(path: Path) -> tuple[np.ndarray, np.ndarray, int | None, pq.File
     parsed footer."""
     source = f"features parquet {path}"
     try:
-        # pre_buffer: the index chunks of every row group are read at once, concurrently
-        # (one after another, scattered over a 37 GB file, they took 0.2-0.8 s cold)
+        # pre_buffer: the small index chunks of every row group are read at once,
+        # concurrently, not one after another over the whole file
         pf = pq.ParquetFile(path, page_checksum_verification=True, pre_buffer=True)
     except _READ_ERRORS as exc:
         raise FeaturesError(f"cannot read features parquet {path}: {exc}") from exc
@@ -560,8 +560,8 @@ def _read_index(path: Path) -> tuple[np.ndarray, np.ndarray, int | None, pq.File
     if table.num_rows == 0:
         return out[0], out[1], None, pf.metadata
     try:
-        # only the first group that has rows: with pre_buffer, a scan over every group
-        # would read many groups' vectors ahead (3.7 s cold for 1M x 3 x 3072)
+        # from the first group that has rows only: a scan over every group read many
+        # groups' vectors before the first batch (3.4-3.7 s cold at 1M x 3 x 3072)
         group = next(g for g in range(pf.num_row_groups) if pf.metadata.row_group(g).num_rows)
         first = next(pf.iter_batches(batch_size=1, columns=["feature"], row_groups=[group])).column(
             0
