@@ -48,6 +48,7 @@ BUILTIN_CONFIGS = (
     "skewed",
     "longtail",
     "imbalanced-no-release",
+    "tail",
 )
 
 
