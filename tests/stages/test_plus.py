@@ -408,3 +408,77 @@ def test_capped_variant_name_and_checks() -> None:
         SelectConfig(task_floor_cap="equal")
     with pytest.raises(ConfigError, match="task_floor_cap must be"):
         SelectConfig(task_scope=True, task_floor_cap="half")
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_sqrt_split_leans_to_small_groups_within_its_bounds(seed: int) -> None:
+    """The square-root split sums to the budget, keeps every group between half its
+    proportional share (rounded up) and its count, gives a smaller group never less of its
+    count than a larger one, and is the proportional split when the groups are equal."""
+    from sieve.stages.scoped_allocation import sqrt_split
+
+    rng = np.random.default_rng(seed)
+    counts = np.sort(rng.integers(1, 200, rng.integers(2, 30)))[::-1]
+    total = int(counts.sum())
+    for budget in (1, total // 3, total // 2, (7 * total) // 10, total):
+        shares = sqrt_split(counts.tolist(), budget, tie_seed=seed)
+        proportional = counts * budget / total
+        assert shares.sum() == budget
+        assert (shares <= counts).all()
+        low = np.minimum(np.ceil(0.5 * proportional - 1e-9), counts)
+        if low.sum() <= budget:
+            assert (shares >= low).all(), (counts, budget, shares)
+        exact = np.clip(np.sqrt(counts) * budget / np.sqrt(counts).sum(), 0, counts)
+        # rounding moves a share by less than one episode from its real-valued value,
+        # which lies between the proportional share and the bounded square-root share
+        big, small = 0, len(counts) - 1
+        assert shares[big] <= proportional[big] + 1
+        assert shares[small] >= min(exact[small], proportional[small]) - 1
+        frac = shares / counts
+        assert (np.diff(frac) >= -1.0 / counts[1:] - 1.0 / counts[:-1]).all()
+    equal = [40] * 6
+    for budget in (120, 168, 7):
+        assert sqrt_split(equal, budget, tie_seed=0).tolist() == split_budget(
+            equal, budget, tie_seed=0
+        ).tolist()
+    assert sqrt_split([70, 45, 30, 22, 16, 12, 9, 6], 105, tie_seed=0).tolist() == [
+        23, 19, 15, 13, 11, 10, 8, 6,
+    ]  # fmt: skip
+    # one large group among many small ones stops at half its proportional share
+    assert sqrt_split([1000] + [10] * 100, 1000, tie_seed=0)[0] == 250
+    with pytest.raises(ValueError, match="exceeds"):
+        sqrt_split([1, 1], 3)
+
+
+def test_sqrt_split_in_the_scoped_allocation() -> None:
+    """``split="sqrt"`` gives each scope its sqrt_split share and records the proportional
+    one; the option is checked where it is set."""
+    from sieve.stages.scoped_allocation import scoped_allocation, sqrt_split
+
+    labels, offsets, episodes, _ = _random_pool(4, 240, 1)
+    sizes = [120, 60, 30, 20, 10]
+    scope = np.repeat(np.arange(5), sizes)
+    common = dict(num_primitives=6, min_support=0.05, tie_seed=3)
+    bucket, _, bucket_budget, rows = scoped_allocation(
+        labels, offsets, episodes, scope, 100, split="sqrt", **common
+    )
+    kept = _kept_per_scope(bucket, bucket_budget, scope)
+    assert kept == sqrt_split(sizes, 100, tie_seed=3).tolist()
+    assert [r["proportional"] for r in rows] == split_budget(sizes, 100, tie_seed=3).tolist()
+    assert kept[-1] > rows[-1]["proportional"] and kept[0] < rows[0]["proportional"]
+    plain = scoped_allocation(labels, offsets, episodes, scope, 100, **common)
+    assert "proportional" not in plain[3][0]
+    with pytest.raises(ValueError, match="does not combine"):
+        scoped_allocation(
+            labels, offsets, episodes, scope, 100, split="sqrt", floor=0.5, **common
+        )
+    with pytest.raises(ValueError, match="split must be"):
+        scoped_allocation(labels, offsets, episodes, scope, 100, split="equal", **common)
+
+    assert SelectConfig(task_scope=True, task_split="sqrt").method_name == "sieve-task-scope-sqrt"
+    with pytest.raises(ConfigError, match="needs task_scope"):
+        SelectConfig(task_split="sqrt")
+    with pytest.raises(ConfigError, match="does not combine"):
+        SelectConfig(task_scope=True, task_split="sqrt", task_floor=0.5)
+    with pytest.raises(ConfigError, match="task_split must be"):
+        SelectConfig(task_scope=True, task_split="log")

@@ -162,6 +162,10 @@ class SelectConfig:
     """SIEVE+: with task_scope, "equal" caps the share task_floor guarantees at the equal
     share (budget / scopes): only scopes larger than average give budget to the greedy over
     every scope's buckets (--task-floor-cap)."""
+    task_split: str = "proportional"
+    """SIEVE+: with task_scope, how the budget is split over scopes: "proportional" (by
+    episode count) or "sqrt" (by its square root, at least half the proportional share;
+    --task-split; sieve.stages.scoped_allocation.sqrt_split)."""
     cross_exposure: str = "pool"
     """SIEVE+: with task_floor below 1 or task_floor_cap "equal", what that greedy counts
     as already seen: "pool" (a
@@ -271,6 +275,19 @@ class SelectConfig:
                 "task_floor_cap caps what each task scope is guaranteed; it needs task_scope"
                 " (--task-scope)"
             )
+        if self.task_split not in ("proportional", "sqrt"):
+            raise ConfigError(
+                f"task_split must be 'proportional' or 'sqrt', got {self.task_split!r}"
+            )
+        if self.task_split != "proportional" and not self.task_scope:
+            raise ConfigError(
+                "task_split splits the budget over task scopes; it needs task_scope (--task-scope)"
+            )
+        if self.task_split != "proportional" and (value < 1 or self.task_floor_cap != "none"):
+            raise ConfigError(
+                "task_split sqrt already moves budget between tasks; it does not combine with"
+                " --task-floor below 1 or --task-floor-cap equal"
+            )
         if self.cross_exposure not in ("pool", "task"):
             raise ConfigError(
                 f"cross_exposure must be 'pool' or 'task', got {self.cross_exposure!r}"
@@ -333,6 +350,8 @@ class SelectConfig:
                 name += "-floor"
             if self.task_floor_cap != "none":
                 name += "-capped"
+            if self.task_split != "proportional":
+                name += f"-{self.task_split}"
             if self.cross_exposure != "pool":
                 name += "-local"
         if self.min_support:

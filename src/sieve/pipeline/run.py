@@ -411,6 +411,7 @@ def _stage_allocation(
             floor=config.task_floor,
             floor_cap=config.task_floor_cap,
             cross_exposure=config.cross_exposure,
+            split=config.task_split,
             **alloc_options,
         )
         if scopes.resolved is not None:

@@ -133,6 +133,15 @@ OPTION_FLAGS: tuple[OptionFlag, ...] = (
         choices=("none", "equal"),
     ),
     OptionFlag(
+        "task_split",
+        "--task-split",
+        "with --task-scope: how the budget is split over task scopes: proportional (default:"
+        " by episode count) or sqrt (by the square root of the count, at least half the"
+        " proportional share: small tasks keep more, large ones less)",
+        "plus",
+        choices=("proportional", "sqrt"),
+    ),
+    OptionFlag(
         "cross_exposure",
         "--cross-exposure",
         "with --task-floor below 1 or --task-floor-cap equal: what the greedy over every"
@@ -158,6 +167,7 @@ PAPER_VALUES: dict[str, Any] = {
     "scope_text": "exact",
     "task_floor": 1.0,
     "task_floor_cap": "none",
+    "task_split": "proportional",
     "cross_exposure": "pool",
 }
 
@@ -201,6 +211,11 @@ VARIANTS: dict[str, Variant] = {
     "sieve-plus-capped": Variant(
         "sieve-plus whose larger-than-average tasks give budget to where exposure gains",
         {**_PLUS, "task_floor_cap": "equal", "cross_exposure": "task"},
+        True,
+    ),
+    "sieve-plus-sqrt": Variant(
+        "sieve-plus with the budget split over tasks by the square root of their counts",
+        {**_PLUS, "task_split": "sqrt"},
         True,
     ),
     "sieve-plus-order": Variant(

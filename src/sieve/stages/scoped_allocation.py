@@ -48,6 +48,7 @@ __all__ = [
     "rough_or_long",
     "scoped_allocation",
     "split_budget",
+    "sqrt_split",
 ]
 
 log = logging.getLogger(__name__)
@@ -65,26 +66,82 @@ def split_budget(counts: Sequence[int], budget: int, *, tie_seed: int | None = N
     if budget > total:
         raise ValueError(f"budget {budget} exceeds the {total} episodes of the groups")
     exact = counts_arr * (budget / total) if total else np.zeros(len(counts_arr))
-    share = np.minimum(np.floor(exact).astype(np.int64), counts_arr)
+    return _round_shares(exact, counts_arr, budget, tie_seed=tie_seed)
+
+
+def _round_shares(
+    exact: np.ndarray, counts: np.ndarray, budget: int, *, tie_seed: int | None
+) -> np.ndarray:
+    """Whole shares that sum to ``budget`` from the real-valued ``exact`` ones: each group
+    gets the floor of its share, the rest goes by largest remainder (ties as in
+    :func:`split_budget`); no group gets more than its count."""
+    share = np.minimum(np.floor(exact).astype(np.int64), counts)
     left = budget - int(share.sum())
     last = (
-        np.arange(len(counts_arr))
+        np.arange(len(counts))
         if tie_seed is None
-        else np.random.default_rng(tie_seed).permutation(len(counts_arr))
+        else np.random.default_rng(tie_seed).permutation(len(counts))
     )
     digits = 12 if tie_seed is not None else 17  # seeded: equal up to rounding is a tie
     order = sorted(
-        range(len(counts_arr)),
-        key=lambda i: (-round(float(exact[i] - share[i]), digits), -counts_arr[i], last[i]),
+        range(len(counts)),
+        key=lambda i: (-round(float(exact[i] - share[i]), digits), -counts[i], last[i]),
     )
     while left > 0:
         for i in order:
             if left == 0:
                 break
-            if share[i] < counts_arr[i]:
+            if share[i] < counts[i]:
                 share[i] += 1
                 left -= 1
     return share
+
+
+#: ``split="sqrt"``: the share of a scope grows as the square root of its episode count.
+SQRT_POWER = 0.5
+#: ``split="sqrt"``: no scope gets less than this x its proportional share.
+SQRT_FLOOR = 0.5
+
+
+def sqrt_split(counts: Sequence[int], budget: int, *, tie_seed: int | None = None) -> np.ndarray:
+    """Split ``budget`` over groups in proportion to the square root of their ``counts``,
+    with every group between half its proportional share and its count.
+
+    A proportional split weights each group by how many episodes happen to have been
+    recorded for it; a policy that is judged task by task needs a few episodes of every
+    task more than a few more of a task it already has many of. The square root sits
+    between the proportional split and an equal one (square-root sampling of long-tailed
+    classes; Mahajan et al. 2018, Kang et al. 2020). The exact shares are
+    ``clip(lam * sqrt(count), low, count)`` with ``lam`` set so that they sum to
+    ``budget`` (``low``: half the proportional share, rounded up where those sum to at most
+    the budget), rounded as :func:`split_budget` rounds.
+    """
+    counts_arr = np.asarray(counts, dtype=np.int64)
+    total = int(counts_arr.sum())
+    if budget > total:
+        raise ValueError(f"budget {budget} exceeds the {total} episodes of the groups")
+    if total == 0 or budget == 0:
+        return np.zeros(len(counts_arr), dtype=np.int64)
+    proportional = counts_arr * (budget / total)
+    low = np.minimum(np.ceil(SQRT_FLOOR * proportional - 1e-9), counts_arr)
+    if low.sum() > budget:
+        low = SQRT_FLOOR * proportional
+    high = counts_arr.astype(np.float64)
+    weight = counts_arr.astype(np.float64) ** SQRT_POWER
+
+    def filled(lam: float) -> float:
+        return float(np.clip(lam * weight, low, high).sum())
+
+    lo_lam, hi_lam = 0.0, float(counts_arr.max()) / max(float(weight[counts_arr > 0].min()), 1e-12)
+    for _ in range(200):  # bisection: ``filled`` is continuous and non-decreasing in lam
+        mid = 0.5 * (lo_lam + hi_lam)
+        if filled(mid) < budget:
+            lo_lam = mid
+        else:
+            hi_lam = mid
+    exact = np.clip(hi_lam * weight, low, high)
+    exact *= budget / max(float(exact.sum()), 1e-12)  # the bisection's last rounding error
+    return _round_shares(np.minimum(exact, high), counts_arr, budget, tie_seed=tie_seed)
 
 
 def guarded_allocate(
@@ -190,10 +247,17 @@ def _scope_shares(
     tie_seed: int | None,
     floor: float,
     cap: str = "none",
+    split: str = "proportional",
 ) -> np.ndarray:
-    """The budget each scope gets from its own allocation: its proportional share, or with
-    ``floor`` below 1 or ``cap="equal"`` the guaranteed part of it (see
-    :func:`scoped_allocation`)."""
+    """The budget each scope gets from its own allocation: its proportional share (or with
+    ``split="sqrt"`` its :func:`sqrt_split` share), or with ``floor`` below 1 or
+    ``cap="equal"`` the guaranteed part of it (see :func:`scoped_allocation`)."""
+    if split == "sqrt":
+        if floor < 1.0 or cap != "none":
+            raise ValueError("split='sqrt' does not combine with a floor below 1 or a cap")
+        return sqrt_split(scope_counts.tolist(), budget, tie_seed=tie_seed)
+    if split != "proportional":
+        raise ValueError(f"split must be 'proportional' or 'sqrt', got {split!r}")
     shares = split_budget(scope_counts.tolist(), budget, tie_seed=tie_seed)
     if floor < 1.0 or cap == "equal":
         # floor x the exact proportional share (capped at the equal share), rounded up, but
@@ -325,6 +389,7 @@ def scoped_allocation(
     floor: float = 1.0,
     floor_cap: str = "none",
     cross_exposure: str = "pool",
+    split: str = "proportional",
     **options: Any,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
     """Allocate ``budget`` per scope (task): patterns, split and greedy inside each scope.
@@ -344,6 +409,11 @@ def scoped_allocation(
     scope, the rest by one greedy over every scope's buckets that continues from it
     (:func:`cross_scope_fill`, which ``cross_exposure`` "pool" or "task" is passed to).
 
+    ``split``: "proportional" (the shares above) or "sqrt" (:func:`sqrt_split`: shares
+    that grow as the square root of a scope's episodes, at least half the proportional
+    share; with floor 1 and no cap). Each summary row then also holds the scope's
+    ``proportional`` share.
+
     One pass over the episodes sorted by scope (not one scan of all N per scope), so that
     50K one-episode scopes cost what one scope does.
     """
@@ -354,7 +424,14 @@ def scoped_allocation(
     bucket_size = np.empty(n, dtype=np.int64)
     bucket_budget = np.empty(n, dtype=np.int64)
     scope_ids, scope_counts = np.unique(scope, return_counts=True)
-    shares = _scope_shares(scope_counts, budget, tie_seed=tie_seed, floor=floor, cap=floor_cap)
+    shares = _scope_shares(
+        scope_counts, budget, tie_seed=tie_seed, floor=floor, cap=floor_cap, split=split
+    )
+    proportional = (
+        split_budget(scope_counts.tolist(), budget, tie_seed=tie_seed)
+        if split != "proportional"
+        else None
+    )
     next_id = 0
     summary = []
     by_scope = np.argsort(scope, kind="stable")  # positions grouped by scope, in order
@@ -373,6 +450,8 @@ def scoped_allocation(
         bucket_size[pos] = scoped.sizes[scoped.local]
         bucket_budget[pos] = scoped.budget[scoped.local]
         summary.append(scoped.summary_row(sid, count, share))
+        if proportional is not None:
+            summary[-1]["proportional"] = int(proportional[j])
         next_id += scoped.num_buckets
     rest = budget - int(shares.sum())
     if rest > 0:
