@@ -465,7 +465,8 @@ def test_sqrt_split_in_the_scoped_allocation() -> None:
     kept = _kept_per_scope(bucket, bucket_budget, scope)
     assert kept == sqrt_split(sizes, 100, tie_seed=3).tolist()
     assert [r["proportional"] for r in rows] == split_budget(sizes, 100, tie_seed=3).tolist()
-    assert kept[-1] > rows[-1]["proportional"] and kept[0] < rows[0]["proportional"]
+    assert kept[-1] > rows[-1]["proportional"]
+    assert kept[0] < rows[0]["proportional"]
     plain = scoped_allocation(labels, offsets, episodes, scope, 100, **common)
     assert "proportional" not in plain[3][0]
     with pytest.raises(ValueError, match="does not combine"):

@@ -75,7 +75,7 @@ def _round_shares(
     """Whole shares that sum to ``budget`` from the real-valued ``exact`` ones: each group
     gets the floor of its share, the rest goes by largest remainder (ties as in
     :func:`split_budget`); no group gets more than its count."""
-    share = np.minimum(np.floor(exact).astype(np.int64), counts)
+    share: np.ndarray = np.minimum(np.floor(exact).astype(np.int64), counts)
     left = budget - int(share.sum())
     last = (
         np.arange(len(counts))
