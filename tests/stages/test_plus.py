@@ -438,9 +438,10 @@ def test_sqrt_split_leans_to_small_groups_within_its_bounds(seed: int) -> None:
         assert (np.diff(frac) >= -1.0 / counts[1:] - 1.0 / counts[:-1]).all()
     equal = [40] * 6
     for budget in (120, 168, 7):
-        assert sqrt_split(equal, budget, tie_seed=0).tolist() == split_budget(
-            equal, budget, tie_seed=0
-        ).tolist()
+        assert (
+            sqrt_split(equal, budget, tie_seed=0).tolist()
+            == split_budget(equal, budget, tie_seed=0).tolist()
+        )
     assert sqrt_split([70, 45, 30, 22, 16, 12, 9, 6], 105, tie_seed=0).tolist() == [
         23, 19, 15, 13, 11, 10, 8, 6,
     ]  # fmt: skip
@@ -470,9 +471,7 @@ def test_sqrt_split_in_the_scoped_allocation() -> None:
     plain = scoped_allocation(labels, offsets, episodes, scope, 100, **common)
     assert "proportional" not in plain[3][0]
     with pytest.raises(ValueError, match="does not combine"):
-        scoped_allocation(
-            labels, offsets, episodes, scope, 100, split="sqrt", floor=0.5, **common
-        )
+        scoped_allocation(labels, offsets, episodes, scope, 100, split="sqrt", floor=0.5, **common)
     with pytest.raises(ValueError, match="split must be"):
         scoped_allocation(labels, offsets, episodes, scope, 100, split="equal", **common)
 
