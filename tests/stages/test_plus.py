@@ -120,14 +120,20 @@ def test_sieve_plus_does_not_starve_a_task(tmp_path: Path) -> None:
     # task A: 30 one-segment episodes (gripper never moves); task B: 10 three-segment ones.
     root = _two_tasks(tmp_path / "ds")
     kept = {}
-    for method in ("sieve", "sieve-plus", "sieve-plus-cross"):
+    scopes = {}
+    for method in ("sieve", "sieve-plus", "sieve-plus-cross", "sieve-plus-sqrt"):
         out = tmp_path / method
         argv = ["select", str(root), "--budget", "0.5", "--k", "3", "--method", method,
                 "--out", str(out), "--no-progress", "--report"]  # fmt: skip
         assert main(argv) == 0
         doc = json.loads((out / "selection.json").read_text())
         kept[method] = {row["task"]: row["selected"] for row in doc["tasks"]}
+        scopes[method] = {row["episodes"]: row for row in doc.get("scopes") or []}
     assert kept["sieve-plus"] == {"task A": 15, "task B": 5}  # proportional to 30 : 10
+    # the square-root split: 20 x sqrt(30) / (sqrt(30) + sqrt(10)) = 12.7 -> 13 and 7
+    assert kept["sieve-plus-sqrt"] == {"task A": 13, "task B": 7}
+    assert scopes["sieve-plus-sqrt"][10]["proportional"] == 5  # the scope of task B
+    assert scopes["sieve-plus-sqrt"][10]["budget"] == 7
     # sieve-plus-cross guarantees half of that (8 and 3) and moves the rest to where the
     # exposure objective gains: task B's own primitives
     assert kept["sieve-plus-cross"]["task A"] >= 8
