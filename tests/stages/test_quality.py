@@ -133,9 +133,11 @@ def test_sieve_plus_no_longer_keeps_a_bucket_of_failed_slow_attempts(tmp_path: P
     for method in ("sieve-plus-order", "sieve-plus"):
         out = tmp_path / method
         argv = ["select", str(root), "--method", method, "--budget", "0.5", "--k", "3",
-                "--gripper", "action[-1]", "--out", str(out), "--no-progress"]  # fmt: skip
+                "--gripper", "action[-1]", "--out", str(out), "--no-progress",
+                "--report"]  # fmt: skip
         assert main(argv) == 0
         kept[method] = set(json.loads((out / "selection.json").read_text())["selected_episodes"])
+        _check_quality_table(out)
     failed = set(range(30, 35))
     assert kept["sieve-plus-order"] & failed  # the defect, reproduced by the old combination
     assert not kept["sieve-plus"] & failed
@@ -145,6 +147,29 @@ def test_sieve_plus_no_longer_keeps_a_bucket_of_failed_slow_attempts(tmp_path: P
     doc = json.loads((tmp_path / "sieve-plus" / "selection.json").read_text())
     assert doc["quality"]["by_reason"]["timeout"] == 5
     assert doc["config"]["quality_budget"] is True
+    html = (tmp_path / "sieve-plus" / "report.html").read_text()
+    assert "<tr><th>timeout</th><td>5</td><td>0</td></tr>" in html  # flagged 5, kept none
+
+
+def _check_quality_table(run_dir: Path) -> None:
+    """The report's quality table gives, per reason, the flagged episodes of the pool and
+    of the selection as episodes.parquet has them, and the total as selection.json does."""
+    table = pq.read_table(run_dir / "episodes.parquet").to_pydict()
+    html = (run_dir / "report.html").read_text()
+    assert "<h3>Quality flags</h3>" in html
+    flagged = json.loads((run_dir / "selection.json").read_text())["quality"]["flagged"]
+    assert f"<td><b>{flagged}</b> (" in html
+    if "quality_reason" not in table:  # 0.2's quality guard records the flag only
+        return
+    counts: dict[str, list[int]] = {}
+    for text, selected in zip(table["quality_reason"], table["selected"], strict=True):
+        for reason in filter(None, (text or "").split(",")):
+            counts.setdefault(reason, [0, 0])
+            counts[reason][0] += 1
+            counts[reason][1] += int(selected)
+    assert counts  # the pool has flagged episodes
+    for reason, (pool, kept) in counts.items():
+        assert f"<tr><th>{reason}</th><td>{pool}</td><td>{kept}</td></tr>" in html
 
 
 @pytest.mark.parametrize("value", ["0", "nan"])

@@ -8,6 +8,8 @@ from dataclasses import dataclass
 from importlib import resources
 from typing import Any
 
+import numpy as np
+
 from sieve._version import __version__
 from sieve.report.data import END, Coverage, RunData, pattern_label
 from sieve.report.gallery import Gallery
@@ -123,7 +125,61 @@ def _summary(run: RunData, cov: Coverage | None) -> str:
         '<section id="summary"><h2>Run summary</h2>'
         f'<div class="cards">{"".join(cards)}</div>'
         f'<div class="cols"><div><h3>Run</h3><table class="kv">{kv}</table></div>{timings}</div>'
-        f"{_tasks_table(sel.get('tasks'))}{config_html}</section>"
+        f"{_tasks_table(sel.get('tasks'))}{_quality_table(run)}{config_html}</section>"
+    )
+
+
+def _quality_table(run: RunData) -> str:
+    """Flagged episodes per reason, in the pool and in the selection (``sieve-plus`` and
+    the other methods with ``--quality``): what the quality signals found and how much of
+    it the selection still keeps."""
+    names = run.episodes.column_names
+    if "quality_flag" not in names:
+        return ""
+    flag = np.asarray(
+        run.episodes.column("quality_flag").fill_null(False).to_numpy(zero_copy_only=False),
+        dtype=bool,
+    )
+    kept = run.selected
+    reasons = (
+        run.episodes.column("quality_reason").to_pylist()
+        if "quality_reason" in names
+        else [None] * flag.size
+    )
+    counts: dict[str, list[int]] = {}
+    for is_kept, text in zip(kept.tolist(), reasons, strict=True):
+        for reason in filter(None, (text or "").split(",")):
+            row = counts.setdefault(reason, [0, 0])
+            row[0] += 1
+            row[1] += int(is_kept)
+
+    def share(part: int, whole: int) -> str:
+        return f"{100.0 * part / whole:.1f}%" if whole else "—"
+
+    n, n_kept = flag.size, int(kept.sum())
+    rows = [
+        f"<tr><th>{_e(reason)}</th><td>{pool}</td><td>{sel}</td></tr>"
+        for reason, (pool, sel) in sorted(counts.items(), key=lambda kv: (-kv[1][0], kv[0]))
+    ]
+    total_kept = int((flag & kept).sum())
+    rows.append(
+        f"<tr><th><b>flagged (any reason)</b></th><td><b>{int(flag.sum())}</b> "
+        f"({share(int(flag.sum()), n)})</td><td><b>{total_kept}</b> "
+        f"({share(total_kept, n_kept)})</td></tr>"
+    )
+    info = run.selection.get("quality")
+    outcome = info.get("outcome_column") if isinstance(info, dict) else None
+    note = (
+        f" The dataset's own outcome column <code>{_e(outcome)}</code> was read." if outcome else ""
+    )
+    return (
+        '<div id="quality"><h3>Quality flags</h3><p class="lead">Episodes the quality'
+        " signals flag, by reason (an episode can have several), in the pool and among the"
+        f" kept ones. Each episode's reasons are in <code>episodes.parquet</code>"
+        f" (<code>quality_reason</code>).{note}</p>"
+        '<table class="kv"><tr><th>reason</th><th>episodes</th><th>kept</th></tr>'
+        + "".join(rows)
+        + "</table></div>"
     )
 
 
