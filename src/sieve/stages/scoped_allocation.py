@@ -374,6 +374,45 @@ def _fill_across_scopes(
     return bucket_budget
 
 
+def _allocate_scopes(
+    pool: _Pool,
+    scope: np.ndarray,
+    scope_ids: np.ndarray,
+    scope_counts: np.ndarray,
+    shares: np.ndarray,
+    flagged: np.ndarray | None,
+    min_support: float,
+    options: dict[str, Any],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+    """Each scope's own allocation of its share: ``(bucket, bucket_size, bucket_budget)``
+    per episode position (buckets numbered scope by scope) and one summary row per scope.
+
+    One pass over the episodes sorted by scope (not one scan of all N per scope), so that
+    50K one-episode scopes cost what one scope does.
+    """
+    n = pool.episodes.size
+    bucket = np.empty(n, dtype=np.int64)
+    bucket_size = np.empty(n, dtype=np.int64)
+    bucket_budget = np.empty(n, dtype=np.int64)
+    next_id = 0
+    summary = []
+    by_scope = np.argsort(scope, kind="stable")  # positions grouped by scope, in order
+    ends = np.cumsum(scope_counts)
+    for j, (sid, count, share) in enumerate(
+        zip(scope_ids.tolist(), scope_counts, shares, strict=True)
+    ):
+        pos = by_scope[ends[j] - count : ends[j]]
+        scoped = _allocate_scope(
+            pool, pos, flagged, share, count, min_support=min_support, options=options
+        )
+        bucket[pos] = scoped.local + next_id
+        bucket_size[pos] = scoped.sizes[scoped.local]
+        bucket_budget[pos] = scoped.budget[scoped.local]
+        summary.append(scoped.summary_row(sid, count, share))
+        next_id += scoped.num_buckets
+    return bucket, bucket_size, bucket_budget, summary
+
+
 def scoped_allocation(
     labels: np.ndarray,
     offsets: np.ndarray,
@@ -412,47 +451,25 @@ def scoped_allocation(
     ``split``: "proportional" (the shares above) or "sqrt" (:func:`sqrt_split`: shares
     that grow as the square root of a scope's episodes, at least half the proportional
     share; with floor 1 and no cap). Each summary row then also holds the scope's
-    ``proportional`` share.
-
-    One pass over the episodes sorted by scope (not one scan of all N per scope), so that
-    50K one-episode scopes cost what one scope does.
+    ``proportional`` share. The scopes are allocated in one pass
+    (:func:`_allocate_scopes`).
     """
     if not 0.0 <= floor <= 1.0:
         raise ValueError(f"floor must be in [0, 1], got {floor!r}")
-    n = episodes.size
-    bucket = np.empty(n, dtype=np.int64)
-    bucket_size = np.empty(n, dtype=np.int64)
-    bucket_budget = np.empty(n, dtype=np.int64)
     scope_ids, scope_counts = np.unique(scope, return_counts=True)
     shares = _scope_shares(
         scope_counts, budget, tie_seed=tie_seed, floor=floor, cap=floor_cap, split=split
     )
-    proportional = (
-        split_budget(scope_counts.tolist(), budget, tie_seed=tie_seed)
-        if split != "proportional"
-        else None
-    )
-    next_id = 0
-    summary = []
-    by_scope = np.argsort(scope, kind="stable")  # positions grouped by scope, in order
-    ends = np.cumsum(scope_counts)
     if patterns is None:
         patterns = build_patterns(labels, offsets, episodes, num_primitives=num_primitives)
     pool = _Pool(labels, offsets, np.diff(offsets), episodes, patterns, num_primitives)
-    for j, (sid, count, share) in enumerate(
-        zip(scope_ids.tolist(), scope_counts, shares, strict=True)
-    ):
-        pos = by_scope[ends[j] - count : ends[j]]
-        scoped = _allocate_scope(
-            pool, pos, flagged, share, count, min_support=min_support, options=options
-        )
-        bucket[pos] = scoped.local + next_id
-        bucket_size[pos] = scoped.sizes[scoped.local]
-        bucket_budget[pos] = scoped.budget[scoped.local]
-        summary.append(scoped.summary_row(sid, count, share))
-        if proportional is not None:
-            summary[-1]["proportional"] = int(proportional[j])
-        next_id += scoped.num_buckets
+    bucket, bucket_size, bucket_budget, summary = _allocate_scopes(
+        pool, scope, scope_ids, scope_counts, shares, flagged, min_support, options
+    )
+    if split != "proportional":
+        proportional = split_budget(scope_counts.tolist(), budget, tie_seed=tie_seed)
+        for row, value in zip(summary, proportional.tolist(), strict=True):
+            row["proportional"] = int(value)
     rest = budget - int(shares.sum())
     if rest > 0:
         bucket_budget = _fill_across_scopes(
