@@ -46,6 +46,13 @@ def test_paraphrases_group_and_empty_strings_join_by_structure() -> None:
     # each scope is one true task: the paraphrases grouped, the empty and rare ones placed
     for s in range(3):
         assert len(set(true[scopes.scope == s].tolist())) == 1
+    # a scope is named by the text its episodes carry most often, not its normalised form
+    for s, name in enumerate(scopes.names):
+        key = normalise_task(texts[int(true[scopes.scope == s][0])])
+        members = [t for t, sc in zip(tasks, scopes.scope.tolist(), strict=True) if sc == s]
+        spelled = [t for t in members if normalise_task(t) == key]  # not the placed ones
+        assert normalise_task(name) == key
+        assert max(spelled.count(m) for m in set(spelled)) == spelled.count(name)
     exact = resolve_scopes(tasks, None, mode="exact")
     assert exact.info["scopes"] == len(set(tasks))
 

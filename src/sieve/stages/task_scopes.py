@@ -180,6 +180,18 @@ def _normalise_all(tasks: Sequence[str]) -> list[str]:
     ]
 
 
+def _display_names(tasks: Sequence[str], norm: Sequence[str], keys: list[str]) -> list[str]:
+    """A name for each scope of normalised string ``keys[s]``: the original string most of
+    its episodes carry (ties: the first in sorted order), so that a user reads the text
+    they wrote ("Pick up the cube." rather than "pick up cube")."""
+    wanted = set(keys)
+    raw: dict[str, Counter[str]] = {key: Counter() for key in keys}
+    for text, key in zip(tasks, norm, strict=True):
+        if key in wanted:
+            raw[key][str(text)] += 1
+    return [min(raw[key].items(), key=lambda kv: (-kv[1], kv[0]))[0] for key in keys]
+
+
 def resolve_scopes(
     tasks: Sequence[str],
     vectors: np.ndarray | None,
@@ -238,7 +250,7 @@ def resolve_scopes(
             info["distinct_strings"],
             loose.size,
         )
-        return Scopes(scope, trusted, info)
+        return Scopes(scope, _display_names(tasks, norm, trusted), info)
     labels, k, score = _structural_clusters(vectors, seed)
     names = []
     for s in range(k):
