@@ -11,8 +11,9 @@ A benchmark config is a TOML file with one table per stage::
 The built-in configs (``BUILTIN_CONFIGS``, in ``sieve/configs/``) are ``quick`` (the CI
 smoke), ``standard``, and the scenario suite ``polluted``, ``imbalanced``, ``mixed``,
 ``holdout``, ``degraded``, ``annotations`` (+ ``annotations-clean``, its pool with clean
-task text), ``skewed``, ``longtail`` and ``imbalanced-no-release`` (``imbalanced``'s pool
-without the scripted release after success); any other name is read as a TOML path.
+task text), ``skewed``, ``longtail``, ``imbalanced-no-release`` (``imbalanced``'s pool
+without the scripted release after success), ``tail`` and ``steep``; any other name is
+read as a TOML path.
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ BUILTIN_CONFIGS = (
     "longtail",
     "imbalanced-no-release",
     "tail",
+    "steep",
 )
 
 
