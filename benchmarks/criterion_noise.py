@@ -78,7 +78,12 @@ def scenario_rows(
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--method", default="sieve-plus")
+    p.add_argument(
+        "--method",
+        nargs="+",
+        default=["sieve-plus"],
+        help="the recommended method; with several, one table each and a summary of all",
+    )
     p.add_argument(
         "--scenario",
         nargs="+",
@@ -94,30 +99,45 @@ def main() -> None:
     p.add_argument("--draws", type=int, default=20000)
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
-    print(
-        f"| scenario | budget | other methods | best other | its lead over {args.method} |"
-        f" within {args.margin:g}? | P(a lead this large) | P(a lead > {args.margin:g}) |"
-    )
-    print("|---|---|---|---|---|---|---|---|")
-    expected = 0.0
-    failed = 0
-    for name, *files in args.scenario:
-        paths = [Path(f) for f in files]
-        for row in scenario_rows(
-            name, paths, args.method, args.margin, args.draws, args.seed, args.budgets
-        ):
-            print(row)
-            expected += float(row.rsplit("|", 2)[1])
-            failed += " fails " in row
-    print()
-    print(
-        "Both probabilities assume no method is truly better than the recommended one"
-        " (paired differences centred, repetitions resampled)."
-    )
-    print(
-        f"Observed: {failed} scenario-budgets outside the margin; expected by chance alone"
-        f" (no method truly better than {args.method}): {expected:.1f}."
-    )
+    summary = []
+    for method in args.method:
+        print(
+            f"| scenario | budget | other methods | best other | its lead over {method} |"
+            f" within {args.margin:g}? | P(a lead this large) | P(a lead > {args.margin:g}) |"
+        )
+        print("|---|---|---|---|---|---|---|---|")
+        expected = 0.0
+        failed = real = measured = 0
+        for name, *files in args.scenario:
+            paths = [Path(f) for f in files]
+            for row in scenario_rows(
+                name, paths, method, args.margin, args.draws, args.seed, args.budgets
+            ):
+                print(row)
+                cells = row.strip("|").split("|")
+                measured += 1
+                expected += float(cells[-1])
+                failed += cells[5].strip() == "fails"
+                real += cells[5].strip() == "fails" and float(cells[-2]) < 0.05
+        print()
+        print(
+            "Both probabilities assume no method is truly better than the recommended one"
+            " (paired differences centred, repetitions resampled)."
+        )
+        print(
+            f"Observed: {failed} scenario-budgets outside the margin; expected by chance alone"
+            f" (no method truly better than {method}): {expected:.1f}."
+        )
+        print()
+        summary.append((method, measured, failed, real, expected))
+    if len(summary) > 1:
+        print(
+            f"| recommended method | scenario-budgets measured | outside {args.margin:g} |"
+            " of them with P(a lead this large) < 0.05 | expected by chance alone |"
+        )
+        print("|---|---|---|---|---|")
+        for method, measured, failed, real, expected in summary:
+            print(f"| {method} | {measured} | {failed} | {real} | {expected:.1f} |")
 
 
 if __name__ == "__main__":

@@ -43,21 +43,33 @@ def _same(a: Any, b: Any) -> bool:
     return bool(a == b)
 
 
-def merged_rows(paths: list[Path]) -> list[dict[str, Any]]:
-    """Rows of every (method, budget), each from the first file that has it."""
+def merged_rows(paths: list[Path], *, pool: bool = False) -> list[dict[str, Any]]:
+    """Rows of every (method, budget), each from the first file that has it.
+
+    With ``pool``, a (method, budget)'s repetitions are gathered from every file instead:
+    each (selection seed, training seed) from the first file that has it. That is how rows
+    run again on new seeds join the stored ones.
+    """
     docs = [json.loads(p.read_text()) for p in paths]
     base = _settings(paths[0])
-    seen: set[tuple[str, float]] = set()
+    seen: set[tuple[Any, ...]] = set()
     rows: list[dict[str, Any]] = []
     for path, doc in zip(paths, docs, strict=True):
         settings = _settings(path)
         diff = [k for k in base if not _same(base[k], settings.get(k))]
         if diff:
             raise SystemExit(f"{path}: not the same scenario settings as {paths[0]} ({diff})")
-        keys = {(r["method"], float(r["budget"])) for r in doc["rows"]}
-        rows += [r for r in doc["rows"] if (r["method"], float(r["budget"])) not in seen]
+        keys = {_row_key(r, pool) for r in doc["rows"]}
+        rows += [r for r in doc["rows"] if _row_key(r, pool) not in seen]
         seen |= keys
     return rows
+
+
+def _row_key(row: dict[str, Any], pool: bool) -> tuple[Any, ...]:
+    key: tuple[Any, ...] = (row["method"], float(row["budget"]))
+    if pool:
+        key += (row.get("selection_seed"), row.get("training_seed"))
+    return key
 
 
 def main() -> None:
@@ -65,8 +77,13 @@ def main() -> None:
     p.add_argument("results", type=Path, nargs="+")
     p.add_argument("--method", required=True)
     p.add_argument("--against", nargs="+", default=["random", "sieve-plus"])
+    p.add_argument(
+        "--pool",
+        action="store_true",
+        help="join the repetitions of every file (runs of the same scenario on other seeds)",
+    )
     args = p.parse_args()
-    reps = _rep_averages(merged_rows(args.results))
+    reps = _rep_averages(merged_rows(args.results, pool=args.pool))
     budgets = sorted({b for m, b in reps if m == args.method})
     print("| method | budget | average success | repetitions |")
     print("|---|---|---|---|")
