@@ -25,6 +25,7 @@ has a method wins). The oracle and ``full`` are not selection methods and are le
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +36,27 @@ from sieve.bench.tables import _rep_averages
 NOT_SELECTION = {"oracle", "full"}
 
 
+@dataclass(frozen=True)
+class Gap:
+    """The best other method's paired lead over the recommended one, at one budget."""
+
+    scenario: str
+    budget: float
+    n_others: int
+    best_other: str
+    lead: float
+    fails: bool  # the lead is above the margin
+    p_lead: float  # P(a lead this large) if no method were truly better
+    p_fail: float  # P(a lead above the margin) under the same assumption
+
+    def markdown(self) -> str:
+        return (
+            f"| {self.scenario} | {self.budget:g} | {self.n_others} | {self.best_other} |"
+            f" {self.lead:+.3f} | {'fails' if self.fails else 'within'} | {self.p_lead:.2f} |"
+            f" {self.p_fail:.2f} |"
+        )
+
+
 def scenario_rows(
     name: str,
     paths: list[Path],
@@ -43,8 +65,8 @@ def scenario_rows(
     draws: int,
     seed: int,
     budgets: list[float] | None = None,
-) -> list[str]:
-    """One table row per budget of ``method`` in the scenario's merged results."""
+) -> list[Gap]:
+    """One gap per budget of ``method`` in the scenario's merged results."""
     reps = _rep_averages(merged_rows(paths))
     out = []
     for (m, budget), mine in sorted(reps.items()):
@@ -70,8 +92,16 @@ def scenario_rows(
         p_fail = float((null_max > margin).mean())
         p_lead = float((null_max >= means[best]).mean())
         out.append(
-            f"| {name} | {budget:g} | {len(names)} | {names[best]} | {means[best]:+.3f} |"
-            f" {'fails' if means[best] > margin else 'within'} | {p_lead:.2f} | {p_fail:.2f} |"
+            Gap(
+                name,
+                budget,
+                len(names),
+                names[best],
+                float(means[best]),
+                bool(means[best] > margin),
+                p_lead,
+                p_fail,
+            )
         )
     return out
 
@@ -110,15 +140,14 @@ def main() -> None:
         failed = real = measured = 0
         for name, *files in args.scenario:
             paths = [Path(f) for f in files]
-            for row in scenario_rows(
+            for gap in scenario_rows(
                 name, paths, method, args.margin, args.draws, args.seed, args.budgets
             ):
-                print(row)
-                cells = row.strip("|").split("|")
+                print(gap.markdown())
                 measured += 1
-                expected += float(cells[-1])
-                failed += cells[5].strip() == "fails"
-                real += cells[5].strip() == "fails" and float(cells[-2]) < 0.05
+                expected += float(f"{gap.p_fail:.2f}")  # the sum of the printed values
+                failed += gap.fails
+                real += gap.fails and round(gap.p_lead, 2) < 0.05  # as printed
         print()
         print(
             "Both probabilities assume no method is truly better than the recommended one"
