@@ -1,0 +1,120 @@
+"""Which failed demonstrations the quality guard flags, and which ones a selection keeps.
+
+Reads a ``sieve bench metaworld`` output folder (its ``pool/`` with the hidden labels the
+simulator writes, and its ``selections/``) and prints three tables:
+
+1. per hidden kind (clean, failed, slow, ...), how many episodes there are, how many of
+   them did not succeed, and how many the guard flags, per reason;
+2. the ``end-state`` signal as the library computes it (the last state scaled by its
+   spread over the whole pool, one distance per episode from its task's median) beside an
+   alternative: every dimension of the last state scaled by its spread *within the
+   task* (median absolute deviation), the mean of those deviations, then the same robust
+   z-score and cutoff. Per kind, how many each would flag;
+3. per selection, the share of each kind it keeps (kept / in the pool).
+
+An analysis after the fact (the alternative signal is not part of any method): written
+when `degraded`'s selections turned out to keep more than the budget's share of the
+failed demonstrations, which no flag caught (benchmarks/results/failed_demos.md).
+
+    python benchmarks/analyse_failed_demos.py runs/degraded --cutoff 3
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from sieve.io.dispatch import open_dataset
+from sieve.stages.episode_quality import _end_state_hits, _robust_z, read_quality_signals
+
+
+def _per_task_deviation(last: np.ndarray, task: np.ndarray) -> np.ndarray:
+    """Mean over dimensions of |last - task median| / (1.4826 x task MAD), per episode."""
+    dev = np.zeros_like(last, dtype=np.float64)
+    for t in np.unique(task):
+        m = task == t
+        med = np.median(last[m], axis=0)
+        mad = 1.4826 * np.median(np.abs(last[m] - med), axis=0)
+        dev[m] = np.abs(last[m] - med) / np.maximum(mad, 1e-3)
+    out: np.ndarray = dev.mean(axis=1)
+    return out
+
+
+def _table(header: list[str], rows: list[list[object]]) -> None:
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for row in rows:
+        print("| " + " | ".join(str(c) for c in row) + " |")
+    print()
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("run", type=Path, help="a `sieve bench metaworld` output folder")
+    p.add_argument("--cutoff", type=float, default=3.0)
+    args = p.parse_args()
+    (pool,) = sorted((args.run / "pool").iterdir())
+    labels = pq.read_table(pool / "meta" / "sieve_labels.parquet").to_pandas()
+    labels = labels.set_index("episode_index").sort_index()
+    episodes = labels.index.to_numpy()
+    kind = labels["quality"].to_numpy()
+    ok = labels["success"].to_numpy()
+    task = np.unique(labels["task"].to_numpy(), return_inverse=True)[1]
+    kinds = sorted(set(kind))
+
+    selections = sorted((args.run / "selections").glob("*/episodes.parquet"))
+    if not selections:
+        raise SystemExit(f"{args.run}: no selections/*/episodes.parquet")
+    first = pq.read_table(selections[0]).to_pandas().set_index("episode_index")
+    reasons = first.loc[episodes, "quality_reason"].fillna("").to_numpy()
+    reason_names = sorted({r for rs in reasons for r in rs.split(",") if r})
+    rows = []
+    for k in kinds:
+        m = kind == k
+        per = Counter(r for rs in reasons[m] for r in rs.split(",") if r)
+        flagged = int(sum(bool(rs) for rs in reasons[m]))
+        rows.append(
+            [k, int(m.sum()), int((~ok[m]).sum()), flagged] + [per[r] for r in reason_names]
+        )
+    print(f"## {args.run}: the guard's flags (scoped by task, as in the selections)\n")
+    _table(["kind", "episodes", "not successful", "flagged", *reason_names], rows)
+
+    reader = open_dataset(pool)
+    signals = read_quality_signals(reader, episodes, extended=True).signals
+    if signals.last_states is None:
+        raise SystemExit(f"{pool}: no observation.state column")
+    last = np.asarray(signals.last_states, dtype=np.float64)
+    current = _end_state_hits(last, task, args.cutoff)
+    score = _per_task_deviation(last, task)
+    alternative = _robust_z(np.log(score + 1e-6), task, 0.25) > args.cutoff
+    rows = [
+        [
+            k,
+            int((kind == k).sum()),
+            int(current[kind == k].sum()),
+            int(alternative[kind == k].sum()),
+        ]
+        for k in kinds
+    ]
+    rows.append(["all", len(kind), int(current.sum()), int(alternative.sum())])
+    print(f"## end-state at cutoff {args.cutoff:g}: as computed, and scaled within each task\n")
+    _table(["kind", "episodes", "flagged as computed", "flagged, scaled within the task"], rows)
+
+    rows = []
+    for path in selections:
+        kept = pq.read_table(path).to_pandas().set_index("episode_index").loc[episodes, "selected"]
+        kept_np = kept.to_numpy(dtype=bool)
+        rows.append(
+            [path.parent.name.rsplit("-", 1)[0], int(kept_np.sum())]
+            + [f"{kept_np[kind == k].mean():.2f}" for k in kinds]
+        )
+    print("## share of each kind kept (kept / in the pool)\n")
+    _table(["selection", "kept", *kinds], rows)
+
+
+if __name__ == "__main__":
+    main()
