@@ -23,7 +23,10 @@ and, with the extended signals (``quality_budget``):
                pool's median action size, over the continuous action dimensions: a
                gripper command is left out): pauses, hesitation;
 ``end-state``  the distance of the last observed state from the scope's median last state:
-               an attempt that ends somewhere else than its peers' (a drop, an abort);
+               an attempt that ends somewhere else than its peers' (a drop, an abort).
+               Each dimension is scaled by its spread over the whole pool, so where
+               layouts vary more than a break-off moves the state it catches few
+               (benchmarks/results/failed_demos.md);
 ``failed``     the dataset's own outcome, where it records one: ``next.success`` never true,
                or a 0/1 ``next.reward`` / ``reward`` that never reaches 1.
 
