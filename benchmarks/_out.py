@@ -4,7 +4,9 @@ whole or not at all."""
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 
 def write_out(path: Path, text: str) -> None:
@@ -22,3 +24,11 @@ def emit(lines: list[str], out: Path | None) -> None:
     print(text)
     if out is not None:
         write_out(out, text)
+
+
+def print_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
+    """Print a markdown table: the header, its rule, then one line per row."""
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for r in rows:
+        print("| " + " | ".join(str(c) for c in r) + " |")

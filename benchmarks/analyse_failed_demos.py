@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
+from _out import print_table
 
 from sieve.io.dispatch import open_dataset
 from sieve.stages.episode_quality import _end_state_hits, _robust_z, read_quality_signals
@@ -42,14 +43,6 @@ def _per_task_deviation(last: np.ndarray, task: np.ndarray) -> np.ndarray:
         dev[m] = np.abs(last[m] - med) / np.maximum(mad, 1e-3)
     out: np.ndarray = dev.mean(axis=1)
     return out
-
-
-def _table(header: list[str], rows: list[list[object]]) -> None:
-    print("| " + " | ".join(header) + " |")
-    print("|" + "---|" * len(header))
-    for row in rows:
-        print("| " + " | ".join(str(c) for c in row) + " |")
-    print()
 
 
 def main() -> None:
@@ -81,7 +74,8 @@ def main() -> None:
             [k, int(m.sum()), int((~ok[m]).sum()), flagged] + [per[r] for r in reason_names]
         )
     print(f"## {args.run}: the guard's flags (scoped by task, as in the selections)\n")
-    _table(["kind", "episodes", "not successful", "flagged", *reason_names], rows)
+    print_table(["kind", "episodes", "not successful", "flagged", *reason_names], rows)
+    print()
 
     reader = open_dataset(pool)
     signals = read_quality_signals(reader, episodes, extended=True).signals
@@ -102,7 +96,9 @@ def main() -> None:
     ]
     rows.append(["all", len(kind), int(current.sum()), int(alternative.sum())])
     print(f"## end-state at cutoff {args.cutoff:g}: as computed, and scaled within each task\n")
-    _table(["kind", "episodes", "flagged as computed", "flagged, scaled within the task"], rows)
+    header = ["kind", "episodes", "flagged as computed", "flagged, scaled within the task"]
+    print_table(header, rows)
+    print()
 
     rows = []
     for path in selections:
@@ -113,7 +109,8 @@ def main() -> None:
             + [f"{kept_np[kind == k].mean():.2f}" for k in kinds]
         )
     print("## share of each kind kept (kept / in the pool)\n")
-    _table(["selection", "kept", *kinds], rows)
+    print_table(["selection", "kept", *kinds], rows)
+    print()
 
 
 if __name__ == "__main__":

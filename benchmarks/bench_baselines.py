@@ -36,6 +36,9 @@ from scipy.special import digamma
 from threadpoolctl import threadpool_limits
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _out import print_table
+
 from factories import pick_place_episode
 from sieve.errors import DatasetFormatError
 from sieve.io.dispatch import open_dataset
@@ -128,13 +131,6 @@ def time_methods(name: str, root: Path, labels: np.ndarray | None) -> list[list[
         )
         print(f"  {name} {m}: {wall:.2f} s", flush=True)
     return rows
-
-
-def print_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
-    print("| " + " | ".join(header) + " |")
-    print("|" + "---|" * len(header))
-    for r in rows:
-        print("| " + " | ".join(str(c) for c in r) + " |")
 
 
 def main() -> None:
