@@ -12,9 +12,10 @@ import pyarrow.parquet as pq
 import pytest
 
 from sieve.cli import main
+from sieve.errors import ConfigError
 from sieve.io.dispatch import open_dataset
 from sieve.io.lerobot.writer import LeRobotV3Writer
-from sieve.stages.episode_quality import episode_quality
+from sieve.stages.episode_quality import _end_state_hits, episode_quality, flag_episodes
 from sieve.stages.patterns import build_patterns
 from sieve.stages.scoped_allocation import guarded_allocate
 
@@ -278,3 +279,76 @@ def test_the_actions_are_read_once_when_they_fit_the_cache(
     np.testing.assert_array_equal(rough_kept, rough_read)
     np.testing.assert_array_equal(still_kept, still_read)
     assert rough_kept.max() > 5 * np.median(rough_kept)
+
+
+def test_end_state_within_the_task_catches_what_the_pooled_scaling_misses() -> None:
+    """Two tasks whose final poses differ (so the pool's spread of those dimensions is
+    large) and layouts that vary every episode: a break-off that stops 0.3 short of its
+    task's final pose is lost in the pooled scaling and stands out within the task."""
+    rng = np.random.default_rng(3)
+    n, scope = 40, np.repeat([0, 1], 40)
+    layout = rng.normal(0.0, 1.0, (2 * n, 4))  # object and goal positions
+    final = np.where(scope[:, None] == 0, 0.0, 5.0) + rng.normal(0.0, 0.01, (2 * n, 2))
+    last = np.hstack([layout, final])
+    broke_off = np.array([3, 11, 25])
+    last[broke_off, 4:] += 0.3
+    pooled = _end_state_hits(last, scope, 3.0, "pool")
+    within = _end_state_hits(last, scope, 3.0, "task")
+    assert not pooled[broke_off].any()
+    assert within[broke_off].all()
+    assert int(within.sum()) == len(broke_off)  # and nothing else
+    with pytest.raises(ConfigError, match="end_state"):
+        flag_episodes(None, scope, cutoff=3.0, end_state="scope")  # type: ignore[arg-type]
+
+
+def test_sieve_plus_end_state_drops_break_offs_that_sieve_plus_keeps(tmp_path: Path) -> None:
+    """End to end: break-offs that never close the gripper form a rare pattern of their own
+    at an ordinary length (no timeout); only the task-scaled end-state flags them."""
+    rng = np.random.default_rng(4)
+    eps = []
+    for i in range(56):
+        task_b = i >= 28
+        closes = i not in (2, 9, 17)  # 2, 9, 17: break-offs of task A
+        ep = _episode(rng, 40 + i % 5, closes=closes)
+        state = ep["observation.state"]
+        state[:, :2] += rng.normal(0.0, 1.0, 2)  # this episode's layout
+        state[-1, 2] += 5.0 if task_b else 0.0  # task B ends higher
+        if not closes:
+            state[-1, 2] -= 0.3  # stopped short
+        eps.append(ep)
+    feats = dict(FEATURES)
+    root = tmp_path / "ds"
+    with LeRobotV3Writer(root, fps=10, features=feats) as writer:
+        for i, data in enumerate(eps):
+            writer.add_episode(data, task="task A" if i < 28 else "task B")
+    kept, reasons = {}, {}
+    for method in ("sieve-plus", "sieve-plus-end-state"):
+        out = tmp_path / method
+        argv = ["select", str(root), "--method", method, "--budget", "0.5", "--k", "3",
+                "--gripper", "action[-1]", "--out", str(out), "--no-progress"]  # fmt: skip
+        assert main(argv) == 0
+        doc = json.loads((out / "selection.json").read_text())
+        kept[method] = set(doc["selected_episodes"])
+        table = pq.read_table(out / "episodes.parquet").to_pydict()
+        reasons[method] = dict(zip(table["episode_index"], table["quality_reason"], strict=True))
+        assert doc["quality"].get("end_state") == (None if method == "sieve-plus" else "task")
+    broke_off = {2, 9, 17}
+    assert kept["sieve-plus"] & broke_off  # the rare pattern is what exposure rewards
+    assert not any("end-state" in reasons["sieve-plus"][e] for e in broke_off)
+    assert all("end-state" in reasons["sieve-plus-end-state"][e] for e in broke_off)
+    assert not kept["sieve-plus-end-state"] & broke_off
+    assert len(kept["sieve-plus-end-state"]) == len(kept["sieve-plus"]) == 28
+
+
+@pytest.mark.parametrize(
+    "argv", [["--end-state", "task"], ["--quality", "3", "--end-state", "task"]]
+)
+def test_end_state_needs_the_quality_budget(
+    tmp_path: Path, argv: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    rng = np.random.default_rng(5)
+    root = _write(tmp_path / "ds", [_episode(rng, 40) for _ in range(8)])
+    out = tmp_path / "sel"
+    assert main(["select", str(root), "--budget", "0.5", "--out", str(out), *argv]) == 1
+    assert "give --quality-budget" in capsys.readouterr().err
+    assert not (out / "selection.json").exists()

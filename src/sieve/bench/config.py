@@ -12,8 +12,8 @@ The built-in configs (``BUILTIN_CONFIGS``, in ``sieve/configs/``) are ``quick`` 
 smoke), ``standard``, and the scenario suite ``polluted``, ``imbalanced``, ``mixed``,
 ``holdout``, ``degraded``, ``annotations`` (+ ``annotations-clean``, its pool with clean
 task text), ``skewed``, ``longtail``, ``imbalanced-no-release`` (``imbalanced``'s pool
-without the scripted release after success), ``tail`` and ``steep``; any other name is
-read as a TOML path.
+without the scripted release after success), ``tail``, ``steep`` and ``breakoff``; any
+other name is read as a TOML path.
 """
 
 from __future__ import annotations
@@ -51,6 +51,7 @@ BUILTIN_CONFIGS = (
     "imbalanced-no-release",
     "tail",
     "steep",
+    "breakoff",
 )
 
 

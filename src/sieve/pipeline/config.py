@@ -150,6 +150,10 @@ class SelectConfig:
     not count towards a bucket's size or support and are filled last; adds the timeout,
     stall, end-state and recorded-outcome signals (--quality-budget;
     sieve.stages.episode_quality)."""
+    end_state: str = "pool"
+    """SIEVE+: with quality_budget, how the end-state signal scales the last state: by each
+    dimension's spread over the whole pool ("pool") or within the task ("task", which
+    catches attempts that break off; --end-state; sieve.stages.episode_quality)."""
     scope_text: str = "exact"
     """SIEVE+: how task strings become scopes with task_scope: "exact" (as given) or "auto"
     (normalised; rare and empty strings placed by structure; scopes from structure when
@@ -258,6 +262,13 @@ class SelectConfig:
                 "quality_budget moves budget away from the episodes --quality flags; give a"
                 " --quality cutoff too (sieve-plus uses 3)"
             )
+        if self.end_state not in ("pool", "task"):
+            raise ConfigError(f"end_state must be 'pool' or 'task', got {self.end_state!r}")
+        if self.end_state != "pool" and not self.quality_budget:
+            raise ConfigError(
+                "end_state changes the end-state signal of --quality-budget; give"
+                " --quality-budget (and a --quality cutoff) too"
+            )
         value = self.task_floor
         if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= 1:
             raise ConfigError(f"task_floor must be a number in [0, 1], got {value!r}")
@@ -362,6 +373,8 @@ class SelectConfig:
             name += "-quality"
             if self.quality_budget:
                 name += "-budget"
+                if self.end_state != "pool":
+                    name += "-end-state"
         return _with_suffixes(name, self, within=True)
 
     def to_dict(self) -> dict[str, Any]:

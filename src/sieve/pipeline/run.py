@@ -358,6 +358,7 @@ def _stage_quality(
                 signals,
                 scopes.scope if config.task_scope else scopes.task_id,
                 cutoff=config.quality,
+                end_state=config.end_state,
             )
             return report.flagged, report.reasons, report.info
         from sieve.stages.scoped_allocation import rough_or_long

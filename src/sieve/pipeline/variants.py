@@ -103,6 +103,15 @@ OPTION_FLAGS: tuple[OptionFlag, ...] = (
         "on",
     ),
     OptionFlag(
+        "end_state",
+        "--end-state",
+        "with --quality-budget: how the end-state signal scales the last state: pool"
+        " (default: by each dimension's spread over the pool) or task (by its spread within"
+        " the task, which catches attempts that break off)",
+        "plus",
+        choices=("pool", "task"),
+    ),
+    OptionFlag(
         "scope_text",
         "--scope-text",
         "with --task-scope: exact (default: one scope per task string) or auto"
@@ -164,6 +173,7 @@ PAPER_VALUES: dict[str, Any] = {
     "dedup": 0.0,
     "quality": 0.0,
     "quality_budget": False,
+    "end_state": "pool",
     "scope_text": "exact",
     "task_floor": 1.0,
     "task_floor_cap": "none",
@@ -216,6 +226,11 @@ VARIANTS: dict[str, Variant] = {
     "sieve-plus-sqrt": Variant(
         "sieve-plus with the budget split over tasks by the square root of their counts",
         {**_PLUS, "task_split": "sqrt"},
+        True,
+    ),
+    "sieve-plus-end-state": Variant(
+        "sieve-plus whose end-state flag scales the last state within each task",
+        {**_PLUS, "end_state": "task"},
         True,
     ),
     "sieve-plus-order": Variant(

@@ -24,9 +24,12 @@ and, with the extended signals (``quality_budget``):
                gripper command is left out): pauses, hesitation;
 ``end-state``  the distance of the last observed state from the scope's median last state:
                an attempt that ends somewhere else than its peers' (a drop, an abort).
-               Each dimension is scaled by its spread over the whole pool, so where
-               layouts vary more than a break-off moves the state it catches few
-               (benchmarks/results/failed_demos.md);
+               ``end_state="pool"`` (sieve-plus) scales each dimension by its spread over
+               the whole pool, so where layouts vary more than a break-off moves the
+               state it catches few (benchmarks/results/failed_demos.md);
+               ``end_state="task"`` scales each dimension by its spread within the scope
+               (1.4826 x its median absolute deviation, at least 1e-3 in the state's own
+               units) and takes the mean of those deviations;
 ``failed``     the dataset's own outcome, where it records one: ``next.success`` never true,
                or a 0/1 ``next.reward`` / ``reward`` that never reaches 1.
 
@@ -50,6 +53,7 @@ from sieve.io.protocol import BLOCK_FRAMES, iter_blocks
 from sieve.stages.grouped_sums import run_sums
 
 __all__ = [
+    "END_STATE_SCALES",
     "SUCCESS_COLUMNS",
     "QualityReport",
     "QualitySignals",
@@ -59,6 +63,11 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+#: How the end-state signal scales the last state: by each dimension's spread over the
+#: whole pool, or within the episode's scope.
+END_STATE_SCALES = ("pool", "task")
+_END_STATE_MAD_FLOOR = 1e-3  # in the state's own units
 
 #: Columns that record an episode's outcome, in the order they are looked for.
 SUCCESS_COLUMNS = ("next.success", "next.reward", "reward", "success")
@@ -319,8 +328,13 @@ def _timeout_hits(lengths: np.ndarray, scope: np.ndarray) -> np.ndarray:
     return hit
 
 
-def _end_state_hits(last_states: np.ndarray, scope: np.ndarray, cutoff: float) -> np.ndarray:
-    """Episodes whose scaled last state is unusually far from their scope's median one."""
+def _end_state_hits(
+    last_states: np.ndarray, scope: np.ndarray, cutoff: float, scale: str = "pool"
+) -> np.ndarray:
+    """Episodes whose scaled last state is unusually far from their scope's median one
+    (``scale``: one of :data:`END_STATE_SCALES`, see the module docstring)."""
+    if scale == "task":
+        return _end_state_hits_within_scope(last_states, scope, cutoff)
     end = last_states
     end_scale = end.std(axis=0)
     end = end / np.where(end_scale > 1e-9, end_scale, 1.0)
@@ -332,19 +346,38 @@ def _end_state_hits(last_states: np.ndarray, scope: np.ndarray, cutoff: float) -
     return hit
 
 
+def _end_state_hits_within_scope(
+    last_states: np.ndarray, scope: np.ndarray, cutoff: float
+) -> np.ndarray:
+    """``end_state="task"``: each dimension's deviation from the scope's median, in units of
+    the scope's own spread of it, averaged over the dimensions, then compared within the
+    scope as the pooled version is (log, robust z-score, cutoff)."""
+    end = np.asarray(last_states, dtype=np.float64)
+    deviation = np.zeros(len(end))
+    for sid in np.unique(scope):
+        m = scope == sid
+        median = np.median(end[m], axis=0)
+        spread = 1.4826 * np.median(np.abs(end[m] - median), axis=0)
+        spread = np.maximum(spread, _END_STATE_MAD_FLOOR)
+        deviation[m] = (np.abs(end[m] - median) / spread).mean(axis=1)
+    hit: np.ndarray = _robust_z(np.log(deviation + 1e-6), scope, 0.25) > cutoff
+    return hit
+
+
 def _extended_hits(
     signals: _EpisodeSignals,
     still: np.ndarray,
     scope: np.ndarray,
     cutoff: float,
     outcome_col: str | None,
+    end_state: str = "pool",
 ) -> dict[str, np.ndarray]:
     """The timeout, stall, end-state and (where recorded) outcome flags, in that order."""
     hits = {"timeout": _timeout_hits(signals.lengths, scope)}
     z_still = _robust_z(still, scope, _SPREAD_FLOOR)
     hits["stall"] = (z_still > cutoff) & (still > 0.1)
     if signals.last_states is not None:
-        hits["end-state"] = _end_state_hits(signals.last_states, scope, cutoff)
+        hits["end-state"] = _end_state_hits(signals.last_states, scope, cutoff, end_state)
     if outcome_col is not None and signals.outcome_known:
         hits["failed"] = signals.failed
     return hits
@@ -412,20 +445,26 @@ def episode_quality(
     cutoff: float,
     extended: bool = False,
     column: str | None = None,
+    end_state: str = "pool",
 ) -> QualityReport:
     """Flag degraded episodes (see the module docstring); one pass over their columns.
 
     ``episodes``: episode indices in pool order; ``scope``: (N,) scope id per position
     (scores are compared within a scope). ``extended`` adds the timeout, stall, end-state
-    and outcome signals to the roughness and duration ones.
+    and outcome signals to the roughness and duration ones; ``end_state`` is how the
+    end-state signal scales the last state (:data:`END_STATE_SCALES`).
     """
     signals = read_quality_signals(reader, episodes, extended=extended, column=column)
-    return flag_episodes(signals, scope, cutoff=cutoff)
+    return flag_episodes(signals, scope, cutoff=cutoff, end_state=end_state)
 
 
-def flag_episodes(read: QualitySignals, scope: np.ndarray, *, cutoff: float) -> QualityReport:
+def flag_episodes(
+    read: QualitySignals, scope: np.ndarray, *, cutoff: float, end_state: str = "pool"
+) -> QualityReport:
     """The flags, reasons and counts of :func:`episode_quality` from signals already read:
     every score is compared with the episodes of the same ``scope``."""
+    if end_state not in END_STATE_SCALES:
+        raise ConfigError(f"end_state must be one of {END_STATE_SCALES}, got {end_state!r}")
     signals, extended, outcome_col = read.signals, read.extended, read.outcome_col
     n = signals.lengths.size
     scores = {
@@ -434,7 +473,7 @@ def flag_episodes(read: QualitySignals, scope: np.ndarray, *, cutoff: float) -> 
     }
     hits = {name: z > cutoff for name, z in scores.items()}
     if extended:
-        hits.update(_extended_hits(signals, read.still, scope, cutoff, outcome_col))
+        hits.update(_extended_hits(signals, read.still, scope, cutoff, outcome_col, end_state))
     names = list(hits)
     matrix = np.stack([hits[k] for k in names], axis=1) if names else np.zeros((n, 0), bool)
     flagged: np.ndarray = np.asarray(matrix.any(axis=1), dtype=bool)
@@ -447,6 +486,8 @@ def flag_episodes(read: QualitySignals, scope: np.ndarray, *, cutoff: float) -> 
         extended,
         outcome_col if signals.outcome_known else None,
     )
+    if extended and end_state != "pool":  # selection.json of the default stays as it was
+        info["end_state"] = end_state
     log.info(
         "quality: %d of %d episodes flagged (%s)",
         info["flagged"],
