@@ -62,7 +62,14 @@ def main() -> None:
     selections = sorted((args.run / "selections").glob("*/episodes.parquet"))
     if not selections:
         raise SystemExit(f"{args.run}: no selections/*/episodes.parquet")
-    first = pq.read_table(selections[0]).to_pandas().set_index("episode_index")
+    # the guard's reasons as sieve-plus records them (methods without a guard have none)
+    guarded = [s for s in selections if "quality_reason" in pq.read_schema(s).names]
+    if not guarded:
+        raise SystemExit(f"{args.run}: no selection recorded quality reasons (run sieve-plus)")
+    (first_path,) = [s for s in guarded if s.parent.name.startswith("sieve-plus-b")][:1] or [
+        guarded[0]
+    ]
+    first = pq.read_table(first_path).to_pandas().set_index("episode_index")
     reasons = first.loc[episodes, "quality_reason"].fillna("").to_numpy()
     reason_names = sorted({r for rs in reasons for r in rs.split(",") if r})
     rows = []
@@ -73,7 +80,7 @@ def main() -> None:
         rows.append(
             [k, int(m.sum()), int((~ok[m]).sum()), flagged] + [per[r] for r in reason_names]
         )
-    print(f"## {args.run}: the guard's flags (scoped by task, as in the selections)\n")
+    print(f"## {args.run}: the guard's flags ({first_path.parent.name}, scoped by task)\n")
     print_table(["kind", "episodes", "not successful", "flagged", *reason_names], rows)
     print()
 
