@@ -5,16 +5,16 @@ simulator writes, and its ``selections/``) and prints three tables:
 
 1. per hidden kind (clean, failed, slow, ...), how many episodes there are, how many of
    them did not succeed, and how many the guard flags, per reason;
-2. the ``end-state`` signal as the library computes it (the last state scaled by its
-   spread over the whole pool, one distance per episode from its task's median) beside an
-   alternative: every dimension of the last state scaled by its spread *within the
-   task* (median absolute deviation), the mean of those deviations, then the same robust
-   z-score and cutoff. Per kind, how many each would flag;
+2. the ``end-state`` signal as ``sieve-plus`` computes it (the last state scaled by its
+   spread over the whole pool, one distance per episode from its task's median) beside
+   ``--end-state task`` (every dimension scaled by its spread *within the task*, the mean
+   of those deviations, then the same robust z-score and cutoff). Per kind, how many each
+   flags;
 3. per selection, the share of each kind it keeps (kept / in the pool).
 
-An analysis after the fact (the alternative signal is not part of any method): written
-when `degraded`'s selections turned out to keep more than the budget's share of the
-failed demonstrations, which no flag caught (benchmarks/results/failed_demos.md).
+An analysis after the fact, written before ``--end-state task`` existed, when
+`degraded`'s selections turned out to keep more than the budget's share of the failed
+demonstrations, which no flag caught (benchmarks/results/failed_demos.md).
 
     python benchmarks/analyse_failed_demos.py runs/degraded --cutoff 3
 """
@@ -30,19 +30,7 @@ import pyarrow.parquet as pq
 from _out import print_table
 
 from sieve.io.dispatch import open_dataset
-from sieve.stages.episode_quality import _end_state_hits, _robust_z, read_quality_signals
-
-
-def _per_task_deviation(last: np.ndarray, task: np.ndarray) -> np.ndarray:
-    """Mean over dimensions of |last - task median| / (1.4826 x task MAD), per episode."""
-    dev = np.zeros_like(last, dtype=np.float64)
-    for t in np.unique(task):
-        m = task == t
-        med = np.median(last[m], axis=0)
-        mad = 1.4826 * np.median(np.abs(last[m] - med), axis=0)
-        dev[m] = np.abs(last[m] - med) / np.maximum(mad, 1e-3)
-    out: np.ndarray = dev.mean(axis=1)
-    return out
+from sieve.stages.episode_quality import _end_state_hits, read_quality_signals
 
 
 def main() -> None:
@@ -90,8 +78,7 @@ def main() -> None:
         raise SystemExit(f"{pool}: no observation.state column")
     last = np.asarray(signals.last_states, dtype=np.float64)
     current = _end_state_hits(last, task, args.cutoff)
-    score = _per_task_deviation(last, task)
-    alternative = _robust_z(np.log(score + 1e-6), task, 0.25) > args.cutoff
+    alternative = _end_state_hits(last, task, args.cutoff, "task")
     rows = [
         [
             k,
