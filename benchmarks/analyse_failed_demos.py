@@ -54,9 +54,7 @@ def main() -> None:
     guarded = [s for s in selections if "quality_reason" in pq.read_schema(s).names]
     if not guarded:
         raise SystemExit(f"{args.run}: no selection recorded quality reasons (run sieve-plus)")
-    (first_path,) = [s for s in guarded if s.parent.name.startswith("sieve-plus-b")][:1] or [
-        guarded[0]
-    ]
+    first_path = next((s for s in guarded if s.parent.name.startswith("sieve-plus-b")), guarded[0])
     first = pq.read_table(first_path).to_pandas().set_index("episode_index")
     reasons = first.loc[episodes, "quality_reason"].fillna("").to_numpy()
     reason_names = sorted({r for rs in reasons for r in rs.split(",") if r})

@@ -16,6 +16,7 @@ import numpy as np
 from sieve.errors import ConfigError
 from sieve.pipeline.variants import PAPER_VALUES, VARIANTS
 from sieve.stages.allocation import BACKENDS, WEIGHTS
+from sieve.stages.episode_quality import END_STATE_SCALES
 from sieve.stages.primitives import PrimitiveConfig
 from sieve.stages.reduction import PCA_PRODUCTS
 from sieve.stages.within_bucket import WITHIN_METHODS
@@ -262,8 +263,10 @@ class SelectConfig:
                 "quality_budget moves budget away from the episodes --quality flags; give a"
                 " --quality cutoff too (sieve-plus uses 3)"
             )
-        if self.end_state not in ("pool", "task"):
-            raise ConfigError(f"end_state must be 'pool' or 'task', got {self.end_state!r}")
+        if self.end_state not in END_STATE_SCALES:
+            raise ConfigError(
+                f"end_state must be one of {END_STATE_SCALES}, got {self.end_state!r}"
+            )
         if self.end_state != "pool" and not self.quality_budget:
             raise ConfigError(
                 "end_state changes the end-state signal of --quality-budget; give"
