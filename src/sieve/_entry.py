@@ -12,10 +12,12 @@ import os
 import signal
 import sys
 
+from sieve._text import printable
+
 
 def _early(signum: int, frame: object) -> None:
     words = [w for w in sys.argv[1:] if not w.startswith("-")]
-    command = f"sieve {words[0]}" if words else "sieve"
+    command = f"sieve {printable(words[0], newlines=False)}" if words else "sieve"
     os.write(2, f"{command}: interrupted\n".encode())
     os._exit(128 + signum)
 

@@ -20,7 +20,9 @@ import traceback
 from collections.abc import Sequence
 from typing import NoReturn
 
+from sieve._text import printable
 from sieve._version import __version__
+from sieve.cli._term import SafeFormatter, bar_class, safe_output
 from sieve.errors import SieveError
 
 __all__ = ["EXIT_ERROR", "EXIT_INTERNAL", "build_parser", "main"]
@@ -115,6 +117,13 @@ def _install_signals() -> object:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one ``sieve`` command; what it writes to stdout and stderr has the terminal
+    control characters of its data escaped (:mod:`sieve.cli._term`)."""
+    with safe_output():
+        return _main_safe(argv)
+
+
+def _main_safe(argv: Sequence[str] | None) -> int:
     previous = _install_signals()
     command = _command_of(argv)
     try:
@@ -200,9 +209,10 @@ def _main(argv: Sequence[str] | None) -> int:
         debug = debug or bool(args.debug)
         # Our own log lines at INFO by default (-v: DEBUG); other libraries only warn
         # unless -vv is given.
+        console = logging.StreamHandler()  # sys.stderr: escapes control characters
+        console.setFormatter(SafeFormatter("%(levelname)s %(name)s: %(message)s"))
         logging.basicConfig(
-            level=logging.DEBUG if args.verbose >= 2 else logging.WARNING,
-            format="%(levelname)s %(name)s: %(message)s",
+            level=logging.DEBUG if args.verbose >= 2 else logging.WARNING, handlers=[console]
         )
         logging.getLogger("sieve").setLevel(logging.DEBUG if args.verbose else logging.INFO)
         if not getattr(args, "func", None):
@@ -214,7 +224,7 @@ def _main(argv: Sequence[str] | None) -> int:
 
         check_numeric_options(args)
         # Log lines go through tqdm so they do not break a progress bar in the middle.
-        with logging_redirect_tqdm():
+        with logging_redirect_tqdm(tqdm_class=bar_class()):
             code = int(args.func(args) or 0)
         sys.stdout.flush()
         return code
@@ -268,7 +278,7 @@ def _one_line(command: str, exc: BaseException, *, debug: bool, out: object = No
             f"unexpected {type(exc).__name__}: {exc} -- this is a bug in SIEVE or bad input it"
             " does not recognise yet; rerun with --debug for the traceback and report it"
         )
-    text = " ".join(text.split())  # one line, whatever the message held
+    text = printable(" ".join(text.split()), newlines=False)  # one line, no control codes
     if not debug and not isinstance(exc, SieveError) and "--debug" not in text:
         text += " (--debug shows the traceback)"
     return f"sieve {command}: error: {text}"

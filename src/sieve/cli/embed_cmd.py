@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -119,19 +118,18 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 def _progress(args: argparse.Namespace) -> Any:
     if args.no_progress:
         return None
-    from tqdm import tqdm
+    from sieve.cli._term import progress_bar
 
     positions = {"decode": 0, "encode": 1}
 
     def factory(*, desc: str, total: int, unit: str = "it") -> Any:
-        return tqdm(
+        return progress_bar(
             desc=f"{desc:>6}",
             total=total,
             unit=unit,
             position=positions.get(desc, 0),
             leave=True,
             dynamic_ncols=True,
-            file=sys.stderr,
             smoothing=0.1,
         )
 

@@ -95,10 +95,10 @@ def run(args: argparse.Namespace) -> int:
         if args.out is not None:
             progress = None
             if not args.no_progress:
-                from tqdm import tqdm
+                from sieve.cli._term import progress_bar
 
                 def progress(it):  # type: ignore[no-untyped-def]
-                    return tqdm(it, total=len(episodes), desc="export", unit="ep")
+                    return progress_bar(it, total=len(episodes), desc="export", unit="ep")
 
             result = export_subset(
                 reader,

@@ -99,8 +99,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
+    from sieve.cli._term import progress_bar
     from sieve.sim.generate import generate_metaworld_dataset, labels_path
     from sieve.sim.metaworld_env import TASKS, available_tasks
     from sieve.sim.quality import QualityMix, parse_mix
@@ -120,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
     stats: Counter[str] = Counter()
     frames = 0
 
-    with tqdm(total=total, unit="ep", desc="generate") as bar:
+    with progress_bar(total=total, unit="ep", desc="generate") as bar:
 
         def progress(info: dict[str, Any]) -> None:
             nonlocal frames

@@ -11,6 +11,7 @@ import argparse
 import json
 from typing import Any
 
+from sieve._text import printable
 from sieve.cli._common import add_dataset_arg, dataset_path
 
 __all__ = ["format_summary", "register", "run"]
@@ -31,38 +32,45 @@ def _shape(shape: list[int]) -> str:
     return "(" + ", ".join(str(d) for d in shape) + ("," if len(shape) == 1 else "") + ")"
 
 
+def _one(value: object) -> str:
+    """A value from the dataset as one printable line (no newline, no control codes)."""
+    return printable(value, newlines=False)
+
+
 def format_summary(summary: dict[str, Any]) -> str:
-    """The human-readable table `sieve inspect` prints."""
+    """The human-readable table `sieve inspect` prints; every string taken from the dataset
+    has its control characters (and newlines) escaped, so each row stays one line."""
     lengths = summary["episode_length"]
     lines = [
-        f"dataset      {summary['root']}",
-        f"version      {summary['version']}",
+        f"dataset      {_one(summary['root'])}",
+        f"version      {_one(summary['version'])}",
         f"fps          {summary['fps']:g}",
-        f"robot_type   {summary['robot_type'] or '-'}",
+        f"robot_type   {_one(summary['robot_type'] or '-')}",
         f"episodes     {summary['episodes']}",
         f"frames       {summary['frames']}"
         f"  (episode length min {lengths['min']} / mean {lengths['mean']:.1f}"
         f" / max {lengths['max']})",
-        f"cameras      {', '.join(summary['cameras']) or '-'}",
+        f"cameras      {_one(', '.join(summary['cameras']) or '-')}",
         f"tasks        {len(summary['tasks'])}",
     ]
     for i, task in enumerate(summary["tasks"][:20]):
-        lines.append(f"  [{i}] {task}")
+        lines.append(f"  [{i}] {_one(task)}")
     if len(summary["tasks"]) > 20:
         lines.append(f"  ... {len(summary['tasks']) - 20} more")
-    feats = summary["features"]
-    width = max(len(k) for k in feats) if feats else 10
+    feats = [(_one(name), f) for name, f in summary["features"].items()]
+    width = max(len(k) for k, _ in feats) if feats else 10
     lines.append("features")
     lines.append(f"  {'name'.ljust(width)}  {'dtype':8}  {'shape':14}  names")
-    for name, f in feats.items():
+    for name, f in feats:
         names = f.get("names")
         if isinstance(names, dict):
             names = next(iter(names.values()), None)
         if isinstance(names, list):
-            text = ", ".join(str(n) for n in names[:8]) + (", ..." if len(names) > 8 else "")
+            text = ", ".join(_one(n) for n in names[:8]) + (", ..." if len(names) > 8 else "")
         else:
             text = "-"
-        lines.append(f"  {name.ljust(width)}  {f['dtype']:8}  {_shape(f['shape']):14}  {text}")
+        dtype = _one(f["dtype"])
+        lines.append(f"  {name.ljust(width)}  {dtype:8}  {_shape(f['shape']):14}  {text}")
     lines.append(f"fingerprint  {summary['fingerprint']}")
     return "\n".join(lines)
 

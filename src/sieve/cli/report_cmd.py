@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 __all__ = ["register"]
 
@@ -55,8 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
+    from sieve.cli._term import progress_bar
     from sieve.io.output_guard import check_file_output
     from sieve.io.selection_files import (
         EPISODES_FILE,
@@ -91,12 +91,12 @@ def run(args: argparse.Namespace) -> int:
     config = ReportConfig(
         camera=args.camera, examples_per_primitive=args.examples, thumb_width=args.thumb_width
     )
-    bar: tqdm | None = None
+    bar: Any = None
 
     def progress(done: int, total: int) -> None:
         nonlocal bar
         if bar is None:
-            bar = tqdm(total=total, desc="gallery frames", unit="episode", leave=False)
+            bar = progress_bar(total=total, desc="gallery frames", unit="episode", leave=False)
         bar.update(done - bar.n)
 
     try:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -82,9 +81,9 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_progress:
         from functools import partial
 
-        from tqdm import tqdm
+        from sieve.cli._term import progress_bar
 
-        progress = partial(tqdm, file=sys.stderr, leave=False, dynamic_ncols=True)
+        progress = partial(progress_bar, leave=False, dynamic_ncols=True)
     reader = open_restricted(source, args, progress=progress)
     table = segment_dataset(reader, config, progress=progress)
     run_dir = prepare_run_dir(args.out, "segment", writes)

@@ -208,12 +208,10 @@ def _add_output_args(p: argparse.ArgumentParser) -> None:
 def _progress(args: argparse.Namespace) -> Any:
     if args.no_progress:
         return None
-    from tqdm import tqdm
+    from sieve.cli._term import progress_bar
 
     def factory(*, desc: str, total: int, unit: str = "it") -> Any:
-        return tqdm(
-            desc=desc, total=total, unit=unit, leave=False, file=sys.stderr, dynamic_ncols=True
-        )
+        return progress_bar(desc=desc, total=total, unit=unit, leave=False, dynamic_ncols=True)
 
     return factory
 
