@@ -5,6 +5,8 @@ for v3.0 only the parquet row groups that hold the asked episode (and only the a
 columns); for v2.x the episode's own parquet file. Video frames are decoded from the
 camera's mp4 at the episode-relative frame indices asked for (v3.0: offset by the
 episode's ``from_timestamp`` inside the shared file), seeking to the nearest keyframe.
+Each episode's rows come back in frame_index order, whatever order the file stores them
+in (see "Row order" below).
 """
 
 from __future__ import annotations
@@ -55,6 +57,87 @@ def _column_to_numpy(column: pa.ChunkedArray | pa.Array, name: str, what: str) -
     if not (pa.types.is_integer(typ) or pa.types.is_floating(typ) or pa.types.is_boolean(typ)):
         raise EpisodeDataError(f"{what}: column {name!r} has type {typ}, not a numeric column")
     return np.asarray(column.to_numpy(zero_copy_only=False))
+
+
+# Row order. Nothing in LeRobot's format says that the rows of a data file are stored in
+# frame order, so every read checks the frame_index column (read with the asked columns)
+# and gives each episode's rows sorted by it:
+#
+# - rows of an episode that are its own but out of order (a v2.x file, or a v3.0 row range
+#   that holds exactly the episode) are sorted by frame_index, stably;
+# - a v3.0 file whose rows are not grouped by episode (the episode's row range holds rows
+#   of other episodes: the file was shuffled, or the episodes table is out of date) is
+#   read whole once, its rows ordered by (episode_index, frame_index) with a stable sort,
+#   and every episode of that file is taken from that regrouped copy (one file's asked
+#   columns in memory, a warning once per file): the rows of one episode need not even be
+#   contiguous;
+# - an episode whose frame_index values are not 0..T-1, each once (a duplicate or a missing
+#   frame), is refused, naming the episode and the file, since no order makes it right.
+#
+# A file already in order (what lerobot and SIEVE write) pays for one more int64 column and
+# a vectorised comparison of it per block.
+FRAME_INDEX = "frame_index"
+
+
+def _frames_in_order(frame_index: np.ndarray, offsets: np.ndarray) -> bool:
+    """Whether the frame_index of every episode (rows ``offsets[k]:offsets[k + 1]``) runs
+    0, 1, ..., T-1."""
+    if len(frame_index) == 0:
+        return True
+    starts = offsets[:-1]
+    if (frame_index[starts] != 0).any():
+        return False
+    step = np.diff(frame_index)
+    step[starts[1:] - 1] = 1  # a new episode starts: its first row was checked above
+    return bool((step == 1).all())
+
+
+def _frame_order(frame_index: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """The rows of every episode (``offsets`` as above) sorted by frame_index (stable)."""
+    owner = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+    return np.lexsort((frame_index, owner))
+
+
+def _in_frame_order(arrays: dict[str, np.ndarray], offsets: np.ndarray) -> bool:
+    """Sort the rows of ``arrays`` (a block's columns) by frame_index within each episode,
+    in place; False where an episode's frames are not 0..T-1 each once (the per-episode
+    read then says which)."""
+    frames = arrays.get(FRAME_INDEX)
+    if frames is None:
+        return True
+    frames = frames.reshape(len(frames))  # (T,), or (T, 1) stored as a list
+    if _frames_in_order(frames, offsets):
+        return True
+    order = _frame_order(frames, offsets)
+    if not _frames_in_order(frames[order], offsets):
+        return False
+    for name, values in arrays.items():
+        arrays[name] = values[order]
+    return True
+
+
+def _with_index_columns(columns: list[str], schema: pa.Schema) -> list[str]:
+    """``columns`` and the episode_index and frame_index columns the file has (to check
+    which episode each row is, and its place in the episode)."""
+    extra = [c for c in ("episode_index", FRAME_INDEX) if c in schema.names]
+    return list(dict.fromkeys([*columns, *extra]))
+
+
+def _frame_problem(frame_index: np.ndarray) -> str:
+    """What is wrong with an episode's frame_index (not each of 0..T-1 once)."""
+    length = len(frame_index)
+    values, counts = np.unique(frame_index, return_counts=True)
+    parts = []
+    repeated = values[counts > 1]
+    if len(repeated):
+        parts.append(f"frame(s) {repeated[:5].tolist()} appear more than once")
+    missing = np.setdiff1d(np.arange(length), values)
+    if len(missing):
+        parts.append(f"frame(s) {missing[:5].tolist()} are missing")
+    outside = values[(values < 0) | (values >= length)]
+    if len(outside):
+        parts.append(f"value(s) {outside[:5].tolist()} are outside 0..{length - 1}")
+    return "; ".join(parts)
 
 
 #: LeRobot v2.x (a file per episode): at most this many files make one block.
@@ -109,6 +192,10 @@ class LeRobotReader:
         # (key, table), replaced as one value so that a reader shared by threads never
         # pairs one key with another key's table
         self._groups_cache: tuple[tuple[Any, ...], pa.Table] | None = None
+        # a data file whose rows are not grouped by episode, read whole and regrouped
+        # (see "Row order"): ((path, columns), its rows sorted, their episode_index)
+        self._regrouped: tuple[tuple[str, tuple[str, ...]], pa.Table, np.ndarray] | None = None
+        self._warned_unsorted: set[str] = set()  # those files (warned about once each)
         self._videos = VideoReaderCache()
         self._checked_video: set[tuple[int, str]] = set()
         # Set on a view made by restrict(): the fingerprint stays the whole dataset's.
@@ -293,25 +380,15 @@ class LeRobotReader:
             )
         pf, offsets = self._parquet(info.data_path)
         cols = self._resolve_columns(info.index, columns, pf.schema_arrow)
-        read_cols = (
-            list(dict.fromkeys([*cols, "episode_index"]))
-            if "episode_index" in pf.schema_arrow.names
-            else cols
-        )
-        stop = min(info.row_stop, int(offsets[-1]))
-        first = int(np.searchsorted(offsets, info.row_start, side="right") - 1)
-        last = int(np.searchsorted(offsets, stop, side="left"))
-        groups = list(range(max(first, 0), max(last, first + 1)))
-        groups = [g for g in groups if g < pf.metadata.num_row_groups]
-        table = self._decode_groups(
-            info.data_path, pf, offsets, groups, read_cols, info.row_stop - info.row_start
-        )
-        base = int(offsets[groups[0]]) if groups else 0
-        table = table.slice(info.row_start - base, info.row_stop - info.row_start)
-        if "episode_index" in table.column_names:
-            ep_col = table.column("episode_index").to_numpy()
-            if len(ep_col) != info.length or (len(ep_col) and (ep_col != info.index).any()):
-                table = self._read_by_filter(info, read_cols)
+        read_cols = _with_index_columns(cols, pf.schema_arrow)
+        table = self._regrouped_rows(info, read_cols, known_only=True)
+        if table is None:
+            table = self._range_rows(info, pf, offsets, read_cols)
+            if "episode_index" in table.column_names:
+                ep_col = table.column("episode_index").to_numpy()
+                if len(ep_col) != info.length or (len(ep_col) and (ep_col != info.index).any()):
+                    table = self._regrouped_rows(info, read_cols, known_only=False)
+                    assert table is not None
         if table.num_rows == 0:
             raise EpisodeDataError(
                 f"{what} has no rows in its parquet file; the episode is empty or the"
@@ -322,23 +399,85 @@ class LeRobotReader:
                 f"{what}: the parquet holds {table.num_rows} rows, the episode metadata says"
                 f" {info.length}; the dataset metadata is out of date"
             )
+        if FRAME_INDEX in table.column_names:
+            table = self._sorted_by_frame(table, info, what)
         return {c: _column_to_numpy(table.column(c), c, what) for c in cols}
 
-    def _read_by_filter(self, info: EpisodeInfo, columns: list[str]) -> pa.Table:
-        """Slow path: the row range in the metadata is off, select rows by episode_index."""
-        logger.warning(
-            "episode %d: rows %d..%d of %s are not this episode; selecting by episode_index",
-            info.index,
-            info.row_start,
-            info.row_stop,
-            info.data_path,
+    def _range_rows(
+        self, info: EpisodeInfo, pf: pq.ParquetFile, offsets: np.ndarray, read_cols: list[str]
+    ) -> pa.Table:
+        """The rows of the episode's row range (columns ``read_cols``), whatever they hold."""
+        stop = min(info.row_stop, int(offsets[-1]))
+        first = int(np.searchsorted(offsets, info.row_start, side="right") - 1)
+        last = int(np.searchsorted(offsets, stop, side="left"))
+        groups = list(range(max(first, 0), max(last, first + 1)))
+        groups = [g for g in groups if g < pf.metadata.num_row_groups]
+        table = self._decode_groups(
+            info.data_path, pf, offsets, groups, read_cols, info.row_stop - info.row_start
         )
-        table = pq.read_table(
-            self.root / info.data_path,
-            columns=columns,
-            filters=[("episode_index", "=", info.index)],
-        )
-        return table
+        base = int(offsets[groups[0]]) if groups else 0
+        return table.slice(info.row_start - base, info.row_stop - info.row_start)
+
+    def _regrouped_rows(
+        self, info: EpisodeInfo, read_cols: list[str], *, known_only: bool
+    ) -> pa.Table | None:
+        """The episode's rows found by episode_index in its whole data file, regrouped (see
+        "Row order" above): the file is read and sorted once, and kept for the next
+        episodes of the file. ``known_only``: only from a file already regrouped (else
+        None)."""
+        key = (info.data_path, tuple(read_cols))
+        cached = self._regrouped
+        if cached is None or cached[0] != key:
+            if known_only:
+                return None
+            if info.data_path not in self._warned_unsorted:
+                self._warned_unsorted.add(info.data_path)
+                logger.warning(
+                    "episode %d: rows %d..%d of %s are not this episode (the file's rows are"
+                    " not grouped by episode, or the episodes table is out of date); reading"
+                    " the file whole and finding each episode's rows by episode_index, which"
+                    " is slower: rewrite it sorted by episode_index, frame_index",
+                    info.index,
+                    info.row_start,
+                    info.row_stop,
+                    info.data_path,
+                )
+            table, owners = self._regroup_file(info.data_path, read_cols)
+            cached = self._regrouped = (key, table, owners)
+        _, table, owners = cached
+        lo, hi = np.searchsorted(owners, [info.index, info.index + 1])
+        return table.slice(int(lo), int(hi - lo))
+
+    def _regroup_file(self, rel: str, read_cols: list[str]) -> tuple[pa.Table, np.ndarray]:
+        """Data file ``rel`` (columns ``read_cols``) with its rows sorted by (episode_index,
+        frame_index), stably, and the sorted episode_index."""
+        whole = self._parquet(rel)[0].read(columns=read_cols)
+        n = whole.num_rows
+        owners = _column_to_numpy(whole.column("episode_index"), "episode_index", rel)
+        owners = owners.reshape(n)
+        if FRAME_INDEX in whole.column_names:
+            frames = _column_to_numpy(whole.column(FRAME_INDEX), FRAME_INDEX, rel).reshape(n)
+            order = np.lexsort((frames, owners))
+        else:
+            order = np.argsort(owners, kind="stable")
+        return whole.take(order), owners[order]
+
+    @staticmethod
+    def _sorted_by_frame(table: pa.Table, info: EpisodeInfo, what: str) -> pa.Table:
+        """The episode's rows sorted by frame_index; refuses frames that are not 0..T-1 once."""
+        frames = _column_to_numpy(table.column(FRAME_INDEX), FRAME_INDEX, what)
+        frames = frames.reshape(len(frames))
+        whole = np.array([0, len(frames)], dtype=np.int64)
+        if _frames_in_order(frames, whole):
+            return table
+        order = np.argsort(frames, kind="stable")
+        if not _frames_in_order(frames[order], whole):
+            raise EpisodeDataError(
+                f"{what}: frame_index should hold each of 0..{len(frames) - 1} once, but"
+                f" {_frame_problem(frames)}; the data file is corrupt: re-download it, or"
+                f" leave the episode out with --exclude-episodes {info.index}"
+            )
+        return table.take(order)
 
     def iter_episodes(
         self, columns: Sequence[str] | None = None, episodes: Iterable[int] | None = None
@@ -387,7 +526,7 @@ class LeRobotReader:
         """This reader with its own (not yet opened) data files, for another thread."""
         twin = copy.copy(self)
         twin._pf = twin._pf_path = twin._pf_offsets = None
-        twin._groups_cache = None
+        twin._groups_cache = twin._regrouped = None
         twin._videos = VideoReaderCache()
         twin._checked_video = set()
         return twin
@@ -426,7 +565,8 @@ class LeRobotReader:
                 for group in unit:
                     yield self._read_block(group, columns)
         finally:
-            self._groups_cache = None  # the pass is over: free the last large group
+            # the pass is over: free the last large group (or regrouped file)
+            self._groups_cache = self._regrouped = None
 
     def _blocks_from_threads(
         self, order: list[int], columns: Sequence[str], max_frames: int
@@ -450,7 +590,7 @@ class LeRobotReader:
             except Exception as exc:  # raised by the caller after the blocks before it
                 return blocks, exc
             finally:  # let the file (and its parsed footer) go
-                twin._groups_cache = None
+                twin._groups_cache = twin._regrouped = None
                 twin._pf = twin._pf_path = twin._pf_offsets = None
 
         units = self._file_units(order, max_frames)
@@ -483,8 +623,11 @@ class LeRobotReader:
         return table
 
     def _read_block(self, infos: list[EpisodeInfo], columns: Sequence[str]) -> EpisodeBlock:
+        regrouped = self._regrouped is not None and self._regrouped[0][0] == infos[0].data_path
         try:
-            if len(infos) > 1 and infos[0].data_path != infos[1].data_path:
+            if regrouped:  # rows not grouped by episode: read_episode finds them
+                block = None
+            elif len(infos) > 1 and infos[0].data_path != infos[1].data_path:
                 block = self._read_files_fast(infos, columns)
             else:
                 block = self._read_block_fast(infos, columns)
@@ -516,7 +659,7 @@ class LeRobotReader:
         cols = self._resolve_columns(infos[0].index, columns, pf.schema_arrow)
         if "episode_index" not in pf.schema_arrow.names:
             return None
-        read_cols = list(dict.fromkeys([*cols, "episode_index"]))
+        read_cols = _with_index_columns(cols, pf.schema_arrow)
         lo, hi = int(starts[0]), int(stops[-1])
         if hi > int(offsets[-1]):
             return None
@@ -536,6 +679,8 @@ class LeRobotReader:
             arrays = {c: v[rows] for c, v in arrays.items()}
         episodes = np.array([i.index for i in infos], dtype=np.int64)
         if not np.array_equal(arrays["episode_index"], np.repeat(episodes, lengths)):
+            return None
+        if not _in_frame_order(arrays, block_offsets):
             return None
         return EpisodeBlock(
             episodes=episodes,
@@ -559,7 +704,7 @@ class LeRobotReader:
             cols = self._resolve_columns(infos[0].index, columns, schema)
             if "episode_index" not in schema.names:
                 return None
-            read_cols = list(dict.fromkeys([*cols, "episode_index"]))
+            read_cols = _with_index_columns(cols, schema)
             scan = pa_dataset.dataset(
                 [str(self.root / i.data_path) for i in infos], schema=schema, format="parquet"
             )
@@ -575,6 +720,8 @@ class LeRobotReader:
             return None
         offsets = np.zeros(len(infos) + 1, dtype=np.int64)
         np.cumsum(lengths, out=offsets[1:])
+        if not _in_frame_order(arrays, offsets):
+            return None
         return EpisodeBlock(
             episodes=episodes, offsets=offsets, columns={c: arrays[c] for c in cols}
         )
@@ -672,6 +819,7 @@ class LeRobotReader:
         self._videos.close()
         self._pf = None
         self._pf_path = None
+        self._groups_cache = self._regrouped = None
 
     def __enter__(self) -> LeRobotReader:
         return self
