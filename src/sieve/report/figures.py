@@ -22,6 +22,7 @@ __all__ = [
     "k_curve_figure",
     "pattern_figure",
     "plotly_js",
+    "script_json",
 ]
 
 BEFORE_COLOR = "#9aa5b1"
@@ -44,9 +45,20 @@ def figure_json(fig: go.Figure) -> str:
     """The figure as JSON that is safe inside a ``<script>`` element."""
     pio = require("plotly.io", extra="report", purpose="the HTML report's figures")
     text: str = pio.to_json(fig, validate=False, pretty=False)
-    # "<" only occurs inside JSON strings, where \u003c means the same; this keeps
-    # "</script>" and "<!--" out of the page source.
-    return text.replace("<", "\\u003c")
+    return script_json(text)
+
+
+_SCRIPT_UNSAFE = str.maketrans(
+    {"<": "\\u003c", ">": "\\u003e", "&": "\\u0026", "\u2028": "\\u2028", "\u2029": "\\u2029"}
+)
+
+
+def script_json(text: str) -> str:
+    """JSON text made safe to place between ``<script>`` tags: ``<``, ``>``, ``&`` and the
+    line separators U+2028/U+2029 become ``\\uXXXX`` escapes. They can only occur inside
+    JSON strings, where the escape means the same character, so ``JSON.parse`` gives the
+    same value while no ``</script>`` or ``<!--`` is left in the page source."""
+    return text.translate(_SCRIPT_UNSAFE)
 
 
 def _layout(fig: go.Figure, *, height: int, **extra: Any) -> None:

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import base64
+import hashlib
 import html
 import json
+import re
 from dataclasses import dataclass
 from importlib import resources
 from typing import Any
@@ -14,7 +17,7 @@ from sieve._version import __version__
 from sieve.report.data import END, Coverage, RunData, pattern_label
 from sieve.report.gallery import Gallery
 
-__all__ = ["PageParts", "render_page"]
+__all__ = ["PageParts", "content_security_policy", "render_page"]
 
 
 def _e(value: Any) -> str:
@@ -324,7 +327,7 @@ def _gallery(parts: PageParts) -> str:
                 else '<span class="dropped">dropped</span>'
             )
             figs = "".join(
-                f'<figure><img src="{uri}" alt="primitive {prim.primitive}, episode {ex.episode},'
+                f'<figure><img src="{_e(uri)}" alt="primitive {prim.primitive}, episode {ex.episode},'
                 f' frame {f}" decoding="async"><figcaption>{label} · f{f}</figcaption></figure>'
                 for (f, uri), label in zip(ex.frames, ("start", "middle", "end"), strict=False)
             )
@@ -379,6 +382,39 @@ def _episodes(parts: PageParts) -> str:
     )
 
 
+def _source_hash(text: str) -> str:
+    """The CSP source expression that allows exactly this inline script or style text."""
+    digest = hashlib.sha256(text.encode("utf-8")).digest()
+    return "'sha256-" + base64.b64encode(digest).decode("ascii") + "'"
+
+
+def content_security_policy(scripts: list[str]) -> str:
+    """The page's Content-Security-Policy: nothing may load from anywhere (no network, no
+    other file); the only scripts that run are the inline ones in ``scripts`` (allowed by
+    their hashes) and ``blob:`` URLs, which only a script already running in the page can
+    make (report.js starts plotly.js that way), so inline event handlers and injected
+    ``<script>`` elements never run. Images: ``data:`` (the gallery) and ``blob:``
+    (plotly's image export). Inline styles are allowed because plotly.js adds ``<style>``
+    elements of its own at run time whose text the page cannot know in advance; with
+    every load blocked, a style can change only how the page looks."""
+    script_src = " ".join([*(_source_hash(t) for t in scripts), "blob:"])
+    return (
+        "default-src 'none'; "
+        f"script-src {script_src}; "
+        "style-src 'unsafe-inline'; "
+        "img-src data: blob:; "
+        "base-uri 'none'; form-action 'none'"
+    )
+
+
+def _raw_text(tag: str, text: str) -> str:
+    """``text`` checked to stay inside a ``<tag>`` element: it must not close the element
+    or open an HTML comment (which changes how a browser finds the end of a script)."""
+    if re.search(rf"</{tag}|<!--", text, flags=re.IGNORECASE):
+        raise ValueError(f"text for a <{tag}> element contains '</{tag}' or '<!--'")
+    return text
+
+
 def render_page(parts: PageParts) -> str:
     """The complete HTML document."""
     run = parts.run
@@ -401,7 +437,8 @@ def render_page(parts: PageParts) -> str:
         )
     )
     specs = "".join(
-        f'<script type="application/json" id="{fig_id}-spec">{spec}</script>'
+        f'<script type="application/json" id="{_e(fig_id)}-spec">'
+        f"{_raw_text('script', spec)}</script>"
         for fig_id, spec in parts.figures.items()
         if spec
     )
@@ -415,20 +452,26 @@ def render_page(parts: PageParts) -> str:
             _episodes(parts),
         )
     )
+    css = _raw_text("style", _asset("report.css"))
+    js = _raw_text("script", _asset("report.js"))
+    csp = content_security_policy([js])
     return (
         "<!DOCTYPE html>\n"
         '<html lang="en"><head><meta charset="utf-8">'
+        # the policy holds no '"', '<', '>' or '&' (hashes are base64), so it reads as is
+        f'<meta http-equiv="Content-Security-Policy" content="{csp}">'
         '<meta name="viewport" content="width=device-width, initial-scale=1">'
         '<meta name="generator" content="sieve ' + _e(__version__) + '">'
-        f"<title>{_e(title)}</title><style>{_asset('report.css')}</style></head><body>"
+        f"<title>{_e(title)}</title><style>{css}</style></head><body>"
         f'<header><h1>{_e(title)}</h1><p class="sub">{_e(sub)}</p><nav>{nav}</nav></header>'
         f"<main>{body}</main>"
         f"<footer>Written by sieve {_e(__version__)} from {_e(run.run_dir)}. "
         f"Pattern labels such as {_e(pattern_label((3, 1, 4)))} list an episode's primitives "
         "in order.</footer>"
         f"{specs}"
-        f'<script type="application/octet-stream" id="episode-data">{parts.table_blob}</script>'
-        f"<script>{_asset('report.js')}</script>"
-        f'<script type="text/plain" id="plotly-js">{parts.plotly_js}</script>'
+        '<script type="application/octet-stream" id="episode-data">'
+        f"{_raw_text('script', parts.table_blob)}</script>"
+        f"<script>{js}</script>"
+        f'<script type="text/plain" id="plotly-js">{_raw_text("script", parts.plotly_js)}</script>'
         "</body></html>\n"
     )

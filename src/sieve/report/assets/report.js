@@ -18,6 +18,15 @@
     score: "score", kept: "selected", selected: "selected"
   };
 
+  // Own properties only: a column named "constructor" or "__proto__" is just a column.
+  function own(obj, key) { return Object.prototype.hasOwnProperty.call(obj, key); }
+  // An element holding ``text`` as text (never parsed as HTML).
+  function el(tag, text) {
+    var node = document.createElement(tag);
+    if (text != null) { node.textContent = text; }
+    return node;
+  }
+
   function fmtInt(v) { return v == null ? "" : Number(v).toLocaleString("en-US"); }
   function fmtFloat(v) {
     var a = Math.abs(v);
@@ -34,11 +43,11 @@
     if (!src) { return Promise.reject(new Error("plotly.js is missing from this page")); }
     return new Promise(function (resolve, reject) {
       var url = URL.createObjectURL(new Blob([src.textContent], { type: "text/javascript" }));
-      var el = document.createElement("script");
-      el.src = url;
-      el.onload = function () { URL.revokeObjectURL(url); resolve(); };
-      el.onerror = function () { reject(new Error("plotly.js could not be started")); };
-      document.body.appendChild(el);
+      var tag = document.createElement("script");
+      tag.src = url;  // the page's CSP allows blob: scripts, which only this page can make
+      tag.addEventListener("load", function () { URL.revokeObjectURL(url); resolve(); });
+      tag.addEventListener("error", function () { reject(new Error("plotly.js could not be started")); });
+      document.body.appendChild(tag);
     });
   }
 
@@ -118,11 +127,23 @@
     this.pageEl = q("#episode-page");
     this.thead = q("table.episodes thead");
     this.tbody = q("table.episodes tbody");
-    var heads = this.columns.map(function (c) {
-      return '<th data-col="' + c + '" title="sort by ' + (LABELS[c] || c) + '">' + (LABELS[c] || c) + "</th>";
+    // Column names come from the run's files: they only ever become text and attribute
+    // values set through the DOM, never markup.
+    var head = document.createElement("tr");
+    this.columns.forEach(function (c) {
+      var label = own(LABELS, c) ? LABELS[c] : c;
+      var th = el("th", label);
+      th.setAttribute("data-col", c);
+      th.title = "sort by " + label;
+      head.appendChild(th);
     });
-    if (this.hasWhy) { heads.push('<th class="nosort" title="why the episode was kept or dropped">why</th>'); }
-    this.thead.innerHTML = "<tr>" + heads.join("") + "</tr>";
+    if (this.hasWhy) {
+      var why = el("th", "why");
+      why.className = "nosort";
+      why.title = "why the episode was kept or dropped";
+      head.appendChild(why);
+    }
+    this.thead.replaceChildren(head);
     this.thead.addEventListener("click", function (ev) {
       var th = ev.target.closest("th[data-col]");
       if (!th) { return; }
@@ -161,8 +182,8 @@
     terms.forEach(function (term) {
       var m = term.match(/^([a-z_]+)(:|==|=|>=|<=|>|<|!=)(.*)$/);
       if (m) {
-        var key = ALIASES[m[1]] || m[1], op = m[2], value = m[3];
-        if (!(key in self.data)) { errors.push("unknown column " + m[1]); return; }
+        var key = own(ALIASES, m[1]) ? ALIASES[m[1]] : m[1], op = m[2], value = m[3];
+        if (!own(self.data, key)) { errors.push("unknown column " + m[1]); return; }
         if (key === "pattern") {
           var hits = self.patternMask(value, op === ":" ? "contains" : "equals");
           var col = self.data.pattern;
@@ -270,44 +291,54 @@
     return kept ? "kept" : "dropped";
   };
 
-  function esc(s) {
-    return String(s).replace(/[&<>"]/g, function (c) { return { "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;" }[c]; });
-  }
+  // Known columns are styled by their name; others get no class (a column name from the
+  // run's files must not pick up the style of a known one).
+  EpisodeTable.prototype.cellClass = function (col) {
+    if (col === "selected") { return "kept"; }
+    return own(LABELS, col) ? col : "";
+  };
 
   EpisodeTable.prototype.render = function () {
     var total = this.order.length, size = this.pageSize;
     this.page = Math.min(this.page, this.lastPage());
-    var start = this.page * size, end = Math.min(total, start + size), rows = [];
-    for (var r = start; r < end; r++) {
-      var i = this.order[r], cells = [];
+    var start = this.page * size, end = Math.min(total, start + size), rows = 0;
+    var body = document.createDocumentFragment();
+    var classes = this.columns.map(this.cellClass, this);
+    for (var r = start; r < end; r++, rows++) {
+      var i = this.order[r], tr = document.createElement("tr");
       for (var c = 0; c < this.columns.length; c++) {
-        var col = this.columns[c];
-        cells.push('<td class="' + (col === "selected" ? "kept" : col) + '">' + esc(this.cell(col, i)) + "</td>");
+        var td = el("td", this.cell(this.columns[c], i));
+        if (classes[c]) { td.className = classes[c]; }
+        tr.appendChild(td);
       }
-      if (this.hasWhy) { cells.push('<td class="why">' + esc(this.why(i)) + "</td>"); }
-      var cls = "selected" in this.data ? (this.data.selected[i] ? "kept" : "dropped") : "";
-      rows.push('<tr class="' + cls + '">' + cells.join("") + "</tr>");
+      if (this.hasWhy) { var why = el("td", this.why(i)); why.className = "why"; tr.appendChild(why); }
+      if ("selected" in this.data) { tr.className = this.data.selected[i] ? "kept" : "dropped"; }
+      body.appendChild(tr);
     }
-    this.tbody.innerHTML = rows.length ? rows.join("") :
-      '<tr><td colspan="' + (this.columns.length + 1) + '">no episode matches</td></tr>';
+    if (!rows) {
+      var none = el("td", "no episode matches");
+      none.colSpan = this.columns.length + 1;
+      body.appendChild(document.createElement("tr")).appendChild(none);
+    }
+    this.tbody.replaceChildren(body);
     this.countEl.textContent = total ? "rows " + fmtInt(start + 1) + "–" + fmtInt(end) + " of " + fmtInt(total) +
       (total !== this.n ? " (filtered from " + fmtInt(this.n) + ")" : "") : "0 of " + fmtInt(this.n) + " rows";
     this.pageEl.textContent = "page " + fmtInt(this.page + 1) + " / " + fmtInt(this.lastPage() + 1);
-    this.root.setAttribute("data-rows", String(rows.length));
+    this.root.setAttribute("data-rows", String(rows));
     this.root.setAttribute("data-matches", String(total));
   };
 
   EpisodeTable.prototype.downloadCsv = function () {
     var self = this, cols = this.columns;
-    var lines = [cols.join(",")];
+    var quote = function (s) { return /[",\n\r]/.test(s) ? '"' + s.replace(/"/g, '""') + '"' : s; };
+    var lines = [cols.map(quote).join(",")];
     for (var r = 0; r < this.order.length; r++) {
       var i = this.order[r];
       lines.push(cols.map(function (c) {
         var v = self.data[c][i];
         if (v == null) { return ""; }
         if (c === "pattern") { return self.patterns[v]; }
-        var s = String(v);
-        return /[",\n]/.test(s) ? '"' + s.replace(/"/g, '""') + '"' : s;
+        return quote(String(v));
       }).join(","));
     }
     var url = URL.createObjectURL(new Blob([lines.join("\n") + "\n"], { type: "text/csv" }));
