@@ -88,7 +88,8 @@ def _hostile_run(tmp_path: Path) -> tuple[Path, Path]:
         cameras=[CAMERA],
         image_size=(32, 48),
     )
-    assert BREAKOUT in str(root) and IMG in str(root)
+    assert BREAKOUT in str(root)
+    assert IMG in str(root)
     curve = [{"k": k, "J": 0.5 - 0.05 * k, "R": 2.0 * k, "score": 0.1 * k} for k in (2, 3, 4)]
     result = MethodResult(
         selected=np.flatnonzero(KEPT).astype(np.int64),
@@ -249,11 +250,14 @@ _AUDIT = """(function () {
     });
   });
   document.querySelectorAll("img").forEach(function (im) {
-    var ok = im.closest("#gallery figure") && im.getAttribute("src").indexOf("data:image/jpeg;base64,") === 0;
+    var ok = im.closest("#gallery figure") &&
+      im.getAttribute("src").indexOf("data:image/jpeg;base64,") === 0;
     if (!ok) { out.imgs.push(im.outerHTML.slice(0, 120)); }
   });
   document.querySelectorAll("svg").forEach(function (s) {
-    if (!s.closest("[data-figure]") && s.id !== "js-plotly-tester") { out.svgs.push(s.outerHTML.slice(0, 120)); }
+    if (!s.closest("[data-figure]") && s.id !== "js-plotly-tester") {
+      out.svgs.push(s.outerHTML.slice(0, 120));
+    }
   });
   document.querySelectorAll("script").forEach(function (s) {
     out.scripts.push(s.src ? s.src.slice(0, 5) : (s.id || "(report.js)"));
@@ -281,7 +285,8 @@ def test_hostile_run_in_headless_chromium_runs_nothing_and_shows_every_string(
         page.navigate(path.resolve().as_uri())
         check = page.evaluate("window.sieveReport.ready", timeout=120)
         assert check["figuresDrawn"] == 4
-        assert check["tableReady"] and check["tableMatches"] == 4
+        assert check["tableReady"]
+        assert check["tableMatches"] == 4
         assert check["galleryImagesLoaded"] == check["galleryImages"] == 3 * 3
         assert _settled(page, "typeof window.__pwned") == "undefined"
         audit = page.evaluate(_AUDIT)
@@ -305,7 +310,8 @@ def test_hostile_run_in_headless_chromium_runs_nothing_and_shows_every_string(
         # every hostile string is shown as text where it belongs
         page.evaluate("document.querySelectorAll('details').forEach(d => d.open = true)")
         heads = page.evaluate(
-            "Array.from(document.querySelectorAll('table.episodes thead th')).map(t => t.textContent)"
+            "Array.from(document.querySelectorAll('table.episodes thead th'))"
+            ".map(t => t.textContent)"
         )
         cells = page.evaluate("document.querySelector('table.episodes tbody').textContent")
         text = {
@@ -333,7 +339,7 @@ def test_hostile_run_in_headless_chromium_runs_nothing_and_shows_every_string(
         # page some other way does not run
         page.evaluate(
             "document.body.insertAdjacentHTML('beforeend', "
-            "'<img id=\"probe\" src=\"data:,\" onerror=\"window.__probe=1\">');"
+            '\'<img id="probe" src="data:," onerror="window.__probe=1">\');'
             "var s = document.createElement('script'); s.textContent = 'window.__probe=2';"
             "document.body.appendChild(s);"
         )
@@ -345,7 +351,8 @@ def test_hostile_run_in_headless_chromium_runs_nothing_and_shows_every_string(
     assert "function Object()" not in cells
     for task in TASKS:
         assert task in text["#tasks"]
-    assert IMG in text["#quality"] and SVG in text["#quality"] and COMMENT in text["#quality"]
+    for shown in (IMG, SVG, COMMENT):
+        assert shown in text["#quality"], shown
     for shown in (METHOD, str(root), QUOTE, COMMENT, URL, IMG, BREAKOUT, SVG):
         assert shown in text["#summary"], shown
     assert CAMERA in text["#gallery"]

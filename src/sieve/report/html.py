@@ -327,8 +327,9 @@ def _gallery(parts: PageParts) -> str:
                 else '<span class="dropped">dropped</span>'
             )
             figs = "".join(
-                f'<figure><img src="{_e(uri)}" alt="primitive {prim.primitive}, episode {ex.episode},'
-                f' frame {f}" decoding="async"><figcaption>{label} · f{f}</figcaption></figure>'
+                f'<figure><img src="{_e(uri)}" alt="primitive {prim.primitive}, episode '
+                f'{ex.episode}, frame {f}" decoding="async">'
+                f"<figcaption>{label} · f{f}</figcaption></figure>"
                 for (f, uri), label in zip(ex.frames, ("start", "middle", "end"), strict=False)
             )
             examples.append(
