@@ -59,7 +59,14 @@ def parse_repo_id(text: str) -> tuple[str, str | None]:
         raise ConfigError(
             f"{text!r} is not a Hugging Face repo id (owner/name or owner/name@revision)"
         )
-    return m.group("repo"), m.group("revision")
+    revision = m.group("revision")
+    if revision is not None and any(p in ("", ".", "..") for p in revision.split("/")):
+        # the revision names a file under the cache's refs/: it may not climb out of it
+        raise ConfigError(
+            f"{text!r}: the revision {revision!r} is not a branch, tag or commit (it holds an"
+            " empty, '.' or '..' part); write owner/name@main, a tag or a commit sha"
+        )
+    return m.group("repo"), revision
 
 
 def hub_cache_dir() -> Path:

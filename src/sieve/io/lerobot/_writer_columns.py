@@ -16,6 +16,7 @@ import numpy as np
 import pyarrow as pa
 
 from sieve.errors import ConfigError, EpisodeDataError
+from sieve.io import names
 from sieve.io.lerobot import layout
 from sieve.io.lerobot._stats import numeric_stats
 from sieve.io.lerobot.video import PacketRun
@@ -112,6 +113,8 @@ def normalise_features(features: Mapping[str, Mapping[str, Any]]) -> dict[str, d
                 f"feature {name!r} has dtype {dtype!r}; the writer supports"
                 f" {sorted(NUMERIC_DTYPES)} and 'video'"
             )
+        if dtype == "video":  # its key becomes a folder of the written dataset
+            names.check_component(name, "the camera key", "the dataset to write")
         if dtype == "video" and (len(shape) != 3 or shape[2] != 3):
             raise ConfigError(f"video feature {name!r} needs shape [H, W, 3], got {shape}")
         entry: dict[str, Any] = {"dtype": dtype, "shape": shape, "names": spec.get("names")}

@@ -21,6 +21,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from sieve.errors import DatasetFormatError
+from sieve.io import names
 from sieve.io.lerobot import layout
 
 __all__ = ["DatasetMetadata", "EpisodeInfo", "FeatureInfo", "VideoRef", "load_metadata"]
@@ -189,18 +190,84 @@ def _features(info: dict[str, Any], info_path: Path) -> dict[str, FeatureInfo]:
                 f"{info_path}: feature {name!r} has dtype {spec['dtype']!r}; expected a string"
             )
         shape = tuple(shape_spec)
+        if spec["dtype"] == "video":  # a camera's key is a folder name of its videos
+            names.check_component(name, "the camera key", info_path)
         out[name] = FeatureInfo(
             name=name, dtype=str(spec["dtype"]), shape=shape, names=spec.get("names")
         )
     return out
 
 
+# the integer fields of each version's path templates (``video_key`` is the camera's key)
+_V2_FIELDS = ("episode_chunk", "episode_index")
+_V3_FIELDS = ("chunk_index", "file_index")
+# chunk and file indices above this are not a real dataset's (and make absurd file names)
+_MAX_FILE_INDEX = 10**9
+
+
+def _templates(
+    info: dict[str, Any],
+    info_path: Path,
+    data_default: str,
+    video_default: str,
+    integers: tuple[str, ...],
+) -> tuple[str, str]:
+    """The data and video path templates of ``info``, checked (docs/safety.md, names)."""
+    data_tpl = info.get("data_path") or data_default
+    video_tpl = info.get("video_path") or video_default
+    names.check_template(data_tpl, names.trial_fields(integers=integers), "data_path", info_path)
+    names.check_template(
+        video_tpl,
+        names.trial_fields("video_key", integers=integers),
+        "video_path",
+        info_path,
+    )
+    return data_tpl, video_tpl
+
+
+def _chunks_size(info: dict[str, Any], info_path: Path) -> int:
+    """``chunks_size`` of a v2.x dataset: a positive integer (episodes per chunk folder)."""
+    value = info.get("chunks_size")
+    if value is None:
+        return layout.DEFAULT_CHUNK_SIZE
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise DatasetFormatError(
+            f"{info_path}: chunks_size is {value!r}; expected a positive integer (the episodes"
+            " per chunk folder, 1000 in LeRobot's datasets). Fix the metadata"
+        )
+    return value
+
+
+def _check_file_indices(ep_dir: Path, table: pa.Table, cameras: list[str]) -> None:
+    """Every chunk and file index of the v3.0 episodes table is an integer in range."""
+    keys = ["data/chunk_index", "data/file_index"]
+    for cam in cameras:
+        keys += [layout.video_column(cam, "chunk_index"), layout.video_column(cam, "file_index")]
+    for key in keys:
+        column = table.column(key)
+        if not pa.types.is_integer(column.type):
+            raise DatasetFormatError(
+                f"{ep_dir}: the column {key} has type {column.type}; expected integers. The"
+                " episode metadata is corrupt: re-download or re-convert the dataset"
+            )
+        values = column.to_numpy(zero_copy_only=False)
+        bad = np.flatnonzero((values < 0) | (values >= _MAX_FILE_INDEX))
+        if bad.size:
+            i = int(bad[0])
+            raise DatasetFormatError(
+                f"{ep_dir}: episode {table.column('episode_index')[i].as_py()!r} has {key} ="
+                f" {values[i]!r}; expected an integer in [0, {_MAX_FILE_INDEX}). The episode"
+                " metadata is corrupt: re-download or re-convert the dataset"
+            )
+
+
 def _load_v2(
     root: Path, info: dict[str, Any], cameras: list[str]
 ) -> tuple[dict[int, EpisodeInfo], list[str]]:
-    chunks_size = int(info.get("chunks_size") or layout.DEFAULT_CHUNK_SIZE)
-    data_tpl = info.get("data_path") or layout.DATA_PATH_V2
-    video_tpl = info.get("video_path") or layout.VIDEO_PATH_V2
+    chunks_size = _chunks_size(info, root / layout.INFO_PATH)
+    data_tpl, video_tpl = _templates(
+        info, root / layout.INFO_PATH, layout.DATA_PATH_V2, layout.VIDEO_PATH_V2, _V2_FIELDS
+    )
     task_rows = _load_jsonl(root / layout.TASKS_JSONL)
     with reading(root / layout.TASKS_JSONL, "each line needs task_index and task"):
         tasks_by_index = {int(r["task_index"]): str(r["task"]) for r in task_rows}
@@ -323,8 +390,10 @@ def _episodes_v3(
     cameras: list[str],
 ) -> dict[int, EpisodeInfo]:
     cols = {c: table.column(c).to_pylist() for c in needed}
-    data_tpl = info.get("data_path") or layout.DATA_PATH_V3
-    video_tpl = info.get("video_path") or layout.VIDEO_PATH_V3
+    data_tpl, video_tpl = _templates(
+        info, ep_dir.parent / "info.json", layout.DATA_PATH_V3, layout.VIDEO_PATH_V3, _V3_FIELDS
+    )
+    _check_file_indices(ep_dir, table, cameras)
     # First global row of each data file = smallest dataset_from_index of its episodes.
     file_start: dict[tuple[int, int], int] = {}
     for i in range(table.num_rows):

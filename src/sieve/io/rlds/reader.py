@@ -44,6 +44,7 @@ import numpy as np
 from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError
 from sieve.io.lerobot.metadata import EpisodeInfo, FeatureInfo
 from sieve.io.lerobot.reader import LeRobotReader
+from sieve.io.names import check_component
 from sieve.io.protocol import BLOCK_FRAMES, EpisodeBlock, blocks_from_episodes
 from sieve.io.rlds import tfrecord
 from sieve.stages.gripper import GripperDetection, GripperSpec, parse_gripper_spec
@@ -504,6 +505,8 @@ def open_rlds(
     for shard, expected in zip(
         _shard_names(name, splits[split], file_format), lengths, strict=True
     ):
+        # a shard is a file of the builder folder, never a path elsewhere
+        check_component(shard, "the shard file name", builder / "dataset_info.json")
         path = builder / shard
         if not path.is_file():
             raise DatasetFormatError(f"shard {path} of split {split!r} is missing; re-download it")
