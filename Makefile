@@ -30,9 +30,10 @@ demo: $(BIN)/.core-installed
 test: $(BIN)/.test-installed
 	$(BIN)/python -m pytest -q
 
-# The property test of docs/safety.md at full size (CI runs 100 of these cases).
+# The property tests of docs/safety.md at full size (CI runs 100 cases of each).
 test-foreign: $(BIN)/.test-installed
-	SIEVE_FOREIGN_CASES=500 $(BIN)/python -m pytest -q tests/io/test_foreign_files.py
+	SIEVE_FOREIGN_CASES=500 SIEVE_HOSTILE_CASES=500 $(BIN)/python -m pytest -q \
+		tests/io/test_foreign_files.py tests/io/test_hostile_datasets.py
 
 lint: $(BIN)/.test-installed
 	$(BIN)/ruff check src tests benchmarks
