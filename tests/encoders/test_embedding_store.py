@@ -166,3 +166,62 @@ def test_writing_an_episode_twice_is_refused(tmp_path: Path, reader, segments) -
     res = run_embedding(reader, segments, make_encoder("proprio"), store=tmp_path)
     with pytest.raises(EncoderError, match=r"episodes \[0\] are already in the store"):
         res.store.write_shard({0: np.zeros((1, 3), np.float32)})
+
+
+def _flip_feature_byte(shard: Path) -> None:
+    """Flip one bit in the middle of the feature column's data page (its CRC then fails)."""
+    column = pq.ParquetFile(shard).metadata.row_group(0).column(2)
+    assert column.path_in_schema.startswith("feature")
+    data = bytearray(shard.read_bytes())
+    data[column.data_page_offset + column.total_compressed_size // 2] ^= 0x10
+    shard.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("stream", [False, True])
+def test_damaged_shard_is_recomputed_on_resume(
+    tmp_path: Path, reader, segments, caplog: pytest.LogCaptureFixture, stream: bool
+) -> None:
+    clean = run_embedding(reader, segments, make_encoder("proprio")).features
+    first = run_embedding(
+        reader, segments, make_encoder("proprio"), store=tmp_path, shard_episodes=3
+    )
+    shard = first.store.shard_paths()[1]  # episodes 3, 4, 5
+    _flip_feature_byte(shard)
+    with pytest.raises(OSError, match="CRC"):  # the damage is real: pyarrow notices it
+        pq.ParquetFile(shard, page_checksum_verification=True).read()
+
+    again = CountingEncoder(make_encoder("proprio"))
+    with caplog.at_level("WARNING", logger="sieve.encoders.store"):
+        res = run_embedding(reader, segments, again, store=tmp_path, stream=stream)
+    assert again.calls == [3, 4, 5]  # only the damaged shard's episodes
+    assert res.reused_episodes == 4
+    assert not shard.exists()
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert warned == [
+        f"embedding shard {shard.name} is damaged (CRC mismatch); recomputing its 3 episodes"
+        " (3, 4, 5)"
+    ]
+    features = res.features
+    np.testing.assert_array_equal(features.episode_index, clean.episode_index)
+    np.testing.assert_array_equal(features.segment_index, clean.segment_index)
+    if stream:  # read block by block, the pages' CRCs checked
+        values = np.empty_like(clean.values)
+        for positions, block in features.blocks(5, check=True):
+            values[positions] = block
+    else:
+        values = features.values
+    np.testing.assert_array_equal(values, clean.values)
+
+
+def test_empty_shard_is_recomputed(tmp_path: Path, reader, segments, caplog) -> None:
+    first = run_embedding(
+        reader, segments, make_encoder("proprio"), store=tmp_path, shard_episodes=4
+    )
+    shard = first.store.shard_paths()[0]
+    shard.write_bytes(b"")
+    again = CountingEncoder(make_encoder("proprio"))
+    with caplog.at_level("WARNING", logger="sieve.encoders.store"):
+        res = run_embedding(reader, segments, again, store=tmp_path)
+    assert again.calls == [0, 1, 2, 3]
+    assert "is damaged (empty (0 bytes)); recomputing its episodes" in caplog.text
+    np.testing.assert_array_equal(res.features.values, first.features.values)

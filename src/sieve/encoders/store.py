@@ -12,6 +12,11 @@ and renamed, so a shard is either whole or absent, and every episode lives in ex
 shard: an interrupted run loses at most the episodes not yet flushed and never stores one
 twice. Episodes skipped as unreadable (``--skip-bad``) are not stored: a rerun tries them
 again (they fail fast), so a repaired video is picked up without ``--force``.
+
+Each page of a shard carries a CRC-32. When a run resumes, every shard is read once with
+those checks on (:meth:`EmbeddingStore.done_episodes`); a shard damaged since it was
+written (a flipped bit, a truncated copy, an empty file) is deleted with a warning that
+names it, and its episodes are computed again with the others still missing.
 """
 
 from __future__ import annotations
@@ -148,13 +153,15 @@ class EmbeddingStore:
         return sorted(self.path.glob(f"{SHARD_PREFIX}*{SHARD_SUFFIX}"))
 
     def done_episodes(self) -> set[int]:
-        """Episodes already embedded."""
+        """Episodes already embedded, in shards that pass their checks (the first call
+        reads every shard in full; a damaged one is deleted, so its episodes are not done)."""
         if self._done is None:
             done: set[int] = set()
             for p in self.shard_paths():
-                with _shard(p):
-                    eps = pq.read_table(p, columns=["episode_index"]).column(0).to_numpy()
-                done.update(np.unique(eps).tolist())
+                eps = _checked_episodes(p)
+                if eps is None:
+                    continue
+                done.update(eps)
             self._done = done
         return set(self._done)
 
@@ -299,6 +306,57 @@ def _shard(path: Path) -> Iterator[None]:
             " copy or a full disk). Delete that shard to recompute only its episodes, or"
             " recompute everything (sieve embed --force; sieve select --no-cache)"
         ) from exc
+
+
+def _checked_episodes(path: Path) -> list[int] | None:
+    """The episodes of shard ``path`` once all its pages pass their CRC-32 and its columns
+    are the store's; None after deleting a shard that does not (with a warning)."""
+    try:
+        with _shard(path):
+            episodes = _read_whole_shard(path)
+        return episodes
+    except FeaturesError as exc:
+        reason = _damage(exc.__cause__, path)
+    what = _episodes_named(path)
+    with contextlib.suppress(FileNotFoundError):
+        path.unlink()
+    logger.warning(
+        "embedding shard %s is damaged (%s); recomputing its %s", path.name, reason, what
+    )
+    return None
+
+
+def _read_whole_shard(path: Path) -> list[int]:
+    """Read every row group of a shard with the page checksums checked (the values are
+    dropped); its sorted episodes. Raises what pyarrow raises for damage."""
+    pf = pq.ParquetFile(path, page_checksum_verification=True)
+    if not set(_SCHEMA.names) <= set(pf.schema_arrow.names):
+        raise pa.ArrowInvalid(f"columns {pf.schema_arrow.names}, expected {_SCHEMA.names}")
+    episodes: set[int] = set()
+    for group in range(pf.num_row_groups):
+        table = pf.read_row_group(group, columns=_SCHEMA.names)
+        episodes.update(np.unique(table.column("episode_index").to_numpy()).tolist())
+    return sorted(episodes)
+
+
+def _damage(exc: BaseException | None, path: Path) -> str:
+    """What is wrong with a shard, in a few words."""
+    text = " ".join(str(exc).split())
+    if path.exists() and path.stat().st_size == 0:
+        return "empty (0 bytes)"
+    if "crc" in text.lower() or "checksum" in text.lower():
+        return "CRC mismatch"
+    return f"unreadable: {text[:120]}"
+
+
+def _episodes_named(path: Path) -> str:
+    """ "N episodes (a, b, ...)" of a damaged shard, as far as its episode column reads."""
+    try:
+        eps = np.unique(pq.read_table(path, columns=["episode_index"]).column(0).to_numpy())
+    except (pa.ArrowException, OSError, ValueError):
+        return "episodes (their list is unreadable too)"
+    listed = ", ".join(str(int(e)) for e in eps[:10]) + (", ..." if eps.size > 10 else "")
+    return f"{eps.size} episode{'s' if eps.size != 1 else ''} ({listed})"
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
