@@ -348,6 +348,11 @@ def _load_v3(
     tasks = _load_tasks_v3(root)
     ep_dir = root / layout.EPISODES_DIR_V3
     files = sorted(ep_dir.glob("chunk-*/file-*.parquet"))
+    if not files and info.get("total_episodes") == 0:
+        raise DatasetFormatError(
+            f"{root} has 0 episodes (meta/info.json: total_episodes 0); there is nothing to"
+            " read: record or download some episodes first"
+        )
     if not files:
         raise DatasetFormatError(
             f"no episode metadata under {ep_dir}; a LeRobot v3.0 dataset lists its episodes in"
@@ -485,6 +490,13 @@ def load_metadata(root: str | os.PathLike[str]) -> DatasetMetadata:
     info = _load_json(info_path, "re-download the dataset metadata")
     if not isinstance(info, dict):
         raise DatasetFormatError(f"{info_path} does not hold a JSON object")
+    if "codebase_version" not in info:
+        found = ", ".join(repr(k) for k in list(info)[:8]) or "nothing"
+        raise DatasetFormatError(
+            f"{info_path} has no codebase_version, so {root} is not a LeRobot dataset (its"
+            f" info.json holds {found:.200}); pass the root of a LeRobot v2.0/v2.1/v3.0 dataset,"
+            " an RLDS builder folder or a repo id"
+        )
     version = str(info.get("codebase_version", ""))
     if version not in layout.SUPPORTED_VERSIONS:
         raise DatasetFormatError(
@@ -506,7 +518,9 @@ def load_metadata(root: str | os.PathLike[str]) -> DatasetMetadata:
         loader = _load_v3 if version == layout.CODEBASE_V3 else _load_v2
         episodes, tasks = loader(root, info, cameras)
     if not episodes:
-        raise DatasetFormatError(f"{root} lists no episodes")
+        raise DatasetFormatError(
+            f"{root} has 0 episodes (its episode metadata lists none); there is nothing to read"
+        )
     return DatasetMetadata(
         root=root, version=version, info=info, episodes=episodes, tasks=tasks, features=features
     )
