@@ -184,21 +184,33 @@ def test_corrupt_data_pages_with_an_intact_footer(
     assert "--exclude-episodes 1" in line
 
 
-def test_zero_byte_store_shard_names_the_way_out(
-    ds: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+def test_damaged_store_shards_are_recomputed_with_a_warning(
+    ds: Path, emb: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     out = tmp_path / "emb"
     argv = ["embed", str(ds), "--out", str(out), "--shard-episodes", "2", "--no-progress"]
     assert main(argv) == 0
-    shard = sorted((out / "embeddings").rglob("shard-*.parquet"))[1]
-    shard.write_bytes(b"")
-    assert main(argv) == 1
-    line = _error(capsys, "embed")
-    assert f"shard {shard} is empty (0 bytes)" in line
-    assert "Delete that shard" in line
-    assert main([*argv, "--force"]) == 0
-    shard.unlink(missing_ok=True)
-    assert main(argv) == 0  # after deleting it, only its episodes are recomputed
+    empty, flipped = sorted((out / "embeddings").rglob("shard-*.parquet"))[1:]
+    empty.write_bytes(b"")
+    column = pq.ParquetFile(flipped).metadata.row_group(0).column(2)
+    data = bytearray(flipped.read_bytes())
+    data[column.data_page_offset + column.total_compressed_size // 2] ^= 0x01
+    flipped.write_bytes(bytes(data))
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="sieve"):
+        assert main(argv) == 0  # no --force, no deleting by hand
+    warned = sorted(r.getMessage() for r in caplog.records if r.name == "sieve.encoders.store")
+    assert warned == sorted([
+        f"embedding shard {empty.name} is damaged (empty (0 bytes)); recomputing its episodes"
+        " (their list is unreadable too)",
+        f"embedding shard {flipped.name} is damaged (CRC mismatch); recomputing its 2 episodes"
+        " (4, 5)",
+    ])  # fmt: skip
+    again = SegmentFeatures.from_parquet(out / "features.parquet")
+    clean = SegmentFeatures.from_parquet(emb / "features.parquet")
+    np.testing.assert_array_equal(again.episode_index, clean.episode_index)
+    np.testing.assert_array_equal(again.values, clean.values)
+    assert main(argv) == 0  # the recomputed shards pass the check
 
 
 def test_image_encoder_given_a_video_checkpoint(

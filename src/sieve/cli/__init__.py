@@ -18,6 +18,7 @@ import signal
 import sys
 import traceback
 from collections.abc import Sequence
+from pathlib import Path
 from typing import NoReturn
 
 from sieve._text import printable
@@ -144,6 +145,9 @@ def _main_safe(argv: Sequence[str] | None) -> int:
         print(f"sieve {command}: interrupted", file=sys.stderr)
         return 128 + signum
     finally:
+        guard = sys.modules.get("sieve.io.output_guard")
+        if guard is not None:  # a failed or interrupted command gives up its --out lock
+            guard.release_run_locks()
         if argv is None:
             _quiet_exit_on_signals()  # the process ends now: a late signal ends it quietly
         elif previous is not None:
@@ -235,8 +239,9 @@ def _main(argv: Sequence[str] | None) -> int:
             raise
         if debug:
             traceback.print_exc()
-        out = getattr(locals().get("args"), "out", None)
-        print(_one_line(command, exc, debug=debug, out=out), file=sys.stderr)
+        parsed = locals().get("args")
+        outs = [getattr(parsed, "out", None), getattr(parsed, "run_dir", None)]
+        print(_one_line(command, exc, debug=debug, out=outs), file=sys.stderr)
         return EXIT_INTERNAL if _is_internal(exc) else EXIT_ERROR
 
 
@@ -254,23 +259,60 @@ def _is_disk_full(exc: OSError) -> bool:
     )
 
 
+def _inside(path: Path, places: Sequence[object]) -> bool:
+    for place in places:
+        if place is None:
+            continue
+        top = Path(str(place)).absolute()
+        if path == top or top in path.parents:
+            return True
+    return False
+
+
+def _os_error_text(exc: OSError, out: object) -> str:
+    """An OSError that names a file: was SIEVE reading it (an input) or writing it (an
+    output)? A read-only file system, or a path under the command's output folder that is
+    missing or not writable, is a write; any other existing file is an input."""
+    reason = exc.strerror or str(exc)
+    if not getattr(exc, "filename", None):
+        return f"cannot access: {reason}"
+    path = Path(os.fsdecode(exc.filename)).absolute()
+    outputs = out if isinstance(out, list | tuple) else [out]
+    exists = os.path.lexists(path)
+    writing = exc.errno == errno.EROFS or (
+        _inside(path, outputs) and (not exists or not os.access(path, os.W_OK))
+    )
+    if writing:
+        text = f"cannot write {exc.filename}: {reason}"
+        if exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
+            text += "; choose an --out on a writable file system (or fix the permissions)"
+        return text
+    if exc.errno == errno.ENOENT:
+        return f"cannot open {exc.filename}: {reason}; check the path (was it moved or deleted?)"
+    if not exists:
+        return f"cannot create {exc.filename}: {reason}; check that its folder is writable"
+    if exc.errno in (errno.EACCES, errno.EPERM):
+        fix = "make it readable (chmod u+r, or fix its owner) or pass a readable copy"
+    elif exc.errno == errno.EISDIR:
+        fix = "a file is expected there, not a folder"
+    else:
+        fix = "check that the input is whole and reachable"
+    return f"cannot read {exc.filename}: {reason}; SIEVE reads it as an input: {fix}"
+
+
 def _one_line(command: str, exc: BaseException, *, debug: bool, out: object = None) -> str:
     """The error as one line: what went wrong, where, and what to do."""
     if isinstance(exc, SieveError):
         text = str(exc)
     elif isinstance(exc, OSError) and _is_disk_full(exc):
-        where = exc.filename or out
+        outs = out if isinstance(out, list | tuple) else [out]
+        where = exc.filename or next((o for o in outs if o is not None), None)
         text = (
             f"the disk is full (or over quota) while writing {where or 'the output'}; nothing"
             " half-written was kept. Free some space or choose an --out on another disk"
         )
     elif isinstance(exc, OSError):
-        # PermissionError, a read-only file system, ...
-        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
-        reason = exc.strerror or str(exc)
-        text = f"cannot access {where}{reason}"
-        if exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
-            text += "; choose an --out on a writable file system (or fix the permissions)"
+        text = _os_error_text(exc, out)
     elif isinstance(exc, MemoryError):
         text = "out of memory; try a smaller --budget count, fewer episodes, or a bigger machine"
     else:

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from sieve.errors import ConfigError
+from sieve.pipeline.limits import CONFIG_RANGES, check_range
 from sieve.pipeline.variants import OPTION_FLAGS
 
 if TYPE_CHECKING:
@@ -383,17 +384,12 @@ def write_skipped(out: Path, reader: LeRobotReader) -> Path | None:
 
 
 #: Allowed ranges of the numeric options, by destination: (low, low inclusive, high).
-#: Every float option must also be finite; an option not listed here only needs that.
+#: Every float option must also be finite; an option not listed here only needs that. The
+#: selection's settings take the ranges the Python API checks (sieve.pipeline.limits).
 NUMERIC_RANGES: dict[str, tuple[float, bool, float]] = {
     "fps": (0.0, False, 10_000.0),
-    "k": (1, True, 100_000),
-    "k_candidates": (1, True, 10_000),
-    "k_sample": (0.0, False, 1.0),
-    "k_sample_min": (0, True, 100_000_000),
-    "n_components": (1, True, 100_000),
-    "pca_fit_rows": (1, True, 10**12),
-    "column_memory": (0.0, True, 1e6),
-    "seed": (0, True, 2**32 - 1),
+    **{name: CONFIG_RANGES[name] for name in CONFIG_RANGES if name != "column_memory_gb"},
+    "column_memory": CONFIG_RANGES["column_memory_gb"],
     "gripper_threshold": (-1e12, True, 1e12),
     "encoder_batch_size": (1, True, 1_000_000),
     "batch_size": (1, True, 1_000_000),
@@ -422,13 +418,8 @@ def check_numeric_options(args: argparse.Namespace) -> None:
         if isinstance(value, bool) or not isinstance(value, int | float):
             continue
         flag = "--" + dest.replace("_", "-")
-        if isinstance(value, float) and not math.isfinite(value):
-            raise ConfigError(f"{flag} must be a finite number, got {value}")
         limits = NUMERIC_RANGES.get(dest)
-        if limits is None:
-            continue
-        low, inclusive, high = limits
-        too_low = value < low if inclusive else value <= low
-        if too_low or value > high:
-            bound = f"{'>=' if inclusive else '>'} {low:g} and <= {high:g}"
-            raise ConfigError(f"{flag} must be {bound}, got {value:g}")
+        if limits is not None:
+            check_range(flag, value, limits)
+        elif isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"{flag} must be a finite number, got {value}")

@@ -62,9 +62,9 @@ def safe_output() -> Iterator[None]:
     """``sys.stdout`` and ``sys.stderr`` escape control characters inside the block."""
     before = sys.stdout, sys.stderr
     if not isinstance(sys.stdout, SafeStream) and sys.stdout is not None:
-        sys.stdout = SafeStream(sys.stdout)  # type: ignore[assignment]
+        sys.stdout = SafeStream(sys.stdout)
     if not isinstance(sys.stderr, SafeStream) and sys.stderr is not None:
-        sys.stderr = SafeStream(sys.stderr)  # type: ignore[assignment]
+        sys.stderr = SafeStream(sys.stderr)
     try:
         yield
     finally:
@@ -83,7 +83,7 @@ class SafeFormatter(logging.Formatter):
 def _bar_class() -> Any:
     from tqdm import tqdm
 
-    class SafeBar(tqdm):  # type: ignore[type-arg,misc]
+    class SafeBar(tqdm):  # type: ignore[misc]
         """tqdm, whose line (description, postfix) is escaped before it is drawn."""
 
         @staticmethod

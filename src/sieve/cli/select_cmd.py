@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -78,7 +80,8 @@ def _add_input_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--budget",
         required=True,
-        help="episodes to keep: a fraction in (0, 1] (e.g. 0.5) or a count (e.g. 200)",
+        help="episodes to keep: a fraction in (0, 1] with a decimal point (0.5; 1.0 keeps"
+        " all) or a whole count (200); 1 is a count: one episode",
     )
     p.add_argument("--out", required=True, type=Path, help="output directory")
     p.add_argument(
@@ -380,6 +383,10 @@ def run(args: argparse.Namespace) -> int:
     from sieve.pipeline.run import parse_budget
 
     budget = parse_budget(args.budget)
+    if isinstance(budget, int) and budget == 1:
+        logging.getLogger("sieve").warning(
+            "--budget 1 is a count: keeping 1 episode; write --budget 1.0 to keep every episode"
+        )
     if args.features is not None and args.segments is not None and args.dataset is None:
         raise ConfigError("--segments needs a DATASET (frame spans refer to it)")
     source = (
@@ -420,11 +427,11 @@ def run(args: argparse.Namespace) -> int:
         if args.method_opt:
             raise ConfigError("--method-opt is for baseline methods; SIEVE has its own flags")
         out, dataset_path, rows, timings = _run_sieve(
-            args, budget, config, segmentation, progress, on_stage
+            args, budget, config, segmentation, progress, on_stage, run_dir.previous
         )
     else:
         out, dataset_path, rows, timings = _run_baseline(
-            args, budget, segmentation, progress, on_stage
+            args, budget, segmentation, progress, on_stage, run_dir.previous
         )
 
     if args.report:
@@ -446,6 +453,22 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _write_run(selection: Any, out: Path, reader: Any, replaces: Iterable[str]) -> None:
+    """The selection's files and ``skipped.json``, staged and moved in together; the
+    previous run's files (``replaces``) are removed first (:func:`commit_staged`)."""
+    from sieve.io.atomic import remove_tree
+    from sieve.io.selection_files import commit_staged, stage_dir
+
+    staged = stage_dir(out)
+    try:
+        selection.write(staged)
+        if reader is not None:
+            write_skipped(staged, reader)
+        commit_staged(out, staged, replaces)
+    finally:
+        remove_tree(staged)
+
+
 def _run_sieve(
     args: argparse.Namespace,
     budget: float | int,
@@ -453,6 +476,7 @@ def _run_sieve(
     segmentation: Any,
     progress: Any,
     on_stage: Any,
+    replaces: Iterable[str] = (),
 ) -> tuple[Path, Path | None, list[tuple[str, str]], dict[str, float]]:
     from dataclasses import replace
 
@@ -485,9 +509,7 @@ def _run_sieve(
     )
     if on_stage is not None:
         on_stage("write")
-    selection.write(args.out)
-    if reader is not None:
-        write_skipped(Path(args.out), reader)
+    _write_run(selection, Path(args.out), reader, replaces)
     return Path(args.out), dataset_path, selection.rows, selection.timings
 
 
@@ -497,6 +519,7 @@ def _run_baseline(
     segmentation: Any,
     progress: Any,
     on_stage: Any,
+    replaces: Iterable[str] = (),
 ) -> tuple[Path, Path | None, list[tuple[str, str]], dict[str, float]]:
     from sieve.methods.select import select
 
@@ -530,7 +553,5 @@ def _run_baseline(
     )
     if load_seconds is not None:
         selection.timings["load_features"] = load_seconds
-    selection.write(args.out)
-    if reader is not None:
-        write_skipped(Path(args.out), reader)
+    _write_run(selection, Path(args.out), reader, replaces)
     return Path(args.out), dataset_path, selection.rows, selection.timings

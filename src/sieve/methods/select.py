@@ -26,7 +26,8 @@ import numpy as np
 
 from sieve.errors import ConfigError
 from sieve.methods.base import BASELINE_NAMES, SelectionInput, make_method
-from sieve.pipeline.config import SelectConfig, resolve_budget
+from sieve.pipeline.config import SelectConfig, budget_note, resolve_budget
+from sieve.pipeline.limits import check_seed
 from sieve.pipeline.variants import VARIANTS
 
 if TYPE_CHECKING:
@@ -89,7 +90,12 @@ def select(
     ``SelectConfig.from_options``); the fields the variant fixes are set, and an option that
     says otherwise is an error. A baseline takes ``options`` (``--method-opt`` of the CLI).
     ``seed`` (default: the config's, else 0) makes the result reproducible byte for byte.
+
+    The arguments are checked with the rules of ``sieve select``'s flags (a seed is a whole
+    number in [0, 2**32 - 1], K and the PCA settings in the ranges of --k, --n-components,
+    ...); anything else is a :class:`~sieve.errors.ConfigError` that names the argument.
     """
+    seed = _check_arguments(budget, method, seed, config, options)
     if method in VARIANTS:
         return _select_sieve(
             source,
@@ -109,7 +115,7 @@ def select(
         source,
         budget,
         method=method,
-        seed=0 if seed is None else int(seed),
+        seed=0 if seed is None else seed,
         options=dict(options or {}),
         features=features,
         segments=segments,
@@ -117,6 +123,27 @@ def select(
         progress=progress,
         on_stage=on_stage,
     )
+
+
+def _check_arguments(budget: Any, method: Any, seed: Any, config: Any, options: Any) -> int | None:
+    """Refuse arguments of the wrong type or out of range before any work; the seed as an
+    int (None: not given)."""
+    if not isinstance(method, str):
+        raise ConfigError(f"method must be a method name (a str), got {method!r}")
+    if config is not None and not isinstance(config, SelectConfig):
+        hint = " (for settings by name, pass options={...})" if isinstance(config, Mapping) else ""
+        raise ConfigError(f"config must be a SelectConfig, got {type(config).__name__}{hint}")
+    if options is not None and not isinstance(options, Mapping):
+        raise ConfigError(f"options must be a dict of settings, got {type(options).__name__}")
+    if options is not None and not all(isinstance(key, str) for key in options):
+        raise ConfigError(f"options must be keyed by setting names (str), got {list(options)!r}")
+    # what does not depend on the pool's size, as `--budget` is checked up front
+    resolve_budget(budget, int(budget) if _is_count(budget) and budget > 0 else 1)
+    return None if seed is None else check_seed(seed)
+
+
+def _is_count(budget: Any) -> bool:
+    return isinstance(budget, int | np.integer) and not isinstance(budget, bool)
 
 
 def _variant_config(
@@ -136,7 +163,7 @@ def _variant_config(
         config = SelectConfig.from_options(**{**given, **fixed})
     else:
         config = replace(config, **fixed)
-    return config if seed is None else replace(config, seed=int(seed))
+    return config if seed is None else replace(config, seed=seed)
 
 
 def _open(source: EpisodeReader | str | os.PathLike[str] | None) -> Any:
@@ -195,10 +222,11 @@ def _select_sieve(
             embedding_cache=embedding_cache,
         )
     s = run.summary()
+    note = budget_note(budget, int(s["episodes_before"]))
     searched = "" if config.primitives.k is not None else f" (searched {len(run.k_curve)} values)"
     rows = [
         ("method", run.method),
-        ("episodes", f"{s['episodes_before']} -> {s['episodes_after']} (budget {run.budget})"),
+        ("episodes", f"{s['episodes_before']} -> {s['episodes_after']} (budget {note})"),
         ("K (primitives)", f"{s['k']}{searched}"),
         ("buckets (patterns)", f"{s['patterns']}, {s['patterns_kept']} kept"),
         ("segments", str(run.extra.get("num_segments"))),
@@ -278,7 +306,10 @@ def _select_baseline(
 
     rows = [
         ("method", method),
-        ("episodes", f"{pool.size} -> {len(result.selected)} (budget {budget})"),
+        (
+            "episodes",
+            f"{pool.size} -> {len(result.selected)} (budget {budget_note(budget, pool.size)})",
+        ),
     ]
     return Selection(
         method=method,

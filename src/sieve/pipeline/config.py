@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from sieve.errors import ConfigError
+from sieve.pipeline.limits import CONFIG_RANGES, check_range, check_seed
 from sieve.pipeline.variants import PAPER_VALUES, VARIANTS
 from sieve.stages.allocation import BACKENDS, WEIGHTS
 from sieve.stages.episode_quality import END_STATE_SCALES
@@ -25,7 +26,14 @@ from sieve.stages.within_bucket import WITHIN_METHODS
 #: facility-location order (:mod:`sieve.stages.coverage`).
 WITHIN_CHOICES = (*WITHIN_METHODS, "coverage")
 
-__all__ = ["PLUS_COMBINATIONS", "WITHIN_CHOICES", "SelectConfig", "parse_budget", "resolve_budget"]
+__all__ = [
+    "PLUS_COMBINATIONS",
+    "WITHIN_CHOICES",
+    "SelectConfig",
+    "budget_note",
+    "parse_budget",
+    "resolve_budget",
+]
 
 
 # ---- budget --------------------------------------------------------------------------------
@@ -72,6 +80,20 @@ def resolve_budget(budget: float | int, n: int) -> int:
         hint = " (for a count, pass an integer)" if frac > 1 and frac.is_integer() else ""
         raise ConfigError(f"budget fraction must be in (0, 1], got {budget!r}{hint}")
     return max(1, min(n, math.floor(frac * n + 0.5)))
+
+
+def budget_note(budget: float | int, n: int) -> str:
+    """How a budget was read, for a summary line: ``"1, a count: 1 episode; write 1.0 to
+    keep all 10"``, ``"1.0, a fraction: all 10 episodes"``, ``"0.5 of 10 episodes"``,
+    ``"120 episodes"``."""
+    if isinstance(budget, float | np.floating):
+        if float(budget) == 1.0:
+            return f"1.0, a fraction: all {n} episodes"
+        return f"{float(budget):g} of {n} episodes"
+    count = int(budget)
+    if count == 1 and n > 1:
+        return f"1, a count: 1 episode; write 1.0 to keep all {n}"
+    return f"{count} episode{'s' if count != 1 else ''}"
 
 
 def _with_suffixes(name: str, config: SelectConfig, *, within: bool) -> str:
@@ -183,6 +205,15 @@ class SelectConfig:
         self._check_encoder()
         self._check_task_options()
         self._check_plus_cutoffs()
+        self._check_ranges()
+
+    def _check_ranges(self) -> None:
+        """The numeric fields within :data:`CONFIG_RANGES` (the limits of their flags)."""
+        for name, limits in CONFIG_RANGES.items():
+            owner = self if hasattr(self, name) else self.primitives
+            value = getattr(owner, name)
+            if value is not None:
+                check_range(name, value, limits)
 
     def _check_objective(self) -> None:
         """Check the primitives config, the objective's terms and weights, and ``within``."""
@@ -209,6 +240,7 @@ class SelectConfig:
             raise ConfigError(f"seed must be an integer, got {self.seed!r}")
         if self.seed < 0:
             raise ConfigError(f"seed must be >= 0, got {self.seed}")
+        check_seed(self.seed)
         if (
             isinstance(self.n_components, bool)
             or not isinstance(self.n_components, int | np.integer)

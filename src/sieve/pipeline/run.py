@@ -239,7 +239,7 @@ def _check_inputs(
     if k_fixed is not None and k_fixed > features.num_segments:
         raise ConfigError(
             f"k={k_fixed} is larger than the number of segments ({features.num_segments}); "
-            f"choose k <= {features.num_segments}"
+            f"choose k <= {features.num_segments} (--k {features.num_segments})"
         )
 
 

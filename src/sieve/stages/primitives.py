@@ -187,6 +187,16 @@ def sample_episodes(
     return np.sort(episode_ids[order[:take]])
 
 
+def _k_flags(config: PrimitiveConfig, n_seg: int) -> str:
+    """The flags (and Python options) that bring K within ``n_seg`` segments."""
+    if config.k is not None or n_seg < 2:  # a search needs K >= 2: only a fixed K fits
+        return f"--k {n_seg} (k={n_seg} in Python)"
+    return (
+        f"--k-range {min(config.k_min, n_seg)}:{n_seg} or --k {n_seg}"
+        f" (k_max={n_seg} or k={n_seg} in Python)"
+    )
+
+
 def _warn_degenerate(fit: KMeansFit, k: int, where: str) -> None:
     if fit.n_distinct < k:
         warnings.warn(
@@ -258,6 +268,7 @@ def _draw_k_sample(
     if largest > n_seg:
         raise ConfigError(
             f"K={largest} is larger than the number of segments ({n_seg}): choose K <= {n_seg}"
+            f" with {_k_flags(config, n_seg)}"
         )
     t0 = time.perf_counter()
     sample = sample_episodes(
