@@ -84,8 +84,8 @@ def run(args: argparse.Namespace) -> int:
     source = dataset_path(args.dataset, allow_download=args.allow_download)
     if args.format == "rlds-ids":
         return _run_rlds_ids(args, source)
-    if args.out is not None:
-        check_dataset_output(
+    if args.out is not None:  # a symlink is followed: its target is what gets replaced
+        args.out = check_dataset_output(
             args.out, inputs=[source], input_files=[args.selection], overwrite=args.overwrite
         )
     selection = read_selection_file(args.selection)
@@ -162,7 +162,7 @@ def _run_rlds_ids(args: argparse.Namespace, source: Path) -> int:
 
     if args.out is None:
         raise ConfigError("--format rlds-ids needs --out FILE (the ids file to write)")
-    check_file_output(
+    args.out = check_file_output(  # a symlink is followed: its target is replaced
         args.out,
         inputs=[source],
         input_files=[args.selection],

@@ -111,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--out DIR is required (the dataset directory to create)")
     from sieve.io.output_guard import check_dataset_output
 
-    check_dataset_output(args.out, overwrite=args.overwrite)
+    args.out = check_dataset_output(args.out, overwrite=args.overwrite)  # a link: its target
     tasks = list(args.tasks) if args.tasks else list(TASKS)
     counts = _parse_counts(args.episodes_per_task, tasks)
     mix = QualityMix(fractions=parse_mix(args.mix), noise_sigma=args.noise_sigma)

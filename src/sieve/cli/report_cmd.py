@@ -57,7 +57,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 def run(args: argparse.Namespace) -> int:
     from sieve.cli._term import progress_bar
-    from sieve.io.output_guard import check_file_output
+    from sieve.io.output_guard import (
+        check_file_output,
+        is_sieve_output,
+        lock_run_dir,
+        unlock_run_dir,
+    )
     from sieve.io.selection_files import (
         EPISODES_FILE,
         SEGMENTS_FILE,
@@ -81,13 +86,17 @@ def run(args: argparse.Namespace) -> int:
         if isinstance(recorded, dict) and recorded.get("path"):
             dataset = Path(recorded["path"])
     run_dir = Path(args.run_dir)
-    check_file_output(
+    target = check_file_output(
         args.out if args.out is not None else run_dir / "report.html",
         inputs=[dataset],
         input_files=[run_dir / SELECTION_FILE, run_dir / EPISODES_FILE, run_dir / SEGMENTS_FILE],
         overwrite=args.overwrite,
         signature=REPORT_SIGNATURE,
     )
+    if args.out is not None:
+        args.out = target  # a symlink is followed: its target is replaced, the link stays
+    elif is_sieve_output(run_dir):  # its own report: not while a rerun replaces the run
+        lock_run_dir(run_dir, "report", flag="RUN_DIR")
     config = ReportConfig(
         camera=args.camera, examples_per_primitive=args.examples, thumb_width=args.thumb_width
     )
@@ -106,6 +115,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if bar is not None:
             bar.close()
+        if args.out is None:
+            unlock_run_dir(run_dir)
     size = path.stat().st_size / 1e6
     print(f"wrote {path} ({size:.1f} MB)")
     if args.check:

@@ -146,12 +146,16 @@ def make_temp_dir(parent: str | os.PathLike[str], name: str, kind: str = "tmp") 
     :func:`release_temp_dir` is called.
     """
     path = Path(tempfile.mkdtemp(prefix=temp_name(name, kind)[:-8], dir=parent))
-    if not TEMP_NAME.match(path.name):  # mkdtemp's suffix is 8 characters of [a-z0-9_]
-        renamed = path.with_name(temp_name(name, kind))
-        os.rename(path, renamed)
-        path = renamed
-    os.chmod(path, normal_mode(directory=True))
-    (path / TEMP_SENTINEL).write_bytes(b"")
+    try:
+        if not TEMP_NAME.match(path.name):  # mkdtemp's suffix is 8 characters of [a-z0-9_]
+            renamed = path.with_name(temp_name(name, kind))
+            os.rename(path, renamed)
+            path = renamed
+        os.chmod(path, normal_mode(directory=True))
+        (path / TEMP_SENTINEL).write_bytes(b"")
+    except BaseException:  # a full disk, a signal: no empty temporary is left behind
+        remove_tree(path)
+        raise
     return path
 
 
@@ -161,11 +165,31 @@ def release_temp_dir(path: str | os.PathLike[str]) -> None:
         (Path(path) / TEMP_SENTINEL).unlink()
 
 
+#: What tells the sweep that a temporary folder is SIEVE's: removed last, so that a removal
+#: cut short (SIGTERM, a second Ctrl-C) leaves a folder the next run still recognises.
+_EVIDENCE = (TEMP_SENTINEL, ".sieve-output.json")
+
+
 def remove_tree(path: str | os.PathLike[str]) -> None:
-    """Remove a file or a directory tree SIEVE made (never follows a symlink)."""
+    """Remove a file or a directory tree SIEVE made (never follows a symlink).
+
+    A folder's sentinel and marker go last: until the folder is empty it still shows it
+    was SIEVE's (:func:`sieve.io.output_guard.remove_stale_temps` finishes the job).
+    """
     path = Path(path)
-    if path.is_dir() and not path.is_symlink():
-        shutil.rmtree(path, ignore_errors=True)
-    else:
+    if not (path.is_dir() and not path.is_symlink()):
         with contextlib.suppress(FileNotFoundError):
             path.unlink()
+        return
+    try:
+        children = sorted(os.scandir(path), key=lambda e: e.name in _EVIDENCE)
+    except OSError:
+        children = []
+    for entry in children:
+        with contextlib.suppress(OSError):
+            if entry.is_dir(follow_symlinks=False):
+                shutil.rmtree(entry.path, ignore_errors=True)
+            else:
+                os.unlink(entry.path)
+    with contextlib.suppress(OSError):
+        os.rmdir(path)

@@ -26,10 +26,13 @@ path and the fix.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
+import fcntl
 import json
 import logging
 import os
+import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,9 +49,10 @@ from sieve.io.atomic import (
     temp_stem,
     write_text_atomic,
 )
-from sieve.io.storage import input_locations, overlaps, real_path
+from sieve.io.storage import hub_cache_dirs, input_locations, overlaps, real_path
 
 __all__ = [
+    "LOCK",
     "MARKER",
     "Marker",
     "RunDir",
@@ -58,13 +62,17 @@ __all__ = [
     "check_run_output",
     "claim",
     "finish_run_dir",
+    "invalidate",
     "is_sieve_output",
+    "lock_run_dir",
     "make_temp_dir",
     "marker_content",
     "prepare_run_dir",
     "read_marker",
+    "release_run_locks",
     "remove_stale_temps",
     "temp_name",
+    "unlock_run_dir",
     "write_marker",
 ]
 
@@ -72,6 +80,9 @@ logger = logging.getLogger(__name__)
 
 #: File at the root of every folder SIEVE writes: what wrote it and what it holds.
 MARKER = ".sieve-output.json"
+
+#: Lock file inside a run folder while a command writes it: the holder's PID and command.
+LOCK = ".sieve-lock"
 
 #: Marker format; markers of older versions (no list of entries) are not trusted.
 _MARKER_FORMAT = 2
@@ -142,6 +153,93 @@ def is_sieve_output(path: str | os.PathLike[str]) -> bool:
     return read_marker(path) is not None
 
 
+# -- the lock of a run folder -----------------------------------------------------------------
+
+#: Lock files this process holds: real path -> open descriptor (flock'ed).
+_HELD: dict[Path, int] = {}
+
+
+def _is_lock_file(path: Path) -> bool:
+    """Whether ``path`` is a lock file SIEVE wrote (empty while its holder starts)."""
+    try:
+        if path.is_symlink() or not path.is_file() or path.stat().st_size > 4096:
+            return False
+        head = path.read_bytes()
+    except OSError:
+        return False
+    return head == b"" or head.startswith(b'{"locked_by": "sieve"')
+
+
+def _lock_holder(path: Path) -> tuple[str, str]:
+    """(PID, command) of the process that holds ``path``, as its lock file says."""
+    for _ in range(50):  # the holder writes its PID right after it took the lock
+        with contextlib.suppress(OSError, ValueError):
+            doc = json.loads(path.read_text(encoding="utf-8"))
+            if process_alive(int(doc["pid"])):
+                return str(int(doc["pid"])), str(doc.get("command", "?"))
+        time.sleep(0.01)
+    return "?", "?"
+
+
+def lock_run_dir(directory: str | os.PathLike[str], command: str, flag: str = "--out") -> None:
+    """Take the lock of the run folder ``directory`` for this process, or refuse.
+
+    The lock is :data:`LOCK` inside the folder, held with ``flock``: the kernel drops it
+    when its process ends however it ends, so the lock of a killed run is simply taken
+    over. A second process is refused with the PID and command of the holder. Taking a
+    lock this process holds already (an earlier command in the same process) is a no-op.
+    """
+    path = real_path(directory) / LOCK
+    if path in _HELD:
+        return
+    if path.exists() and not _is_lock_file(path):
+        raise ConfigError(
+            f"{flag} {directory}: {LOCK} there was not written by SIEVE; move it away or"
+            " choose another path"
+        )
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            pid, holder = _lock_holder(path)
+            raise ConfigError(
+                f"{flag} {directory} is in use by PID {pid} (sieve {holder}); wait for it or"
+                f" choose another {flag}"
+            ) from None
+        try:  # its holder may have removed the file between our open and our flock
+            same = os.stat(path, follow_symlinks=False).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    doc = {"locked_by": "sieve", "pid": os.getpid(), "command": command}
+    os.ftruncate(fd, 0)
+    os.write(fd, json.dumps(doc).encode("utf-8") + b"\n")
+    _HELD[path] = fd
+
+
+def unlock_run_dir(directory: str | os.PathLike[str]) -> None:
+    """Give up the lock of ``directory`` (removing the lock file) if this process holds it."""
+    path = real_path(directory) / LOCK
+    fd = _HELD.pop(path, None)
+    if fd is None:
+        return
+    with contextlib.suppress(OSError):
+        path.unlink()  # while still holding it: a waiting process then retries on a new file
+    with contextlib.suppress(OSError):
+        os.close(fd)
+
+
+@atexit.register
+def release_run_locks() -> None:
+    """Give up every lock this process holds (a failed command; the interpreter's exit)."""
+    for path in list(_HELD):
+        unlock_run_dir(path.parent)
+
+
 # -- checks shared by every kind of output ------------------------------------------------
 
 
@@ -157,14 +255,29 @@ def _dataset_root_kind(path: Path) -> str | None:
     return None
 
 
-def _check_not_in_foreign_dataset(real: Path, flag: str, given: str | os.PathLike[str]) -> None:
-    """Refuse an output inside (or being) a dataset: LeRobot, RLDS, or the hub cache."""
-    for ancestor in (real, *real.parents):
+def _written(path: str | os.PathLike[str]) -> Path:
+    """The absolute path as written: ``..`` folded, symlinks *not* resolved."""
+    return Path(os.path.abspath(Path(path).expanduser()))
+
+
+def _check_not_in_foreign_dataset(
+    real: Path, flag: str, given: str | os.PathLike[str], written: Path | None = None
+) -> None:
+    """Refuse an output inside (or being) a dataset: LeRobot, RLDS, or the hub cache.
+
+    ``real`` is checked folder by folder, and so is ``written``, the same place as the
+    path was written (symlinks not resolved): a symlink may lead out of a dataset
+    (``OTHER/videos`` linked to another disk) as well as into one.
+    """
+    chain = [real, *real.parents]
+    if written is not None and written != real:
+        chain += [written, *written.parents]
+    for ancestor in dict.fromkeys(chain):
         if not ancestor.exists():
             continue
         kind = _dataset_root_kind(ancestor)
         if kind is not None:
-            where = "is" if ancestor == real else "is inside"
+            where = "is" if ancestor in (real, written) else "is inside"
             raise ConfigError(
                 f"{flag} {given} {where} the {kind} dataset {ancestor}; SIEVE writes its results"
                 " into a folder of their own, never into a dataset. Choose a path outside it"
@@ -173,6 +286,12 @@ def _check_not_in_foreign_dataset(real: Path, flag: str, given: str | os.PathLik
             raise ConfigError(
                 f"{flag} {given} is inside the Hugging Face cache folder {ancestor}; choose a"
                 " path outside the cache"
+            )
+    for cache, source in hub_cache_dirs():
+        if any(p == cache or cache in p.parents for p in {real, written or real}):
+            raise ConfigError(
+                f"{flag} {given} is inside the Hugging Face hub cache {cache} ({source}), which"
+                " only the hub's own tools write; choose a path outside the cache"
             )
 
 
@@ -235,10 +354,14 @@ def _check_path_usable(real: Path, given: str | os.PathLike[str], flag: str) -> 
 
 
 def _top_entries(directory: Path) -> list[str]:
+    """The names in ``directory``, less a lock file of SIEVE's (a run in progress)."""
     try:
-        return sorted(p.name for p in directory.iterdir())
+        names = sorted(p.name for p in directory.iterdir())
     except OSError:
         return []
+    if LOCK in names and _is_lock_file(directory / LOCK):
+        names.remove(LOCK)
+    return names
 
 
 def check_run_output(
@@ -263,7 +386,7 @@ def check_run_output(
             f"{flag} {out} is an existing file; {flag} names a directory. Choose another path"
         )
     _check_against_inputs(real, flag, inputs, input_files)
-    _check_not_in_foreign_dataset(real, flag, out)
+    _check_not_in_foreign_dataset(real, flag, out, _written(out))
     for given in input_files:
         if given is None:
             continue
@@ -321,13 +444,15 @@ def _stamp(path: Path) -> tuple[int, int] | None:
 def prepare_run_dir(
     out: str | os.PathLike[str], command: str, writes: Sequence[str] = ()
 ) -> RunDir:
-    """Create (or reopen) the run folder, list ``writes`` in its marker, drop stale temporaries.
+    """Create (or reopen) the run folder, take its lock (:func:`lock_run_dir`), list
+    ``writes`` in its marker and drop stale temporaries.
 
     The marker lists the names before anything is written, so that a run killed midway
-    leaves only files SIEVE knows as its own.
+    leaves only files SIEVE knows as its own. :func:`finish_run_dir` gives the lock up.
     """
     path = Path(out)
     path.mkdir(parents=True, exist_ok=True)
+    lock_run_dir(path, command)
     marker = read_marker(path)
     if marker is None:
         present = [n for n in _top_entries(path) if n != MARKER]
@@ -393,6 +518,28 @@ def finish_run_dir(run: RunDir, keep: Iterable[str] = RESUMABLE) -> list[str]:
     present = set(_top_entries(run.path))
     marker.entries = sorted(n for n in marker.entries if n in present and n not in removed)
     write_marker(run.path, marker)
+    unlock_run_dir(run.path)
+    return removed
+
+
+def invalidate(directory: str | os.PathLike[str], names: Iterable[str]) -> list[str]:
+    """Remove, in the order given, those of ``names`` that ``directory``'s marker lists
+    (files SIEVE wrote there; anything else is left alone). Returns the names removed.
+
+    A rerun calls this before it moves the first new file in: the previous run's
+    ``selection.json`` goes first, so that no instant shows it beside a new file.
+    """
+    path = Path(directory)
+    marker = read_marker(path)
+    if marker is None:
+        return []
+    listed = set(marker.entries)
+    removed = []
+    for name in dict.fromkeys(names):
+        target = path / name
+        if name in listed and name != MARKER and (target.exists() or target.is_symlink()):
+            remove_tree(target)
+            removed.append(name)
     return removed
 
 
@@ -423,14 +570,15 @@ def check_file_output(
 
     An existing file is replaced only with ``overwrite`` and only if it is SIEVE's: listed
     in its folder's marker, or holding ``signature`` (what SIEVE writes into every such
-    file) in its first 4 KB.
+    file) in its first 4 KB. Returns the path to write, every symlink resolved (a link
+    given as ``out`` is followed: its target is checked and replaced, the link stays).
     """
     real = real_path(out)
     _check_path_usable(real, out, flag)
     if real.is_dir():
         raise ConfigError(f"{flag} {out} is a directory; {flag} names a file here")
     _check_against_inputs(real, flag, inputs, input_files)
-    _check_not_in_foreign_dataset(real.parent, flag, out)
+    _check_not_in_foreign_dataset(real.parent, flag, out, _written(out).parent)
     if real.exists() and not _listed_in_run(real):
         if not _has_signature(real, signature):
             raise ConfigError(
@@ -442,7 +590,7 @@ def check_file_output(
                 f"{flag} {out} already exists; pass --overwrite to replace it (or choose"
                 " another path)"
             )
-    return Path(out)
+    return real
 
 
 def _listed_in_run(path: Path) -> bool:
@@ -507,15 +655,21 @@ def check_dataset_output(
 
     The folder is replaced as a whole, so it must not contain any input file either. An
     existing folder needs ``overwrite`` and must be a SIEVE dataset holding only the files
-    its marker lists (:func:`check_replaceable_dataset`). Once the checks pass, what killed
-    runs of the same output left beside it is cleared (:func:`remove_stale_temps`).
+    its marker lists (:func:`check_replaceable_dataset`). What killed runs of the same
+    output left beside it is cleared first (:func:`remove_stale_temps`).
+
+    Returns the path to write: ``out`` with every symlink resolved. A symlink given as
+    ``out`` is followed, never replaced: its target is checked and written, the link stays.
     """
     real = real_path(out)
     _check_path_usable(real, out, flag)
     if real.exists() and not real.is_dir():
         raise ConfigError(f"{flag} {out} is an existing file; {flag} names a new dataset directory")
     _check_against_inputs(real, flag, inputs, input_files, files_may_be_inside=False)
-    _check_not_in_foreign_dataset(real.parent, flag, out)
+    _check_not_in_foreign_dataset(real.parent, flag, out, _written(out).parent)
+    # first, so that an export an interrupted --overwrite moved aside is back before the
+    # checks below look at what is there
+    remove_stale_temps(real.parent, names=[real.name], dirs_only=True)
     if real.is_dir() and read_marker(real) is None:
         _check_not_in_foreign_dataset(real, flag, out)  # another dataset: name it as one
     if real.is_dir():
@@ -525,8 +679,7 @@ def check_dataset_output(
                 " (which replaces only a dataset SIEVE wrote)"
             )
         check_replaceable_dataset(real, flag)
-    remove_stale_temps(real.parent, names=[real.name], dirs_only=True)
-    return Path(out)
+    return real
 
 
 # -- stale temporaries ------------------------------------------------------------------------

@@ -18,11 +18,13 @@ Files in the output directory:
 - ``<name>.parquet`` for each of the method's ``extra_tables``.
 
 Atomicity: every file is first written into a hidden temporary directory inside the
-output directory and then moved into place with :func:`os.replace`. An old
-``selection.json`` is removed before anything else is moved and the new one is moved
-last, so a ``selection.json`` on disk always belongs to a complete set of files; an
-interrupted run leaves no ``selection.json`` (and no temporary directory behind, unless
-the process is killed outright).
+output directory and then moved into place with :func:`os.replace`. The previous run's
+``selection.json`` and ``report.html`` are removed before anything is moved and the new
+``selection.json`` is moved last, so a ``selection.json`` on disk always belongs to a
+complete set of files and never sits beside another run's report; an interrupted run
+leaves no ``selection.json`` (and no temporary directory behind, unless the process is
+killed outright). ``sieve select`` stages its other files (``skipped.json``) with them
+(:func:`stage_dir`, :func:`commit_staged`).
 """
 
 from __future__ import annotations
@@ -31,8 +33,7 @@ import json
 import logging
 import math
 import os
-import shutil
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -42,17 +43,29 @@ import pyarrow.parquet as pq
 
 from sieve._version import __version__
 from sieve.errors import ConfigError
-from sieve.io.output_guard import claim, make_temp_dir
+from sieve.io.atomic import TEMP_SENTINEL, parse_temp_name, remove_tree
+from sieve.io.output_guard import (
+    MARKER,
+    RESUMABLE,
+    Marker,
+    claim,
+    invalidate,
+    make_temp_dir,
+    write_marker,
+)
 
 if TYPE_CHECKING:
     from sieve.methods.base import MethodResult
 
 __all__ = [
     "EPISODES_FILE",
+    "REPORT_FILE",
     "SEGMENTS_FILE",
     "SELECTION_FILE",
     "TIMINGS_FILE",
+    "commit_staged",
     "read_selection",
+    "stage_dir",
     "task_counts",
     "to_jsonable",
     "write_selection",
@@ -64,6 +77,8 @@ SELECTION_FILE = "selection.json"
 TIMINGS_FILE = "timings.json"
 EPISODES_FILE = "episodes.parquet"
 SEGMENTS_FILE = "segments.parquet"
+#: The run's report (``sieve.report`` writes it): it describes the selection beside it.
+REPORT_FILE = "report.html"
 
 
 def to_jsonable(obj: Any) -> Any:
@@ -171,7 +186,9 @@ def write_selection(
 
     tables = _selection_tables(result, episodes_table)
     final = _write_files(out, tables, timings_text=timings_text, selection_text=selection_text)
-    log.info("wrote %s (%d of %d episodes selected)", final, selected.size, num_episodes)
+    # into a staging folder (sieve select): the move into the run folder is logged instead
+    level = logging.DEBUG if parse_temp_name(out.name) is not None else logging.INFO
+    log.log(level, "wrote %s (%d of %d episodes selected)", final, selected.size, num_episodes)
     return final
 
 
@@ -223,9 +240,8 @@ def _selection_tables(result: MethodResult, episodes_table: pa.Table) -> dict[st
 def _write_files(
     out: Path, tables: dict[str, pa.Table], *, timings_text: str, selection_text: str
 ) -> Path:
-    """Write every file into a temporary directory in ``out``, then move them into place:
-    an old ``selection.json`` is removed first and the new one moved last. Returns the
-    path of the new ``selection.json``."""
+    """Write every file into a temporary directory in ``out``, then move them into place
+    (:func:`commit_staged`). Returns the path of the new ``selection.json``."""
     claim(out, [*tables, TIMINGS_FILE, SELECTION_FILE])
     tmp = make_temp_dir(out, "sieve")
     try:
@@ -233,15 +249,53 @@ def _write_files(
             pq.write_table(table, tmp / file, compression="zstd")
         (tmp / TIMINGS_FILE).write_text(timings_text, encoding="utf-8")
         (tmp / SELECTION_FILE).write_text(selection_text, encoding="utf-8")
-        # An old selection.json must not outlive the files it described.
-        final = out / SELECTION_FILE
-        if final.exists():
-            final.unlink()
-        for file in [*tables, TIMINGS_FILE]:
-            os.replace(tmp / file, out / file)
-        os.replace(tmp / SELECTION_FILE, final)
+        return commit_staged(out, tmp)
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        remove_tree(tmp)
+
+
+def stage_dir(out: str | os.PathLike[str], command: str = "select") -> Path:
+    """A staging folder inside the run folder ``out`` (a SIEVE temporary, swept if the run
+    is killed): write a whole run's files into it (:func:`write_selection` accepts it as
+    its ``out_dir``), then move them in together with :func:`commit_staged`."""
+    tmp = make_temp_dir(out, "sieve")
+    try:
+        write_marker(tmp, Marker("run", command, []))
+    except BaseException:
+        remove_tree(tmp)
+        raise
+    return tmp
+
+
+def commit_staged(out: str | os.PathLike[str], staged: Path, replaces: Iterable[str] = ()) -> Path:
+    """Move the files of one run from ``staged`` into the run folder ``out``.
+
+    First every name is listed in ``out``'s marker (a user's file with one of these names
+    is refused before anything changes). Then the files of the previous run are
+    invalidated: its ``selection.json``, then its ``report.html``, then the other
+    ``replaces`` (the previous run's entries). Then the new files move in, ``selection.json``
+    last. So at every instant the folder holds the whole previous run, or no
+    ``selection.json`` and no report, or the new files with ``selection.json`` the last to
+    appear; a report, written after it, describes the selection beside it. Returns the
+    path of the new ``selection.json``.
+    """
+    out = Path(out)
+    names = sorted(
+        p.name
+        for p in staged.iterdir()
+        if p.name not in (MARKER, TEMP_SENTINEL) and parse_temp_name(p.name) is None
+    )
+    if SELECTION_FILE not in names:
+        raise ConfigError(f"{staged} holds no {SELECTION_FILE}: nothing to move into {out}")
+    claim(out, names)
+    keep = set(RESUMABLE)
+    invalidate(out, [SELECTION_FILE, REPORT_FILE, *(n for n in replaces if n not in keep)])
+    for name in names:
+        if name != SELECTION_FILE:
+            os.replace(staged / name, out / name)
+    final = out / SELECTION_FILE
+    os.replace(staged / SELECTION_FILE, final)
+    log.debug("moved %s into %s", ", ".join(names), out)
     return final
 
 

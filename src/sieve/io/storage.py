@@ -7,7 +7,12 @@ collects, for one input, every real location it occupies:
 
 - the real path of its root, and of every symlink target found inside it;
 - for a dataset in the Hugging Face cache, the whole ``datasets--owner--name`` folder
-  (``blobs/``, ``refs/`` and ``snapshots/``).
+  (``blobs/``, ``refs/`` and ``snapshots/``);
+- for a LeRobot dataset whose ``meta/info.json`` path templates (``data_path``,
+  ``video_path``) reach outside its folder, every file those templates match, resolved.
+
+:func:`hub_cache_dirs` names the Hugging Face hub cache folders themselves, which no
+output may be inside.
 
 :func:`overlaps` then compares an output with those locations both by real path and by
 device and inode number, so that a bind mount (one folder, two paths) is recognised too.
@@ -15,12 +20,15 @@ device and inode number, so that a bind mount (one folder, two paths) is recogni
 
 from __future__ import annotations
 
+import glob
+import json
 import os
+import re
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["Location", "input_locations", "overlaps", "real_path"]
+__all__ = ["Location", "hub_cache_dirs", "input_locations", "overlaps", "real_path"]
 
 # A walk of an input stops looking for symlinks after this many entries: a v2.1 dataset
 # of 100K episodes with two cameras has about 300K files (well under a second).
@@ -83,6 +91,54 @@ def _hub_repo_folder(path: Path) -> Path | None:
     return None
 
 
+def hub_cache_dirs() -> list[tuple[Path, str]]:
+    """The Hugging Face hub cache folders (real paths), each with where it comes from:
+    ``HF_HUB_CACHE`` (or the older ``HUGGINGFACE_HUB_CACHE``), ``HF_HOME/hub``, and the
+    default ``~/.cache/huggingface/hub`` (under ``XDG_CACHE_HOME`` when that is set)."""
+    env = os.environ
+    named: list[tuple[str, str]] = []
+    for var in ("HF_HUB_CACHE", "HUGGINGFACE_HUB_CACHE"):
+        if env.get(var):
+            named.append((env[var], var))
+    if env.get("HF_HOME"):
+        named.append((os.path.join(env["HF_HOME"], "hub"), "HF_HOME/hub"))
+    if env.get("XDG_CACHE_HOME"):
+        named.append((os.path.join(env["XDG_CACHE_HOME"], "huggingface", "hub"), "XDG_CACHE_HOME"))
+    named.append(("~/.cache/huggingface/hub", "the default cache"))
+    out: dict[Path, str] = {}
+    for text, source in named:
+        out.setdefault(real_path(text), source)
+    return list(out.items())
+
+
+_FIELD = re.compile(r"\{[^{}]*\}")
+
+
+def _template_files(root: Path) -> Iterator[Path]:
+    """Real paths of the files a LeRobot dataset's path templates match outside ``root``
+    (the reader refuses such a dataset; until then its files are its storage too)."""
+    try:
+        doc = json.loads((root / "meta" / "info.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError, RecursionError):
+        return
+    if not isinstance(doc, dict):
+        return
+    seen = 0
+    for key in ("data_path", "video_path"):
+        template = doc.get(key)
+        if not isinstance(template, str) or not template or "\0" in template:
+            continue
+        pattern = os.path.normpath(os.path.join(root, _FIELD.sub("*", template)))
+        static = Path(pattern.split("*", 1)[0])
+        if real_path(static) == root or root in real_path(static).parents:
+            continue  # inside the dataset: its root covers it
+        for match in glob.iglob(glob.escape(pattern).replace("[*]", "*")):
+            seen += 1
+            if seen > _MAX_WALK:
+                return
+            yield real_path(match)
+
+
 def input_locations(given: str | os.PathLike[str], *, walk: bool = True) -> list[Location]:
     """Every real location the input ``given`` (a dataset folder or a file) occupies."""
     label = str(given)
@@ -94,6 +150,7 @@ def input_locations(given: str | os.PathLike[str], *, walk: bool = True) -> list
             places.append(real_path(repo))
     if walk and places[0].is_dir():
         places.extend(_symlink_targets(places[0]))
+        places.extend(_template_files(places[0]))
     out: list[Location] = []
     folders: list[Path] = []
     # shortest first, so that a place inside a folder already listed is dropped

@@ -222,7 +222,7 @@ def export_subset(
     reader = _export_reader(dataset)
     out = Path(out)
     wanted = _wanted_episodes(reader, episodes)
-    check_dataset_output(out, inputs=[reader.root], overwrite=overwrite)
+    out = check_dataset_output(out, inputs=[reader.root], overwrite=overwrite)  # links followed
 
     keep, dropped = _export_features(reader)
     data_columns = [k for k, v in keep.items() if v["dtype"] != "video"]
