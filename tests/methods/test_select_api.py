@@ -69,3 +69,60 @@ def test_nothing_to_select_from_is_a_clear_error():
         sieve.select(None, 0.5, method="random")
     with pytest.raises(ConfigError, match="needs a dataset or segment features"):
         sieve.select(None, 0.5)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"seed": 2**80}, "seed must be >= 0 and <= 4294967295, got 1208925819614629174706176"),
+        ({"seed": 1.5}, "seed must be a whole number >= 0 and <= 4294967295, got 1.5"),
+        ({"seed": "a"}, "seed must be a whole number >= 0 and <= 4294967295, got 'a'"),
+        ({"seed": True}, "seed must be a whole number"),
+        ({"seed": -1}, "seed must be >= 0 and <= 4294967295, got -1"),
+        (
+            {"config": {"k": 3}},
+            r"config must be a SelectConfig, got dict \(for settings by name, pass options=",
+        ),
+        ({"options": [("k", 3)]}, "options must be a dict of settings, got list"),
+        ({"options": {"k": 10**6}}, "k must be >= 1 and <= 100000, got 1000000"),
+        ({"options": {"n_components": 0}}, "n_components must be"),
+        ({"options": {"k_sample": 2.0}}, "k_sample must be in"),
+        ({"method": 3}, "method must be a method name"),
+    ],
+)
+def test_arguments_are_checked_with_the_cli_rules(dataset: Path, kwargs: dict, message: str):
+    with pytest.raises(ConfigError, match=message):
+        sieve.select(dataset, 0.5, **kwargs)
+
+
+@pytest.mark.parametrize("seed", [2**80, 1.5, "a"])
+def test_a_baseline_checks_its_seed_too(dataset: Path, seed: object):
+    with pytest.raises(ConfigError, match="seed must be"):
+        sieve.select(dataset, 0.5, method="random", seed=seed)
+
+
+def test_a_budget_of_the_wrong_type_is_refused_before_any_work(dataset: Path):
+    with pytest.raises(ConfigError, match="budget must be a fraction in"):
+        sieve.select(dataset, "0.5")  # type: ignore[arg-type]
+
+
+def test_the_cli_and_the_api_refuse_a_k_in_the_same_words(
+    dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+):
+    argv = ["select", str(dataset), "--budget", "0.5", "--k", "1000000", "--out", str(tmp_path)]
+    assert main(argv) == 1
+    assert "--k must be >= 1 and <= 100000, got 1000000" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match=r"^k must be >= 1 and <= 100000, got 1000000$"):
+        SelectConfig.from_options(k=10**6)
+    with pytest.raises(ConfigError, match="seed must be >= 0 and <= 4294967295"):
+        SelectConfig(seed=2**32)
+
+
+def test_the_summary_says_how_the_budget_was_read(dataset: Path):
+    one = sieve.select(dataset, 1, method="random")
+    assert len(one.selected) == 1
+    assert dict(one.rows)["episodes"] == (
+        "18 -> 1 (budget 1, a count: 1 episode; write 1.0 to keep all 18)"
+    )
+    every = sieve.select(dataset, 1.0, method="random")
+    assert dict(every.rows)["episodes"] == "18 -> 18 (budget 1.0, a fraction: all 18 episodes)"
