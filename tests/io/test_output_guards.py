@@ -298,3 +298,50 @@ def test_read_only_output_is_a_one_line_error(
         assert "writable" in lines[0]
         assert "Traceback" not in err
     assert tree_digest(world["parent"]) == before
+
+
+def test_an_overwrite_stopped_while_it_removes_the_old_export_is_cleaned_up(
+    world: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SIGTERM while `export --overwrite` removes the dataset it moved aside: whatever order
+    the removal took, the folder it leaves must still show it is SIEVE's, so that the next
+    run removes it (its sentinel goes last)."""
+    import shutil
+
+    from sieve.io.atomic import parse_temp_name
+
+    out = tmp_path / "subset"
+    argv = _commands(world, out)["export --overwrite"]
+    assert main(argv) == 0
+    real_rmtree = shutil.rmtree
+
+    def interrupted(path: str | os.PathLike[str], *args: object, **kwargs: object) -> None:
+        """Removes the evidence and half the files first (one order a removal may take),
+        then the signal arrives."""
+        path = Path(path)
+        inside_old = any(
+            (info := parse_temp_name(p.name)) is not None and info[1] == "old"
+            for p in (path, *path.parents)
+        )
+        if not inside_old:
+            real_rmtree(path, *args, **kwargs)  # type: ignore[arg-type]
+            return
+        files = sorted(p for p in path.rglob("*") if p.is_file())
+        first = [p for p in files if p.name in (TEMP_SENTINEL, MARKER)]
+        for p in first + files[: len(files) // 2]:
+            p.unlink(missing_ok=True)
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as patch:
+        patch.setattr(shutil, "rmtree", interrupted)
+        assert main(argv) == 130  # "interrupted"
+    aside = [p for p in tmp_path.iterdir() if p.name.startswith(".subset.old-")]
+    assert aside, "the simulated signal did not hit the removal"
+    # the next run is another process: the one that left it is gone
+    dead = 2**22 + 4242
+    for p in aside:
+        p.rename(p.with_name(p.name.replace(f"-{os.getpid()}-", f"-{dead}-")))
+    assert main(argv) == 0
+    assert leftovers(tmp_path) == []
+    with open_dataset(out) as reader:
+        assert reader.num_episodes == 3

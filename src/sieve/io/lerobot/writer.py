@@ -28,7 +28,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import shutil
 from collections.abc import Mapping
 from pathlib import Path
 from types import TracebackType
@@ -37,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError
-from sieve.io.atomic import TEMP_SENTINEL, release_temp_dir, write_text_atomic
+from sieve.io.atomic import TEMP_SENTINEL, release_temp_dir, remove_tree, write_text_atomic
 from sieve.io.lerobot import layout
 from sieve.io.lerobot._stats import video_stats
 from sieve.io.lerobot._writer_columns import (
@@ -346,7 +345,7 @@ class LeRobotV3Writer:
                     logger.debug("closing video %s failed", cam.key, exc_info=True)
                 cam.sink = None
         if self._tmp is not None and self._tmp.exists():
-            shutil.rmtree(self._tmp, ignore_errors=True)
+            remove_tree(self._tmp)  # its sentinel last (see remove_tree)
         self._finished = True
 
     def _move_into_place(self, tmp: Path) -> None:
@@ -357,7 +356,7 @@ class LeRobotV3Writer:
             trash = make_temp_dir(self.root.parent, self.root.name, kind="old")
             os.replace(self.root, trash / "old")
             os.replace(tmp, self.root)
-            shutil.rmtree(trash, ignore_errors=True)
+            remove_tree(trash)
         else:
             os.replace(tmp, self.root)
 
