@@ -28,7 +28,10 @@ def test_segment_writes_parquet_and_summary(
     assert sorted(p.name for p in out.iterdir()) == [".sieve-output.json", "segments.parquet"]
     text = capsys.readouterr().out
     assert "using action[3] (feature names contain 'gripper'" in text
-    assert "threshold: 0 (midpoint of the signal range [-1, 1]); closed = above it" in text
+    assert (
+        "threshold: 0 (midpoint of the signal range [-1, 1]); closed = above 0 (open = smaller,"
+        " where 4 of 4 episodes start)"
+    ) in text
     assert "segments:  12 over 4 episodes (3.00 per episode, min 3, max 3)" in text
     assert "  3 |      4 " in text
 
@@ -64,7 +67,7 @@ def test_segment_options(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     ] == [(0, 0, 20, 0), (0, 20, 40, 1), (1, 0, 30, 0), (1, 30, 40, 1)]
     text = capsys.readouterr().out
     assert "using observation.state[-1] (given)" in text
-    assert "threshold: 0.5 (given); closed = below it" in text
+    assert "threshold: 0.5 (given); closed = below 0.5 (open = larger, --gripper-invert)" in text
     assert "min hold:  3 frames" in text
 
 
@@ -92,7 +95,7 @@ def test_segment_no_gripper_found(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert main(["segment", str(root), "--out", str(tmp_path / "o")]) == 1
     err = capsys.readouterr().err
     assert "sieve segment: error: no end-effector signal found" in err
-    assert "--gripper 'action[-1]'" in err
+    assert "--gripper 'action[3]'" in err  # the dimension that flips, not a fixed guess
 
 
 def test_segment_missing_dataset(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -211,7 +211,10 @@ def test_detect_nothing_lists_numeric_columns(tmp_path: Path) -> None:
     msg = str(info.value)
     assert "observation.state [8]" in msg
     assert "action [4]" in msg
-    assert "--gripper 'action[-1]'" in msg
+    # the suggestions are the dataset's own dimensions that flip like a gripper, named
+    assert "The dimensions that move most like a gripper: action[3] ('delta_3'" in msg
+    assert "observation.state[7] ('joint_7'" in msg
+    assert "--gripper 'action[3]'" in msg
 
 
 def test_dataset_signal_range_streams_all_episodes(tmp_path: Path) -> None:

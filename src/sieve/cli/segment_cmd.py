@@ -64,6 +64,26 @@ def _histogram(counts: np.ndarray, width: int = 40) -> list[str]:
     ]
 
 
+def _threshold_lines(info: dict[str, Any]) -> list[str]:
+    """One line per end-effector signal: its threshold, and which side of it is closed."""
+    from sieve.stages.segmentation import closed_side_text
+
+    signals = info["signals"]
+    lines = []
+    for i, item in enumerate(signals):
+        if info.get("threshold_source") == "midpoint":
+            lo, hi = item["signal_range"]
+            how = f"midpoint of the signal range [{lo:.6g}, {hi:.6g}]"
+        else:
+            how = "given"
+        name = f"{item['spec']}: " if len(signals) > 1 else ""
+        side = closed_side_text(item["threshold"], item["closed"] == "below", item["polarity"])
+        lines.append(
+            f"{'threshold:' if i == 0 else '':<10} {name}{item['threshold']:.6g} ({how}); {side}"
+        )
+    return lines
+
+
 def run(args: argparse.Namespace) -> int:
     from sieve.cli._common import SKIPPED_FILE
     from sieve.io.output_guard import check_run_output, finish_run_dir, prepare_run_dir
@@ -94,17 +114,11 @@ def run(args: argparse.Namespace) -> int:
     info = segmentation_info(table)
     ep = table.column("episode_index").to_numpy()
     _, counts = np.unique(ep, return_counts=True)
-    closed_side = "below" if config.invert else "above"
-    if info.get("threshold_source") == "midpoint":
-        lo, hi = info["signal_range"]
-        how = f"midpoint of the signal range [{lo:.6g}, {hi:.6g}]"
-    else:
-        how = "given"
     lines = [
         f"dataset:   {reader.root} ({reader.version}, {reader.num_episodes} episodes, "
         f"{reader.num_frames} frames, {reader.fps:g} fps)",
         f"gripper:   {info['reason']}",
-        f"threshold: {info['threshold']:.6g} ({how}); closed = {closed_side} it",
+        *_threshold_lines(info),
         f"min hold:  {config.min_hold} frames",
         f"segments:  {table.num_rows} over {len(counts)} episodes "
         f"({table.num_rows / max(len(counts), 1):.2f} per episode, "

@@ -38,18 +38,37 @@ from sieve.stages.gripper import (
     IndexRange,
     extract_signal,
     feature_dim_names,
+    join_specs,
     parse_gripper_spec,
+    parse_gripper_specs,
 )
 from sieve.stages.grouped_sums import positions_by_value
 
 if TYPE_CHECKING:
     from sieve.io.lerobot.reader import LeRobotReader
 
-__all__ = ["DEFAULT_COLUMNS", "ProprioEncoder"]
+__all__ = ["ACTION_ALIASES", "DEFAULT_COLUMNS", "STATE_ALIASES", "ProprioEncoder"]
 
 logger = logging.getLogger(__name__)
 
 DEFAULT_COLUMNS = ("observation.state", "action")
+#: The names a state column goes by (LeRobot's first; openpi/pi0 conversions use
+#: ``state``), looked for in this order when no state column is named.
+STATE_ALIASES = (
+    "observation.state",
+    "state",
+    "observation.states",
+    "observation.joint_positions",
+    "observation.joint_position",
+    "observation.qpos",
+    "observation.proprio",
+    "observation.robot_state",
+    "joint_positions",
+    "qpos",
+    "proprio",
+)
+#: The names an action column goes by (``actions`` in openpi/pi0 conversions).
+ACTION_ALIASES = ("action", "actions", "action.joint_positions", "actions.joint_positions")
 _VERSION = 1
 _STAT_NAMES = ("start", "middle", "end", "mean", "std")
 # Raw features of up to this many bytes are kept from ``fit`` so that encoding does not
@@ -66,11 +85,16 @@ class ProprioEncoder:
     Parameters
     ----------
     columns:
-        Numeric columns to describe; default: ``observation.state`` and ``action`` where
-        present.
+        Numeric columns to describe; default: the state and the action column (see
+        ``state`` and ``action``).
+    state, action:
+        The state and the action column (``--state`` / ``--action``); each one not named
+        is the first of :data:`STATE_ALIASES` / :data:`ACTION_ALIASES` the dataset has
+        (``observation.state`` and ``action`` in LeRobot, ``state`` and ``actions`` in
+        openpi conversions). Not together with ``columns``.
     gripper:
-        Optional end-effector spec (``--gripper`` syntax) whose start/end/mean value per
-        segment is appended.
+        Optional end-effector spec (``--gripper`` syntax, several signals joined with
+        ``|``) whose start/end/mean value per segment is appended, per signal.
     position:
         End-effector xyz as a spec such as ``observation.state[0:3]`` (exactly 3 dims);
         ``"auto"`` (default) looks for three consecutive dimension names ending in x, y, z
@@ -85,6 +109,8 @@ class ProprioEncoder:
         columns: Sequence[str] | None = None,
         gripper: str | None = None,
         position: str | None = "auto",
+        state: str | None = None,
+        action: str | None = None,
     ) -> None:
         if columns is not None:
             if isinstance(columns, str):
@@ -94,8 +120,15 @@ class ProprioEncoder:
                 raise ConfigError(
                     f"columns must be a non-empty list of column names, got {columns!r}"
                 )
+        for flag, value in (("state", state), ("action", action)):
+            if value is not None and (not isinstance(value, str) or not value.strip()):
+                raise ConfigError(f"{flag} must be a column name, got {value!r}")
+        if columns is not None and (state is not None or action is not None):
+            raise ConfigError("give columns or state/action, not both")
         self.columns = columns
-        self.gripper = None if gripper is None else str(parse_gripper_spec(gripper))
+        self.state = state
+        self.action = action
+        self.gripper = None if gripper is None else join_specs(parse_gripper_specs(gripper))
         if position is not None and position != "auto":
             position = str(parse_gripper_spec(position))
         self.position = position
@@ -251,21 +284,7 @@ class ProprioEncoder:
     def _resolve(self, reader: LeRobotReader) -> None:
         numeric = list(reader.numeric_columns)
         described = ", ".join(f"{c} {list(reader.features[c].shape)}" for c in numeric)
-        if self.columns is None:
-            columns = [c for c in DEFAULT_COLUMNS if c in numeric]
-            if not columns:
-                raise ConfigError(
-                    f"proprio encoder: {reader.root} has neither observation.state nor action; "
-                    f"numeric columns: {described or '(none)'}. Choose some with columns=[...]"
-                )
-        else:
-            missing = [c for c in self.columns if c not in numeric]
-            if missing:
-                raise ConfigError(
-                    f"proprio encoder: column(s) {', '.join(missing)} not in {reader.root}; "
-                    f"numeric columns: {described or '(none)'}"
-                )
-            columns = list(self.columns)
+        columns = self._choose_columns(reader, numeric, described)
         widths = {c: _width(reader.features[c].shape) for c in columns}
         names: list[str] = []
         for c in columns:
@@ -291,29 +310,65 @@ class ProprioEncoder:
                     f"(x, y, z), it selects {len(idx)}"
                 )
             names += ["ee_dx", "ee_dy", "ee_dz", "ee_displacement", "ee_path_length"]
-        gripper = None if self.gripper is None else parse_gripper_spec(self.gripper)
-        if gripper is not None:
+        grippers = () if self.gripper is None else parse_gripper_specs(self.gripper)
+        for i, gripper in enumerate(grippers):
             if gripper.column not in numeric:
                 raise ConfigError(
                     f"proprio encoder: gripper column {gripper.column!r} not in {reader.root};"
                     f" numeric columns: {described}"
                 )
             gripper.resolve(_width(reader.features[gripper.column].shape))
-            names += ["gripper@start", "gripper@end", "gripper@mean"]
+            tag = "gripper" if len(grippers) == 1 else f"gripper{i}"
+            names += [f"{tag}@start", f"{tag}@end", f"{tag}@mean"]
 
         self.columns_ = columns
         self.position_ = None if position is None else str(position)
         self._position = position
-        self._gripper = gripper
+        self._grippers = grippers
         self._names = names
         self._read_columns = list(
             dict.fromkeys(
-                columns
-                + ([position.column] if position else [])
-                + ([gripper.column] if gripper else [])
+                columns + ([position.column] if position else []) + [g.column for g in grippers]
             )
         )
         self.dim = len(names)
+
+    def _choose_columns(
+        self, reader: LeRobotReader, numeric: list[str], described: str
+    ) -> list[str]:
+        """The columns to describe: ``columns``, or the state and the action column (named,
+        or the first alias the dataset has)."""
+        if self.columns is not None:
+            missing = [c for c in self.columns if c not in numeric]
+            if missing:
+                raise ConfigError(
+                    f"proprio encoder: column(s) {', '.join(missing)} not in {reader.root}; "
+                    f"numeric columns: {described or '(none)'}"
+                )
+            return list(self.columns)
+        chosen: list[str] = []
+        for flag, given, aliases in (
+            ("--state", self.state, STATE_ALIASES),
+            ("--action", self.action, ACTION_ALIASES),
+        ):
+            if given is not None and given not in numeric:
+                raise ConfigError(
+                    f"proprio encoder: {flag} {given!r} is not a numeric column of "
+                    f"{reader.root}; numeric columns: {described or '(none)'}"
+                )
+            found = given if given is not None else next((a for a in aliases if a in numeric), None)
+            if found is not None and found not in chosen:
+                chosen.append(found)
+        if not chosen:
+            raise ConfigError(
+                f"proprio encoder: {reader.root} has no state or action column under a usual"
+                f" name ({', '.join(STATE_ALIASES[:4])}, ...; {', '.join(ACTION_ALIASES[:2])},"
+                f" ...); numeric columns: {described or '(none)'}. Name them with"
+                " --state COLUMN and --action COLUMN"
+            )
+        if chosen != [c for c in DEFAULT_COLUMNS if c in numeric]:
+            logger.info("proprio encoder: describing %s", " and ".join(chosen))
+        return chosen
 
     def _episode_moments(
         self, reader: LeRobotReader, spans: Mapping[int, Sequence[SegmentSpan]], episodes: list[int]
@@ -388,8 +443,8 @@ class ProprioEncoder:
             if extra is None:
                 return None
             parts += extra
-        if self._gripper is not None:
-            extra = self._gripper_block(block, first, last, starts, ends, counts)
+        for gripper in self._grippers:
+            extra = self._gripper_block(block, gripper, first, last, starts, ends, counts)
             if extra is None:
                 return None
             parts += extra
@@ -423,16 +478,16 @@ class ProprioEncoder:
     def _gripper_block(
         self,
         block: EpisodeBlock,
+        gripper: GripperSpec,
         first: np.ndarray,
         last: np.ndarray,
         starts: np.ndarray,
         ends: np.ndarray,
         counts: np.ndarray,
     ) -> list[np.ndarray] | None:
-        """The end-effector signal at start and end of every span, and its mean."""
-        assert self._gripper is not None
+        """An end-effector signal at start and end of every span, and its mean."""
         try:
-            g = extract_signal(block.columns, self._gripper)
+            g = extract_signal(block.columns, gripper)
         except EpisodeDataError:
             return None
         # each episode's own mean and running sum, as per episode
@@ -480,8 +535,8 @@ class ProprioEncoder:
             # Path within the segment: steps between consecutive frames start..end-1.
             path = cum[ends] - cum[starts + 1]
             blocks += [disp, np.linalg.norm(disp, axis=1)[:, None], path[:, None]]
-        if self._gripper is not None:
-            g = extract_signal(data, self._gripper, episode_index=ep)
+        for gripper in self._grippers:
+            g = extract_signal(data, gripper, episode_index=ep)
             gcum = np.concatenate(([0.0], np.cumsum(g - g.mean())))
             gmean = (gcum[ends] - gcum[starts]) / lengths + g.mean()
             blocks += [g[starts][:, None], g[last][:, None], gmean[:, None]]

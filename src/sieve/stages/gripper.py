@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import logging
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -35,6 +35,7 @@ if TYPE_CHECKING:
     from sieve.io.protocol import EpisodeReader
 
 __all__ = [
+    "SIGNAL_SEPARATOR",
     "GripperDetection",
     "GripperSpec",
     "IndexRange",
@@ -42,13 +43,17 @@ __all__ = [
     "detect_gripper",
     "extract_signal",
     "feature_dim_names",
+    "join_specs",
     "midpoint_threshold",
     "parse_gripper_spec",
+    "parse_gripper_specs",
 ]
 
 logger = logging.getLogger(__name__)
 
 _KEYWORD = "gripper"
+#: Separates several end-effector signals in one spec (see parse_gripper_specs).
+SIGNAL_SEPARATOR = "|"
 _SPEC_RE = re.compile(r"^\s*(?P<column>[^\[\]\s][^\[\]]*?)\s*(?:\[(?P<index>[^\[\]]*)\])?\s*$")
 _INT_RE = re.compile(r"^[+-]?\d+$")
 
@@ -174,6 +179,32 @@ def parse_gripper_spec(text: str | GripperSpec) -> GripperSpec:
     return GripperSpec(column, tuple(items))
 
 
+def parse_gripper_specs(text: str | GripperSpec | Sequence[GripperSpec]) -> tuple[GripperSpec, ...]:
+    """One or several signals: ``|`` separates the end effectors whose flips all cut
+    segments, e.g. ``'actions[5]|actions[11]'`` (a left and a right hand)."""
+    if isinstance(text, GripperSpec):
+        return (text,)
+    if isinstance(text, str):
+        parts = text.split(SIGNAL_SEPARATOR)
+        if len(parts) > 1 and not all(p.strip() for p in parts):
+            raise ConfigError(
+                f"cannot parse gripper spec {text!r}: an empty signal around "
+                f"{SIGNAL_SEPARATOR!r}; e.g. 'actions[5]|actions[11]'"
+            )
+        return tuple(parse_gripper_spec(p) for p in parts)
+    specs = (
+        tuple(p for p in text if isinstance(p, GripperSpec)) if isinstance(text, Sequence) else ()
+    )
+    if specs and len(specs) == len(text):
+        return specs
+    raise ConfigError(f"gripper spec must be a string, got {text!r}")
+
+
+def join_specs(specs: Iterable[GripperSpec]) -> str:
+    """The text :func:`parse_gripper_specs` reads back."""
+    return SIGNAL_SEPARATOR.join(str(s) for s in specs)
+
+
 def extract_signal(
     episode_data: Mapping[str, np.ndarray],
     spec: GripperSpec | str,
@@ -225,10 +256,29 @@ def extract_signal(
 
 @dataclass(frozen=True)
 class GripperDetection:
-    """The outcome of :func:`detect_gripper`: the spec and why it was chosen."""
+    """The outcome of :func:`detect_gripper`: the signal(s), why, and which side is closed.
+
+    ``more`` holds the signals of further end effectors (the other hand of a two-handed
+    robot): each one's flips cut segments too. ``closed_when`` gives per signal
+    (``spec`` first) ``"above"`` or ``"below"`` the threshold, or ``"data"`` to infer it
+    from the episodes' starts; empty means ``"above"`` for every signal (a format's
+    convention, e.g. RLDS).
+    """
 
     spec: GripperSpec
     reason: str
+    more: tuple[GripperSpec, ...] = ()
+    closed_when: tuple[str, ...] = ()
+
+    @property
+    def specs(self) -> tuple[GripperSpec, ...]:
+        """Every signal, ``spec`` first."""
+        return (self.spec, *self.more)
+
+    @property
+    def polarities(self) -> tuple[str, ...]:
+        """``closed_when`` with one entry per signal."""
+        return self.closed_when or ("above",) * len(self.specs)
 
 
 def feature_dim_names(names: Any, width: int) -> list[str] | None:
@@ -262,13 +312,17 @@ def _width(shape: tuple[int, ...]) -> int:
     return int(np.prod(shape)) if shape else 1
 
 
-def detect_gripper(reader: EpisodeReader) -> GripperDetection:
-    """Choose the end-effector signal from the dataset's feature names.
+def detect_gripper(reader: EpisodeReader, *, min_hold: int = 5) -> GripperDetection:
+    """Choose the end-effector signal(s) from the dataset's feature names and motion.
 
-    Order of preference: a feature whose per-dimension names contain "gripper" (action
-    features first, then the others in their order in ``info.json``), then a feature whose
-    key contains "gripper". Several matching dimensions in one feature are averaged (and a
-    warning says so: for a two-armed robot pass one arm with ``--gripper``).
+    In order: a dataset format's own convention (the reader's ``gripper_detection``); a
+    feature whose per-dimension names contain "gripper" (action features first, then the
+    others in their order in ``info.json``); a feature whose key contains "gripper"; then
+    the dimensions named like a hand, a finger or a claw (:mod:`sieve.stages.end_effector`),
+    of which the one per arm whose motion on a sample of episodes shows grasps best
+    (flips that hold ``min_hold`` frames). Several "gripper" dimensions in one feature are
+    averaged, as before (a warning says so). Nothing found: a :class:`ConfigError` whose
+    suggestions are the dataset's own dimensions that move most like a gripper.
     """
     hook = getattr(reader, "gripper_detection", None)
     known = hook() if callable(hook) else None
@@ -276,6 +330,16 @@ def detect_gripper(reader: EpisodeReader) -> GripperDetection:
         return known  # a dataset format's own convention (RLDS / Open X-Embodiment)
     columns = list(reader.numeric_columns)
     ordered = sorted(columns, key=lambda c: (not c.startswith("action"), columns.index(c)))
+    found = _detect_by_gripper_name(reader, ordered)
+    if found is None:
+        found = _detect_by_motion(reader, ordered, min_hold)
+    return found
+
+
+def _detect_by_gripper_name(reader: EpisodeReader, ordered: list[str]) -> GripperDetection | None:
+    """A dimension or a feature key named "gripper" (the detection of SIEVE <= 0.3)."""
+    from sieve.stages.end_effector import name_polarity
+
     for column in ordered:
         info = reader.features[column]
         width = _width(tuple(info.shape))
@@ -296,25 +360,154 @@ def detect_gripper(reader: EpisodeReader) -> GripperDetection:
                 column,
                 named,
             )
-        return GripperDetection(spec, reason)
+        said = {name_polarity(dim_names[i]) for i in hits}
+        polarity = said.pop() if len(said) == 1 and None not in said else "data"
+        return GripperDetection(spec, reason, closed_when=(str(polarity),))
     for column in ordered:
         if _KEYWORD in column.lower():
             spec = GripperSpec(column)
             width = _width(tuple(reader.features[column].shape))
             extra = "" if width == 1 else f", mean of its {width} dimensions"
             return GripperDetection(
-                spec, f"using {spec} (feature key contains {_KEYWORD!r}{extra})"
+                spec,
+                f"using {spec} (feature key contains {_KEYWORD!r}{extra})",
+                closed_when=(name_polarity(column) or "data",),
             )
-    described = ", ".join(f"{c} {list(reader.features[c].shape)}" for c in columns) or "(none)"
-    example = next(
-        (c for c in ordered if c.startswith("action")), columns[0] if columns else "action"
+    return None
+
+
+#: Episodes read to score the candidate dimensions' motion (spread over the dataset).
+SAMPLE_EPISODES = 24
+# Features wider than this (an image stored as numbers) are not searched for a gripper.
+_MAX_WIDTH = 512
+
+
+def _sample(reader: EpisodeReader, columns: list[str]) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """The columns of up to :data:`SAMPLE_EPISODES` episodes spread over the dataset, one
+    after the other (``(frames, width)`` float64 each), and the episodes' row offsets."""
+    from sieve.io.protocol import iter_blocks
+
+    eps = np.asarray(reader.episode_indices)
+    if eps.size == 0:
+        return {c: np.zeros((0, 1)) for c in columns}, np.zeros(1, np.int64)
+    picks = np.unique(np.linspace(0, eps.size - 1, min(eps.size, SAMPLE_EPISODES)).round())
+    parts: dict[str, list[np.ndarray]] = {c: [] for c in columns}
+    lengths: list[np.ndarray] = []
+    for block in iter_blocks(reader, columns, episodes=eps[picks.astype(np.int64)].tolist()):
+        lengths.append(block.lengths)
+        for c in columns:
+            values = np.asarray(block.columns[c])
+            parts[c].append(values.reshape(values.shape[0], -1).astype(np.float64))
+    offsets = np.concatenate(([0], np.cumsum(np.concatenate(lengths)))).astype(np.int64)
+    keep = np.diff(offsets) > 0  # an empty episode has nothing to score
+    data = {c: np.concatenate(v) for c, v in parts.items()}
+    return data, np.concatenate(([0], np.cumsum(np.diff(offsets)[keep]))).astype(np.int64)
+
+
+def _described(
+    reader: EpisodeReader, ordered: list[str]
+) -> list[tuple[str, int, list[str] | None]]:
+    """``(key, width, per-dimension names)`` of the columns a gripper may be in."""
+    out = []
+    for column in ordered:
+        info = reader.features[column]
+        width = _width(tuple(info.shape))
+        if width <= _MAX_WIDTH:
+            out.append((column, width, feature_dim_names(info.names, width)))
+    return out
+
+
+def _detect_by_motion(reader: EpisodeReader, ordered: list[str], min_hold: int) -> GripperDetection:
+    """Per arm, the hand/finger-named dimension whose motion shows grasps best."""
+    from sieve.stages.end_effector import best_per_side, find_candidates, score_motion
+
+    described = _described(reader, ordered)
+    cands = find_candidates(described)
+    scores: list[Any] = []
+    offsets = np.zeros(1, np.int64)
+    if cands:
+        data, offsets = _sample(reader, list(dict.fromkeys(c.column for c in cands)))
+        scores = [score_motion(data[c.column][:, [c.index]], offsets, min_hold)[0] for c in cands]
+        chosen = best_per_side(cands, scores)
+        if chosen:
+            idle = sorted({str(c.side) for c in cands if c.side} - {str(c.side) for c, _ in chosen})
+            return _motion_detection(chosen, int(offsets.size - 1), len(cands), idle)
+    raise _no_signal_error(reader, ordered, described, bool(cands), min_hold)
+
+
+def _motion_detection(
+    chosen: list[Any], n_sampled: int, n_cands: int, idle: list[str]
+) -> GripperDetection:
+    from sieve.stages.end_effector import name_polarity
+
+    specs = tuple(GripperSpec(c.column, (c.index,)) for c, _ in chosen)
+    parts = [
+        f"{c.side + ' arm' if c.side else 'end effector'} {c.where} {c.label!r}: "
+        f"{m.flips:.1f} flips per episode, bimodality {m.bimodality:.2f}"
+        for c, m in chosen
+    ]
+    notes = "".join(f"; the {side} arm shows no grasps" for side in idle)
+    if len(specs) > 1:
+        notes += "; every one's flips cut segments"
+    reason = (
+        f"using {join_specs(specs)} (of {n_cands} dimensions named like a hand, finger or "
+        f"gripper, the one per arm whose motion over {n_sampled} sampled episodes shows grasps"
+        f" best: {'; '.join(parts)}{notes})"
     )
-    raise ConfigError(
+    polarity = tuple(name_polarity(c.label) or "data" for c, _ in chosen)
+    return GripperDetection(specs[0], reason, more=specs[1:], closed_when=polarity)
+
+
+def _no_signal_error(
+    reader: EpisodeReader,
+    ordered: list[str],
+    described: list[tuple[str, int, list[str] | None]],
+    had_candidates: bool,
+    min_hold: int,
+) -> ConfigError:
+    """No end effector found: the error, with the dimensions that move most like one."""
+    from sieve.stages.end_effector import Candidate, score_motion
+
+    cands: list[Candidate] = []
+    scores: list[Any] = []
+    if described:
+        data, offsets = _sample(reader, [key for key, _, _ in described])
+        for key, width, names in described:
+            cands += [
+                Candidate(key, i, names[i] if names else f"{key}[{i}]", None) for i in range(width)
+            ]
+            scores += score_motion(data[key], offsets, min_hold)
+    ranked = sorted(
+        (i for i in range(len(cands)) if scores[i].score > 0), key=lambda i: -scores[i].score
+    )[:3]
+    columns = list(reader.numeric_columns)
+    shown = ", ".join(f"{c} {list(reader.features[c].shape)}" for c in columns) or "(none)"
+    why = (
+        "the dimensions named like a hand or finger show no grasps"
+        if had_candidates
+        else "and none is named like a hand, finger or claw"
+    )
+    text = (
         f"no end-effector signal found in {reader.root}: no feature key or per-dimension name "
-        f"contains {_KEYWORD!r}. Numeric columns: {described}. Pass it explicitly, e.g. "
-        f"--gripper '{example}[-1]' (one dimension) or --gripper 'observation.state[7:13]' "
-        "(a dexterous hand, averaged)"
+        f"contains {_KEYWORD!r}, {why}. Numeric columns: {shown}."
     )
+    if ranked:
+        best = [
+            f"{cands[i].where} ({cands[i].label!r}: {scores[i].flips:.1f} flips per episode, "
+            f"bimodality {scores[i].bimodality:.2f})"
+            for i in ranked
+        ]
+        text += (
+            f" The dimensions that move most like a gripper: {', '.join(best)}. Pass one, e.g."
+            f" --gripper '{cands[ranked[0]].where}', or several (two hands) joined with"
+            f" '{SIGNAL_SEPARATOR}'"
+        )
+    else:
+        example = next(
+            (c for c in ordered if c.startswith("action")), columns[0] if columns else "action"
+        )
+        text += f" No dimension flips between two values; pass one, e.g. --gripper '{example}[0]'"
+    return ConfigError(text)
 
 
 def dataset_signal_range(

@@ -38,8 +38,9 @@ from sieve.stages.gripper import (
     GripperSpec,
     detect_gripper,
     extract_signal,
+    join_specs,
     midpoint_threshold,
-    parse_gripper_spec,
+    parse_gripper_specs,
 )
 
 if TYPE_CHECKING:
@@ -49,6 +50,7 @@ __all__ = [
     "SEGMENTS_SCHEMA",
     "SegmentationConfig",
     "binarize",
+    "closed_side_text",
     "read_segments",
     "segment_dataset",
     "segment_signal",
@@ -88,11 +90,15 @@ class SegmentationConfig:
     """How episodes are cut into segments."""
 
     gripper: str | None = None
-    """End-effector signal spec, e.g. ``action[-1]``; ``None`` detects it from feature names."""
+    """End-effector signal spec, e.g. ``action[-1]``, or several joined with ``|`` (two
+    hands: each one's flips cut); ``None`` detects it from feature names and motion."""
     threshold: float | None = None
-    """Open/closed threshold; ``None`` uses the midpoint of the signal's range over the dataset."""
+    """Open/closed threshold; ``None`` uses the midpoint of each signal's range over the dataset."""
     invert: bool = False
-    """Treat values below the threshold as closed (for signals where larger means open)."""
+    """Treat values below the threshold as closed (for signals where larger means open).
+    Without it a given ``gripper`` is closed above the threshold, and a detected one takes
+    its side from its name (``gripper_opening``) or else from the data: the side most
+    episodes start on is open."""
     min_hold: int = 5
     """A flip is a boundary only if the new state holds for this many consecutive frames."""
 
@@ -100,7 +106,7 @@ class SegmentationConfig:
         if self.gripper is not None:
             if not isinstance(self.gripper, str):
                 raise ConfigError(f"gripper must be a spec string or None, got {self.gripper!r}")
-            parse_gripper_spec(self.gripper)
+            parse_gripper_specs(self.gripper)
         if self.threshold is not None and (
             isinstance(self.threshold, bool)
             or not isinstance(self.threshold, int | float)
@@ -279,15 +285,16 @@ def _check_column(reader: EpisodeReader, spec: GripperSpec) -> None:
 
 @dataclass(frozen=True)
 class _SignalBlock:
-    """Consecutive episodes' gripper signals, concatenated (see EpisodeBlock)."""
+    """Consecutive episodes' end-effector signals, concatenated (see EpisodeBlock)."""
 
     episodes: np.ndarray  # (B,) int64
     offsets: np.ndarray  # (B + 1,) int64
-    signal: np.ndarray  # (rows,) float64
+    signal: np.ndarray  # (rows, signals) float64
 
 
-def _block_signal(block: EpisodeBlock, spec: GripperSpec, root: Any) -> np.ndarray:
-    """The gripper signal of every frame of ``block``; an episode's own error when one is bad."""
+def _block_signal(block: EpisodeBlock, specs: tuple[GripperSpec, ...], root: Any) -> np.ndarray:
+    """The signals of every frame of ``block``, one column per spec; an episode's own error
+    when one is bad."""
     lengths = block.lengths
     if (lengths == 0).any():
         ep = int(block.episodes[np.flatnonzero(lengths == 0)[0]])
@@ -296,21 +303,26 @@ def _block_signal(block: EpisodeBlock, spec: GripperSpec, root: Any) -> np.ndarr
             "dataset (or its metadata) before segmenting"
         )
     try:
-        return extract_signal(block.columns, spec)
+        return np.column_stack([extract_signal(block.columns, spec) for spec in specs])
     except EpisodeDataError:
         for i, ep in enumerate(block.episodes.tolist()):  # name the episode and its frame
-            extract_signal(block.episode(i), spec, episode_index=int(ep))
+            for spec in specs:
+                extract_signal(block.episode(i), spec, episode_index=int(ep))
         raise
 
 
 def _episode_signals(
-    reader: EpisodeReader, spec: GripperSpec, progress: ProgressFactory | None, desc: str
+    reader: EpisodeReader,
+    specs: tuple[GripperSpec, ...],
+    progress: ProgressFactory | None,
+    desc: str,
 ) -> Iterator[_SignalBlock]:
-    """The gripper signal of every episode, a block of consecutive episodes at a time."""
+    """The signals of every episode, a block of consecutive episodes at a time."""
     bar = progress(desc=desc, total=reader.num_episodes, unit="ep") if progress else None
+    columns = list(dict.fromkeys(spec.column for spec in specs))
     try:
-        for block in iter_blocks(reader, [spec.column], max_frames=_SIGNAL_BLOCK_FRAMES):
-            signal = _block_signal(block, spec, reader.root)
+        for block in iter_blocks(reader, columns, max_frames=_SIGNAL_BLOCK_FRAMES):
+            signal = _block_signal(block, specs, reader.root)
             if bar is not None:
                 bar.update(int(block.episodes.size))
             yield _SignalBlock(block.episodes, block.offsets, signal)
@@ -319,50 +331,114 @@ def _episode_signals(
             bar.close()
 
 
-def _gripper_spec(reader: EpisodeReader, config: SegmentationConfig) -> tuple[GripperSpec, str]:
-    """The gripper signal to segment by (given or detected) and why it was chosen."""
+@dataclass(frozen=True)
+class _Plan:
+    """The signals to segment by, why, and per signal which side is closed and why."""
+
+    specs: tuple[GripperSpec, ...]
+    reason: str
+    closed_when: tuple[str, ...]  # "above", "below" or "data" (inferred)
+    polarity: tuple[str, ...]  # where each side came from, for the summary
+
+
+def _plan(reader: EpisodeReader, config: SegmentationConfig) -> _Plan:
+    """The signals (given or detected), and which side of the threshold is closed."""
     if config.gripper is not None:
-        spec = parse_gripper_spec(config.gripper)
-        reason = f"using {spec} (given)"
-    else:
-        detection = detect_gripper(reader)
-        spec, reason = detection.spec, detection.reason
-    return spec, reason
+        specs = parse_gripper_specs(config.gripper)
+        side, why = (
+            ("below", "--gripper-invert")
+            if config.invert
+            else ("above", "the default for a given --gripper; --gripper-invert flips it")
+        )
+        return _Plan(
+            specs, f"using {join_specs(specs)} (given)", (side,) * len(specs), (why,) * len(specs)
+        )
+    found = detect_gripper(reader, min_hold=int(config.min_hold))
+    specs = found.specs
+    if config.invert:
+        return _Plan(
+            specs, found.reason, ("below",) * len(specs), ("--gripper-invert",) * len(specs)
+        )
+    sides = found.polarities
+    if not found.closed_when:
+        whys = ("the dataset format's convention",) * len(specs)
+    else:  # a side inferred from the data says how in _choose_threshold
+        whys = tuple("" if side == "data" else "as its name says" for side in sides)
+    return _Plan(specs, found.reason, sides, whys)
 
 
 @dataclass
 class _Threshold:
-    """The open/closed threshold, where it came from, and the signals read to find it."""
+    """The thresholds (one per signal), where they came from, and the signals read."""
 
-    value: float
+    values: list[float]
     source: str  # "midpoint" or "given"
-    signal_range: list[float] | None  # [lo, hi] over the dataset, for the midpoint
+    signal_ranges: list[list[float]] | None  # [lo, hi] per signal over the dataset
     cache: list[_SignalBlock] | None  # the signals kept from the range pass
+    inverts: list[bool]  # per signal: closed below the threshold
+    polarity: list[str]  # per signal: where that came from
+
+
+def _start_values(signal: np.ndarray, offsets: np.ndarray, frames: int) -> np.ndarray:
+    """Per episode and signal, the median of its first ``frames`` frames: where it starts."""
+    lengths = np.diff(offsets)
+    rows = offsets[:-1, None] + np.minimum(np.arange(frames)[None, :], lengths[:, None] - 1)
+    values: np.ndarray = np.median(signal[rows], axis=1)
+    return values
+
+
+def _infer_side(starts: np.ndarray, threshold: float) -> tuple[bool, str]:
+    """Closed below the threshold (True) when most episodes start above it: a recording
+    starts with the end effector open. Ties (and no episode on either side) keep above."""
+    above = int((starts > threshold).sum())
+    below = int((starts < threshold).sum())
+    n = int(starts.size)
+    if above > below:
+        return True, f"where {above} of {n} episodes start"
+    return False, f"where {below} of {n} episodes start"
 
 
 def _choose_threshold(
     reader: EpisodeReader,
-    spec: GripperSpec,
+    plan: _Plan,
     config: SegmentationConfig,
     progress: ProgressFactory | None,
 ) -> _Threshold:
-    """The given threshold, or the midpoint of the signal range (one pass over the dataset,
-    keeping the signals when they fit in memory)."""
-    if config.threshold is not None:
-        return _Threshold(float(config.threshold), "given", None, None)
-    lo, hi = np.inf, -np.inf
-    cache: list[_SignalBlock] | None = [] if reader.num_frames <= _CACHE_MAX_FRAMES else None
-    for block in _episode_signals(reader, spec, progress, "gripper range"):
+    """The given threshold, or each signal's midpoint of its range (one pass over the
+    dataset, keeping the signals when they fit in memory); a side inferred from the data
+    needs that pass too (where the episodes start)."""
+    n = len(plan.specs)
+    inverts = [side == "below" for side in plan.closed_when]
+    polarity = list(plan.polarity)
+    infer = [side == "data" for side in plan.closed_when]
+    if config.threshold is not None and not any(infer):
+        return _Threshold([float(config.threshold)] * n, "given", None, None, inverts, polarity)
+    lo, hi = np.full(n, np.inf), np.full(n, -np.inf)
+    fits = reader.num_frames * n <= _CACHE_MAX_FRAMES
+    cache: list[_SignalBlock] | None = [] if fits else None
+    starts: list[np.ndarray] = []
+    for block in _episode_signals(reader, plan.specs, progress, "gripper range"):
         if block.signal.size:
-            lo = min(lo, float(block.signal.min()))
-            hi = max(hi, float(block.signal.max()))
+            lo = np.minimum(lo, block.signal.min(axis=0))
+            hi = np.maximum(hi, block.signal.max(axis=0))
+            starts.append(_start_values(block.signal, block.offsets, int(config.min_hold)))
         if cache is not None:
             cache.append(block)
-    if not math.isfinite(lo):
+    if not math.isfinite(lo[0]):
         raise EpisodeDataError(f"dataset {reader.root} has no episodes to segment")
-    threshold = midpoint_threshold(lo, hi)
-    logger.info("threshold %.6g = midpoint of the signal range [%.6g, %.6g]", threshold, lo, hi)
-    return _Threshold(threshold, "midpoint", [lo, hi], cache)
+    ranges = [[float(a), float(b)] for a, b in zip(lo, hi, strict=True)]
+    if config.threshold is not None:
+        values, source = [float(config.threshold)] * n, "given"
+    else:
+        values, source = [midpoint_threshold(a, b) for a, b in ranges], "midpoint"
+        for spec, t, (a, b) in zip(plan.specs, values, ranges, strict=True):
+            logger.info(
+                "%s: threshold %.6g = midpoint of the signal range [%.6g, %.6g]", spec, t, a, b
+            )
+    at_start = np.concatenate(starts)
+    for i in np.flatnonzero(infer):
+        inverts[i], polarity[i] = _infer_side(at_start[:, i], values[i])
+    return _Threshold(values, source, ranges, cache, inverts, polarity)
 
 
 @dataclass
@@ -371,23 +447,48 @@ class _SegmentColumns:
 
     cols: dict[str, list[np.ndarray]]  # column name -> one array per episode
     n_episodes: int
-    seen_lo: float  # smallest signal value seen (inf if none)
-    seen_hi: float  # largest signal value seen (-inf if none)
+    seen_lo: np.ndarray  # per signal, the smallest value seen (inf if none)
+    seen_hi: np.ndarray  # per signal, the largest value seen (-inf if none)
+
+
+def _union_segments(
+    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], offsets: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Several signals' segments of one block (``segment_block``'s output each) as one
+    segmentation: a cut wherever any signal has one; closed (1) where any signal is."""
+    lengths = np.diff(offsets)
+    keys = [offsets[pos] + starts for pos, starts, _, _ in parts]  # sorted frame of the block
+    union = np.unique(np.concatenate(keys))
+    closed = np.zeros(union.size, dtype=bool)
+    for key, (_, _, _, states) in zip(keys, parts, strict=True):
+        closed |= states[np.searchsorted(key, union, side="right") - 1].astype(bool)
+    position = np.searchsorted(offsets, union, side="right") - 1
+    starts = union - offsets[position]
+    ends = np.empty_like(starts)
+    same_next = position[1:] == position[:-1]
+    ends[:-1] = np.where(same_next, starts[1:], lengths[position[:-1]])
+    ends[-1] = lengths[position[-1]]
+    return position.astype(np.int64), starts, ends, closed.astype(np.int8)
 
 
 def _segment_signals(
-    source: Iterable[_SignalBlock], threshold: float, config: SegmentationConfig
+    source: Iterable[_SignalBlock], threshold: _Threshold, min_hold: int
 ) -> _SegmentColumns:
     """Segment every episode of every block of ``source`` into the table's columns."""
     cols: dict[str, list[np.ndarray]] = {f.name: [] for f in SEGMENTS_SCHEMA}
     n_episodes = 0
-    seen_lo, seen_hi = np.inf, -np.inf
+    n = len(threshold.values)
+    seen_lo, seen_hi = np.full(n, np.inf), np.full(n, -np.inf)
     for block in source:
         if block.signal.size:
-            seen_lo = min(seen_lo, float(block.signal.min()))
-            seen_hi = max(seen_hi, float(block.signal.max()))
-        position, starts, ends, states = segment_block(
-            binarize(block.signal, threshold, config.invert), block.offsets, config.min_hold
+            seen_lo = np.minimum(seen_lo, block.signal.min(axis=0))
+            seen_hi = np.maximum(seen_hi, block.signal.max(axis=0))
+        parts = [
+            segment_block(binarize(block.signal[:, i], t, inv), block.offsets, min_hold)
+            for i, (t, inv) in enumerate(zip(threshold.values, threshold.inverts, strict=True))
+        ]
+        position, starts, ends, states = (
+            parts[0] if n == 1 else _union_segments(parts, block.offsets)
         )
         first_of_episode = np.searchsorted(position, np.arange(block.episodes.size))
         cols["episode_index"].append(block.episodes[position])
@@ -400,20 +501,19 @@ def _segment_signals(
 
 
 def _warn_threshold_outside(threshold: _Threshold, segmented: _SegmentColumns) -> None:
-    """Warn when a given threshold lies outside the signal's range (no episode is split)."""
-    if (
-        threshold.source == "given"
-        and math.isfinite(segmented.seen_lo)
-        and not (segmented.seen_lo < threshold.value < segmented.seen_hi)
-    ):
-        logger.warning(
-            "--gripper-threshold %.6g is outside the gripper signal's range [%.6g, %.6g]: every"
-            " frame is on one side of it, so no episode is split. Leave it out (the midpoint"
-            " is used) or pick a value inside the range",
-            threshold.value,
-            segmented.seen_lo,
-            segmented.seen_hi,
-        )
+    """Warn when a given threshold lies outside a signal's range (no episode is split by it)."""
+    if threshold.source != "given":
+        return
+    for t, lo, hi in zip(threshold.values, segmented.seen_lo, segmented.seen_hi, strict=True):
+        if math.isfinite(lo) and not (lo < t < hi):
+            logger.warning(
+                "--gripper-threshold %.6g is outside the gripper signal's range [%.6g, %.6g]:"
+                " every frame is on one side of it, so no episode is split. Leave it out (the"
+                " midpoint is used) or pick a value inside the range",
+                t,
+                lo,
+                hi,
+            )
 
 
 def _sorted_segments_table(cols: dict[str, list[np.ndarray]], info: dict[str, Any]) -> pa.Table:
@@ -424,6 +524,27 @@ def _sorted_segments_table(cols: dict[str, list[np.ndarray]], info: dict[str, An
         [pa.array(arrays[f.name][order], type=f.type) for f in SEGMENTS_SCHEMA],
         schema=SEGMENTS_SCHEMA.with_metadata({METADATA_KEY: json.dumps(info).encode()}),
     )
+
+
+def closed_side_text(threshold: float, invert: bool, polarity: str = "") -> str:
+    """Which side of the threshold is closed, in words: ``closed = below 0.42 (open =
+    larger, where 9 of 10 episodes start)``."""
+    side, other = ("below", "larger") if invert else ("above", "smaller")
+    return f"closed = {side} {threshold:.6g} (open = {other}{', ' + polarity if polarity else ''})"
+
+
+def _signals_info(plan: _Plan, threshold: _Threshold) -> list[dict[str, Any]]:
+    """Per signal: its spec, threshold, range, closed side and where that came from."""
+    return [
+        {
+            "spec": str(spec),
+            "threshold": threshold.values[i],
+            "signal_range": threshold.signal_ranges[i] if threshold.signal_ranges else None,
+            "closed": "below" if threshold.inverts[i] else "above",
+            "polarity": threshold.polarity[i],
+        }
+        for i, spec in enumerate(plan.specs)
+    ]
 
 
 def segment_dataset(
@@ -437,32 +558,42 @@ def segment_dataset(
     ``progress``, if given, is a tqdm-like factory (``tqdm.tqdm`` fits) called as
     ``progress(desc=..., total=..., unit="ep")``; the bar is advanced once per episode.
     Without a ``threshold`` the dataset is read once for the signal range (signals are kept
-    in memory up to 64M frames, so the second pass does not read again).
+    in memory up to 64M frames, so the second pass does not read again). With several
+    signals (two hands), every signal's flips cut.
     """
     config = config or SegmentationConfig()
-    spec, reason = _gripper_spec(reader, config)
-    logger.info("%s", reason)
-    _check_column(reader, spec)
+    plan = _plan(reader, config)
+    logger.info("%s", plan.reason)
+    for spec in plan.specs:
+        _check_column(reader, spec)
 
-    threshold = _choose_threshold(reader, spec, config, progress)
+    threshold = _choose_threshold(reader, plan, config, progress)
     if threshold.cache is not None:
         source: Iterable[_SignalBlock] = threshold.cache
     else:
-        source = _episode_signals(reader, spec, progress, "segment")
-    segmented = _segment_signals(source, threshold.value, config)
+        source = _episode_signals(reader, plan.specs, progress, "segment")
+    segmented = _segment_signals(source, threshold, int(config.min_hold))
     if segmented.n_episodes == 0:
         raise EpisodeDataError(f"dataset {reader.root} has no episodes to segment")
     _warn_threshold_outside(threshold, segmented)
+    signals = _signals_info(plan, threshold)
+    for item in signals:
+        logger.info(
+            "%s: %s",
+            item["spec"],
+            closed_side_text(item["threshold"], item["closed"] == "below", item["polarity"]),
+        )
 
     info = {
-        "gripper": str(spec),
-        "reason": reason,
-        "threshold": threshold.value,
+        "gripper": join_specs(plan.specs),
+        "reason": plan.reason,
+        "threshold": threshold.values[0],
         "threshold_source": threshold.source,
-        "signal_range": threshold.signal_range,
-        "invert": config.invert,
+        "signal_range": threshold.signal_ranges[0] if threshold.signal_ranges else None,
+        "invert": threshold.inverts[0],
         "min_hold": int(config.min_hold),
         "config": asdict(config),
+        "signals": signals,
     }
     table = _sorted_segments_table(segmented.cols, info)
     logger.info("%d episodes -> %d segments", segmented.n_episodes, table.num_rows)
