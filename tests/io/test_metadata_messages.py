@@ -46,3 +46,14 @@ def test_an_empty_dataset_says_0_episodes(
     line = _inspect_error(ds, capsys)
     assert "has 0 episodes" in line
     assert "no episode metadata" not in line
+
+
+def test_an_info_json_that_is_a_directory_says_so(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    ds = make_dataset(tmp_path / "ds", version="v3.0", n_episodes=2, with_video=False)
+    (ds / "meta" / "info.json").unlink()
+    (ds / "meta" / "info.json").mkdir()
+    line = _inspect_error(ds, capsys)
+    assert "cannot be read: it is a directory" in line
+    assert "is missing" not in line

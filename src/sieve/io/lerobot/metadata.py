@@ -465,6 +465,11 @@ def load_metadata(root: str | os.PathLike[str]) -> DatasetMetadata:
             f"dataset {root} is a file, not a directory; pass the LeRobot dataset root (the"
             " directory that holds meta/)"
         )
+    if info_path.exists() and not info_path.is_file():
+        raise DatasetFormatError(
+            f"{info_path} cannot be read: it is a directory (or another kind of file), not the"
+            " JSON file a LeRobot dataset keeps there; re-download the dataset's meta/ folder"
+        )
     if not info_path.is_file():
         hint = ""
         if root.is_dir() and (root / "info.json").is_file():
