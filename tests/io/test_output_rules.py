@@ -538,3 +538,130 @@ def test_a_full_disk_is_named_with_the_path(
                     "disk is full", "choose an --out on another disk")  # fmt: skip
     assert "cannot access" not in line
     assert leftovers(out) == []
+
+
+# -- 10. a symlink given as --out is followed, never replaced ----------------------------------
+
+
+def test_a_symlinked_run_folder_is_written_through(ds: Path, tmp_path: Path) -> None:
+    """segment, embed and select write into the target of a linked --out; the link stays."""
+    for command in ("segment", "embed", "select"):
+        target = tmp_path / f"{command}-target"
+        target.mkdir()
+        link = tmp_path / f"{command}-link"
+        link.symlink_to(target)
+        argv = [command, str(ds), "--out", str(link), "--no-progress"]
+        if command == "select":
+            argv = _select(ds, link)
+        for _ in range(2):  # a new folder, then a rerun into it
+            assert main(argv) == 0, command
+            assert link.is_symlink()
+            assert os.readlink(link) == str(target)
+            assert (target / ".sieve-output.json").is_file()
+            assert leftovers(tmp_path) == []
+        assert not (target / ".sieve-lock").exists()
+
+
+def test_export_overwrite_through_a_symlink_replaces_its_target(
+    ds: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from sieve.io.dispatch import open_dataset
+
+    target = tmp_path / "disk2" / "subset"
+    target.parent.mkdir()
+    link = tmp_path / "current"
+    link.symlink_to(target)
+    for out, keep, n in ((target, "0 1 2\n", 3), (link, "4 5\n", 2), (link, "1\n", 1)):
+        sel = tmp_path / "sel.txt"
+        sel.write_text(keep)
+        argv = ["export", str(ds), "--selection", str(sel), "--out", str(out), "--overwrite",
+                "--no-progress"]  # fmt: skip
+        assert main(argv) == 0
+        assert link.is_symlink()
+        assert os.readlink(link) == str(target)
+        with open_dataset(target) as reader:
+            assert reader.num_episodes == n
+        assert leftovers(tmp_path) == []
+    sorted_names = sorted(p.name for p in tmp_path.iterdir())
+    assert sorted_names == ["current", "disk2", "sel.txt"]
+
+
+def test_report_through_a_symlink_replaces_its_target(ds: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    assert main(_select(ds, run)) == 0
+    page = tmp_path / "pages" / "page.html"
+    page.parent.mkdir()
+    assert main(["report", str(run), "--out", str(page)]) == 0
+    link = tmp_path / "latest.html"
+    link.symlink_to(page)
+    first = page.stat().st_ino
+    assert main(["report", str(run), "--out", str(link), "--overwrite"]) == 0
+    assert link.is_symlink()
+    assert os.readlink(link) == str(page)
+    assert page.stat().st_ino != first  # the target was replaced (atomically)
+    assert b'<meta name="generator" content="sieve ' in page.read_bytes()[:4096]
+    assert leftovers(tmp_path) == []
+
+
+# -- 11. storage: links out of another dataset, the hub cache, templates -----------------------
+
+
+def test_a_symlink_out_of_another_dataset_does_not_hide_it(
+    ds: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    other = make_dataset(tmp_path / "other", version="v3.0", n_episodes=2, with_video=False)
+    disk2 = tmp_path / "disk2"
+    disk2.mkdir()
+    shutil.move(other / "data", disk2 / "data")
+    (other / "data").symlink_to(disk2 / "data")
+    before = tree_digest(disk2)
+    for out in [other / "data" / "new", other / "data"]:
+        _refused(capsys, ["segment", str(ds), "--out", str(out), "--no-progress"],
+                 f"LeRobot dataset {other}")  # fmt: skip
+    assert tree_digest(disk2) == before
+
+
+def test_the_hub_cache_is_not_an_output(
+    ds: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    for var in ("HF_HUB_CACHE", "HUGGINGFACE_HUB_CACHE", "HF_HOME", "XDG_CACHE_HOME"):
+        monkeypatch.delenv(var, raising=False)
+    home = tmp_path / "home"
+    monkeypatch.setenv("HOME", str(home))
+    caches = {
+        "HF_HUB_CACHE": tmp_path / "hubcache",
+        "HF_HOME": tmp_path / "hfhome",
+        "": home / ".cache" / "huggingface" / "hub",
+    }
+    for var, where in caches.items():
+        hub = where / "hub" if var == "HF_HOME" else where
+        (hub / "models--o--m" / "blobs").mkdir(parents=True)
+        with monkeypatch.context() as env:
+            if var:
+                env.setenv(var, str(where))
+            for out in [hub / "run", hub / "models--o--m" / "x", hub]:
+                _refused(capsys, _select(ds, out), "Hugging Face hub cache", str(hub))
+            link = tmp_path / "link-into-cache"
+            link.symlink_to(hub)
+            _refused(capsys, _select(ds, link / "run"), "Hugging Face hub cache")
+            link.unlink()
+        assert sorted(p.name for p in hub.iterdir()) == ["models--o--m"]
+
+
+def test_files_a_template_reads_outside_the_dataset_are_its_storage(tmp_path: Path) -> None:
+    from sieve.io.storage import input_locations, overlaps
+
+    src = make_dataset(tmp_path / "ds", version="v3.0", n_episodes=3, with_video=False)
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    shutil.move(src / "data", shared / "data")
+    info_path = src / "meta" / "info.json"
+    info = json.loads(info_path.read_text())
+    info["data_path"] = "../shared/" + info["data_path"]
+    info_path.write_text(json.dumps(info))
+    places = input_locations(src)
+    data_file = next((shared / "data").rglob("*.parquet"))
+    assert any(loc.path == data_file.resolve() for loc in places)
+    assert overlaps(shared, places) is not None  # replacing it would delete an input file
+    assert overlaps(data_file, places) is not None
+    assert overlaps(tmp_path / "elsewhere", places) is None
