@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from sieve.cli._columns import add_column_args, column_options
 from sieve.cli._common import (
     add_dataset_arg,
     add_encoder_args,
@@ -62,6 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     add_dataset_arg(p)
     p.add_argument("--out", required=True, type=Path, help="output (run) directory")
     add_encoder_args(p, batch_size_alias=True)
+    add_column_args(p)
     p.add_argument(
         "--decode-workers",
         type=int,
@@ -163,7 +165,8 @@ def run(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     reader = open_restricted(source, args)
     progress = _progress(args)
-    encoder = make_encoder(args.encoder, **encoder_options(args))  # bad options fail first
+    options = {**encoder_options(args), **column_options(args)}
+    encoder = make_encoder(args.encoder, **options)  # bad options fail first
     run_dir = prepare_run_dir(args.out, "embed", writes)
     out = run_dir.path
 

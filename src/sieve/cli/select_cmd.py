@@ -20,6 +20,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+from sieve.cli._columns import add_column_args, column_options
 from sieve.cli._common import (
     add_dataset_arg,
     add_encoder_args,
@@ -180,6 +181,7 @@ def _add_allocation_args(p: argparse.ArgumentParser) -> None:
 def _add_dataset_input_args(e: Any) -> None:
     """Segmentation, encoding and episode restrictions (a DATASET run)."""
     add_encoder_args(e)
+    add_column_args(e)
     e.add_argument(
         "--segments",
         type=Path,
@@ -317,7 +319,7 @@ def _apply_variant(args: argparse.Namespace, config: Any, fixed: dict[str, Any])
 
 
 def _encoder_options(args: argparse.Namespace) -> dict[str, Any]:
-    return encoder_options(args)
+    return {**encoder_options(args), **column_options(args)}
 
 
 def _method_options(items: list[str]) -> dict[str, Any]:

@@ -67,6 +67,8 @@ MIN_SCORE = 0.1
 MIN_SHARE = 0.25
 # More persistent flips than this per flipping episode is oscillation, not grasps.
 _FLIPS_PER_EPISODE = 8.0
+# Within this share of the best score a candidate counts as good as the best.
+_NEAR_BEST = 0.95
 # A dimension that moves less than this share of its arm's widest mover barely moves.
 _SPAN_SHARE = 0.25
 
@@ -206,9 +208,10 @@ def score_motion(matrix: np.ndarray, offsets: np.ndarray, min_hold: int) -> list
 def best_per_side(
     candidates: Sequence[Candidate], scores: Sequence[MotionScore]
 ) -> list[tuple[Candidate, MotionScore]]:
-    """Per side, the candidate whose motion shows grasps best (the first on a tie), for the
-    sides whose best shows grasps at all (:data:`MIN_SCORE`, :data:`MIN_SHARE` of the best
-    side). A dimension that moves much less than its side's widest mover is marked down."""
+    """Per side, the candidate whose motion shows grasps best (the first within 5% of the
+    best), for the sides whose best shows grasps at all (:data:`MIN_SCORE`, and
+    :data:`MIN_SHARE` of the best side's). A dimension that moves much less than its side's
+    widest mover is marked down."""
     by_side: dict[str | None, list[int]] = {}
     for i, cand in enumerate(candidates):
         by_side.setdefault(cand.side, []).append(i)
@@ -221,7 +224,10 @@ def best_per_side(
             else (0.0, i)
             for i in members
         ]
-        value, i = max(ranked, key=lambda r: (r[0], -r[1]))
+        top_here = max(value for value, _ in ranked)
+        # the first of the near-best: the caller lists action columns first (a command
+        # flips more cleanly than a measurement of it)
+        value, i = next(r for r in ranked if r[0] >= _NEAR_BEST * top_here)
         best.append((value, candidates[i], scores[i]))
     top = max((value for value, _, _ in best), default=0.0)
     kept = [(c, s) for value, c, s in best if value >= max(MIN_SCORE, MIN_SHARE * top)]
