@@ -422,3 +422,45 @@ def test_parse_several_signals() -> None:
     )
     with pytest.raises(ConfigError, match="an empty signal"):
         parse_gripper_specs("actions[5]|")
+
+
+def test_a_name_that_says_opening_beats_the_episode_starts(tmp_path: Path) -> None:
+    from sieve.stages.segmentation import segment_dataset, segmentation_info
+
+    # most episodes start closed (the recording began mid-grasp): the data alone would
+    # call the low side open, the name says larger = open
+    episodes = []
+    for k in range(5):
+        opening = _grasp(60, [0, 30] if k < 3 else [20, 45], 1.0, 0.0)
+        state = np.column_stack([np.linspace(0, 1, 60), opening]).astype(np.float32)
+        episodes.append({"observation.state": state})
+    root = _write(
+        tmp_path / "ds",
+        "v3.0",
+        {"observation.state": _feature(["x_pos", "gripper_opening"])},
+        episodes,
+    )
+    table = segment_dataset(open_dataset(root))
+    info = segmentation_info(table)
+    assert info["signals"][0]["closed"] == "below"
+    assert info["signals"][0]["polarity"] == "as its name says"
+    first_states = [r["gripper_state"] for r in table.to_pylist() if r["segment_index"] == 0]
+    assert first_states == [1, 1, 1, 0, 0]
+
+
+def test_a_given_threshold_still_infers_the_closed_side(tmp_path: Path) -> None:
+    from sieve.stages.segmentation import SegmentationConfig, segment_dataset, segmentation_info
+
+    root = _so101_dataset(tmp_path / "so101")
+    table = segment_dataset(open_dataset(root), SegmentationConfig(threshold=10.0))
+    info = segmentation_info(table)
+    assert info["threshold_source"] == "given"
+    assert info["signals"][0] == {
+        "spec": "action[5]",
+        "threshold": 10.0,
+        "signal_range": info["signal_range"],
+        "closed": "below",
+        "polarity": "where 6 of 6 episodes start",
+    }
+    states = [r["gripper_state"] for r in table.to_pylist()]
+    assert states == [0, 1, 0] * len(SO101_EVENTS)

@@ -8,6 +8,7 @@ The signal is named with a *gripper spec*, the value of ``--gripper``::
     observation.state[7]            one dimension of the state
     observation.state[7:13,29:35]   several dimensions (a dexterous hand): reduced by their mean
     gripper                         a scalar column, or every dimension of a vector column
+    actions[12]|actions[25]         two signals (two hands): each one's flips cut segments
 
 Indices follow Python: negative indices count from the end, ``a:b`` excludes ``b`` and
 either end may be left out (``7:``). They are resolved against the column's width when the
@@ -15,7 +16,9 @@ signal is read, so ``action[-1]`` works for any action size.
 
 Where no spec is given, :func:`detect_gripper` looks for "gripper" in the feature keys and in
 their per-dimension ``names`` (action features first: a commanded gripper flips cleanly,
-a measured opening lags). The default threshold is the midpoint of the signal's range over the
+a measured opening lags), then for dimensions named like a hand or a finger, of which it
+keeps one per arm, the one whose motion shows grasps best (:mod:`sieve.stages.end_effector`).
+The default threshold is the midpoint of the signal's range over the
 whole dataset, :func:`dataset_signal_range`, streamed one episode at a time.
 """
 

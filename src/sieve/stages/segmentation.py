@@ -4,7 +4,13 @@ The end-effector signal (see :mod:`sieve.stages.gripper`) is binarised per frame
 closed (1). A change of state at frame ``t`` is a segment boundary only if the new state
 holds for ``min_hold`` consecutive frames starting at ``t``; shorter excursions are jitter
 and are ignored. The boundaries cut the episode into contiguous segments covering every
-frame; an episode without an accepted flip is one segment.
+frame; an episode without an accepted flip is one segment. With several signals (two hands)
+each is binarised and cut on its own and an episode's cuts are the union of theirs; a
+segment is closed where any signal is.
+
+Which side of the threshold is closed: below with ``invert``; otherwise above for a given
+signal, and for a detected one what its name says (``gripper_opening``) or else what the
+data says: the side most episodes start on is open.
 
 The result is a ``pyarrow.Table`` with one row per segment::
 
@@ -12,8 +18,9 @@ The result is a ``pyarrow.Table`` with one row per segment::
     end_frame int64 (exclusive), gripper_state int8 (1 = closed)
 
 sorted by (episode, segment). The table's schema metadata (key ``sieve.stages.segmentation``)
-records the gripper spec, threshold, invert flag and ``min_hold`` that produced it; read it
-back with :func:`segmentation_info`.
+records the gripper spec, threshold, invert flag and ``min_hold`` that produced it, and per
+signal its threshold, range and closed side (``signals``); read it back with
+:func:`segmentation_info`.
 """
 
 from __future__ import annotations
