@@ -225,7 +225,7 @@ def test_video_frame_count_disagrees_v2(tmp_path: Path) -> None:
     with pytest.raises(
         VideoError,
         match=r"episode 2, camera 'observation.images.main': the video .*episode_000002.mp4"
-        r" has 12 frames for this episode but the parquet has 20 rows",
+        r" has 12 frames but the episode has 20 rows",
     ):
         r.read_frames(2, DEFAULT_CAMERA, [3])
 
@@ -241,8 +241,8 @@ def test_video_frame_count_disagrees_v3(tmp_path: Path) -> None:
     np.testing.assert_array_equal(r.read_frames(0, DEFAULT_CAMERA, [0]).shape, (1, 32, 32, 3))
     with pytest.raises(
         VideoError,
-        match=r"episode 1, camera .*file-000.mp4 has 14 frames for this episode but the"
-        r" parquet has 20 rows",
+        match=r"episode 1, camera .*file-000.mp4 ends at 3.4000s, before the episode's frame 19"
+        r" at 3.9000s \(14 of its 20 frames are there\)",
     ):
         r.read_frames(1, DEFAULT_CAMERA, [0])
 

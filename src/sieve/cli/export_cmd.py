@@ -11,8 +11,12 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from sieve.cli._common import add_dataset_arg, dataset_path
+
+if TYPE_CHECKING:
+    from sieve.io.lerobot.export import ExportResult
 
 __all__ = ["register", "run"]
 
@@ -63,6 +67,18 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="encoder for re-encoded video (default libx264; e.g. libsvtav1)",
     )
     p.add_argument(
+        "--skip-missing-video",
+        action="store_true",
+        help="leave out the selected episodes whose videos are missing or unreadable (listed"
+        " in the summary and in meta/sieve_export.json) instead of stopping",
+    )
+    p.add_argument(
+        "--no-video",
+        action="store_true",
+        help="export without cameras: the numeric data only (a LeRobot v3.0 dataset with no"
+        " video features)",
+    )
+    p.add_argument(
         "--force",
         action="store_true",
         help="export even if the selection.json was made on another dataset (fingerprint differs)",
@@ -108,18 +124,11 @@ def run(args: argparse.Namespace) -> int:
                 reencode=args.reencode,
                 vcodec=args.vcodec,
                 progress=progress,
+                skip_missing_video=args.skip_missing_video,
+                no_video=args.no_video,
             )
-            print(
-                f"wrote {result.num_episodes} episodes ({result.num_frames} frames)"
-                f" to {result.root}"
-                f" as LeRobot v3.0; videos: {result.videos_copied} copied,"
-                f" {len(result.videos_reencoded)} re-encoded"
-            )
-            for item in result.videos_reencoded:
-                print(f"  re-encoded episode {item['episode']} {item['camera']}: {item['reason']}")
-            if result.dropped_features:
-                print(f"  dropped non-numeric features: {', '.join(result.dropped_features)}")
-            print("new -> original episode index: meta/sieve_export.json")
+            _print_result(result)
+            episodes = result.original_episode_index  # less those left out
         else:
             # validate the indices against the dataset even when only printing
             missing = sorted(set(episodes) - set(reader.episode_indices.tolist()))
@@ -132,6 +141,32 @@ def run(args: argparse.Namespace) -> int:
                 )
     print(f"to train on the selection in place: {training_episodes_arg(episodes)}")
     return 0
+
+
+def _print_result(result: ExportResult) -> None:
+    """The summary of a written export."""
+    videos = (
+        "no videos (--no-video)"
+        if result.dropped_cameras and result.videos_copied + len(result.videos_reencoded) == 0
+        else f"videos: {result.videos_copied} copied, {len(result.videos_reencoded)} re-encoded"
+    )
+    print(
+        f"wrote {result.num_episodes} episodes ({result.num_frames} frames) to {result.root}"
+        f" as LeRobot v3.0; {videos}"
+    )
+    for item in result.videos_reencoded:
+        print(f"  re-encoded episode {item['episode']} {item['camera']}: {item['reason']}")
+    if result.skipped_episodes:
+        skipped = sorted({item["episode"] for item in result.skipped_episodes})
+        print(
+            f"  left out {len(skipped)} episode(s) whose videos cannot be read"
+            f" (--skip-missing-video): {', '.join(str(e) for e in skipped)}"
+        )
+        for item in result.skipped_episodes[:10]:
+            print(f"    episode {item['episode']} {item['camera']}: {item['reason']}")
+    if result.dropped_features:
+        print(f"  dropped non-numeric features: {', '.join(result.dropped_features)}")
+    print("new -> original episode index: meta/sieve_export.json")
 
 
 #: What the first line of every ids file says: how ``--overwrite`` knows the file is SIEVE's.

@@ -18,6 +18,12 @@ What happens, exactly:
   ``sieve_export.json``), and it goes into a file of its own, since one mp4 cannot mix
   codec settings. Episodes whose copied packets come from files with different codec
   parameters likewise start a new mp4.
+- Before anything is written, every selected episode's videos are checked from the
+  metadata and the mp4 headers (:mod:`sieve.io.lerobot.video_check`): all problems are
+  listed in one error. ``skip_missing_video=True`` leaves those episodes out (listed in
+  ``sieve_export.json`` under ``skipped_episodes``); ``no_video=True`` writes no cameras.
+  Frames are taken by index from ``from_timestamp``; a ``to_timestamp`` off by one frame
+  is accepted, a larger difference needs ``reencode=True``.
 - Numeric per-frame features are kept; non-numeric ones (``image`` columns, strings)
   cannot be copied by this exporter and are dropped with a warning (listed in
   ``sieve_export.json``).
@@ -39,10 +45,11 @@ from typing import Any
 import numpy as np
 
 from sieve._version import __version__
-from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError
+from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError, VideoError
 from sieve.io.lerobot import layout
 from sieve.io.lerobot.reader import LeRobotReader
 from sieve.io.lerobot.video import PacketRun, read_packet_run, time_base_of
+from sieve.io.lerobot.video_check import probe_videos, problem_fixes, problems_summary
 from sieve.io.lerobot.writer import LeRobotV3Writer
 from sieve.io.output_guard import check_dataset_output
 
@@ -71,6 +78,10 @@ class ExportResult:
     videos_copied: int = 0
     videos_reencoded: list[dict[str, Any]] = field(default_factory=list)
     dropped_features: list[str] = field(default_factory=list)
+    #: episodes left out by ``skip_missing_video``: ``{"episode", "camera", "reason"}``
+    skipped_episodes: list[dict[str, Any]] = field(default_factory=list)
+    #: the cameras left out by ``no_video``
+    dropped_cameras: list[str] = field(default_factory=list)
 
     @property
     def num_episodes(self) -> int:
@@ -213,18 +224,22 @@ def export_subset(
     reencode: bool = False,
     vcodec: str | None = None,
     progress: Callable[[Iterable[int]], Iterable[int]] | None = None,
+    skip_missing_video: bool = False,
+    no_video: bool = False,
 ) -> ExportResult:
     """Write the ``episodes`` of ``dataset`` as a new LeRobot v3.0 dataset at ``out``.
 
     ``reencode=True`` decodes and re-encodes every video (with ``vcodec``) instead of
-    copying packets. See the module docstring for exactly what is written.
+    copying packets, taking frames by index whatever ``to_timestamp`` says.
+    ``skip_missing_video=True`` leaves out the episodes whose videos cannot be read;
+    ``no_video=True`` writes the numeric data only. See the module docstring.
     """
     reader = _export_reader(dataset)
     out = Path(out)
     wanted = _wanted_episodes(reader, episodes)
     out = check_dataset_output(out, inputs=[reader.root], overwrite=overwrite)  # links followed
 
-    keep, dropped = _export_features(reader)
+    keep, dropped = _export_features(reader, no_video=no_video)
     data_columns = [k for k, v in keep.items() if v["dtype"] != "video"]
     fps = reader.fps
     if fps != int(fps):
@@ -232,11 +247,15 @@ def export_subset(
             f"{reader.root}: fps {fps} is not an integer; LeRobot v3.0 needs one"
         )
 
+    images = bool(getattr(reader, "frames_are_images", False))
+    cameras = [k for k, v in keep.items() if v["dtype"] == "video"]
     result = ExportResult(
         root=out, original_episode_index=wanted, num_frames=0, dropped_features=dropped
     )
+    result.dropped_cameras = [c for c in reader.cameras if c not in cameras]
+    if cameras and not images:
+        wanted = _drop_video_problems(reader, wanted, result, reencode, skip_missing_video)
     iterator: Iterable[int] = progress(wanted) if progress is not None else wanted
-    images = bool(getattr(reader, "frames_are_images", False))
     codecs: dict[str, tuple[str, int]] = {}  # camera -> (codec of the copied packets, episode)
     with LeRobotV3Writer(
         out,
@@ -247,16 +266,21 @@ def export_subset(
         overwrite=overwrite,
         command="export",
     ) as writer:
-        for ep in iterator:
-            data = reader.read_episode(ep, data_columns)
-            length = reader.episode_length(ep)
-            videos, samples = _episode_videos(
-                reader, ep, length, result, codecs, images=images, reencode=reencode
-            )
-            writer.add_episode(
-                data, task=reader.episode_task(ep), videos=videos, frame_samples=samples
-            )
-            result.num_frames += length
+        by_index = reader.decode_by_index
+        reader.decode_by_index = by_index or reencode  # --reencode: the window is not needed
+        try:
+            for ep in iterator:
+                data = reader.read_episode(ep, data_columns)
+                length = reader.episode_length(ep)
+                videos, samples = _episode_videos(
+                    reader, ep, length, result, codecs, cameras, images=images, reencode=reencode
+                )
+                writer.add_episode(
+                    data, task=reader.episode_task(ep), videos=videos, frame_samples=samples
+                )
+                result.num_frames += length
+        finally:
+            reader.decode_by_index = by_index
         writer.add_meta_file(layout.SIEVE_EXPORT_PATH, _export_meta(reader, wanted, result))
     logger.info(
         "exported %d episodes (%d frames) to %s; %d videos copied, %d re-encoded",
@@ -303,13 +327,51 @@ def _wanted_episodes(reader: LeRobotReader, episodes: Sequence[int]) -> list[int
     return wanted
 
 
-def _export_features(reader: LeRobotReader) -> tuple[dict[str, dict[str, Any]], list[str]]:
-    """The features the export writes (cameras and numeric columns, index columns left to
-    the writer) and the names of the non-numeric ones it drops (logged as a warning)."""
+def _drop_video_problems(
+    reader: LeRobotReader,
+    wanted: list[int],
+    result: ExportResult,
+    reencode: bool,
+    skip: bool,
+) -> list[int]:
+    """``wanted`` less the episodes whose videos cannot be read (``skip``), recorded in
+    ``result``; without ``skip`` a :class:`VideoError` that lists every problem."""
+    problems = probe_videos(reader, wanted, windows=not reencode)
+    if not problems:
+        return wanted
+    summary = problems_summary(problems)
+    if not skip:
+        raise VideoError(
+            f"{reader.root}: video problems in {summary} (of {len(wanted)} selected episodes);"
+            f" {problem_fixes(problems)}"
+        )
+    bad = sorted({p.episode for p in problems})
+    kept = [e for e in wanted if e not in set(bad)]
+    if not kept:
+        raise VideoError(
+            f"{reader.root}: every selected episode has a video problem ({summary});"
+            " re-download the videos or pass --no-video to export without cameras"
+        )
+    logger.warning("leaving out %s (--skip-missing-video)", summary)
+    result.skipped_episodes = [
+        {"episode": p.episode, "camera": p.camera, "reason": p.detail} for p in problems
+    ]
+    result.original_episode_index = kept
+    return kept
+
+
+def _export_features(
+    reader: LeRobotReader, *, no_video: bool = False
+) -> tuple[dict[str, dict[str, Any]], list[str]]:
+    """The features the export writes (cameras unless ``no_video``, and numeric columns;
+    index columns are left to the writer) and the names of the non-numeric ones it drops
+    (logged as a warning)."""
     keep: dict[str, dict[str, Any]] = {}
     dropped = []
     for name, feat in reader.features.items():
         if feat.is_video:
+            if no_video:
+                continue
             keep[name] = {"dtype": "video", "shape": list(feat.shape), "names": feat.names}
         elif name in layout.INDEX_COLUMNS:
             continue
@@ -328,15 +390,16 @@ def _episode_videos(
     length: int,
     result: ExportResult,
     codecs: dict[str, tuple[str, int]],
+    cameras: list[str],
     *,
     images: bool,
     reencode: bool,
 ) -> tuple[dict[str, np.ndarray | PacketRun], dict[str, np.ndarray]]:
-    """Episode ``ep``'s video per camera (copied packets, or decoded frames to re-encode)
-    and the sample frames of the copied ones; counts each in ``result``."""
+    """Episode ``ep``'s video per camera of ``cameras`` (copied packets, or decoded frames
+    to re-encode) and the sample frames of the copied ones; counts each in ``result``."""
     videos: dict[str, np.ndarray | PacketRun] = {}
     samples: dict[str, np.ndarray] = {}
-    for cam in reader.cameras:
+    for cam in cameras:
         if images:
             clip, reason = None, "the source stores images (RLDS): encoded to video"
         elif reencode:
@@ -379,6 +442,8 @@ def _export_meta(reader: LeRobotReader, wanted: list[int], result: ExportResult)
         "videos_copied": result.videos_copied,
         "videos_reencoded": result.videos_reencoded,
         "dropped_features": result.dropped_features,
+        "skipped_episodes": result.skipped_episodes,
+        "dropped_cameras": result.dropped_cameras,
     }
 
 
@@ -399,17 +464,18 @@ def _check_one_codec(
 
 
 def _copyable(reader: LeRobotReader, ep: int, cam: str) -> tuple[PacketRun | None, str]:
-    """The episode's packets if they can be copied as they are, else (None, why not)."""
-    ref = reader.episode(ep).videos[cam]
-    path = reader.root / ref.path
+    """The episode's packets if they can be copied as they are, else (None, why not).
+
+    The packets are those of the frames by index (``length`` frames from
+    ``from_timestamp``), whatever ``to_timestamp`` says within the reader's rules."""
+    path, start, stop = reader.frame_window(ep, cam)
     container = reader._videos.get(path)
-    to_ts = ref.to_timestamp if ref.to_timestamp is not None else float("inf")
-    run = read_packet_run(container, ref.from_timestamp, to_ts, fps=reader.fps)
+    run = read_packet_run(container, start, stop, fps=reader.fps)
     length = reader.episode_length(ep)
     if run.num_frames != length:
         return None, f"{run.num_frames} packets in the source time range, {length} frames expected"
     if not run.starts_on_keyframe:
-        return None, f"the episode does not start on a keyframe in {ref.path}"
+        return None, f"the episode does not start on a keyframe in {path.relative_to(reader.root)}"
     tb = time_base_of(run.stream)
     pts = np.sort(np.array([int(p.pts or 0) for p in run.packets], dtype=np.int64))
     times = (pts - run.first_pts) * float(tb)

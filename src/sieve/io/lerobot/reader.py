@@ -161,6 +161,11 @@ def default_read_workers() -> int:
 class LeRobotReader:
     """A LeRobot dataset on disk. Build it with :func:`open_dataset`."""
 
+    #: take an episode's frames by index (``length`` frames from ``from_timestamp``) even
+    #: where ``to_timestamp`` disagrees with the length by more than a frame (export
+    #: ``--reencode``); a window off by one frame is always accepted (video_check)
+    decode_by_index: bool = False
+
     def __init__(
         self,
         root: Path,
@@ -762,18 +767,33 @@ class LeRobotReader:
         return run.num_frames
 
     def _check_video(self, ep: int, camera: str) -> None:
+        """Refuse a video window that disagrees with the episode's length by more than a
+        frame (unless :attr:`decode_by_index`) or whose frames by index reach into the
+        next episode's (see :mod:`sieve.io.lerobot.video_check`)."""
+        from sieve.io.lerobot import video_check as vc
+
         key = (ep, camera)
         if key in self._checked_video:
             return
-        n = self.video_frame_count(ep, camera)
+        ref = self._camera(ep, camera)
         length = self.episode_length(ep)
-        if n != length:
-            raise VideoError(
-                f"episode {ep}, camera {camera!r}: the video {self.video_path(ep, camera)} has {n}"
-                f" frames for this episode but the parquet has {length} rows; re-encode the"
-                " video or fix the episode metadata"
-            )
+        header = vc.header_of(self._videos.get(self.root / ref.path))
+        problem = vc.window_problem(ep, camera, ref, length, self.fps, file_frames=header.frames)
+        if problem is not None and problem.kind == "window" and self.decode_by_index:
+            problem = None
+        problem = problem or vc.end_problem(ep, camera, ref, length, self.fps, header)
+        problem = problem or vc.overlap_problem(self, ep, camera, ref, length)
+        if problem is not None:
+            raise VideoError(f"episode {ep}, camera {camera!r}: {problem.detail}")
         self._checked_video.add(key)
+
+    def frame_window(self, ep: int, camera: str) -> tuple[Path, float, float]:
+        """The mp4 of ``camera`` in episode ``ep`` and the time range ``[start, stop)`` of
+        its frames by index (``length`` frames from ``from_timestamp``), checked."""
+        self._check_video(ep, camera)
+        ref = self._camera(ep, camera)
+        start = ref.from_timestamp
+        return self.root / ref.path, start, start + self.episode_length(ep) / self.fps
 
     def read_frames(
         self, ep: int, camera: str, frame_indices: Sequence[int] | np.ndarray
