@@ -360,10 +360,20 @@ def open_restricted(
                 raise ConfigError(f"--skip-bad: every episode of {path} is unusable")
             reader = reader.restrict(keep)
     reader.skipped_bad = skipped
+    _note_missing_videos(reader)
     source = _SOURCES.get(path)
     if source is not None:
         reader.source_id = source.label
     return reader
+
+
+def _note_missing_videos(reader: LeRobotReader) -> None:
+    """Say once (one warning line) when episodes' video files are missing."""
+    from sieve.io.lerobot.video_check import missing_videos, missing_videos_line
+
+    problems = missing_videos(reader)
+    if problems:
+        logging.getLogger("sieve.cli").warning("%s", missing_videos_line(reader, problems))
 
 
 SKIPPED_FILE = "skipped.json"

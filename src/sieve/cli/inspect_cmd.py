@@ -71,8 +71,57 @@ def format_summary(summary: dict[str, Any]) -> str:
             text = "-"
         dtype = _one(f["dtype"])
         lines.append(f"  {name.ljust(width)}  {dtype:8}  {_shape(f['shape']):14}  {text}")
+    videos = summary.get("video_problems")
+    if videos is not None:
+        lines.append(f"videos       {_one(_videos_line(videos))}")
     lines.append(f"fingerprint  {summary['fingerprint']}")
     return "\n".join(lines)
+
+
+#: video headers `sieve inspect` reads at most (the other files are only checked to exist)
+INSPECT_VIDEO_HEADERS = 256
+
+
+def _videos_line(videos: dict[str, Any]) -> str:
+    """The ``videos`` row: ok, or the count of problems and the first few."""
+    if not videos["count"]:
+        if videos["files"] <= INSPECT_VIDEO_HEADERS:
+            return f"ok ({videos['files']} files, every header read)"
+        return (
+            f"ok ({videos['files']} files exist; the headers of the first"
+            f" {INSPECT_VIDEO_HEADERS} read)"
+        )
+    first = "; ".join(
+        f"episode {p['episode']} {p['camera']}: {p['detail']}" for p in videos["first"]
+    )
+    more = f"; and {videos['count'] - len(videos['first'])} more" if videos["count"] > 3 else ""
+    return (
+        f"{videos['episodes']} episode(s) with video problems ({videos['count']} videos):"
+        f" {first}{more}; sieve export takes --skip-missing-video or --no-video"
+    )
+
+
+def _video_problems(reader: Any) -> dict[str, Any] | None:
+    """The video problems of every episode (missing files; headers of the first files)."""
+    from sieve.io.lerobot.video_check import probe_videos
+
+    if getattr(reader, "frames_are_images", False) or not reader.cameras:
+        return None
+    problems = probe_videos(
+        reader, reader.episode_indices.tolist(), max_files=INSPECT_VIDEO_HEADERS
+    )
+    files = {reader.episode(e).videos[c].path for e in reader.episode_indices.tolist()
+             for c in reader.cameras if c in reader.episode(e).videos}  # fmt: skip
+    return {
+        "count": len(problems),
+        "episodes": len({p.episode for p in problems}),
+        "files": len(files),
+        "first": [
+            {"episode": p.episode, "camera": p.camera, "kind": p.kind, "detail": p.detail}
+            for p in problems[:3]
+        ],
+        "missing_episodes": sorted({p.episode for p in problems if p.kind == "missing"}),
+    }
 
 
 def run(args: argparse.Namespace) -> int:
@@ -81,6 +130,9 @@ def run(args: argparse.Namespace) -> int:
     source = dataset_path(args.dataset, allow_download=args.allow_download)
     with open_dataset(source, split=args.split, fps=args.fps) as reader:
         summary = reader.summary()
+        videos = _video_problems(reader)
+        if videos is not None:
+            summary["video_problems"] = videos
     if args.json:
         print(json.dumps(summary, indent=2))
     else:

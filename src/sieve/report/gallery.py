@@ -190,6 +190,12 @@ def build_gallery(
         notices.append(mismatch)
     failed = _fill_frames(reader, cam, primitives, thumb_width=thumb_width, progress=progress)
     if failed:
+        log.warning(  # one line for all of them (each is logged at debug level)
+            "gallery: frames of %d episode(s) cannot be read and are left out (%s%s)",
+            len(failed),
+            "; ".join(failed[:3]),
+            " ..." if len(failed) > 3 else "",
+        )
         notices.append(
             f"Frames of {len(failed)} episode(s) could not be read and are left out: "
             + "; ".join(failed[:3])
@@ -263,7 +269,9 @@ def _fill_frames(
     progress: Any,
 ) -> list[str]:
     """Read and encode every example's start, middle and last frame from camera ``cam``,
-    one episode at a time; return why each unreadable episode was left out."""
+    one episode at a time; return why each unreadable episode was left out. Where the
+    episode's frames cannot be read together, each is tried alone, and the examples whose
+    three frames decode are kept."""
     by_episode: dict[int, list[GalleryExample]] = {}
     for entry in primitives:
         for ex in entry.examples:
@@ -275,17 +283,35 @@ def _fill_frames(
             last = max(ex.start, ex.end - 1)
             wanted += [ex.start, (ex.start + last) // 2, last]
         order = sorted(set(wanted))
-        try:
-            frames = reader.read_frames(ep, cam, order)
-        except (SieveError, OSError, ValueError) as exc:
-            failed.append(f"episode {ep}: {exc}")
-            log.warning("gallery: cannot read frames of episode %d: %s", ep, exc)
-            continue
-        pos = {f: i for i, f in enumerate(order)}
+        decoded, error = _read_what_decodes(reader, ep, cam, order)
+        if error is not None:
+            failed.append(f"episode {ep}{' (some frames)' if decoded else ''}: {error}")
+            log.debug("gallery: cannot read frames of episode %d: %s", ep, error)
         for ex in examples:
             last = max(ex.start, ex.end - 1)
-            for f in (ex.start, (ex.start + last) // 2, last):
-                ex.frames.append((f, encode_jpeg(np.asarray(frames[pos[f]]), width=thumb_width)))
+            spans = (ex.start, (ex.start + last) // 2, last)
+            if all(f in decoded for f in spans):
+                for f in spans:
+                    ex.frames.append((f, encode_jpeg(decoded[f], width=thumb_width)))
         if progress is not None:
             progress(n_done, len(by_episode))
     return failed
+
+
+def _read_what_decodes(
+    reader: Any, ep: int, cam: str, order: list[int]
+) -> tuple[dict[int, np.ndarray], str | None]:
+    """The frames of ``order`` that decode ({frame: image}) and, when some do not, why
+    (``None`` when all do). Tries them together first, then one at a time."""
+    try:
+        frames = reader.read_frames(ep, cam, order)
+        return {f: np.asarray(frames[i]) for i, f in enumerate(order)}, None
+    except (SieveError, OSError, ValueError) as exc:
+        error = str(exc)
+    decoded: dict[int, np.ndarray] = {}
+    for f in order:
+        try:
+            decoded[f] = np.asarray(reader.read_frames(ep, cam, [f])[0])
+        except (SieveError, OSError, ValueError):
+            continue
+    return decoded, error

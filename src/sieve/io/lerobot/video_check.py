@@ -39,9 +39,12 @@ __all__ = [
     "VideoProblem",
     "end_problem",
     "header_of",
+    "missing_videos",
+    "missing_videos_line",
     "next_window_start",
     "overlap_problem",
     "probe_videos",
+    "problem_fixes",
     "problems_summary",
     "window_problem",
 ]
@@ -227,19 +230,70 @@ def _check_one(
 
 
 def probe_videos(
-    reader: LeRobotReader, episodes: Iterable[int], *, windows: bool = True
+    reader: LeRobotReader,
+    episodes: Iterable[int],
+    *,
+    windows: bool = True,
+    max_files: int | None = None,
 ) -> list[VideoProblem]:
     """Every video problem of ``episodes`` (all cameras), without decoding: one header
     read per mp4. ``windows=False`` leaves out the metadata problems ``--reencode`` works
-    round (a to_timestamp or length off by more than a frame)."""
+    round (a to_timestamp or length off by more than a frame). After ``max_files`` headers
+    the remaining files are only checked to exist."""
     headers: dict[str, _Header | str] = {}
+    seen: dict[str, bool] = {}
     problems = []
     for ep in episodes:
         for camera in reader.cameras:
-            problem = _check_one(reader, int(ep), camera, headers, windows=windows)
+            if max_files is not None and len(headers) >= max_files:
+                problem = _missing_one(reader, int(ep), camera, seen)
+            else:
+                problem = _check_one(reader, int(ep), camera, headers, windows=windows)
             if problem is not None:
                 problems.append(problem)
     return problems
+
+
+def _missing_one(
+    reader: LeRobotReader, ep: int, camera: str, seen: dict[str, bool]
+) -> VideoProblem | None:
+    """A ``missing`` problem when the camera's mp4 does not exist (``seen``: per file)."""
+    ref = reader.episode(ep).videos.get(camera)
+    if ref is None:
+        return VideoProblem(ep, camera, "", "missing", "the episode metadata has no video entry")
+    if ref.path not in seen:
+        seen[ref.path] = (reader.root / ref.path).is_file()
+    if not seen[ref.path]:
+        return VideoProblem(ep, camera, ref.path, "missing", f"{ref.path} is missing")
+    return None
+
+
+def missing_videos(reader: LeRobotReader) -> list[VideoProblem]:
+    """The cameras of ``reader``'s episodes whose mp4 does not exist (one ``stat`` per
+    file; nothing is opened). Empty for a dataset without video files (RLDS images)."""
+    if getattr(reader, "frames_are_images", False) or not reader.cameras:
+        return []
+    seen: dict[str, bool] = {}
+    problems = []
+    for ep in reader.episode_indices.tolist():
+        for camera in reader.cameras:
+            problem = _missing_one(reader, int(ep), camera, seen)
+            if problem is not None:
+                problems.append(problem)
+    return problems
+
+
+def missing_videos_line(reader: LeRobotReader, problems: Sequence[VideoProblem]) -> str:
+    """One line saying which episodes have no video and what that means."""
+    episodes = sorted({p.episode for p in problems})
+    shown = ", ".join(str(e) for e in episodes[:5]) + (", ..." if len(episodes) > 5 else "")
+    files = sorted({p.path for p in problems if p.path})
+    return (
+        f"{len(episodes)} of {reader.num_episodes} episodes have missing video files"
+        f" ({len(files)} files, e.g. {files[0] if files else '-'}; episodes {shown}):"
+        " the proprio encoder does not need them; encoders that read frames, the report's"
+        " gallery and `sieve export` do (it takes --skip-missing-video or --no-video)"
+    )
 
 
 def problems_summary(problems: Sequence[VideoProblem], *, first: int = 3) -> str:
