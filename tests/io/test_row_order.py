@@ -54,6 +54,16 @@ def _shuffle_within_episodes(path: Path, rng: np.random.Generator) -> None:
             writer.write_table(table.take(rng.permutation(rows)))
 
 
+def _reverse_episodes(path: Path, rng: np.random.Generator) -> None:
+    """The episodes of the file in reverse order, a row group each, their rows in order
+    (every row group still holds one episode, but not the one its row range says)."""
+    table = pq.read_table(path)
+    episodes = table.column("episode_index").to_numpy()
+    with pq.ParquetWriter(path, table.schema) as writer:
+        for ep in np.unique(episodes)[::-1]:
+            writer.write_table(table.filter(episodes == ep))
+
+
 def _shuffle_whole_file(path: Path, rng: np.random.Generator) -> None:
     """Every row of the file in a random order (one row group)."""
     table = pq.read_table(path)
@@ -64,14 +74,20 @@ def _permuted(tmp_path: Path, root: Path, how: str) -> Path:
     """A copy of ``root`` whose data files hold the same rows in another order."""
     copy = _copy_tree(root, tmp_path / f"{root.name}-{how}")
     rng = np.random.default_rng(7)
-    shuffle = _shuffle_whole_file if how == "whole-file" else _shuffle_within_episodes
+    shuffle = {
+        "whole-file": _shuffle_whole_file,
+        "episodes-reversed": _reverse_episodes,
+        "within-episodes": _shuffle_within_episodes,
+    }[how]
+    moved = []
     for path in _data_files(copy):
         before = pq.read_table(path)
         shuffle(path, rng)
         after = pq.read_table(path)
         assert after.num_rows == before.num_rows
         assert after.sort_by("index").equals(before.sort_by("index"))  # the same rows
-        assert not after.column("index").equals(before.column("index"))  # in another order
+        moved.append(not after.column("index").equals(before.column("index")))
+    assert sum(moved) >= len(moved) - 1  # in another order (a file of one episode may not)
     return copy
 
 
@@ -103,25 +119,32 @@ def _export(
     return code, error_lines(capsys.readouterr().err, "export")
 
 
-def _all_blocks(root: Path, workers: int) -> dict[int, dict[str, np.ndarray]]:
+def _all_blocks(root: Path, workers: int, columns: list[str]) -> dict[int, dict[str, np.ndarray]]:
     reader = open_dataset(root)
     reader.read_workers = workers
     out = {}
-    for block in reader.iter_blocks(COLUMNS, max_frames=100):
+    for block in reader.iter_blocks(columns, max_frames=100):
         for k, ep in enumerate(block.episodes.tolist()):
             lo, hi = int(block.offsets[k]), int(block.offsets[k + 1])
-            out[ep] = {c: block.columns[c][lo:hi] for c in COLUMNS}
+            out[ep] = {c: block.columns[c][lo:hi] for c in columns}
     return out
 
 
-def _assert_same_episodes(a: dict[int, dict[str, np.ndarray]], b: dict[int, dict[str, np.ndarray]]):
-    assert sorted(a) == sorted(b)
-    for ep in a:
-        for column in COLUMNS:
-            np.testing.assert_array_equal(a[ep][column], b[ep][column], err_msg=f"{ep} {column}")
+def _assert_same_episodes(
+    got: dict[int, dict[str, np.ndarray]], expected: dict[int, dict[str, np.ndarray]]
+) -> None:
+    assert sorted(got) == sorted(expected)
+    for ep, columns in got.items():
+        for name, values in columns.items():
+            np.testing.assert_array_equal(values, expected[ep][name], err_msg=f"{ep} {name}")
 
 
-CASES = [("v3.0", "within-episodes"), ("v3.0", "whole-file"), ("v2.1", "within-episodes")]
+CASES = [
+    ("v3.0", "within-episodes"),
+    ("v3.0", "whole-file"),
+    ("v3.0", "episodes-reversed"),
+    ("v2.1", "within-episodes"),
+]
 
 
 @pytest.fixture(scope="module")
@@ -154,7 +177,9 @@ def test_reads_give_every_episode_in_frame_order(
         for column in COLUMNS:
             np.testing.assert_array_equal(cols[column], expected[ep][column])
     for workers in (0, 1, 2):  # in the caller's thread, one reading ahead, one per file
-        _assert_same_episodes(_all_blocks(shuffled, workers), expected)
+        # with episode_index asked for, and without (then it may come from the footer)
+        for columns in (COLUMNS, ["observation.state", "action"]):
+            _assert_same_episodes(_all_blocks(shuffled, workers, columns), expected)
 
 
 def test_a_file_not_grouped_by_episode_is_regrouped_with_one_warning_per_file(

@@ -74,8 +74,10 @@ def _column_to_numpy(column: pa.ChunkedArray | pa.Array, name: str, what: str) -
 # - an episode whose frame_index values are not 0..T-1, each once (a duplicate or a missing
 #   frame), is refused, naming the episode and the file, since no order makes it right.
 #
-# A file already in order (what lerobot and SIEVE write) pays for one more int64 column and
-# a vectorised comparison of it per block.
+# A file already in order (what lerobot and SIEVE write) pays for decoding frame_index and a
+# vectorised comparison of it per block. Where every row group holds one episode (lerobot's
+# layout) the footer's statistics of episode_index say which, and episode_index itself is
+# no longer decoded in block reads, which pays back most of it.
 FRAME_INDEX = "frame_index"
 
 
@@ -116,10 +118,14 @@ def _in_frame_order(arrays: dict[str, np.ndarray], offsets: np.ndarray) -> bool:
     return True
 
 
-def _with_index_columns(columns: list[str], schema: pa.Schema) -> list[str]:
-    """``columns`` and the episode_index and frame_index columns the file has (to check
-    which episode each row is, and its place in the episode)."""
+def _with_index_columns(
+    columns: list[str], schema: pa.Schema, *, episode_index: bool = True
+) -> list[str]:
+    """``columns`` and the episode_index (unless not asked for) and frame_index columns the
+    file has: which episode each row is, and its place in the episode."""
     extra = [c for c in ("episode_index", FRAME_INDEX) if c in schema.names]
+    if not episode_index:
+        extra = [c for c in extra if c != "episode_index"]
     return list(dict.fromkeys([*columns, *extra]))
 
 
@@ -201,6 +207,9 @@ class LeRobotReader:
         # (see "Row order"): ((path, columns), its rows sorted, their episode_index)
         self._regrouped: tuple[tuple[str, tuple[str, ...]], pa.Table, np.ndarray] | None = None
         self._warned_unsorted: set[str] = set()  # those files (warned about once each)
+        # per data file, the one episode each row group holds (from the footer's
+        # statistics), or None: see _group_episodes (shared by the threads' twins)
+        self._owners: dict[str, np.ndarray | None] = {}
         self._videos = VideoReaderCache()
         self._checked_video: set[tuple[int, str]] = set()
         # Set on a view made by restrict(): the fingerprint stays the whole dataset's.
@@ -604,6 +613,29 @@ class LeRobotReader:
             if error is not None:
                 raise error
 
+    def _group_episodes(self, rel: str) -> np.ndarray | None:
+        """The episode each row group of data file ``rel`` holds by the footer's statistics
+        of episode_index (min = max), -1 for a group that holds several or says nothing;
+        None when no group holds one episode. Computed once per file and kept (a few
+        microseconds and 8 bytes a row group), so that later passes decode frame_index in
+        place of episode_index rather than beside it."""
+        if rel in self._owners:
+            return self._owners[rel]
+        meta = self._parquet(rel)[0].metadata
+        paths = [meta.schema.column(k).path for k in range(meta.num_columns)]
+        owners: np.ndarray | None = None
+        if "episode_index" in paths:
+            column = paths.index("episode_index")
+            owners = np.full(meta.num_row_groups, -1, dtype=np.int64)
+            for group in range(meta.num_row_groups):
+                stats = meta.row_group(group).column(column).statistics
+                if stats is not None and stats.has_min_max and stats.min == stats.max:
+                    owners[group] = int(stats.min)
+            if not (owners >= 0).any():
+                owners = None
+        self._owners[rel] = owners
+        return owners
+
     def _decode_groups(
         self,
         rel: str,
@@ -664,17 +696,28 @@ class LeRobotReader:
         cols = self._resolve_columns(infos[0].index, columns, pf.schema_arrow)
         if "episode_index" not in pf.schema_arrow.names:
             return None
-        read_cols = _with_index_columns(cols, pf.schema_arrow)
         lo, hi = int(starts[0]), int(stops[-1])
         if hi > int(offsets[-1]):
             return None
         first = int(np.searchsorted(offsets, lo, side="right") - 1)
         last = int(np.searchsorted(offsets, hi, side="left"))
         groups = list(range(first, last))
+        # the episode of every row from the footer where each row group holds one episode
+        # (what lerobot writes): episode_index is not decoded, frame_index is
+        owners = None if "episode_index" in cols else self._group_episodes(infos[0].data_path)
+        if owners is not None and not (owners[first:last] >= 0).all():
+            owners = None
+        read_cols = _with_index_columns(cols, pf.schema_arrow, episode_index=owners is None)
         table = self._decode_groups(infos[0].data_path, pf, offsets, groups, read_cols, hi - lo)
         table = table.slice(lo - int(offsets[first]), hi - lo)
         what = f"episodes {infos[0].index}..{infos[-1].index} ({infos[0].data_path})"
         arrays = {c: _column_to_numpy(table.column(c), c, what) for c in read_cols}
+        if owners is not None:
+            rows_per_group = np.diff(offsets[first : last + 1])
+            skip = lo - int(offsets[first])
+            arrays["episode_index"] = np.repeat(owners[first:last], rows_per_group)[
+                skip : skip + hi - lo
+            ]
         block_offsets = np.zeros(len(infos) + 1, dtype=np.int64)
         np.cumsum(lengths, out=block_offsets[1:])
         if hi - lo != int(block_offsets[-1]):  # gaps between the episodes: keep their rows
