@@ -47,6 +47,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         default=160,
         help="width of each gallery frame in px (default 160)",
     )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
         "--check",
         action="store_true",
@@ -104,6 +105,8 @@ def run(args: argparse.Namespace) -> int:
 
     def progress(done: int, total: int) -> None:
         nonlocal bar
+        if args.no_progress:
+            return
         if bar is None:
             bar = progress_bar(total=total, desc="gallery frames", unit="episode", leave=False)
         bar.update(done - bar.n)
