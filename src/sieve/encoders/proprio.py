@@ -11,6 +11,14 @@ displacement of the end effector (xyz, its norm, and the path length travelled) 
 position is known, and the end-effector signal at start/end and its mean when a gripper
 spec is given.
 
+With ``features="motion"`` (``--proprio-features motion``) each column's values are
+described relative to the segment's first frame instead: the middle, last and mean value
+less the first, and the standard deviation. A constant added to a dimension over a
+segment (an idle joint resting elsewhere in another recording session) changes none of
+them. Their scale is each feature's spread over the dataset but never less than the root
+mean square of that spread over the column's dimensions, so that a dimension that hardly
+moves within segments stays small instead of being standardised up to unit variance.
+
 ``fit`` streams the dataset once and computes, per dimension, the mean and standard
 deviation of the raw features over all segments (Chan's parallel update, float64); a
 dimension that is constant over the dataset gets standard deviation 1 so it encodes as 0.
@@ -47,7 +55,7 @@ from sieve.stages.grouped_sums import positions_by_value
 if TYPE_CHECKING:
     from sieve.io.lerobot.reader import LeRobotReader
 
-__all__ = ["ACTION_ALIASES", "DEFAULT_COLUMNS", "STATE_ALIASES", "ProprioEncoder"]
+__all__ = ["ACTION_ALIASES", "DEFAULT_COLUMNS", "FEATURE_SETS", "STATE_ALIASES", "ProprioEncoder"]
 
 logger = logging.getLogger(__name__)
 
@@ -71,6 +79,9 @@ STATE_ALIASES = (
 ACTION_ALIASES = ("action", "actions", "action.joint_positions", "actions.joint_positions")
 _VERSION = 1
 _STAT_NAMES = ("start", "middle", "end", "mean", "std")
+#: Per-dimension statistics of ``features="motion"``: all relative to the segment's start.
+_MOTION_STAT_NAMES = ("middle-start", "end-start", "mean-start", "std")
+FEATURE_SETS = ("pose", "motion")
 # Raw features of up to this many bytes are kept from ``fit`` so that encoding does not
 # read and compute them again (sieve.encoders._raw_cache): 2 GiB holds 1M episodes x 3
 # segments x 77 dims (float64), and computing them twice was 45% of the encoder's time at
@@ -99,6 +110,11 @@ class ProprioEncoder:
         End-effector xyz as a spec such as ``observation.state[0:3]`` (exactly 3 dims);
         ``"auto"`` (default) looks for three consecutive dimension names ending in x, y, z
         in the first configured column (e.g. ``hand_x, hand_y, hand_z``); ``None`` disables.
+    features:
+        ``"pose"`` (default): values at start/middle/end, mean and std per dimension.
+        ``"motion"``: the same relative to the segment's first frame (see the module
+        docstring), unchanged by a constant offset of any dimension within a segment; the
+        end-effector signal of ``gripper``, if given, keeps its absolute start/end/mean.
     """
 
     name = "proprio"
@@ -111,7 +127,13 @@ class ProprioEncoder:
         position: str | None = "auto",
         state: str | None = None,
         action: str | None = None,
+        features: str = "pose",
     ) -> None:
+        if features not in FEATURE_SETS:
+            raise ConfigError(
+                f"proprio features must be one of {', '.join(FEATURE_SETS)}, got {features!r}"
+            )
+        self.features = features
         if columns is not None:
             if isinstance(columns, str):
                 columns = [c.strip() for c in columns.split(",") if c.strip()]
@@ -145,6 +167,8 @@ class ProprioEncoder:
             "gripper": self.gripper,
             "position": getattr(self, "position_", self.position),
         }
+        if self.features != "pose":  # the default's settings (and digests) stay as they were
+            out["features"] = self.features
         if hasattr(self, "mean_"):
             digest = hashlib.sha256(self.mean_.tobytes() + self.scale_.tobytes()).hexdigest()
             out["dim"] = self.dim
@@ -178,6 +202,8 @@ class ProprioEncoder:
         # Constant (to rounding) over the dataset: leave centred at 0 instead of dividing
         # rounding noise up to unit variance.
         constant = std <= 1e-9 * np.maximum(1.0, np.abs(mean))
+        if self.features == "motion":
+            std = self._motion_scale(std)
         self.mean_ = mean
         self.scale_ = np.where(constant, 1.0, std)
         self.constant_dims_ = np.flatnonzero(constant)
@@ -268,6 +294,19 @@ class ProprioEncoder:
                 for ep in eps:
                     yield ep, self.encode_episode(reader, ep, spans[ep])
 
+    def _motion_scale(self, std: np.ndarray) -> np.ndarray:
+        """Each motion feature's scale: its spread, or the root mean square of the spreads
+        of that statistic over the column's dimensions where that is larger."""
+        out = std.copy()
+        at = 0
+        for c in self.columns_:
+            width = self._widths[c]
+            for _ in _MOTION_STAT_NAMES:
+                block = std[at : at + width]
+                out[at : at + width] = np.maximum(block, np.sqrt(np.mean(block * block)))
+                at += width
+        return out
+
     def _standardise(self, raw: np.ndarray) -> np.ndarray:
         """Raw features as the encoder's output: standardised, float32."""
         out: np.ndarray = ((raw - self.mean_) / self.scale_).astype(np.float32)
@@ -288,7 +327,7 @@ class ProprioEncoder:
         widths = {c: _width(reader.features[c].shape) for c in columns}
         names: list[str] = []
         for c in columns:
-            for stat in _STAT_NAMES:
+            for stat in _MOTION_STAT_NAMES if self.features == "motion" else _STAT_NAMES:
                 names.extend(f"{c}[{i}]@{stat}" for i in range(widths[c]))
         names += ["duration_s", "log_frames"]
 
@@ -322,6 +361,7 @@ class ProprioEncoder:
             names += [f"{tag}@start", f"{tag}@end", f"{tag}@mean"]
 
         self.columns_ = columns
+        self._widths = widths
         self.position_ = None if position is None else str(position)
         self._position = position
         self._grippers = grippers
@@ -433,8 +473,7 @@ class ProprioEncoder:
             x = _finite_block(block.columns[c])
             if x is None:
                 return None
-            mean, std = _span_mean_std(x, first, stop)
-            parts += [x[first], x[middles], x[last], mean, std]
+            parts += self._column_stats(x, first, middles, last, stop)
         seg_lengths = ends - starts
         duration = seg_lengths / float(fps) if fps and fps > 0 else seg_lengths.astype(np.float64)
         parts += [duration[:, None], np.log(seg_lengths.astype(np.float64))[:, None]]
@@ -521,8 +560,7 @@ class ProprioEncoder:
         blocks: list[np.ndarray] = []
         for c in self.columns_:
             x = _finite_matrix(data[c], c, ep)
-            mean, std = _span_mean_std(x, starts, ends)
-            blocks += [x[starts], x[middles], x[last], mean, std]
+            blocks += self._column_stats(x, starts, middles, last, ends)
         duration = lengths / float(fps) if fps and fps > 0 else lengths.astype(np.float64)
         blocks += [duration[:, None], np.log(lengths.astype(np.float64))[:, None]]
         if self._position is not None:
@@ -541,6 +579,22 @@ class ProprioEncoder:
             gmean = (gcum[ends] - gcum[starts]) / lengths + g.mean()
             blocks += [g[starts][:, None], g[last][:, None], gmean[:, None]]
         return np.concatenate(blocks, axis=1)
+
+    def _column_stats(
+        self,
+        x: np.ndarray,
+        first: np.ndarray,
+        middles: np.ndarray,
+        last: np.ndarray,
+        stop: np.ndarray,
+    ) -> list[np.ndarray]:
+        """One column's per-dimension statistics of the spans ``[first, stop)`` (rows of
+        ``x``): absolute (``pose``) or relative to each span's first row (``motion``)."""
+        mean, std = _span_mean_std(x, first, stop)
+        start = x[first]
+        if self.features == "motion":
+            return [x[middles] - start, x[last] - start, mean - start, std]
+        return [start, x[middles], x[last], mean, std]
 
 
 def _row_means(values: np.ndarray, offsets: np.ndarray) -> np.ndarray:
