@@ -149,6 +149,7 @@ ENCODER_FLAGS = {
     "camera": "--camera",
     "batch_size": "--encoder-batch-size",
     "allow_download": "--allow-download",
+    "features": "--proprio-features",
 }
 
 
@@ -183,9 +184,10 @@ def add_encoder_args(
     """The segment-encoder flags shared by ``sieve embed`` and ``sieve select``.
 
     ``--encoder``, ``--encoder-path``, ``--allow-download``, ``--camera``, ``--device``,
-    ``--precision`` and ``--encoder-batch-size``; :func:`encoder_options` turns them into
-    ``make_encoder`` options. ``batch_size_alias`` also accepts ``--batch-size``, the name
-    ``sieve embed`` used in 0.1 (deprecated: it warns, and goes in the next release).
+    ``--precision``, ``--proprio-features`` and ``--encoder-batch-size``;
+    :func:`encoder_options` turns them into ``make_encoder`` options. ``batch_size_alias``
+    also accepts ``--batch-size``, the name ``sieve embed`` used in 0.1 (deprecated: it
+    warns, and goes in the next release).
     """
     parser.add_argument(
         "--encoder",
@@ -215,6 +217,14 @@ def add_encoder_args(
         default="auto",
         choices=["auto", "fp32", "bf16"],
         help="video model precision (auto: bf16 on CUDA, fp32 on CPU)",
+    )
+    parser.add_argument(
+        "--proprio-features",
+        default=None,
+        choices=["pose", "motion"],
+        help="proprio encoder: pose (default: values at start, middle and end of a segment)"
+        " or motion (the same relative to the segment's start: an idle joint resting"
+        " elsewhere in another recording session changes nothing)",
     )
     parser.add_argument(
         "--encoder-batch-size",
@@ -264,6 +274,7 @@ def encoder_options(args: argparse.Namespace) -> dict[str, Any]:
         "camera": args.camera,
         "batch_size": args.encoder_batch_size,
         "allow_download": args.allow_download or None,
+        "features": getattr(args, "proprio_features", None),
     }
     defaults = {"device": args.device, "precision": args.precision}
     if args.encoder == "proprio" and args.gripper is not None:
