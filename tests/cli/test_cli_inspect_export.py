@@ -66,12 +66,12 @@ def test_export_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     )
     text = capsys.readouterr().out
     assert (
-        f"wrote 2 episodes (21 frames) to {out_dir} as LeRobot v3.0; videos: 2 copied, 0 re-encoded"
+        f"wrote 2 episodes (21 frames) to {out_dir} as LeRobot v2.1; videos: 2 copied, 0 re-encoded"
         in text
     )
     assert "to train on the selection in place: --dataset.episodes=[1,4]" in text
     r = open_dataset(out_dir)
-    assert r.version == "v3.0"
+    assert r.version == "v2.1"  # the source's format
     assert [r.episode_length(e) for e in range(2)] == [9, 12]
     meta = json.loads((out_dir / layout.SIEVE_EXPORT_PATH).read_text())
     assert meta["original_episode_index"] == [1, 4]

@@ -122,7 +122,7 @@ def test_no_video_writes_a_dataset_without_cameras(tmp_path: Path, version: str)
     result = export_subset(root, [0, 2, 3, 5], tmp_path / "numeric", no_video=True)
     assert result.dropped_cameras == [DEFAULT_CAMERA]
     info = json.loads((tmp_path / "numeric" / layout.INFO_PATH).read_text())
-    assert info["codebase_version"] == "v3.0"
+    assert info["codebase_version"] == version  # the source's format
     assert not [k for k, f in info["features"].items() if f["dtype"] == "video"]
     assert not (tmp_path / "numeric" / "videos").exists()
     subset, source = open_dataset(tmp_path / "numeric"), open_dataset(root)

@@ -175,18 +175,28 @@ def test_writer_is_atomic_and_validates(tmp_path: Path) -> None:
     assert _no_temp_dirs(tmp_path)
 
 
-@pytest.mark.parametrize("version", ["v2.0", "v2.1", "v3.0"])
-def test_export_round_trip(tmp_path: Path, version: str) -> None:
+@pytest.mark.parametrize(
+    ("version", "asked", "written"),
+    [
+        ("v2.0", None, "v2.1"),  # by default the source's format (v2.0 is written as v2.1)
+        ("v2.1", None, "v2.1"),
+        ("v3.0", None, "v3.0"),
+        ("v2.0", "v3.0", "v3.0"),
+        ("v2.1", "v3.0", "v3.0"),
+        ("v3.0", "v2.1", "v2.1"),
+    ],
+)
+def test_export_round_trip(tmp_path: Path, version: str, asked: str | None, written: str) -> None:
     src_root = make_dataset(
         tmp_path / "src", version=version, n_episodes=5, seed=7, episodes_per_file=2
     )
     src = open_dataset(src_root)
-    res = export_subset(src, [4, 1, 3], tmp_path / "out")
+    res = export_subset(src, [4, 1, 3], tmp_path / "out", version=asked)
     assert res.original_episode_index == [1, 3, 4]
     assert res.videos_copied == 3
     assert res.videos_reencoded == []
     out = open_dataset(tmp_path / "out")
-    assert out.version == "v3.0"
+    assert out.version == written
     assert out.num_episodes == 3
     assert out.num_frames == sum(src.episode_length(e) for e in (1, 3, 4))
     meta = json.loads((tmp_path / "out" / layout.SIEVE_EXPORT_PATH).read_text())

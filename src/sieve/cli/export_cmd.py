@@ -1,9 +1,11 @@
 """`sieve export [DATASET] --selection SEL [--out NEWROOT]`: keep only the selected episodes.
 
-With ``--out``, writes a new LeRobot v3.0 dataset holding only the episodes in SEL
+With ``--out``, writes a new LeRobot dataset holding only the episodes in SEL
 (``selection.json`` from ``sieve select``, a JSON list, or a text file of indices),
 renumbered from 0, with ``meta/sieve_export.json`` mapping new to original episode
-indices. Video packets are copied without re-encoding where possible. Always prints the
+indices. ``--format`` picks the LeRobot version: ``lerobot`` (the default) keeps the
+source's (v2.x gives v2.1, v3.0 and RLDS give v3.0), ``lerobot-v3`` and ``lerobot-v2.1``
+choose one. Video is copied without re-encoding where possible. Always prints the
 ``--dataset.episodes=[...]`` flag for training on the selection in place.
 """
 
@@ -18,18 +20,23 @@ from sieve.cli._common import add_dataset_arg, dataset_path
 if TYPE_CHECKING:
     from sieve.io.lerobot.export import ExportResult
 
-__all__ = ["register", "run"]
+__all__ = ["FORMATS", "register", "run"]
+
+#: ``--format`` for a LeRobot dataset -> the version to write (None: the source's)
+FORMATS: dict[str, str | None] = {"lerobot": None, "lerobot-v3": "v3.0", "lerobot-v2.1": "v2.1"}
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "export",
-        help="write the selected episodes as a new LeRobot v3.0 dataset",
+        help="write the selected episodes as a new LeRobot dataset",
         description=(
-            "Write the episodes listed in --selection as a new LeRobot v3.0 dataset (renumbered"
-            " from 0; meta/sieve_export.json maps new to original indices). Video is copied"
-            " packet by packet, re-encoded only for episodes that do not start on a keyframe."
-            " Without --out, only prints the lerobot --dataset.episodes flag."
+            "Write the episodes listed in --selection as a new LeRobot dataset in the source's"
+            " format (v2.x -> v2.1, v3.0 -> v3.0; --format to choose), renumbered from 0"
+            " (meta/sieve_export.json maps new to original indices). Video is copied as it is,"
+            " re-encoded only for episodes that do not start on a keyframe. Metadata files"
+            " SIEVE does not interpret (e.g. meta/modality.json) are carried over. Without"
+            " --out, only prints the lerobot --dataset.episodes flag."
         ),
     )
     add_dataset_arg(p)
@@ -48,9 +55,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument(
         "--format",
         default="lerobot",
-        choices=["lerobot", "rlds-ids"],
-        help="lerobot (default): a LeRobot v3.0 dataset; rlds-ids (RLDS datasets): a text file"
-        " of the selected episodes' tfds ids and the snippet that filters a tfds pipeline",
+        choices=[*FORMATS, "rlds-ids"],
+        help="lerobot (default): a LeRobot dataset in the source's version (v2.0 and v2.1 give"
+        " v2.1, v3.0 and RLDS give v3.0); lerobot-v3 / lerobot-v2.1: that version;"
+        " rlds-ids (RLDS datasets): a text file of the selected episodes' tfds ids and the"
+        " snippet that filters a tfds pipeline",
     )
     p.add_argument(
         "--overwrite",
@@ -75,8 +84,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument(
         "--no-video",
         action="store_true",
-        help="export without cameras: the numeric data only (a LeRobot v3.0 dataset with no"
-        " video features)",
+        help="export without cameras: the numeric data only (a LeRobot dataset with no video"
+        " features)",
     )
     p.add_argument(
         "--force",
@@ -126,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
                 progress=progress,
                 skip_missing_video=args.skip_missing_video,
                 no_video=args.no_video,
+                version=FORMATS[args.format],
             )
             _print_result(result)
             episodes = result.original_episode_index  # less those left out
@@ -152,7 +162,7 @@ def _print_result(result: ExportResult) -> None:
     )
     print(
         f"wrote {result.num_episodes} episodes ({result.num_frames} frames) to {result.root}"
-        f" as LeRobot v3.0; {videos}"
+        f" as LeRobot {result.version}; {videos}"
     )
     for item in result.videos_reencoded:
         print(f"  re-encoded episode {item['episode']} {item['camera']}: {item['reason']}")
@@ -166,7 +176,24 @@ def _print_result(result: ExportResult) -> None:
             print(f"    episode {item['episode']} {item['camera']}: {item['reason']}")
     if result.dropped_features:
         print(f"  dropped non-numeric features: {', '.join(result.dropped_features)}")
+    _print_carried(result)
     print("new -> original episode index: meta/sieve_export.json")
+
+
+def _print_carried(result: ExportResult) -> None:
+    """The summary lines of the source's files carried over (or left out)."""
+    carried = result.carried
+    if carried is None:
+        return
+    for label, paths in (
+        ("copied as is", carried.copied_as_is),
+        ("cut to the exported episodes", carried.subset_by_episode),
+    ):
+        if paths:
+            shown = ", ".join(paths[:5]) + (f" and {len(paths) - 5} more" if len(paths) > 5 else "")
+            print(f"  carried over, {label}: {shown}")
+    for item in carried.not_copied[:10]:
+        print(f"  not copied: {item['path']} ({item['reason']})")
 
 
 #: What the first line of every ids file says: how ``--overwrite`` knows the file is SIEVE's.

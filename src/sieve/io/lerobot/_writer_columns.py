@@ -19,7 +19,6 @@ from sieve.errors import ConfigError, EpisodeDataError
 from sieve.io import names
 from sieve.io.lerobot import layout
 from sieve.io.lerobot._stats import numeric_stats
-from sieve.io.lerobot.video import PacketRun
 
 __all__ = [
     "NUMERIC_DTYPES",
@@ -171,7 +170,8 @@ def check_episode(
         )
     for k in cameras:
         clip = videos[k]
-        n = clip.num_frames if isinstance(clip, PacketRun) else len(clip)
+        # frames to encode are an array; packets or a whole file to copy say their count
+        n = len(clip) if isinstance(clip, np.ndarray) else int(clip.num_frames)
         if n != length:
             raise EpisodeDataError(
                 f"episode {ep}: camera {k!r} has {n} frames, the data columns have {length}"

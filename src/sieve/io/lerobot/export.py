@@ -1,4 +1,9 @@
-"""Export selected episodes of a LeRobot dataset (any version) as a new v3.0 dataset.
+"""Export selected episodes of a LeRobot dataset (any version) as a new LeRobot dataset.
+
+The format: ``version=None`` keeps the source's (v2.1 and v2.0 give v2.1, v3.0 gives
+v3.0, RLDS gives v3.0); ``"v2.1"`` or ``"v3.0"`` chooses one. v2.0 becomes v2.1 because
+v2.1 is v2.0 with per-episode stats added (``meta/episodes_stats.jsonl``): every reader of
+v2.0 reads it, and lerobot's v2.1 code reads v2.0 only with a warning to convert it.
 
 What happens, exactly:
 
@@ -13,7 +18,10 @@ What happens, exactly:
   demuxed from the source mp4 (v2.x: its own file; v3.0: the time range
   ``[from_timestamp, to_timestamp)`` of the shared file) and muxed into the new shared
   mp4 with shifted timestamps. This needs the episode to start on a keyframe (true for
-  files lerobot and SIEVE write) and its packet count to equal its length. Otherwise
+  files lerobot and SIEVE write) and its packet count to equal its length. A v2.1
+  export writes one mp4 per episode: from a v2.x source whose mp4 holds exactly the
+  episode, the file is copied byte for byte; from a v3.0 source the episode's packets
+  go into a file of their own. Otherwise
   that one episode is decoded and re-encoded (logged as a warning and listed in
   ``sieve_export.json``), and it goes into a file of its own, since one mp4 cannot mix
   codec settings. Episodes whose copied packets come from files with different codec
@@ -27,6 +35,12 @@ What happens, exactly:
 - Numeric per-frame features are kept; non-numeric ones (``image`` columns, strings)
   cannot be copied by this exporter and are dropped with a warning (listed in
   ``sieve_export.json``).
+- Files of the source the export does not interpret (``meta/modality.json``, per-episode
+  annotations, ...) are carried over by :mod:`sieve.io.lerobot.carry`: JSON Lines keyed
+  by ``episode_index`` are cut to the kept episodes and renumbered, the rest copied as
+  they are; ``sieve_export.json`` lists which is which under ``carried_files``.
+- Stats (``meta/stats.json``, and the per-episode stats of either format) are computed
+  from the rows written, not copied from the source.
 - Everything is written to a temporary directory next to ``out`` and renamed at the end:
   an error or interrupt leaves no partial dataset.
 """
@@ -40,30 +54,37 @@ import re
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from sieve._version import __version__
 from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError, VideoError
 from sieve.io.lerobot import layout
+from sieve.io.lerobot.carry import CarriedFiles, carry_files
 from sieve.io.lerobot.reader import LeRobotReader
 from sieve.io.lerobot.video import PacketRun, read_packet_run, time_base_of
 from sieve.io.lerobot.video_check import probe_videos, problem_fixes, problems_summary
 from sieve.io.lerobot.writer import LeRobotV3Writer
+from sieve.io.lerobot.writer_v2 import CODEBASE_V21, LeRobotV2Writer, VideoFileCopy
 from sieve.io.output_guard import check_dataset_output
 
 __all__ = [
+    "OUTPUT_VERSIONS",
     "ExportResult",
     "SelectionFile",
     "check_selection_dataset",
     "export_subset",
     "load_selection",
+    "output_version",
     "read_selection_file",
     "training_episodes_arg",
 ]
 
 logger = logging.getLogger(__name__)
+
+#: the LeRobot versions an export can write
+OUTPUT_VERSIONS = (layout.CODEBASE_V3, CODEBASE_V21)
 
 _WRITABLE = {"float16", "float32", "float64", "int8", "int16", "int32", "int64", "uint8", "bool"}
 
@@ -82,6 +103,10 @@ class ExportResult:
     skipped_episodes: list[dict[str, Any]] = field(default_factory=list)
     #: the cameras left out by ``no_video``
     dropped_cameras: list[str] = field(default_factory=list)
+    #: the LeRobot version written
+    version: str = layout.CODEBASE_V3
+    #: the source's files carried over (None: the source is not LeRobot)
+    carried: CarriedFiles | None = None
 
     @property
     def num_episodes(self) -> int:
@@ -215,6 +240,19 @@ def _sample_indices(length: int, n: int = 8) -> np.ndarray:
     return np.unique(np.linspace(0, length - 1, num=min(n, length)).round().astype(np.int64))
 
 
+def output_version(source_version: str, asked: str | None = None) -> str:
+    """The LeRobot version an export of a ``source_version`` dataset writes: ``asked``
+    (one of :data:`OUTPUT_VERSIONS`), or by default the source's (v2.0 -> v2.1, RLDS ->
+    v3.0)."""
+    if asked is None:
+        return CODEBASE_V21 if source_version in ("v2.0", "v2.1") else layout.CODEBASE_V3
+    if asked not in OUTPUT_VERSIONS:
+        raise ConfigError(
+            f"cannot export as LeRobot {asked!r}; choose one of {list(OUTPUT_VERSIONS)}"
+        )
+    return asked
+
+
 def export_subset(
     dataset: LeRobotReader | str | os.PathLike[str],
     episodes: Sequence[int],
@@ -226,38 +264,43 @@ def export_subset(
     progress: Callable[[Iterable[int]], Iterable[int]] | None = None,
     skip_missing_video: bool = False,
     no_video: bool = False,
+    version: str | None = None,
 ) -> ExportResult:
-    """Write the ``episodes`` of ``dataset`` as a new LeRobot v3.0 dataset at ``out``.
+    """Write the ``episodes`` of ``dataset`` as a new LeRobot dataset at ``out``.
 
-    ``reencode=True`` decodes and re-encodes every video (with ``vcodec``) instead of
-    copying packets, taking frames by index whatever ``to_timestamp`` says.
-    ``skip_missing_video=True`` leaves out the episodes whose videos cannot be read;
-    ``no_video=True`` writes the numeric data only. See the module docstring.
+    ``version`` is the LeRobot version to write (``"v3.0"`` or ``"v2.1"``; None: the
+    source's, see :func:`output_version`). ``reencode=True`` decodes and re-encodes every
+    video (with ``vcodec``) instead of copying, taking frames by index whatever
+    ``to_timestamp`` says. ``skip_missing_video=True`` leaves out the episodes whose
+    videos cannot be read; ``no_video=True`` writes the numeric data only. See the
+    module docstring.
     """
     reader = _export_reader(dataset)
+    target = output_version(reader.version, version)
     out = Path(out)
     wanted = _wanted_episodes(reader, episodes)
     out = check_dataset_output(out, inputs=[reader.root], overwrite=overwrite)  # links followed
 
     keep, dropped = _export_features(reader, no_video=no_video)
-    data_columns = [k for k, v in keep.items() if v["dtype"] != "video"]
     fps = reader.fps
     if fps != int(fps):
         raise DatasetFormatError(
-            f"{reader.root}: fps {fps} is not an integer; LeRobot v3.0 needs one"
+            f"{reader.root}: fps {fps} is not an integer; LeRobot {target} needs one"
         )
-
     images = bool(getattr(reader, "frames_are_images", False))
     cameras = [k for k, v in keep.items() if v["dtype"] == "video"]
     result = ExportResult(
-        root=out, original_episode_index=wanted, num_frames=0, dropped_features=dropped
+        root=out,
+        original_episode_index=wanted,
+        num_frames=0,
+        dropped_features=dropped,
+        version=target,
     )
     result.dropped_cameras = [c for c in reader.cameras if c not in cameras]
     if cameras and not images:
         wanted = _drop_video_problems(reader, wanted, result, reencode, skip_missing_video)
-    iterator: Iterable[int] = progress(wanted) if progress is not None else wanted
-    codecs: dict[str, tuple[str, int]] = {}  # camera -> (codec of the copied packets, episode)
-    with LeRobotV3Writer(
+    writer_class = LeRobotV2Writer if target == CODEBASE_V21 else LeRobotV3Writer
+    with writer_class(
         out,
         fps=int(fps),
         features=keep,
@@ -266,31 +309,63 @@ def export_subset(
         overwrite=overwrite,
         command="export",
     ) as writer:
-        by_index = reader.decode_by_index
-        reader.decode_by_index = by_index or reencode  # --reencode: the window is not needed
-        try:
-            for ep in iterator:
-                data = reader.read_episode(ep, data_columns)
-                length = reader.episode_length(ep)
-                videos, samples = _episode_videos(
-                    reader, ep, length, result, codecs, cameras, images=images, reencode=reencode
-                )
-                writer.add_episode(
-                    data, task=reader.episode_task(ep), videos=videos, frame_samples=samples
-                )
-                result.num_frames += length
-        finally:
-            reader.decode_by_index = by_index
+        iterator: Iterable[int] = progress(wanted) if progress is not None else wanted
+        _write_episodes(reader, writer, iterator, result, cameras, reencode=reencode)
+        if reader.version in layout.SUPPORTED_VERSIONS:  # RLDS has no files to carry
+            result.carried = carry_files(reader.root, reader.info, wanted, writer)
         writer.add_meta_file(layout.SIEVE_EXPORT_PATH, _export_meta(reader, wanted, result))
     logger.info(
-        "exported %d episodes (%d frames) to %s; %d videos copied, %d re-encoded",
+        "exported %d episodes (%d frames) to %s as LeRobot %s; %d videos copied, %d re-encoded",
         len(wanted),
         result.num_frames,
         out,
+        target,
         result.videos_copied,
         len(result.videos_reencoded),
     )
     return result
+
+
+def _write_episodes(
+    reader: LeRobotReader,
+    writer: LeRobotV3Writer,
+    episodes: Iterable[int],
+    result: ExportResult,
+    cameras: list[str],
+    *,
+    reencode: bool,
+) -> None:
+    """Hand each of ``episodes`` to ``writer`` (numeric rows and videos); count them in
+    ``result``."""
+    images = bool(getattr(reader, "frames_are_images", False))
+    data_columns = list(writer.data_columns)
+    codecs: dict[str, tuple[str, int]] = {}  # camera -> (codec of the copied packets, episode)
+    by_index = reader.decode_by_index
+    reader.decode_by_index = by_index or reencode  # --reencode: the window is not needed
+    try:
+        for ep in episodes:
+            data = reader.read_episode(ep, data_columns)
+            length = reader.episode_length(ep)
+            videos, samples = _episode_videos(
+                reader,
+                ep,
+                length,
+                result,
+                codecs,
+                cameras,
+                images=images,
+                reencode=reencode,
+                own_files=isinstance(writer, LeRobotV2Writer),
+            )
+            task = reader.episode_task(ep)
+            if isinstance(writer, LeRobotV2Writer):
+                writer.add_episode(data, task=task, videos=videos, frame_samples=samples)
+            else:  # whole files are handed only to a writer of one mp4 per episode
+                clips = cast(dict[str, np.ndarray | PacketRun], videos)
+                writer.add_episode(data, task=task, videos=clips, frame_samples=samples)
+            result.num_frames += length
+    finally:
+        reader.decode_by_index = by_index
 
 
 def _export_reader(dataset: LeRobotReader | str | os.PathLike[str]) -> LeRobotReader:
@@ -394,10 +469,13 @@ def _episode_videos(
     *,
     images: bool,
     reencode: bool,
-) -> tuple[dict[str, np.ndarray | PacketRun], dict[str, np.ndarray]]:
-    """Episode ``ep``'s video per camera of ``cameras`` (copied packets, or decoded frames
-    to re-encode) and the sample frames of the copied ones; counts each in ``result``."""
-    videos: dict[str, np.ndarray | PacketRun] = {}
+    own_files: bool = False,
+) -> tuple[dict[str, np.ndarray | PacketRun | VideoFileCopy], dict[str, np.ndarray]]:
+    """Episode ``ep``'s video per camera of ``cameras`` (copied packets, decoded frames to
+    re-encode or, for a writer of one mp4 per episode (``own_files``), the source's own
+    mp4 when it holds just this episode) and the sample frames of the copied ones; counts
+    each in ``result``."""
+    videos: dict[str, np.ndarray | PacketRun | VideoFileCopy] = {}
     samples: dict[str, np.ndarray] = {}
     for cam in cameras:
         if images:
@@ -406,7 +484,7 @@ def _episode_videos(
             clip, reason = None, "re-encoding was asked for"
         else:
             clip, reason = _copyable(reader, ep, cam)
-        if clip is not None:
+        if clip is not None and not own_files:  # one mp4 per episode may change codec
             _check_one_codec(codecs, reader, ep, cam, clip)
         if clip is None:
             if not images:
@@ -414,10 +492,22 @@ def _episode_videos(
             videos[cam] = reader.read_frames(ep, cam, np.arange(length))
             result.videos_reencoded.append({"episode": ep, "camera": cam, "reason": reason})
         else:
-            videos[cam] = clip
+            whole = own_files and _whole_file(reader, ep, cam, length)
+            videos[cam] = VideoFileCopy(reader.video_path(ep, cam), length) if whole else clip
             samples[cam] = reader.read_frames(ep, cam, _sample_indices(length))
             result.videos_copied += 1
     return videos, samples
+
+
+def _whole_file(reader: LeRobotReader, ep: int, cam: str, length: int) -> bool:
+    """Whether episode ``ep``'s mp4 of ``cam`` is its own (v2.x) and holds just its
+    ``length`` frames, so that the file can be copied as it is."""
+    if reader.version == layout.CODEBASE_V3:
+        return False
+    ref = reader.episode(ep).videos[cam]
+    if ref.from_timestamp != 0.0:
+        return False
+    return reader.video_frame_count(ep, cam) == length
 
 
 def _export_meta(reader: LeRobotReader, wanted: list[int], result: ExportResult) -> dict[str, Any]:
@@ -437,6 +527,7 @@ def _export_meta(reader: LeRobotReader, wanted: list[int], result: ExportResult)
             if hasattr(reader, "tfds_id")
             else {}
         ),
+        "version": result.version,
         "num_episodes": len(wanted),
         "original_episode_index": wanted,
         "videos_copied": result.videos_copied,
@@ -444,6 +535,7 @@ def _export_meta(reader: LeRobotReader, wanted: list[int], result: ExportResult)
         "dropped_features": result.dropped_features,
         "skipped_episodes": result.skipped_episodes,
         "dropped_cameras": result.dropped_cameras,
+        "carried_files": (result.carried or CarriedFiles()).as_json(),
     }
 
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 from collections.abc import Mapping
 from pathlib import Path
 from types import TracebackType
@@ -36,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError
+from sieve.io import names
 from sieve.io.atomic import TEMP_SENTINEL, release_temp_dir, remove_tree, write_text_atomic
 from sieve.io.lerobot import layout
 from sieve.io.lerobot._stats import video_stats
@@ -90,6 +92,9 @@ class LeRobotV3Writer:
         Replace an existing ``root`` (only once the new dataset is complete).
     """
 
+    #: the ``codebase_version`` this writer produces (a subclass writes another layout)
+    codebase_version = layout.CODEBASE_V3
+
     def __init__(
         self,
         root: str | os.PathLike[str],
@@ -139,6 +144,7 @@ class LeRobotV3Writer:
         self._data = DataFiles()
         self._cams = {key: CameraFiles(key) for key in self.cameras}
         self._extra_files: dict[str, bytes] = {}
+        self._copied_files: dict[str, Path] = {}
         self._finished = False
 
     # --- context manager ------------------------------------------------------------
@@ -288,6 +294,15 @@ class LeRobotV3Writer:
             content = content.encode()
         self._extra_files[relpath] = content
 
+    def copy_file(self, relpath: str, source: str | os.PathLike[str]) -> None:
+        """Copy the file ``source`` into the dataset as ``relpath`` (when it is finalized).
+
+        ``relpath`` must be a relative path that stays inside the dataset
+        (:func:`sieve.io.names.check_relative_path`); ``source`` is read as it is then.
+        """
+        names.check_relative_path(relpath, "the file to copy", self.root)
+        self._copied_files[relpath] = Path(source)
+
     # --- finishing ------------------------------------------------------------------
     def finalize(self) -> Path:
         """Write the metadata and move the dataset into place; return ``root``."""
@@ -303,6 +318,10 @@ class LeRobotV3Writer:
                 if cam.sink is not None:
                     cam.sink.close()
             self._write_meta(tmp)
+            for relpath, source in self._copied_files.items():
+                path = tmp / relpath
+                path.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(source, path)
             for relpath, content in self._extra_files.items():
                 path = tmp / relpath
                 path.parent.mkdir(parents=True, exist_ok=True)
@@ -322,7 +341,8 @@ class LeRobotV3Writer:
             raise
         self._finished = True
         logger.info(
-            "wrote LeRobot v3.0 dataset %s: %d episodes, %d frames",
+            "wrote LeRobot %s dataset %s: %d episodes, %d frames",
+            self.codebase_version,
             self.root,
             len(self._episodes),
             self._total_frames,
