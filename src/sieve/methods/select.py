@@ -231,6 +231,11 @@ def _select_sieve(
         ("buckets (patterns)", f"{s['patterns']}, {s['patterns_kept']} kept"),
         ("segments", str(run.extra.get("num_segments"))),
     ]
+    # the setup warnings (sieve.stages.setup_warnings): one line each, with the fix
+    rows += [
+        (f"warning ({w['code']})", f"{w['message']}; {w['fix']}")
+        for w in run.extra.get("warnings", ())
+    ]
     return Selection(
         method=run.method,
         selected=[int(e) for e in run.selected],

@@ -583,6 +583,37 @@ def _selection_episodes_table(
     )
 
 
+def _stage_checks(
+    prim: Any,
+    features: SegmentFeatures | StreamedFeatures,
+    segments: pa.Table | None,
+    reader: Any,
+    tasks: Mapping[int, str] | None,
+    scopes: _Scopes,
+    config: SelectConfig,
+    clock: _Clock,
+) -> dict[str, Any]:
+    """The setup warnings (sieve.stages.setup_warnings) and the numbers behind them, for
+    ``selection.json``; they report only, the selection is the same with or without them."""
+    from sieve.stages.setup_warnings import setup_checks
+
+    with clock.stage("checks"):
+        checks = setup_checks(
+            prim.labels,
+            features.offsets,
+            features.episodes,
+            k=int(prim.k),
+            k_curve=prim.k_curve,
+            searched=config.primitives.k is None,
+            num_primitives=int(prim.k),
+            segments=segments,
+            reader=reader,
+            task_id=scopes.task_id if tasks is not None else None,
+            seed=config.seed,
+        )
+    return checks.info()
+
+
 def _k_curve_rows(k_curve: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """The K search's curve as JSON-able rows: ``k`` an int, every other value a float."""
     return [{k: float(v) if k != "k" else int(v) for k, v in e.items()} for e in k_curve]
@@ -644,13 +675,10 @@ def _run(
     extra = _run_info(
         red, prim, pats, alloc, features, config, scopes, scopes_info, scoped, quality_info
     )
+    extra.update(_stage_checks(prim, features, segments, reader, tasks, scopes, config, clock))
     log.info(
         "selected %d of %d episodes (K=%d, %d patterns, %d kept)",
-        selected.size,
-        n_eps,
-        prim.k,
-        pats.num_patterns,
-        int((alloc > 0).sum()),
+        *(selected.size, n_eps, prim.k, pats.num_patterns, int((alloc > 0).sum())),
     )
     return SelectionRun(
         selected=selected,

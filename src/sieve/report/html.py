@@ -126,9 +126,29 @@ def _summary(run: RunData, cov: Coverage | None) -> str:
         )
     return (
         '<section id="summary"><h2>Run summary</h2>'
+        f"{_warnings_box(sel.get('warnings'))}"
         f'<div class="cards">{"".join(cards)}</div>'
         f'<div class="cols"><div><h3>Run</h3><table class="kv">{kv}</table></div>{timings}</div>'
         f"{_tasks_table(sel.get('tasks'))}{_quality_table(run)}{config_html}</section>"
+    )
+
+
+def _warnings_box(warnings: Any) -> str:
+    """The setup warnings of ``selection.json`` (sieve.stages.setup_warnings), each with
+    its fix; nothing when the run has none. Every string is escaped: a message can quote
+    the dataset's column and dimension names."""
+    if not isinstance(warnings, list) or not warnings:
+        return ""
+    items = "".join(
+        f"<li><b>{_e(w.get('code', ''))}</b>: {_e(w.get('message', ''))}."
+        f' <span class="fix">Fix: {_e(w.get("fix", ""))}.</span></li>'
+        for w in warnings
+        if isinstance(w, dict)
+    )
+    return (
+        '<div class="notice warnings" id="warnings"><h3>Warnings about the setup</h3>'
+        '<p class="lead">The selection finished, but these checks suggest its input was set'
+        f" up badly; the selection does not change because of them.</p><ul>{items}</ul></div>"
     )
 
 

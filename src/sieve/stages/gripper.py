@@ -47,6 +47,7 @@ __all__ = [
     "extract_signal",
     "feature_dim_names",
     "join_specs",
+    "likely_signals",
     "midpoint_threshold",
     "parse_gripper_spec",
     "parse_gripper_specs",
@@ -469,20 +470,7 @@ def _no_signal_error(
     min_hold: int,
 ) -> ConfigError:
     """No end effector found: the error, with the dimensions that move most like one."""
-    from sieve.stages.end_effector import Candidate, score_motion
-
-    cands: list[Candidate] = []
-    scores: list[Any] = []
-    if described:
-        data, offsets = _sample(reader, [key for key, _, _ in described])
-        for key, width, names in described:
-            cands += [
-                Candidate(key, i, names[i] if names else f"{key}[{i}]", None) for i in range(width)
-            ]
-            scores += score_motion(data[key], offsets, min_hold)
-    ranked = sorted(
-        (i for i in range(len(cands)) if scores[i].score > 0), key=lambda i: -scores[i].score
-    )[:3]
+    ranked = _ranked_dimensions(reader, described, min_hold)[:3]
     columns = list(reader.numeric_columns)
     shown = ", ".join(f"{c} {list(reader.features[c].shape)}" for c in columns) or "(none)"
     why = (
@@ -495,14 +483,10 @@ def _no_signal_error(
         f"contains {_KEYWORD!r}, {why}. Numeric columns: {shown}."
     )
     if ranked:
-        best = [
-            f"{cands[i].where} ({cands[i].label!r}: {scores[i].flips:.1f} flips per episode, "
-            f"bimodality {scores[i].bimodality:.2f})"
-            for i in ranked
-        ]
+        best = [_ranked_text(cand, score) for cand, score in ranked]
         text += (
             f" The dimensions that move most like a gripper: {', '.join(best)}. Pass one, e.g."
-            f" --gripper '{cands[ranked[0]].where}', or several (two hands) joined with"
+            f" --gripper '{ranked[0][0].where}', or several (two hands) joined with"
             f" '{SIGNAL_SEPARATOR}'"
         )
     else:
@@ -511,6 +495,63 @@ def _no_signal_error(
         )
         text += f" No dimension flips between two values; pass one, e.g. --gripper '{example}[0]'"
     return ConfigError(text)
+
+
+def _ranked_dimensions(
+    reader: EpisodeReader, described: list[tuple[str, int, list[str] | None]], min_hold: int
+) -> list[tuple[Any, Any]]:
+    """Every dimension of ``described`` that flips at all, as (candidate, motion score),
+    the one that moves most like a gripper first (scored on a sample of episodes)."""
+    from sieve.stages.end_effector import Candidate, score_motion
+
+    cands: list[Candidate] = []
+    scores: list[Any] = []
+    if described:
+        data, offsets = _sample(reader, [key for key, _, _ in described])
+        for key, width, names in described:
+            cands += [
+                Candidate(key, i, names[i] if names else f"{key}[{i}]", None) for i in range(width)
+            ]
+            scores += score_motion(data[key], offsets, min_hold)
+    order = sorted(
+        (i for i in range(len(cands)) if scores[i].score > 0), key=lambda i: -scores[i].score
+    )
+    return [(cands[i], scores[i]) for i in order]
+
+
+def _ranked_text(cand: Any, score: Any) -> str:
+    return (
+        f"{cand.where} ({cand.label!r}: {score.flips:.1f} flips per episode, "
+        f"bimodality {score.bimodality:.2f})"
+    )
+
+
+def likely_signals(
+    reader: EpisodeReader,
+    *,
+    min_hold: int = 5,
+    exclude: str | Sequence[GripperSpec] = (),
+    limit: int = 3,
+) -> list[str]:
+    """The dimensions of ``reader`` that move most like a gripper on a sample of episodes
+    (not those ``exclude`` reads, a spec as ``--gripper`` takes), best first, each described
+    as ``action[3] ('kRightHandIndex': 2.0 flips per episode, bimodality 0.91)``: what a
+    warning or an error suggests for ``--gripper``."""
+    columns = list(reader.numeric_columns)
+    ordered = sorted(columns, key=lambda c: (not c.startswith("action"), columns.index(c)))
+    described = _described(reader, ordered)
+    widths = {key: width for key, width, _ in described}
+    skip: set[tuple[str, int]] = set()
+    for spec in parse_gripper_specs(exclude) if exclude else ():
+        if spec.column in widths:
+            try:
+                picked = spec.resolve(widths[spec.column])
+            except EpisodeDataError:
+                continue
+            skip.update((spec.column, int(i)) for i in picked)
+    ranked = _ranked_dimensions(reader, described, min_hold)
+    kept = [(c, m) for c, m in ranked if (c.column, c.index) not in skip]
+    return [_ranked_text(c, m) for c, m in kept[:limit]]
 
 
 def dataset_signal_range(
