@@ -14,7 +14,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from factories import DEFAULT_CAMERA, make_dataset
+from factories import DEFAULT_CAMERA, expected_frame, make_dataset
 from sieve.cli import main
 from sieve.errors import DatasetFormatError
 from sieve.io.dispatch import open_dataset
@@ -22,6 +22,7 @@ from sieve.io.lerobot import layout
 from sieve.io.lerobot._stats import aggregate_stats, numeric_stats
 from sieve.io.lerobot.export import export_subset
 from sieve.io.output_guard import MARKER
+from sieve.io.rlds.writer import write_rlds
 
 KEEP = [3, 1, 4]  # exported in ascending order: new 0, 1, 2 = original 1, 3, 4
 MODALITY = b'{\n  "state": {"arm": {"start": 0, "end": 7}},\n  "video": {"main": {}}\n}\n'
@@ -301,3 +302,57 @@ def test_a_file_name_that_cannot_be_a_path_is_refused(tmp_path: Path) -> None:
     with pytest.raises(DatasetFormatError, match="control character"):
         export_subset(root, [0], tmp_path / "subset")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]  # nothing left behind
+
+
+def test_a_hub_snapshot_s_links_into_blobs_are_carried(tmp_path: Path) -> None:
+    """A Hugging Face snapshot is a folder of links into its repository's blobs/."""
+    repo = tmp_path / "hub" / "datasets--owner--toy"
+    snapshot = repo / "snapshots" / "0123abcd"
+    make_dataset(snapshot, version="v2.1", n_episodes=3, with_video=False)
+    (repo / "blobs").mkdir()
+    (repo / "blobs" / "5f2e").write_bytes(MODALITY)
+    os.symlink("../../../blobs/5f2e", snapshot / "meta" / "modality.json")
+    result = export_subset(snapshot, [1, 2], tmp_path / "subset")
+    assert result.carried is not None
+    assert result.carried.copied_as_is == ["meta/modality.json"]
+    copied = tmp_path / "subset" / "meta" / "modality.json"
+    assert copied.read_bytes() == MODALITY
+    assert not copied.is_symlink()
+
+
+def test_rlds_source(tmp_path: Path) -> None:
+    """RLDS: v3.0 by default, v2.1 when asked; images encoded to one mp4 per episode."""
+    rng = np.random.default_rng(3)
+    episodes = []
+    for i, n in enumerate([8, 10, 9]):
+        frames = np.stack([expected_frame(i, t) for t in range(n)])
+        steps = {
+            "observation/state": rng.normal(size=(n, 3)).astype(np.float32),
+            "action": rng.normal(size=(n, 2)).astype(np.float32),
+            "observation/image_0": frames,
+            "is_first": np.arange(n) == 0,
+            "language_instruction": [f"task {i % 2}"] * n,
+        }
+        episodes.append({"steps": steps})
+    feats = {
+        "observation/state": ("float32", (3,)),
+        "action": ("float32", (2,)),
+        "observation/image_0": ("image", (32, 32, 3)),
+        "is_first": ("bool", ()),
+        "language_instruction": ("text", ()),
+    }
+    root = write_rlds(tmp_path / "rlds", "toy", {"train": episodes}, step_features=feats)
+    default = export_subset(root, [0, 2], tmp_path / "v3")
+    assert default.version == "v3.0"
+    assert default.carried is None
+    result = export_subset(root, [0, 2], tmp_path / "v21", version="v2.1")
+    assert result.version == "v2.1"
+    _assert_lerobot_v21_layout(tmp_path / "v21")
+    subset, source = open_dataset(tmp_path / "v21"), open_dataset(root)
+    camera = subset.cameras[0]
+    for new, old in enumerate([0, 2]):
+        a, b = subset.read_episode(new), source.read_episode(old)
+        np.testing.assert_array_equal(a["action"], b["action"])
+        n = source.episode_length(old)
+        decoded = subset.read_frames(new, camera, np.arange(n)).astype(int)
+        assert np.abs(decoded - source.read_frames(old, camera, np.arange(n))).max() <= 8
