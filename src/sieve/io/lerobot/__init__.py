@@ -3,9 +3,10 @@
 - :func:`open_lerobot` / :class:`LeRobotReader`: read any of the three versions, episode by
   episode, and decode video frames at episode-relative indices (:func:`sieve.open_dataset`
   opens RLDS datasets too).
-- :class:`LeRobotV3Writer`: write a v3.0 dataset (atomically).
-- :func:`export_subset`: a new v3.0 dataset holding only selected episodes, copying video
-  packets instead of re-encoding where possible.
+- :class:`LeRobotV3Writer`: write a v3.0 dataset (atomically);
+  :class:`~sieve.io.lerobot.writer_v2.LeRobotV2Writer` writes v2.1.
+- :func:`export_subset`: a new dataset (the source's version, or v2.1 / v3.0) holding only
+  selected episodes, copying video instead of re-encoding where possible.
 """
 
 from __future__ import annotations
