@@ -107,8 +107,11 @@ def add_segmentation_args(parser: argparse.ArgumentParser | argparse._ArgumentGr
         "--gripper",
         default=None,
         metavar="SPEC",
-        help="end-effector signal, e.g. 'action[-1]', 'observation.state[7]', "
-        "'observation.state[7:13,29:35]' (dims averaged); default: detected from feature names",
+        help="end-effector signal, e.g. 'action[-1]', 'observation.state[7]',"
+        " 'observation.state[7:13,29:35]' (dims averaged), 'actions[12]|actions[25]' (two"
+        " hands: each one's flips cut); default: detected from the feature names (gripper,"
+        " hand, finger, thumb, claw, ...; per arm, the dimension whose motion shows grasps"
+        " best)",
     )
     parser.add_argument(
         "--gripper-threshold",

@@ -335,6 +335,22 @@ def _method_options(items: list[str]) -> dict[str, Any]:
     return out
 
 
+def _baseline_options(args: argparse.Namespace) -> dict[str, Any]:
+    """``--method-opt`` of a baseline, with ``--state`` / ``--action`` as the state and
+    action columns of the baselines that read them (scizor, deminf)."""
+    options = _method_options(args.method_opt)
+    for flag, key in (("state", "state_key"), ("action", "action_key")):
+        value = getattr(args, flag, None)
+        if value is None:
+            continue
+        if args.method not in ("scizor", "deminf"):
+            raise ConfigError(f"--method {args.method} does not read --{flag}")
+        if options.get(key, value) != value:
+            raise ConfigError(f"--{flag} {value!r} and --method-opt {key}={options[key]!r} differ")
+        options[key] = value
+    return options
+
+
 def _load_features(
     args: argparse.Namespace, reader: Any, on_stage: Any, *, stream: bool = False
 ) -> Any:
@@ -546,7 +562,7 @@ def _run_baseline(
         budget,
         method=args.method,
         seed=args.seed,
-        options=_method_options(args.method_opt),
+        options=_baseline_options(args),
         features=features,
         segments=segments,
         segmentation=segmentation,

@@ -55,7 +55,14 @@ from sieve.stages.grouped_sums import positions_by_value
 if TYPE_CHECKING:
     from sieve.io.lerobot.reader import LeRobotReader
 
-__all__ = ["ACTION_ALIASES", "DEFAULT_COLUMNS", "FEATURE_SETS", "STATE_ALIASES", "ProprioEncoder"]
+__all__ = [
+    "ACTION_ALIASES",
+    "DEFAULT_COLUMNS",
+    "FEATURE_SETS",
+    "STATE_ALIASES",
+    "ProprioEncoder",
+    "state_action_columns",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -77,6 +84,24 @@ STATE_ALIASES = (
 )
 #: The names an action column goes by (``actions`` in openpi/pi0 conversions).
 ACTION_ALIASES = ("action", "actions", "action.joint_positions", "actions.joint_positions")
+
+
+def state_action_columns(
+    numeric: Sequence[str], state: str | None = None, action: str | None = None
+) -> tuple[str | None, str | None]:
+    """The state and the action column among ``numeric``: the one named (``--state`` /
+    ``--action``) when it is there, else the first alias the dataset has; None where
+    there is none. What the quality stage and the baselines read, as the encoder does."""
+    have = set(numeric)
+
+    def pick(given: str | None, aliases: tuple[str, ...]) -> str | None:
+        if given is not None:
+            return given if given in have else None
+        return next((a for a in aliases if a in have), None)
+
+    return pick(state, STATE_ALIASES), pick(action, ACTION_ALIASES)
+
+
 _VERSION = 1
 _STAT_NAMES = ("start", "middle", "end", "mean", "std")
 #: Per-dimension statistics of ``features="motion"``: all relative to the segment's start.

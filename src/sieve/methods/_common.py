@@ -66,6 +66,25 @@ class EpisodeArrays:
             yield slice(s, s + n)
 
 
+def with_data_columns(config: Any, reader: Any, asked: tuple[str | None, str | None]) -> Any:
+    """``config`` (a baseline's options) with ``state_key`` and ``action_key`` set: those
+    ``asked`` (``--method-opt``, or ``--state`` / ``--action``), else the first usual name
+    the dataset has, as the proprio encoder chooses (``observation.state`` or ``state``,
+    ..., ``action`` or ``actions``, ...). A name the dataset lacks is kept as asked, so
+    :func:`read_columns` reports it with the dataset's columns."""
+    from dataclasses import replace
+
+    from sieve.encoders.proprio import DEFAULT_COLUMNS, state_action_columns
+
+    numeric = list(getattr(reader, "numeric_columns", None) or ())
+    found = state_action_columns(numeric, *asked) if numeric else (None, None)
+    state, action = (
+        a if a is not None else (f if f is not None else d)
+        for a, f, d in zip(asked, found, DEFAULT_COLUMNS, strict=True)
+    )
+    return replace(config, state_key=state, action_key=action)
+
+
 def read_columns(
     data: SelectionInput, columns: Sequence[str], *, method: str, min_length: int = 1
 ) -> EpisodeArrays:
@@ -82,7 +101,8 @@ def read_columns(
             numeric = ", ".join(getattr(reader, "numeric_columns", []) or sorted(available))
             raise ConfigError(
                 f"{method}: the dataset has no column {col!r}; numeric columns: {numeric}. "
-                f"Pass the right name with --method-opt (e.g. state_key=..., action_key=...)"
+                "Name it with --state COLUMN / --action COLUMN (or --method-opt"
+                " state_key=... / action_key=...)"
             )
     eps = pool_indices(data, method=method)
     parts: dict[str, list[np.ndarray]] = {c: [] for c in columns}

@@ -46,6 +46,7 @@ from sieve.methods._common import (
     top_by_keys,
     torch_seed_from,
     torch_seeded,
+    with_data_columns,
 )
 from sieve.methods._frames import check_camera, episode_pixels
 from sieve.methods._ksg import ksg_scores
@@ -61,10 +62,12 @@ log = logging.getLogger(__name__)
 class DemInfConfig:
     """Options of the DemInf baseline (``--method deminf``)."""
 
-    state_key: str = "observation.state"
-    """Per-frame observation column."""
-    action_key: str = "action"
-    """Per-frame action column."""
+    state_key: str | None = None
+    """Per-frame observation column; default: the first usual state name the dataset has
+    (``observation.state``, ``state``, ...), as the proprio encoder chooses."""
+    action_key: str | None = None
+    """Per-frame action column; default: ``action`` or ``actions``, ..., as the proprio
+    encoder chooses."""
     camera: str | None = None
     """Also feed a downsampled frame of this camera to the observation VAE (slow: decodes video)."""
     image_size: int = 16
@@ -197,13 +200,15 @@ class DemInfMethod:
 
     def __init__(self, config: DemInfConfig | None = None) -> None:
         self.config = config or DemInfConfig()
+        # the columns asked for (None: the dataset's usual names, resolved per select)
+        self._asked = (self.config.state_key, self.config.action_key)
         self.timings_: dict[str, float] = {}
         """Wall-clock seconds per stage of the last ``select`` (not part of the result, which
         must be identical run to run)."""
 
     def _observations(self, data: SelectionInput, arrays: EpisodeArrays) -> tuple[np.ndarray, int]:
         cfg = self.config
-        obs = standardize(arrays.columns[cfg.state_key])
+        obs = standardize(arrays.columns[str(cfg.state_key)])
         if cfg.camera is None:
             return obs, cfg.state_z_dim
         check_camera(data.reader, cfg.camera, method=self.name)
@@ -216,7 +221,7 @@ class DemInfMethod:
 
     def select(self, data: SelectionInput, budget: int, *, seed: int) -> MethodResult:
         require_torch(self.name)
-        cfg = self.config
+        cfg = self.config = with_data_columns(self.config, data.reader, self._asked)
         t0 = time.perf_counter()
         arrays = read_columns(data, [cfg.state_key, cfg.action_key], method=self.name)
         k = check_budget(budget, len(arrays.episode_indices), method=self.name)

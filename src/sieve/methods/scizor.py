@@ -56,6 +56,7 @@ from sieve.methods._common import (
     top_by_keys,
     torch_seed_from,
     torch_seeded,
+    with_data_columns,
 )
 from sieve.methods._dedup import (
     chunk_bounds,
@@ -82,10 +83,13 @@ log = logging.getLogger(__name__)
 class ScizorConfig:
     """Options of the SCIZOR baseline (``--method scizor``)."""
 
-    state_key: str = "observation.state"
-    """Per-frame observation column (stands in for images without ``camera``)."""
-    action_key: str = "action"
-    """Per-frame action column."""
+    state_key: str | None = None
+    """Per-frame observation column; default: the first usual state name the dataset has
+    (``observation.state``, ``state``, ...), as the proprio encoder chooses. It stands in
+    for images without ``camera``."""
+    action_key: str | None = None
+    """Per-frame action column; default: ``action`` or ``actions``, ..., as the proprio
+    encoder chooses."""
     camera: str | None = None
     """Use downsampled frames of this camera as the image modality (slow: decodes video)."""
     image_size: int = 16
@@ -203,6 +207,8 @@ class ScizorMethod:
 
     def __init__(self, config: ScizorConfig | None = None) -> None:
         self.config = config or ScizorConfig()
+        # the columns asked for (None: the dataset's usual names, resolved per select)
+        self._asked = (self.config.state_key, self.config.action_key)
         self.timings_: dict[str, float] = {}
         """Wall-clock seconds per stage of the last ``select`` (kept out of the result)."""
 
@@ -237,7 +243,7 @@ class ScizorMethod:
         ep_pos, c_start, c_end = chunk_bounds(arrays.lengths, chunk_len)
         sample = chunk_sample_frames(c_start, c_end)  # (n_chunks, 8) episode-relative
         glob = arrays.starts[ep_pos][:, None] + sample
-        actions = arrays.columns[cfg.action_key]
+        actions = arrays.columns[str(cfg.action_key)]
         if cfg.standardize_actions:
             actions = standardize(actions)
         if cfg.camera is None:
@@ -325,7 +331,7 @@ class ScizorMethod:
     # -- selection ------------------------------------------------------------------------
     def select(self, data: SelectionInput, budget: int, *, seed: int) -> MethodResult:
         require_torch(self.name)
-        cfg = self.config
+        cfg = self.config = with_data_columns(self.config, data.reader, self._asked)
         t0 = time.perf_counter()
         arrays = read_columns(data, [cfg.state_key, cfg.action_key], method=self.name)
         k = check_budget(budget, len(arrays.episode_indices), method=self.name)

@@ -353,7 +353,9 @@ def _stage_quality(
             from sieve.stages.episode_quality import flag_episodes, read_quality_signals
 
             if signals is None:
-                signals = read_quality_signals(reader, episodes, extended=True)
+                signals = read_quality_signals(
+                    reader, episodes, extended=True, **_quality_columns(config)
+                )
             report = flag_episodes(
                 signals,
                 scopes.scope if config.task_scope else scopes.task_id,
@@ -365,11 +367,27 @@ def _stage_quality(
 
         try:
             flagged, info = rough_or_long(
-                reader, episodes, scopes.task_id, cutoff=config.quality, signals=signals
+                reader,
+                episodes,
+                scopes.task_id,
+                cutoff=config.quality,
+                column=_quality_columns(config)["column"],
+                signals=signals,
             )
         except ValueError as exc:
             raise ConfigError(str(exc)) from exc
         return flagged, None, info
+
+
+def _quality_columns(config: SelectConfig) -> dict[str, str | None]:
+    """The state and action columns the quality stage reads: those the proprio encoder was
+    told to describe (``--state`` / ``--action``), else the dataset's usual names."""
+    options = config.encoder_options or {}
+    state, action = options.get("state"), options.get("action")
+    return {
+        "state": state if isinstance(state, str) else None,
+        "column": action if isinstance(action, str) else None,
+    }
 
 
 def _stage_allocation(
@@ -919,7 +937,10 @@ def select_from_dataset(
 
             with clock.stage("quality_read"):
                 quality_signals = read_quality_signals(
-                    walked, features.episodes, extended=config.quality_budget
+                    walked,
+                    features.episodes,
+                    extended=config.quality_budget,
+                    **_quality_columns(config),
                 )
     finally:
         walked.release()
@@ -947,12 +968,15 @@ def _kept_reader(reader: Any, config: SelectConfig) -> KeptColumnsReader:
     column. Without the quality stage nothing is kept: the encoder's compute hides its
     reading behind the read threads, and keeping would only cost memory (measured at 1M
     episodes: the same time, 2.5 GB more)."""
+    from sieve.encoders.proprio import state_action_columns
     from sieve.stages.episode_quality import SUCCESS_COLUMNS
 
     numeric = list(getattr(reader, "numeric_columns", ()))
     wanted: list[str] = []
     if config.quality > 0:
-        wanted = [c for c in numeric if c.startswith(("observation.state", "action"))]
+        chosen = _quality_columns(config)
+        pair = state_action_columns(numeric, chosen["state"], chosen["column"])
+        wanted = [c for c in pair if c is not None]
         wanted += [c for c in SUCCESS_COLUMNS if c in numeric][:1]
     return KeptColumnsReader(reader, wanted, int(config.column_memory_gb * 2**30))
 

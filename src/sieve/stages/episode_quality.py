@@ -103,11 +103,6 @@ def _robust_z(values: np.ndarray, scope: np.ndarray, floor: float) -> np.ndarray
     return out
 
 
-def _column(reader: Any, prefix: str) -> str | None:
-    names = [c for c in reader.numeric_columns if c == prefix or c.startswith(prefix)]
-    return names[0] if names else None
-
-
 def _outcome_column(reader: Any) -> str | None:
     for name in SUCCESS_COLUMNS:
         if name in reader.numeric_columns:
@@ -421,15 +416,28 @@ class QualitySignals:
 
 
 def read_quality_signals(
-    reader: Any, episodes: np.ndarray, *, extended: bool = False, column: str | None = None
+    reader: Any,
+    episodes: np.ndarray,
+    *,
+    extended: bool = False,
+    column: str | None = None,
+    state: str | None = None,
 ) -> QualitySignals:
-    """The per-episode signals of :func:`episode_quality` (``episodes`` in pool order)."""
-    action_col = column or _column(reader, "action")
+    """The per-episode signals of :func:`episode_quality` (``episodes`` in pool order).
+
+    ``column`` and ``state``: the action and the state column (``--action`` /
+    ``--state``); each one not given is the first usual name the dataset has, as the
+    proprio encoder chooses (``action`` or ``actions``, ``observation.state`` or
+    ``state``, ...)."""
+    from sieve.encoders.proprio import state_action_columns
+
+    state_col, action_col = state_action_columns(reader.numeric_columns, state, column)
     if action_col is None:
         raise ConfigError(
-            f"the quality option needs an action column; {reader.root} has {reader.numeric_columns}"
+            f"the quality option needs an action column; {reader.root} has"
+            f" {reader.numeric_columns}; name it with --action COLUMN"
         )
-    state_col = _column(reader, "observation.state") if extended else None
+    state_col = state_col if extended else None
     outcome_col = _outcome_column(reader) if extended else None
     signals = _read_signals(reader, episodes, action_col, state_col, outcome_col)
     rough, still = _roughness_and_stillness(reader, episodes, action_col, signals)
