@@ -1,0 +1,69 @@
+"""Do primitives follow the recording session or the motion? (issue 37, item 4)
+
+Writes pools of two-arm recordings in three sessions (episode blocks of 10, 20 and 10)
+whose idle arm and hand rest at a per-session offset (:mod:`sieve.sim.session_offsets`),
+finds primitives with the proprio encoder's default features (``pose``) and with
+``motion``, and prints, per offset scale, the mean over pool seeds of the normalised
+mutual information (NMI) and adjusted Rand index (ARI) of the primitive id with the
+session and with the segment's motion class, and the K found::
+
+    OMP_NUM_THREADS=1 python benchmarks/bench_session_offsets.py \\
+        --out benchmarks/results/session_offsets.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from _out import emit
+
+from sieve.sim.session_offsets import primitive_agreement, write_session_pool
+
+_KEYS = ("nmi_session", "nmi_motion", "ari_session", "ari_motion", "k")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--seeds", type=int, default=5, help="pool seeds 0..N-1 (default 5)")
+    p.add_argument("--scales", type=float, nargs="+", default=[0.0, 0.3, 0.6])
+    p.add_argument("--out", type=Path, default=None)
+    args = p.parse_args()
+    t0 = time.perf_counter()
+    lines = [
+        "| offset scale | features | NMI session | NMI motion | ARI session | ARI motion | K |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    with tempfile.TemporaryDirectory() as tmp:
+        for scale in args.scales:
+            per: dict[str, list[dict[str, float]]] = {"pose": [], "motion": []}
+            for seed in range(args.seeds):
+                pool = write_session_pool(
+                    Path(tmp) / f"s{scale:g}-{seed}", offset_scale=scale, seed=seed
+                )
+                for features, out in per.items():
+                    out.append(primitive_agreement(pool, features, seed=seed))
+            for features, out in per.items():
+                cells = []
+                for key in _KEYS:
+                    v = np.array([o[key] for o in out])
+                    cells.append(f"{v.mean():.2f} ({v.min():.2f}-{v.max():.2f})")
+                lines.append(f"| {scale:g} | {features} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        f"Mean (min-max) over pool seeds 0-{args.seeds - 1}; 40 episodes of 3 segments,"
+        " 4 motion classes, sessions of 10, 20 and 10 episodes; noise 0.005 on every dim;"
+        f" {time.perf_counter() - t0:.0f} s.",
+        "",
+        "Command: `OMP_NUM_THREADS=1 python benchmarks/bench_session_offsets.py"
+        f" --seeds {args.seeds} --scales {' '.join(f'{s:g}' for s in args.scales)}"
+        " --out benchmarks/results/session_offsets.md`",
+    ]
+    emit(lines, args.out)
+
+
+if __name__ == "__main__":
+    main()
