@@ -26,12 +26,42 @@ from sieve.sim.session_offsets import primitive_agreement, write_session_pool
 _KEYS = ("nmi_session", "nmi_motion", "ari_session", "ari_motion", "k")
 
 
+def _speed(episodes: int, repeats: int = 3) -> list[str]:
+    """Fit + encode time of both feature sets on one pool of ``episodes`` (interleaved,
+    best of ``repeats``)."""
+    from sieve.encoders.proprio import ProprioEncoder
+    from sieve.io.dispatch import open_dataset
+
+    with tempfile.TemporaryDirectory() as tmp:
+        n = episodes // 4
+        pool = write_session_pool(Path(tmp) / "ds", sessions=(n, 2 * n, episodes - 3 * n))
+        reader = open_dataset(pool.root)
+        best = {"pose": float("inf"), "motion": float("inf")}
+        for _ in range(repeats):
+            for features in best:
+                t = time.perf_counter()
+                enc = ProprioEncoder(features=features).fit(reader, pool.spans)
+                for _ep, _rows in enc.encode_episodes(reader, pool.spans, sorted(pool.spans)):
+                    pass
+                best[features] = min(best[features], time.perf_counter() - t)
+    segments = 3 * episodes
+    return [
+        f"Fit + encode, {episodes} episodes ({segments} segments), best of {repeats}: "
+        + ", ".join(f"{f} {t:.2f} s ({segments / t:,.0f} segments/s)" for f, t in best.items())
+    ]
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", type=int, default=5, help="pool seeds 0..N-1 (default 5)")
     p.add_argument("--scales", type=float, nargs="+", default=[0.0, 0.3, 0.6])
     p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--speed", type=int, default=0, metavar="N", help="also time N episodes")
     args = p.parse_args()
+    if args.speed:
+        emit(_speed(args.speed), None)
+        if not args.seeds:
+            return
     t0 = time.perf_counter()
     lines = [
         "| offset scale | features | NMI session | NMI motion | ARI session | ARI motion | K |",
