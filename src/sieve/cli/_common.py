@@ -32,16 +32,22 @@ __all__ = [
 ]
 
 
-def add_dataset_arg(parser: argparse.ArgumentParser, *, note: str = "") -> None:
-    """The optional DATASET positional and ``--allow-download``; see :func:`dataset_path`."""
+def add_dataset_arg(
+    parser: argparse.ArgumentParser, *, note: str = "", several: bool = False
+) -> None:
+    """The optional DATASET positional and ``--allow-download``; see :func:`dataset_path`.
+
+    ``several``: DATASET may be given more than once (a list, empty when omitted).
+    """
     parser.add_argument(
         "dataset",
-        nargs="?",
+        nargs="*" if several else "?",
         default=None,
         help="a LeRobot dataset directory (v2.0/v2.1/v3.0, the one holding meta/), an RLDS /"
         " TFDS builder directory (<name>/<version>/ with dataset_info.json), or a Hugging Face"
         " dataset repo id owner/name[@revision] in the local hub cache; default: the embedded"
-        f" demo dataset{note}",
+        f" demo dataset{note}"
+        + ("; several DATASETs: one selection each, budget split over them" if several else ""),
     )
     parser.add_argument(
         "--split",

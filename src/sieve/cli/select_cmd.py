@@ -32,6 +32,7 @@ from sieve.cli._common import (
     write_skipped,
 )
 from sieve.cli._common import dataset_path as resolve_dataset
+from sieve.cli._mixture import add_mixture_args, is_mixture, run_mixture
 from sieve.errors import ConfigError
 from sieve.methods.base import BASELINE_NAMES
 from sieve.pipeline.variants import OPTION_FLAGS, VARIANTS, OptionFlag, as_flags, method_help
@@ -64,12 +65,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     _add_allocation_args(p)
     _add_dataset_input_args(p.add_argument_group("dataset input: segmentation and encoding"))
     _add_output_args(p)
+    add_mixture_args(p)
     p.set_defaults(func=run)
 
 
 def _add_input_args(p: argparse.ArgumentParser) -> None:
     """What to select from, how much, with which method and seed, and where to write."""
-    add_dataset_arg(p, note=" (unless --features)")
+    add_dataset_arg(p, note=" (unless --features)", several=True)
     p.add_argument(
         "--features",
         type=Path,
@@ -80,9 +82,10 @@ def _add_input_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--budget",
-        required=True,
+        default=None,
         help="episodes to keep: a fraction in (0, 1] with a decimal point (0.5; 1.0 keeps"
-        " all) or a whole count (200); 1 is a count: one episode",
+        " all) or a whole count (200); 1 is a count: one episode (required, except when"
+        " the --mixture file gives it)",
     )
     p.add_argument("--out", required=True, type=Path, help="output directory")
     p.add_argument(
@@ -394,12 +397,21 @@ def _print_summary(rows: list[tuple[str, str]], timings: dict[str, float]) -> No
 
 
 def run(args: argparse.Namespace) -> int:
+    """One dataset (or --features), or several: one run each (sieve.cli._mixture)."""
+    if is_mixture(args):
+        return run_mixture(args, run_one=_run_one)
+    return _run_one(args)
+
+
+def _run_one(args: argparse.Namespace) -> int:
     from sieve.cli._common import SKIPPED_FILE
     from sieve.io.output_guard import check_run_output, finish_run_dir, prepare_run_dir
     from sieve.io.selection_files import EPISODES_FILE, SEGMENTS_FILE, SELECTION_FILE, TIMINGS_FILE
     from sieve.methods.sieve_method import VARIANTS
     from sieve.pipeline.run import parse_budget
 
+    if args.budget is None:
+        raise ConfigError("--budget is required: a fraction such as 0.5, or a count")
     budget = parse_budget(args.budget)
     if isinstance(budget, int) and budget == 1:
         logging.getLogger("sieve").warning(
