@@ -110,7 +110,7 @@ def test_inspect_json_stays_parseable_and_escaped(hostile: Path) -> None:
 def test_select_output_and_log_lines_are_escaped(hostile: Path, tmp_path: Path) -> None:
     proc = _sieve(
         "select", str(hostile), "--budget", "2", "--out", str(tmp_path / "sel"),
-        "--method", "sieve-plus", "--no-progress",
+        "--method", "sieve-plus", "--state", HOSTILE_FEATURE, "--no-progress",
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     out, err = _assert_clean(proc)
