@@ -243,11 +243,14 @@ def test_export_of_mixed_codecs_suggests_reencode(
         str(tmp_path / "o"),
         "--no-progress",
     ]
-    assert main(argv) == 1
+    # a LeRobot v3.0 camera holds one codec: converting the mix is refused
+    assert main([*argv, "--format", "lerobot-v3"]) == 1
     line = _error(capsys, "export")
     assert "mixes video codecs: episode 0 is h264, episode 1 is av1" in line
     assert "--reencode" in line
     assert not (tmp_path / "o").exists()
+    # kept as v2.1 (the default for a v2.1 source), each episode has its own mp4
+    assert main(argv) == 0
     assert main([*argv, "--reencode"]) == 0
     frames = open_dataset(tmp_path / "o").read_frames(1, DEFAULT_CAMERA, [0, 11])
     assert (
