@@ -250,8 +250,9 @@ def test_export_of_mixed_codecs_suggests_reencode(
     assert "--reencode" in line
     assert not (tmp_path / "o").exists()
     # kept as v2.1 (the default for a v2.1 source), each episode has its own mp4
-    assert main(argv) == 0
-    assert main([*argv, "--reencode"]) == 0
+    assert main(argv) == 0, capsys.readouterr().err
+    # converted to v3.0 with --reencode: one codec
+    assert main([*argv, "--format", "lerobot-v3", "--reencode", "--overwrite"]) == 0
     frames = open_dataset(tmp_path / "o").read_frames(1, DEFAULT_CAMERA, [0, 11])
     assert (
         np.abs(frames.astype(int) - np.stack([expected_frame(1, 0), expected_frame(1, 11)])).mean()
