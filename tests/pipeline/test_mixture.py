@@ -8,8 +8,8 @@ from fractions import Fraction
 from pathlib import Path
 
 import pytest
-from factories import make_dataset
 
+from factories import make_dataset
 from sieve.cli import main
 from sieve.errors import ConfigError
 from sieve.pipeline.mixture import (
@@ -126,9 +126,11 @@ def test_load_mixture_reads_each_dataset_s_options(tmp_path):
         '[[datasets]]\nsource = "ds"\nepisodes = "@keep.txt"\n'
     )
     mix = load_mixture(path)
-    assert mix.budget == "0.3" and mix.dataset_split == "proportional"
+    assert mix.budget == "0.3"
+    assert mix.dataset_split == "proportional"
     first, second, third = mix.datasets
-    assert first.source == str(tmp_path / "ds") and first.name == "first"
+    assert first.source == str(tmp_path / "ds")
+    assert first.name == "first"
     assert dict(first.options) == {
         "gripper": "observation.state[-1]",
         "gripper_invert": True,
@@ -136,7 +138,8 @@ def test_load_mixture_reads_each_dataset_s_options(tmp_path):
         "episodes": "0,3,4",
     }
     assert (first.floor, first.cap, first.keep_all) == (0.1, 0.6, False)
-    assert second.source == "owner/name" and second.keep_all
+    assert second.source == "owner/name"
+    assert second.keep_all
     assert dict(second.options) == {"exclude_episodes": "2-4"}
     assert third.options["episodes"] == "@" + str(tmp_path / "keep.txt")
 
@@ -220,7 +223,8 @@ def test_mixture_json_counts_frames_and_weights_from_the_inputs(tmp_path):
     out = tmp_path / "mix"
     _select([*map(str, datasets), "--budget", "11", "--out", str(out), "--gripper", "action[-1]"])
     doc = json.loads((out / "mixture.json").read_text())
-    assert doc["budget"] == 11 and doc["budget_episodes"] == 11
+    assert doc["budget"] == 11
+    assert doc["budget_episodes"] == 11
     assert doc["dataset_split"] == "proportional"
     frames_after = []
     for ds, row in zip(datasets, doc["datasets"], strict=True):
@@ -228,7 +232,8 @@ def test_mixture_json_counts_frames_and_weights_from_the_inputs(tmp_path):
         lengths = {e: reader.episode_length(e) for e in reader.episode_indices.tolist()}
         sel = json.loads((out / row["folder"] / "selection.json").read_text())
         kept = sel["selected_episodes"]
-        assert row["source"] == str(ds) and row["path"] == str(ds.absolute())
+        assert row["source"] == str(ds)
+        assert row["path"] == str(ds.absolute())
         assert row["episodes_before"] == len(lengths) == sel["num_episodes"]
         assert row["frames_before"] == sum(lengths.values())
         assert row["episodes_after"] == len(kept) == row["budget_episodes"]

@@ -339,8 +339,8 @@ def dataset_label(source: str) -> str:
 
 def safe_folder_name(text: str) -> str:
     """``text`` as one plain folder name: runs of characters other than letters, digits,
-    ``.``, ``_`` and ``-`` become ``_``, leading dots, dashes and underscores go, at most 100 characters,
-    and ``dataset`` when nothing is left."""
+    ``.``, ``_`` and ``-`` become ``_``, leading dots, dashes and underscores go, at most
+    100 characters, and ``dataset`` when nothing is left."""
     name = _UNSAFE.sub("_", text).lstrip("._-")[:_MAX_NAME].rstrip(".")
     if not name or bad_component(name) is not None:
         return "dataset"
