@@ -114,16 +114,25 @@ def _dataset_args(
     return sub
 
 
-def _pool(sub: argparse.Namespace) -> tuple[dict[int, int], Any]:
+def _pool(sub: argparse.Namespace) -> tuple[dict[int, int], dict[str, Any]]:
     """Episode -> frames of the dataset ``sub`` selects from (before ``--skip-bad``), and
-    its reader."""
+    its ``repo_id`` and ``robot_type``."""
     counting = copy.copy(sub)
     counting.skip_bad = False
     reader = open_restricted(Path(sub.dataset), counting)
-    lengths = {int(e): int(reader.episode_length(int(e))) for e in reader.episode_indices}
+    try:
+        lengths = {int(e): int(reader.episode_length(int(e))) for e in reader.episode_indices}
+        about = {
+            "repo_id": getattr(reader, "source_id", None),
+            "robot_type": getattr(reader, "robot_type", None),
+        }
+    finally:
+        close = getattr(reader, "close", None)
+        if close is not None:
+            close()
     if not lengths:
         raise ConfigError(f"{sub.dataset}: no episodes to select from")
-    return lengths, reader
+    return lengths, about
 
 
 def run_mixture(args: argparse.Namespace, *, run_one: Callable[[argparse.Namespace], int]) -> int:
@@ -196,13 +205,13 @@ def _outcome(
     ds: MixtureDataset,
     name: str,
     path: Path,
-    pool: tuple[dict[int, int], Any],
+    pool: tuple[dict[int, int], dict[str, Any]],
     selected: Sequence[int],
     count: int,
 ) -> Any:
     from sieve.io.mixture_files import DatasetOutcome
 
-    lengths, reader = pool
+    lengths, about = pool
     if count == 0:
         import logging
 
@@ -215,8 +224,8 @@ def _outcome(
         name=name,
         source=ds.source,
         path=str(Path(path).absolute()),
-        repo_id=getattr(reader, "source_id", None),
-        robot_type=getattr(reader, "robot_type", None),
+        repo_id=about["repo_id"],
+        robot_type=about["robot_type"],
         lengths=lengths,
         selected=selected,
         budget_episodes=count,
