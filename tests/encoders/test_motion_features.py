@@ -3,17 +3,25 @@ sessions whose idle joints rest at a per-session offset (issue 37, item 4)."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from sieve.cli import build_parser, main
+from sieve.cli._common import encoder_options
 from sieve.encoders.proprio import ProprioEncoder
 from sieve.errors import ConfigError
 from sieve.io.dispatch import open_dataset
 from sieve.io.lerobot.reader import LeRobotReader
 from sieve.io.lerobot.writer import LeRobotV3Writer
-from sieve.sim.session_offsets import SessionPool, primitive_agreement, write_session_pool
+from sieve.sim.session_offsets import (
+    GRIPPER_SPEC,
+    SessionPool,
+    primitive_agreement,
+    write_session_pool,
+)
 
 
 @pytest.fixture(scope="module")
@@ -109,3 +117,27 @@ def test_settings_and_names(tmp_path: Path) -> None:
     ]
     with pytest.raises(ConfigError, match="pose, motion"):
         ProprioEncoder(features="velocity")
+
+
+def test_cli_flag(tmp_path: Path) -> None:
+    pool = write_session_pool(tmp_path / "ds", sessions=(3, 3))
+    argv = ["select", str(pool.root), "--budget", "0.5", "--gripper", GRIPPER_SPEC]
+    assert main([*argv, "--proprio-features", "motion", "--out", str(tmp_path / "o")]) == 0
+    written = json.loads((tmp_path / "o" / "selection.json").read_text())
+    assert written["config"]["encoder_options"]["features"] == "motion"
+    image = build_parser().parse_args(
+        [
+            "select",
+            "ds",
+            "--budget",
+            "0.5",
+            "--out",
+            "o",
+            "--encoder",
+            "image",
+            "--proprio-features",
+            "motion",
+        ]
+    )
+    with pytest.raises(ConfigError, match="does not take --proprio-features"):
+        encoder_options(image)
