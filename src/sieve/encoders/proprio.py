@@ -41,6 +41,7 @@ from sieve.encoders._raw_cache import RawFeatureCache
 from sieve.encoders.base import SegmentSpan, register_encoder
 from sieve.errors import ConfigError, EncoderError, EpisodeDataError
 from sieve.io.protocol import EpisodeBlock, iter_blocks
+from sieve.stages.columns import ACTION_ALIASES, STATE_ALIASES, state_action_columns
 from sieve.stages.gripper import (
     GripperSpec,
     IndexRange,
@@ -67,39 +68,6 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 DEFAULT_COLUMNS = ("observation.state", "action")
-#: The names a state column goes by (LeRobot's first; openpi/pi0 conversions use
-#: ``state``), looked for in this order when no state column is named.
-STATE_ALIASES = (
-    "observation.state",
-    "state",
-    "observation.states",
-    "observation.joint_positions",
-    "observation.joint_position",
-    "observation.qpos",
-    "observation.proprio",
-    "observation.robot_state",
-    "joint_positions",
-    "qpos",
-    "proprio",
-)
-#: The names an action column goes by (``actions`` in openpi/pi0 conversions).
-ACTION_ALIASES = ("action", "actions", "action.joint_positions", "actions.joint_positions")
-
-
-def state_action_columns(
-    numeric: Sequence[str], state: str | None = None, action: str | None = None
-) -> tuple[str | None, str | None]:
-    """The state and the action column among ``numeric``: the one named (``--state`` /
-    ``--action``) when it is there, else the first alias the dataset has; None where
-    there is none. What the quality stage and the baselines read, as the encoder does."""
-    have = set(numeric)
-
-    def pick(given: str | None, aliases: tuple[str, ...]) -> str | None:
-        if given is not None:
-            return given if given in have else None
-        return next((a for a in aliases if a in have), None)
-
-    return pick(state, STATE_ALIASES), pick(action, ACTION_ALIASES)
 
 
 _VERSION = 1

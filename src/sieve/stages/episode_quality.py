@@ -429,7 +429,7 @@ def read_quality_signals(
     ``--state``); each one not given is the first usual name the dataset has, as the
     proprio encoder chooses (``action`` or ``actions``, ``observation.state`` or
     ``state``, ...)."""
-    from sieve.encoders.proprio import state_action_columns
+    from sieve.stages.columns import state_action_columns
 
     state_col, action_col = state_action_columns(reader.numeric_columns, state, column)
     if action_col is None:

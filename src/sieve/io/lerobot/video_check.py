@@ -24,15 +24,32 @@ import weakref
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from sieve.errors import DatasetError
 
 if TYPE_CHECKING:
-    from sieve.io.lerobot.metadata import VideoRef
-    from sieve.io.lerobot.reader import LeRobotReader
+    from sieve.io.lerobot.metadata import EpisodeInfo, VideoRef
+
+
+class LeRobotReader(Protocol):
+    """What these checks read of a LeRobot reader (a protocol, so that the reader, which
+    calls the checks, and the checks do not import each other)."""
+
+    root: Path
+    fps: float
+    cameras: list[str]
+    episode_indices: np.ndarray
+
+    @property
+    def num_episodes(self) -> int: ...
+
+    def episode(self, ep: int) -> EpisodeInfo: ...
+
+    def episode_length(self, ep: int) -> int: ...
+
 
 __all__ = [
     "WINDOW_SLACK_FRAMES",
