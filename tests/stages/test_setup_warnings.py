@@ -267,3 +267,16 @@ def test_k_edge_needs_a_search_of_three_values_and_a_smallest_above_2() -> None:
     low = k_edge_warning(3, [{"k": k} for k in (3, 5, 7)], True)
     assert low is not None
     assert low.fix.endswith("--k-range 2:7")
+
+
+def test_small_tasks_recorded_one_after_the_other_are_not_sessions(tmp_path: Path) -> None:
+    """The embedded dataset: 5 tasks of 12 episodes each, recorded task after task. No task
+    is large enough to split into sessions, so nothing is warned (the tasks' own motions
+    differ, and a split of the whole pool would only find the tasks)."""
+    out = tmp_path / "run"
+    argv = ["select", "--budget", "0.5", "--method", "sieve-plus", "--out", str(out),
+            "--no-progress"]  # fmt: skip
+    assert main(argv) == 0
+    doc = json.loads((out / "selection.json").read_text())
+    assert doc["warnings"] == []
+    assert doc["setup_checks"]["session"] == []

@@ -284,7 +284,9 @@ def block_score(
     lab, counts = _subset(np.asarray(labels, np.int64), np.asarray(offsets, np.int64), pos)
     tasks = np.zeros(pos.size, np.int64) if task_id is None else np.asarray(task_id)[pos]
     groups = [np.flatnonzero(tasks == t) for t in np.unique(tasks)]
-    groups = [g for g in groups if g.size >= 20] or [np.arange(pos.size)]
+    groups = [g for g in groups if g.size >= 20]
+    if not groups:  # every task too small to split: blocks would only find the tasks
+        return None
     min_size = max(3, pos.size // 20)
     nmis, cuts = _block_nmis(lab, counts, groups, num_primitives, min_size)
     rng = np.random.default_rng(seed + 1)
