@@ -356,3 +356,27 @@ def test_rlds_source(tmp_path: Path) -> None:
         n = source.episode_length(old)
         decoded = subset.read_frames(new, camera, np.arange(n)).astype(int)
         assert np.abs(decoded - source.read_frames(old, camera, np.arange(n))).max() <= 8
+
+
+def test_a_parquet_keyed_by_episode_is_cut_and_renumbered(tmp_path: Path) -> None:
+    """The embedded dataset's ``meta/sieve_labels.parquet`` (one row per episode) follows the
+    episodes into the subset, renumbered, with its schema metadata (it used to be copied as
+    is, still naming the source's episode indices)."""
+    from sieve.io.embedded import default_dataset_path
+
+    source = default_dataset_path()
+    sel = tmp_path / "keep.txt"
+    sel.write_text("3 7 41 59")
+    out = tmp_path / "subset"
+    argv = ["export", str(source), "--selection", str(sel), "--out", str(out), "--no-progress"]
+    assert main(argv) == 0
+    before = pq.read_table(source / "meta" / "sieve_labels.parquet")
+    after = pq.read_table(out / "meta" / "sieve_labels.parquet")
+    assert after.column("episode_index").to_pylist() == [0, 1, 2, 3]
+    rows = [before.column("episode_index").to_pylist().index(e) for e in (3, 7, 41, 59)]
+    for name in before.column_names:
+        if name != "episode_index":
+            assert after.column(name).to_pylist() == before.take(rows).column(name).to_pylist()
+    assert after.schema.metadata == before.schema.metadata
+    carried = json.loads((out / "meta" / "sieve_export.json").read_text())["carried_files"]
+    assert "meta/sieve_labels.parquet" in carried["subset_by_episode"]

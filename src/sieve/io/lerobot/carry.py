@@ -9,9 +9,11 @@ subset is usable as it was:
   folders ``data/``, ``videos/`` and ``images/`` (or wherever ``info.json``'s
   ``data_path`` and ``video_path`` templates point), nor hidden entries (a name starting
   with ``.``: ``.cache/``, ``.gitattributes``, SIEVE's own marker).
-- A JSON Lines file whose every line is an object with an integer ``episode_index`` is
-  per-episode: it is cut to the kept episodes and their ``episode_index`` renumbered
-  (the other fields are left as they are). It is listed as ``subset_by_episode``.
+- A JSON Lines file whose every line is an object with an integer ``episode_index``, or a
+  parquet table with an integer ``episode_index`` column (SIEVE's own
+  ``meta/sieve_labels.parquet``, per-episode scores), is per-episode: it is cut to the kept
+  episodes and their ``episode_index`` renumbered (the other fields are left as they are).
+  It is listed as ``subset_by_episode``.
 - Every other file is copied byte for byte and listed as ``copied_as_is``: SIEVE cannot
   tell what in it refers to episodes, so it may still name the original indices.
 - A symlink is followed only to a file inside the dataset (for a Hugging Face snapshot,
@@ -23,6 +25,7 @@ subset is usable as it was:
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import os
@@ -31,11 +34,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
 from sieve.io import names
 from sieve.io.lerobot import layout
 from sieve.io.storage import input_locations, real_path
 
-__all__ = ["CarriedFiles", "carry_files", "subset_jsonl"]
+__all__ = ["CarriedFiles", "carry_files", "subset_jsonl", "subset_parquet"]
 
 logger = logging.getLogger(__name__)
 
@@ -135,6 +142,30 @@ def subset_jsonl(content: bytes, renumber: dict[int, int]) -> bytes | None:
     return "".join(out).encode() if rows else None
 
 
+def subset_parquet(content: bytes, renumber: dict[int, int]) -> bytes | None:
+    """``content`` (a parquet file) cut to the rows whose ``episode_index`` is in
+    ``renumber``, renumbered; None when it is not parquet with an integer ``episode_index``
+    column without missing values."""
+    try:
+        table = pq.read_table(pa.BufferReader(content))
+    except (pa.ArrowException, OSError, ValueError):
+        return None
+    if "episode_index" not in table.column_names:
+        return None
+    column = table.column("episode_index")
+    if not pa.types.is_integer(column.type) or column.null_count:
+        return None
+    old = column.to_numpy().astype(np.int64)
+    keep = np.flatnonzero(np.isin(old, np.fromiter(renumber, np.int64, len(renumber))))
+    new = np.array([renumber[int(e)] for e in old[keep]], dtype=np.int64)
+    table = table.take(pa.array(keep))
+    position = table.column_names.index("episode_index")
+    table = table.set_column(position, table.field(position), pa.array(new, column.type))
+    sink = io.BytesIO()
+    pq.write_table(table, sink)
+    return sink.getvalue()
+
+
 def carry_files(root: Path, info: dict[str, Any], kept: list[int], writer: Any) -> CarriedFiles:
     """Hand every file of the dataset at ``root`` that the export does not write to
     ``writer`` (its ``copy_file`` / ``add_meta_file``); ``kept[new] = original`` episode."""
@@ -155,7 +186,11 @@ def carry_files(root: Path, info: dict[str, Any], kept: list[int], writer: Any) 
         if not source.is_file():
             result.not_copied.append({"path": rel, "reason": "not a plain file"})
             continue
-        subset = subset_jsonl(source.read_bytes(), renumber) if rel.endswith(".jsonl") else None
+        subset = None
+        if rel.endswith(".jsonl"):
+            subset = subset_jsonl(source.read_bytes(), renumber)
+        elif rel.endswith(".parquet"):
+            subset = subset_parquet(source.read_bytes(), renumber)
         if subset is not None:
             writer.add_meta_file(rel, subset)
             result.subset_by_episode.append(rel)
