@@ -32,8 +32,11 @@ from sieve.stages.criterion import (
 from sieve.stages.kmeans import KMEANS_BACKENDS, KMeansFit, fit_kmeans, resolve_backend
 
 __all__ = [
+    "BOUNDED_MIN_K_MAX",
+    "BOUNDED_SAMPLE_EPISODES",
     "DegenerateClusteringWarning",
     "PrimitiveConfig",
+    "bounded_candidates",
     "PrimitiveResult",
     "candidate_ks",
     "discover_primitives",
@@ -43,7 +46,21 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 _CHECK_CHUNK = 65536
-_LARGE_DEFAULT_K_MAX = 2000  # above this the default K range gets a warning
+_LARGE_DEFAULT_K_MAX = 2000  # above this an exhaustive default K range gets a warning
+DEFAULT_K_CANDIDATES = 20  # the exhaustive grid's size when k_candidates is None
+K_SEARCHES = ("auto", "exhaustive", "bounded")
+#: ``k_search="auto"`` runs the bounded search where the default k_max (sampled segments
+#: // 20) is larger than this; below it the exhaustive 20-candidate grid runs unchanged.
+BOUNDED_MIN_K_MAX = 400
+#: The bounded search samples at most this many episodes (a prefix of the same seeded
+#: order as the 10% sample, so a subset of it).
+BOUNDED_SAMPLE_EPISODES = 25_000
+#: Coarse candidates are spaced by this factor, from k_min up.
+BOUNDED_RATIO = 1.5
+#: The coarse pass stops after this many candidates in a row below the best score.
+BOUNDED_PATIENCE = 4
+#: The refinement tries up to this many K values between the best coarse K's neighbours.
+BOUNDED_REFINE = 6
 
 
 class DegenerateClusteringWarning(UserWarning):
@@ -57,7 +74,10 @@ class PrimitiveConfig:
     k: int | None = None  # fixed number of primitives K; skips the K search
     k_min: int = 2  # smallest candidate K of the search
     k_max: int | None = None  # largest candidate K (default: sampled segments // 20)
-    k_candidates: int = 20  # how many K values, spread uniformly over [k_min, k_max]
+    # how many K values, spread uniformly over [k_min, k_max]; None: 20, or the bounded
+    # search where the pool is large (see ``k_search``). An explicit number always gives
+    # the exhaustive grid.
+    k_candidates: int | None = None
     k_list: tuple[int, ...] | None = None  # explicit candidate K values (overrides the range)
     k_sample: float = 0.1  # fraction of episodes sampled for the K search
     # ... but at least this many episodes (all of them when there are fewer). The paper
@@ -69,6 +89,10 @@ class PrimitiveConfig:
     # or "faiss" (Lloyd seeded with k-means++: the same inertia, 3-7x faster at scale)
     kmeans: str = "auto"
     batch_size: int = 4096  # MiniBatchKMeans mini-batch size
+    # "auto": the bounded search (coarse-to-fine, early stop, capped sample) when nothing
+    # pins the candidates (no k_max, k_list or k_candidates) and the default k_max exceeds
+    # BOUNDED_MIN_K_MAX; the exhaustive grid otherwise. "exhaustive" / "bounded" force one.
+    k_search: str = "auto"
 
     def __post_init__(self) -> None:
         def _int(name: str, value: object) -> None:
@@ -91,9 +115,12 @@ class PrimitiveConfig:
             _int("k_max", self.k_max)
             if self.k_max < self.k_min:
                 raise ConfigError(f"k_max must be >= k_min ({self.k_min}), got {self.k_max}")
-        _int("k_candidates", self.k_candidates)
-        if self.k_candidates < 1:
-            raise ConfigError(f"k_candidates must be >= 1, got {self.k_candidates}")
+        if self.k_candidates is not None:
+            _int("k_candidates", self.k_candidates)
+            if self.k_candidates < 1:
+                raise ConfigError(f"k_candidates must be >= 1, got {self.k_candidates}")
+        if self.k_search not in K_SEARCHES:
+            raise ConfigError(f"k_search must be one of {K_SEARCHES}, got {self.k_search!r}")
         if self.k_list is not None:
             ks = tuple(self.k_list)
             if not ks:
@@ -156,7 +183,8 @@ def candidate_ks(config: PrimitiveConfig, n_sample_segments: int) -> list[int]:
             n_sample_segments,
             k_max,
         )
-    grid = np.round(np.linspace(config.k_min, k_max, config.k_candidates)).astype(np.int64)
+    n_grid = config.k_candidates if config.k_candidates is not None else DEFAULT_K_CANDIDATES
+    grid = np.round(np.linspace(config.k_min, k_max, n_grid)).astype(np.int64)
     return sorted({int(v) for v in grid})
 
 
@@ -168,14 +196,18 @@ def sample_episodes(
     min_segments: int,
     seed: int,
     min_episodes: int = 0,
+    max_episodes: int | None = None,
 ) -> np.ndarray:
     """Seeded sample of ``ceil(fraction * n)`` episodes (at least ``min_episodes`` and at
-    least 2, capped at n), grown in the same random order until it holds
-    ``min_segments`` segments. Sorted ids."""
+    least 2, at most ``max_episodes`` when given, capped at n), grown in the same random
+    order until it holds ``min_segments`` segments. Sorted ids. A capped sample is a
+    prefix of the same random order, so a subset of the uncapped one."""
     n = episode_ids.shape[0]
     rng = np.random.default_rng(_stage_seed(seed, 1))
     order = rng.permutation(n)
     want = min(n, max(math.ceil(fraction * n - 1e-9), 2, min_episodes))
+    if max_episodes is not None:
+        want = min(want, max(2, max_episodes))
     cum = np.cumsum(segments_per_episode[order])
     if cum[-1] < min_segments:
         raise ConfigError(
@@ -223,6 +255,7 @@ class _KSample:
     in_sample: np.ndarray  # (n_segments,) bool: the segment's episode is sampled
     z: np.ndarray  # the sampled segments' rows of z
     episode_of_segment: np.ndarray  # the sampled segments' episode ids
+    bounded: bool = False  # the K search on it is the bounded one
 
 
 def _checked_inputs(z: np.ndarray, episode_of_segment: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -280,11 +313,162 @@ def _draw_k_sample(
         min_episodes=config.k_sample_min,
     )
     in_sample = np.isin(episodes, sample)
+    bounded = _use_bounded_search(config, int(np.count_nonzero(in_sample)))
+    if bounded and sample.shape[0] > BOUNDED_SAMPLE_EPISODES:
+        sample = sample_episodes(
+            ep_ids,
+            seg_counts,
+            fraction=config.k_sample,
+            min_segments=largest,
+            seed=seed,
+            min_episodes=config.k_sample_min,
+            max_episodes=BOUNDED_SAMPLE_EPISODES,
+        )
+        in_sample = np.isin(episodes, sample)
     drawn = _KSample(
-        episodes=sample, in_sample=in_sample, z=z[in_sample], episode_of_segment=episodes[in_sample]
+        episodes=sample,
+        in_sample=in_sample,
+        z=z[in_sample],
+        episode_of_segment=episodes[in_sample],
+        bounded=bounded,
     )
     timings["sample"] = time.perf_counter() - t0
     return drawn
+
+
+def _use_bounded_search(config: PrimitiveConfig, n_sample_segments: int) -> bool:
+    """Whether the K search is the bounded one: forced, or ``"auto"`` with nothing pinning
+    the candidates and a default k_max (``n_sample_segments // 20``) above
+    :data:`BOUNDED_MIN_K_MAX`. A fixed K never searches."""
+    if config.k is not None or config.k_search == "exhaustive":
+        return False
+    if config.k_search == "bounded":
+        return True
+    pinned = config.k_max is not None or config.k_list is not None
+    if pinned or config.k_candidates is not None:
+        return False
+    return n_sample_segments // 20 > BOUNDED_MIN_K_MAX
+
+
+def bounded_candidates(k_min: int, k_max: int, ratio: float = BOUNDED_RATIO) -> list[int]:
+    """The bounded search's coarse K values: from ``k_min``, each about ``ratio`` times the
+    one before (at least one more), and ``k_max`` last; increasing and distinct."""
+    if ratio <= 1.0:
+        raise ConfigError(f"ratio must be > 1, got {ratio}")
+    ks = [int(k_min)]
+    while True:
+        nxt = max(ks[-1] + 1, int(round(ks[-1] * ratio)))
+        if nxt >= k_max:
+            break
+        ks.append(nxt)
+    if k_max > ks[-1]:
+        ks.append(int(k_max))
+    return ks
+
+
+def _score_ceiling(n_sample_segments: int, k: int) -> float:
+    """An upper bound of score(K) on a sample of ``n_sample_segments`` segments.
+
+    R is the median of K non-negative reach counts whose sum is at most the number of
+    segments S, and a median is at most twice the mean (at least half the values are >= it),
+    so R <= 2 S / K and, as 1 - J <= 1, score <= log(2 S / K). A K whose ceiling is below
+    the best score so far cannot win."""
+    return math.log(max(2.0 * n_sample_segments / k, 1.0))
+
+
+@dataclass
+class _Scorer:
+    """Fits k-means with one K on the sample and scores it; keeps the curve and times."""
+
+    sample: _KSample
+    config: PrimitiveConfig
+    backend: str
+    seed: int
+    progress: Callable[[int, int], None] | None
+    on_candidate: Callable[[int], None] | None
+    curve: dict[int, dict[str, float]] = field(default_factory=dict)
+    t_criterion: float = 0.0
+
+    def __call__(self, k: int, total_fits: int) -> dict[str, float]:
+        """The curve entry of ``k`` (fitted once; a repeat returns the first entry)."""
+        if k in self.curve:
+            return self.curve[k]
+        if self.on_candidate is not None:
+            self.on_candidate(k)
+        fit = fit_kmeans(
+            self.sample.z,
+            k,
+            backend=self.backend,
+            seed=_stage_seed(self.seed, 2, k),
+            batch_size=self.config.batch_size,
+        )
+        if fit.n_distinct < k:
+            logger.info("K=%d: only %d distinct clusters on the sample", k, fit.n_distinct)
+        t1 = time.perf_counter()
+        entry = _curve_entry(fit.labels, self.sample.episode_of_segment, k)
+        self.t_criterion += time.perf_counter() - t1
+        logger.debug("K=%d J=%.4f R=%.1f score=%.4f", k, entry["J"], entry["R"], entry["score"])
+        self.curve[k] = entry
+        if self.progress is not None:
+            self.progress(len(self.curve), max(total_fits, len(self.curve) + 1))
+        return entry
+
+    def best(self) -> dict[str, float]:
+        """The best entry so far (ties: the smaller K)."""
+        return max(self.curve.values(), key=lambda e: (e["score"], -e["k"]))
+
+
+def _exhaustive_search(score: _Scorer) -> None:
+    """Today's search: every K of :func:`candidate_ks`, in increasing order."""
+    ks = candidate_ks(score.config, int(score.sample.z.shape[0]))
+    _log_search("exhaustive", ks, score)
+    for k in ks:
+        score(k, len(ks) + 1)
+
+
+def _bounded_search(score: _Scorer) -> None:
+    """Coarse-to-fine: log-spaced K values from k_min, stopped once
+    :data:`BOUNDED_PATIENCE` candidates in a row score below the best or the next K's
+    :func:`_score_ceiling` is below it; then up to :data:`BOUNDED_REFINE` K values between
+    the best coarse K's neighbours."""
+    n_seg = int(score.sample.z.shape[0])
+    k_max = max(score.config.k_min, n_seg // 20)  # each cluster: 20 segments on average
+    coarse = bounded_candidates(score.config.k_min, k_max)
+    _log_search("bounded", coarse, score)
+    tried: list[int] = []
+    below = 0
+    planned = len(coarse) + BOUNDED_REFINE + 1
+    for k in coarse:
+        if tried and _score_ceiling(n_seg, k) <= score.best()["score"]:
+            logger.info("K search: stop before K=%d (its score cannot exceed the best)", k)
+            break
+        entry = score(k, planned)
+        tried.append(k)
+        below = below + 1 if entry["k"] != score.best()["k"] else 0
+        if below >= BOUNDED_PATIENCE:
+            logger.info("K search: stop after K=%d (%d scores below the best)", k, below)
+            break
+    best = int(score.best()["k"])
+    at = tried.index(best)
+    lo = tried[at - 1] if at > 0 else best
+    hi = tried[at + 1] if at + 1 < len(tried) else best
+    grid = np.round(np.linspace(lo, hi, BOUNDED_REFINE + 2)).astype(np.int64)[1:-1]
+    refine = [int(k) for k in sorted(set(grid.tolist())) if int(k) not in score.curve]
+    for i, k in enumerate(refine):
+        score(k, len(score.curve) + len(refine) - i + 1)
+
+
+def _log_search(kind: str, ks: list[int], score: _Scorer) -> None:
+    logger.info(
+        "K search (%s): %d candidates in [%d, %d] on %d episodes / %d segments (%s)",
+        kind,
+        len(ks),
+        ks[0],
+        ks[-1],
+        score.sample.episodes.shape[0],
+        score.sample.z.shape[0],
+        score.backend,
+    )
 
 
 def _search_k(
@@ -294,48 +478,23 @@ def _search_k(
     backend: str,
     seed: int,
     progress: Callable[[int, int], None] | None,
+    on_candidate: Callable[[int], None] | None,
     timings: dict[str, float],
 ) -> tuple[int, list[dict[str, float]]]:
     """K* and the K curve: k-means with every candidate K on the sample, scored by the
-    criterion (ties: the smaller K). Records the search times in ``timings``; calls
-    ``progress(done, candidates + 1)`` after every fit."""
-    ks = candidate_ks(config, int(sample.z.shape[0]))
-    total_fits = len(ks) + 1
-    logger.info(
-        "K search: %d candidates in [%d, %d] on %d episodes / %d segments (%s)",
-        len(ks),
-        ks[0],
-        ks[-1],
-        sample.episodes.shape[0],
-        sample.z.shape[0],
-        backend,
-    )
-    curve: list[dict[str, float]] = []
+    criterion (ties: the smaller K), by the exhaustive or the bounded search. Records the
+    search times in ``timings``; calls ``progress(done, planned + 1)`` after every fit
+    (``planned`` can shrink as the bounded search stops early) and ``on_candidate(K)``
+    before it."""
+    score = _Scorer(sample, config, backend, seed, progress, on_candidate)
     t0 = time.perf_counter()
-    t_criterion = 0.0
-    for done, k in enumerate(ks, start=1):
-        fit = fit_kmeans(
-            sample.z,
-            k,
-            backend=backend,
-            seed=_stage_seed(seed, 2, k),
-            batch_size=config.batch_size,
-        )
-        if fit.n_distinct < k:
-            logger.info("K=%d: only %d distinct clusters on the sample", k, fit.n_distinct)
-        t1 = time.perf_counter()
-        entry = _curve_entry(fit.labels, sample.episode_of_segment, k)
-        t_criterion += time.perf_counter() - t1
-        logger.debug("K=%d J=%.4f R=%.1f score=%.4f", k, entry["J"], entry["R"], entry["score"])
-        curve.append(entry)
-        if progress is not None:
-            progress(done, total_fits)
+    (_bounded_search if sample.bounded else _exhaustive_search)(score)
     timings["k_search"] = time.perf_counter() - t0
-    timings["k_search_criterion"] = t_criterion
-    best = max(curve, key=lambda e: (e["score"], -e["k"]))  # ties -> smaller K
+    timings["k_search_criterion"] = score.t_criterion
+    best = score.best()
     k_star = int(best["k"])
-    logger.info("K* = %d (score %.4f)", k_star, best["score"])
-    return k_star, curve
+    logger.info("K* = %d (score %.4f, %d candidates)", k_star, best["score"], len(score.curve))
+    return k_star, [score.curve[k] for k in sorted(score.curve)]
 
 
 def discover_primitives(
@@ -345,12 +504,15 @@ def discover_primitives(
     *,
     seed: int,
     progress: Callable[[int, int], None] | None = None,
+    on_candidate: Callable[[int], None] | None = None,
 ) -> PrimitiveResult:
     """Choose K (unless fixed) and assign every segment of ``z`` to a primitive.
 
     ``z``: (n_segments, d) reduced features; ``episode_of_segment``: (n_segments,) the
-    episode id of each row. ``progress(done, total)`` is called after every k-means fit.
-    Same inputs and seed give identical labels.
+    episode id of each row. ``progress(done, total)`` is called after every k-means fit
+    (the bounded search's ``total`` is a plan that shrinks when it stops early);
+    ``on_candidate(K)`` before every fit of the search. Same inputs and seed give
+    identical labels.
     """
     backend = resolve_backend(config.kmeans)  # auto: faiss when installed
     z, episodes = _checked_inputs(z, episode_of_segment)
@@ -363,7 +525,13 @@ def discover_primitives(
         total_fits = 1
     else:
         k_star, curve = _search_k(
-            sample, config, backend=backend, seed=seed, progress=progress, timings=timings
+            sample,
+            config,
+            backend=backend,
+            seed=seed,
+            progress=progress,
+            on_candidate=on_candidate,
+            timings=timings,
         )
         total_fits = len(curve) + 1
 
