@@ -112,10 +112,16 @@ def _add_primitive_args(g: Any) -> None:
         type=_k_range,
         default=None,
         metavar="MIN:MAX",
-        help="K search range (default 2 : sampled segments // 20)",
+        help="K search range, searched with the exhaustive grid (default 2 : sampled"
+        " segments // 20; on large pools a bounded coarse-to-fine search, docs/primitives.md)",
     )
     g.add_argument(
-        "--k-candidates", type=int, default=20, metavar="N", help="K values searched (default 20)"
+        "--k-candidates",
+        type=int,
+        default=None,
+        metavar="N",
+        help="K values of the exhaustive grid (default 20; without it, large pools get the"
+        " bounded search)",
     )
     g.add_argument(
         "--k-sample",
