@@ -176,23 +176,36 @@ def _config_of(config: SelectConfig | None) -> SelectConfig:
     return config
 
 
-def _kfit_progress(progress: ProgressFactory | None) -> tuple[Any, Any]:
+def _kfit_progress(progress: ProgressFactory | None) -> tuple[Any, Any, Any]:
+    """The k-means bar's callbacks: fits done (the total can shrink: the bounded K search
+    stops early), the K being fitted (shown after the count), close."""
     if progress is None:
-        return None, None
+        return None, None, None
     bar: dict[str, Any] = {}
 
-    def update(done: int, total: int) -> None:
+    def _bar(total: int | None) -> Any:
         if "bar" not in bar:
             bar["bar"] = progress(desc="k-means", total=total, unit="fit")
             bar["done"] = 0
-        bar["bar"].update(done - bar["done"])
+        return bar["bar"]
+
+    def update(done: int, total: int) -> None:
+        b = _bar(total)
+        if getattr(b, "total", total) != total:
+            b.total = total
+        b.update(done - bar["done"])
         bar["done"] = done
+
+    def candidate(k: int) -> None:
+        b = _bar(None)
+        if hasattr(b, "set_postfix_str"):
+            b.set_postfix_str(f"K={k}")
 
     def close() -> None:
         if "bar" in bar:
             bar["bar"].close()
 
-    return update, close
+    return update, candidate, close
 
 
 def _pca_progress(progress: ProgressFactory | None, total: int) -> tuple[Any, Any]:
@@ -282,11 +295,16 @@ def _stage_primitives(
     """Stage 3: the K search and the primitives (sieve.stages.primitives)."""
     from sieve.stages.primitives import discover_primitives
 
-    update, close = _kfit_progress(progress)
+    update, candidate, close = _kfit_progress(progress)
     with clock.stage("primitives"):
         try:
             prim = discover_primitives(
-                z, features.episode_index, config.primitives, seed=config.seed, progress=update
+                z,
+                features.episode_index,
+                config.primitives,
+                seed=config.seed,
+                progress=update,
+                on_candidate=candidate,
             )
         finally:
             if close is not None:
