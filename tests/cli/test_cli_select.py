@@ -34,6 +34,8 @@ def test_select_from_features(tmp_path, features_file, capsys):
     code = main(
         [
             "select",
+            "--method",
+            "sieve",
             "--features",
             str(features_file),
             "--budget",
@@ -69,6 +71,8 @@ def test_search_options_and_ablation_flags(tmp_path, features_file):
     code = main(
         [
             "select",
+            "--method",
+            "sieve",
             "--features",
             str(features_file),
             "--budget",
@@ -105,6 +109,8 @@ def test_baseline_method_through_the_same_writer(tmp_path, features_file):
         main(
             [
                 "select",
+                "--method",
+                "sieve",
                 "--features",
                 str(features_file),
                 "--budget",
@@ -142,7 +148,17 @@ def test_baseline_method_through_the_same_writer(tmp_path, features_file):
 def test_bad_arguments_fail_cleanly(tmp_path, features_file, capsys, extra, message):
     out = tmp_path / "run"
     code = main(
-        ["select", "--features", str(features_file), "--out", str(out), "--no-progress", *extra]
+        [
+            "select",
+            "--method",
+            "sieve",
+            "--features",
+            str(features_file),
+            "--out",
+            str(out),
+            "--no-progress",
+            *extra,
+        ]
     )
     assert code == 1
     assert message in capsys.readouterr().err
@@ -159,6 +175,8 @@ def test_bad_features_file(tmp_path, capsys):
     code = main(
         [
             "select",
+            "--method",
+            "sieve",
             "--features",
             str(tmp_path / "dup.parquet"),
             "--budget",
@@ -202,7 +220,17 @@ def test_select_dataset_end_to_end(tmp_path, capsys):
 
 def test_episode_flags_restrict_a_features_run(tmp_path, features_file):
     out = tmp_path / "run"
-    args = ["select", "--features", str(features_file), "--budget", "10", "--k", "4"]
+    args = [
+        "select",
+        "--method",
+        "sieve",
+        "--features",
+        str(features_file),
+        "--budget",
+        "10",
+        "--k",
+        "4",
+    ]
     args += ["--episodes", "0-59", "--exclude-episodes", "10-19,900", "--out", str(out)]
     assert main([*args, "--no-progress"]) == 0
     eps = pq.read_table(out / "episodes.parquet").column("episode_index").to_pylist()
@@ -216,7 +244,17 @@ def test_report_of_a_features_only_run_explains_the_missing_gallery(tmp_path, fe
     # A `--features` run knows no frame spans: the report still renders, and the gallery
     # says why it has no frames instead of failing on the null spans.
     out = tmp_path / "run"
-    args = ["select", "--features", str(features_file), "--budget", "0.5", "--out", str(out)]
+    args = [
+        "select",
+        "--method",
+        "sieve",
+        "--features",
+        str(features_file),
+        "--budget",
+        "0.5",
+        "--out",
+        str(out),
+    ]
     assert main([*args, "--k", "4", "--report"]) == 0
     html = (out / "report.html").read_text()
     assert "no frame spans" in html
@@ -228,7 +266,17 @@ def test_k_sample_min_flag_controls_the_search_sample(tmp_path, features_file):
     sizes = {}
     for floor in ("1000", "0"):
         out = tmp_path / f"run{floor}"
-        args = ["select", "--features", str(features_file), "--budget", "0.5", "--out", str(out)]
+        args = [
+            "select",
+            "--method",
+            "sieve",
+            "--features",
+            str(features_file),
+            "--budget",
+            "0.5",
+            "--out",
+            str(out),
+        ]
         assert main([*args, "--k-range", "2:6", "--k-sample-min", floor]) == 0
         sizes[floor] = json.loads((out / "selection.json").read_text())
     assert sizes["1000"]["config"]["primitives"]["k_sample_min"] == 1000
@@ -280,8 +328,8 @@ def test_pca_fit_rows_is_recorded_and_checked(tmp_path) -> None:
     path = tmp_path / "f.parquet"
     pq.write_table(pa.table(rows), path)
     out = tmp_path / "run"
-    argv = ["select", "--features", str(path), "--budget", "0.5", "--out", str(out),
-            "--pca-fit-rows", "100", "--no-progress"]  # fmt: skip
+    argv = ["select", "--method", "sieve", "--features", str(path), "--budget", "0.5",
+            "--out", str(out), "--pca-fit-rows", "100", "--no-progress"]  # fmt: skip
     assert main(argv) == 0
     pca = json.loads((out / "selection.json").read_text())["pca"]
     assert pca["fit_rows"] == 100
@@ -290,12 +338,12 @@ def test_pca_fit_rows_is_recorded_and_checked(tmp_path) -> None:
     # the same file in row groups of 2 segments: whole groups are sampled, and said so
     grouped = tmp_path / "grouped.parquet"
     pq.write_table(pa.table(rows), grouped, row_group_size=2)
-    argv = ["select", "--features", str(grouped), "--budget", "0.5", "--out",
+    argv = ["select", "--method", "sieve", "--features", str(grouped), "--budget", "0.5", "--out",
             str(tmp_path / "run2"), "--pca-fit-rows", "140", "--no-progress"]  # fmt: skip
     assert main(argv) == 0
     pca = json.loads((tmp_path / "run2" / "selection.json").read_text())["pca"]
     assert (pca["fit_sample"], pca["fit_rows"]) == ("row groups", 140)
-    bad = ["select", "--features", str(path), "--budget", "0.5", "--out",
+    bad = ["select", "--method", "sieve", "--features", str(path), "--budget", "0.5", "--out",
            str(tmp_path / "bad"), "--pca-fit-rows", "0", "--no-progress"]  # fmt: skip
     assert main(bad) == 1
     assert not (tmp_path / "bad" / "selection.json").exists()

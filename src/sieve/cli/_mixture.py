@@ -34,6 +34,7 @@ from sieve.pipeline.mixture import (
     load_mixture,
     split_budget,
 )
+from sieve.pipeline.variants import DEFAULT_METHOD
 
 __all__ = ["MIXTURE_COMMAND", "add_mixture_args", "is_mixture", "run_mixture"]
 
@@ -135,8 +136,17 @@ def _pool(sub: argparse.Namespace) -> tuple[dict[int, int], dict[str, Any]]:
     return lengths, about
 
 
-def run_mixture(args: argparse.Namespace, *, run_one: Callable[[argparse.Namespace], int]) -> int:
-    """Select every dataset of the mixture with ``run_one``, then write ``mixture.json``."""
+def run_mixture(
+    args: argparse.Namespace,
+    *,
+    run_one: Callable[[argparse.Namespace], int],
+    check_one: Callable[[argparse.Namespace], object] | None = None,
+) -> int:
+    """Select every dataset of the mixture with ``run_one``, then write ``mixture.json``.
+
+    ``check_one`` checks one dataset's arguments without writing anything; every dataset
+    is checked with it before the run folder is made.
+    """
     from sieve.io.mixture_files import MIXTURE_FILE, SNIPPET_FILES, mixture_doc, write_mixture
     from sieve.io.output_guard import (
         RESUMABLE,
@@ -162,6 +172,11 @@ def run_mixture(args: argparse.Namespace, *, run_one: Callable[[argparse.Namespa
         _dataset_args(args, ds, name, path)
         for ds, name, path in zip(mixture.datasets, names, paths, strict=True)
     ]
+    if check_one is not None:
+        for sub in subs:
+            probe = copy.copy(sub)
+            probe.budget = str(budget_text)
+            check_one(probe)
     pools = [_pool(sub) for sub in subs]
     sizes = [len(lengths) for lengths, _ in pools]
     total = resolve_budget(budget, sum(sizes))
@@ -185,7 +200,7 @@ def run_mixture(args: argparse.Namespace, *, run_one: Callable[[argparse.Namespa
             run_one(sub)
             selected = _selected(sub.out)
         outcomes.append(_outcome(ds, names[i], paths[i], pools[i], selected, count))
-    method = getattr(args, "method", "sieve")
+    method = getattr(args, "method", None) or DEFAULT_METHOD
     doc = mixture_doc(
         outcomes, budget=budget, budget_episodes=total, dataset_split=split, method=method,
         seed=args.seed,

@@ -17,6 +17,7 @@ import logging
 import sys
 import time
 from collections.abc import Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +36,15 @@ from sieve.cli._common import dataset_path as resolve_dataset
 from sieve.cli._mixture import add_mixture_args, is_mixture, run_mixture
 from sieve.errors import ConfigError
 from sieve.methods.base import BASELINE_NAMES
-from sieve.pipeline.variants import OPTION_FLAGS, VARIANTS, OptionFlag, as_flags, method_help
+from sieve.pipeline.variants import (
+    DEFAULT_METHOD,
+    METHODS,
+    OPTION_FLAGS,
+    VARIANTS,
+    OptionFlag,
+    as_flags,
+    method_help,
+)
 
 __all__ = ["register", "run"]
 
@@ -90,7 +99,7 @@ def _add_input_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, type=Path, help="output directory")
     p.add_argument(
         "--method",
-        default="sieve",
+        default=None,
         metavar="NAME",
         help=method_help(list(BASELINE_NAMES)),
     )
@@ -404,25 +413,46 @@ def _print_summary(rows: list[tuple[str, str]], timings: dict[str, float]) -> No
 
 def run(args: argparse.Namespace) -> int:
     """One dataset (or --features), or several: one run each (sieve.cli._mixture)."""
+    _method_of(args)
     if is_mixture(args):
-        return run_mixture(args, run_one=_run_one)
+        return run_mixture(args, run_one=_run_one, check_one=_plan)
     return _run_one(args)
 
 
-def _run_one(args: argparse.Namespace) -> int:
-    from sieve.cli._common import SKIPPED_FILE
-    from sieve.io.output_guard import check_run_output, finish_run_dir, prepare_run_dir
-    from sieve.io.selection_files import EPISODES_FILE, SEGMENTS_FILE, SELECTION_FILE, TIMINGS_FILE
+@dataclass
+class _Plan:
+    """What a ``sieve select`` run will do, every argument checked; nothing is written yet."""
+
+    budget: float | int
+    source: Path | None
+    segmentation: Any
+    config: Any = None
+    """The SelectConfig of a SIEVE method (None: a baseline)."""
+    options: dict[str, Any] = field(default_factory=dict)
+    """A baseline's options (``--method-opt``, ``--state``, ``--action``)."""
+
+
+def _method_of(args: argparse.Namespace) -> str:
+    """The ``--method`` asked for (``sieve-plus`` when none is given), checked."""
+    from sieve.methods.sieve_method import VARIANTS
+
+    if args.method is None:
+        args.method = DEFAULT_METHOD
+    if args.method not in VARIANTS and args.method not in BASELINE_NAMES:
+        raise ConfigError(f"unknown method {args.method!r}; --method takes {', '.join(METHODS)}")
+    return str(args.method)
+
+
+def _plan(args: argparse.Namespace) -> _Plan:
+    """Check every argument that does not need the dataset, before any folder is made."""
+    from sieve.methods.base import make_method
     from sieve.methods.sieve_method import VARIANTS
     from sieve.pipeline.run import parse_budget
 
     if args.budget is None:
         raise ConfigError("--budget is required: a fraction such as 0.5, or a count")
     budget = parse_budget(args.budget)
-    if isinstance(budget, int) and budget == 1:
-        logging.getLogger("sieve").warning(
-            "--budget 1 is a count: keeping 1 episode; write --budget 1.0 to keep every episode"
-        )
+    method = _method_of(args)
     if args.features is not None and args.segments is not None and args.dataset is None:
         raise ConfigError("--segments needs a DATASET (frame spans refer to it)")
     source = (
@@ -430,6 +460,43 @@ def _run_one(args: argparse.Namespace) -> int:
         if args.features is not None and args.dataset is None
         else resolve_dataset(args.dataset, allow_download=args.allow_download)
     )
+    plan = _Plan(budget, source, segmentation_config(args))
+    if method not in VARIANTS:
+        plan.options = _baseline_options(args)
+        make_method(method, **plan.options)  # refuses an unknown option now
+        return plan
+    fixed = VARIANTS[method]
+    config = _apply_variant(args, _select_config(args), fixed)
+    if config.method_name != method and fixed:
+        raise ConfigError(
+            f"--method {method} conflicts with the ablation flags given (they describe "
+            f"{config.method_name}); the paper's ablations go with --method sieve"
+        )
+    if args.method_opt:
+        raise ConfigError("--method-opt is for baseline methods; SIEVE has its own flags")
+    if source is None and (config.quality > 0 or config.task_scope):
+        raise ConfigError(
+            f"--method {method} reads each episode's actions and task from the dataset: give"
+            " the DATASET with --features, or --method sieve for the features alone"
+        )
+    if args.features is None:
+        from dataclasses import replace
+
+        config = replace(config, encoder_options=_encoder_options(args))
+    plan.config = config
+    return plan
+
+
+def _run_one(args: argparse.Namespace) -> int:
+    from sieve.cli._common import SKIPPED_FILE
+    from sieve.io.output_guard import check_run_output, finish_run_dir, prepare_run_dir
+    from sieve.io.selection_files import EPISODES_FILE, SEGMENTS_FILE, SELECTION_FILE, TIMINGS_FILE
+
+    plan = _plan(args)
+    if isinstance(plan.budget, int) and plan.budget == 1:
+        logging.getLogger("sieve").warning(
+            "--budget 1 is a count: keeping 1 episode; write --budget 1.0 to keep every episode"
+        )
     writes = [
         SELECTION_FILE,
         EPISODES_FILE,
@@ -442,32 +509,21 @@ def _run_one(args: argparse.Namespace) -> int:
     check_run_output(
         args.out,
         command="select",
-        inputs=[source],
+        inputs=[plan.source],
         input_files=[args.features, args.segments],
         writes=writes,
     )
     run_dir = prepare_run_dir(args.out, "select", writes)
-    segmentation = segmentation_config(args)
     progress = _progress(args)
     on_stage = _stage_printer(args)
     started = time.perf_counter()
-
-    if args.method in VARIANTS:
-        fixed = VARIANTS[args.method]
-        config = _apply_variant(args, _select_config(args), fixed)
-        if config.method_name != args.method and fixed:
-            raise ConfigError(
-                f"--method {args.method} conflicts with the ablation flags given "
-                f"(they describe {config.method_name})"
-            )
-        if args.method_opt:
-            raise ConfigError("--method-opt is for baseline methods; SIEVE has its own flags")
+    if plan.config is not None:
         out, dataset_path, rows, timings = _run_sieve(
-            args, budget, config, segmentation, progress, on_stage, run_dir.previous
+            args, plan, progress, on_stage, run_dir.previous
         )
     else:
         out, dataset_path, rows, timings = _run_baseline(
-            args, budget, segmentation, progress, on_stage, run_dir.previous
+            args, plan, progress, on_stage, run_dir.previous
         )
 
     if args.report:
@@ -507,15 +563,11 @@ def _write_run(selection: Any, out: Path, reader: Any, replaces: Iterable[str]) 
 
 def _run_sieve(
     args: argparse.Namespace,
-    budget: float | int,
-    config: Any,
-    segmentation: Any,
+    plan: _Plan,
     progress: Any,
     on_stage: Any,
     replaces: Iterable[str] = (),
 ) -> tuple[Path, Path | None, list[tuple[str, str]], dict[str, float]]:
-    from dataclasses import replace
-
     from sieve.methods.select import select
 
     dataset_path: Path | None = None
@@ -529,16 +581,14 @@ def _run_sieve(
             segments = read_segments(args.segments, reader=reader)
     if args.features is not None:
         features = _load_features(args, reader, on_stage, stream=True)
-    else:
-        config = replace(config, encoder_options=_encoder_options(args))
     selection = select(
         reader,
-        budget,
+        plan.budget,
         method=args.method,
-        config=config,
+        config=plan.config,
         features=features,
         segments=segments,
-        segmentation=segmentation,
+        segmentation=plan.segmentation,
         embedding_cache=None if args.no_cache or features is not None else args.out,
         progress=progress,
         on_stage=on_stage,
@@ -551,8 +601,7 @@ def _run_sieve(
 
 def _run_baseline(
     args: argparse.Namespace,
-    budget: float | int,
-    segmentation: Any,
+    plan: _Plan,
     progress: Any,
     on_stage: Any,
     replaces: Iterable[str] = (),
@@ -577,13 +626,13 @@ def _run_baseline(
         segments = read_segments(args.segments, reader=reader)
     selection = select(
         reader,
-        budget,
+        plan.budget,
         method=args.method,
         seed=args.seed,
-        options=_baseline_options(args),
+        options=plan.options,
         features=features,
         segments=segments,
-        segmentation=segmentation,
+        segmentation=plan.segmentation,
         progress=progress,
         on_stage=on_stage,
     )

@@ -28,7 +28,7 @@ from sieve.errors import ConfigError
 from sieve.methods.base import BASELINE_NAMES, SelectionInput, make_method
 from sieve.pipeline.config import SelectConfig, budget_note, resolve_budget
 from sieve.pipeline.limits import check_seed
-from sieve.pipeline.variants import VARIANTS
+from sieve.pipeline.variants import DEFAULT_METHOD, VARIANTS
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -71,7 +71,7 @@ def select(
     source: EpisodeReader | str | os.PathLike[str] | None,
     budget: float | int,
     *,
-    method: str = "sieve",
+    method: str = DEFAULT_METHOD,
     seed: int | None = None,
     config: SelectConfig | None = None,
     options: Mapping[str, Any] | None = None,
@@ -82,7 +82,8 @@ def select(
     progress: ProgressFactory | None = None,
     on_stage: StageCallback | None = None,
 ) -> Selection:
-    """Select ``budget`` episodes (a fraction in (0, 1] or a count) with ``method``.
+    """Select ``budget`` episodes (a fraction in (0, 1] or a count) with ``method``
+    (default ``sieve-plus``; ``method="sieve"`` is the paper's method).
 
     ``source`` is a dataset folder, an open reader, or None when ``features`` (segment
     features, in memory or streamed) are all there is. A SIEVE variant takes ``config``

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 __all__ = [
+    "DEFAULT_METHOD",
+    "METHODS",
     "OPTION_FLAGS",
     "PAPER_VALUES",
     "VARIANTS",
@@ -23,6 +25,14 @@ __all__ = [
     "as_flags",
     "method_help",
 ]
+
+
+#: What ``sieve select`` and ``sieve.select`` run when no method is named; ``sieve`` is the
+#: paper's method, unchanged.
+DEFAULT_METHOD = "sieve-plus"
+
+#: The names ``--method`` offers: SIEVE+ (the default), the paper's SIEVE and the baselines.
+METHODS: tuple[str, ...] = ("sieve-plus", "sieve", "random", "deminf", "scizor")
 
 
 @dataclass(frozen=True)
@@ -203,13 +213,13 @@ _PLUS = {
 #: Registered name -> what it fixes. ``sieve`` is the paper; the rest are its ablations,
 #: the SIEVE+ combinations (docs/sieve_plus.md), and each SIEVE+ option alone.
 VARIANTS: dict[str, Variant] = {
-    "sieve": Variant("the paper's method (default)"),
+    "sieve": Variant("the paper's method"),
     "sieve-no-transitions": Variant("ablation", {"transitions": False}),
     "sieve-no-primitives": Variant("ablation", {"primitive_terms": False}),
     "sieve-within-random": Variant("ablation", {"within": "random"}),
     "sieve-within-most-dissimilar": Variant("ablation", {"within": "most-dissimilar"}),
     "sieve-within-coverage": Variant("beyond the paper", {"within": "coverage"}),
-    "sieve-plus": Variant("beyond the paper, recommended", dict(_PLUS), combination=True),
+    "sieve-plus": Variant("beyond the paper, the default", dict(_PLUS), combination=True),
     "sieve-plus-cross": Variant(
         "sieve-plus with budget moving across tasks", {**_PLUS, "task_floor": 0.5}, True
     ),
