@@ -180,11 +180,13 @@ _RUN = r"""
 import json, resource, sys, time
 t0 = time.perf_counter()
 import sieve
-root, method, out, via, k_range = sys.argv[1:6]
+root, method, out, via, k_range, k_cands = sys.argv[1:7]
 k_opts = {}
 if k_range:
     lo, hi = (int(v) for v in k_range.split(":"))
     k_opts = {"k_min": lo, "k_max": hi}
+if k_cands:
+    k_opts["k_candidates"] = int(k_cands)
 stages = {}
 state = {"name": None, "t": time.perf_counter()}
 def on_stage(name):
@@ -198,7 +200,8 @@ if via == "cli":  # the command line, as a user runs it (embedding store in --ou
     from sieve.cli import main
     run_dir = pathlib.Path(tempfile.mkdtemp()) / "sel"
     code = main(["select", root, "--budget", "0.5", "--method", method, "--out", str(run_dir),
-                 "--no-progress", *(["--k-range", k_range] if k_range else [])])
+                 "--no-progress", *(["--k-range", k_range] if k_range else []),
+                 *(["--k-candidates", k_cands] if k_cands else [])])
     assert code == 0, code
     timings = json.loads((run_dir / "timings.json").read_text())
     timings = timings.get("stages", timings)
@@ -284,7 +287,13 @@ def read_once(root: Path, threads: int, workers: list[int]) -> str:
 
 
 def run_once(
-    root: Path, method: str, src: Path | None, threads: int, cli: bool, k_range: str
+    root: Path,
+    method: str,
+    src: Path | None,
+    threads: int,
+    cli: bool,
+    k_range: str,
+    k_candidates: str = "",
 ) -> dict:
     with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as f:
         out = Path(f.name)
@@ -294,7 +303,7 @@ def run_once(
     if src is not None:
         env["PYTHONPATH"] = str(src)
     via = "cli" if cli else "library"
-    argv = [sys.executable, "-c", _RUN, str(root), method, str(out), via, k_range]
+    argv = [sys.executable, "-c", _RUN, str(root), method, str(out), via, k_range, k_candidates]
     subprocess.run(argv, check=True, env=env)
     result = json.loads(out.read_text())
     out.unlink()
@@ -349,6 +358,12 @@ def main() -> None:
         default=[1],
         help="with --read: time SIEVE's pass with each of these numbers of read workers",
     )
+    p.add_argument(
+        "--exhaustive-before",
+        action="store_true",
+        help="first run each case with --k-candidates 20 (the exhaustive K grid, the search"
+        " before the bounded one) and print the ratio",
+    )
     p.add_argument("--keep", type=Path, default=None, help="write the datasets here and keep them")
     args = p.parse_args()
     print(
@@ -371,9 +386,21 @@ def main() -> None:
                     print(read_once(root, args.threads, args.read_workers), flush=True)
                 for method in args.methods:
                     label = f"{n:,} eps, {layout}, {method}"
+                    if args.exhaustive_before:
+                        old = run_once(
+                            root, method, None, args.threads, args.cli, args.k_range, "20"
+                        )
+                        print(_row(label + " (exhaustive K grid)", frames, old), flush=True)
+                        print(f"<!-- stages (s): {json.dumps(old['timings'])} -->", flush=True)
                     new = run_once(root, method, None, args.threads, args.cli, args.k_range)
                     print(_row(label, frames, new), flush=True)
                     print(f"<!-- stages (s): {json.dumps(new['timings'])} -->", flush=True)
+                    if args.exhaustive_before:
+                        print(
+                            f"<!-- ratio exhaustive/default {old['wall_s'] / new['wall_s']:.2f},"
+                            f" same selection: {old['selected'] == new['selected']} -->",
+                            flush=True,
+                        )
                     if args.reference_src is not None:
                         ref = run_once(
                             root, method, args.reference_src, args.threads, args.cli, args.k_range

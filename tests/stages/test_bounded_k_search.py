@@ -90,7 +90,9 @@ def test_the_bounded_search_stops_early_refines_and_matches_the_exhaustive_best(
         on_candidate=tried.append,
     )
     exhaustive = discover_primitives(x, episodes, PrimitiveConfig(k_sample=1.0), seed=0)
-    best = {r: max(e["score"] for e in res.k_curve) for r, res in [("b", bounded), ("e", exhaustive)]}
+    best = {
+        r: max(e["score"] for e in res.k_curve) for r, res in [("b", bounded), ("e", exhaustive)]
+    }
     assert best["b"] >= 0.99 * best["e"]
     assert "stop" in caplog.text
     ks = [int(e["k"]) for e in bounded.k_curve]
