@@ -3,7 +3,8 @@
 A restructuring must not change what SIEVE selects. This script writes six datasets of
 different kinds (LeRobot v2.1, v3.0, v3.0 with two cameras, RLDS, the embedded Meta-World
 dataset, and a ``--features`` run), runs ``sieve select --budget 0.5`` with every
-registered method on each, and records per (dataset, method) a digest of the selected
+registered method on each (the names that are shipped presets now run as ``--preset NAME``),
+and records per (dataset, method) a digest of the selected
 episodes and of ``episodes.parquet`` (every column, every value), or the error a method
 ends with. Two commits on the same machine give identical digests if and only if their
 selections are identical.
@@ -42,6 +43,7 @@ from sieve.cli import main
 from sieve.io.dispatch import open_dataset
 from sieve.io.rlds.writer import write_rlds
 from sieve.methods import available_methods
+from sieve.pipeline.presets import preset_names
 
 BUDGET = "0.5"
 TASKS = ["pick up the cube", "Pick up the cube.", "open the drawer", "", "push the block left"]
@@ -154,7 +156,9 @@ def _table_digest(path: Path) -> str:
 
 def run_one(source: list[str], method: str, out: Path) -> dict[str, Any]:
     """``sieve select`` with one method; its digests, or the error it ended with."""
-    argv = ["select", *source, "--budget", BUDGET, "--method", method, "--out", str(out),
+    # a shipped preset's name (an old `--method` name): run as `--preset NAME`
+    chosen = ["--preset", method] if method in preset_names() else ["--method", method]
+    argv = ["select", *source, "--budget", BUDGET, *chosen, "--out", str(out),
             "--no-progress"]  # fmt: skip
     err = io.StringIO()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):

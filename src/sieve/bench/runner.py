@@ -186,6 +186,7 @@ def _select(
     from sieve._version import __version__
     from sieve.methods.select import select
     from sieve.methods.sieve_method import VARIANTS
+    from sieve.pipeline.variants import METHODS
 
     options = dict(config.selection.options.get(method, {}))
     if method in VARIANTS:
@@ -206,12 +207,17 @@ def _select(
     run_dir = out_dir / "selections" / f"{method}-b{budget:g}-s{seed}-{key}"
     sel_file = run_dir / "selection.json"
     if not sel_file.is_file():
+        # a preset's name (sieve-plus-cross, ...): the paper's method with the preset's
+        # options, as `sieve select --preset NAME` runs it
+        preset = method in VARIANTS and method not in METHODS
         selection = select(
             pool_root,
             budget,
-            method=method,
+            method="sieve" if preset else method,
             seed=seed,
-            options=options if method in VARIANTS else options or None,
+            options={**VARIANTS[method], **options}
+            if preset
+            else (options if method in VARIANTS else options or None),
         )
         selection.write(run_dir)
         if not sel_file.is_file():

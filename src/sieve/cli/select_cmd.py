@@ -35,7 +35,6 @@ from sieve.cli._common import (
 from sieve.cli._common import dataset_path as resolve_dataset
 from sieve.cli._mixture import add_mixture_args, is_mixture, run_mixture
 from sieve.errors import ConfigError
-from sieve.methods.base import BASELINE_NAMES
 from sieve.pipeline.variants import (
     DEFAULT_METHOD,
     METHODS,
@@ -43,7 +42,6 @@ from sieve.pipeline.variants import (
     VARIANTS,
     OptionFlag,
     as_flags,
-    method_help,
 )
 
 __all__ = ["register", "run"]
@@ -63,11 +61,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "select",
         help="select the episodes to keep (SIEVE or a baseline); write selection.json",
-        description=(
-            "Select a budget of episodes from a LeRobot dataset (segment, encode, PCA, "
-            "primitives, exposure allocation, medoids) or from precomputed segment features "
-            "(--features). Writes selection.json, episodes.parquet and segments.parquet to --out."
-        ),
+        usage="sieve select [DATASET ...] --budget B --out DIR [--method NAME | --preset P]"
+        " [options]",
+        description="Select a budget of episodes; write selection.json, episodes.parquet and"
+        " segments.parquet to --out.",
     )
     _add_input_args(p)
     _add_primitive_args(p.add_argument_group("primitives (K search and clustering)"))
@@ -75,7 +72,86 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     _add_dataset_input_args(p.add_argument_group("dataset input: segmentation and encoding"))
     _add_output_args(p)
     add_mixture_args(p)
+    _shorten_help(p)
     p.set_defaults(func=run)
+
+
+#: ``sieve select --help`` in one line per flag (flag -> (help, metavar or None)); the
+#: long explanations are in docs/selection.md and the pages it links.
+_SHORT_HELP: dict[str, tuple[str, str | None]] = {
+    "dataset": (
+        "LeRobot folder, RLDS builder folder or hub repo id (default: the demo"
+        " dataset); several: a mixture",
+        None,
+    ),
+    "--split": ("RLDS: the split of the episodes (default train)", None),
+    "--fps": ("RLDS: the control rate (default: known, else 10)", None),
+    "--allow-download": ("allow downloads (repo ids, checkpoints)", None),
+    "--features": ("segment features from `sieve embed`", None),
+    "--budget": ("a fraction (0.5, 1.0) or a count (200)", None),
+    "--out": ("output directory", "DIR"),
+    "--method-opt": ("a baseline's option (repeatable)", None),
+    "--seed": ("random seed (default 0)", "N"),
+    "--k": ("fix the number of primitives K (no search)", None),
+    "--k-range": ("K search range (docs/primitives.md)", None),
+    "--k-candidates": ("K values of the exhaustive grid", None),
+    "--k-sample": ("K search sample: this fraction (default 0.1)", None),
+    "--k-sample-min": ("K search sample: at least N episodes (default 1000)", None),
+    "--kmeans": ("auto (default), sklearn (the paper's) or faiss", "NAME"),
+    "--n-components": ("PCA dimensions (default 256)", None),
+    "--pca-fit-rows": ("fit the PCA on about N segments (default: all)", None),
+    "--column-memory": ("columns kept for quality (default 4 GB)", None),
+    "--weights": ("exposure weights: paper (default) or mean", "NAME"),
+    "--no-transitions": ("ablation: drop the transition term", None),
+    "--no-primitives": ("ablation: drop the primitive term", None),
+    "--within": ("medoid (default), random, most-dissimilar, coverage", "NAME"),
+    "--task-scope": ("patterns and budget per task", None),
+    "--min-support": ("fill buckets under F x the task's size last", None),
+    "--dedup": ("defer near-duplicates (default 0: off)", None),
+    "--quality": ("rough or long episodes last (z-score cutoff)", None),
+    "--quality-budget": ("with --quality: flagged episodes lose budget", None),
+    "--end-state": ("end-state scale: pool (default) or task", "NAME"),
+    "--scope-text": ("task text: exact (default) or auto", "NAME"),
+    "--task-floor": ("each task's guaranteed share (default 1)", None),
+    "--task-floor-cap": ("task floor cap: none (default) or equal", "NAME"),
+    "--task-split": ("task split: proportional (default) or sqrt", "NAME"),
+    "--cross-exposure": ("cross-task exposure: pool (default) or task", "NAME"),
+    "--encoder": ("segment encoder: proprio (default), vjepa2, image", None),
+    "--encoder-path": ("a video encoder's checkpoint", None),
+    "--camera": ("a video encoder's camera (default: first)", None),
+    "--device": ("auto (default), cpu or cuda", "NAME"),
+    "--precision": ("auto (default), fp32 or bf16", "NAME"),
+    "--proprio-features": ("proprio encoder: pose (default) or motion", "NAME"),
+    "--encoder-batch-size": ("clips per model forward (video encoders)", None),
+    "--state": ("the state column (default: detected)", None),
+    "--action": ("the action column (default: detected)", None),
+    "--segments": ("segments.parquet from `sieve segment`", None),
+    "--gripper": ("gripper signal, e.g. action[-1] (default: detected)", None),
+    "--gripper-threshold": ("closed above X (default: midpoint)", None),
+    "--gripper-invert": ("closed below the threshold", None),
+    "--min-hold": ("a flip counts when held N frames (default 5)", None),
+    "--skip-bad": ("leave out unusable episodes (DIR/skipped.json)", None),
+    "--episodes": ("only these episodes: 0-99,250 or @file", None),
+    "--exclude-episodes": ("leave these episodes out: 17,40-42 or @file", "LIST"),
+    "--read-workers": ("threads reading ahead (default: cores, at most 4)", None),
+    "--force": ("use --features of another fingerprint", None),
+    "--report": ("also write DIR/report.html", None),
+    "--no-cache": ("no feature cache in DIR/embeddings/", None),
+    "--no-progress": ("no progress bars or stage lines", None),
+    "--mixture": ("a mix.toml of datasets (docs/mixtures.md)", None),
+    "--dataset-split": ("budget split over the datasets", "NAME"),
+}
+
+
+def _shorten_help(p: argparse.ArgumentParser) -> None:
+    """One line of help per flag (:data:`_SHORT_HELP`), so that ``--help`` fits on two
+    screens; the same flags keep their long help in the other subcommands."""
+    for action in p._actions:
+        key = action.option_strings[0] if action.option_strings else action.dest
+        if key in _SHORT_HELP and action.help is not argparse.SUPPRESS:
+            action.help, metavar = _SHORT_HELP[key]
+            if metavar is not None:
+                action.metavar = metavar
 
 
 def _add_input_args(p: argparse.ArgumentParser) -> None:
@@ -101,7 +177,13 @@ def _add_input_args(p: argparse.ArgumentParser) -> None:
         "--method",
         default=None,
         metavar="NAME",
-        help=method_help(list(BASELINE_NAMES)),
+        help="sieve-plus (default), sieve (the paper's), random, deminf, scizor",
+    )
+    p.add_argument(
+        "--preset",
+        default=None,
+        metavar="PATH|NAME",
+        help="SIEVE options from a TOML file or a shipped preset",
     )
     p.add_argument(
         "--method-opt",
@@ -137,7 +219,7 @@ def _add_primitive_args(g: Any) -> None:
         type=float,
         default=0.1,
         metavar="F",
-        help="fraction of episodes sampled for the K search (default 0.1)",
+        help="K search sample: this fraction (default 0.1)",
     )
     g.add_argument(
         "--k-sample-min",
@@ -188,11 +270,7 @@ def _add_allocation_args(p: argparse.ArgumentParser) -> None:
         default="paper",
         help="exposure weights: q/|P| (paper, default) or q/mean(q)",
     )
-    plus = p.add_argument_group(
-        "beyond the paper (SIEVE+, docs/sieve_plus.md; --method sieve-plus sets "
-        + as_flags(VARIANTS["sieve-plus"].options)
-        + ")"
-    )
+    plus = p.add_argument_group("beyond the paper (SIEVE+ options, docs/sieve_plus.md)")
     _add_option_flags({"ablation": a, "plus": plus})
 
 
@@ -320,9 +398,9 @@ def _explicit_options(args: argparse.Namespace) -> dict[str, Any]:
     return {option.field: _given(args, option) for option in OPTION_FLAGS}
 
 
-def _apply_variant(args: argparse.Namespace, config: Any, fixed: dict[str, Any]) -> Any:
-    """``config`` with the fields that ``--method`` fixes; a flag that says otherwise is an
-    error, never silently replaced."""
+def _apply_variant(args: argparse.Namespace, config: Any, fixed: dict[str, Any], what: str) -> Any:
+    """``config`` with the fields that ``--method`` or ``--preset`` (``what``) fixes; a flag
+    that says otherwise is an error, never silently replaced."""
     from dataclasses import replace
 
     given = _explicit_options(args)
@@ -330,8 +408,8 @@ def _apply_variant(args: argparse.Namespace, config: Any, fixed: dict[str, Any])
         if given.get(name) is not None and given[name] != value:
             flag = _FIXABLE_FLAGS[name]
             raise ConfigError(
-                f"--method {args.method} sets {flag} to {value!r}, but {flag} {given[name]!r}"
-                f" was given; drop {flag}, or use --method sieve with the flags you want"
+                f"{what} sets {flag} to {value!r}, but {flag} {given[name]!r} was given;"
+                f" drop {flag}, or use --method sieve with the flags you want"
             )
     return replace(config, **fixed)
 
@@ -433,12 +511,22 @@ class _Plan:
 
 
 def _method_of(args: argparse.Namespace) -> str:
-    """The ``--method`` asked for (``sieve-plus`` when none is given), checked."""
-    from sieve.methods.sieve_method import VARIANTS
-
+    """The ``--method`` asked for (``sieve-plus`` when none is given; ``sieve`` under a
+    ``--preset``), checked."""
+    if getattr(args, "preset", None) is not None:
+        if args.method not in (None, "sieve"):
+            raise ConfigError(
+                f"--preset sets options of the paper's method; drop --method {args.method}"
+            )
+        args.method = "sieve"
     if args.method is None:
         args.method = DEFAULT_METHOD
-    if args.method not in VARIANTS and args.method not in BASELINE_NAMES:
+    if args.method in VARIANTS and args.method not in METHODS:
+        raise ConfigError(
+            f"--method {args.method} is a preset now: --preset {args.method} (the same as"
+            f" --method sieve {as_flags(VARIANTS[args.method].options)})"
+        )
+    if args.method not in METHODS:
         raise ConfigError(f"unknown method {args.method!r}; --method takes {', '.join(METHODS)}")
     return str(args.method)
 
@@ -446,7 +534,6 @@ def _method_of(args: argparse.Namespace) -> str:
 def _plan(args: argparse.Namespace) -> _Plan:
     """Check every argument that does not need the dataset, before any folder is made."""
     from sieve.methods.base import make_method
-    from sieve.methods.sieve_method import VARIANTS
     from sieve.pipeline.run import parse_budget
 
     if args.budget is None:
@@ -465,9 +552,15 @@ def _plan(args: argparse.Namespace) -> _Plan:
         plan.options = _baseline_options(args)
         make_method(method, **plan.options)  # refuses an unknown option now
         return plan
-    fixed = VARIANTS[method]
-    config = _apply_variant(args, _select_config(args), fixed)
-    if config.method_name != method and fixed:
+    if args.preset is not None:
+        from sieve.pipeline.presets import load_preset
+
+        fixed = load_preset(args.preset).options
+        config = _apply_variant(args, _select_config(args), fixed, f"--preset {args.preset}")
+    else:
+        fixed = VARIANTS[method].options
+        config = _apply_variant(args, _select_config(args), fixed, f"--method {method}")
+    if config.method_name != method and fixed and args.preset is None:
         raise ConfigError(
             f"--method {method} conflicts with the ablation flags given (they describe "
             f"{config.method_name}); the paper's ablations go with --method sieve"

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -28,7 +29,7 @@ from sieve.errors import ConfigError
 from sieve.methods.base import BASELINE_NAMES, SelectionInput, make_method
 from sieve.pipeline.config import SelectConfig, budget_note, resolve_budget
 from sieve.pipeline.limits import check_seed
-from sieve.pipeline.variants import DEFAULT_METHOD, VARIANTS
+from sieve.pipeline.variants import DEFAULT_METHOD, METHODS, VARIANTS
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -97,6 +98,14 @@ def select(
     ...); anything else is a :class:`~sieve.errors.ConfigError` that names the argument.
     """
     seed = _check_arguments(budget, method, seed, config, options)
+    if method in VARIANTS and method not in METHODS:
+        warnings.warn(
+            f"method={method!r} is deprecated and goes in the next release; it is the preset"
+            f" {method!r} now: method='sieve', options=load_preset({method!r}).options"
+            f" (sieve.pipeline.presets), or `sieve select --preset {method}`",
+            DeprecationWarning,
+            stacklevel=2,
+        )
     if method in VARIANTS:
         return _select_sieve(
             source,

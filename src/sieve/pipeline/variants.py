@@ -19,11 +19,15 @@ __all__ = [
     "METHODS",
     "OPTION_FLAGS",
     "PAPER_VALUES",
+    "PRESET_FOLDER",
+    "PRESET_PACKAGE",
     "VARIANTS",
     "OptionFlag",
     "Variant",
     "as_flags",
     "method_help",
+    "preset_names",
+    "read_preset_text",
 ]
 
 
@@ -210,59 +214,66 @@ _PLUS = {
     "quality_budget": True,
 }
 
-#: Registered name -> what it fixes. ``sieve`` is the paper; the rest are its ablations,
-#: the SIEVE+ combinations (docs/sieve_plus.md), and each SIEVE+ option alone.
+#: Where the preset files live (``sieve select --preset NAME``), inside the package.
+PRESET_PACKAGE = "sieve.configs"
+PRESET_FOLDER = "presets"
+
+
+def read_preset_text(text: str, source: str) -> Variant:
+    """A preset file's text (TOML: ``summary`` and an ``[options]`` table) as a variant.
+
+    Only the layout is checked here; the values are checked where a config is built from
+    them, with the rules of their flags.
+    """
+    import tomllib
+
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"preset {source} is not valid TOML: {exc}") from None
+    unknown = sorted(set(raw) - {"summary", "options"})
+    if unknown:
+        raise ValueError(f"preset {source} has unknown keys {unknown}; a preset holds"
+                         " summary and [options]")  # fmt: skip
+    options = raw.get("options", {})
+    if not isinstance(options, dict):
+        raise ValueError(f"preset {source}: options must be a table ([options])")
+    known = {o.field for o in OPTION_FLAGS}
+    bad = sorted(set(options) - known)
+    if bad:
+        raise ValueError(f"preset {source} sets unknown option(s) {bad}; known: {sorted(known)}")
+    return Variant(str(raw.get("summary", "")), dict(options))
+
+
+def preset_names() -> list[str]:
+    """The presets shipped in the package, by name."""
+    from importlib import resources
+
+    folder = resources.files(PRESET_PACKAGE).joinpath(PRESET_FOLDER)
+    return sorted(f.name[: -len(".toml")] for f in folder.iterdir() if f.name.endswith(".toml"))
+
+
+def _preset_variants() -> dict[str, Variant]:
+    """Every shipped preset as a registered variant (their old ``--method`` names)."""
+    from importlib import resources
+
+    folder = resources.files(PRESET_PACKAGE).joinpath(PRESET_FOLDER)
+    out: dict[str, Variant] = {}
+    for name in preset_names():
+        found = read_preset_text(folder.joinpath(f"{name}.toml").read_text("utf-8"), name)
+        combination = name.startswith("sieve-plus")
+        out[name] = Variant(found.summary, found.options, combination=combination)
+    return out
+
+
+#: Registered name -> what it fixes. ``sieve`` is the paper, ``sieve-plus`` the default; the
+#: rest are the presets shipped in the package (configs/presets/NAME.toml: the paper's
+#: ablations by their old names, the other SIEVE+ combinations and each SIEVE+ option alone),
+#: whose names ``sieve.select(method=...)`` still takes for one release.
 VARIANTS: dict[str, Variant] = {
     "sieve": Variant("the paper's method"),
-    "sieve-no-transitions": Variant("ablation", {"transitions": False}),
-    "sieve-no-primitives": Variant("ablation", {"primitive_terms": False}),
-    "sieve-within-random": Variant("ablation", {"within": "random"}),
-    "sieve-within-most-dissimilar": Variant("ablation", {"within": "most-dissimilar"}),
-    "sieve-within-coverage": Variant("beyond the paper", {"within": "coverage"}),
     "sieve-plus": Variant("beyond the paper, the default", dict(_PLUS), combination=True),
-    "sieve-plus-cross": Variant(
-        "sieve-plus with budget moving across tasks", {**_PLUS, "task_floor": 0.5}, True
-    ),
-    "sieve-plus-cross-local": Variant(
-        "sieve-plus-cross, exposure counted within each task",
-        {**_PLUS, "task_floor": 0.5, "cross_exposure": "task"},
-        True,
-    ),
-    "sieve-plus-capped": Variant(
-        "sieve-plus whose larger-than-average tasks give budget to where exposure gains",
-        {**_PLUS, "task_floor_cap": "equal", "cross_exposure": "task"},
-        True,
-    ),
-    "sieve-plus-sqrt": Variant(
-        "sieve-plus with the budget split over tasks by the square root of their counts",
-        {**_PLUS, "task_split": "sqrt"},
-        True,
-    ),
-    "sieve-plus-end-state": Variant(
-        "sieve-plus whose end-state flag scales the last state within each task",
-        {**_PLUS, "end_state": "task"},
-        True,
-    ),
-    "sieve-plus-order": Variant(
-        "0.2's sieve-plus",
-        {"task_scope": True, "min_support": 0.05, "within": "coverage", "quality": 3.0},
-        True,
-    ),
-    "sieve-plus-dedup": Variant(
-        "the first sieve-plus",
-        {"task_scope": True, "min_support": 0.05, "dedup": 0.25, "quality": 3.0},
-        True,
-    ),
-    "sieve-task-scope": Variant("a part of sieve-plus", {"task_scope": True}),
-    "sieve-task-scope-auto": Variant(
-        "a part of sieve-plus", {"task_scope": True, "scope_text": "auto"}
-    ),
-    "sieve-quality-budget": Variant(
-        "a part of sieve-plus", {"quality": 3.0, "quality_budget": True}
-    ),
-    "sieve-min-support": Variant("a part of sieve-plus", {"min_support": 0.05}),
-    "sieve-dedup": Variant("a part of sieve-plus", {"dedup": 0.25}),
-    "sieve-quality": Variant("a part of sieve-plus", {"quality": 3.0}),
+    **_preset_variants(),
 }
 
 
