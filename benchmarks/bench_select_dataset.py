@@ -361,7 +361,7 @@ def main() -> None:
     p.add_argument(
         "--exhaustive-before",
         action="store_true",
-        help="first run each case with --k-candidates 20 (the exhaustive K grid, the search"
+        help="also run each case with --k-candidates 20 (the exhaustive K grid, the search"
         " before the bounded one) and print the ratio",
     )
     p.add_argument("--keep", type=Path, default=None, help="write the datasets here and keep them")
@@ -386,16 +386,15 @@ def main() -> None:
                     print(read_once(root, args.threads, args.read_workers), flush=True)
                 for method in args.methods:
                     label = f"{n:,} eps, {layout}, {method}"
-                    if args.exhaustive_before:
+                    new = run_once(root, method, None, args.threads, args.cli, args.k_range)
+                    print(_row(label, frames, new), flush=True)
+                    print(f"<!-- stages (s): {json.dumps(new['timings'])} -->", flush=True)
+                    if args.exhaustive_before:  # after the default run: it is the slow one
                         old = run_once(
                             root, method, None, args.threads, args.cli, args.k_range, "20"
                         )
                         print(_row(label + " (exhaustive K grid)", frames, old), flush=True)
                         print(f"<!-- stages (s): {json.dumps(old['timings'])} -->", flush=True)
-                    new = run_once(root, method, None, args.threads, args.cli, args.k_range)
-                    print(_row(label, frames, new), flush=True)
-                    print(f"<!-- stages (s): {json.dumps(new['timings'])} -->", flush=True)
-                    if args.exhaustive_before:
                         print(
                             f"<!-- ratio exhaustive/default {old['wall_s'] / new['wall_s']:.2f},"
                             f" same selection: {old['selected'] == new['selected']} -->",
