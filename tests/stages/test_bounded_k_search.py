@@ -41,7 +41,8 @@ def test_a_capped_sample_is_a_prefix_of_the_same_order():
     counts = np.full(ids.shape[0], 3)
     full = sample_episodes(ids, counts, fraction=0.5, min_segments=2, seed=4)
     capped = sample_episodes(ids, counts, fraction=0.5, min_segments=2, seed=4, max_episodes=50)
-    assert full.shape[0] == 500 and capped.shape[0] == 50
+    assert full.shape[0] == 500
+    assert capped.shape[0] == 50
     assert np.isin(capped, full).all()
 
 
@@ -96,7 +97,8 @@ def test_the_bounded_search_stops_early_refines_and_matches_the_exhaustive_best(
     assert best["b"] >= 0.99 * best["e"]
     assert "stop" in caplog.text
     ks = [int(e["k"]) for e in bounded.k_curve]
-    assert sorted(tried) == ks and len(ks) < 20
+    assert sorted(tried) == ks
+    assert len(ks) < 20
     # refined: K values off the coarse grid next to K*
     coarse = bounded_candidates(2, 9000 // 20)
     assert any(k not in coarse for k in ks)
@@ -126,3 +128,15 @@ def test_the_score_ceiling_bounds_every_score():
 def test_k_search_is_checked():
     with pytest.raises(ConfigError, match="k_search must be one of"):
         PrimitiveConfig(k_search="fast")
+
+
+@pytest.mark.parametrize(
+    ("flags", "k_candidates", "k_max"),
+    [([], None, None), (["--k-candidates", "20"], 20, None), (["--k-range", "2:400"], None, 400)],
+)
+def test_the_command_line_leaves_the_candidates_unpinned_by_default(flags, k_candidates, k_max):
+    from sieve.cli import build_parser, select_cmd
+
+    args = build_parser().parse_args(["select", "ds", "--budget", "0.5", "--out", "x", *flags])
+    prim = select_cmd._select_config(args).primitives
+    assert (prim.k_candidates, prim.k_max) == (k_candidates, k_max)

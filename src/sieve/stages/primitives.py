@@ -36,8 +36,8 @@ __all__ = [
     "BOUNDED_SAMPLE_EPISODES",
     "DegenerateClusteringWarning",
     "PrimitiveConfig",
-    "bounded_candidates",
     "PrimitiveResult",
+    "bounded_candidates",
     "candidate_ks",
     "discover_primitives",
     "sample_episodes",
@@ -357,7 +357,7 @@ def bounded_candidates(k_min: int, k_max: int, ratio: float = BOUNDED_RATIO) -> 
         raise ConfigError(f"ratio must be > 1, got {ratio}")
     ks = [int(k_min)]
     while True:
-        nxt = max(ks[-1] + 1, int(round(ks[-1] * ratio)))
+        nxt = max(ks[-1] + 1, round(ks[-1] * ratio))
         if nxt >= k_max:
             break
         ks.append(nxt)
