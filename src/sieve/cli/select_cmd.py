@@ -398,11 +398,14 @@ def _explicit_options(args: argparse.Namespace) -> dict[str, Any]:
     return {option.field: _given(args, option) for option in OPTION_FLAGS}
 
 
-def _apply_variant(args: argparse.Namespace, config: Any, fixed: dict[str, Any], what: str) -> Any:
+def _apply_variant(
+    args: argparse.Namespace, config: Any, fixed: dict[str, Any], what: str | None = None
+) -> Any:
     """``config`` with the fields that ``--method`` or ``--preset`` (``what``) fixes; a flag
     that says otherwise is an error, never silently replaced."""
     from dataclasses import replace
 
+    what = what or f"--method {args.method}"
     given = _explicit_options(args)
     for name, value in fixed.items():
         if given.get(name) is not None and given[name] != value:
