@@ -107,7 +107,8 @@ def test_features_alone_need_the_dataset_for_sieve_plus(tmp_path: Path, capsys) 
     base = ["select", "--features", str(path), "--budget", "0.5", "--out", str(out), "--k", "3"]
     assert main([*base, "--no-progress"]) == 1
     err = capsys.readouterr().err.strip()
-    assert "--method sieve for the features alone" in err
+    assert "--method sieve-plus reads each episode's actions and task" in err
+    assert "--method sieve alone for the features alone" in err
     assert not (tmp_path / "runs").exists()
     assert main([*base, "--no-progress", "--method", "sieve"]) == 0
     doc = json.loads((out / "selection.json").read_text(encoding="utf-8"))

@@ -558,11 +558,12 @@ def _plan(args: argparse.Namespace) -> _Plan:
     if args.preset is not None:
         from sieve.pipeline.presets import load_preset
 
+        what = f"--preset {args.preset}"
         fixed = load_preset(args.preset).options
-        config = _apply_variant(args, _select_config(args), fixed, f"--preset {args.preset}")
     else:
+        what = f"--method {method}"
         fixed = VARIANTS[method].options
-        config = _apply_variant(args, _select_config(args), fixed, f"--method {method}")
+    config = _apply_variant(args, _select_config(args), fixed, what)
     if config.method_name != method and fixed and args.preset is None:
         raise ConfigError(
             f"--method {method} conflicts with the ablation flags given (they describe "
@@ -572,8 +573,8 @@ def _plan(args: argparse.Namespace) -> _Plan:
         raise ConfigError("--method-opt is for baseline methods; SIEVE has its own flags")
     if source is None and (config.quality > 0 or config.task_scope):
         raise ConfigError(
-            f"--method {method} reads each episode's actions and task from the dataset: give"
-            " the DATASET with --features, or --method sieve for the features alone"
+            f"{what} reads each episode's actions and task (--quality, --task-scope): give the"
+            " DATASET with --features, or --method sieve alone for the features alone"
         )
     if args.features is None:
         from dataclasses import replace
