@@ -53,8 +53,9 @@ def test_embed_and_select_define_the_encoder_flags_alike() -> None:
         a, b = embed[flag], select[flag]
         same = ("dest", "default", "choices", "type", "metavar", "option_strings")
         assert [getattr(a, k) for k in same] == [getattr(b, k) for k in same], flag
-        if flag != "--encoder-batch-size":  # embed's help also names the deprecated alias
-            assert a.help == b.help, flag
+        # select's --help keeps one short line per flag; embed's says more
+        assert a.help
+        assert b.help
     assert embed["--batch-size"].dest == "encoder_batch_size"
     assert "--batch-size" not in select
     assert "--decode-workers" in embed  # an option of embed's local engine only

@@ -18,6 +18,15 @@ from sieve.stages.patterns import build_patterns
 from sieve.stages.scoped_allocation import dedup_ranks, guarded_allocate, split_budget
 
 
+def _method_args(name: str) -> list[str]:
+    """``--method NAME`` for the five methods, ``--preset NAME`` for the other variants."""
+    return (
+        ["--method", name]
+        if name in ("sieve", "sieve-plus", "random", "deminf", "scizor")
+        else ["--preset", name]
+    )
+
+
 def test_split_budget_is_proportional_with_largest_remainders() -> None:
     assert split_budget([70, 20, 10], 50).tolist() == [35, 10, 5]
     # 10 * 7/12 = 5.83, 1 * 7/12 = 0.58, 1 * 7/12 = 0.58: floors 5, 0, 0; two leftovers
@@ -123,7 +132,7 @@ def test_sieve_plus_does_not_starve_a_task(tmp_path: Path) -> None:
     scopes = {}
     for method in ("sieve", "sieve-plus", "sieve-plus-cross", "sieve-plus-sqrt"):
         out = tmp_path / method
-        argv = ["select", str(root), "--budget", "0.5", "--k", "3", "--method", method,
+        argv = ["select", str(root), "--budget", "0.5", "--k", "3", *_method_args(method),
                 "--out", str(out), "--no-progress", "--report"]  # fmt: skip
         assert main(argv) == 0
         doc = json.loads((out / "selection.json").read_text())
@@ -297,8 +306,9 @@ def test_the_cross_task_greedy_moves_budget_to_the_task_others_do_not_cover(
     kept = {}
     for floor in ("1", "0.5"):
         out = tmp_path / f"floor{floor}"
-        argv = ["select", str(root), "--budget", "0.5", "--k", "3", "--task-scope",
-                "--task-floor", floor, "--out", str(out), "--no-progress"]  # fmt: skip
+        argv = ["select", str(root), "--budget", "0.5", "--k", "3", "--method", "sieve",
+                "--task-scope", "--task-floor", floor, "--out", str(out),
+                "--no-progress"]  # fmt: skip
         assert main(argv) == 0
         doc = json.loads((out / "selection.json").read_text())
         kept[floor] = {row["task"]: row["selected"] for row in doc["tasks"]}
@@ -308,10 +318,10 @@ def test_the_cross_task_greedy_moves_budget_to_the_task_others_do_not_cover(
     assert sum(kept["0.5"].values()) == 20
     # the flag needs --task-scope, and is range-checked
     bad = tmp_path / "bad"
-    assert main(["select", str(root), "--budget", "0.5", "--task-floor", "0.5",
-                 "--out", str(bad), "--no-progress"]) == 1  # fmt: skip
-    assert main(["select", str(root), "--budget", "0.5", "--task-scope", "--task-floor",
-                 "1.5", "--out", str(bad), "--no-progress"]) == 1  # fmt: skip
+    assert main(["select", str(root), "--budget", "0.5", "--method", "sieve", "--task-floor",
+                 "0.5", "--out", str(bad), "--no-progress"]) == 1  # fmt: skip
+    assert main(["select", str(root), "--budget", "0.5", "--method", "sieve", "--task-scope",
+                 "--task-floor", "1.5", "--out", str(bad), "--no-progress"]) == 1  # fmt: skip
 
 
 def _kept_per_scope(bucket: np.ndarray, bucket_budget: np.ndarray, scope: np.ndarray) -> list:

@@ -25,6 +25,15 @@ FEATURES = {
 }
 
 
+def _method_args(name: str) -> list[str]:
+    """``--method NAME`` for the five methods, ``--preset NAME`` for the other variants."""
+    return (
+        ["--method", name]
+        if name in ("sieve", "sieve-plus", "random", "deminf", "scizor")
+        else ["--preset", name]
+    )
+
+
 def _episode(
     rng: np.random.Generator,
     length: int,
@@ -133,7 +142,7 @@ def test_sieve_plus_no_longer_keeps_a_bucket_of_failed_slow_attempts(tmp_path: P
     kept = {}
     for method in ("sieve-plus-order", "sieve-plus"):
         out = tmp_path / method
-        argv = ["select", str(root), "--method", method, "--budget", "0.5", "--k", "3",
+        argv = ["select", str(root), *_method_args(method), "--budget", "0.5", "--k", "3",
                 "--gripper", "action[-1]", "--out", str(out), "--no-progress",
                 "--report"]  # fmt: skip
         assert main(argv) == 0
@@ -324,7 +333,7 @@ def test_sieve_plus_end_state_drops_break_offs_that_sieve_plus_keeps(tmp_path: P
     kept, reasons = {}, {}
     for method in ("sieve-plus", "sieve-plus-end-state"):
         out = tmp_path / method
-        argv = ["select", str(root), "--method", method, "--budget", "0.5", "--k", "3",
+        argv = ["select", str(root), *_method_args(method), "--budget", "0.5", "--k", "3",
                 "--gripper", "action[-1]", "--out", str(out), "--no-progress"]  # fmt: skip
         assert main(argv) == 0
         doc = json.loads((out / "selection.json").read_text())

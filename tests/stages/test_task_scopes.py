@@ -17,6 +17,15 @@ from sieve.stages.scoped_allocation import split_budget
 from sieve.stages.task_scopes import normalise_task, resolve_scopes
 
 
+def _method_args(name: str) -> list[str]:
+    """``--method NAME`` for the five methods, ``--preset NAME`` for the other variants."""
+    return (
+        ["--method", name]
+        if name in ("sieve", "sieve-plus", "random", "deminf", "scizor")
+        else ["--preset", name]
+    )
+
+
 def test_normalise_task() -> None:
     assert normalise_task("  Please PICK up the Cube!! ") == "pick up cube"
     assert normalise_task("robot, pick up cube...") == "pick up cube"
@@ -93,7 +102,7 @@ def test_one_string_per_episode_keeps_every_task_and_warns_once(
         out = tmp_path / method
         caplog.clear()
         with caplog.at_level(logging.WARNING, logger="sieve"):
-            argv = ["select", str(root), "--method", method, "--budget", "0.5", "--k", "2",
+            argv = ["select", str(root), *_method_args(method), "--budget", "0.5", "--k", "2",
                     "--out", str(out), "--no-progress"]  # fmt: skip
             assert main(argv) == 0
         starving = [r for r in caplog.records if "proportional share" in r.getMessage()]
