@@ -51,9 +51,9 @@ def test_embed_and_select_define_the_encoder_flags_alike() -> None:
     embed, select = _actions("embed"), _actions("select")
     for flag in ENCODER_FLAGS:
         a, b = embed[flag], select[flag]
-        same = ("dest", "default", "choices", "type", "metavar", "option_strings")
+        same = ("dest", "default", "choices", "type", "option_strings")
         assert [getattr(a, k) for k in same] == [getattr(b, k) for k in same], flag
-        # select's --help keeps one short line per flag; embed's says more
+        # select's --help keeps one short line per flag (and its own metavars); embed's says more
         assert a.help
         assert b.help
     assert embed["--batch-size"].dest == "encoder_batch_size"
