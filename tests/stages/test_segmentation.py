@@ -455,3 +455,33 @@ def test_segments_are_the_same_whatever_the_row_groups(tmp_path, one_group):
     subset = segment_dataset(reader)
     keep = np.isin(reference.column("episode_index").to_numpy(), [0, 2, 3, 7])
     assert subset.select(reference.column_names).equals(reference.filter(pa.array(keep)))
+
+
+def test_an_inferred_closed_side_swaps_labels_but_never_moves_a_cut() -> None:
+    """A value at the threshold (a Meta-World effort of exactly 0) is open under the default
+    rule; when the closed side is inferred as "below", the same frames split the same way."""
+    signal = np.array([0.0, 0.0, 1.0, 1.0, 0.0, -1.0, -1.0, 0.0, 1.0])
+    default = binarize(signal, 0.0)
+    inferred = binarize(signal, 0.0, invert=True, same_cuts=True)
+    assert np.array_equal(inferred, ~default)
+    # a given --gripper-invert keeps its strict rule: a value at the threshold is open
+    assert binarize(signal, 0.0, invert=True).tolist() == [False] * 5 + [True, True] + [False] * 2
+
+
+def test_no_clear_start_side_keeps_the_default_closed_above(tmp_path: Path) -> None:
+    """Half the episodes start closed: the side is not inferred, closed stays above (as in
+    0.3), and the cuts are those of the default rule."""
+    lengths = [30] * 6
+    flips = [[10, 20] if ep % 2 else [0, 10, 20] for ep in range(6)]
+    root = make_dataset(tmp_path / "ds", n_episodes=6, lengths=lengths, gripper=flips,
+                        with_video=False)  # fmt: skip
+    table = segment_dataset(open_dataset(root), SegmentationConfig())
+    (signal,) = segmentation_info(table)["signals"]
+    assert signal["closed"] == "above"
+    assert "no clear side" in signal["polarity"]
+    for ep in range(6):
+        rows = [r for r in table.to_pylist() if r["episode_index"] == ep]
+        closed = closed_mask(flips, ep, 30)
+        assert [bool(r["gripper_state"]) for r in rows] == [
+            bool(closed[r["start_frame"]]) for r in rows
+        ]

@@ -30,7 +30,7 @@ import logging
 import math
 import os
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -128,13 +128,20 @@ class SegmentationConfig:
             raise ConfigError(f"min_hold must be an integer >= 1, got {self.min_hold!r}")
 
 
-def binarize(signal: np.ndarray, threshold: float, invert: bool = False) -> np.ndarray:
+def binarize(
+    signal: np.ndarray, threshold: float, invert: bool = False, *, same_cuts: bool = False
+) -> np.ndarray:
     """Per-frame closed (True) / open (False).
 
     Closed means strictly above ``threshold`` (strictly below with ``invert``); a value equal
-    to the threshold counts as open either way.
+    to the threshold counts as open either way. With ``same_cuts`` (a closed side inferred
+    from the data), ``invert`` only swaps the labels: closed is "not above", so a value equal
+    to the threshold is closed and the frames split exactly as without ``invert`` (the same
+    cuts as before the side was inferred; only the labels differ).
     """
     values = np.asarray(signal, dtype=np.float64)
+    if invert and same_cuts:
+        return ~(values > threshold)
     return values < threshold if invert else values > threshold
 
 
@@ -384,6 +391,7 @@ class _Threshold:
     cache: list[_SignalBlock] | None  # the signals kept from the range pass
     inverts: list[bool]  # per signal: closed below the threshold
     polarity: list[str]  # per signal: where that came from
+    inferred: list[bool] = field(default_factory=list)  # per signal: side read from the data
 
 
 def _start_values(signal: np.ndarray, offsets: np.ndarray, frames: int) -> np.ndarray:
@@ -396,10 +404,16 @@ def _start_values(signal: np.ndarray, offsets: np.ndarray, frames: int) -> np.nd
 
 def _infer_side(starts: np.ndarray, threshold: float) -> tuple[bool, str]:
     """Closed below the threshold (True) when most episodes start above it: a recording
-    starts with the end effector open. Ties (and no episode on either side) keep above."""
+    starts with the end effector open. Without a clear majority (two thirds of the episodes
+    on one side) the default holds: closed above, as for a given ``--gripper``."""
     above = int((starts > threshold).sum())
     below = int((starts < threshold).sum())
     n = int(starts.size)
+    if 3 * max(above, below) < 2 * n:  # no clear side: keep the default, closed above
+        return False, (
+            f"the default: no clear side where the episodes start ({above} above,"
+            f" {below} below, {n - above - below} at the threshold); --gripper-invert flips it"
+        )
     if above > below:
         return True, f"where {above} of {n} episodes start"
     return False, f"where {below} of {n} episodes start"
@@ -445,7 +459,7 @@ def _choose_threshold(
     at_start = np.concatenate(starts)
     for i in np.flatnonzero(infer):
         inverts[i], polarity[i] = _infer_side(at_start[:, i], values[i])
-    return _Threshold(values, source, ranges, cache, inverts, polarity)
+    return _Threshold(values, source, ranges, cache, inverts, polarity, list(infer))
 
 
 @dataclass
@@ -490,8 +504,13 @@ def _segment_signals(
         if block.signal.size:
             seen_lo = np.minimum(seen_lo, block.signal.min(axis=0))
             seen_hi = np.maximum(seen_hi, block.signal.max(axis=0))
+        inferred = threshold.inferred or [False] * n
         parts = [
-            segment_block(binarize(block.signal[:, i], t, inv), block.offsets, min_hold)
+            segment_block(
+                binarize(block.signal[:, i], t, inv, same_cuts=inferred[i]),
+                block.offsets,
+                min_hold,
+            )
             for i, (t, inv) in enumerate(zip(threshold.values, threshold.inverts, strict=True))
         ]
         position, starts, ends, states = (
