@@ -185,6 +185,34 @@ class LeRobotV3Writer:
     def num_episodes(self) -> int:
         return len(self._episodes)
 
+    def _episode_rows(
+        self, data: Mapping[str, np.ndarray], task: str, videos: Mapping[str, Any] | None
+    ) -> tuple[int, dict[str, Any], int, Any, dict[str, Any]]:
+        """The next episode's index, its videos and length, and its parquet rows with their
+        stats (its task registered): what every layout writes the same way (checked first)."""
+        ep = len(self._episodes)
+        videos = dict(videos or {})
+        length = check_episode(
+            ep,
+            data,
+            videos,
+            features=self.features,
+            data_columns=self.data_columns,
+            cameras=self.cameras,
+        )
+        task_index = self._tasks.setdefault(str(task), len(self._tasks))
+        table, stats = episode_table(
+            data,
+            length,
+            features=self.features,
+            data_columns=self.data_columns,
+            episode_index=ep,
+            task_index=task_index,
+            first_index=self._total_frames,
+            fps=self.fps,
+        )
+        return ep, videos, length, table, stats
+
     # --- episodes -------------------------------------------------------------------
     def add_episode(
         self,
@@ -202,29 +230,7 @@ class LeRobotV3Writer:
         cameras, ``frame_samples`` may give a few decoded frames for the video stats.
         """
         tmp = self.tmp_root
-        ep = len(self._episodes)
-        videos = dict(videos or {})
-        length = check_episode(
-            ep,
-            data,
-            videos,
-            features=self.features,
-            data_columns=self.data_columns,
-            cameras=self.cameras,
-        )
-        task_index = self._tasks.setdefault(str(task), len(self._tasks))
-
-        # ---- parquet rows
-        table, stats = episode_table(
-            data,
-            length,
-            features=self.features,
-            data_columns=self.data_columns,
-            episode_index=ep,
-            task_index=task_index,
-            first_index=self._total_frames,
-            fps=self.fps,
-        )
+        ep, videos, length, table, stats = self._episode_rows(data, task, videos)
         chunk, file = self._data.write(
             tmp,
             table,

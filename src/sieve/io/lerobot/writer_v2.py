@@ -33,7 +33,6 @@ import pyarrow.parquet as pq
 
 from sieve.io.lerobot import layout
 from sieve.io.lerobot._stats import aggregate_stats, stats_to_json, video_stats
-from sieve.io.lerobot._writer_columns import check_episode, episode_table
 from sieve.io.lerobot._writer_meta import EpisodeRecord
 from sieve.io.lerobot.video import (
     PacketCopyWriter,
@@ -81,27 +80,7 @@ class LeRobotV2Writer(LeRobotV3Writer):
         """Append one episode; return its index. ``frame_samples`` give the video stats of
         cameras whose video is copied (packets or a whole file), as for v3.0."""
         tmp = self.tmp_root
-        ep = len(self._episodes)
-        videos = dict(videos or {})
-        length = check_episode(
-            ep,
-            data,
-            videos,
-            features=self.features,
-            data_columns=self.data_columns,
-            cameras=self.cameras,
-        )
-        task_index = self._tasks.setdefault(str(task), len(self._tasks))
-        table, stats = episode_table(
-            data,
-            length,
-            features=self.features,
-            data_columns=self.data_columns,
-            episode_index=ep,
-            task_index=task_index,
-            first_index=self._total_frames,
-            fps=self.fps,
-        )
+        ep, videos, length, table, stats = self._episode_rows(data, task, videos)
         path = tmp / layout.data_path_v2(ep, self.chunks_size)
         path.parent.mkdir(parents=True, exist_ok=True)
         pq.write_table(table, path, compression="snappy")
