@@ -17,6 +17,7 @@ import sys
 import types
 import warnings
 from collections.abc import Sequence
+from typing import Any
 
 # old module or package -> its new path
 MOVED: dict[str, str] = {
@@ -51,6 +52,29 @@ MOVED: dict[str, str] = {
     "sieve.lerobot": "sieve.io.lerobot",
     "sieve.rlds": "sieve.io.rlds",
 }
+
+
+# (old module, name) -> the module the name lives in now
+MOVED_ATTRIBUTES: dict[tuple[str, str], str] = {
+    ("sieve.io.lerobot", "open_dataset"): "sieve.io.dispatch",
+    ("sieve.io.lerobot.reader", "open_dataset"): "sieve.io.dispatch",
+}
+
+
+def moved_attribute(module: str, name: str) -> Any:
+    """``module.name`` where the name moved in 0.3, found with a DeprecationWarning (a
+    module's ``__getattr__`` calls this). ``open_dataset`` moved to
+    :mod:`sieve.io.dispatch`: it opens RLDS too, which builds on the LeRobot reader, so it
+    cannot live beside that reader without an import circle."""
+    target = MOVED_ATTRIBUTES.get((module, name))
+    if target is None:
+        raise AttributeError(f"module {module!r} has no attribute {name!r}")
+    warnings.warn(
+        f"{module}.{name} moved to {target}.{name} (also sieve.{name}); the old name goes in 0.4",
+        DeprecationWarning,
+        stacklevel=3,
+    )
+    return getattr(importlib.import_module(target), name)
 
 
 def new_path(name: str) -> str | None:

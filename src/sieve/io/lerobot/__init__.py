@@ -19,7 +19,6 @@ from sieve.io.lerobot.reader import (
     FeatureInfo,
     LeRobotReader,
     VideoRef,
-    moved_attribute,
     open_lerobot,
 )
 from sieve.io.lerobot.writer import LeRobotV3Writer
@@ -38,5 +37,7 @@ __all__ = [
 
 
 def __getattr__(name: str) -> Any:
-    # open_dataset moved to sieve.io.dispatch in 0.3 (sieve.io.lerobot.reader.moved_attribute)
+    # open_dataset moved to sieve.io.dispatch in 0.3 (sieve._old_paths.moved_attribute)
+    from sieve._old_paths import moved_attribute
+
     return moved_attribute(__name__, name)

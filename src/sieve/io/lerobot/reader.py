@@ -919,25 +919,7 @@ def open_lerobot(root: str | os.PathLike[str]) -> LeRobotReader:
     return reader
 
 
-def moved_attribute(module: str, name: str) -> Any:
-    """A name that moved in 0.3, found with a DeprecationWarning (the old name goes in 0.4).
-
-    ``open_dataset`` moved to :mod:`sieve.io.dispatch`: it opens RLDS too, which builds on this
-    module, so it cannot live here without an import circle. Resolved lazily by name (from
-    the modules' ``__getattr__``), never imported at module level."""
-    if name == "open_dataset":
-        import importlib
-        import warnings
-
-        warnings.warn(
-            f"{module}.open_dataset moved to sieve.io.dispatch.open_dataset (also"
-            " sieve.open_dataset); the old name goes in 0.4",
-            DeprecationWarning,
-            stacklevel=3,
-        )
-        return importlib.import_module("sieve.io.dispatch").open_dataset
-    raise AttributeError(f"module {module!r} has no attribute {name!r}")
-
-
 def __getattr__(name: str) -> Any:
+    from sieve._old_paths import moved_attribute
+
     return moved_attribute(__name__, name)
