@@ -6,6 +6,7 @@ import hashlib
 import re
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -43,6 +44,16 @@ def leftovers(*dirs: Path) -> list[str]:
 def error_lines(stderr: str, command: str) -> list[str]:
     """Lines of ``stderr`` that are the CLI's error message for ``command``."""
     return [line for line in stderr.splitlines() if line.startswith(f"sieve {command}: error:")]
+
+
+def one_error(capsys: Any, command: str) -> str:
+    """The one error line ``command`` printed since the last read of ``capsys`` (asserted to
+    be exactly one, with no traceback)."""
+    err = capsys.readouterr().err
+    lines = error_lines(err, command)
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    return lines[0]
 
 
 def edit_vector_column(path: Path, column: str, edit: Callable[[np.ndarray], np.ndarray]) -> None:

@@ -10,7 +10,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from _safety import edit_vector_column, error_lines
+from _safety import edit_vector_column, one_error
 from encoder_helpers import save_tiny_vjepa2
 from factories import DEFAULT_CAMERA, expected_frame, make_dataset
 from sieve.cli import EXIT_INTERNAL, main
@@ -22,11 +22,7 @@ from sieve.stages.segmentation import read_segments
 
 
 def _error(capsys: pytest.CaptureFixture[str], command: str) -> str:
-    err = capsys.readouterr().err
-    lines = error_lines(err, command)
-    assert len(lines) == 1, err
-    assert "Traceback" not in err
-    return lines[0]
+    return one_error(capsys, command)
 
 
 @pytest.fixture(scope="module")

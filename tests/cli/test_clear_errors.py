@@ -10,17 +10,13 @@ from pathlib import Path
 
 import pytest
 
-from _safety import error_lines
+from _safety import one_error
 from factories import make_dataset
 from sieve.cli import _one_line, main
 
 
 def _error(capsys: pytest.CaptureFixture[str], command: str) -> str:
-    err = capsys.readouterr().err
-    lines = error_lines(err, command)
-    assert len(lines) == 1, err
-    assert "Traceback" not in err
-    return lines[0]
+    return one_error(capsys, command)
 
 
 @pytest.fixture(scope="module")
