@@ -469,17 +469,17 @@ def test_an_inferred_closed_side_swaps_labels_but_never_moves_a_cut() -> None:
 
 
 def test_no_clear_start_side_keeps_the_default_closed_above(tmp_path: Path) -> None:
-    """Half the episodes start closed: the side is not inferred, closed stays above (as in
-    0.3), and the cuts are those of the default rule."""
-    lengths = [30] * 6
-    flips = [[10, 20] if ep % 2 else [0, 10, 20] for ep in range(6)]
-    root = make_dataset(tmp_path / "ds", n_episodes=6, lengths=lengths, gripper=flips,
+    """Four of seven episodes start closed (above the threshold), short of two thirds: the
+    side is not inferred, closed stays above (as in 0.3), and the cuts are the default's."""
+    lengths = [30] * 7
+    flips = [[10, 20] if ep % 2 else [0, 10, 20] for ep in range(7)]
+    root = make_dataset(tmp_path / "ds", n_episodes=7, lengths=lengths, gripper=flips,
                         with_video=False)  # fmt: skip
     table = segment_dataset(open_dataset(root), SegmentationConfig())
     (signal,) = segmentation_info(table)["signals"]
     assert signal["closed"] == "above"
     assert "no clear side" in signal["polarity"]
-    for ep in range(6):
+    for ep in range(7):
         rows = [r for r in table.to_pylist() if r["episode_index"] == ep]
         closed = closed_mask(flips, ep, 30)
         assert [bool(r["gripper_state"]) for r in rows] == [

@@ -404,19 +404,19 @@ def _start_values(signal: np.ndarray, offsets: np.ndarray, frames: int) -> np.nd
 
 def _infer_side(starts: np.ndarray, threshold: float) -> tuple[bool, str]:
     """Closed below the threshold (True) when most episodes start above it: a recording
-    starts with the end effector open. Without a clear majority (two thirds of the episodes
-    on one side) the default holds: closed above, as for a given ``--gripper``."""
+    starts with the end effector open. Unless two thirds of the episodes start above, the
+    default holds: closed above, as for a given ``--gripper``."""
     above = int((starts > threshold).sum())
     below = int((starts < threshold).sum())
     n = int(starts.size)
-    if 3 * max(above, below) < 2 * n:  # no clear side: keep the default, closed above
+    if below >= above:  # the starts agree with the default: closed above
+        return False, f"where {below} of {n} episodes start"
+    if 3 * above < 2 * n:  # more start above, but not clearly: keep the default
         return False, (
             f"the default: no clear side where the episodes start ({above} above,"
             f" {below} below, {n - above - below} at the threshold); --gripper-invert flips it"
         )
-    if above > below:
-        return True, f"where {above} of {n} episodes start"
-    return False, f"where {below} of {n} episodes start"
+    return True, f"where {above} of {n} episodes start"
 
 
 def _choose_threshold(
