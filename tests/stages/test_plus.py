@@ -15,7 +15,8 @@ from sieve.cli import main
 from sieve.errors import ConfigError
 from sieve.pipeline.run import SelectConfig
 from sieve.stages.patterns import build_patterns
-from sieve.stages.scoped_allocation import dedup_ranks, guarded_allocate, split_budget
+from sieve.stages.scoped_allocation import guarded_allocate, split_budget
+from sieve.stages.within_bucket import dedup_ranks
 
 
 def _method_args(name: str) -> list[str]:
@@ -160,7 +161,8 @@ def test_sieve_plus_does_not_starve_a_task(tmp_path: Path) -> None:
 
 def test_quality_flags_rough_and_long_episodes(tmp_path: Path) -> None:
     from sieve.io.dispatch import open_dataset
-    from sieve.stages.scoped_allocation import demote, rough_or_long
+    from sieve.stages.episode_quality import rough_or_long
+    from sieve.stages.within_bucket import demote
 
     root = make_dataset(tmp_path / "ds", version="v2.1", n_episodes=12,
                         lengths=[30] * 10 + [30, 90], with_video=False)  # fmt: skip

@@ -38,9 +38,14 @@ from sieve.io.kept_columns import KeptColumnsReader
 from sieve.pipeline.config import SelectConfig, parse_budget, resolve_budget
 from sieve.pipeline.memory import release_free_memory, without_huge_page_advice
 from sieve.stages.allocation import allocate, exposure
-from sieve.stages.episode_quality import QualitySignals
+from sieve.stages.episode_quality import (
+    QualitySignals,
+    flag_episodes,
+    read_quality_signals,
+    rough_or_long,
+)
 from sieve.stages.patterns import Patterns, build_patterns
-from sieve.stages.within_bucket import rank_within_buckets
+from sieve.stages.within_bucket import dedup_ranks, demote, rank_within_buckets
 
 if TYPE_CHECKING:
     from sieve.features.stream import StreamedFeatures
@@ -368,8 +373,6 @@ def _stage_quality(
         return None, None, None
     with clock.stage("quality"):
         if config.quality_budget:
-            from sieve.stages.episode_quality import flag_episodes, read_quality_signals
-
             if signals is None:
                 signals = read_quality_signals(
                     reader, episodes, extended=True, **_quality_columns(config)
@@ -381,8 +384,6 @@ def _stage_quality(
                 end_state=config.end_state,
             )
             return report.flagged, report.reasons, report.info
-        from sieve.stages.scoped_allocation import rough_or_long
-
         try:
             flagged, info = rough_or_long(
                 reader,
@@ -476,8 +477,6 @@ def _stage_within(
         rank = within.rank
         duplicate = None
         if config.dedup > 0:
-            from sieve.stages.scoped_allocation import dedup_ranks
-
             rank, duplicate = dedup_ranks(
                 z, offsets, bucket, rank, within.distance, bucket_budget, ratio=config.dedup
             )
@@ -488,8 +487,6 @@ def _stage_within(
                 z, offsets, bucket, rank, bucket_budget, last=quality_flag, seed=config.seed
             )
         if quality_flag is not None:
-            from sieve.stages.scoped_allocation import demote
-
             rank = demote(rank, bucket, quality_flag)
     return within, rank, duplicate
 

@@ -60,6 +60,7 @@ __all__ = [
     "episode_quality",
     "flag_episodes",
     "read_quality_signals",
+    "rough_or_long",
 ]
 
 log = logging.getLogger(__name__)
@@ -503,3 +504,27 @@ def flag_episodes(
         ", ".join(f"{v} {k}" for k, v in info["by_reason"].items()),
     )
     return QualityReport(flagged, reasons, info)
+
+
+def rough_or_long(
+    reader: Any,
+    episodes: np.ndarray,
+    scope: np.ndarray,
+    *,
+    cutoff: float,
+    column: str | None = None,
+    signals: QualitySignals | None = None,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Flag episodes whose actions are much rougher, or whose duration much longer, than
+    their task's usual (the ``quality`` option of 0.2; no labels, one pass over one column).
+
+    The roughness and duration signals of :func:`episode_quality` without its extended
+    ones; the returned dict has 0.2's keys, so ``selection.json`` of ``sieve-quality`` and
+    ``sieve-plus-order`` is unchanged. ``signals``: those signals already read
+    (:func:`read_quality_signals`); ``reader`` is then unused.
+    """
+    if signals is None:
+        signals = read_quality_signals(reader, episodes, column=column)
+    report = flag_episodes(signals, scope, cutoff=cutoff)
+    keys = ("column", "cutoff", "flagged", "flagged_rough", "flagged_long")
+    return report.flagged, {k: report.info[k] for k in keys}

@@ -1,32 +1,32 @@
-"""SIEVE+: options beyond the paper that keep structure-aware selection from failing on
-real pools (``--method sieve-plus``; each option also works alone as an ablation).
+"""Scoped allocation: the budget spent per task, and the guard's tiers (SIEVE+ options
+beyond the paper; ``--method sieve-plus``, each option also works alone as an ablation).
 
 The paper's method (``--method sieve``) treats the pool as one population of composition
-patterns. Measured on Meta-World pools (docs/sieve_plus.md), that lets four things go
-wrong; each option below answers one:
+patterns. Measured on Meta-World pools (docs/sieve_plus.md), that lets a task's long
+patterns take another task's slots, and rare broken demonstrations get filled first. The
+two options here answer those:
 
 ``task_scope`` (task starvation, length bias across tasks)
     Patterns are built and the exposure objective is maximised *per task* (the dataset's
     task annotation), with the budget split over tasks in proportion to their episode
-    counts (largest remainder). One task's long patterns then cannot take the slots of
-    another task whose primitives they happen to share.
+    counts (largest remainder; :func:`split_budget`, or :func:`sqrt_split`). One task's
+    long patterns then cannot take the slots of another task whose primitives they happen
+    to share.
 ``min_support`` (rare broken demonstrations filled first)
     A bucket whose pattern is rare in its scope -- fewer than ``max(2, min_support * n)``
     of the scope's ``n`` episodes -- is usually the product of a degraded demonstration
     (a spurious flip, a hesitation). The greedy fills the common buckets first and gives
-    rare ones only what is left when the common ones are exhausted.
-``dedup`` (nearest-to-medoid keeps near-duplicates)
-    Inside a bucket, episodes are taken in medoid order but an episode whose cosine
-    distance to one already taken is below ``dedup`` times the bucket's median distance to
-    its medoid counts as a near-duplicate and goes to the end of the order.
+    rare ones only what is left when the common ones are exhausted
+    (:func:`guarded_allocate`; flagged episodes form the last tier).
 
-All three are deterministic and need no labels. See :func:`scoped_allocation` and
-:func:`dedup_ranks`.
+Both are deterministic and need no labels. The near-duplicate deferral inside a bucket
+(``dedup``) and the demotion of flagged episodes live with the bucket order
+(:mod:`sieve.stages.within_bucket`); the flags themselves with
+:mod:`sieve.stages.episode_quality`. See :func:`scoped_allocation`.
 """
 
 from __future__ import annotations
 
-import itertools
 import logging
 import math
 from collections.abc import Sequence
@@ -38,14 +38,10 @@ import scipy.sparse as sp
 
 from sieve.stages.allocation import ExposureTerms, allocate, exposure_terms
 from sieve.stages.patterns import Patterns, build_patterns
-from sieve.stages.within_bucket import unit_episode_vectors
 
 __all__ = [
     "cross_scope_fill",
-    "dedup_ranks",
-    "demote",
     "guarded_allocate",
-    "rough_or_long",
     "scoped_allocation",
     "split_budget",
     "sqrt_split",
@@ -578,92 +574,3 @@ def _terms_per_scope(terms: ExposureTerms, bucket_scope: np.ndarray) -> Exposure
         kinds=terms.kinds[base],
         w_int=None if terms.w_int is None else terms.w_int[base],
     )
-
-
-def dedup_ranks(
-    z: np.ndarray,
-    offsets: np.ndarray,
-    bucket: np.ndarray,
-    rank: np.ndarray,
-    distance: np.ndarray,
-    bucket_budget: np.ndarray,
-    *,
-    ratio: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Re-rank each bucket so that near-duplicates of kept episodes come last.
-
-    Walks a bucket in its medoid ``rank`` order; an episode whose cosine distance to an
-    episode already taken is below ``ratio`` x the bucket's median ``distance`` (to the
-    medoid) is deferred. Only the first ``bucket_budget`` places matter, so the walk stops
-    once they are filled; the rest keep their medoid order after them. Returns the new
-    ranks and a flag per episode: deferred as a near-duplicate.
-    """
-    new_rank = rank.copy()
-    duplicate = np.zeros(bucket.size, dtype=bool)
-    if ratio <= 0:
-        return new_rank, duplicate
-    order = np.lexsort((rank, bucket))
-    starts = np.r_[0, np.flatnonzero(np.diff(bucket[order])) + 1, order.size]
-    for a, b in itertools.pairwise(starts):
-        members = order[a:b]  # in rank order
-        quota = int(bucket_budget[members[0]])
-        if quota <= 1 or members.size <= 1:
-            continue
-        threshold = ratio * float(np.median(distance[members]))
-        if threshold <= 0:
-            continue
-        u = unit_episode_vectors(z, offsets, members)
-        taken: list[int] = []
-        deferred: list[int] = []
-        # closest cosine similarity of each member to an episode already taken
-        nearest = np.full(members.size, -np.inf)
-        for i in range(members.size):
-            if len(taken) >= quota:
-                deferred.extend(range(i, members.size))
-                break
-            if nearest[i] > 1.0 - threshold:
-                deferred.append(i)
-                duplicate[members[i]] = True
-            else:
-                taken.append(i)
-                np.maximum(nearest[i + 1 :], u[i + 1 :] @ u[i], out=nearest[i + 1 :])
-        ordered = taken + deferred
-        new_rank[members[ordered]] = np.arange(members.size)
-    return new_rank, duplicate
-
-
-def rough_or_long(
-    reader: Any,
-    episodes: np.ndarray,
-    scope: np.ndarray,
-    *,
-    cutoff: float,
-    column: str | None = None,
-    signals: Any = None,
-) -> tuple[np.ndarray, dict[str, Any]]:
-    """Flag episodes whose actions are much rougher, or whose duration much longer, than
-    their task's usual (the ``quality`` option of 0.2; no labels, one pass over one column).
-
-    The roughness and duration signals of
-    :func:`sieve.stages.episode_quality.episode_quality` without its extended ones; the
-    returned dict has 0.2's keys, so ``selection.json`` of ``sieve-quality``
-    and ``sieve-plus-order`` is unchanged. ``signals``: those signals already read
-    (:func:`sieve.stages.episode_quality.read_quality_signals`); ``reader`` is then unused.
-    """
-    from sieve.stages.episode_quality import flag_episodes, read_quality_signals
-
-    if signals is None:
-        signals = read_quality_signals(reader, episodes, column=column)
-    report = flag_episodes(signals, scope, cutoff=cutoff)
-    keys = ("column", "cutoff", "flagged", "flagged_rough", "flagged_long")
-    return report.flagged, {k: report.info[k] for k in keys}
-
-
-def demote(rank: np.ndarray, bucket: np.ndarray, flagged: np.ndarray) -> np.ndarray:
-    """Ranks with the flagged episodes of each bucket after the others (order kept)."""
-    order = np.lexsort((rank, flagged, bucket))
-    new_rank = np.empty_like(rank)
-    starts = np.r_[0, np.flatnonzero(np.diff(bucket[order])) + 1]
-    first = np.repeat(starts, np.diff(np.r_[starts, order.size]))
-    new_rank[order] = np.arange(order.size) - first
-    return new_rank

@@ -16,10 +16,15 @@ report the distance to the medoid. An all-zero episode vector has no direction: 
 0, so S = -1 and d = 1.
 
 :func:`rank_within_buckets_pairwise` is the O(n^2) reference used by tests and benchmarks.
+
+SIEVE+ re-orders a ranked bucket (``--method sieve-plus``): :func:`dedup_ranks` defers
+near-duplicates of the episodes already taken (``dedup``), :func:`demote` puts the
+episodes a quality stage flagged after the others.
 """
 
 from __future__ import annotations
 
+import itertools
 import logging
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -34,6 +39,8 @@ from sieve.errors import ConfigError
 __all__ = [
     "WITHIN_METHODS",
     "WithinBucketResult",
+    "dedup_ranks",
+    "demote",
     "rank_within_buckets",
     "rank_within_buckets_pairwise",
     "unit_episode_vectors",
@@ -413,3 +420,65 @@ def rank_within_buckets_pairwise(
         distance[rows[m]] = 0.0 if norms[m] > 0 else 1.0
     rank = _rank_by(method, distance, similarity, bucket, seed)
     return WithinBucketResult(rank=rank, distance=distance, similarity=similarity, medoid=medoid)
+
+
+def dedup_ranks(
+    z: np.ndarray,
+    offsets: np.ndarray,
+    bucket: np.ndarray,
+    rank: np.ndarray,
+    distance: np.ndarray,
+    bucket_budget: np.ndarray,
+    *,
+    ratio: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Re-rank each bucket so that near-duplicates of kept episodes come last.
+
+    Walks a bucket in its medoid ``rank`` order; an episode whose cosine distance to an
+    episode already taken is below ``ratio`` x the bucket's median ``distance`` (to the
+    medoid) is deferred. Only the first ``bucket_budget`` places matter, so the walk stops
+    once they are filled; the rest keep their medoid order after them. Returns the new
+    ranks and a flag per episode: deferred as a near-duplicate.
+    """
+    new_rank = rank.copy()
+    duplicate = np.zeros(bucket.size, dtype=bool)
+    if ratio <= 0:
+        return new_rank, duplicate
+    order = np.lexsort((rank, bucket))
+    starts = np.r_[0, np.flatnonzero(np.diff(bucket[order])) + 1, order.size]
+    for a, b in itertools.pairwise(starts):
+        members = order[a:b]  # in rank order
+        quota = int(bucket_budget[members[0]])
+        if quota <= 1 or members.size <= 1:
+            continue
+        threshold = ratio * float(np.median(distance[members]))
+        if threshold <= 0:
+            continue
+        u = unit_episode_vectors(z, offsets, members)
+        taken: list[int] = []
+        deferred: list[int] = []
+        # closest cosine similarity of each member to an episode already taken
+        nearest = np.full(members.size, -np.inf)
+        for i in range(members.size):
+            if len(taken) >= quota:
+                deferred.extend(range(i, members.size))
+                break
+            if nearest[i] > 1.0 - threshold:
+                deferred.append(i)
+                duplicate[members[i]] = True
+            else:
+                taken.append(i)
+                np.maximum(nearest[i + 1 :], u[i + 1 :] @ u[i], out=nearest[i + 1 :])
+        ordered = taken + deferred
+        new_rank[members[ordered]] = np.arange(members.size)
+    return new_rank, duplicate
+
+
+def demote(rank: np.ndarray, bucket: np.ndarray, flagged: np.ndarray) -> np.ndarray:
+    """Ranks with the flagged episodes of each bucket after the others (order kept)."""
+    order = np.lexsort((rank, flagged, bucket))
+    new_rank = np.empty_like(rank)
+    starts = np.r_[0, np.flatnonzero(np.diff(bucket[order])) + 1]
+    first = np.repeat(starts, np.diff(np.r_[starts, order.size]))
+    new_rank[order] = np.arange(order.size) - first
+    return new_rank
