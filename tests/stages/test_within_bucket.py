@@ -1,4 +1,5 @@
-"""Within-bucket ranking: the linear medoid equals the pairwise one; ties and ablations."""
+"""Within-bucket ranking: the linear medoid equals the pairwise one; ties and ablations;
+SIEVE+'s re-orders (near-duplicates deferred, flagged episodes last)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,12 @@ import pytest
 
 import sieve.stages.within_bucket as wb
 from sieve.errors import ConfigError
-from sieve.stages.within_bucket import rank_within_buckets, rank_within_buckets_pairwise
+from sieve.stages.within_bucket import (
+    dedup_ranks,
+    demote,
+    rank_within_buckets,
+    rank_within_buckets_pairwise,
+)
 
 
 def random_pool(rng, n_eps, n_buckets, dim=6):
@@ -157,3 +163,29 @@ def test_threads_do_not_change_the_ranking(monkeypatch):
         np.testing.assert_array_equal(getattr(one, name), getattr(two, name))
     ref = rank_within_buckets_pairwise(z, offsets, bucket)
     np.testing.assert_array_equal(two.rank, ref.rank)
+
+
+def test_near_duplicates_are_deferred() -> None:
+    rng = np.random.default_rng(0)
+    base = rng.normal(size=(4, 6))
+    z = np.concatenate([base, base[[0]] + 1e-4 * rng.normal(size=(1, 6))]).astype(np.float32)
+    offsets = np.arange(6, dtype=np.int64)  # one segment per episode
+    bucket = np.zeros(5, dtype=np.int64)
+    # medoid order puts the duplicate (episode 4) right after its original (episode 0)
+    rank = np.array([0, 2, 3, 4, 1], dtype=np.int64)
+    distance = np.array([0.0, 0.5, 0.6, 0.7, 0.0001])
+    budget = np.full(5, 3, dtype=np.int64)
+    new, dup = dedup_ranks(z, offsets, bucket, rank, distance, budget, ratio=0.25)
+    assert dup.tolist() == [False, False, False, False, True]
+    assert new[[0, 1, 2]].tolist() == [0, 1, 2]  # the three distinct episodes are kept
+    assert new[4] >= 3
+    same, _ = dedup_ranks(z, offsets, bucket, rank, distance, budget, ratio=0.0)
+    assert same.tolist() == rank.tolist()
+
+
+def test_flagged_episodes_go_last_in_their_bucket() -> None:
+    # flagged episodes go to the end of their bucket, the others keep their order
+    rank = np.array([0, 1, 2, 0, 1, 2])
+    bucket = np.array([0, 0, 0, 1, 1, 1])
+    new = demote(rank, bucket, np.array([True, False, False, False, False, False]))
+    assert new.tolist() == [2, 0, 1, 0, 1, 2]

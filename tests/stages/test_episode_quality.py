@@ -11,11 +11,18 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from _safety import edit_vector_column
+from factories import make_dataset
 from sieve.cli import main
 from sieve.errors import ConfigError
 from sieve.io.dispatch import open_dataset
 from sieve.io.lerobot.writer import LeRobotV3Writer
-from sieve.stages.episode_quality import _end_state_hits, episode_quality, flag_episodes
+from sieve.stages.episode_quality import (
+    _end_state_hits,
+    episode_quality,
+    flag_episodes,
+    rough_or_long,
+)
 from sieve.stages.patterns import build_patterns
 from sieve.stages.scoped_allocation import guarded_allocate
 
@@ -361,3 +368,16 @@ def test_end_state_needs_the_quality_budget(
     assert main(["select", str(root), "--budget", "0.5", "--out", str(out), *argv]) == 1
     assert "give --quality-budget" in capsys.readouterr().err
     assert not (out / "selection.json").exists()
+
+
+def test_quality_flags_rough_and_long_episodes(tmp_path: Path) -> None:
+    root = make_dataset(tmp_path / "ds", version="v2.1", n_episodes=12,
+                        lengths=[30] * 10 + [30, 90], with_video=False)  # fmt: skip
+    # episode 10: actions with heavy noise; episode 11: three times as long
+    noise = np.random.default_rng(0).normal(0, 5.0, size=30 * 4).astype(np.float32)
+    path = root / "data" / "chunk-000" / "episode_000010.parquet"
+    edit_vector_column(path, "action", lambda v: v + noise)
+    reader = open_dataset(root)
+    flagged, info = rough_or_long(reader, reader.episode_indices, np.zeros(12, int), cutoff=3.0)
+    assert np.flatnonzero(flagged).tolist() == [10, 11]
+    assert (info["flagged_rough"], info["flagged_long"]) >= (1, 1)

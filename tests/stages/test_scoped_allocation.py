@@ -1,5 +1,5 @@
-"""SIEVE+ (beyond the paper): budget split by task, the rare-pattern guard, near-duplicate
-deferral, and the end-to-end claim that a task is no longer starved."""
+"""Scoped allocation (SIEVE+, beyond the paper): budget split by task, the rare-pattern
+guard, and the end-to-end claim that a task is no longer starved."""
 
 from __future__ import annotations
 
@@ -9,14 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from _safety import edit_vector_column
 from factories import make_dataset
 from sieve.cli import main
 from sieve.errors import ConfigError
 from sieve.pipeline.run import SelectConfig
 from sieve.stages.patterns import build_patterns
 from sieve.stages.scoped_allocation import guarded_allocate, split_budget
-from sieve.stages.within_bucket import dedup_ranks
 
 
 def _method_args(name: str) -> list[str]:
@@ -63,24 +61,6 @@ def test_rare_patterns_are_filled_after_the_common_ones() -> None:
     # when the common buckets run out, the rare ones get what is left
     full = guarded_allocate(pats, 10, min_support=0.05, scope_size=10)
     assert full.tolist() == pats.bucket_sizes.tolist()
-
-
-def test_near_duplicates_are_deferred() -> None:
-    rng = np.random.default_rng(0)
-    base = rng.normal(size=(4, 6))
-    z = np.concatenate([base, base[[0]] + 1e-4 * rng.normal(size=(1, 6))]).astype(np.float32)
-    offsets = np.arange(6, dtype=np.int64)  # one segment per episode
-    bucket = np.zeros(5, dtype=np.int64)
-    # medoid order puts the duplicate (episode 4) right after its original (episode 0)
-    rank = np.array([0, 2, 3, 4, 1], dtype=np.int64)
-    distance = np.array([0.0, 0.5, 0.6, 0.7, 0.0001])
-    budget = np.full(5, 3, dtype=np.int64)
-    new, dup = dedup_ranks(z, offsets, bucket, rank, distance, budget, ratio=0.25)
-    assert dup.tolist() == [False, False, False, False, True]
-    assert new[[0, 1, 2]].tolist() == [0, 1, 2]  # the three distinct episodes are kept
-    assert new[4] >= 3
-    same, _ = dedup_ranks(z, offsets, bucket, rank, distance, budget, ratio=0.0)
-    assert same.tolist() == rank.tolist()
 
 
 def test_sieve_plus_method_name_and_validation() -> None:
@@ -157,28 +137,6 @@ def test_sieve_plus_does_not_starve_a_task(tmp_path: Path) -> None:
     html = (tmp_path / "sieve-plus" / "report.html").read_text()
     assert "Episodes per task" in html
     assert "<th>task B</th><td>10</td><td>5</td>" in html
-
-
-def test_quality_flags_rough_and_long_episodes(tmp_path: Path) -> None:
-    from sieve.io.dispatch import open_dataset
-    from sieve.stages.episode_quality import rough_or_long
-    from sieve.stages.within_bucket import demote
-
-    root = make_dataset(tmp_path / "ds", version="v2.1", n_episodes=12,
-                        lengths=[30] * 10 + [30, 90], with_video=False)  # fmt: skip
-    # episode 10: actions with heavy noise; episode 11: three times as long
-    noise = np.random.default_rng(0).normal(0, 5.0, size=30 * 4).astype(np.float32)
-    path = root / "data" / "chunk-000" / "episode_000010.parquet"
-    edit_vector_column(path, "action", lambda v: v + noise)
-    reader = open_dataset(root)
-    flagged, info = rough_or_long(reader, reader.episode_indices, np.zeros(12, int), cutoff=3.0)
-    assert np.flatnonzero(flagged).tolist() == [10, 11]
-    assert (info["flagged_rough"], info["flagged_long"]) >= (1, 1)
-    # flagged episodes go to the end of their bucket, the others keep their order
-    rank = np.array([0, 1, 2, 0, 1, 2])
-    bucket = np.array([0, 0, 0, 1, 1, 1])
-    new = demote(rank, bucket, np.array([True, False, False, False, False, False]))
-    assert new.tolist() == [2, 0, 1, 0, 1, 2]
 
 
 def test_scoped_allocation_fast_paths_match_the_per_scope_greedy() -> None:
