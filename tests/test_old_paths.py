@@ -62,3 +62,43 @@ def test_the_features_package_keeps_its_public_name() -> None:
 def test_an_unknown_name_is_still_an_import_error() -> None:
     with pytest.raises(ModuleNotFoundError):
         importlib.import_module("sieve.no_such_module")
+
+
+def test_the_deprecation_shims_live_only_in_old_paths() -> None:
+    """No module but ``_old_paths`` (and ``sieve/__init__``, which installs it) reaches for
+    it, and no module but ``sieve/__init__`` (its lazy public names) has a module-level
+    ``__getattr__``: a moved name is resolved by the finder, not by the module it left."""
+    import ast
+    from pathlib import Path
+
+    root = Path(sieve.__file__).parent
+    importers, getattrs = [], []
+    for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root).as_posix()
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and (
+                node.module == "sieve._old_paths"
+                or (node.module == "sieve" and any(a.name == "_old_paths" for a in node.names))
+            ):
+                importers.append(rel)
+        getattrs += [
+            rel for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "__getattr__"
+        ]
+    assert importers == ["__init__.py"]
+    assert getattrs == ["__init__.py"]
+
+
+def test_a_moved_name_warns_at_the_caller_and_its_module_loads_as_before() -> None:
+    import inspect
+
+    import sieve.io.lerobot
+    import sieve.io.lerobot.reader
+
+    with pytest.warns(DeprecationWarning, match="open_dataset moved") as caught:
+        _ = sieve.io.lerobot.reader.open_dataset
+    assert caught[0].filename == __file__
+    # the module's own loader still answers for its source and its package path
+    assert "def open_lerobot" in inspect.getsource(sieve.io.lerobot.reader)
+    assert sieve.io.lerobot.__spec__.submodule_search_locations
+    assert "__getattr__" in vars(sieve.io.lerobot.reader)

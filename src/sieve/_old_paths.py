@@ -6,6 +6,11 @@ is resolved by a finder on ``sys.meta_path`` to the module at its new path: the 
 module object, so classes, monkeypatching and ``isinstance`` behave as before. The finder
 answers only for the names in :data:`MOVED` and below them, and is installed by
 ``import sieve``.
+
+A name that moved out of a module that stayed (:data:`MOVED_ATTRIBUTES`) is found the same
+way: when such a module is imported, the finder lets the other finders locate it and, once
+it has run, gives it a module ``__getattr__`` that resolves the old name with a warning. The
+modules themselves hold no deprecation code.
 """
 
 from __future__ import annotations
@@ -62,10 +67,10 @@ MOVED_ATTRIBUTES: dict[tuple[str, str], str] = {
 
 
 def moved_attribute(module: str, name: str) -> Any:
-    """``module.name`` where the name moved in 0.3, found with a DeprecationWarning (a
-    module's ``__getattr__`` calls this). ``open_dataset`` moved to
-    :mod:`sieve.io.dispatch`: it opens RLDS too, which builds on the LeRobot reader, so it
-    cannot live beside that reader without an import circle."""
+    """``module.name`` where the name moved in 0.3, found with a DeprecationWarning (the
+    module's ``__getattr__`` from :func:`_give_moved_attributes` calls this).
+    ``open_dataset`` moved to :mod:`sieve.io.dispatch`: it opens RLDS too, which builds on
+    the LeRobot reader, so it cannot live beside that reader without an import circle."""
     target = MOVED_ATTRIBUTES.get((module, name))
     if target is None:
         raise AttributeError(f"module {module!r} has no attribute {name!r}")
@@ -102,6 +107,39 @@ class _Alias(importlib.abc.Loader):
         sys.modules[module.__name__] = importlib.import_module(self.target)
 
 
+def _attribute_hosts() -> frozenset[str]:
+    """The modules some of whose names moved elsewhere."""
+    return frozenset(module for module, _ in MOVED_ATTRIBUTES)
+
+
+def _give_moved_attributes(module: types.ModuleType) -> None:
+    """A module ``__getattr__`` (PEP 562) on ``module`` that finds its moved names."""
+    name = module.__name__
+
+    def __getattr__(attribute: str) -> Any:
+        return moved_attribute(name, attribute)
+
+    module.__getattr__ = __getattr__  # type: ignore[method-assign]
+
+
+class _ThenMovedAttributes(importlib.abc.Loader):
+    """The module's own loader, and then :func:`_give_moved_attributes`; everything else
+    (``is_package``, ``get_source``, resources ...) is the own loader's."""
+
+    def __init__(self, loader: importlib.abc.Loader) -> None:
+        self.loader = loader
+
+    def create_module(self, spec: importlib.machinery.ModuleSpec) -> types.ModuleType | None:
+        return self.loader.create_module(spec)
+
+    def exec_module(self, module: types.ModuleType) -> None:
+        self.loader.exec_module(module)
+        _give_moved_attributes(module)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.loader, name)
+
+
 class _OldPathFinder(importlib.abc.MetaPathFinder):
     def find_spec(
         self,
@@ -109,6 +147,8 @@ class _OldPathFinder(importlib.abc.MetaPathFinder):
         path: Sequence[str] | None,
         target: types.ModuleType | None = None,
     ) -> importlib.machinery.ModuleSpec | None:
+        if fullname in _attribute_hosts():
+            return self._host_spec(fullname, path, target)
         new = new_path(fullname)
         if new is None:
             return None
@@ -119,9 +159,24 @@ class _OldPathFinder(importlib.abc.MetaPathFinder):
         )
         return importlib.machinery.ModuleSpec(fullname, _Alias(new))
 
+    def _host_spec(
+        self, fullname: str, path: Sequence[str] | None, target: types.ModuleType | None
+    ) -> importlib.machinery.ModuleSpec | None:
+        """The spec the other finders give ``fullname``, its loader wrapped."""
+        for finder in sys.meta_path:
+            if finder is self or not hasattr(finder, "find_spec"):
+                continue
+            spec = finder.find_spec(fullname, path, target)
+            if spec is not None:
+                if spec.loader is not None:
+                    spec.loader = _ThenMovedAttributes(spec.loader)
+                return spec
+        return None
+
 
 def install() -> None:
     """Put the finder first on ``sys.meta_path`` (once): an old subpackage's children must
-    not be found again, as new modules, through the new package's ``__path__``."""
+    not be found again, as new modules, through the new package's ``__path__``. ``import
+    sieve`` runs this before any module of :data:`MOVED_ATTRIBUTES` can be imported."""
     if not any(isinstance(f, _OldPathFinder) for f in sys.meta_path):
         sys.meta_path.insert(0, _OldPathFinder())

@@ -11,8 +11,6 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from sieve.io.lerobot.export import ExportResult, export_subset, load_selection
 from sieve.io.lerobot.reader import (
     EpisodeInfo,
@@ -34,10 +32,3 @@ __all__ = [
     "load_selection",
     "open_lerobot",
 ]
-
-
-def __getattr__(name: str) -> Any:
-    # open_dataset moved to sieve.io.dispatch in 0.3 (sieve._old_paths.moved_attribute)
-    from sieve._old_paths import moved_attribute
-
-    return moved_attribute(__name__, name)

@@ -917,9 +917,3 @@ def open_lerobot(root: str | os.PathLike[str]) -> LeRobotReader:
     )
     logger.debug("opened %r", reader)
     return reader
-
-
-def __getattr__(name: str) -> Any:
-    from sieve._old_paths import moved_attribute
-
-    return moved_attribute(__name__, name)
