@@ -29,7 +29,7 @@ import numpy as np
 import pyarrow.parquet as pq
 from _out import print_table
 
-from sieve.io.dispatch import open_dataset
+import sieve
 from sieve.stages.episode_quality import _end_state_hits, read_quality_signals
 
 
@@ -70,7 +70,7 @@ def main() -> None:
     print_table(["kind", "episodes", "not successful", "flagged", *reason_names], rows)
     print()
 
-    reader = open_dataset(pool)
+    reader = sieve.open_dataset(pool)
     signals = read_quality_signals(reader, episodes, extended=True).signals
     if signals.last_states is None:
         raise SystemExit(f"{pool}: no observation.state column")

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 from _out import emit
 
+import sieve
 from sieve.sim.session_offsets import primitive_agreement, write_session_pool
 
 _KEYS = ("nmi_session", "nmi_motion", "ari_session", "ari_motion", "k")
@@ -29,18 +30,15 @@ _KEYS = ("nmi_session", "nmi_motion", "ari_session", "ari_motion", "k")
 def _speed(episodes: int, repeats: int = 3) -> list[str]:
     """Fit + encode time of both feature sets on one pool of ``episodes`` (interleaved,
     best of ``repeats``)."""
-    from sieve.encoders.proprio import ProprioEncoder
-    from sieve.io.dispatch import open_dataset
-
     with tempfile.TemporaryDirectory() as tmp:
         n = episodes // 4
         pool = write_session_pool(Path(tmp) / "ds", sessions=(n, 2 * n, episodes - 3 * n))
-        reader = open_dataset(pool.root)
+        reader = sieve.open_dataset(pool.root)
         best = {"pose": float("inf"), "motion": float("inf")}
         for _ in range(repeats):
             for features in best:
                 t = time.perf_counter()
-                enc = ProprioEncoder(features=features).fit(reader, pool.spans)
+                enc = sieve.make_encoder("proprio", features=features).fit(reader, pool.spans)
                 for _ep, _rows in enc.encode_episodes(reader, pool.spans, sorted(pool.spans)):
                     pass
                 best[features] = min(best[features], time.perf_counter() - t)

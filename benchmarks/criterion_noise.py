@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 from pair_results import merged_rows
 
-from sieve.bench.tables import _rep_averages
+from sieve.bench.tables import repetition_averages
 
 NOT_SELECTION = {"oracle", "full"}
 
@@ -67,7 +67,7 @@ def scenario_rows(
     budgets: list[float] | None = None,
 ) -> list[Gap]:
     """One gap per budget of ``method`` in the scenario's merged results."""
-    reps = _rep_averages(merged_rows(paths))
+    reps = repetition_averages(merged_rows(paths))
     out = []
     for (m, budget), mine in sorted(reps.items()):
         if m != method or (budgets is not None and budget not in budgets):

@@ -24,7 +24,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from sieve.bench.tables import _rep_averages, mean_ci
+from sieve.bench.tables import mean_ci, repetition_averages
 
 # the method lists differ by construction; repetitions are paired on the seeds both have
 _IGNORED = {"selection", "repeats"}
@@ -83,7 +83,7 @@ def main() -> None:
         help="join the repetitions of every file (runs of the same scenario on other seeds)",
     )
     args = p.parse_args()
-    reps = _rep_averages(merged_rows(args.results, pool=args.pool))
+    reps = repetition_averages(merged_rows(args.results, pool=args.pool))
     budgets = sorted({b for m, b in reps if m == args.method})
     print("| method | budget | average success | repetitions |")
     print("|---|---|---|---|")

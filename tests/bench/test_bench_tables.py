@@ -6,7 +6,12 @@ import math
 
 import pytest
 
-from sieve.bench.tables import format_paired, noise_floor, paired_differences
+from sieve.bench.tables import (
+    format_paired,
+    noise_floor,
+    paired_differences,
+    repetition_averages,
+)
 
 
 def _rows(
@@ -55,3 +60,13 @@ def test_noise_floor_is_the_spread_between_training_seeds() -> None:
     assert floor["mean_abs_seed_difference"] == pytest.approx(0.2)  # one pair: 0.5 vs 0.3
     assert floor["subsets"] == 2
     assert not math.isnan(floor["max_abs_seed_difference"])
+
+
+def test_repetition_averages_average_the_tasks_of_each_repetition() -> None:
+    rows = _rows("sieve", 0.5, {(0, 0): (0.2, 0.6), (1, 0): (1.0, 0.5)}) + _rows(
+        "random", 0.3, {(0, 1): (0.0, 0.1)}
+    )
+    reps = repetition_averages(rows)
+    assert set(reps) == {("sieve", 0.5), ("random", 0.3)}
+    assert reps[("sieve", 0.5)] == pytest.approx({(0, 0): 0.4, (1, 0): 0.75})
+    assert reps[("random", 0.3)] == pytest.approx({(0, 1): 0.05})

@@ -18,6 +18,7 @@ __all__ = [
     "mean_ci",
     "noise_floor",
     "paired_differences",
+    "repetition_averages",
     "summarise",
 ]
 
@@ -85,10 +86,11 @@ def format_markdown(summary: Sequence[SummaryRow], tasks: Sequence[str]) -> str:
     return "\n".join(lines)
 
 
-def _rep_averages(
+def repetition_averages(
     rows: Iterable[dict[str, Any]],
 ) -> dict[tuple[str, float], dict[tuple[int, int], float]]:
-    """(method, budget) -> (selection seed, training seed) -> success averaged over tasks."""
+    """(method, budget) -> (selection seed, training seed) -> success averaged over tasks:
+    one number per repetition, the unit a paired comparison pairs."""
     per_rep: dict[tuple[str, float, int, int], list[float]] = defaultdict(list)
     for r in rows:
         key = (r["method"], float(r["budget"]), int(r["selection_seed"]), int(r["training_seed"]))
@@ -107,7 +109,7 @@ def paired_differences(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     ``full`` the mean difference, its 95% half-width and the number of pairs (None where
     the reference is missing).
     """
-    reps = _rep_averages(list(rows))
+    reps = repetition_averages(list(rows))
     full = next((v for (m, _), v in reps.items() if m == "full"), None)
     out = []
     for (method, budget), values in sorted(reps.items()):
@@ -154,7 +156,7 @@ def format_paired(paired: Sequence[dict[str, Any]]) -> str:
 
 def noise_floor(rows: Iterable[dict[str, Any]]) -> dict[str, Any]:
     """How much the same subset's average success moves between training seeds."""
-    reps = _rep_averages(list(rows))
+    reps = repetition_averages(list(rows))
     gaps = []
     for values in reps.values():
         by_subset: dict[int, list[float]] = defaultdict(list)
