@@ -156,7 +156,9 @@ def test_load_mixture_reads_each_dataset_s_options(tmp_path):
         ('[[datasets]]\nsource = "a"\ngripper_invert = 1\n', "gripper_invert must be"),
         ('[[datasets]]\nname = "a"\n', "source"),
         ("budget = 0.5\n", "lists no datasets"),
-        ('dataset_split = "exposure"\n[[datasets]]\nsource = "a"\n', "dataset_split"),
+        ('dataset_split = "best"\n[[datasets]]\nsource = "a"\n', "dataset_split"),
+        ('primitives = "one"\n[[datasets]]\nsource = "a"\n', "primitives"),
+        ('dataset_floor = 2\n[[datasets]]\nsource = "a"\n', "dataset_floor is a share"),
         ("[[datasets]\n", "not valid TOML"),
     ],
 )

@@ -21,6 +21,7 @@ import json
 import sys
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,9 +29,13 @@ from sieve.cli._common import dataset_path, open_restricted
 from sieve.errors import ConfigError
 from sieve.pipeline.mixture import (
     DATASET_SPLITS,
+    DEFAULT_DATASET_FLOOR,
+    PRIMITIVE_SPACES,
     Mixture,
     MixtureDataset,
+    budget_shares,
     folder_names,
+    guaranteed_counts,
     load_mixture,
     split_budget,
 )
@@ -58,7 +63,26 @@ def add_mixture_args(p: argparse.ArgumentParser) -> None:
         choices=list(DATASET_SPLITS),
         default=None,
         help="how the budget is split over several datasets: proportional (default; each"
-        " dataset its share by episode count, selected as a separate run with that count)",
+        " dataset its share by episode count, selected as a separate run with that count)"
+        " or exposure (each dataset a guaranteed part, the rest by the exposure objective"
+        " across datasets)",
+    )
+    g.add_argument(
+        "--dataset-floor",
+        type=float,
+        default=None,
+        metavar="F",
+        help=f"exposure split: each dataset keeps at least F x its proportional share"
+        f" (default {DEFAULT_DATASET_FLOOR}; 1 is the proportional split)",
+    )
+    g.add_argument(
+        "--primitives",
+        dest="mixture_primitives",
+        choices=list(PRIMITIVE_SPACES),
+        default=None,
+        help="exposure split: primitives per dataset, or shared over the datasets (one"
+        " feature space); auto (default): shared for video/image features and for proprio"
+        " with identical column layouts, else per dataset",
     )
 
 
@@ -72,8 +96,13 @@ def is_mixture(args: argparse.Namespace) -> bool:
         args.dataset = given[0] if given else None
     elif getattr(args, "mixture", None) is not None:
         return True
-    if getattr(args, "dataset_split", None) is not None:
-        raise ConfigError("--dataset-split is for several datasets (DATASETs or --mixture)")
+    for flag, dest in (
+        ("--dataset-split", "dataset_split"),
+        ("--dataset-floor", "dataset_floor"),
+        ("--primitives", "mixture_primitives"),
+    ):
+        if getattr(args, dest, None) is not None:
+            raise ConfigError(f"{flag} is for several datasets (DATASETs or --mixture)")
     return False
 
 
@@ -109,6 +138,8 @@ def _dataset_args(
     sub.out = Path(args.out) / folder
     sub.mixture = None
     sub.dataset_split = None
+    sub.dataset_floor = None
+    sub.mixture_primitives = None
     for dest, value in ds.options.items():
         setattr(sub, dest, value)
     check_numeric_options(sub)
@@ -136,6 +167,66 @@ def _pool(sub: argparse.Namespace) -> tuple[dict[int, int], dict[str, Any]]:
     return lengths, about
 
 
+@dataclass
+class _MixturePlan:
+    """A mixture run, every dataset checked; nothing written yet."""
+
+    mixture: Mixture
+    budget: float | int
+    split: str
+    names: list[str]
+    paths: list[Path]
+    subs: list[argparse.Namespace]
+    writes: list[str]
+
+
+def _plan_mixture(
+    args: argparse.Namespace, check_one: Callable[[argparse.Namespace], object] | None
+) -> _MixturePlan:
+    from sieve.io.mixture_files import MIXTURE_FILE, SNIPPET_FILES
+    from sieve.io.output_guard import check_run_output
+    from sieve.pipeline.config import parse_budget
+
+    mixture = _mixture_of(args)
+    budget_text = args.budget if args.budget is not None else mixture.budget
+    if budget_text is None:
+        raise ConfigError("--budget is required (or budget = ... in the --mixture file)")
+    budget = parse_budget(budget_text)
+    split = args.dataset_split or mixture.dataset_split or "proportional"
+    if split != "exposure":
+        for flag, dest in (
+            ("--dataset-floor", "dataset_floor"),
+            ("--primitives", "mixture_primitives"),
+        ):
+            if getattr(args, dest, None) is not None:
+                raise ConfigError(f"{flag} is for --dataset-split exposure")
+    floor = getattr(args, "dataset_floor", None)
+    if floor is not None and not 0.0 <= floor <= 1.0:
+        raise ConfigError(
+            f"--dataset-floor is a share of each dataset's count in [0, 1], got {floor}"
+        )
+    names = folder_names(mixture.datasets)
+    paths = [dataset_path(ds.source, allow_download=args.allow_download) for ds in mixture.datasets]
+    writes = [MIXTURE_FILE, *SNIPPET_FILES, *names]
+    check_run_output(args.out, command=MIXTURE_COMMAND, inputs=paths, writes=writes)
+    subs = [
+        _dataset_args(args, ds, name, path)
+        for ds, name, path in zip(mixture.datasets, names, paths, strict=True)
+    ]
+    if check_one is not None:
+        for sub in subs:
+            probe = copy.copy(sub)
+            probe.budget = str(budget_text)
+            plan = check_one(probe)
+            if split == "exposure" and getattr(plan, "config", True) is None:
+                raise ConfigError(
+                    f"--dataset-split exposure moves budget by SIEVE's structure; method"
+                    f" {args.method!r} has none: use a SIEVE method (sieve-plus, sieve) or"
+                    " --dataset-split proportional"
+                )
+    return _MixturePlan(mixture, budget, split, names, paths, subs, writes)
+
+
 def run_mixture(
     args: argparse.Namespace,
     *,
@@ -147,68 +238,115 @@ def run_mixture(
     ``check_one`` checks one dataset's arguments without writing anything; every dataset
     is checked with it before the run folder is made.
     """
-    from sieve.io.mixture_files import MIXTURE_FILE, SNIPPET_FILES, mixture_doc, write_mixture
-    from sieve.io.output_guard import (
-        RESUMABLE,
-        check_run_output,
-        finish_run_dir,
-        invalidate,
-        prepare_run_dir,
-    )
-    from sieve.pipeline.config import parse_budget, resolve_budget
+    from sieve.io.mixture_files import MIXTURE_FILE, mixture_doc, write_mixture
+    from sieve.io.output_guard import RESUMABLE, finish_run_dir, invalidate, prepare_run_dir
+    from sieve.pipeline.config import resolve_budget
 
-    mixture = _mixture_of(args)
-    budget_text = args.budget if args.budget is not None else mixture.budget
-    if budget_text is None:
-        raise ConfigError("--budget is required (or budget = ... in the --mixture file)")
-    budget = parse_budget(budget_text)
-    split = args.dataset_split or mixture.dataset_split or "proportional"
-    names = folder_names(mixture.datasets)
-    paths = [dataset_path(ds.source, allow_download=args.allow_download) for ds in mixture.datasets]
-    writes = [MIXTURE_FILE, *SNIPPET_FILES, *names]
-    check_run_output(args.out, command=MIXTURE_COMMAND, inputs=paths, writes=writes)
     started = time.perf_counter()
-    subs = [
-        _dataset_args(args, ds, name, path)
-        for ds, name, path in zip(mixture.datasets, names, paths, strict=True)
-    ]
-    if check_one is not None:
-        for sub in subs:
-            probe = copy.copy(sub)
-            probe.budget = str(budget_text)
-            check_one(probe)
-    pools = [_pool(sub) for sub in subs]
+    plan = _plan_mixture(args, check_one)
+    datasets = plan.mixture.datasets
+    pools = [_pool(sub) for sub in plan.subs]
     sizes = [len(lengths) for lengths, _ in pools]
-    total = resolve_budget(budget, sum(sizes))
-    counts = split_budget(
-        sizes,
-        total,
-        floors=[ds.floor for ds in mixture.datasets],
-        caps=[ds.cap for ds in mixture.datasets],
-        keep_all=[ds.keep_all for ds in mixture.datasets],
-    )
-    run_dir = prepare_run_dir(args.out, MIXTURE_COMMAND, writes)
+    total = resolve_budget(plan.budget, sum(sizes))
+    bounds: dict[str, Any] = {
+        "floors": [ds.floor for ds in datasets],
+        "caps": [ds.cap for ds in datasets],
+        "keep_all": [ds.keep_all for ds in datasets],
+    }
+    counts = split_budget(sizes, total, **bounds)
+    run_dir = prepare_run_dir(args.out, MIXTURE_COMMAND, plan.writes)
     invalidate(args.out, [MIXTURE_FILE])
-    outcomes = []
-    for i, (sub, ds, count) in enumerate(zip(subs, mixture.datasets, counts, strict=True)):
+    about: dict[str, Any] = {}
+    if plan.split == "exposure":
+        picked, about = _select_exposure(args, plan, sizes, total, counts, bounds, run_one)
+    else:
+        picked = _select_proportional(args, plan, sizes, counts, run_one)
+    outcomes = [
+        _outcome(ds, plan.names[i], plan.paths[i], pools[i], chosen, count, extra)
+        for i, (ds, (chosen, count, extra)) in enumerate(zip(datasets, picked, strict=True))
+    ]
+    method = getattr(args, "method", None) or DEFAULT_METHOD
+    doc = mixture_doc(
+        outcomes, budget=plan.budget, budget_episodes=total, dataset_split=plan.split,
+        method=method, seed=args.seed, about=about,
+    )  # fmt: skip
+    write_mixture(args.out, doc)
+    finish_run_dir(run_dir, keep=RESUMABLE | set(plan.names))
+    _print_table(args, doc, time.perf_counter() - started)
+    return 0
+
+
+_Chosen = tuple[list[int], int, dict[str, Any]]
+
+
+def _select_proportional(
+    args: argparse.Namespace,
+    plan: _MixturePlan,
+    sizes: Sequence[int],
+    counts: Sequence[int],
+    run_one: Callable[[argparse.Namespace], int],
+) -> list[_Chosen]:
+    """Each dataset selected with its proportional count."""
+    out: list[_Chosen] = []
+    for i, (sub, ds, count) in enumerate(
+        zip(plan.subs, plan.mixture.datasets, counts, strict=True)
+    ):
         _say(
-            args, f"[{i + 1}/{len(subs)}] {names[i]}: {ds.source} ({count} of {sizes[i]} episodes)"
+            args,
+            f"[{i + 1}/{len(plan.subs)}] {plan.names[i]}: {ds.source} ({count} of {sizes[i]}"
+            " episodes)",
         )
         selected: list[int] = []
         if count > 0:
             sub.budget = "1.0" if ds.keep_all else str(count)
             run_one(sub)
             selected = _selected(sub.out)
-        outcomes.append(_outcome(ds, names[i], paths[i], pools[i], selected, count))
-    method = getattr(args, "method", None) or DEFAULT_METHOD
-    doc = mixture_doc(
-        outcomes, budget=budget, budget_episodes=total, dataset_split=split, method=method,
-        seed=args.seed,
+        out.append((selected, count, {}))
+    return out
+
+
+def _select_exposure(
+    args: argparse.Namespace,
+    plan: _MixturePlan,
+    sizes: Sequence[int],
+    total: int,
+    counts: Sequence[int],
+    bounds: dict[str, Any],
+    run_one: Callable[[argparse.Namespace], int],
+) -> tuple[list[_Chosen], dict[str, Any]]:
+    """Each dataset its guaranteed count, the rest by the exposure objective
+    (:mod:`sieve.cli._mixture_exposure`)."""
+    import math
+
+    from sieve.cli._mixture_exposure import run_exposure
+
+    mixture = plan.mixture
+    floor = args.dataset_floor if args.dataset_floor is not None else mixture.dataset_floor
+    floor = DEFAULT_DATASET_FLOOR if floor is None else float(floor)
+    shares = budget_shares(sizes, total, **bounds)
+    guaranteed = guaranteed_counts(
+        shares, counts, total, dataset_floor=floor, floors=bounds["floors"],
+        keep_all=bounds["keep_all"],
     )  # fmt: skip
-    write_mixture(args.out, doc)
-    finish_run_dir(run_dir, keep=RESUMABLE | set(names))
-    _print_table(args, doc, time.perf_counter() - started)
-    return 0
+    caps = [
+        None if cap is None else max(count, math.floor(cap * total))
+        for cap, count in zip(bounds["caps"], counts, strict=True)
+    ]
+    asked = args.mixture_primitives or mixture.primitives or "auto"
+    result = run_exposure(
+        plan.subs, counts=counts, guaranteed=guaranteed, caps=caps,
+        keep_all=bounds["keep_all"], total=total, asked_primitives=asked, seed=args.seed,
+        run_one=run_one, say=lambda line: _say(args, line),
+    )  # fmt: skip
+    chosen = [
+        (result.selected[i], result.counts[i],
+         {"guaranteed_episodes": guaranteed[i], "proportional_episodes": int(counts[i])})
+        for i in range(len(plan.subs))
+    ]  # fmt: skip
+    about = {"dataset_floor": floor, "primitives": result.primitives, "primitives_asked": asked}
+    if result.coverage:
+        about["coverage"] = result.coverage
+    return chosen, about
 
 
 def _selected(folder: Path) -> list[int]:
@@ -223,6 +361,7 @@ def _outcome(
     pool: tuple[dict[int, int], dict[str, Any]],
     selected: Sequence[int],
     count: int,
+    extra: dict[str, Any],
 ) -> Any:
     from sieve.io.mixture_files import DatasetOutcome
 
@@ -248,6 +387,7 @@ def _outcome(
         keep_all=ds.keep_all,
         floor=ds.floor,
         cap=ds.cap,
+        extra=extra,
     )
 
 

@@ -139,7 +139,9 @@ _SHORT_HELP: dict[str, tuple[str, str | None]] = {
     "--no-cache": ("no feature cache in DIR/embeddings/", None),
     "--no-progress": ("no progress bars or stage lines", None),
     "--mixture": ("a mix.toml of datasets (docs/mixtures.md)", None),
-    "--dataset-split": ("budget split over the datasets", "NAME"),
+    "--dataset-split": ("budget split: proportional (default) or exposure", "NAME"),
+    "--dataset-floor": ("exposure split: each dataset's guaranteed share", None),
+    "--primitives": ("exposure split: auto, per-dataset or shared", "NAME"),
 }
 
 

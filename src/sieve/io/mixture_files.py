@@ -24,7 +24,7 @@ import json
 import pprint
 import shlex
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -70,6 +70,8 @@ class DatasetOutcome:
     keep_all: bool = False
     floor: float | None = None
     cap: float | None = None
+    #: split-specific numbers (exposure: guaranteed_episodes, proportional_episodes)
+    extra: Mapping[str, Any] = field(default_factory=dict)
 
 
 def _share(part: float, whole: float) -> float:
@@ -84,8 +86,10 @@ def mixture_doc(
     dataset_split: str,
     method: str,
     seed: int,
+    about: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The content of ``mixture.json`` (JSON-able, without times)."""
+    """The content of ``mixture.json`` (JSON-able, without times); ``about``: what the
+    split adds at the top level (exposure: dataset_floor, primitives, coverage)."""
     rows: list[dict[str, Any]] = []
     for o in outcomes:
         kept = sorted(int(e) for e in o.selected)
@@ -107,6 +111,7 @@ def mixture_doc(
                 "episodes_after": len(kept),
                 "frames_after": int(sum(o.lengths[e] for e in kept)),
                 "selected_episodes": kept,
+                **o.extra,
             }
         )
     kept_eps = sum(r["episodes_after"] for r in rows)
@@ -129,6 +134,7 @@ def mixture_doc(
         "episodes_after": kept_eps,
         "frames_after": kept_frames,
         "datasets": rows,
+        **(about or {}),
     }
 
 

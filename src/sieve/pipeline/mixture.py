@@ -8,11 +8,15 @@ episode restrictions). This module holds the parts that need no dataset:
 - :func:`split_budget`: the mixture's budget -> one episode count per dataset
   (``--dataset-split proportional``: each dataset its share by episode count, with an
   optional floor and cap on its share of the budget, rounded by the largest remainder);
+  :func:`budget_shares` gives the exact shares behind it;
+- :func:`guaranteed_counts`: what ``--dataset-split exposure`` guarantees each dataset
+  before the rest of the budget moves by the exposure objective
+  (:mod:`sieve.pipeline.mixture_exposure`);
 - :func:`folder_names`: a safe, unique folder name per dataset (its run folder under
   ``--out``).
 
-The selection across datasets by the exposure objective (issue 40, item 2) is not built
-yet; ``proportional`` reproduces a separate ``sieve select`` of each dataset exactly.
+``proportional`` reproduces a separate ``sieve select`` of each dataset exactly;
+``exposure`` does too, each dataset with the count the exposure objective gives it.
 """
 
 from __future__ import annotations
@@ -32,18 +36,27 @@ from sieve.io.names import bad_component
 __all__ = [
     "DATASET_OPTIONS",
     "DATASET_SPLITS",
+    "PRIMITIVE_SPACES",
     "RESERVED_NAMES",
     "Mixture",
     "MixtureDataset",
+    "budget_shares",
     "dataset_label",
     "folder_names",
+    "guaranteed_counts",
     "load_mixture",
     "safe_folder_name",
     "split_budget",
 ]
 
-#: The ways a mixture's budget is split over its datasets (only this one is built so far).
-DATASET_SPLITS = ("proportional",)
+#: The ways a mixture's budget is split over its datasets (the first is the default).
+DATASET_SPLITS = ("proportional", "exposure")
+
+#: Whether the datasets of an ``exposure`` split share one primitive vocabulary.
+PRIMITIVE_SPACES = ("auto", "per-dataset", "shared")
+
+#: The default share of its proportional count each dataset is guaranteed (``exposure``).
+DEFAULT_DATASET_FLOOR = 0.5
 
 #: mix.toml per-dataset key -> the ``sieve select`` option (argparse dest) it sets.
 DATASET_OPTIONS: dict[str, str] = {
@@ -65,7 +78,7 @@ DATASET_OPTIONS: dict[str, str] = {
 _MIXTURE_KEYS = ("source", "name", "floor", "cap", "keep_all")
 
 #: Top-level keys of mix.toml.
-_TOP_KEYS = ("budget", "dataset_split", "datasets")
+_TOP_KEYS = ("budget", "dataset_split", "dataset_floor", "primitives", "datasets")
 
 #: Names a dataset's folder may not take: the files beside it, and folder names that would
 #: make the run folder look like a dataset.
@@ -95,11 +108,14 @@ class MixtureDataset:
 
 @dataclass(frozen=True)
 class Mixture:
-    """The datasets of a mixture, and the budget and split a ``mix.toml`` gives (or None)."""
+    """The datasets of a mixture, and the budget, split, dataset floor and primitive space
+    a ``mix.toml`` gives (or None)."""
 
     datasets: tuple[MixtureDataset, ...]
     budget: str | None = None
     dataset_split: str | None = None
+    dataset_floor: float | None = None
+    primitives: str | None = None
 
 
 def load_mixture(path: str | Path) -> Mixture:
@@ -134,12 +150,17 @@ def load_mixture(path: str | Path) -> Mixture:
     budget = doc.get("budget")
     if budget is not None and (isinstance(budget, bool) or not isinstance(budget, int | float)):
         raise ConfigError(f"--mixture {path}: budget must be a number, got {budget!r}")
-    split = doc.get("dataset_split")
-    if split is not None and split not in DATASET_SPLITS:
-        raise ConfigError(
-            f"--mixture {path}: dataset_split {split!r} is not one of {', '.join(DATASET_SPLITS)}"
-        )
-    return Mixture(datasets, None if budget is None else str(budget), split)
+    split = _choice(doc, "dataset_split", DATASET_SPLITS, path)
+    spaces = _choice(doc, "primitives", PRIMITIVE_SPACES, path)
+    floor = _share(doc.get("dataset_floor"), "dataset_floor", f"--mixture {path}")
+    return Mixture(datasets, None if budget is None else str(budget), split, floor, spaces)
+
+
+def _choice(doc: Mapping[str, Any], key: str, choices: Sequence[str], path: Path) -> str | None:
+    value = doc.get(key)
+    if value is not None and value not in choices:
+        raise ConfigError(f"--mixture {path}: {key} {value!r} is not one of {', '.join(choices)}")
+    return value
 
 
 def _dataset_entry(entry: object, index: int, path: Path) -> MixtureDataset:
@@ -219,9 +240,8 @@ def _share(value: Any, key: str, where: str) -> float | None:
     if value is None:
         return None
     if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= 1:
-        raise ConfigError(
-            f"{where}: {key} is a share of the mixture's budget in [0, 1], got {value!r}"
-        )
+        what = "its proportional count" if key == "dataset_floor" else "the mixture's budget"
+        raise ConfigError(f"{where}: {key} is a share of {what} in [0, 1], got {value!r}")
     return float(value)
 
 
@@ -235,24 +255,21 @@ def _local(source: str, base: Path) -> str:
 # -- the budget split ------------------------------------------------------------------------
 
 
-def split_budget(
+def budget_shares(
     sizes: Sequence[int],
     total: int,
     *,
     floors: Sequence[float | None] | None = None,
     caps: Sequence[float | None] | None = None,
     keep_all: Sequence[bool] | None = None,
-) -> list[int]:
-    """Episodes per dataset for a mixture budget of ``total`` episodes (``proportional``).
+) -> list[Fraction]:
+    """The exact (rational) share of ``total`` episodes of each dataset (``proportional``).
 
     A ``keep_all`` dataset takes all its episodes; the rest of the budget goes to the other
     datasets in proportion to their episode counts, each share held within ``floor`` and
     ``cap`` (fractions of ``total``) and within the dataset's size: a dataset held at a
     bound keeps it, the others share what is left, again in proportion, until no share
-    crosses a bound. The exact (rational) shares are rounded by the largest remainder:
-    every dataset gets the whole part of its share, and the episodes left go one each to
-    the largest fractional parts, the earlier dataset first on a tie. Without bounds the
-    result is each dataset's proportional share, and the counts sum to ``total``.
+    crosses a bound. The shares sum to ``total``.
     """
     n = len(sizes)
     floors = list(floors) if floors is not None else [None] * n
@@ -271,14 +288,61 @@ def split_budget(
     low = {i: min(Fraction(sizes[i]), _bound(floors[i], total, 0)) for i in free}
     high = {i: min(Fraction(sizes[i]), _bound(caps[i], total, sizes[i])) for i in free}
     shares = _bounded_shares(sizes, free, Fraction(rest), low, high)
-    counts = [sizes[i] if whole[i] else 0 for i in range(n)]
-    for i in free:
-        counts[i] = math.floor(shares[i])
-    left = rest - sum(counts[i] for i in free)
-    order = sorted(free, key=lambda i: (-(shares[i] - counts[i]), i))
+    return [Fraction(sizes[i]) if whole[i] else shares[i] for i in range(n)]
+
+
+def split_budget(
+    sizes: Sequence[int],
+    total: int,
+    *,
+    floors: Sequence[float | None] | None = None,
+    caps: Sequence[float | None] | None = None,
+    keep_all: Sequence[bool] | None = None,
+) -> list[int]:
+    """Episodes per dataset for a mixture budget of ``total`` episodes (``proportional``).
+
+    The exact shares of :func:`budget_shares` rounded by the largest remainder: every
+    dataset gets the whole part of its share, and the episodes left go one each to the
+    largest fractional parts, the earlier dataset first on a tie. Without bounds the result
+    is each dataset's proportional share, and the counts sum to ``total``.
+    """
+    shares = budget_shares(sizes, total, floors=floors, caps=caps, keep_all=keep_all)
+    counts = [math.floor(share) for share in shares]
+    left = total - sum(counts)
+    order = sorted(range(len(shares)), key=lambda i: (-(shares[i] - counts[i]), i))
     for i in order[:left]:
         counts[i] += 1
     return counts
+
+
+def guaranteed_counts(
+    shares: Sequence[Fraction],
+    counts: Sequence[int],
+    total: int,
+    *,
+    dataset_floor: float,
+    floors: Sequence[float | None],
+    keep_all: Sequence[bool],
+) -> list[int]:
+    """Episodes each dataset keeps whatever the exposure objective says (``exposure``).
+
+    The rule of the task floors (``--task-floor``): ``dataset_floor`` x the dataset's exact
+    proportional share (``shares``, from :func:`budget_shares`), rounded up, and at least
+    its own ``floor`` x ``total`` (rounded up), never more than its proportional count
+    (``counts``). A ``keep_all`` dataset keeps its count (every episode). With
+    ``dataset_floor`` 1 every dataset is guaranteed its proportional count.
+    """
+    if not 0.0 <= dataset_floor <= 1.0:
+        raise ConfigError(f"--dataset-floor must be in [0, 1], got {dataset_floor!r}")
+    factor = Fraction(str(dataset_floor))
+    out = []
+    for share, count, own, whole in zip(shares, counts, floors, keep_all, strict=True):
+        if whole:
+            out.append(int(count))
+            continue
+        wanted = max(math.ceil(factor * share), math.ceil(_bound(own, total, 0)))
+        out.append(min(int(count), wanted))
+    return out
 
 
 def _bound(share: float | None, total: int, default: int) -> Fraction:

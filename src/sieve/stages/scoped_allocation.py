@@ -496,6 +496,7 @@ def cross_scope_fill(
     transitions: bool = True,
     backend: str = "auto",
     exposure: str = "pool",
+    held: np.ndarray | None = None,
 ) -> np.ndarray:
     """Spend ``budget`` more episodes over the (scope, pattern) buckets of every scope at
     once, continuing the exposure objective from what each bucket already keeps.
@@ -510,8 +511,9 @@ def cross_scope_fill(
     weights are the pool's, as in the paper); ``bucket``/``bucket_budget``: per episode
     position, its (scope, pattern) bucket and that bucket's budget so far. The same tiers
     as :func:`guarded_allocate`: clean episodes of common buckets first, then those of
-    buckets rare in their scope, then flagged episodes. Returns the episodes added per
-    bucket.
+    buckets rare in their scope, then flagged episodes. ``held``: (B,) bool, buckets that
+    take no more episodes (what they keep still counts in the objective). Returns the
+    episodes added per bucket.
     """
     num_b = int(bucket.max()) + 1 if bucket.size else 0
     pattern_of = np.zeros(num_b, dtype=np.int64)
@@ -533,6 +535,9 @@ def cross_scope_fill(
         rare = np.zeros(num_b, dtype=bool)
     clean_left = clean - np.minimum(kept, clean)
     bad_left = bad - (kept - np.minimum(kept, clean))
+    if held is not None:
+        clean_left = np.where(held, 0, clean_left)
+        bad_left = np.where(held, 0, bad_left)
     pool = exposure_terms(patterns, weights=weights, primitives=primitives, transitions=transitions)
     terms = ExposureTerms(
         m=pool.m[pattern_of], w=pool.w, sizes=sizes, kinds=pool.kinds, w_int=pool.w_int

@@ -1,0 +1,175 @@
+"""Primitives across the datasets of a mixture: one vocabulary, or one per dataset.
+
+``--primitives per-dataset``: every dataset keeps the primitives its own run found; a
+primitive of one dataset is never the same term as one of another, so the budget moves
+by how saturated each dataset's own structure is.
+
+``--primitives shared``: the segment features of every dataset (as their runs cached them
+in ``embeddings/``) are pooled, reduced and clustered once, with the K search of a single
+run (:func:`sieve.pipeline.run.select_from_arrays`); a "grasp" in one dataset and in
+another is then one primitive, and a dataset whose primitives and transitions the others
+already show gains little. It needs one feature space: the same encoder and feature width
+in every dataset.
+
+``--primitives auto`` (the default) chooses shared when every dataset was embedded by the
+same encoder into features of the same width and, for the proprio encoder, from the same
+state/action columns (the same robot's layout, e.g. one setup recorded in several
+sessions); per dataset otherwise. Proprio features are standardised on each dataset's own
+statistics, so two robots whose layouts merely have the same width do not share a space
+unless asked (``shared``).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sieve.errors import ConfigError
+from sieve.pipeline.mixture_exposure import RunStructure
+
+__all__ = ["SharedPrimitives", "choose_space", "feature_store", "shared_primitives"]
+
+log = logging.getLogger(__name__)
+
+_ONE_SPACE_ENCODERS = ("vjepa2", "image")
+
+
+def feature_store(
+    folder: str | Path, selection: dict[str, Any]
+) -> tuple[Path, dict[str, Any]] | None:
+    """The embedding store under a run folder that holds the features its selection used
+    (same dataset fingerprint, encoder and segmentation), and its key; None if absent."""
+    import pyarrow.parquet as pq
+
+    from sieve.encoders.store import segmentation_hash
+
+    root = Path(folder) / "embeddings"
+    if not root.is_dir():
+        return None
+    segments = pq.read_table(Path(folder) / "segments.parquet")
+    spans: dict[int, list[tuple[int, int]]] = {}
+    for ep, start, end in zip(
+        segments.column("episode_index").to_pylist(),
+        segments.column("start_frame").to_pylist(),
+        segments.column("end_frame").to_pylist(),
+        strict=True,
+    ):
+        if start is None or end is None:
+            return None
+        spans.setdefault(int(ep), []).append((int(start), int(end)))
+    wanted = {
+        "dataset_fingerprint": selection.get("dataset", {}).get("fingerprint"),
+        "encoder": selection.get("config", {}).get("encoder"),
+        "segmentation": segmentation_hash(spans),
+    }
+    for key_file in sorted(root.glob("*/key.json")):
+        key = json.loads(key_file.read_text(encoding="utf-8"))
+        if all(key.get(k) == v for k, v in wanted.items()):
+            return key_file.parent, key
+    return None
+
+
+def _layout(selection: dict[str, Any], key: dict[str, Any] | None) -> tuple[Any, ...]:
+    encoder = selection.get("config", {}).get("encoder")
+    columns = None if key is None else tuple(key.get("settings", {}).get("columns") or ())
+    return (encoder, selection.get("feature_dim"), columns)
+
+
+def choose_space(
+    asked: str, selections: Sequence[dict[str, Any]], keys: Sequence[dict[str, Any] | None]
+) -> str:
+    """``per-dataset`` or ``shared`` for ``--primitives asked`` (see the module doc)."""
+    layouts = [_layout(s, k) for s, k in zip(selections, keys, strict=True)]
+    one_width = len({(enc, dim) for enc, dim, _ in layouts}) == 1
+    if asked == "shared":
+        if not one_width:
+            found = ", ".join(f"{enc} ({dim} dims)" for enc, dim, _ in layouts)
+            raise ConfigError(
+                "--primitives shared needs one feature space, the same encoder and feature"
+                f" width in every dataset; the datasets have {found}: use --primitives"
+                " per-dataset"
+            )
+        return "shared"
+    if asked == "per-dataset":
+        return "per-dataset"
+    if any(k is None for k in keys) or not one_width:
+        return "per-dataset"
+    encoder = layouts[0][0]
+    if encoder in _ONE_SPACE_ENCODERS or len(set(layouts)) == 1:
+        return "shared"
+    return "per-dataset"
+
+
+@dataclass(frozen=True)
+class SharedPrimitives:
+    """One primitive vocabulary over every dataset's segments."""
+
+    labels: list[np.ndarray]  # per dataset, the shared id of each segment (sorted order)
+    k: int
+
+
+def shared_primitives(
+    folders: Sequence[Path],
+    runs: Sequence[RunStructure],
+    selections: Sequence[dict[str, Any]],
+    stores: Sequence[tuple[Path, dict[str, Any]] | None],
+    *,
+    seed: int,
+) -> SharedPrimitives:
+    """Cluster the union of the datasets' cached segment features into one vocabulary: the
+    PCA and K search of a single ``sieve`` run, with the first dataset's K-search options."""
+    from sieve.encoders.store import EmbeddingStore
+    from sieve.pipeline.config import SelectConfig
+    from sieve.pipeline.run import select_from_arrays
+    from sieve.stages.primitives import PrimitiveConfig
+
+    values, episode, segment, sizes = [], [], [], []
+    shift = 0
+    for folder, structure, store in zip(folders, runs, stores, strict=True):
+        if store is None:
+            raise ConfigError(
+                f"{folder}: no cached segment features (embeddings/) to share primitives"
+                " across datasets; rerun without --no-cache, or use --primitives per-dataset"
+            )
+        wanted = set(structure.episodes.tolist())
+        chunks = list(EmbeddingStore(store[0], store[1]).iter_chunks(episodes=wanted))
+        ep = np.concatenate([c[0] for c in chunks])
+        if ep.size != structure.labels.size:
+            raise ConfigError(
+                f"{store[0]} holds {ep.size} segments of the run's episodes, the run has"
+                f" {structure.labels.size}; rerun the mixture (or use --primitives per-dataset)"
+            )
+        seg = np.concatenate([c[1] for c in chunks])
+        vec = np.concatenate([c[2] for c in chunks], axis=0)
+        order = np.lexsort((seg, ep))
+        dense = np.unique(ep, return_inverse=True)[1].reshape(-1)
+        values.append(vec[order])
+        episode.append(dense[order] + shift)
+        segment.append(seg[order])
+        sizes.append(int(order.size))
+        shift += int(dense.max()) + 1
+    options = dict(selections[0].get("config", {}))
+    primitives: dict[str, Any] = {
+        k: tuple(v) if k == "k_list" and v is not None else v
+        for k, v in dict(options.get("primitives", {})).items()
+    }
+    config = SelectConfig(
+        primitives=PrimitiveConfig(**primitives),
+        n_components=int(options.get("n_components", 256)),
+        seed=int(seed),
+    )
+    run = select_from_arrays(
+        np.concatenate(values, axis=0), np.concatenate(episode), np.concatenate(segment), 1,
+        config=config,
+    )  # fmt: skip
+    labels = np.asarray(run.segments.column("primitive").to_numpy(), dtype=np.int64)
+    bounds = np.cumsum([0, *sizes])
+    log.info("shared primitives: K = %d over %d datasets' segments", run.k, len(folders))
+    return SharedPrimitives([labels[a:b] for a, b in itertools.pairwise(bounds)], run.k)
