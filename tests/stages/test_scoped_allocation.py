@@ -458,3 +458,21 @@ def test_sqrt_split_in_the_scoped_allocation() -> None:
         SelectConfig(task_scope=True, task_split="sqrt", task_floor=0.5)
     with pytest.raises(ConfigError, match="task_split must be"):
         SelectConfig(task_scope=True, task_split="log")
+
+
+def test_held_buckets_take_no_more_episodes_but_still_count() -> None:
+    """Held buckets keep what they have; the budget goes to the others, and what the held
+    ones keep still lowers the gain of the primitives they show."""
+    from sieve.stages.scoped_allocation import cross_scope_fill
+
+    labels, offsets, episodes, scope = _random_pool(11, 200, 3)
+    pats = build_patterns(labels, offsets, episodes, num_primitives=6)
+    bucket = pats.bucket_of_episode
+    start = np.zeros(pats.num_patterns, dtype=np.int64)
+    free = cross_scope_fill(pats, bucket, start[bucket], scope, 50)
+    held = free > 0
+    held[np.flatnonzero(held)[1:]] = False  # hold the first bucket the free fill used
+    again = cross_scope_fill(pats, bucket, start[bucket], scope, 50, held=held)
+    assert again.sum() == 50
+    assert again[held].sum() == 0
+    assert not np.array_equal(again, free)
