@@ -175,6 +175,55 @@ def _so101_dataset(root: Path) -> Path:
     return _write(root, "v3.0", feats, episodes)
 
 
+# -- (d) a bimanual arm whose grippers are named left_gripper / right_gripper --------------
+
+ARM_JOINTS = ["waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate"]
+BIMANUAL_NAMES = [f"{side}_{j}" for side in ("left", "right") for j in [*ARM_JOINTS, "gripper"]]
+LEFT_GRIPPER, RIGHT_GRIPPER = (
+    BIMANUAL_NAMES.index("left_gripper"),
+    BIMANUAL_NAMES.index("right_gripper"),
+)
+
+
+def _bimanual_episodes(idle_right: bool = False) -> list[dict[str, np.ndarray]]:
+    """Both grippers open at 1.0 and close to 0.1 at LEFT_EVENTS / RIGHT_EVENTS (an idle
+    right gripper only shakes around open)."""
+    rng = np.random.default_rng(13)
+    episodes = []
+    for left, right in zip(LEFT_EVENTS, RIGHT_EVENTS, strict=True):
+        length = 100
+        q = np.cumsum(rng.normal(0, 0.02, size=(length, 14)), axis=0)
+        q[:, LEFT_GRIPPER] = _grasp(length, left, 1.0, 0.1) + rng.normal(0, 0.01, length)
+        right_signal = np.ones(length) if idle_right else _grasp(length, right, 1.0, 0.1)
+        q[:, RIGHT_GRIPPER] = right_signal + rng.normal(0, 0.01, length)
+        state = (q + rng.normal(0, 0.005, size=q.shape)).astype(np.float32)
+        episodes.append({"observation.state": state, "action": q.astype(np.float32)})
+    return episodes
+
+
+def _bimanual_dataset(root: Path, idle_right: bool = False) -> Path:
+    feats = {"observation.state": _feature(BIMANUAL_NAMES), "action": _feature(BIMANUAL_NAMES)}
+    return _write(root, "v3.0", feats, _bimanual_episodes(idle_right))
+
+
+def _bimanual_keys_dataset(root: Path) -> Path:
+    """The same robot stored as one feature per part: ``action.left_gripper`` ..."""
+    episodes = []
+    for data in _bimanual_episodes():
+        split: dict[str, np.ndarray] = {}
+        for prefix in ("observation.state", "action"):
+            values = data[prefix]
+            for k, side in enumerate(("left", "right")):
+                split[f"{prefix}.{side}_arm"] = values[:, 7 * k : 7 * k + 6]
+                split[f"{prefix}.{side}_gripper"] = values[:, 7 * k + 6 : 7 * k + 7]
+        episodes.append(split)
+    feats = {
+        key: {"dtype": "float32", "shape": [values.shape[1]], "names": None}
+        for key, values in episodes[0].items()
+    }
+    return _write(root, "v3.0", feats, episodes)
+
+
 # -- helpers -------------------------------------------------------------------------------
 
 
@@ -309,6 +358,60 @@ def test_two_signals_given_with_a_bar_cut_at_both(
     for ep, (lev, rev) in enumerate(zip(LEFT_EVENTS, RIGHT_EVENTS, strict=True)):
         starts = [(r["start_frame"], 0) for r in rows if r["episode_index"] == ep]
         _assert_cuts_at(starts, sorted(lev + rev), ep)
+
+
+def _segment(root: Path, out: Path, capsys: pytest.CaptureFixture[str]) -> str:
+    assert main(["segment", str(root), "--out", str(out), "--no-progress"]) == 0
+    return capsys.readouterr().out
+
+
+@pytest.mark.parametrize("layout_kind", ["names", "keys"])
+def test_bimanual_grippers_give_one_signal_per_arm(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], layout_kind: str
+) -> None:
+    if layout_kind == "names":
+        root = _bimanual_dataset(tmp_path / "bi")
+        left, right = f"action[{LEFT_GRIPPER}]", f"action[{RIGHT_GRIPPER}]"
+    else:
+        root = _bimanual_keys_dataset(tmp_path / "bi")
+        left, right = "action.left_gripper", "action.right_gripper"
+    text = _segment(root, tmp_path / "seg", capsys)
+    assert f"using {left}|{right} (" in text, text
+    assert "left arm" in text
+    assert "right arm" in text
+    assert "every one's flips cut segments" in text
+    # each arm's own closed side, from the data (they start open, at the larger value)
+    assert re.search(rf"{re.escape(left)}: [^\n]*closed = below \S+ \(open = larger", text)
+    assert re.search(rf"{re.escape(right)}: [^\n]*closed = below \S+ \(open = larger", text)
+    rows = pq.read_table(tmp_path / "seg" / "segments.parquet").to_pylist()
+    for ep, (lev, rev) in enumerate(zip(LEFT_EVENTS, RIGHT_EVENTS, strict=True)):
+        found = [(r["start_frame"], r["gripper_state"]) for r in rows if r["episode_index"] == ep]
+        _assert_cuts_at(found, sorted(lev + rev), ep)  # the union of both arms' events
+        for start, state in found:  # closed while either gripper holds
+            holding = any(ev[0] <= start < ev[1] for ev in (lev, rev))
+            assert state == int(holding), (ep, start, found)
+
+
+def test_an_idle_gripper_of_a_bimanual_arm_is_left_out(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = _bimanual_dataset(tmp_path / "bi", idle_right=True)
+    text = _segment(root, tmp_path / "seg", capsys)
+    assert f"using action[{LEFT_GRIPPER}] (" in text, text
+    assert "the right arm shows no grasps" in text
+    rows = pq.read_table(tmp_path / "seg" / "segments.parquet").to_pylist()
+    for ep, events in enumerate(LEFT_EVENTS):
+        found = [(r["start_frame"], r["gripper_state"]) for r in rows if r["episode_index"] == ep]
+        _assert_cuts_at(found, events, ep)
+
+
+def test_one_arm_with_two_gripper_dimensions_keeps_their_mean(tmp_path: Path) -> None:
+    names = ["joint_a", "gripper_1", "gripper_2"]
+    rng = np.random.default_rng(2)
+    episodes = [{"action": rng.normal(size=(30, 3)).astype(np.float32)} for _ in range(3)]
+    root = _write(tmp_path / "one", "v3.0", {"action": _feature(names)}, episodes)
+    found = detect_gripper(open_dataset(root))
+    assert found.specs == (GripperSpec("action", (1, 2)),)
 
 
 # -- the --state / --action flags ----------------------------------------------------------

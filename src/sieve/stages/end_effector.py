@@ -36,6 +36,7 @@ __all__ = [
     "best_per_side",
     "find_candidates",
     "name_polarity",
+    "name_side",
     "name_tokens",
     "score_motion",
 ]
@@ -97,6 +98,12 @@ class Candidate:
 
 def _side(tokens: Sequence[str]) -> str | None:
     return next((_SIDES[t] for t in tokens if t in _SIDES), None)
+
+
+def name_side(name: str) -> str | None:
+    """The arm a key or a name is on: ``"left"`` (``left_gripper``, ``kLeftHandIndex``,
+    ``l_finger``), ``"right"``, or ``None`` when it does not say."""
+    return _side(name_tokens(name))
 
 
 def find_candidates(columns: Sequence[tuple[str, int, list[str] | None]]) -> list[Candidate]:

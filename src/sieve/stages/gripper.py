@@ -334,10 +334,96 @@ def detect_gripper(reader: EpisodeReader, *, min_hold: int = 5) -> GripperDetect
         return known  # a dataset format's own convention (RLDS / Open X-Embodiment)
     columns = list(reader.numeric_columns)
     ordered = sorted(columns, key=lambda c: (not c.startswith("action"), columns.index(c)))
-    found = _detect_by_gripper_name(reader, ordered)
+    found = _detect_gripper_per_arm(reader, ordered, min_hold)
+    if found is None:
+        found = _detect_by_gripper_name(reader, ordered)
     if found is None:
         found = _detect_by_motion(reader, ordered, min_hold)
     return found
+
+
+@dataclass(frozen=True)
+class _ArmGripper:
+    """The "gripper"-named dimensions of one arm in one column (``indices`` None: the
+    whole column, found by its key)."""
+
+    side: str
+    column: str
+    indices: tuple[int, ...] | None
+    labels: tuple[str, ...]
+
+    @property
+    def spec(self) -> GripperSpec:
+        return GripperSpec(self.column, self.indices)
+
+
+def _grippers_by_arm(reader: EpisodeReader, ordered: list[str]) -> list[_ArmGripper]:
+    """Per arm (left, right), the first column of ``ordered`` with a dimension named like a
+    gripper on that arm (``left_gripper``), or whose key is (``action.left_gripper``)."""
+    from sieve.stages.end_effector import name_side
+
+    found: dict[str, _ArmGripper] = {}
+    for column in ordered:
+        info = reader.features[column]
+        width = _width(tuple(info.shape))
+        key_side = name_side(column)
+        dim_names = feature_dim_names(info.names, width) or []
+        by_side: dict[str, list[int]] = {}
+        for i, name in enumerate(dim_names):
+            side = name_side(name) or key_side
+            if _KEYWORD in name.lower() and side is not None:
+                by_side.setdefault(side, []).append(i)
+        for side, hits in by_side.items():
+            labels = tuple(dim_names[i] for i in hits)
+            found.setdefault(side, _ArmGripper(side, column, tuple(hits), labels))
+        if not by_side and _KEYWORD in column.lower() and key_side is not None:
+            found.setdefault(key_side, _ArmGripper(key_side, column, None, (column,)))
+    return [found[side] for side in ("left", "right") if side in found]
+
+
+def _detect_gripper_per_arm(
+    reader: EpisodeReader, ordered: list[str], min_hold: int
+) -> GripperDetection | None:
+    """A bimanual robot whose grippers are named per arm (``left_gripper``,
+    ``right_gripper``): one signal per arm whose motion shows grasps (both arms' flips cut
+    segments), not their mean. None unless two arms have one."""
+    from sieve.stages.end_effector import MIN_SCORE, MIN_SHARE, name_polarity, score_motion
+
+    arms = _grippers_by_arm(reader, ordered)
+    if len(arms) < 2:
+        return None
+    data, offsets = _sample(reader, list(dict.fromkeys(arm.column for arm in arms)))
+    scores = []
+    for arm in arms:
+        values = data[arm.column]
+        signal = values if arm.indices is None else values[:, list(arm.indices)]
+        scores.append(score_motion(signal.mean(axis=1), offsets, min_hold)[0])
+    top = max(m.score for m in scores)
+    used = [k for k, m in enumerate(scores) if m.score >= max(MIN_SCORE, MIN_SHARE * top)]
+    used = used or list(range(len(arms)))  # named grippers, none shows grasps: all of them
+    parts = [
+        f"{arms[k].side} arm {arms[k].spec} {', '.join(map(repr, arms[k].labels))}:"
+        f" {scores[k].flips:.1f} flips per episode, bimodality {scores[k].bimodality:.2f}"
+        for k in used
+    ]
+    notes = "".join(
+        f"; the {arms[k].side} arm shows no grasps ({arms[k].spec}:"
+        f" {scores[k].flips:.1f} flips per episode)"
+        for k in range(len(arms))
+        if k not in used
+    )
+    if len(used) > 1:
+        notes += "; every one's flips cut segments"
+    specs = tuple(arms[k].spec for k in used)
+    reason = (
+        f"using {join_specs(specs)} (a gripper named per arm, one signal per arm, over"
+        f" {int(offsets.size - 1)} sampled episodes: {'; '.join(parts)}{notes})"
+    )
+    polarity = []
+    for k in used:
+        said = {name_polarity(label) for label in arms[k].labels}
+        polarity.append(said.pop() if len(said) == 1 and None not in said else "data")
+    return GripperDetection(specs[0], reason, more=specs[1:], closed_when=tuple(map(str, polarity)))
 
 
 def _detect_by_gripper_name(reader: EpisodeReader, ordered: list[str]) -> GripperDetection | None:
