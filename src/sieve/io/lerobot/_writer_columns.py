@@ -2,14 +2,15 @@
 
 What a feature declaration may say (:func:`normalise_features`), what an episode handed to
 the writer must hold (:func:`check_episode`), how its arrays become arrow columns
-(:func:`arrow_column`, :func:`episode_table`) and the ``meta/tasks.parquet`` table
+(:func:`arrow_column`, :func:`episode_table`), an episode's tasks and the task of each of
+its frames (:func:`frame_task_indices`) and the ``meta/tasks.parquet`` table
 (:func:`tasks_table`).
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -25,6 +26,7 @@ __all__ = [
     "arrow_column",
     "check_episode",
     "episode_table",
+    "frame_task_indices",
     "normalise_features",
     "tasks_table",
 ]
@@ -97,6 +99,45 @@ def tasks_table(tasks: list[str]) -> pa.Table:
         "pandas_version": "2.2.3",
     }
     return table.replace_schema_metadata({b"pandas": json.dumps(pandas_meta).encode()})
+
+
+def frame_task_indices(
+    ep: int,
+    task: str | Sequence[str],
+    frame_tasks: np.ndarray | None,
+    length: int,
+    registry: dict[str, int],
+) -> tuple[list[str], np.ndarray]:
+    """An episode's tasks and the dataset-wide ``task_index`` of each of its frames.
+
+    ``task`` is one task (every frame's) or the episode's tasks in order; ``frame_tasks``
+    (``(T,)`` integers, default all 0) says which of them each frame has. New tasks are
+    added to ``registry`` (``{text: task_index}``) in the order given, once the episode
+    has checked out.
+    """
+    tasks = [str(task)] if isinstance(task, str) else [str(t) for t in task]
+    tasks = list(dict.fromkeys(tasks))
+    if not tasks:
+        raise EpisodeDataError(f"episode {ep}: no task given; pass task='...' or a list")
+    if frame_tasks is None:
+        positions = np.zeros(length, dtype=np.int64)
+    else:
+        positions = np.asarray(frame_tasks)
+        if positions.shape != (length,) or positions.dtype.kind not in "iu":
+            raise EpisodeDataError(
+                f"episode {ep}: frame_tasks has {positions.size} values of {positions.dtype}"
+                f" for {length} frames; pass one integer per frame"
+            )
+        bad = np.flatnonzero((positions < 0) | (positions >= len(tasks)))
+        if bad.size:
+            raise EpisodeDataError(
+                f"episode {ep}: frame_tasks holds {int(positions[bad[0]])} at frame"
+                f" {int(bad[0])}, but the episode has {len(tasks)} task(s) (0..{len(tasks) - 1})"
+            )
+    for text in tasks:
+        registry.setdefault(text, len(registry))
+    lookup = np.array([registry[t] for t in tasks], dtype=np.int64)
+    return tasks, lookup[positions]
 
 
 def normalise_features(features: Mapping[str, Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
@@ -193,13 +234,14 @@ def episode_table(
     features: Mapping[str, Mapping[str, Any]],
     data_columns: list[str],
     episode_index: int,
-    task_index: int,
+    task_index: int | np.ndarray,
     first_index: int,
     fps: int,
 ) -> tuple[pa.Table, dict[str, dict[str, np.ndarray]]]:
     """One episode's parquet rows (index columns filled in) and the stats of every column.
 
-    ``first_index`` is the dataset-wide ``index`` of the episode's first frame.
+    ``first_index`` is the dataset-wide ``index`` of the episode's first frame;
+    ``task_index`` is every frame's task, or one per frame.
     """
     columns: dict[str, pa.Array] = {}
     stats: dict[str, dict[str, np.ndarray]] = {}
@@ -214,7 +256,7 @@ def episode_table(
         "frame_index": frame_index,
         "episode_index": np.full(length, episode_index, dtype=np.int64),
         "index": frame_index + first_index,
-        "task_index": np.full(length, task_index, dtype=np.int64),
+        "task_index": np.broadcast_to(np.asarray(task_index, dtype=np.int64), (length,)),
     }
     for name, values in index_values.items():
         spec = features[name]

@@ -13,7 +13,9 @@ What happens, exactly:
 - Parquet rows are copied value for value. ``episode_index`` becomes the new index,
   ``index`` is renumbered to run 0..N-1 over the new dataset, ``frame_index`` and
   ``timestamp`` restart at 0 per episode (``frame_index / fps``), ``task_index`` points into
-  the new ``meta/tasks.parquet`` (only the tasks of the kept episodes).
+  the new task table (only the tasks of the kept episodes, numbered in the order the kept
+  episodes list them). An episode keeps every task it has: its ``tasks`` list and each
+  frame's task (the source's per-frame ``task_index``, which may change within an episode).
 - Video is not re-encoded where the format allows: an episode's compressed packets are
   demuxed from the source mp4 (v2.x: its own file; v3.0: the time range
   ``[from_timestamp, to_timestamp)`` of the shared file) and muxed into the new shared
@@ -342,9 +344,13 @@ def _write_episodes(
     codecs: dict[str, tuple[str, int]] = {}  # camera -> (codec of the copied packets, episode)
     by_index = reader.decode_by_index
     reader.decode_by_index = by_index or reencode  # --reencode: the window is not needed
+    # the per-frame task of a LeRobot source (RLDS has an episode's task only)
+    frame_tasks = reader.version in layout.SUPPORTED_VERSIONS and "task_index" in reader.features
+    read_columns = [*data_columns, "task_index"] if frame_tasks else data_columns
     try:
         for ep in episodes:
-            data = reader.read_episode(ep, data_columns)
+            data = reader.read_episode(ep, read_columns)
+            source_tasks = data.pop("task_index") if frame_tasks else None
             length = reader.episode_length(ep)
             videos, samples = _episode_videos(
                 reader,
@@ -357,15 +363,47 @@ def _write_episodes(
                 reencode=reencode,
                 own_files=isinstance(writer, LeRobotV2Writer),
             )
-            task = reader.episode_task(ep)
+            tasks, positions = _episode_tasks(reader, ep, source_tasks)
             if isinstance(writer, LeRobotV2Writer):
-                writer.add_episode(data, task=task, videos=videos, frame_samples=samples)
+                writer.add_episode(
+                    data, task=tasks, videos=videos, frame_samples=samples, frame_tasks=positions
+                )
             else:  # whole files are handed only to a writer of one mp4 per episode
                 clips = cast(dict[str, np.ndarray | PacketRun], videos)
-                writer.add_episode(data, task=task, videos=clips, frame_samples=samples)
+                writer.add_episode(
+                    data, task=tasks, videos=clips, frame_samples=samples, frame_tasks=positions
+                )
             result.num_frames += length
     finally:
         reader.decode_by_index = by_index
+
+
+def _episode_tasks(
+    reader: LeRobotReader, ep: int, task_index: np.ndarray | None
+) -> tuple[list[str], np.ndarray | None]:
+    """Episode ``ep``'s tasks (those its metadata lists, then any other a frame has, by
+    first frame) and each frame's position among them, from the source's per-frame
+    ``task_index`` (None: every frame has the first task)."""
+    tasks = list(dict.fromkeys(reader.episode(ep).tasks)) or [reader.episode_task(ep)]
+    if task_index is None:
+        return tasks, None
+    source = np.asarray(task_index).reshape(-1).astype(np.int64)
+    values, first = np.unique(source, return_index=True)
+    texts = []
+    for value, frame in zip(values.tolist(), first.tolist(), strict=True):
+        text = reader.task_by_index.get(value)
+        if text is None:
+            raise EpisodeDataError(
+                f"episode {ep}: task_index {value} at frame {frame} is not in the task table"
+                f" of {reader.root} (task indices {sorted(reader.task_by_index)[:10]}); add the"
+                f" task to meta/tasks, or leave episode {ep} out of the selection"
+            )
+        texts.append(text)
+    for k in np.argsort(first, kind="stable"):
+        if texts[k] not in tasks:
+            tasks.append(texts[k])
+    lookup = np.array([tasks.index(text) for text in texts], dtype=np.int64)
+    return tasks, lookup[np.searchsorted(values, source)]
 
 
 def _export_reader(dataset: LeRobotReader | str | os.PathLike[str]) -> LeRobotReader:

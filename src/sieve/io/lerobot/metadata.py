@@ -167,6 +167,9 @@ class DatasetMetadata:
     episodes: dict[int, EpisodeInfo]
     tasks: list[str]
     features: dict[str, FeatureInfo]
+    #: the task table as written: ``{task_index: text}`` (``tasks`` is its texts in index
+    #: order); the per-frame ``task_index`` column points into it
+    task_by_index: dict[int, str] = field(default_factory=dict)
 
 
 def _features(info: dict[str, Any], info_path: Path) -> dict[str, FeatureInfo]:
@@ -263,7 +266,7 @@ def _check_file_indices(ep_dir: Path, table: pa.Table, cameras: list[str]) -> No
 
 def _load_v2(
     root: Path, info: dict[str, Any], cameras: list[str]
-) -> tuple[dict[int, EpisodeInfo], list[str]]:
+) -> tuple[dict[int, EpisodeInfo], dict[int, str]]:
     chunks_size = _chunks_size(info, root / layout.INFO_PATH)
     data_tpl, video_tpl = _templates(
         info, root / layout.INFO_PATH, layout.DATA_PATH_V2, layout.VIDEO_PATH_V2, _V2_FIELDS
@@ -271,7 +274,6 @@ def _load_v2(
     task_rows = _load_jsonl(root / layout.TASKS_JSONL)
     with reading(root / layout.TASKS_JSONL, "each line needs task_index and task"):
         tasks_by_index = {int(r["task_index"]): str(r["task"]) for r in task_rows}
-    tasks = [tasks_by_index[i] for i in sorted(tasks_by_index)]
     episodes: dict[int, EpisodeInfo] = {}
     task_lists: dict[tuple[str, ...], tuple[str, ...]] = {}  # one tuple per distinct list
     for row in _load_jsonl(root / layout.EPISODES_JSONL):
@@ -314,10 +316,10 @@ def _load_v2(
             row_stop=length,
             videos=videos if videos else _NO_VIDEOS,
         )
-    return episodes, tasks
+    return episodes, tasks_by_index
 
 
-def _load_tasks_v3(root: Path) -> list[str]:
+def _load_tasks_v3(root: Path) -> dict[int, str]:
     path = root / layout.TASKS_PARQUET
     if not path.is_file():
         raise DatasetFormatError(f"{path} is missing; a LeRobot v3.0 dataset lists its tasks there")
@@ -337,14 +339,14 @@ def _load_tasks_v3(root: Path) -> list[str]:
             f"{path} has columns {table.column_names}; expected task_index and the task text"
         )
     with reading(path):
-        order = np.argsort(table.column("task_index").to_numpy())
+        indices = table.column("task_index").to_pylist()
         texts = table.column(name).to_pylist()
-        return [str(texts[i]) for i in order]
+        return {int(i): str(t) for i, t in sorted(zip(indices, texts, strict=True))}
 
 
 def _load_v3(
     root: Path, info: dict[str, Any], cameras: list[str]
-) -> tuple[dict[int, EpisodeInfo], list[str]]:
+) -> tuple[dict[int, EpisodeInfo], dict[int, str]]:
     tasks = _load_tasks_v3(root)
     ep_dir = root / layout.EPISODES_DIR_V3
     files = sorted(ep_dir.glob("chunk-*/file-*.parquet"))
@@ -451,10 +453,9 @@ def _episodes_v3(
     return episodes
 
 
-def load_metadata(root: str | os.PathLike[str]) -> DatasetMetadata:
-    """Read and check ``root/meta``: version, features, episodes and tasks."""
-    root = Path(root).expanduser()
-    info_path = root / layout.INFO_PATH
+def _check_root(root: Path, info_path: Path) -> None:
+    """Refuse a ``root`` that is not a dataset folder with a ``meta/info.json`` file,
+    saying what it is instead."""
     if not root.exists():
         raise DatasetFormatError(
             f"dataset {root} does not exist; check the path (it is the directory that holds"
@@ -492,6 +493,13 @@ def load_metadata(root: str | os.PathLike[str]) -> DatasetMetadata:
             f"{info_path} is missing: {root} is not a LeRobot dataset root{hint}; pass the"
             " directory that contains meta/, data/ and videos/"
         )
+
+
+def load_metadata(root: str | os.PathLike[str]) -> DatasetMetadata:
+    """Read and check ``root/meta``: version, features, episodes and tasks."""
+    root = Path(root).expanduser()
+    info_path = root / layout.INFO_PATH
+    _check_root(root, info_path)
     info = _load_json(info_path, "re-download the dataset metadata")
     if not isinstance(info, dict):
         raise DatasetFormatError(f"{info_path} does not hold a JSON object")
@@ -521,11 +529,17 @@ def load_metadata(root: str | os.PathLike[str]) -> DatasetMetadata:
         features = _features(info, info_path)
         cameras = [k for k, f in features.items() if f.is_video]
         loader = _load_v3 if version == layout.CODEBASE_V3 else _load_v2
-        episodes, tasks = loader(root, info, cameras)
+        episodes, task_by_index = loader(root, info, cameras)
     if not episodes:
         raise DatasetFormatError(
             f"{root} has 0 episodes (its episode metadata lists none); there is nothing to read"
         )
     return DatasetMetadata(
-        root=root, version=version, info=info, episodes=episodes, tasks=tasks, features=features
+        root=root,
+        version=version,
+        info=info,
+        episodes=episodes,
+        tasks=[task_by_index[i] for i in sorted(task_by_index)],
+        features=features,
+        task_by_index=task_by_index,
     )

@@ -181,6 +181,7 @@ class LeRobotReader:
         episodes: dict[int, EpisodeInfo],
         tasks: list[str],
         features: dict[str, FeatureInfo],
+        task_by_index: dict[int, str] | None = None,
     ) -> None:
         self.root = root
         self.version = version
@@ -189,6 +190,9 @@ class LeRobotReader:
         self.robot_type: str | None = info.get("robot_type")
         self.features = features
         self.tasks = tasks
+        #: ``{task_index: text}``, what the per-frame ``task_index`` column points into
+        #: (default: ``tasks`` numbered from 0)
+        self.task_by_index = dict(task_by_index or enumerate(tasks))
         self._episodes = episodes
         self.episode_indices = np.array(sorted(episodes), dtype=np.int64)
         self.cameras = [k for k, f in features.items() if f.is_video]
@@ -299,6 +303,7 @@ class LeRobotReader:
             episodes={ep: self._episodes[ep] for ep in wanted},
             tasks=self.tasks,
             features=self.features,
+            task_by_index=self.task_by_index,
         )
         view._full_fingerprint = self.fingerprint()
         view.restricted_from = self.restricted_from or self.num_episodes
@@ -914,6 +919,7 @@ def open_lerobot(root: str | os.PathLike[str]) -> LeRobotReader:
         episodes=meta.episodes,
         tasks=meta.tasks,
         features=meta.features,
+        task_by_index=meta.task_by_index,
     )
     logger.debug("opened %r", reader)
     return reader

@@ -29,7 +29,7 @@ import json
 import logging
 import os
 import shutil
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -46,6 +46,7 @@ from sieve.io.lerobot._writer_columns import (
     arrow_column,
     check_episode,
     episode_table,
+    frame_task_indices,
     normalise_features,
     tasks_table,
 )
@@ -186,10 +187,15 @@ class LeRobotV3Writer:
         return len(self._episodes)
 
     def _episode_rows(
-        self, data: Mapping[str, np.ndarray], task: str, videos: Mapping[str, Any] | None
-    ) -> tuple[int, dict[str, Any], int, Any, dict[str, Any]]:
-        """The next episode's index, its videos and length, and its parquet rows with their
-        stats (its task registered): what every layout writes the same way (checked first)."""
+        self,
+        data: Mapping[str, np.ndarray],
+        task: str | Sequence[str],
+        videos: Mapping[str, Any] | None,
+        frame_tasks: np.ndarray | None = None,
+    ) -> tuple[int, dict[str, Any], int, Any, dict[str, Any], list[str]]:
+        """The next episode's index, its videos and length, its parquet rows with their
+        stats and its tasks (registered): what every layout writes the same way (checked
+        first)."""
         ep = len(self._episodes)
         videos = dict(videos or {})
         length = check_episode(
@@ -200,7 +206,7 @@ class LeRobotV3Writer:
             data_columns=self.data_columns,
             cameras=self.cameras,
         )
-        task_index = self._tasks.setdefault(str(task), len(self._tasks))
+        tasks, task_index = frame_task_indices(ep, task, frame_tasks, length, self._tasks)
         table, stats = episode_table(
             data,
             length,
@@ -211,26 +217,31 @@ class LeRobotV3Writer:
             first_index=self._total_frames,
             fps=self.fps,
         )
-        return ep, videos, length, table, stats
+        return ep, videos, length, table, stats, tasks
 
     # --- episodes -------------------------------------------------------------------
     def add_episode(
         self,
         data: Mapping[str, np.ndarray],
         *,
-        task: str,
+        task: str | Sequence[str],
         videos: Mapping[str, np.ndarray | PacketRun] | None = None,
         frame_samples: Mapping[str, np.ndarray] | None = None,
+        frame_tasks: np.ndarray | None = None,
     ) -> int:
         """Append one episode; return its index.
 
+        ``task`` is the episode's task, or its tasks in order with ``frame_tasks`` saying
+        which one each frame has (``(T,)`` positions in that list; default: the first).
         ``data`` holds every non-video feature as ``(T,)`` or ``(T, *shape)``; ``videos``
         holds every camera as uint8 ``(T, H, W, 3)`` frames (encoded here) or as a
         :class:`~sieve.io.lerobot.video.PacketRun` (copied without re-encoding). For copied
         cameras, ``frame_samples`` may give a few decoded frames for the video stats.
         """
         tmp = self.tmp_root
-        ep, videos, length, table, stats = self._episode_rows(data, task, videos)
+        ep, videos, length, table, stats, tasks = self._episode_rows(
+            data, task, videos, frame_tasks
+        )
         chunk, file = self._data.write(
             tmp,
             table,
@@ -241,7 +252,7 @@ class LeRobotV3Writer:
 
         row: dict[str, Any] = {
             "episode_index": ep,
-            "tasks": [str(task)],
+            "tasks": tasks,
             "length": length,
             "data/chunk_index": chunk,
             "data/file_index": file,

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import json
 import shutil
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -73,14 +73,18 @@ class LeRobotV2Writer(LeRobotV3Writer):
         self,
         data: Mapping[str, np.ndarray],
         *,
-        task: str,
+        task: str | Sequence[str],
         videos: Mapping[str, np.ndarray | PacketRun | VideoFileCopy] | None = None,
         frame_samples: Mapping[str, np.ndarray] | None = None,
+        frame_tasks: np.ndarray | None = None,
     ) -> int:
         """Append one episode; return its index. ``frame_samples`` give the video stats of
-        cameras whose video is copied (packets or a whole file), as for v3.0."""
+        cameras whose video is copied (packets or a whole file), ``task`` and
+        ``frame_tasks`` the episode's tasks and each frame's, as for v3.0."""
         tmp = self.tmp_root
-        ep, videos, length, table, stats = self._episode_rows(data, task, videos)
+        ep, videos, length, table, stats, tasks = self._episode_rows(
+            data, task, videos, frame_tasks
+        )
         path = tmp / layout.data_path_v2(ep, self.chunks_size)
         path.parent.mkdir(parents=True, exist_ok=True)
         pq.write_table(table, path, compression="snappy")
@@ -93,7 +97,7 @@ class LeRobotV2Writer(LeRobotV3Writer):
             elif key in samples:
                 stats[key] = video_stats(np.asarray(samples[key]))
                 stats[key]["count"] = np.array([length], dtype=np.int64)
-        row = {"episode_index": ep, "tasks": [str(task)], "length": length}
+        row = {"episode_index": ep, "tasks": tasks, "length": length}
         self._episodes.append(EpisodeRecord(row=row, stats=stats))
         self._total_frames += length
         return ep
