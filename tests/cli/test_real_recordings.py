@@ -72,6 +72,21 @@ def _select(
     return text, selection
 
 
+def _report(
+    run: Path, capsys: pytest.CaptureFixture[str], caplog: pytest.LogCaptureFixture
+) -> tuple[int, list[str]]:
+    """``sieve report RUN``: how many frames its gallery shows and the gallery's warnings."""
+    status, text = _run(["report", str(run)], capsys, caplog)
+    assert status == 0, text
+    page = (run / "report.html").read_text()
+    said = [
+        r.getMessage()
+        for r in caplog.records
+        if r.name == "sieve.report.gallery" and r.levelno >= logging.WARNING
+    ]
+    return page.count('src="data:image/jpeg;base64,'), said
+
+
 def _cuts(out: Path) -> dict[int, list[tuple[int, int]]]:
     """Per episode, (start_frame, gripper_state) of every segment of the run at ``out``."""
     rows = pq.read_table(out / "segments.parquet").to_pylist()
@@ -114,6 +129,9 @@ def test_g1_with_two_hands_and_missing_videos(
 ) -> None:
     root = g1_dataset(tmp_path / "g1", video=True, missing_videos=G1_MISSING)
     (root / "meta" / "modality.json").write_bytes(MODALITY)  # GR00T's map of the dimensions
+    status, text = _run(["inspect", str(root)], capsys, caplog)
+    assert status == 0, text
+    assert "videos       7 episode(s) with video problems (7 videos)" in text
     out = tmp_path / "sel"
     text, selection = _select(root, out, capsys, caplog)
     assert text.count("have missing video files") == 1, text
@@ -138,6 +156,11 @@ def test_g1_with_two_hands_and_missing_videos(
     kept = [e for e in chosen if e not in G1_MISSING]
     assert gone  # the selection has both kinds
     assert kept
+    # the report's gallery shows what decodes and says once what does not
+    images, said = _report(out, capsys, caplog)
+    assert 0 < images < 3 * 3 * selection["k"]
+    assert len(said) == 1
+    assert "cannot be read and are left out" in said[0]
     argv = ["export", str(root), "--selection", str(out / "selection.json")]
     status, text = _run([*argv, "--out", str(tmp_path / "no")], capsys, caplog)
     assert status == 1
@@ -205,6 +228,11 @@ def test_two_hands_with_state_and_actions_and_a_short_video_window(
         for start, state in found[ep]:  # closed while either hand holds
             holding = any(ev[0] <= start < ev[1] for ev in (lev, rev))
             assert state == int(holding), (ep, start, found[ep])
+
+    # every example's frames decode, by index, in the short windows
+    images, said = _report(out, capsys, caplog)
+    assert images == 3 * 3 * selection["k"]  # 3 examples x (start, middle, end) per primitive
+    assert said == []
 
     subset = tmp_path / "subset"
     argv = ["export", str(root), "--selection", str(out / "selection.json"), "--out", str(subset)]
