@@ -186,6 +186,7 @@ def _plan_mixture(
     from sieve.io.mixture_files import MIXTURE_FILE, SNIPPET_FILES
     from sieve.io.output_guard import check_run_output
     from sieve.pipeline.config import parse_budget
+    from sieve.report.mixture import REPORT_FILE
 
     mixture = _mixture_of(args)
     budget_text = args.budget if args.budget is not None else mixture.budget
@@ -207,7 +208,7 @@ def _plan_mixture(
         )
     names = folder_names(mixture.datasets)
     paths = [dataset_path(ds.source, allow_download=args.allow_download) for ds in mixture.datasets]
-    writes = [MIXTURE_FILE, *SNIPPET_FILES, *names]
+    writes = [MIXTURE_FILE, *SNIPPET_FILES, REPORT_FILE, *names]
     check_run_output(args.out, command=MIXTURE_COMMAND, inputs=paths, writes=writes)
     subs = [
         _dataset_args(args, ds, name, path)
@@ -271,8 +272,15 @@ def run_mixture(
         method=method, seed=args.seed, about=about,
     )  # fmt: skip
     write_mixture(args.out, doc)
+    report = None
+    if args.report:  # each dataset's own report was written by its run (run_one)
+        from sieve.report.mixture import write_mixture_report
+
+        report = write_mixture_report(args.out)
     finish_run_dir(run_dir, keep=RESUMABLE | set(plan.names))
     _print_table(args, doc, time.perf_counter() - started)
+    if report is not None:
+        print(f"  report  {report}")
     return 0
 
 

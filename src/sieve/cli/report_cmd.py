@@ -22,7 +22,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
             "primitive and a searchable per-episode table."
         ),
     )
-    p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="the --out DIR of `sieve select`")
+    p.add_argument(
+        "run_dir",
+        type=Path,
+        metavar="RUN_DIR",
+        help="the --out DIR of `sieve select` (of one dataset, or of a mixture: its"
+        " per-dataset table and coverage across datasets)",
+    )
     p.add_argument(
         "--dataset",
         default=None,
@@ -78,6 +84,11 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(
             f"run directory {args.run_dir} does not exist; pass the --out DIR of `sieve select`"
         )
+    from sieve.io.mixture_files import MIXTURE_FILE
+
+    run_dir = Path(args.run_dir)
+    if (run_dir / MIXTURE_FILE).is_file() and not (run_dir / SELECTION_FILE).is_file():
+        return _mixture_report(args, run_dir)
     from sieve.cli._common import dataset_path
 
     given = dataset_path(args.dataset) if args.dataset is not None else None
@@ -86,7 +97,6 @@ def run(args: argparse.Namespace) -> int:
         recorded = read_selection(args.run_dir).get("dataset")
         if isinstance(recorded, dict) and recorded.get("path"):
             dataset = Path(recorded["path"])
-    run_dir = Path(args.run_dir)
     target = check_file_output(
         args.out if args.out is not None else run_dir / "report.html",
         inputs=[dataset],
@@ -124,6 +134,39 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {path} ({size:.1f} MB)")
     if args.check:
         return _check(path)
+    return 0
+
+
+def _mixture_report(args: argparse.Namespace, run_dir: Path) -> int:
+    """The report of a mixture folder (``sieve select A B ...``): its per-dataset table
+    and cross-dataset coverage (:mod:`sieve.report.mixture`); each dataset's own report
+    is ``sieve report RUN_DIR/NAME``."""
+    from sieve.errors import ConfigError
+    from sieve.io.mixture_files import MIXTURE_FILE
+    from sieve.io.output_guard import check_file_output, lock_run_dir, unlock_run_dir
+    from sieve.report import REPORT_SIGNATURE
+    from sieve.report.mixture import REPORT_FILE, write_mixture_report
+
+    if args.dataset is not None or args.camera is not None:
+        raise ConfigError(
+            f"{run_dir} is a mixture's folder: its report has no gallery, so --dataset and"
+            f" --camera do not apply; give a dataset's folder (sieve report {run_dir}/NAME)"
+        )
+    target = check_file_output(
+        args.out if args.out is not None else run_dir / REPORT_FILE,
+        inputs=[],
+        input_files=[run_dir / MIXTURE_FILE],
+        overwrite=args.overwrite,
+        signature=REPORT_SIGNATURE,
+    )
+    if args.out is None:
+        lock_run_dir(run_dir, "report", flag="RUN_DIR")
+    try:
+        path = write_mixture_report(run_dir, out=target if args.out is not None else None)
+    finally:
+        if args.out is None:
+            unlock_run_dir(run_dir)
+    print(f"wrote {path} ({path.stat().st_size / 1e3:.1f} kB)")
     return 0
 
 
