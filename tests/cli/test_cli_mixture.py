@@ -6,7 +6,9 @@ from __future__ import annotations
 import ast
 import json
 import shlex
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -140,11 +142,11 @@ def test_snippets_parse_and_list_the_kept_episodes(tmp_path, inputs):
     assert [n for n, _ in oxe] == list(kept)
     assert dict(oxe) == pytest.approx(weights, abs=1e-6)
     gr00t = yaml.safe_load((out / "gr00t_mix_ratio.yaml").read_text())
-    assert {d["name"]: d["mix_ratio"] for d in gr00t["datasets"]} == pytest.approx(
-        weights, abs=1e-6
+    assert [d["mix_ratio"] for d in gr00t["datasets"]] == pytest.approx(
+        list(weights.values()), abs=1e-6
     )
-    assert [d["dataset_path"] for d in gr00t["datasets"]] == [
-        str(inputs[n].absolute()) for n in kept
+    assert [d["dataset_paths"] for d in gr00t["datasets"]] == [
+        [str(inputs[n].absolute())] for n in kept
     ]
     star = _assigned(out / "starvla_mixture.py", "DATASET_NAMED_MIXTURES")
     (triples,) = star.values()
@@ -224,3 +226,111 @@ def test_mixture_refuses_options_that_belong_to_one_dataset(tmp_path, inputs, ca
     assert _select([*one, "--dataset-split", "proportional"]) == 1
     assert not (tmp_path / "m").exists()
     assert not (tmp_path / "s").exists()
+
+
+# The shapes the stacks document for a mixture, restated here from their own definitions:
+# - OpenVLA (prismatic/vla/datasets/rlds/oxe/mixtures.py): OXE_NAMED_MIXTURES is a
+#   Dict[str, List[Tuple[str, float]]]; Octo's make_oxe_dataset_kwargs_and_weights takes a
+#   mixture name or a Sequence[Tuple[str, float]] and loops ``for name, weight in ...``.
+# - GR00T (gr00t/configs/data/data_config.py): DataConfig(datasets=[SingleDatasetConfig,
+#   ...]) with SingleDatasetConfig(dataset_paths, embodiment_tag=None, mix_ratio=1.0,
+#   dataset_type="physical_embodiment", val_dataset_path=None); the ratios are normalised
+#   over the list.
+# - starVLA (dataloader/gr00t_lerobot/mixtures.py): DATASET_NAMED_MIXTURES[data_mix] is
+#   read as ``for data_name, weight, robot_type in ...``.
+# None of them reads TOML; lerobot takes --dataset.episodes=[...] (a list literal).
+
+
+@dataclass
+class _Gr00tSingleDatasetConfig:
+    dataset_paths: list[Any]
+    embodiment_tag: str | None = None
+    mix_ratio: float = 1.0
+    dataset_type: str = "physical_embodiment"
+    val_dataset_path: str | None = None
+
+
+@dataclass
+class _Gr00tDataConfig:
+    datasets: list[_Gr00tSingleDatasetConfig] = field(default_factory=list)
+
+
+def _is_pair(item: object) -> bool:
+    return (
+        isinstance(item, tuple)
+        and len(item) == 2
+        and isinstance(item[0], str)
+        and isinstance(item[1], float)
+    )
+
+
+def test_snippets_take_the_shapes_each_stack_documents(tmp_path, inputs):
+    yaml = pytest.importorskip("yaml")
+    out = tmp_path / "mix"
+    args = [str(inputs["alpha"]), str(inputs["rlds"]), str(inputs["gamma"]), "--budget", "0.5",
+            "--gripper", "action[-1]", "--out", str(out)]  # fmt: skip
+    assert _select(args) == 0
+    doc = json.loads((out / "mixture.json").read_text())
+    names = [r["name"] for r in doc["datasets"]]
+    frames = {r["name"]: r["weight_by_frames"] for r in doc["datasets"]}
+
+    # OpenVLA / Octo: a named mixture is a list of (str, float) pairs
+    oxe = _assigned(out / "openvla_octo_mixture.py", "SIEVE_MIXTURE")
+    named: dict[str, list[tuple[str, float]]] = {"sieve": oxe}  # type: ignore[dict-item]
+    assert isinstance(named["sieve"], list)
+    assert all(_is_pair(item) for item in named["sieve"])
+    assert {name: weight for name, weight in named["sieve"]} == pytest.approx(frames, abs=1e-6)
+
+    # GR00T: each entry builds a SingleDatasetConfig (an unknown key would raise TypeError)
+    raw = yaml.safe_load((out / "gr00t_mix_ratio.yaml").read_text())
+    assert set(raw) == {"datasets"}
+    config = _Gr00tDataConfig([_Gr00tSingleDatasetConfig(**d) for d in raw["datasets"]])
+    assert len(config.datasets) == len(names)
+    for entry, row in zip(config.datasets, doc["datasets"], strict=True):
+        assert entry.dataset_paths == [row["path"]]
+        assert Path(entry.dataset_paths[0]).is_dir()
+        assert isinstance(entry.embodiment_tag, str)
+        assert isinstance(entry.mix_ratio, float)
+    ratios = [d.mix_ratio for d in config.datasets]
+    assert sum(ratios) == pytest.approx(1.0, abs=1e-5)
+
+    # starVLA: one named mixture of (data_name, weight, robot_type) triples
+    star = _assigned(out / "starvla_mixture.py", "DATASET_NAMED_MIXTURES")
+    assert isinstance(star, dict)
+    assert list(star) == ["sieve_mixture"]
+    seen = []
+    for data_name, weight, robot_type in star["sieve_mixture"]:
+        assert isinstance(data_name, str)
+        assert isinstance(weight, float)
+        assert isinstance(robot_type, str)
+        seen.append((data_name, weight))
+    assert dict(seen) == pytest.approx(frames, abs=1e-6)
+
+
+def test_lerobot_loads_each_dataset_s_kept_episodes(tmp_path):
+    try:
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    except ImportError as exc:
+        pytest.skip(
+            f"not run: lerobot is not importable ({exc}); with lerobot installed (0.6 needs"
+            " Python >= 3.12, 0.4 reads the same v3.0 datasets on 3.11) this test loads each"
+            " dataset of a mixture with LeRobotDataset(repo_id, root=..., episodes=...)"
+        )
+    sources = [
+        make_dataset(tmp_path / "in" / "left", n_episodes=9, with_video=False, seed=4),
+        make_dataset(tmp_path / "in" / "right", n_episodes=6, with_video=False, seed=5,
+                     tasks=["wipe"]),
+    ]  # fmt: skip
+    out = tmp_path / "mix"
+    assert _select([*map(str, sources), "--budget", "0.5", "--out", str(out)]) == 0
+    listed = _assigned(out / "lerobot_episodes.py", "SIEVE_EPISODES")
+    assert isinstance(listed, list)
+    assert len(listed) == 2
+    for entry, source in zip(listed, sources, strict=True):
+        ds = LeRobotDataset(entry["repo_id"], root=entry["root"], episodes=entry["episodes"])
+        kept = sorted(entry["episodes"])
+        assert 0 < len(kept) < open_dataset(source).num_episodes
+        assert ds.num_episodes == len(kept)
+        assert sorted({int(e) for e in ds.hf_dataset["episode_index"]}) == kept
+        reader = open_dataset(source)
+        assert ds.num_frames == sum(reader.episode_length(e) for e in kept)

@@ -10,7 +10,8 @@ snippets put the same numbers into the shapes training stacks read:
   (``LeRobotDataset(repo_id, root=..., episodes=[...])``, ``--dataset.episodes=[...]``);
 - ``openvla_octo_mixture.py``: a list of ``(name, weight)`` pairs, the shape of Open
   X-Embodiment's named mixtures in OpenVLA and Octo;
-- ``gr00t_mix_ratio.yaml``: one entry per dataset with its ``mix_ratio`` (GR00T);
+- ``gr00t_mix_ratio.yaml``: one entry per dataset with its ``mix_ratio`` (GR00T's
+  ``SingleDatasetConfig``: ``dataset_paths``, ``embodiment_tag``, ``mix_ratio``);
 - ``starvla_mixture.py``: a named mixture of ``(name, weight, robot_type)`` triples, the
   shape of starVLA's dataset mixtures.
 
@@ -241,15 +242,18 @@ def _gr00t_yaml(doc: Mapping[str, Any]) -> str:
         doc,
         [
             _WEIGHT_NOTE,
-            "Shape: one GR00T dataset entry per dataset with its mix_ratio. GR00T's"
-            " balance_dataset_weights also scales by dataset length; turn it off to use"
-            " these ratios as they are.",
+            "Shape: GR00T's data config, a list of datasets, each with the fields of its"
+            " SingleDatasetConfig (dataset_paths, embodiment_tag, mix_ratio). GR00T"
+            " normalises the ratios over the list; its balance_dataset_weights also scales"
+            " by dataset length: turn it off to use these ratios as they are. Put your"
+            " robot's embodiment tag where it says new_embodiment.",
         ],
     )
     lines = ["datasets:\n"]
     for r in _kept(doc):
-        lines.append(f"  - name: {json.dumps(r['name'])}\n")
-        lines.append(f"    dataset_path: {json.dumps(r['path'])}\n")
+        lines.append(f"  # {json.dumps(r['name'])[1:-1]}\n")
+        lines.append(f"  - dataset_paths: [{json.dumps(r['path'])}]\n")
+        lines.append("    embodiment_tag: new_embodiment\n")
         lines.append(f"    mix_ratio: {_weight(r)!r}\n")
     return head + "".join(lines)
 
