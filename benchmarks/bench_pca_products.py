@@ -46,7 +46,6 @@ def compare(name: str, features, repeats: int) -> dict:
     from scipy.linalg import subspace_angles
 
     from sieve.pipeline.run import SelectConfig, select_from_features
-    from sieve.stages.primitives import PrimitiveConfig
     from sieve.stages.reduction import reduce_features
 
     fits: dict[str, list[float]] = {"float32": [], "float64": []}
@@ -72,8 +71,10 @@ def compare(name: str, features, repeats: int) -> dict:
     dist_err = float(np.max(np.abs(d32[keep] - d64[keep]) / d64[keep]))
     runs = {}
     for products in ("float32", "float64"):
-        cfg = SelectConfig(
-            primitives=PrimitiveConfig(k_min=2, k_max=200, k_candidates=20),
+        cfg = SelectConfig.from_options(
+            k_min=2,
+            k_max=200,
+            k_candidates=20,
             pca_products=products,
         )
         runs[products] = select_from_features(features, 0.5, config=cfg)

@@ -58,10 +58,12 @@ def synthetic(episodes: int, dims: int, seed: int = 0):
 
 def run(features, fit_rows, budget: float):
     from sieve.pipeline.run import SelectConfig, select_from_features
-    from sieve.stages.primitives import PrimitiveConfig
 
-    config = SelectConfig(
-        primitives=PrimitiveConfig(k_min=2, k_max=80, k_candidates=20, kmeans="sklearn"),
+    config = SelectConfig.from_options(
+        k_min=2,
+        k_max=80,
+        k_candidates=20,
+        kmeans="sklearn",
         pca_fit_rows=fit_rows,
     )
     t0 = time.perf_counter()

@@ -230,7 +230,6 @@ def worker_wide(args: argparse.Namespace) -> dict:
     import numpy as np
 
     from sieve.pipeline.run import SelectConfig, select_from_features
-    from sieve.stages.primitives import PrimitiveConfig
 
     _limit_threads(args.threads)
     rss_start = _peak_rss_bytes()
@@ -241,8 +240,11 @@ def worker_wide(args: argparse.Namespace) -> dict:
 
         segments = pq.ParquetFile(args.features).metadata.num_rows
         fit_rows = max(1, int(segments * args.pca_fit_fraction))
-    cfg = SelectConfig(
-        primitives=PrimitiveConfig(k_min=k_min, k_max=k_max, k_candidates=20, kmeans=args.kmeans),
+    cfg = SelectConfig.from_options(
+        k_min=k_min,
+        k_max=k_max,
+        k_candidates=20,
+        kmeans=args.kmeans,
         seed=args.seed,
         pca_fit_rows=fit_rows,
     )
@@ -311,7 +313,7 @@ def worker_compare(args: argparse.Namespace) -> dict:
     values, episode, segment, _ = make_features(args.episodes, seed=args.seed)
     k_min, k_max = args.k_range
     prim_cfg = PrimitiveConfig(k_min=k_min, k_max=k_max, k_candidates=20, kmeans=args.kmeans)
-    cfg = SelectConfig(primitives=prim_cfg, seed=args.seed)
+    cfg = SelectConfig.from_options(primitives=prim_cfg, seed=args.seed)
 
     # Fast: the library pipeline, end to end.
     t0 = time.perf_counter()

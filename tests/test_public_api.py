@@ -15,6 +15,17 @@ def test_every_public_name_resolves(name):
     assert getattr(sieve, name) is not None
 
 
+def test_select_is_the_one_entry_and_the_stage_configs_are_public():
+    assert "select" in sieve.__all__
+    for name in ("select_from_dataset", "select_from_features", "select_from_arrays"):
+        assert name not in sieve.__all__
+        assert callable(getattr(sieve, name))  # still resolved, for one release
+    stages = ["SegmentConfig", "EncodeConfig", "PrimitiveConfig", "ScopeConfig"]
+    stages += ["QualityConfig", "AllocationConfig", "WithinConfig"]
+    assert set(stages) <= set(sieve.__all__)
+    assert sieve.SelectConfig().within == sieve.WithinConfig()
+
+
 def test_unknown_name_is_an_attribute_error():
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         sieve.nope  # noqa: B018
@@ -31,8 +42,13 @@ def test_import_sieve_does_not_import_heavy_packages():
 
 def test_select_and_export_through_the_top_level_api(tmp_path):
     data = sieve.default_dataset_path()
-    run = sieve.select_from_dataset(data, 10, config=sieve.SelectConfig(seed=0))
+    config = sieve.SelectConfig(within=sieve.WithinConfig(order="random"), seed=0)
+    run = sieve.select(data, 10, method="sieve", config=config)
     assert len(run.selected) == 10
+    assert (
+        run.selected
+        == sieve.select(data, 10, method="sieve", options={"within": "random"}).selected
+    )
     result = sieve.export_subset(data, list(run.selected), tmp_path / "subset")
     reader = sieve.open_dataset(tmp_path / "subset")
     assert reader.num_episodes == 10

@@ -37,23 +37,34 @@ _LAZY = {
     "LeRobotReader": "sieve.io.lerobot",
     "LeRobotV3Writer": "sieve.io.lerobot",
     "export_subset": "sieve.io.lerobot",
+    "SegmentConfig": "sieve.stages.configs",
+    "EncodeConfig": "sieve.stages.configs",
+    "PrimitiveConfig": "sieve.stages.configs",
+    "ScopeConfig": "sieve.stages.configs",
+    "QualityConfig": "sieve.stages.configs",
+    "AllocationConfig": "sieve.stages.configs",
+    "WithinConfig": "sieve.stages.configs",
     "SegmentationConfig": "sieve.stages.segmentation",
     "segment_dataset": "sieve.stages.segmentation",
     "SegmentFeatures": "sieve.features.table",
     "StreamedFeatures": "sieve.features.stream",
     "make_encoder": "sieve.encoders",
     "available_encoders": "sieve.encoders",
-    "PrimitiveConfig": "sieve.stages.primitives",
-    "SelectConfig": "sieve.pipeline.run",
-    "SelectionRun": "sieve.pipeline.run",
-    "select_from_arrays": "sieve.pipeline.run",
-    "select_from_dataset": "sieve.pipeline.run",
-    "select_from_features": "sieve.pipeline.run",
+    "SelectConfig": "sieve.pipeline.config",
     "select": "sieve.methods.select",
     "make_method": "sieve.methods",
     "available_methods": "sieve.methods",
     "write_report": "sieve.report",
     "default_dataset_path": "sieve.io.embedded",
+}
+
+# Resolved as before but not part of the API: ``sieve.select`` is the one entry (these are
+# what it calls; sieve.pipeline.run keeps them for the library's own use).
+_INTERNAL = {
+    "SelectionRun": "sieve.pipeline.run",
+    "select_from_arrays": "sieve.pipeline.run",
+    "select_from_dataset": "sieve.pipeline.run",
+    "select_from_features": "sieve.pipeline.run",
 }
 
 __all__ = [
@@ -72,7 +83,7 @@ __all__ = [
 
 
 def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
+    module = _LAZY.get(name) or _INTERNAL.get(name)
     if module is None:
         raise AttributeError(f"module 'sieve' has no attribute {name!r}")
     value = getattr(importlib.import_module(module), name)

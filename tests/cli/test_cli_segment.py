@@ -77,7 +77,7 @@ def test_segment_options(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
         (["--gripper", "act[0]"], "gripper column 'act' does not exist"),
         (["--gripper", "action[9]"], "index 9 is out of range"),
         (["--gripper", "action[1:x]"], "cannot parse index '1:x'"),
-        (["--min-hold", "0"], "min_hold must be an integer >= 1, got 0"),
+        (["--min-hold", "0"], "--min-hold must be >= 1 and <= 1000000, got 0"),
     ],
 )
 def test_segment_bad_input_exits_1_and_writes_nothing(

@@ -21,7 +21,6 @@ from sieve.features.stream import StreamedFeatures, write_features_parquet
 from sieve.features.table import SegmentFeatures
 from sieve.io.dispatch import open_dataset
 from sieve.pipeline.run import SelectConfig, select_from_features
-from sieve.stages.primitives import PrimitiveConfig
 from sieve.stages.reduction import reduce_features
 from sieve.stages.segmentation import segment_dataset
 
@@ -56,9 +55,7 @@ def small_blocks(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def _config() -> SelectConfig:
-    return SelectConfig(
-        primitives=PrimitiveConfig(k_min=2, k_max=12, k_candidates=6), n_components=16
-    )
+    return SelectConfig.from_options(k_min=2, k_max=12, k_candidates=6, n_components=16)
 
 
 def test_sorted_file_streams_to_the_same_floats_and_selection(tmp_path, small_blocks) -> None:

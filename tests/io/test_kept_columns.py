@@ -4,7 +4,6 @@ same selections, the files read once."""
 from __future__ import annotations
 
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -155,14 +154,18 @@ def test_the_selection_is_the_same_and_the_files_are_read_once(
         tasks=["pick the cube", "open the drawer", "push the button"],
     )
     walks = _count_file_walks(monkeypatch)
-    config = SelectConfig(**VARIANTS[method].options) if method != "sieve" else SelectConfig()
+    config = (
+        SelectConfig.from_options(**VARIANTS[method].options)
+        if method != "sieve"
+        else SelectConfig()
+    )
     # the encoder keeps no raw features of its own: its fit and encoding each walk the data
     monkeypatch.setattr("sieve.encoders.proprio._CACHE_MAX_BYTES", 0)
     runs = {}
     for memory in (4.0, 0.0):
         walks.clear()
         runs[memory] = select_from_dataset(
-            root, 0.5, config=replace(config, column_memory_gb=memory)
+            root, 0.5, config=config.with_options(column_memory_gb=memory)
         )
         runs[memory, "walks"] = list(walks)
     assert runs[4.0].selected.tolist() == runs[0.0].selected.tolist()
@@ -203,7 +206,7 @@ def test_the_cli_flag_keeps_the_selection_and_refuses_a_negative_size(
     assert code != 0
     assert "--column-memory" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="column_memory_gb"):
-        SelectConfig(column_memory_gb=float("nan"))
+        SelectConfig.from_options(column_memory_gb=float("nan"))
 
 
 def test_everything_else_is_the_wrapped_readers(dataset: Path) -> None:

@@ -86,7 +86,7 @@ def test_nothing_to_select_from_is_a_clear_error():
         ({"options": [("k", 3)]}, "options must be a dict of settings, got list"),
         ({"options": {"k": 10**6}}, "k must be >= 1 and <= 100000, got 1000000"),
         ({"options": {"n_components": 0}}, "n_components must be"),
-        ({"options": {"k_sample": 2.0}}, "k_sample must be in"),
+        ({"options": {"k_sample": 2.0}}, "k_sample must be > 0 and <= 1, got 2"),
         ({"method": 3}, "method must be a method name"),
     ],
 )

@@ -38,7 +38,7 @@ def clustered(n_eps=240, *, k=5, dim=24, seed=0, noise=0.05):
 
 
 def fixed_k(k=5, **kw):
-    return SelectConfig(primitives=PrimitiveConfig(k=k), **kw)
+    return SelectConfig.from_options(k=k, **kw)
 
 
 def test_resolve_and_parse_budget():
@@ -206,24 +206,24 @@ def test_bad_inputs_are_clear_errors():
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"weights": "uniform"}, r"weights must be one of \('paper', 'mean'\), got 'uniform'"),
-        ({"within": "far"}, r"within must be one of"),
+        ({"weights": "uniform"}, r"weights must be one of 'paper', 'mean', got 'uniform'"),
+        ({"within": "far"}, r"within must be one of .*, got 'far' \(WithinConfig.order\)"),
         ({"transitions": False, "primitive_terms": False}, r"leave the exposure objective empty"),
-        ({"seed": -1}, r"seed must be >= 0, got -1"),
-        ({"n_components": 0}, r"n_components must be a positive integer, got 0"),
+        ({"seed": -1}, r"seed must be >= 0 and <= 4294967295, got -1"),
+        ({"n_components": 0}, r"n_components must be >= 1 and <= 100000, got 0"),
         ({"allocation_backend": "gpu"}, r"allocation_backend must be one of"),
-        ({"pca_products": "float16"}, r"pca_products must be one of \('float32', 'float64'\)"),
+        ({"pca_products": "float16"}, r"pca_products must be one of 'float32', 'float64'"),
     ],
 )
 def test_config_validation(kwargs, match):
     with pytest.raises(ConfigError, match=match):
-        SelectConfig(**kwargs)
+        SelectConfig.from_options(**kwargs)
 
 
 def test_from_options_and_unknown_option():
     cfg = SelectConfig.from_options(k=4, kmeans="sklearn", within="random", seed=2)
     assert cfg.primitives.k == 4
-    assert cfg.within == "random"
+    assert cfg.within.order == "random"
     assert cfg.seed == 2
     with pytest.raises(ConfigError, match=r"unknown SIEVE option\(s\) \['colour'\]"):
         SelectConfig.from_options(colour="red")

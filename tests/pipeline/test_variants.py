@@ -4,7 +4,6 @@ registry, SelectConfig.method_name, the CLI flags and the --method help all foll
 from __future__ import annotations
 
 import shlex
-from dataclasses import fields
 
 import pytest
 
@@ -31,12 +30,10 @@ def test_every_registered_method_is_a_variant_or_a_baseline() -> None:
 
 
 def test_options_are_config_fields_with_the_paper_values_as_defaults() -> None:
-    config_fields = {f.name for f in fields(SelectConfig)}
-    defaults = SelectConfig()
-    assert {o.field for o in OPTION_FLAGS} == set(PAPER_VALUES)
+    defaults = SelectConfig().options()
+    assert {o.key for o in OPTION_FLAGS} == set(PAPER_VALUES)
     for name, value in PAPER_VALUES.items():
-        assert name in config_fields
-        assert getattr(defaults, name) == value, name
+        assert defaults[name] == value, name
     for variant in VARIANTS.values():
         assert set(variant.options) <= set(PAPER_VALUES)
 
@@ -44,10 +41,10 @@ def test_options_are_config_fields_with_the_paper_values_as_defaults() -> None:
 @pytest.mark.parametrize("name", sorted(VARIANTS))
 def test_a_variant_is_its_options_in_the_library_and_on_the_command_line(name: str) -> None:
     options = VARIANTS[name].options
-    assert SelectConfig(**options).method_name == name
+    assert SelectConfig.from_options(**options).method_name == name
     method = make_method(name)
     for key, value in options.items():
-        assert getattr(method.config, key) == value
+        assert method.config.options()[key] == value
     # the CLI: --method NAME with its own flags repeated is the same config, no conflict
     flags = shlex.split(as_flags(options))
     args = _parser().parse_args(["select", "--budget", "0.5", "--out", "x", *flags])

@@ -131,11 +131,13 @@ def test_large_buckets_are_covered_through_a_seeded_client_sample() -> None:
 
 
 def test_config_names_and_the_dedup_conflict() -> None:
-    cfg = SelectConfig(task_scope=True, min_support=0.05, quality=3.0, within="coverage")
+    cfg = SelectConfig.from_options(
+        task_scope=True, min_support=0.05, quality=3.0, within="coverage"
+    )
     assert cfg.method_name == "sieve-plus-order"
-    assert SelectConfig(within="coverage").method_name == "sieve-within-coverage"
-    with pytest.raises(ConfigError, match="dedup re-orders the medoid order"):
-        SelectConfig(dedup=0.25, within="coverage")
+    assert SelectConfig.from_options(within="coverage").method_name == "sieve-within-coverage"
+    with pytest.raises(ConfigError, match=r"dedup \(--dedup\) re-orders the medoid .* with within"):
+        SelectConfig.from_options(dedup=0.25, within="coverage")
 
 
 def test_sieve_plus_coverage_end_to_end(tmp_path: Path) -> None:

@@ -196,7 +196,7 @@ def test_quality_budget_needs_a_cutoff(tmp_path: Path, value: str) -> None:
 
     if value == "0":
         with pytest.raises(ConfigError, match="give a --quality cutoff"):
-            SelectConfig(quality_budget=True)
+            SelectConfig.from_options(quality_budget=True)
     else:
         assert main(["select", "--budget", "0.5", "--quality", value, "--quality-budget",
                      "--out", str(tmp_path / "o"), "--no-progress"]) == 1  # fmt: skip

@@ -134,7 +134,7 @@ def test_small_datasets_sample_at_least_k_sample_min_episodes():
     x, episodes, _ = _clustered(300, 4, seed=5)
     res = discover_primitives(x, episodes, PrimitiveConfig(k_list=(2, 4)), seed=0)
     assert res.sample_episodes.shape[0] == np.unique(episodes).shape[0]
-    with pytest.raises(ConfigError, match="k_sample_min must be >= 0, got -1"):
+    with pytest.raises(ConfigError, match="k_sample_min must be >= 0 and <= 100000000, got -1"):
         PrimitiveConfig(k_sample_min=-1)
 
 
@@ -157,16 +157,16 @@ def test_fewer_distinct_clusters_warns():
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"k_min": 1}, "k_min must be >= 2, got 1"),
-        ({"k_min": 5, "k_max": 3}, "k_max must be >= k_min"),
+        ({"k_min": 1}, "k_min must be >= 2 and <= 100000, got 1"),
+        ({"k_min": 5, "k_max": 3}, r"k_max \(--k-range\) must be >= k_min \(5\), got 3"),
         ({"k_candidates": 0}, "k_candidates must be >= 1"),
-        ({"k_sample": 0.0}, r"k_sample must be in \(0, 1\], got 0.0"),
-        ({"k_sample": 1.5}, r"k_sample must be in \(0, 1\]"),
+        ({"k_sample": 0.0}, "k_sample must be > 0 and <= 1, got 0"),
+        ({"k_sample": 1.5}, "k_sample must be > 0 and <= 1, got 1.5"),
         ({"kmeans": "torch"}, "kmeans must be one of"),
-        ({"k": 0}, "k must be >= 1, got 0"),
-        ({"k": 2.5}, "k must be an integer"),
+        ({"k": 0}, "k must be >= 1 and <= 100000, got 0"),
+        ({"k": 2.5}, "k must be a whole number >= 1 and <= 100000 or None, got 2.5"),
         ({"k": 3, "k_list": (2, 4)}, "not both"),
-        ({"k_list": ()}, "at least one K"),
+        ({"k_list": ()}, "k_list must be a non-empty list of whole numbers"),
         ({"k_list": (1, 4)}, "k_list entries must be >= 2"),
         ({"batch_size": 0}, "batch_size must be >= 1"),
     ],

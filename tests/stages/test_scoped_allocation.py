@@ -64,7 +64,7 @@ def test_rare_patterns_are_filled_after_the_common_ones() -> None:
 
 
 def test_sieve_plus_method_name_and_validation() -> None:
-    plus = SelectConfig(
+    plus = SelectConfig.from_options(
         task_scope=True,
         scope_text="auto",
         min_support=0.05,
@@ -73,22 +73,31 @@ def test_sieve_plus_method_name_and_validation() -> None:
         quality_budget=True,
     )
     assert plus.method_name == "sieve-plus"
-    from dataclasses import replace
 
-    assert replace(plus, task_floor=0.5).method_name == "sieve-plus-cross"
-    order = SelectConfig(task_scope=True, min_support=0.05, within="coverage", quality=3.0)
+    assert plus.with_options(task_floor=0.5).method_name == "sieve-plus-cross"
+    order = SelectConfig.from_options(
+        task_scope=True, min_support=0.05, within="coverage", quality=3.0
+    )
     assert order.method_name == "sieve-plus-order"  # 0.2's sieve-plus
-    assert SelectConfig(task_scope=True, scope_text="auto").method_name == ("sieve-task-scope-auto")
-    assert SelectConfig(quality=3.0, quality_budget=True).method_name == "sieve-quality-budget"
-    first = SelectConfig(task_scope=True, min_support=0.05, dedup=0.25, quality=3.0)
+    assert SelectConfig.from_options(task_scope=True, scope_text="auto").method_name == (
+        "sieve-task-scope-auto"
+    )
+    assert (
+        SelectConfig.from_options(quality=3.0, quality_budget=True).method_name
+        == "sieve-quality-budget"
+    )
+    first = SelectConfig.from_options(task_scope=True, min_support=0.05, dedup=0.25, quality=3.0)
     assert first.method_name == "sieve-plus-dedup"
-    assert SelectConfig(task_scope=True, min_support=0.05, dedup=0.25).method_name == (
+    assert SelectConfig.from_options(task_scope=True, min_support=0.05, dedup=0.25).method_name == (
         "sieve-task-scope-min-support-dedup"
     )
-    assert SelectConfig(task_scope=True).method_name == "sieve-task-scope"
-    assert SelectConfig(dedup=0.1, transitions=False).method_name == "sieve-dedup-no-transitions"
-    with pytest.raises(Exception, match="min_support must be a number in"):
-        SelectConfig(min_support=1.5)
+    assert SelectConfig.from_options(task_scope=True).method_name == "sieve-task-scope"
+    assert (
+        SelectConfig.from_options(dedup=0.1, transitions=False).method_name
+        == "sieve-dedup-no-transitions"
+    )
+    with pytest.raises(Exception, match=r"min_support must be >= 0 and < 1, got 1\.5"):
+        SelectConfig.from_options(min_support=1.5)
 
 
 def _two_tasks(root: Path) -> Path:
@@ -332,10 +341,10 @@ def test_exposure_per_task_on_one_scope_is_the_pool_exposure(seed: int) -> None:
 
 def test_cross_exposure_needs_a_floor_below_one() -> None:
     with pytest.raises(ConfigError, match="give --task-floor below 1"):
-        SelectConfig(task_scope=True, cross_exposure="task")
-    with pytest.raises(ConfigError, match="cross_exposure must be"):
-        SelectConfig(task_scope=True, task_floor=0.5, cross_exposure="scope")
-    local = SelectConfig(task_scope=True, task_floor=0.5, cross_exposure="task")
+        SelectConfig.from_options(task_scope=True, cross_exposure="task")
+    with pytest.raises(ConfigError, match="cross_exposure must be one of 'pool', 'task', got 's"):
+        SelectConfig.from_options(task_scope=True, task_floor=0.5, cross_exposure="scope")
+    local = SelectConfig.from_options(task_scope=True, task_floor=0.5, cross_exposure="task")
     assert local.method_name == "sieve-task-scope-floor-local"
 
 
@@ -378,12 +387,14 @@ def test_capped_floor_moves_budget_only_from_tasks_larger_than_average() -> None
 
 
 def test_capped_variant_name_and_checks() -> None:
-    capped = SelectConfig(task_scope=True, task_floor_cap="equal", cross_exposure="task")
+    capped = SelectConfig.from_options(
+        task_scope=True, task_floor_cap="equal", cross_exposure="task"
+    )
     assert capped.method_name == "sieve-task-scope-capped-local"
     with pytest.raises(ConfigError, match="needs task_scope"):
-        SelectConfig(task_floor_cap="equal")
-    with pytest.raises(ConfigError, match="task_floor_cap must be"):
-        SelectConfig(task_scope=True, task_floor_cap="half")
+        SelectConfig.from_options(task_floor_cap="equal")
+    with pytest.raises(ConfigError, match="task_floor_cap must be one of 'none', 'equal'"):
+        SelectConfig.from_options(task_scope=True, task_floor_cap="half")
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
@@ -451,13 +462,16 @@ def test_sqrt_split_in_the_scoped_allocation() -> None:
     with pytest.raises(ValueError, match="split must be"):
         scoped_allocation(labels, offsets, episodes, scope, 100, split="equal", **common)
 
-    assert SelectConfig(task_scope=True, task_split="sqrt").method_name == "sieve-task-scope-sqrt"
+    assert (
+        SelectConfig.from_options(task_scope=True, task_split="sqrt").method_name
+        == "sieve-task-scope-sqrt"
+    )
     with pytest.raises(ConfigError, match="needs task_scope"):
-        SelectConfig(task_split="sqrt")
+        SelectConfig.from_options(task_split="sqrt")
     with pytest.raises(ConfigError, match="does not combine"):
-        SelectConfig(task_scope=True, task_split="sqrt", task_floor=0.5)
-    with pytest.raises(ConfigError, match="task_split must be"):
-        SelectConfig(task_scope=True, task_split="log")
+        SelectConfig.from_options(task_scope=True, task_split="sqrt", task_floor=0.5)
+    with pytest.raises(ConfigError, match="task_split must be one of 'proportional', 'sqrt'"):
+        SelectConfig.from_options(task_scope=True, task_split="log")
 
 
 def test_held_buckets_take_no_more_episodes_but_still_count() -> None:

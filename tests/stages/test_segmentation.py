@@ -181,13 +181,13 @@ def test_long_random_signal_matches_the_reference() -> None:
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"min_hold": 0}, "min_hold must be an integer >= 1, got 0"),
-        ({"min_hold": 2.5}, "min_hold must be an integer >= 1, got 2.5"),
-        ({"threshold": float("nan")}, "threshold must be a finite number or None, got nan"),
-        ({"threshold": "0.5"}, "threshold must be a finite number"),
-        ({"invert": 1}, "invert must be True or False, got 1"),
+        ({"min_hold": 0}, "min_hold must be >= 1 and <= 1000000, got 0"),
+        ({"min_hold": 2.5}, "min_hold must be a whole number >= 1 and <= 1000000, got 2.5"),
+        ({"threshold": float("nan")}, r"gripper_threshold .*, got nan \(SegmentConfig.thr"),
+        ({"threshold": "0.5"}, "gripper_threshold must be a number"),
+        ({"invert": 1}, "gripper_invert must be True or False, got 1"),
         ({"gripper": "action[1:x]"}, "cannot parse index '1:x'"),
-        ({"gripper": 3}, "gripper must be a spec string or None, got 3"),
+        ({"gripper": 3}, "gripper must be a text or None, got 3"),
     ],
 )
 def test_config_validation(kwargs: dict[str, object], match: str) -> None:

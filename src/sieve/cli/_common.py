@@ -9,9 +9,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from sieve.cli._declared import DECLARED_FLAGS, DECLARED_RANGES, add_declared
 from sieve.errors import ConfigError
-from sieve.pipeline.limits import CONFIG_RANGES, check_range
-from sieve.pipeline.variants import OPTION_FLAGS
+from sieve.pipeline.limits import check_range
+from sieve.stages.configs import SegmentConfig
+from sieve.stages.params import Interval, build, declared
 
 if TYPE_CHECKING:
     from sieve.io.lerobot.reader import LeRobotReader
@@ -108,48 +110,15 @@ def dataset_path(arg: str | Path | None, *, allow_download: bool = False) -> Pat
 
 
 def add_segmentation_args(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
-    """``--gripper``, ``--gripper-threshold``, ``--gripper-invert`` and ``--min-hold``."""
-    parser.add_argument(
-        "--gripper",
-        default=None,
-        metavar="SPEC",
-        help="end-effector signal, e.g. 'action[-1]', 'observation.state[7]',"
-        " 'observation.state[7:13,29:35]' (dims averaged), 'actions[12]|actions[25]' (two"
-        " hands: each one's flips cut); default: detected from the feature names (gripper,"
-        " hand, finger, thumb, claw, ...; per arm, the dimension whose motion shows grasps"
-        " best)",
-    )
-    parser.add_argument(
-        "--gripper-threshold",
-        type=float,
-        default=None,
-        metavar="X",
-        help="values above X are closed; default: midpoint of the signal's range over the dataset",
-    )
-    parser.add_argument(
-        "--gripper-invert",
-        action="store_true",
-        help="values below the threshold are closed (signals where larger means open)",
-    )
-    parser.add_argument(
-        "--min-hold",
-        type=int,
-        default=5,
-        metavar="N",
-        help="a flip counts only if the new state holds for N consecutive frames (default 5)",
-    )
+    """``--gripper``, ``--gripper-threshold``, ``--gripper-invert`` and ``--min-hold``, as
+    :class:`~sieve.stages.configs.SegmentConfig` declares them."""
+    for d in declared(SegmentConfig):
+        add_declared(parser, d)
 
 
 def segmentation_config(args: argparse.Namespace) -> SegmentationConfig:
-    """The :class:`SegmentationConfig` that :func:`add_segmentation_args` describes."""
-    from sieve.stages.segmentation import SegmentationConfig
-
-    return SegmentationConfig(
-        gripper=args.gripper,
-        threshold=args.gripper_threshold,
-        invert=args.gripper_invert,
-        min_hold=args.min_hold,
-    )
+    """The :class:`SegmentConfig` that :func:`add_segmentation_args` describes."""
+    return build(SegmentConfig, {d.key: getattr(args, d.key) for d in declared(SegmentConfig)})
 
 
 #: The command-line flag of each ``make_encoder`` option (for the error messages).
@@ -413,14 +382,12 @@ def write_skipped(out: Path, reader: LeRobotReader) -> Path | None:
     return path
 
 
-#: Allowed ranges of the numeric options, by destination: (low, low inclusive, high).
-#: Every float option must also be finite; an option not listed here only needs that. The
-#: selection's settings take the ranges the Python API checks (sieve.pipeline.limits).
-NUMERIC_RANGES: dict[str, tuple[float, bool, float]] = {
+#: Allowed ranges of the numeric options, by destination: an Interval or (low, low
+#: inclusive, high). Every float option must also be finite; an option not listed here only
+#: needs that. The options of a selection take the ranges their fields declare
+#: (sieve.stages.configs, read by sieve.cli._declared).
+NUMERIC_RANGES: dict[str, Interval | tuple[float, bool, float]] = {
     "fps": (0.0, False, 10_000.0),
-    **{name: CONFIG_RANGES[name] for name in CONFIG_RANGES if name != "column_memory_gb"},
-    "column_memory": CONFIG_RANGES["column_memory_gb"],
-    "gripper_threshold": (-1e12, True, 1e12),
     "encoder_batch_size": (1, True, 1_000_000),
     "batch_size": (1, True, 1_000_000),
     "decode_workers": (0, True, 1_024),
@@ -435,9 +402,8 @@ NUMERIC_RANGES: dict[str, tuple[float, bool, float]] = {
     "workers": (1, True, 1_024),
     "noise_sigma": (0.0, True, 1e6),
     "max_steps": (1, True, 10_000_000),
+    **DECLARED_RANGES,
 }
-# the selection options' limits, declared with their flags (sieve.pipeline.variants)
-NUMERIC_RANGES.update({o.field: o.limits for o in OPTION_FLAGS if o.limits is not None})
 
 
 def check_numeric_options(args: argparse.Namespace) -> None:
@@ -447,7 +413,7 @@ def check_numeric_options(args: argparse.Namespace) -> None:
     for dest, value in vars(args).items():
         if isinstance(value, bool) or not isinstance(value, int | float):
             continue
-        flag = "--" + dest.replace("_", "-")
+        flag = DECLARED_FLAGS.get(dest, "--" + dest.replace("_", "-"))
         limits = NUMERIC_RANGES.get(dest)
         if limits is not None:
             check_range(flag, value, limits)

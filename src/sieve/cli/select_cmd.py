@@ -19,7 +19,7 @@ import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sieve.cli._columns import add_column_args, column_options
 from sieve.cli._common import (
@@ -33,16 +33,22 @@ from sieve.cli._common import (
     write_skipped,
 )
 from sieve.cli._common import dataset_path as resolve_dataset
+from sieve.cli._declared import add_declared, selection_flags
 from sieve.cli._mixture import add_mixture_args, is_mixture, run_mixture
 from sieve.errors import ConfigError
+from sieve.pipeline.limits import check_range
 from sieve.pipeline.variants import (
     DEFAULT_METHOD,
     METHODS,
     OPTION_FLAGS,
     VARIANTS,
-    OptionFlag,
     as_flags,
 )
+from sieve.stages.configs import PrimitiveConfig
+from sieve.stages.params import declared
+
+if TYPE_CHECKING:
+    from sieve.pipeline.config import SelectConfig
 
 __all__ = ["register", "run"]
 
@@ -67,8 +73,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         " segments.parquet to --out.",
     )
     _add_input_args(p)
-    _add_primitive_args(p.add_argument_group("primitives (K search and clustering)"))
-    _add_allocation_args(p)
+    _add_option_args(p)
     _add_dataset_input_args(p.add_argument_group("dataset input: segmentation and encoding"))
     _add_output_args(p)
     add_mixture_args(p)
@@ -91,31 +96,7 @@ _SHORT_HELP: dict[str, tuple[str, str | None]] = {
     "--budget": ("a fraction (0.5, 1.0) or a count (200)", None),
     "--out": ("output directory", "DIR"),
     "--method-opt": ("a baseline's option (repeatable)", None),
-    "--seed": ("random seed (default 0)", "N"),
-    "--k": ("fix the number of primitives K (no search)", None),
     "--k-range": ("K search range (docs/primitives.md)", None),
-    "--k-candidates": ("K values of the exhaustive grid", None),
-    "--k-sample": ("K search sample: this fraction (default 0.1)", None),
-    "--k-sample-min": ("K search sample: at least N episodes (default 1000)", None),
-    "--kmeans": ("auto (default), sklearn (the paper's) or faiss", "NAME"),
-    "--n-components": ("PCA dimensions (default 256)", None),
-    "--pca-fit-rows": ("fit the PCA on about N segments (default: all)", None),
-    "--column-memory": ("columns kept for quality (default 4 GB)", None),
-    "--weights": ("exposure weights: paper (default) or mean", "NAME"),
-    "--no-transitions": ("ablation: drop the transition term", None),
-    "--no-primitives": ("ablation: drop the primitive term", None),
-    "--within": ("medoid (default), random, most-dissimilar, coverage", "NAME"),
-    "--task-scope": ("patterns and budget per task", None),
-    "--min-support": ("fill buckets under F x the task's size last", None),
-    "--dedup": ("defer near-duplicates (default 0: off)", None),
-    "--quality": ("rough or long episodes last (z-score cutoff)", None),
-    "--quality-budget": ("with --quality: flagged episodes lose budget", None),
-    "--end-state": ("end-state scale: pool (default) or task", "NAME"),
-    "--scope-text": ("task text: exact (default) or auto", "NAME"),
-    "--task-floor": ("each task's guaranteed share (default 1)", None),
-    "--task-floor-cap": ("task floor cap: none (default) or equal", "NAME"),
-    "--task-split": ("task split: proportional (default) or sqrt", "NAME"),
-    "--cross-exposure": ("cross-task exposure: pool (default) or task", "NAME"),
     "--encoder": ("segment encoder: proprio (default), vjepa2, image", None),
     "--encoder-path": ("a video encoder's checkpoint", None),
     "--camera": ("a video encoder's camera (default: first)", None),
@@ -126,10 +107,6 @@ _SHORT_HELP: dict[str, tuple[str, str | None]] = {
     "--state": ("the state column (default: detected)", None),
     "--action": ("the action column (default: detected)", None),
     "--segments": ("segments.parquet from `sieve segment`", None),
-    "--gripper": ("gripper signal, e.g. action[-1] (default: detected)", None),
-    "--gripper-threshold": ("closed above X (default: midpoint)", None),
-    "--gripper-invert": ("closed below the threshold", None),
-    "--min-hold": ("a flip counts when held N frames (default 5)", None),
     "--skip-bad": ("leave out unusable episodes (DIR/skipped.json)", None),
     "--episodes": ("only these episodes: 0-99,250 or @file", None),
     "--exclude-episodes": ("leave these episodes out: 17,40-42 or @file", "LIST"),
@@ -194,86 +171,28 @@ def _add_input_args(p: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="an option of a baseline method (VALUE parsed as JSON when it can be); repeatable",
     )
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
 
 
-def _add_primitive_args(g: Any) -> None:
-    """The K search, the clustering backend and the PCA."""
-    g.add_argument("--k", type=int, default=None, help="fix the number of primitives K (no search)")
-    g.add_argument(
+def _add_option_args(p: argparse.ArgumentParser) -> None:
+    """The selection's options: every flag read from its field's declaration in the stage
+    configs (sieve.stages.configs), in its --help group; ``--k-range`` (two fields) by hand.
+    The segmentation's flags come with the dataset input (add_segmentation_args)."""
+    groups: dict[str, Any] = {
+        "input": p,
+        "primitives": p.add_argument_group("primitives (K search and clustering)"),
+        "ablation": p.add_argument_group("allocation and within-bucket choice (ablations)"),
+        "plus": p.add_argument_group("beyond the paper (SIEVE+ options, docs/sieve_plus.md)"),
+    }
+    groups["primitives"].add_argument(
         "--k-range",
         type=_k_range,
         default=None,
         metavar="MIN:MAX",
-        help="K search range, searched with the exhaustive grid (default 2 : sampled"
-        " segments // 20; on large pools a bounded coarse-to-fine search, docs/primitives.md)",
+        help="K search range, searched with the exhaustive grid",
     )
-    g.add_argument(
-        "--k-candidates",
-        type=int,
-        default=None,
-        metavar="N",
-        help="K values of the exhaustive grid (default 20; without it, large pools get the"
-        " bounded search)",
-    )
-    g.add_argument(
-        "--k-sample",
-        type=float,
-        default=0.1,
-        metavar="F",
-        help="K search sample: this fraction (default 0.1)",
-    )
-    g.add_argument(
-        "--k-sample-min",
-        type=int,
-        default=1000,
-        metavar="N",
-        help="sample at least N episodes for the K search (all of them on smaller datasets;"
-        " default 1000, 0 = the fraction alone)",
-    )
-    g.add_argument(
-        "--kmeans",
-        choices=["auto", "sklearn", "faiss"],
-        default="auto",
-        help="auto (default): faiss when installed, else sklearn; sklearn: MiniBatchKMeans,"
-        " the paper's; faiss: Lloyd seeded with k-means++, same inertia, 3-7x faster at"
-        " scale (pip install 'sieve-vla[fast]')",
-    )
-    g.add_argument(
-        "--n-components", type=int, default=256, metavar="D", help="PCA dimensions (default 256)"
-    )
-    g.add_argument(
-        "--pca-fit-rows",
-        type=int,
-        default=None,
-        metavar="N",
-        help="fit the PCA axes on a seeded sample of about N segments (whole row groups"
-        " spread over a features file that has enough of them, so the fit reads only those),"
-        " then project all of them (default: fit on every segment; docs/scale.md measures"
-        " the difference)",
-    )
-    g.add_argument(
-        "--column-memory",
-        type=float,
-        default=4.0,
-        metavar="GB",
-        help="with the quality stage (sieve-plus): keep the state and action columns the"
-        " encoder reads in memory (up to GB, default 4), so the quality stage does not read"
-        " the dataset again; 0 reads it again. The same selection either way",
-    )
-
-
-def _add_allocation_args(p: argparse.ArgumentParser) -> None:
-    """The paper's ablations and SIEVE+'s options (declared once, in the variant table)."""
-    a = p.add_argument_group("allocation and within-bucket choice (ablations)")
-    a.add_argument(
-        "--weights",
-        choices=["paper", "mean"],
-        default="paper",
-        help="exposure weights: q/|P| (paper, default) or q/mean(q)",
-    )
-    plus = p.add_argument_group("beyond the paper (SIEVE+ options, docs/sieve_plus.md)")
-    _add_option_flags({"ablation": a, "plus": plus})
+    for d in selection_flags():
+        if d.param.group in groups:
+            add_declared(groups[d.param.group], d)
 
 
 def _add_dataset_input_args(e: Any) -> None:
@@ -330,83 +249,43 @@ def _stage_printer(args: argparse.Namespace) -> Any:
     return on_stage
 
 
-def _select_config(args: argparse.Namespace) -> Any:
-    from sieve.pipeline.run import SelectConfig
-    from sieve.stages.primitives import PrimitiveConfig
+def _select_config(args: argparse.Namespace) -> SelectConfig:
+    """The SelectConfig the flags describe (a flag not given: its field's default)."""
+    from sieve.pipeline.config import SelectConfig
 
-    prim: dict[str, Any] = {
-        "k": args.k,
-        "k_candidates": args.k_candidates,
-        "k_sample": args.k_sample,
-        "k_sample_min": args.k_sample_min,
-        "kmeans": args.kmeans,
+    options: dict[str, Any] = {
+        d.key: getattr(args, d.key)
+        for d in selection_flags()
+        if getattr(args, d.key, None) is not None
     }
+    options["encoder"] = args.encoder
     if args.k_range is not None:
         if args.k is not None:
             raise ConfigError("--k fixes K; it cannot be combined with --k-range")
-        prim["k_min"], prim["k_max"] = args.k_range
-    defaults = SelectConfig()
-    return SelectConfig(
-        primitives=PrimitiveConfig(**prim),
-        weights=args.weights,
-        encoder=args.encoder,
-        seed=args.seed,
-        n_components=args.n_components,
-        pca_fit_rows=args.pca_fit_rows,
-        column_memory_gb=args.column_memory,
-        **{
-            name: defaults.__dict__[name] if value is None else value
-            for name, value in _explicit_options(args).items()
-        },
-    )
+        ranges = {d.name: d.param.interval for d in declared(PrimitiveConfig)}
+        for name, part, value in zip(("k_min", "k_max"), ("MIN", "MAX"), args.k_range, strict=True):
+            interval = ranges[name]
+            if interval is not None:
+                check_range(f"--k-range {part}", value, interval)
+        options["k_min"], options["k_max"] = args.k_range
+    return SelectConfig.from_options(**options)
 
 
-def _add_option_flags(groups: dict[str, Any]) -> None:
-    """The selection options of :data:`sieve.pipeline.variants.OPTION_FLAGS`, each declared once."""
-    for option in OPTION_FLAGS:
-        group = groups[option.group]
-        if option.action == "value":
-            group.add_argument(
-                option.flag,
-                dest=option.field,
-                type=option.type,
-                choices=list(option.choices) if option.choices else None,
-                default=None,
-                metavar=option.metavar,
-                help=option.help,
-            )
-        else:
-            group.add_argument(option.flag, dest=option.field, action="store_true",
-                               help=option.help)  # fmt: skip
-
-
-def _given(args: argparse.Namespace, option: OptionFlag) -> Any:
-    """The value the command line gives an option's field, None when its flag is absent."""
-    value = getattr(args, option.field)
-    if option.action == "value":
-        return value
-    if not value:
-        return None
-    return option.action == "on"
-
-
-#: SelectConfig field -> its flag (the options a variant may fix)
-_FIXABLE_FLAGS: dict[str, str] = {option.field: option.flag for option in OPTION_FLAGS}
+#: option key -> its flag (the options a variant may fix)
+_FIXABLE_FLAGS: dict[str, str] = {option.key: str(option.param.flag) for option in OPTION_FLAGS}
 
 
 def _explicit_options(args: argparse.Namespace) -> dict[str, Any]:
-    """The SelectConfig fields a variant may fix, with the value given on the command line
-    (None: the flag was not given)."""
-    return {option.field: _given(args, option) for option in OPTION_FLAGS}
+    """The options a variant may fix, with the value given on the command line (None: the
+    flag was not given)."""
+    return {option.key: getattr(args, option.key) for option in OPTION_FLAGS}
 
 
 def _apply_variant(
-    args: argparse.Namespace, config: Any, fixed: dict[str, Any], what: str | None = None
-) -> Any:
-    """``config`` with the fields that ``--method`` or ``--preset`` (``what``) fixes; a flag
+    args: argparse.Namespace, config: SelectConfig, fixed: dict[str, Any], what: str | None = None
+) -> SelectConfig:
+    """``config`` with the options that ``--method`` or ``--preset`` (``what``) fixes; a flag
     that says otherwise is an error, never silently replaced."""
-    from dataclasses import replace
-
     what = what or f"--method {args.method}"
     given = _explicit_options(args)
     for name, value in fixed.items():
@@ -416,7 +295,7 @@ def _apply_variant(
                 f"{what} sets {flag} to {value!r}, but {flag} {given[name]!r} was given;"
                 f" drop {flag}, or use --method sieve with the flags you want"
             )
-    return replace(config, **fixed)
+    return config.with_options(**fixed)
 
 
 def _encoder_options(args: argparse.Namespace) -> dict[str, Any]:
@@ -509,7 +388,7 @@ class _Plan:
     budget: float | int
     source: Path | None
     segmentation: Any
-    config: Any = None
+    config: SelectConfig | None = None
     """The SelectConfig of a SIEVE method (None: a baseline)."""
     options: dict[str, Any] = field(default_factory=dict)
     """A baseline's options (``--method-opt``, ``--state``, ``--action``)."""
@@ -573,15 +452,13 @@ def _plan(args: argparse.Namespace) -> _Plan:
         )
     if args.method_opt:
         raise ConfigError("--method-opt is for baseline methods; SIEVE has its own flags")
-    if source is None and (config.quality > 0 or config.task_scope):
+    if source is None and (config.quality.cutoff > 0 or config.scope.task_scope):
         raise ConfigError(
             f"{what} reads each episode's actions and task (--quality, --task-scope): give the"
             " DATASET with --features, or --method sieve alone for the features alone"
         )
     if args.features is None:
-        from dataclasses import replace
-
-        config = replace(config, encoder_options=_encoder_options(args))
+        config = config.with_options(encoder_options=_encoder_options(args))
     plan.config = config
     return plan
 

@@ -19,7 +19,7 @@ import os
 import time
 import warnings
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -172,8 +172,8 @@ def _variant_config(
     if config is None:
         config = SelectConfig.from_options(**{**given, **fixed})
     else:
-        config = replace(config, **fixed)
-    return config if seed is None else replace(config, seed=seed)
+        config = config.with_options(**fixed)
+    return config if seed is None else config.with_options(seed=seed)
 
 
 def _open(source: EpisodeReader | str | os.PathLike[str] | None) -> Any:

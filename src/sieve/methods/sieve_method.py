@@ -19,7 +19,6 @@ its segments table are encoded first with ``config.encoder``.
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -52,7 +51,7 @@ class SieveMethod:
                 f"{self.name}: budget must be an episode count (int), got {budget!r}; convert "
                 "a fraction with sieve.pipeline.run.resolve_budget(budget, num_episodes)"
             )
-        config = replace(self.config, seed=int(seed))
+        config = self.config.with_options(seed=int(seed))
         features = data.features
         segments = data.segments
         if features is None:
@@ -93,7 +92,7 @@ def _factory(name: str) -> Any:
         if config is None:
             config = SelectConfig.from_options(**{**options, **fixed})
         else:
-            config = replace(config, **fixed)
+            config = config.with_options(**fixed)
         return SieveMethod(name, config=config)
 
     return make

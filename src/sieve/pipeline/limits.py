@@ -1,10 +1,11 @@
-"""The ranges of a selection's numeric settings, shared by the CLI and the Python API.
+"""Range checks shared by the command line and the Python API.
 
-``sieve select`` checks its flags against :data:`CONFIG_RANGES` before anything runs and
-:class:`~sieve.pipeline.config.SelectConfig` checks its fields against the same table, so
-``--k 0`` and ``sieve.select(..., options={"k": 0})`` are refused by one rule, in the same
-words (the flag's name on the command line, the argument's in Python). Light on purpose:
-the command line imports it while it builds its parser.
+The ranges of a selection's settings are declared once, with their fields, in the stage
+configs (:mod:`sieve.stages.configs`); ``sieve select`` reads its flags' ranges from there
+(:func:`sieve.cli._common.check_numeric_options`). This module keeps the checks that take a
+range as a value: :func:`check_range` (the other commands' numeric flags) and
+:func:`check_seed` (the rule of every seed, ``SelectConfig.seed``'s). Light on purpose: the
+command line imports it while it builds its parser.
 """
 
 from __future__ import annotations
@@ -14,27 +15,15 @@ import numbers
 from typing import Any
 
 from sieve.errors import ConfigError
+from sieve.stages.configs import SEED_INTERVAL
+from sieve.stages.params import Interval
 
-__all__ = ["CONFIG_RANGES", "SEED_RANGE", "check_range", "check_seed"]
+__all__ = ["SEED_RANGE", "as_interval", "check_range", "check_seed"]
 
 
-#: The range of every seed SIEVE takes: what numpy's legacy seeding and the CLI accept.
-SEED_RANGE: tuple[float, bool, float] = (0, True, 2**32 - 1)
-
-#: Allowed ranges of the numeric settings of a selection, by field name (SelectConfig's,
-#: or PrimitiveConfig's for the K search): (low, low inclusive, high). ``sieve select``
-#: checks its flags against the same table (``sieve.cli._common.NUMERIC_RANGES``), so the
-#: command line and the Python API refuse the same values with the same words.
-CONFIG_RANGES: dict[str, tuple[float, bool, float]] = {
-    "k": (1, True, 100_000),
-    "k_candidates": (1, True, 10_000),
-    "k_sample": (0.0, False, 1.0),
-    "k_sample_min": (0, True, 100_000_000),
-    "n_components": (1, True, 100_000),
-    "pca_fit_rows": (1, True, 10**12),
-    "column_memory_gb": (0.0, True, 1e6),
-    "seed": SEED_RANGE,
-}
+#: The range of every seed SIEVE takes (``SelectConfig.seed``'s declaration), as
+#: (low, low inclusive, high).
+SEED_RANGE: tuple[float, bool, float] = (SEED_INTERVAL.low, True, SEED_INTERVAL.high)
 
 
 def _number(x: float) -> str:
@@ -46,28 +35,31 @@ def _number(x: float) -> str:
     return f"{x:g}"
 
 
-def check_range(name: str, value: Any, limits: tuple[float, bool, float]) -> None:
+def as_interval(limits: Interval | tuple[float, bool, float]) -> Interval:
+    """``(low, low inclusive, high)`` (high inclusive) as an :class:`Interval`."""
+    if isinstance(limits, Interval):
+        return limits
+    low, inclusive, high = limits
+    return Interval(low, high, "both" if inclusive else "right")
+
+
+def check_range(name: str, value: Any, limits: Interval | tuple[float, bool, float]) -> None:
     """ConfigError naming ``name`` (an argument or a ``--flag``) unless ``value`` is a
-    finite number within ``limits`` = (low, low inclusive, high)."""
+    finite number within ``limits`` (an :class:`Interval` or (low, low inclusive, high))."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ConfigError(f"{name} must be a number, got {value!r}")
     if not isinstance(value, numbers.Integral) and not math.isfinite(value):
         raise ConfigError(f"{name} must be a finite number, got {value}")
-    low, inclusive, high = limits
-    number: Any = value  # an int or a float of some kind, compared as it is
-    too_low = number < low if inclusive else number <= low
-    if too_low or number > high:
-        bound = f"{'>=' if inclusive else '>'} {_number(low)} and <= {_number(high)}"
-        raise ConfigError(f"{name} must be {bound}, got {_number(number)}")
+    interval = as_interval(limits)
+    number: Any = value  # an int or a float of some kind, shown as it is
+    if number not in interval:
+        raise ConfigError(f"{name} must be {interval.describe()}, got {_number(number)}")
 
 
 def check_seed(seed: Any, name: str = "seed") -> int:
     """``seed`` as an int, or ConfigError: a whole number (not a float or bool) in
     :data:`SEED_RANGE`, the rule of ``--seed``."""
     if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
-        low, _, high = SEED_RANGE
-        raise ConfigError(
-            f"{name} must be a whole number >= {_number(low)} and <= {_number(high)}, got {seed!r}"
-        )
-    check_range(name, seed, SEED_RANGE)
+        raise ConfigError(f"{name} must be a whole number {SEED_INTERVAL.describe()}, got {seed!r}")
+    check_range(name, seed, SEED_INTERVAL)
     return int(seed)

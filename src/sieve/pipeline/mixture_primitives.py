@@ -128,7 +128,7 @@ def shared_primitives(
     from sieve.encoders.store import EmbeddingStore
     from sieve.pipeline.config import SelectConfig
     from sieve.pipeline.run import select_from_arrays
-    from sieve.stages.primitives import PrimitiveConfig
+    from sieve.stages.configs import EncodeConfig, PrimitiveConfig
 
     values, episode, segment, sizes = [], [], [], []
     shift = 0
@@ -162,7 +162,7 @@ def shared_primitives(
     }
     config = SelectConfig(
         primitives=PrimitiveConfig(**primitives),
-        n_components=int(options.get("n_components", 256)),
+        encode=EncodeConfig(n_components=int(options.get("n_components", 256))),
         seed=int(seed),
     )
     run = select_from_arrays(

@@ -25,7 +25,7 @@ import os
 import time
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -38,6 +38,14 @@ from sieve.io.kept_columns import KeptColumnsReader
 from sieve.pipeline.config import SelectConfig, parse_budget, resolve_budget
 from sieve.pipeline.memory import release_free_memory, without_huge_page_advice
 from sieve.stages.allocation import allocate, exposure
+from sieve.stages.configs import (
+    AllocationConfig,
+    EncodeConfig,
+    PrimitiveConfig,
+    QualityConfig,
+    ScopeConfig,
+    WithinConfig,
+)
 from sieve.stages.episode_quality import (
     QualitySignals,
     flag_episodes,
@@ -45,13 +53,21 @@ from sieve.stages.episode_quality import (
     rough_or_long,
 )
 from sieve.stages.patterns import Patterns, build_patterns
-from sieve.stages.within_bucket import dedup_ranks, demote, rank_within_buckets
+from sieve.stages.within_bucket import (
+    WithinBucketResult,
+    dedup_ranks,
+    demote,
+    rank_within_buckets,
+)
 
 if TYPE_CHECKING:
     from sieve.features.stream import StreamedFeatures
     from sieve.io.lerobot.reader import LeRobotReader
     from sieve.methods.base import MethodResult
+    from sieve.stages.primitives import PrimitiveResult
+    from sieve.stages.reduction import ReductionResult
     from sieve.stages.segmentation import SegmentationConfig
+    from sieve.stages.task_scopes import Scopes
 
 __all__ = [
     "SelectConfig",
@@ -181,11 +197,20 @@ def _config_of(config: SelectConfig | None) -> SelectConfig:
     return config
 
 
-def _kfit_progress(progress: ProgressFactory | None) -> tuple[Any, Any, Any]:
-    """The k-means bar's callbacks: fits done (the total can shrink: the bounded K search
-    stops early), the K being fitted (shown after the count), close."""
+@dataclass(frozen=True)
+class _KFitBar:
+    """The k-means bar's callbacks (all None without a progress factory): fits done (the
+    total can shrink: the bounded K search stops early), the K being fitted, close."""
+
+    update: Callable[[int, int], None] | None = None
+    candidate: Callable[[int], None] | None = None
+    close: Callable[[], None] | None = None
+
+
+def _kfit_progress(progress: ProgressFactory | None) -> _KFitBar:
+    """The k-means bar (shown once the first fit reports), as :class:`_KFitBar`."""
     if progress is None:
-        return None, None, None
+        return _KFitBar()
     bar: dict[str, Any] = {}
 
     def _bar(total: int | None) -> Any:
@@ -210,7 +235,7 @@ def _kfit_progress(progress: ProgressFactory | None) -> tuple[Any, Any, Any]:
         if "bar" in bar:
             bar["bar"].close()
 
-    return update, candidate, close
+    return _KFitBar(update, candidate, close)
 
 
 def _pca_progress(progress: ProgressFactory | None, total: int) -> tuple[Any, Any]:
@@ -243,12 +268,12 @@ def _check_inputs(
     reader: Any,
 ) -> None:
     """What the config needs beyond the features, checked before any stage runs."""
-    if config.quality > 0 and reader is None:
+    if config.quality.cutoff > 0 and reader is None:
         raise ConfigError(
             "quality (--quality, sieve-plus) reads each episode's actions: give the DATASET"
             " (with --features, pass it too)"
         )
-    if config.task_scope and tasks is None:
+    if config.scope.task_scope and tasks is None:
         raise ConfigError(
             "task_scope (--task-scope, sieve-plus) needs the dataset's task annotation: give"
             " the DATASET (with --features, pass it too)"
@@ -263,10 +288,11 @@ def _check_inputs(
 
 def _stage_pca(
     features: SegmentFeatures | StreamedFeatures,
-    config: SelectConfig,
+    encode: EncodeConfig,
+    seed: int,
     clock: _Clock,
     progress: ProgressFactory | None,
-) -> Any:
+) -> ReductionResult:
     """Stage 2: PCA of the segment features (sieve.stages.reduction)."""
     from sieve.stages.reduction import pca_method, reduce_features
 
@@ -275,12 +301,12 @@ def _stage_pca(
         try:
             red = reduce_features(
                 features,
-                n_components=config.n_components,
-                method=pca_method(config.incremental_pca, features.dim),
-                products=config.pca_products,
+                n_components=encode.n_components,
+                method=pca_method(encode.incremental_pca, features.dim),
+                products=encode.pca_products,
                 progress=pca_update,
-                fit_rows=config.pca_fit_rows,
-                seed=config.seed,
+                fit_rows=encode.pca_fit_rows,
+                seed=seed,
             )
         finally:
             if pca_close is not None:
@@ -293,27 +319,28 @@ def _stage_pca(
 def _stage_primitives(
     z: np.ndarray,
     features: SegmentFeatures | StreamedFeatures,
-    config: SelectConfig,
+    primitives: PrimitiveConfig,
+    seed: int,
     clock: _Clock,
     progress: ProgressFactory | None,
-) -> Any:
+) -> PrimitiveResult:
     """Stage 3: the K search and the primitives (sieve.stages.primitives)."""
     from sieve.stages.primitives import discover_primitives
 
-    update, candidate, close = _kfit_progress(progress)
+    bar = _kfit_progress(progress)
     with clock.stage("primitives"):
         try:
             prim = discover_primitives(
                 z,
                 features.episode_index,
-                config.primitives,
-                seed=config.seed,
-                progress=update,
-                on_candidate=candidate,
+                primitives,
+                seed=seed,
+                progress=bar.update,
+                on_candidate=bar.candidate,
             )
         finally:
-            if close is not None:
-                close()
+            if bar.close is not None:
+                bar.close()
     for name, seconds in prim.timings.items():
         clock.timings[f"primitives.{name}"] = float(seconds)
     return prim
@@ -326,7 +353,7 @@ class _Scopes:
     task_names: list[str]
     task_id: np.ndarray  # (N,) int64 id of the task string (0 for all without tasks)
     scope: np.ndarray  # (N,) int64 scope id (0 for all without task_scope)
-    resolved: Any = None  # sieve.stages.task_scopes.TaskScopes, with task_scope
+    resolved: Scopes | None = None  # sieve.stages.task_scopes' scopes, with task_scope
 
 
 def _stage_scopes(
@@ -334,7 +361,8 @@ def _stage_scopes(
     offsets: np.ndarray,
     episodes: np.ndarray,
     tasks: Mapping[int, str] | None,
-    config: SelectConfig,
+    scope: ScopeConfig,
+    seed: int,
     clock: _Clock,
 ) -> _Scopes:
     """SIEVE+: the task of every episode, and the scopes made from them
@@ -347,61 +375,76 @@ def _stage_scopes(
         task_id = np.unique(np.asarray(task_names, dtype=object), return_inverse=True)[1]
         task_id = task_id.astype(np.int64)
     out = _Scopes(task_names, task_id, np.zeros(n_eps, dtype=np.int64))
-    if config.task_scope:
+    if scope.task_scope:
         from sieve.stages.task_scopes import episode_vectors, resolve_scopes
 
         with clock.stage("scopes"):
-            vectors = episode_vectors(z, offsets) if config.scope_text == "auto" else None
-            out.resolved = resolve_scopes(
-                task_names, vectors, mode=config.scope_text, seed=config.seed
-            )
+            vectors = episode_vectors(z, offsets) if scope.scope_text == "auto" else None
+            out.resolved = resolve_scopes(task_names, vectors, mode=scope.scope_text, seed=seed)
         out.scope = out.resolved.scope
     return out
+
+
+@dataclass
+class _QualityFlags:
+    """What the quality stage found (SIEVE+): the episodes it flags, why, and the counts
+    for ``selection.json``; all None when the stage is off."""
+
+    flagged: np.ndarray | None = None  # (N,) bool per episode position
+    reasons: list[str] | None = None  # per episode position, with the quality budget
+    info: dict[str, Any] | None = None
+    costs_budget: bool = False  # the quality budget: the allocation fills them last
+
+    @property
+    def last_in_allocation(self) -> np.ndarray | None:
+        """The flags the allocation fills last (with the quality budget), else None."""
+        return self.flagged if self.costs_budget else None
 
 
 def _stage_quality(
     reader: Any,
     episodes: np.ndarray,
     scopes: _Scopes,
-    config: SelectConfig,
+    quality: QualityConfig,
+    columns: dict[str, str | None],
     clock: _Clock,
     signals: QualitySignals | None = None,
-) -> tuple[np.ndarray | None, list[str] | None, dict[str, Any] | None]:
-    """SIEVE+: the episodes the quality guard flags, their reasons and the counts
-    (from ``signals`` where the dataset was read for them already, else reading it)."""
-    if config.quality <= 0:
-        return None, None, None
+) -> _QualityFlags:
+    """SIEVE+: the episodes the quality guard flags, their reasons and the counts (from
+    ``signals`` where the dataset was read for them already, else reading ``columns``:
+    :func:`_quality_columns`). With task scopes a flag is relative to the episode's scope,
+    else to its task."""
+    if quality.cutoff <= 0:
+        return _QualityFlags()
     with clock.stage("quality"):
-        if config.quality_budget:
+        if quality.budget:
             if signals is None:
-                signals = read_quality_signals(
-                    reader, episodes, extended=True, **_quality_columns(config)
-                )
+                signals = read_quality_signals(reader, episodes, extended=True, **columns)
             report = flag_episodes(
                 signals,
-                scopes.scope if config.task_scope else scopes.task_id,
-                cutoff=config.quality,
-                end_state=config.end_state,
+                scopes.scope if scopes.resolved is not None else scopes.task_id,
+                cutoff=quality.cutoff,
+                end_state=quality.end_state,
             )
-            return report.flagged, report.reasons, report.info
+            return _QualityFlags(report.flagged, report.reasons, report.info, costs_budget=True)
         try:
             flagged, info = rough_or_long(
                 reader,
                 episodes,
                 scopes.task_id,
-                cutoff=config.quality,
-                column=_quality_columns(config)["column"],
+                cutoff=quality.cutoff,
+                column=columns["column"],
                 signals=signals,
             )
         except ValueError as exc:
             raise ConfigError(str(exc)) from exc
-        return flagged, None, info
+        return _QualityFlags(flagged, None, info)
 
 
-def _quality_columns(config: SelectConfig) -> dict[str, str | None]:
+def _quality_columns(encode: EncodeConfig) -> dict[str, str | None]:
     """The state and action columns the quality stage reads: those the proprio encoder was
     told to describe (``--state`` / ``--action``), else the dataset's usual names."""
-    options = config.encoder_options or {}
+    options = encode.encoder_options or {}
     state, action = options.get("state"), options.get("action")
     return {
         "state": state if isinstance(state, str) else None,
@@ -409,86 +452,112 @@ def _quality_columns(config: SelectConfig) -> dict[str, str | None]:
     }
 
 
+@dataclass
+class _Buckets:
+    """The allocation's answer per episode position: its bucket, that bucket's size and
+    budget, and the per-scope summary where the allocation was scoped (SIEVE+)."""
+
+    bucket: np.ndarray  # (N,) int64 bucket id
+    size: np.ndarray  # (N,) episodes in the bucket
+    budget: np.ndarray  # (N,) episodes the bucket keeps
+    scopes_info: list[dict[str, Any]] | None = None
+
+
+def _objective(allocation: AllocationConfig) -> dict[str, Any]:
+    """The exposure objective's keyword options (allocate, exposure)."""
+    return {
+        "weights": allocation.weights,
+        "primitives": allocation.primitive_terms,
+        "transitions": allocation.transitions,
+    }
+
+
 def _stage_allocation(
-    prim: Any,
+    prim: PrimitiveResult,
     pats: Patterns,
     offsets: np.ndarray,
     episodes: np.ndarray,
     budget_n: int,
     scopes: _Scopes,
-    quality_flag: np.ndarray | None,
-    config: SelectConfig,
+    quality: _QualityFlags,
+    allocation: AllocationConfig,
+    scope: ScopeConfig,
+    seed: int,
     clock: _Clock,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]] | None]:
-    """Stage 5: episodes per bucket, as (bucket, bucket_size, bucket_budget) per episode
-    position, and the per-scope summary where the allocation was scoped (SIEVE+)."""
-    alloc_options: dict[str, Any] = {
-        "weights": config.weights,
-        "primitives": config.primitive_terms,
-        "transitions": config.transitions,
-        "backend": config.allocation_backend,
-    }
+) -> _Buckets:
+    """Stage 5: episodes per bucket; scoped by task, with the rare-pattern guard or the
+    quality budget (SIEVE+) when the configs ask for them."""
+    alloc_options = {**_objective(allocation), "backend": allocation.backend}
     with clock.stage("allocation"):
-        if not (config.task_scope or config.min_support > 0 or config.quality_budget):
+        if not (scope.task_scope or allocation.min_support > 0 or quality.costs_budget):
             alloc = allocate(pats, budget_n, **alloc_options)
             bucket = pats.bucket_of_episode
-            return bucket, pats.bucket_sizes[bucket], alloc[bucket], None
+            return _Buckets(bucket, pats.bucket_sizes[bucket], alloc[bucket])
         from sieve.stages.scoped_allocation import scoped_allocation
 
-        bucket, bucket_size, bucket_budget, scopes_info = scoped_allocation(
+        scoped = scoped_allocation(
             prim.labels,
             offsets,
             episodes,
             scopes.scope,
             budget_n,
             num_primitives=prim.k,
-            min_support=config.min_support,
+            min_support=allocation.min_support,
             patterns=pats,
-            flagged=quality_flag if config.quality_budget else None,
-            tie_seed=config.seed if config.scope_text == "auto" else None,
-            floor=config.task_floor,
-            floor_cap=config.task_floor_cap,
-            cross_exposure=config.cross_exposure,
-            split=config.task_split,
+            flagged=quality.last_in_allocation,
+            tie_seed=seed if scope.scope_text == "auto" else None,
+            floor=scope.task_floor,
+            floor_cap=scope.task_floor_cap,
+            cross_exposure=scope.cross_exposure,
+            split=scope.task_split,
             **alloc_options,
         )
         if scopes.resolved is not None:
-            for row in scopes_info:
+            for row in scoped.scopes:
                 row["task"] = scopes.resolved.names[int(row["scope"])]
-        return bucket, bucket_size, bucket_budget, scopes_info
+        return _Buckets(scoped.bucket, scoped.size, scoped.budget, scoped.scopes)
+
+
+@dataclass
+class _Ranking:
+    """The order inside every bucket: the medoid ranking (distance, similarity), the final
+    rank (kept if rank < the bucket's budget) and the near-duplicate flags (dedup)."""
+
+    within: WithinBucketResult
+    rank: np.ndarray  # (N,) final rank inside the bucket
+    duplicate: np.ndarray | None = None  # (N,) near-duplicate flags, with dedup
 
 
 def _stage_within(
     z: np.ndarray,
     offsets: np.ndarray,
-    bucket: np.ndarray,
-    bucket_budget: np.ndarray,
+    buckets: _Buckets,
     quality_flag: np.ndarray | None,
-    config: SelectConfig,
+    within_config: WithinConfig,
+    seed: int,
     clock: _Clock,
-) -> tuple[Any, np.ndarray, np.ndarray | None]:
-    """Stage 6: the order inside each bucket (medoid, or an ablation or SIEVE+ order);
-    returns the medoid ranking, the final rank and the near-duplicate flags (dedup)."""
+) -> _Ranking:
+    """Stage 6: the order inside each bucket (medoid, or an ablation or SIEVE+ order)."""
+    bucket, bucket_budget = buckets.bucket, buckets.budget
     with clock.stage("within_bucket"):
-        coverage = config.within == "coverage"
-        within = rank_within_buckets(
-            z, offsets, bucket, method="medoid" if coverage else config.within, seed=config.seed
-        )
+        coverage = within_config.order == "coverage"
+        method = "medoid" if coverage else within_config.order
+        within = rank_within_buckets(z, offsets, bucket, method=method, seed=seed)
         rank = within.rank
         duplicate = None
-        if config.dedup > 0:
+        if within_config.dedup > 0:
             rank, duplicate = dedup_ranks(
-                z, offsets, bucket, rank, within.distance, bucket_budget, ratio=config.dedup
+                z, offsets, bucket, rank, within.distance, bucket_budget, ratio=within_config.dedup
             )
         if coverage:
             from sieve.stages.coverage import coverage_ranks
 
             rank = coverage_ranks(
-                z, offsets, bucket, rank, bucket_budget, last=quality_flag, seed=config.seed
+                z, offsets, bucket, rank, bucket_budget, last=quality_flag, seed=seed
             )
         if quality_flag is not None:
             rank = demote(rank, bucket, quality_flag)
-    return within, rank, duplicate
+    return _Ranking(within, rank, duplicate)
 
 
 def _episodes_table(
@@ -522,30 +591,25 @@ def _episodes_table(
 
 
 def _run_info(
-    red: Any,
-    prim: Any,
+    red: ReductionResult,
+    prim: PrimitiveResult,
     pats: Patterns,
     alloc: np.ndarray,
     features: SegmentFeatures | StreamedFeatures,
     config: SelectConfig,
-    scopes: _Scopes,
-    scopes_info: list[dict[str, Any]] | None,
-    scoped: bool,
-    quality_info: dict[str, Any] | None,
+    scope_source: dict[str, Any] | None,
+    buckets: _Buckets,
+    quality: _QualityFlags,
 ) -> dict[str, Any]:
     """What ``selection.json`` records of the run beyond the selection itself."""
     from sieve.stages.kmeans import resolve_backend
 
     z = red.z
-    weights: dict[str, Any] = {
-        "weights": config.weights,
-        "primitives": config.primitive_terms,
-        "transitions": config.transitions,
-    }
-    extra = {
+    objective = _objective(config.allocation)
+    extra: dict[str, Any] = {
         "exposure": {
-            "selected": exposure(pats, alloc, **weights),
-            "all": exposure(pats, pats.bucket_sizes, **weights),
+            "selected": exposure(pats, alloc, **objective),
+            "all": exposure(pats, pats.bucket_sizes, **objective),
         },
         "pca": {
             "method": red.method,
@@ -562,35 +626,22 @@ def _run_info(
         "num_segments": features.num_segments,
         "feature_dim": features.dim,
     }
-    if scopes_info is not None:
-        extra["scopes"] = scopes_info
-    if scoped:
-        extra["scope_source"] = scopes.resolved.info
-    if quality_info is not None:
-        extra["quality"] = quality_info
+    if buckets.scopes_info is not None:
+        extra["scopes"] = buckets.scopes_info
+    if scope_source is not None:
+        extra["scope_source"] = scope_source
+    if quality.info is not None:
+        extra["quality"] = quality.info
     return extra
-
-
-@dataclass
-class _Placement:
-    """Where each episode position lands: its bucket, that bucket's size and budget, the
-    within-bucket ranking (distance, similarity) and its final rank inside the bucket."""
-
-    bucket: np.ndarray  # (N,) int64 bucket id
-    bucket_size: np.ndarray  # (N,) episodes in the bucket
-    bucket_budget: np.ndarray  # (N,) episodes the bucket keeps
-    within: Any  # sieve.stages.within_bucket ranking (distance, similarity)
-    rank: np.ndarray  # (N,) final rank inside the bucket (kept if rank < bucket_budget)
-    duplicate: np.ndarray | None  # (N,) near-duplicate flags, with dedup
 
 
 def _selection_episodes_table(
     features: SegmentFeatures | StreamedFeatures,
     labels: np.ndarray,
-    placement: _Placement,
+    buckets: _Buckets,
+    ranking: _Ranking,
     keep: np.ndarray,
-    quality_flag: np.ndarray | None,
-    quality_reasons: list[str] | None,
+    quality: _QualityFlags,
     scope: np.ndarray | None,
 ) -> pa.Table:
     """``episodes.parquet`` of a run: the placement and selection of every episode, plus the
@@ -599,25 +650,25 @@ def _selection_episodes_table(
         features,
         labels,
         {
-            "bucket": placement.bucket,
-            "bucket_size": placement.bucket_size,
-            "bucket_budget": placement.bucket_budget.astype(np.int64),
-            "rank": placement.rank,
-            "distance": placement.within.distance,
-            "similarity": placement.within.similarity,
+            "bucket": buckets.bucket,
+            "bucket_size": buckets.size,
+            "bucket_budget": buckets.budget.astype(np.int64),
+            "rank": ranking.rank,
+            "distance": ranking.within.distance,
+            "similarity": ranking.within.similarity,
             "selected": keep,
         },
         {
-            "near_duplicate": (placement.duplicate, pa.bool_()),
-            "quality_flag": (quality_flag, pa.bool_()),
-            "quality_reason": (quality_reasons, pa.string()),
+            "near_duplicate": (ranking.duplicate, pa.bool_()),
+            "quality_flag": (quality.flagged, pa.bool_()),
+            "quality_reason": (quality.reasons, pa.string()),
             "scope": (scope, pa.int64()),
         },
     )
 
 
 def _stage_checks(
-    prim: Any,
+    prim: PrimitiveResult,
     features: SegmentFeatures | StreamedFeatures,
     segments: pa.Table | None,
     reader: Any,
@@ -652,6 +703,58 @@ def _k_curve_rows(k_curve: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [{k: float(v) if k != "k" else int(v) for k, v in e.items()} for e in k_curve]
 
 
+@dataclass(frozen=True)
+class _Steps:
+    """What the SIEVE+ stages and the last two stages of the paper gave, for the tables."""
+
+    scopes: _Scopes
+    quality: _QualityFlags
+    buckets: _Buckets
+    ranking: _Ranking
+
+
+@dataclass
+class _Tables:
+    """What the selection keeps, as ``selection.json`` and the tables record it."""
+
+    selected: np.ndarray  # sorted int64 episode indices kept
+    allocation: np.ndarray  # (P,) episodes kept per pattern
+    episodes: pa.Table
+    segments: pa.Table
+    scope_source: dict[str, Any] | None  # how the scopes were made, when not by exact text
+
+
+def _stage_tables(
+    features: SegmentFeatures | StreamedFeatures,
+    prim: PrimitiveResult,
+    pats: Patterns,
+    steps: _Steps,
+    segments: pa.Table | None,
+    config: SelectConfig,
+    clock: _Clock,
+) -> _Tables:
+    """The kept episodes (rank inside the bucket below its budget) and the output tables."""
+    scopes, quality, buckets, ranking = steps.scopes, steps.quality, steps.buckets, steps.ranking
+    with clock.stage("tables"):
+        keep = ranking.rank < buckets.budget
+        # episodes kept per pattern (whatever the buckets were scoped by)
+        alloc = np.bincount(pats.bucket_of_episode[keep], minlength=pats.num_patterns)
+        resolved = scopes.resolved
+        scoped = resolved is not None and config.scope.scope_text != "exact"
+        ep_table = _selection_episodes_table(
+            features,
+            prim.labels,
+            buckets,
+            ranking,
+            keep,
+            quality,
+            scopes.scope if scoped else None,
+        )
+        seg_table = _segments_table(features, prim.labels, segments)
+    source = resolved.info if scoped and resolved is not None else None
+    return _Tables(features.episodes[keep], alloc, ep_table, seg_table, source)
+
+
 @without_huge_page_advice()  # for every stage (see sieve.pipeline.memory)
 def _run(
     features: SegmentFeatures | StreamedFeatures,
@@ -667,60 +770,47 @@ def _run(
     reader: Any = None,
     quality_signals: QualitySignals | None = None,
 ) -> SelectionRun:
-    """The stages in the paper's order, one function each (``quality_signals``: the
-    quality stage's reading, done already while the dataset's columns were at hand)."""
+    """The stages in the paper's order, each handed its own config (``quality_signals``:
+    the quality stage's reading, done already while the dataset's columns were at hand)."""
     n_eps = features.num_episodes
     budget_n = resolve_budget(budget, n_eps)
     _check_inputs(features, config, tasks, reader)
-    red = _stage_pca(features, config, clock, progress)
+    seed = config.seed
+    red = _stage_pca(features, config.encode, seed, clock, progress)
     z = red.z
-    prim = _stage_primitives(z, features, config, clock, progress)
+    prim = _stage_primitives(z, features, config.primitives, seed, clock, progress)
     offsets, episodes = features.offsets, features.episodes
     with clock.stage("patterns"):
         pats = build_patterns(prim.labels, offsets, episodes, num_primitives=prim.k)
-    scopes = _stage_scopes(z, offsets, episodes, tasks, config, clock)
-    quality_flag, quality_reasons, quality_info = _stage_quality(
-        reader, episodes, scopes, config, clock, quality_signals
+    scopes = _stage_scopes(z, offsets, episodes, tasks, config.scope, seed, clock)
+    columns = _quality_columns(config.encode)
+    quality = _stage_quality(
+        reader, episodes, scopes, config.quality, columns, clock, quality_signals
     )
-    bucket, bucket_size, bucket_budget, scopes_info = _stage_allocation(
-        prim, pats, offsets, episodes, budget_n, scopes, quality_flag, config, clock
-    )
-    within, rank, duplicate = _stage_within(
-        z, offsets, bucket, bucket_budget, quality_flag, config, clock
-    )
-    with clock.stage("tables"):
-        keep = rank < bucket_budget
-        # episodes kept per pattern (whatever the buckets were scoped by)
-        alloc = np.bincount(pats.bucket_of_episode[keep], minlength=pats.num_patterns)
-        selected = episodes[keep]
-        scoped = scopes.resolved is not None and config.scope_text != "exact"
-        placement = _Placement(bucket, bucket_size, bucket_budget, within, rank, duplicate)
-        ep_table = _selection_episodes_table(
-            features,
-            prim.labels,
-            placement,
-            keep,
-            quality_flag,
-            quality_reasons,
-            scopes.scope if scoped else None,
-        )
-        seg_table = _segments_table(features, prim.labels, segments)
+    buckets = _stage_allocation(
+        prim, pats, offsets, episodes, budget_n, scopes, quality, config.allocation,
+        config.scope, seed, clock,
+    )  # fmt: skip
+    ranking = _stage_within(z, offsets, buckets, quality.flagged, config.within, seed, clock)
+    steps = _Steps(scopes, quality, buckets, ranking)
+    tables = _stage_tables(features, prim, pats, steps, segments, config, clock)
     extra = _run_info(
-        red, prim, pats, alloc, features, config, scopes, scopes_info, scoped, quality_info
+        red, prim, pats, tables.allocation, features, config, tables.scope_source, buckets, quality
     )
     extra.update(_stage_checks(prim, features, segments, reader, tasks, scopes, config, clock))
     log.info(
         "selected %d of %d episodes (K=%d, %d patterns, %d kept)",
-        *(selected.size, n_eps, prim.k, pats.num_patterns, int((alloc > 0).sum())),
+        *(tables.selected.size, n_eps, prim.k, pats.num_patterns),
+        int((tables.allocation > 0).sum()),
     )
     return SelectionRun(
-        selected=selected,
-        episodes=ep_table,
-        segments=seg_table,
+        selected=tables.selected,
+        episodes=tables.episodes,
+        segments=tables.segments,
         k=int(prim.k),
         k_curve=_k_curve_rows(prim.k_curve),
         patterns=pats,
-        allocation=alloc,
+        allocation=tables.allocation,
         config=config,
         budget=budget,
         budget_episodes=budget_n,
@@ -876,9 +966,9 @@ def embed_dataset(
     clock = clock or _Clock(None)
     if segments is None:
         with clock.stage("segmentation"):
-            segments = segment_dataset(reader, segmentation, progress=progress)
+            segments = segment_dataset(reader, segmentation or config.segment, progress=progress)
     with clock.stage("encoding"):
-        encoder = make_encoder(config.encoder, **config.encoder_options)
+        encoder = make_encoder(config.encode.encoder, **config.encode.encoder_options)
         # with a store the vectors stay in its shards and stream into the PCA
         features = run_embedding(
             reader,
@@ -916,7 +1006,7 @@ def select_from_dataset(
 ) -> SelectionRun:
     """Select from a LeRobot dataset (a directory or an open reader): segment, encode, select.
 
-    ``segmentation`` defaults to ``SegmentationConfig()`` (gripper auto-detected,
+    ``segmentation`` defaults to ``config.segment`` (by default the gripper auto-detected,
     ``min_hold=5``); a precomputed ``segments`` table (``sieve segment``) skips that step.
     ``embedding_cache``: a directory whose ``embeddings/`` store keeps the segment features
     (reused by a rerun, resumed after an interruption; ``sieve select`` uses ``--out``).
@@ -925,6 +1015,7 @@ def select_from_dataset(
     from sieve.io.lerobot.reader import LeRobotReader
 
     config = _config_of(config)
+    segmentation = segmentation if segmentation is not None else config.segment
     clock = _Clock(on_stage)
     with clock.stage("open_dataset"):
         reader = root if isinstance(root, LeRobotReader) else open_dataset(root)
@@ -947,15 +1038,15 @@ def select_from_dataset(
             embedding_cache=embedding_cache,
         )
         quality_signals = None
-        if config.quality > 0:  # read now, from the columns the encoder's walks kept
+        if config.quality.cutoff > 0:  # read now, from the columns the encoder's walks kept
             from sieve.stages.episode_quality import read_quality_signals
 
             with clock.stage("quality_read"):
                 quality_signals = read_quality_signals(
                     walked,
                     features.episodes,
-                    extended=config.quality_budget,
-                    **_quality_columns(config),
+                    extended=config.quality.budget,
+                    **_quality_columns(config.encode),
                 )
     finally:
         walked.release()
@@ -988,14 +1079,14 @@ def _kept_reader(reader: Any, config: SelectConfig) -> KeptColumnsReader:
 
     numeric = list(getattr(reader, "numeric_columns", ()))
     wanted: list[str] = []
-    if config.quality > 0:
-        chosen = _quality_columns(config)
+    if config.quality.cutoff > 0:
+        chosen = _quality_columns(config.encode)
         pair = state_action_columns(numeric, chosen["state"], chosen["column"])
         wanted = [c for c in pair if c is not None]
         wanted += [c for c in SUCCESS_COLUMNS if c in numeric][:1]
-    return KeptColumnsReader(reader, wanted, int(config.column_memory_gb * 2**30))
+    return KeptColumnsReader(reader, wanted, int(config.quality.column_memory_gb * 2**30))
 
 
 def with_seed(config: SelectConfig, seed: int) -> SelectConfig:
     """A copy of ``config`` with another seed."""
-    return replace(config, seed=int(seed))
+    return config.with_options(seed=int(seed))

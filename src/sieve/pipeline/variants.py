@@ -3,16 +3,20 @@
 Everything that names a variant or one of these options reads it from here: the method
 registry (:mod:`sieve.methods.sieve_method`), :attr:`SelectConfig.method_name`, the
 ``sieve select`` flags and its ``--method`` help, and the benchmark's cache keys. Adding
-a variant is one entry in :data:`VARIANTS` (plus the stage code of a new option, its
-:class:`~sieve.pipeline.config.SelectConfig` field and one :data:`OPTION_FLAGS` entry).
+a variant is one preset file (a new option is one declared field of a stage config,
+:mod:`sieve.stages.configs`, plus the stage code that reads it).
 
-This module holds data only and imports nothing of SIEVE, so that every layer may read it.
+This module holds data only and imports nothing of SIEVE but the stage configs'
+declarations (light), so that every layer may read it.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Any
+
+from sieve.stages.configs import STAGE_CONFIGS
+from sieve.stages.params import Declared, declared
 
 __all__ = [
     "DEFAULT_METHOD",
@@ -22,7 +26,6 @@ __all__ = [
     "PRESET_FOLDER",
     "PRESET_PACKAGE",
     "VARIANTS",
-    "OptionFlag",
     "Variant",
     "as_flags",
     "method_help",
@@ -39,161 +42,15 @@ DEFAULT_METHOD = "sieve-plus"
 METHODS: tuple[str, ...] = ("sieve-plus", "sieve", "random", "deminf", "scizor")
 
 
-@dataclass(frozen=True)
-class OptionFlag:
-    """How a :class:`~sieve.pipeline.config.SelectConfig` field is set on the command line.
-
-    ``action``: ``"value"`` (the flag takes a value of ``type``), ``"on"`` (a switch that
-    sets True) or ``"off"`` (a switch that sets False). ``limits``: ``(low, low inclusive,
-    high)`` for a number, checked by the CLI before anything runs.
-    """
-
-    field: str
-    flag: str
-    help: str
-    group: str  # "ablation" (the paper's ablations) or "plus" (beyond the paper)
-    action: str = "value"
-    type: type | None = None
-    choices: tuple[str, ...] | None = None
-    metavar: str | None = None
-    limits: tuple[float, bool, float] | None = None
-
-
-#: The selection options a variant may fix, in the order ``sieve select --help`` lists them.
-OPTION_FLAGS: tuple[OptionFlag, ...] = (
-    OptionFlag("transitions", "--no-transitions", "drop the transition term", "ablation", "off"),
-    OptionFlag("primitive_terms", "--no-primitives", "drop the primitive term", "ablation", "off"),
-    OptionFlag(
-        "within",
-        "--within",
-        "which episodes a bucket keeps (default medoid: closest to the bucket's medoid;"
-        " coverage, beyond the paper: the ones that best represent the whole bucket)",
-        "ablation",
-        choices=("medoid", "random", "most-dissimilar", "coverage"),
-    ),
-    OptionFlag(
-        "task_scope",
-        "--task-scope",
-        "build patterns and split the budget per task (the dataset's task annotation)",
-        "plus",
-        "on",
-    ),
-    OptionFlag(
-        "min_support",
-        "--min-support",
-        "fill buckets with fewer than max(2, F x the task's episodes) last (default 0: off)",
-        "plus",
-        type=float,
-        metavar="F",
-        limits=(0.0, True, 1.0),
-    ),
-    OptionFlag(
-        "dedup",
-        "--dedup",
-        "inside a bucket, defer episodes closer than R x the median medoid distance to one"
-        " already kept (near-duplicates; default 0: off)",
-        "plus",
-        type=float,
-        metavar="R",
-        limits=(0.0, True, 1_000.0),
-    ),
-    OptionFlag(
-        "quality",
-        "--quality",
-        "inside a bucket, take last the episodes whose action roughness or duration is"
-        " more than Z robust z-scores above their task's (default 0: off)",
-        "plus",
-        type=float,
-        metavar="Z",
-        limits=(0.0, True, 1_000.0),
-    ),
-    OptionFlag(
-        "quality_budget",
-        "--quality-budget",
-        "with --quality: flagged episodes do not count towards a bucket's size and are"
-        " filled last (budget moves to clean ones); adds timeout, stall, end-state and"
-        " recorded-outcome (next.success / reward) signals",
-        "plus",
-        "on",
-    ),
-    OptionFlag(
-        "end_state",
-        "--end-state",
-        "with --quality-budget: how the end-state signal scales the last state: pool"
-        " (default: by each dimension's spread over the pool) or task (by its spread within"
-        " the task, which catches attempts that break off)",
-        "plus",
-        choices=("pool", "task"),
-    ),
-    OptionFlag(
-        "scope_text",
-        "--scope-text",
-        "with --task-scope: exact (default: one scope per task string) or auto"
-        " (normalised text, rare and empty strings placed by structure, scopes from"
-        " structure when the strings are near unique)",
-        "plus",
-        choices=("exact", "auto"),
-    ),
-    OptionFlag(
-        "task_floor",
-        "--task-floor",
-        "with --task-scope: each scope is guaranteed F x its proportional share of the"
-        " budget and the rest goes to one greedy over every scope's buckets (default 1:"
-        " the budget split in proportion)",
-        "plus",
-        type=float,
-        metavar="F",
-        limits=(0.0, True, 1.0),
-    ),
-    OptionFlag(
-        "task_floor_cap",
-        "--task-floor-cap",
-        "with --task-scope: none (default) or equal: the share --task-floor guarantees is"
-        " capped at the equal share (budget / tasks), so a task no larger than average keeps"
-        " its whole proportional share and only larger tasks give budget to the greedy over"
-        " every task's buckets",
-        "plus",
-        choices=("none", "equal"),
-    ),
-    OptionFlag(
-        "task_split",
-        "--task-split",
-        "with --task-scope: how the budget is split over task scopes: proportional (default:"
-        " by episode count) or sqrt (by the square root of the count, at least half the"
-        " proportional share: small tasks keep more, large ones less)",
-        "plus",
-        choices=("proportional", "sqrt"),
-    ),
-    OptionFlag(
-        "cross_exposure",
-        "--cross-exposure",
-        "with --task-floor below 1 or --task-floor-cap equal: what the greedy over every"
-        " scope's buckets counts as"
-        " already seen: pool (default: a primitive or transition seen in any task) or task"
-        " (seen in the same task: tasks that share primitives do not take budget from each"
-        " other)",
-        "plus",
-        choices=("pool", "task"),
-    ),
+#: The selection options a variant may fix, in the stages' order: the fields declared with
+#: ``variant=True`` in :mod:`sieve.stages.configs` (each with its key, flag and help).
+OPTION_FLAGS: tuple[Declared, ...] = tuple(
+    d for cls in STAGE_CONFIGS.values() for d in declared(cls) if d.param.variant
 )
 
-#: The paper's value of every option in :data:`OPTION_FLAGS` (what ``--method sieve`` uses).
-PAPER_VALUES: dict[str, Any] = {
-    "transitions": True,
-    "primitive_terms": True,
-    "within": "medoid",
-    "task_scope": False,
-    "min_support": 0.0,
-    "dedup": 0.0,
-    "quality": 0.0,
-    "quality_budget": False,
-    "end_state": "pool",
-    "scope_text": "exact",
-    "task_floor": 1.0,
-    "task_floor_cap": "none",
-    "task_split": "proportional",
-    "cross_exposure": "pool",
-}
+#: The paper's value of every option in :data:`OPTION_FLAGS` (what ``--method sieve`` uses):
+#: the defaults of their fields.
+PAPER_VALUES: dict[str, Any] = {d.key: d.default for d in OPTION_FLAGS}
 
 
 @dataclass(frozen=True)
@@ -238,7 +95,7 @@ def read_preset_text(text: str, source: str) -> Variant:
     options = raw.get("options", {})
     if not isinstance(options, dict):
         raise ValueError(f"preset {source}: options must be a table ([options])")
-    known = {o.field for o in OPTION_FLAGS}
+    known = {o.key for o in OPTION_FLAGS}
     bad = sorted(set(options) - known)
     if bad:
         raise ValueError(f"preset {source} sets unknown option(s) {bad}; known: {sorted(known)}")
@@ -277,15 +134,16 @@ VARIANTS: dict[str, Variant] = {
 }
 
 
-def _flag_text(flag: OptionFlag, value: Any) -> str:
-    if flag.action != "value":
-        return flag.flag
-    return f"{flag.flag} {value:g}" if isinstance(value, float) else f"{flag.flag} {value}"
+def _flag_text(option: Declared, value: Any) -> str:
+    flag = str(option.param.flag)
+    if option.param.action != "value":
+        return flag
+    return f"{flag} {value:g}" if isinstance(value, float) else f"{flag} {value}"
 
 
 def as_flags(options: dict[str, Any]) -> str:
     """``options`` as the ``sieve select`` flags that set them (``--task-scope --dedup 0.25``)."""
-    by_field = {o.field: o for o in OPTION_FLAGS}
+    by_field = {o.key: o for o in OPTION_FLAGS}
     return " ".join(_flag_text(by_field[name], value) for name, value in options.items())
 
 

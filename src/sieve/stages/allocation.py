@@ -57,6 +57,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from sieve.errors import ConfigError
+from sieve.stages.configs import ALLOCATION_BACKENDS as BACKENDS
+from sieve.stages.configs import WEIGHTS
 
 if TYPE_CHECKING:
     from sieve.stages.patterns import Patterns
@@ -74,8 +76,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-WEIGHTS = ("paper", "mean")
-BACKENDS = ("auto", "numba", "python")
 #: Fixed-point resolution of the log table: units of 2^-_SCALE_BITS (at most).
 _SCALE_BITS = 40
 _SCALE = float(2**_SCALE_BITS)

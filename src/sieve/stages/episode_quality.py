@@ -50,6 +50,7 @@ import numpy as np
 
 from sieve.errors import ConfigError
 from sieve.io.protocol import BLOCK_FRAMES, iter_blocks
+from sieve.stages.configs import END_STATE_SCALES
 from sieve.stages.grouped_sums import run_sums
 
 __all__ = [
@@ -65,9 +66,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: How the end-state signal scales the last state: by each dimension's spread over the
-#: whole pool, or within the episode's scope.
-END_STATE_SCALES = ("pool", "task")
 _END_STATE_MAD_FLOOR = 1e-3  # in the state's own units
 
 #: Columns that record an episode's outcome, in the order they are looked for.

@@ -30,6 +30,7 @@ import numpy as np
 
 from sieve._deps import require
 from sieve.errors import ConfigError, FeaturesError
+from sieve.stages.configs import KMEANS_BACKENDS
 
 __all__ = [
     "KMEANS_BACKENDS",
@@ -41,8 +42,6 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
-
-KMEANS_BACKENDS = ("auto", "sklearn", "faiss")
 
 
 def resolve_backend(backend: str) -> str:

@@ -23,13 +23,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sieve.errors import ConfigError, FeaturesError
+from sieve.stages.configs import PrimitiveConfig
 from sieve.stages.criterion import (
     cluster_reach,
     cluster_sets,
     criterion_score,
     jaccard_concentration,
 )
-from sieve.stages.kmeans import KMEANS_BACKENDS, KMeansFit, fit_kmeans, resolve_backend
+from sieve.stages.kmeans import KMeansFit, fit_kmeans, resolve_backend
 
 __all__ = [
     "BOUNDED_MIN_K_MAX",
@@ -48,7 +49,6 @@ logger = logging.getLogger(__name__)
 _CHECK_CHUNK = 65536
 _LARGE_DEFAULT_K_MAX = 2000  # above this an exhaustive default K range gets a warning
 DEFAULT_K_CANDIDATES = 20  # the exhaustive grid's size when k_candidates is None
-K_SEARCHES = ("auto", "exhaustive", "bounded")
 #: ``k_search="auto"`` runs the bounded search where the default k_max (sampled segments
 #: // 20) is larger than this; below it the exhaustive 20-candidate grid runs unchanged.
 BOUNDED_MIN_K_MAX = 400
@@ -65,83 +65,6 @@ BOUNDED_REFINE = 6
 
 class DegenerateClusteringWarning(UserWarning):
     """The clustering found fewer distinct clusters than K (a valid but degenerate result)."""
-
-
-@dataclass
-class PrimitiveConfig:
-    """How primitives are discovered (``sieve select --k/--k-range/--k-candidates/...``)."""
-
-    k: int | None = None  # fixed number of primitives K; skips the K search
-    k_min: int = 2  # smallest candidate K of the search
-    k_max: int | None = None  # largest candidate K (default: sampled segments // 20)
-    # how many K values, spread uniformly over [k_min, k_max]; None: 20, or the bounded
-    # search where the pool is large (see ``k_search``). An explicit number always gives
-    # the exhaustive grid.
-    k_candidates: int | None = None
-    k_list: tuple[int, ...] | None = None  # explicit candidate K values (overrides the range)
-    k_sample: float = 0.1  # fraction of episodes sampled for the K search
-    # ... but at least this many episodes (all of them when there are fewer). The paper
-    # samples 10% of datasets with >= 50K episodes; on a small dataset 10% is a handful of
-    # episodes and leaves no K range to search (k_max = sampled segments // 20). At the
-    # paper's scale the floor changes nothing. 0 disables it.
-    k_sample_min: int = 1000
-    # "auto" (faiss when installed, else sklearn), "sklearn" (MiniBatchKMeans, the paper's)
-    # or "faiss" (Lloyd seeded with k-means++: the same inertia, 3-7x faster at scale)
-    kmeans: str = "auto"
-    batch_size: int = 4096  # MiniBatchKMeans mini-batch size
-    # "auto": the bounded search (coarse-to-fine, early stop, capped sample) when nothing
-    # pins the candidates (no k_max, k_list or k_candidates) and the default k_max exceeds
-    # BOUNDED_MIN_K_MAX; the exhaustive grid otherwise. "exhaustive" / "bounded" force one.
-    k_search: str = "auto"
-
-    def __post_init__(self) -> None:
-        def _int(name: str, value: object) -> None:
-            if isinstance(value, bool) or not isinstance(value, int | np.integer):
-                raise ConfigError(f"{name} must be an integer, got {value!r}")
-
-        if self.k is not None:
-            _int("k", self.k)
-            if self.k < 1:
-                raise ConfigError(f"k must be >= 1, got {self.k}")
-            if self.k_list is not None:
-                raise ConfigError(
-                    f"set either k (fixed, got {self.k}) or k_list (search, got"
-                    f" {self.k_list!r}), not both"
-                )
-        _int("k_min", self.k_min)
-        if self.k_min < 2:
-            raise ConfigError(f"k_min must be >= 2, got {self.k_min}")
-        if self.k_max is not None:
-            _int("k_max", self.k_max)
-            if self.k_max < self.k_min:
-                raise ConfigError(f"k_max must be >= k_min ({self.k_min}), got {self.k_max}")
-        if self.k_candidates is not None:
-            _int("k_candidates", self.k_candidates)
-            if self.k_candidates < 1:
-                raise ConfigError(f"k_candidates must be >= 1, got {self.k_candidates}")
-        if self.k_search not in K_SEARCHES:
-            raise ConfigError(f"k_search must be one of {K_SEARCHES}, got {self.k_search!r}")
-        if self.k_list is not None:
-            ks = tuple(self.k_list)
-            if not ks:
-                raise ConfigError("k_list must name at least one K, got an empty list")
-            for value in ks:
-                _int("k_list entries", value)
-                if value < 2:
-                    raise ConfigError(f"k_list entries must be >= 2, got {value} in {ks!r}")
-            self.k_list = tuple(sorted({int(v) for v in ks}))
-        if isinstance(self.k_sample, bool) or not isinstance(self.k_sample, int | float):
-            raise ConfigError(f"k_sample must be a number in (0, 1], got {self.k_sample!r}")
-        if not (0.0 < float(self.k_sample) <= 1.0):
-            raise ConfigError(f"k_sample must be in (0, 1], got {self.k_sample!r}")
-        _int("k_sample_min", self.k_sample_min)
-        if self.k_sample_min < 0:
-            raise ConfigError(f"k_sample_min must be >= 0, got {self.k_sample_min}")
-        if self.kmeans not in KMEANS_BACKENDS:
-            raise ConfigError(f"kmeans must be one of {KMEANS_BACKENDS}, got {self.kmeans!r}")
-        _int("batch_size", self.batch_size)
-        if self.batch_size < 1:
-            raise ConfigError(f"batch_size must be >= 1, got {self.batch_size}")
 
 
 @dataclass

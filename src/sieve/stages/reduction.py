@@ -45,6 +45,7 @@ import numpy as np
 
 from sieve._threads import numeric_threads
 from sieve.errors import ConfigError, FeaturesError
+from sieve.stages.configs import PCA_PRODUCTS
 
 __all__ = [
     "COVARIANCE_MAX_FEATURES",
@@ -66,9 +67,8 @@ EXACT_SVD_MAX_BYTES = 2 * 1024**3
 #: Float64 bytes of one block of rows.
 BLOCK_BYTES = 64 * 1024**2
 PCA_METHODS = ("auto", "covariance", "svd", "incremental")
-#: Arithmetic of each block's scatter product in the covariance method (the sum over blocks
-#: is float64 either way): float32 is twice as fast; see the module docstring.
-PCA_PRODUCTS = ("float32", "float64")
+#: (PCA_PRODUCTS, declared with EncodeConfig: the arithmetic of each block's scatter product
+#: in the covariance method; the sum over blocks is float64 either way.)
 #: With float32 products, the rows whose scatter is summed in float32 before it is added
 #: to the float64 total (the adding costs a d x d pass; the float32 sum's rounding grows
 #: with its length).

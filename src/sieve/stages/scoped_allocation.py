@@ -31,7 +31,7 @@ import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -40,6 +40,7 @@ from sieve.stages.allocation import ExposureTerms, allocate, exposure_terms
 from sieve.stages.patterns import Patterns, build_patterns
 
 __all__ = [
+    "ScopedBuckets",
     "cross_scope_fill",
     "guarded_allocate",
     "scoped_allocation",
@@ -48,6 +49,20 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+
+class ScopedBuckets(NamedTuple):
+    """What :func:`scoped_allocation` gives per episode position (it still unpacks as the
+    four values of 0.3)."""
+
+    bucket: np.ndarray
+    """(N,) int64 bucket id: a (scope, pattern) pair, numbered scope by scope."""
+    size: np.ndarray
+    """(N,) episodes in the episode's bucket."""
+    budget: np.ndarray
+    """(N,) episodes that bucket keeps."""
+    scopes: list[dict[str, Any]]
+    """One row per scope: its episodes, budget and buckets."""
 
 
 def split_budget(counts: Sequence[int], budget: int, *, tie_seed: int | None = None) -> np.ndarray:
@@ -426,16 +441,15 @@ def scoped_allocation(
     cross_exposure: str = "pool",
     split: str = "proportional",
     **options: Any,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+) -> ScopedBuckets:
     """Allocate ``budget`` per scope (task): patterns, split and greedy inside each scope.
 
     ``labels``: primitive id per segment; ``offsets``: (N+1,) segment offsets of the
     episodes; ``scope``: (N,) int scope id per episode. ``patterns``: the patterns of all
     N episodes, when the caller has them (used as they are when one scope holds every
-    episode). Returns ``(bucket, bucket_size, bucket_budget, scopes)`` per episode
-    position: a bucket is a (scope, pattern) pair, numbered scope by scope; ``scopes``
-    lists each scope's episodes, budget and buckets. ``flagged``: (N,) episodes that count
-    last (:func:`guarded_allocate`); ``tie_seed``: see :func:`split_budget`.
+    episode). Returns the :class:`ScopedBuckets` of every episode position. ``flagged``:
+    (N,) episodes that count last (:func:`guarded_allocate`); ``tie_seed``: see
+    :func:`split_budget`.
 
     ``floor`` (0..1): each scope is guaranteed ``floor`` x its exact proportional share,
     rounded up, at most its integer share (1: the proportional split); with
@@ -479,7 +493,7 @@ def scoped_allocation(
             flagged=flagged,
             options={**options, "exposure": cross_exposure},
         )
-    return bucket, bucket_size, bucket_budget, summary
+    return ScopedBuckets(bucket, bucket_size, bucket_budget, summary)
 
 
 def cross_scope_fill(

@@ -41,6 +41,7 @@ import pyarrow.parquet as pq
 from sieve.errors import ConfigError, EpisodeDataError
 from sieve.io.atomic import atomic_path
 from sieve.io.protocol import EpisodeBlock, iter_blocks
+from sieve.stages.configs import SegmentConfig
 from sieve.stages.gripper import (
     GripperSpec,
     detect_gripper,
@@ -55,6 +56,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "SEGMENTS_SCHEMA",
+    "SegmentConfig",
     "SegmentationConfig",
     "binarize",
     "closed_side_text",
@@ -92,40 +94,9 @@ _CACHE_MAX_FRAMES = 64_000_000
 ProgressFactory = Callable[..., Any]
 
 
-@dataclass(frozen=True)
-class SegmentationConfig:
-    """How episodes are cut into segments."""
-
-    gripper: str | None = None
-    """End-effector signal spec, e.g. ``action[-1]``, or several joined with ``|`` (two
-    hands: each one's flips cut); ``None`` detects it from feature names and motion."""
-    threshold: float | None = None
-    """Open/closed threshold; ``None`` uses the midpoint of each signal's range over the dataset."""
-    invert: bool = False
-    """Treat values below the threshold as closed (for signals where larger means open).
-    Without it a given ``gripper`` is closed above the threshold, and a detected one takes
-    its side from its name (``gripper_opening``) or else from the data: the side most
-    episodes start on is open."""
-    min_hold: int = 5
-    """A flip is a boundary only if the new state holds for this many consecutive frames."""
-
-    def __post_init__(self) -> None:
-        if self.gripper is not None:
-            if not isinstance(self.gripper, str):
-                raise ConfigError(f"gripper must be a spec string or None, got {self.gripper!r}")
-            parse_gripper_specs(self.gripper)
-        if self.threshold is not None and (
-            isinstance(self.threshold, bool)
-            or not isinstance(self.threshold, int | float)
-            or not math.isfinite(self.threshold)
-        ):
-            raise ConfigError(f"threshold must be a finite number or None, got {self.threshold!r}")
-        if not isinstance(self.invert, bool):
-            raise ConfigError(f"invert must be True or False, got {self.invert!r}")
-        if isinstance(self.min_hold, bool) or not isinstance(self.min_hold, int | np.integer):
-            raise ConfigError(f"min_hold must be an integer >= 1, got {self.min_hold!r}")
-        if self.min_hold < 1:
-            raise ConfigError(f"min_hold must be an integer >= 1, got {self.min_hold!r}")
+#: The segmentation's config, declared with the other stage configs
+#: (:class:`sieve.stages.configs.SegmentConfig`); the name of 0.3.
+SegmentationConfig = SegmentConfig
 
 
 def binarize(

@@ -35,6 +35,7 @@ import scipy.sparse as sp
 
 from sieve._threads import numeric_threads
 from sieve.errors import ConfigError
+from sieve.stages.configs import WITHIN_METHODS
 
 __all__ = [
     "WITHIN_METHODS",
@@ -48,7 +49,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-WITHIN_METHODS = ("medoid", "random", "most-dissimilar")
 #: Work on at most this many float64 values of episode vectors at once (~64 MB, shared
 #: out between the threads). A block holds its unit vectors twice (float32 gathered,
 #: float64 scaled), so this sets the stage's working memory: 256 MB blocks took 0.9 GB at
