@@ -1,7 +1,7 @@
 """The covariance PCA with float32 block products against float64 products.
 
 ``sieve.stages.reduction`` multiplies each block of rows in float32 (about its own mean) and sums
-the blocks in float64; ``SelectConfig(pca_products="float64")`` multiplies in float64. This
+the blocks in float64; ``EncodeConfig(pca_products="float64")`` multiplies in float64. This
 script measures what the faster arithmetic costs in accuracy and what it saves in time, on
 
 * synthetic wide features with the spectrum deep features have (eigenvalues falling as a

@@ -1,7 +1,7 @@
 """The PCA fitted on a sample of segments (``--pca-fit-rows``) against the fit on all of them.
 
 The covariance fit costs n x d^2 multiply-adds: at a million episodes of three 3,072-wide
-segments that is most of a selection's time. ``SelectConfig(pca_fit_rows=N)`` fits the axes
+segments that is most of a selection's time. ``EncodeConfig(pca_fit_rows=N)`` fits the axes
 on a seeded sample of N segments and projects every segment on them. This script measures
 what that changes, on synthetic wide features built like real ones: 40 "primitives" whose
 centres lie in a space with the power-law spectrum of deep features (eigenvalue ~ rank^-1),

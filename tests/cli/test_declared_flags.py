@@ -29,7 +29,9 @@ def _select_parser() -> argparse.ArgumentParser:
 
 
 def _parse(*flags: str) -> argparse.Namespace:
-    return _select_parser().parse_args(["--budget", "0.5", "--out", "run", *flags])
+    args = _select_parser().parse_args(["--budget", "0.5", "--out", "run", *flags])
+    args.dataset = None  # the embedded dataset, as `sieve select` with no DATASET
+    return args
 
 
 def _probes(d: Declared) -> list[float]:
@@ -119,3 +121,23 @@ def test_an_option_key_belongs_to_one_stage() -> None:
     keys = [d.key for cls in STAGE_CONFIGS.values() for d in declared(cls)]
     assert len(keys) == len(set(keys))
     assert option_keys() == [*keys, "seed"]
+
+
+def test_method_opt_takes_the_option_keys_of_a_sieve_method() -> None:
+    from sieve.cli.select_cmd import _plan
+
+    opts = ["--method-opt", "k_search=exhaustive", "--method-opt", "dedup=0.25"]
+    config = _plan(_parse("--method", "sieve", *opts)).config
+    assert config is not None
+    assert config.primitives.k_search == "exhaustive"
+    assert config.within.dedup == 0.25
+    assert config == _plan(_parse("--method", "sieve", "--dedup", "0.25", opts[0], opts[1])).config
+    with pytest.raises(ConfigError, match=r"unknown SIEVE option\(s\) \['colour'\]; known: .*"):
+        _plan(_parse("--method", "sieve", "--method-opt", "colour=red"))
+    with pytest.raises(ConfigError, match=r"^dedup must be >= 0 and < 1, got 5$"):
+        _plan(_parse("--method", "sieve", "--method-opt", "dedup=5"))
+    with pytest.raises(ConfigError, match=r"--method-opt dedup=0\.25 and --dedup 0\.5 differ"):
+        _plan(_parse("--method", "sieve", "--dedup", "0.5", opts[2], opts[3]))
+    # an option the method fixes otherwise is refused, as its flag would be
+    with pytest.raises(ConfigError, match="--method sieve-plus sets --within"):
+        _plan(_parse("--method-opt", "within=random"))

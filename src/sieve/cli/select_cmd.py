@@ -44,7 +44,7 @@ from sieve.pipeline.variants import (
     VARIANTS,
     as_flags,
 )
-from sieve.stages.configs import PrimitiveConfig
+from sieve.stages.configs import STAGE_CONFIGS, PrimitiveConfig
 from sieve.stages.params import declared
 
 if TYPE_CHECKING:
@@ -95,7 +95,7 @@ _SHORT_HELP: dict[str, tuple[str, str | None]] = {
     "--features": ("segment features from `sieve embed`", None),
     "--budget": ("a fraction (0.5, 1.0) or a count (200)", None),
     "--out": ("output directory", "DIR"),
-    "--method-opt": ("a baseline's option (repeatable)", None),
+    "--method-opt": ("an option by its key (repeatable)", None),
     "--k-range": ("K search range (docs/primitives.md)", None),
     "--encoder": ("segment encoder: proprio (default), vjepa2, image", None),
     "--encoder-path": ("a video encoder's checkpoint", None),
@@ -169,7 +169,8 @@ def _add_input_args(p: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="an option of a baseline method (VALUE parsed as JSON when it can be); repeatable",
+        help="an option by its key: a baseline's, or a SIEVE option by its options= key (VALUE"
+        " parsed as JSON when it can be); repeatable",
     )
 
 
@@ -249,8 +250,9 @@ def _stage_printer(args: argparse.Namespace) -> Any:
     return on_stage
 
 
-def _select_config(args: argparse.Namespace) -> SelectConfig:
-    """The SelectConfig the flags describe (a flag not given: its field's default)."""
+def _select_config(args: argparse.Namespace, extra: dict[str, Any] | None = None) -> SelectConfig:
+    """The SelectConfig the flags describe (a flag not given: its field's default), with
+    ``extra``: the options without a flag that ``--method-opt`` gives."""
     from sieve.pipeline.config import SelectConfig
 
     options: dict[str, Any] = {
@@ -259,7 +261,10 @@ def _select_config(args: argparse.Namespace) -> SelectConfig:
         if getattr(args, d.key, None) is not None
     }
     options["encoder"] = args.encoder
+    options.update(extra or {})
     if args.k_range is not None:
+        if extra and {"k_min", "k_max"} & set(extra):
+            raise ConfigError("--k-range and --method-opt k_min / k_max both set the K range")
         if args.k is not None:
             raise ConfigError("--k fixes K; it cannot be combined with --k-range")
         ranges = {d.name: d.param.interval for d in declared(PrimitiveConfig)}
@@ -296,6 +301,36 @@ def _apply_variant(
                 f" drop {flag}, or use --method sieve with the flags you want"
             )
     return config.with_options(**fixed)
+
+
+def _sieve_method_options(args: argparse.Namespace) -> dict[str, Any]:
+    """``--method-opt KEY=VALUE`` of a SIEVE method: the keys of ``options=`` (the stage
+    configs' declarations). An option that has a flag is set as that flag would set it (so
+    ``--method`` and ``--preset`` treat it alike; the flag given with another value is an
+    error); the options without a flag are returned."""
+    from sieve.pipeline.config import option_keys
+
+    given = _method_options(args.method_opt)
+    unknown = sorted(set(given) - set(option_keys()))
+    if unknown:
+        raise ConfigError(
+            f"--method-opt: unknown SIEVE option(s) {unknown}; known: {option_keys()}"
+        )
+    kinds = {d.key: d.param.kind for cls in STAGE_CONFIGS.values() for d in declared(cls)}
+    flags = {d.key: d for d in selection_flags()}
+    rest: dict[str, Any] = {}
+    for key, value in given.items():
+        if kinds.get(key) == "float" and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)  # as the flag reads it: 1 -> 1.0
+        d = flags.get(key)
+        if d is None:
+            rest[key] = value
+            continue
+        current = getattr(args, key)
+        if current != (None if d.param.variant else d.default) and current != value:
+            raise ConfigError(f"--method-opt {key}={value} and {d.param.flag} {current} differ")
+        setattr(args, key, value)
+    return rest
 
 
 def _encoder_options(args: argparse.Namespace) -> dict[str, Any]:
@@ -444,14 +479,12 @@ def _plan(args: argparse.Namespace) -> _Plan:
     else:
         what = f"--method {method}"
         fixed = VARIANTS[method].options
-    config = _apply_variant(args, _select_config(args), fixed, what)
+    config = _apply_variant(args, _select_config(args, _sieve_method_options(args)), fixed, what)
     if config.method_name != method and fixed and args.preset is None:
         raise ConfigError(
             f"--method {method} conflicts with the ablation flags given (they describe "
             f"{config.method_name}); the paper's ablations go with --method sieve"
         )
-    if args.method_opt:
-        raise ConfigError("--method-opt is for baseline methods; SIEVE has its own flags")
     if source is None and (config.quality.cutoff > 0 or config.scope.task_scope):
         raise ConfigError(
             f"{what} reads each episode's actions and task (--quality, --task-scope): give the"
