@@ -12,6 +12,7 @@ import pytest
 import selection_corpus as corpus
 import sieve
 from sieve.cli import main
+from sieve.errors import ConfigError
 from sieve.pipeline.presets import load_preset, preset_names
 from sieve.pipeline.variants import METHODS, VARIANTS
 
@@ -58,6 +59,19 @@ def test_a_preset_file_equals_the_flags_it_holds(dataset: Path, tmp_path: Path) 
     doc = json.loads((tmp_path / "a" / "selection.json").read_text(encoding="utf-8"))
     assert doc["config"]["task_scope"] is True
     assert doc["config"]["min_support"] == 0.05
+
+
+def test_preset_values_are_checked_by_their_declarations(tmp_path: Path) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text("[options]\nmin_support = 5.0\n")
+    with pytest.raises(ConfigError, match=r"^preset bad: min_support must be >= 0 and < 1, got 5$"):
+        load_preset(path)
+    path.write_text('[options]\nwithin = "nearest"\n')
+    with pytest.raises(ConfigError, match=r"^preset bad: within must be one of 'medoid', .*"):
+        load_preset(path)
+    path.write_text("[options]\ntask_scope = true\ntask_floor = 0\n")
+    assert load_preset(path).options == {"task_scope": True, "task_floor": 0.0}
+    assert isinstance(load_preset(path).options["task_floor"], float)
 
 
 BAD_PRESETS = {

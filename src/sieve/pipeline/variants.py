@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from sieve.errors import ConfigError
 from sieve.stages.configs import STAGE_CONFIGS
 from sieve.stages.params import Declared, declared
 
@@ -79,8 +80,9 @@ PRESET_FOLDER = "presets"
 def read_preset_text(text: str, source: str) -> Variant:
     """A preset file's text (TOML: ``summary`` and an ``[options]`` table) as a variant.
 
-    Only the layout is checked here; the values are checked where a config is built from
-    them, with the rules of their flags.
+    Each value is checked against its field's declaration (the rule of its flag; a whole
+    number for a number option is read as the number, ``1`` as ``1.0``); the rules between
+    fields are checked where a config is built from the preset and the flags.
     """
     import tomllib
 
@@ -99,7 +101,24 @@ def read_preset_text(text: str, source: str) -> Variant:
     bad = sorted(set(options) - known)
     if bad:
         raise ValueError(f"preset {source} sets unknown option(s) {bad}; known: {sorted(known)}")
-    return Variant(str(raw.get("summary", "")), dict(options))
+    return Variant(str(raw.get("summary", "")), _checked_values(options, source))
+
+
+def _checked_values(options: dict[str, Any], source: str) -> dict[str, Any]:
+    """A preset's options, each checked against its declaration (ValueError naming the
+    preset and the option)."""
+    by_key = {o.key: o for o in OPTION_FLAGS}
+    out: dict[str, Any] = {}
+    for key, value in options.items():
+        option = by_key[key]
+        if option.param.kind == "float" and type(value) is int:
+            value = float(value)
+        try:
+            option.check(value)
+        except ConfigError as exc:
+            raise ValueError(f"preset {source}: {exc}") from None
+        out[key] = value
+    return out
 
 
 def preset_names() -> list[str]:
