@@ -81,6 +81,11 @@ def test_every_declared_option_is_a_select_flag_with_its_choices() -> None:
         assert action.option_strings == [d.param.flag], d.key
         if d.param.choices is not None:
             assert tuple(action.choices or ()) == d.param.choices, d.key
+        assert action.help is not None
+        assert action.help.startswith(d.param.help), d.key  # the declared help line
+    # what the default method fixes is said beside the paper's value
+    assert actions["quality"].help is not None
+    assert actions["quality"].help.endswith("(sieve 0, sieve-plus 3)")
     # and no select flag sets a SIEVE option that is not declared
     declared_keys = {d.key for d in flags} | {"k_min", "k_max", "encoder"}
     for dest in set(actions) & set(option_keys()):

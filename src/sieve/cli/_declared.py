@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from sieve.pipeline.variants import DEFAULT_METHOD, VARIANTS
 from sieve.stages.configs import STAGE_CONFIGS
 from sieve.stages.params import Declared, Interval, declared
 
@@ -32,10 +33,17 @@ def _shown(value: Any) -> str:
 
 
 def help_line(d: Declared) -> str:
-    """The declaration's help, with the field's default where the flag takes a value."""
-    if d.param.action == "value" and d.default is not None:
-        return f"{d.param.help} (default {_shown(d.default)})"
-    return d.param.help
+    """The declaration's help, with the field's default where the flag takes a value, and
+    the value the default method fixes where it differs (``--method sieve`` takes the
+    field's default, the paper's value)."""
+    fixed = VARIANTS[DEFAULT_METHOD].options.get(d.key)
+    if d.param.action != "value":
+        return d.param.help + (f" (on in {DEFAULT_METHOD})" if fixed is True else "")
+    if d.default is None:
+        return d.param.help
+    if fixed is not None and fixed != d.default:
+        return f"{d.param.help} (sieve {_shown(d.default)}, {DEFAULT_METHOD} {_shown(fixed)})"
+    return f"{d.param.help} (default {_shown(d.default)})"
 
 
 def add_declared(parser: argparse.ArgumentParser | argparse._ArgumentGroup, d: Declared) -> None:
