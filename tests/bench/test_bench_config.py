@@ -21,13 +21,17 @@ def test_builtin_configs_load():
     assert len(standard.repeats.selection_seeds) * len(standard.repeats.training_seeds) >= 9
     assert standard.training.steps_for(0.5) == standard.training.steps
     # every scenario of the suite loads, names only registered methods and has a baseline
-    from sieve.bench.config import BUILTIN_CONFIGS
+    from sieve.bench.config import BUILTIN_CONFIGS, SOURCE_METHODS
     from sieve.methods import available_methods
 
     known = set(available_methods()) | {"full", "oracle"}
     for name in BUILTIN_CONFIGS:
         config = load_bench_config(name)
         assert config.name == name
+        if config.pool.sources:  # a pool of several sources: its own methods
+            assert set(config.selection.methods) == {"full", "oracle", "random",
+                                                     *SOURCE_METHODS}, name  # fmt: skip
+            continue
         assert set(config.selection.methods) | set(config.selection.ablations) <= known, name
         assert {"random", "sieve"} <= set(config.selection.methods), name
     # the ablations join the methods only when asked for

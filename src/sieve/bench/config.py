@@ -12,8 +12,10 @@ The built-in configs (``BUILTIN_CONFIGS``, in ``sieve/configs/``) are ``quick`` 
 smoke), ``standard``, and the scenario suite ``polluted``, ``imbalanced``, ``mixed``,
 ``holdout``, ``degraded``, ``annotations`` (+ ``annotations-clean``, its pool with clean
 task text), ``skewed``, ``longtail``, ``imbalanced-no-release`` (``imbalanced``'s pool
-without the scripted release after success), ``tail``, ``steep`` and ``breakoff``; any
-other name is read as a TOML path.
+without the scripted release after success), ``tail``, ``steep`` and ``breakoff``; and
+the pools made of several sources (``[[pool.sources]]``, :mod:`sieve.bench.sources`):
+``mixture-redundant``, ``mixture-lowquality``, ``mixture-disjoint`` and the blind
+``mixture-blind``. Any other name is read as a TOML path.
 """
 
 from __future__ import annotations
@@ -52,7 +54,75 @@ BUILTIN_CONFIGS = (
     "tail",
     "steep",
     "breakoff",
+    "mixture-redundant",
+    "mixture-lowquality",
+    "mixture-disjoint",
+    "mixture-blind",
 )
+
+#: The methods of a pool made of several sources (besides full, oracle and random; see
+#: sieve.bench.sources).
+SOURCE_METHODS = ("random-per-source", "sieve-plus-per-source", "sieve-plus-exposure")
+
+
+@dataclass(frozen=True)
+class SourceConfig:
+    """One source of a pool made of several datasets (``[[pool.sources]]``): its own size,
+    tasks, quality mix and recording conventions (:class:`sieve.sim.recording.Recording`).
+    The pool's ``max_steps``, ``image_size``, ``noise_sigma`` and ``release_steps`` apply to
+    every source."""
+
+    name: str
+    tasks: tuple[str, ...]
+    episodes_per_task: dict[str, int]
+    mix: dict[str, float]
+    seed: int = 0
+    gripper_invert: bool = False
+    state_scale: float = 1.0
+    action_scale: float = 1.0
+    fps: int = 80
+
+    def __post_init__(self) -> None:
+        from sieve.io.names import bad_component
+
+        if not self.name or bad_component(self.name) is not None:
+            raise ConfigError(
+                f"pool.sources: name {self.name!r} must be a plain folder name (letters,"
+                " digits, '-', '_', '.')"
+            )
+        _check_counts(self.tasks, self.episodes_per_task, self.mix, f"source {self.name}")
+        _ = self.recording  # checks the conventions
+
+    @property
+    def recording(self) -> Any:
+        from sieve.sim.recording import Recording
+
+        return Recording(
+            gripper_invert=bool(self.gripper_invert),
+            state_scale=float(self.state_scale),
+            action_scale=float(self.action_scale),
+            fps=int(self.fps),
+        )
+
+    @property
+    def num_episodes(self) -> int:
+        return sum(self.episodes_per_task[t] for t in self.tasks)
+
+
+def _check_counts(
+    tasks: tuple[str, ...], per_task: dict[str, int], mix: dict[str, float], where: str
+) -> None:
+    if not tasks:
+        raise ConfigError(f"{where}: tasks must name at least one Meta-World task")
+    missing = [t for t in tasks if t not in per_task]
+    if missing:
+        raise ConfigError(f"{where}: episodes_per_task has no count for {missing}")
+    bad = {t: n for t, n in per_task.items() if int(n) < 1}
+    if bad:
+        raise ConfigError(f"{where}: episodes_per_task must be >= 1, got {bad}")
+    total = sum(mix.values())
+    if not mix or any(v < 0 for v in mix.values()) or abs(total - 1.0) > 1e-6:
+        raise ConfigError(f"{where}: mix fractions must be >= 0 and sum to 1, got {mix}")
 
 
 @dataclass(frozen=True)
@@ -82,24 +152,22 @@ class PoolConfig:
     (0: a demonstration ends at its first success). The policy learns these steps too; on
     door-open they teach it to let go a little before the door is open far enough
     (docs/benchmark.md, "Why `imbalanced` is a tie")."""
+    sources: tuple[SourceConfig, ...] = ()
+    """A pool made of several datasets (``[[pool.sources]]``); then ``tasks``,
+    ``episodes_per_task`` and ``mix`` are the union's (filled in by the loader)."""
 
     def __post_init__(self) -> None:
-        if not self.tasks:
-            raise ConfigError("pool.tasks must name at least one Meta-World task")
-        missing = [t for t in self.tasks if t not in self.episodes_per_task]
-        if missing:
-            raise ConfigError(f"pool.episodes_per_task has no count for {missing}")
-        bad = {t: n for t, n in self.episodes_per_task.items() if int(n) < 1}
-        if bad:
-            raise ConfigError(f"pool.episodes_per_task must be >= 1, got {bad}")
+        _check_counts(self.tasks, self.episodes_per_task, self.mix, "pool")
+        names = [s.name for s in self.sources]
+        if len(set(names)) != len(names):
+            raise ConfigError(f"pool.sources: names must differ, got {names}")
         from sieve.sim.annotations import TaskTextStyle
 
         TaskTextStyle(self.task_text, self.empty_task_fraction)  # checks both
         if not 0 <= int(self.release_steps) <= 1000:
             raise ConfigError(f"pool.release_steps must be in [0, 1000], got {self.release_steps}")
-        total = sum(self.mix.values())
-        if not self.mix or any(v < 0 for v in self.mix.values()) or abs(total - 1.0) > 1e-6:
-            raise ConfigError(f"pool.mix fractions must be >= 0 and sum to 1, got {self.mix}")
+        if self.sources and (self.task_text != "clean" or self.empty_task_fraction):
+            raise ConfigError("pool.sources: messy task text is for a single-source pool")
 
     @property
     def num_episodes(self) -> int:
@@ -242,6 +310,8 @@ def load_bench_config(name_or_path: str | Path) -> BenchConfig:
         if section not in raw:
             raise ConfigError(f"benchmark config {name!r} needs a [{section}] table")
     pool = dict(raw["pool"])
+    if "sources" in pool:
+        pool = _union_of_sources(pool)
     per_task = pool.get("episodes_per_task")
     tasks = tuple(pool.get("tasks", ()))
     if isinstance(per_task, int):
@@ -249,7 +319,7 @@ def load_bench_config(name_or_path: str | Path) -> BenchConfig:
     selection = dict(raw["selection"])
     if "options" in selection:
         selection["options"] = {k: dict(v) for k, v in selection["options"].items()}
-    return BenchConfig(
+    config = BenchConfig(
         name=str(raw.get("name", name)),
         pool=_build(PoolConfig, pool, "pool"),
         selection=_build(SelectionSpec, selection, "selection"),
@@ -257,3 +327,57 @@ def load_bench_config(name_or_path: str | Path) -> BenchConfig:
         evaluation=_build(EvalConfig, raw.get("evaluation", {}), "evaluation"),
         repeats=_build(RepeatConfig, raw.get("repeats", {}), "repeats"),
     )
+    if config.pool.sources:
+        every = {*config.selection.methods, *config.selection.ablations}
+        other = sorted(every - {"full", "oracle", "random", *SOURCE_METHODS})
+        if other:
+            raise ConfigError(
+                f"benchmark config {name!r}: a pool of several sources runs full, oracle,"
+                f" random and {', '.join(SOURCE_METHODS)}, not {other}"
+            )
+        if config.selection.options:
+            raise ConfigError("[selection.options] is for a single-source pool")
+    return config
+
+
+_SOURCE_KEYS = {f.name for f in fields(SourceConfig)}
+
+
+def _union_of_sources(pool: dict[str, Any]) -> dict[str, Any]:
+    """``[[pool.sources]]``: each source checked, and the pool's tasks, counts and mix made
+    the union's (tasks in first-seen order; the mix weighted by the sources' sizes)."""
+    given = sorted({"tasks", "episodes_per_task", "mix"} & set(pool))
+    if given:
+        raise ConfigError(
+            f"[pool] with sources gives {given} per source ([[pool.sources]]), not for the pool"
+        )
+    raw = pool.pop("sources")
+    if not isinstance(raw, list) or not raw:
+        raise ConfigError("[[pool.sources]] must list at least one source table")
+    sources = []
+    for i, table in enumerate(raw):
+        unknown = sorted(set(table) - _SOURCE_KEYS)
+        if unknown:
+            raise ConfigError(
+                f"[[pool.sources]] #{i + 1} has unknown keys {unknown}; known:"
+                f" {sorted(_SOURCE_KEYS)}"
+            )
+        values: dict[str, Any] = {
+            k: tuple(v) if isinstance(v, list) else v for k, v in table.items()
+        }
+        values.setdefault("name", f"source-{i + 1}")
+        if isinstance(values.get("episodes_per_task"), int):
+            count = values["episodes_per_task"]
+            values["episodes_per_task"] = {t: count for t in values.get("tasks", ())}
+        values["mix"] = dict(values.get("mix", {}))
+        sources.append(SourceConfig(**values))
+    tasks = list(dict.fromkeys(t for s in sources for t in s.tasks))
+    counts = {t: sum(s.episodes_per_task.get(t, 0) for s in sources if t in s.tasks)
+              for t in tasks}  # fmt: skip
+    total = sum(s.num_episodes for s in sources)
+    mix: dict[str, float] = {}
+    for s in sources:
+        for label, share in s.mix.items():
+            mix[label] = mix.get(label, 0.0) + share * s.num_episodes / total
+    return {**pool, "tasks": tasks, "episodes_per_task": counts, "mix": mix,
+            "sources": tuple(sources)}  # fmt: skip

@@ -342,12 +342,11 @@ def run_benchmark(
     t0 = time.perf_counter()
     out_dir.mkdir(parents=True, exist_ok=True)
     _write_json(out_dir / "config.json", config.to_dict())
-    pool_root = _build_pool(config, out_dir, say)
-    pool = _load_pool(pool_root, config.pool.tasks)
+    pool, choose, pool_key = _setup_pool(config, out_dir, say)
     for sub in ("policies", "evals"):
         (out_dir / sub).mkdir(exist_ok=True)
 
-    plan = _plan_jobs(config, pool, pool_root, out_dir, say)
+    plan = _plan_jobs(config, pool, choose, pool_key, out_dir, say)
     jobs = plan.jobs
     results, todo = _cached_results(jobs, config)
     reused = len(results)
@@ -408,8 +407,43 @@ class _Plan:
     per_task: dict[str, Counter[str]]
 
 
+Chooser = Callable[[str, float, int], list[int]]
+
+
+def _setup_pool(
+    config: BenchConfig, out_dir: Path, say: Progress
+) -> tuple[_PoolData, Chooser, str]:
+    """The pool (one dataset, or the union of ``[[pool.sources]]``), how a method's episodes
+    are chosen from it, and the pool's name in the policies' cache keys."""
+    if not config.pool.sources:
+        pool_root = _build_pool(config, out_dir, say)
+
+        def choose(method: str, budget: float, seed: int) -> list[int]:
+            return _select(config, pool_root, method, budget, seed, out_dir)
+
+        return _load_pool(pool_root, config.pool.tasks), choose, pool_root.name
+    from sieve._version import __version__
+    from sieve.bench.sources import build_sources, load_union, source_selection
+
+    roots = build_sources(config, out_dir, say, _digest)
+    pool, offsets, sizes = load_union(config, roots, _load_pool)
+    pool_key = _digest([r.name for r in roots])
+    select_key = _digest([pool_key, config.selection.encoder, __version__])
+
+    def choose_source(method: str, budget: float, seed: int) -> list[int]:
+        run_dir = out_dir / "selections" / f"{method}-b{budget:g}-s{seed}-{select_key}"
+        return source_selection(method, budget, seed, config, roots, offsets, sizes, run_dir)
+
+    return pool, choose_source, pool_key
+
+
 def _plan_jobs(
-    config: BenchConfig, pool: _PoolData, pool_root: Path, out_dir: Path, say: Progress
+    config: BenchConfig,
+    pool: _PoolData,
+    choose: Chooser,
+    pool_key: str,
+    out_dir: Path,
+    say: Progress,
 ) -> _Plan:
     """Select every method's episodes (cached) and name each policy by what it learns from."""
     train_key = _digest(asdict(config.training))
@@ -437,7 +471,7 @@ def _plan_jobs(
                 episodes = _oracle(pool, budget, sel_seed)
             else:
                 say(f"select: {label} seed {sel_seed}")
-                episodes = _select(config, pool_root, method, budget, sel_seed, out_dir)
+                episodes = choose(method, budget, sel_seed)
             plan.composition[label].update(pool.labels.get(e, "unknown") for e in episodes)
             plan.per_task[label].update(pool.task_names[pool.task_of_episode[e]] for e in episodes)
             for train_seed in config.repeats.training_seeds:
@@ -446,7 +480,7 @@ def _plan_jobs(
                 # by how --out was spelled, so a relative or absolute --out reuses it.
                 tag = (
                     f"{method}-b{budget:g}-s{sel_seed}-t{train_seed}-"
-                    f"{_digest([episodes, pool_root.name, train_key])}"
+                    f"{_digest([episodes, pool_key, train_key])}"
                 )
                 plan.jobs.append(
                     _Job(

@@ -55,6 +55,7 @@ from sieve.sim.metaworld_env import (
     task_text,
 )
 from sieve.sim.quality import EpisodePlan, QualityMix, assign_labels
+from sieve.sim.recording import Recording
 
 if TYPE_CHECKING:
     from sieve.io.lerobot.writer import LeRobotV3Writer
@@ -183,6 +184,7 @@ def generate_metaworld_dataset(
     overwrite: bool = False,
     progress: Callable[[dict[str, Any]], None] | None = None,
     annotate: Callable[[str, int], str] | None = None,
+    recording: Recording | None = None,
 ) -> Path:
     """Roll out the experts with ``mix`` and write a LeRobot v3.0 dataset at ``out_root``.
 
@@ -198,8 +200,13 @@ def generate_metaworld_dataset(
     annotations, :mod:`sieve.sim.annotations`); the labels keep the true task. Returns
     ``out_root``; the hidden
     labels are at :func:`labels_path` (``out_root / "meta/sieve_labels.parquet"``).
+    ``recording`` stores the episodes with a source's own conventions (gripper sign,
+    scales, frame rate: :class:`sieve.sim.recording.Recording`); the labels' lengths and
+    success steps stay in simulator steps.
     """
     from sieve.io.lerobot.writer import LeRobotV3Writer
+
+    recording = recording if recording is not None else Recording()
 
     mix = mix if mix is not None else QualityMix()
     tasks = list(tasks)
@@ -223,7 +230,7 @@ def generate_metaworld_dataset(
         closing(results),
         LeRobotV3Writer(
             out_root,
-            fps=FPS,
+            fps=recording.fps,
             features=features,
             robot_type=ROBOT_TYPE,
             crf=crf,
@@ -232,8 +239,9 @@ def generate_metaworld_dataset(
         ) as writer,
     ):
         records = _write_episodes(
-            writer, jobs, results, first_of_task, annotate=annotate, progress=progress
-        )
+            writer, jobs, results, first_of_task, annotate=annotate, progress=progress,
+            recording=recording,
+        )  # fmt: skip
         writer.add_meta_file(LABELS_PATH, _labels_bytes(records, mix=mix, seed=seed))
     n_ok = sum(r.success for r in records)
     logger.info(
@@ -317,14 +325,17 @@ def _write_episodes(
     *,
     annotate: Callable[[str, int], str] | None,
     progress: Callable[[dict[str, Any]], None] | None,
+    recording: Recording,
 ) -> list[EpisodeRecord]:
     """Add each job's rolled-out episode to ``writer``; return the hidden-label records."""
     records: list[EpisodeRecord] = []
     for job, res in zip(jobs, results, strict=True):
         ro = res.rollout
-        frames = ro.frames if ro.frames is not None else np.zeros((0, 1, 1, 3), np.uint8)
+        states, actions, frames = recording.record(ro.states, ro.actions, ro.frames)
+        if frames is None:
+            frames = np.zeros((0, 1, 1, 3), np.uint8)
         ep = writer.add_episode(
-            {STATE_KEY: ro.states, ACTION_KEY: ro.actions},
+            {STATE_KEY: states, ACTION_KEY: actions},
             task=(
                 task_text(job.task)
                 if annotate is None
