@@ -98,8 +98,8 @@ def test_columns_too_large_for_the_memory_are_read_each_time(dataset: Path) -> N
     files = _Counting(open_dataset(dataset))
     # the metadata's estimate is over the limit: nothing is read twice, nothing kept
     small = KeptColumnsReader(files, COLUMNS, max_bytes=1000)
-    assert small.info["estimated_bytes"] > 1000
-    assert small.info["kept"] is False
+    assert small.kept_info["estimated_bytes"] > 1000
+    assert small.kept_info["kept"] is False
     for _ in range(2):
         _same(_blocks(small, ["action"]), _blocks(plain, ["action"]))
     assert files.walks == [("action",), ("action",)]
@@ -111,7 +111,7 @@ def test_columns_too_large_for_the_memory_are_read_each_time(dataset: Path) -> N
     _same(_blocks(tight, COLUMNS), _blocks(plain, COLUMNS))
     _same(_blocks(tight, COLUMNS), _blocks(plain, COLUMNS))
     assert len(files.walks) == 2
-    assert tight.info["kept"] is False
+    assert tight.kept_info["kept"] is False
 
 
 def test_a_walk_stopped_early_keeps_nothing_and_the_next_one_keeps(dataset: Path) -> None:

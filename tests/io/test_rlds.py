@@ -238,7 +238,7 @@ def test_known_fps_and_oxe_gripper_conventions(tmp_path: Path) -> None:
     })  # fmt: skip
     with open_rlds(root) as reader:
         assert reader.fps == 5.0
-        det = reader.gripper_detection()
+        det = reader.gripper_convention()
         assert det is not None
         assert str(det.spec) == "action[-1]"
         assert "1 = open" in det.reason
@@ -252,7 +252,7 @@ def test_known_fps_and_oxe_gripper_conventions(tmp_path: Path) -> None:
     )  # fmt: skip
     with open_rlds(root) as reader:
         assert reader.fps == 3.0
-        det = reader.gripper_detection()
+        det = reader.gripper_convention()
         assert det is not None
         assert str(det.spec) == "observation.gripper_closed"
 

@@ -16,7 +16,7 @@ from sieve.stages.configs import SegmentConfig
 from sieve.stages.params import Interval, build, declared
 
 if TYPE_CHECKING:
-    from sieve.io.lerobot.reader import LeRobotReader
+    from sieve.io.protocol import DatasetReader
     from sieve.stages.segmentation import SegmentationConfig
 
 __all__ = [
@@ -322,7 +322,7 @@ def _read_workers(text: str) -> int:
 
 def open_restricted(
     path: Path, args: argparse.Namespace, *, progress: object = None
-) -> LeRobotReader:
+) -> DatasetReader:
     """Open the dataset and apply ``--episodes`` / ``--exclude-episodes`` / ``--skip-bad``.
 
     Episodes left out by ``--skip-bad`` are in ``reader.skipped_bad`` ({episode: reason}).
@@ -333,7 +333,7 @@ def open_restricted(
     path = Path(path)
     opened = open_dataset(path, split=getattr(args, "split", None), fps=getattr(args, "fps", None))
     workers = getattr(args, "read_workers", None)
-    if workers is not None and hasattr(opened, "read_workers"):  # the LeRobot reader
+    if workers is not None:  # the LeRobot reader's read threads (RLDS reads in this one)
         opened.read_workers = workers
     reader = restrict_reader(
         opened,
@@ -356,7 +356,7 @@ def open_restricted(
     return reader
 
 
-def _note_missing_videos(reader: LeRobotReader) -> None:
+def _note_missing_videos(reader: DatasetReader) -> None:
     """Say once (one warning line) when episodes' video files are missing."""
     from sieve.io.lerobot.video_check import missing_videos, missing_videos_line
 
@@ -368,9 +368,9 @@ def _note_missing_videos(reader: LeRobotReader) -> None:
 SKIPPED_FILE = "skipped.json"
 
 
-def write_skipped(out: Path, reader: LeRobotReader) -> Path | None:
+def write_skipped(out: Path, reader: DatasetReader) -> Path | None:
     """``OUT/skipped.json``: the episodes ``--skip-bad`` left out, and why."""
-    if not getattr(reader, "skipped_bad", None):
+    if not reader.skipped_bad:
         return None
     import json
 

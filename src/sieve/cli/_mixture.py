@@ -154,14 +154,9 @@ def _pool(sub: argparse.Namespace) -> tuple[dict[int, int], dict[str, Any]]:
     reader = open_restricted(Path(sub.dataset), counting)
     try:
         lengths = {int(e): int(reader.episode_length(int(e))) for e in reader.episode_indices}
-        about = {
-            "repo_id": getattr(reader, "source_id", None),
-            "robot_type": getattr(reader, "robot_type", None),
-        }
+        about = {"repo_id": reader.source_id, "robot_type": reader.robot_type}
     finally:
-        close = getattr(reader, "close", None)
-        if close is not None:
-            close()
+        reader.close()
     if not lengths:
         raise ConfigError(f"{sub.dataset}: no episodes to select from")
     return lengths, about

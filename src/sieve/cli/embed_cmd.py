@@ -40,7 +40,7 @@ if TYPE_CHECKING:
 
     from sieve.encoders.base import SegmentEncoder
     from sieve.encoders.embed import EmbedResult
-    from sieve.io.lerobot.reader import LeRobotReader
+    from sieve.io.protocol import DatasetReader
 
 __all__ = ["register", "run"]
 
@@ -212,7 +212,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _write_run_segments(
-    args: argparse.Namespace, reader: LeRobotReader, out: Path, progress: Any
+    args: argparse.Namespace, reader: DatasetReader, out: Path, progress: Any
 ) -> pa.Table:
     """The segments to embed (read from ``--segments``, else computed with the
     segmentation options), written to ``out/segments.parquet``."""
@@ -246,7 +246,7 @@ def _engine(args: argparse.Namespace) -> Any:
 
 
 def _write_features(
-    result: EmbedResult, reader: LeRobotReader, encoder: SegmentEncoder, out: Path
+    result: EmbedResult, reader: DatasetReader, encoder: SegmentEncoder, out: Path
 ) -> Path:
     """Write ``out/features.parquet`` with its provenance; return its path."""
     from sieve.features.stream import write_features_parquet
@@ -265,7 +265,7 @@ def _write_features(
 
 def _summary(
     args: argparse.Namespace,
-    reader: LeRobotReader,
+    reader: DatasetReader,
     encoder: SegmentEncoder,
     result: EmbedResult,
     *,

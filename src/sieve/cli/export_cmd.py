@@ -234,7 +234,7 @@ def _run_rlds_ids(args: argparse.Namespace, source: Path) -> int:
     selection = read_selection_file(args.selection)
     episodes = sorted(set(selection.episodes))
     with open_dataset(source, split=args.split, fps=args.fps) as reader:
-        if not hasattr(reader, "tfds_id"):
+        if reader.split is None:  # a format without splits has no tfds ids (LeRobot)
             raise ConfigError(
                 f"--format rlds-ids is for RLDS / TFDS datasets; {source} is LeRobot"
                 " (export it with the default --format lerobot)"
@@ -246,8 +246,8 @@ def _run_rlds_ids(args: argparse.Namespace, source: Path) -> int:
                 f"selected episode(s) {missing[:10]} do not exist in {reader.root}"
                 f" ({reader.num_episodes} episodes)"
             )
-        ids = [reader.tfds_id(e) for e in episodes]
-        root, split = str(reader.root), reader.split  # type: ignore[attr-defined]
+        ids = [str(reader.tfds_id(e)) for e in episodes]
+        root, split = str(reader.root), reader.split
     out = Path(args.out)
     snippet = TFDS_SNIPPET.format(ids=str(out), root=root, split=split)
     header = [

@@ -2,17 +2,20 @@
 
 Prints the format version, fps, robot type, episode and frame counts, episode lengths,
 tasks, cameras and every feature with its dtype and shape. ``--json`` prints the same as
-one JSON object (``LeRobotReader.summary()``).
+one JSON object (the reader's ``summary()``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sieve._text import printable
 from sieve.cli._common import add_dataset_arg, dataset_path
+
+if TYPE_CHECKING:
+    from sieve.io.protocol import DatasetReader
 
 __all__ = ["format_summary", "register", "run"]
 
@@ -101,11 +104,11 @@ def _videos_line(videos: dict[str, Any]) -> str:
     )
 
 
-def _video_problems(reader: Any) -> dict[str, Any] | None:
+def _video_problems(reader: DatasetReader) -> dict[str, Any] | None:
     """The video problems of every episode (missing files; headers of the first files)."""
     from sieve.io.lerobot.video_check import probe_videos
 
-    if getattr(reader, "frames_are_images", False) or not reader.cameras:
+    if reader.frames_are_images or not reader.cameras:
         return None
     problems = probe_videos(
         reader, reader.episode_indices.tolist(), max_files=INSPECT_VIDEO_HEADERS

@@ -50,6 +50,9 @@ from sieve.stages.params import declared
 if TYPE_CHECKING:
     from sieve.pipeline.config import SelectConfig
 
+if TYPE_CHECKING:
+    from sieve.io.protocol import DatasetReader
+
 __all__ = ["register", "run"]
 
 
@@ -367,7 +370,7 @@ def _baseline_options(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _load_features(
-    args: argparse.Namespace, reader: Any, on_stage: Any, *, stream: bool = False
+    args: argparse.Namespace, reader: DatasetReader | None, on_stage: Any, *, stream: bool = False
 ) -> Any:
     """``--features``, checked against DATASET when one is given (or cut to --episodes).
 
@@ -554,7 +557,9 @@ def _run_one(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_run(selection: Any, out: Path, reader: Any, replaces: Iterable[str]) -> None:
+def _write_run(
+    selection: Any, out: Path, reader: DatasetReader | None, replaces: Iterable[str]
+) -> None:
     """The selection's files and ``skipped.json``, staged and moved in together; the
     previous run's files (``replaces``) are removed first (:func:`commit_staged`)."""
     from sieve.io.atomic import remove_tree

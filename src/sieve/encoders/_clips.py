@@ -25,7 +25,7 @@ from sieve.errors import ConfigError, EncoderError, VideoError
 if TYPE_CHECKING:
     import torch
 
-    from sieve.io.lerobot.reader import LeRobotReader
+    from sieve.io.protocol import DatasetReader
 
 logger = logging.getLogger(__name__)
 
@@ -54,7 +54,7 @@ def sample_indices(start: int, end: int, n: int) -> np.ndarray:
     return np.floor(np.linspace(start, end - 1, n) + 0.5).astype(np.int64)
 
 
-def resolve_camera(reader: LeRobotReader, camera: str | None) -> str:
+def resolve_camera(reader: DatasetReader, camera: str | None) -> str:
     """The camera to read: ``camera`` if the dataset has it, else the first one."""
     cameras = list(reader.cameras)
     if not cameras:
@@ -73,7 +73,7 @@ def resolve_camera(reader: LeRobotReader, camera: str | None) -> str:
 
 
 def load_span_frames(
-    reader: LeRobotReader,
+    reader: DatasetReader,
     episode_index: int,
     camera: str,
     spans: Sequence[SegmentSpan],

@@ -15,7 +15,7 @@ import numpy as np
 from sieve.errors import ConfigError
 
 if TYPE_CHECKING:
-    from sieve.io.lerobot.reader import LeRobotReader
+    from sieve.io.protocol import DatasetReader
 
 __all__ = [
     "SegmentEncoder",
@@ -46,11 +46,11 @@ class SegmentEncoder(Protocol):
     def settings(self) -> dict[str, Any]: ...
 
     def fit(
-        self, reader: LeRobotReader, spans: dict[int, Sequence[SegmentSpan]]
+        self, reader: DatasetReader, spans: dict[int, Sequence[SegmentSpan]]
     ) -> SegmentEncoder: ...
 
     def encode_episode(
-        self, reader: LeRobotReader, episode_index: int, spans: Sequence[SegmentSpan]
+        self, reader: DatasetReader, episode_index: int, spans: Sequence[SegmentSpan]
     ) -> np.ndarray: ...
 
 

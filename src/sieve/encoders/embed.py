@@ -49,7 +49,7 @@ from sieve.pipeline.memory import release_free_memory
 if TYPE_CHECKING:
     from sieve.features.stream import StreamedFeatures
     from sieve.features.table import SegmentFeatures
-    from sieve.io.lerobot.reader import LeRobotReader
+    from sieve.io.protocol import DatasetReader
 
 __all__ = [
     "ClipEncoder",
@@ -119,7 +119,7 @@ def spans_by_episode(segments: pa.Table) -> dict[int, list[SegmentSpan]]:
 
 
 def embed_segments(
-    reader: LeRobotReader,
+    reader: DatasetReader,
     segments: pa.Table,
     encoder: SegmentEncoder,
     *,
@@ -142,7 +142,7 @@ def embed_segments(
 
 
 def run_embedding(
-    reader: LeRobotReader,
+    reader: DatasetReader,
     segments: pa.Table,
     encoder: SegmentEncoder,
     *,
@@ -230,7 +230,7 @@ def _resolve_engine(engine: Any, *, shard_episodes: int, decode_workers: int) ->
     return engine
 
 
-def _check_known_episodes(reader: LeRobotReader, spans: dict[int, list[SegmentSpan]]) -> None:
+def _check_known_episodes(reader: DatasetReader, spans: dict[int, list[SegmentSpan]]) -> None:
     """Refuse segments of episodes that the dataset does not have."""
     known = set(np.asarray(reader.episode_indices).tolist())
     unknown = sorted(set(spans) - known)
@@ -243,7 +243,7 @@ def _check_known_episodes(reader: LeRobotReader, spans: dict[int, list[SegmentSp
 
 def _open_store(
     store: EmbeddingStore | str | os.PathLike[str] | None,
-    reader: LeRobotReader,
+    reader: DatasetReader,
     encoder: SegmentEncoder,
     spans: dict[int, list[SegmentSpan]],
     *,
@@ -265,7 +265,7 @@ def _open_store(
 
 def _run_engine(
     engine: Any,
-    reader: LeRobotReader,
+    reader: DatasetReader,
     spans: dict[int, list[SegmentSpan]],
     todo: list[int],
     encoder: SegmentEncoder,
@@ -317,7 +317,7 @@ def _collect_features(
 
 
 def _run_local(
-    reader: LeRobotReader,
+    reader: DatasetReader,
     spans: dict[int, list[SegmentSpan]],
     todo: list[int],
     encoder: SegmentEncoder,
@@ -356,7 +356,7 @@ def _run_local(
 
 
 def _encode_in_blocks(
-    reader: LeRobotReader,
+    reader: DatasetReader,
     spans: dict[int, list[SegmentSpan]],
     todo: list[int],
     encoder: SegmentEncoder,
@@ -398,7 +398,7 @@ def episode_groups(
 
 
 def _run_local_clips(
-    reader: LeRobotReader,
+    reader: DatasetReader,
     spans: dict[int, list[SegmentSpan]],
     todo: list[int],
     encoder: ClipEncoder,
@@ -414,16 +414,11 @@ def _run_local_clips(
     # reader on the same dataset (one thread reuses the caller's).
     local = threading.local()
 
-    def thread_reader() -> LeRobotReader:
+    def thread_reader() -> DatasetReader:
         if decode_workers == 1:
             return reader
-        if not hasattr(local, "reader"):
-            if hasattr(reader, "reopen"):
-                local.reader = reader.reopen()
-            else:
-                from sieve.io.dispatch import open_dataset
-
-                local.reader = open_dataset(reader.root)
+        if not hasattr(local, "reader"):  # this thread's first group
+            local.reader = reader.reopen()
         return local.reader  # type: ignore[no-any-return]
 
     def decode(group: list[int]) -> tuple[dict[int, np.ndarray], dict[int, DatasetError]]:

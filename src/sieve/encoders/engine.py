@@ -17,7 +17,7 @@ from sieve.errors import DatasetError, EncoderError, VideoError
 
 if TYPE_CHECKING:
     from sieve.encoders.store import EmbeddingStore
-    from sieve.io.lerobot.reader import LeRobotReader
+    from sieve.io.protocol import DatasetReader
 
 __all__ = ["ClipEncoder", "ProgressFactory", "Sink", "bad_episode_error", "check_output"]
 
@@ -35,7 +35,7 @@ class ClipEncoder(Protocol):
     batch_size: int
 
     def load_clips(
-        self, reader: LeRobotReader, episode_index: int, spans: Sequence[SegmentSpan]
+        self, reader: DatasetReader, episode_index: int, spans: Sequence[SegmentSpan]
     ) -> np.ndarray:
         """Decode and preprocess the frames of each span: uint8 ``(n_spans, ...)``."""
         ...

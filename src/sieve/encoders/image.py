@@ -30,7 +30,7 @@ from sieve.encoders.base import SegmentSpan, register_encoder
 from sieve.errors import ConfigError, EncoderError
 
 if TYPE_CHECKING:
-    from sieve.io.lerobot.reader import LeRobotReader
+    from sieve.io.protocol import DatasetReader
 
 __all__ = ["ImageEncoder", "frame_vectors"]
 
@@ -146,13 +146,13 @@ class ImageEncoder:
         }
 
     # -- the encoder protocol --------------------------------------------------------------
-    def fit(self, reader: LeRobotReader, spans: dict[int, Sequence[SegmentSpan]]) -> ImageEncoder:
+    def fit(self, reader: DatasetReader, spans: dict[int, Sequence[SegmentSpan]]) -> ImageEncoder:
         self.camera_ = _clips.resolve_camera(reader, self.camera)
         self._setup()
         return self
 
     def load_clips(
-        self, reader: LeRobotReader, episode_index: int, spans: Sequence[SegmentSpan]
+        self, reader: DatasetReader, episode_index: int, spans: Sequence[SegmentSpan]
     ) -> np.ndarray:
         if self.camera_ is None or self.size_ is None:
             raise EncoderError("ImageEncoder is not fitted: call fit(reader, spans) first")
@@ -176,7 +176,7 @@ class ImageEncoder:
         return result
 
     def encode_episode(
-        self, reader: LeRobotReader, episode_index: int, spans: Sequence[SegmentSpan]
+        self, reader: DatasetReader, episode_index: int, spans: Sequence[SegmentSpan]
     ) -> np.ndarray:
         return self.encode_clips(self.load_clips(reader, episode_index, spans))
 

@@ -54,7 +54,7 @@ from sieve.stages.gripper import (
 from sieve.stages.grouped_sums import positions_by_value
 
 if TYPE_CHECKING:
-    from sieve.io.lerobot.reader import LeRobotReader
+    from sieve.io.protocol import DatasetReader
 
 __all__ = [
     "ACTION_ALIASES",
@@ -169,7 +169,7 @@ class ProprioEncoder:
         return out
 
     def fit(
-        self, reader: LeRobotReader, spans: Mapping[int, Sequence[SegmentSpan]]
+        self, reader: DatasetReader, spans: Mapping[int, Sequence[SegmentSpan]]
     ) -> ProprioEncoder:
         """Resolve the columns on ``reader`` and compute the standardisation statistics."""
         self._resolve(reader)
@@ -210,7 +210,7 @@ class ProprioEncoder:
         return self
 
     def encode_episode(
-        self, reader: LeRobotReader, episode_index: int, spans: Sequence[SegmentSpan]
+        self, reader: DatasetReader, episode_index: int, spans: Sequence[SegmentSpan]
     ) -> np.ndarray:
         """Standardised features of ``spans`` of one episode: ``(len(spans), dim)`` float32."""
         if not hasattr(self, "mean_"):
@@ -232,7 +232,7 @@ class ProprioEncoder:
 
     def encode_episodes(
         self,
-        reader: LeRobotReader,
+        reader: DatasetReader,
         spans: Mapping[int, Sequence[SegmentSpan]],
         episodes: Sequence[int],
     ) -> Iterator[tuple[int, np.ndarray]]:
@@ -260,7 +260,7 @@ class ProprioEncoder:
 
     def _encode_cached_blocks(
         self,
-        reader: LeRobotReader,
+        reader: DatasetReader,
         spans: Mapping[int, Sequence[SegmentSpan]],
         order: list[int],
     ) -> Iterator[tuple[int, np.ndarray]]:
@@ -313,7 +313,7 @@ class ProprioEncoder:
         return list(self._names)
 
     # -- internals --------------------------------------------------------------------------
-    def _resolve(self, reader: LeRobotReader) -> None:
+    def _resolve(self, reader: DatasetReader) -> None:
         numeric = list(reader.numeric_columns)
         described = ", ".join(f"{c} {list(reader.features[c].shape)}" for c in numeric)
         columns = self._choose_columns(reader, numeric, described)
@@ -367,7 +367,7 @@ class ProprioEncoder:
         self.dim = len(names)
 
     def _choose_columns(
-        self, reader: LeRobotReader, numeric: list[str], described: str
+        self, reader: DatasetReader, numeric: list[str], described: str
     ) -> list[str]:
         """The columns to describe: ``columns``, or the state and the action column (named,
         or the first alias the dataset has)."""
@@ -404,7 +404,7 @@ class ProprioEncoder:
         return chosen
 
     def _episode_moments(
-        self, reader: LeRobotReader, spans: Mapping[int, Sequence[SegmentSpan]], episodes: list[int]
+        self, reader: DatasetReader, spans: Mapping[int, Sequence[SegmentSpan]], episodes: list[int]
     ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Each episode's raw features and their per-dimension mean and sum of squared
         deviations (what fit merges), the raw features computed a block at a time and kept
@@ -703,7 +703,7 @@ def _span_mean_std(
     return mean, np.where(flat, 0.0, std)
 
 
-def _detect_position(reader: LeRobotReader, column: str) -> GripperSpec | None:
+def _detect_position(reader: DatasetReader, column: str) -> GripperSpec | None:
     """Three consecutive dimensions named ``<prefix>x, <prefix>y, <prefix>z`` in ``column``."""
     info = reader.features[column]
     names = feature_dim_names(info.names, _width(info.shape))

@@ -31,7 +31,7 @@ from sieve.errors import ConfigError, DatasetError
 
 if TYPE_CHECKING:
     from sieve.encoders.engine import ProgressFactory, Sink
-    from sieve.io.lerobot.reader import LeRobotReader
+    from sieve.io.protocol import DatasetReader
 
 __all__ = ["RayEngine"]
 
@@ -97,7 +97,7 @@ class RayEngine:
 
     def run(
         self,
-        reader: LeRobotReader,
+        reader: DatasetReader,
         spans: dict[int, list[SegmentSpan]],
         todo: list[int],
         encoder: SegmentEncoder,
@@ -116,7 +116,7 @@ class RayEngine:
     def _run(
         self,
         ray: Any,
-        reader: LeRobotReader,
+        reader: DatasetReader,
         spans: dict[int, list[SegmentSpan]],
         todo: list[int],
         encoder: SegmentEncoder,

@@ -31,7 +31,7 @@ from sieve.encoders.base import SegmentSpan, register_encoder
 from sieve.errors import ConfigError, EncoderError
 
 if TYPE_CHECKING:
-    from sieve.io.lerobot.reader import LeRobotReader
+    from sieve.io.protocol import DatasetReader
 
 __all__ = ["DEFAULT_MODEL_ID", "VJEPA2Encoder", "pool_patch_tokens"]
 
@@ -155,7 +155,7 @@ class VJEPA2Encoder:
         return "config-" + hashlib.sha256(cfg.to_json_string().encode()).hexdigest()[:12]
 
     # -- the encoder protocol --------------------------------------------------------------
-    def fit(self, reader: LeRobotReader, spans: dict[int, Sequence[SegmentSpan]]) -> VJEPA2Encoder:
+    def fit(self, reader: DatasetReader, spans: dict[int, Sequence[SegmentSpan]]) -> VJEPA2Encoder:
         # Resolve camera, checkpoint/config and device now (errors surface before any work);
         # the weights load on the first batch, so a run that only reuses the store, or a
         # Ray driver whose actors hold the model, never loads them.
@@ -165,7 +165,7 @@ class VJEPA2Encoder:
         return self
 
     def load_clips(
-        self, reader: LeRobotReader, episode_index: int, spans: Sequence[SegmentSpan]
+        self, reader: DatasetReader, episode_index: int, spans: Sequence[SegmentSpan]
     ) -> np.ndarray:
         if self.camera_ is None:
             raise EncoderError("VJEPA2Encoder is not fitted: call fit(reader, spans) first")
@@ -193,7 +193,7 @@ class VJEPA2Encoder:
         return result
 
     def encode_episode(
-        self, reader: LeRobotReader, episode_index: int, spans: Sequence[SegmentSpan]
+        self, reader: DatasetReader, episode_index: int, spans: Sequence[SegmentSpan]
     ) -> np.ndarray:
         return self.encode_clips(self.load_clips(reader, episode_index, spans))
 

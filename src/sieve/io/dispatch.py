@@ -2,7 +2,7 @@
 
 :func:`open_dataset` takes a LeRobot dataset (the directory holding ``meta/``, v2.0, v2.1
 or v3.0) or an RLDS / TFDS builder directory and returns its reader. Both readers have the
-same interface (:class:`sieve.io.protocol.EpisodeReader`); the RLDS one needs ``split``
+same interface (:class:`sieve.io.protocol.DatasetReader`); the RLDS one needs ``split``
 and ``fps``, which a LeRobot dataset records itself.
 """
 
@@ -12,7 +12,8 @@ import os
 from pathlib import Path
 
 from sieve.errors import DatasetFormatError
-from sieve.io.lerobot.reader import LeRobotReader, open_lerobot
+from sieve.io.lerobot.reader import open_lerobot
+from sieve.io.protocol import DatasetReader
 from sieve.io.rlds.reader import is_rlds_dir, open_rlds
 
 __all__ = ["open_dataset"]
@@ -20,7 +21,7 @@ __all__ = ["open_dataset"]
 
 def open_dataset(
     root: str | os.PathLike[str], *, split: str | None = None, fps: float | None = None
-) -> LeRobotReader:
+) -> DatasetReader:
     """Open the dataset at ``root``: a LeRobot dataset (the directory holding ``meta/``) or
     an RLDS / TFDS builder directory (:func:`sieve.io.rlds.reader.open_rlds`, which takes
     ``split``, default ``train``, and ``fps``)."""

@@ -27,7 +27,7 @@ from sieve.features.table import FEATURES_METADATA_KEY
 if TYPE_CHECKING:
     from sieve.features.stream import StreamedFeatures
     from sieve.features.table import SegmentFeatures
-    from sieve.io.lerobot.reader import LeRobotReader
+    from sieve.io.protocol import DatasetReader
 
 __all__ = [
     "FEATURES_METADATA_KEY",
@@ -182,11 +182,11 @@ def kept_episodes(
 
 
 def restrict_reader(
-    reader: LeRobotReader,
+    reader: DatasetReader,
     *,
     episodes: str | None = None,
     exclude: str | None = None,
-) -> LeRobotReader:
+) -> DatasetReader:
     """The dataset with only ``--episodes`` and without ``--exclude-episodes`` (a view)."""
     if episodes is None and exclude is None:
         return reader
@@ -198,7 +198,7 @@ def restrict_reader(
     return view
 
 
-def scan_bad_episodes(reader: LeRobotReader, *, progress: Any = None) -> dict[int, str]:
+def scan_bad_episodes(reader: DatasetReader, *, progress: Any = None) -> dict[int, str]:
     """Episodes that cannot be used, and why: empty, unreadable, or NaN/inf in a column.
 
     One pass over the numeric columns (``--skip-bad`` of ``segment`` and ``select``);
@@ -277,7 +277,7 @@ def features_provenance(path: str | os.PathLike[str]) -> dict[str, Any]:
 
 def check_features_match_dataset(
     features: SegmentFeatures | StreamedFeatures,
-    reader: LeRobotReader,
+    reader: DatasetReader,
     *,
     source: str | os.PathLike[str] | None = None,
     force: bool = False,

@@ -17,18 +17,26 @@ The copy is kept only while it fits ``max_bytes``: the size is estimated from th
 dataset's metadata before the first walk, and counted while reading, so a dataset whose
 columns do not fit is read from the files as before. :meth:`KeptColumnsReader.release`
 drops the copy once the last stage that reads is done. Anything else (episodes, metadata,
-videos, single-episode reads) goes to the wrapped reader.
+videos, single-episode reads) goes to the wrapped reader: the class is a
+:class:`sieve.io.protocol.DatasetReader` whose every other member is the wrapped one's.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterable, Iterator, Sequence
-from typing import Any
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from sieve.io.protocol import BLOCK_FRAMES, EpisodeBlock, iter_blocks
+from sieve.io.protocol import BLOCK_FRAMES, DatasetReader, EpisodeBlock, iter_blocks
+
+if TYPE_CHECKING:
+    from sieve.io.episodes import EpisodeInfo, FeatureInfo
+    from sieve.io.lerobot.video import PacketRun
+    from sieve.io.protocol import GripperConvention
 
 __all__ = ["KEPT_COLUMNS_BYTES", "KeptColumnsReader"]
 
@@ -41,19 +49,15 @@ KEPT_COLUMNS_BYTES = 4 * 2**30
 _ITEMSIZE = {"float64": 8, "int64": 8, "uint64": 8, "float16": 2, "int16": 2, "uint16": 2}
 
 
-def _frame_bytes(reader: Any, columns: Sequence[str]) -> int | None:
+def _frame_bytes(reader: DatasetReader, columns: Sequence[str]) -> int | None:
     """Bytes one frame of ``columns`` takes, from the reader's feature metadata (None when
     the metadata does not say)."""
-    features = getattr(reader, "features", None)
-    if features is None:
-        return None
     total = 0
     for name in columns:
-        spec = features.get(name)
-        shape = getattr(spec, "shape", None)
-        dtype = getattr(spec, "dtype", None)
-        if shape is None or dtype is None:
+        spec = reader.features.get(name)
+        if spec is None:
             return None
+        shape, dtype = spec.shape, spec.dtype
         width = int(np.prod(shape)) if len(shape) else 1
         total += width * _ITEMSIZE.get(str(dtype), 4 if "32" in str(dtype) else 1)
     return total
@@ -71,12 +75,14 @@ class KeptColumnsReader:
     """``reader`` whose whole-dataset block walks over ``kept`` columns are read once.
 
     ``kept``: the columns to keep (those not in the dataset are ignored); ``max_bytes``:
-    the memory they may take (0 keeps nothing). ``info`` says what happened, for the run's
+    the memory they may take (0 keeps nothing). ``kept_info`` says what happened, for the run's
     log and ``selection.json``.
     """
 
-    def __init__(self, reader: Any, kept: Iterable[str], max_bytes: int = KEPT_COLUMNS_BYTES):
-        numeric = set(getattr(reader, "numeric_columns", ()))
+    def __init__(
+        self, reader: DatasetReader, kept: Iterable[str], max_bytes: int = KEPT_COLUMNS_BYTES
+    ):
+        numeric = set(reader.numeric_columns)
         self.inner = reader
         self.kept = [c for c in dict.fromkeys(kept) if c in numeric]
         self.max_bytes = int(max_bytes)
@@ -85,23 +91,18 @@ class KeptColumnsReader:
         self._max_frames = 0
         self._bytes = 0
         self.served = 0  # walks served from memory
-        self.info: dict[str, Any] = {"columns": list(self.kept), "max_bytes": self.max_bytes}
+        self.kept_info: dict[str, Any] = {"columns": list(self.kept), "max_bytes": self.max_bytes}
         estimate = None
         if self.kept:
             per_frame = _frame_bytes(reader, self.kept)
             if per_frame is not None:
-                estimate = per_frame * int(getattr(reader, "num_frames", 0))
-        self.info["estimated_bytes"] = estimate
+                estimate = per_frame * int(reader.num_frames)
+        self.kept_info["estimated_bytes"] = estimate
         # None: not read yet; False: not kept (too large, or nothing to keep)
         self._state: bool | None = None
         if not self.kept or self.max_bytes <= 0 or (estimate is not None and estimate > max_bytes):
             self._state = False
-            self.info["kept"] = False
-
-    def __getattr__(self, name: str) -> Any:  # everything else is the wrapped reader's
-        if name == "inner" or name.startswith("__"):  # not set yet (a copy being made)
-            raise AttributeError(name)
-        return getattr(self.inner, name)
+            self.kept_info["kept"] = False
 
     @property
     def kept_bytes(self) -> int:
@@ -198,8 +199,173 @@ class KeptColumnsReader:
                     self.max_bytes / 1e9,
                 )
             # a walk stopped early (or by an error) keeps nothing; the next one tries again
-            self.info["kept"] = self._state is True
-            self.info["kept_bytes"] = self._bytes if self._state is True else 0
+            self.kept_info["kept"] = self._state is True
+            self.kept_info["kept_bytes"] = self._bytes if self._state is True else 0
+
+    # --- everything else is the wrapped reader's ---------------------------------------
+    @property
+    def root(self) -> Path:
+        return self.inner.root
+
+    @property
+    def version(self) -> str:
+        return self.inner.version
+
+    @property
+    def info(self) -> Mapping[str, Any]:
+        return self.inner.info
+
+    @property
+    def fps(self) -> float:
+        return self.inner.fps
+
+    @property
+    def robot_type(self) -> str | None:
+        return self.inner.robot_type
+
+    @property
+    def features(self) -> Mapping[str, FeatureInfo]:
+        return self.inner.features
+
+    @property
+    def numeric_columns(self) -> Sequence[str]:
+        return self.inner.numeric_columns
+
+    @property
+    def tasks(self) -> Sequence[str]:
+        return self.inner.tasks
+
+    @property
+    def task_by_index(self) -> Mapping[int, str]:
+        return self.inner.task_by_index
+
+    @property
+    def cameras(self) -> Sequence[str]:
+        return self.inner.cameras
+
+    @property
+    def num_episodes(self) -> int:
+        return self.inner.num_episodes
+
+    @property
+    def num_frames(self) -> int:
+        return self.inner.num_frames
+
+    @property
+    def episode_indices(self) -> np.ndarray:
+        return self.inner.episode_indices
+
+    @property
+    def restricted_from(self) -> int | None:
+        return self.inner.restricted_from
+
+    @property
+    def split(self) -> str | None:
+        return self.inner.split
+
+    @property
+    def frames_are_images(self) -> bool:
+        return self.inner.frames_are_images
+
+    @property
+    def read_workers(self) -> int:
+        return self.inner.read_workers
+
+    @read_workers.setter
+    def read_workers(self, value: int) -> None:
+        self.inner.read_workers = value
+
+    @property
+    def source_id(self) -> str | None:
+        return self.inner.source_id
+
+    @source_id.setter
+    def source_id(self, value: str | None) -> None:
+        self.inner.source_id = value
+
+    @property
+    def skipped_bad(self) -> dict[int, str]:
+        return self.inner.skipped_bad
+
+    @skipped_bad.setter
+    def skipped_bad(self, value: dict[int, str]) -> None:
+        self.inner.skipped_bad = value
+
+    @property
+    def decode_by_index(self) -> bool:
+        return self.inner.decode_by_index
+
+    @decode_by_index.setter
+    def decode_by_index(self, value: bool) -> None:
+        self.inner.decode_by_index = value
+
+    def episode(self, ep: int) -> EpisodeInfo:
+        return self.inner.episode(ep)
+
+    def episode_length(self, ep: int) -> int:
+        return self.inner.episode_length(ep)
+
+    def episode_task(self, ep: int) -> str:
+        return self.inner.episode_task(ep)
+
+    def episode_metadata(self, ep: int) -> Mapping[str, Any]:
+        return self.inner.episode_metadata(ep)
+
+    def tfds_id(self, ep: int) -> str | None:
+        return self.inner.tfds_id(ep)
+
+    def gripper_convention(self) -> GripperConvention | None:
+        return self.inner.gripper_convention()
+
+    def fingerprint(self) -> str:
+        return self.inner.fingerprint()
+
+    def summary(self) -> dict[str, Any]:
+        return self.inner.summary()
+
+    def read_episode(self, ep: int, columns: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+        return self.inner.read_episode(ep, columns)
+
+    def iter_episodes(
+        self, columns: Sequence[str] | None = None, episodes: Iterable[int] | None = None
+    ) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+        return self.inner.iter_episodes(columns, episodes)
+
+    def read_frames(
+        self, ep: int, camera: str, frame_indices: Sequence[int] | np.ndarray
+    ) -> np.ndarray:
+        return self.inner.read_frames(ep, camera, frame_indices)
+
+    def video_frame_count(self, ep: int, camera: str) -> int:
+        return self.inner.video_frame_count(ep, camera)
+
+    def video_path(self, ep: int, camera: str) -> Path:
+        return self.inner.video_path(ep, camera)
+
+    def video_packets(self, ep: int, camera: str) -> PacketRun | None:
+        return self.inner.video_packets(ep, camera)
+
+    def restrict(self, episodes: Iterable[int]) -> DatasetReader:
+        """The wrapped reader's view (nothing kept)."""
+        return self.inner.restrict(episodes)
+
+    def reopen(self) -> DatasetReader:
+        """The wrapped reader opened again (for another thread; nothing kept)."""
+        return self.inner.reopen()
+
+    def close(self) -> None:
+        self.inner.close()
+
+    def __enter__(self) -> KeptColumnsReader:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
 
     def __repr__(self) -> str:
         return f"KeptColumnsReader({self.inner!r}, kept={self.kept}, held={self.kept_bytes})"

@@ -16,6 +16,7 @@ from sieve.errors import ConfigError, EpisodeDataError
 if TYPE_CHECKING:
     import torch
 
+    from sieve.io.protocol import DatasetReader
     from sieve.methods.base import SelectionInput
 
 __all__: list[str] = []
@@ -66,7 +67,9 @@ class EpisodeArrays:
             yield slice(s, s + n)
 
 
-def with_data_columns(config: Any, reader: Any, asked: tuple[str | None, str | None]) -> Any:
+def with_data_columns(
+    config: Any, reader: DatasetReader | None, asked: tuple[str | None, str | None]
+) -> Any:
     """``config`` (a baseline's options) with ``state_key`` and ``action_key`` set: those
     ``asked`` (``--method-opt``, or ``--state`` / ``--action``), else the first usual name
     the dataset has, as the proprio encoder chooses (``observation.state`` or ``state``,
@@ -76,7 +79,7 @@ def with_data_columns(config: Any, reader: Any, asked: tuple[str | None, str | N
 
     from sieve.encoders.proprio import DEFAULT_COLUMNS, state_action_columns
 
-    numeric = list(getattr(reader, "numeric_columns", None) or ())
+    numeric = list(reader.numeric_columns) if reader is not None else []
     found = state_action_columns(numeric, *asked) if numeric else (None, None)
     state, action = (
         a if a is not None else (f if f is not None else d)
@@ -95,10 +98,10 @@ def read_columns(
             f"{method} needs the dataset's per-frame data: select from a dataset path "
             "(sieve select DATASET ...), not from a features file alone"
         )
-    available = set(getattr(reader, "features", {}) or {})
+    available = set(reader.features)
     for col in columns:
         if available and col not in available:
-            numeric = ", ".join(getattr(reader, "numeric_columns", []) or sorted(available))
+            numeric = ", ".join(reader.numeric_columns or sorted(available))
             raise ConfigError(
                 f"{method}: the dataset has no column {col!r}; numeric columns: {numeric}. "
                 "Name it with --state COLUMN / --action COLUMN (or --method-opt"

@@ -7,11 +7,14 @@ only used when a ``camera`` is named in the method options."""
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sieve.errors import ConfigError
+
+if TYPE_CHECKING:
+    from sieve.io.protocol import DatasetReader
 
 __all__: list[str] = []
 
@@ -33,10 +36,10 @@ def downsample(frames: np.ndarray, size: int) -> np.ndarray:
     return out
 
 
-def check_camera(reader: Any, camera: str | None, *, method: str) -> None:
+def check_camera(reader: DatasetReader | None, camera: str | None, *, method: str) -> None:
     if camera is None:
         return
-    cams = list(getattr(reader, "cameras", []) or [])
+    cams = list(reader.cameras) if reader is not None else []
     if camera not in cams:
         raise ConfigError(
             f"{method}: camera {camera!r} is not in the dataset; cameras: "
@@ -45,7 +48,7 @@ def check_camera(reader: Any, camera: str | None, *, method: str) -> None:
 
 
 def episode_pixels(
-    reader: Any, ep: int, camera: str, frame_indices: np.ndarray, size: int
+    reader: DatasetReader, ep: int, camera: str, frame_indices: np.ndarray, size: int
 ) -> np.ndarray:
     frames = reader.read_frames(ep, camera, np.asarray(frame_indices, dtype=np.int64))
     return downsample(np.asarray(frames), size)

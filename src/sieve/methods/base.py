@@ -20,7 +20,7 @@ from sieve.errors import ConfigError
 if TYPE_CHECKING:
     import pyarrow as pa
 
-    from sieve.io.lerobot.reader import LeRobotReader
+    from sieve.io.protocol import DatasetReader
 
 __all__ = [
     "MethodResult",
@@ -38,7 +38,7 @@ class SelectionInput:
 
     episode_indices: np.ndarray
     """Sorted int64 episode indices of the pool (one per episode)."""
-    reader: LeRobotReader | None = None
+    reader: DatasetReader | None = None
     """The dataset, when selecting from a dataset path (per-frame state/action/video)."""
     segments: pa.Table | None = None
     """One row per segment: episode_index, segment_index, start_frame, end_frame, gripper_state."""

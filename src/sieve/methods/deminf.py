@@ -212,8 +212,10 @@ class DemInfMethod:
         if cfg.camera is None:
             return obs, cfg.state_z_dim
         check_camera(data.reader, cfg.camera, method=self.name)
+        reader = data.reader
+        assert reader is not None  # the arrays were read from it
         pix = [
-            episode_pixels(data.reader, int(ep), cfg.camera, np.arange(n), cfg.image_size)
+            episode_pixels(reader, int(ep), cfg.camera, np.arange(n), cfg.image_size)
             for ep, n in zip(arrays.episode_indices, arrays.lengths, strict=True)
         ]
         pixels = standardize(np.concatenate(pix, axis=0)) * np.float32(np.sqrt(cfg.image_weight))

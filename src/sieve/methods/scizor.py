@@ -214,7 +214,7 @@ class ScizorMethod:
 
     # -- inputs ---------------------------------------------------------------------------
     def _fps(self, data: SelectionInput) -> float:
-        fps = self.config.fps or getattr(data.reader, "fps", None)
+        fps = self.config.fps or (data.reader.fps if data.reader is not None else None)
         if not fps or fps <= 0:
             raise ConfigError("scizor: the dataset has no frame rate; pass the fps option")
         return float(fps)
@@ -224,8 +224,10 @@ class ScizorMethod:
     ) -> list[np.ndarray]:
         cfg = self.config
         assert cfg.camera is not None
+        reader = data.reader
+        assert reader is not None  # the arrays were read from it
         return [
-            episode_pixels(data.reader, int(ep), cfg.camera, idx, cfg.image_size)
+            episode_pixels(reader, int(ep), cfg.camera, idx, cfg.image_size)
             for ep, idx in zip(arrays.episode_indices, frames_per_ep, strict=True)
         ]
 

@@ -34,7 +34,7 @@ from sieve.pipeline.variants import DEFAULT_METHOD, METHODS, VARIANTS
 if TYPE_CHECKING:
     import pyarrow as pa
 
-    from sieve.io.protocol import EpisodeReader
+    from sieve.io.protocol import DatasetReader
     from sieve.pipeline.run import ProgressFactory, SelectionRun, StageCallback
     from sieve.stages.segmentation import SegmentationConfig
 
@@ -69,7 +69,7 @@ class Selection:
 
 
 def select(
-    source: EpisodeReader | str | os.PathLike[str] | None,
+    source: DatasetReader | str | os.PathLike[str] | None,
     budget: float | int,
     *,
     method: str = DEFAULT_METHOD,
@@ -176,7 +176,7 @@ def _variant_config(
     return config if seed is None else config.with_options(seed=seed)
 
 
-def _open(source: EpisodeReader | str | os.PathLike[str] | None) -> Any:
+def _open(source: DatasetReader | str | os.PathLike[str] | None) -> DatasetReader | None:
     if source is None or not isinstance(source, str | os.PathLike):
         return source
     from sieve.io.dispatch import open_dataset
@@ -185,7 +185,7 @@ def _open(source: EpisodeReader | str | os.PathLike[str] | None) -> Any:
 
 
 def _select_sieve(
-    source: EpisodeReader | str | os.PathLike[str] | None,
+    source: DatasetReader | str | os.PathLike[str] | None,
     budget: float | int,
     *,
     method: str,
@@ -259,7 +259,7 @@ def _select_sieve(
 
 
 def _select_baseline(
-    source: EpisodeReader | str | os.PathLike[str] | None,
+    source: DatasetReader | str | os.PathLike[str] | None,
     budget: float | int,
     *,
     method: str,

@@ -62,7 +62,7 @@ from sieve.stages.within_bucket import (
 
 if TYPE_CHECKING:
     from sieve.features.stream import StreamedFeatures
-    from sieve.io.lerobot.reader import LeRobotReader
+    from sieve.io.protocol import DatasetReader
     from sieve.methods.base import MethodResult
     from sieve.stages.primitives import PrimitiveResult
     from sieve.stages.reduction import ReductionResult
@@ -265,7 +265,7 @@ def _check_inputs(
     features: SegmentFeatures | StreamedFeatures,
     config: SelectConfig,
     tasks: Mapping[int, str] | None,
-    reader: Any,
+    reader: DatasetReader | None,
 ) -> None:
     """What the config needs beyond the features, checked before any stage runs."""
     if config.quality.cutoff > 0 and reader is None:
@@ -402,7 +402,7 @@ class _QualityFlags:
 
 
 def _stage_quality(
-    reader: Any,
+    reader: DatasetReader | None,
     episodes: np.ndarray,
     scopes: _Scopes,
     quality: QualityConfig,
@@ -416,6 +416,7 @@ def _stage_quality(
     else to its task."""
     if quality.cutoff <= 0:
         return _QualityFlags()
+    assert reader is not None  # _check_inputs refuses quality without the dataset
     with clock.stage("quality"):
         if quality.budget:
             if signals is None:
@@ -671,7 +672,7 @@ def _stage_checks(
     prim: PrimitiveResult,
     features: SegmentFeatures | StreamedFeatures,
     segments: pa.Table | None,
-    reader: Any,
+    reader: DatasetReader | None,
     tasks: Mapping[int, str] | None,
     scopes: _Scopes,
     config: SelectConfig,
@@ -767,7 +768,7 @@ def _run(
     clock: _Clock,
     progress: ProgressFactory | None,
     tasks: Mapping[int, str] | None = None,
-    reader: Any = None,
+    reader: DatasetReader | None = None,
     quality_signals: QualitySignals | None = None,
 ) -> SelectionRun:
     """The stages in the paper's order, each handed its own config (``quality_signals``:
@@ -872,7 +873,7 @@ def select_from_features(
     on_stage: StageCallback | None = None,
     progress: ProgressFactory | None = None,
     tasks: Mapping[int, str] | None = None,
-    reader: Any = None,
+    reader: DatasetReader | None = None,
 ) -> SelectionRun:
     """Select from segment features: a :class:`SegmentFeatures` (in memory), a
     :class:`~sieve.features.stream.StreamedFeatures` or a features parquet path (both read
@@ -921,22 +922,23 @@ def select_from_arrays(
     )
 
 
-def episode_tasks(reader: Any) -> dict[int, str]:
+def episode_tasks(reader: DatasetReader) -> dict[int, str]:
     """Episode -> task text of a dataset reader (its first task when it lists several)."""
     return {int(e): str(reader.episode_task(int(e))) for e in reader.episode_indices}
 
 
-def dataset_info(reader: Any) -> dict[str, Any]:
+def dataset_info(reader: DatasetReader) -> dict[str, Any]:
     """The ``dataset`` entry of selection.json for a reader."""
-    info: dict[str, Any] = {"path": str(Path(reader.root).resolve())}
-    for key in ("fingerprint", "version"):
-        value = getattr(reader, key, None)
-        info[key] = value() if callable(value) else value
-    if getattr(reader, "source_id", None):
+    info: dict[str, Any] = {
+        "path": str(Path(reader.root).resolve()),
+        "fingerprint": reader.fingerprint(),
+        "version": reader.version,
+    }
+    if reader.source_id:
         info["repo_id"] = str(reader.source_id)
-    if getattr(reader, "split", None):
+    if reader.split:
         info["split"] = str(reader.split)
-    if getattr(reader, "restricted_from", None) is not None:
+    if reader.restricted_from is not None:
         # --episodes / --exclude-episodes: the pool is part of the dataset
         info["episodes_total"] = int(reader.restricted_from)
         info["episodes_used"] = int(reader.num_episodes)
@@ -944,7 +946,7 @@ def dataset_info(reader: Any) -> dict[str, Any]:
 
 
 def embed_dataset(
-    reader: Any,
+    reader: DatasetReader,
     config: SelectConfig,
     segmentation: SegmentationConfig | None,
     *,
@@ -994,7 +996,7 @@ def _shard_episodes(encoder: Any) -> int:
 
 
 def select_from_dataset(
-    root: str | os.PathLike[str] | LeRobotReader,
+    root: str | os.PathLike[str] | DatasetReader,
     budget: float | int,
     *,
     config: SelectConfig | None = None,
@@ -1012,13 +1014,12 @@ def select_from_dataset(
     (reused by a rerun, resumed after an interruption; ``sieve select`` uses ``--out``).
     """
     from sieve.io.dispatch import open_dataset
-    from sieve.io.lerobot.reader import LeRobotReader
 
     config = _config_of(config)
     segmentation = segmentation if segmentation is not None else config.segment
     clock = _Clock(on_stage)
     with clock.stage("open_dataset"):
-        reader = root if isinstance(root, LeRobotReader) else open_dataset(root)
+        reader = open_dataset(root) if isinstance(root, str | os.PathLike) else root
     # Check the budget against the dataset now, before hours of segmentation and encoding.
     resolve_budget(budget, reader.num_episodes)
     if segments is None:
@@ -1052,7 +1053,7 @@ def select_from_dataset(
         walked.release()
     dataset = dataset_info(reader)
     if walked.kept:  # what the quality stage read from memory (selection.json)
-        dataset["kept_columns"] = dict(walked.info)
+        dataset["kept_columns"] = dict(walked.kept_info)
     return _run(
         features,
         budget,
@@ -1068,7 +1069,7 @@ def select_from_dataset(
     )
 
 
-def _kept_reader(reader: Any, config: SelectConfig) -> KeptColumnsReader:
+def _kept_reader(reader: DatasetReader, config: SelectConfig) -> KeptColumnsReader:
     """``reader`` with the columns the quality stage reads kept from the encoder's first
     walk over the dataset (:mod:`sieve.io.kept_columns`): the state, the action, an outcome
     column. Without the quality stage nothing is kept: the encoder's compute hides its
@@ -1077,7 +1078,7 @@ def _kept_reader(reader: Any, config: SelectConfig) -> KeptColumnsReader:
     from sieve.encoders.proprio import state_action_columns
     from sieve.stages.episode_quality import SUCCESS_COLUMNS
 
-    numeric = list(getattr(reader, "numeric_columns", ()))
+    numeric = list(reader.numeric_columns)
     wanted: list[str] = []
     if config.quality.cutoff > 0:
         chosen = _quality_columns(config.encode)

@@ -14,13 +14,16 @@ import logging
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pyarrow.compute as pc
 
 from sieve.errors import ConfigError, SieveError
 from sieve.report.data import RunData
+
+if TYPE_CHECKING:
+    from sieve.io.protocol import DatasetReader
 
 __all__ = ["Gallery", "GalleryExample", "GalleryPrimitive", "build_gallery", "encode_jpeg"]
 
@@ -126,7 +129,7 @@ def _pick_examples(run: RunData, per_primitive: int, seed: int) -> list[GalleryP
     return out
 
 
-def _open_reader(path: Path) -> Any:
+def _open_reader(path: Path) -> DatasetReader:
     from sieve.io.dispatch import open_dataset
 
     return open_dataset(path)
@@ -168,7 +171,7 @@ def build_gallery(
     if isinstance(opened, Gallery):
         return opened
     reader, path = opened
-    cameras = list(getattr(reader, "cameras", []) or [])
+    cameras = list(reader.cameras)
     if camera is not None and camera not in cameras:
         raise ConfigError(
             f"camera {camera!r} is not in the dataset {path}; its cameras are: "
@@ -206,7 +209,7 @@ def build_gallery(
 
 def _open_gallery_dataset(
     run: RunData, dataset: str | Path | None, primitives: list[GalleryPrimitive]
-) -> tuple[Any, Path] | Gallery:
+) -> tuple[DatasetReader, Path] | Gallery:
     """The dataset's reader and path, or the frameless :class:`Gallery` saying why there
     is none (no dataset known, not found, or not readable)."""
     path = Path(dataset) if dataset is not None else run.dataset_path()
@@ -242,7 +245,7 @@ def _open_gallery_dataset(
     return reader, path
 
 
-def _fingerprint_notice(run: RunData, reader: Any, path: Path) -> str | None:
+def _fingerprint_notice(run: RunData, reader: DatasetReader, path: Path) -> str | None:
     """A notice when the dataset's fingerprint differs from the one the run recorded
     (None when they match or either is unknown)."""
     fingerprint = run.dataset_fingerprint()
@@ -250,7 +253,7 @@ def _fingerprint_notice(run: RunData, reader: Any, path: Path) -> str | None:
         return None
     try:
         actual = reader.fingerprint()
-    except (AttributeError, SieveError):
+    except SieveError:
         actual = None
     if actual is not None and actual != fingerprint:
         return (
@@ -261,7 +264,7 @@ def _fingerprint_notice(run: RunData, reader: Any, path: Path) -> str | None:
 
 
 def _fill_frames(
-    reader: Any,
+    reader: DatasetReader,
     cam: str,
     primitives: list[GalleryPrimitive],
     *,
@@ -299,7 +302,7 @@ def _fill_frames(
 
 
 def _read_what_decodes(
-    reader: Any, ep: int, cam: str, order: list[int]
+    reader: DatasetReader, ep: int, cam: str, order: list[int]
 ) -> tuple[dict[int, np.ndarray], str | None]:
     """The frames of ``order`` that decode ({frame: image}) and, when some do not, why
     (``None`` when all do). Tries them together first, then one at a time."""

@@ -49,7 +49,7 @@ from typing import Any
 import numpy as np
 
 from sieve.errors import ConfigError
-from sieve.io.protocol import BLOCK_FRAMES, iter_blocks
+from sieve.io.protocol import BLOCK_FRAMES, EpisodeReader, iter_blocks
 from sieve.stages.configs import END_STATE_SCALES
 from sieve.stages.grouped_sums import run_sums
 
@@ -102,7 +102,7 @@ def _robust_z(values: np.ndarray, scope: np.ndarray, floor: float) -> np.ndarray
     return out
 
 
-def _outcome_column(reader: Any) -> str | None:
+def _outcome_column(reader: EpisodeReader) -> str | None:
     for name in SUCCESS_COLUMNS:
         if name in reader.numeric_columns:
             return name
@@ -169,7 +169,7 @@ class _Spread:
 
 
 def _action_blocks(
-    reader: Any, episodes: np.ndarray, cols: list[str], action_col: str
+    reader: EpisodeReader, episodes: np.ndarray, cols: list[str], action_col: str
 ) -> Iterator[tuple[int, Any, np.ndarray]]:
     """(position of the block's first episode, the block, its float64 actions), a block at
     a time, for every episode of ``episodes`` in pool order."""
@@ -185,7 +185,7 @@ def _as_rows(actions: np.ndarray, rows: int) -> np.ndarray:
 
 
 def _read_signals(
-    reader: Any,
+    reader: EpisodeReader,
     episodes: np.ndarray,
     action_col: str,
     state_col: str | None,
@@ -204,9 +204,8 @@ def _read_signals(
     dim = 1
     # a reader that holds the columns in memory (sieve.io.kept_columns) serves the second
     # pass itself: no copy of its own
-    held = getattr(reader, "holds", None)
     kept: list[tuple[int, np.ndarray, np.ndarray]] | None = (
-        None if held is not None and held([action_col]) else []
+        None if reader.holds([action_col]) else []
     )
     kept_bytes = 0
     for i, block, actions in _action_blocks(reader, episodes, cols, action_col):
@@ -247,7 +246,7 @@ def _read_signals(
 
 
 def _second_pass(
-    reader: Any, episodes: np.ndarray, action_col: str, signals: _EpisodeSignals
+    reader: EpisodeReader, episodes: np.ndarray, action_col: str, signals: _EpisodeSignals
 ) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
     """(first position, offsets, float64 actions) of every block: the first pass's blocks
     where they were kept, else read again."""
@@ -260,7 +259,7 @@ def _second_pass(
 
 
 def _roughness_and_stillness(
-    reader: Any,
+    reader: EpisodeReader,
     episodes: np.ndarray,
     action_col: str,
     signals: _EpisodeSignals,
@@ -415,7 +414,7 @@ class QualitySignals:
 
 
 def read_quality_signals(
-    reader: Any,
+    reader: EpisodeReader,
     episodes: np.ndarray,
     *,
     extended: bool = False,
@@ -445,7 +444,7 @@ def read_quality_signals(
 
 
 def episode_quality(
-    reader: Any,
+    reader: EpisodeReader,
     episodes: np.ndarray,
     scope: np.ndarray,
     *,

@@ -319,7 +319,7 @@ def _width(shape: tuple[int, ...]) -> int:
 def detect_gripper(reader: EpisodeReader, *, min_hold: int = 5) -> GripperDetection:
     """Choose the end-effector signal(s) from the dataset's feature names and motion.
 
-    In order: a dataset format's own convention (the reader's ``gripper_detection``); a
+    In order: a dataset format's own convention (the reader's ``gripper_convention``); a
     feature whose per-dimension names contain "gripper" (action features first, then the
     others in their order in ``info.json``); a feature whose key contains "gripper"; then
     the dimensions named like a hand, a finger or a claw (:mod:`sieve.stages.end_effector`),
@@ -328,10 +328,9 @@ def detect_gripper(reader: EpisodeReader, *, min_hold: int = 5) -> GripperDetect
     averaged, as before (a warning says so). Nothing found: a :class:`ConfigError` whose
     suggestions are the dataset's own dimensions that move most like a gripper.
     """
-    hook = getattr(reader, "gripper_detection", None)
-    known = hook() if callable(hook) else None
-    if isinstance(known, GripperDetection):
-        return known  # a dataset format's own convention (RLDS / Open X-Embodiment)
+    known = reader.gripper_convention()
+    if known is not None:  # a dataset format's own convention (RLDS / Open X-Embodiment)
+        return GripperDetection(parse_gripper_spec(known.spec), known.reason)
     columns = list(reader.numeric_columns)
     ordered = sorted(columns, key=lambda c: (not c.startswith("action"), columns.index(c)))
     found = _detect_gripper_per_arm(reader, ordered, min_hold)

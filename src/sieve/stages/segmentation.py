@@ -695,7 +695,7 @@ def read_segments(path: str | os.PathLike[str], *, reader: EpisodeReader | None 
         table = pq.read_table(path)
     except (OSError, pa.ArrowInvalid) as exc:
         raise EpisodeDataError(f"cannot read segments file {path}: {exc}") from exc
-    if reader is not None and getattr(reader, "restricted_from", None) is not None:
+    if reader is not None and reader.restricted_from is not None:
         # --episodes / --exclude-episodes: the file may cover the whole dataset
         keep = np.isin(table.column("episode_index").to_numpy(), reader.episode_indices)
         table = table.filter(pa.array(keep))

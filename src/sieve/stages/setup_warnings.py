@@ -36,9 +36,12 @@ import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from itertools import pairwise
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from sieve.io.protocol import EpisodeReader
 
 __all__ = [
     "SESSION_SAMPLE",
@@ -428,8 +431,8 @@ def _signal_of(segments: Any) -> tuple[str | None, int]:
     return (str(info["gripper"]) if info.get("gripper") else None), int(info.get("min_hold") or 5)
 
 
-def _alternatives(reader: Any, signal: str | None, min_hold: int) -> list[str]:
-    if reader is None or not hasattr(reader, "numeric_columns"):
+def _alternatives(reader: EpisodeReader | None, signal: str | None, min_hold: int) -> list[str]:
+    if reader is None:
         return []
     from sieve.stages.gripper import likely_signals
 
@@ -441,15 +444,22 @@ def _alternatives(reader: Any, signal: str | None, min_hold: int) -> list[str]:
 
 
 def _metadata_scores(
-    reader: Any, labels: np.ndarray, offsets: np.ndarray, episodes: np.ndarray, seed: int
+    reader: EpisodeReader | None,
+    labels: np.ndarray,
+    offsets: np.ndarray,
+    episodes: np.ndarray,
+    seed: int,
 ) -> list[BlockScore]:
     """Scores of the per-episode metadata fields named like a session, where the reader
-    gives episode metadata (``episode_metadata(ep)``)."""
-    read = getattr(reader, "episode_metadata", None)
-    if not callable(read):
+    gives episode metadata (``episode_metadata(ep)``; LeRobot's is empty)."""
+    if reader is None or not len(episodes):
         return []
     try:
-        metadata = [read(int(e)) for e in episodes]
+        # the fields are those of the first episode's metadata (session_fields): none there,
+        # none to read (every LeRobot episode's is empty)
+        if not reader.episode_metadata(int(episodes[0])):
+            return []
+        metadata = [reader.episode_metadata(int(e)) for e in episodes]
     except Exception as exc:  # metadata is optional: without it the check is skipped
         log.debug("no episode metadata for the session check: %s", exc)
         return []
@@ -468,7 +478,7 @@ def setup_checks(
     searched: bool,
     num_primitives: int,
     segments: Any = None,
-    reader: Any = None,
+    reader: EpisodeReader | None = None,
     task_id: np.ndarray | None = None,
     seed: int = 0,
 ) -> SetupChecks:

@@ -29,7 +29,7 @@ import io
 import json
 import logging
 import os
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -77,7 +77,7 @@ class CarriedFiles:
         }
 
 
-def _template_dirs(info: dict[str, Any]) -> set[str]:
+def _template_dirs(info: Mapping[str, Any]) -> set[str]:
     """The first folder of the data and video path templates (``data``, ``videos``, ...)."""
     out = set()
     for key in ("data_path", "video_path"):
@@ -166,7 +166,7 @@ def subset_parquet(content: bytes, renumber: dict[int, int]) -> bytes | None:
     return sink.getvalue()
 
 
-def carry_files(root: Path, info: dict[str, Any], kept: list[int], writer: Any) -> CarriedFiles:
+def carry_files(root: Path, info: Mapping[str, Any], kept: list[int], writer: Any) -> CarriedFiles:
     """Hand every file of the dataset at ``root`` that the export does not write to
     ``writer`` (its ``copy_file`` / ``add_meta_file``); ``kept[new] = original`` episode."""
     result = CarriedFiles()

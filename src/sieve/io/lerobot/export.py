@@ -64,12 +64,12 @@ from sieve._version import __version__
 from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError, VideoError
 from sieve.io.lerobot import layout
 from sieve.io.lerobot.carry import CarriedFiles, carry_files
-from sieve.io.lerobot.reader import LeRobotReader
-from sieve.io.lerobot.video import PacketRun, read_packet_run, time_base_of
+from sieve.io.lerobot.video import PacketRun, time_base_of
 from sieve.io.lerobot.video_check import probe_videos, problem_fixes, problems_summary
 from sieve.io.lerobot.writer import LeRobotV3Writer
 from sieve.io.lerobot.writer_v2 import CODEBASE_V21, LeRobotV2Writer, VideoFileCopy
 from sieve.io.output_guard import check_dataset_output
+from sieve.io.protocol import DatasetReader
 
 __all__ = [
     "OUTPUT_VERSIONS",
@@ -214,7 +214,7 @@ def load_selection(path: str | os.PathLike[str]) -> list[int]:
 
 
 def check_selection_dataset(
-    selection: SelectionFile, reader: LeRobotReader, *, force: bool = False
+    selection: SelectionFile, reader: DatasetReader, *, force: bool = False
 ) -> None:
     """Refuse a selection made on another dataset (its recorded fingerprint differs)."""
     if selection.dataset_fingerprint is None:
@@ -256,7 +256,7 @@ def output_version(source_version: str, asked: str | None = None) -> str:
 
 
 def export_subset(
-    dataset: LeRobotReader | str | os.PathLike[str],
+    dataset: DatasetReader | str | os.PathLike[str],
     episodes: Sequence[int],
     out: str | os.PathLike[str],
     *,
@@ -289,7 +289,7 @@ def export_subset(
         raise DatasetFormatError(
             f"{reader.root}: fps {fps} is not an integer; LeRobot {target} needs one"
         )
-    images = bool(getattr(reader, "frames_are_images", False))
+    images = reader.frames_are_images
     cameras = [k for k, v in keep.items() if v["dtype"] == "video"]
     result = ExportResult(
         root=out,
@@ -329,7 +329,7 @@ def export_subset(
 
 
 def _write_episodes(
-    reader: LeRobotReader,
+    reader: DatasetReader,
     writer: LeRobotV3Writer,
     episodes: Iterable[int],
     result: ExportResult,
@@ -339,7 +339,7 @@ def _write_episodes(
 ) -> None:
     """Hand each of ``episodes`` to ``writer`` (numeric rows and videos); count them in
     ``result``."""
-    images = bool(getattr(reader, "frames_are_images", False))
+    images = reader.frames_are_images
     data_columns = list(writer.data_columns)
     codecs: dict[str, tuple[str, int]] = {}  # camera -> (codec of the copied packets, episode)
     by_index = reader.decode_by_index
@@ -379,7 +379,7 @@ def _write_episodes(
 
 
 def _episode_tasks(
-    reader: LeRobotReader, ep: int, task_index: np.ndarray | None
+    reader: DatasetReader, ep: int, task_index: np.ndarray | None
 ) -> tuple[list[str], np.ndarray | None]:
     """Episode ``ep``'s tasks (those its metadata lists, then any other a frame has, by
     first frame) and each frame's position among them, from the source's per-frame
@@ -406,9 +406,9 @@ def _episode_tasks(
     return tasks, lookup[np.searchsorted(values, source)]
 
 
-def _export_reader(dataset: LeRobotReader | str | os.PathLike[str]) -> LeRobotReader:
+def _export_reader(dataset: DatasetReader | str | os.PathLike[str]) -> DatasetReader:
     """``dataset`` itself if it is a reader, else the dataset opened at that path."""
-    if isinstance(dataset, LeRobotReader):
+    if not isinstance(dataset, str | os.PathLike):
         return dataset
     # imported here: sieve.io.dispatch builds on this package (its __init__ imports export)
     from sieve.io.dispatch import open_dataset
@@ -416,7 +416,7 @@ def _export_reader(dataset: LeRobotReader | str | os.PathLike[str]) -> LeRobotRe
     return open_dataset(dataset)
 
 
-def _wanted_episodes(reader: LeRobotReader, episodes: Sequence[int]) -> list[int]:
+def _wanted_episodes(reader: DatasetReader, episodes: Sequence[int]) -> list[int]:
     """The selected episodes, sorted and without repeats; refuses an empty selection and
     episodes that do not exist in ``reader`` or have no frames."""
     if not episodes:
@@ -441,7 +441,7 @@ def _wanted_episodes(reader: LeRobotReader, episodes: Sequence[int]) -> list[int
 
 
 def _drop_video_problems(
-    reader: LeRobotReader,
+    reader: DatasetReader,
     wanted: list[int],
     result: ExportResult,
     reencode: bool,
@@ -474,7 +474,7 @@ def _drop_video_problems(
 
 
 def _export_features(
-    reader: LeRobotReader, *, no_video: bool = False
+    reader: DatasetReader, *, no_video: bool = False
 ) -> tuple[dict[str, dict[str, Any]], list[str]]:
     """The features the export writes (cameras unless ``no_video``, and numeric columns;
     index columns are left to the writer) and the names of the non-numeric ones it drops
@@ -498,7 +498,7 @@ def _export_features(
 
 
 def _episode_videos(
-    reader: LeRobotReader,
+    reader: DatasetReader,
     ep: int,
     length: int,
     result: ExportResult,
@@ -537,7 +537,7 @@ def _episode_videos(
     return videos, samples
 
 
-def _whole_file(reader: LeRobotReader, ep: int, cam: str, length: int) -> bool:
+def _whole_file(reader: DatasetReader, ep: int, cam: str, length: int) -> bool:
     """Whether episode ``ep``'s mp4 of ``cam`` is its own (v2.x) and holds just its
     ``length`` frames, so that the file can be copied as it is."""
     if reader.version == layout.CODEBASE_V3:
@@ -548,23 +548,15 @@ def _whole_file(reader: LeRobotReader, ep: int, cam: str, length: int) -> bool:
     return reader.video_frame_count(ep, cam) == length
 
 
-def _export_meta(reader: LeRobotReader, wanted: list[int], result: ExportResult) -> dict[str, Any]:
+def _export_meta(reader: DatasetReader, wanted: list[int], result: ExportResult) -> dict[str, Any]:
     """The content of ``meta/sieve_export.json``."""
     return {
         "sieve_version": __version__,
         "source": os.path.realpath(reader.root),
         "source_version": reader.version,
         "source_fingerprint": reader.fingerprint(),
-        **(
-            {"source_split": getattr(reader, "split", None)}
-            if getattr(reader, "split", None)
-            else {}
-        ),
-        **(
-            {"source_tfds_id": [reader.tfds_id(e) for e in wanted]}
-            if hasattr(reader, "tfds_id")
-            else {}
-        ),
+        **({"source_split": reader.split} if reader.split else {}),
+        **_tfds_ids(reader, wanted),
         "version": result.version,
         "num_episodes": len(wanted),
         "original_episode_index": wanted,
@@ -577,8 +569,16 @@ def _export_meta(reader: LeRobotReader, wanted: list[int], result: ExportResult)
     }
 
 
+def _tfds_ids(reader: DatasetReader, wanted: list[int]) -> dict[str, list[str]]:
+    """``source_tfds_id``: each exported episode's TFDS id, where the source has them."""
+    ids = [reader.tfds_id(e) for e in wanted]
+    if not ids or any(i is None for i in ids):  # not a TFDS source (LeRobot)
+        return {}
+    return {"source_tfds_id": [str(i) for i in ids]}
+
+
 def _check_one_codec(
-    codecs: dict[str, tuple[str, int]], reader: LeRobotReader, ep: int, cam: str, run: PacketRun
+    codecs: dict[str, tuple[str, int]], reader: DatasetReader, ep: int, cam: str, run: PacketRun
 ) -> None:
     """One camera of a LeRobot v3.0 dataset has one codec: refuse to copy a mix."""
     codec = run.stream.codec_context.codec
@@ -593,14 +593,15 @@ def _check_one_codec(
         )
 
 
-def _copyable(reader: LeRobotReader, ep: int, cam: str) -> tuple[PacketRun | None, str]:
+def _copyable(reader: DatasetReader, ep: int, cam: str) -> tuple[PacketRun | None, str]:
     """The episode's packets if they can be copied as they are, else (None, why not).
 
     The packets are those of the frames by index (``length`` frames from
     ``from_timestamp``), whatever ``to_timestamp`` says within the reader's rules."""
-    path, start, stop = reader.frame_window(ep, cam)
-    container = reader._videos.get(path)
-    run = read_packet_run(container, start, stop, fps=reader.fps)
+    run = reader.video_packets(ep, cam)
+    if run is None:  # frames are images (the caller encodes those)
+        return None, "the source stores images: encoded to video"
+    path = reader.video_path(ep, cam)
     length = reader.episode_length(ep)
     if run.num_frames != length:
         return None, f"{run.num_frames} packets in the source time range, {length} frames expected"

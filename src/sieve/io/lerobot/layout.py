@@ -33,6 +33,8 @@ shared mp4).
 
 from __future__ import annotations
 
+from sieve.io.episodes import INDEX_COLUMNS
+
 __all__ = [
     "CHUNK_DIR_V2",
     "CODEBASE_V3",
@@ -84,7 +86,7 @@ DEFAULT_FEATURES: dict[str, dict[str, object]] = {
     "index": {"dtype": "int64", "shape": [1], "names": None},
     "task_index": {"dtype": "int64", "shape": [1], "names": None},
 }
-INDEX_COLUMNS = tuple(DEFAULT_FEATURES)
+# INDEX_COLUMNS (imported above, shared with the RLDS reader) are these keys, in this order
 
 # --- v2.0 / v2.1 ------------------------------------------------------------------------
 EPISODES_JSONL = "meta/episodes.jsonl"

@@ -11,7 +11,7 @@ import json
 import math
 import os
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
@@ -22,70 +22,10 @@ import pyarrow.parquet as pq
 
 from sieve.errors import DatasetFormatError
 from sieve.io import names
+from sieve.io.episodes import EpisodeInfo, FeatureInfo, VideoRef
 from sieve.io.lerobot import layout
 
 __all__ = ["DatasetMetadata", "EpisodeInfo", "FeatureInfo", "VideoRef", "load_metadata"]
-
-_NUMERIC = {
-    "float16",
-    "float32",
-    "float64",
-    "int8",
-    "int16",
-    "int32",
-    "int64",
-    "uint8",
-    "uint16",
-    "uint32",
-    "uint64",
-    "bool",
-}
-
-
-@dataclass(frozen=True)
-class FeatureInfo:
-    """One feature of ``meta/info.json``."""
-
-    name: str
-    dtype: str
-    shape: tuple[int, ...]
-    names: Any = None
-
-    @property
-    def is_video(self) -> bool:
-        return self.dtype == "video"
-
-    @property
-    def is_numeric(self) -> bool:
-        return self.dtype in _NUMERIC
-
-
-@dataclass(frozen=True, slots=True)
-class VideoRef:
-    """Where one camera's frames of one episode live."""
-
-    path: str  # relative to the dataset root
-    from_timestamp: float
-    to_timestamp: float | None
-
-
-@dataclass(frozen=True, slots=True)
-class EpisodeInfo:
-    """Where one episode lives on disk.
-
-    A dataset of a million episodes holds a million of these, so they have slots, and the
-    loaders share equal values between episodes: one path string per data file, one tuple
-    per distinct task list, one empty camera mapping.
-    """
-
-    index: int
-    length: int
-    tasks: tuple[str, ...]
-    data_path: str  # relative to the dataset root
-    row_start: int  # first row inside data_path
-    row_stop: int  # one past the last row
-    videos: Mapping[str, VideoRef] = field(default_factory=dict)
-
 
 # the camera mapping of every episode of a dataset without video (read-only, so sharable)
 _NO_VIDEOS: Mapping[str, VideoRef] = MappingProxyType({})

@@ -12,14 +12,12 @@ in (see "Row order" below).
 from __future__ import annotations
 
 import copy
-import hashlib
-import json
 import logging
 import os
 import threading
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
-from types import TracebackType
+from types import MappingProxyType, TracebackType
 from typing import Any
 
 import numpy as np
@@ -28,15 +26,29 @@ import pyarrow.dataset as pa_dataset
 import pyarrow.parquet as pq
 
 from sieve.errors import DatasetFormatError, EpisodeDataError, VideoError
+from sieve.io.episodes import EpisodeInfo, EpisodeTable, FeatureInfo, VideoRef, fingerprint_of
 from sieve.io.lerobot import layout
-from sieve.io.lerobot.metadata import EpisodeInfo, FeatureInfo, VideoRef, load_metadata
-from sieve.io.lerobot.video import VideoReaderCache, decode_at_timestamps, read_packet_run
-from sieve.io.protocol import BLOCK_FRAMES, EpisodeBlock, concatenate_episodes
+from sieve.io.lerobot.metadata import load_metadata
+from sieve.io.lerobot.video import (
+    PacketRun,
+    VideoReaderCache,
+    decode_at_timestamps,
+    read_packet_run,
+)
+from sieve.io.protocol import (
+    BLOCK_FRAMES,
+    EpisodeBlock,
+    GripperConvention,
+    concatenate_episodes,
+)
 from sieve.io.read_ahead import READ_AHEAD_BLOCKS, map_ahead, read_ahead
 
 __all__ = ["EpisodeInfo", "FeatureInfo", "LeRobotReader", "VideoRef", "open_lerobot"]
 
 logger = logging.getLogger(__name__)
+
+# the episode_metadata of every LeRobot episode (read-only, so one for all)
+_NO_METADATA: Mapping[str, Any] = MappingProxyType({})
 
 
 def _column_to_numpy(column: pa.ChunkedArray | pa.Array, name: str, what: str) -> np.ndarray:
@@ -165,40 +177,21 @@ def default_read_workers() -> int:
 
 
 class LeRobotReader:
-    """A LeRobot dataset on disk. Build it with :func:`open_dataset`."""
+    """A LeRobot dataset on disk, around its :class:`EpisodeTable`; it implements
+    :class:`sieve.io.protocol.DatasetReader`. Build it with :func:`open_lerobot` (or
+    :func:`sieve.io.dispatch.open_dataset`)."""
 
     #: take an episode's frames by index (``length`` frames from ``from_timestamp``) even
     #: where ``to_timestamp`` disagrees with the length by more than a frame (export
     #: ``--reencode``); a window off by one frame is always accepted (video_check)
     decode_by_index: bool = False
 
-    def __init__(
-        self,
-        root: Path,
-        *,
-        version: str,
-        info: dict[str, Any],
-        episodes: dict[int, EpisodeInfo],
-        tasks: list[str],
-        features: dict[str, FeatureInfo],
-        task_by_index: dict[int, str] | None = None,
-    ) -> None:
-        self.root = root
+    def __init__(self, table: EpisodeTable, *, version: str, info: dict[str, Any]) -> None:
+        #: the episodes, tasks and features (shared with the views and the threads' twins)
+        self.table = table
         self.version = version
         self.info = info
-        self.fps = float(info["fps"])
         self.robot_type: str | None = info.get("robot_type")
-        self.features = features
-        self.tasks = tasks
-        #: ``{task_index: text}``, what the per-frame ``task_index`` column points into
-        #: (default: ``tasks`` numbered from 0)
-        self.task_by_index = dict(task_by_index or enumerate(tasks))
-        self._episodes = episodes
-        self.episode_indices = np.array(sorted(episodes), dtype=np.int64)
-        self.cameras = [k for k, f in features.items() if f.is_video]
-        self.numeric_columns = [
-            k for k, f in features.items() if f.is_numeric and k not in layout.INDEX_COLUMNS
-        ]
         self._pf_path: Path | None = None
         self._pf: pq.ParquetFile | None = None
         self._pf_offsets: np.ndarray | None = None
@@ -216,9 +209,6 @@ class LeRobotReader:
         self._owners: dict[str, np.ndarray | None] = {}
         self._videos = VideoReaderCache()
         self._checked_video: set[tuple[int, str]] = set()
-        # Set on a view made by restrict(): the fingerprint stays the whole dataset's.
-        self._full_fingerprint: str | None = None
-        self.restricted_from: int | None = None
         #: episodes left out by ``--skip-bad`` and why (set by the command line)
         self.skipped_bad: dict[int, str] = {}
         #: the repo id the dataset was named by (``owner/name@revision``), if it was
@@ -228,61 +218,67 @@ class LeRobotReader:
         self.read_workers = default_read_workers()
         self._largest_rows: int | None = None
 
-    # --- metadata -------------------------------------------------------------------
+    # --- metadata (the table's) -----------------------------------------------------
+    @property
+    def root(self) -> Path:
+        return self.table.root
+
+    @property
+    def fps(self) -> float:
+        return self.table.fps
+
+    @property
+    def features(self) -> dict[str, FeatureInfo]:
+        return self.table.features
+
+    @property
+    def tasks(self) -> list[str]:
+        return self.table.tasks
+
+    @property
+    def task_by_index(self) -> Mapping[int, str]:
+        return self.table.task_by_index
+
+    @property
+    def cameras(self) -> list[str]:
+        return self.table.cameras
+
+    @property
+    def numeric_columns(self) -> list[str]:
+        return self.table.numeric_columns
+
+    @property
+    def episode_indices(self) -> np.ndarray:
+        return self.table.episode_indices
+
     @property
     def num_episodes(self) -> int:
-        return len(self._episodes)
+        return self.table.num_episodes
 
     @property
     def num_frames(self) -> int:
-        return int(sum(e.length for e in self._episodes.values()))
+        return self.table.num_frames
+
+    @property
+    def restricted_from(self) -> int | None:
+        """The whole dataset's number of episodes, for a view made by :meth:`restrict`."""
+        return self.table.restricted_from
 
     def episode(self, ep: int) -> EpisodeInfo:
         """The on-disk location of episode ``ep``."""
-        try:
-            return self._episodes[int(ep)]
-        except (KeyError, ValueError, TypeError):
-            lo, hi = (
-                (int(self.episode_indices[0]), int(self.episode_indices[-1]))
-                if len(self.episode_indices)
-                else (0, -1)
-            )
-            raise EpisodeDataError(
-                f"episode {ep!r} does not exist in {self.root}: it has {self.num_episodes}"
-                f" episodes, indices {lo}..{hi}"
-            ) from None
+        return self.table.episode(ep)
 
     def episode_length(self, ep: int) -> int:
-        return self.episode(ep).length
+        return self.table.episode(ep).length
 
     def episode_task(self, ep: int) -> str:
-        tasks = self.episode(ep).tasks
-        return tasks[0] if tasks else ""
+        return self.table.episode_task(ep)
 
     def summary(self) -> dict[str, Any]:
         """A JSON-able description of the dataset."""
-        lengths = np.array([e.length for e in self._episodes.values()], dtype=np.int64)
-        return {
-            "root": str(self.root),
-            "version": self.version,
-            "fps": self.fps,
-            "robot_type": self.robot_type,
-            "episodes": self.num_episodes,
-            "frames": self.num_frames,
-            "episode_length": {
-                "min": int(lengths.min()) if len(lengths) else 0,
-                "max": int(lengths.max()) if len(lengths) else 0,
-                "mean": float(lengths.mean()) if len(lengths) else 0.0,
-            },
-            "tasks": list(self.tasks),
-            "cameras": list(self.cameras),
-            "numeric_columns": list(self.numeric_columns),
-            "features": {
-                k: {"dtype": f.dtype, "shape": list(f.shape), "names": f.names}
-                for k, f in self.features.items()
-            },
-            "fingerprint": self.fingerprint(),
-        }
+        return self.table.summary(
+            version=self.version, robot_type=self.robot_type, fingerprint=self.fingerprint()
+        )
 
     def restrict(self, episodes: Iterable[int]) -> LeRobotReader:
         """A view of this dataset with only ``episodes`` (for ``--episodes`` and friends).
@@ -291,40 +287,54 @@ class LeRobotReader:
         still matches the dataset on export; :attr:`restricted_from` holds the number of
         episodes of the whole dataset.
         """
-        wanted = sorted({int(e) for e in episodes})
-        for ep in wanted:
-            self.episode(ep)  # raises, naming the episode, when it does not exist
-        if not wanted:
-            raise EpisodeDataError(f"the episode restriction leaves no episode of {self.root}")
         view = LeRobotReader(
-            self.root,
-            version=self.version,
-            info=self.info,
-            episodes={ep: self._episodes[ep] for ep in wanted},
-            tasks=self.tasks,
-            features=self.features,
-            task_by_index=self.task_by_index,
+            self.table.restrict(episodes, self.fingerprint()), version=self.version, info=self.info
         )
-        view._full_fingerprint = self.fingerprint()
-        view.restricted_from = self.restricted_from or self.num_episodes
         view.read_workers = self.read_workers
         return view
 
     def fingerprint(self) -> str:
         """A stable hash of the metadata (version, fps, features, episodes, tasks)."""
-        if self._full_fingerprint is not None:
-            return self._full_fingerprint
+        if self.table.whole_fingerprint is not None:
+            return self.table.whole_fingerprint
         payload = {
             "version": self.version,
             "fps": self.fps,
             "features": {k: [f.dtype, list(f.shape)] for k, f in sorted(self.features.items())},
             "episodes": [
-                [e.index, e.length, list(e.tasks)] for _, e in sorted(self._episodes.items())
+                [e.index, e.length, list(e.tasks)] for _, e in sorted(self.table.episodes.items())
             ],
             "tasks": self.tasks,
         }
-        blob = json.dumps(payload, sort_keys=True, separators=(",", ":")).encode()
-        return hashlib.sha256(blob).hexdigest()[:20]
+        return fingerprint_of(payload)
+
+    # --- what other formats have (protocol members with their "not available" value) --
+    @property
+    def split(self) -> str | None:
+        """LeRobot datasets have no splits."""
+        return None
+
+    def tfds_id(self, ep: int) -> str | None:
+        """Not a TFDS dataset: no id."""
+        return None
+
+    def episode_metadata(self, ep: int) -> Mapping[str, Any]:
+        """LeRobot stores no per-episode metadata fields: empty."""
+        self.table.episode(ep)
+        return _NO_METADATA
+
+    def gripper_convention(self) -> GripperConvention | None:
+        """LeRobot has no format convention for the gripper (it is detected)."""
+        return None
+
+    def holds(self, columns: Sequence[str]) -> bool:
+        """A reader of files holds no columns in memory."""
+        return False
+
+    @property
+    def frames_are_images(self) -> bool:
+        """LeRobot frames come from mp4 files."""
+        return False
 
     # --- numeric data ---------------------------------------------------------------
     def _parquet(self, rel: str) -> tuple[pq.ParquetFile, np.ndarray]:
@@ -538,7 +548,7 @@ class LeRobotReader:
     def _largest_file_rows(self) -> int:
         """Rows of the largest data file (from the episode metadata; computed once)."""
         if self._largest_rows is None:
-            self._largest_rows = max((e.row_stop for e in self._episodes.values()), default=0)
+            self._largest_rows = max((e.row_stop for e in self.table.episodes.values()), default=0)
         return self._largest_rows
 
     def _data_twin(self) -> LeRobotReader:
@@ -843,6 +853,11 @@ class LeRobotReader:
         start = ref.from_timestamp
         return self.root / ref.path, start, start + self.episode_length(ep) / self.fps
 
+    def video_packets(self, ep: int, camera: str) -> PacketRun | None:
+        """The packets of :meth:`frame_window` in the camera's mp4 (demuxed, not decoded)."""
+        path, start, stop = self.frame_window(ep, camera)
+        return read_packet_run(self._videos.get(path), start, stop, fps=self.fps)
+
     def read_frames(
         self, ep: int, camera: str, frame_indices: Sequence[int] | np.ndarray
     ) -> np.ndarray:
@@ -879,8 +894,8 @@ class LeRobotReader:
         if self.restricted_from is None:
             return fresh
         view = fresh.restrict(self.episode_indices.tolist())
-        view._full_fingerprint = self._full_fingerprint
-        view.restricted_from = self.restricted_from
+        view.table.restricted_from = self.restricted_from
+        view.table.whole_fingerprint = self.table.whole_fingerprint
         return view
 
     def close(self) -> None:
@@ -912,14 +927,14 @@ def open_lerobot(root: str | os.PathLike[str]) -> LeRobotReader:
     """Open the LeRobot dataset at ``root`` (the directory holding ``meta/``). For any
     dataset SIEVE reads (RLDS too) use :func:`sieve.io.dispatch.open_dataset`."""
     meta = load_metadata(root)
-    reader = LeRobotReader(
+    table = EpisodeTable(
         meta.root,
-        version=meta.version,
-        info=meta.info,
+        fps=float(meta.info["fps"]),
+        features=meta.features,
         episodes=meta.episodes,
         tasks=meta.tasks,
-        features=meta.features,
         task_by_index=meta.task_by_index,
     )
+    reader = LeRobotReader(table, version=meta.version, info=meta.info)
     logger.debug("opened %r", reader)
     return reader

@@ -24,31 +24,15 @@ import weakref
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from sieve.errors import DatasetError
 
 if TYPE_CHECKING:
-    from sieve.io.lerobot.metadata import EpisodeInfo, VideoRef
-
-
-class LeRobotReader(Protocol):
-    """What these checks read of a LeRobot reader (a protocol, so that the reader, which
-    calls the checks, and the checks do not import each other)."""
-
-    root: Path
-    fps: float
-    cameras: list[str]
-    episode_indices: np.ndarray
-
-    @property
-    def num_episodes(self) -> int: ...
-
-    def episode(self, ep: int) -> EpisodeInfo: ...
-
-    def episode_length(self, ep: int) -> int: ...
+    from sieve.io.episodes import VideoRef
+    from sieve.io.protocol import DatasetReader
 
 
 __all__ = [
@@ -133,7 +117,7 @@ _STARTS: weakref.WeakKeyDictionary[Any, dict[str, dict[str, np.ndarray]]] = (
 )
 
 
-def next_window_start(reader: LeRobotReader, ep: int, camera: str) -> float | None:
+def next_window_start(reader: DatasetReader, ep: int, camera: str) -> float | None:
     """Where the next episode stored in the same mp4 as ``ep``'s ``camera`` starts (None:
     none does). Built once per reader and camera from the metadata."""
     per_camera = _STARTS.setdefault(reader, {})
@@ -154,7 +138,7 @@ def next_window_start(reader: LeRobotReader, ep: int, camera: str) -> float | No
 
 
 def overlap_problem(
-    reader: LeRobotReader, ep: int, camera: str, ref: VideoRef, length: int
+    reader: DatasetReader, ep: int, camera: str, ref: VideoRef, length: int
 ) -> VideoProblem | None:
     """A problem when frames ``0..length-1`` by index reach into the next episode's window."""
     following = next_window_start(reader, ep, camera)
@@ -219,7 +203,7 @@ def end_problem(
 
 
 def _check_one(
-    reader: LeRobotReader,
+    reader: DatasetReader,
     ep: int,
     camera: str,
     headers: dict[str, _Header | str],
@@ -247,7 +231,7 @@ def _check_one(
 
 
 def probe_videos(
-    reader: LeRobotReader,
+    reader: DatasetReader,
     episodes: Iterable[int],
     *,
     windows: bool = True,
@@ -272,7 +256,7 @@ def probe_videos(
 
 
 def _missing_one(
-    reader: LeRobotReader, ep: int, camera: str, seen: dict[str, bool]
+    reader: DatasetReader, ep: int, camera: str, seen: dict[str, bool]
 ) -> VideoProblem | None:
     """A ``missing`` problem when the camera's mp4 does not exist (``seen``: per file)."""
     ref = reader.episode(ep).videos.get(camera)
@@ -285,10 +269,10 @@ def _missing_one(
     return None
 
 
-def missing_videos(reader: LeRobotReader) -> list[VideoProblem]:
+def missing_videos(reader: DatasetReader) -> list[VideoProblem]:
     """The cameras of ``reader``'s episodes whose mp4 does not exist (one ``stat`` per
     file; nothing is opened). Empty for a dataset without video files (RLDS images)."""
-    if getattr(reader, "frames_are_images", False) or not reader.cameras:
+    if reader.frames_are_images or not reader.cameras:
         return []
     seen: dict[str, bool] = {}
     problems = []
@@ -300,7 +284,7 @@ def missing_videos(reader: LeRobotReader) -> list[VideoProblem]:
     return problems
 
 
-def missing_videos_line(reader: LeRobotReader, problems: Sequence[VideoProblem]) -> str:
+def missing_videos_line(reader: DatasetReader, problems: Sequence[VideoProblem]) -> str:
     """One line saying which episodes have no video and what that means."""
     episodes = sorted({p.episode for p in problems})
     shown = ", ".join(str(e) for e in episodes[:5]) + (", ..." if len(episodes) > 5 else "")

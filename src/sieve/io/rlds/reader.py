@@ -1,5 +1,5 @@
 """Read RLDS / TFDS builder directories (Open X-Embodiment, Bridge, Fractal, ...) without
-TensorFlow, with the same interface as :class:`sieve.io.lerobot.reader.LeRobotReader`.
+TensorFlow, as a :class:`sieve.io.protocol.DatasetReader` (the LeRobot reader's interface).
 
 A builder directory is ``<name>/<version>/`` holding ``dataset_info.json``, ``features.json``
 and the shards ``<name>-<split>.tfrecord-XXXXX-of-YYYYY``. Each example of the split is one
@@ -26,7 +26,6 @@ datasets in :data:`KNOWN_FPS` or, failing that, 10 (pass ``fps=`` / ``--fps``).
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import logging
@@ -34,20 +33,28 @@ import math
 import os
 import re
 import zlib
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from types import TracebackType
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError
-from sieve.io.lerobot.metadata import EpisodeInfo, FeatureInfo
-from sieve.io.lerobot.reader import LeRobotReader
+from sieve.io.episodes import (
+    NUMERIC_DTYPES,
+    EpisodeInfo,
+    EpisodeTable,
+    FeatureInfo,
+    fingerprint_of,
+)
 from sieve.io.names import check_component
-from sieve.io.protocol import BLOCK_FRAMES, EpisodeBlock, blocks_from_episodes
+from sieve.io.protocol import BLOCK_FRAMES, EpisodeBlock, GripperConvention, blocks_from_episodes
 from sieve.io.rlds import tfrecord
-from sieve.stages.gripper import GripperDetection, GripperSpec, parse_gripper_spec
+
+if TYPE_CHECKING:
+    from sieve.io.lerobot.video import PacketRun
 
 __all__ = ["KNOWN_FPS", "RLDSReader", "find_builder_dir", "is_rlds_dir", "open_rlds"]
 
@@ -67,10 +74,6 @@ DEFAULT_FPS = 10.0
 TASK_KEYS = ("language_instruction", "natural_language_instruction")
 
 _VERSION_RE = re.compile(r"^\d+\.\d+\.\d+$")
-_NUMERIC = {
-    "float16", "float32", "float64", "int8", "int16", "int32", "int64",
-    "uint8", "uint16", "uint32", "uint64", "bool",
-}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -208,50 +211,108 @@ def _decode_values(leaf: Leaf, feat: tfrecord.Feature, n: int | None, what: str)
     return arr.reshape((n, *leaf.shape))
 
 
-class RLDSReader(LeRobotReader):
-    """An RLDS / TFDS builder directory, read like a LeRobot dataset. Use :func:`open_rlds`."""
+class RLDSReader:
+    """An RLDS / TFDS builder directory around its :class:`EpisodeTable`; it implements
+    :class:`sieve.io.protocol.DatasetReader`, as the LeRobot reader does. Use
+    :func:`open_rlds` (or :func:`sieve.io.dispatch.open_dataset`)."""
+
+    #: RLDS frames are images, taken by step: there is no video window to disagree with
+    decode_by_index: bool = False
 
     def __init__(
         self,
-        root: Path,
+        table: EpisodeTable,
         *,
         name: str,
         builder_version: str,
         split: str,
-        fps: float,
         leaves: list[Leaf],
         records: dict[int, _Record],
-        episodes: dict[int, EpisodeInfo],
-        tasks: list[str],
     ) -> None:
+        #: the episodes, tasks and features (shared with the views)
+        self.table = table
         self.name = name
         self.builder_version = builder_version
-        self.split = split
+        self._split = split
         self._leaves = {leaf.name: leaf for leaf in leaves if leaf.in_steps}
         self._meta_leaves = [leaf for leaf in leaves if not leaf.in_steps]
         self._records = records
-        features: dict[str, FeatureInfo] = {}
-        for leaf in leaves:
-            if not leaf.in_steps:
-                continue
-            if leaf.kind == "image":
-                features[leaf.name] = FeatureInfo(
-                    leaf.name, "video", leaf.shape, ["height", "width", "channels"]
-                )
-            elif (
-                leaf.kind == "tensor" and leaf.dtype in _NUMERIC and all(d > 0 for d in leaf.shape)
-            ):
-                features[leaf.name] = FeatureInfo(leaf.name, leaf.dtype, leaf.shape or (1,), None)
-        info = {"fps": fps, "robot_type": None, "codebase_version": "rlds", "name": name}
-        super().__init__(
-            root, version="rlds", info=info, episodes=episodes, tasks=tasks, features=features
-        )
+        self.version = "rlds"
+        self.info: dict[str, Any] = {
+            "fps": table.fps, "robot_type": None, "codebase_version": "rlds", "name": name,
+        }  # fmt: skip
+        self.robot_type: str | None = None
         self._cache: tuple[int, bytes, dict[str, Any]] | None = None
-        #: RLDS images are decoded from the records: export encodes them to video
-        self.frames_are_images = True
+        #: episodes left out by ``--skip-bad`` and why (set by the command line)
+        self.skipped_bad: dict[int, str] = {}
+        #: the repo id the dataset was named by, if it was
+        self.source_id: str | None = None
+        #: examples are decoded in the caller's thread whatever this says (no read threads)
+        self.read_workers = 0
 
-    # --- metadata -------------------------------------------------------------------
-    def tfds_id(self, ep: int) -> str:
+    # --- metadata (the table's) -----------------------------------------------------
+    @property
+    def root(self) -> Path:
+        return self.table.root
+
+    @property
+    def fps(self) -> float:
+        return self.table.fps
+
+    @property
+    def features(self) -> dict[str, FeatureInfo]:
+        return self.table.features
+
+    @property
+    def tasks(self) -> list[str]:
+        return self.table.tasks
+
+    @property
+    def task_by_index(self) -> Mapping[int, str]:
+        return self.table.task_by_index
+
+    @property
+    def cameras(self) -> list[str]:
+        return self.table.cameras
+
+    @property
+    def numeric_columns(self) -> list[str]:
+        return self.table.numeric_columns
+
+    @property
+    def episode_indices(self) -> np.ndarray:
+        return self.table.episode_indices
+
+    @property
+    def num_episodes(self) -> int:
+        return self.table.num_episodes
+
+    @property
+    def num_frames(self) -> int:
+        return self.table.num_frames
+
+    @property
+    def restricted_from(self) -> int | None:
+        """The whole dataset's number of episodes, for a view made by :meth:`restrict`."""
+        return self.table.restricted_from
+
+    def episode(self, ep: int) -> EpisodeInfo:
+        """Episode ``ep``'s length and tasks (its ``data_path`` is the shard)."""
+        return self.table.episode(ep)
+
+    def episode_length(self, ep: int) -> int:
+        return self.table.episode(ep).length
+
+    def episode_task(self, ep: int) -> str:
+        return self.table.episode_task(ep)
+
+    # --- provenance -----------------------------------------------------------------
+    @property
+    def split(self) -> str | None:
+        """The split read (``train`` unless ``split=`` / ``--split`` said)."""
+        return self._split
+
+    def tfds_id(self, ep: int) -> str | None:
         """The id TFDS gives this example (``ReadConfig(add_tfds_id=True)``)."""
         self.episode(ep)
         rec = self._records[int(ep)]
@@ -263,13 +324,17 @@ class RLDSReader(LeRobotReader):
         return dict(self._records[int(ep)].metadata)
 
     def summary(self) -> dict[str, Any]:
-        out = super().summary()
-        out["version"] = f"rlds ({self.name} {self.builder_version}, split {self.split})"
-        return out
+        """A JSON-able description of the dataset."""
+        return self.table.summary(
+            version=f"rlds ({self.name} {self.builder_version}, split {self.split})",
+            robot_type=self.robot_type,
+            fingerprint=self.fingerprint(),
+        )
 
     def fingerprint(self) -> str:
-        if self._full_fingerprint is not None:
-            return self._full_fingerprint
+        """A stable hash of the metadata (builder, split, fps, features, episodes)."""
+        if self.table.whole_fingerprint is not None:
+            return self.table.whole_fingerprint
         payload = {
             "format": "rlds",
             "name": self.name,
@@ -279,43 +344,47 @@ class RLDSReader(LeRobotReader):
             "features": {k: [f.dtype, list(f.shape)] for k, f in sorted(self.features.items())},
             "episodes": [
                 [e.index, e.length, list(e.tasks), self._records[i].shard]
-                for i, e in sorted(self._episodes.items())
+                for i, e in sorted(self.table.episodes.items())
             ],
         }
-        blob = json.dumps(payload, sort_keys=True, separators=(",", ":")).encode()
-        return hashlib.sha256(blob).hexdigest()[:20]
+        return fingerprint_of(payload)
 
+    # --- restriction and lifetime ---------------------------------------------------
     def restrict(self, episodes: Iterable[int]) -> RLDSReader:
-        wanted = sorted({int(e) for e in episodes})
-        for ep in wanted:
-            self.episode(ep)
-        if not wanted:
-            raise EpisodeDataError(f"the episode restriction leaves no episode of {self.root}")
-        view = self._copy({ep: self._episodes[ep] for ep in wanted})
-        view._full_fingerprint = self.fingerprint()
-        view.restricted_from = self.restricted_from or self.num_episodes
-        return view
+        """A view with only ``episodes``; its fingerprint stays the whole dataset's."""
+        return self._with_table(self.table.restrict(episodes, self.fingerprint()))
 
     def reopen(self) -> RLDSReader:
         """The same dataset (and restriction) with its own open files (one per thread)."""
-        view = self._copy(self._episodes)
-        view._full_fingerprint = self._full_fingerprint
-        view.restricted_from = self.restricted_from
-        return view
+        return self._with_table(self.table.same_restriction(self.table.episodes))
 
-    def _copy(self, episodes: dict[int, EpisodeInfo]) -> RLDSReader:
-        leaves = [*self._leaves.values(), *self._meta_leaves]
+    def _with_table(self, table: EpisodeTable) -> RLDSReader:
         return RLDSReader(
-            self.root,
+            table,
             name=self.name,
             builder_version=self.builder_version,
-            split=self.split,
-            fps=self.fps,
-            leaves=leaves,
+            split=self._split,
+            leaves=[*self._leaves.values(), *self._meta_leaves],
             records=self._records,
-            episodes=episodes,
-            tasks=self.tasks,
         )
+
+    def close(self) -> None:
+        self._cache = None
+
+    def __enter__(self) -> RLDSReader:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def holds(self, columns: Sequence[str]) -> bool:
+        """A reader of files holds no columns in memory."""
+        return False
 
     # --- records --------------------------------------------------------------------
     def _example(self, ep: int) -> tuple[bytes, dict[str, Any]]:
@@ -351,6 +420,14 @@ class RLDSReader(LeRobotReader):
         """Blocks of episodes decoded one by one (each is one TFRecord example)."""
         yield from blocks_from_episodes(self, columns, episodes=episodes, max_frames=max_frames)
 
+    def iter_episodes(
+        self, columns: Sequence[str] | None = None, episodes: Iterable[int] | None = None
+    ) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+        """Yield ``(episode_index, columns)`` one episode at a time (sorted unless given)."""
+        order = self.episode_indices.tolist() if episodes is None else [int(e) for e in episodes]
+        for ep in order:
+            yield ep, self.read_episode(ep, columns)
+
     def read_episode(self, ep: int, columns: Sequence[str] | None = None) -> dict[str, np.ndarray]:
         info = self.episode(ep)
         if info.length == 0:
@@ -374,6 +451,15 @@ class RLDSReader(LeRobotReader):
         return out
 
     # --- frames ---------------------------------------------------------------------
+    @property
+    def frames_are_images(self) -> bool:
+        """RLDS images are decoded from the records: export encodes them to video."""
+        return True
+
+    def video_packets(self, ep: int, camera: str) -> PacketRun | None:
+        """No mp4 to copy packets from: the frames are images."""
+        return None
+
     def video_frame_count(self, ep: int, camera: str) -> int:
         self._check_camera(camera)
         return len(self._feature(ep, self._leaves[camera], None))
@@ -424,28 +510,23 @@ class RLDSReader(LeRobotReader):
         return np.stack(frames)
 
     # --- gripper --------------------------------------------------------------------
-    def gripper_detection(self) -> GripperDetection | None:
+    def gripper_convention(self) -> GripperConvention | None:
         """The end-effector signal by Open X-Embodiment conventions (docs/rlds.md)."""
         cols = self.numeric_columns
         name = self.name.lower()
         if "observation.gripper_closed" in cols:
-            return GripperDetection(
-                GripperSpec("observation.gripper_closed"),
+            return GripperConvention(
+                "observation.gripper_closed",
                 "using observation.gripper_closed (Open X-Embodiment / RT-1 convention: absolute,"
                 " 1 = closed; action.gripper_closedness_action is relative, +1 close / -1 open)",
             )
         if name.startswith("bridge") and "action" in cols and self.features["action"].shape == (7,):
-            return GripperDetection(
-                parse_gripper_spec("action[-1]"),
+            return GripperConvention(
+                "action[-1]",
                 "using action[-1] (Bridge convention: absolute gripper command, 1 = open,"
                 " 0 = closed; pass --gripper-invert to make 'closed' the low side)",
             )
         return None
-
-    # --- lifetime -------------------------------------------------------------------
-    def close(self) -> None:
-        self._cache = None
-        super().close()
 
     def __repr__(self) -> str:
         return (
@@ -453,6 +534,26 @@ class RLDSReader(LeRobotReader):
             f" split={self.split}, episodes={self.num_episodes}, frames={self.num_frames},"
             f" cameras={self.cameras})"
         )
+
+
+def _step_features(leaves: list[Leaf]) -> dict[str, FeatureInfo]:
+    """The features SIEVE reads of the step leaves: images as cameras ("video"), numeric
+    tensors of a fixed shape as columns (text and other leaves are left out)."""
+    features: dict[str, FeatureInfo] = {}
+    for leaf in leaves:
+        if not leaf.in_steps:
+            continue
+        if leaf.kind == "image":
+            features[leaf.name] = FeatureInfo(
+                leaf.name, "video", leaf.shape, ["height", "width", "channels"]
+            )
+        elif (
+            leaf.kind == "tensor"
+            and leaf.dtype in NUMERIC_DTYPES
+            and all(d > 0 for d in leaf.shape)
+        ):
+            features[leaf.name] = FeatureInfo(leaf.name, leaf.dtype, leaf.shape or (1,), None)
+    return features
 
 
 def _shard_names(name: str, split: dict[str, Any], file_format: str) -> list[str]:
@@ -516,16 +617,20 @@ def open_rlds(
                 f"{path} holds {position} records, dataset_info.json says {expected};"
                 " the shard is incomplete: re-download it"
             )
-    reader = RLDSReader(
+    table = EpisodeTable(
         builder,
+        fps=float(fps),
+        features=_step_features(leaves),
+        episodes=scan.episodes,
+        tasks=scan.tasks,
+    )
+    reader = RLDSReader(
+        table,
         name=name,
         builder_version=str(info.get("version") or builder.name),
         split=split,
-        fps=float(fps),
         leaves=leaves,
         records=scan.records,
-        episodes=scan.episodes,
-        tasks=scan.tasks,
     )
     logger.debug("opened %r", reader)
     return reader
