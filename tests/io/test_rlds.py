@@ -23,6 +23,7 @@ from sieve.cli import main
 from sieve.errors import ConfigError, DatasetFormatError, EpisodeDataError
 from sieve.io.dispatch import open_dataset
 from sieve.io.lerobot.reader import LeRobotReader
+from sieve.io.protocol import DatasetReader
 from sieve.io.rlds import tfrecord
 from sieve.io.rlds.reader import RLDSReader, find_builder_dir, is_rlds_dir, open_rlds
 from sieve.io.rlds.writer import write_rlds
@@ -149,7 +150,8 @@ def test_open_reads_the_tfds_layout(bridge_like: tuple[Path, list[dict[str, Any]
     assert find_builder_dir(root.parent) == root
     reader = open_dataset(root.parent)
     assert isinstance(reader, RLDSReader)
-    assert isinstance(reader, LeRobotReader)  # the interface the pipeline uses
+    assert isinstance(reader, DatasetReader)  # the interface the pipeline uses
+    assert not isinstance(reader, LeRobotReader)  # composed, not inherited
     assert reader.num_episodes == 5
     assert reader.num_frames == sum(len(e["steps"]["action"]) for e in episodes)
     assert [reader.episode_length(e) for e in range(5)] == [12, 20, 15, 9, 11]

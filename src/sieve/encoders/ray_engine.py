@@ -38,7 +38,7 @@ __all__ = ["RayEngine"]
 logger = logging.getLogger(__name__)
 
 # Per worker process: datasets re-opened from their path and encoders fetched once.
-_READERS: dict[str, Any] = {}
+_READERS: dict[str, DatasetReader] = {}
 _ENCODERS: dict[str, Any] = {}
 
 
@@ -194,7 +194,7 @@ def _without_model(encoder: Any) -> Any:
     return light
 
 
-def _reader(root: str) -> Any:
+def _reader(root: str) -> DatasetReader:
     if root not in _READERS:
         from sieve.io.dispatch import open_dataset
 

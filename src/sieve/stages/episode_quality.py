@@ -504,7 +504,7 @@ def flag_episodes(
 
 
 def rough_or_long(
-    reader: Any,
+    reader: EpisodeReader,
     episodes: np.ndarray,
     scope: np.ndarray,
     *,
