@@ -6,13 +6,16 @@ answer where they do not (splits, TFDS ids, video packets)."""
 
 from __future__ import annotations
 
+import ast
 import inspect
+import re
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
+import sieve
 from factories import make_dataset
 from sieve.errors import EpisodeDataError
 from sieve.io.dispatch import open_dataset
@@ -197,3 +200,32 @@ def test_the_kept_columns_wrapper_passes_provenance_to_the_reader(lerobot_root: 
         )
         assert kept.fingerprint() == inner.fingerprint()
         assert kept.restrict([0]).fingerprint() == inner.fingerprint()
+
+
+_READERISH = re.compile(r"(^|\.)(\w*reader|inner|twin|dataset|source)$")
+
+
+def _reader_probes(root: Path) -> list[str]:
+    """``getattr`` / ``hasattr`` calls whose object is named like a reader."""
+    found = []
+    for path in sorted(root.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if (
+                isinstance(node, ast.Call)
+                and isinstance(node.func, ast.Name)
+                and node.func.id in ("getattr", "hasattr")
+                and node.args
+                and _READERISH.search(ast.unparse(node.args[0]))
+            ):
+                found.append(f"{path.relative_to(root)}:{node.lineno} {ast.unparse(node)}")
+    return found
+
+
+def test_no_code_probes_a_reader_for_attributes(tmp_path: Path) -> None:
+    assert _reader_probes(Path(sieve.__file__).parent) == []
+    # the scan finds one where there is one
+    (tmp_path / "probe.py").write_text(
+        "def f(reader, data):\n"
+        "    return getattr(reader, 'split', None), hasattr(data.reader, 'tfds_id')\n"
+    )
+    assert len(_reader_probes(tmp_path)) == 2
