@@ -28,6 +28,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -42,12 +43,27 @@ def _fixed_list(values: np.ndarray) -> pa.Array:
     return pa.FixedSizeListArray.from_arrays(flat, values.shape[1])
 
 
-def write_dataset(root: Path, episodes: int, length: int, layout: str, tasks: int) -> Path:
+def write_dataset(
+    root: Path,
+    episodes: int,
+    length: int,
+    layout: str,
+    tasks: int,
+    *,
+    state_dim: int = _STATE,
+    action_dim: int = _ACTION,
+    seed: int = 0,
+    robot_type: str | None = None,
+) -> Path:
     """A numeric LeRobot v3.0 dataset, written with pyarrow directly (fast at 1M episodes);
-    ``layout="v2.1"`` writes the same frames as LeRobot v2.1 (a parquet file per episode)."""
+    ``layout="v2.1"`` writes the same frames as LeRobot v2.1 (a parquet file per episode).
+    ``state_dim``, ``action_dim`` (the last action dimension is the gripper), ``seed`` and
+    ``robot_type`` make another robot's dataset."""
+    robot = {"state_dim": state_dim, "action_dim": action_dim, "seed": seed,
+             "robot_type": robot_type}  # fmt: skip
     if layout == "v2.1":
-        return _write_v21(root, episodes, length, tasks)
-    rng = np.random.default_rng(0)
+        return _write_v21(root, episodes, length, tasks, **robot)
+    rng = np.random.default_rng(seed)
     (root / "meta" / "episodes" / "chunk-000").mkdir(parents=True)
     (root / "data" / "chunk-000").mkdir(parents=True)
     t = np.arange(length)
@@ -56,9 +72,9 @@ def write_dataset(root: Path, episodes: int, length: int, layout: str, tasks: in
     for file_index, first in enumerate(range(0, episodes, _FILE_EPISODES)):
         n = min(_FILE_EPISODES, episodes - first)
         frames = n * length
-        state = rng.normal(size=(frames, _STATE)).astype(np.float32)
+        state = rng.normal(size=(frames, state_dim)).astype(np.float32)
         state[:, :3] = np.cumsum(state[:, :3] * 0.01, axis=0)
-        action = rng.normal(size=(frames, _ACTION)).astype(np.float32)
+        action = rng.normal(size=(frames, action_dim)).astype(np.float32)
         action[:, -1] = np.tile(np.where(closed, 1.0, -1.0), n)
         ep = np.repeat(np.arange(first, first + n, dtype=np.int64), length)
         table = pa.table(
@@ -108,7 +124,7 @@ def write_dataset(root: Path, episodes: int, length: int, layout: str, tasks: in
     feature = {"dtype": "float32", "names": None}
     info = {
         "codebase_version": "v3.0",
-        "robot_type": None,
+        "robot_type": robot_type,
         "total_episodes": episodes,
         "total_frames": episodes * length,
         "total_tasks": tasks,
@@ -120,11 +136,11 @@ def write_dataset(root: Path, episodes: int, length: int, layout: str, tasks: in
         "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
         "video_path": None,
         "features": {
-            "observation.state": {**feature, "shape": [_STATE]},
+            "observation.state": {**feature, "shape": [state_dim]},
             "action": {
                 "dtype": "float32",
-                "shape": [_ACTION],
-                "names": [*(f"joint_{i}" for i in range(_ACTION - 1)), "gripper"],
+                "shape": [action_dim],
+                "names": [*(f"joint_{i}" for i in range(action_dim - 1)), "gripper"],
             },
             "timestamp": {"dtype": "float32", "shape": [1], "names": None},
             "frame_index": {"dtype": "int64", "shape": [1], "names": None},
@@ -137,11 +153,11 @@ def write_dataset(root: Path, episodes: int, length: int, layout: str, tasks: in
     return root
 
 
-def _write_v21(root: Path, episodes: int, length: int, tasks: int) -> Path:
+def _write_v21(root: Path, episodes: int, length: int, tasks: int, **robot: Any) -> Path:
     """The frames of :func:`write_dataset` in LeRobot v2.1's layout: one parquet file per
     episode, ``meta/episodes.jsonl`` and ``meta/tasks.jsonl``."""
     v3 = root.with_name(root.name + ".v3-tmp")
-    write_dataset(v3, episodes, length, "one-group", tasks)
+    write_dataset(v3, episodes, length, "one-group", tasks, **robot)
     info = json.loads((v3 / "meta" / "info.json").read_text())
     chunks = 1000
     info.update(
