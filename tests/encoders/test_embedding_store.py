@@ -225,3 +225,47 @@ def test_empty_shard_is_recomputed(tmp_path: Path, reader, segments, caplog) -> 
     assert again.calls == [0, 1, 2, 3]
     assert "is damaged (empty (0 bytes)); recomputing its episodes" in caplog.text
     np.testing.assert_array_equal(res.features.values, first.features.values)
+
+
+def _loop_hash(spans: dict) -> str:
+    """The segmentation hash as a loop over episodes computes it."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for ep in sorted(spans):
+        arr = np.asarray(spans[ep], dtype=np.int64).reshape(-1, 2)
+        h.update(np.int64(ep).tobytes() + np.int64(len(arr)).tobytes() + arr.tobytes())
+    return h.hexdigest()[:16]
+
+
+def test_segmentation_hash_is_the_loop_hash(segments) -> None:
+    spans = spans_by_episode(segments)
+    assert segmentation_hash(spans) == _loop_hash(dict(spans))
+    odd = {5: [(0, 3), (3, 9)], 1: [(0, 4)], 7: [], 2: [(2, 5), (5, 6), (6, 8)]}
+    assert segmentation_hash(odd) == _loop_hash(odd)
+
+
+def test_blocks_are_cut_into_shards_of_the_asked_size(tmp_path: Path, reader, segments) -> None:
+    plain = run_embedding(reader, segments, make_encoder("proprio")).features
+    stored = run_embedding(
+        reader, segments, make_encoder("proprio"), store=tmp_path, shard_episodes=3
+    )
+    assert [sorted(s) for s in _shard_episodes(stored.store)] == [[0, 1, 2], [3, 4, 5], [6]]
+    assert stored.computed_episodes == 7
+    assert stored.computed_segments == len(plain.values)
+    np.testing.assert_array_equal(stored.features.values, plain.values)
+    np.testing.assert_array_equal(stored.features.episode_index, plain.episode_index)
+    np.testing.assert_array_equal(stored.features.segment_index, plain.segment_index)
+    streamed = run_embedding(
+        reader, segments, make_encoder("proprio"), store=tmp_path, stream=True
+    ).features
+    np.testing.assert_array_equal(streamed.episode_index, plain.episode_index)
+
+
+def test_a_block_written_twice_is_refused(tmp_path: Path, reader, segments) -> None:
+    res = run_embedding(reader, segments, make_encoder("proprio"), store=tmp_path)
+    rows = res.features.values[:2]
+    with pytest.raises(EncoderError, match=r"episodes \[0\] are already in the store"):
+        res.store.write_block(np.array([0]), np.array([2]), rows)
+    with pytest.raises(EncoderError, match="must be increasing"):
+        res.store.write_block(np.array([9, 8]), np.array([1, 1]), rows)

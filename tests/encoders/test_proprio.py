@@ -219,22 +219,17 @@ def test_constant_dataset_gives_zeros_not_nan(tmp_path: Path) -> None:
     np.testing.assert_array_equal(out, 0.0)
 
 
-def _per_episode_fit(enc: ProprioEncoder, reader: LeRobotReader, spans: dict) -> tuple:
-    """fit's statistics the way 0.3's first version computed them: one episode at a time."""
-    count, mean, m2 = 0, None, None
-    for ep in [e for e in spans if spans[e]]:
-        raw = enc._raw_features(reader.read_episode(ep, enc._read_columns), ep, spans[ep], 10)
-        n_b, mean_b = raw.shape[0], raw.mean(axis=0)
-        m2_b = ((raw - mean_b) ** 2).sum(axis=0)
-        if mean is None:
-            count, mean, m2 = n_b, mean_b, m2_b
-            continue
-        total = count + n_b
-        delta = mean_b - mean
-        mean = mean + delta * (n_b / total)
-        m2 = m2 + m2_b + delta**2 * (count * n_b / total)
-        count = total
-    return mean, m2 / count
+def _plain_fit(enc: ProprioEncoder, reader: LeRobotReader, spans: dict) -> tuple:
+    """fit's statistics computed plainly: every segment's raw features (one episode at a
+    time) stacked, then their mean and population variance."""
+    raw = np.concatenate(
+        [
+            enc._raw_features(reader.read_episode(ep, enc._read_columns), ep, spans[ep], 10)
+            for ep in spans
+            if spans[ep]
+        ]
+    )
+    return raw.mean(axis=0), raw.var(axis=0)
 
 
 @pytest.mark.parametrize("one_group", [False, True])
@@ -259,9 +254,10 @@ def test_blocks_give_the_values_of_one_episode_at_a_time(
     reader = open_dataset(root)
     spans = spans_by_episode(segment_dataset(reader))
     enc = ProprioEncoder(**options).fit(reader, spans)
-    mean, var = _per_episode_fit(enc, reader, spans)
-    np.testing.assert_array_equal(enc.mean_, mean)  # bit for bit
-    np.testing.assert_array_equal(enc.scale_[var > 0], np.sqrt(var)[var > 0])
+    mean, var = _plain_fit(enc, reader, spans)
+    # the blocks' statistics merged: the plain ones to float rounding
+    np.testing.assert_allclose(enc.mean_, mean, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(enc.scale_[var > 0], np.sqrt(var)[var > 0], rtol=1e-12)
     enc._cache.clear()  # read again, a block at a time
     blocks = dict(enc.encode_episodes(reader, spans, sorted(spans)))
     assert list(blocks) == sorted(spans)
@@ -300,3 +296,43 @@ def test_a_bad_episode_in_a_block_is_named_and_skippable(tmp_path: Path) -> None
     assert sorted(sink.skipped) == [2]
     assert sorted(sink.memory) == [0, 1, 3]
     np.testing.assert_array_equal(sink.memory[3], enc.encode_episode(reader, 3, spans[3]))
+
+
+def _rowwise_mean_std(x: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> tuple:
+    """Per-span mean and std the way 0.3 computed them: the span rows gathered in float64
+    and reduced along the rows with reduceat."""
+    x = x.astype(np.float64)
+    lengths = ends - starts
+    offsets = np.concatenate(([0], np.cumsum(lengths)[:-1]))
+    g = x[np.repeat(starts - offsets, lengths) + np.arange(int(lengths.sum()))]
+    n = lengths[:, None].astype(np.float64)
+    mean = np.add.reduceat(g, offsets, axis=0) / n
+    dev = g - np.repeat(mean, lengths, axis=0)
+    std = np.sqrt(np.add.reduceat(dev * dev, offsets, axis=0) / n)
+    flat = np.minimum.reduceat(g, offsets, axis=0) == np.maximum.reduceat(g, offsets, axis=0)
+    return mean, np.where(flat, 0.0, std)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64, np.int16])
+def test_span_statistics_are_the_row_wise_ones_bit_for_bit(dtype: type) -> None:
+    from sieve.encoders.proprio import _span_mean_std
+
+    rng = np.random.default_rng(11)
+    x = (rng.normal(size=(700, 5)) * 50).astype(dtype)
+    x[100:140, 2] = x[100, 2]  # constant within a span: std exactly 0
+    lengths = rng.integers(1, 200, size=12)
+    ends = np.cumsum(lengths)
+    ends = ends[ends <= len(x)]
+    starts = np.concatenate(([0], ends[:-1]))
+    starts[3] += 1  # one span starts a frame late: the spans no longer tile the rows
+    tiled_ends = np.append(ends[1:], len(x))  # from row 0 to the last row, no gap
+    tiled_starts = np.concatenate(([0], tiled_ends[:-1]))
+    for first, stop, tiled in [(starts, ends, False), (tiled_starts, tiled_ends, True)]:
+        got = _span_mean_std(x, first, stop, tiled=tiled)
+        assert got is not None
+        want = _rowwise_mean_std(x, first, stop)
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+    if dtype != np.int16:
+        x[150, 1] = np.nan
+        assert _span_mean_std(x, tiled_starts, tiled_ends, tiled=True) is None

@@ -136,3 +136,28 @@ def test_assembling_features_moves_them_out_of_the_sink() -> None:
     assert feats.segment_index.tolist() == [0, 1, 0, 1, 2]
     np.testing.assert_array_equal(feats.values, np.concatenate([copies[2], copies[6]]))
     assert set(values) == {5}  # the assembled episodes were handed over
+
+
+def test_a_later_block_checks_the_float32_columns_found_before() -> None:
+    cache = RawFeatureCache(1 << 20)
+    first = np.arange(6, dtype=np.float64).reshape(2, 3)
+    first[:, 1] += 0.1  # column 1 is not float32-exact
+    assert cache.add(np.array([0]), np.array([[0, 2], [2, 4]]), np.array([2]), first)
+    second = np.arange(6, 12, dtype=np.float64).reshape(2, 3)
+    second[1, 0] = 1 / 3  # column 0 was exact in the first block, not here
+    assert cache.add(np.array([1]), np.array([[0, 3], [3, 5]]), np.array([2]), second)
+    third = np.arange(12, 18, dtype=np.float64).reshape(2, 3)
+    assert cache.add(np.array([2]), np.array([[0, 1], [1, 2]]), np.array([2]), third)
+    cache.seal()
+    # the second block misses the first one's guess (columns 0, 2) and finds columns 1
+    # and 2 exact; the third checks only those, keeps them as float32 and column 0 (exact
+    # too) as float64: two float32 columns and one float64 column in every block
+    assert cache.nbytes == 3 * (2 * 2 * 4 + 2 * 8)
+    assert [b.exact32.tolist() for b in cache._blocks if b is not None] == [
+        [True, False, True],
+        [False, True, True],
+        [False, True, True],
+    ]
+    for ep, raw, span in [(0, first, [(0, 2), (2, 4)]), (1, second, [(0, 3), (3, 5)])]:
+        np.testing.assert_array_equal(cache.take(ep, span), raw)
+    np.testing.assert_array_equal(cache.take(2, [(0, 1), (1, 2)]), third)

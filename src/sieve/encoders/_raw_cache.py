@@ -43,11 +43,28 @@ class CachedBlock:
 
     @classmethod
     def of(
-        cls, episodes: np.ndarray, offsets: np.ndarray, spans: np.ndarray, raw: np.ndarray
+        cls,
+        episodes: np.ndarray,
+        offsets: np.ndarray,
+        spans: np.ndarray,
+        raw: np.ndarray,
+        *,
+        guess: np.ndarray | None = None,
     ) -> CachedBlock:
         """A block holding ``raw`` (float64): a column whose every value float32 holds
         exactly (a state or action value copied from float32 data, as the start, middle
-        and end values of a segment are) is kept as float32, the rest as float64."""
+        and end values of a segment are) is kept as float32, the rest as float64.
+
+        ``guess``: the columns found exact in the block before. Only they are checked
+        (those columns converted and compared, not every column twice); when one of them
+        is not exact here, every column is checked as without a guess. A column left out
+        of the guess stays float64 (the same values, a few more bytes)."""
+        if guess is not None and guess.shape == (raw.shape[1],) and guess.any():
+            picked = raw[:, guess]
+            narrow = picked.astype(np.float32)
+            if np.array_equal(narrow, picked):
+                wide = np.ascontiguousarray(raw[:, ~guess])
+                return cls(episodes, offsets, spans, narrow, wide, guess, len(episodes))
         raw32 = raw.astype(np.float32)
         exact32 = (raw32.astype(np.float64) == raw).all(axis=0)
         narrow = np.ascontiguousarray(raw32[:, exact32])
@@ -97,24 +114,33 @@ class RawFeatureCache:
     def add(
         self,
         episodes: np.ndarray,
-        spans: Sequence[tuple[SegmentSpan, ...]],
+        spans: Sequence[tuple[SegmentSpan, ...]] | np.ndarray,
         counts: np.ndarray,
         raw: np.ndarray,
     ) -> bool:
-        """Keep one block's raw features (rows in episode order). False when they do not
-        fit in what is left of ``max_bytes``: the cache then lets go of every block and
-        keeps none of those that follow."""
+        """Keep one block's raw features (rows in episode order), computed for ``spans``:
+        each episode's spans, or all of them as one ``(rows, 2)`` int64 array. False when
+        they do not fit in what is left of ``max_bytes``: the cache then lets go of every
+        block and keeps none of those that follow."""
         if self._sealed:
             raise RuntimeError("RawFeatureCache.add after the cache was sealed")
         if self._overflowed or len(episodes) == 0:
             return False
         rows = int(np.sum(counts))
-        flat = np.fromiter(
-            (int(x) for ep_spans in spans for span in ep_spans for x in span), np.int64, 2 * rows
-        ).reshape(rows, 2)
+        if isinstance(spans, np.ndarray):
+            flat = np.asarray(spans, np.int64).reshape(rows, 2)
+        else:
+            flat = np.fromiter(
+                (int(x) for ep_spans in spans for span in ep_spans for x in span),
+                np.int64,
+                2 * rows,
+            ).reshape(rows, 2)
         offsets = np.zeros(len(counts) + 1, np.int64)
         np.cumsum(counts, out=offsets[1:])
-        block = CachedBlock.of(np.asarray(episodes, np.int64).copy(), offsets, flat, raw)
+        guess = self._blocks[-1].exact32 if self._blocks and self._blocks[-1] else None
+        block = CachedBlock.of(
+            np.asarray(episodes, np.int64).copy(), offsets, flat, raw, guess=guess
+        )
         if self.nbytes + block.nbytes > self.max_bytes:
             # The encoding pass reads everything again unless it is all held, so a
             # part would only take memory: give it all back.
@@ -166,7 +192,7 @@ class RawFeatureCache:
         self._release(b_id, block, 1)
         return rows
 
-    def take_in_order(self, episodes: Sequence[int]) -> Iterator[CachedBlock]:
+    def take_in_order(self, episodes: Sequence[int] | np.ndarray) -> Iterator[CachedBlock]:
         """Every block held, in the order added (each is freed here; the caller's reference
         is the last one), when ``episodes`` is exactly the held episodes in that order and
         none was taken; nothing otherwise (check :meth:`covers_in_order` first)."""
@@ -179,7 +205,7 @@ class RawFeatureCache:
             self._release(b_id, block, block.left)
             yield block
 
-    def covers_in_order(self, episodes: Sequence[int]) -> bool:
+    def covers_in_order(self, episodes: Sequence[int] | np.ndarray) -> bool:
         live = [b for b in self._blocks if b is not None]
         if not live or self._taken.any():
             return False

@@ -26,7 +26,7 @@ import os
 import threading
 import time
 from collections import deque
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, cast
@@ -40,8 +40,10 @@ from sieve.encoders.engine import (
     ProgressFactory,
     Sink,
     bad_episode_error,
+    check_block,
     check_output,
 )
+from sieve.encoders.spans import span_arrays, spans_by_episode
 from sieve.encoders.store import EmbeddingStore
 from sieve.errors import ConfigError, DatasetError, EncoderError, EpisodeDataError
 from sieve.pipeline.memory import release_free_memory
@@ -64,8 +66,6 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-SEGMENT_COLUMNS = ("episode_index", "segment_index", "start_frame", "end_frame")
-
 
 @dataclass
 class EmbedResult:
@@ -82,40 +82,6 @@ class EmbedResult:
     @property
     def clips_per_second(self) -> float:
         return self.computed_segments / self.seconds if self.seconds > 0 else 0.0
-
-
-def spans_by_episode(segments: pa.Table) -> dict[int, list[SegmentSpan]]:
-    """Group a segments table into ``{episode: [(start, end), ...]}`` in segment order.
-
-    Checks that the columns exist, that segment indices run 0..L-1 within each episode and
-    that every span is non-empty.
-    """
-    missing = [c for c in SEGMENT_COLUMNS if c not in segments.column_names]
-    if missing:
-        raise ConfigError(
-            f"segments table lacks column(s) {missing}; expected {list(SEGMENT_COLUMNS)}"
-            " (see sieve.stages.segmentation.segment_dataset)"
-        )
-    cols = {c: np.asarray(segments.column(c).to_numpy(), dtype=np.int64) for c in SEGMENT_COLUMNS}
-    order = np.lexsort((cols["segment_index"], cols["episode_index"]))
-    out: dict[int, list[SegmentSpan]] = {}
-    for i in order:
-        ep = int(cols["episode_index"][i])
-        seg = int(cols["segment_index"][i])
-        start, end = int(cols["start_frame"][i]), int(cols["end_frame"][i])
-        spans = out.setdefault(ep, [])
-        if seg != len(spans):
-            raise ConfigError(
-                f"episode {ep}: segment indices must run 0..L-1 without gaps or repeats,"
-                f" found segment_index {seg} where {len(spans)} was expected"
-            )
-        if not 0 <= start < end:
-            raise ConfigError(
-                f"episode {ep} segment {seg}: empty or negative span [{start}, {end});"
-                " end_frame is exclusive and must exceed start_frame"
-            )
-        spans.append((start, end))
-    return out
 
 
 def embed_segments(
@@ -306,7 +272,7 @@ def _collect_features(
     elif store is not None:
         features = store.to_features(spans, skipped=skipped)
     else:
-        features = _assemble(spans, sink.memory, skipped)
+        features = _assemble(spans, sink.memory, skipped, blocks=sink.blocks)
     if skipped:
         logger.warning(
             "%d episode(s) skipped because their data could not be read: %s",
@@ -327,7 +293,7 @@ def _run_local(
     skip_bad: bool,
     decode_workers: int = 1,
 ) -> None:
-    total = sum(len(spans[ep]) for ep in todo)
+    total = _segments_of(spans, todo)
     if isinstance(encoder, ClipEncoder):
         _run_local_clips(
             reader, spans, todo, encoder, sink, progress, skip_bad, total, decode_workers
@@ -367,6 +333,8 @@ def _encode_in_blocks(
     returns the episodes left for the per-episode loop: all of them without a block path,
     and from the first episode the block path could not encode on (the loop then raises
     that episode's error, or skips it with ``--skip-bad``)."""
+    if getattr(encoder, "encode_blocks", None) is not None:
+        return _encode_whole_blocks(reader, spans, todo, encoder, sink, bar)
     encode_episodes = getattr(encoder, "encode_episodes", None)
     if encode_episodes is None:
         return todo
@@ -379,6 +347,43 @@ def _encode_in_blocks(
     except (DatasetError, EncoderError, OSError, ValueError) as exc:
         logger.debug("block encoding stopped at episode %d (%s)", todo[done], exc)
     return todo[done:]
+
+
+def _encode_whole_blocks(
+    reader: DatasetReader,
+    spans: dict[int, list[SegmentSpan]],
+    todo: list[int],
+    encoder: Any,
+    sink: Sink,
+    bar: Any,
+) -> list[int]:
+    """:func:`_encode_in_blocks` with an encoder that hands over whole blocks
+    (``encode_blocks``): each block checked and kept at once."""
+    arrays = span_arrays(spans)
+    done = 0
+    try:
+        for episodes, counts, values in encoder.encode_blocks(reader, spans, todo):
+            found = arrays.rows_of(episodes)
+            expected = (
+                found[1]
+                if found is not None
+                else np.fromiter((len(spans[e]) for e in episodes.tolist()), np.int64)
+            )
+            sink.add_block(
+                episodes, counts, check_block(episodes, counts, values, expected, encoder)
+            )
+            bar.update(int(expected.sum()))
+            done += len(episodes)
+    except (DatasetError, EncoderError, OSError, ValueError) as exc:
+        logger.debug("block encoding stopped at episode %d (%s)", todo[done], exc)
+    return todo[done:]
+
+
+def _segments_of(spans: Mapping[int, Sequence[SegmentSpan]], todo: Sequence[int]) -> int:
+    """The number of segments of the ``todo`` episodes (all of ``spans``: from its arrays)."""
+    if len(todo) == len(spans):  # todo is a part of spans: then all of it
+        return int(span_arrays(spans).counts.sum())
+    return sum(len(spans[ep]) for ep in todo)
 
 
 def episode_groups(
@@ -493,13 +498,16 @@ def _assemble(
     spans: dict[int, list[SegmentSpan]],
     values: dict[int, np.ndarray],
     skipped: dict[int, str],
+    *,
+    blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
 ) -> SegmentFeatures:
+    """The features of every episode of ``spans`` not skipped, in episode order, moved out
+    of ``values`` (one array per episode) and ``blocks`` (several episodes' rows each, as
+    :meth:`Sink.add_block` keeps them): each is let go of once copied, so the features are
+    not held twice."""
     from sieve.features.table import SegmentFeatures
 
     episodes = [ep for ep in sorted(spans) if ep not in skipped]
-    missing = [ep for ep in episodes if ep not in values]
-    if missing:  # pragma: no cover - internal invariant
-        raise EncoderError(f"internal error: episodes {missing[:10]} were never encoded")
     if not episodes:
         raise EncoderError("no episode could be embedded (all were skipped as unreadable)")
     counts = np.fromiter((len(spans[ep]) for ep in episodes), np.int64, len(episodes))
@@ -507,16 +515,51 @@ def _assemble(
     seg_idx = np.arange(int(counts.sum()), dtype=np.int64) - np.repeat(
         np.cumsum(counts) - counts, counts
     )
+    blocks = blocks if blocks is not None else []
+    if not values and _blocks_in_order(blocks, ep_idx):
+        mat = _stack_blocks(blocks, int(counts.sum()))
+        return SegmentFeatures(episode_index=ep_idx, segment_index=seg_idx, values=mat)
+    while blocks:  # not in episode order: hand the blocks' rows over episode by episode
+        eps, n, rows = blocks.pop(0)
+        values.update(zip(eps.tolist(), _split(rows, n), strict=True))
+    missing = [ep for ep in episodes if ep not in values]
+    if missing:  # pragma: no cover - internal invariant
+        raise EncoderError(f"internal error: episodes {missing[:10]} were never encoded")
     dim = next(iter(values.values())).shape[1] if values else 0
     mat = np.empty((int(counts.sum()), dim), np.float32)
-    # Moved out of ``values`` one episode at a time: the encoder's blocks (which the
-    # episodes' arrays are views of) are freed as the matrix fills, so the features are
-    # not held twice.
     row = 0
     for ep, n in zip(episodes, counts.tolist(), strict=True):
         mat[row : row + n] = values.pop(ep)
         row += n
     return SegmentFeatures(episode_index=ep_idx, segment_index=seg_idx, values=mat)
+
+
+def _blocks_in_order(
+    blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray]], ep_idx: np.ndarray
+) -> bool:
+    """Whether the blocks' rows, one block after the other, are the rows of ``ep_idx``."""
+    if not blocks or sum(len(v) for _, _, v in blocks) != len(ep_idx):
+        return False
+    held = np.concatenate([np.repeat(eps, n) for eps, n, _ in blocks])
+    return bool(np.array_equal(held, ep_idx))
+
+
+def _stack_blocks(blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray]], rows: int) -> np.ndarray:
+    """The blocks' rows in one matrix, each block let go of once copied."""
+    dim = blocks[0][2].shape[1]
+    mat = np.empty((rows, dim), np.float32)
+    row = 0
+    while blocks:
+        part = blocks.pop(0)[2]
+        mat[row : row + len(part)] = part
+        row += len(part)
+        del part
+    return mat
+
+
+def _split(rows: np.ndarray, counts: np.ndarray) -> list[np.ndarray]:
+    bounds = np.cumsum(counts)[:-1].tolist()
+    return np.split(rows, bounds) if len(counts) else []
 
 
 class _NullBar:

@@ -37,8 +37,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from sieve.encoders._moments import SegmentMoments
 from sieve.encoders._raw_cache import RawFeatureCache
 from sieve.encoders.base import SegmentSpan, register_encoder
+from sieve.encoders.spans import SpanArrays, SpanMap, span_arrays
 from sieve.errors import ConfigError, EncoderError, EpisodeDataError
 from sieve.io.protocol import EpisodeBlock, iter_blocks
 from sieve.stages.columns import ACTION_ALIASES, STATE_ALIASES, state_action_columns
@@ -173,24 +175,18 @@ class ProprioEncoder:
     ) -> ProprioEncoder:
         """Resolve the columns on ``reader`` and compute the standardisation statistics."""
         self._resolve(reader)
-        count = 0
-        mean: np.ndarray | None = None
-        m2: np.ndarray | None = None
         self._cache = RawFeatureCache(_CACHE_MAX_BYTES)
-        episodes = [int(e) for e in spans if len(spans[e])]
-        for raw, mean_b, m2_b in self._episode_moments(reader, spans, episodes):
-            n_b = raw.shape[0]
-            if mean is None or m2 is None:
-                count, mean, m2 = n_b, mean_b, m2_b
-                continue
-            total = count + n_b
-            delta = mean_b - mean
-            mean = mean + delta * (n_b / total)
-            m2 = m2 + m2_b + delta**2 * (count * n_b / total)
-            count = total
+        if isinstance(spans, SpanMap):  # sorted episodes, as iterating over it gives them
+            episodes = spans.arrays.episodes[spans.arrays.counts > 0].tolist()
+        else:
+            episodes = [int(e) for e in spans if len(spans[e])]
+        moments = SegmentMoments()
+        for raw in self._fit_blocks(reader, spans, episodes):
+            moments.merge_block(raw)
         self._cache.seal()
-        if mean is None or m2 is None or count == 0:
+        if moments.mean is None or moments.m2 is None or moments.count == 0:
             raise EncoderError(f"proprio encoder: no segments to fit on in {reader.root}")
+        count, mean, m2 = moments.count, moments.mean, moments.m2
         std = np.sqrt(m2 / count)
         # Constant (to rounding) over the dataset: leave centred at 0 instead of dividing
         # rounding noise up to unit variance.
@@ -239,53 +235,67 @@ class ProprioEncoder:
         """:meth:`encode_episode` of every episode of ``episodes`` (in that order), reading
         the dataset a block of episodes at a time: the same values, without a loop over
         episodes for the reading and the raw features."""
+        for eps, counts, out in self.encode_blocks(reader, spans, episodes):
+            yield from zip(eps.tolist(), _split_rows(out, counts), strict=True)
+
+    def encode_blocks(
+        self,
+        reader: DatasetReader,
+        spans: Mapping[int, Sequence[SegmentSpan]],
+        episodes: Sequence[int],
+    ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """:meth:`encode_episodes` a block at a time: ``(episodes, segments of each,
+        their rows one after the other)``, the same values."""
         if not hasattr(self, "mean_"):
             raise EncoderError(
                 "proprio encoder is not fitted: call fit(reader, spans) before encode_episodes"
             )
-        order = [int(e) for e in episodes]
+        order = np.asarray(episodes, dtype=np.int64).reshape(-1)
         if self._cache.covers_in_order(order):
             yield from self._encode_cached_blocks(reader, spans, order)
             return
-        if order and all(e in self._cache for e in order):
-            for ep in order:
-                yield ep, self.encode_episode(reader, ep, spans[ep])
+        if order.size and all(e in self._cache for e in order.tolist()):
+            for ep in order.tolist():
+                one = self.encode_episode(reader, ep, spans[ep])
+                yield np.array([ep], np.int64), np.array([len(one)], np.int64), one
             return
-        for block in iter_blocks(reader, self._read_columns, episodes=order):
-            _, counts, raw = self._raw_block(block, spans, reader.fps)
+        arrays = span_arrays(spans)
+        for block in iter_blocks(reader, self._read_columns, episodes=order.tolist()):
+            counts, _, raw = self._raw_block(block, arrays, spans, reader.fps)
             out = self._standardise(raw)
-            for ep, rows in zip(block.episodes.tolist(), _split_rows(out, counts), strict=True):
-                self._cache.take(ep, ())  # computed again: let go of a kept copy, if any
-                yield ep, rows
+            if len(self._cache):
+                for ep in block.episodes.tolist():
+                    self._cache.take(ep, ())  # computed again: let go of a kept copy, if any
+            yield block.episodes, counts, out
 
     def _encode_cached_blocks(
         self,
         reader: DatasetReader,
         spans: Mapping[int, Sequence[SegmentSpan]],
-        order: list[int],
-    ) -> Iterator[tuple[int, np.ndarray]]:
+        order: np.ndarray,
+    ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """The cache's blocks standardised a block at a time (the cache covers the order);
         a block whose spans are not the ones asked for is computed episode by episode."""
+        arrays = span_arrays(spans)
         for block in self._cache.take_in_order(order):
-            eps = block.episodes.tolist()
+            eps = block.episodes
             counts = np.diff(block.offsets)
-            asked = np.fromiter((len(spans[ep]) for ep in eps), np.int64, len(eps))
-            same = np.array_equal(asked, counts) and np.array_equal(
-                np.fromiter(
-                    (int(x) for ep in eps for span in spans[ep] for x in span),
-                    np.int64,
-                    2 * int(counts.sum()),
-                ),
-                block.spans.ravel(),
+            asked = arrays.rows_of(eps)
+            same = (
+                asked is not None
+                and np.array_equal(asked[1], counts)
+                and np.array_equal(arrays.starts[asked[0]], block.spans[:, 0])
+                and np.array_equal(arrays.ends[asked[0]], block.spans[:, 1])
             )
             if same:
                 out = self._standardise(block.raw())
                 del block  # the raw block is freed once its rows are standardised
-                yield from zip(eps, _split_rows(out, counts), strict=True)
+                yield eps, counts, out
             else:
                 del block
-                for ep in eps:
-                    yield ep, self.encode_episode(reader, ep, spans[ep])
+                for ep in eps.tolist():
+                    one = self.encode_episode(reader, ep, spans[ep])
+                    yield np.array([ep], np.int64), np.array([len(one)], np.int64), one
 
     def _motion_scale(self, std: np.ndarray) -> np.ndarray:
         """Each motion feature's scale: its spread, or the root mean square of the spreads
@@ -403,78 +413,94 @@ class ProprioEncoder:
             logger.info("proprio encoder: describing %s", " and ".join(chosen))
         return chosen
 
-    def _episode_moments(
+    def _fit_blocks(
         self, reader: DatasetReader, spans: Mapping[int, Sequence[SegmentSpan]], episodes: list[int]
-    ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """Each episode's raw features and their per-dimension mean and sum of squared
-        deviations (what fit merges), the raw features computed a block at a time and kept
-        in the cache while it has room."""
+    ) -> Iterator[np.ndarray]:
+        """Each block's raw features (one row per segment), computed a block at a time and
+        kept in the cache while it has room."""
+        arrays = span_arrays(spans)
         for block in iter_blocks(reader, self._read_columns, episodes=episodes):
-            per, counts, raw = self._raw_block(block, spans, reader.fps)
-            self._cache.add(block.episodes, per, counts, raw)
-            raws = _split_rows(raw, counts)
-            means, m2s = _moments_by_segment_count(raws)
-            yield from zip(raws, means, m2s, strict=True)
+            counts, flat, raw = self._raw_block(block, arrays, spans, reader.fps)
+            self._cache.add(block.episodes, flat, counts, raw)
+            yield raw
 
     def _raw_block(
-        self, block: EpisodeBlock, spans: Mapping[int, Sequence[SegmentSpan]], fps: float
-    ) -> tuple[list[tuple[SegmentSpan, ...]], np.ndarray, np.ndarray]:
-        """Each episode's spans of ``block``, its number of spans, and the raw features of
-        all of them (one row per span, in order).
+        self,
+        block: EpisodeBlock,
+        arrays: SpanArrays,
+        spans: Mapping[int, Sequence[SegmentSpan]],
+        fps: float,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each episode's number of spans in ``block``, all the spans as ``(rows, 2)``, and
+        the raw features of all of them (one row per span, in order).
 
         Computed for the whole block at once; a block with anything irregular (a bad span,
         NaN, a column of another length) is computed episode by episode instead, so that
         the error names the episode, as :meth:`_raw_features` does."""
-        per = [tuple((int(s), int(e)) for s, e in spans[ep]) for ep in block.episodes.tolist()]
-        counts = np.array([len(p) for p in per], dtype=np.int64)
-        raw = None if (counts == 0).any() else self._raw_features_block(block, per, counts, fps)
+        found = arrays.rows_of(block.episodes)
+        if found is None:  # an episode the arrays lack: look it up as a mapping would
+            per = [tuple(spans[ep]) for ep in block.episodes.tolist()]
+            counts = np.array([len(p) for p in per], dtype=np.int64)
+            flat = np.array([x for p in per for x in p], np.int64).reshape(-1, 2)
+        else:
+            rows, counts = found
+            flat = np.stack([arrays.starts[rows], arrays.ends[rows]], axis=1)
+        raw = None
+        if not (counts == 0).any():
+            raw = self._raw_features_block(block, flat[:, 0], flat[:, 1], counts, fps)
         if raw is None:
+            bounds = np.concatenate(([0], np.cumsum(counts))).tolist()
             raws = [
-                self._raw_features(block.episode(i), ep, per[i], fps)
-                if per[i]
+                self._raw_features(
+                    block.episode(i), ep, [tuple(x) for x in flat[lo:hi].tolist()], fps
+                )
+                if hi > lo
                 else np.zeros((0, self.dim), np.float64)
-                for i, ep in enumerate(block.episodes.tolist())
+                for i, (ep, lo, hi) in enumerate(
+                    zip(block.episodes.tolist(), bounds[:-1], bounds[1:], strict=True)
+                )
             ]
             raw = np.concatenate(raws, axis=0) if raws else np.zeros((0, self.dim), np.float64)
-        return per, counts, raw
+        return counts, flat, raw
 
     def _raw_features_block(
         self,
         block: EpisodeBlock,
-        per: list[tuple[SegmentSpan, ...]],
+        starts: np.ndarray,
+        ends: np.ndarray,
         counts: np.ndarray,
         fps: float,
     ) -> np.ndarray | None:
-        """:meth:`_raw_features` of every span of ``block``, row for row the same values;
-        None when the block must go episode by episode (see :meth:`_raw_block`)."""
+        """:meth:`_raw_features` of every span of ``block`` (``starts``/``ends``, episode
+        after episode), row for row the same values; None when the block must go episode by
+        episode (see :meth:`_raw_block`)."""
         rows = int(block.offsets[-1])
         lengths = block.lengths
         if (lengths == 0).any() or any(len(block.columns[c]) != rows for c in self._read_columns):
             return None
-        flat = [span for spans in per for span in spans]
-        starts = np.fromiter((s for s, _ in flat), np.int64, len(flat))
-        ends = np.fromiter((e for _, e in flat), np.int64, len(flat))
-        position = np.repeat(np.arange(len(per)), counts)
+        position = np.repeat(np.arange(len(counts)), counts)
         if ((starts < 0) | (ends <= starts) | (ends > lengths[position])).any():
             return None
         base = block.offsets[:-1][position]
-        first, stop = base + starts, base + ends
-        middles = base + (starts + ends - 1) // 2
-        last = stop - 1
+        spans = _BlockSpans(base + starts, base + ends, rows)
         parts: list[np.ndarray] = []
+        checked: set[str] = set()  # columns known finite on every row
         for c in self.columns_:
-            x = _finite_block(block.columns[c])
-            if x is None:
+            stats = self._column_stats_block(block.columns[c], spans)
+            if stats is None:
                 return None
-            parts += self._column_stats(x, first, middles, last, stop)
+            parts += stats
+            if spans.tiled:  # every row is in a span, so the sums checked every value
+                checked.add(c)
         seg_lengths = ends - starts
         duration = seg_lengths / float(fps) if fps and fps > 0 else seg_lengths.astype(np.float64)
         parts += [duration[:, None], np.log(seg_lengths.astype(np.float64))[:, None]]
         if self._position is not None:
-            extra = self._position_block(block, first, last, starts, ends, counts)
+            extra = self._position_block(block, spans, starts, ends, counts, checked)
             if extra is None:
                 return None
             parts += extra
+        first, last = spans.first, spans.stop - 1
         for gripper in self._grippers:
             extra = self._gripper_block(block, gripper, first, last, starts, ends, counts)
             if extra is None:
@@ -482,22 +508,49 @@ class ProprioEncoder:
             parts += extra
         return np.concatenate(parts, axis=1)
 
+    def _column_stats_block(
+        self, values: np.ndarray, spans: _BlockSpans
+    ) -> list[np.ndarray] | None:
+        """:meth:`_column_stats` of one block column for every span, the same values; None
+        when the column is not numeric or holds a NaN/inf (on a row of a span, or on any row
+        when the spans leave rows out)."""
+        arr = np.asarray(values)
+        if arr.dtype.kind not in "biuf":
+            return None
+        x = arr.reshape(arr.shape[0], -1)
+        if not spans.tiled and not np.isfinite(x).all():
+            return None
+        stats = _span_mean_std(x, spans.first, spans.stop, tiled=spans.tiled)
+        if stats is None:
+            return None
+        mean, std = stats
+        start = x[spans.first].astype(np.float64)
+        middle = x[spans.middle].astype(np.float64)
+        end = x[spans.stop - 1].astype(np.float64)
+        if self.features == "motion":
+            return [middle - start, end - start, mean - start, std]
+        return [start, middle, end, mean, std]
+
     def _position_block(
         self,
         block: EpisodeBlock,
-        first: np.ndarray,
-        last: np.ndarray,
+        spans: _BlockSpans,
         starts: np.ndarray,
         ends: np.ndarray,
         counts: np.ndarray,
+        checked: set[str],
     ) -> list[np.ndarray] | None:
         """Net displacement and path length of every span (the position part)."""
         assert self._position is not None
-        pm = _finite_block(block.columns[self._position.column])
-        if pm is None:
+        column = self._position.column
+        arr = np.asarray(block.columns[column])
+        if arr.dtype.kind not in "biuf":
             return None
-        xyz = pm[:, self._position.resolve(pm.shape[1])]
-        disp = xyz[last] - xyz[first]
+        pm = arr.reshape(arr.shape[0], -1)
+        if column not in checked and not np.isfinite(pm).all():
+            return None
+        xyz = pm[:, self._position.resolve(pm.shape[1])].astype(np.float64)
+        disp = xyz[spans.stop - 1] - xyz[spans.first]
         steps = np.zeros(len(xyz))
         steps[1:] = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
         steps[block.offsets[:-1]] = 0.0  # no step across an episode boundary
@@ -583,7 +636,9 @@ class ProprioEncoder:
     ) -> list[np.ndarray]:
         """One column's per-dimension statistics of the spans ``[first, stop)`` (rows of
         ``x``): absolute (``pose``) or relative to each span's first row (``motion``)."""
-        mean, std = _span_mean_std(x, first, stop)
+        stats = _span_mean_std(x, first, stop)
+        assert stats is not None  # x is finite (checked by _finite_matrix)
+        mean, std = stats
         start = x[first]
         if self.features == "motion":
             return [x[middles] - start, x[last] - start, mean - start, std]
@@ -623,23 +678,6 @@ def _split_rows(rows: np.ndarray, counts: np.ndarray) -> list[np.ndarray]:
     return np.split(rows, np.cumsum(counts)[:-1]) if len(counts) else []
 
 
-def _moments_by_segment_count(raws: list[np.ndarray]) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Each episode's per-dimension mean and sum of squared deviations of its raw
-    features, bit for bit ``r.mean(axis=0)`` and ``((r - mean) ** 2).sum(axis=0)``: the
-    episodes with the same number of segments are stacked and reduced together (the
-    segments summed in the same order)."""
-    counts = np.array([len(r) for r in raws], dtype=np.int64)
-    means: list[np.ndarray] = [np.empty(0)] * len(raws)
-    m2s: list[np.ndarray] = [np.empty(0)] * len(raws)
-    for _, idx in positions_by_value(counts):
-        stacked = np.stack([raws[i] for i in idx.tolist()])
-        mean = stacked.mean(axis=1)
-        m2 = ((stacked - mean[:, None, :]) ** 2).sum(axis=1)
-        for j, i in enumerate(idx.tolist()):
-            means[i], m2s[i] = mean[j], m2[j]
-    return means, m2s
-
-
 def _width(shape: Sequence[int]) -> int:
     return int(np.prod(tuple(shape))) if len(tuple(shape)) else 1
 
@@ -655,15 +693,6 @@ def _episode_length(data: Mapping[str, np.ndarray], columns: Sequence[str], ep: 
     if length == 0:
         raise EpisodeDataError(f"episode {ep} has no frames; remove it before encoding")
     return length
-
-
-def _finite_block(values: np.ndarray) -> np.ndarray | None:
-    """A block's column as float64 rows, or None when it is not numeric or not finite."""
-    arr = np.asarray(values)
-    if arr.dtype.kind not in "biuf":
-        return None
-    x = arr.reshape(arr.shape[0], -1).astype(np.float64, copy=False)
-    return x if np.isfinite(x).all() else None
 
 
 def _finite_matrix(values: np.ndarray, column: str, ep: int) -> np.ndarray:
@@ -682,25 +711,66 @@ def _finite_matrix(values: np.ndarray, column: str, ep: int) -> np.ndarray:
     return x
 
 
-def _span_mean_std(
-    x: np.ndarray, starts: np.ndarray, ends: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Per-span mean and (population) std of the rows of ``x``, two-pass and vectorised.
+class _BlockSpans:
+    """A block's spans as rows of the block: ``[first, stop)``, the middle row, and whether
+    they tile the block (each span starts where the one before ends, from row 0 to the
+    last row), in which case the span rows are the block's rows as they lie."""
 
-    The spans' rows are gathered once and reduced with ``reduceat``; a dimension that is
-    constant within a span gets a std of exactly 0 (not rounding noise, which the dataset
-    standardisation would otherwise blow up to unit scale).
+    __slots__ = ("first", "middle", "stop", "tiled")
+
+    def __init__(self, first: np.ndarray, stop: np.ndarray, rows: int) -> None:
+        self.first, self.stop = first, stop
+        self.middle = (first + stop - 1) // 2
+        self.tiled = bool(
+            len(first)
+            and first[0] == 0
+            and stop[-1] == rows
+            and np.array_equal(first[1:], stop[:-1])
+        )
+
+
+def _span_mean_std(
+    x: np.ndarray, starts: np.ndarray, ends: np.ndarray, *, tiled: bool = False
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Per-span mean and (population) std of the rows of ``x``, two-pass, in float64
+    whatever the dtype of ``x``; None when a span holds a NaN/inf.
+
+    ``x`` is cast to float64 transposed, so that each dimension's frames lie next to each
+    other (the spans' frames gathered first unless they ``tiled`` ``x``), and reduced with
+    ``reduceat`` along the frames: the same bits as reducing the rows of ``x`` (a span's
+    values are summed in the same order whatever the stride), in about half the time. A
+    dimension that is constant within a span (no frame differs from the one before) gets a
+    std of exactly 0, not rounding noise, which the dataset standardisation would
+    otherwise blow up to unit scale.
     """
     lengths = ends - starts
-    offsets = np.concatenate(([0], np.cumsum(lengths)[:-1]))
-    rows = np.repeat(starts - offsets, lengths) + np.arange(int(lengths.sum()))
-    g = x[rows]
-    n = lengths[:, None].astype(np.float64)
-    mean = np.add.reduceat(g, offsets, axis=0) / n
-    dev = g - np.repeat(mean, lengths, axis=0)
-    std = np.sqrt(np.add.reduceat(dev * dev, offsets, axis=0) / n)
-    flat = np.minimum.reduceat(g, offsets, axis=0) == np.maximum.reduceat(g, offsets, axis=0)
-    return mean, np.where(flat, 0.0, std)
+    if tiled:
+        offsets = starts
+        g = np.empty((x.shape[1], x.shape[0]))  # (dims, frames): a dimension's frames in a row
+        g[...] = x.T
+    else:
+        offsets = np.concatenate(([0], np.cumsum(lengths)[:-1])).astype(np.int64)
+        rows = np.repeat(starts - offsets, lengths) + np.arange(int(lengths.sum()))
+        g = np.ascontiguousarray(x.T)[:, rows].astype(np.float64)
+    n = lengths.astype(np.float64)
+    mean = np.add.reduceat(g, offsets, axis=1)
+    if not np.isfinite(mean).all():  # a NaN or inf in some span
+        return None
+    # constant within the span: no frame differs from the one before it (in float64, as
+    # 0.3 compared the span's minimum with its maximum)
+    changed = np.empty(g.shape, bool)
+    changed[:, 0] = False
+    np.not_equal(g[:, 1:], g[:, :-1], out=changed[:, 1:])
+    changed[:, offsets] = False  # the step into a span's first frame is not in the span
+    flat = ~np.logical_or.reduceat(changed, offsets, axis=1)
+    mean /= n
+    g -= np.repeat(mean, lengths, axis=1)
+    np.multiply(g, g, out=g)
+    std = np.add.reduceat(g, offsets, axis=1)
+    std /= n
+    np.sqrt(std, out=std)
+    std[flat] = 0.0
+    return mean.T, std.T
 
 
 def _detect_position(reader: DatasetReader, column: str) -> GripperSpec | None:

@@ -37,6 +37,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from sieve.encoders.base import SegmentSpan
+from sieve.encoders.spans import span_arrays
 from sieve.errors import EncoderError, FeaturesError
 from sieve.features.table import FEATURES_WRITE_OPTIONS
 from sieve.io.atomic import atomic_path, parse_temp_name, process_alive, write_text_atomic
@@ -65,14 +66,33 @@ _SCHEMA = pa.schema(
 
 
 def segmentation_hash(spans: Mapping[int, Sequence[SegmentSpan]]) -> str:
-    """A stable hash of ``{episode: [(start, end), ...]}`` (changes when segments change)."""
-    h = hashlib.sha256()
-    for ep in sorted(spans):
-        arr = np.asarray(spans[ep], dtype=np.int64).reshape(-1, 2)
-        h.update(np.int64(ep).tobytes())
-        h.update(np.int64(len(arr)).tobytes())
-        h.update(arr.tobytes())
-    return h.hexdigest()[:16]
+    """A stable hash of ``{episode: [(start, end), ...]}`` (changes when segments change).
+
+    The sha256 of, episode after episode in increasing order, the int64 values episode,
+    number of segments, then each segment's start and end: built as one int64 array from
+    the spans' flat arrays (:func:`sieve.encoders.spans.span_arrays`), not a loop over
+    episodes."""
+    arrays = span_arrays(spans)
+    counts = arrays.counts
+    record = 2 + 2 * counts  # int64 values per episode
+    heads = np.cumsum(record) - record
+    flat = np.empty(int(record.sum()), np.int64)
+    flat[heads] = arrays.episodes
+    flat[heads + 1] = counts
+    where = np.repeat(heads + 2 - 2 * arrays.offsets[:-1], counts) + 2 * np.arange(
+        len(arrays.starts)
+    )
+    flat[where] = arrays.starts
+    flat[where + 1] = arrays.ends
+    return hashlib.sha256(flat.tobytes()).hexdigest()[:16]
+
+
+def _segments_of(spans: Mapping[int, Sequence[SegmentSpan]], wanted: set[int]) -> int:
+    """The number of segments of the ``wanted`` episodes, a part of ``spans`` (all of it:
+    counted from the spans' arrays)."""
+    if len(wanted) == len(spans):
+        return int(span_arrays(spans).counts.sum())
+    return sum(len(spans[e]) for e in wanted)
 
 
 def store_key(
@@ -165,32 +185,56 @@ class EmbeddingStore:
             self._done = done
         return set(self._done)
 
+    def _done_set(self) -> set[int]:
+        """:meth:`done_episodes` itself, not a copy (updated as shards are written)."""
+        self.done_episodes()
+        assert self._done is not None
+        return self._done
+
     # -- writing ---------------------------------------------------------------------
     def write_shard(self, values: Mapping[int, np.ndarray]) -> Path | None:
         """Write finished episodes ``{episode: (n_segments, dim)}`` as one shard."""
         if not values:
             return None
-        done = self.done_episodes()
-        again = sorted(set(values) & done)
-        if again:
-            raise EncoderError(
-                f"internal error: episodes {again[:10]} are already in the store {self.path}"
-            )
         eps = sorted(values)
         arrays = [np.asarray(values[ep], dtype=np.float32) for ep in eps]
         dims = {a.shape[1] for a in arrays}
         if len(dims) != 1:
             raise EncoderError(f"internal error: episodes of one shard have dims {sorted(dims)}")
-        mat = np.concatenate(arrays, axis=0)
-        feature = pa.FixedSizeListArray.from_arrays(pa.array(mat.reshape(-1)), dims.pop())
+        counts = np.fromiter((len(a) for a in arrays), np.int64, len(arrays))
+        return self._write_rows(np.array(eps, np.int64), counts, np.concatenate(arrays, axis=0))
+
+    def write_block(
+        self, episodes: np.ndarray, counts: np.ndarray, values: np.ndarray
+    ) -> Path | None:
+        """Write finished episodes as one shard given as one block: ``values`` holds
+        ``counts[i]`` rows for ``episodes[i]``, one episode after the other, the episodes
+        in increasing order (what :meth:`write_shard` makes of a mapping)."""
+        episodes = np.asarray(episodes, np.int64)
+        if not len(episodes):
+            return None
+        if (np.diff(episodes) <= 0).any():
+            raise EncoderError("internal error: a shard's episodes must be increasing")
+        return self._write_rows(episodes, np.asarray(counts, np.int64), values)
+
+    def _write_rows(self, eps: np.ndarray, counts: np.ndarray, values: np.ndarray) -> Path:
+        done = self._done_set()
+        again = [e for e in eps.tolist() if e in done]
+        if again:
+            raise EncoderError(
+                f"internal error: episodes {again[:10]} are already in the store {self.path}"
+            )
+        mat = np.ascontiguousarray(values, dtype=np.float32)
+        if mat.ndim != 2 or len(mat) != int(counts.sum()):
+            raise EncoderError(
+                f"internal error: a shard of {int(counts.sum())} segments got rows {mat.shape}"
+            )
+        feature = pa.FixedSizeListArray.from_arrays(pa.array(mat.reshape(-1)), mat.shape[1])
+        firsts = np.cumsum(counts) - counts
         table = pa.table(
             {
-                "episode_index": np.concatenate(
-                    [np.full(len(a), ep, dtype=np.int64) for ep, a in zip(eps, arrays, strict=True)]
-                ),
-                "segment_index": np.concatenate(
-                    [np.arange(len(a), dtype=np.int64) for a in arrays]
-                ),
+                "episode_index": np.repeat(eps, counts),
+                "segment_index": np.arange(len(mat), dtype=np.int64) - np.repeat(firsts, counts),
                 "feature": feature.cast(pa.list_(pa.float32())),
             },
             schema=_SCHEMA,
@@ -199,8 +243,8 @@ class EmbeddingStore:
         final = self.path / f"{SHARD_PREFIX}{seq:06d}-{uuid.uuid4().hex[:8]}{SHARD_SUFFIX}"
         with atomic_path(final) as tmp:
             pq.write_table(table, tmp, **FEATURES_WRITE_OPTIONS)
-        self._done = done | set(values)
-        logger.debug("wrote %s (%d episodes)", final.name, len(values))
+        done.update(eps.tolist())
+        logger.debug("wrote %s (%d episodes)", final.name, len(eps))
         return final
 
     # -- reading ---------------------------------------------------------------------
@@ -249,10 +293,13 @@ class EmbeddingStore:
         paths = [p for _, p in sorted(firsts)]
         if not paths:
             raise EncoderError(f"embedding store {self.path} holds no shard; rerun to embed")
+        every = len(wanted) == len(spans)  # then the spans' episodes, as an array
         features = StreamedFeatures.from_files(
-            paths, source=f"embedding store {self.path}", episodes=wanted
+            paths,
+            source=f"embedding store {self.path}",
+            episodes=span_arrays(spans).episodes if every else wanted,
         )
-        expected = sum(len(spans[e]) for e in wanted)
+        expected = _segments_of(spans, wanted)
         if features.num_segments != expected:
             missing = sorted(wanted - set(features.episodes.tolist()))
             raise EncoderError(

@@ -160,7 +160,11 @@ class StreamedFeatures(SegmentIndexViews):
             raise FeaturesError(f"{source} is empty: it has no segments")
         keep = None
         if episodes is not None:
-            wanted = np.fromiter((int(e) for e in episodes), dtype=np.int64)
+            wanted = (
+                episodes.astype(np.int64, copy=False)
+                if isinstance(episodes, np.ndarray)
+                else np.fromiter((int(e) for e in episodes), dtype=np.int64)
+            )
             keep = np.isin(raw_ep, wanted)
             if keep.all():
                 keep = None
