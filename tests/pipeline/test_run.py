@@ -123,6 +123,40 @@ def test_k_search_curve_is_reported():
         assert e["score"] == pytest.approx((1 - e["J"]) * np.log(e["R"]))
 
 
+class _RecordingBar:
+    """A tqdm-like bar that records what it is told."""
+
+    def __init__(self, desc: str, total: int | None, log: list) -> None:
+        self.desc, self.total, self.n, self.log = desc, total, 0, log
+
+    def update(self, n: int = 1) -> None:
+        self.n += n
+
+    def set_postfix_str(self, text: str) -> None:
+        self.log.append((self.desc, text))
+
+    def close(self) -> None:
+        self.log.append((self.desc, "closed"))
+
+
+def test_the_k_means_bar_shows_each_candidate_as_it_is_tried():
+    values, episode, segment, _ = clustered(n_eps=300)
+    cfg = SelectConfig(primitives=PrimitiveConfig(k_list=(2, 4, 5, 8), k_sample=0.5))
+    log: list = []
+    bars: list = []
+
+    def progress(desc: str, total: int | None = None, unit: str = "") -> _RecordingBar:
+        bars.append(_RecordingBar(desc, total, log))
+        return bars[-1]
+
+    run = select_from_arrays(values, episode, segment, 0.5, config=cfg, progress=progress)
+    shown = [text for desc, text in log if desc == "k-means" and text.startswith("K=")]
+    assert shown == [f"K={e['k']}" for e in run.k_curve]  # before each fit, in order
+    (kbar,) = [b for b in bars if b.desc == "k-means"]
+    assert kbar.n == kbar.total  # every fit counted, the final one included
+    assert ("k-means", "closed") in log
+
+
 def _digest(path):
     return hashlib.sha256(path.read_bytes()).hexdigest()
 

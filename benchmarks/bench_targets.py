@@ -1,0 +1,169 @@
+"""The speed targets of `sieve select DATASET` with default flags, beside an older tree.
+
+Runs ``sieve select DATASET --budget 0.5 --method M --out DIR --no-progress`` (nothing
+else: default K search, encoder, PCA) in a fresh interpreter per run, on the synthetic
+numeric datasets of ``bench_select_dataset.py`` (50 frames an episode, an 8-dim state and
+a 7-dim action whose gripper closes over the middle third: 3 segments an episode; task
+ids = episodes / 3.3), and, with ``--old-src``, the same command with an older checkout's
+``src`` first on the import path, one after the other on the same dataset. Prints one
+markdown row per run: wall seconds, CPU seconds (user + system of the run's process: on a
+shared machine the wall time grows with the load, the CPU time much less), peak resident
+memory, and whether the target holds. The load average is printed before every row.
+
+Targets (numeric LeRobot v3.0 in both row-group layouts unless said otherwise):
+
+    100k   100,000 episodes, paper method                 < 15 s
+    1m     1,000,000 episodes, paper method               < 60 s and < 4 GB peak
+    plus   sieve-plus at 1,000,000 (303K task ids)        <= 1.3x the paper method's run
+    v21    LeRobot v2.1 (a file per episode), 20,000      < 20 s
+
+    python benchmarks/bench_targets.py --old-src OLD_CHECKOUT/src --keep DATA_DIR
+    python benchmarks/bench_targets.py --targets 100k v21 --layouts one-group
+
+``--old-timeout`` stops an old-tree run that takes longer (its row then says so); the
+datasets are written once into ``--keep`` and reused by later runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from bench_select_dataset import _RUN, write_dataset
+
+_LENGTH = 50
+_TARGETS = ("100k", "1m", "plus", "v21")
+
+
+def run_cli(
+    root: Path, method: str, src: Path | None, threads: int, timeout: float | None
+) -> dict | None:
+    """One ``sieve select`` run in a fresh interpreter: its result (wall_s, peak_gb,
+    selected, timings) with cpu_s added; None when it ran past ``timeout``."""
+    with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as f:
+        out = Path(f.name)
+    env = dict(os.environ)
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        env[var] = str(threads)
+    if src is not None:
+        env["PYTHONPATH"] = str(src)
+    argv = [sys.executable, "-c", _RUN, str(root), method, str(out), "cli", "", ""]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    try:
+        subprocess.run(argv, check=True, env=env, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        out.unlink(missing_ok=True)
+        return None
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    result = json.loads(out.read_text())
+    out.unlink()
+    result["cpu_s"] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return result
+
+
+def _dataset(base: Path, episodes: int, layout: str) -> Path:
+    root = base / f"ds-{episodes}-{layout}"
+    if not root.exists():
+        t0 = time.perf_counter()
+        write_dataset(root, episodes, _LENGTH, layout, max(1, int(episodes / 3.3)))
+        print(f"<!-- wrote {root.name} in {time.perf_counter() - t0:.0f} s -->", flush=True)
+    return root
+
+
+def _cell(result: dict | None, timeout: float | None) -> str:
+    if result is None:
+        return f"> {timeout:.0f} (stopped) | - | -"
+    return f"{result['wall_s']:.1f} | {result['cpu_s']:.1f} | {result['peak_gb']:.2f}"
+
+
+def _plan(targets: list[str], layouts: list[str], scale: float) -> list[tuple[str, int, str, str]]:
+    """(target, episodes, layout, method) of every run, the paper method's 1M run before
+    the sieve-plus run it is compared with; ``scale`` shrinks the sizes (a smoke run)."""
+    n100k, n1m, n20k = (max(10, int(n * scale)) for n in (100_000, 1_000_000, 20_000))
+    plan = []
+    if "100k" in targets:
+        plan += [("100k", n100k, layout, "sieve") for layout in layouts]
+    for layout in layouts:
+        if "1m" in targets or "plus" in targets:
+            plan.append(("1m", n1m, layout, "sieve"))
+        if "plus" in targets:
+            plan.append(("plus", n1m, layout, "sieve-plus"))
+    if "v21" in targets:
+        plan.append(("v21", n20k, "v2.1", "sieve"))
+    return plan
+
+
+def _verdict(target: str, result: dict | None, paper: dict | None) -> str:
+    if result is None:
+        return "-"
+    wall, peak = result["wall_s"], result["peak_gb"]
+    if target == "100k":
+        return f"< 15 s: {'yes' if wall < 15 else 'no'}"
+    if target == "1m":
+        return f"< 60 s: {'yes' if wall < 60 else 'no'}; < 4 GB: {'yes' if peak < 4 else 'no'}"
+    if target == "v21":
+        return f"< 20 s: {'yes' if wall < 20 else 'no'}"
+    if paper is None:
+        return "no paper-method run to compare"
+    ratio, cpu_ratio = wall / paper["wall_s"], result["cpu_s"] / paper["cpu_s"]
+    return (
+        f"<= 1.3x the paper method: {ratio:.2f}x wall ({'yes' if ratio <= 1.3 else 'no'}),"
+        f" {cpu_ratio:.2f}x CPU"
+    )
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--targets", nargs="+", choices=_TARGETS, default=list(_TARGETS))
+    p.add_argument("--layouts", nargs="+", default=["one-group", "per-episode"])
+    p.add_argument("--old-src", type=Path, default=None, help="an older checkout's src")
+    p.add_argument("--old-timeout", type=float, default=600.0, help="seconds (default 600)")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--keep", type=Path, default=None, help="write the datasets here and keep them")
+    p.add_argument("--scale", type=float, default=1.0, help="shrink every size (0.01: a smoke run)")
+    args = p.parse_args()
+    print(
+        "| target | dataset | method | wall s | CPU s | peak GB | 0.3 tree wall s | CPU s |"
+        " peak GB | target holds (this tree) |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    papers: dict[str, dict | None] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        base = args.keep or Path(tmp)
+        for target, episodes, layout, method in _plan(args.targets, args.layouts, args.scale):
+            root = _dataset(base, episodes, layout)
+            load = " ".join(f"{v:.1f}" for v in os.getloadavg())
+            print(f"<!-- load average before the next row: {load} -->", flush=True)
+            new = run_cli(root, method, None, args.threads, None)
+            old = None
+            if args.old_src is not None:
+                old = run_cli(root, method, args.old_src, args.threads, args.old_timeout)
+            if target == "1m":
+                papers[layout] = new
+            verdict = _verdict(target, new, papers.get(layout))
+            old_cells = _cell(old, args.old_timeout) if args.old_src else "- | - | -"
+            print(
+                f"| {target} | {episodes:,} eps, {layout} | {method} | {_cell(new, None)} |"
+                f" {old_cells} | {verdict} |",
+                flush=True,
+            )
+            if new is not None:
+                print(f"<!-- stages (s): {json.dumps(new['timings'])} -->", flush=True)
+            if old is not None:
+                same = old["selected"] == new["selected"] if new else None
+                print(
+                    f"<!-- 0.3 stages (s): {json.dumps(old['timings'])}; same selection:"
+                    f" {same} -->",
+                    flush=True,
+                )
+
+
+if __name__ == "__main__":
+    main()
