@@ -2,10 +2,11 @@
 
 Writes pools of two-arm recordings in three sessions (episode blocks of 10, 20 and 10)
 whose idle arm and hand rest at a per-session offset (:mod:`sieve.sim.session_offsets`),
-finds primitives with the proprio encoder's default features (``pose``) and with
-``motion``, and prints, per offset scale, the mean over pool seeds of the normalised
-mutual information (NMI) and adjusted Rand index (ARI) of the primitive id with the
-session and with the segment's motion class, and the K found::
+finds primitives with the proprio encoder's ``pose`` features, with ``motion`` and with
+``auto`` (the default: pose, and motion where the session check fires), and prints, per
+offset scale, the mean over pool seeds of the normalised mutual information (NMI) and
+adjusted Rand index (ARI) of the primitive id with the session and with the segment's
+motion class, the K found and on how many pools ``auto`` switched to motion::
 
     OMP_NUM_THREADS=1 python benchmarks/bench_session_offsets.py \\
         --out benchmarks/results/session_offsets.md
@@ -62,12 +63,13 @@ def main() -> None:
             return
     t0 = time.perf_counter()
     lines = [
-        "| offset scale | features | NMI session | NMI motion | ARI session | ARI motion | K |",
-        "|---|---|---|---|---|---|---|",
+        "| offset scale | features | NMI session | NMI motion | ARI session | ARI motion | K"
+        " | switched |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     with tempfile.TemporaryDirectory() as tmp:
         for scale in args.scales:
-            per: dict[str, list[dict[str, float]]] = {"pose": [], "motion": []}
+            per: dict[str, list[dict[str, float]]] = {"pose": [], "motion": [], "auto": []}
             for seed in range(args.seeds):
                 pool = write_session_pool(
                     Path(tmp) / f"s{scale:g}-{seed}", offset_scale=scale, seed=seed
@@ -79,6 +81,8 @@ def main() -> None:
                 for key in _KEYS:
                     v = np.array([o[key] for o in out])
                     cells.append(f"{v.mean():.2f} ({v.min():.2f}-{v.max():.2f})")
+                switched = sum(int(o["switched"]) for o in out)
+                cells.append(f"{switched}/{len(out)}")
                 lines.append(f"| {scale:g} | {features} | " + " | ".join(cells) + " |")
     lines += [
         "",

@@ -150,7 +150,9 @@ def test_primitives_that_follow_recording_sessions_are_warned(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     root = _pick_place(tmp_path / "ds", 100, offset=_session_offset)
-    text = _select(root, tmp_path / "out", capsys, "--report")
+    # pose forced: the default (auto) switches to motion features here instead
+    # (tests/pipeline/test_auto_features.py)
+    text = _select(root, tmp_path / "out", capsys, "--report", "--proprio-features", "pose")
     [warning] = _warnings(tmp_path / "out")
     assert warning["code"] == "session-blocks"
     # the blocks found are the sessions written
@@ -186,9 +188,12 @@ def test_the_warnings_do_not_change_the_selection(
     import sieve.stages.setup_warnings as checks
 
     root = _pick_place(tmp_path / "ds", 100, offset=_session_offset)
-    _select(root, tmp_path / "with", capsys)
+    # with the default features (auto) session-blocks does change the selection: it
+    # switches to motion features (tests/pipeline/test_auto_features.py)
+    pose = ("--proprio-features", "pose")
+    _select(root, tmp_path / "with", capsys, *pose)
     monkeypatch.setattr(checks, "setup_checks", lambda *a, **k: checks.SetupChecks([], {}))
-    _select(root, tmp_path / "without", capsys)
+    _select(root, tmp_path / "without", capsys, *pose)
     kept = [
         json.loads((tmp_path / name / "selection.json").read_text())["selected_episodes"]
         for name in ("with", "without")

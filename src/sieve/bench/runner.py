@@ -39,7 +39,7 @@ from sieve.bench.tables import (
 from sieve.errors import SieveError
 from sieve.io.atomic import write_text_atomic
 
-__all__ = ["BenchResult", "run_benchmark", "task_rollouts"]
+__all__ = ["BenchResult", "pool_path", "run_benchmark", "task_rollouts"]
 
 logger = logging.getLogger(__name__)
 
@@ -69,9 +69,10 @@ def _write_json(path: Path, obj: Any) -> None:
 # --------------------------------------------------------------------------- pool
 
 
-def _build_pool(config: BenchConfig, out_dir: Path, say: Progress) -> Path:
+def pool_path(config: BenchConfig, out_dir: Path) -> Path:
+    """Where the benchmark keeps the pool of ``config`` under ``out_dir`` (a digest of the
+    pool's settings: the same settings, the same pool)."""
     from sieve.sim.annotations import TaskTextStyle
-    from sieve.sim.generate import generate_metaworld_dataset
     from sieve.sim.quality import QualityMix
 
     pool_cfg = asdict(config.pool)
@@ -83,7 +84,19 @@ def _build_pool(config: BenchConfig, out_dir: Path, say: Progress) -> Path:
         pool_cfg.pop("empty_task_fraction")
     if config.pool.release_steps == QualityMix.release_steps:  # and those of the default release
         pool_cfg.pop("release_steps")
-    root = out_dir / "pool" / f"metaworld-{_digest(pool_cfg)}"
+    return out_dir / "pool" / f"metaworld-{_digest(pool_cfg)}"
+
+
+def _build_pool(config: BenchConfig, out_dir: Path, say: Progress) -> Path:
+    """The pool of ``config`` under ``out_dir``: reused where it is there, else generated."""
+    from sieve.sim.annotations import TaskTextStyle
+    from sieve.sim.generate import generate_metaworld_dataset
+    from sieve.sim.quality import QualityMix
+
+    text = TaskTextStyle(
+        config.pool.task_text, config.pool.empty_task_fraction, seed=config.pool.seed
+    )
+    root = pool_path(config, out_dir)
     if (root / "meta" / "info.json").is_file():
         say(f"pool: reusing {root}")
         return root

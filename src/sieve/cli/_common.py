@@ -199,10 +199,11 @@ def add_encoder_args(
     parser.add_argument(
         "--proprio-features",
         default=None,
-        choices=["pose", "motion"],
-        help="proprio encoder: pose (default: values at start, middle and end of a segment)"
-        " or motion (the same relative to the segment's start: an idle joint resting"
-        " elsewhere in another recording session changes nothing)",
+        choices=["auto", "pose", "motion"],
+        help="proprio encoder: pose (values at start, middle and end of a segment), motion"
+        " (the same relative to the segment's start: an idle joint resting elsewhere in"
+        " another recording session changes nothing) or auto (default: pose; sieve select"
+        " switches to motion where the pose primitives follow recording sessions)",
     )
     parser.add_argument(
         "--encoder-batch-size",

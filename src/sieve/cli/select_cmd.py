@@ -105,7 +105,7 @@ _SHORT_HELP: dict[str, tuple[str, str | None]] = {
     "--camera": ("a video encoder's camera (default: first)", None),
     "--device": ("auto (default), cpu or cuda", "NAME"),
     "--precision": ("auto (default), fp32 or bf16", "NAME"),
-    "--proprio-features": ("proprio encoder: pose (default) or motion", "NAME"),
+    "--proprio-features": ("proprio encoder: auto (default), pose or motion", "NAME"),
     "--encoder-batch-size": ("clips per model forward (video encoders)", None),
     "--state": ("the state column (default: detected)", None),
     "--action": ("the action column (default: detected)", None),

@@ -61,6 +61,7 @@ if TYPE_CHECKING:
 __all__ = [
     "ACTION_ALIASES",
     "DEFAULT_COLUMNS",
+    "FEATURE_CHOICES",
     "FEATURE_SETS",
     "STATE_ALIASES",
     "ProprioEncoder",
@@ -77,6 +78,10 @@ _STAT_NAMES = ("start", "middle", "end", "mean", "std")
 #: Per-dimension statistics of ``features="motion"``: all relative to the segment's start.
 _MOTION_STAT_NAMES = ("middle-start", "end-start", "mean-start", "std")
 FEATURE_SETS = ("pose", "motion")
+#: What ``features`` accepts: a set, or ``"auto"`` (encodes ``pose``; ``sieve select``
+#: switches to ``motion`` where the pose primitives follow recording sessions, see
+#: sieve.pipeline.auto_features).
+FEATURE_CHOICES = ("auto", *FEATURE_SETS)
 # Raw features of up to this many bytes are kept from ``fit`` so that encoding does not
 # read and compute them again (sieve.encoders._raw_cache): 2 GiB holds 1M episodes x 3
 # segments x 77 dims (float64), and computing them twice was 45% of the encoder's time at
@@ -110,6 +115,9 @@ class ProprioEncoder:
         ``"motion"``: the same relative to the segment's first frame (see the module
         docstring), unchanged by a constant offset of any dimension within a segment; the
         end-effector signal of ``gripper``, if given, keeps its absolute start/end/mean.
+        ``"auto"``: encodes as ``"pose"``; the choice is ``sieve select``'s, which encodes
+        again with ``"motion"`` where the pose primitives follow recording sessions
+        (sieve.pipeline.auto_features; the default there).
     """
 
     name = "proprio"
@@ -124,11 +132,12 @@ class ProprioEncoder:
         action: str | None = None,
         features: str = "pose",
     ) -> None:
-        if features not in FEATURE_SETS:
+        if features not in FEATURE_CHOICES:
             raise ConfigError(
-                f"proprio features must be one of {', '.join(FEATURE_SETS)}, got {features!r}"
+                f"proprio features must be one of {', '.join(FEATURE_CHOICES)}, got {features!r}"
             )
-        self.features = features
+        # "auto" encodes pose, with pose's settings (and embedding-store key)
+        self.features = "pose" if features == "auto" else features
         if columns is not None:
             if isinstance(columns, str):
                 columns = [c.strip() for c in columns.split(",") if c.strip()]

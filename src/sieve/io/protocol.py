@@ -119,8 +119,8 @@ class EpisodeReader(Protocol):
         where the format has none (LeRobot: detected from names and motion)."""
 
     def episode_metadata(self, ep: int) -> Mapping[str, Any]:
-        """Per-episode metadata fields (RLDS ``episode_metadata/*``); empty where the format
-        stores none (LeRobot)."""
+        """Per-episode metadata fields (RLDS ``episode_metadata/*``; LeRobot: the fields of
+        ``meta/episodes`` that name a recording session or date); empty where there are none."""
 
 
 @runtime_checkable

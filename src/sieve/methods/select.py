@@ -241,6 +241,9 @@ def _select_sieve(
         ("buckets (patterns)", f"{s['patterns']}, {s['patterns_kept']} kept"),
         ("segments", str(run.extra.get("num_segments"))),
     ]
+    switch = run.extra.get("proprio_features")
+    if switch:  # --proprio-features auto chose motion (sieve.pipeline.auto_features)
+        rows.append(("proprio features", str(switch["line"])))
     # the setup warnings (sieve.stages.setup_warnings): one line each, with the fix
     rows += [
         (f"warning ({w['code']})", f"{w['message']}; {w['fix']}")

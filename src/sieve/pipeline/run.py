@@ -35,6 +35,7 @@ import pyarrow as pa
 from sieve.errors import ConfigError
 from sieve.features.table import SegmentFeatures
 from sieve.io.kept_columns import KeptColumnsReader
+from sieve.pipeline.auto_features import FeatureSwitch, choose_features, wants_auto
 from sieve.pipeline.config import SelectConfig, parse_budget, resolve_budget
 from sieve.pipeline.memory import release_free_memory, without_huge_page_advice
 from sieve.stages.allocation import allocate, exposure
@@ -67,6 +68,7 @@ if TYPE_CHECKING:
     from sieve.stages.primitives import PrimitiveResult
     from sieve.stages.reduction import ReductionResult
     from sieve.stages.segmentation import SegmentationConfig
+    from sieve.stages.setup_warnings import SetupChecks
     from sieve.stages.task_scopes import Scopes
 
 __all__ = [
@@ -601,8 +603,11 @@ def _run_info(
     scope_source: dict[str, Any] | None,
     buckets: _Buckets,
     quality: _QualityFlags,
+    checks: SetupChecks,
+    switch: FeatureSwitch | None,
 ) -> dict[str, Any]:
-    """What ``selection.json`` records of the run beyond the selection itself."""
+    """What ``selection.json`` records of the run beyond the selection itself: the stages'
+    numbers, the setup checks and a switch of ``--proprio-features auto``."""
     from sieve.stages.kmeans import resolve_backend
 
     z = red.z
@@ -633,6 +638,9 @@ def _run_info(
         extra["scope_source"] = scope_source
     if quality.info is not None:
         extra["quality"] = quality.info
+    extra.update(checks.info())
+    if switch is not None:
+        extra["proprio_features"] = switch.info()
     return extra
 
 
@@ -677,13 +685,14 @@ def _stage_checks(
     scopes: _Scopes,
     config: SelectConfig,
     clock: _Clock,
-) -> dict[str, Any]:
+) -> SetupChecks:
     """The setup warnings (sieve.stages.setup_warnings) and the numbers behind them, for
-    ``selection.json``; they report only, the selection is the same with or without them."""
+    ``selection.json``; they report only (only ``--proprio-features auto`` looks at them,
+    see sieve.pipeline.auto_features)."""
     from sieve.stages.setup_warnings import setup_checks
 
     with clock.stage("checks"):
-        checks = setup_checks(
+        return setup_checks(
             prim.labels,
             features.offsets,
             features.episodes,
@@ -696,7 +705,58 @@ def _stage_checks(
             task_id=scopes.task_id if tasks is not None else None,
             seed=config.seed,
         )
-    return checks.info()
+
+
+@dataclass
+class _Found:
+    """What the stages up to the setup checks found on one set of segment features."""
+
+    features: SegmentFeatures | StreamedFeatures
+    red: ReductionResult
+    prim: PrimitiveResult
+    scopes: _Scopes
+    checks: SetupChecks
+
+
+def _find_primitives(
+    features: SegmentFeatures | StreamedFeatures,
+    config: SelectConfig,
+    clock: _Clock,
+    progress: ProgressFactory | None,
+    segments: pa.Table | None,
+    reader: DatasetReader | None,
+    tasks: Mapping[int, str] | None,
+) -> _Found:
+    """PCA, primitives, task scopes and the setup checks of ``features``."""
+    _check_inputs(features, config, tasks, reader)
+    seed = config.seed
+    red = _stage_pca(features, config.encode, seed, clock, progress)
+    prim = _stage_primitives(red.z, features, config.primitives, seed, clock, progress)
+    offsets, episodes = features.offsets, features.episodes
+    scopes = _stage_scopes(red.z, offsets, episodes, tasks, config.scope, seed, clock)
+    checks = _stage_checks(prim, features, segments, reader, tasks, scopes, config, clock)
+    return _Found(features, red, prim, scopes, checks)
+
+
+def _found_with_features(
+    features: SegmentFeatures | StreamedFeatures,
+    config: SelectConfig,
+    encode: Callable[[SelectConfig], SegmentFeatures | StreamedFeatures] | None,
+    *found_with: Any,
+) -> tuple[_Found, SelectConfig, FeatureSwitch | None]:
+    """What :func:`_find_primitives` finds on ``features`` (``found_with``: its arguments
+    after the config), or with ``--proprio-features auto`` and primitives that follow
+    sessions what it finds on motion features (sieve.pipeline.auto_features); without
+    ``encode`` (the features were given, not encoded here) there is nothing to switch."""
+    first = _find_primitives(features, config, *found_with)
+    if encode is None:
+        return first, config, None
+    return choose_features(
+        config,
+        first,
+        lambda found: found.checks,
+        lambda motion: _find_primitives(encode(motion), motion, *found_with),
+    )
 
 
 def _k_curve_rows(k_curve: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -770,20 +830,22 @@ def _run(
     tasks: Mapping[int, str] | None = None,
     reader: DatasetReader | None = None,
     quality_signals: QualitySignals | None = None,
+    encode: Callable[[SelectConfig], SegmentFeatures | StreamedFeatures] | None = None,
 ) -> SelectionRun:
     """The stages in the paper's order, each handed its own config (``quality_signals``:
-    the quality stage's reading, done already while the dataset's columns were at hand)."""
+    the quality stage's reading, done already while the dataset's columns were at hand;
+    ``encode``: the features again with another config, for ``--proprio-features auto``)."""
     n_eps = features.num_episodes
     budget_n = resolve_budget(budget, n_eps)
-    _check_inputs(features, config, tasks, reader)
+    found, config, switch = _found_with_features(
+        features, config, encode, clock, progress, segments, reader, tasks
+    )
+    features, red, prim, scopes = found.features, found.red, found.prim, found.scopes
     seed = config.seed
-    red = _stage_pca(features, config.encode, seed, clock, progress)
     z = red.z
-    prim = _stage_primitives(z, features, config.primitives, seed, clock, progress)
     offsets, episodes = features.offsets, features.episodes
     with clock.stage("patterns"):
         pats = build_patterns(prim.labels, offsets, episodes, num_primitives=prim.k)
-    scopes = _stage_scopes(z, offsets, episodes, tasks, config.scope, seed, clock)
     columns = _quality_columns(config.encode)
     quality = _stage_quality(
         reader, episodes, scopes, config.quality, columns, clock, quality_signals
@@ -796,9 +858,9 @@ def _run(
     steps = _Steps(scopes, quality, buckets, ranking)
     tables = _stage_tables(features, prim, pats, steps, segments, config, clock)
     extra = _run_info(
-        red, prim, pats, tables.allocation, features, config, tables.scope_source, buckets, quality
-    )
-    extra.update(_stage_checks(prim, features, segments, reader, tasks, scopes, config, clock))
+        red, prim, pats, tables.allocation, features, config, tables.scope_source, buckets,
+        quality, found.checks, switch,
+    )  # fmt: skip
     log.info(
         "selected %d of %d episodes (K=%d, %d patterns, %d kept)",
         *(tables.selected.size, n_eps, prim.k, pats.num_patterns),
@@ -1066,7 +1128,35 @@ def select_from_dataset(
         tasks=episode_tasks(reader),
         reader=reader,
         quality_signals=quality_signals,
+        encode=_encoder(reader, segmentation, segments, clock, progress, embedding_cache)
+        if wants_auto(config)
+        else None,
     )
+
+
+def _encoder(
+    reader: DatasetReader,
+    segmentation: SegmentationConfig | None,
+    segments: pa.Table,
+    clock: _Clock,
+    progress: ProgressFactory | None,
+    embedding_cache: str | os.PathLike[str] | None,
+) -> Callable[[SelectConfig], SegmentFeatures | StreamedFeatures]:
+    """Encode the same segments with another config's encoder (``--proprio-features
+    auto``'s motion run), kept in the embedding store as the first encoding is."""
+
+    def encode(config: SelectConfig) -> SegmentFeatures | StreamedFeatures:
+        return embed_dataset(
+            reader,
+            config,
+            segmentation,
+            segments=segments,
+            clock=clock,
+            progress=progress,
+            embedding_cache=embedding_cache,
+        )[1]
+
+    return encode
 
 
 def _kept_reader(reader: DatasetReader, config: SelectConfig) -> KeptColumnsReader:

@@ -126,10 +126,21 @@ def _summary(run: RunData, cov: Coverage | None) -> str:
         )
     return (
         '<section id="summary"><h2>Run summary</h2>'
-        f"{_warnings_box(sel.get('warnings'))}"
+        f"{_features_line(sel.get('proprio_features'))}{_warnings_box(sel.get('warnings'))}"
         f'<div class="cards">{"".join(cards)}</div>'
         f'<div class="cols"><div><h3>Run</h3><table class="kv">{kv}</table></div>{timings}</div>'
         f"{_tasks_table(sel.get('tasks'))}{_quality_table(run)}{config_html}</section>"
+    )
+
+
+def _features_line(switch: Any) -> str:
+    """The one line of a run whose proprio features ``auto`` switched to motion
+    (sieve.pipeline.auto_features); nothing otherwise."""
+    if not isinstance(switch, dict) or not switch.get("line"):
+        return ""
+    return (
+        '<p class="notice" id="proprio-features"><b>Proprio features</b>:'
+        f" {_e(str(switch['line']))}.</p>"
     )
 
 

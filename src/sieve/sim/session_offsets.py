@@ -135,26 +135,24 @@ def _episode_states(
 
 
 def primitive_agreement(pool: SessionPool, features: str, *, seed: int = 0) -> dict[str, float]:
-    """Encode ``pool`` with the proprio encoder (``features``: ``pose`` or ``motion``),
-    find primitives as ``sieve select`` does (PCA, K by the criterion, K-Means) and say
+    """Encode ``pool`` with the proprio encoder (``features``: ``pose``, ``motion`` or
+    ``auto``), find primitives as ``sieve select`` does (PCA, K by the criterion, K-Means;
+    with ``auto``, encoding again with motion where the setup check sees sessions) and say
     how much the primitive ids follow the session and the motion class: normalised mutual
     information and adjusted Rand index of the primitive id with each label, over
-    segments, and the K found."""
+    segments, the K found and (``switched``) whether ``auto`` chose motion."""
     from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score
 
-    from sieve.encoders.embed import embed_segments
-    from sieve.encoders.proprio import ProprioEncoder
     from sieve.io.dispatch import open_dataset
     from sieve.pipeline.config import SelectConfig
-    from sieve.pipeline.run import select_from_features
+    from sieve.pipeline.run import select_from_dataset
     from sieve.stages.segmentation import SegmentationConfig, segment_dataset
 
     reader = open_dataset(pool.root)
     table = segment_dataset(reader, SegmentationConfig(gripper=GRIPPER_SPEC))
-    encoder = ProprioEncoder(features=features, gripper=GRIPPER_SPEC)
-    run = select_from_features(
-        embed_segments(reader, table, encoder), 0.5, config=SelectConfig(seed=seed), segments=table
-    )
+    options = {"features": features, "gripper": GRIPPER_SPEC}
+    config = SelectConfig(seed=seed, encoder_options=options)
+    run = select_from_dataset(reader, 0.5, config=config, segments=table)
     seg = run.segments
     episodes = seg.column("episode_index").to_numpy()
     middles = (seg.column("start_frame").to_numpy() + seg.column("end_frame").to_numpy()) // 2
@@ -170,4 +168,5 @@ def primitive_agreement(pool: SessionPool, features: str, *, seed: int = 0) -> d
         "nmi_motion": float(normalized_mutual_info_score(motion, primitive)),
         "ari_session": float(adjusted_rand_score(session, primitive)),
         "ari_motion": float(adjusted_rand_score(motion, primitive)),
+        "switched": float("proprio_features" in run.extra),
     }

@@ -34,7 +34,7 @@ import logging
 import re
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import pairwise
 from typing import TYPE_CHECKING, Any
 
@@ -53,6 +53,7 @@ __all__ = [
     "k_edge_warning",
     "one_segment_warning",
     "session_fields",
+    "session_hit",
     "session_warning",
     "setup_checks",
 ]
@@ -349,10 +350,10 @@ def field_score(
         return None
     pos = _sample(n, seed)
     lab, counts = _subset(np.asarray(labels, np.int64), np.asarray(offsets, np.int64), pos)
-    field = codes[pos]
-    nmi = _nmi(lab, np.repeat(field, counts))
+    group = codes[pos]
+    nmi = _nmi(lab, np.repeat(group, counts))
     rng = np.random.default_rng(seed + 2)
-    chance = [_nmi(lab, np.repeat(rng.permutation(field), counts)) for _ in range(SESSION_SHUFFLES)]
+    chance = [_nmi(lab, np.repeat(rng.permutation(group), counts)) for _ in range(SESSION_SHUFFLES)]
     return BlockScore(
         name,
         nmi,
@@ -378,16 +379,22 @@ def session_fields(metadata: Sequence[Mapping[str, Any]]) -> dict[str, list[Any]
     return out
 
 
-def session_warning(scores: Sequence[BlockScore]) -> SetupWarning | None:
-    """``session-blocks`` for the strongest score that clears both thresholds."""
+def session_hit(scores: Sequence[BlockScore]) -> BlockScore | None:
+    """The strongest score that clears both thresholds (what ``session-blocks`` reports),
+    or None."""
     hits = [
         s
         for s in scores
         if s.excess >= SESSION_EXCESS and s.nmi >= SESSION_RATIO * s.chance and s.nmi > s.chance_max
     ]
-    if not hits:
+    return max(hits, key=lambda s: s.excess) if hits else None
+
+
+def session_warning(scores: Sequence[BlockScore]) -> SetupWarning | None:
+    """``session-blocks`` for the strongest score that clears both thresholds."""
+    top = session_hit(scores)
+    if top is None:
         return None
-    top = max(hits, key=lambda s: s.excess)
     if top.source == "episode blocks":
         where = "contiguous blocks of episode indices"
         if top.blocks:
@@ -416,6 +423,17 @@ class SetupChecks:
 
     warnings: list[SetupWarning]
     numbers: dict[str, Any]
+    session_scores: list[BlockScore] = field(default_factory=list)
+    """Every session score computed (episode blocks, metadata fields)."""
+
+    @property
+    def session_blocks(self) -> BlockScore | None:
+        """The score behind ``session-blocks``, where that warning fired."""
+        return session_hit(self.session_scores)
+
+    def session_score(self, source: str) -> BlockScore | None:
+        """The score of ``source`` (``"episode blocks"`` or a field's name), if computed."""
+        return next((s for s in self.session_scores if s.source == source), None)
 
     def info(self) -> dict[str, Any]:
         return {"warnings": [w.to_dict() for w in self.warnings], "setup_checks": self.numbers}
@@ -509,4 +527,4 @@ def setup_checks(
         "signal": signal,
         "session": [s.to_dict() for s in scores],
     }
-    return SetupChecks(warnings, numbers)
+    return SetupChecks(warnings, numbers, scores)

@@ -17,7 +17,7 @@ import os
 import threading
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
-from types import MappingProxyType, TracebackType
+from types import TracebackType
 from typing import Any
 
 import numpy as np
@@ -47,8 +47,6 @@ __all__ = ["EpisodeInfo", "FeatureInfo", "LeRobotReader", "VideoRef", "open_lero
 
 logger = logging.getLogger(__name__)
 
-# the episode_metadata of every LeRobot episode (read-only, so one for all)
-_NO_METADATA: Mapping[str, Any] = MappingProxyType({})
 
 
 def _column_to_numpy(column: pa.ChunkedArray | pa.Array, name: str, what: str) -> np.ndarray:
@@ -217,6 +215,8 @@ class LeRobotReader:
         #: thread reading a few blocks ahead, N > 1 threads reading a data file each
         self.read_workers = default_read_workers()
         self._largest_rows: int | None = None
+        # episode -> its session fields of meta/episodes, read on first use
+        self._session_fields: dict[int, dict[str, Any]] | None = None
 
     # --- metadata (the table's) -----------------------------------------------------
     @property
@@ -274,6 +274,17 @@ class LeRobotReader:
     def episode_task(self, ep: int) -> str:
         return self.table.episode_task(ep)
 
+    def episode_metadata(self, ep: int) -> dict[str, Any]:
+        """The episode's fields of ``meta/episodes`` that name a recording session or time
+        (``session``, ``date``, ``recorded_at``, ...; sieve.io.lerobot.session_fields),
+        for the session check of ``sieve select``; empty where the dataset has none."""
+        self.episode(ep)  # raises, naming the episode, when it does not exist
+        if self._session_fields is None:
+            from sieve.io.lerobot.session_fields import read_session_fields
+
+            self._session_fields = read_session_fields(self.root, self.version)
+        return dict(self._session_fields.get(int(ep), {}))
+
     def summary(self) -> dict[str, Any]:
         """A JSON-able description of the dataset."""
         return self.table.summary(
@@ -290,6 +301,7 @@ class LeRobotReader:
         view = LeRobotReader(
             self.table.restrict(episodes, self.fingerprint()), version=self.version, info=self.info
         )
+        view._session_fields = self._session_fields
         view.read_workers = self.read_workers
         return view
 
@@ -317,11 +329,6 @@ class LeRobotReader:
     def tfds_id(self, ep: int) -> str | None:
         """Not a TFDS dataset: no id."""
         return None
-
-    def episode_metadata(self, ep: int) -> Mapping[str, Any]:
-        """LeRobot stores no per-episode metadata fields: empty."""
-        self.table.episode(ep)
-        return _NO_METADATA
 
     def gripper_convention(self) -> GripperConvention | None:
         """LeRobot has no format convention for the gripper (it is detected)."""
