@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from sklearn.metrics import normalized_mutual_info_score
@@ -110,7 +111,8 @@ def test_pose_and_motion_force_one_set(
 
 def test_without_sessions_auto_is_pose(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     pool = write_session_pool(tmp_path / "ds", offset_scale=0.0, seed=1)
-    _select(pool.root, tmp_path / "auto", capsys)
+    text = _select(pool.root, tmp_path / "auto", capsys, "--proprio-features", "auto")
+    assert "motion instead of pose" not in text
     _select(pool.root, tmp_path / "pose", capsys, "--proprio-features", "pose")
     auto, pose = _doc(tmp_path / "auto"), _doc(tmp_path / "pose")
     assert "proprio_features" not in auto
@@ -193,3 +195,25 @@ def test_sessions_that_motion_does_not_remove_keep_the_warning(
     assert "session-blocks" in [w["code"] for w in doc["warnings"]]
     assert "warning (session-blocks)" in text
     assert text.count("motion instead of pose") == 1
+
+
+def test_a_session_field_of_the_dataset_makes_auto_switch(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # sessions shuffled over the episode indices: no block of episodes shows them
+    pool = write_session_pool(tmp_path / "ds", seed=0, interleaved=True)
+    _select(pool.root, tmp_path / "no-field", capsys)
+    assert "proprio_features" not in _doc(tmp_path / "no-field")
+    assert _agreement(pool, tmp_path / "no-field")[1] > 0.5  # pose follows the sessions
+    # the recording script's session column in meta/episodes names them
+    [path] = sorted((pool.root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+    table = pq.read_table(path)
+    days = pa.array([f"2024-05-0{1 + int(s)}T09:00:00" for s in pool.session])
+    pq.write_table(table.append_column("recorded_at", days), path)
+    _select(pool.root, tmp_path / "auto", capsys)
+    switch = _doc(tmp_path / "auto")["proprio_features"]
+    assert switch["pose"]["source"] == "recorded_at"
+    assert "the episodes' 'recorded_at' field" in switch["line"]
+    nmi_motion, nmi_session = _agreement(pool, tmp_path / "auto")
+    assert nmi_motion > 0.7
+    assert nmi_session < 0.2

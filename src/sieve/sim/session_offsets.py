@@ -68,12 +68,15 @@ def write_session_pool(
     noise: float = 0.005,
     seed: int = 0,
     fps: int = 10,
+    interleaved: bool = False,
 ) -> SessionPool:
     """Write the pool at ``root`` (a LeRobot v3.0 dataset; see the module docstring).
 
     ``sessions``: episodes per session, in recording order. ``offset_scale``: the standard
     deviation of each session's offset of each idle dimension; ``amplitude``: how far a
     segment moves the arm (norm of its direction); ``noise``: per-frame noise of every dim.
+    ``interleaved``: the sessions' episodes are shuffled over the episode indices (no
+    contiguous blocks; only a session field in the metadata can show them).
     """
     from sieve.io.lerobot.writer import LeRobotV3Writer
 
@@ -86,6 +89,8 @@ def write_session_pool(
     directions *= amplitude / np.linalg.norm(directions, axis=1, keepdims=True)
     offsets = rng.normal(scale=offset_scale, size=(len(sessions), _IDLE.stop - _IDLE.start))
     session = np.repeat(np.arange(len(sessions)), [int(n) for n in sessions])
+    if interleaved:
+        session = rng.permutation(session)
     features = {
         "observation.state": {"dtype": "float32", "shape": [_DIM], "names": _NAMES},
         "action": {"dtype": "float32", "shape": [_DIM], "names": _NAMES},
