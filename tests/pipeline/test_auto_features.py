@@ -20,6 +20,7 @@ from sklearn.metrics import normalized_mutual_info_score
 
 from sieve.cli import main
 from sieve.io.lerobot.writer import LeRobotV3Writer
+from sieve.pipeline.mixture_primitives import feature_store
 from sieve.sim.session_offsets import SessionPool, write_session_pool
 
 
@@ -145,6 +146,16 @@ def test_a_rerun_reuses_both_encodings(
     assert shards() == before  # both stores read back, no shard written again
     assert sorted((out / "embeddings").iterdir()) == stores
     assert _doc(out)["selected_episodes"] == first
+    # a mixture's shared primitives read the store of the features the run selected with
+    found = feature_store(out, _doc(out))
+    assert found is not None
+    assert found[1]["settings"]["features"] == "motion"
+    assert found[1]["settings"]["dim"] == _doc(out)["feature_dim"]
+    as_pose = _doc(out)
+    as_pose["config"]["encoder_options"]["features"] = "pose"
+    found = feature_store(out, as_pose)
+    assert found is not None
+    assert "features" not in found[1]["settings"]  # the pose store
 
 
 def _two_way_pool(root: Path, seed: int = 0) -> Path:

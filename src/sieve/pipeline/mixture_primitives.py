@@ -69,11 +69,25 @@ def feature_store(
         "encoder": selection.get("config", {}).get("encoder"),
         "segmentation": segmentation_hash(spans),
     }
+    # a run of --proprio-features auto that switched keeps both encodings: the one its
+    # config names (motion) is the one it selected with
+    features = selection.get("config", {}).get("encoder_options", {}).get("features")
     for key_file in sorted(root.glob("*/key.json")):
         key = json.loads(key_file.read_text(encoding="utf-8"))
-        if all(key.get(k) == v for k, v in wanted.items()):
+        if all(key.get(k) == v for k, v in wanted.items()) and _same_features(key, features):
             return key_file.parent, key
     return None
+
+
+def _same_features(key: dict[str, Any], features: Any) -> bool:
+    """Whether a store's key holds the proprio feature set ``features`` (the run config's
+    ``features`` option: ``motion``, or pose where it is ``pose``, ``auto`` or not given).
+    Other encoders have no feature sets."""
+    settings = key.get("settings") or {}
+    if settings.get("name") != "proprio":
+        return True
+    wanted = "motion" if features == "motion" else "pose"
+    return settings.get("features", "pose") == wanted
 
 
 def _layout(selection: dict[str, Any], key: dict[str, Any] | None) -> tuple[Any, ...]:
