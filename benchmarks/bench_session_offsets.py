@@ -10,6 +10,10 @@ motion class, the K found and on how many pools ``auto`` switched to motion::
 
     OMP_NUM_THREADS=1 python benchmarks/bench_session_offsets.py \\
         --out benchmarks/results/session_offsets.md
+
+``--interleaved`` shuffles the sessions over the episode indices and records them in a
+``recorded_at`` column of ``meta/episodes`` (no block of episodes shows them; only that
+field can).
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ import numpy as np
 from _out import emit
 
 import sieve
-from sieve.sim.session_offsets import primitive_agreement, write_session_pool
+from sieve.sim.session_offsets import add_session_field, primitive_agreement, write_session_pool
 
 _KEYS = ("nmi_session", "nmi_motion", "ari_session", "ari_motion", "k")
 
@@ -56,6 +60,11 @@ def main() -> None:
     p.add_argument("--scales", type=float, nargs="+", default=[0.0, 0.3, 0.6])
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--speed", type=int, default=0, metavar="N", help="also time N episodes")
+    p.add_argument(
+        "--interleaved",
+        action="store_true",
+        help="sessions shuffled over the episode indices, named by a recorded_at column",
+    )
     args = p.parse_args()
     if args.speed:
         emit(_speed(args.speed), None)
@@ -72,8 +81,13 @@ def main() -> None:
             per: dict[str, list[dict[str, float]]] = {"pose": [], "motion": [], "auto": []}
             for seed in range(args.seeds):
                 pool = write_session_pool(
-                    Path(tmp) / f"s{scale:g}-{seed}", offset_scale=scale, seed=seed
+                    Path(tmp) / f"s{scale:g}-{seed}",
+                    offset_scale=scale,
+                    seed=seed,
+                    interleaved=args.interleaved,
                 )
+                if args.interleaved:
+                    add_session_field(pool)
                 for features, out in per.items():
                     out.append(primitive_agreement(pool, features, seed=seed))
             for features, out in per.items():
@@ -87,12 +101,21 @@ def main() -> None:
     lines += [
         "",
         f"Mean (min-max) over pool seeds 0-{args.seeds - 1}; 40 episodes of 3 segments,"
-        " 4 motion classes, sessions of 10, 20 and 10 episodes; noise 0.005 on every dim;"
-        f" {time.perf_counter() - t0:.0f} s.",
+        " 4 motion classes, sessions of 10, 20 and 10 episodes"
+        + (
+            " shuffled over the episode indices and named by a `recorded_at` column"
+            if args.interleaved
+            else ""
+        )
+        + f"; noise 0.005 on every dim; {time.perf_counter() - t0:.0f} s.",
         "",
         "Command: `OMP_NUM_THREADS=1 python benchmarks/bench_session_offsets.py"
         f" --seeds {args.seeds} --scales {' '.join(f'{s:g}' for s in args.scales)}"
-        " --out benchmarks/results/session_offsets.md`",
+        + (
+            " --interleaved --out benchmarks/results/session_offsets_interleaved.md`"
+            if args.interleaved
+            else " --out benchmarks/results/session_offsets.md`"
+        ),
     ]
     emit(lines, args.out)
 

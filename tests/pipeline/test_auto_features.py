@@ -13,7 +13,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from sklearn.metrics import normalized_mutual_info_score
@@ -21,7 +20,7 @@ from sklearn.metrics import normalized_mutual_info_score
 from sieve.cli import main
 from sieve.io.lerobot.writer import LeRobotV3Writer
 from sieve.pipeline.mixture_primitives import feature_store
-from sieve.sim.session_offsets import SessionPool, write_session_pool
+from sieve.sim.session_offsets import SessionPool, add_session_field, write_session_pool
 
 
 def _select(root: Path, out: Path, capsys: pytest.CaptureFixture[str], *extra: str) -> str:
@@ -217,10 +216,7 @@ def test_a_session_field_of_the_dataset_makes_auto_switch(
     assert "proprio_features" not in _doc(tmp_path / "no-field")
     assert _agreement(pool, tmp_path / "no-field")[1] > 0.5  # pose follows the sessions
     # the recording script's session column in meta/episodes names them
-    [path] = sorted((pool.root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
-    table = pq.read_table(path)
-    days = pa.array([f"2024-05-0{1 + int(s)}T09:00:00" for s in pool.session])
-    pq.write_table(table.append_column("recorded_at", days), path)
+    add_session_field(pool, "recorded_at")
     _select(pool.root, tmp_path / "auto", capsys)
     switch = _doc(tmp_path / "auto")["proprio_features"]
     assert switch["pose"]["source"] == "recorded_at"

@@ -25,7 +25,13 @@ import numpy as np
 
 from sieve.errors import ConfigError
 
-__all__ = ["GRIPPER_SPEC", "SessionPool", "primitive_agreement", "write_session_pool"]
+__all__ = [
+    "GRIPPER_SPEC",
+    "SessionPool",
+    "add_session_field",
+    "primitive_agreement",
+    "write_session_pool",
+]
 
 _ARM = slice(0, 6)
 _GRIPPER = 6
@@ -114,6 +120,29 @@ def write_session_pool(
             spans[ep] = [(int(e - n), int(e)) for e, n in zip(ends, lengths, strict=True)]
             motion[ep] = [int(c) for c in classes]
     return SessionPool(Path(root), session, spans, motion)
+
+
+def add_session_field(pool: SessionPool, name: str = "recorded_at") -> None:
+    """Record each episode's session in ``meta/episodes`` as a recording script would: a
+    column ``name`` holding the session's day and a time of day (``2024-05-01T09:00:00``
+    for session 0, the next day for session 1, ...), which the LeRobot reader hands to the
+    session check (sieve.io.lerobot.session_fields)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from sieve.io.atomic import atomic_path
+
+    [path] = sorted((pool.root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+    table = pq.read_table(path)
+    if name in table.column_names:
+        raise ConfigError(f"{path} has a column {name!r} already; choose another name")
+    session = {ep: int(pool.session[ep]) for ep in range(len(pool.session))}
+    days = [
+        f"2024-05-{1 + session[int(ep)]:02d}T09:00:00"
+        for ep in table.column("episode_index").to_pylist()
+    ]
+    with atomic_path(path) as tmp:
+        pq.write_table(table.append_column(name, pa.array(days)), tmp)
 
 
 def _episode_states(
