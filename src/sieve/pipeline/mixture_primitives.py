@@ -87,7 +87,7 @@ def _same_features(key: dict[str, Any], features: Any) -> bool:
     if settings.get("name") != "proprio":
         return True
     wanted = "motion" if features == "motion" else "pose"
-    return settings.get("features", "pose") == wanted
+    return bool(settings.get("features", "pose") == wanted)
 
 
 def _layout(selection: dict[str, Any], key: dict[str, Any] | None) -> tuple[Any, ...]:
