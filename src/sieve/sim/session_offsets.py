@@ -185,7 +185,7 @@ def primitive_agreement(pool: SessionPool, features: str, *, seed: int = 0) -> d
     reader = open_dataset(pool.root)
     table = segment_dataset(reader, SegmentationConfig(gripper=GRIPPER_SPEC))
     options = {"features": features, "gripper": GRIPPER_SPEC}
-    config = SelectConfig(seed=seed, encoder_options=options)
+    config = SelectConfig.from_options(seed=seed, encoder_options=options)
     run = select_from_dataset(reader, 0.5, config=config, segments=table)
     seg = run.segments
     episodes = seg.column("episode_index").to_numpy()
