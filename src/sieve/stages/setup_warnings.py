@@ -469,12 +469,13 @@ def _metadata_scores(
     seed: int,
 ) -> list[BlockScore]:
     """Scores of the per-episode metadata fields named like a session, where the reader
-    gives episode metadata (``episode_metadata(ep)``; LeRobot's is empty)."""
+    gives episode metadata (``episode_metadata(ep)``: RLDS ``episode_metadata``, LeRobot's
+    session and date fields of ``meta/episodes``)."""
     if reader is None or not len(episodes):
         return []
     try:
         # the fields are those of the first episode's metadata (session_fields): none there,
-        # none to read (every LeRobot episode's is empty)
+        # none to read (a LeRobot dataset without session fields gives none)
         if not reader.episode_metadata(int(episodes[0])):
             return []
         metadata = [reader.episode_metadata(int(e)) for e in episodes]

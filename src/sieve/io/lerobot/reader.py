@@ -48,7 +48,6 @@ __all__ = ["EpisodeInfo", "FeatureInfo", "LeRobotReader", "VideoRef", "open_lero
 logger = logging.getLogger(__name__)
 
 
-
 def _column_to_numpy(column: pa.ChunkedArray | pa.Array, name: str, what: str) -> np.ndarray:
     """A parquet column as (T,) or (T, d...) numpy."""
     if isinstance(column, pa.ChunkedArray):
