@@ -36,8 +36,8 @@ test-foreign: $(BIN)/.test-installed
 		tests/io/test_foreign_files.py tests/io/test_hostile_datasets.py
 
 lint: $(BIN)/.test-installed
-	$(BIN)/ruff check src tests benchmarks
-	$(BIN)/ruff format --check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks research
+	$(BIN)/ruff format --check src tests benchmarks research
 	$(BIN)/mypy
 
 clean-venv:

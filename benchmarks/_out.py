@@ -1,34 +1,18 @@
 """What the benchmark scripts share: printing their table and writing it to ``--out``
-whole or not at all."""
+whole or not at all (the functions live in :mod:`sieve.bench.tables`, which the
+scripts under ``research/`` use too)."""
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
+from sieve.bench.tables import emit_lines as emit
+from sieve.bench.tables import markdown_table
 
-def write_out(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename, so a killed run
-    never leaves half a table."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def emit(lines: list[str], out: Path | None) -> None:
-    """Print the table ``lines`` and, when ``out`` is given, write them there too."""
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if out is not None:
-        write_out(out, text)
+__all__ = ["emit", "print_table"]
 
 
 def print_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
     """Print a markdown table: the header, its rule, then one line per row."""
-    print("| " + " | ".join(header) + " |")
-    print("|" + "---|" * len(header))
-    for r in rows:
-        print("| " + " | ".join(str(c) for c in r) + " |")
+    print(markdown_table(header, rows))

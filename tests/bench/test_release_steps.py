@@ -35,8 +35,8 @@ def test_a_pool_without_release_ends_each_demonstration_at_its_first_success(tmp
     def say(_msg: str) -> None:
         pass
 
-    root_default = runner._build_pool(default, tmp_path / "out", say)
-    root_none = runner._build_pool(none, tmp_path / "out", say)
+    root_default = runner.build_pool(default, tmp_path / "out", say)
+    root_none = runner.build_pool(none, tmp_path / "out", say)
     # the default pool keeps the key it had before the option existed
     key = asdict(default.pool)
     for name in ("task_text", "empty_task_fraction", "release_steps"):

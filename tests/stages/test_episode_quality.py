@@ -18,7 +18,7 @@ from sieve.errors import ConfigError
 from sieve.io.dispatch import open_dataset
 from sieve.io.lerobot.writer import LeRobotV3Writer
 from sieve.stages.episode_quality import (
-    _end_state_hits,
+    end_state_hits,
     episode_quality,
     flag_episodes,
     rough_or_long,
@@ -308,8 +308,8 @@ def test_end_state_within_the_task_catches_what_the_pooled_scaling_misses() -> N
     last = np.hstack([layout, final])
     broke_off = np.array([3, 11, 25])
     last[broke_off, 4:] += 0.3
-    pooled = _end_state_hits(last, scope, 3.0, "pool")
-    within = _end_state_hits(last, scope, 3.0, "task")
+    pooled = end_state_hits(last, scope, 3.0, "pool")
+    within = end_state_hits(last, scope, 3.0, "task")
     assert not pooled[broke_off].any()
     assert within[broke_off].all()
     assert int(within.sum()) == len(broke_off)  # and nothing else

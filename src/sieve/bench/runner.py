@@ -39,7 +39,7 @@ from sieve.bench.tables import (
 from sieve.errors import SieveError
 from sieve.io.atomic import write_text_atomic
 
-__all__ = ["BenchResult", "pool_path", "run_benchmark", "task_rollouts"]
+__all__ = ["BenchResult", "build_pool", "pool_path", "run_benchmark", "task_rollouts"]
 
 logger = logging.getLogger(__name__)
 
@@ -87,7 +87,7 @@ def pool_path(config: BenchConfig, out_dir: Path) -> Path:
     return out_dir / "pool" / f"metaworld-{_digest(pool_cfg)}"
 
 
-def _build_pool(config: BenchConfig, out_dir: Path, say: Progress) -> Path:
+def build_pool(config: BenchConfig, out_dir: Path, say: Progress) -> Path:
     """The pool of ``config`` under ``out_dir``: reused where it is there, else generated."""
     from sieve.sim.annotations import TaskTextStyle
     from sieve.sim.generate import generate_metaworld_dataset
@@ -429,7 +429,7 @@ def _setup_pool(
     """The pool (one dataset, or the union of ``[[pool.sources]]``), how a method's episodes
     are chosen from it, and the pool's name in the policies' cache keys."""
     if not config.pool.sources:
-        pool_root = _build_pool(config, out_dir, say)
+        pool_root = build_pool(config, out_dir, say)
 
         def choose(method: str, budget: float, seed: int) -> list[int]:
             return _select(config, pool_root, method, budget, seed, out_dir)

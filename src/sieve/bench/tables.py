@@ -6,15 +6,20 @@ import math
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from scipy import stats
 
+from sieve.io.atomic import write_text_atomic
+
 __all__ = [
     "SummaryRow",
+    "emit_lines",
     "format_markdown",
     "format_paired",
+    "markdown_table",
     "mean_ci",
     "noise_floor",
     "paired_differences",
@@ -169,3 +174,20 @@ def noise_floor(rows: Iterable[dict[str, Any]]) -> dict[str, Any]:
         "max_abs_seed_difference": float(np.max(gaps)) if gaps else 0.0,
         "subsets": int(sum(len({s for s, _ in v}) for v in reps.values())),
     }
+
+
+def markdown_table(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
+    """A markdown table: the header, its rule, then one line per row (cells by ``str``)."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def emit_lines(lines: Sequence[str], out: Path | None) -> None:
+    """Print ``lines`` and, when ``out`` is given, also write them there whole or not at
+    all (a temporary file renamed into place), so a killed run never leaves half a table."""
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(out, text)

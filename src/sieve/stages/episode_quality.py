@@ -26,7 +26,7 @@ and, with the extended signals (``quality_budget``):
                an attempt that ends somewhere else than its peers' (a drop, an abort).
                ``end_state="pool"`` (sieve-plus) scales each dimension by its spread over
                the whole pool, so where layouts vary more than a break-off moves the
-               state it catches few (benchmarks/results/failed_demos.md);
+               state it catches few (research/results/failed_demos.md);
                ``end_state="task"`` scales each dimension by its spread within the scope
                (1.4826 x its median absolute deviation, at least 1e-3 in the state's own
                units) and takes the mean of those deviations;
@@ -58,6 +58,7 @@ __all__ = [
     "SUCCESS_COLUMNS",
     "QualityReport",
     "QualitySignals",
+    "end_state_hits",
     "episode_quality",
     "flag_episodes",
     "read_quality_signals",
@@ -321,7 +322,7 @@ def _timeout_hits(lengths: np.ndarray, scope: np.ndarray) -> np.ndarray:
     return hit
 
 
-def _end_state_hits(
+def end_state_hits(
     last_states: np.ndarray, scope: np.ndarray, cutoff: float, scale: str = "pool"
 ) -> np.ndarray:
     """Episodes whose scaled last state is unusually far from their scope's median one
@@ -370,7 +371,7 @@ def _extended_hits(
     z_still = _robust_z(still, scope, _SPREAD_FLOOR)
     hits["stall"] = (z_still > cutoff) & (still > 0.1)
     if signals.last_states is not None:
-        hits["end-state"] = _end_state_hits(signals.last_states, scope, cutoff, end_state)
+        hits["end-state"] = end_state_hits(signals.last_states, scope, cutoff, end_state)
     if outcome_col is not None and signals.outcome_known:
         hits["failed"] = signals.failed
     return hits

@@ -13,10 +13,10 @@ observed: a small value says the best other row is probably truly ahead. With si
 repetitions the bootstrap somewhat understates the spread (by a factor of about 5/6 in
 variance), so both probabilities are, if anything, low.
 
-    python benchmarks/criterion_noise.py --method sieve-plus \\
-        --scenario tail benchmarks/results/metaworld_tail/results.json \\
-        --scenario longtail benchmarks/results/metaworld_longtail_sqrt/results.json \\
-            benchmarks/results/metaworld_longtail/results.json
+    python research/criterion_noise.py --method sieve-plus \\
+        --scenario tail research/results/metaworld_tail/results.json \\
+        --scenario longtail research/results/metaworld_longtail_sqrt/results.json \\
+            research/results/metaworld_longtail/results.json
 
 Files of one scenario are merged as ``pair_results.py`` merges them (the first file that
 has a method wins). The oracle and ``full`` are not selection methods and are left out.

@@ -8,8 +8,8 @@ explain the ``imbalanced`` scenario, where door-open-v3 gets worse the more of i
 demonstrations are kept (docs/benchmark.md, "Why imbalanced is a tie"); an analysis after
 the fact, not a protocol: the scenario's reported numbers keep every task.
 
-    python benchmarks/analyse_task_counts.py --task door-open-v3 \\
-        benchmarks/results/metaworld_imbalanced benchmarks/results/metaworld_imbalanced_0.3
+    python research/analyse_task_counts.py --task door-open-v3 \\
+        research/results/metaworld_imbalanced research/results/metaworld_imbalanced_0.3
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Does ``--proprio-features auto`` leave the stored Meta-World selections as they were?
 
 For every scenario named (default: every built-in ``bench_*.toml`` and the blind scenario
-``benchmarks/configs/motion_blind.toml``), on the scenario's own pool, budgets and
+``research/configs/motion_blind.toml``), on the scenario's own pool, budgets and
 selection seeds, selects with ``sieve-plus`` and ``sieve`` twice, with the options the
 benchmark runner uses (sieve.bench.runner): once with the default features (``auto``) and
 once with ``pose`` forced, the features every stored row was measured with. Prints one
@@ -10,11 +10,11 @@ check's score of the pose primitives, and whether the two selections are identic
 they are, the stored paired rows stand for the new default unchanged (paired difference 0).
 
 The pool is looked up under ``--work SCENARIO/`` (where ``sieve bench metaworld --out`` or
-benchmarks/bench_motion_metaworld.py put it); ``--generate`` makes a missing one (minutes
+research/bench_motion_metaworld.py put it); ``--generate`` makes a missing one (minutes
 each), otherwise the scenario is listed as not checked::
 
-    OMP_NUM_THREADS=1 python benchmarks/bench_auto_features.py --work /tmp/motion_runs \\
-        --out benchmarks/results/auto_features.md
+    OMP_NUM_THREADS=1 python research/bench_auto_features.py --work /tmp/motion_runs \\
+        --out research/results/auto_features.md
 """
 
 from __future__ import annotations
@@ -25,10 +25,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from _out import emit
-
 from sieve.bench.config import BenchConfig, load_bench_config
-from sieve.bench.runner import _build_pool, pool_path
+from sieve.bench.runner import build_pool, pool_path
+from sieve.bench.tables import emit_lines as emit
 from sieve.configs import __file__ as _configs_init
 
 _METHODS = ("sieve-plus", "sieve")
@@ -124,7 +123,7 @@ def main() -> None:
         if work is None and not args.generate:
             missing.append(name)
             continue
-        pool = _build_pool(config, work or args.work / name, print)
+        pool = build_pool(config, work or args.work / name, print)
         rows += _check(name, config, pool, print)
     lines = [
         "| scenario | method | budget | seed | auto fired? | pose session NMI/chance"
@@ -137,7 +136,7 @@ def main() -> None:
     ]
     if missing:
         lines.append(f"Not checked (no pool under --work, not generated): {', '.join(missing)}.")
-    command = "OMP_NUM_THREADS=1 python benchmarks/bench_auto_features.py --work WORK"
+    command = "OMP_NUM_THREADS=1 python research/bench_auto_features.py --work WORK"
     if args.scenarios:
         command += " --scenarios " + " ".join(args.scenarios)
     lines += ["", f"Command: `{command}{' --generate' if args.generate else ''}`"]

@@ -2,13 +2,13 @@
 
 Runs ``--method`` (default ``sieve-plus``) alone on the scenario's pool, seeds and recipe,
 with ``encoder_options = {"features": FEATURES}``, and stores its rows under the name
-``METHOD-FEATURES`` so that ``benchmarks/pair_results.py`` pairs them with the scenario's
+``METHOD-FEATURES`` so that ``research/pair_results.py`` pairs them with the scenario's
 stored rows (same selection and training seeds)::
 
-    OMP_NUM_THREADS=1 python benchmarks/bench_motion_metaworld.py --config polluted \\
-        --out /tmp/motion/polluted --save benchmarks/results/metaworld_polluted_motion
-    python benchmarks/pair_results.py benchmarks/results/metaworld_polluted_motion/results.json \\
-        benchmarks/results/metaworld_polluted/results.json \\
+    OMP_NUM_THREADS=1 python research/bench_motion_metaworld.py --config polluted \\
+        --out /tmp/motion/polluted --save research/results/metaworld_polluted_motion
+    python research/pair_results.py research/results/metaworld_polluted_motion/results.json \\
+        research/results/metaworld_polluted/results.json \\
         --method sieve-plus-motion --against sieve-plus random
 
 ``--out`` holds the pool, selections and policies (large; keep it out of the repository);

@@ -14,9 +14,9 @@ simulator writes, and its ``selections/``) and prints three tables:
 
 An analysis after the fact, written before ``--end-state task`` existed, when
 `degraded`'s selections turned out to keep more than the budget's share of the failed
-demonstrations, which no flag caught (benchmarks/results/failed_demos.md).
+demonstrations, which no flag caught (research/results/failed_demos.md).
 
-    python benchmarks/analyse_failed_demos.py runs/degraded --cutoff 3
+    python research/analyse_failed_demos.py runs/degraded --cutoff 3
 """
 
 from __future__ import annotations
@@ -27,10 +27,10 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
-from _out import print_table
 
 import sieve
-from sieve.stages.episode_quality import _end_state_hits, read_quality_signals
+from sieve.bench.tables import markdown_table
+from sieve.stages.episode_quality import end_state_hits, read_quality_signals
 
 
 def main() -> None:
@@ -67,7 +67,7 @@ def main() -> None:
             [k, int(m.sum()), int((~ok[m]).sum()), flagged] + [per[r] for r in reason_names]
         )
     print(f"## {args.run}: the guard's flags ({first_path.parent.name}, scoped by task)\n")
-    print_table(["kind", "episodes", "not successful", "flagged", *reason_names], rows)
+    print(markdown_table(["kind", "episodes", "not successful", "flagged", *reason_names], rows))
     print()
 
     reader = sieve.open_dataset(pool)
@@ -75,8 +75,8 @@ def main() -> None:
     if signals.last_states is None:
         raise SystemExit(f"{pool}: no observation.state column")
     last = np.asarray(signals.last_states, dtype=np.float64)
-    current = _end_state_hits(last, task, args.cutoff)
-    alternative = _end_state_hits(last, task, args.cutoff, "task")
+    current = end_state_hits(last, task, args.cutoff)
+    alternative = end_state_hits(last, task, args.cutoff, "task")
     rows = [
         [
             k,
@@ -89,7 +89,7 @@ def main() -> None:
     rows.append(["all", len(kind), int(current.sum()), int(alternative.sum())])
     print(f"## end-state at cutoff {args.cutoff:g}: as computed, and scaled within each task\n")
     header = ["kind", "episodes", "flagged as computed", "flagged, scaled within the task"]
-    print_table(header, rows)
+    print(markdown_table(header, rows))
     print()
 
     rows = []
@@ -101,7 +101,7 @@ def main() -> None:
             + [f"{kept_np[kind == k].mean():.2f}" for k in kinds]
         )
     print("## share of each kind kept (kept / in the pool)\n")
-    print_table(["selection", "kept", *kinds], rows)
+    print(markdown_table(["selection", "kept", *kinds], rows))
     print()
 
 

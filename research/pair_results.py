@@ -6,7 +6,7 @@ reproduces every row exactly (the benchmark's own tables say so, and rerunning `
 digit). A new method can therefore be run alone and paired, repetition by repetition
 (selection seed, training seed), with the methods of a stored run of the same scenario:
 
-    python benchmarks/pair_results.py NEW_RUN/results.json STORED/results.json [...] \
+    python research/pair_results.py NEW_RUN/results.json STORED/results.json [...] \
         --method sieve-plus-cross-local --against random sieve-plus sieve-plus-cross
 
 The stored runs must use the same pool, training and evaluation settings (checked: every

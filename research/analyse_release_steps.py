@@ -9,7 +9,7 @@ layouts for each. On ``imbalanced``'s door-open the policy trained on the record
 demonstrations lets go of the handle short of the success line, and more often the more
 demonstrations it has (docs/benchmark.md, "Why `imbalanced` is a tie").
 
-    python benchmarks/analyse_release_steps.py --config imbalanced --task door-open-v3 \\
+    python research/analyse_release_steps.py --config imbalanced --task door-open-v3 \\
         --counts 6 12 23 45 --training-seeds 0 1 --out /tmp/release
 
 The pool is generated under ``--out`` (or reused from there: the benchmark's own cache,
@@ -47,7 +47,7 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
 
     config = load_bench_config(args.config)
-    root = runner._build_pool(config, args.out, print)
+    root = runner.build_pool(config, args.out, print)
     pool = runner._load_pool(root, config.pool.tasks)
     success_step = {
         int(e): int(s)

@@ -8,8 +8,8 @@ offset scale, the mean over pool seeds of the normalised mutual information (NMI
 adjusted Rand index (ARI) of the primitive id with the session and with the segment's
 motion class, the K found and on how many pools ``auto`` switched to motion::
 
-    OMP_NUM_THREADS=1 python benchmarks/bench_session_offsets.py \\
-        --out benchmarks/results/session_offsets.md
+    OMP_NUM_THREADS=1 python research/bench_session_offsets.py \\
+        --out research/results/session_offsets.md
 
 ``--interleaved`` shuffles the sessions over the episode indices and records them in a
 ``recorded_at`` column of ``meta/episodes`` (no block of episodes shows them; only that
@@ -24,9 +24,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _out import emit
 
 import sieve
+from sieve.bench.tables import emit_lines as emit
 from sieve.sim.session_offsets import add_session_field, primitive_agreement, write_session_pool
 
 _KEYS = ("nmi_session", "nmi_motion", "ari_session", "ari_motion", "k")
@@ -109,12 +109,12 @@ def main() -> None:
         )
         + f"; noise 0.005 on every dim; {time.perf_counter() - t0:.0f} s.",
         "",
-        "Command: `OMP_NUM_THREADS=1 python benchmarks/bench_session_offsets.py"
+        "Command: `OMP_NUM_THREADS=1 python research/bench_session_offsets.py"
         f" --seeds {args.seeds} --scales {' '.join(f'{s:g}' for s in args.scales)}"
         + (
-            " --interleaved --out benchmarks/results/session_offsets_interleaved.md`"
+            " --interleaved --out research/results/session_offsets_interleaved.md`"
             if args.interleaved
-            else " --out benchmarks/results/session_offsets.md`"
+            else " --out research/results/session_offsets.md`"
         ),
     ]
     emit(lines, args.out)
