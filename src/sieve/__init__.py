@@ -34,6 +34,7 @@ _old_paths.install()  # 0.2's module paths, until 0.4
 # public name -> module that defines it
 _LAZY = {
     "open_dataset": "sieve.io.dispatch",
+    "DatasetReader": "sieve.io.protocol",
     "LeRobotReader": "sieve.io.lerobot",
     "LeRobotV3Writer": "sieve.io.lerobot",
     "export_subset": "sieve.io.lerobot",
