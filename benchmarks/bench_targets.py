@@ -1,14 +1,16 @@
 """The speed targets of `sieve select DATASET` with default flags, beside an older tree.
 
 Runs ``sieve select DATASET --budget 0.5 --method M --out DIR --no-progress`` (nothing
-else: default K search, encoder, PCA) in a fresh interpreter per run, on the synthetic
+else: default K search, encoder, PCA; ``M`` is ``sieve``, the paper's method and 0.3's
+default, or ``sieve-plus``, 0.4's default) in a fresh interpreter per run, on the synthetic
 numeric datasets of ``bench_select_dataset.py`` (50 frames an episode, an 8-dim state and
 a 7-dim action whose gripper closes over the middle third: 3 segments an episode; task
 ids = episodes / 3.3), and, with ``--old-src``, the same command with an older checkout's
 ``src`` first on the import path, one after the other on the same dataset. Prints one
 markdown row per run: wall seconds, CPU seconds (user + system of the run's process: on a
 shared machine the wall time grows with the load, the CPU time much less), peak resident
-memory, and whether the target holds. The load average is printed before every row.
+memory, and whether the target holds on either clock. The load average is printed before
+every row.
 
 Targets (numeric LeRobot v3.0 in both row-group layouts unless said otherwise):
 
@@ -20,8 +22,8 @@ Targets (numeric LeRobot v3.0 in both row-group layouts unless said otherwise):
     python benchmarks/bench_targets.py --old-src OLD_CHECKOUT/src --keep DATA_DIR
     python benchmarks/bench_targets.py --targets 100k v21 --layouts one-group
 
-``--old-timeout`` stops an old-tree run that takes longer (its row then says so); the
-datasets are written once into ``--keep`` and reused by later runs.
+``--old-timeout`` stops an old-tree run that takes longer (its row then gives the CPU
+seconds it had used); the datasets are written once into ``--keep`` and reused later.
 """
 
 from __future__ import annotations
@@ -42,11 +44,10 @@ _LENGTH = 50
 _TARGETS = ("100k", "1m", "plus", "v21")
 
 
-def run_cli(
-    root: Path, method: str, src: Path | None, threads: int, timeout: float | None
-) -> dict | None:
+def run_cli(root: Path, method: str, src: Path | None, threads: int, timeout: float | None) -> dict:
     """One ``sieve select`` run in a fresh interpreter: its result (wall_s, peak_gb,
-    selected, timings) with cpu_s added; None when it ran past ``timeout``."""
+    selected, timings) with cpu_s added; ``{"stopped": True, "cpu_s": ...}`` (the CPU
+    seconds it had used) when it ran past ``timeout``."""
     with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as f:
         out = Path(f.name)
     env = dict(os.environ)
@@ -58,12 +59,13 @@ def run_cli(
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     try:
         subprocess.run(argv, check=True, env=env, timeout=timeout)
-    except subprocess.TimeoutExpired:
+    except subprocess.TimeoutExpired:  # killed and waited for: its CPU time is counted
         out.unlink(missing_ok=True)
-        return None
+        result: dict = {"stopped": True}
+    else:
+        result = json.loads(out.read_text())
+        out.unlink()
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    result = json.loads(out.read_text())
-    out.unlink()
     result["cpu_s"] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return result
 
@@ -79,7 +81,9 @@ def _dataset(base: Path, episodes: int, layout: str) -> Path:
 
 def _cell(result: dict | None, timeout: float | None) -> str:
     if result is None:
-        return f"> {timeout:.0f} (stopped) | - | -"
+        return "- | - | -"
+    if result.get("stopped"):
+        return f"> {timeout:.0f} (stopped) | > {result['cpu_s']:.1f} | -"
     return f"{result['wall_s']:.1f} | {result['cpu_s']:.1f} | {result['peak_gb']:.2f}"
 
 
@@ -100,23 +104,25 @@ def _plan(targets: list[str], layouts: list[str], scale: float) -> list[tuple[st
     return plan
 
 
-def _verdict(target: str, result: dict | None, paper: dict | None) -> str:
-    if result is None:
+def _verdict(target: str, result: dict, paper: dict | None) -> str:
+    if result.get("stopped"):
         return "-"
-    wall, peak = result["wall_s"], result["peak_gb"]
-    if target == "100k":
-        return f"< 15 s: {'yes' if wall < 15 else 'no'}"
-    if target == "1m":
-        return f"< 60 s: {'yes' if wall < 60 else 'no'}; < 4 GB: {'yes' if peak < 4 else 'no'}"
-    if target == "v21":
-        return f"< 20 s: {'yes' if wall < 20 else 'no'}"
+    wall, cpu, peak = result["wall_s"], result["cpu_s"], result["peak_gb"]
+    limit = {"100k": 15.0, "1m": 60.0, "v21": 20.0}.get(target)
+    if limit is not None:  # the CPU time says what an idle machine would show
+        text = f"< {limit:.0f} s: wall {_yes(wall < limit)}, CPU {_yes(cpu < limit)}"
+        return text + (f"; < 4 GB: {_yes(peak < 4)}" if target == "1m" else "")
     if paper is None:
         return "no paper-method run to compare"
     ratio, cpu_ratio = wall / paper["wall_s"], result["cpu_s"] / paper["cpu_s"]
     return (
-        f"<= 1.3x the paper method: {ratio:.2f}x wall ({'yes' if ratio <= 1.3 else 'no'}),"
-        f" {cpu_ratio:.2f}x CPU"
+        f"<= 1.3x the paper method: {ratio:.2f}x wall ({_yes(ratio <= 1.3)}),"
+        f" {cpu_ratio:.2f}x CPU ({_yes(cpu_ratio <= 1.3)})"
     )
+
+
+def _yes(ok: bool) -> str:
+    return "yes" if ok else "no"
 
 
 def main() -> None:
@@ -154,10 +160,9 @@ def main() -> None:
                 f" {old_cells} | {verdict} |",
                 flush=True,
             )
-            if new is not None:
-                print(f"<!-- stages (s): {json.dumps(new['timings'])} -->", flush=True)
-            if old is not None:
-                same = old["selected"] == new["selected"] if new else None
+            print(f"<!-- stages (s): {json.dumps(new['timings'])} -->", flush=True)
+            if old is not None and not old.get("stopped"):
+                same = old["selected"] == new["selected"]
                 print(
                     f"<!-- 0.3 stages (s): {json.dumps(old['timings'])}; same selection:"
                     f" {same} -->",
