@@ -14,6 +14,8 @@ every row.
 
 Targets (numeric LeRobot v3.0 in both row-group layouts unless said otherwise):
 
+    encoder  the proprio encoder alone (fit + encode, one-group layout) at 1,000,000
+             episodes: >= 3M frames/s of its thread's CPU time (reading threads apart)
     100k   100,000 episodes, paper method                 < 15 s
     1m     1,000,000 episodes, paper method               < 60 s and < 4 GB peak
     plus   sieve-plus at 1,000,000 (303K task ids)        <= 1.3x the paper method's run
@@ -41,7 +43,37 @@ from pathlib import Path
 from bench_select_dataset import _RUN, write_dataset
 
 _LENGTH = 50
-_TARGETS = ("100k", "1m", "plus", "v21")
+_TARGETS = ("encoder", "100k", "1m", "plus", "v21")
+
+# The proprio encoder alone (fit, then encoding every episode) on a segmented dataset:
+# seconds of the main thread's CPU (the reading threads excluded) and wall seconds. Runs
+# on 0.3's tree too (encode_episodes, one episode at a time, where encode_blocks is absent).
+_ENCODER = r"""
+import json, sys, time
+root, out = sys.argv[1:3]
+from sieve.io.dispatch import open_dataset
+from sieve.stages.segmentation import segment_dataset
+from sieve.encoders.proprio import ProprioEncoder
+try:
+    from sieve.encoders.spans import spans_by_episode
+except ImportError:  # 0.3
+    from sieve.encoders.embed import spans_by_episode
+reader = open_dataset(root)
+segments = segment_dataset(reader)
+w0, t0 = time.perf_counter(), time.thread_time()
+spans = spans_by_episode(segments)
+encoder = ProprioEncoder().fit(reader, spans)
+rows = 0
+if hasattr(encoder, "encode_blocks"):
+    for _, _, values in encoder.encode_blocks(reader, spans, list(spans)):
+        rows += len(values)
+else:
+    for _, values in encoder.encode_episodes(reader, spans, list(spans)):
+        rows += len(values)
+json.dump({"cpu_s": time.thread_time() - t0, "wall_s": time.perf_counter() - w0, "rows": rows,
+           "frames": int(segments.column("end_frame").to_numpy().sum()
+                         - segments.column("start_frame").to_numpy().sum())}, open(out, "w"))
+"""
 
 
 def run_cli(root: Path, method: str, src: Path | None, threads: int, timeout: float | None) -> dict:
@@ -68,6 +100,38 @@ def run_cli(root: Path, method: str, src: Path | None, threads: int, timeout: fl
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     result["cpu_s"] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return result
+
+
+def run_encoder(root: Path, src: Path | None) -> dict:
+    """The proprio encoder alone on ``root`` (one thread), in a fresh interpreter."""
+    with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as f:
+        out = Path(f.name)
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    if src is not None:
+        env["PYTHONPATH"] = str(src)
+    subprocess.run([sys.executable, "-c", _ENCODER, str(root), str(out)], check=True, env=env)
+    result = json.loads(out.read_text())
+    out.unlink()
+    return result
+
+
+def _encoder_row(base: Path, old_src: Path | None, scale: float) -> None:
+    """The encoder target: >= 3M frames/s of one thread at 1M episodes (one-group)."""
+    n = max(10, int(1_000_000 * scale))
+    root = _dataset(base, n, "one-group")
+    new = run_encoder(root, None)
+    rate = new["frames"] / new["cpu_s"] / 1e6
+    cells = f"{new['wall_s']:.1f} | {new['cpu_s']:.1f} | -"
+    old_cells = "- | - | -"
+    if old_src is not None:
+        old = run_encoder(root, old_src)
+        old_rate = old["frames"] / old["cpu_s"] / 1e6
+        old_cells = f"{old['wall_s']:.1f} | {old['cpu_s']:.1f} ({old_rate:.2f}M frames/s) | -"
+    print(
+        f"| encoder | {n:,} eps, one-group | proprio fit + encode | {cells} | {old_cells} |"
+        f" >= 3M frames/s of one thread: {rate:.2f}M ({_yes(rate >= 3)}) |",
+        flush=True,
+    )
 
 
 def _dataset(base: Path, episodes: int, layout: str) -> Path:
@@ -143,6 +207,8 @@ def main() -> None:
     papers: dict[str, dict | None] = {}
     with tempfile.TemporaryDirectory() as tmp:
         base = args.keep or Path(tmp)
+        if "encoder" in args.targets:
+            _encoder_row(base, args.old_src, args.scale)
         for target, episodes, layout, method in _plan(args.targets, args.layouts, args.scale):
             root = _dataset(base, episodes, layout)
             load = " ".join(f"{v:.1f}" for v in os.getloadavg())
