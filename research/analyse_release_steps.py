@@ -10,7 +10,7 @@ demonstrations lets go of the handle short of the success line, and more often t
 demonstrations it has (docs/benchmark.md, "Why `imbalanced` is a tie").
 
     python research/analyse_release_steps.py --config imbalanced --task door-open-v3 \\
-        --counts 6 12 23 45 --training-seeds 0 1 --out /tmp/release
+        --counts 6 12 23 45 --training-seeds 0 1 --out WORK/release
 
 The pool is generated under ``--out`` (or reused from there: the benchmark's own cache,
 so an earlier ``sieve bench metaworld --out DIR`` run's pool is found). An analysis of the

@@ -13,7 +13,7 @@ The pool is looked up under ``--work SCENARIO/`` (where ``sieve bench metaworld 
 research/bench_motion_metaworld.py put it); ``--generate`` makes a missing one (minutes
 each), otherwise the scenario is listed as not checked::
 
-    OMP_NUM_THREADS=1 python research/bench_auto_features.py --work /tmp/motion_runs \\
+    OMP_NUM_THREADS=1 python research/bench_auto_features.py --work WORK/motion_runs \\
         --out research/results/auto_features.md
 """
 

@@ -6,7 +6,7 @@ with ``encoder_options = {"features": FEATURES}``, and stores its rows under the
 stored rows (same selection and training seeds)::
 
     OMP_NUM_THREADS=1 python research/bench_motion_metaworld.py --config polluted \\
-        --out /tmp/motion/polluted --save research/results/metaworld_polluted_motion
+        --out WORK/motion/polluted --save research/results/metaworld_polluted_motion
     python research/pair_results.py research/results/metaworld_polluted_motion/results.json \\
         research/results/metaworld_polluted/results.json \\
         --method sieve-plus-motion --against sieve-plus random
