@@ -203,3 +203,12 @@ def so101_dataset(root: Path, *, video: bool = False) -> Path:
         episodes.append({"observation.state": state, "action": action})
     feats = {"observation.state": feature(SO101_NAMES), "action": feature(SO101_NAMES)}
     return write(root, "v3.0", feats, episodes, video=video)
+
+
+def segment_cuts(out: Path) -> dict[int, list[tuple[int, int]]]:
+    """Per episode, (start_frame, gripper_state) of every segment of the run at ``out``."""
+    rows = pq.read_table(out / "segments.parquet").to_pylist()
+    found: dict[int, list[tuple[int, int]]] = {}
+    for r in sorted(rows, key=lambda r: (r["episode_index"], r["start_frame"])):
+        found.setdefault(r["episode_index"], []).append((r["start_frame"], r["gripper_state"]))
+    return found

@@ -34,6 +34,7 @@ from real_robots import (
     SO101_EVENTS,
     TWO_HAND_NAMES,
     g1_dataset,
+    segment_cuts,
     so101_dataset,
     two_hand_dataset,
 )
@@ -87,15 +88,6 @@ def _report(
     return page.count('src="data:image/jpeg;base64,'), said
 
 
-def _cuts(out: Path) -> dict[int, list[tuple[int, int]]]:
-    """Per episode, (start_frame, gripper_state) of every segment of the run at ``out``."""
-    rows = pq.read_table(out / "segments.parquet").to_pylist()
-    found: dict[int, list[tuple[int, int]]] = {}
-    for r in sorted(rows, key=lambda r: (r["episode_index"], r["start_frame"])):
-        found.setdefault(r["episode_index"], []).append((r["start_frame"], r["gripper_state"]))
-    return found
-
-
 def _assert_cuts_at(found: list[tuple[int, int]], events: Sequence[int], ep: int) -> None:
     starts = [s for s, _ in found[1:]]
     assert len(starts) == len(events), (ep, starts, events)
@@ -146,7 +138,7 @@ def test_g1_with_two_hands_and_missing_videos(
         r" episodes start\)",
         text,
     ), text
-    found = _cuts(out)
+    found = segment_cuts(out)
     for ep, events in enumerate(G1_EVENTS):
         _assert_cuts_at(found[ep], events, ep)
         assert [g for _, g in found[ep]] == [i % 2 for i in range(len(events) + 1)]
@@ -222,7 +214,7 @@ def test_two_hands_with_state_and_actions_and_a_short_video_window(
     # each hand's own closed side: the left hand's joints go down, the right hand's up
     assert re.search(rf"actions\[{left}\]: closed = below \S+ \(open = larger", text), text
     assert re.search(rf"actions\[{right}\]: closed = above \S+ \(open = smaller", text), text
-    found = _cuts(out)
+    found = segment_cuts(out)
     for ep, (lev, rev) in enumerate(zip(LEFT_EVENTS, RIGHT_EVENTS, strict=True)):
         _assert_cuts_at(found[ep], sorted(lev + rev), ep)
         for start, state in found[ep]:  # closed while either hand holds
@@ -256,7 +248,7 @@ def test_so101_whose_larger_gripper_value_is_open(
     assert re.search(
         r"action\[5\]: closed = below [\d.]+ \(open = larger, where 6 of 6 episodes start\)", text
     ), text
-    found = _cuts(out)
+    found = segment_cuts(out)
     for ep, events in enumerate(SO101_EVENTS):
         _assert_cuts_at(found[ep], events, ep)
         assert [g for _, g in found[ep]] == [0, 1, 0]  # open, holding, open
@@ -271,5 +263,5 @@ def test_so101_whose_larger_gripper_value_is_open(
     status, text = _run(["segment", str(subset), "--out", str(tmp_path / "seg")], capsys, caplog)
     assert status == 0, text
     assert "open = larger" in text
-    again = _cuts(tmp_path / "seg")
+    again = segment_cuts(tmp_path / "seg")
     assert [again[new] for new in range(len(kept))] == [found[old] for old in kept]

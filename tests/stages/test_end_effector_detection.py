@@ -29,6 +29,7 @@ from real_robots import (
     feature,
     g1_dataset,
     grasp,
+    segment_cuts,
     so101_dataset,
     two_hand_dataset,
     write,
@@ -117,15 +118,6 @@ def _select(
     return captured.out + captured.err + caplog.text
 
 
-def _cuts(out: Path) -> dict[int, list[tuple[int, int]]]:
-    """Per episode, (start_frame, gripper_state) of every segment of the selection's run."""
-    rows = pq.read_table(out / "segments.parquet").to_pylist()
-    found: dict[int, list[tuple[int, int]]] = {}
-    for r in sorted(rows, key=lambda r: (r["episode_index"], r["start_frame"])):
-        found.setdefault(r["episode_index"], []).append((r["start_frame"], r["gripper_state"]))
-    return found
-
-
 def _assert_cuts_at(found: list[tuple[int, int]], events: Sequence[int], ep: int) -> None:
     starts = [s for s, _ in found[1:]]
     assert len(starts) == len(events), (ep, starts, events)
@@ -148,7 +140,7 @@ def test_a_given_gripper_still_wins(
     assert f"using actions[{right}] (given)" in text
     assert "closed = above" in text
     assert "the default for a given --gripper" in text
-    found = _cuts(tmp_path / "out")
+    found = segment_cuts(tmp_path / "out")
     for ep, events in enumerate(RIGHT_EVENTS):
         _assert_cuts_at(found[ep], events, ep)  # the right hand's events only
 
