@@ -382,3 +382,50 @@ def test_a_corrupt_v2_file_is_named_by_its_episode_in_a_block(tmp_path: Path) ->
     with pytest.raises(DatasetFormatError, match=r"episode_000005\.parquet"):
         drain()
     assert seen == []  # the block holding episode 5 (all nine) is not handed out
+
+
+class _Footer:
+    """A data file's parsed footer that records which of its members were asked for."""
+
+    def __init__(self, meta: pq.FileMetaData, asked: list[str]) -> None:
+        self._meta = meta
+        self._asked = asked
+
+    def __getattr__(self, name: str):  # type: ignore[no-untyped-def]
+        self._asked.append(name)
+        return getattr(self._meta, name)
+
+
+def test_block_reads_of_a_group_per_episode_never_build_the_footers_schema(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """pyarrow keeps a file's parsed footer in memory for the life of the process once
+    ``FileMetaData.schema`` has been built (about 150 MB for a file of 25,000 row groups:
+    at a million episodes the segmentation held 40 of them); the reader finds the
+    episode_index column's statistics without it."""
+    root = make_dataset(tmp_path / "ds", n_episodes=6, with_video=False, episodes_per_file=3)
+    asked: list[str] = []
+    plain = pq.ParquetFile
+
+    class Recording(plain):  # type: ignore[misc, valid-type]
+        @property
+        def metadata(self) -> _Footer:
+            return _Footer(super().metadata, asked)
+
+    monkeypatch.setattr(pq, "ParquetFile", Recording)
+    reader = open_dataset(root)
+    reader.read_workers = 0
+    blocks = list(reader.iter_blocks(["action"], max_frames=10**6))
+    owners = reader._owners
+    assert len(blocks) == 2  # one block per file
+    assert sorted(owners) == ["data/chunk-000/file-000.parquet", "data/chunk-000/file-001.parquet"]
+    for rel, groups in owners.items():  # each row group's episode, from the statistics
+        assert groups is not None
+        assert groups.tolist() == [e for e in range(6) if reader.episode(e).data_path == rel]
+    assert "row_group" in asked
+    assert "schema" not in asked
+    for block in blocks:
+        for i, ep in enumerate(block.episodes.tolist()):
+            np.testing.assert_array_equal(
+                block.episode(i)["action"], reader.read_episode(ep, ["action"])["action"]
+            )

@@ -643,8 +643,13 @@ class LeRobotReader:
         if rel in self._owners:
             return self._owners[rel]
         meta = self._parquet(rel)[0].metadata
-        paths = [meta.schema.column(k).path for k in range(meta.num_columns)]
         owners: np.ndarray | None = None
+        # the column paths from a row group's metadata, not from ``meta.schema``: pyarrow
+        # keeps a file's parsed footer alive for good once its schema object has been made
+        # (about 150 MB for 25,000 row groups: at 1M episodes in 40 such files, segmentation
+        # peaked at 5.35 GB, not 1.8 GB; benchmarks/bench_targets.py)
+        first = meta.row_group(0) if meta.num_row_groups else None
+        paths = [first.column(k).path_in_schema for k in range(first.num_columns)] if first else []
         if "episode_index" in paths:
             column = paths.index("episode_index")
             owners = np.full(meta.num_row_groups, -1, dtype=np.int64)
