@@ -79,6 +79,13 @@ def test_the_small_diverse_dataset_gets_more_than_its_proportional_share(tmp_pat
                      "--out", str(alone), *COMMON]) == 0  # fmt: skip
         for name in FILES:
             assert (out / row["folder"] / name).read_bytes() == (alone / name).read_bytes()
+    # the second run of a dataset whose count grew took the structure its first run found
+    # (sieve.pipeline.reuse): it spent nothing on segmenting, encoding or the K search
+    for row in doc["datasets"]:
+        timings = json.loads((out / row["folder"] / "timings.json").read_text())
+        grew = row["episodes_after"] != max(1, row["guaranteed_episodes"])
+        assert ("primitives" not in timings and "encoding" not in timings) == grew, row["name"]
+        assert "allocation" in timings
     subset = tmp_path / "subset"
     sel = out / "small" / "selection.json"
     assert main(["export", str(pair[1]), "--selection", str(sel), "--out", str(subset),

@@ -254,7 +254,8 @@ def run_mixture(
     invalidate(args.out, [MIXTURE_FILE])
     about: dict[str, Any] = {}
     if plan.split == "exposure":
-        picked, about = _select_exposure(args, plan, sizes, total, counts, bounds, run_one)
+        robots = [pool_about["robot_type"] for _, pool_about in pools]
+        picked, about = _select_exposure(args, plan, sizes, total, counts, bounds, run_one, robots)
     else:
         picked = _select_proportional(args, plan, sizes, counts, run_one)
     outcomes = [
@@ -316,12 +317,14 @@ def _select_exposure(
     counts: Sequence[int],
     bounds: dict[str, Any],
     run_one: Callable[[argparse.Namespace], int],
+    robots: Sequence[str | None],
 ) -> tuple[list[_Chosen], dict[str, Any]]:
     """Each dataset its guaranteed count, the rest by the exposure objective
-    (:mod:`sieve.cli._mixture_exposure`)."""
+    (:mod:`sieve.cli._mixture_exposure`); ``robots``: each dataset's robot type."""
     import math
 
     from sieve.cli._mixture_exposure import run_exposure
+    from sieve.pipeline.reuse import reuse_structure
 
     mixture = plan.mixture
     floor = args.dataset_floor if args.dataset_floor is not None else mixture.dataset_floor
@@ -336,17 +339,23 @@ def _select_exposure(
         for cap, count in zip(bounds["caps"], counts, strict=True)
     ]
     asked = args.mixture_primitives or mixture.primitives or "auto"
-    result = run_exposure(
-        plan.subs, counts=counts, guaranteed=guaranteed, caps=caps,
-        keep_all=bounds["keep_all"], total=total, asked_primitives=asked, seed=args.seed,
-        run_one=run_one, say=lambda line: _say(args, line),
-    )  # fmt: skip
+    with reuse_structure():  # the second run of a dataset reuses the first one's structure
+        result = run_exposure(
+            plan.subs, counts=counts, guaranteed=guaranteed, caps=caps,
+            keep_all=bounds["keep_all"], total=total, asked_primitives=asked, seed=args.seed,
+            run_one=run_one, say=lambda line: _say(args, line), robots=robots,
+        )  # fmt: skip
     chosen = [
         (result.selected[i], result.counts[i],
          {"guaranteed_episodes": guaranteed[i], "proportional_episodes": int(counts[i])})
         for i in range(len(plan.subs))
     ]  # fmt: skip
-    about = {"dataset_floor": floor, "primitives": result.primitives, "primitives_asked": asked}
+    about = {
+        "dataset_floor": floor,
+        "primitives": result.primitives,
+        "primitives_asked": asked,
+        "primitives_reason": result.primitives_reason,
+    }
     if result.coverage:
         about["coverage"] = result.coverage
     return chosen, about

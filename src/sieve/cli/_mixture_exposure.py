@@ -32,6 +32,7 @@ class ExposureOutcome:
     selected: list[list[int]]
     primitives: str  # "per-dataset" or "shared"
     coverage: dict[str, Any] = field(default_factory=dict)
+    primitives_reason: str = ""  # why auto chose it, or "asked"
 
 
 def _selected(folder: Path) -> list[int]:
@@ -55,9 +56,11 @@ def run_exposure(
     seed: int,
     run_one: Callable[[argparse.Namespace], int],
     say: Callable[[str], None],
+    robots: Sequence[str | None] | None = None,
 ) -> ExposureOutcome:
     """The three passes (module doc); ``counts`` are the proportional counts, which bound
-    the guaranteed ones and hold the ``keep_all`` datasets' sizes."""
+    the guaranteed ones and hold the ``keep_all`` datasets' sizes; ``robots``: each
+    dataset's robot type (one of the conventions ``--primitives auto`` compares)."""
     from sieve.io.atomic import remove_tree
     from sieve.pipeline.mixture_exposure import (
         ExposureSettings,
@@ -78,8 +81,13 @@ def run_exposure(
         runs.append(structure)
         selections.append(selection)
     stores = [feature_store(sub.out, sel) for sub, sel in zip(subs, selections, strict=True)]
-    space = choose_space(
-        asked_primitives, selections, [None if s is None else s[1] for s in stores]
+    conventions = [
+        {"robot_type": None if robots is None else robots[i],
+         "gripper_invert": bool(getattr(sub, "gripper_invert", False))}
+        for i, sub in enumerate(subs)
+    ]  # fmt: skip
+    space, reason = choose_space(
+        asked_primitives, selections, [None if s is None else s[1] for s in stores], conventions
     )
     shared = None
     if space == "shared":
@@ -106,7 +114,7 @@ def run_exposure(
             run_one(sub)
         chosen.append(_selected(Path(sub.out)))
     coverage = _coverage(runs, chosen, shared, [Path(sub.out).name for sub in subs])
-    return ExposureOutcome(final, list(guaranteed), chosen, space, coverage)
+    return ExposureOutcome(final, list(guaranteed), chosen, space, coverage, reason)
 
 
 def _coverage(

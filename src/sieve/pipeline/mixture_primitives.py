@@ -12,11 +12,21 @@ already show gains little. It needs one feature space: the same encoder and feat
 in every dataset.
 
 ``--primitives auto`` (the default) chooses shared when every dataset was embedded by the
-same encoder into features of the same width and, for the proprio encoder, from the same
-state/action columns (the same robot's layout, e.g. one setup recorded in several
-sessions); per dataset otherwise. Proprio features are standardised on each dataset's own
-statistics, so two robots whose layouts merely have the same width do not share a space
-unless asked (``shared``).
+same encoder into features of the same width and, for the proprio encoder, when nothing
+separates their spaces that the encoder's standardisation leaves in (:func:`choose_space`):
+the same state/action columns, the same robot type (where both datasets name one) and the
+same gripper polarity. Per dataset otherwise.
+
+Why units do not separate them: the proprio encoder standardises every feature dimension
+on its own dataset's mean and spread, and every feature is linear in its dimension's
+values within a segment (values at the start, middle and end, mean, spread, displacement
+and path length), so a dataset that stores a dimension multiplied by a positive factor
+(other units: ``state_scale``, ``action_scale`` in a benchmark source) or shifted by a
+constant gets the same standardised features; the frame rate only shifts the log frame
+count, which the centring removes too. A sign is not removed: a gripper stored with the
+other polarity (``gripper_invert``) gives its dimensions' features the opposite sign, so
+"closing" in one dataset would sit where "opening" sits in the other. Two robots whose
+layouts merely have the same width do not share a space either, unless asked (``shared``).
 """
 
 from __future__ import annotations
@@ -24,7 +34,7 @@ from __future__ import annotations
 import itertools
 import json
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -96,10 +106,33 @@ def _layout(selection: dict[str, Any], key: dict[str, Any] | None) -> tuple[Any,
     return (encoder, selection.get("feature_dim"), columns)
 
 
+#: What separates two proprio feature spaces beyond the columns (see the module doc): the
+#: key of each dataset's conventions and how the reason names it.
+_CONVENTIONS = (("robot_type", "robot types"), ("gripper_invert", "gripper polarities"))
+
+
+def _conventions_differ(conventions: Sequence[Mapping[str, Any]]) -> str | None:
+    """Why the datasets' recording conventions keep their proprio features apart (None:
+    nothing does). A robot type that a dataset does not record matches any."""
+    for key, what in _CONVENTIONS:
+        values = [c.get(key) for c in conventions]
+        if key == "gripper_invert":
+            values = [bool(v) for v in values]
+        known = {v for v in values if v is not None}
+        if len(known) > 1:
+            found = ", ".join(sorted(str(v) for v in known))
+            return f"different {what} ({found})"
+    return None
+
+
 def choose_space(
-    asked: str, selections: Sequence[dict[str, Any]], keys: Sequence[dict[str, Any] | None]
-) -> str:
-    """``per-dataset`` or ``shared`` for ``--primitives asked`` (see the module doc)."""
+    asked: str,
+    selections: Sequence[dict[str, Any]],
+    keys: Sequence[dict[str, Any] | None],
+    conventions: Sequence[Mapping[str, Any]] | None = None,
+) -> tuple[str, str]:
+    """``per-dataset`` or ``shared`` for ``--primitives asked`` (see the module doc), and
+    the reason; ``conventions``: per dataset its ``robot_type`` and ``gripper_invert``."""
     layouts = [_layout(s, k) for s, k in zip(selections, keys, strict=True)]
     one_width = len({(enc, dim) for enc, dim, _ in layouts}) == 1
     if asked == "shared":
@@ -110,15 +143,22 @@ def choose_space(
                 f" width in every dataset; the datasets have {found}: use --primitives"
                 " per-dataset"
             )
-        return "shared"
+        return "shared", "asked"
     if asked == "per-dataset":
-        return "per-dataset"
-    if any(k is None for k in keys) or not one_width:
-        return "per-dataset"
+        return "per-dataset", "asked"
+    if any(k is None for k in keys):
+        return "per-dataset", "no cached segment features to pool"
+    if not one_width:
+        return "per-dataset", "different encoders or feature widths"
     encoder = layouts[0][0]
-    if encoder in _ONE_SPACE_ENCODERS or len(set(layouts)) == 1:
-        return "shared"
-    return "per-dataset"
+    if encoder in _ONE_SPACE_ENCODERS:
+        return "shared", f"one {encoder} feature space"
+    if len(set(layouts)) != 1:
+        return "per-dataset", "different state/action columns"
+    differ = _conventions_differ(conventions or [{} for _ in layouts])
+    if differ is not None:
+        return "per-dataset", differ
+    return "shared", "the same columns, robot type and gripper polarity"
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,7 @@ from sieve.io.kept_columns import KeptColumnsReader
 from sieve.pipeline.auto_features import FeatureSwitch, choose_features, wants_auto
 from sieve.pipeline.config import SelectConfig, parse_budget, resolve_budget
 from sieve.pipeline.memory import release_free_memory, without_huge_page_advice
+from sieve.pipeline.reuse import keep, reuse_key, take
 from sieve.stages.allocation import allocate, exposure
 from sieve.stages.configs import (
     AllocationConfig,
@@ -759,6 +760,11 @@ def _found_with_features(
     )
 
 
+#: What :func:`_found_with_features` gives: the structure, the config it was found with
+#: (motion features after an ``auto`` switch) and the switch.
+_FoundRun = tuple[_Found, SelectConfig, FeatureSwitch | None]
+
+
 def _k_curve_rows(k_curve: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """The K search's curve as JSON-able rows: ``k`` an int, every other value a float."""
     return [{k: float(v) if k != "k" else int(v) for k, v in e.items()} for e in k_curve]
@@ -831,15 +837,23 @@ def _run(
     reader: DatasetReader | None = None,
     quality_signals: QualitySignals | None = None,
     encode: Callable[[SelectConfig], SegmentFeatures | StreamedFeatures] | None = None,
+    found_before: _FoundRun | None = None,
+    on_found: Callable[[_FoundRun], None] | None = None,
 ) -> SelectionRun:
     """The stages in the paper's order, each handed its own config (``quality_signals``:
     the quality stage's reading, done already while the dataset's columns were at hand;
-    ``encode``: the features again with another config, for ``--proprio-features auto``)."""
+    ``encode``: the features again with another config, for ``--proprio-features auto``;
+    ``found_before``: what a run of the same inputs found before the budget mattered,
+    used instead of finding it again; ``on_found`` is handed what this run found)."""
     n_eps = features.num_episodes
     budget_n = resolve_budget(budget, n_eps)
-    found, config, switch = _found_with_features(
-        features, config, encode, clock, progress, segments, reader, tasks
-    )
+    if found_before is None:
+        found_before = _found_with_features(
+            features, config, encode, clock, progress, segments, reader, tasks
+        )
+        if on_found is not None:
+            on_found(found_before)
+    found, config, switch = found_before
     features, red, prim, scopes = found.features, found.red, found.prim, found.scopes
     seed = config.seed
     z = red.z
@@ -1084,6 +1098,10 @@ def select_from_dataset(
         reader = open_dataset(root) if isinstance(root, str | os.PathLike) else root
     # Check the budget against the dataset now, before hours of segmentation and encoding.
     resolve_budget(budget, reader.num_episodes)
+    key = None if segments is not None else reuse_key(reader, config, segmentation, embedding_cache)
+    before = take(key)
+    if before is not None:  # found by a run of the same inputs (sieve.pipeline.reuse)
+        return _run_again(before, reader, budget, config, clock, progress)
     if segments is None:
         from sieve.stages.segmentation import segment_dataset
 
@@ -1131,7 +1149,53 @@ def select_from_dataset(
         encode=_encoder(reader, segmentation, segments, clock, progress, embedding_cache)
         if wants_auto(config)
         else None,
+        on_found=_keeper(key, features, segments, dataset, quality_signals),
     )
+
+
+def _keeper(
+    key: str | None,
+    features: SegmentFeatures | StreamedFeatures,
+    segments: pa.Table,
+    dataset: dict[str, Any],
+    quality_signals: QualitySignals | None,
+) -> Callable[[_FoundRun], None] | None:
+    """What keeps a run's structure under ``key`` once it is found (None: nothing to keep
+    it for, outside :func:`sieve.pipeline.reuse.reuse_structure`)."""
+    if key is None:
+        return None
+    return lambda found: keep(key, _Reusable(features, segments, dataset, quality_signals, found))
+
+
+def _run_again(
+    before: _Reusable,
+    reader: DatasetReader,
+    budget: float | int,
+    config: SelectConfig,
+    clock: _Clock,
+    progress: ProgressFactory | None,
+) -> SelectionRun:
+    """:func:`select_from_dataset` with what a run of the same inputs found before the
+    budget mattered: the allocation and the tables alone."""
+    log.info("reusing the structure found by an earlier run of %s", reader.root)
+    return _run(
+        before.features, budget, config, method=config.method_name, segments=before.segments,
+        dataset=dict(before.dataset), clock=clock, progress=progress,
+        tasks=episode_tasks(reader), reader=reader, quality_signals=before.quality_signals,
+        found_before=before.found,
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class _Reusable:
+    """What :func:`select_from_dataset` keeps for a later run of the same inputs
+    (:mod:`sieve.pipeline.reuse`): all it computed before the budget mattered."""
+
+    features: SegmentFeatures | StreamedFeatures
+    segments: pa.Table
+    dataset: dict[str, Any]
+    quality_signals: QualitySignals | None
+    found: _FoundRun
 
 
 def _encoder(

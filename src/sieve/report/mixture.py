@@ -150,6 +150,8 @@ def _summary(doc: Mapping[str, Any]) -> str:
             ("dataset floor", doc.get("dataset_floor")),
             ("primitives", f"{doc.get('primitives')} (asked: {doc.get('primitives_asked')})"),
         ]
+        if doc.get("primitives_reason"):
+            facts.append(("primitives because", doc.get("primitives_reason")))
     rows = "".join(f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in facts)
     return f'<section id="summary"><h2>Summary</h2><table class="kv">{rows}</table></section>'
 
