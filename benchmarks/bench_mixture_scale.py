@@ -172,7 +172,9 @@ def main() -> None:
                            if max(a.get(k, 0), b.get(k, 0)) >= 0.05))  # fmt: skip
     ratio = mix["wall_s"] / one["wall_s"]
     cpu = mix["cpu_s"] / one["cpu_s"]
-    fits = "within" if ratio <= 1.5 and mix["peak_gb"] < 8 else "NOT within"
+    # wall time follows the machine's load, which can change between the two runs: the
+    # target holds only if both ratios are within it
+    fits = "within" if max(ratio, cpu) <= 1.5 and mix["peak_gb"] < 8 else "NOT within"
     print(
         f"mixture / one dataset: {ratio:.2f}x wall, {cpu:.2f}x CPU; {fits} the target (1.5x, 8 GB)"
     )
