@@ -17,7 +17,7 @@ from sieve.io.kept_columns import KeptColumnsReader
 from sieve.io.lerobot.reader import LeRobotReader
 from sieve.io.protocol import iter_blocks
 from sieve.pipeline.config import SelectConfig
-from sieve.pipeline.run import select_from_dataset
+from sieve.pipeline.run import SHARED_READ_BYTES, select_from_dataset
 from sieve.pipeline.variants import VARIANTS
 
 COLUMNS = ["observation.state", "action"]
@@ -75,14 +75,21 @@ def test_later_walks_come_from_memory_with_the_blocks_the_files_give(dataset: Pa
     _same(again, _blocks(plain, COLUMNS, max_frames=60))
     assert len(files.walks) == 1
     assert kept.served == 1
-    # another block size or a subset of episodes is read from the files, as before
-    _same(_blocks(kept, ["action"], max_frames=90), _blocks(plain, ["action"], max_frames=90))
-    _same(
-        _blocks(kept, ["action"], max_frames=60, episodes=[3, 1]),
-        _blocks(plain, ["action"], max_frames=60, episodes=[3, 1]),
-    )
-    assert len(files.walks) == 3
-    assert kept.served == 1
+    # another block size, a subset of episodes or another order: the kept rows cut into
+    # the blocks the files give (the reader's block plan), without reading the files
+    for size, episodes in ((90, None), (25, None), (1000, None), (60, [3, 1]), (40, [9, 2, 3])):
+        _same(
+            _blocks(kept, COLUMNS, max_frames=size, episodes=episodes),
+            _blocks(plain, COLUMNS, max_frames=size, episodes=episodes),
+        )
+    assert len(files.walks) == 1
+    assert kept.served == 6
+    # a block of consecutive kept rows is a view of them; one across kept blocks a copy
+    whole = next(iter(kept.iter_blocks(["action"], max_frames=10**6)))
+    assert whole.episodes.size > len(kept._blocks[0].episodes)
+    assert not whole.columns["action"].flags.writeable
+    part = next(iter(kept.iter_blocks(["action"], max_frames=30)))
+    assert np.shares_memory(part.columns["action"], kept._blocks[0].columns["action"])
     # kept arrays cannot be written into by a stage (the next stage would read the change)
     block = next(iter(kept.iter_blocks(["action"], max_frames=60)))
     with pytest.raises(ValueError, match="read-only"):
@@ -90,7 +97,46 @@ def test_later_walks_come_from_memory_with_the_blocks_the_files_give(dataset: Pa
     kept.release()
     assert kept.kept_bytes == 0
     _same(_blocks(kept, ["action"], max_frames=60), first)
-    assert len(files.walks) == 4
+    assert len(files.walks) == 2
+
+
+class _NoPlan:
+    """A reader of files that cannot say its blocks without reading them."""
+
+    def __init__(self, reader: LeRobotReader) -> None:
+        self.reader = reader
+        self.walks = 0
+        self.episode_indices = reader.episode_indices
+        self.numeric_columns = reader.numeric_columns
+        self.features = reader.features
+        self.num_frames = reader.num_frames
+
+    def iter_blocks(self, columns, **kwargs):  # type: ignore[no-untyped-def]
+        self.walks += 1
+        return self.reader.iter_blocks(columns, **kwargs)
+
+
+def test_a_sample_walk_keeps_nothing_and_a_reader_without_a_plan_gets_its_own_blocks(
+    dataset: Path,
+) -> None:
+    plain = open_dataset(dataset)
+    files = _Counting(open_dataset(dataset))
+    kept = KeptColumnsReader(files, COLUMNS)
+    # a walk over some episodes (the end-effector detection's sample) is not kept
+    sample = [4, 2, 7]
+    _same(_blocks(kept, ["action"], episodes=sample), _blocks(plain, ["action"], episodes=sample))
+    assert kept.kept_bytes == 0
+    list(kept.iter_blocks(["action"], max_frames=60))  # the whole dataset: kept
+    assert kept.holds(COLUMNS)
+    assert len(files.walks) == 2
+    # a reader without block_plan: only the first walk's blocks are served from memory
+    bare = _NoPlan(open_dataset(dataset))
+    kept = KeptColumnsReader(bare, COLUMNS)  # type: ignore[arg-type]
+    list(kept.iter_blocks(["action"], max_frames=60))
+    _same(_blocks(kept, COLUMNS, max_frames=60), _blocks(plain, COLUMNS, max_frames=60))
+    assert bare.walks == 1
+    _same(_blocks(kept, COLUMNS, max_frames=90), _blocks(plain, COLUMNS, max_frames=90))
+    assert bare.walks == 2
 
 
 def test_columns_too_large_for_the_memory_are_read_each_time(dataset: Path) -> None:
@@ -170,21 +216,36 @@ def test_the_selection_is_the_same_and_the_files_are_read_once(
         runs[memory, "walks"] = list(walks)
     assert runs[4.0].selected.tolist() == runs[0.0].selected.tolist()
     kept_info = (runs[4.0].dataset or {}).get("kept_columns")
-    if method == "sieve-plus":  # selection.json says what was kept
-        assert kept_info["kept"] is True
-        assert kept_info["columns"] == ["observation.state", "action"]
-        assert kept_info["kept_bytes"] > 0
-    else:
-        assert kept_info is None
+    # selection.json says what was kept: the state and action, from the segmentation's walk
+    assert kept_info["kept"] is True
+    assert kept_info["columns"] == ["observation.state", "action"]
+    assert kept_info["kept_bytes"] > 0
     assert (runs[0.0].dataset or {}).get("kept_columns", {"kept": False})["kept"] is False
     assert runs[4.0].episodes.equals(runs[0.0].episodes)
-    if method == "sieve":  # nothing kept: the encoder's compute hides its reading
-        assert runs[4.0, "walks"] == runs[0.0, "walks"]
-        assert len(runs[0.0, "walks"]) == 3  # segmentation, the encoder's fit, its encoding
-    else:  # the encoder's fit walk keeps the columns; its encoding and the quality stage
-        # (two passes) read them from memory
-        assert len(runs[4.0, "walks"]) == 2
+    assert runs[4.0].segments.equals(runs[0.0].segments)
+    # the segmentation's walk reads both columns and keeps them; the encoder's fit, its
+    # encoding and the quality stage (two passes) read them from memory
+    assert runs[4.0, "walks"] == [("action", "observation.state")]
+    if method == "sieve":  # segmentation, the encoder's fit, its encoding
+        assert len(runs[0.0, "walks"]) == 3
+        assert kept_info["max_bytes"] == SHARED_READ_BYTES  # the paper method's bound
+    else:  # and the quality stage (its own copy of the actions for its second pass)
         assert len(runs[0.0, "walks"]) == 4
+
+
+def test_the_paper_method_reads_a_dataset_over_the_shared_bound_twice(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    root = make_dataset(tmp_path / "ds", n_episodes=12, with_video=False, episodes_per_file=5)
+    walks = _count_file_walks(monkeypatch)
+    small = select_from_dataset(root, 0.5)
+    assert len(walks) == 1
+    walks.clear()
+    monkeypatch.setattr("sieve.pipeline.run.SHARED_READ_BYTES", 1000)  # the columns take more
+    large = select_from_dataset(root, 0.5)
+    assert len(walks) == 2  # segmentation, then the encoder's fit (its raw features kept)
+    assert (large.dataset or {})["kept_columns"]["kept"] is False
+    assert large.selected.tolist() == small.selected.tolist()
 
 
 def test_the_cli_flag_keeps_the_selection_and_refuses_a_negative_size(

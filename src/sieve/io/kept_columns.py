@@ -8,10 +8,16 @@ same columns were decoded four times.
 
 :class:`KeptColumnsReader` wraps a reader. The first whole walk that asks for some of the
 ``kept`` columns reads all of them, keeps a copy of each block in memory, and hands the
-stage the columns it asked for; a later walk over the same episodes, in the same order and
-block size, whose columns are all kept, is served from memory. The blocks are the ones the
-reader itself would give (its block boundaries depend on the episodes and the block size,
-never on the columns), so every stage computes exactly what it computes from the files.
+stage the columns it asked for; a later walk whose columns are all kept is served from
+memory. The blocks are the ones the reader itself would give: its block boundaries depend
+on the episodes and the block size, never on the columns, so a walk over the same episodes
+in the same order and block size gets the kept blocks themselves, and a walk over other
+kept episodes or with another block size gets the kept rows cut into the blocks the
+reader's :meth:`block_plan` names (the LeRobot reader's, from its metadata alone; a reader
+without one is served only the first walk's blocks). Every stage therefore computes exactly
+what it computes from the files. Only a walk over every episode of the dataset is kept (the
+segmentation's, the encoder's fit): a walk over a sample (the end-effector detection) reads
+the files and keeps nothing.
 
 The copy is kept only while it fits ``max_bytes``: the size is estimated from the
 dataset's metadata before the first walk, and counted while reading, so a dataset whose
@@ -89,6 +95,9 @@ class KeptColumnsReader:
         self._blocks: list[EpisodeBlock] | None = None
         self._order: np.ndarray | None = None
         self._max_frames = 0
+        # per kept episode (in the kept order): its block, first row and row after its last
+        self._where: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._sorted = self._rank = np.zeros(0, dtype=np.int64)
         self._bytes = 0
         self.served = 0  # walks served from memory
         self.kept_info: dict[str, Any] = {"columns": list(self.kept), "max_bytes": self.max_bytes}
@@ -119,8 +128,23 @@ class KeptColumnsReader:
             log.debug("kept columns released: %.2f GB", self._bytes / 1e9)
         self._blocks = None
         self._order = None
+        self._where = None
         self._bytes = 0
         self._state = False
+
+    def _index(self, blocks: list[EpisodeBlock]) -> None:
+        """Where each kept episode's rows are: its block and row range there, found by
+        episode through ``_sorted`` (the kept episodes sorted) and ``_rank``."""
+        none = [np.zeros(0, dtype=np.int64)]
+        block_of = np.concatenate(
+            none + [np.full(b.episodes.size, i, dtype=np.int64) for i, b in enumerate(blocks)]
+        )
+        start = np.concatenate(none + [b.offsets[:-1] for b in blocks])
+        stop = np.concatenate(none + [b.offsets[1:] for b in blocks])
+        episodes = np.concatenate(none + [b.episodes for b in blocks])
+        self._rank = np.argsort(episodes, kind="stable")
+        self._sorted = episodes[self._rank]
+        self._where = (block_of, start, stop)
 
     def iter_blocks(
         self,
@@ -135,27 +159,63 @@ class KeptColumnsReader:
             self.inner.episode_indices if episodes is None else [int(e) for e in episodes],
             dtype=np.int64,
         )
-        if self._hit(columns, order, max_frames):
+        plan = self._plan(columns, order, max_frames)
+        if plan is not None:
             self.served += 1
-            blocks = self._blocks
-            assert blocks is not None
-            for block in blocks:
-                yield EpisodeBlock(
-                    block.episodes, block.offsets, {c: block.columns[c] for c in columns}
-                )
+            for block_episodes in plan:
+                yield self._gather(block_episodes, columns)
             return
-        if self._state is None and set(columns) & set(self.kept):
+        if self._state is None and set(columns) & set(self.kept) and self._whole(order):
             yield from self._read_and_keep(columns, order, max_frames)
             return
         yield from iter_blocks(self.inner, columns, episodes=order.tolist(), max_frames=max_frames)
 
-    def _hit(self, columns: list[str], order: np.ndarray, max_frames: int) -> bool:
-        return (
-            self.holds(columns)
-            and max_frames == self._max_frames
-            and self._order is not None
-            and np.array_equal(order, self._order)
-        )
+    def _whole(self, order: np.ndarray) -> bool:
+        """Whether a walk over ``order`` reads every episode of the dataset (once each)."""
+        every = np.asarray(self.inner.episode_indices, dtype=np.int64)
+        return order.size == every.size and np.array_equal(np.sort(order), every)
+
+    def _plan(
+        self, columns: list[str], order: np.ndarray, max_frames: int
+    ) -> list[np.ndarray] | None:
+        """The episodes of each block of a walk served from memory (the wrapped reader's
+        blocks for ``order`` and ``max_frames``), or None where the walk reads the files."""
+        if not self.holds(columns) or self._order is None:
+            return None
+        if max_frames == self._max_frames and np.array_equal(order, self._order):
+            return [block.episodes for block in self._blocks or []]
+        block_plan = getattr(self.inner, "block_plan", None)
+        if block_plan is None or not np.isin(order, self._order).all():
+            return None
+        plan: list[np.ndarray] = block_plan(order.tolist(), max_frames)
+        return plan
+
+    def _gather(self, episodes: np.ndarray, columns: list[str]) -> EpisodeBlock:
+        """The kept rows of ``episodes`` (in that order) as one block: views of a kept block
+        where they lie one after the other in it, else read-only copies."""
+        assert self._blocks is not None
+        assert self._where is not None
+        block_of, start, stop = self._where
+        at = np.searchsorted(self._sorted, episodes)
+        at = self._rank[at]
+        owner, lo, hi = block_of[at], start[at], stop[at]
+        offsets = np.zeros(episodes.size + 1, dtype=np.int64)
+        np.cumsum(hi - lo, out=offsets[1:])
+        # runs of episodes that follow one another in one kept block: one slice each
+        cut = np.flatnonzero((owner[1:] != owner[:-1]) | (lo[1:] != hi[:-1])) + 1
+        first, last = np.concatenate(([0], cut)), np.concatenate((cut, [episodes.size])) - 1
+        arrays: dict[str, np.ndarray] = {}
+        for c in columns:
+            pieces = [
+                self._blocks[int(owner[a])].columns[c][int(lo[a]) : int(hi[b])]
+                for a, b in zip(first.tolist(), last.tolist(), strict=True)
+            ]
+            if len(pieces) == 1:
+                arrays[c] = pieces[0]
+            else:
+                arrays[c] = np.concatenate(pieces)
+                arrays[c].flags.writeable = False
+        return EpisodeBlock(np.asarray(episodes, dtype=np.int64), offsets, arrays)
 
     def _read_and_keep(
         self, columns: list[str], order: np.ndarray, max_frames: int
@@ -184,6 +244,7 @@ class KeptColumnsReader:
         finally:
             if complete and kept is not None:
                 self._blocks, self._order, self._max_frames = kept, order, max_frames
+                self._index(kept)
                 self._bytes = total
                 self._state = True
                 log.info(

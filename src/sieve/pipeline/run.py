@@ -89,6 +89,14 @@ StageCallback = Callable[[str], None]
 #: tqdm-like factory ``progress(desc=..., total=..., unit=...)`` for long loops.
 ProgressFactory = Callable[..., Any]
 
+#: Memory for the state and action kept from the segmentation's read for the proprio
+#: encoder's (the paper method, without the quality stage): 1 GiB holds about 350K
+#: episodes of 50 frames of an 8-dim state and a 7-dim action in float32. With a row group
+#: per episode each walk of 100K episodes costs about 5 s of CPU, with a file per episode
+#: (LeRobot v2.1) each walk of 20K episodes about 14 s. A million such episodes (3 GB) are
+#: read twice instead, within the 4 GB a run of that size is meant to take.
+SHARED_READ_BYTES = 2**30
+
 
 # ---- result --------------------------------------------------------------------------------
 
@@ -1102,13 +1110,13 @@ def select_from_dataset(
     before = take(key)
     if before is not None:  # found by a run of the same inputs (sieve.pipeline.reuse)
         return _run_again(before, reader, budget, config, clock, progress)
-    if segments is None:
-        from sieve.stages.segmentation import segment_dataset
-
-        with clock.stage("segmentation"):
-            segments = segment_dataset(reader, segmentation, progress=progress)
     walked = _kept_reader(reader, config)
     try:
+        if segments is None:
+            from sieve.stages.segmentation import segment_dataset
+
+            with clock.stage("segmentation"):  # the first walk: keeps the columns
+                segments = segment_dataset(walked, segmentation, progress=progress)
         segments, features = embed_dataset(
             walked,
             config,
@@ -1224,22 +1232,26 @@ def _encoder(
 
 
 def _kept_reader(reader: DatasetReader, config: SelectConfig) -> KeptColumnsReader:
-    """``reader`` with the columns the quality stage reads kept from the encoder's first
-    walk over the dataset (:mod:`sieve.io.kept_columns`): the state, the action, an outcome
-    column. Without the quality stage nothing is kept: the encoder's compute hides its
-    reading behind the read threads, and keeping would only cost memory (measured at 1M
-    episodes: the same time, 2.5 GB more)."""
+    """``reader`` with the columns the later stages read kept from the first walk over the
+    dataset, the segmentation's (:mod:`sieve.io.kept_columns`): the proprio encoder's state
+    and action (its fit reads them again), and with the quality stage an outcome column
+    too (the quality stage reads them twice). The encoder's columns alone are kept only
+    up to :data:`SHARED_READ_BYTES`: a larger dataset is read by the segmentation and by
+    the encoder (whose fit keeps its raw features for the encoding) rather than held twice
+    in memory; with the quality stage up to ``--column-memory``."""
     from sieve.encoders.proprio import state_action_columns
     from sieve.stages.episode_quality import SUCCESS_COLUMNS
 
     numeric = list(reader.numeric_columns)
+    chosen = _quality_columns(config.encode)
+    pair = [c for c in state_action_columns(numeric, chosen["state"], chosen["column"]) if c]
+    memory = int(config.quality.column_memory_gb * 2**30)
     wanted: list[str] = []
     if config.quality.cutoff > 0:
-        chosen = _quality_columns(config.encode)
-        pair = state_action_columns(numeric, chosen["state"], chosen["column"])
-        wanted = [c for c in pair if c is not None]
-        wanted += [c for c in SUCCESS_COLUMNS if c in numeric][:1]
-    return KeptColumnsReader(reader, wanted, int(config.quality.column_memory_gb * 2**30))
+        wanted = pair + [c for c in SUCCESS_COLUMNS if c in numeric][:1]
+    elif config.encode.encoder == "proprio" and not config.encode.encoder_options.get("columns"):
+        wanted, memory = pair, min(memory, SHARED_READ_BYTES)
+    return KeptColumnsReader(reader, wanted, memory)
 
 
 def with_seed(config: SelectConfig, seed: int) -> SelectConfig:

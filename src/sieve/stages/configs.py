@@ -432,11 +432,12 @@ class QualityConfig:
         flag="--column-memory",
         metavar="GB",
         group=_PRIM,
-        help="columns kept for the quality stage, GB",
+        help="columns kept from the first read for the later stages, GB",
     )
     """Dataset input: memory (GB) for keeping the state, action and outcome columns from
-    the encoder's read, so the quality stage does not read the dataset again (0: it reads
-    again). The same selection either way (docs/scale.md)."""
+    the segmentation's read, so that the encoder and the quality stage do not read the
+    dataset again (0: they read again; without the quality stage at most 1 GiB is kept,
+    sieve.pipeline.run.SHARED_READ_BYTES). The same selection either way (docs/scale.md)."""
 
     def __post_init__(self) -> None:
         check_declared(self)

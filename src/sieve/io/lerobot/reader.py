@@ -551,6 +551,19 @@ class LeRobotReader:
         else:
             yield from self._blocks_from_threads(order, columns, max_frames)
 
+    def block_plan(
+        self, episodes: Iterable[int] | None = None, max_frames: int = BLOCK_FRAMES
+    ) -> list[np.ndarray]:
+        """The episodes of each block :meth:`iter_blocks` gives for ``episodes`` and
+        ``max_frames``, from the metadata alone (what serves a walk from columns kept in
+        memory with the blocks the files would give, :mod:`sieve.io.kept_columns`)."""
+        order = self.episode_indices.tolist() if episodes is None else [int(e) for e in episodes]
+        return [
+            np.array([info.index for info in group], dtype=np.int64)
+            for unit in self._file_units(order, max_frames)
+            for group in unit
+        ]
+
     def _largest_file_rows(self) -> int:
         """Rows of the largest data file (from the episode metadata; computed once)."""
         if self._largest_rows is None:
