@@ -24,7 +24,9 @@ Targets (numeric LeRobot v3.0 in both row-group layouts unless said otherwise):
     python benchmarks/bench_targets.py --old-src OLD_CHECKOUT/src --keep DATA_DIR
     python benchmarks/bench_targets.py --targets 100k v21 --layouts one-group
 
-``--old-timeout`` stops an old-tree run that takes longer (its row then gives the CPU
+The runs of "this tree" import ``sieve`` as the interpreter finds it (``PYTHONPATH=src``
+for a checkout's own); ``--old-label`` names the older tree in the header (default "0.3
+tree"). ``--old-timeout`` stops an old-tree run that takes longer (its row then gives the CPU
 seconds it had used); the datasets are written once into ``--keep`` and reused later.
 """
 
@@ -194,14 +196,17 @@ def main() -> None:
     p.add_argument("--targets", nargs="+", choices=_TARGETS, default=list(_TARGETS))
     p.add_argument("--layouts", nargs="+", default=["one-group", "per-episode"])
     p.add_argument("--old-src", type=Path, default=None, help="an older checkout's src")
+    p.add_argument(
+        "--old-label", default="0.3 tree", help="what the older checkout is, for the header"
+    )
     p.add_argument("--old-timeout", type=float, default=600.0, help="seconds (default 600)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--keep", type=Path, default=None, help="write the datasets here and keep them")
     p.add_argument("--scale", type=float, default=1.0, help="shrink every size (0.01: a smoke run)")
     args = p.parse_args()
     print(
-        "| target | dataset | method | wall s | CPU s | peak GB | 0.3 tree wall s | CPU s |"
-        " peak GB | target holds (this tree) |"
+        f"| target | dataset | method | wall s | CPU s | peak GB | {args.old_label} wall s |"
+        " CPU s | peak GB | target holds (this tree) |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
     papers: dict[str, dict | None] = {}
@@ -230,8 +235,8 @@ def main() -> None:
             if old is not None and not old.get("stopped"):
                 same = old["selected"] == new["selected"]
                 print(
-                    f"<!-- 0.3 stages (s): {json.dumps(old['timings'])}; same selection:"
-                    f" {same} -->",
+                    f"<!-- {args.old_label} stages (s): {json.dumps(old['timings'])};"
+                    f" same selection: {same} -->",
                     flush=True,
                 )
 

@@ -429,3 +429,45 @@ def test_block_reads_of_a_group_per_episode_never_build_the_footers_schema(
             np.testing.assert_array_equal(
                 block.episode(i)["action"], reader.read_episode(ep, ["action"])["action"]
             )
+
+
+def test_v21_blocks_decode_each_file_without_a_dataset_scan(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A block of a file per episode is read file by file in the reading thread (about half
+    the CPU of a pyarrow dataset scan); files whose types differ from the first file's are
+    still read by the scan, which casts them to the first file's types, as before."""
+    import sieve.io.lerobot.reader as reader_module
+
+    root = make_dataset(tmp_path / "v21", version="v2.1", n_episodes=5, with_video=False)
+    scans: list[int] = []
+    scan = reader_module.pa_dataset.dataset
+
+    def counting(paths, **kwargs):  # type: ignore[no-untyped-def]
+        scans.append(len(paths))
+        return scan(paths, **kwargs)
+
+    monkeypatch.setattr(reader_module.pa_dataset, "dataset", counting)
+    columns = ["observation.state", "action"]
+
+    def blocks() -> list:  # type: ignore[type-arg]
+        reader = open_dataset(root)
+        reader.read_workers = 0
+        return list(reader.iter_blocks(columns, max_frames=10**6))
+
+    (block,) = blocks()
+    assert scans == []
+    single = open_dataset(root)
+    for i, ep in enumerate(block.episodes.tolist()):
+        for c in columns:
+            np.testing.assert_array_equal(block.episode(i)[c], single.read_episode(ep, [c])[c])
+    # one file's action written as float64: the scan reads the block, with float32 actions
+    path = root / single.episode(3).data_path
+    table = pq.read_table(path)
+    at = table.schema.get_field_index("action")
+    wide = pa.list_(pa.float64(), table.schema.field("action").type.list_size)
+    pq.write_table(table.set_column(at, "action", table.column("action").cast(wide)), path)
+    (mixed,) = blocks()
+    assert scans == [5]
+    assert mixed.columns["action"].dtype == np.float32
+    np.testing.assert_array_equal(mixed.columns["action"], block.columns["action"])

@@ -173,6 +173,28 @@ def default_read_workers() -> int:
     return max(1, min(4, cores))
 
 
+def _read_files(paths: list[str], schema: pa.Schema, columns: list[str]) -> pa.Table:
+    """``columns`` of every file of ``paths`` (a file per episode), one after the other.
+
+    Each file is opened and decoded in the calling thread (no pyarrow thread pool and no
+    pre-buffering: for files of a few kilobytes their set-up cost more than the reading,
+    so this takes about half the CPU of a dataset scan of the same files; the reader's own
+    threads read several blocks at once). Files whose columns are not all of ``schema``'s
+    types are read by a dataset scan with that schema instead, as before (it casts them)."""
+    tables = []
+    for path in paths:
+        pf = pq.ParquetFile(path, pre_buffer=False)
+        try:
+            tables.append(pf.read(columns=columns, use_threads=False))
+        finally:
+            pf.close()
+    want = pa.schema([schema.field(c) for c in columns])
+    if all(t.schema.equals(want) for t in tables):
+        return pa.concat_tables(tables)
+    scan = pa_dataset.dataset(paths, schema=schema, format="parquet")
+    return scan.to_table(columns=columns)
+
+
 class LeRobotReader:
     """A LeRobot dataset on disk, around its :class:`EpisodeTable`; it implements
     :class:`sieve.io.protocol.DatasetReader`. Build it with :func:`open_lerobot` (or
@@ -778,9 +800,9 @@ class LeRobotReader:
     def _read_files_fast(
         self, infos: list[EpisodeInfo], columns: Sequence[str]
     ) -> EpisodeBlock | None:
-        """Episodes of as many data files, one episode each (LeRobot v2.x), decoded by one
-        pyarrow dataset scan (its own threads open and decode the files without the GIL);
-        None when anything does not check out, for the per-episode path to explain."""
+        """Episodes of as many data files, one episode each (LeRobot v2.x), each file
+        decoded in this thread (see :func:`_read_files`); None when anything does not check
+        out, for the per-episode path to explain."""
         lengths = np.array([i.length for i in infos], dtype=np.int64)
         if (lengths <= 0).any() or any(i.row_start != 0 for i in infos):
             return None
@@ -792,10 +814,7 @@ class LeRobotReader:
             if "episode_index" not in schema.names:
                 return None
             read_cols = _with_index_columns(cols, schema)
-            scan = pa_dataset.dataset(
-                [str(self.root / i.data_path) for i in infos], schema=schema, format="parquet"
-            )
-            table = scan.to_table(columns=read_cols)
+            table = _read_files([str(self.root / i.data_path) for i in infos], schema, read_cols)
         except (OSError, pa.ArrowException, ValueError, TypeError):
             return None  # a missing or corrupt file: read_episode names it
         episodes = np.array([i.index for i in infos], dtype=np.int64)
