@@ -10,7 +10,11 @@ closes for the carry. From that base:
   (up to sampled segments // 20) can hold, so K lands on its top;
 * three idle joints carry a constant offset per recording session (episodes 0-24, 25-74,
   75-99): the primitives follow the sessions;
-* the plain pool, which must give no warning at all.
+* the plain pool, which must give no warning at all;
+* three tasks (each its own object and goal) recorded one after the other, whose task text
+  is a string of its own per episode or empty: the episode blocks are the tasks, and the
+  structural task scopes must explain them;
+* two tasks taken in turns within each of three sessions with idle-joint offsets.
 """
 
 from __future__ import annotations
@@ -63,15 +67,18 @@ def _episode(
 
 
 def _write(
-    root: Path, episodes: list[dict[str, np.ndarray]], state_names: list[str] = STATE_NAMES
+    root: Path,
+    episodes: list[dict[str, np.ndarray]],
+    state_names: list[str] = STATE_NAMES,
+    tasks: list[str] | None = None,
 ) -> Path:
     features = {
         "observation.state": {"dtype": "float32", "shape": [7], "names": state_names},
         "action": {"dtype": "float32", "shape": [4], "names": ACTION_NAMES},
     }
     with LeRobotV3Writer(root, fps=10, features=features, robot_type="test") as writer:
-        for data in episodes:
-            writer.add_episode(data, task="pick and place")
+        for i, data in enumerate(episodes):
+            writer.add_episode(data, task="pick and place" if tasks is None else tasks[i])
     return root
 
 
@@ -285,3 +292,98 @@ def test_small_tasks_recorded_one_after_the_other_are_not_sessions(tmp_path: Pat
     doc = json.loads((out / "selection.json").read_text())
     assert doc["warnings"] == []
     assert doc["setup_checks"]["session"] == []
+
+
+# -- tasks in blocks whose text does not group them; sessions across tasks -----------------
+
+# each task's object and goal
+TASK_ROUTES = [
+    (OBJECTS[0], GOALS[0]),
+    (OBJECTS[1], GOALS[1]),
+    (np.array([0.2, 0.0, 0.4]), np.array([-0.3, 0.0, 0.1])),
+]
+
+
+def _annotation(rng: np.random.Generator, task: int, i: int) -> str:
+    """A string of its own per episode, as crowd-written text is, or none (3 in 10)."""
+    if rng.random() < 0.3:
+        return ""
+    verb = ["put", "place", "move", "carry"][int(rng.integers(4))]
+    where = ["left", "right", "far", "near"][task]
+    return f"{verb} the {['red', 'blue', 'green'][task]} block to the {where} bin, take {i}"
+
+
+def _tasks_in_blocks(root: Path, per_task: int = 30, seed: int = 3) -> tuple[Path, list[str]]:
+    rng = np.random.default_rng(seed)
+    episodes, texts = [], []
+    for task, (obj, goal) in enumerate(TASK_ROUTES):
+        for i in range(per_task):
+            episodes.append(_episode(rng, [obj, goal, np.zeros(3)]))
+            texts.append(_annotation(rng, task, i))
+    return _write(root, episodes, tasks=texts), texts
+
+
+def test_tasks_in_blocks_with_text_that_does_not_group_them_are_not_sessions(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Task after task, each episode with a string of its own or none: the empty strings
+    alone are one "task" of 20-odd episodes spanning every task, whose blocks are the tasks.
+    The structural task scopes find the tasks, and within them no block shows."""
+    root, texts = _tasks_in_blocks(tmp_path / "ds")
+    assert sum(t == "" for t in texts) >= 20
+    assert len(set(texts)) > 0.6 * len(texts)
+    docs = {}
+    for method in ("sieve", "sieve-plus"):  # without and with task scopes of its own
+        out = tmp_path / method
+        text = _select(root, out, capsys, "--method", method, "--proprio-features", "pose")
+        docs[method] = doc = json.loads((out / "selection.json").read_text())
+        assert doc["warnings"] == [], method
+        assert "warning" not in text
+        checks = doc["setup_checks"]
+        assert checks["session_within"] == "3 structural scopes", method
+        [score] = checks["session"]
+        assert score["nmi"] - score["chance"] < 0.05
+    # the default (sieve-plus, auto features) keeps the pose features
+    _select(root, tmp_path / "auto", capsys)
+    auto = json.loads((tmp_path / "auto" / "selection.json").read_text())
+    assert "proprio_features" not in auto
+    assert auto["selected_episodes"] == docs["sieve-plus"]["selected_episodes"]
+
+
+def test_the_whole_pool_shows_the_task_blocks_the_scopes_explain(tmp_path: Path) -> None:
+    """The same pool on arrays: split along the whole pool, the blocks are the tasks (the
+    check would fire); split within the tasks they are at chance."""
+    rng = np.random.default_rng(4)
+    labels, offsets, episodes = _labels(rng, 90, lambda i: 4 * (i >= 30) + 2 * (i >= 60))
+    tasks = np.repeat(np.arange(3), 30)
+    whole = block_score(labels, offsets, episodes, num_primitives=10)
+    within = block_score(labels, offsets, episodes, num_primitives=10, task_id=tasks)
+    assert whole is not None
+    assert within is not None
+    assert session_warning([whole]) is not None
+    assert session_warning([within]) is None
+
+
+def test_sessions_across_tasks_taken_in_turns_are_warned(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Two tasks with clean text taken in turns (episode i is task i % 2) within each of
+    the three offset sessions: the blocks are split within each task, and there they are
+    the sessions."""
+    rng = np.random.default_rng(5)
+    episodes, texts = [], []
+    for i in range(100):
+        obj, goal = TASK_ROUTES[i % 2]
+        episodes.append(_episode(rng, [obj, goal, np.zeros(3)], _session_offset(i)))
+        texts.append(["pick the red block", "pick the blue block"][i % 2])
+    root = _write(tmp_path / "ds", episodes, tasks=texts)
+    _select(root, tmp_path / "pose", capsys, "--proprio-features", "pose")
+    doc = json.loads((tmp_path / "pose" / "selection.json").read_text())
+    assert [w["code"] for w in doc["warnings"]] == ["session-blocks"]
+    assert doc["setup_checks"]["session_within"] == "tasks"
+    [score] = doc["setup_checks"]["session"]
+    assert score["nmi"] > 2 * score["chance"]
+    assert score["nmi"] - score["chance"] > 0.15
+    _select(root, tmp_path / "auto", capsys)
+    switch = json.loads((tmp_path / "auto" / "selection.json").read_text())["proprio_features"]
+    assert switch["pose"]["source"] == "episode blocks"

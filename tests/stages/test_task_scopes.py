@@ -14,7 +14,12 @@ import pytest
 from factories import make_dataset
 from sieve.cli import main
 from sieve.stages.scoped_allocation import split_budget
-from sieve.stages.task_scopes import normalise_task, resolve_scopes
+from sieve.stages.task_scopes import (
+    normalise_task,
+    resolve_scopes,
+    structural_scopes,
+    text_groups,
+)
 
 
 def _method_args(name: str) -> list[str]:
@@ -76,6 +81,16 @@ def test_near_unique_text_falls_back_to_structure(caplog: pytest.LogCaptureFixtu
     purity = sum(np.bincount(true[scopes.scope == s]).max() for s in range(4)) / 60
     assert purity == 1.0
     assert "does not group the episodes" in caplog.text
+    # what the session check asks (sieve.stages.setup_warnings): the same verdict and the
+    # same scopes, without the warning
+    caplog.clear()
+    assert text_groups(tasks) is False
+    with caplog.at_level(logging.WARNING, logger="sieve"):
+        alone = structural_scopes(_vectors(true, seed=1), seed=0)
+    assert alone.tolist() == scopes.scope.tolist()
+    assert caplog.text == ""
+    assert text_groups(["pick up the cube", "Pick up the cube.", "", "open the drawer"] * 5)
+    assert text_groups(["", "  ", "please"] * 10) is None  # no string says anything
 
 
 def test_budget_split_ties_are_seeded_not_ordered() -> None:

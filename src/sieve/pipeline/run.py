@@ -685,8 +685,30 @@ def _selection_episodes_table(
     )
 
 
+def _structural_scopes(
+    scopes: _Scopes,
+    tasks: Mapping[int, str] | None,
+    z: np.ndarray,
+    offsets: np.ndarray,
+    seed: int,
+) -> Callable[[], np.ndarray] | None:
+    """Where the task text is there but does not group the episodes (near-unique strings,
+    many empty), what stands in for the tasks in the session check: the structural task
+    scopes (sieve.stages.task_scopes), those of the run where it made them, else made when
+    the check asks; None where the text groups the episodes or there is none."""
+    from sieve.stages.task_scopes import episode_vectors, structural_scopes, text_groups
+
+    if tasks is None or text_groups(scopes.task_names) is not False:
+        return None
+    resolved = scopes.resolved
+    if resolved is not None and resolved.info.get("source") == "structure":
+        return lambda: resolved.scope
+    return lambda: structural_scopes(episode_vectors(z, np.asarray(offsets, np.int64)), seed)
+
+
 def _stage_checks(
     prim: PrimitiveResult,
+    z: np.ndarray,
     features: SegmentFeatures | StreamedFeatures,
     segments: pa.Table | None,
     reader: DatasetReader | None,
@@ -712,6 +734,7 @@ def _stage_checks(
             segments=segments,
             reader=reader,
             task_id=scopes.task_id if tasks is not None else None,
+            structure=_structural_scopes(scopes, tasks, z, features.offsets, config.seed),
             seed=config.seed,
         )
 
@@ -743,7 +766,7 @@ def _find_primitives(
     prim = _stage_primitives(red.z, features, config.primitives, seed, clock, progress)
     offsets, episodes = features.offsets, features.episodes
     scopes = _stage_scopes(red.z, offsets, episodes, tasks, config.scope, seed, clock)
-    checks = _stage_checks(prim, features, segments, reader, tasks, scopes, config, clock)
+    checks = _stage_checks(prim, red.z, features, segments, reader, tasks, scopes, config, clock)
     return _Found(features, red, prim, scopes, checks)
 
 

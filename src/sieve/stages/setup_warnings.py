@@ -20,9 +20,14 @@ changes because of them.
                     primitive and its episode's block is compared with the same
                     computation on episodes in shuffled order. With a task per episode the
                     split is made within each task, so tasks recorded one after the other
-                    do not count as sessions. A per-episode field that names a session or
-                    a recording time (``session``, ``date``, ``recorded_at``, ...), where
-                    the reader gives episode metadata, is scored the same way.
+                    do not count as sessions. Where the task text is there but does not
+                    group the episodes (a string of its own per episode, many empty), the
+                    structural task scopes (sieve.stages.task_scopes) stand in for the
+                    tasks: where the blocks of the whole pool show the primitives, the
+                    split is made again within each scope, and only that score counts. A
+                    per-episode field that names a session or a recording time
+                    (``session``, ``date``, ``recorded_at``, ...), where the reader gives
+                    episode metadata, is scored the same way.
 
 The session check reads at most :data:`SESSION_SAMPLE` episodes (a seeded sample, kept in
 index order) and a few shuffles of them, so it takes a fraction of a second at any size.
@@ -33,7 +38,7 @@ from __future__ import annotations
 import logging
 import re
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from itertools import pairwise
 from typing import TYPE_CHECKING, Any
@@ -487,6 +492,40 @@ def _metadata_scores(
     return [s for s in scores if s is not None]
 
 
+def _blocks_within(
+    labels: np.ndarray,
+    offsets: np.ndarray,
+    episodes: np.ndarray,
+    num_primitives: int,
+    task_id: np.ndarray | None,
+    structure: Callable[[], np.ndarray] | None,
+    seed: int,
+) -> tuple[BlockScore | None, str]:
+    """The episode-blocks score and what its blocks were split within: ``"tasks"``, the
+    ``"pool"`` or ``"N structural scopes"`` (see :func:`setup_checks`)."""
+
+    def score(groups: np.ndarray | None) -> BlockScore | None:
+        return block_score(
+            labels, offsets, episodes, num_primitives=num_primitives, task_id=groups, seed=seed
+        )
+
+    if structure is None:
+        return score(task_id), "pool" if task_id is None else "tasks"
+    whole = score(None)
+    if whole is None or session_hit([whole]) is None:
+        return whole, "pool"
+    scopes = np.asarray(structure(), np.int64)
+    log.info(
+        "session check: the primitives follow blocks of the whole pool (NMI %.2f against"
+        " %.2f); the task text does not group the episodes, so the blocks are split again"
+        " within the %d structural task scopes",
+        whole.nmi,
+        whole.chance,
+        np.unique(scopes).size,
+    )
+    return score(scopes), f"{np.unique(scopes).size} structural scopes"
+
+
 def setup_checks(
     labels: np.ndarray,
     offsets: np.ndarray,
@@ -499,12 +538,16 @@ def setup_checks(
     segments: Any = None,
     reader: EpisodeReader | None = None,
     task_id: np.ndarray | None = None,
+    structure: Callable[[], np.ndarray] | None = None,
     seed: int = 0,
 ) -> SetupChecks:
     """Every check of this module on a run's primitives (``labels`` per segment, episode
     ``i`` owning rows ``offsets[i]:offsets[i + 1]``). ``segments`` (the segments table)
     names the end-effector signal; ``reader`` gives the ``--gripper`` suggestions and any
-    episode metadata; ``task_id`` keeps the session check within tasks."""
+    episode metadata; ``task_id`` keeps the session check within tasks. ``structure``
+    (given where the task text does not group the episodes, in place of ``task_id``) gives
+    the structural task scope of every episode, asked for only where the blocks of the
+    whole pool would fire."""
     counts = np.diff(np.asarray(offsets, np.int64))
     signal, min_hold = _signal_of(segments)
     found: list[SetupWarning | None] = []
@@ -513,8 +556,8 @@ def setup_checks(
         found.append(one_segment_warning(counts, signal, _alternatives(reader, signal, min_hold)))
     found.append(k_edge_warning(k, k_curve, searched))
     scores: list[BlockScore] = []
-    blocks = block_score(
-        labels, offsets, episodes, num_primitives=num_primitives, task_id=task_id, seed=seed
+    blocks, within = _blocks_within(
+        labels, offsets, episodes, num_primitives, task_id, structure, seed
     )
     if blocks is not None:
         scores.append(blocks)
@@ -527,5 +570,6 @@ def setup_checks(
         "one_segment_share": round(single, 4),
         "signal": signal,
         "session": [s.to_dict() for s in scores],
+        "session_within": within,
     }
     return SetupChecks(warnings, numbers, scores)

@@ -52,6 +52,8 @@ __all__ = [
     "episode_vectors",
     "normalise_task",
     "resolve_scopes",
+    "structural_scopes",
+    "text_groups",
 ]
 
 log = logging.getLogger(__name__)
@@ -160,6 +162,12 @@ def _structural_clusters(
     return _nearest_centre(vectors, model.cluster_centers_), k, score
 
 
+def structural_scopes(vectors: np.ndarray, seed: int = 0) -> np.ndarray:
+    """The scope of every episode found from structure alone (step 4 of the module
+    docstring), as ``auto`` makes them where the text does not group the episodes."""
+    return _structural_clusters(vectors, seed)[0]
+
+
 def _nearest_centre(vectors: np.ndarray, centres: np.ndarray, block: int = 65_536) -> np.ndarray:
     """Index of the closest centre (squared Euclidean) of every row, a block at a time."""
     centres = np.asarray(centres, dtype=np.float64)
@@ -192,6 +200,31 @@ def _display_names(tasks: Sequence[str], norm: Sequence[str], keys: list[str]) -
     return [min(raw[key].items(), key=lambda kv: (-kv[1], kv[0]))[0] for key in keys]
 
 
+def _trusted_strings(norm: Sequence[str]) -> tuple[list[int], Counter[str], int, list[str]]:
+    """The annotated positions of the normalised strings ``norm``, each string's count, the
+    smallest count of a trusted scope, and the trusted strings (step 2 of the module
+    docstring)."""
+    annotated = [i for i, t in enumerate(norm) if t]
+    counts = Counter(norm[i] for i in annotated)
+    min_scope = max(2, math.ceil(0.01 * len(norm)))
+    return annotated, counts, min_scope, sorted(t for t, c in counts.items() if c >= min_scope)
+
+
+def _groups(annotated: list[int], counts: Counter[str], trusted: list[str]) -> bool:
+    """Whether the trusted strings hold at least half of the annotated episodes."""
+    return bool(trusted) and sum(counts[t] for t in trusted) >= 0.5 * max(len(annotated), 1)
+
+
+def text_groups(tasks: Sequence[str]) -> bool | None:
+    """Whether the task strings group the episodes (``auto`` takes its scopes from the
+    text), False where they are annotated but do not (``auto`` takes its scopes from
+    structure), None where no episode has a string (no text to judge)."""
+    annotated, counts, _, trusted = _trusted_strings(_normalise_all(tasks))
+    if not annotated:
+        return None
+    return _groups(annotated, counts, trusted)
+
+
 def resolve_scopes(
     tasks: Sequence[str],
     vectors: np.ndarray | None,
@@ -219,10 +252,7 @@ def resolve_scopes(
     if vectors is None:
         raise ConfigError("automatic task scopes need the episodes' structural vectors")
     norm = _normalise_all(tasks)
-    annotated = [i for i, t in enumerate(norm) if t]
-    counts = Counter(norm[i] for i in annotated)
-    min_scope = max(2, math.ceil(0.01 * n))
-    trusted = sorted(t for t, c in counts.items() if c >= min_scope)
+    annotated, counts, min_scope, trusted = _trusted_strings(norm)
     covered = sum(counts[t] for t in trusted)
     info: dict[str, Any] = {
         "mode": "auto",
@@ -232,7 +262,7 @@ def resolve_scopes(
         "min_scope": min_scope,
         "trusted_coverage": round(covered / max(len(annotated), 1), 4),
     }
-    if trusted and covered >= 0.5 * max(len(annotated), 1):
+    if _groups(annotated, counts, trusted):
         index = {t: i for i, t in enumerate(trusted)}
         scope = np.array([index.get(t, -1) for t in norm], dtype=np.int64)
         centroids = np.stack([vectors[scope == s].mean(axis=0) for s in range(len(trusted))])
