@@ -171,3 +171,101 @@ def test_sieve_plus_coverage_end_to_end(tmp_path: Path) -> None:
     assert main(argv) == 0
     again = pq.read_table(out2 / "episodes.parquet").to_pandas()
     assert again["selected"].tolist() == table["selected"].tolist()
+
+
+def _running_reference(u: np.ndarray, picks: int) -> list[int]:
+    """Reference: the running greedy as first written (one array pass per operation,
+    every gain updated through the changed clients' columns)."""
+    m = u.shape[0]
+    sims = u @ u.T + 1.0
+    cover, gains = np.zeros(m), sims.sum(axis=1)
+    taken = np.zeros(m, dtype=bool)
+    chosen: list[int] = []
+    for _ in range(min(picks, m)):
+        score = np.where(taken, -1.0, gains)
+        near = np.flatnonzero(score >= score.max() - 1e-6)
+        exact = np.maximum(sims[near] - cover, 0.0).sum(axis=1)
+        gains[near] = exact
+        rounded = np.round(exact, 10)
+        best = int(near[np.argmax(rounded)])
+        if rounded.max() <= 0.0:
+            break
+        chosen.append(best)
+        taken[best] = True
+        changed = np.flatnonzero(sims[best] > cover)
+        block = sims[:, changed]
+        gains -= np.maximum(block - cover[changed], 0.0).sum(axis=1)
+        cover[changed] = sims[best, changed]
+        gains += np.maximum(block - cover[changed], 0.0).sum(axis=1)
+    return chosen
+
+
+def _bucket_vectors(m: int, seed: int) -> np.ndarray:
+    """Unit vectors of a bucket with modes, exact duplicates and (rounded) equal gains."""
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(m, 24)) + 2.0 * rng.normal(size=(1, 24))
+    x += 0.7 * rng.normal(size=(6, 24))[rng.integers(0, 6, m)]
+    x[: m // 5] = x[m // 5 : 2 * (m // 5)]
+    if seed % 2:
+        x = np.round(x, 1)
+    return x / np.linalg.norm(x, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize(("m", "picks", "seed"), [(300, 300, 0), (700, 260, 1), (1024, 1024, 2)])
+def test_running_greedy_numpy_and_compiled_pick_what_the_first_version_picked(
+    m: int, picks: int, seed: int
+) -> None:
+    """The leaner numpy loop and the compiled one (numba) give the first version's picks
+    in its order, the tie rule and the early stop included."""
+    from sieve.stages.coverage import _greedy
+
+    u = _bucket_vectors(m, seed)
+    expected = _running_reference(u, picks)
+    assert _greedy(u, picks) == expected
+    assert _greedy(u, picks, compiled=True) == expected
+    assert len(expected) > 0
+
+
+def test_compiled_sums_are_numpys() -> None:
+    """The compiled loop adds in numpy's pairwise order, and a row of fewer than 8 values
+    is added one after the other (what the numpy loop's row updates rely on)."""
+    from sieve.stages._coverage_numba import pairwise_sum
+    from sieve.stages.coverage import _ROW_UPDATE_MAX
+
+    rng = np.random.default_rng(8)
+    for n in [*range(0, 300), 511, 1000, 1024, 4099]:
+        a = rng.random(n) * 3.0
+        assert pairwise_sum(a) == a.sum(), n
+    for c in range(1, _ROW_UPDATE_MAX + 1):
+        block = rng.random((512, c))
+        np.testing.assert_array_equal(
+            block.sum(axis=1), np.ascontiguousarray(block.T).sum(axis=0), err_msg=str(c)
+        )
+
+
+def test_coverage_ranks_compiled_above_the_pick_threshold(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Buckets large enough for running gains give the same ranks with the compiled loop
+    (used from _COMPILED_MIN_PICKS picks) as with numpy."""
+    import sieve.stages.coverage as cov
+
+    x = _modes([400, 300, 200], seed=5)
+    n = len(x)
+    bucket = np.repeat([0, 1], [500, n - 500])
+    rank = _medoid_rank(x, bucket)
+    quota = np.full(n, 260)
+    numpy_ranks = coverage_ranks(x, np.arange(n + 1), bucket, rank, quota)
+    calls: list[bool] = []
+    real = cov._greedy
+
+    def spy(u: np.ndarray, picks: int, *, compiled: bool) -> list[int]:
+        calls.append(compiled)
+        return real(u, picks, compiled=compiled)
+
+    monkeypatch.setattr(cov, "_greedy", spy)
+    monkeypatch.setattr(cov, "_COMPILED_MIN_PICKS", 500)
+    compiled_ranks = coverage_ranks(x, np.arange(n + 1), bucket, rank, quota)
+    assert calls == [True, True]
+    np.testing.assert_array_equal(compiled_ranks, numpy_ranks)
+    monkeypatch.setattr(cov, "_COMPILED_MIN_PICKS", 521)  # 2 x 260 picks: below it
+    coverage_ranks(x, np.arange(n + 1), bucket, rank, quota)
+    assert calls[2:] == [False, False]

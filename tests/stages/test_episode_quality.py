@@ -381,3 +381,21 @@ def test_quality_flags_rough_and_long_episodes(tmp_path: Path) -> None:
     flagged, info = rough_or_long(reader, reader.episode_indices, np.zeros(12, int), cutoff=3.0)
     assert np.flatnonzero(flagged).tolist() == [10, 11]
     assert (info["flagged_rough"], info["flagged_long"]) >= (1, 1)
+
+
+def test_reason_texts_are_the_row_by_row_join() -> None:
+    """The reasons are written once per combination of flags and shared by the episodes
+    that have it: the same texts as joining each row's flagged names."""
+    from sieve.stages.episode_quality import _reason_texts
+
+    names = ["rough", "long", "timeout", "stall", "end-state", "failed"]
+    rng = np.random.default_rng(4)
+    matrix = rng.random((5000, len(names))) < 0.3
+    matrix[:10] = False
+    expected = [",".join(k for k, hit in zip(names, row, strict=True) if hit) for row in matrix]
+    got = _reason_texts(names, matrix)
+    assert got == expected
+    assert got[:10] == [""] * 10
+    assert len(set(got)) == 2 ** len(names)
+    assert _reason_texts([], np.zeros((3, 0), dtype=bool)) == ["", "", ""]
+    assert _reason_texts(names, np.zeros((0, len(names)), dtype=bool)) == []

@@ -188,3 +188,33 @@ def test_episode_vectors_in_blocks_are_the_whole_computation() -> None:
         np.testing.assert_allclose(got, whole, rtol=1e-12, atol=1e-15)
         np.testing.assert_array_equal(got, episode_vectors(z, offsets))
     assert not whole[lengths == 0].any()
+
+
+def test_structure_names_count_each_string_once_as_every_episode_would() -> None:
+    """The structural scopes' names come from one split per distinct string, weighted by
+    how many of the scope's episodes carry it: the same words, counts and tie order as
+    counting the words of every episode in turn (ties among the top three included)."""
+    from collections import Counter
+
+    from sieve.stages.task_scopes import _structure_names
+
+    rng = np.random.default_rng(11)
+    vocab = ["pick", "cube", "open", "drawer", "red", "blue", "slow", "left", "right", "mug"]
+    strings = [""] + [
+        " ".join(rng.choice(vocab, size=int(rng.integers(1, 4)), replace=False).tolist())
+        for _ in range(40)
+    ]
+    norm = [strings[i] for i in rng.integers(0, len(strings), 3000).tolist()]
+    labels = rng.integers(0, 6, 3000)
+    labels[labels == 5] = 4  # scope 5 has no episode; scope 6 only unannotated ones
+    labels[[i for i, t in enumerate(norm) if not t][:3]] = 6
+    expected = []
+    for s in range(7):
+        members = [norm[i] for i in np.flatnonzero(labels == s) if norm[i]]
+        common = Counter(w for t in members for w in set(t.split())).most_common(3)
+        expected.append(
+            f"structure {s}: " + " ".join(w for w, _ in common) if common else f"structure {s}"
+        )
+    assert _structure_names(norm, labels, 7) == expected
+    assert expected[5] == "structure 5"
+    assert expected[6] == "structure 6"

@@ -484,7 +484,7 @@ def flag_episodes(
     names = list(hits)
     matrix = np.stack([hits[k] for k in names], axis=1) if names else np.zeros((n, 0), bool)
     flagged: np.ndarray = np.asarray(matrix.any(axis=1), dtype=bool)
-    reasons = [",".join(k for k, hit in zip(names, row, strict=True) if hit) for row in matrix]
+    reasons = _reason_texts(names, matrix)
     info = _quality_info(
         hits,
         flagged,
@@ -502,6 +502,23 @@ def flag_episodes(
         ", ".join(f"{v} {k}" for k, v in info["by_reason"].items()),
     )
     return QualityReport(flagged, reasons, info)
+
+
+def _reason_texts(names: list[str], matrix: np.ndarray) -> list[str]:
+    """Each row's reasons: the ``names`` whose column of the (N, len(names)) bool
+    ``matrix`` is set, comma-separated ("" for none). The text is made once per distinct
+    combination of reasons (at most 2^len(names)), not once per episode."""
+    n = matrix.shape[0]
+    if not names or n == 0:
+        return [""] * n
+    codes = matrix.astype(np.int64) @ (np.int64(1) << np.arange(len(names), dtype=np.int64))
+    combos, inverse = np.unique(codes, return_inverse=True)
+    texts = np.array(
+        [",".join(k for j, k in enumerate(names) if int(c) >> j & 1) for c in combos.tolist()],
+        dtype=object,
+    )
+    out: list[str] = texts[inverse.reshape(-1)].tolist()
+    return out
 
 
 def rough_or_long(

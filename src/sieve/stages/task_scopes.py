@@ -225,6 +225,34 @@ def text_groups(tasks: Sequence[str]) -> bool | None:
     return _groups(annotated, counts, trusted)
 
 
+def _structure_names(norm: Sequence[str], labels: np.ndarray, k: int) -> list[str]:
+    """A name for each structural scope: "structure S: " and the three words most of its
+    annotated episodes' normalised strings hold (a word counts once per episode; ties in
+    the order the words first occur in the scope's episodes), or "structure S".
+
+    Each distinct string is split once, its words counted with the number of the scope's
+    episodes that carry it, the strings taken in the order they first occur in the scope:
+    the counts and their order are those of counting every episode's words in turn."""
+    index: dict[str, int] = {}
+    ids = np.fromiter((index.setdefault(t, len(index)) for t in norm), np.int64, len(norm))
+    distinct = list(index)
+    labels = np.asarray(labels)
+    names = []
+    for s in range(k):
+        members = ids[labels == s]
+        uniq, first, counts = np.unique(members, return_index=True, return_counts=True)
+        order = np.argsort(first, kind="stable")
+        words: Counter[str] = Counter()
+        for i, c in zip(uniq[order].tolist(), counts[order].tolist(), strict=True):
+            for w in set(distinct[i].split()):  # "" (no annotation) holds no words
+                words[w] += c
+        common = words.most_common(3)
+        names.append(
+            f"structure {s}: " + " ".join(w for w, _ in common) if common else f"structure {s}"
+        )
+    return names
+
+
 def resolve_scopes(
     tasks: Sequence[str],
     vectors: np.ndarray | None,
@@ -282,13 +310,7 @@ def resolve_scopes(
         )
         return Scopes(scope, _display_names(tasks, norm, trusted), info)
     labels, k, score = _structural_clusters(vectors, seed)
-    names = []
-    for s in range(k):
-        members = [norm[i] for i in np.flatnonzero(labels == s) if norm[i]]
-        common = Counter(w for t in members for w in set(t.split())).most_common(3)
-        names.append(
-            f"structure {s}: " + " ".join(w for w, _ in common) if common else f"structure {s}"
-        )
+    names = _structure_names(norm, labels, k)
     info.update({"source": "structure", "scopes": k, "silhouette": round(score, 4)})
     if n > STRUCTURE_FIT_ROWS:
         info["structure_fit_rows"] = STRUCTURE_FIT_ROWS
