@@ -24,6 +24,10 @@ be); the other episodes keep their medoid order behind the picks. Episodes flagg
 ``last`` (the quality guard) are neither candidates nor clients while unflagged ones
 remain: they come after, in medoid order. Ties (gains equal to 10 decimals) go to the
 episode earlier in medoid order, so the result is deterministic.
+
+Where a call has many picks in large buckets and numba is installed (extra ``fast``),
+the running greedy runs compiled (:mod:`sieve.stages._coverage_numba`): the same float
+operations in the same order, so the same picks, without a dozen array calls per pick.
 """
 
 from __future__ import annotations
