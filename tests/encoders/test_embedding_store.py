@@ -269,3 +269,77 @@ def test_a_block_written_twice_is_refused(tmp_path: Path, reader, segments) -> N
         res.store.write_block(np.array([0]), np.array([2]), rows)
     with pytest.raises(EncoderError, match="must be increasing"):
         res.store.write_block(np.array([9, 8]), np.array([1, 1]), rows)
+
+
+@pytest.mark.parametrize("shard_episodes", [3, 64])
+def test_kept_features_come_from_memory_and_fill_the_store(
+    tmp_path: Path, reader, segments, monkeypatch: pytest.MonkeyPatch, shard_episodes: int
+) -> None:
+    """With ``keep_bytes`` a run that computes every episode returns its features from
+    memory (nothing read back from the shards), the same floats as streaming them, and
+    leaves a whole store behind: a rerun reuses every episode."""
+    plain = run_embedding(reader, segments, make_encoder("proprio")).features
+
+    def no_reading(*args, **kwargs):
+        raise AssertionError("the store was read back")
+
+    with monkeypatch.context() as m:
+        for name in ("stream_features", "to_features", "iter_chunks"):
+            m.setattr(EmbeddingStore, name, no_reading)
+        kept = run_embedding(
+            reader,
+            segments,
+            make_encoder("proprio"),
+            store=tmp_path,
+            stream=True,
+            shard_episodes=shard_episodes,
+            keep_bytes=1 << 30,
+        )
+    assert kept.computed_episodes == 7
+    assert kept.reused_episodes == 0
+    np.testing.assert_array_equal(kept.features.values, plain.values)
+    np.testing.assert_array_equal(kept.features.episode_index, plain.episode_index)
+    np.testing.assert_array_equal(kept.features.segment_index, plain.segment_index)
+    assert set().union(*_shard_episodes(kept.store)) == set(range(7))
+
+    again = CountingEncoder(make_encoder("proprio"))
+    streamed = run_embedding(
+        reader, segments, again, store=tmp_path, stream=True, keep_bytes=1 << 30
+    )
+    assert again.calls == []
+    assert streamed.reused_episodes == 7
+    rows = np.concatenate([b for _, b in streamed.features.blocks(1000)])
+    np.testing.assert_array_equal(rows, plain.values)
+
+
+def test_features_over_keep_bytes_stream_from_the_store(tmp_path: Path, reader, segments) -> None:
+    plain = run_embedding(reader, segments, make_encoder("proprio")).features
+    res = run_embedding(
+        reader, segments, make_encoder("proprio"), store=tmp_path, stream=True,
+        keep_bytes=plain.values.nbytes - 1,
+    )  # fmt: skip
+    assert type(res.features).__name__ == "StreamedFeatures"
+    res = run_embedding(
+        reader, segments, make_encoder("proprio"), store=tmp_path / "b", stream=True,
+        keep_bytes=plain.values.nbytes,
+    )  # fmt: skip
+    assert type(res.features).__name__ == "SegmentFeatures"
+
+
+def test_interrupted_kept_run_resumes_from_the_store(tmp_path: Path, reader, segments) -> None:
+    """An interrupted run that held its features in memory kept its finished shards; the
+    rerun computes only the rest and reads the reused ones from the store."""
+    reference = run_embedding(reader, segments, make_encoder("proprio")).features
+    crashing = CountingEncoder(make_encoder("proprio"), fail_after=4)
+    with pytest.raises(RuntimeError, match="simulated crash before episode 4"):
+        run_embedding(
+            reader, segments, crashing, store=tmp_path, shard_episodes=2, keep_bytes=1 << 30
+        )
+    resumed = CountingEncoder(make_encoder("proprio"))
+    res = run_embedding(
+        reader, segments, resumed, store=tmp_path, shard_episodes=2, keep_bytes=1 << 30
+    )
+    assert resumed.calls == [4, 5, 6]
+    assert res.reused_episodes == 4
+    np.testing.assert_array_equal(res.features.values, reference.values)
+    np.testing.assert_array_equal(res.features.episode_index, reference.episode_index)

@@ -120,6 +120,7 @@ def run_embedding(
     force: bool = False,
     decode_workers: int = 1,
     stream: bool = False,
+    keep_bytes: int = 0,
 ) -> EmbedResult:
     """Like :func:`embed_segments`, returning an :class:`EmbedResult`.
 
@@ -131,6 +132,9 @@ def run_embedding(
     with ``store`` given as a run directory, discard what it holds and recompute.
     ``decode_workers``: threads decoding video for a clip encoder in the local engine (each
     with its own open files); more than one pays off when a GPU waits for frames.
+
+    ``stream``: with a store, the features are streamed from its shards (else loaded).
+    ``keep_bytes``: see :func:`_keeps`.
     """
     engine = _resolve_engine(engine, shard_episodes=shard_episodes, decode_workers=decode_workers)
     spans = spans_by_episode(segments)
@@ -146,7 +150,8 @@ def run_embedding(
     if reused:
         logger.info("reusing %d of %d episodes from the embedding store", reused, len(spans))
 
-    sink = Sink(store, shard_episodes)
+    keep = _keeps(store, reused, _segments_of(spans, todo) * max(1, encoder.dim) * 4, keep_bytes)
+    sink = Sink(store, shard_episodes, keep=keep)
     t0 = time.perf_counter()
     try:
         if todo:
@@ -168,7 +173,7 @@ def run_embedding(
     release_free_memory()  # the encoder's freed blocks, before the features are assembled
 
     skipped = dict(sink.skipped)
-    features = _collect_features(store, spans, sink, skipped, stream=stream)
+    features = _collect_features(None if keep else store, spans, sink, skipped, stream=stream)
     return EmbedResult(
         features=features,
         store=store,
@@ -178,6 +183,16 @@ def run_embedding(
         computed_segments=sink.segments_added,
         seconds=seconds,
     )
+
+
+def _keeps(store: EmbeddingStore | None, reused: int, nbytes: int, keep_bytes: int) -> bool:
+    """Whether a run with a store holds its features (``nbytes`` of float32) in memory as
+    well as writing them: when it computes every episode (``reused`` 0) and they take at
+    most ``keep_bytes``. They then come back from memory, the shards written once and
+    never read back: the same floats as streaming them, and (a store filled in episode
+    order) the same blocks, so the same PCA (:mod:`sieve.features.stream`). A run that
+    reuses episodes reads them all from the store, as without ``keep_bytes``."""
+    return store is not None and not reused and nbytes <= keep_bytes
 
 
 def _resolve_engine(engine: Any, *, shard_episodes: int, decode_workers: int) -> Any:

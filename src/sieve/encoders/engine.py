@@ -55,15 +55,20 @@ class ClipEncoder(Protocol):
 class Sink:
     """Collects finished episodes; flushes them to the store every ``shard_episodes``.
 
-    Skipped (unreadable) episodes are only remembered for this run's report.
+    Skipped (unreadable) episodes are only remembered for this run's report. Without a
+    store, or with ``keep``, the finished episodes are also held in memory (``memory``
+    and ``blocks``), so the run's features need not be read back from the store.
     """
 
-    def __init__(self, store: EmbeddingStore | None, shard_episodes: int) -> None:
+    def __init__(
+        self, store: EmbeddingStore | None, shard_episodes: int, *, keep: bool = False
+    ) -> None:
         self.store = store
         self.shard_episodes = shard_episodes
+        self.keep = keep or store is None
         self.pending: dict[int, np.ndarray] = {}
         self.memory: dict[int, np.ndarray] = {}
-        # without a store: whole blocks of episodes as the encoder made them (add_block)
+        # held in memory: whole blocks of episodes as the encoder made them (add_block)
         self.blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         # with a store: parts of blocks waiting for the next shard (add_block)
         self.pending_blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
@@ -84,9 +89,11 @@ class Sink:
         shards of ``shard_episodes`` episodes, as :meth:`add` cuts them."""
         self.episodes_added += len(episodes)
         self.segments_added += len(values)
-        if self.store is None:
-            self.flush()  # the episodes added one by one before, to keep the order
+        if self.keep:
+            if self.store is None:
+                self.flush()  # the episodes added one by one before, to keep the order
             self.blocks.append((episodes, counts, values))
+        if self.store is None:
             return
         bounds = np.concatenate(([0], np.cumsum(counts)))
         lo = 0
@@ -122,7 +129,7 @@ class Sink:
             return
         if self.store is not None:
             self.store.write_shard(self.pending)
-        else:
+        if self.keep:
             self.memory.update(self.pending)
         self.pending = {}
 

@@ -44,6 +44,7 @@ import pyarrow.parquet as pq
 from sieve._version import __version__
 from sieve.errors import ConfigError
 from sieve.io.atomic import TEMP_SENTINEL, parse_temp_name, remove_tree
+from sieve.io.json_text import dumps_indented
 from sieve.io.output_guard import (
     MARKER,
     RESUMABLE,
@@ -96,20 +97,42 @@ def to_jsonable(obj: Any) -> Any:
         value = float(obj)
         return value if math.isfinite(value) else None
     if isinstance(obj, np.ndarray):
+        if obj.dtype.kind in "biu" or (obj.dtype.kind == "f" and np.isfinite(obj).all()):
+            return obj.tolist()  # already JSON types, nested as the array is
         return [to_jsonable(v) for v in obj.tolist()]
     if isinstance(obj, Path):
         return str(obj)
     if isinstance(obj, Mapping):
+        if type(obj) is dict and set(map(type, obj)) == {str} and _plain(obj.values()):
+            return dict(obj)
         return {str(k): to_jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
+        if _plain(obj):
+            return list(obj)
         return [to_jsonable(v) for v in obj]
     if hasattr(obj, "__dataclass_fields__"):
         return {f: to_jsonable(getattr(obj, f)) for f in obj.__dataclass_fields__}
     raise TypeError(f"cannot store {type(obj).__name__} in selection.json: {obj!r}")
 
 
+#: Values that :func:`to_jsonable` returns as they are (floats too, when finite).
+_PLAIN = frozenset({str, int, float, bool, type(None)})
+
+
+def _plain(values: Iterable[Any]) -> bool:
+    """Whether every value is a JSON scalar already: ``str``, ``int``, ``bool``, ``None``
+    or a finite ``float`` (exact types: numpy's scalars are converted one by one)."""
+    values = list(values)
+    types = set(map(type, values))
+    if not types <= _PLAIN:
+        return False
+    return float not in types or all(math.isfinite(v) for v in values if type(v) is float)
+
+
 def _dumps(obj: Any) -> str:
-    return json.dumps(to_jsonable(obj), sort_keys=True, indent=2, allow_nan=False) + "\n"
+    """``obj`` as indented JSON with sorted keys (the json module's text, written by its C
+    encoder: :mod:`sieve.io.json_text`)."""
+    return dumps_indented(to_jsonable(obj)) + "\n"
 
 
 def _check_episodes_table(table: pa.Table, selected: np.ndarray) -> None:

@@ -84,6 +84,12 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+#: Segment features up to this size (float32) that a run computes stay in memory and go
+#: to the PCA from there, besides being written to the embedding store (``--out``): the
+#: proprio encoder's at 1,000,000 episodes are 0.9 GB, and writing them, reading them back
+#: and streaming them twice through the PCA took longer than encoding them (issue 39).
+KEEP_FEATURES_BYTES = 2 * 1024**3
+
 #: ``on_stage(name)`` is called as each stage starts (the CLI prints it).
 StageCallback = Callable[[str], None]
 #: tqdm-like factory ``progress(desc=..., total=..., unit=...)`` for long loops.
@@ -1078,7 +1084,11 @@ def embed_dataset(
             segments = segment_dataset(reader, segmentation or config.segment, progress=progress)
     with clock.stage("encoding"):
         encoder = make_encoder(config.encode.encoder, **config.encode.encoder_options)
-        # with a store the vectors stay in its shards and stream into the PCA
+        # With a store, features up to KEEP_FEATURES_BYTES computed in this run stay in
+        # memory too and go to the PCA from there; larger ones, those of a resumed run,
+        # and those of a PCA fitted on a sample of the store's row groups stream from
+        # its shards.
+        keep = KEEP_FEATURES_BYTES if config.encode.pca_fit_rows is None else 0
         features = run_embedding(
             reader,
             segments,
@@ -1087,6 +1097,7 @@ def embed_dataset(
             store=embedding_cache,
             stream=embedding_cache is not None,
             shard_episodes=_shard_episodes(encoder),
+            keep_bytes=keep,
         ).features
     features.check_episodes(np.asarray(reader.episode_indices))
     return segments, features
