@@ -1037,7 +1037,8 @@ def select_from_arrays(
 
 def episode_tasks(reader: DatasetReader) -> dict[int, str]:
     """Episode -> task text of a dataset reader (its first task when it lists several)."""
-    return {int(e): str(reader.episode_task(int(e))) for e in reader.episode_indices}
+    task = reader.episode_task
+    return {e: str(task(e)) for e in np.asarray(reader.episode_indices).tolist()}
 
 
 def dataset_info(reader: DatasetReader) -> dict[str, Any]:

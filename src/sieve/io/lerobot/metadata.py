@@ -7,6 +7,7 @@ episode with where its rows and videos are; :mod:`sieve.io.lerobot.reader` reads
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import math
 import os
@@ -18,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from sieve.errors import DatasetFormatError
@@ -336,11 +338,154 @@ def _episodes_v3(
     info: dict[str, Any],
     cameras: list[str],
 ) -> dict[int, EpisodeInfo]:
-    cols = {c: table.column(c).to_pylist() for c in needed}
     data_tpl, video_tpl = _templates(
         info, ep_dir.parent / "info.json", layout.DATA_PATH_V3, layout.VIDEO_PATH_V3, _V3_FIELDS
     )
     _check_file_indices(ep_dir, table, cameras)
+    fast = _episodes_v3_arrays(table, cameras, data_tpl, video_tpl)
+    if fast is not None:
+        return fast
+    return _episodes_v3_rows(ep_dir, table, needed, cameras, data_tpl, video_tpl)
+
+
+_V3_INTEGERS = (
+    "episode_index",
+    "length",
+    "dataset_from_index",
+    "dataset_to_index",
+    "data/chunk_index",
+    "data/file_index",
+)
+
+
+def _episodes_v3_arrays(
+    table: pa.Table, cameras: list[str], data_tpl: str, video_tpl: str
+) -> dict[int, EpisodeInfo] | None:
+    """The episodes of a v3.0 episodes table whose columns check out (integers without
+    nulls, no negative length or span, no episode twice, task lists of text), built from
+    the columns as arrays: :func:`_episodes_v3_rows`'s rows, in its order, with its shared
+    values (at 1,000,000 episodes a fraction of its time). None for any other table: the
+    row loop then names what is wrong."""
+    ints: dict[str, np.ndarray] = {}
+    for name in (*_V3_INTEGERS, *_camera_columns(cameras, ("chunk_index", "file_index"))):
+        if (values := _int64_column(table.column(name))) is None:
+            return None
+        ints[name] = values
+    floats: dict[str, np.ndarray] = {}
+    for name in _camera_columns(cameras, ("from_timestamp", "to_timestamp")):
+        if (values := _float_column(table.column(name))) is None:
+            return None
+        floats[name] = values
+    tasks = _task_tuples(table.column("tasks"))
+    if tasks is None:
+        return None
+    ep, length = ints["episode_index"], ints["length"]
+    first, last = ints["dataset_from_index"], ints["dataset_to_index"]
+    if (ep < 0).any() or (length < 0).any() or (last < first).any():
+        return None
+    if not (np.diff(ep) > 0).all() and (np.diff(np.sort(ep)) == 0).any():
+        return None  # an episode listed twice
+    # a data file's first global row: the smallest dataset_from_index of its episodes
+    keys = ints["data/chunk_index"] * _MAX_FILE_INDEX + ints["data/file_index"]
+    files, file_of = np.unique(keys, return_inverse=True)
+    file_start = np.full(len(files), np.iinfo(np.int64).max, dtype=np.int64)
+    np.minimum.at(file_start, file_of, first)
+    paths = [
+        layout.data_path_v3(int(k // _MAX_FILE_INDEX), int(k % _MAX_FILE_INDEX), data_tpl)
+        for k in files.tolist()
+    ]
+    videos = _video_refs(ints, floats, cameras, video_tpl, len(ep))
+    offset = file_start[file_of]
+    rows = zip(
+        ep.tolist(),
+        length.tolist(),
+        tasks,
+        [paths[i] for i in file_of.tolist()],
+        (first - offset).tolist(),
+        (last - offset).tolist(),
+        videos,
+        strict=True,
+    )
+    return {e: EpisodeInfo(e, n, t, p, a, b, v) for e, n, t, p, a, b, v in rows}
+
+
+def _camera_columns(cameras: list[str], fields: tuple[str, ...]) -> list[str]:
+    return [layout.video_column(cam, f) for cam in cameras for f in fields]
+
+
+def _int64_column(column: pa.ChunkedArray) -> np.ndarray | None:
+    """An integer column without nulls as int64 (None otherwise, or out of range)."""
+    if not pa.types.is_integer(column.type) or column.null_count:
+        return None
+    try:
+        return np.asarray(column.cast(pa.int64()).to_numpy(), dtype=np.int64)
+    except pa.ArrowInvalid:
+        return None
+
+
+def _float_column(column: pa.ChunkedArray) -> np.ndarray | None:
+    """A number column without nulls as float64 (None otherwise)."""
+    kind = column.type
+    if not (pa.types.is_floating(kind) or pa.types.is_integer(kind)) or column.null_count:
+        return None
+    return np.asarray(column.to_numpy(), dtype=np.float64)
+
+
+def _task_tuples(column: pa.ChunkedArray) -> list[tuple[str, ...]] | None:
+    """Each row's task list as a tuple of text, one tuple per distinct list (a null list:
+    no task); None when the column is not lists of text without nulls."""
+    kind = column.type
+    if not (pa.types.is_list(kind) or pa.types.is_large_list(kind)):
+        return None
+    if not pa.types.is_string(kind.value_type) and not pa.types.is_large_string(kind.value_type):
+        return None
+    lists = column.combine_chunks()
+    values = lists.flatten()
+    if values.null_count:
+        return None
+    if not lists.null_count and pc.all(pc.equal(pc.list_value_length(lists), 1)).as_py():
+        encoded = pc.dictionary_encode(values)  # one task each: a tuple per distinct text
+        shared = [(str(t),) for t in encoded.dictionary.to_pylist()]
+        return [shared[i] for i in encoded.indices.to_numpy(zero_copy_only=False).tolist()]
+    seen: dict[tuple[str, ...], tuple[str, ...]] = {}
+    return [_one_of(seen, tuple(map(str, row or ()))) for row in lists.to_pylist()]
+
+
+def _video_refs(
+    ints: dict[str, np.ndarray],
+    floats: dict[str, np.ndarray],
+    cameras: list[str],
+    video_tpl: str,
+    n: int,
+) -> list[Mapping[str, VideoRef]]:
+    """Each row's camera mapping (the shared empty one without cameras)."""
+    if not cameras:
+        return [_NO_VIDEOS] * n
+    columns = []
+    for cam in cameras:
+        col = functools.partial(layout.video_column, cam)
+        chunk, file = ints[col("chunk_index")].tolist(), ints[col("file_index")].tolist()
+        start, stop = floats[col("from_timestamp")].tolist(), floats[col("to_timestamp")].tolist()
+        columns.append(
+            [
+                VideoRef(layout.video_path_v3(cam, c, f, video_tpl), a, b)
+                for c, f, a, b in zip(chunk, file, start, stop, strict=True)
+            ]
+        )
+    return [dict(zip(cameras, refs, strict=True)) for refs in zip(*columns, strict=True)]
+
+
+def _episodes_v3_rows(
+    ep_dir: Path,
+    table: pa.Table,
+    needed: list[str],
+    cameras: list[str],
+    data_tpl: str,
+    video_tpl: str,
+) -> dict[int, EpisodeInfo]:
+    """The episodes of a v3.0 episodes table, row by row, every value checked as it is
+    read: the way for tables :func:`_episodes_v3_arrays` does not take."""
+    cols = {c: table.column(c).to_pylist() for c in needed}
     # First global row of each data file = smallest dataset_from_index of its episodes.
     file_start: dict[tuple[int, int], int] = {}
     for i in range(table.num_rows):
