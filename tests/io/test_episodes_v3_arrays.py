@@ -107,3 +107,19 @@ def test_a_dataset_on_disk_reads_the_same(tmp_path: Path, monkeypatch: pytest.Mo
     slow = open_dataset(root)
     assert list(fast.table.episodes.items()) == list(slow.table.episodes.items())
     assert fast.fingerprint() == slow.fingerprint()
+
+
+def test_the_fingerprint_is_built_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    reader = open_dataset(make_dataset(tmp_path / "ds", n_episodes=3, with_video=False))
+    built = []
+    payload = type(reader)._fingerprint_payload
+
+    def counted(self):  # type: ignore[no-untyped-def]
+        built.append(1)
+        return payload(self)
+
+    monkeypatch.setattr(type(reader), "_fingerprint_payload", counted)
+    first = reader.fingerprint()
+    assert reader.fingerprint() == first
+    assert len(built) == 1
+    assert first == open_dataset(tmp_path / "ds").fingerprint()

@@ -522,11 +522,13 @@ def _assemble(
     not held twice."""
     from sieve.features.table import SegmentFeatures
 
-    episodes = [ep for ep in sorted(spans) if ep not in skipped]
-    if not episodes:
+    arrays = span_arrays(spans)  # sorted episodes, as arrays
+    kept = ~np.isin(arrays.episodes, np.fromiter(skipped, np.int64, len(skipped)))
+    episodes = arrays.episodes[kept]
+    if not episodes.size:
         raise EncoderError("no episode could be embedded (all were skipped as unreadable)")
-    counts = np.fromiter((len(spans[ep]) for ep in episodes), np.int64, len(episodes))
-    ep_idx = np.repeat(np.asarray(episodes, np.int64), counts)
+    counts = arrays.counts[kept]
+    ep_idx = np.repeat(episodes, counts)
     seg_idx = np.arange(int(counts.sum()), dtype=np.int64) - np.repeat(
         np.cumsum(counts) - counts, counts
     )
@@ -537,13 +539,13 @@ def _assemble(
     while blocks:  # not in episode order: hand the blocks' rows over episode by episode
         eps, n, rows = blocks.pop(0)
         values.update(zip(eps.tolist(), _split(rows, n), strict=True))
-    missing = [ep for ep in episodes if ep not in values]
+    missing = [ep for ep in episodes.tolist() if ep not in values]
     if missing:  # pragma: no cover - internal invariant
         raise EncoderError(f"internal error: episodes {missing[:10]} were never encoded")
     dim = next(iter(values.values())).shape[1] if values else 0
     mat = np.empty((int(counts.sum()), dim), np.float32)
     row = 0
-    for ep, n in zip(episodes, counts.tolist(), strict=True):
+    for ep, n in zip(episodes.tolist(), counts.tolist(), strict=True):
         mat[row : row + n] = values.pop(ep)
         row += n
     return SegmentFeatures(episode_index=ep_idx, segment_index=seg_idx, values=mat)

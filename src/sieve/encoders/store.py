@@ -219,8 +219,9 @@ class EmbeddingStore:
 
     def _write_rows(self, eps: np.ndarray, counts: np.ndarray, values: np.ndarray) -> Path:
         done = self._done_set()
-        again = [e for e in eps.tolist() if e in done]
-        if again:
+        listed = eps.tolist()
+        if not done.isdisjoint(listed):
+            again = [e for e in listed if e in done]
             raise EncoderError(
                 f"internal error: episodes {again[:10]} are already in the store {self.path}"
             )
@@ -243,7 +244,7 @@ class EmbeddingStore:
         final = self.path / f"{SHARD_PREFIX}{seq:06d}-{uuid.uuid4().hex[:8]}{SHARD_SUFFIX}"
         with atomic_path(final) as tmp:
             pq.write_table(table, tmp, **FEATURES_WRITE_OPTIONS)
-        done.update(eps.tolist())
+        done.update(listed)
         logger.debug("wrote %s (%d episodes)", final.name, len(eps))
         return final
 

@@ -113,7 +113,10 @@ def check_segment_index(ep: np.ndarray, seg: np.ndarray) -> tuple[np.ndarray | N
 
 def check_covers_episodes(have: np.ndarray, expected: np.ndarray | list[int]) -> None:
     """Raise unless the sorted episodes ``have`` are exactly the ``expected`` ones."""
-    want = np.unique(np.asarray(expected, dtype=np.int64))
+    given = np.asarray(expected, dtype=np.int64)
+    if np.array_equal(given, have):  # the common case, without sorting a million twice
+        return
+    want = np.unique(given)
     missing = np.setdiff1d(want, have)
     extra = np.setdiff1d(have, want)
     if missing.size:

@@ -228,6 +228,7 @@ class LeRobotReader:
         self._owners: dict[str, np.ndarray | None] = {}
         self._videos = VideoReaderCache()
         self._checked_video: set[tuple[int, str]] = set()
+        self._fingerprint: str | None = None  # computed once (a run asks several times)
         #: episodes left out by ``--skip-bad`` and why (set by the command line)
         self.skipped_bad: dict[int, str] = {}
         #: the repo id the dataset was named by (``owner/name@revision``), if it was
@@ -330,7 +331,14 @@ class LeRobotReader:
         """A stable hash of the metadata (version, fps, features, episodes, tasks)."""
         if self.table.whole_fingerprint is not None:
             return self.table.whole_fingerprint
-        payload = {
+        if self._fingerprint is None:
+            self._fingerprint = fingerprint_of(self._fingerprint_payload())
+        return self._fingerprint
+
+    def _fingerprint_payload(self) -> dict[str, Any]:
+        """What :meth:`fingerprint` hashes: at a million episodes a second or so to build
+        and encode, hence done once per reader."""
+        return {
             "version": self.version,
             "fps": self.fps,
             "features": {k: [f.dtype, list(f.shape)] for k, f in sorted(self.features.items())},
@@ -339,7 +347,6 @@ class LeRobotReader:
             ],
             "tasks": self.tasks,
         }
-        return fingerprint_of(payload)
 
     # --- what other formats have (protocol members with their "not available" value) --
     @property
