@@ -115,6 +115,9 @@ class _NoPlan:
         self.walks += 1
         return self.reader.iter_blocks(columns, **kwargs)
 
+    def block_plan(self, episodes=None, max_frames=0):  # type: ignore[no-untyped-def]
+        return None
+
 
 def test_a_sample_walk_keeps_nothing_and_a_reader_without_a_plan_gets_its_own_blocks(
     dataset: Path,

@@ -122,6 +122,12 @@ class KeptColumnsReader:
         """Whether a whole walk over ``columns`` would be served from memory."""
         return self._blocks is not None and set(columns) <= set(self.kept)
 
+    def block_plan(
+        self, episodes: Iterable[int] | None = None, max_frames: int = BLOCK_FRAMES
+    ) -> list[np.ndarray] | None:
+        """The wrapped reader's plan (the blocks this wrapper gives are the same)."""
+        return self.inner.block_plan(episodes, max_frames)
+
     def release(self) -> None:
         """Drop the kept copy (later walks read the files)."""
         if self._blocks is not None:
@@ -184,11 +190,9 @@ class KeptColumnsReader:
             return None
         if max_frames == self._max_frames and np.array_equal(order, self._order):
             return [block.episodes for block in self._blocks or []]
-        block_plan = getattr(self.inner, "block_plan", None)
-        if block_plan is None or not np.isin(order, self._order).all():
+        if not np.isin(order, self._order).all():
             return None
-        plan: list[np.ndarray] = block_plan(order.tolist(), max_frames)
-        return plan
+        return self.inner.block_plan(order.tolist(), max_frames)
 
     def _gather(self, episodes: np.ndarray, columns: list[str]) -> EpisodeBlock:
         """The kept rows of ``episodes`` (in that order) as one block: views of a kept block

@@ -110,6 +110,13 @@ class EpisodeReader(Protocol):
         """The episodes' columns in blocks of about ``max_frames`` rows: the arrays
         :func:`blocks_from_episodes` gives, however the reader decodes them."""
 
+    def block_plan(
+        self, episodes: Iterable[int] | None = None, max_frames: int = BLOCK_FRAMES
+    ) -> list[np.ndarray] | None:
+        """The episodes of each block :meth:`iter_blocks` gives for ``episodes`` and
+        ``max_frames``, from the metadata alone; None where the reader cannot say without
+        reading (then a copy kept in memory serves only the walk it was kept from)."""
+
     def holds(self, columns: Sequence[str]) -> bool:
         """Whether a whole walk over ``columns`` is served from memory (a reader that keeps
         them, :mod:`sieve.io.kept_columns`); False for a reader of files."""

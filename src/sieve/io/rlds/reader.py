@@ -386,6 +386,12 @@ class RLDSReader:
         """A reader of files holds no columns in memory."""
         return False
 
+    def block_plan(
+        self, episodes: Iterable[int] | None = None, max_frames: int = BLOCK_FRAMES
+    ) -> list[np.ndarray] | None:
+        """None: an example's length is known only once it is decoded."""
+        return None
+
     # --- records --------------------------------------------------------------------
     def _example(self, ep: int) -> tuple[bytes, dict[str, Any]]:
         info = self.episode(ep)
