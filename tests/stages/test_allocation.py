@@ -247,3 +247,24 @@ def test_bad_options():
         allocate(pats, 1, primitives=False, transitions=False)
     with pytest.raises(ConfigError, match=r"backend must be one of"):
         allocate(pats, 1, backend="cuda")
+
+
+def test_auto_compiles_a_budget_of_thousands(monkeypatch):
+    """Loading the compiled kernel costs well under a second once per process, while the
+    Python loop slows with the number of patterns: a budget of 5,000 runs compiled (it ran
+    in Python up to 20,000 before), with the same allocation."""
+    assert allocation.numba_available()  # the test extras install numba
+    pats = patterns_from([((i % 7, i % 5, i % 3), 40 + i % 9) for i in range(300)])
+    kernels = []
+    kernel = allocation._numba_kernel
+
+    def counted():
+        kernels.append(1)
+        return kernel()
+
+    monkeypatch.setattr(allocation, "_numba_kernel", counted)
+    got = allocate(pats, 5_000)
+    assert kernels == [1]
+    np.testing.assert_array_equal(got, allocate(pats, 5_000, backend="python"))
+    allocate(pats, 500)  # a small budget still runs in Python
+    assert kernels == [1]

@@ -218,3 +218,56 @@ def test_structure_names_count_each_string_once_as_every_episode_would() -> None
     assert _structure_names(norm, labels, 7) == expected
     assert expected[5] == "structure 5"
     assert expected[6] == "structure 6"
+
+
+def test_the_silhouette_is_sklearns() -> None:
+    from sklearn.metrics import silhouette_score
+    from sklearn.metrics.pairwise import cosine_distances
+
+    from sieve.stages.task_scopes import _silhouette
+
+    rng = np.random.default_rng(11)
+    rows = rng.normal(size=(400, 5))
+    distances = cosine_distances(rows)
+    for labels in (
+        rng.integers(0, 2, 400),
+        rng.integers(0, 9, 400) * 3 + 5,  # codes with gaps, as a sample of fitted labels has
+        np.r_[np.zeros(399, np.int64), 1],  # a cluster of one point scores 0
+    ):
+        want = silhouette_score(distances, labels, metric="precomputed")
+        assert _silhouette(distances, labels) == pytest.approx(want, abs=1e-12)
+
+
+def test_the_structural_search_stops_after_the_score_falls(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Without task structure the silhouette falls from K = 2 on: the search stops
+    STRUCTURE_PATIENCE candidates after its best; with 12 separated tasks the score rises
+    to K = 12 and the search reaches it."""
+    from sklearn.cluster import KMeans
+
+    from sieve.stages.task_scopes import STRUCTURE_PATIENCE, _structural_clusters
+
+    tried: list[int] = []
+    fit = KMeans.fit
+
+    def counting_fit(self: KMeans, *args: object, **kwargs: object) -> KMeans:
+        tried.append(int(self.n_clusters))
+        return fit(self, *args, **kwargs)
+
+    monkeypatch.setattr(KMeans, "fit", counting_fit)
+    rng = np.random.default_rng(2)
+    blob = rng.normal(size=(2000, 8)) + np.r_[4.0, np.zeros(7)]
+    blob /= np.linalg.norm(blob, axis=1, keepdims=True)
+    _, k, _ = _structural_clusters(blob, seed=0)
+    assert tried == list(range(2, k + STRUCTURE_PATIENCE + 1))
+    assert len(tried) < 19  # the exhaustive search fits K = 2..20
+
+    tried.clear()
+    centres = np.eye(12) * 3.0
+    true = np.repeat(np.arange(12), 60)
+    separated = centres[true] + rng.normal(0, 0.3, (true.size, 12))
+    separated /= np.linalg.norm(separated, axis=1, keepdims=True)
+    labels, k, _ = _structural_clusters(separated, seed=0)
+    assert k == 12
+    assert len(set(zip(labels.tolist(), true.tolist(), strict=True))) == 12

@@ -83,9 +83,11 @@ _SCALE = float(2**_SCALE_BITS)
 _MIN_EXACT_SCALE_BITS = 24
 #: Integer gains are kept below 2^_GAIN_BITS (int64 holds 2^63; the rest is rounding slack).
 _GAIN_BITS = 61
-#: ``backend="auto"`` uses the pure-Python loop up to this budget (numba's start-up costs
-#: about a second; the Python loop allocates ~100K episodes per second).
-_AUTO_PYTHON_MAX_BUDGET = 20_000
+#: ``backend="auto"`` uses the pure-Python loop up to this budget. Loading the compiled
+#: kernel from numba's cache costs about 0.6 s, once per process; the Python loop's speed
+#: falls with the number of patterns (a 10K budget over ~5K patterns on LeRobot v2.1 20K
+#: episodes: 2.0 s in Python, 0.5 s compiled, the same selection).
+_AUTO_PYTHON_MAX_BUDGET = 2_000
 
 
 @dataclass(eq=False)

@@ -22,9 +22,10 @@ the split of the remainders decides which tasks are kept at all.
     4. otherwise the annotation does not group the episodes (it is near unique), and the
        scopes come from structure alone: k-means over the episodes' mean segment
        features, K chosen by the silhouette score (at most 20, at least 2 episodes per
-       scope on average x 10). Above ``STRUCTURE_FIT_ROWS`` episodes K is chosen and the
-       clusters fitted on a seeded sample of that many, and every episode joins its
-       nearest centre.
+       scope on average x 10), the candidates tried in order and stopped once
+       ``STRUCTURE_PATIENCE`` in a row have not improved the score. Above
+       ``STRUCTURE_FIT_ROWS`` episodes K is chosen and the clusters fitted on a seeded
+       sample of that many, and every episode joins its nearest centre.
 
 ``none`` puts every episode into one scope. The result says which case applied, so that
 ``selection.json`` records how the scopes were made.
@@ -48,6 +49,7 @@ from sieve.errors import ConfigError
 __all__ = [
     "SCOPE_MODES",
     "STRUCTURE_FIT_ROWS",
+    "STRUCTURE_PATIENCE",
     "Scopes",
     "episode_vectors",
     "normalise_task",
@@ -125,12 +127,41 @@ def episode_vectors(z: np.ndarray, offsets: np.ndarray, block: int = 65_536) -> 
 # each on every episode took most of sieve-plus's time at 100K episodes.
 STRUCTURE_FIT_ROWS = 10_000
 
+# The candidates K = 2, 3, ... stop once this many in a row have not beaten the best
+# silhouette so far. On pools without task structure the score falls from K = 2 on, and
+# the larger K cost the most (more Lloyd iterations): at 100K episodes the 19 candidates
+# took 5.6 s of the session check's 7.9 s, the first six 0.9 s.
+STRUCTURE_PATIENCE = 4
+
+
+def _silhouette(distances: np.ndarray, labels: np.ndarray) -> float:
+    """Mean silhouette coefficient of ``labels`` (at least two clusters) under the square
+    matrix ``distances`` with a zero diagonal: the value of
+    ``sklearn.metrics.silhouette_score(distances, labels, metric="precomputed")`` up to
+    float rounding, from one product with the cluster-indicator matrix instead of a pass
+    over row chunks per call."""
+    _, codes = np.unique(labels, return_inverse=True)
+    n = codes.size
+    sizes = np.bincount(codes).astype(np.float64)
+    indicator = np.zeros((n, sizes.size))
+    indicator[np.arange(n), codes] = 1.0
+    sums = distances @ indicator  # (n, k): each point's summed distance to each cluster
+    own = sizes[codes]
+    rows = np.arange(n)
+    intra = sums[rows, codes] / np.maximum(own - 1.0, 1.0)
+    means = sums / sizes
+    means[rows, codes] = np.inf
+    inter = means.min(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        coef = (inter - intra) / np.maximum(intra, inter)
+    coef[own == 1] = 0.0
+    return float(np.nan_to_num(coef).mean())
+
 
 def _structural_clusters(
     vectors: np.ndarray, seed: int, fit_rows: int = STRUCTURE_FIT_ROWS
 ) -> tuple[np.ndarray, int, float]:
     from sklearn.cluster import KMeans
-    from sklearn.metrics import silhouette_score
     from sklearn.metrics.pairwise import cosine_distances
 
     n = vectors.shape[0]
@@ -146,14 +177,19 @@ def _structural_clusters(
     # the silhouette of every candidate K is scored on the same sample: its distances once
     distances = cosine_distances(fit[sample])
     best: tuple[float, int, Any] | None = None
+    since_best = 0
     for k in range(2, k_max + 1):
         model = KMeans(n_clusters=k, n_init=4, random_state=seed).fit(fit)
         labels = model.labels_
         if len(np.unique(labels[sample])) < 2:
             continue
-        score = float(silhouette_score(distances, labels[sample], metric="precomputed"))
+        score = _silhouette(distances, labels[sample])
         if best is None or score > best[0] + 1e-12:
-            best = (score, k, model)
+            best, since_best = (score, k, model), 0
+        else:
+            since_best += 1
+            if since_best >= STRUCTURE_PATIENCE:
+                break
     if best is None:
         return np.zeros(n, dtype=np.int64), 1, 0.0
     score, k, model = best
