@@ -285,3 +285,37 @@ def test_everything_else_is_the_wrapped_readers(dataset: Path) -> None:
     )
     twin = copy.copy(kept)  # no recursion through the attribute lookup
     assert twin.inner is plain
+
+
+def test_two_walks_over_the_same_episodes_ask_the_reader_for_one_plan(dataset: Path) -> None:
+    """A second pass over the same episodes with the same block size (the quality stage's,
+    the encoder's) reuses the block plan of the first: the plan walks the metadata of every
+    episode in Python (1.5 s at 1M episodes). Another order or block size gets its own."""
+    plain = open_dataset(dataset)
+    files = _Counting(open_dataset(dataset))
+    plans: list[int] = []
+    real = files.reader.block_plan
+
+    def counted(episodes=None, max_frames=250_000):  # type: ignore[no-untyped-def]
+        plans.append(max_frames)
+        return real(episodes, max_frames)
+
+    files.block_plan = counted  # type: ignore[attr-defined]
+    kept = KeptColumnsReader(files, COLUMNS)
+    list(kept.iter_blocks(["action"], max_frames=90))  # kept from this walk
+    order = list(range(15))[::-1]
+    for _ in range(3):
+        _same(
+            _blocks(kept, COLUMNS, episodes=order, max_frames=50),
+            _blocks(plain, COLUMNS, episodes=order, max_frames=50),
+        )
+    assert plans == [50]
+    _same(_blocks(kept, COLUMNS, max_frames=50), _blocks(plain, COLUMNS, max_frames=50))
+    assert plans == [50, 50]
+    blocks = list(kept.iter_blocks(["action"], max_frames=50))
+    with pytest.raises(ValueError, match="read-only"):
+        blocks[0].episodes[0] = 99  # the shared plan cannot be changed by a stage
+    assert files.walks == [("action", "observation.state")]
+    kept.release()
+    list(kept.iter_blocks(["action"], max_frames=50))
+    assert len(files.walks) == 2

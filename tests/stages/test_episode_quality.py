@@ -21,6 +21,7 @@ from sieve.stages.episode_quality import (
     end_state_hits,
     episode_quality,
     flag_episodes,
+    read_quality_signals,
     rough_or_long,
 )
 from sieve.stages.patterns import build_patterns
@@ -295,6 +296,65 @@ def test_the_actions_are_read_once_when_they_fit_the_cache(
     np.testing.assert_array_equal(rough_kept, rough_read)
     np.testing.assert_array_equal(still_kept, still_read)
     assert rough_kept.max() > 5 * np.median(rough_kept)
+
+
+class _PlanCounting:
+    """A LeRobot reader that counts its walks over the files and its block plans."""
+
+    def __init__(self, reader: object) -> None:
+        self.reader = reader
+        self.walks = 0
+        self.plans = 0
+
+    def __getattr__(self, name: str):  # type: ignore[no-untyped-def]
+        return getattr(self.reader, name)
+
+    def iter_blocks(self, columns, **kwargs):  # type: ignore[no-untyped-def]
+        self.walks += 1
+        return self.reader.iter_blocks(columns, **kwargs)  # type: ignore[attr-defined]
+
+    def block_plan(self, episodes=None, max_frames=None):  # type: ignore[no-untyped-def]
+        self.plans += 1
+        return self.reader.block_plan(episodes, max_frames)  # type: ignore[attr-defined]
+
+
+def test_the_signals_come_from_the_kept_columns_in_one_walk(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Where a reader keeps the columns in memory (sieve.io.kept_columns), the quality
+    stage walks that copy once (its second pass keeps the views of the first, copying
+    nothing) and reads no file: the signals and flags are those read from the files."""
+    from sieve.io.kept_columns import KeptColumnsReader
+    from sieve.stages import episode_quality as eq
+
+    rng = np.random.default_rng(11)
+    eps = [
+        _episode(rng, int(rng.integers(5, 70)), rough=i % 6 == 2, pause=0.5 * (i % 9 == 4))
+        for i in range(36)
+    ]
+    root = _write(tmp_path / "ds", eps)
+    monkeypatch.setattr(eq, "QUALITY_BLOCK_FRAMES", 150)  # several blocks, not the kept ones
+    episodes = np.arange(len(eps))
+    from_files = read_quality_signals(open_dataset(root), episodes, extended=True)
+    files = _PlanCounting(open_dataset(root))
+    kept = KeptColumnsReader(files, ["observation.state", "action"])  # type: ignore[arg-type]
+    list(kept.iter_blocks(["action"], max_frames=400))  # the segmentation's walk keeps them
+    assert kept.holds(["action", "observation.state"])
+    assert files.walks == 1
+    signals = read_quality_signals(kept, episodes, extended=True)
+    assert files.walks == 1  # no file read again
+    assert kept.served == 1  # one walk of the kept copy, not one per pass
+    assert files.plans == 1
+    np.testing.assert_array_equal(signals.rough, from_files.rough)
+    np.testing.assert_array_equal(signals.still, from_files.still)
+    assert (signals.still > 0).sum() >= 3
+    np.testing.assert_array_equal(signals.signals.last_states, from_files.signals.last_states)
+    scope = np.zeros(len(eps), dtype=np.int64)
+    mine = flag_episodes(signals, scope, cutoff=2.5)
+    theirs = flag_episodes(from_files, scope, cutoff=2.5)
+    np.testing.assert_array_equal(mine.flagged, theirs.flagged)
+    assert mine.reasons == theirs.reasons
+    assert mine.flagged.sum() >= 3
 
 
 def test_end_state_within_the_task_catches_what_the_pooled_scaling_misses() -> None:

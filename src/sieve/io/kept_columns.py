@@ -98,6 +98,8 @@ class KeptColumnsReader:
         # per kept episode (in the kept order): its block, first row and row after its last
         self._where: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._sorted = self._rank = np.zeros(0, dtype=np.int64)
+        # the last plan of the wrapped reader asked for: (max_frames, order, plan)
+        self._last_plan: tuple[int, np.ndarray, list[np.ndarray]] | None = None
         self._bytes = 0
         self.served = 0  # walks served from memory
         self.kept_info: dict[str, Any] = {"columns": list(self.kept), "max_bytes": self.max_bytes}
@@ -135,6 +137,7 @@ class KeptColumnsReader:
         self._blocks = None
         self._order = None
         self._where = None
+        self._last_plan = None
         self._bytes = 0
         self._state = False
 
@@ -190,9 +193,17 @@ class KeptColumnsReader:
             return None
         if max_frames == self._max_frames and np.array_equal(order, self._order):
             return [block.episodes for block in self._blocks or []]
+        last = self._last_plan
+        if last is not None and last[0] == max_frames and np.array_equal(last[1], order):
+            return last[2]
         if not np.isin(order, self._order).all():
             return None
-        return self.inner.block_plan(order.tolist(), max_frames)
+        plan = self.inner.block_plan(order.tolist(), max_frames)
+        if plan is not None:  # the next walk over the same episodes (a second pass) reuses it
+            for episodes in plan:
+                episodes.flags.writeable = False  # each walk's blocks share them
+            self._last_plan = (max_frames, order.copy(), plan)
+        return plan
 
     def _gather(self, episodes: np.ndarray, columns: list[str]) -> EpisodeBlock:
         """The kept rows of ``episodes`` (in that order) as one block: views of a kept block

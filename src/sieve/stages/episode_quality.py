@@ -203,18 +203,18 @@ def _read_signals(
     first: list[np.ndarray] = []  # the pool's first 5,000 frames decide which dims move
     first_rows = 0
     dim = 1
-    # a reader that holds the columns in memory (sieve.io.kept_columns) serves the second
-    # pass itself: no copy of its own
-    kept: list[tuple[int, np.ndarray, np.ndarray]] | None = (
-        None if reader.holds([action_col]) else []
-    )
+    # a reader that holds the columns in memory (sieve.io.kept_columns) gives views of its
+    # copy: the second pass keeps those (no walk of its own, no copy but for a block the
+    # reader had to join)
+    in_memory = reader.holds([action_col])
+    kept: list[tuple[int, np.ndarray, np.ndarray]] | None = []
     kept_bytes = 0
     for i, block, actions in _action_blocks(reader, episodes, cols, action_col):
         dim = actions.shape[1]
         spread.add(actions)
         if kept is not None:
-            as_read = np.array(block.columns[action_col], copy=True)  # not a view of the file
-            kept_bytes += as_read.nbytes
+            as_read = _kept_block(block.columns[action_col], in_memory)
+            kept_bytes += as_read.nbytes if as_read.flags.owndata else 0
             if kept_bytes <= QUALITY_CACHE_BYTES:
                 kept.append((i, block.offsets, as_read))
             else:
@@ -244,6 +244,15 @@ def _read_signals(
     if not moving.any():
         moving[:] = True
     return _EpisodeSignals(lengths, last_states, failed, outcome_known, scale, moving, kept)
+
+
+def _kept_block(actions: np.ndarray, in_memory: bool) -> np.ndarray:
+    """A block's actions as the second pass gets them: as given where the reader holds
+    them in memory (read-only views of its copy), else a copy (not a view of the file's
+    buffers)."""
+    if in_memory and not actions.flags.writeable:
+        return actions
+    return np.array(actions, copy=True)
 
 
 def _second_pass(
@@ -296,16 +305,27 @@ def _roughness_and_stillness(
 def _stillness(
     norm_blocks: list[np.ndarray], length_blocks: list[np.ndarray], n: int
 ) -> np.ndarray:
-    """The fraction of each episode's frames below 10% of the pool's median motion size."""
+    """The fraction of each episode's frames below 10% of the pool's median motion size.
+
+    The median is taken of one joined copy of the blocks (partitioned in place, then let
+    go), the quiet frames are counted block by block in integers (exact in any order)."""
     still = np.zeros(n)
-    norms = np.concatenate(norm_blocks) if norm_blocks else np.zeros(0)
+    joined = np.concatenate(norm_blocks) if norm_blocks else np.zeros(0)
+    typical = float(np.median(joined, overwrite_input=True)) if joined.size else 0.0
+    del joined
+    if not typical > 0:  # also NaN
+        return still
     lengths = np.concatenate(length_blocks) if length_blocks else np.zeros(0, dtype=np.int64)
-    typical = float(np.median(norms)) if norms.size else 0.0
-    if typical > 0:
-        starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
-        quiet = np.concatenate([[0], np.cumsum(norms < 0.1 * typical)])
-        has = lengths > 0
-        still[has] = (quiet[starts + lengths] - quiet[starts])[has] / lengths[has]
+    quiet = np.zeros(n, dtype=np.int64)
+    at = 0
+    for norms, lens in zip(norm_blocks, length_blocks, strict=True):
+        filled = np.flatnonzero(lens > 0)
+        if filled.size:  # from one non-empty episode's first frame to the next one's: its own
+            starts = (np.cumsum(lens) - lens)[filled]
+            quiet[at + filled] = np.add.reduceat(norms < 0.1 * typical, starts, dtype=np.int64)
+        at += lens.size
+    has = lengths > 0
+    still[has] = quiet[has] / lengths[has]
     return still
 
 
