@@ -17,6 +17,7 @@ beside the single dataset's, so the table shows where the mixture spends more.
     python benchmarks/bench_mixture_scale.py --episodes 10000 --split exposure
     python benchmarks/bench_mixture_scale.py --episodes 100000 --all-v30   # no v2.1 dataset
     python benchmarks/bench_mixture_scale.py --episodes 10000 --method-opt k_search=bounded
+    python benchmarks/bench_mixture_scale.py --episodes 100000 --proprio-features pose
 
 The datasets are written with pyarrow directly (``bench_select_dataset.write_dataset``)
 into a temporary folder (``--keep DIR`` keeps them there, and reuses them on a rerun).
@@ -138,6 +139,11 @@ def main() -> None:
         help="a SIEVE option for both runs (e.g. k_search=bounded); repeatable",
     )
     p.add_argument("--split", default=None, help="the mixture's --dataset-split (default: sieve's)")
+    p.add_argument(
+        "--proprio-features",
+        default=None,
+        help="both runs' --proprio-features (default: sieve's, auto)",
+    )
     args = p.parse_args()
     root = args.keep or Path(tempfile.mkdtemp(prefix="sieve-mixture-scale-"))
     t0 = time.perf_counter()
@@ -151,6 +157,8 @@ def main() -> None:
     common = ["--method", "sieve-plus", "--budget", "0.3", "--no-progress", "--no-cache"]
     for opt in args.method_opt:
         common += ["--method-opt", opt]
+    if args.proprio_features is not None:
+        common += ["--proprio-features", args.proprio_features]
     runs = root / "runs"
     one = run(["select", str(single), "--out", str(runs / "single"), *common], args.threads)
     split = [] if args.split is None else ["--dataset-split", args.split]
