@@ -319,3 +319,27 @@ def test_two_walks_over_the_same_episodes_ask_the_reader_for_one_plan(dataset: P
     kept.release()
     list(kept.iter_blocks(["action"], max_frames=50))
     assert len(files.walks) == 2
+
+
+def test_the_motion_encoding_of_auto_reads_the_kept_columns(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Where ``--proprio-features auto`` switches (primitives that follow recording
+    sessions), its motion encoding walks the columns the segmentation kept, not the files;
+    a copy over the bound is let go and the motion run reads the files, same selection."""
+    from sieve.sim.session_offsets import write_session_pool
+
+    pool = write_session_pool(tmp_path / "sessions", seed=0)
+    walks = _count_file_walks(monkeypatch)
+    # the encoder keeps no raw features of its own: its fit and encoding each walk the data
+    monkeypatch.setattr("sieve.encoders.proprio._CACHE_MAX_BYTES", 0)
+    kept = select_from_dataset(pool.root, 0.5)
+    assert (kept.extra or {})["proprio_features"]["used"] == "motion"
+    assert walks == [("action", "observation.state")]  # the segmentation's walk alone
+    walks.clear()
+    monkeypatch.setattr("sieve.pipeline.run.SHARED_READ_BYTES", 1000)  # the columns take more
+    read = select_from_dataset(pool.root, 0.5)
+    assert (read.extra or {})["proprio_features"]["used"] == "motion"
+    # the segmentation, then the pose and the motion encoder's fit and encoding
+    assert len(walks) == 5
+    assert read.selected.tolist() == kept.selected.tolist()

@@ -876,18 +876,23 @@ def _run(
     encode: Callable[[SelectConfig], SegmentFeatures | StreamedFeatures] | None = None,
     found_before: _FoundRun | None = None,
     on_found: Callable[[_FoundRun], None] | None = None,
+    chosen: Callable[[], None] | None = None,
 ) -> SelectionRun:
     """The stages in the paper's order, each handed its own config (``quality_signals``:
     the quality stage's reading, done already while the dataset's columns were at hand;
     ``encode``: the features again with another config, for ``--proprio-features auto``;
     ``found_before``: what a run of the same inputs found before the budget mattered,
-    used instead of finding it again; ``on_found`` is handed what this run found)."""
+    used instead of finding it again; ``on_found`` is handed what this run found;
+    ``chosen`` is called once the features are chosen, when ``encode`` is no longer
+    needed)."""
     n_eps = features.num_episodes
     budget_n = resolve_budget(budget, n_eps)
     if found_before is None:
         found_before = _found_with_features(
             features, config, encode, clock, progress, segments, reader, tasks
         )
+        if chosen is not None:
+            chosen()
         if on_found is not None:
             on_found(found_before)
     found, config, switch = found_before
@@ -1173,27 +1178,29 @@ def select_from_dataset(
                     **_quality_columns(config.encode),
                 )
     finally:
-        walked.release()
+        if not _kept_for_motion(walked, config):
+            walked.release()
     dataset = dataset_info(reader)
     if walked.kept:  # what the quality stage read from memory (selection.json)
         dataset["kept_columns"] = dict(walked.kept_info)
+    encode = _encoder(walked, segmentation, segments, clock, progress, embedding_cache)
     return _run(
-        features,
-        budget,
-        config,
-        method=config.method_name,
-        segments=segments,
-        dataset=dataset,
-        clock=clock,
-        progress=progress,
-        tasks=episode_tasks(reader),
-        reader=reader,
-        quality_signals=quality_signals,
-        encode=_encoder(reader, segmentation, segments, clock, progress, embedding_cache)
-        if wants_auto(config)
-        else None,
+        features, budget, config, method=config.method_name, segments=segments,
+        dataset=dataset, clock=clock, progress=progress, tasks=episode_tasks(reader),
+        reader=reader, quality_signals=quality_signals,
+        encode=encode if wants_auto(config) else None,
         on_found=_keeper(key, features, segments, dataset, quality_signals),
-    )
+        chosen=walked.release,
+    )  # fmt: skip
+
+
+def _kept_for_motion(walked: KeptColumnsReader, config: SelectConfig) -> bool:
+    """Whether the columns ``walked`` kept stay in memory until ``--proprio-features
+    auto`` has chosen: its motion encoding (where the check switches) walks them again.
+    Only a copy within :data:`SHARED_READ_BYTES` stays (a larger one is let go, and a
+    switch reads the files again): re-reading 100K episodes with a row group each took
+    about 3 s of the run's 22 s, LeRobot v2.1 20K episodes more."""
+    return wants_auto(config) and 0 < walked.kept_bytes <= SHARED_READ_BYTES
 
 
 def _keeper(
