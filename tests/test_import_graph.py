@@ -85,7 +85,10 @@ def test_a_function_level_import_is_an_edge() -> None:
 
 
 # modules that need an optional dependency this environment may not have
-_OPTIONAL = {"sieve.stages._allocation_numba": "numba"}
+_OPTIONAL = {
+    "sieve.stages._allocation_numba": "numba",
+    "sieve.stages._quality_numba": "numba",
+}
 
 
 def _imports_alone(module: str) -> tuple[str, str]:

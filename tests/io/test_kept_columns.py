@@ -227,7 +227,7 @@ def test_the_selection_is_the_same_and_the_files_are_read_once(
     assert runs[4.0].episodes.equals(runs[0.0].episodes)
     assert runs[4.0].segments.equals(runs[0.0].segments)
     # the segmentation's walk reads both columns and keeps them; the encoder's fit, its
-    # encoding and the quality stage (two passes) read them from memory
+    # encoding and the quality stage (one walk for its two passes) read them from memory
     assert runs[4.0, "walks"] == [("action", "observation.state")]
     if method == "sieve":  # segmentation, the encoder's fit, its encoding
         assert len(runs[0.0, "walks"]) == 3

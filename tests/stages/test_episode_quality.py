@@ -5,6 +5,7 @@ demonstrations filled completely because its pattern is rare)."""
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -355,6 +356,66 @@ def test_the_signals_come_from_the_kept_columns_in_one_walk(
     np.testing.assert_array_equal(mine.flagged, theirs.flagged)
     assert mine.reasons == theirs.reasons
     assert mine.flagged.sum() >= 3
+
+
+def test_the_compiled_arithmetic_gives_the_numpy_values_bit_for_bit(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """From QUALITY_COMPILED_EPISODES on, a large pool's spread and roughness run compiled
+    (sieve.stages._quality_numba): every signal and flag is the numpy one, bit for bit,
+    on a written dataset read in blocks and on float64 and float32 arrays of 1 to 19 dims
+    (a column sum over one dim is numpy's pairwise one: that case stays in numpy)."""
+    from sieve.stages import _quality_numba as compiled
+    from sieve.stages import episode_quality as eq
+
+    rng = np.random.default_rng(5)
+    eps = [
+        _episode(rng, int(rng.integers(3, 80)), rough=i % 5 == 1, pause=0.5 * (i % 8 == 3))
+        for i in range(45)
+    ]
+    reader = open_dataset(_write(tmp_path / "ds", eps))
+    episodes = np.arange(len(eps))
+    monkeypatch.setattr(eq, "QUALITY_BLOCK_FRAMES", 170)
+    runs = {}
+    for threshold in (10**9, 1):
+        monkeypatch.setattr(eq, "QUALITY_COMPILED_EPISODES", threshold)
+        assert eq._compiled(len(eps)) == (threshold == 1)
+        runs[threshold] = read_quality_signals(reader, episodes, extended=True)
+    plain, fast = runs.values()
+    np.testing.assert_array_equal(fast.rough, plain.rough)
+    np.testing.assert_array_equal(fast.still, plain.still)
+    np.testing.assert_array_equal(fast.signals.action_scale, plain.signals.action_scale)
+    scope = np.zeros(len(eps), dtype=np.int64)
+    flags = [flag_episodes(r, scope, cutoff=2.5) for r in (plain, fast)]
+    np.testing.assert_array_equal(flags[0].flagged, flags[1].flagged)
+    assert flags[0].reasons == flags[1].reasons
+    assert flags[0].flagged.sum() >= 3
+    for dims in (1, 2, 3, 8, 9, 19):
+        lengths = rng.integers(1, 300, size=int(rng.integers(1, 12)))
+        offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+        for dtype in (np.float64, np.float32):
+            rows = rng.normal(0, 10.0 ** rng.integers(-3, 3, dims), (int(offsets[-1]), dims))
+            rows = rows.astype(dtype)
+            numpy_spread, fast_spread = eq._Spread(), eq._Spread()
+            numpy_spread.add(rows)
+            fast_spread.add(rows, compiled=True)
+            assert fast_spread.mean is not None
+            np.testing.assert_array_equal(fast_spread.mean, numpy_spread.mean)
+            np.testing.assert_array_equal(fast_spread.m2, numpy_spread.m2)
+            scale = numpy_spread.std(dims)
+            scaled = rows / scale
+            d1 = scaled[1:] - scaled[:-1]
+            flat = ((d1[1:] - d1[:-1]) ** 2).ravel()
+            long_enough = np.flatnonzero(lengths > 2)
+            sizes = (lengths[long_enough] - 2) * dims
+            want = np.zeros(lengths.size)
+            starts = offsets[:-1][long_enough] * dims
+            want[long_enough] = eq.run_sums(flat, starts, sizes) / sizes
+            got = np.zeros(lengths.size)
+            compiled.roughness_sums(rows, offsets, scale, got)
+            np.testing.assert_array_equal(got, want)
+    monkeypatch.setitem(sys.modules, "numba", None)  # without numba: the numpy code
+    assert not eq._compiled(len(eps))
 
 
 def test_end_state_within_the_task_catches_what_the_pooled_scaling_misses() -> None:

@@ -81,6 +81,11 @@ QUALITY_BLOCK_FRAMES = BLOCK_FRAMES
 # many bytes, so the dataset is read once: 1M episodes x 50 frames x 7 float32 dims is 1.4
 # GB, and a second read of a file-per-episode-row-group dataset cost ~90 s at that size.
 QUALITY_CACHE_BYTES = 2 * 2**30
+# From this many episodes the block arithmetic runs compiled where numba is installed
+# (sieve.stages._quality_numba: the same values without the temporary arrays; 4 s less at
+# 1M episodes); below, loading numba costs about what it saves.
+QUALITY_COMPILED_EPISODES = 200_000
+_COMPILED_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 
 
 @dataclass
@@ -147,11 +152,19 @@ class _Spread:
         self.mean: np.ndarray | None = None
         self.m2: np.ndarray | None = None
 
-    def add(self, rows: np.ndarray) -> None:
+    def add(self, rows: np.ndarray, compiled: bool = False) -> None:
+        """Add a block's (rows, dims) actions (any numeric dtype, taken as float64);
+        ``compiled``: the block's moments from :mod:`sieve.stages._quality_numba`."""
         if rows.shape[0] == 0:
             return
-        mean = rows.mean(axis=0)
-        m2 = ((rows - mean) ** 2).sum(axis=0)
+        if compiled and rows.shape[1] >= 2 and rows.dtype in _COMPILED_DTYPES:
+            from sieve.stages._quality_numba import column_moments
+
+            mean, m2 = column_moments(np.ascontiguousarray(rows))
+        else:
+            rows = np.asarray(rows, dtype=np.float64)
+            mean = rows.mean(axis=0)
+            m2 = ((rows - mean) ** 2).sum(axis=0)
         if self.mean is None or self.m2 is None:
             self.count, self.mean, self.m2 = rows.shape[0], mean, m2
             return
@@ -172,8 +185,8 @@ class _Spread:
 def _action_blocks(
     reader: EpisodeReader, episodes: np.ndarray, cols: list[str], action_col: str
 ) -> Iterator[tuple[int, Any, np.ndarray]]:
-    """(position of the block's first episode, the block, its float64 actions), a block at
-    a time, for every episode of ``episodes`` in pool order."""
+    """(position of the block's first episode, the block, its (rows, dims) actions in
+    their own dtype), a block at a time, for every episode of ``episodes`` in pool order."""
     i = 0
     blocks = iter_blocks(reader, cols, episodes=episodes.tolist(), max_frames=QUALITY_BLOCK_FRAMES)
     for block in blocks:
@@ -182,7 +195,17 @@ def _action_blocks(
 
 
 def _as_rows(actions: np.ndarray, rows: int) -> np.ndarray:
-    return np.asarray(actions, dtype=np.float64).reshape(rows, -1)
+    return np.asarray(actions).reshape(rows, -1)
+
+
+def _compiled(episodes: int) -> bool:
+    """Whether the block arithmetic runs compiled (:mod:`sieve.stages._quality_numba`, the
+    same values): numba is installed and the pool is large enough to repay loading it."""
+    if episodes < QUALITY_COMPILED_EPISODES:
+        return False
+    from sieve.stages.allocation import numba_available
+
+    return numba_available()
 
 
 def _read_signals(
@@ -209,9 +232,10 @@ def _read_signals(
     in_memory = reader.holds([action_col])
     kept: list[tuple[int, np.ndarray, np.ndarray]] | None = []
     kept_bytes = 0
+    compiled = _compiled(n)
     for i, block, actions in _action_blocks(reader, episodes, cols, action_col):
         dim = actions.shape[1]
-        spread.add(actions)
+        spread.add(actions, compiled)
         if kept is not None:
             as_read = _kept_block(block.columns[action_col], in_memory)
             kept_bytes += as_read.nbytes if as_read.flags.owndata else 0
@@ -220,7 +244,7 @@ def _read_signals(
             else:
                 kept = None  # too large to keep: the second pass reads the dataset again
         if first_rows < 5000:
-            first.append(actions[: 5000 - first_rows])
+            first.append(np.asarray(actions[: 5000 - first_rows], dtype=np.float64))
             first_rows += first[-1].shape[0]
         lens = block.lengths
         lengths[i : i + lens.size] = np.maximum(lens, 1)
@@ -258,8 +282,8 @@ def _kept_block(actions: np.ndarray, in_memory: bool) -> np.ndarray:
 def _second_pass(
     reader: EpisodeReader, episodes: np.ndarray, action_col: str, signals: _EpisodeSignals
 ) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
-    """(first position, offsets, float64 actions) of every block: the first pass's blocks
-    where they were kept, else read again."""
+    """(first position, offsets, (rows, dims) actions in their own dtype) of every block:
+    the first pass's blocks where they were kept, else read again."""
     if signals.kept_actions is not None:
         for i, offsets, as_read in signals.kept_actions:
             yield i, offsets, _as_rows(as_read, int(offsets[-1]))
@@ -286,13 +310,23 @@ def _roughness_and_stillness(
     rough = np.zeros(n)
     norm_blocks: list[np.ndarray] = []
     length_blocks: list[np.ndarray] = []
+    compiled = _compiled(n)
     for i, offsets, actions in _second_pass(reader, episodes, action_col, signals):
-        scaled = actions / signals.action_scale
+        scaled = actions / signals.action_scale  # float64, as float64(action) / scale
         lens = np.diff(offsets).astype(np.int64)
         norm_blocks.append(np.linalg.norm(scaled[:, signals.moving], axis=1))
         length_blocks.append(lens)
         long_enough = np.flatnonzero(lens > 2)
-        if long_enough.size:
+        if compiled and actions.dtype in _COMPILED_DTYPES:
+            from sieve.stages._quality_numba import roughness_sums
+
+            roughness_sums(
+                np.ascontiguousarray(actions),
+                offsets.astype(np.int64),
+                signals.action_scale,
+                rough[i : i + lens.size],
+            )
+        elif long_enough.size:
             d1 = scaled[1:] - scaled[:-1]
             flat = ((d1[1:] - d1[:-1]) ** 2).ravel()
             dim = scaled.shape[1]
