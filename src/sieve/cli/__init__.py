@@ -12,7 +12,6 @@ import argparse
 import contextlib
 import errno
 import importlib
-import logging
 import os
 import signal
 import sys
@@ -23,7 +22,7 @@ from typing import NoReturn
 
 from sieve._text import printable
 from sieve._version import __version__
-from sieve.cli._term import SafeFormatter, bar_class, safe_output
+from sieve.cli._term import bar_class, configure_logging, safe_output
 from sieve.errors import SieveError
 
 __all__ = ["EXIT_ERROR", "EXIT_INTERNAL", "build_parser", "main"]
@@ -211,14 +210,7 @@ def _main(argv: Sequence[str] | None) -> int:
             chosen.error(f"unrecognized arguments: {' '.join(extra)}")
         command = args.command or command
         debug = debug or bool(args.debug)
-        # Our own log lines at INFO by default (-v: DEBUG); other libraries only warn
-        # unless -vv is given.
-        console = logging.StreamHandler()  # sys.stderr: escapes control characters
-        console.setFormatter(SafeFormatter("%(levelname)s %(name)s: %(message)s"))
-        logging.basicConfig(
-            level=logging.DEBUG if args.verbose >= 2 else logging.WARNING, handlers=[console]
-        )
-        logging.getLogger("sieve").setLevel(logging.DEBUG if args.verbose else logging.INFO)
+        configure_logging(args.verbose)
         if not getattr(args, "func", None):
             parser.print_help()
             return 2

@@ -20,7 +20,7 @@ import copy
 import json
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -84,6 +84,14 @@ def add_mixture_args(p: argparse.ArgumentParser) -> None:
         " feature space); auto (default): shared for video/image features and for proprio"
         " with identical column layouts, else per dataset",
     )
+    g.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        metavar="N",
+        help="proportional split: select up to N datasets at once, each in a process of"
+        " its own (default 1; the same selections, up to N runs' memory at once)",
+    )
 
 
 def is_mixture(args: argparse.Namespace) -> bool:
@@ -100,6 +108,7 @@ def is_mixture(args: argparse.Namespace) -> bool:
         ("--dataset-split", "dataset_split"),
         ("--dataset-floor", "dataset_floor"),
         ("--primitives", "mixture_primitives"),
+        ("--jobs", "jobs"),
     ):
         if getattr(args, dest, None) is not None:
             raise ConfigError(f"{flag} is for several datasets (DATASETs or --mixture)")
@@ -196,6 +205,14 @@ def _plan_mixture(
         ):
             if getattr(args, dest, None) is not None:
                 raise ConfigError(f"{flag} is for --dataset-split exposure")
+    jobs = getattr(args, "jobs", None)
+    if jobs is not None and jobs < 1:
+        raise ConfigError(f"--jobs is a number of processes, at least 1; got {jobs}")
+    if split == "exposure" and jobs not in (None, 1):
+        raise ConfigError(
+            "--jobs is for --dataset-split proportional: the exposure split moves budget"
+            " between the datasets, so it selects them in one process"
+        )
     floor = getattr(args, "dataset_floor", None)
     if floor is not None and not 0.0 <= floor <= 1.0:
         raise ConfigError(
@@ -290,7 +307,18 @@ def _select_proportional(
     counts: Sequence[int],
     run_one: Callable[[argparse.Namespace], int],
 ) -> list[_Chosen]:
-    """Each dataset selected with its proportional count."""
+    """Each dataset selected with its proportional count (``--jobs N``: up to N at once,
+    :mod:`sieve.cli._mixture_jobs`; the same output, in the same order)."""
+    for sub, ds, count in zip(plan.subs, plan.mixture.datasets, counts, strict=True):
+        sub.budget = "1.0" if ds.keep_all else str(count)
+    runs = [i for i, count in enumerate(counts) if count > 0]
+    jobs = getattr(args, "jobs", None) or 1
+    done: Iterator[tuple[int, str]] | None = None
+    if jobs > 1 and len(runs) > 1:
+        from sieve.cli._mixture_jobs import run_in_workers
+
+        verbose = int(getattr(args, "verbose", 0) or 0)
+        done = run_in_workers(run_one, [plan.subs[i] for i in runs], jobs, verbose)
     out: list[_Chosen] = []
     for i, (sub, ds, count) in enumerate(
         zip(plan.subs, plan.mixture.datasets, counts, strict=True)
@@ -302,8 +330,10 @@ def _select_proportional(
         )
         selected: list[int] = []
         if count > 0:
-            sub.budget = "1.0" if ds.keep_all else str(count)
-            run_one(sub)
+            if done is None:
+                run_one(sub)
+            else:
+                print(next(done)[1], end="")
             selected = _selected(sub.out)
         out.append((selected, count, {}))
     return out

@@ -110,3 +110,15 @@ def progress_bar(*args: Any, **kwargs: Any) -> Any:
     if file is None or isinstance(file, SafeStream):
         kwargs["file"] = file.wrapped if isinstance(file, SafeStream) else raw_stderr()
     return bar_class()(*args, **kwargs)
+
+
+def configure_logging(verbose: int) -> None:
+    """The command line's logging: SIEVE's own lines at INFO (``-v``: DEBUG), other
+    libraries' warnings only (``-vv``: their debug lines too), through
+    :class:`SafeFormatter` on stderr. A mixture's worker processes set theirs the same way."""
+    console = logging.StreamHandler()  # sys.stderr: escapes control characters
+    console.setFormatter(SafeFormatter("%(levelname)s %(name)s: %(message)s"))
+    logging.basicConfig(
+        level=logging.DEBUG if verbose >= 2 else logging.WARNING, handlers=[console]
+    )
+    logging.getLogger("sieve").setLevel(logging.DEBUG if verbose else logging.INFO)
