@@ -249,11 +249,11 @@ def _read_signals(
         lens = block.lengths
         lengths[i : i + lens.size] = np.maximum(lens, 1)
         if state_col is not None:
-            states = np.asarray(block.columns[state_col], dtype=np.float64)
-            states = states.reshape(int(block.offsets[-1]), -1)
+            states = np.asarray(block.columns[state_col]).reshape(int(block.offsets[-1]), -1)
             if last_states is None:
                 last_states = np.zeros((n, states.shape[1]))
             ends = block.offsets[1:][lens > 0] - 1
+            # the last rows alone, converted to float64 (exactly) as they are stored
             last_states[i + np.flatnonzero(lens > 0)] = states[ends]
         if outcome_col is not None:
             for j in range(lens.size):
@@ -311,10 +311,12 @@ def _roughness_and_stillness(
     norm_blocks: list[np.ndarray] = []
     length_blocks: list[np.ndarray] = []
     compiled = _compiled(n)
+    moving, scale = signals.moving, signals.action_scale
     for i, offsets, actions in _second_pass(reader, episodes, action_col, signals):
-        scaled = actions / signals.action_scale  # float64, as float64(action) / scale
         lens = np.diff(offsets).astype(np.int64)
-        norm_blocks.append(np.linalg.norm(scaled[:, signals.moving], axis=1))
+        # the moving dims of actions / scale (float64, as float64(action) / scale), in the
+        # layout numpy gives scaled[:, moving], on which the norm's sums depend
+        norm_blocks.append(np.linalg.norm(actions[:, moving] / scale[moving], axis=1))
         length_blocks.append(lens)
         long_enough = np.flatnonzero(lens > 2)
         if compiled and actions.dtype in _COMPILED_DTYPES:
@@ -327,6 +329,7 @@ def _roughness_and_stillness(
                 rough[i : i + lens.size],
             )
         elif long_enough.size:
+            scaled = actions / scale
             d1 = scaled[1:] - scaled[:-1]
             flat = ((d1[1:] - d1[:-1]) ** 2).ravel()
             dim = scaled.shape[1]
