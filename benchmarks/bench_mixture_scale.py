@@ -7,7 +7,8 @@ D1 ... D20`` run, against ``sieve select BIG`` on one v3.0 dataset of N episodes
 ``--method sieve-plus --budget 0.3``, each in a fresh process (its own peak memory), on the
 same machine, one after the other; the script prints both and their ratio (the target:
 mixture within 1.5x the single dataset's time, under 8 GB). Wall and CPU seconds (user +
-system of the whole process, every thread) are printed, with the load average before and
+system of the whole process, every thread, and of its worker processes with ``--jobs``) are
+printed, with the load average before and
 after each run: on a shared machine the wall time follows the load, the CPU time hardly.
 The seconds of every stage are summed over the mixture's datasets (their ``timings.json``)
 beside the single dataset's, so the table shows where the mixture spends more.
@@ -18,6 +19,7 @@ beside the single dataset's, so the table shows where the mixture spends more.
     python benchmarks/bench_mixture_scale.py --episodes 100000 --all-v30   # no v2.1 dataset
     python benchmarks/bench_mixture_scale.py --episodes 10000 --method-opt k_search=bounded
     python benchmarks/bench_mixture_scale.py --episodes 100000 --proprio-features pose
+    python benchmarks/bench_mixture_scale.py --episodes 1000000 --all-v30 --jobs 2
 
 The datasets are written with pyarrow directly (``bench_select_dataset.write_dataset``)
 into a temporary folder (``--keep DIR`` keeps them there, and reuses them on a rerun).
@@ -48,8 +50,11 @@ out, *argv = sys.argv[1:]
 code = main(argv)
 assert code == 0, code
 use = resource.getrusage(resource.RUSAGE_SELF)
-json.dump({"wall_s": time.perf_counter() - t0, "cpu_s": use.ru_utime + use.ru_stime,
-           "peak_gb": use.ru_maxrss / 2**20, "load": [load0, os.getloadavg()[0]]},
+kids = resource.getrusage(resource.RUSAGE_CHILDREN)  # --jobs: the worker processes
+json.dump({"wall_s": time.perf_counter() - t0,
+           "cpu_s": use.ru_utime + use.ru_stime + kids.ru_utime + kids.ru_stime,
+           "peak_gb": use.ru_maxrss / 2**20, "worker_peak_gb": kids.ru_maxrss / 2**20,
+           "load": [load0, os.getloadavg()[0]]},
           open(out, "w"))
 """
 
@@ -113,8 +118,15 @@ def stage_seconds(folder: Path) -> dict[str, float]:
     return out
 
 
-def _row(name: str, r: dict, kept: int) -> str:
-    return (f"| {name} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | {r['peak_gb']:.2f} |"
+def _peak_gb(r: dict, jobs: int) -> float:
+    """The run's peak, bounded above with ``--jobs`` by the parent's plus ``jobs`` times
+    the largest worker's (workers that ran at once each held at most that)."""
+    return float(r["peak_gb"] + (jobs * r.get("worker_peak_gb", 0.0) if jobs > 1 else 0.0))
+
+
+def _row(name: str, r: dict, kept: int, jobs: int = 1) -> str:
+    peak = f"{_peak_gb(r, jobs):.2f}" + (" (bound)" if jobs > 1 else "")
+    return (f"| {name} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | {peak} |"
             f" {r['load'][0]:.1f} / {r['load'][1]:.1f} | {kept:,} |")  # fmt: skip
 
 
@@ -140,6 +152,9 @@ def main() -> None:
     )
     p.add_argument("--split", default=None, help="the mixture's --dataset-split (default: sieve's)")
     p.add_argument(
+        "--jobs", type=int, default=None, help="the mixture run's --jobs (default: sieve's, 1)"
+    )
+    p.add_argument(
         "--proprio-features",
         default=None,
         help="both runs' --proprio-features (default: sieve's, auto)",
@@ -162,6 +177,8 @@ def main() -> None:
     runs = root / "runs"
     one = run(["select", str(single), "--out", str(runs / "single"), *common], args.threads)
     split = [] if args.split is None else ["--dataset-split", args.split]
+    if args.jobs is not None:
+        split += ["--jobs", str(args.jobs)]
     mix = run(["select", *map(str, parts), "--out", str(runs / "mixture"), *common, *split],
               args.threads)  # fmt: skip
     doc = json.loads((runs / "mixture" / "mixture.json").read_text())
@@ -173,16 +190,20 @@ def main() -> None:
     print("| run | wall s | CPU s | peak GB | load before / after | kept |")
     print("|---|---|---|---|---|---|")
     print(_row("one dataset", one, int(0.3 * args.episodes + 0.5)))
-    print(_row(f"{args.datasets} datasets, one run ({doc['dataset_split']})", mix, kept))
+    jobs = args.jobs or 1
+    name = f"{args.datasets} datasets, one run ({doc['dataset_split']}, --jobs {jobs})"
+    print(_row(name, mix, kept, jobs))
     a, b = stage_seconds(runs / "single"), stage_seconds(runs / "mixture")
     print("stage seconds (wall; the mixture's summed over its datasets):")
     print("  " + "  ".join(f"{k} {a.get(k, 0):.1f}/{b.get(k, 0):.1f}" for k in sorted({*a, *b})
                            if max(a.get(k, 0), b.get(k, 0)) >= 0.05))  # fmt: skip
     ratio = mix["wall_s"] / one["wall_s"]
     cpu = mix["cpu_s"] / one["cpu_s"]
-    # wall time follows the machine's load, which can change between the two runs: the
-    # target holds only if both ratios are within it
-    fits = "within" if max(ratio, cpu) <= 1.5 and mix["peak_gb"] < 8 else "NOT within"
+    # wall time follows the machine's load, which can change between the two runs: one
+    # process at a time, the target holds only if both ratios are within it; with --jobs the
+    # mixture spends more CPU in all (its workers side by side), and the time is the wall's
+    clock = ratio if jobs > 1 else max(ratio, cpu)
+    fits = "within" if clock <= 1.5 and _peak_gb(mix, jobs) < 8 else "NOT within"
     print(
         f"mixture / one dataset: {ratio:.2f}x wall, {cpu:.2f}x CPU; {fits} the target (1.5x, 8 GB)"
     )
