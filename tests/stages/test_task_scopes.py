@@ -271,3 +271,26 @@ def test_the_structural_search_stops_after_the_score_falls(
     labels, k, _ = _structural_clusters(separated, seed=0)
     assert k == 12
     assert len(set(zip(labels.tolist(), true.tolist(), strict=True))) == 12
+
+
+def test_the_scopes_of_some_episodes_are_those_of_the_whole_pool() -> None:
+    """The session check asks for the structural scopes of the episodes it scores alone:
+    the same as every episode's scopes at those positions, above and below the fitting
+    sample's size, with empty episodes among them."""
+    from sieve.stages.task_scopes import _structural_clusters, episode_vectors, structural_scopes_at
+
+    rng = np.random.default_rng(8)
+    true = np.repeat([0, 1, 2, 3], 150)
+    lengths = rng.integers(1, 4, true.size)
+    lengths[[5, 77, 300]] = 0
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    episode_of_row = np.repeat(np.arange(true.size), lengths)
+    z = (np.eye(8)[true[episode_of_row]] * 3 + rng.normal(0, 0.4, (offsets[-1], 8))).astype(
+        np.float32
+    )
+    positions = np.sort(rng.choice(true.size, 200, replace=False))
+    for fit_rows in (10_000, 250):  # every episode fitted; a sample of 250 fitted
+        whole, _, _ = _structural_clusters(episode_vectors(z, offsets), seed=3, fit_rows=fit_rows)
+        got = structural_scopes_at(z, offsets, positions, seed=3, fit_rows=fit_rows)
+        np.testing.assert_array_equal(got, whole[positions])
+    assert len(np.unique(got)) == 4

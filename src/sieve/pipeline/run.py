@@ -697,19 +697,20 @@ def _structural_scopes(
     z: np.ndarray,
     offsets: np.ndarray,
     seed: int,
-) -> Callable[[], np.ndarray] | None:
+) -> Callable[[np.ndarray], np.ndarray] | None:
     """Where the task text is there but does not group the episodes (near-unique strings,
     many empty), what stands in for the tasks in the session check: the structural task
     scopes (sieve.stages.task_scopes), those of the run where it made them, else made when
-    the check asks; None where the text groups the episodes or there is none."""
-    from sieve.stages.task_scopes import episode_vectors, structural_scopes, text_groups
+    the check asks, for the episodes it scores; None where the text groups the episodes or
+    there is none."""
+    from sieve.stages.task_scopes import structural_scopes_at, text_groups
 
     if tasks is None or text_groups(scopes.task_names) is not False:
         return None
     resolved = scopes.resolved
     if resolved is not None and resolved.info.get("source") == "structure":
-        return lambda: resolved.scope
-    return lambda: structural_scopes(episode_vectors(z, np.asarray(offsets, np.int64)), seed)
+        return lambda positions: resolved.scope[positions]
+    return lambda positions: structural_scopes_at(z, offsets, positions, seed)
 
 
 def _stage_checks(

@@ -498,7 +498,7 @@ def _blocks_within(
     episodes: np.ndarray,
     num_primitives: int,
     task_id: np.ndarray | None,
-    structure: Callable[[], np.ndarray] | None,
+    structure: Callable[[np.ndarray], np.ndarray] | None,
     seed: int,
 ) -> tuple[BlockScore | None, str]:
     """The episode-blocks score and what its blocks were split within: ``"tasks"``, the
@@ -514,16 +514,20 @@ def _blocks_within(
     whole = score(None)
     if whole is None or session_hit([whole]) is None:
         return whole, "pool"
-    scopes = np.asarray(structure(), np.int64)
+    # the scopes of the episodes the check scores (block_score's sample) are all it reads
+    positions = _sample(int(np.asarray(episodes).size), seed)
+    scopes = np.full(np.asarray(episodes).size, -1, np.int64)
+    scopes[positions] = np.asarray(structure(positions), np.int64)
+    found = int(np.unique(scopes[positions]).size)
     log.info(
         "session check: the primitives follow blocks of the whole pool (NMI %.2f against"
         " %.2f); the task text does not group the episodes, so the blocks are split again"
         " within the %d structural task scopes",
         whole.nmi,
         whole.chance,
-        np.unique(scopes).size,
+        found,
     )
-    return score(scopes), f"{np.unique(scopes).size} structural scopes"
+    return score(scopes), f"{found} structural scopes"
 
 
 def setup_checks(
@@ -538,7 +542,7 @@ def setup_checks(
     segments: Any = None,
     reader: EpisodeReader | None = None,
     task_id: np.ndarray | None = None,
-    structure: Callable[[], np.ndarray] | None = None,
+    structure: Callable[[np.ndarray], np.ndarray] | None = None,
     seed: int = 0,
 ) -> SetupChecks:
     """Every check of this module on a run's primitives (``labels`` per segment, episode
@@ -546,8 +550,8 @@ def setup_checks(
     names the end-effector signal; ``reader`` gives the ``--gripper`` suggestions and any
     episode metadata; ``task_id`` keeps the session check within tasks. ``structure``
     (given where the task text does not group the episodes, in place of ``task_id``) gives
-    the structural task scope of every episode, asked for only where the blocks of the
-    whole pool would fire."""
+    the structural task scopes of the episode positions it is handed (the check's sample),
+    asked for only where the blocks of the whole pool would fire."""
     counts = np.diff(np.asarray(offsets, np.int64))
     signal, min_hold = _signal_of(segments)
     found: list[SetupWarning | None] = []

@@ -38,7 +38,7 @@ import math
 import re
 import unicodedata
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -55,6 +55,7 @@ __all__ = [
     "normalise_task",
     "resolve_scopes",
     "structural_scopes",
+    "structural_scopes_at",
     "text_groups",
 ]
 
@@ -158,19 +159,19 @@ def _silhouette(distances: np.ndarray, labels: np.ndarray) -> float:
     return float(np.nan_to_num(coef).mean())
 
 
-def _structural_clusters(
-    vectors: np.ndarray, seed: int, fit_rows: int = STRUCTURE_FIT_ROWS
-) -> tuple[np.ndarray, int, float]:
+def _structural_fit(
+    n: int, rows_of: Callable[[np.ndarray | None], np.ndarray], seed: int, fit_rows: int
+) -> tuple[Any, int, float, bool]:
+    """The k-means model of the best structural K for ``n`` episodes (None where no K
+    splits the sample), that K, its silhouette, and whether it was fitted on every
+    episode. ``rows_of(idx)`` gives the episode vectors of the episodes ``idx`` (None:
+    every episode); above ``fit_rows`` episodes only a seeded sample of them is asked for."""
     from sklearn.cluster import KMeans
     from sklearn.metrics.pairwise import cosine_distances
 
-    n = vectors.shape[0]
-    if n < 4:
-        return np.zeros(n, dtype=np.int64), 1, 0.0
     rng = np.random.default_rng(seed)
-    fit = vectors
-    if n > fit_rows:
-        fit = vectors[np.sort(rng.choice(n, size=fit_rows, replace=False))]
+    whole = n <= fit_rows
+    fit = rows_of(None if whole else np.sort(rng.choice(n, size=fit_rows, replace=False)))
     m = fit.shape[0]
     k_max = max(2, min(20, n // 10))
     sample = rng.choice(m, size=min(m, 4000), replace=False)
@@ -191,9 +192,23 @@ def _structural_clusters(
             if since_best >= STRUCTURE_PATIENCE:
                 break
     if best is None:
-        return np.zeros(n, dtype=np.int64), 1, 0.0
+        return None, 1, 0.0, whole
     score, k, model = best
-    if fit is vectors:
+    return model, k, score, whole
+
+
+def _structural_clusters(
+    vectors: np.ndarray, seed: int, fit_rows: int = STRUCTURE_FIT_ROWS
+) -> tuple[np.ndarray, int, float]:
+    n = vectors.shape[0]
+    if n < 4:
+        return np.zeros(n, dtype=np.int64), 1, 0.0
+    model, k, score, whole = _structural_fit(
+        n, lambda idx: vectors if idx is None else vectors[idx], seed, fit_rows
+    )
+    if model is None:
+        return np.zeros(n, dtype=np.int64), 1, 0.0
+    if whole:
         return model.labels_.astype(np.int64), k, score
     return _nearest_centre(vectors, model.cluster_centers_), k, score
 
@@ -202,6 +217,44 @@ def structural_scopes(vectors: np.ndarray, seed: int = 0) -> np.ndarray:
     """The scope of every episode found from structure alone (step 4 of the module
     docstring), as ``auto`` makes them where the text does not group the episodes."""
     return _structural_clusters(vectors, seed)[0]
+
+
+def _episode_vectors_at(z: np.ndarray, offsets: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """:func:`episode_vectors` of the episodes ``idx`` alone (the same values: each
+    episode's rows are summed in their order either way)."""
+    lengths = offsets[idx + 1] - offsets[idx]
+    inner = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    rows = np.repeat(offsets[idx] - inner[:-1], lengths) + np.arange(int(inner[-1]))
+    return episode_vectors(z[rows], inner)
+
+
+def structural_scopes_at(
+    z: np.ndarray,
+    offsets: np.ndarray,
+    positions: np.ndarray,
+    seed: int = 0,
+    fit_rows: int = STRUCTURE_FIT_ROWS,
+) -> np.ndarray:
+    """The structural scopes :func:`structural_scopes` gives the episodes at ``positions``
+    (``z``: segment features, episode ``i`` owning rows ``offsets[i]:offsets[i + 1]``),
+    from the vectors of those episodes and of the fitting sample alone: what the session
+    check needs of a large pool, without every episode's vector."""
+    offsets = np.asarray(offsets, np.int64)
+    positions = np.asarray(positions, np.int64)
+    n = offsets.size - 1
+    if n < 4:
+        return np.zeros(positions.size, dtype=np.int64)
+
+    def rows_of(idx: np.ndarray | None) -> np.ndarray:
+        return episode_vectors(z, offsets) if idx is None else _episode_vectors_at(z, offsets, idx)
+
+    model, _, _, whole = _structural_fit(n, rows_of, seed, fit_rows)
+    if model is None:
+        return np.zeros(positions.size, dtype=np.int64)
+    if whole:
+        labels: np.ndarray = np.asarray(model.labels_, np.int64)[positions]
+        return labels
+    return _nearest_centre(_episode_vectors_at(z, offsets, positions), model.cluster_centers_)
 
 
 def _nearest_centre(vectors: np.ndarray, centres: np.ndarray, block: int = 65_536) -> np.ndarray:
