@@ -224,3 +224,29 @@ def test_a_session_field_of_the_dataset_makes_auto_switch(
     nmi_motion, nmi_session = _agreement(pool, tmp_path / "auto")
     assert nmi_motion > 0.7
     assert nmi_session < 0.2
+
+
+@pytest.mark.parametrize(
+    "texts",
+    [
+        ["pick the cube", "open the drawer"] * 20,  # the text groups the episodes
+        [f"take {i}: pick" for i in range(40)],  # near unique: structure
+        [""] * 40,  # no text at all
+        [""] * 30 + ["wipe"] * 10,  # a few annotated, the rest empty
+    ],
+)
+def test_the_check_reads_the_text_decision_off_the_runs_scopes(texts: list[str]) -> None:
+    """Where sieve-plus made automatic scopes from the task strings, the session check
+    takes whether the text groups the episodes from them, with the answer text_groups
+    gives on the same strings."""
+    from sieve.pipeline.run import _Scopes, _text_groups
+    from sieve.stages.task_scopes import resolve_scopes, text_groups
+
+    rng = np.random.default_rng(0)
+    vectors = rng.normal(size=(len(texts), 4))
+    vectors /= np.linalg.norm(vectors, axis=1, keepdims=True)
+    resolved = resolve_scopes(texts, vectors, mode="auto", seed=0)
+    n = len(texts)
+    with_scopes = _Scopes(texts, np.zeros(n, np.int64), resolved.scope, resolved)
+    without = _Scopes(texts, np.zeros(n, np.int64), np.zeros(n, np.int64))
+    assert _text_groups(with_scopes) == text_groups(texts) == _text_groups(without)

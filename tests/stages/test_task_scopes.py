@@ -294,3 +294,19 @@ def test_the_scopes_of_some_episodes_are_those_of_the_whole_pool() -> None:
         got = structural_scopes_at(z, offsets, positions, seed=3, fit_rows=fit_rows)
         np.testing.assert_array_equal(got, whole[positions])
     assert len(np.unique(got)) == 4
+
+
+def test_episode_vectors_sum_as_a_float64_copy_would() -> None:
+    """The float32 features are summed in float64 without a float64 copy of them: the same
+    bits as summing the copy."""
+    from sieve.stages.task_scopes import episode_vectors
+
+    rng = np.random.default_rng(12)
+    lengths = rng.integers(0, 6, 500)
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    z = (rng.normal(size=(int(offsets[-1]), 9)) * 7.3).astype(np.float32)
+    has = lengths > 0
+    sums = np.add.reduceat(z.astype(np.float64), offsets[:-1][has], axis=0)
+    want = np.zeros((500, 9))
+    want[has] = sums / np.linalg.norm(sums, axis=1, keepdims=True)
+    np.testing.assert_array_equal(episode_vectors(z, offsets, block=64), want)

@@ -703,14 +703,28 @@ def _structural_scopes(
     scopes (sieve.stages.task_scopes), those of the run where it made them, else made when
     the check asks, for the episodes it scores; None where the text groups the episodes or
     there is none."""
-    from sieve.stages.task_scopes import structural_scopes_at, text_groups
+    from sieve.stages.task_scopes import structural_scopes_at
 
-    if tasks is None or text_groups(scopes.task_names) is not False:
+    if tasks is None or _text_groups(scopes) is not False:
         return None
     resolved = scopes.resolved
     if resolved is not None and resolved.info.get("source") == "structure":
         return lambda positions: resolved.scope[positions]
     return lambda positions: structural_scopes_at(z, offsets, positions, seed)
+
+
+def _text_groups(scopes: _Scopes) -> bool | None:
+    """:func:`sieve.stages.task_scopes.text_groups` of the run's task strings, read off
+    the automatic scopes where the run made them (they answered the same question from the
+    same strings: normalising a million strings again costs about a second)."""
+    from sieve.stages.task_scopes import text_groups
+
+    resolved = scopes.resolved
+    if resolved is None or resolved.info.get("mode") != "auto":
+        return text_groups(scopes.task_names)
+    if resolved.info["empty"] == len(scopes.task_names):
+        return None  # no string at all: no text to judge
+    return bool(resolved.info["source"] == "text")
 
 
 def _stage_checks(

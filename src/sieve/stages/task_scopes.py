@@ -115,7 +115,8 @@ def episode_vectors(z: np.ndarray, offsets: np.ndarray, block: int = 65_536) -> 
         if hi == lo:
             continue
         has = np.flatnonzero(lengths[first:last] > 0)  # an empty episode's vector stays 0
-        sums = np.add.reduceat(z[lo:hi].astype(np.float64), offsets[first + has] - lo, axis=0)
+        # summed in float64 row by row, as after a float64 copy, without making the copy
+        sums = np.add.reduceat(z[lo:hi], offsets[first + has] - lo, axis=0, dtype=np.float64)
         norms = np.linalg.norm(sums, axis=1, keepdims=True)
         unit = np.divide(sums, norms, out=np.zeros_like(sums), where=norms > 0)
         out[first + has] = unit
