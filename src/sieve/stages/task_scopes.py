@@ -198,20 +198,33 @@ def _structural_fit(
     return model, k, score, whole
 
 
+def _assigned(
+    n: int,
+    rows_of: Callable[[np.ndarray | None], np.ndarray],
+    positions: np.ndarray | None,
+    seed: int,
+    fit_rows: int,
+) -> tuple[np.ndarray, int, float]:
+    """The structural scope of the episodes at ``positions`` (None: every episode) of a
+    pool of ``n``, its K and silhouette; ``rows_of`` as for :func:`_structural_fit`."""
+    size = n if positions is None else positions.size
+    if n < 4:
+        return np.zeros(size, dtype=np.int64), 1, 0.0
+    model, k, score, whole = _structural_fit(n, rows_of, seed, fit_rows)
+    if model is None:
+        return np.zeros(size, dtype=np.int64), 1, 0.0
+    if whole:
+        labels: np.ndarray = np.asarray(model.labels_, np.int64)
+        return (labels if positions is None else labels[positions]), k, score
+    return _nearest_centre(rows_of(positions), model.cluster_centers_), k, score
+
+
 def _structural_clusters(
     vectors: np.ndarray, seed: int, fit_rows: int = STRUCTURE_FIT_ROWS
 ) -> tuple[np.ndarray, int, float]:
-    n = vectors.shape[0]
-    if n < 4:
-        return np.zeros(n, dtype=np.int64), 1, 0.0
-    model, k, score, whole = _structural_fit(
-        n, lambda idx: vectors if idx is None else vectors[idx], seed, fit_rows
+    return _assigned(
+        vectors.shape[0], lambda idx: vectors if idx is None else vectors[idx], None, seed, fit_rows
     )
-    if model is None:
-        return np.zeros(n, dtype=np.int64), 1, 0.0
-    if whole:
-        return model.labels_.astype(np.int64), k, score
-    return _nearest_centre(vectors, model.cluster_centers_), k, score
 
 
 def structural_scopes(vectors: np.ndarray, seed: int = 0) -> np.ndarray:
@@ -241,21 +254,12 @@ def structural_scopes_at(
     from the vectors of those episodes and of the fitting sample alone: what the session
     check needs of a large pool, without every episode's vector."""
     offsets = np.asarray(offsets, np.int64)
-    positions = np.asarray(positions, np.int64)
-    n = offsets.size - 1
-    if n < 4:
-        return np.zeros(positions.size, dtype=np.int64)
 
     def rows_of(idx: np.ndarray | None) -> np.ndarray:
         return episode_vectors(z, offsets) if idx is None else _episode_vectors_at(z, offsets, idx)
 
-    model, _, _, whole = _structural_fit(n, rows_of, seed, fit_rows)
-    if model is None:
-        return np.zeros(positions.size, dtype=np.int64)
-    if whole:
-        labels: np.ndarray = np.asarray(model.labels_, np.int64)[positions]
-        return labels
-    return _nearest_centre(_episode_vectors_at(z, offsets, positions), model.cluster_centers_)
+    where = np.asarray(positions, np.int64)
+    return _assigned(offsets.size - 1, rows_of, where, seed, fit_rows)[0]
 
 
 def _nearest_centre(vectors: np.ndarray, centres: np.ndarray, block: int = 65_536) -> np.ndarray:
